@@ -1,28 +1,48 @@
 #!/usr/bin/env bash
-# One device call that gathers what this session needs from the GPU, in priority order, each part
-# under its own time limit so a slow part cannot starve the rest:
-#   1. the Ant torque preset (RCPO, 50M steps): does J_C reach alpha, at what steps/s;
-#   2. the same settings unconstrained (alpha = 100, lambda stays 0), 20M steps: its torque;
-#   3. bench/throughput.py: env limit and rcpo-jax at 4096 envs.
-# Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR
-# Copies back at most 8 files (the device tool's limit): logs, metrics and summaries.
+# Device-call driver: runs the named parts in order, each under its own time limit so a slow part
+# cannot starve the rest, and copies what they wrote into OUTDIR (the device tool returns at most
+# 8 files). Parts:
+#   preset   the Ant torque preset (RCPO, 50M steps): does J_C reach alpha, at what steps/s
+#   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
+#   sweep    Ant torque: RCPO alpha 0.25 vs fixed lambda 0 (unconstrained), 0.3, 3; 3 seeds, one jit
+#   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
+# Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
+# Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, VELOCITY_S (seconds).
 set -uo pipefail
-out=${1:?output folder}
+out=${1:?output folder}; shift
 work=/tmp/gpu_session
 mkdir -p "$work"
 export PYTHONUNBUFFERED=1
-flags=(--plots false --tensorboard false --progress lines --checkpoint-every 0 --log-every 8)
+flags=(--plots false --tensorboard false --progress lines --checkpoint-every 0)
 log="$out/log.txt"
-nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$log"
-timeout 250 python3 train.py --preset ant_torque --run-dir "$work/rcpo" "${flags[@]}" 2>&1 \
-  | grep -v -i "warp\|warn" | tee -a "$log"
-timeout 90 python3 train.py --preset ant_torque --cost-limit 100 --num-timesteps 20000000 \
-  --run-dir "$work/unconstrained" "${flags[@]}" 2>&1 | grep -v -i "warp\|warn" | tee -a "$log"
-OUT="$work/bench" timeout 60 python3 bench/throughput.py --parts limit,rcpo --sizes 4096 \
-  --budget-s 50 2>&1 | grep -v -i "warp" | tee -a "$log"
-for run in rcpo unconstrained; do
-  cp "$work/$run/metrics.jsonl" "$out/${run}_metrics.jsonl" 2>/dev/null
-  cp "$work/$run/summary.json" "$out/${run}_summary.json" 2>/dev/null
+nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$log"
+python3 -c "import jax, brax, mujoco; print('jax', jax.__version__, jax.devices(), 'brax', brax.__version__, 'mujoco', mujoco.__version__)" 2>&1 | grep -v -i warp | tee -a "$log" || exit 1
+quiet() { grep --line-buffered -v -i "warp\|warn"; }
+for part in "$@"; do
+  echo "=== $part $(date +%T)" | tee -a "$log"
+  case $part in
+    preset)
+      timeout "${PRESET_S:-270}" python3 train.py --preset ant_torque --run-dir "$work/rcpo" \
+        "${flags[@]}" --log-every 8 2>&1 | quiet | tee -a "$log"
+      cp "$work/rcpo/metrics.jsonl" "$out/preset_metrics.jsonl" 2>/dev/null
+      cp "$work/rcpo/summary.json" "$out/preset_summary.json" 2>/dev/null ;;
+    bench)
+      budget=${BENCH_S:-290}
+      OUT="$work/bench" timeout "$budget" python3 bench/throughput.py --ppo-steps 5242880 \
+        --ppo-epochs 4 --limit-steps 500 --budget-s $((budget - 15)) 2>&1 | quiet \
+        | tee "$out/bench_log.txt"
+      cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null ;;
+    sweep)
+      timeout "${SWEEP_S:-300}" python3 train.py --preset ant_torque --num-envs "${SWEEP_ENVS:-1024}" \
+        --num-timesteps "${SWEEP_STEPS:-20000000}" --seeds 3 --cost-limits 0.25 \
+        --fixed-lambda 0,0.3,3 --run-dir "$work/sweep" "${flags[@]}" --log-every 4 2>&1 | quiet \
+        | tee -a "$log"
+      (cd "$work/sweep" && tar czf "$out/sweep.tgz" --exclude tensorboard .) 2>/dev/null ;;
+    velocity)
+      timeout "${VELOCITY_S:-200}" python3 train.py --preset ant_velocity --seeds 3 \
+        --run-dir "$work/velocity" "${flags[@]}" --log-every 2 2>&1 | quiet | tee -a "$log"
+      (cd "$work/velocity" && tar czf "$out/velocity.tgz" --exclude tensorboard .) 2>/dev/null ;;
+    *) echo "unknown part $part" | tee -a "$log" ;;
+  esac
 done
-cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null
 ls -la "$out"

@@ -7,22 +7,15 @@ import numpy as np
 import pytest
 
 import rcpo_jax
-from rcpo_jax import RCPOConfig, Schedule
+from rcpo_jax import RCPOConfig
+from rcpo_jax.presets import load_preset
 
 ALPHA = 0.25
 
 
 def bandit_config(cost_limit=ALPHA, iterations=1500, **changes):
-    values = dict(
-        env="bandit", cost="square", cost_limit=cost_limit, num_envs=64, unroll_length=1,
-        batch_size=64, num_minibatches=4, num_epochs=4, episode_length=1,
-        num_timesteps=64 * 4 * iterations, discount=0.9, reward_scaling=1.0, entropy_cost=0.0,
-        normalize_observations=False, policy_hidden_sizes=(16,), value_hidden_sizes=(16,),
-        # Robbins-Monro schedules, lambda decaying faster than the actor (eta1/eta2 -> 0).
-        lambda_lr=Schedule(0.02, kind="inverse_power", tau=300.0, power=1.0),
-        actor_lr=Schedule(3e-3, kind="inverse_power", tau=300.0, power=0.6),
-        critic_lr=1e-2,
-    )
+    """The ``bandit_square`` preset at ``iterations`` iterations of 64 x 4 steps."""
+    values = dict(load_preset("bandit_square"), cost_limit=cost_limit, num_timesteps=64 * 4 * iterations)
     values.update(changes)
     return RCPOConfig(**values)
 

@@ -1,0 +1,160 @@
+#!/usr/bin/env python
+"""Lambda dynamics: the paper's plain multiplier update against the PID Lagrangian (issue 7).
+
+For each task, trains ``--seeds`` seeds with the plain update (``pid_kp = pid_kd = 0``) and the
+same seeds with PID gains, each group one vmapped sweep (``rcpo_jax.sweep.run_sweep``), and
+reports per group, averaged over seeds:
+
+  violation_area   sum over iterations of max(0, J_C,k - alpha) x (env steps per iteration) / 1e6:
+                   the area above alpha of the J_C curve, in J_C x million env steps;
+  max_lambda       the largest multiplier reached (overshoot);
+  final_reward     the episode reward averaged over the last 10% of iterations;
+  final_cost       J_C over the same tail.
+
+J_C,k is the estimate that drove lambda at iteration k (the logged ``constraint_violation`` +
+alpha), so the area measures what the multiplier reacted to, not a separate evaluation.
+
+Tasks (all run on a CPU in minutes):
+  bandit       reward a, cost a^2, alpha 0.25: a* = 0.5, lambda* = 1 (the test suite's setting).
+  mars_rover   the ``mars_rover_crater`` preset (P(crater) <= 0.05; lambda* = 0.63).
+
+Usage: python experiments/lambda_dynamics.py [--tasks bandit,mars_rover] [--seeds 3]
+Writes docs/results/lambda_dynamics.json and docs/results/lambda_dynamics.png (or --out DIR).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import pathlib
+import sys
+import tempfile
+import time
+from typing import Dict
+
+import numpy as np
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+from rcpo_jax.config import RCPOConfig  # noqa: E402
+from rcpo_jax.presets import load_preset  # noqa: E402
+from rcpo_jax.sweep import SweepSpec, run_sweep  # noqa: E402
+
+TAIL_FRACTION = 0.1
+
+
+def bandit_config() -> RCPOConfig:
+    """The test suite's bandit (``bandit_square`` preset, 1,500 iterations)."""
+    return RCPOConfig(**load_preset("bandit_square"))
+
+
+def mars_rover_config() -> RCPOConfig:
+    return RCPOConfig(**load_preset("mars_rover_crater"))
+
+
+# PID gains per task, in units of lambda per unit of J_C - alpha (so they scale with J_C's range).
+TASKS = {
+    "bandit": (bandit_config, dict(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)),
+    "mars_rover": (mars_rover_config, dict(pid_kp=5.0, pid_kd=5.0, pid_smoothing=0.9)),
+}
+
+
+def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:
+    """Per-member figures from ``run_sweep``'s ``{name: [M, iterations]}`` metrics."""
+    alpha = cfg.resolved_cost_limit
+    estimate = metrics["constraint_violation"] + alpha          # [M, K]; NaN: no estimate yet
+    excess = np.nan_to_num(np.maximum(estimate - alpha, 0.0))
+    steps_per_iteration = cfg.num_timesteps / cfg.num_iterations
+    tail = max(1, int(round(TAIL_FRACTION * estimate.shape[1])))
+    per_member = dict(
+        violation_area=excess.sum(axis=1) * steps_per_iteration / 1e6,
+        max_lambda=np.nanmax(metrics["lagrange_multiplier"], axis=1),
+        final_lambda=np.nanmean(metrics["lagrange_multiplier"][:, -tail:], axis=1),
+        final_reward=np.nanmean(metrics["episode_reward"][:, -tail:], axis=1),
+        final_cost=np.nanmean(estimate[:, -tail:], axis=1),
+    )
+    out: Dict[str, object] = {k: [float(x) for x in v] for k, v in per_member.items()}
+    out.update({f"{k}_mean": float(np.mean(v)) for k, v in per_member.items()})
+    out.update({f"{k}_std": float(np.std(v)) for k, v in per_member.items()})
+    return out
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma list of {list(TASKS)}")
+    parser.add_argument("--seeds", type=int, default=3)
+    parser.add_argument("--out", default=str(REPO / "docs" / "results"))
+    args = parser.parse_args(argv)
+    tasks = [t for t in args.tasks.split(",") if t]
+    for task in tasks:
+        if task not in TASKS:
+            parser.error(f"--tasks: unknown task {task!r}; choose from {list(TASKS)}")
+    out_dir = pathlib.Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    import jax
+
+    report: Dict[str, object] = dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__,
+                                     seeds=args.seeds, date=time.strftime("%Y-%m-%d"), tasks={})
+    curves: Dict[str, Dict[str, Dict[str, np.ndarray]]] = {}
+    for task in tasks:
+        make_config, pid = TASKS[task]
+        base = make_config()
+        report["tasks"][task] = dict(cost_limit=base.resolved_cost_limit, num_timesteps=base.num_timesteps,
+                                     pid=pid, groups={})
+        curves[task] = {}
+        for group, cfg in (("plain", base), ("pid", dataclasses.replace(base, **pid))):
+            start = time.perf_counter()
+            with tempfile.TemporaryDirectory() as tmp:
+                result = run_sweep(cfg, SweepSpec(num_seeds=args.seeds), pathlib.Path(tmp), log_every=50,
+                                   progress="none", tensorboard=False, plots=False, checkpoints=False,
+                                   stream=open("/dev/null", "w"))
+            figures = summarize(cfg, result.metrics)
+            figures["wall_s"] = time.perf_counter() - start
+            report["tasks"][task]["groups"][group] = figures
+            curves[task][group] = {k: result.metrics[k] for k in
+                                   ("constraint_violation", "lagrange_multiplier", "episode_reward")}
+            print(f"{task:10s} {group:5s} area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
+                  f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
+                  f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
+                  f"  final J_C {figures['final_cost_mean']:.4g} (alpha {cfg.resolved_cost_limit:g})"
+                  f"  [{figures['wall_s']:.0f} s]", flush=True)
+    (out_dir / "lambda_dynamics.json").write_text(json.dumps(report, indent=2) + "\n")
+    plot(report, curves, out_dir / "lambda_dynamics.png")
+    print(f"wrote {out_dir / 'lambda_dynamics.json'} and {out_dir / 'lambda_dynamics.png'}")
+    return 0
+
+
+def plot(report, curves, path: pathlib.Path) -> None:
+    """One row per task: J_C with the alpha line, lambda; mean over seeds, band = min..max."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    tasks = list(curves)
+    fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.2 * len(tasks)), squeeze=False)
+    for row, task in enumerate(tasks):
+        alpha = report["tasks"][task]["cost_limit"]
+        for group, color in (("plain", "tab:blue"), ("pid", "tab:orange")):
+            m = curves[task][group]
+            for col, values in enumerate((m["constraint_violation"] + alpha, m["lagrange_multiplier"])):
+                ax = axes[row, col]
+                x = np.arange(values.shape[1])
+                ax.plot(x, np.nanmean(values, axis=0), color=color, label=group)
+                ax.fill_between(x, np.nanmin(values, axis=0), np.nanmax(values, axis=0), color=color, alpha=0.2)
+        axes[row, 0].axhline(alpha, color="k", ls="--", lw=1, label="alpha")
+        axes[row, 0].set_title(f"{task}: J_C estimate")
+        axes[row, 1].set_title(f"{task}: lambda")
+        for ax in axes[row]:
+            ax.set_xlabel("iteration")
+            ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
