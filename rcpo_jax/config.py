@@ -55,6 +55,13 @@ class RCPOConfig:
     Run:
       env, cost, env_kwargs: registered env and cost names and constructor overrides.
       num_timesteps, episode_length, action_repeat, seed.
+      num_devices: data parallelism (docs/multidevice.md). 1 (default): one device, the
+        single-device trainer. N > 1: the first N devices of ``jax.devices()`` (every process's,
+        in a multi-process run) each step ``num_envs / N`` envs and take ``1 / N`` of every
+        minibatch; gradients, normaliser statistics, J_C and metrics are averaged across them,
+        so parameters, optimizer states and lambda are the same on every device. 0: all devices,
+        resolved when the trainer is built (``parallel.resolve_num_devices``). ``num_envs`` and
+        ``batch_size * unroll_length`` (a minibatch's transitions) must be multiples of N.
     """
 
     env: str = "ant"
@@ -92,6 +99,7 @@ class RCPOConfig:
     value_hidden_sizes: Tuple[int, ...] = (256, 256, 256, 256, 256)
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()
     seed: int = 0
+    num_devices: int = 1
 
     def __post_init__(self):
         # Normalise container fields so configs compare equal whatever their source (JSON, CLI).
@@ -191,6 +199,20 @@ def _finite(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
+    """Raises ``ValueError`` naming the field unless ``cfg`` splits evenly over ``num_devices``:
+    every device steps ``num_envs / num_devices`` envs and takes ``batch_size * unroll_length /
+    num_devices`` transitions of each minibatch. Called at construction for ``num_devices > 1``
+    and, for ``num_devices = 0``, once the device count is known (before any compile)."""
+    _require(cfg.num_envs % num_devices == 0, "num_envs",
+             f"a multiple of num_devices={num_devices} (each device steps num_envs / num_devices envs)",
+             cfg.num_envs)
+    minibatch = cfg.batch_size * cfg.unroll_length
+    _require(minibatch % num_devices == 0, "batch_size",
+             f"such that batch_size * unroll_length (the transitions of one minibatch) is a multiple "
+             f"of num_devices={num_devices}", f"{cfg.batch_size} (x {cfg.unroll_length} = {minibatch})")
+
+
 def _validate(cfg: RCPOConfig) -> None:
     """All field checks, in one place; see ``RCPOConfig``."""
     for name in ("num_envs", "num_timesteps", "episode_length", "action_repeat", "unroll_length",
@@ -198,6 +220,8 @@ def _validate(cfg: RCPOConfig) -> None:
         value = getattr(cfg, name)
         _require(_is_int(value) and value > 0, name, "a positive integer", value)
     _require(_is_int(cfg.seed), "seed", "an integer", cfg.seed)
+    _require(_is_int(cfg.num_devices) and cfg.num_devices >= 0, "num_devices",
+             "0 (all devices), 1 (one device) or a device count N > 1", cfg.num_devices)
     total_segments = cfg.batch_size * cfg.num_minibatches
     _require(
         total_segments % cfg.num_envs == 0 and total_segments >= cfg.num_envs,
@@ -205,6 +229,8 @@ def _validate(cfg: RCPOConfig) -> None:
         f"such that batch_size * num_minibatches is a positive multiple of num_envs={cfg.num_envs}",
         f"{cfg.batch_size} (x {cfg.num_minibatches} = {total_segments})",
     )
+    if cfg.num_devices > 1:
+        check_divisible_by_devices(cfg, cfg.num_devices)
     _require(
         cfg.num_timesteps >= cfg.env_steps_per_iteration,
         "num_timesteps",

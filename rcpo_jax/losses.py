@@ -8,6 +8,7 @@ import jax
 import jax.numpy as jnp
 
 from rcpo_jax.networks import ActorCritic
+from rcpo_jax.parallel import DataParallel
 
 
 def actor_loss(
@@ -21,6 +22,7 @@ def actor_loss(
     clip_epsilon: float,
     entropy_cost: float,
     normalize_advantage: bool,
+    parallel: DataParallel = DataParallel(),
 ) -> Tuple[jax.Array, Dict[str, jax.Array]]:
     """PPO clipped surrogate on the penalized-reward advantage, minus an entropy bonus.
 
@@ -31,6 +33,8 @@ def actor_loss(
     Args:
       normalized_obs: ``[N, obs]``; raw_actions: ``[N, act]`` or ``[N]`` int32;
       behaviour_log_probs, advantages: ``[N]``.
+      parallel: under ``shard_map``, the rows are this device's share of the minibatch and the
+        advantages are normalised with the whole minibatch's mean and std.
 
     Returns:
       ``(loss [], diagnostics)`` with the surrogate, entropy, approximate KL and clip fraction.
@@ -38,7 +42,7 @@ def actor_loss(
     dist_params = networks.actor.apply(actor_params, normalized_obs)
     log_probs = networks.distribution.log_prob(dist_params, raw_actions)
     if normalize_advantage:
-        advantages = (advantages - advantages.mean()) / (advantages.std() + 1e-8)
+        advantages = parallel.standardize(advantages)
     log_ratio = log_probs - behaviour_log_probs
     ratio = jnp.exp(log_ratio)
     surrogate = jnp.minimum(

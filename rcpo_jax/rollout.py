@@ -11,6 +11,7 @@ from brax.envs.wrappers import training as brax_training
 from brax.training.acme import running_statistics
 
 from rcpo_jax.networks import ActorCritic
+from rcpo_jax.parallel import DataParallel, sample_shard_rows
 from rcpo_jax.types import EpisodeStats, Transition
 
 COST_KEY = "cost"
@@ -114,13 +115,18 @@ class RolloutCarry(NamedTuple):
     key: jax.Array
 
 
-def make_policy_sampler(networks: ActorCritic, normalize_observations: bool) -> Callable:
-    """Returns ``sample(actor_params, normalizer, obs [B, obs], key) -> (env_action, raw, log_prob)``."""
+def make_policy_sampler(networks: ActorCritic, normalize_observations: bool,
+                        parallel: DataParallel = DataParallel()) -> Callable:
+    """Returns ``sample(actor_params, normalizer, obs [B, obs], key) -> (env_action, raw, log_prob)``.
+
+    Under ``shard_map`` (``parallel.sharded``) ``obs`` is this device's rows of the global batch
+    and each row gets the sample the unsharded run would draw for it (``sample_shard_rows``).
+    """
 
     def sample(actor_params, normalizer, obs, key):
         normalized = normalize(obs, normalizer, normalize_observations)
         dist_params = networks.actor.apply(actor_params, normalized)
-        raw_action = networks.distribution.sample_no_postprocessing(dist_params, key)
+        raw_action = sample_shard_rows(networks.distribution, dist_params, key, parallel)
         log_prob = networks.distribution.log_prob(dist_params, raw_action)
         return networks.distribution.postprocess(raw_action), raw_action, log_prob
 
@@ -141,15 +147,17 @@ def make_unroll(
     discount: float,
     constraint: str,
     normalize_observations: bool,
+    parallel: DataParallel = DataParallel(),
 ) -> Callable:
     """Returns ``unroll(actor_params, normalizer, carry) -> (carry, Transition [T, B, ...])``.
 
     Runs ``unroll_length`` steps of the batched training env with the stochastic policy and keeps
-    each env's running episode sums, adding finished episodes to ``carry.completed``.
+    each env's running episode sums, adding finished episodes to ``carry.completed`` (sums over
+    this device's envs when sharded; ``B`` is then the per-device env count).
     """
     from rcpo_jax.lagrange import episode_constraint_value  # local: avoids an import cycle
 
-    sample = make_policy_sampler(networks, normalize_observations)
+    sample = make_policy_sampler(networks, normalize_observations, parallel)
 
     def step(actor_params, normalizer, carry: RolloutCarry, _):
         key, action_key = jax.random.split(carry.key)

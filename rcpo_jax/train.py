@@ -5,19 +5,24 @@ One iteration (``train_step``), all on the device:
   (lax.scan over epochs x minibatches, one optimizer each) -> lambda step from the J_C estimate.
 ``train(key)`` is ``init`` followed by a ``lax.scan`` of ``train_step``, so it can be jitted and
 vmapped over seeds.
+
+With ``num_devices != 1`` (or an explicit ``mesh``) the same ``train_step`` runs inside
+``shard_map``, data-parallel over the mesh (``rcpo_jax.parallel``, docs/multidevice.md).
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Dict, Tuple
+from typing import Any, Callable, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
 import optax
 from brax.training.acme import running_statistics, specs
+from jax.sharding import Mesh
 
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax import parallel
+from rcpo_jax.config import RCPOConfig, check_divisible_by_devices
 from rcpo_jax.gae import compute_gae
 from rcpo_jax.lagrange import (
     make_lagrange_optimizer,
@@ -56,6 +61,11 @@ class Trainer:
       train_step: ``TrainState -> (TrainState, metrics)``, one RCPO iteration; metrics are ``[]``.
       train: same arguments as ``init`` -> ``(TrainState, metrics)``; metrics are
         ``[num_iterations]``.
+      mesh: the 1-D device mesh of a data-parallel trainer, ``None`` for one device. Its
+        ``init`` then returns the state already placed (env state sharded, the rest
+        replicated) and ``train_step`` expects it so.
+      state_sharding: the ``TrainState`` of ``NamedSharding`` s of that placement (``None``
+        for one device).
     """
 
     config: RCPOConfig
@@ -64,6 +74,13 @@ class Trainer:
     init: Callable
     train_step: Callable
     train: Callable
+    mesh: Optional[Mesh] = None
+    state_sharding: Any = None
+
+    @property
+    def num_devices(self) -> int:
+        """Devices the trainer runs on."""
+        return 1 if self.mesh is None else self.mesh.size
 
 
 def build_env(cfg: RCPOConfig, env=None):
@@ -108,17 +125,44 @@ def _strongly_typed(tree, dtypes=None):
     return jax.tree.map(lambda x, d: jnp.asarray(x, d) + jnp.zeros((), d), tree, dtypes)
 
 
-def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
+def trainer_mesh(cfg: RCPOConfig, mesh: Optional[Mesh] = None) -> Optional[Mesh]:
+    """The mesh a trainer for ``cfg`` runs on: ``mesh`` if given (its size must be the resolved
+    ``num_devices``), else one over the first ``num_devices`` devices, or ``None`` (the
+    single-device trainer) for ``num_devices = 1``.
+
+    Raises:
+      ValueError naming the field if the devices do not exist or do not divide the batch.
+    """
+    if mesh is None and cfg.num_devices == 1:
+        return None
+    count = parallel.resolve_num_devices(cfg.num_devices)
+    if mesh is not None and (mesh.axis_names != (parallel.AXIS,) or mesh.size != count):
+        raise ValueError(f"num_devices: {cfg.num_devices} (= {count} devices) does not match the "
+                         f"mesh given ({dict(mesh.shape)}; expected a 1-D mesh named {parallel.AXIS!r})")
+    check_divisible_by_devices(cfg, count)
+    return mesh if mesh is not None else parallel.make_mesh(count)
+
+
+def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trainer:
     """Builds ``init``, ``train_step`` and ``train`` for ``cfg``.
 
     Args:
       cfg: the run configuration.
       env: optional unbatched ``brax.envs.Env`` whose ``step`` writes ``info["cost"]``; if it has a
         ``num_discrete_actions`` attribute the policy is categorical over that many actions.
+      mesh: optional 1-D mesh named ``parallel.AXIS`` to run data-parallel on (a mesh of one
+        device runs the sharded code on one device); default: see ``trainer_mesh``.
 
     Returns:
       A ``Trainer``; nothing is compiled yet.
+
+    Raises:
+      ValueError naming ``num_devices``, ``num_envs`` or ``batch_size`` if the run does not split
+      over the devices (before anything is traced).
     """
+    mesh = trainer_mesh(cfg, mesh)
+    shards = 1 if mesh is None else mesh.size
+    par = parallel.DataParallel(None if mesh is None else parallel.AXIS, shards)
     base_env = build_env(cfg, env)
     num_discrete_actions = getattr(base_env, "num_discrete_actions", None)
     train_env = wrap_for_training(base_env, cfg.episode_length, cfg.action_repeat)
@@ -130,8 +174,9 @@ def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
     critic_optimizer = _adam(cfg, cfg.critic_lr)
     lambda_optimizer = make_lagrange_optimizer(as_schedule(cfg.lambda_lr))
     unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, constraint,
-                         cfg.normalize_observations)
-    num_transitions = cfg.unrolls_per_iteration * cfg.unroll_length * cfg.num_envs
+                         cfg.normalize_observations, par)
+    # Per device: its envs' transitions, and its share of each minibatch (all of them on one).
+    num_transitions = cfg.unrolls_per_iteration * cfg.unroll_length * cfg.num_envs // shards
     minibatch_size = num_transitions // cfg.num_minibatches
 
     def dummy_action():
@@ -197,19 +242,27 @@ def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
         key, entropy_key = jax.random.split(key)
         obs, raw_action, log_prob, advantage, target = minibatch
         (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-            actor_params, networks, obs, raw_action, log_prob, advantage, entropy_key,
-            cfg.clip_epsilon, cfg.entropy_cost, cfg.normalize_advantage)
+            actor_params, networks, obs, raw_action, log_prob, advantage,
+            par.device_key(entropy_key), cfg.clip_epsilon, cfg.entropy_cost,
+            cfg.normalize_advantage, par)
+        # Gradients averaged before the update: the global minibatch's gradient, and the same
+        # Adam state on every device.
+        actor_grads = par.mean(actor_grads)
         updates, actor_opt = actor_optimizer.update(actor_grads, actor_opt, actor_params)
         actor_params = project_actor_params(optax.apply_updates(actor_params, updates), cfg.theta_max)
         (critic_value, critic_info), critic_grads = jax.value_and_grad(critic_loss, has_aux=True)(
             critic_params, networks, obs, target)
+        critic_grads = par.mean(critic_grads)
         updates, critic_opt = critic_optimizer.update(critic_grads, critic_opt, critic_params)
         critic_params = optax.apply_updates(critic_params, updates)
         info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
         return (actor_params, critic_params, actor_opt, critic_opt, key), info
 
     def sgd_epoch(carry, key, flat_batch):
-        permutation = jax.random.permutation(key, num_transitions)
+        # Sharded, each device shuffles its own transitions (its own key), so a minibatch is
+        # 1/N of it from every device: a stratified sample of the global batch. On one device
+        # (or a mesh of one) this is the unsharded shuffle.
+        permutation = jax.random.permutation(par.device_key(key), num_transitions)
         minibatches = jax.tree.map(
             lambda x: x[permutation].reshape((cfg.num_minibatches, minibatch_size) + x.shape[1:]),
             flat_batch)
@@ -220,7 +273,7 @@ def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
         carry, data = collect(state, rollout_key)
         normalizer = state.normalizer
         if cfg.normalize_observations:
-            normalizer = running_statistics.update(normalizer, data.obs)
+            normalizer = running_statistics.update(normalizer, data.obs, pmap_axis_name=par.axis_name)
         multiplier = state.lagrange_multiplier
         advantages, targets = advantages_and_targets(state.critic_params, normalizer, data, multiplier)
 
@@ -234,11 +287,14 @@ def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
             lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
             jax.random.split(epoch_key, cfg.num_epochs))
         actor_params, critic_params, actor_opt, critic_opt, _ = sgd_carry
+        sgd_info = par.mean(sgd_info)
 
-        # lambda from a Monte-Carlo estimate of the original constraint, not from the critic.
-        completed = carry.completed
+        # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
+        # sharded, from the global batch, so every device takes the same lambda step.
+        completed = par.sum(carry.completed)
         if cfg.constraint_estimator == "rollout":
-            estimate = rollout_constraint_estimate(data.cost, constraint, cfg.episode_length, cfg.discount)
+            estimate = par.mean(rollout_constraint_estimate(
+                data.cost, constraint, cfg.episode_length, cfg.discount))
             has_estimate = jnp.asarray(True)
         else:
             has_estimate = completed.count > 0
@@ -295,8 +351,8 @@ def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
             "episodes_completed": completed.count,
             "completed_episode_cost": jnp.where(
                 completed.count > 0, completed.constraint / jnp.maximum(completed.count, 1.0), jnp.nan),
-            "step_reward": jnp.mean(data.reward),
-            "step_cost": jnp.mean(data.cost),
+            "step_reward": par.mean(jnp.mean(data.reward)),
+            "step_cost": par.mean(jnp.mean(data.cost)),
             "lambda_lr": as_schedule(cfg.lambda_lr)(k),
             "actor_lr": as_schedule(cfg.actor_lr)(k),
             "critic_lr": as_schedule(cfg.critic_lr)(k),
@@ -308,11 +364,35 @@ def make_trainer(cfg: RCPOConfig, env=None) -> Trainer:
         }
         return new_state, metrics
 
+    state_sharding = None
+    if mesh is not None:
+        init, train_step, state_sharding = _data_parallel(mesh, init, train_step, cfg.num_envs)
+
     def train(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None) -> Tuple[TrainState, Metrics]:
         state = init(key, cost_limit, lambda_init, learn_lambda)
         return jax.lax.scan(lambda s, _: train_step(s), state, None, length=cfg.num_iterations)
 
-    return Trainer(cfg, train_env, networks, init, train_step, train)
+    return Trainer(cfg, train_env, networks, init, train_step, train, mesh, state_sharding)
+
+
+def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: int):
+    """``(init, train_step, state_sharding)`` of the data-parallel trainer on ``mesh``.
+
+    ``init`` is the single-device one computed as one global program whose output is placed on
+    the mesh (so every env is reset with the key it gets in the unsharded run; in a
+    multi-process run each process materialises only its own devices' envs); ``train_step`` is
+    ``local_step`` under ``shard_map``, on the per-device view.
+    """
+    shardings = parallel.state_shardings(mesh, jax.eval_shape(init, jax.random.PRNGKey(0)), num_envs)
+    placed_init = jax.jit(init, out_shardings=shardings)
+
+    def sharded_init(key, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
+        return placed_init(key, cost_limit, lambda_init, learn_lambda)
+
+    specs = parallel.state_partition_specs()
+    train_step = parallel.shard_map(local_step, mesh, in_specs=(specs,),
+                                    out_specs=(specs, jax.sharding.PartitionSpec()))
+    return sharded_init, train_step, shardings
 
 
 def make_train(cfg: RCPOConfig, env=None) -> Callable:
