@@ -13,6 +13,11 @@ folders count as checkpoints; a process killed mid-save leaves at most a tmp fol
 ignored and cleaned up by the next writer. Old checkpoints are first renamed out of the way
 (``todelete_subdir``) and then deleted, so a kill during pruning cannot leave a half-deleted
 folder that still looks committed. docs/checkpoints.md has the full story.
+
+A data-parallel run (``num_devices > 1``) saves the same global ``TrainState`` (the sharded env
+state as one ``[num_envs, ...]`` array) and ``restore`` places it back on the run's mesh. In a
+multi-process run every process takes part in a save and a restore (orbax writes each process's
+shards; process 0 writes the metadata and commits); our own file operations run on process 0.
 """
 
 from __future__ import annotations
@@ -27,8 +32,10 @@ import shutil
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
+from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig
 from rcpo_jax.runner import Hook, NonFiniteError, RunContext
 
@@ -82,8 +89,10 @@ def _with_empty(abstract, restored):
     inverse): ``restored`` holds the other leaves, in order."""
     leaves, treedef = jax.tree.flatten(abstract)
     stored = iter(jax.tree.leaves(restored))
-    full = [jax.device_put(np.zeros(a.shape, a.dtype), a.sharding) if _is_empty(a) else next(stored)
-            for a in leaves]
+    # from a callback: works for a sharding spanning other processes' devices too
+    empty = lambda a: jax.make_array_from_callback(  # noqa: E731
+        a.shape, a.sharding, lambda index: np.zeros(a.shape, a.dtype)[index])
+    full = [empty(a) if _is_empty(a) else next(stored) for a in leaves]
     return jax.tree.unflatten(treedef, full)
 
 
@@ -94,14 +103,17 @@ def leaf_specs(tree) -> List[List[Any]]:
 
 
 def abstract_state(trainer, device: Optional[jax.Device] = None):
-    """The ``TrainState`` structure of ``trainer`` as ``ShapeDtypeStruct`` leaves placed on
-    ``device`` (default: the first local device), the target orbax restores into.
+    """The ``TrainState`` structure of ``trainer`` as ``ShapeDtypeStruct`` leaves, the target
+    orbax restores into: on ``device`` (default: the first local device), or, for a
+    data-parallel trainer and no ``device``, on its mesh (``trainer.state_sharding``).
 
     The placement is explicit so a checkpoint written on a GPU restores on a CPU-only machine.
     """
-    device = device or jax.local_devices()[0]
-    sharding = jax.sharding.SingleDeviceSharding(device)
     shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    if device is None and getattr(trainer, "state_sharding", None) is not None:
+        return jax.tree.map(lambda s, sharding: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding),
+                            shapes, trainer.state_sharding)
+    sharding = jax.sharding.SingleDeviceSharding(device or jax.local_devices()[0])
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes)
 
 
@@ -109,11 +121,21 @@ def nonfinite_fields(state) -> List[str]:
     """Names of the ``TrainState`` fields (of ``_MUST_BE_FINITE``) holding a NaN or inf."""
     bad = []
     for name in _MUST_BE_FINITE:
-        leaves = jax.device_get(jax.tree.leaves(getattr(state, name)))
-        if not all(np.all(np.isfinite(x)) for x in leaves
-                   if np.issubdtype(np.asarray(x).dtype, np.floating)):
+        leaves = [x for x in jax.tree.leaves(getattr(state, name))
+                  if np.issubdtype(getattr(x, "dtype", None) or np.asarray(x).dtype, np.floating)]
+        if not all(_all_finite(x) for x in leaves):
             bad.append(name)
     return bad
+
+
+def _all_finite(x) -> bool:
+    """Whether every element of ``x`` is finite; one answer on every process, also for an
+    array sharded over other processes' devices (reduced on the devices)."""
+    if isinstance(x, jax.Array) and not x.is_fully_addressable:
+        everywhere = parallel.replicated(x.sharding.mesh)
+        return bool(parallel.host_value(jax.jit(lambda a: jnp.all(jnp.isfinite(a)),
+                                                out_shardings=everywhere)(x)))
+    return bool(np.all(np.isfinite(jax.device_get(x))))
 
 
 # ----- writing -----
@@ -135,7 +157,8 @@ def open_manager(run_dir, keep: int):
         create=True,
     )
     directory = checkpoint_dir(run_dir).absolute()
-    shutil.rmtree(directory / _TRASH, ignore_errors=True)  # left by a kill during pruning
+    if parallel.is_main_process():
+        shutil.rmtree(directory / _TRASH, ignore_errors=True)  # left by a kill during pruning
     return ocp.CheckpointManager(directory, options=options)
 
 
@@ -147,7 +170,7 @@ def save_checkpoint(manager, state, cfg: RCPOConfig) -> pathlib.Path:
     """
     import orbax.checkpoint as ocp
 
-    iteration = int(jax.device_get(state.iteration))
+    iteration = int(parallel.host_value(state.iteration))
     bad = nonfinite_fields(state)
     if bad:
         raise NonFiniteError(f"non-finite {', '.join(bad)} in the state of update {iteration}; "
@@ -169,7 +192,8 @@ def save_checkpoint(manager, state, cfg: RCPOConfig) -> pathlib.Path:
         raise CheckpointError(f"checkpoint {directory / str(iteration)}: orbax skipped the save "
                               f"(a checkpoint at or after iteration {iteration} exists already)")
     manager.wait_until_finished()
-    shutil.rmtree(directory / _TRASH, ignore_errors=True)  # pruned steps, already renamed away
+    if parallel.is_main_process():
+        shutil.rmtree(directory / _TRASH, ignore_errors=True)  # pruned steps, already renamed away
     return directory / str(iteration)
 
 
@@ -218,17 +242,21 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
         raise CheckpointError(f"checkpoint {path} does not match the TrainState of its config: {shown}")
 
 
-def restore(run_dir, step: Optional[int] = None, env=None) -> Tuple[RCPOConfig, Any]:
+def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False
+            ) -> Tuple[RCPOConfig, Any]:
     """Loads checkpoint ``step`` (default: the latest) of ``run_dir``.
 
     Args:
       run_dir: a run folder written by the CLI (or anything with a ``checkpoints/`` folder).
       step: the iteration of the checkpoint; ``None`` takes the latest committed one.
       env: the unbatched env if it is not buildable from the saved config (custom envs).
+      single_device: place the state on the default device even if the run was data-parallel
+        (to evaluate its policy on a machine with fewer devices); otherwise a
+        ``num_devices > 1`` run's state goes back onto a mesh like its own, to resume it.
 
     Returns:
-      ``(cfg, state)``: the saved ``RCPOConfig`` and the ``TrainState`` on the default device,
-      bit-identical to the one saved.
+      ``(cfg, state)``: the saved ``RCPOConfig`` and the ``TrainState`` on the default device
+      (or the run's mesh), bit-identical to the one saved.
 
     Raises:
       CheckpointError naming the folder if there is no checkpoint, or it is truncated, corrupted
@@ -249,7 +277,14 @@ def restore(run_dir, step: Optional[int] = None, env=None) -> Tuple[RCPOConfig, 
         cfg = RCPOConfig.from_dict(meta["config"])
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"checkpoint {path}: invalid config in its metadata: {error}") from None
-    target = abstract_state(make_trainer(cfg, env))
+    if single_device:
+        target = abstract_state(make_trainer(cfg.replace(num_devices=1), env))
+    else:
+        try:
+            trainer = make_trainer(cfg, env)
+        except ValueError as error:  # e.g. fewer devices here than the run used
+            raise CheckpointError(f"checkpoint {path}: cannot place its state here: {error}") from None
+        target = abstract_state(trainer)
     _check_structure(path, meta.get("leaves", []), leaf_specs(target))
     checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
     try:
@@ -262,7 +297,7 @@ def restore(run_dir, step: Optional[int] = None, env=None) -> Tuple[RCPOConfig, 
                 f"{others[-1]})") if others else ""
         raise CheckpointError(f"checkpoint {path} is damaged or truncated and cannot be restored "
                               f"({type(error).__name__}: {_first_line(error)}){hint}") from None
-    if int(jax.device_get(state.iteration)) != meta["iteration"]:
+    if int(parallel.host_value(state.iteration)) != meta["iteration"]:
         raise CheckpointError(f"checkpoint {path}: its state is at iteration "
                               f"{int(state.iteration)}, its metadata says {meta['iteration']}")
     return cfg, state
@@ -288,7 +323,7 @@ def load_policy(run_dir, deterministic: bool = True, env=None, step: Optional[in
     """
     from rcpo_jax.policy import make_policy
 
-    cfg, state = restore(run_dir, step, env)
+    cfg, state = restore(run_dir, step, env, single_device=True)
     return cfg, make_policy(cfg, state, env=env, deterministic=deterministic)
 
 
@@ -397,6 +432,8 @@ class CheckpointHook(Hook):
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
     """
 
+    all_processes = True  # a save of a multi-process state is collective (docs/multidevice.md)
+
     def __init__(self, every: int, keep: int = 3):
         if every < 0:
             raise ValueError(f"checkpoint_every: must be >= 0, got {every}")
@@ -407,11 +444,11 @@ class CheckpointHook(Hook):
 
     def on_start(self, ctx: RunContext, state) -> None:
         self.manager = open_manager(ctx.run_dir, self.keep)
-        self.last_saved = int(jax.device_get(state.iteration))
+        self.last_saved = int(parallel.host_value(state.iteration))
 
     def _save(self, ctx: RunContext, state) -> None:
         save_checkpoint(self.manager, state, ctx.cfg)
-        self.last_saved = int(jax.device_get(state.iteration))
+        self.last_saved = int(parallel.host_value(state.iteration))
         self.saved.append(self.last_saved)
 
     def on_chunk(self, ctx: RunContext, state, rows) -> None:
@@ -420,7 +457,7 @@ class CheckpointHook(Hook):
             self._save(ctx, state)
 
     def on_end(self, ctx: RunContext, state, summary) -> None:
-        if int(jax.device_get(state.iteration)) > self.last_saved:
+        if int(parallel.host_value(state.iteration)) > self.last_saved:
             self._save(ctx, state)
         self._close()
 

@@ -81,6 +81,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="print only the final summary")
     _add_checkpoint_flags(parser)
     _add_results_flags(parser)
+    _add_distributed_flags(parser)
     fields = parser.add_argument_group("config fields (override the preset)")
     for field in dataclasses.fields(RCPOConfig):
         flag = "--" + field.name.replace("_", "-")
@@ -100,6 +101,59 @@ def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
                        "chunk end at or after each multiple of N (0: only at the end; default 50)")
     group.add_argument("--keep-checkpoints", type=int, default=3, metavar="K",
                        help="keep the last K checkpoints (default 3)")
+
+
+def _add_distributed_flags(parser: argparse.ArgumentParser) -> None:
+    """--distributed and its coordinator settings (docs/multidevice.md); --num-devices is the
+    config field."""
+    group = parser.add_argument_group("devices and processes (docs/multidevice.md)")
+    group.add_argument("--distributed", action="store_true",
+                       help="multi-process (multi-host) run: call jax.distributed.initialize "
+                       "first and train over every process's devices (--num-devices defaults "
+                       "to 0, all of them); only process 0 prints and writes logs")
+    group.add_argument("--coordinator-address", metavar="HOST:PORT",
+                       help="process 0's address (default: detected from SLURM, Open MPI, ...)")
+    group.add_argument("--num-processes", type=_positive_int, metavar="N",
+                       help="processes in the run (default: detected)")
+    group.add_argument("--process-id", type=int, metavar="I",
+                       help="this process's index, 0 to N-1 (default: detected)")
+
+
+def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """``jax.distributed.initialize`` when ``--distributed``: before anything touches a device."""
+    given = [flag for flag, value in (("--coordinator-address", args.coordinator_address),
+                                      ("--num-processes", args.num_processes),
+                                      ("--process-id", args.process_id)) if value is not None]
+    if not args.distributed:
+        if given:
+            parser.error(f"{', '.join(given)}: only with --distributed")
+        return
+    from rcpo_jax.parallel import initialize_distributed
+
+    initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
+
+
+def _with_devices(cfg: RCPOConfig, args: argparse.Namespace, parser: argparse.ArgumentParser) -> RCPOConfig:
+    """``cfg`` with ``num_devices`` resolved to a device count (``--distributed`` defaults it to
+    0, all devices), checked against the devices present before anything compiles."""
+    from rcpo_jax.parallel import resolve_num_devices
+
+    if args.distributed and args.num_devices is None:
+        cfg = cfg.replace(num_devices=0)
+    if cfg.num_devices == 1:
+        return cfg
+    try:  # replace() validates the split of num_envs and the minibatches over the devices
+        return cfg.replace(num_devices=resolve_num_devices(cfg.num_devices))
+    except ValueError as error:
+        parser.error(str(error))
+
+
+def _say(*args, **kwargs) -> None:
+    """``print`` on process 0 only (every process runs the CLI in a multi-process run)."""
+    from rcpo_jax.parallel import is_main_process
+
+    if is_main_process():
+        print(*args, **kwargs)
 
 
 def _add_results_flags(parser: argparse.ArgumentParser) -> None:
@@ -220,22 +274,25 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool
     """
     from rcpo_jax.checkpoint import CheckpointHook
     from rcpo_jax.logs import default_hooks
-    from rcpo_jax.runner import JsonlLogger, run_training
+    from rcpo_jax.parallel import is_main_process
+    from rcpo_jax.runner import JsonlLogger, run_training, with_resolved_devices
 
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(cfg.to_json() + "\n")
-    if state is None:
-        (run_dir / "metrics.jsonl").write_text("")
+    cfg = with_resolved_devices(cfg)
+    if is_main_process():
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "config.json").write_text(cfg.to_json() + "\n")
+        if state is None:
+            (run_dir / "metrics.jsonl").write_text("")
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
     hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints))
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state)
     summary["preset"] = preset
     last = summary["final"]
-    print(f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
-          f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s); final "
-          f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['episode_cost'])} vs alpha "
-          f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
-          flush=True)
+    _say(f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
+         f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s); final "
+         f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['episode_cost'])} vs alpha "
+         f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
+         flush=True)
     return summary
 
 
@@ -248,6 +305,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.resume and _sweep_requested(args):
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
+    _start_processes(args, parser)
     state = None
     if args.resume:
         resumed = _resume(args, parser)
@@ -259,8 +317,9 @@ def main(argv: Optional[List[str]] = None) -> int:
             cfg, preset, note = resolve_config(args)
         except (ValueError, TypeError) as error:
             parser.error(str(error))
+        cfg = _with_devices(cfg, args, parser)
         if note:
-            print(note, flush=True)
+            _say(note, flush=True)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
         _refuse_to_mix_runs(run_dir, parser)
@@ -316,19 +375,26 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser):
         saved, state = checkpoint.restore_latest(run_dir)
     except checkpoint.CheckpointError as error:
         _fail(parser, str(error))
-    iteration = int(state.iteration)
+    from rcpo_jax.parallel import host_value, is_main_process, resolve_num_devices
+
+    iteration = int(host_value(state.iteration))
+    overrides = _explicit_fields(args)
     try:
-        cfg = checkpoint.resume_config(saved, _explicit_fields(args), iteration)
+        if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here
+            overrides["num_devices"] = resolve_num_devices(0)
+        cfg = checkpoint.resume_config(saved, overrides, iteration)
     except (ValueError, TypeError) as error:
         _fail(parser, str(error))
     if iteration >= cfg.num_iterations:
-        print(f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
-              "do (pass a larger --num-timesteps to train on)", flush=True)
+        _say(f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
+             "do (pass a larger --num-timesteps to train on)", flush=True)
         return None
-    kept = checkpoint.truncate_metrics(run_dir / "metrics.jsonl", iteration)
-    checkpoint.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
-    print(f"resuming {run_dir} from {checkpoint.checkpoint_dir(run_dir) / str(iteration)}: "
-          f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept", flush=True)
+    kept = 0
+    if is_main_process():
+        kept = checkpoint.truncate_metrics(run_dir / "metrics.jsonl", iteration)
+        checkpoint.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
+    _say(f"resuming {run_dir} from {checkpoint.checkpoint_dir(run_dir) / str(iteration)}: "
+         f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept", flush=True)
     return cfg, None, run_dir, state
 
 
@@ -339,7 +405,7 @@ def _report_nonfinite(error: Exception, run_dir: pathlib.Path) -> int:
     steps = list_checkpoints(run_dir)
     where = (f"last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}" if steps
              else "no checkpoint was saved before the failure")
-    print(f"train.py: error: {error}\n{where}", file=sys.stderr, flush=True)
+    _say(f"train.py: error: {error}\n{where}", file=sys.stderr, flush=True)
     return 3
 
 

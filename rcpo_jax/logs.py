@@ -81,10 +81,18 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
 
     cfg = ctx.cfg
     resumed = f", resuming at iteration {start_iteration}" if start_iteration else ""
+    mesh = getattr(ctx.trainer, "mesh", None)
+    if mesh is None:
+        devices = f"devices={jax.devices()}"
+    else:
+        processes = jax.process_count()
+        devices = (f"data-parallel on {mesh.size} {mesh.devices.flat[0].platform} devices"
+                   f"{f' of {processes} processes' if processes > 1 else ''} "
+                   f"({cfg.num_envs // mesh.size} envs each)")
     return (f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
             f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "
             f"alpha={cfg.resolved_cost_limit:g} ({cfg.resolved_constraint}), "
-            f"devices={jax.devices()}{resumed}; compiling ...")
+            f"{devices}{resumed}; compiling ...")
 
 
 def run_status(ctx: RunContext, row: Row) -> str:

@@ -14,6 +14,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import jax
 import numpy as np
 
+from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig
 from rcpo_jax.train import Trainer, make_trainer
 
@@ -38,7 +39,13 @@ class RunContext:
 
 
 class Hook:
-    """Base class of run hooks; every method is optional."""
+    """Base class of run hooks; every method is optional.
+
+    In a multi-process run only process 0 calls a hook (so logs and files are written once),
+    unless its ``all_processes`` is true (checkpoints: every process saves its own shards).
+    """
+
+    all_processes = False
 
     def on_start(self, ctx: RunContext, state) -> None:
         pass
@@ -112,16 +119,39 @@ def _check_finite(rows: List[Row]) -> None:
             "of the last good update are kept")
 
 
-def compile_chunk(train_step, state, chunk: int) -> Tuple[Any, float]:
+def compile_chunk(train_step, state, chunk: int, trainer: Optional[Trainer] = None) -> Tuple[Any, float]:
     """Compiles ``chunk`` iterations of ``train_step`` as one ``lax.scan``, with ``state``'s
-    buffers donated; returns ``(compiled, compile seconds)``."""
+    buffers donated; returns ``(compiled, compile seconds)``.
+
+    For a data-parallel ``trainer`` the state keeps its placement from chunk to chunk (env
+    state sharded, the rest replicated) and the metrics come back replicated.
+    """
 
     def train_chunk(s):
         return jax.lax.scan(lambda c, _: train_step(c), s, None, length=chunk)
 
     start = time.perf_counter()
-    compiled = jax.jit(train_chunk, donate_argnums=0).lower(state).compile()
+    if trainer is not None and trainer.mesh is not None:
+        jitted = jax.jit(train_chunk, donate_argnums=0, in_shardings=(trainer.state_sharding,),
+                         out_shardings=(trainer.state_sharding, parallel.replicated(trainer.mesh)))
+    else:
+        jitted = jax.jit(train_chunk, donate_argnums=0)
+    compiled = jitted.lower(state).compile()
     return compiled, time.perf_counter() - start
+
+
+def with_resolved_devices(cfg: RCPOConfig) -> RCPOConfig:
+    """``cfg`` with ``num_devices = 0`` (all devices) replaced by the count it means here, so
+    the saved config and checkpoints record the layout the run used."""
+    if cfg.num_devices == 0:
+        return cfg.replace(num_devices=parallel.resolve_num_devices(0))
+    return cfg
+
+
+def _hooks_here(hooks: Sequence[Hook]) -> List[Hook]:
+    """The hooks this process runs: all on process 0, the ``all_processes`` ones elsewhere."""
+    main = parallel.is_main_process()
+    return [hook for hook in hooks if main or getattr(hook, "all_processes", False)]
 
 
 def run_training(
@@ -134,19 +164,28 @@ def run_training(
     """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
     the run, calling ``hooks`` after each chunk of iterations.
 
+    With ``cfg.num_devices != 1`` it trains data-parallel (docs/multidevice.md); in a
+    multi-process run every process calls this, and only process 0 runs the hooks that are not
+    ``all_processes`` and writes ``summary.json``.
+
     Returns:
       The summary dict (final metrics, compile and training seconds, env steps/s).
 
     Raises:
       NonFiniteError if an update went non-finite (hooks' ``on_failure`` ran first).
     """
-    run_dir.mkdir(parents=True, exist_ok=True)
+    cfg = with_resolved_devices(cfg)
+    main = parallel.is_main_process()
+    hooks = _hooks_here(hooks)
+    if main:
+        run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer(cfg)
     ctx = RunContext(cfg, run_dir, trainer)
     start = time.perf_counter()
     if state is None:
-        state = jax.jit(trainer.init)(jax.random.PRNGKey(cfg.seed))
-    first_iteration = int(jax.device_get(state.iteration))
+        init = trainer.init if trainer.mesh is not None else jax.jit(trainer.init)  # placed already
+        state = init(jax.random.PRNGKey(cfg.seed))
+    first_iteration = int(parallel.host_value(state.iteration))
     remaining = cfg.num_iterations - first_iteration
     # A resumed run keeps the uninterrupted run's chunk when it fits (checkpoints fall on its
     # boundaries), so it replays the same compiled program: bit-identity cannot hinge on how
@@ -157,13 +196,13 @@ def run_training(
 
     for hook in hooks:
         hook.on_start(ctx, state)
-    compiled, ctx.compile_seconds = compile_chunk(trainer.train_step, state, chunk)
+    compiled, ctx.compile_seconds = compile_chunk(trainer.train_step, state, chunk, trainer)
     timed_start = time.perf_counter()
     last: Row = {}
     try:
         for _ in range(remaining // chunk):
             state, metrics = compiled(state)
-            metrics = jax.device_get(metrics)
+            metrics = jax.tree.map(parallel.host_value, metrics)
             ctx.train_seconds = time.perf_counter() - timed_start
             rows = rows_of_chunk(metrics, cfg, first_iteration, ctx.train_seconds)
             _check_finite(rows)
@@ -182,7 +221,8 @@ def run_training(
         "env_steps_per_second": last.get("steps_this_run", 0) / max(ctx.train_seconds, 1e-9),
         "feasible": last.get("episode_cost") is not None and last["episode_cost"] <= last["cost_limit"],
     }
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if main:
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for hook in hooks:
         hook.on_end(ctx, state, summary)
     return summary

@@ -122,6 +122,10 @@ class SweepSpec:
         Raises:
           ValueError naming the flag and the allowed range.
         """
+        if cfg.num_devices != 1:
+            raise ValueError(f"num_devices: a sweep vmaps its runs on one device, so it must be 1, "
+                             f"got {cfg.num_devices} (run data-parallel training without "
+                             "--seeds/--cost-limits/--fixed-lambda)")
         for value in self.fixed_lambdas:
             if value > cfg.lambda_max:
                 raise ValueError(f"fixed_lambdas (--fixed-lambda): every lambda must be in [0, "
