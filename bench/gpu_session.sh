@@ -2,7 +2,8 @@
 # Device-call driver: runs the named parts in order, each under its own time limit so a slow part
 # cannot starve the rest, and copies what they wrote into OUTDIR (the device tool returns at most
 # 8 files). Parts:
-#   preset   the Ant torque preset (RCPO, 50M steps): does J_C reach alpha, at what steps/s
+#   preset   the Ant torque preset (RCPO, 50M steps) beside the same run with lambda fixed at 0:
+#            does J_C reach alpha; the unconstrained policy's torque
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
 #   sweep    Ant torque: RCPO alpha 0.25 vs fixed lambda 0 (unconstrained), 0.3, 3; 3 seeds, one jit
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
@@ -22,10 +23,10 @@ for part in "$@"; do
   echo "=== $part $(date +%T)" | tee -a "$log"
   case $part in
     preset)
-      timeout "${PRESET_S:-270}" python3 train.py --preset ant_torque --run-dir "$work/rcpo" \
-        "${flags[@]}" --log-every 8 2>&1 | quiet | tee -a "$log"
-      cp "$work/rcpo/metrics.jsonl" "$out/preset_metrics.jsonl" 2>/dev/null
-      cp "$work/rcpo/summary.json" "$out/preset_summary.json" 2>/dev/null ;;
+      # The preset (RCPO, alpha 0.25) and the same run unconstrained (fixed lambda 0), one jit.
+      timeout "${PRESET_S:-270}" python3 train.py --preset ant_torque --fixed-lambda 0 \
+        --run-dir "$work/preset" "${flags[@]}" --log-every 8 2>&1 | quiet | tee -a "$log"
+      (cd "$work/preset" && tar czf "$out/preset.tgz" --exclude tensorboard .) 2>/dev/null ;;
     bench)
       budget=${BENCH_S:-290}
       OUT="$work/bench" timeout "$budget" python3 bench/throughput.py --ppo-steps 5242880 \

@@ -46,8 +46,8 @@ TAIL_FRACTION = 0.1
 
 
 def bandit_config() -> RCPOConfig:
-    """The test suite's bandit (``bandit_square`` preset, 1,500 iterations)."""
-    return RCPOConfig(**load_preset("bandit_square"))
+    """The test suite's bandit (``bandit_known_optimum`` preset, 1,500 iterations)."""
+    return RCPOConfig(**load_preset("bandit_known_optimum"))
 
 
 def mars_rover_config() -> RCPOConfig:
