@@ -30,7 +30,7 @@ for part in "$@"; do
     bench)
       budget=${BENCH_S:-290}
       OUT="$work/bench" timeout "$budget" python3 bench/throughput.py --ppo-steps 5242880 \
-        --ppo-epochs 4 --limit-steps 500 --budget-s $((budget - 15)) 2>&1 | quiet \
+        --ppo-epochs 4 --limit-steps 500 --breakdown --triton-variant --budget-s $((budget - 15)) 2>&1 | quiet \
         | tee "$out/bench_log.txt"
       cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null ;;
     sweep)

@@ -636,6 +636,7 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
         num_envs=num_envs, config=kwargs, dropped_settings=dropped, build_s=build_s,
         state_donated=donated,
         init_s=init_s, first_call_s=first_s, compile_s=first_s - med, call_times_s=times,
+        median_step_s=med,
         warmup_calls=warm,
         compile_monitor_init_and_first_call=mon.between(t_dev, t_timed),
         compiles_during_timed_calls=mon.between(t_timed, t_end),
@@ -739,6 +740,11 @@ def _plan(args) -> List[Dict[str, Any]]:
         for n in ordered_sizes:
             plan.append(dict(kind="rcpo", name=f"rcpo-{n}", num_envs=n, iters=args.rcpo_iters,
                              overrides=rcpo_over))
+    if args.breakdown and "rcpo" in parts:
+        # Where the time goes: the same train_step with one SGD epoch instead of num_epochs, so
+        # (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD and the rest is rollout + GAE.
+        plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
+                         iters=args.rcpo_iters, overrides=dict(rcpo_over, num_epochs=1)))
     if args.triton_variant:
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip())
         if "limit" in parts:
@@ -749,7 +755,31 @@ def _plan(args) -> List[Dict[str, Any]]:
                              num_timesteps=args.ppo_short_steps, epochs=args.ppo_short_epochs,
                              eval_envs=args.eval_envs, eval_steps=args.eval_steps,
                              measure_policies=False, overrides=ppo_over, env=tv))
+        if "rcpo" in parts:
+            plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-triton", num_envs=train_envs,
+                             iters=args.rcpo_iters, overrides=rcpo_over, env=tv))
     return plan
+
+
+def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int = 4) -> Optional[Dict[str, float]]:
+    """Seconds per train_step split into env stepping, the rest of the rollout + GAE, and SGD.
+
+    From the median step times of ``rcpo-N`` (``num_epochs`` epochs) and ``rcpo-N-epochs1`` and
+    the env limit ``limit-N`` (steps/s): sgd_epoch = (t_full - t_one) / (num_epochs - 1);
+    rollout_and_gae = t_one - sgd_epoch; env = env steps per iteration / limit steps/s (the raw
+    physics share of the rollout). ``None`` unless both rcpo variants ran.
+    """
+    by_name = {r["name"]: r for r in results if r.get("status") == "ok"}
+    full, one = by_name.get(f"rcpo-{num_envs}"), by_name.get(f"rcpo-{num_envs}-epochs1")
+    if not full or not one or num_epochs < 2:
+        return None
+    t_full, t_one = full["median_step_s"], one["median_step_s"]
+    sgd_epoch = (t_full - t_one) / (num_epochs - 1)
+    out = dict(step_s=t_full, sgd_s=num_epochs * sgd_epoch, rollout_and_gae_s=t_one - sgd_epoch)
+    limit = by_name.get(f"limit-{num_envs}")
+    if limit and limit.get("steps_per_s"):
+        out["env_physics_s"] = full["env_steps_per_call"] / limit["steps_per_s"]
+    return out
 
 
 def _kill(proc: subprocess.Popen):
@@ -864,6 +894,8 @@ def orchestrate(args) -> int:
     finally:
         for p in procs.values():
             _kill(p)
+    header["breakdown"] = time_breakdown(results, args.train_envs)
+    header["argv_train_envs"] = args.train_envs
     _write_results(out_dir, header, results, t_begin)
     _print_table(header, results)
     return 0
@@ -927,6 +959,10 @@ def _print_table(header, results):
             for label, s in r["policy_stats"].items():
                 print(f"  {label:<28}{s['torque_per_step']:>20.4f}{s['episode_reward']:>16.1f}"
                       f"{s['episode_length']:>11.1f}")
+    bd = header.get("breakdown")
+    if bd:
+        parts = "  ".join(f"{k[:-2]} {v * 1e3:,.1f} ms" for k, v in bd.items())
+        print(f"\ntrain_step time split at {header['argv_train_envs']} envs: {parts}")
     print("=" * 96, flush=True)
 
 
@@ -951,6 +987,8 @@ def main(argv=None) -> int:
     p.add_argument("--eval-steps", type=int, default=1000, help="steps of the policy-statistics rollouts")
     p.add_argument("--no-policy-stats", action="store_true")
     p.add_argument("--rcpo-iters", type=int, default=5, help="timed rcpo train_step calls")
+    p.add_argument("--breakdown", action="store_true",
+                   help="also rcpo at --train-envs with 1 SGD epoch: splits a train_step into rollout+GAE and SGD")
     p.add_argument("--triton-variant", action="store_true",
                    help="also run limit and a short PPO at --train-envs with "
                         "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)")
