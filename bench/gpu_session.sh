@@ -29,8 +29,10 @@ for part in "$@"; do
       (cd "$work/preset" && tar czf "$out/preset.tgz" --exclude tensorboard .) 2>/dev/null ;;
     bench)
       budget=${BENCH_S:-290}
-      OUT="$work/bench" timeout "$budget" python3 bench/throughput.py --ppo-steps 5242880 \
-        --ppo-epochs 4 --limit-steps 500 --breakdown --triton-variant --budget-s $((budget - 15)) 2>&1 | quiet \
+      # BENCH_ARGS replaces the default selection (e.g. one size when device time is short).
+      read -r -a bench_args <<< "${BENCH_ARGS:---ppo-steps 5242880 --ppo-epochs 4 --limit-steps 500 --breakdown --triton-variant}"
+      OUT="$work/bench" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" \
+        --budget-s $((budget - 15)) 2>&1 | quiet \
         | tee "$out/bench_log.txt"
       cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null ;;
     sweep)
