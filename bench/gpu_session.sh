@@ -5,7 +5,7 @@
 #   preset   the Ant torque preset (RCPO, 50M steps) beside the same run with lambda fixed at 0:
 #            does J_C reach alpha; the unconstrained policy's torque
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
-#   sweep    Ant torque: RCPO alpha 0.25 vs fixed lambda 0 (unconstrained), 0.3, 3; 3 seeds, one jit
+#   sweep    Ant torque: RCPO alpha 0.12, 0.25 vs fixed lambda 0 (unconstrained), 0.3, 1, 3; 3 seeds
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
 # Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
 # Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, VELOCITY_S (seconds).
@@ -26,7 +26,7 @@ for part in "$@"; do
       # The preset (RCPO, alpha 0.25) and the same run unconstrained (fixed lambda 0), one jit.
       timeout "${PRESET_S:-270}" python3 train.py --preset ant_torque --fixed-lambda 0 \
         --run-dir "$work/preset" "${flags[@]}" --log-every 8 2>&1 | quiet | tee -a "$log"
-      (cd "$work/preset" && tar czf "$out/preset.tgz" --exclude tensorboard .) 2>/dev/null ;;
+      (cd "$work/preset" && tar czf "$out/preset.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
     bench)
       budget=${BENCH_S:-290}
       # BENCH_ARGS replaces the default selection (e.g. one size when device time is short).
@@ -37,14 +37,14 @@ for part in "$@"; do
       cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null ;;
     sweep)
       timeout "${SWEEP_S:-300}" python3 train.py --preset ant_torque --num-envs "${SWEEP_ENVS:-1024}" \
-        --num-timesteps "${SWEEP_STEPS:-20000000}" --seeds 3 --cost-limits 0.25 \
-        --fixed-lambda 0,0.3,3 --run-dir "$work/sweep" "${flags[@]}" --log-every 4 2>&1 | quiet \
+        --num-timesteps "${SWEEP_STEPS:-20000000}" --seeds 3 --cost-limits 0.12,0.25 \
+        --fixed-lambda 0,0.3,1,3 --run-dir "$work/sweep" "${flags[@]}" --log-every 4 2>&1 | quiet \
         | tee -a "$log"
-      (cd "$work/sweep" && tar czf "$out/sweep.tgz" --exclude tensorboard .) 2>/dev/null ;;
+      (cd "$work/sweep" && tar czf "$out/sweep.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
     velocity)
       timeout "${VELOCITY_S:-200}" python3 train.py --preset ant_velocity --seeds 3 \
         --run-dir "$work/velocity" "${flags[@]}" --log-every 2 2>&1 | quiet | tee -a "$log"
-      (cd "$work/velocity" && tar czf "$out/velocity.tgz" --exclude tensorboard .) 2>/dev/null ;;
+      (cd "$work/velocity" && tar czf "$out/velocity.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
     *) echo "unknown part $part" | tee -a "$log" ;;
   esac
 done

@@ -742,9 +742,12 @@ def _plan(args) -> List[Dict[str, Any]]:
                              overrides=rcpo_over))
     if args.breakdown and "rcpo" in parts:
         # Where the time goes: the same train_step with one SGD epoch instead of num_epochs, so
-        # (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD and the rest is rollout + GAE.
+        # (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD and the rest is rollout + GAE. One epoch
+        # is 32 actor updates, so lambda_lr goes below 3e-4 x 32 for the timescale check (its
+        # value does not change the time of a step).
         plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
-                         iters=args.rcpo_iters, overrides=dict(rcpo_over, num_epochs=1)))
+                         iters=args.rcpo_iters, overrides=dict(rcpo_over, num_epochs=1,
+                                                       lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))))
     if args.triton_variant:
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip())
         if "limit" in parts:

@@ -18,7 +18,8 @@ CONSTRAINTS = ("mean", "sum", "discounted")
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     # torque: J_C = episode mean of mean_i |a_i|. Provisional 0.25 for every task: 45% of the
     # 0.556 a random tanh-Gaussian(std 1) policy applies (docs/envs.md); to be re-based on the
-    # torque of the unconstrained trained policy. velocity: Safety-Gymnasium's 25 per 1000 steps.
+    # torque of the unconstrained trained policy (Ant measured on a GPU: 0.241, so 0.25 binds
+    # only early in training there; docs/envs.md). velocity: Safety-Gymnasium's 25 per 1000 steps.
     "ant": {"torque": 0.25, "velocity": 25.0},
     "halfcheetah": {"torque": 0.25, "velocity": 25.0},
     "hopper": {"torque": 0.25, "velocity": 25.0},
