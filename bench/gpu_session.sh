@@ -6,9 +6,10 @@
 #            does J_C reach alpha; the unconstrained policy's torque
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
 #   sweep    Ant torque: RCPO alpha 0.12, 0.25 vs fixed lambda 0 (unconstrained), 0.3, 1, 3; 3 seeds
+#   pid      Ant torque at alpha 0.12 with the PID Lagrangian (kp = kd = 5), 3 seeds, one jit
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
 # Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
-# Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, VELOCITY_S (seconds).
+# Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, PID_S, VELOCITY_S (seconds).
 set -uo pipefail
 out=${1:?output folder}; shift
 work=/tmp/gpu_session
@@ -41,6 +42,13 @@ for part in "$@"; do
         --fixed-lambda 0,0.3,1,3 --run-dir "$work/sweep" "${flags[@]}" --log-every 4 2>&1 | quiet \
         | tee -a "$log"
       (cd "$work/sweep" && tar czf "$out/sweep.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
+    pid)
+      # Ant torque at a binding alpha (0.12, half the unconstrained 0.241) with the PID multiplier.
+      timeout "${PID_S:-200}" python3 train.py --preset ant_torque --cost-limit 0.12 --pid-kp 5 \
+        --pid-kd 5 --pid-smoothing 0.9 --seeds 3 --num-envs "${SWEEP_ENVS:-1024}" \
+        --num-timesteps "${SWEEP_STEPS:-20000000}" --run-dir "$work/pid" "${flags[@]}" --log-every 4 \
+        2>&1 | quiet | tee -a "$log"
+      (cd "$work/pid" && tar czf "$out/pid.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
     velocity)
       timeout "${VELOCITY_S:-200}" python3 train.py --preset ant_velocity --seeds 3 \
         --run-dir "$work/velocity" "${flags[@]}" --log-every 2 2>&1 | quiet | tee -a "$log"
