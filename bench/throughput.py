@@ -885,7 +885,11 @@ def orchestrate(args) -> int:
                 try:
                     proc.wait(timeout=120 if deadline is None else max(5, deadline - _now()))
                 except subprocess.TimeoutExpired:
+                    # It signalled done but did not exit (and write its result) in time: stopped
+                    # by the budget, like a worker stopped mid-run, not a crash.
+                    print(f"[orchestrator] budget reached: stopping {name} after its device work", flush=True)
                     _kill(proc)
+                    killed = True
             rp = spec["result_path"]
             if os.path.exists(rp):
                 with open(rp) as f:
