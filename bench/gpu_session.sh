@@ -20,39 +20,36 @@ log="$out/log.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$log"
 python3 -c "import jax, brax, mujoco; print('jax', jax.__version__, jax.devices(), 'brax', brax.__version__, 'mujoco', mujoco.__version__)" 2>&1 | grep -v -i warp | tee -a "$log" || exit 1
 quiet() { grep --line-buffered -v -i "warp\|warn"; }
+# train_part NAME SECONDS TRAIN_FLAGS...: one train.py run (or sweep) into $work/NAME under its own
+# time limit, then its folder (no checkpoints or event files: too large to come back) as NAME.tgz.
+train_part() {
+  local name=$1 limit=$2; shift 2
+  timeout "$limit" python3 train.py --run-dir "$work/$name" "${flags[@]}" "$@" 2>&1 | quiet | tee -a "$log"
+  (cd "$work/$name" && tar czf "$out/$name.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null
+}
+small=(--num-envs "${SWEEP_ENVS:-1024}" --num-timesteps "${SWEEP_STEPS:-20000000}" --log-every 4)
 for part in "$@"; do
   echo "=== $part $(date +%T)" | tee -a "$log"
   case $part in
     preset)
       # The preset (RCPO, alpha 0.25) and the same run unconstrained (fixed lambda 0), one jit.
-      timeout "${PRESET_S:-270}" python3 train.py --preset ant_torque --fixed-lambda 0 \
-        --run-dir "$work/preset" "${flags[@]}" --log-every 8 2>&1 | quiet | tee -a "$log"
-      (cd "$work/preset" && tar czf "$out/preset.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
+      train_part preset "${PRESET_S:-270}" --preset ant_torque --fixed-lambda 0 --log-every 8 ;;
     bench)
       budget=${BENCH_S:-290}
       # BENCH_ARGS replaces the default selection (e.g. one size when device time is short).
       read -r -a bench_args <<< "${BENCH_ARGS:---ppo-steps 5242880 --ppo-epochs 4 --limit-steps 500 --breakdown --triton-variant}"
       OUT="$work/bench" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" \
-        --budget-s $((budget - 15)) 2>&1 | quiet \
-        | tee "$out/bench_log.txt"
+        --budget-s $((budget - 15)) 2>&1 | quiet | tee "$out/bench_log.txt"
       cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null ;;
     sweep)
-      timeout "${SWEEP_S:-300}" python3 train.py --preset ant_torque --num-envs "${SWEEP_ENVS:-1024}" \
-        --num-timesteps "${SWEEP_STEPS:-20000000}" --seeds 3 --cost-limits 0.12,0.25 \
-        --fixed-lambda 0,0.3,1,3 --run-dir "$work/sweep" "${flags[@]}" --log-every 4 2>&1 | quiet \
-        | tee -a "$log"
-      (cd "$work/sweep" && tar czf "$out/sweep.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
+      train_part sweep "${SWEEP_S:-300}" --preset ant_torque "${small[@]}" --seeds 3 \
+        --cost-limits 0.12,0.25 --fixed-lambda 0,0.3,1,3 ;;
     pid)
       # Ant torque at a binding alpha (0.12, half the unconstrained 0.241) with the PID multiplier.
-      timeout "${PID_S:-200}" python3 train.py --preset ant_torque --cost-limit 0.12 --pid-kp 5 \
-        --pid-kd 5 --pid-smoothing 0.9 --seeds 3 --num-envs "${SWEEP_ENVS:-1024}" \
-        --num-timesteps "${SWEEP_STEPS:-20000000}" --run-dir "$work/pid" "${flags[@]}" --log-every 4 \
-        2>&1 | quiet | tee -a "$log"
-      (cd "$work/pid" && tar czf "$out/pid.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
+      train_part pid "${PID_S:-200}" --preset ant_torque "${small[@]}" --seeds 3 --cost-limit 0.12 \
+        --pid-kp 5 --pid-kd 5 --pid-smoothing 0.9 ;;
     velocity)
-      timeout "${VELOCITY_S:-200}" python3 train.py --preset ant_velocity --seeds 3 \
-        --run-dir "$work/velocity" "${flags[@]}" --log-every 2 2>&1 | quiet | tee -a "$log"
-      (cd "$work/velocity" && tar czf "$out/velocity.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null ;;
+      train_part velocity "${VELOCITY_S:-200}" --preset ant_velocity --seeds 3 --log-every 2 ;;
     *) echo "unknown part $part" | tee -a "$log" ;;
   esac
 done

@@ -8,11 +8,10 @@ reports per group, averaged over seeds:
   violation_area   sum over iterations of max(0, J_C,k - alpha) x (env steps per iteration) / 1e6:
                    the area above alpha of the J_C curve, in J_C x million env steps;
   max_lambda       the largest multiplier reached (overshoot);
-  final_reward     the episode reward averaged over the last 10% of iterations;
-  final_cost       J_C over the same tail.
+  final_reward     the episode reward averaged over the last 10% of iterations (``sweep.tail_mean``);
+  final_cost, final_lambda  J_C and lambda over the same tail.
 
-J_C,k is the estimate that drove lambda at iteration k (the logged ``constraint_violation`` +
-alpha), so the area measures what the multiplier reacted to, not a separate evaluation.
+J_C,k is the estimate that drove lambda at iteration k (the logged ``episode_cost``), so the area measures what the multiplier reacted to, not a separate evaluation.
 
 Tasks (all run on a CPU in minutes):
   bandit       reward a, cost a^2, alpha 0.25: a* = 0.5, lambda* = 1 (the test suite's setting).
@@ -26,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import io
 import json
 import pathlib
 import sys
@@ -40,40 +40,29 @@ sys.path.insert(0, str(REPO))
 
 from rcpo_jax.config import RCPOConfig  # noqa: E402
 from rcpo_jax.presets import load_preset  # noqa: E402
-from rcpo_jax.sweep import SweepSpec, run_sweep  # noqa: E402
-
-TAIL_FRACTION = 0.1
+from rcpo_jax.sweep import SweepSpec, run_sweep, tail_mean  # noqa: E402
 
 
-def bandit_config() -> RCPOConfig:
-    """The test suite's bandit (``bandit_known_optimum`` preset, 1,500 iterations)."""
-    return RCPOConfig(**load_preset("bandit_known_optimum"))
-
-
-def mars_rover_config() -> RCPOConfig:
-    return RCPOConfig(**load_preset("mars_rover_crater"))
-
-
-# PID gains per task, in units of lambda per unit of J_C - alpha (so they scale with J_C's range).
+# Task -> (preset, PID gains). Gains are in lambda per unit of J_C - alpha, so they scale with
+# J_C's range.
 TASKS = {
-    "bandit": (bandit_config, dict(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)),
-    "mars_rover": (mars_rover_config, dict(pid_kp=5.0, pid_kd=5.0, pid_smoothing=0.9)),
+    "bandit": ("bandit_known_optimum", dict(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)),
+    "mars_rover": ("mars_rover_crater", dict(pid_kp=5.0, pid_kd=5.0, pid_smoothing=0.9)),
 }
 
 
 def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:
     """Per-member figures from ``run_sweep``'s ``{name: [M, iterations]}`` metrics."""
     alpha = cfg.resolved_cost_limit
-    estimate = metrics["constraint_violation"] + alpha          # [M, K]; NaN: no estimate yet
+    estimate = metrics["episode_cost"]                          # [M, K]: the J_C that drove lambda
     excess = np.nan_to_num(np.maximum(estimate - alpha, 0.0))
     steps_per_iteration = cfg.num_timesteps / cfg.num_iterations
-    tail = max(1, int(round(TAIL_FRACTION * estimate.shape[1])))
     per_member = dict(
         violation_area=excess.sum(axis=1) * steps_per_iteration / 1e6,
         max_lambda=np.nanmax(metrics["lagrange_multiplier"], axis=1),
-        final_lambda=np.nanmean(metrics["lagrange_multiplier"][:, -tail:], axis=1),
-        final_reward=np.nanmean(metrics["episode_reward"][:, -tail:], axis=1),
-        final_cost=np.nanmean(estimate[:, -tail:], axis=1),
+        final_lambda=[tail_mean(x) for x in metrics["lagrange_multiplier"]],
+        final_reward=[tail_mean(x) for x in metrics["episode_reward"]],
+        final_cost=[tail_mean(x) for x in estimate],
     )
     out: Dict[str, object] = {k: [float(x) for x in v] for k, v in per_member.items()}
     out.update({f"{k}_mean": float(np.mean(v)) for k, v in per_member.items()})
@@ -100,8 +89,8 @@ def main(argv=None) -> int:
                                      seeds=args.seeds, date=time.strftime("%Y-%m-%d"), tasks={})
     curves: Dict[str, Dict[str, Dict[str, np.ndarray]]] = {}
     for task in tasks:
-        make_config, pid = TASKS[task]
-        base = make_config()
+        preset, pid = TASKS[task]
+        base = RCPOConfig(**load_preset(preset))
         report["tasks"][task] = dict(cost_limit=base.resolved_cost_limit, num_timesteps=base.num_timesteps,
                                      pid=pid, groups={})
         curves[task] = {}
@@ -110,12 +99,12 @@ def main(argv=None) -> int:
             with tempfile.TemporaryDirectory() as tmp:
                 result = run_sweep(cfg, SweepSpec(num_seeds=args.seeds), pathlib.Path(tmp), log_every=50,
                                    progress="none", tensorboard=False, plots=False, checkpoints=False,
-                                   stream=open("/dev/null", "w"))
+                                   stream=io.StringIO())
             figures = summarize(cfg, result.metrics)
             figures["wall_s"] = time.perf_counter() - start
             report["tasks"][task]["groups"][group] = figures
             curves[task][group] = {k: result.metrics[k] for k in
-                                   ("constraint_violation", "lagrange_multiplier", "episode_reward")}
+                                   ("episode_cost", "lagrange_multiplier", "episode_reward")}
             print(f"{task:10s} {group:5s} area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
                   f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
                   f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
@@ -140,7 +129,7 @@ def plot(report, curves, path: pathlib.Path) -> None:
         alpha = report["tasks"][task]["cost_limit"]
         for group, color in (("plain", "tab:blue"), ("pid", "tab:orange")):
             m = curves[task][group]
-            for col, values in enumerate((m["constraint_violation"] + alpha, m["lagrange_multiplier"])):
+            for col, values in enumerate((m["episode_cost"], m["lagrange_multiplier"])):
                 ax = axes[row, col]
                 x = np.arange(values.shape[1])
                 ax.plot(x, np.nanmean(values, axis=0), color=color, label=group)

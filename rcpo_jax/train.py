@@ -389,9 +389,9 @@ def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: i
     def sharded_init(key, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
         return placed_init(key, cost_limit, lambda_init, learn_lambda)
 
-    specs = parallel.state_partition_specs()
-    train_step = parallel.shard_map(local_step, mesh, in_specs=(specs,),
-                                    out_specs=(specs, jax.sharding.PartitionSpec()))
+    state_specs = parallel.state_partition_specs()
+    train_step = parallel.shard_map(local_step, mesh, in_specs=(state_specs,),
+                                    out_specs=(state_specs, jax.sharding.PartitionSpec()))
     return sharded_init, train_step, shardings
 
 
