@@ -8,6 +8,10 @@
 #   sweep    Ant torque: RCPO alpha 0.12, 0.25 vs fixed lambda 0 (unconstrained), 0.3, 1, 3; 3 seeds
 #   pid      Ant torque at alpha 0.12 with the PID Lagrangian (kp = kd = 5), 3 seeds, one jit
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
+#   velocity:TASK  the same for another task's TASK_velocity preset
+#   torque:TASK  the paper's Figure 3 for one task (ant, halfcheetah, hopper, walker2d, humanoid,
+#            swimmer): RCPO at the task's alpha vs fixed lambda 0 (unconstrained PPO) and three
+#            lambdas from "ignores" to "over-penalised", 3 seeds, one jit (TORQUE_S, TORQUE_STEPS)
 # Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
 # Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, PID_S, VELOCITY_S (seconds).
 set -uo pipefail
@@ -50,6 +54,22 @@ for part in "$@"; do
         --pid-kp 5 --pid-kd 5 --pid-smoothing 0.9 ;;
     velocity)
       train_part velocity "${VELOCITY_S:-200}" --preset ant_velocity --seeds 3 --log-every 2 ;;
+    velocity:*)
+      task=${part#velocity:}
+      train_part "velocity_$task" "${VELOCITY_S:-200}" --preset "${task}_velocity" --seeds 3 --log-every 2 ;;
+    torque:*)
+      task=${part#torque:}
+      # Fixed-lambda grids scale with the task's reward per step (penalty lambda x torque ~ 0.5).
+      case $task in
+        # Ant at the 10M budget: half the preset's batch, 122 lambda updates (as ant_velocity).
+        ant) extra=(--cost-limit 0.12 --fixed-lambda 0,0.3,1,3 --batch-size 1024 --num-minibatches 16 --lambda-lr 0.018) ;;
+        swimmer) extra=(--fixed-lambda 0,0.02,0.08,0.3) ;;
+        humanoid) extra=(--fixed-lambda 0,1,4,16 --num-envs 512) ;;
+        *) extra=(--fixed-lambda 0,0.5,2,8) ;;
+      esac
+      limit_var="TORQUE_S_$task"   # a per-task limit (TORQUE_S_humanoid=300) beats TORQUE_S
+      train_part "torque_$task" "${!limit_var:-${TORQUE_S:-190}}" --preset "${task}_torque" --num-envs 1024 \
+        --num-timesteps "${TORQUE_STEPS:-10000000}" --log-every 2 --seeds 3 "${extra[@]}" ;;
     *) echo "unknown part $part" | tee -a "$log" ;;
   esac
 done

@@ -1,0 +1,79 @@
+"""experiments/torque_figure3.py: the Figure 3 table and issue 7's success test, on hand-made
+sweep folders whose answers are known."""
+
+import importlib.util
+import json
+import pathlib
+
+import numpy as np
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("torque_figure3", REPO / "experiments" / "torque_figure3.py")
+figure3 = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(figure3)
+
+
+def _write_sweep(folder: pathlib.Path, finals: dict, alpha: float = 0.25, iterations: int = 20):
+    """A sweep folder whose member (group, seed) ends at reward r and J_C c: finals maps
+    (kind, lambda_init) to a list of (r, c) per seed; the curves ramp linearly to the final value
+    over the first half, then stay there."""
+    members = []
+    for kind, lam in finals:
+        group = f"rcpo_alpha{alpha:g}" if kind == "rcpo" else f"fixed_lambda{lam:g}"
+        for seed, (reward, cost) in enumerate(finals[(kind, lam)]):
+            name = f"{group}_seed{seed}"
+            members.append(dict(index=len(members), name=name, kind=kind, seed=seed, cost_limit=alpha,
+                                lambda_init=lam, learn_lambda=kind == "rcpo", group=group,
+                                label=group))
+            ramp = np.minimum(np.arange(1, iterations + 1) / (iterations / 2), 1.0)
+            rows = [dict(episode_reward=float(reward * f), episode_cost=float(1.0 - (1.0 - cost) * f),
+                         lagrange_multiplier=lam, env_steps=1000.0 * (k + 1)) for k, f in enumerate(ramp)]
+            (folder / "members" / name).mkdir(parents=True)
+            (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    (folder / "sweep.json").write_text(json.dumps({"members": members}))
+    (folder / "config.json").write_text(json.dumps({"env": "toy", "cost": "torque", "cost_limit": alpha}))
+
+
+def test_table_and_success_when_rcpo_matches_the_best_feasible_fixed_lambda(tmp_path):
+    _write_sweep(tmp_path, {
+        ("rcpo", 0.0): [(10.0, 0.24), (10.2, 0.25), (9.8, 0.26)],
+        ("fixed_lambda", 0.0): [(20.0, 0.6)] * 3,           # unconstrained: infeasible
+        ("fixed_lambda", 1.0): [(9.0, 0.2), (9.1, 0.21), (8.9, 0.19)],   # best feasible
+        ("fixed_lambda", 8.0): [(2.0, 0.05)] * 3,           # over-penalised
+    })
+    task = figure3.load_sweep(tmp_path)
+    groups = {g["group"]: g for g in task["groups"]}
+    # tail_mean over the last 10% (2 of 20 iterations): the plateau values.
+    assert groups["rcpo_alpha0.25"]["reward_mean"] == pytest.approx(10.0)
+    assert groups["rcpo_alpha0.25"]["cost_mean"] == pytest.approx(0.25)
+    assert groups["fixed_lambda0"]["feasible"] is False
+    assert groups["fixed_lambda8"]["feasible"] is True
+    verdict = figure3.verdict(task["groups"])
+    assert verdict["best_feasible_fixed"] == "fixed_lambda1"
+    assert verdict["rcpo_alpha0.25"] == {"feasible": True, "reward_at_least_best_feasible_fixed": True,
+                                         "success": True}
+
+
+def test_failure_when_rcpo_is_infeasible_or_below_the_best_fixed_lambda(tmp_path):
+    infeasible, worse = tmp_path / "a", tmp_path / "b"
+    _write_sweep(infeasible, {("rcpo", 0.0): [(10.0, 0.40), (10.0, 0.41), (10.0, 0.39)],
+                              ("fixed_lambda", 1.0): [(9.0, 0.2)] * 3})
+    _write_sweep(worse, {("rcpo", 0.0): [(5.0, 0.2), (5.1, 0.2), (4.9, 0.2)],
+                         ("fixed_lambda", 1.0): [(9.0, 0.2)] * 3})
+    a = figure3.verdict(figure3.load_sweep(infeasible)["groups"])["rcpo_alpha0.25"]
+    b = figure3.verdict(figure3.load_sweep(worse)["groups"])["rcpo_alpha0.25"]
+    assert a["feasible"] is False and a["success"] is False
+    assert b["feasible"] is True and b["reward_at_least_best_feasible_fixed"] is False and b["success"] is False
+
+
+def test_a_sweep_cut_short_reports_what_it_logged(tmp_path):
+    _write_sweep(tmp_path, {("rcpo", 0.0): [(1.0, 0.2)], ("fixed_lambda", 0.0): [(2.0, 0.5)]}, iterations=6)
+    empty = tmp_path / "members" / "fixed_lambda0_seed0" / "metrics.jsonl"
+    empty.write_text("")
+    task = figure3.load_sweep(tmp_path)
+    rows = {r["member"]: r for r in task["rows"]}
+    assert rows["fixed_lambda0_seed0"]["status"] == "no iterations logged"
+    assert rows["rcpo_alpha0.25_seed0"]["env_steps"] == 6000
+    figure3.plot([task], tmp_path / "f.png")
+    assert (tmp_path / "f.png").stat().st_size > 0
