@@ -11,7 +11,9 @@
 #   velocity:TASK  the same for another task's TASK_velocity preset
 #   torque:TASK  the paper's Figure 3 for one task (ant, halfcheetah, hopper, walker2d, humanoid,
 #            swimmer): RCPO at the task's alpha vs fixed lambda 0 (unconstrained PPO) and three
-#            lambdas from "ignores" to "over-penalised", 3 seeds, one jit (TORQUE_S, TORQUE_STEPS)
+#            lambdas from "ignores" to "over-penalised", 3 seeds, one jit. TORQUE_S (or
+#            TORQUE_S_TASK) limits it, TORQUE_STEPS sets env steps per member (default 1e7),
+#            TORQUE_ARGS adds flags to every task (e.g. "--batch-size 256": twice the iterations)
 # Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
 # Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, PID_S, VELOCITY_S (seconds).
 set -uo pipefail
@@ -69,7 +71,8 @@ for part in "$@"; do
       esac
       limit_var="TORQUE_S_$task"   # a per-task limit (TORQUE_S_humanoid=300) beats TORQUE_S
       train_part "torque_$task" "${!limit_var:-${TORQUE_S:-190}}" --preset "${task}_torque" --num-envs 1024 \
-        --num-timesteps "${TORQUE_STEPS:-10000000}" --log-every 2 --seeds 3 "${extra[@]}" ;;
+        --num-timesteps "${TORQUE_STEPS:-10000000}" --log-every 2 --seeds 3 "${extra[@]}" \
+        ${TORQUE_ARGS:-} ;;   # TORQUE_ARGS: more flags for every task (e.g. a smaller batch)
     *) echo "unknown part $part" | tee -a "$log" ;;
   esac
 done
