@@ -54,11 +54,9 @@ for part in "$@"; do
       # Ant torque at a binding alpha (0.12, half the unconstrained 0.241) with the PID multiplier.
       train_part pid "${PID_S:-200}" --preset ant_torque "${small[@]}" --seeds 3 --cost-limit 0.12 \
         --pid-kp 5 --pid-kd 5 --pid-smoothing 0.9 ;;
-    velocity)
-      train_part velocity "${VELOCITY_S:-200}" --preset ant_velocity --seeds 3 --log-every 2 ;;
-    velocity:*)
-      task=${part#velocity:}
-      train_part "velocity_$task" "${VELOCITY_S:-200}" --preset "${task}_velocity" --seeds 3 --log-every 2 ;;
+    velocity|velocity:*)
+      task=${part#velocity}; task=${task#:}   # plain "velocity" is Ant's, archived as velocity.tgz
+      train_part "${part/:/_}" "${VELOCITY_S:-200}" --preset "${task:-ant}_velocity" --seeds 3 --log-every 2 ;;
     torque:*)
       task=${part#torque:}
       # Fixed-lambda grids scale with the task's reward per step (penalty lambda x torque ~ 0.5).

@@ -4,8 +4,9 @@ constraint, per task (issue 7).
 
 Each input folder is one ``train.py --seeds N --fixed-lambda ...`` sweep of one task (what
 ``bench/gpu_session.sh OUT torque:TASK`` runs on the GPU and archives as ``torque_TASK.tgz``).
-Only the per-member ``metrics.jsonl`` and ``sweep.json`` are read, so a sweep stopped by its time
-limit still reports the iterations it logged (its ``env_steps`` column says how far it got).
+The folders are read with ``rcpo_jax.plots.load_sweep`` (``sweep.json`` and each member's
+metrics), not ``results.json``, so a sweep stopped by its time limit still reports the iterations
+it logged (its ``env_steps`` column says how far it got).
 
 Per group (a setting, averaged over its seeds): final reward, final J_C (both
 ``sweep.tail_mean``: the last 10% of iterations) and final lambda, as ``group_results`` computes
@@ -35,38 +36,31 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from rcpo_jax.plots import load_sweep as read_sweep  # noqa: E402
 from rcpo_jax.sweep import Member, group_results, member_result  # noqa: E402
 
-CURVES = ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps")
-
-
-def load_metrics(path: pathlib.Path) -> Dict[str, np.ndarray]:
-    """``{name: [iterations]}`` for the curves this script uses, from one ``metrics.jsonl``."""
-    rows = [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
-    return {k: np.asarray([r.get(k, np.nan) for r in rows], np.float64) for k in CURVES}
+# The curves ``member_result`` and the plot read; a member that logged nothing gets them empty.
+NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps")}
 
 
 def load_sweep(folder: pathlib.Path) -> Dict[str, object]:
     """One task's sweep: its config, members with their metrics and result rows, and groups."""
-    sweep = json.loads((folder / "sweep.json").read_text())
+    entries, _, logged = read_sweep(folder)
     config = json.loads((folder / "config.json").read_text())
     fields = set(Member.__dataclass_fields__)
-    members, rows, curves = [], [], {}
-    for entry in sweep["members"]:
-        member = Member(**{k: v for k, v in entry.items() if k in fields})
-        metrics = load_metrics(folder / "members" / member.name / "metrics.jsonl")
-        members.append(member)
-        curves[member.name] = metrics
-        rows.append(member_result(member, metrics, None if metrics["env_steps"].size else "no iterations logged"))
+    members = [Member(**{k: v for k, v in entry.items() if k in fields}) for entry in entries]
+    curves = {m.name: logged.get(m.name, NO_ROWS) for m in members}
+    rows = [member_result(m, curves[m.name], None if m.name in logged else "no iterations logged")
+            for m in members]
     groups = group_results(rows)
     for group in groups:
-        members_of = [r for r in rows if r["group"] == group["group"] and r["final_cost"] is not None]
-        n = len(members_of)
+        of_group = [r for r in rows if r["group"] == group["group"]]
+        n = sum(r["final_cost"] is not None for r in of_group)
         sem = group["cost_std"] / math.sqrt(n) if n and group["cost_std"] is not None else 0.0
         group["cost_sem"] = sem
         group["reward_sem"] = group["reward_std"] / math.sqrt(n) if n and group["reward_std"] is not None else None
         group["feasible"] = None if group["cost_mean"] is None else bool(group["cost_mean"] <= group["cost_limit"] + 2 * sem)
-        group["env_steps"] = min((r["env_steps"] for r in rows if r["group"] == group["group"]), default=0)
+        group["env_steps"] = min(r["env_steps"] for r in of_group)
     return dict(task=config["env"], cost=config["cost"], alpha=config["cost_limit"], config=config,
                 members=members, rows=rows, groups=groups, curves=curves, folder=str(folder))
 

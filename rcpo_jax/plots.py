@@ -204,7 +204,11 @@ def _group_colors(groups: Sequence[str]) -> Dict[str, tuple]:
 
 def load_sweep(sweep_dir: pathlib.Path):
     """``(members, results, member_metrics)`` of a sweep folder: ``sweep.json``'s member list,
-    ``results.json``'s rows and each member's ``{name: [N]}`` metrics."""
+    ``results.json``'s rows and each member's ``{name: [N]}`` metrics.
+
+    A sweep stopped early (killed, or cut by a time limit) has no ``results.json`` and may have
+    members that logged nothing yet (an empty ``metrics.jsonl``): those are left out of
+    ``member_metrics`` and ``results`` is empty, so what was logged can still be read."""
     from rcpo_jax.logs import load_metrics
 
     sweep_dir = pathlib.Path(sweep_dir)
@@ -212,9 +216,10 @@ def load_sweep(sweep_dir: pathlib.Path):
     results = json.loads((sweep_dir / "results.json").read_text()) if (sweep_dir / "results.json").exists() else []
     metrics = {}
     for member in info["members"]:
-        folder = sweep_dir / "members" / member["name"]
-        if (folder / "metrics.jsonl").exists():
-            metrics[member["name"]] = load_metrics(folder)
+        try:
+            metrics[member["name"]] = load_metrics(sweep_dir / "members" / member["name"])
+        except FileNotFoundError:  # no rows logged (yet)
+            continue
     return info["members"], results, metrics
 
 

@@ -110,6 +110,18 @@ def test_sweep_folder_gets_one_figure_of_all_members_and_a_pareto_plot(tmp_path,
         assert_valid_png(pathlib.Path(name))
 
 
+def test_a_sweep_cut_short_is_plotted_from_what_its_members_logged(tmp_path):
+    write_sweep(tmp_path / "sweep")
+    (tmp_path / "sweep" / "results.json").unlink()                   # killed before the end
+    (tmp_path / "sweep" / "members" / "fixed_lambda1_seed1" / "metrics.jsonl").write_text("")
+    members, results, member_metrics = plots.load_sweep(tmp_path / "sweep")
+    assert len(members) == 6 and results == []
+    assert sorted(member_metrics) == sorted(m["name"] for m in members if m["name"] != "fixed_lambda1_seed1")
+    paths = plots.plot_sweep(tmp_path / "sweep")
+    assert [p.name for p in paths] == ["sweep.png"]
+    assert_valid_png(paths[0])
+
+
 def test_plotting_failure_at_the_end_of_a_run_is_reported_not_raised(tmp_path):
     import types
 
