@@ -722,32 +722,36 @@ def _plan(args) -> List[Dict[str, Any]]:
     if args.ppo_minibatches:
         rcpo_over["num_minibatches"] = args.ppo_minibatches
     ordered_sizes = sorted(sizes, key=lambda n: (n != train_envs, -n))
+    # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together:
+    # a budget cut then still leaves the 4096-env triple that both target ratios need.
     plan = []
-    if "limit" in parts:
-        for n in ordered_sizes:
+    first_other = None  # where the sizes other than train_envs begin
+    for n in ordered_sizes:
+        main = n == train_envs
+        if not main and first_other is None:
+            first_other = len(plan)
+        if "limit" in parts:
             plan.append(dict(kind="limit", name=f"limit-{n}", num_envs=n,
                              limit_steps=args.limit_steps, iters=args.iters))
-    if "ppo" in parts:
-        for n in ordered_sizes:
-            main = n == train_envs
+        if "ppo" in parts:
             plan.append(dict(
                 kind="ppo", name=f"ppo-{n}", num_envs=n,
                 num_timesteps=args.ppo_steps if main else args.ppo_short_steps,
                 epochs=args.ppo_epochs if main else args.ppo_short_epochs,
                 eval_envs=args.eval_envs, eval_steps=args.eval_steps,
                 measure_policies=main and not args.no_policy_stats, overrides=ppo_over))
-    if "rcpo" in parts:
-        for n in ordered_sizes:
+        if "rcpo" in parts:
             plan.append(dict(kind="rcpo", name=f"rcpo-{n}", num_envs=n, iters=args.rcpo_iters,
                              overrides=rcpo_over))
     if args.breakdown and "rcpo" in parts:
-        # Where the time goes: the same train_step with one SGD epoch instead of num_epochs, so
-        # (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD and the rest is rollout + GAE. One epoch
-        # is 32 actor updates, so lambda_lr goes below 3e-4 x 32 for the timescale check (its
-        # value does not change the time of a step).
-        plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
-                         iters=args.rcpo_iters, overrides=dict(rcpo_over, num_epochs=1,
-                                                       lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))))
+        # Where the time goes, right after the training-size triple: the same train_step with one
+        # SGD epoch instead of num_epochs, so (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD
+        # and the rest is rollout + GAE. One epoch is 32 actor updates, so lambda_lr goes below
+        # 3e-4 x 32 for the timescale check (its value does not change the time of a step).
+        one_epoch = dict(rcpo_over, num_epochs=1, lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))
+        plan.insert(len(plan) if first_other is None else first_other,
+                    dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
+                         iters=args.rcpo_iters, overrides=one_epoch))
     if args.triton_variant:
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip())
         if "limit" in parts:

@@ -48,3 +48,29 @@ def test_breakdown_variant_passes_the_config_checks(throughput):
         cfg = RCPOConfig(env="ant", cost="torque", num_envs=spec["num_envs"], batch_size=2048,
                          num_minibatches=32, **spec["overrides"])
         assert cfg.num_epochs in (1, 4)
+
+
+def test_plan_runs_the_training_size_triple_first(throughput):
+    # A budget cut drops the tail of the plan, so limit, Brax PPO and rcpo-jax at 4096 envs (the
+    # two target ratios) and the time breakdown come first, then the other sizes, then Triton.
+    args = throughput.argparse.Namespace(
+        sizes="1024,4096,16384", parts="limit,ppo,rcpo", train_envs=4096, ppo_batch_size=0,
+        ppo_minibatches=0, cpu_test=False, limit_steps=500, iters=3, rcpo_iters=5, breakdown=True,
+        triton_variant=True, ppo_steps=2, ppo_epochs=4, ppo_short_steps=1, ppo_short_epochs=2,
+        eval_envs=1, eval_steps=1, no_policy_stats=False)
+    names = [spec["name"] for spec in throughput._plan(args)]
+    assert names[:4] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1"]
+    assert names[4:10] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
+    assert names[10:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton"]
+    ppo = {spec["name"]: spec for spec in throughput._plan(args) if spec["kind"] == "ppo"}
+    assert ppo["ppo-4096"]["num_timesteps"] == 2 and ppo["ppo-4096"]["measure_policies"]
+    assert ppo["ppo-1024"]["num_timesteps"] == 1 and not ppo["ppo-1024"]["measure_policies"]
+
+
+def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
+    args = throughput.argparse.Namespace(
+        sizes="4096", parts="limit,rcpo", train_envs=4096, ppo_batch_size=0, ppo_minibatches=0,
+        cpu_test=False, limit_steps=500, iters=3, rcpo_iters=5, breakdown=True, triton_variant=False,
+        ppo_steps=2, ppo_epochs=4, ppo_short_steps=1, ppo_short_epochs=2, eval_envs=1, eval_steps=1,
+        no_policy_stats=False)
+    assert [spec["name"] for spec in throughput._plan(args)] == ["limit-4096", "rcpo-4096", "rcpo-4096-epochs1"]
