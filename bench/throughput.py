@@ -722,14 +722,21 @@ def _plan(args) -> List[Dict[str, Any]]:
     if args.ppo_minibatches:
         rcpo_over["num_minibatches"] = args.ppo_minibatches
     ordered_sizes = sorted(sizes, key=lambda n: (n != train_envs, -n))
-    # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together:
-    # a budget cut then still leaves the 4096-env triple that both target ratios need.
+    # Where the time goes: the same train_step with one SGD epoch instead of num_epochs, so
+    # (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD and the rest is rollout + GAE. One epoch
+    # is 32 actor updates, so lambda_lr goes below 3e-4 x 32 for the timescale check (its value
+    # does not change the time of a step).
+    breakdown = []
+    if args.breakdown and "rcpo" in parts:
+        one_epoch = dict(rcpo_over, num_epochs=1, lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))
+        breakdown = [dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
+                          iters=args.rcpo_iters, overrides=one_epoch)]
+    # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
+    # the breakdown right after the training size: a budget cut then still leaves the 4096-env
+    # triple that both target ratios need.
     plan = []
-    first_other = None  # where the sizes other than train_envs begin
     for n in ordered_sizes:
         main = n == train_envs
-        if not main and first_other is None:
-            first_other = len(plan)
         if "limit" in parts:
             plan.append(dict(kind="limit", name=f"limit-{n}", num_envs=n,
                              limit_steps=args.limit_steps, iters=args.iters))
@@ -743,15 +750,10 @@ def _plan(args) -> List[Dict[str, Any]]:
         if "rcpo" in parts:
             plan.append(dict(kind="rcpo", name=f"rcpo-{n}", num_envs=n, iters=args.rcpo_iters,
                              overrides=rcpo_over))
-    if args.breakdown and "rcpo" in parts:
-        # Where the time goes, right after the training-size triple: the same train_step with one
-        # SGD epoch instead of num_epochs, so (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD
-        # and the rest is rollout + GAE. One epoch is 32 actor updates, so lambda_lr goes below
-        # 3e-4 x 32 for the timescale check (its value does not change the time of a step).
-        one_epoch = dict(rcpo_over, num_epochs=1, lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))
-        plan.insert(len(plan) if first_other is None else first_other,
-                    dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
-                         iters=args.rcpo_iters, overrides=one_epoch))
+        if main:
+            plan += breakdown
+    if train_envs not in sizes:
+        plan += breakdown
     if args.triton_variant:
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip())
         if "limit" in parts:
@@ -977,7 +979,8 @@ def _print_table(header, results):
     print("=" * 96, flush=True)
 
 
-def main(argv=None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The command line (``main``'s; the tests build plans from it)."""
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
                                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     p.add_argument("--parts", default="limit,ppo,rcpo", help="comma list of limit, ppo, rcpo")
@@ -1012,7 +1015,12 @@ def main(argv=None) -> int:
     p.add_argument("--cpu-test", action="store_true",
                    help="tiny CPU smoke test: JAX_PLATFORMS=cpu and tiny sizes unless given")
     p.add_argument("--_worker", help=argparse.SUPPRESS)
-    args = p.parse_args(argv)
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
     if args._worker:
         return worker_main(json.loads(args._worker))
     if args.cpu_test:
@@ -1020,7 +1028,7 @@ def main(argv=None) -> int:
                  ppo_epochs=2, ppo_short_steps=2 * 80, ppo_short_epochs=2, ppo_batch_size=8,
                  ppo_minibatches=2, eval_envs=4, eval_steps=30, rcpo_iters=2)
         for k, v in d.items():
-            if getattr(args, k) == p.get_default(k):
+            if getattr(args, k) == parser.get_default(k):
                 setattr(args, k, v)
     return orchestrate(args)
 

@@ -39,11 +39,8 @@ def test_breakdown_variant_passes_the_config_checks(throughput):
     # 3e-4 x 32 for RCPOConfig's timescale check (the first GPU run failed there).
     from rcpo_jax import RCPOConfig
 
-    args = throughput.argparse.Namespace(
-        sizes="4096", parts="rcpo", train_envs=4096, ppo_batch_size=0, ppo_minibatches=0,
-        cpu_test=False, limit_steps=500, iters=3, rcpo_iters=5, breakdown=True, triton_variant=True,
-        ppo_steps=1, ppo_epochs=1, ppo_short_steps=1, ppo_short_epochs=1, eval_envs=1, eval_steps=1,
-        no_policy_stats=True)
+    args = throughput.build_parser().parse_args(
+        ["--sizes", "4096", "--parts", "rcpo", "--breakdown", "--triton-variant"])
     for spec in throughput._plan(args):
         cfg = RCPOConfig(env="ant", cost="torque", num_envs=spec["num_envs"], batch_size=2048,
                          num_minibatches=32, **spec["overrides"])
@@ -53,11 +50,8 @@ def test_breakdown_variant_passes_the_config_checks(throughput):
 def test_plan_runs_the_training_size_triple_first(throughput):
     # A budget cut drops the tail of the plan, so limit, Brax PPO and rcpo-jax at 4096 envs (the
     # two target ratios) and the time breakdown come first, then the other sizes, then Triton.
-    args = throughput.argparse.Namespace(
-        sizes="1024,4096,16384", parts="limit,ppo,rcpo", train_envs=4096, ppo_batch_size=0,
-        ppo_minibatches=0, cpu_test=False, limit_steps=500, iters=3, rcpo_iters=5, breakdown=True,
-        triton_variant=True, ppo_steps=2, ppo_epochs=4, ppo_short_steps=1, ppo_short_epochs=2,
-        eval_envs=1, eval_steps=1, no_policy_stats=False)
+    args = throughput.build_parser().parse_args(
+        ["--breakdown", "--triton-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
     names = [spec["name"] for spec in throughput._plan(args)]
     assert names[:4] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1"]
     assert names[4:10] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
@@ -68,9 +62,10 @@ def test_plan_runs_the_training_size_triple_first(throughput):
 
 
 def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
-    args = throughput.argparse.Namespace(
-        sizes="4096", parts="limit,rcpo", train_envs=4096, ppo_batch_size=0, ppo_minibatches=0,
-        cpu_test=False, limit_steps=500, iters=3, rcpo_iters=5, breakdown=True, triton_variant=False,
-        ppo_steps=2, ppo_epochs=4, ppo_short_steps=1, ppo_short_epochs=2, eval_envs=1, eval_steps=1,
-        no_policy_stats=False)
+    args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
     assert [spec["name"] for spec in throughput._plan(args)] == ["limit-4096", "rcpo-4096", "rcpo-4096-epochs1"]
+
+
+def test_plan_without_the_training_size_still_runs_the_breakdown(throughput):
+    args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
+    assert [spec["name"] for spec in throughput._plan(args)] == ["rcpo-1024", "rcpo-4096-epochs1"]
