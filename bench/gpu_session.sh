@@ -44,9 +44,10 @@ for part in "$@"; do
       budget=${BENCH_S:-290}
       # BENCH_ARGS replaces the default selection (e.g. one size when device time is short).
       read -r -a bench_args <<< "${BENCH_ARGS:---ppo-steps 5242880 --ppo-epochs 4 --limit-steps 500 --breakdown --triton-variant}"
-      OUT="$work/bench" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" \
-        --budget-s $((budget - 15)) 2>&1 | quiet | tee "$out/bench_log.txt"
-      cp "$work/bench/throughput.json" "$out/throughput.json" 2>/dev/null ;;
+      # Straight into OUTDIR: throughput.py rewrites throughput.json after every variant, so a
+      # call cut by the device budget still returns the variants that finished.
+      OUT="$out" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" \
+        --budget-s $((budget - 15)) 2>&1 | quiet | tee "$out/bench_log.txt" ;;
     sweep)
       train_part sweep "${SWEEP_S:-300}" --preset ant_torque "${small[@]}" --seeds 3 \
         --cost-limits 0.12,0.25 --fixed-lambda 0,0.3,1,3 ;;
