@@ -35,6 +35,19 @@ def _card(doc: Dict[str, Any]) -> str:
     return (doc.get("gpu") or {}).get("name") or "(no GPU name)"
 
 
+def _is_plain(r: Dict[str, Any]) -> bool:
+    """``KIND-N`` itself, not a suffixed variant (``-triton``, ``-epochs1``)."""
+    return r["name"] == f"{r['kind']}-{r['num_envs']}"
+
+
+def _against(ratio: Optional[float], target: float, num_envs: int) -> str:
+    """A ratio as text; at 4096 envs (where issue 6 sets the targets) with met / missed."""
+    text = _num(ratio, "{:.2f}x")
+    if ratio is not None and num_envs == 4096:
+        text += f" (target >= {target}x: " + ("met" if ratio >= target else "missed") + ")"
+    return text
+
+
 def main_variants(doc: Dict[str, Any]) -> Dict[str, Dict[int, Dict[str, Any]]]:
     """The plain ``KIND-N`` variants that finished, as ``{kind: {num_envs: result}}``.
 
@@ -43,9 +56,7 @@ def main_variants(doc: Dict[str, Any]) -> Dict[str, Dict[int, Dict[str, Any]]]:
     """
     out: Dict[str, Dict[int, Dict[str, Any]]] = {k: {} for k in KINDS}
     for r in doc["results"]:
-        if r.get("status") != "ok" or r.get("kind") not in KINDS:
-            continue
-        if r["name"] != f"{r['kind']}-{r['num_envs']}":
+        if r.get("status") != "ok" or r.get("kind") not in KINDS or not _is_plain(r):
             continue
         out[r["kind"]][int(r["num_envs"])] = r
     return out
@@ -92,7 +103,7 @@ def markdown(docs: List[Dict[str, Any]]) -> str:
                 extras.append(f"- {card}, {r['name']}: {r.get('status')} {r.get('note') or ''}".rstrip())
                 continue
             label = LABELS[r["kind"]]
-            if r["name"] != f"{r['kind']}-{r['num_envs']}":
+            if not _is_plain(r):
                 label += f" ({r['name']})"
             lines.append(f"| {card} | {date} | {label} | {r['num_envs']} | {_num(r.get('steps_per_s'))} "
                          f"| {_num(r.get('compile_s'), '{:.1f}')} | {_peak(r)} | {doc['_path']} |")
@@ -100,13 +111,8 @@ def markdown(docs: List[Dict[str, Any]]) -> str:
               "|---|---|---|---|---|"]
     for doc in docs:
         for row in ratios(doc):
-            vs_ppo = _num(row["vs_ppo"], "{:.2f}x")
-            vs_limit = _num(row["vs_limit"], "{:.2f}x")
-            if row["num_envs"] == 4096:
-                if row["vs_ppo"] is not None:
-                    vs_ppo += " (target >= 1.1x: " + ("met" if row["vs_ppo"] >= TARGET_VS_PPO else "missed") + ")"
-                if row["vs_limit"] is not None:
-                    vs_limit += " (target >= 0.8x: " + ("met" if row["vs_limit"] >= TARGET_VS_LIMIT else "missed") + ")"
+            vs_ppo = _against(row["vs_ppo"], TARGET_VS_PPO, row["num_envs"])
+            vs_limit = _against(row["vs_limit"], TARGET_VS_LIMIT, row["num_envs"])
             lines.append(f"| {_card(doc)} | {row['num_envs']} | {vs_ppo} | {vs_limit} "
                          f"| {_num(row['rcpo_compile_s'], '{:.1f}')} vs {_num(row['ppo_compile_s'], '{:.1f}')} |")
     for doc in docs:

@@ -1,19 +1,13 @@
 """bench/throughput.py's pure helpers (the GPU measurements themselves run only in bench/)."""
 
-import importlib.util
-import pathlib
-
 import pytest
 
-BENCH = pathlib.Path(__file__).resolve().parents[1] / "bench" / "throughput.py"
+from conftest import load_bench_module
 
 
 @pytest.fixture(scope="module")
 def throughput():
-    spec = importlib.util.spec_from_file_location("bench_throughput", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench_module("throughput.py")
 
 
 def test_time_breakdown_splits_a_step_into_rollout_and_sgd(throughput):

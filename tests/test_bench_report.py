@@ -1,20 +1,14 @@
 """bench/report.py: the table, target ratios and plot from throughput.json files."""
 
-import importlib.util
 import json
-import pathlib
-
 import pytest
 
-REPORT = pathlib.Path(__file__).resolve().parents[1] / "bench" / "report.py"
+from conftest import load_bench_module
 
 
 @pytest.fixture(scope="module")
 def report():
-    spec = importlib.util.spec_from_file_location("bench_report", REPORT)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+    return load_bench_module("report.py")
 
 
 def _doc(tmp_path, results, name="throughput.json"):
