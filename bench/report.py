@@ -17,8 +17,9 @@ from typing import Any, Dict, List, Optional
 
 KINDS = ("limit", "ppo", "rcpo")
 LABELS = {"limit": "limit (raw env, random actions)", "ppo": "Brax PPO", "rcpo": "rcpo-jax train_step"}
-TARGET_VS_PPO = 1.1    # issue 6: rcpo-jax >= 1.1x Brax PPO's env steps/s at 4096 envs
-TARGET_VS_LIMIT = 0.8  # and >= 0.8x the raw env limit
+TARGET_NUM_ENVS = 4096  # issue 6 sets its targets at this num_envs:
+TARGET_VS_PPO = 1.1     # rcpo-jax >= 1.1x Brax PPO's env steps/s
+TARGET_VS_LIMIT = 0.8   # and >= 0.8x the raw env limit
 
 
 def load(path: str) -> Dict[str, Any]:
@@ -41,9 +42,9 @@ def _is_plain(r: Dict[str, Any]) -> bool:
 
 
 def _against(ratio: Optional[float], target: float, num_envs: int) -> str:
-    """A ratio as text; at 4096 envs (where issue 6 sets the targets) with met / missed."""
+    """A ratio as text; at TARGET_NUM_ENVS (where issue 6 sets the targets) with met / missed."""
     text = _num(ratio, "{:.2f}x")
-    if ratio is not None and num_envs == 4096:
+    if ratio is not None and num_envs == TARGET_NUM_ENVS:
         text += f" (target >= {target}x: " + ("met" if ratio >= target else "missed") + ")"
     return text
 

@@ -1,6 +1,7 @@
 """bench/report.py: the table, target ratios and plot from throughput.json files."""
 
 import json
+
 import pytest
 
 from conftest import load_bench_module
