@@ -16,11 +16,11 @@ from envs.locomotion import LOCOMOTION, locomotion_factory
 CONSTRAINTS = ("mean", "sum", "discounted")
 
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
-    # torque: J_C = episode mean of mean_i |a_i|. Provisional 0.25 for every task: 45% of the
-    # 0.556 a random tanh-Gaussian(std 1) policy applies (docs/envs.md); to be re-based on the
-    # torque of the unconstrained trained policy (Ant measured on a GPU: 0.241, so 0.25 binds
-    # only early in training there; docs/envs.md). velocity: Safety-Gymnasium's 25 per 1000 steps.
-    "ant": {"torque": 0.25, "velocity": 25.0},
+    # torque: J_C = episode mean of mean_i |a_i|; alpha about half the torque of the unconstrained
+    # policy trained on a GPU (lambda fixed at 0, 3 seeds; docs/envs.md): ant 0.241 (50M steps),
+    # halfcheetah 0.48, hopper 0.51, walker2d 0.46, humanoid 0.50, swimmer 0.58 (3.4M-10M steps).
+    # velocity: Safety-Gymnasium's 25 per 1000 steps.
+    "ant": {"torque": 0.12, "velocity": 25.0},
     "halfcheetah": {"torque": 0.25, "velocity": 25.0},
     "hopper": {"torque": 0.25, "velocity": 25.0},
     "walker2d": {"torque": 0.25, "velocity": 25.0},

@@ -16,6 +16,7 @@ from rcpo_jax.types import EpisodeStats, Transition
 
 COST_KEY = "cost"
 FINAL_OBS_KEY = "final_obs"
+NONFINITE_KEY = "nonfinite"  # 1.0 where ResetNonfiniteEnvs reset the env in this step
 
 
 class RecordFinalObs(Wrapper):
@@ -33,14 +34,68 @@ class RecordFinalObs(Wrapper):
         return next_state
 
 
+class ResetNonfiniteEnvs(Wrapper):
+    """Ends the episode of each env whose physics, observation, reward or cost went non-finite,
+    so the auto-reset outside this wrapper replaces it by its reset state and one diverged
+    simulation cannot poison the batch.
+
+    Goes between ``RecordFinalObs`` and Brax's ``AutoResetWrapper``: marking the env done lets the
+    auto-reset's one ``where`` over the physics state do the replacement (a second ``where`` and a
+    finiteness test over every leaf of ``mjx.Data``, about 100 arrays, cost about 140 extra fused
+    kernels per env step). The step is recorded as a termination with reward and cost 0, a finite
+    successor observation (the reset one) and ``info["nonfinite"] = 1``, so neither GAE nor the
+    episode sums see a NaN.
+
+    Which physics arrays are tested: for an MJX state (it has ``qpos`` and ``qvel``) the integrated
+    state ``qpos``, ``qvel`` and ``act``. Every other ``mjx.Data`` field is recomputed from them in
+    the next step, so a divergence shows there (and in the observation) in the step it happens.
+    For any other ``pipeline_state`` (pure-JAX envs) every float leaf is tested.
+
+    Works on batched envs (after ``VmapWrapper``): ``[B, ...]`` states, ``info["nonfinite"]`` ``[B]``.
+    """
+
+    def reset(self, rng: jax.Array) -> State:
+        state = self.env.reset(rng)
+        state.info[NONFINITE_KEY] = jnp.zeros_like(state.done)
+        return state
+
+    def step(self, state: State, action: jax.Array) -> State:
+        next_state = self.env.step(state, action)
+        num_envs = next_state.done.shape[0]
+        ok = _finite_per_env(
+            (_integrated_physics(next_state.pipeline_state), next_state.obs, next_state.reward,
+             next_state.info[COST_KEY], next_state.info[FINAL_OBS_KEY]), num_envs)
+        mask = ok.reshape((num_envs,) + (1,) * (next_state.obs.ndim - 1))
+        info = dict(next_state.info)
+        info[COST_KEY] = jnp.where(ok, info[COST_KEY], 0.0)
+        info[FINAL_OBS_KEY] = jnp.where(mask, info[FINAL_OBS_KEY], info["first_obs"])
+        info["truncation"] = jnp.where(ok, info["truncation"], 0.0)
+        info[NONFINITE_KEY] = 1.0 - ok.astype(next_state.done.dtype)
+        return next_state.replace(
+            reward=jnp.where(ok, next_state.reward, 0.0),
+            done=jnp.where(ok, next_state.done, 1.0),
+            info=info,
+        )
+
+
+def _integrated_physics(pipeline_state):
+    """The arrays a diverged simulation shows up in first: ``(qpos, qvel, act)`` of an MJX state,
+    else the whole ``pipeline_state``."""
+    if hasattr(pipeline_state, "qpos") and hasattr(pipeline_state, "qvel"):
+        return (pipeline_state.qpos, pipeline_state.qvel, getattr(pipeline_state, "act", None))
+    return pipeline_state
+
+
 def wrap_for_training(env: Env, episode_length: int, action_repeat: int) -> Env:
-    """Brax's training wrappers (vmap, episode limit, auto-reset) plus ``RecordFinalObs``.
+    """Brax's training wrappers (vmap, episode limit, auto-reset) plus ``RecordFinalObs`` and
+    ``ResetNonfiniteEnvs``.
 
     The result takes ``[B]`` keys in ``reset`` and ``[B, ...]`` actions in ``step``.
     """
     env = brax_training.VmapWrapper(env)
     env = brax_training.EpisodeWrapper(env, episode_length, action_repeat)
     env = RecordFinalObs(env)
+    env = ResetNonfiniteEnvs(env)
     return brax_training.AutoResetWrapper(env)
 
 
@@ -68,44 +123,6 @@ def _finite_per_env(tree, num_envs: int) -> jax.Array:
         if jnp.issubdtype(leaf.dtype, jnp.floating) and leaf.ndim >= 1 and leaf.shape[0] == num_envs:
             ok &= jnp.all(jnp.isfinite(leaf.reshape(num_envs, -1)), axis=1)
     return ok
-
-
-def reset_nonfinite_envs(next_state: State) -> tuple:
-    """Replaces each env whose physics state, observation, reward or cost went non-finite by its
-    reset state, so one diverged simulation cannot poison the batch.
-
-    The step is recorded as a termination with reward and cost 0 and a finite successor
-    observation (the reset one), so neither GAE nor the episode sums see a NaN.
-
-    Args:
-      next_state: batched ``[B, ...]`` state returned by the auto-reset training env.
-
-    Returns:
-      ``(state, bad)`` with ``bad`` ``[B]`` float32, 1.0 where the env was reset.
-    """
-    num_envs = next_state.done.shape[0]
-    ok = _finite_per_env(
-        (next_state.pipeline_state, next_state.obs, next_state.reward, next_state.info[COST_KEY],
-         next_state.info[FINAL_OBS_KEY]), num_envs)
-
-    def pick(good, fallback):
-        mask = ok.reshape((num_envs,) + (1,) * (jnp.ndim(good) - 1))
-        return jnp.where(mask, good, fallback)
-
-    first_obs = next_state.info["first_obs"]
-    pipeline_state = jax.tree.map(pick, next_state.pipeline_state, next_state.info["first_pipeline_state"])
-    info = dict(next_state.info)
-    info[COST_KEY] = jnp.where(ok, info[COST_KEY], 0.0)
-    info[FINAL_OBS_KEY] = pick(info[FINAL_OBS_KEY], first_obs)
-    info["truncation"] = jnp.where(ok, info["truncation"], 0.0)
-    state = next_state.replace(
-        pipeline_state=pipeline_state,
-        obs=pick(next_state.obs, first_obs),
-        reward=jnp.where(ok, next_state.reward, 0.0),
-        done=jnp.where(ok, next_state.done, 1.0),
-        info=info,
-    )
-    return state, 1.0 - ok.astype(jnp.float32)
 
 
 class RolloutCarry(NamedTuple):
@@ -163,7 +180,8 @@ def make_unroll(
         key, action_key = jax.random.split(carry.key)
         state = carry.env_state
         action, raw_action, log_prob = sample(actor_params, normalizer, state.obs, action_key)
-        next_state, reset_bad = reset_nonfinite_envs(env.step(state, action))
+        next_state = env.step(state, action)
+        reset_bad = next_state.info[NONFINITE_KEY]
         cost = next_state.info[COST_KEY]
         truncation = next_state.info["truncation"]
         done = next_state.done

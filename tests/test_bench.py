@@ -63,3 +63,22 @@ def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
 def test_plan_without_the_training_size_still_runs_the_breakdown(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
     assert [spec["name"] for spec in throughput._plan(args)] == ["rcpo-1024", "rcpo-4096-epochs1"]
+
+
+def test_fusion_counter_counts_fusion_calls_per_computation():
+    fusions = load_bench_module("fusions.py")
+    hlo = "\n".join([
+        "%fused_computation.1 (p: f32[4]) -> f32[4] {",
+        "  ROOT %a = f32[4] add(p, p)",
+        "}",
+        "%body.7 (c: f32[4]) -> f32[4] {",
+        "  %f1 = f32[4] fusion(c), kind=kLoop, calls=%fused_computation.1",
+        "  ROOT %f2 = f32[4] fusion(%f1), kind=kLoop, calls=%fused_computation.1",
+        "}",
+        "ENTRY %main.3 (x: f32[4]) -> f32[4] {",
+        "  ROOT %f = f32[4] fusion(x), kind=kLoop, calls=%fused_computation.1",
+        "}",
+    ])
+    counts = fusions.fusions_per_computation(hlo)
+    assert counts == {"fused_computation.1": 0, "body.7": 2, "main.3": 1}
+    assert fusions.largest(counts, 2) == [2, 1]

@@ -14,7 +14,7 @@ def test_defaults_are_brax_ant_settings_and_valid():
     assert cfg.unrolls_per_iteration == 16
     assert cfg.env_steps_per_iteration == 4096 * 5 * 16
     assert cfg.sgd_updates_per_iteration == 128
-    assert cfg.resolved_cost_limit == 0.25 and cfg.resolved_constraint == "mean"
+    assert cfg.resolved_cost_limit == 0.12 and cfg.resolved_constraint == "mean"
 
 
 @pytest.mark.parametrize("field,value", [

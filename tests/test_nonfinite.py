@@ -142,3 +142,40 @@ def test_nonfinite_loss_stops_the_cli_cleanly_and_keeps_the_last_checkpoint(blow
     assert "at update 4" in capsys.readouterr().err
     assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3]
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 3
+
+
+def test_mjx_env_with_nonfinite_velocity_is_reset_by_the_training_wrappers():
+    """MJX swimmer, 3 envs: env 1's qvel is set to NaN; after one step through the training
+    wrappers it is back at its reset state (marked done, nonfinite, reward and cost 0, a finite
+    final observation), and envs 0 and 2 stepped exactly as they do without the poisoned env."""
+    import envs as rcpo_envs
+    from rcpo_jax.rollout import FINAL_OBS_KEY, NONFINITE_KEY, wrap_for_training
+
+    env = wrap_for_training(rcpo_envs.make("swimmer", cost="torque"), episode_length=1000,
+                            action_repeat=1)
+    action = jnp.full((3, env.action_size), 0.5)
+
+    @jax.jit
+    def reset_and_step(key):
+        state = env.reset(jax.random.split(key, 3))
+        qvel = state.pipeline_state.qvel.at[1].set(jnp.nan)
+        poisoned = state.replace(pipeline_state=state.pipeline_state.replace(qvel=qvel))
+        # Both steps in one call of a vmapped function: one compile of the MJX step.
+        both = jax.tree.map(lambda a, b: jnp.stack([a, b]), state, poisoned)
+        return state, jax.vmap(env.step, in_axes=(0, None))(both, action)
+
+    first, stepped = jax.device_get(reset_and_step(jax.random.PRNGKey(0)))
+    clean, hit = (jax.tree.map(lambda x, i=i: x[i], stepped) for i in (0, 1))
+    np.testing.assert_array_equal(clean.info[NONFINITE_KEY], 0.0)
+    np.testing.assert_array_equal(hit.info[NONFINITE_KEY], [0.0, 1.0, 0.0])
+    np.testing.assert_array_equal(hit.done, [0.0, 1.0, 0.0])
+    assert hit.reward[1] == 0.0 and hit.info["cost"][1] == 0.0 and hit.info["truncation"][1] == 0.0
+    np.testing.assert_array_equal(hit.info[FINAL_OBS_KEY][1], first.obs[1])
+    np.testing.assert_array_equal(hit.obs[1], first.obs[1])
+    for got, reset_leaf in zip(jax.tree.leaves(hit.pipeline_state), jax.tree.leaves(first.pipeline_state)):
+        np.testing.assert_array_equal(got[1], reset_leaf[1])
+    for leaf in jax.tree.leaves((hit.obs, hit.reward, hit.info["cost"], hit.info[FINAL_OBS_KEY])):
+        assert np.all(np.isfinite(leaf))
+    # The other envs stepped as they do beside an unpoisoned env 1.
+    np.testing.assert_allclose(hit.obs[[0, 2]], clean.obs[[0, 2]], rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(hit.reward[[0, 2]], clean.reward[[0, 2]], rtol=1e-6, atol=1e-6)

@@ -1,0 +1,87 @@
+"""Counts XLA fusions (on a GPU: kernel launches) per env step, a proxy for rollout overhead that
+needs no GPU.
+
+Compiles, for MJX Ant with the torque cost, (1) a ``lax.scan`` of env steps through Brax's own
+training wrappers (``brax.envs.wrappers.training.wrap``, what the bench's limit steps), (2) the
+same through ``rcpo_jax.rollout.wrap_for_training``, and (3) rcpo-jax's ``train_step``, and
+prints the number of ``fusion`` calls in the largest computations of each (the scan body is
+among them). Counts depend on the backend (default: this machine's), so compare them only
+within one run.
+
+Usage: ``python bench/fusions.py [--num-envs 64]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import re
+from typing import Dict, List
+
+
+def fusions_per_computation(hlo_text: str) -> Dict[str, int]:
+    """``{computation name: number of fusion calls in it}`` for an optimised HLO module's text."""
+    counts: Dict[str, int] = {}
+    current = None
+    for line in hlo_text.split("\n"):
+        header = re.match(r"^(?:ENTRY )?%?([\w.\-]+) ", line)
+        if header and line.rstrip().endswith("{"):
+            current = header.group(1)
+            counts[current] = 0
+        elif current is not None and " fusion(" in line:
+            counts[current] += 1
+    return counts
+
+
+def largest(counts: Dict[str, int], n: int = 4) -> List[int]:
+    """The ``n`` largest per-computation counts, largest first."""
+    return sorted(counts.values(), reverse=True)[:n]
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--num-envs", type=int, default=64)
+    parser.add_argument("--steps", type=int, default=20, help="scan length (does not change the counts)")
+    args = parser.parse_args(argv)
+
+    import jax
+    from brax.envs.wrappers import training as brax_training
+
+    import envs
+    import rcpo_jax
+    from rcpo_jax.rollout import wrap_for_training
+
+    num_envs = args.num_envs
+    print(f"backend {jax.default_backend()}, jax {jax.__version__}, MJX Ant torque, {num_envs} envs")
+    wrapped = {
+        "brax wrap (the limit)": brax_training.wrap(envs.make("ant", cost="torque"), 1000, 1),
+        "rcpo wrap_for_training": wrap_for_training(envs.make("ant", cost="torque"), 1000, 1),
+    }
+    for label, env in wrapped.items():
+        state = jax.eval_shape(lambda k, env=env: env.reset(jax.random.split(k, num_envs)), jax.random.PRNGKey(0))
+
+        def run(state, key, env=env):
+            def body(carry, _):
+                state, key = carry
+                key, action_key = jax.random.split(key)
+                action = jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+                return (env.step(state, action), key), None
+
+            return jax.lax.scan(body, (state, key), None, length=args.steps)[0]
+
+        text = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile().as_text()
+        print(f"{label:32s} fusions in the largest computations: {largest(fusions_per_computation(text))}")
+
+    cfg = rcpo_jax.RCPOConfig(
+        env="ant", cost="torque", num_envs=num_envs, batch_size=num_envs // 2, unroll_length=5,
+        num_minibatches=2, num_epochs=4, lambda_lr=1e-5, num_timesteps=10**6)
+    trainer = rcpo_jax.make_trainer(cfg)
+    state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    text = jax.jit(trainer.train_step).lower(state).compile().as_text()
+    counts = fusions_per_computation(text)
+    print(f"{'rcpo train_step':32s} fusions in the largest computations: {largest(counts)}; "
+          f"all: {sum(counts.values())}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
