@@ -5,8 +5,9 @@ Compiles, for MJX Ant with the torque cost, (1) a ``lax.scan`` of env steps thro
 training wrappers (``brax.envs.wrappers.training.wrap``, what the bench's limit steps), (2) the
 same through ``rcpo_jax.rollout.wrap_for_training``, and (3) rcpo-jax's ``train_step``, and
 prints the number of ``fusion`` calls in the largest computations of each (the scan body is
-among them). Counts depend on the backend (default: this machine's), so compare them only
-within one run.
+among them). Counts depend on the backend (default: this machine's; XLA:GPU also merges
+independent small kernels horizontally, which XLA:CPU does not, so CPU counts are an upper bound
+on GPU launches), so compare them only within one run.
 
 Usage: ``python bench/fusions.py [--num-envs 64]``
 """

@@ -39,17 +39,17 @@ class ResetNonfiniteEnvs(Wrapper):
     so the auto-reset outside this wrapper replaces it by its reset state and one diverged
     simulation cannot poison the batch.
 
-    Goes between ``RecordFinalObs`` and Brax's ``AutoResetWrapper``: marking the env done lets the
-    auto-reset's one ``where`` over the physics state do the replacement (a second ``where`` and a
-    finiteness test over every leaf of ``mjx.Data``, about 100 arrays, cost about 140 extra fused
-    kernels per env step). The step is recorded as a termination with reward and cost 0, a finite
-    successor observation (the reset one) and ``info["nonfinite"] = 1``, so neither GAE nor the
-    episode sums see a NaN.
+    Goes between ``RecordFinalObs`` and Brax's ``AutoResetWrapper``, so the auto-reset's own
+    ``where`` over the physics state does the replacement (a second pass after it, a ``where`` and
+    a finiteness test per ``mjx.Data`` leaf, cost ~140 more fused kernels per env step as XLA:CPU
+    compiles it: ``bench/fusions.py``). The step is recorded as a termination with reward and
+    cost 0, a finite successor observation (the reset one) and ``info["nonfinite"] = 1``, so
+    neither GAE nor the episode sums see a NaN.
 
-    Which physics arrays are tested: for an MJX state (it has ``qpos`` and ``qvel``) the integrated
-    state ``qpos``, ``qvel`` and ``act``. Every other ``mjx.Data`` field is recomputed from them in
-    the next step, so a divergence shows there (and in the observation) in the step it happens.
-    For any other ``pipeline_state`` (pure-JAX envs) every float leaf is tested.
+    Physics arrays tested: for an MJX state (it has ``qpos`` and ``qvel``) the integrated state
+    ``qpos``, ``qvel``, ``act``; every other ``mjx.Data`` field is recomputed from them in the next
+    step, so a divergence shows there (and in the observation) in the step it happens. For any
+    other ``pipeline_state`` (pure-JAX envs) every float leaf.
 
     Works on batched envs (after ``VmapWrapper``): ``[B, ...]`` states, ``info["nonfinite"]`` ``[B]``.
     """
