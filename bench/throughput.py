@@ -576,11 +576,16 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
     trainer = make_trainer(cfg)
     step = jax.jit(trainer.train_step, donate_argnums=(0,))
     build_s = _now() - t0
-    _log(name, "built; waiting for the device")
+    # init compiled ahead, off the device's turn (as train.py jits it): run eagerly, the MJX
+    # reset of thousands of envs op by op took ~66 s of each rcpo turn on an H100.
+    t0 = _now()
+    init = jax.jit(trainer.init).lower(jax.random.PRNGKey(0)).compile()
+    init_compile_s = _now() - t0
+    _log(name, f"built, init compiled in {init_compile_s:.1f} s; waiting for the device")
 
     turn.wait()
     t0 = t_dev = _now()
-    state = trainer.init(jax.random.PRNGKey(0))
+    state = init(jax.random.PRNGKey(0))
     jax.block_until_ready(state)
     init_s = _now() - t0
 
@@ -603,7 +608,7 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
         _log(name, f"donating the state failed ({e}); timing without donation")
         donated = False
         step = jax.jit(trainer.train_step)
-        state = trainer.init(jax.random.PRNGKey(0))
+        state = init(jax.random.PRNGKey(0))
         state = jax.tree_util.tree_map(lambda x: jax.device_put(x, dev), state)
         t0 = _now()
         state, metrics = step(state)
@@ -635,7 +640,7 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
     return dict(
         num_envs=num_envs, config=kwargs, dropped_settings=dropped, build_s=build_s,
         state_donated=donated,
-        init_s=init_s, first_call_s=first_s, compile_s=first_s - med, call_times_s=times,
+        init_compile_s=init_compile_s, init_s=init_s, first_call_s=first_s, compile_s=first_s - med, call_times_s=times,
         median_step_s=med,
         warmup_calls=warm,
         compile_monitor_init_and_first_call=mon.between(t_dev, t_timed),
