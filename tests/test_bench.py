@@ -1,8 +1,16 @@
 """bench/throughput.py's pure helpers (the GPU measurements themselves run only in bench/)."""
 
+import json
+import os
+import pathlib
+import subprocess
+import sys
+
 import pytest
 
 from conftest import load_bench_module
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
@@ -82,3 +90,20 @@ def test_fusion_counter_counts_fusion_calls_per_computation():
     counts = fusions.fusions_per_computation(hlo)
     assert counts == {"fused_computation.1": 0, "body.7": 2, "main.3": 1}
     assert fusions.largest(counts, 2) == [2, 1]
+
+
+@pytest.mark.slow
+def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path):
+    """The rcpo-jax worker end to end on MJX Ant (8 envs, CPU): init is compiled before the
+    worker's turn, so inside the turn it only runs (an eager 4096-env MJX init took ~66 s of each
+    turn on an H100), and the timed train_steps compile nothing."""
+    env = dict(os.environ, OUT=str(tmp_path), JAX_PLATFORMS="cpu")
+    done = subprocess.run([sys.executable, str(REPO / "bench" / "throughput.py"), "--cpu-test",
+                           "--parts", "rcpo", "--sizes", "8"],
+                          cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    (result,) = json.loads((tmp_path / "throughput.json").read_text())["results"]
+    assert result["status"] == "ok", result
+    assert result["init_compile_s"] > 10 * result["init_s"]
+    assert result["compiles_during_timed_calls"]["backend_compiles"] == 0
+    assert result["steps_per_s"] > 0
