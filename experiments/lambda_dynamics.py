@@ -18,6 +18,9 @@ Tasks (all run on a CPU in minutes):
   mars_rover   the ``mars_rover_crater`` preset (P(crater) <= 0.05; lambda* = 0.63).
 
 Usage: python experiments/lambda_dynamics.py [--tasks bandit,mars_rover] [--seeds 3]
+       python experiments/lambda_dynamics.py --folders plain=sweep:rcpo_alpha0.12 pid=pid
+       (the same figures for the RCPO members of GPU sweep folders, e.g. the Ant `sweep` and
+       `pid` parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration)
 Writes docs/results/lambda_dynamics.json and docs/results/lambda_dynamics.png (or --out DIR).
 """
 
@@ -31,7 +34,7 @@ import pathlib
 import sys
 import tempfile
 import time
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
 
@@ -53,15 +56,21 @@ TASKS = {
 
 def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:
     """Per-member figures from ``run_sweep``'s ``{name: [M, iterations]}`` metrics."""
-    alpha = cfg.resolved_cost_limit
-    estimate = metrics["episode_cost"]                          # [M, K]: the J_C that drove lambda
+    steps = np.broadcast_to(cfg.num_timesteps / cfg.num_iterations, metrics["episode_cost"].shape)
+    return summarize_curves(cfg.resolved_cost_limit, metrics["episode_cost"], steps,
+                            metrics["lagrange_multiplier"], metrics["episode_reward"])
+
+
+def summarize_curves(alpha: float, estimate: np.ndarray, steps_per_iteration: np.ndarray,
+                     multiplier: np.ndarray, reward: np.ndarray) -> Dict[str, object]:
+    """Per-member figures and their mean/std over members from ``[M, K]`` curves: the J_C
+    estimate that drove lambda, the env steps of each iteration, lambda and episode reward."""
     excess = np.nan_to_num(np.maximum(estimate - alpha, 0.0))
-    steps_per_iteration = cfg.num_timesteps / cfg.num_iterations
     per_member = dict(
-        violation_area=excess.sum(axis=1) * steps_per_iteration / 1e6,
-        max_lambda=np.nanmax(metrics["lagrange_multiplier"], axis=1),
-        final_lambda=[tail_mean(x) for x in metrics["lagrange_multiplier"]],
-        final_reward=[tail_mean(x) for x in metrics["episode_reward"]],
+        violation_area=(excess * steps_per_iteration).sum(axis=1) / 1e6,
+        max_lambda=np.nanmax(multiplier, axis=1),
+        final_lambda=[tail_mean(x) for x in multiplier],
+        final_reward=[tail_mean(x) for x in reward],
         final_cost=[tail_mean(x) for x in estimate],
     )
     out: Dict[str, object] = {k: [float(x) for x in v] for k, v in per_member.items()}
@@ -70,12 +79,42 @@ def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, obje
     return out
 
 
+def summarize_folder(folder: pathlib.Path, group: Optional[str] = None) -> Dict[str, object]:
+    """The same figures for the RCPO members of a ``train.py`` sweep folder (e.g. the GPU
+    session's ``sweep`` and ``pid`` parts), optionally only those of ``group``; members are cut
+    to the iterations all of them logged (a sweep stopped by a time limit)."""
+    from rcpo_jax.plots import load_sweep
+
+    members, _, logged = load_sweep(folder)
+    chosen = [m for m in members if m["kind"] == "rcpo" and (group is None or m["group"] == group)
+              and m["name"] in logged]
+    if not chosen:
+        raise ValueError(f"{folder}: no logged RCPO member{'' if group is None else ' in group ' + group}")
+    alphas = {m["cost_limit"] for m in chosen}
+    if len(alphas) != 1:
+        raise ValueError(f"{folder}: RCPO members at several alphas {sorted(alphas)}; pass a group")
+    n = min(logged[m["name"]]["env_steps"].size for m in chosen)
+    curve = lambda key: np.stack([logged[m["name"]][key][:n] for m in chosen])
+    steps = np.diff(curve("env_steps"), axis=1, prepend=0.0)
+    out = summarize_curves(alphas.pop(), curve("episode_cost"), steps, curve("lagrange_multiplier"),
+                           curve("episode_reward"))
+    out.update(members=[m["name"] for m in chosen], iterations=n,
+               env_steps=float(curve("env_steps")[:, -1].min()))
+    return out
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma list of {list(TASKS)}")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--out", default=str(REPO / "docs" / "results"))
+    parser.add_argument("--folders", nargs="+", metavar="LABEL=DIR[:GROUP]",
+                        help="instead of training: summarize the RCPO members of sweep folders "
+                             "(e.g. plain=sweep:rcpo_alpha0.12 pid=pid) and print / write "
+                             "lambda_dynamics_folders.json")
     args = parser.parse_args(argv)
+    if args.folders:
+        return _summarize_folders(args.folders, pathlib.Path(args.out))
     tasks = [t for t in args.tasks.split(",") if t]
     for task in tasks:
         if task not in TASKS:
@@ -115,6 +154,26 @@ def main(argv=None) -> int:
     print(f"wrote {out_dir / 'lambda_dynamics.json'} and {out_dir / 'lambda_dynamics.png'}")
     return 0
 
+
+
+def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
+    report = {}
+    for spec in specs:
+        label, _, where = spec.partition("=")
+        folder, _, group = where.partition(":")
+        if not label or not folder:
+            raise SystemExit(f"--folders: expected LABEL=DIR[:GROUP], got {spec!r}")
+        figures = summarize_folder(pathlib.Path(folder), group or None)
+        report[label] = dict(folder=folder, group=group or None, **figures)
+        print(f"{label:8s} area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
+              f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
+              f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
+              f"  final J_C {figures['final_cost_mean']:.4g}  ({len(figures['members'])} members,"
+              f" {figures['env_steps'] / 1e6:.1f}M steps)", flush=True)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    (out_dir / "lambda_dynamics_folders.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {out_dir / 'lambda_dynamics_folders.json'}")
+    return 0
 
 def plot(report, curves, path: pathlib.Path) -> None:
     """One row per task: J_C with the alpha line, lambda; mean over seeds, band = min..max."""

@@ -1,0 +1,43 @@
+"""experiments/lambda_dynamics.py's figures from sweep folders (the MJX plain-vs-PID comparison),
+on a hand-made folder whose violation area is known."""
+
+import importlib.util
+import json
+import pathlib
+
+import pytest
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
+spec = importlib.util.spec_from_file_location("lambda_dynamics", REPO / "experiments" / "lambda_dynamics.py")
+lambda_dynamics = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(lambda_dynamics)
+
+
+def _member(folder, name, group, kind, alpha, rows):
+    (folder / "members" / name).mkdir(parents=True)
+    (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
+    return dict(name=name, group=group, kind=kind, seed=0, cost_limit=alpha, lambda_init=0.0,
+                learn_lambda=kind == "rcpo", label=group, index=0)
+
+
+def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
+    alpha = 0.12
+    # J_C is 0.1 above alpha for the first 5 of 10 iterations of 2,000 env steps: area 1e-3.
+    # The second seed logged only 8 iterations (cut by a time limit): both are cut to 8.
+    def rows(iterations, peak):
+        return [dict(episode_cost=alpha + (0.1 if k < 5 else -0.02), lagrange_multiplier=peak * min(k, 5) / 5,
+                     episode_reward=float(k), env_steps=2000.0 * (k + 1)) for k in range(iterations)]
+    members = [_member(tmp_path, "rcpo_alpha0.12_seed0", "rcpo_alpha0.12", "rcpo", alpha, rows(10, 1.0)),
+               _member(tmp_path, "rcpo_alpha0.12_seed1", "rcpo_alpha0.12", "rcpo", alpha, rows(8, 2.0)),
+               _member(tmp_path, "rcpo_alpha0.25_seed0", "rcpo_alpha0.25", "rcpo", 0.25, rows(10, 9.0)),
+               _member(tmp_path, "fixed_lambda1_seed0", "fixed_lambda1", "fixed_lambda", alpha, rows(10, 9.0))]
+    (tmp_path / "sweep.json").write_text(json.dumps({"members": members}))
+    figures = lambda_dynamics.summarize_folder(tmp_path, "rcpo_alpha0.12")
+    assert figures["members"] == ["rcpo_alpha0.12_seed0", "rcpo_alpha0.12_seed1"]
+    assert figures["iterations"] == 8 and figures["env_steps"] == 16_000
+    assert figures["violation_area"] == pytest.approx([1e-3, 1e-3])
+    assert figures["max_lambda"] == pytest.approx([1.0, 2.0])
+    with pytest.raises(ValueError, match="several alphas"):
+        lambda_dynamics.summarize_folder(tmp_path)
+    with pytest.raises(ValueError, match="no logged RCPO member"):
+        lambda_dynamics.summarize_folder(tmp_path, "fixed_lambda1")
