@@ -35,6 +35,7 @@ from typing import Any, Dict, List, Optional, Sequence, TextIO, Tuple
 import numpy as np
 
 from rcpo_jax.config import RCPOConfig
+from rcpo_jax.schedules import lambda_reach
 
 Row = Dict[str, Any]
 MEMBERS_DIR = "members"
@@ -291,6 +292,8 @@ def _sweep_header(members: Sequence[Member]):
         return (f"RCPO sweep on {cfg.env}/{cfg.cost}: {len(members)} members vmapped in one jit, "
                 f"{cfg.num_iterations} iterations x {cfg.env_steps_per_iteration} env steps each, "
                 f"{cfg.num_envs} envs per member ({cfg.resolved_constraint} constraint), "
+                f"an RCPO member's lambda can rise by at most "
+                f"{lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x (J_C - alpha), "
                 f"devices={jax.devices()}; compiling ...")
     return header
 

@@ -6,7 +6,7 @@ import numpy as np
 import optax
 import pytest
 
-from rcpo_jax.schedules import Schedule, check_timescales, per_update_schedule
+from rcpo_jax.schedules import Schedule, check_timescales, lambda_reach, per_update_schedule
 
 
 @pytest.mark.parametrize("schedule", [
@@ -77,3 +77,9 @@ def test_bad_schedule_parameters_name_the_field():
         Schedule(1e-3, kind="inverse_power", tau=0.0).validate("lambda_lr")
     with pytest.raises(ValueError, match="critic_lr"):
         Schedule(-1.0).validate("critic_lr")
+
+
+def test_lambda_reach_is_the_sum_of_the_lambda_rates():
+    assert lambda_reach(0.06, 61) == pytest.approx(0.06 * 61)
+    schedule = Schedule(1.0, kind="inverse_power", tau=1.0, power=1.0)   # 1 / (1 + k)
+    assert lambda_reach(schedule, 4) == pytest.approx(1 + 1 / 2 + 1 / 3 + 1 / 4)

@@ -121,3 +121,17 @@ def test_pid_lagrangian_damps_the_multiplier(two_seed_run):
         assert np.max(pid["lagrange_multiplier"][seed]) < np.max(plain["lagrange_multiplier"][seed])
         assert 0.8 < float(pid["lagrange_multiplier"][seed, -1]) < 1.25
         assert float(np.mean(pid["episode_cost"][seed, -tail:])) <= ALPHA + 0.03
+
+
+def test_lambda_stays_within_its_reach_times_the_largest_violation(two_seed_run):
+    """lambda_K <= lambda_0 + sum_k eta1(k) max(0, J_C,k - alpha) <= reach x the largest gap: the
+    bound the run header prints (``schedules.lambda_reach``)."""
+    from rcpo_jax.schedules import lambda_reach
+
+    cfg, _, metrics = two_seed_run
+    rates = np.asarray(metrics["lambda_lr"][0])
+    for seed in range(2):
+        gap = np.maximum(np.asarray(metrics["episode_cost"][seed]) - ALPHA, 0.0)
+        lam = np.asarray(metrics["lagrange_multiplier"][seed])
+        assert np.all(lam <= cfg.lambda_init + np.cumsum(rates * gap) + 1e-5)
+        assert lam.max() <= lambda_reach(cfg.lambda_lr, cfg.num_iterations) * gap.max() + 1e-5
