@@ -13,7 +13,8 @@
 #            swimmer): RCPO at the task's alpha vs fixed lambda 0 (unconstrained PPO) and three
 #            lambdas from "ignores" to "over-penalised", 3 seeds, one jit. TORQUE_S (or
 #            TORQUE_S_TASK) limits it, TORQUE_STEPS sets env steps per member (default 1e7),
-#            TORQUE_ARGS adds flags to every task (e.g. "--batch-size 256": twice the iterations)
+#            TORQUE_ARGS adds flags to every task. Tasks other than Ant run at batch_size 256 (half
+#            their presets': twice the iterations, so lambda can move twice as far)
 # Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
 # Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, PID_S, VELOCITY_S (seconds).
 set -uo pipefail
@@ -68,8 +69,11 @@ for part in "$@"; do
         humanoid) extra=(--fixed-lambda 0,1,4,16 --num-envs 512) ;;
         *) extra=(--fixed-lambda 0,0.5,2,8) ;;
       esac
+      # Half the presets' batch (as the velocity presets): 122 iterations in 1e7 steps, so an
+      # RCPO member's lambda can reach 7.3 x (J_C - alpha) instead of 3.7 (lambda_reach).
+      [ "$task" = ant ] || extra+=(--batch-size 256)
       limit_var="TORQUE_S_$task"   # a per-task limit (TORQUE_S_humanoid=300) beats TORQUE_S
-      train_part "torque_$task" "${!limit_var:-${TORQUE_S:-190}}" --preset "${task}_torque" --num-envs 1024 \
+      train_part "torque_$task" "${!limit_var:-${TORQUE_S:-540}}" --preset "${task}_torque" --num-envs 1024 \
         --num-timesteps "${TORQUE_STEPS:-10000000}" --log-every 2 --seeds 3 "${extra[@]}" \
         ${TORQUE_ARGS:-} ;;   # TORQUE_ARGS: more flags for every task (e.g. a smaller batch)
     *) echo "unknown part $part" | tee -a "$log" ;;
