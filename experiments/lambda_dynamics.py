@@ -144,16 +144,20 @@ def main(argv=None) -> int:
             report["tasks"][task]["groups"][group] = figures
             curves[task][group] = {k: result.metrics[k] for k in
                                    ("episode_cost", "lagrange_multiplier", "episode_reward")}
-            print(f"{task:10s} {group:5s} area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
-                  f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
-                  f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
-                  f"  final J_C {figures['final_cost_mean']:.4g} (alpha {cfg.resolved_cost_limit:g})"
+            print(f"{task:10s} {group:5s} {_figures_line(figures)} (alpha {cfg.resolved_cost_limit:g})"
                   f"  [{figures['wall_s']:.0f} s]", flush=True)
     (out_dir / "lambda_dynamics.json").write_text(json.dumps(report, indent=2) + "\n")
     plot(report, curves, out_dir / "lambda_dynamics.png")
     print(f"wrote {out_dir / 'lambda_dynamics.json'} and {out_dir / 'lambda_dynamics.png'}")
     return 0
 
+
+def _figures_line(figures: Dict[str, object]) -> str:
+    """One group's figures (``summarize_curves``' means and stds) as a line of text."""
+    return (f"area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
+            f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
+            f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
+            f"  final J_C {figures['final_cost_mean']:.4g}")
 
 
 def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
@@ -165,15 +169,13 @@ def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
             raise SystemExit(f"--folders: expected LABEL=DIR[:GROUP], got {spec!r}")
         figures = summarize_folder(pathlib.Path(folder), group or None)
         report[label] = dict(folder=folder, group=group or None, **figures)
-        print(f"{label:8s} area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
-              f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
-              f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
-              f"  final J_C {figures['final_cost_mean']:.4g}  ({len(figures['members'])} members,"
+        print(f"{label:8s} {_figures_line(figures)}  ({len(figures['members'])} members,"
               f" {figures['env_steps'] / 1e6:.1f}M steps)", flush=True)
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "lambda_dynamics_folders.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {out_dir / 'lambda_dynamics_folders.json'}")
     return 0
+
 
 def plot(report, curves, path: pathlib.Path) -> None:
     """One row per task: J_C with the alpha line, lambda; mean over seeds, band = min..max."""

@@ -84,8 +84,8 @@ def markdown(rows: List[Dict[str, object]]) -> str:
     lines = ["| task | seeds | env steps / member | reward (RCPO here) | cost (limit 25) | feasible | "
              "lambda | wall s (all seeds, one jit) | OmniSafe RCPO reward / cost | OmniSafe PPO-Lag |",
              "|---|---|---|---|---|---|---|---|---|---|"]
+    pub = lambda figures: "-" if figures is None else f"{figures[0]:g} / {figures[1]:g}"
     for r in rows:
-        pub = lambda p: "-" if p is None else f"{p[0]:g} / {p[1]:g}"
         lines.append(
             f"| {r['task']} | {r['seeds']} | {r['env_steps'] / 1e6:.1f}M | {_pm(r['reward_mean'], r['reward_std'], 0)} | "
             f"{_pm(r['cost_mean'], r['cost_std'], 1)} | {'yes' if r['feasible'] else 'no'} | "
