@@ -50,6 +50,7 @@ def main(argv=None) -> int:
     import envs
     import rcpo_jax
     from rcpo_jax.rollout import wrap_for_training
+    from throughput import random_action_scan  # bench/ is sys.path[0] when run as a script
 
     num_envs = args.num_envs
     print(f"backend {jax.default_backend()}, jax {jax.__version__}, MJX Ant torque, {num_envs} envs")
@@ -60,15 +61,7 @@ def main(argv=None) -> int:
     for label, env in wrapped.items():
         state = jax.eval_shape(lambda k, env=env: env.reset(jax.random.split(k, num_envs)), jax.random.PRNGKey(0))
 
-        def run(state, key, env=env):
-            def body(carry, _):
-                state, key = carry
-                key, action_key = jax.random.split(key)
-                action = jax.random.uniform(action_key, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
-                return (env.step(state, action), key), None
-
-            return jax.lax.scan(body, (state, key), None, length=args.steps)[0]
-
+        run = random_action_scan(env, num_envs, args.steps)
         text = jax.jit(run).lower(state, jax.random.PRNGKey(1)).compile().as_text()
         print(f"{label:32s} fusions in the largest computations: {largest(fusions_per_computation(text))}")
 

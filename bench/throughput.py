@@ -49,7 +49,7 @@ import subprocess
 import sys
 import time
 import traceback
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 if REPO not in sys.path:
@@ -137,6 +137,19 @@ def _strip_weak(tree):
     return jax.tree_util.tree_map(lambda x: jnp.astype(jnp.asarray(x), jnp.asarray(x).dtype), tree)
 
 
+def _time_calls(call: Callable, outputs, iters: int):
+    """``(outputs, seconds)``: ``iters`` calls ``outputs = call(outputs, i)``, each timed until
+    its outputs are ready on the device."""
+    import jax
+
+    times = []
+    for i in range(iters):
+        t0 = _now()
+        outputs = jax.block_until_ready(call(outputs, i))
+        times.append(_now() - t0)
+    return outputs, times
+
+
 def _median(xs: List[float]) -> float:
     s = sorted(xs)
     n = len(s)
@@ -214,6 +227,24 @@ def _env(num_envs_unused=None, episode_length: int = 1000):
 # part 1: the limit
 # ---------------------------------------------------------------------------------------------
 
+def random_action_scan(env, num_envs: int, steps: int):
+    """``run(env_state, key) -> (env_state, key)``: ``steps`` steps of the batched ``env`` in a
+    ``lax.scan``, each with uniform random actions ``[num_envs, action_size]`` in [-1, 1]."""
+    import jax
+
+    def run(state, key):
+        def body(carry, _):
+            s, k = carry
+            k, ka = jax.random.split(k)
+            a = jax.random.uniform(ka, (num_envs, env.action_size), minval=-1.0, maxval=1.0)
+            return (env.step(s, a), k), None
+
+        (state, key), _ = jax.lax.scan(body, (state, key), None, length=steps)
+        return state, key
+
+    return run
+
+
 def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str) -> Dict[str, Any]:
     """Raw env throughput: random uniform actions in [-1, 1], a jitted scan of ``steps`` steps."""
     import jax
@@ -224,15 +255,10 @@ def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str) ->
     base, env = _env()
     act = env.action_size
 
-    def run(state, key):
-        def body(carry, _):
-            s, k = carry
-            k, ka = jax.random.split(k)
-            a = jax.random.uniform(ka, (num_envs, act), minval=-1.0, maxval=1.0)
-            s = env.step(s, a)
-            return (s, k), None
+    scan = random_action_scan(env, num_envs, steps)
 
-        (state, key), _ = jax.lax.scan(body, (state, key), None, length=steps)
+    def run(state, key):
+        state, key = scan(state, key)
         # small summary so nothing about the cost can be elided
         return state, key, jnp.mean(state.info["cost"]), jnp.mean(state.reward)
 
@@ -255,12 +281,7 @@ def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str) ->
     state, key, c, r = run_c(state, key)  # warm-up
     jax.block_until_ready((state, c))
     warm_s = _now() - t0
-    times = []
-    for _ in range(iters):
-        t0 = _now()
-        state, key, c, r = run_c(state, key)
-        jax.block_until_ready((state, c))
-        times.append(_now() - t0)
+    (state, key, c, r), times = _time_calls(lambda out, i: run_c(out[0], out[1]), (state, key, c, r), iters)
     t_end = _now()
     mem = _device_memory()
     turn.done()
@@ -532,29 +553,17 @@ def bench_ppo(num_envs: int, num_timesteps: int, epochs: int, turn: Turn, name: 
 # part 3: rcpo-jax
 # ---------------------------------------------------------------------------------------------
 
-def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Turn] = None,
-               name: str = "rcpo", overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
-    """rcpo-jax's trainer at Brax's Ant settings: env steps/s of ``train_step``, compile time.
-
-    Uses ``rcpo_jax.RCPOConfig(env="ant", cost="torque", num_envs=..., batch_size=2048,
-    unroll_length=5, num_minibatches=32, num_epochs=4, ...)`` and ``rcpo_jax.make_trainer(cfg)``,
-    whose ``.init(key) -> state`` and ``.train_step(state) -> (state, metrics)`` (metrics hold a
-    cumulative "env_steps"). ``train_step`` is wrapped in ``jax.jit`` (a no-op if it is jitted
-    already) with the state donated. Compile time = first call - median steady call.
-    Settings the config does not have are listed under "dropped_settings".
+def _rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
+    """``(cfg, trainer, kwargs, dropped)``: rcpo-jax's trainer at Brax's Ant settings (torque cost,
+    ``num_envs`` envs, ``overrides`` on top); ``dropped`` lists settings ``RCPOConfig`` lacks.
 
     Raises ImportError/AttributeError if the API is missing (the caller reports a skip).
     """
     import dataclasses as dc
 
-    import jax
-
-    turn = turn or Turn(name, None)
     import rcpo_jax  # noqa: F401  (ImportError -> skip)
 
-    mon = CompileMonitor()
     RCPOConfig = rcpo_jax.RCPOConfig
-    make_trainer = rcpo_jax.make_trainer
     wanted = dict(
         env="ant", cost="torque", num_envs=num_envs, batch_size=2048, unroll_length=5,
         num_minibatches=32, num_epochs=4, episode_length=1000, discount=0.97,
@@ -570,10 +579,29 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
         fields = set(inspect.signature(RCPOConfig).parameters)
     kwargs = {k: v for k, v in wanted.items() if k in fields}
     dropped = sorted(set(wanted) - set(kwargs))
-
-    t0 = _now()
     cfg = RCPOConfig(**kwargs)
-    trainer = make_trainer(cfg)
+    return cfg, rcpo_jax.make_trainer(cfg), kwargs, dropped
+
+
+def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Turn] = None,
+               name: str = "rcpo", overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """rcpo-jax's trainer at Brax's Ant settings: env steps/s of ``train_step``, compile time.
+
+    Uses ``rcpo_jax.RCPOConfig(env="ant", cost="torque", num_envs=..., batch_size=2048,
+    unroll_length=5, num_minibatches=32, num_epochs=4, ...)`` and ``rcpo_jax.make_trainer(cfg)``,
+    whose ``.init(key) -> state`` and ``.train_step(state) -> (state, metrics)`` (metrics hold a
+    cumulative "env_steps"). ``train_step`` is wrapped in ``jax.jit`` (a no-op if it is jitted
+    already) with the state donated. Compile time = first call - median steady call.
+    Settings the config does not have are listed under "dropped_settings".
+
+    Raises ImportError/AttributeError if the API is missing (the caller reports a skip).
+    """
+    import jax
+
+    turn = turn or Turn(name, None)
+    mon = CompileMonitor()
+    t0 = _now()
+    cfg, trainer, kwargs, dropped = _rcpo_trainer(num_envs, overrides)
     step = jax.jit(trainer.train_step, donate_argnums=(0,))
     build_s = _now() - t0
     # init compiled ahead, off the device's turn (as train.py jits it): run eagerly, the MJX
@@ -653,6 +681,68 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
     )
 
 
+def bench_rollout(num_envs: int, mode: str, iters: int = 5, turn: Optional[Turn] = None,
+                  name: str = "rollout", overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+    """One ``train_step``'s data collection alone, at the trainer's settings: where the
+    rollout's time goes.
+
+    ``mode`` "policy": ``trainer.collect``, the unrolls ``train_step`` runs (policy sampling, the
+    training wrappers, episode sums; every ``Transition [U, T, B, ...]`` is returned, so none is
+    elided). ``mode`` "random": the same number of steps of the trainer's env (Brax's training
+    wrappers plus ``RecordFinalObs`` and ``ResetNonfiniteEnvs``) with uniform random actions, as
+    the limit steps Brax's wrappers alone. Compiled ahead with the state donated; seconds per
+    call are the median of ``iters`` calls after one warm-up call.
+    """
+    import jax
+    import jax.numpy as jnp
+
+    if mode not in ("policy", "random"):
+        raise ValueError(f"mode must be 'policy' or 'random', got {mode!r}")
+    turn = turn or Turn(name, None)
+    mon = CompileMonitor()
+    t0 = _now()
+    cfg, trainer, kwargs, _ = _rcpo_trainer(num_envs, overrides)
+    if trainer.collect is None:
+        raise ValueError("trainer.collect is None (a data-parallel trainer): run on one device")
+    steps = cfg.unrolls_per_iteration * cfg.unroll_length
+    if mode == "policy":
+        def run(state, key):
+            carry, data = trainer.collect(state, key)
+            return state.replace(env_state=carry.env_state, episode_stats=carry.episode_stats), data
+    else:
+        scan = random_action_scan(trainer.env, num_envs, steps)
+
+        def run(state, key):
+            env_state, _ = scan(state.env_state, key)
+            return state.replace(env_state=env_state), jnp.mean(env_state.info["cost"])
+
+    key = jax.random.PRNGKey(0)
+    init = jax.jit(trainer.init).lower(key).compile()
+    state_shape = jax.eval_shape(trainer.init, key)
+    run_c = jax.jit(run, donate_argnums=(0,)).lower(state_shape, key).compile()
+    compile_s = _now() - t0
+    _log(name, f"compiled in {compile_s:.1f} s; waiting for the device")
+
+    turn.wait()
+    t_dev = _now()
+    state = init(key)  # compiled: committed leaves, each in its own buffer (donatable)
+    state, out = run_c(state, key)  # warm-up
+    jax.block_until_ready((state, out))
+    (state, out), times = _time_calls(
+        lambda prev, i: run_c(prev[0], jax.random.PRNGKey(i + 1)), (state, out), iters)
+    t_end = _now()
+    mem = _device_memory()
+    turn.done()
+    med = _median(times)
+    env_steps = steps * num_envs
+    return dict(
+        num_envs=num_envs, mode=mode, config=kwargs, steps_per_call=steps, iters=iters,
+        compile_s=compile_s, call_times_s=times, median_call_s=med,
+        compile_monitor=mon.between(0.0, t_dev), compiles_during_device_phase=mon.between(t_dev, t_end),
+        env_steps_per_call=env_steps, steps_per_s=env_steps / med, memory=mem,
+    )
+
+
 # ---------------------------------------------------------------------------------------------
 # worker entry
 # ---------------------------------------------------------------------------------------------
@@ -684,6 +774,9 @@ def worker_main(spec: Dict[str, Any]) -> int:
                 return _write(spec, result, t0)
             result.update(bench_rcpo(spec["num_envs"], spec["iters"], 1, turn, name,
                                      spec.get("overrides", {})))
+        elif kind == "rollout":
+            result.update(bench_rollout(spec["num_envs"], spec["mode"], spec["iters"], turn, name,
+                                        spec.get("overrides", {})))
         else:
             raise ValueError(kind)
         result["status"] = "ok"
@@ -736,6 +829,11 @@ def _plan(args) -> List[Dict[str, Any]]:
         one_epoch = dict(rcpo_over, num_epochs=1, lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))
         breakdown = [dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
                           iters=args.rcpo_iters, overrides=one_epoch)]
+        # The rollout alone, with the policy and with random actions through the same wrappers:
+        # splits rollout + GAE into physics, our wrappers, policy + bookkeeping, and GAE + rest.
+        breakdown += [dict(kind="rollout", name=f"rollout-{train_envs}-{mode}", num_envs=train_envs,
+                           mode=mode, iters=args.rcpo_iters, overrides=rcpo_over)
+                      for mode in ("policy", "random")]
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
     # triple that both target ratios need.
@@ -780,8 +878,14 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
 
     From the median step times of ``rcpo-N`` (``num_epochs`` epochs) and ``rcpo-N-epochs1`` and
     the env limit ``limit-N`` (steps/s): sgd_epoch = (t_full - t_one) / (num_epochs - 1);
-    rollout_and_gae = t_one - sgd_epoch; env = env steps per iteration / limit steps/s (the raw
-    physics share of the rollout). ``None`` unless both rcpo variants ran.
+    rollout_and_gae = t_one - sgd_epoch; env_physics = env steps per iteration / limit steps/s
+    (the raw physics share of the rollout, Brax's wrappers). With the rollout-alone variants
+    ``rollout-N-policy`` and ``rollout-N-random`` (median call seconds) also:
+    rollout = the policy rollout; our_wrappers = random-action rollout - env_physics (what
+    ``RecordFinalObs`` and ``ResetNonfiniteEnvs`` add); policy_and_bookkeeping = policy rollout -
+    random-action rollout (sampling, episode sums, stored transitions); gae_and_rest =
+    rollout_and_gae - rollout (values, GAE, normaliser update, lambda step, metrics).
+    ``None`` unless both rcpo variants ran.
     """
     by_name = {r["name"]: r for r in results if r.get("status") == "ok"}
     full, one = by_name.get(f"rcpo-{num_envs}"), by_name.get(f"rcpo-{num_envs}-epochs1")
@@ -793,6 +897,14 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
     limit = by_name.get(f"limit-{num_envs}")
     if limit and limit.get("steps_per_s"):
         out["env_physics_s"] = full["env_steps_per_call"] / limit["steps_per_s"]
+    policy, random = by_name.get(f"rollout-{num_envs}-policy"), by_name.get(f"rollout-{num_envs}-random")
+    if policy:
+        out["rollout_s"] = policy["median_call_s"]
+        out["gae_and_rest_s"] = out["rollout_and_gae_s"] - policy["median_call_s"]
+    if random and "env_physics_s" in out:
+        out["our_wrappers_s"] = random["median_call_s"] - out["env_physics_s"]
+    if policy and random:
+        out["policy_and_bookkeeping_s"] = policy["median_call_s"] - random["median_call_s"]
     return out
 
 
@@ -957,6 +1069,8 @@ def _print_table(header, results):
             timed = f"{r['iters']}x{r['steps_per_call']} steps, median"
         elif r["kind"] == "ppo":
             timed = f"{r['epochs'] - 1} epochs x {r['steps_per_epoch']:,}"
+        elif r["kind"] == "rollout":
+            timed = f"{r['iters']}x{r['steps_per_call']} steps, median ({r['mode']} actions)"
         else:
             timed = f"{len(r['call_times_s'])} train_steps"
         mon = (r.get("compile_monitor") or r.get("compile_monitor_first_epoch")
@@ -1007,7 +1121,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-policy-stats", action="store_true")
     p.add_argument("--rcpo-iters", type=int, default=5, help="timed rcpo train_step calls")
     p.add_argument("--breakdown", action="store_true",
-                   help="also rcpo at --train-envs with 1 SGD epoch: splits a train_step into rollout+GAE and SGD")
+                   help="also rcpo at --train-envs with 1 SGD epoch and its rollout alone (policy and random "
+                        "actions): splits a train_step into physics, wrappers, policy, GAE and SGD")
     p.add_argument("--triton-variant", action="store_true",
                    help="also run limit and a short PPO at --train-envs with "
                         "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)")

@@ -66,6 +66,9 @@ class Trainer:
         replicated) and ``train_step`` expects it so.
       state_sharding: the ``TrainState`` of ``NamedSharding`` s of that placement (``None``
         for one device).
+      collect: ``(TrainState, key) -> (RolloutCarry, Transition [U, T, B, ...])``, the data
+        collection of one ``train_step`` (``U`` unrolls of ``T`` steps of the ``B`` envs) as it
+        runs there, for timing it apart (``bench/throughput.py``); ``None`` when data-parallel.
     """
 
     config: RCPOConfig
@@ -76,6 +79,7 @@ class Trainer:
     train: Callable
     mesh: Optional[Mesh] = None
     state_sharding: Any = None
+    collect: Optional[Callable] = None
 
     @property
     def num_devices(self) -> int:
@@ -372,7 +376,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         state = init(key, cost_limit, lambda_init, learn_lambda)
         return jax.lax.scan(lambda s, _: train_step(s), state, None, length=cfg.num_iterations)
 
-    return Trainer(cfg, train_env, networks, init, train_step, train, mesh, state_sharding)
+    return Trainer(cfg, train_env, networks, init, train_step, train, mesh, state_sharding,
+                   collect if mesh is None else None)
 
 
 def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: int):

@@ -30,6 +30,23 @@ def test_time_breakdown_splits_a_step_into_rollout_and_sgd(throughput):
     assert split == pytest.approx(dict(step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.2))
 
 
+def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(throughput):
+    # rollout + GAE 0.2 s of which the policy rollout alone is 0.15 s (GAE and the rest 0.05 s);
+    # random actions through our wrappers 0.12 s against 0.1 s of raw physics (Brax's wrappers):
+    # our wrappers 0.02 s, policy and bookkeeping 0.03 s.
+    results = [
+        dict(name="rcpo-4096", status="ok", median_step_s=1.0, env_steps_per_call=327_680),
+        dict(name="rcpo-4096-epochs1", status="ok", median_step_s=0.4, env_steps_per_call=327_680),
+        dict(name="limit-4096", status="ok", steps_per_s=3_276_800.0),
+        dict(name="rollout-4096-policy", status="ok", median_call_s=0.15),
+        dict(name="rollout-4096-random", status="ok", median_call_s=0.12),
+    ]
+    split = throughput.time_breakdown(results, 4096, num_epochs=4)
+    assert split == pytest.approx(dict(
+        step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.1, rollout_s=0.15,
+        gae_and_rest_s=0.05, our_wrappers_s=0.02, policy_and_bookkeeping_s=0.03))
+
+
 def test_time_breakdown_needs_both_rcpo_variants(throughput):
     results = [dict(name="rcpo-4096", status="ok", median_step_s=1.0, env_steps_per_call=1),
                dict(name="rcpo-4096-epochs1", status="skipped")]
@@ -55,9 +72,10 @@ def test_plan_runs_the_training_size_triple_first(throughput):
     args = throughput.build_parser().parse_args(
         ["--breakdown", "--triton-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
     names = [spec["name"] for spec in throughput._plan(args)]
-    assert names[:4] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1"]
-    assert names[4:10] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
-    assert names[10:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton"]
+    assert names[:6] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1",
+                         "rollout-4096-policy", "rollout-4096-random"]
+    assert names[6:12] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
+    assert names[12:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton"]
     ppo = {spec["name"]: spec for spec in throughput._plan(args) if spec["kind"] == "ppo"}
     assert ppo["ppo-4096"]["num_timesteps"] == 2 and ppo["ppo-4096"]["measure_policies"]
     assert ppo["ppo-1024"]["num_timesteps"] == 1 and not ppo["ppo-1024"]["measure_policies"]
@@ -65,12 +83,14 @@ def test_plan_runs_the_training_size_triple_first(throughput):
 
 def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
-    assert [spec["name"] for spec in throughput._plan(args)] == ["limit-4096", "rcpo-4096", "rcpo-4096-epochs1"]
+    assert [spec["name"] for spec in throughput._plan(args)] == [
+        "limit-4096", "rcpo-4096", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random"]
 
 
 def test_plan_without_the_training_size_still_runs_the_breakdown(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
-    assert [spec["name"] for spec in throughput._plan(args)] == ["rcpo-1024", "rcpo-4096-epochs1"]
+    assert [spec["name"] for spec in throughput._plan(args)] == [
+        "rcpo-1024", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random"]
 
 
 def test_fusion_counter_counts_fusion_calls_per_computation():
@@ -107,3 +127,18 @@ def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path):
     assert result["init_compile_s"] > 10 * result["init_s"]
     assert result["compiles_during_timed_calls"]["backend_compiles"] == 0
     assert result["steps_per_s"] > 0
+
+
+@pytest.mark.slow
+def test_rollout_alone_variants_time_one_train_steps_collection(throughput):
+    """The breakdown's rollout-alone workers on MJX Ant (8 envs, CPU): each times one iteration's
+    env steps (U unrolls x T steps x B envs), compiled ahead, so nothing compiles in its turn."""
+    overrides = dict(batch_size=8, num_minibatches=2, lambda_lr=1e-4)
+    for mode in ("policy", "random"):
+        result = throughput.bench_rollout(8, mode, iters=2, overrides=overrides)
+        cfg, *_ = throughput._rcpo_trainer(8, overrides)
+        assert result["env_steps_per_call"] == cfg.env_steps_per_iteration
+        assert result["compiles_during_device_phase"]["backend_compiles"] == 0
+        assert result["median_call_s"] > 0 and result["steps_per_s"] > 0
+    with pytest.raises(ValueError, match="mode"):
+        throughput.bench_rollout(8, "greedy", overrides=overrides)

@@ -163,6 +163,7 @@ def test_mesh_of_one_device_runs_the_unsharded_algorithm():
     single, single_metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
     trainer = rcpo_jax.make_trainer(cfg, mesh=parallel.make_mesh(1))
     assert trainer.num_devices == 1 and trainer.state_sharding is not None
+    assert trainer.collect is None  # the sharded step's collection runs per device, not alone
     meshed, meshed_metrics = jax.jit(trainer.train)(jax.random.PRNGKey(0))
     assert cases.max_difference(single, meshed) < 1e-6
     assert cases.max_difference(single_metrics, meshed_metrics) < 1e-6

@@ -94,6 +94,20 @@ def test_train_step_traces_once():
     assert len(traces) == 1
 
 
+def test_trainer_collect_is_the_rollout_train_step_runs():
+    """``Trainer.collect`` (timed alone by the bench) with the rollout key ``train_step`` draws
+    gives ``[U, T, B]`` transitions whose mean reward is the step's ``step_reward``."""
+    cfg = bandit_config(iterations=10)
+    trainer = rcpo_jax.make_trainer(cfg)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    rollout_key = jax.random.split(state.rng, 4)[1]
+    carry, data = jax.jit(trainer.collect)(state, rollout_key)
+    _, metrics = jax.jit(trainer.train_step)(state)
+    assert data.reward.shape == (cfg.unrolls_per_iteration, cfg.unroll_length, cfg.num_envs)
+    assert data.reward.size == cfg.env_steps_per_iteration
+    np.testing.assert_allclose(float(jnp.mean(data.reward)), float(metrics["step_reward"]), rtol=1e-6)
+
+
 def test_metrics_have_one_row_per_iteration(two_seed_run):
     cfg, _, metrics = two_seed_run
     for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps"):
