@@ -48,3 +48,63 @@ def compute_gae(
         backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True
     )
     return advantages, advantages + values
+
+
+def max_truncations_per_env(num_steps: int, episode_length: int, action_repeat: int = 1) -> int:
+    """The most time-limit truncations one env can have in ``num_steps`` consecutive env steps.
+
+    Brax's ``EpisodeWrapper`` truncates when an episode's step counter (``action_repeat`` per env
+    step, reset to 0 after every episode end) reaches ``episode_length``, so two truncations of
+    one env are at least ``ceil(episode_length / action_repeat)`` env steps apart.
+    """
+    steps_per_episode = max(-(-episode_length // action_repeat), 1)
+    return -(-num_steps // steps_per_episode)
+
+
+def successor_values(
+    value_of,
+    obs: jax.Array,
+    next_obs: jax.Array,
+    truncations: jax.Array,
+    max_truncations: int,
+) -> Tuple[jax.Array, jax.Array]:
+    """``(V(s_t), V(s'_t))`` for ``compute_gae`` with one value pass over ``obs`` instead of two.
+
+    Along consecutive env steps the successor ``next_obs[t]`` of a step that did not end its
+    episode is ``obs[t + 1]``, so ``V(s'_t) = V(obs[t + 1])`` there, and the last step's is
+    ``V(next_obs[-1])``. Only truncated steps need ``V`` of their own ``next_obs`` (the final
+    observation before the auto-reset): at most ``max_truncations`` per env
+    (``max_truncations_per_env``), gathered and evaluated apart. At a terminated step the result
+    is ``V`` of the reset observation, which ``compute_gae`` multiplies by 0.
+
+    Args:
+      value_of: ``[N, obs] -> [N]`` values (any leading shape).
+      obs, next_obs: ``[S, B, obs]``: ``S`` consecutive steps of ``B`` envs, time-major.
+      truncations: ``[S, B]``, 1 where the step hit the time limit.
+      max_truncations: static bound on truncations per env in the ``S`` steps; too small a
+        bound gives wrong values at the truncations past it.
+
+    Returns:
+      ``values``, ``next_values``: ``[S, B]``; ``next_values`` equals ``value_of(next_obs)`` at
+      every step that was not a termination.
+    """
+    num_steps = obs.shape[0]
+    values = value_of(obs)
+    last = value_of(next_obs[-1:])
+    next_values = jnp.concatenate([values[1:], last], axis=0)
+    if num_steps == 1:
+        return values, last
+    num_truncations = min(max_truncations, num_steps - 1)  # the last step's is exact already
+    if num_truncations <= 0:
+        return values, next_values
+
+    def per_env(truncated, env_next_obs, env_next_values):
+        # the first ``num_truncations`` truncated steps of this env (padding: step 0, kept only
+        # if it was truncated itself)
+        (steps,) = jnp.nonzero(truncated[:-1] > 0, size=num_truncations, fill_value=0)
+        keep = truncated[steps] > 0
+        fixed = jnp.where(keep, value_of(env_next_obs[steps]), env_next_values[steps])
+        return env_next_values.at[steps].set(fixed)
+
+    next_values = jax.vmap(per_env, in_axes=(1, 1, 1), out_axes=1)(truncations, next_obs, next_values)
+    return values, next_values

@@ -23,7 +23,7 @@ from jax.sharding import Mesh
 
 from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig, check_divisible_by_devices
-from rcpo_jax.gae import compute_gae
+from rcpo_jax.gae import compute_gae, max_truncations_per_env, successor_values
 from rcpo_jax.lagrange import (
     make_lagrange_optimizer,
     penalized_reward,
@@ -182,6 +182,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
     # Per device: its envs' transitions, and its share of each minibatch (all of them on one).
     num_transitions = cfg.unrolls_per_iteration * cfg.unroll_length * cfg.num_envs // shards
     minibatch_size = num_transitions // cfg.num_minibatches
+    steps_per_iteration = cfg.unrolls_per_iteration * cfg.unroll_length  # per env
+    max_truncations = max_truncations_per_env(steps_per_iteration, cfg.episode_length, cfg.action_repeat)
 
     def dummy_action():
         if num_discrete_actions:
@@ -237,8 +239,15 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         value_of = lambda obs: networks.value(
             critic_params, normalize(obs, normalizer, cfg.normalize_observations))
         rewards = cfg.reward_scaling * penalized_reward(data.reward, data.cost, multiplier)
+        # The U unrolls are consecutive steps of the same envs: one value pass over the
+        # observations, plus the final observations of the (few) truncated steps.
+        as_steps = lambda x: x.reshape((steps_per_iteration,) + x.shape[2:])
+        values, next_values = successor_values(
+            value_of, as_steps(data.obs), as_steps(data.next_obs), as_steps(data.truncation),
+            max_truncations)
+        as_unrolls = lambda x: x.reshape(data.reward.shape)
         gae = jax.vmap(compute_gae, in_axes=(0, 0, 0, 0, 0, None, None))
-        return gae(rewards, value_of(data.obs), value_of(data.next_obs), data.termination,
+        return gae(rewards, as_unrolls(values), as_unrolls(next_values), data.termination,
                    data.truncation, cfg.discount, cfg.gae_lambda)
 
     def sgd_step(carry, minibatch):

@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from rcpo_jax.gae import compute_gae
+from rcpo_jax.gae import compute_gae, max_truncations_per_env, successor_values
 
 
 def reference_gae(rewards, values, next_values, terminations, truncations, discount, lam):
@@ -70,3 +70,63 @@ def test_episode_boundary_cuts_the_recursion():
     advantages, _ = compute_gae(rewards, values, next_values, np.zeros_like(rewards), truncations, 0.9, 1.0)
     assert float(advantages[0, 0]) == 0.0
     assert float(advantages[1, 0]) == 100.0
+
+
+def episode_stream(seed, steps, envs, episode_length, obs_size=3, p_terminate=0.1):
+    """Observations of ``envs`` auto-reset envs over ``steps`` steps as the training wrappers
+    record them: ``obs[t]``, ``next_obs[t]`` (the final observation where step t ended its
+    episode), terminations and time-limit truncations (Brax's EpisodeWrapper counter)."""
+    rng = np.random.default_rng(seed)
+    current = rng.normal(size=(envs, obs_size))
+    counter = np.zeros(envs, int)
+    obs, next_obs = np.zeros((steps, envs, obs_size)), np.zeros((steps, envs, obs_size))
+    term, trunc = np.zeros((steps, envs)), np.zeros((steps, envs))
+    for t in range(steps):
+        obs[t] = current
+        successor = rng.normal(size=(envs, obs_size))
+        counter += 1
+        term[t] = rng.random(envs) < p_terminate
+        trunc[t] = (counter >= episode_length) & (term[t] == 0)
+        next_obs[t] = successor
+        done = (term[t] + trunc[t]) > 0
+        counter[done] = 0
+        current = np.where(done[:, None], rng.normal(size=(envs, obs_size)), successor)
+    return obs, next_obs, term, trunc
+
+
+def toy_value(x):
+    return jax.numpy.tanh(x @ jax.numpy.array([0.5, -1.0, 2.0])) + jax.numpy.sum(x**2, axis=-1)
+
+
+@pytest.mark.parametrize("steps,episode_length", [(12, 3), (12, 4), (7, 100), (10, 1), (1, 1), (20, 5)])
+def test_successor_values_match_a_value_pass_over_every_next_obs(steps, episode_length):
+    obs, next_obs, term, trunc = episode_stream(0, steps, 6, episode_length)
+    bound = max_truncations_per_env(steps, episode_length)
+    assert trunc.sum(axis=0).max() <= bound
+    values, next_values = jax.jit(successor_values, static_argnums=(0, 4))(
+        toy_value, *[np.float32(x) for x in (obs, next_obs, trunc)], bound)
+    expected = np.asarray(toy_value(np.float32(next_obs)))
+    not_terminated = term == 0
+    np.testing.assert_allclose(np.asarray(values), np.asarray(toy_value(np.float32(obs))), rtol=1e-6)
+    np.testing.assert_allclose(np.asarray(next_values)[not_terminated], expected[not_terminated], rtol=1e-6)
+    # and so the same GAE as with V over every next_obs
+    rewards = np.random.default_rng(1).normal(size=term.shape)
+    full = compute_gae(*[np.float32(x) for x in (rewards, values, expected, term, trunc)], 0.97, 0.95)
+    fast = compute_gae(*[np.float32(x) for x in (rewards, values, next_values, term, trunc)], 0.97, 0.95)
+    np.testing.assert_allclose(np.asarray(fast[0]), np.asarray(full[0]), rtol=1e-5, atol=1e-5)
+
+
+def test_successor_values_with_too_small_a_bound_miss_truncations():
+    """The bound is load-bearing: one fewer than an env's truncations leaves one wrong."""
+    obs, next_obs, term, trunc = episode_stream(0, 12, 6, 3, p_terminate=0.0)
+    assert trunc[:-1].sum(axis=0).max() == 3
+    _, next_values = successor_values(toy_value, *[np.float32(x) for x in (obs, next_obs, trunc)], 2)
+    assert not np.allclose(np.asarray(next_values), np.asarray(toy_value(np.float32(next_obs))))
+
+
+def test_max_truncations_per_env_counts_whole_and_started_episodes():
+    assert max_truncations_per_env(80, 1000) == 1
+    assert max_truncations_per_env(12, 3) == 4
+    assert max_truncations_per_env(13, 3) == 5
+    assert max_truncations_per_env(10, 1000, action_repeat=4) == 1
+    assert max_truncations_per_env(10, 8, action_repeat=4) == 5  # 2 env steps per episode

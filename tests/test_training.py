@@ -108,6 +108,30 @@ def test_trainer_collect_is_the_rollout_train_step_runs():
     np.testing.assert_allclose(float(jnp.mean(data.reward)), float(metrics["step_reward"]), rtol=1e-6)
 
 
+def test_one_value_pass_gives_every_successor_value_on_real_rollouts():
+    """``successor_values`` (what ``train_step`` feeds GAE) on the trainer's own rollouts of an
+    env with 2-step time limits (several truncations per env per iteration, terminations from
+    the crater): V(obs[t + 1]) is V(next_obs[t]) wherever step t did not end its episode, and
+    the gathered truncated steps' values are V of their final observations."""
+    from rcpo_jax.gae import max_truncations_per_env, successor_values
+
+    cfg = RCPOConfig(env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes",
+                     num_envs=8, unroll_length=3, batch_size=8, num_minibatches=4, num_epochs=1,
+                     episode_length=2, num_timesteps=96, lambda_lr=1e-4)
+    trainer = rcpo_jax.make_trainer(cfg)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    _, data = jax.jit(trainer.collect)(state, jax.random.PRNGKey(1))
+    steps = cfg.unrolls_per_iteration * cfg.unroll_length
+    as_steps = lambda x: np.asarray(x).reshape((steps,) + x.shape[2:])  # noqa: E731
+    obs, next_obs, term, trunc = map(as_steps, (data.obs, data.next_obs, data.termination, data.truncation))
+    assert trunc[:-1].sum(axis=0).max() >= 2 and term.sum() > 0  # both paths are exercised
+    value_of = lambda x: jnp.sum(jnp.sin(x * jnp.arange(1.0, x.shape[-1] + 1.0)), axis=-1)  # noqa: E731
+    _, next_values = successor_values(value_of, obs, next_obs, trunc,
+                                      max_truncations_per_env(steps, cfg.episode_length))
+    expected = np.asarray(value_of(next_obs))
+    np.testing.assert_allclose(np.asarray(next_values)[term == 0], expected[term == 0], rtol=1e-6)
+
+
 def test_metrics_have_one_row_per_iteration(two_seed_run):
     cfg, _, metrics = two_seed_run
     for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps"):
