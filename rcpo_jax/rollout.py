@@ -106,8 +106,9 @@ def zero_episode_stats(num_envs: int) -> EpisodeStats:
 
 
 class CompletedEpisodes(NamedTuple):
-    """Sums over the episodes that ended during a rollout (scalars ``[]``), and the count of env
-    steps whose physics went non-finite (those envs were reset)."""
+    """Per-env sums ``[B]`` over the episodes that ended during a rollout, and the count of env
+    steps whose physics went non-finite (those envs were reset); ``train_step`` sums them over
+    the envs."""
 
     count: jax.Array
     reward: jax.Array
@@ -169,8 +170,8 @@ def make_unroll(
     """Returns ``unroll(actor_params, normalizer, carry) -> (carry, Transition [T, B, ...])``.
 
     Runs ``unroll_length`` steps of the batched training env with the stochastic policy and keeps
-    each env's running episode sums, adding finished episodes to ``carry.completed`` (sums over
-    this device's envs when sharded; ``B`` is then the per-device env count).
+    each env's running episode sums, adding finished episodes to ``carry.completed`` (``[B]``
+    per-env sums; ``B`` is the per-device env count when sharded).
     """
     from rcpo_jax.lagrange import episode_constraint_value  # local: avoids an import cycle
 
@@ -195,11 +196,13 @@ def make_unroll(
         )
         finished = episode_constraint_value(stats.cost, stats.discounted_cost, stats.length, constraint)
         ended = done * (1.0 - reset_bad)  # an episode cut short by a reset is not a sample of J_C
+        # per-env sums, reduced once after the rollout: elementwise adds fuse with the episode
+        # sums above, four reductions per env step would not (7 fewer kernels per step on CPU)
         completed = CompletedEpisodes(
-            count=carry.completed.count + jnp.sum(ended),
-            reward=carry.completed.reward + jnp.sum(ended * stats.reward),
-            constraint=carry.completed.constraint + jnp.sum(ended * finished),
-            nonfinite_resets=carry.completed.nonfinite_resets + jnp.sum(reset_bad),
+            count=carry.completed.count + ended,
+            reward=carry.completed.reward + ended * stats.reward,
+            constraint=carry.completed.constraint + ended * finished,
+            nonfinite_resets=carry.completed.nonfinite_resets + reset_bad,
         )
         keep = 1.0 - done
         stats = EpisodeStats(

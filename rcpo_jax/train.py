@@ -226,9 +226,9 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
 
     def collect(state: TrainState, key: jax.Array):
         """All unrolls of one iteration -> (carry, Transition ``[U, T, B, ...]``)."""
-        zero = jnp.zeros((), jnp.float32)
+        zero = lambda: jnp.zeros_like(state.episode_stats.reward)  # noqa: E731  [B] per env
         carry = RolloutCarry(state.env_state, state.episode_stats,
-                             CompletedEpisodes(zero, zero, zero, zero), key)
+                             CompletedEpisodes(zero(), zero(), zero(), zero()), key)
         return jax.lax.scan(
             lambda c, _: unroll(state.actor_params, state.normalizer, c),
             carry, None, length=cfg.unrolls_per_iteration,
@@ -304,7 +304,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
 
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
-        completed = par.sum(carry.completed)
+        completed = par.sum(jax.tree.map(jnp.sum, carry.completed))
         if cfg.constraint_estimator == "rollout":
             estimate = par.mean(rollout_constraint_estimate(
                 data.cost, constraint, cfg.episode_length, cfg.discount))
