@@ -127,6 +127,9 @@ class SweepSpec:
             raise ValueError(f"num_devices: a sweep vmaps its runs on one device, so it must be 1, "
                              f"got {cfg.num_devices} (run data-parallel training without "
                              "--seeds/--cost-limits/--fixed-lambda)")
+        if self.cost_limits and not cfg.learn_lambda:
+            raise ValueError("cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
+                             "is false, so the sweep has none (drop --cost-limits, or --learn-lambda)")
         for value in self.fixed_lambdas:
             if value > cfg.lambda_max:
                 raise ValueError(f"fixed_lambdas (--fixed-lambda): every lambda must be in [0, "
@@ -134,16 +137,23 @@ class SweepSpec:
                                  f"more), got {value:g}")
 
     def members(self, cfg: RCPOConfig) -> List[Member]:
-        """Seed-major list of members: for each seed, RCPO at each alpha then each baseline."""
+        """Seed-major list of members: for each seed, RCPO at each alpha then each baseline.
+
+        With ``cfg.learn_lambda`` false there is no RCPO member: each seed runs the baselines,
+        ``fixed_lambdas`` or else ``(cfg.lambda_init,)``.
+        """
         self.validate(cfg)
-        limits = self.cost_limits or (cfg.resolved_cost_limit,)
+        # learn_lambda false (a fixed-penalty run) makes no RCPO member: its seeds are baselines
+        # at lambda_init, unless --fixed-lambda names the lambdas.
+        limits = (self.cost_limits or (cfg.resolved_cost_limit,)) if cfg.learn_lambda else ()
+        baselines = self.fixed_lambdas or (() if cfg.learn_lambda else (cfg.lambda_init,))
         members: List[Member] = []
         for offset in range(self.num_seeds):
             seed = cfg.seed + offset
             for alpha in limits:
                 members.append(Member(len(members), f"rcpo_alpha{alpha:g}_seed{seed}", "rcpo",
                                       seed, alpha, cfg.lambda_init, True))
-            for lam in self.fixed_lambdas:
+            for lam in baselines:
                 members.append(Member(len(members), f"fixed_lambda{lam:g}_seed{seed}", "fixed_lambda",
                                       seed, cfg.resolved_cost_limit, lam, False))
         return members
@@ -289,12 +299,13 @@ def _sweep_header(members: Sequence[Member]):
         import jax
 
         cfg = ctx.cfg
+        reach = (f"an RCPO member's lambda can rise by at most "
+                 f"{lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x (J_C - alpha)"
+                 if any(m.learn_lambda for m in members) else "every lambda fixed")
         return (f"RCPO sweep on {cfg.env}/{cfg.cost}: {len(members)} members vmapped in one jit, "
                 f"{cfg.num_iterations} iterations x {cfg.env_steps_per_iteration} env steps each, "
                 f"{cfg.num_envs} envs per member ({cfg.resolved_constraint} constraint), "
-                f"an RCPO member's lambda can rise by at most "
-                f"{lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x (J_C - alpha), "
-                f"devices={jax.devices()}; compiling ...")
+                f"{reach}, devices={jax.devices()}; compiling ...")
     return header
 
 

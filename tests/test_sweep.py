@@ -133,6 +133,20 @@ def test_a_member_folder_can_be_evaluated_from_its_checkpoint(swept, capsys):
     assert result["constraint_mean"] == pytest.approx(result["reward_mean"] ** 2, rel=1e-5)
 
 
+def test_a_sweep_with_learn_lambda_false_has_only_fixed_lambda_members():
+    """``--seeds 3 --learn-lambda false`` is three seeds of the fixed-penalty run at lambda_init
+    (it used to run three RCPO members, lambda learned); --fixed-lambda still names the lambdas,
+    and --cost-limits (RCPO alphas) is refused."""
+    cfg = RCPOConfig(env="bandit", cost="square", learn_lambda=False, lambda_init=0.5, seed=3)
+    members = sweep.SweepSpec(num_seeds=2).members(cfg)
+    assert [(m.name, m.learn_lambda, m.lambda_init) for m in members] == [
+        ("fixed_lambda0.5_seed3", False, 0.5), ("fixed_lambda0.5_seed4", False, 0.5)]
+    members = sweep.SweepSpec(num_seeds=1, fixed_lambdas=(0.0, 2.0)).members(cfg)
+    assert [m.name for m in members] == ["fixed_lambda0_seed3", "fixed_lambda2_seed3"]
+    with pytest.raises(ValueError, match=r"^cost_limits \(--cost-limits\): alphas of RCPO members"):
+        sweep.SweepSpec(cost_limits=(0.1,)).members(cfg)
+
+
 @pytest.mark.parametrize("flags, message", [
     (["--cost-limits", "0.1,-0.2"], "argument --cost-limits: every alpha must be finite and >= 0, got -0.2"),
     (["--cost-limits", "0.1,abc"], "argument --cost-limits: alpha: expected comma-separated numbers"),
@@ -140,6 +154,7 @@ def test_a_member_folder_can_be_evaluated_from_its_checkpoint(swept, capsys):
     (["--fixed-lambda", "nan"], "argument --fixed-lambda: every lambda must be finite and >= 0"),
     (["--fixed-lambda", "200"], "fixed_lambdas (--fixed-lambda): every lambda must be in [0, lambda_max=100]"),
     (["--seeds", "0"], "argument --seeds: must be a positive integer, got '0'"),
+    (["--learn-lambda", "false", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
     (["--seeds", "2", "--resume", "runs/x"], "--resume: not available for sweeps"),
 ])
 def test_bad_sweep_flags_are_refused_before_anything_compiles(flags, message, capsys, tmp_path):
