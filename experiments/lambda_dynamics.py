@@ -81,15 +81,16 @@ def summarize_curves(alpha: float, estimate: np.ndarray, steps_per_iteration: np
 
 def summarize_folder(folder: pathlib.Path, group: Optional[str] = None) -> Dict[str, object]:
     """The same figures for the RCPO members of a ``train.py`` sweep folder (e.g. the GPU
-    session's ``sweep`` and ``pid`` parts), optionally only those of ``group``; members are cut
-    to the iterations all of them logged (a sweep stopped by a time limit)."""
+    session's ``sweep`` and ``pid`` parts), or for the members of ``group`` (RCPO or a
+    fixed-lambda baseline, e.g. ``fixed_lambda0`` for the unconstrained reference); members are
+    cut to the iterations all of them logged (a sweep stopped by a time limit)."""
     from rcpo_jax.plots import load_sweep
 
     members, _, logged = load_sweep(folder)
-    chosen = [m for m in members if m["kind"] == "rcpo" and (group is None or m["group"] == group)
+    chosen = [m for m in members if (m["kind"] == "rcpo" if group is None else m["group"] == group)
               and m["name"] in logged]
     if not chosen:
-        raise ValueError(f"{folder}: no logged RCPO member{'' if group is None else ' in group ' + group}")
+        raise ValueError(f"{folder}: no logged {'RCPO member' if group is None else 'member in group ' + group}")
     alphas = {m["cost_limit"] for m in chosen}
     if len(alphas) != 1:
         raise ValueError(f"{folder}: RCPO members at several alphas {sorted(alphas)}; pass a group")

@@ -39,5 +39,19 @@ def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
     assert figures["max_lambda"] == pytest.approx([1.0, 2.0])
     with pytest.raises(ValueError, match="several alphas"):
         lambda_dynamics.summarize_folder(tmp_path)
+    # a baseline group is summarised the same way (the unconstrained reference's area)
+    baseline = lambda_dynamics.summarize_folder(tmp_path, "fixed_lambda1")
+    assert baseline["members"] == ["fixed_lambda1_seed0"] and baseline["iterations"] == 10
+    assert baseline["violation_area"] == pytest.approx([1e-3])
+    with pytest.raises(ValueError, match="no logged member in group nosuch"):
+        lambda_dynamics.summarize_folder(tmp_path, "nosuch")
     with pytest.raises(ValueError, match="no logged RCPO member"):
-        lambda_dynamics.summarize_folder(tmp_path, "fixed_lambda1")
+        lambda_dynamics.summarize_folder(_only_baselines(tmp_path))
+
+
+def _only_baselines(tmp_path):
+    folder = tmp_path / "baselines"
+    members = [_member(folder, "fixed_lambda0_seed0", "fixed_lambda0", "fixed_lambda", 0.1,
+                       [dict(episode_cost=0.2, lagrange_multiplier=0.0, episode_reward=1.0, env_steps=10.0)])]
+    (folder / "sweep.json").write_text(json.dumps({"members": members}))
+    return folder
