@@ -717,9 +717,9 @@ def bench_rollout(num_envs: int, mode: str, iters: int = 5, turn: Optional[Turn]
             return state.replace(env_state=env_state), jnp.mean(env_state.info["cost"])
 
     key = jax.random.PRNGKey(0)
-    init = jax.jit(trainer.init).lower(key).compile()
-    state_shape = jax.eval_shape(trainer.init, key)
-    run_c = jax.jit(run, donate_argnums=(0,)).lower(state_shape, key).compile()
+    init_lowered = jax.jit(trainer.init).lower(key)
+    init = init_lowered.compile()
+    run_c = jax.jit(run, donate_argnums=(0,)).lower(init_lowered.out_info, key).compile()
     compile_s = _now() - t0
     _log(name, f"compiled in {compile_s:.1f} s; waiting for the device")
 

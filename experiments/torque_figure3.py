@@ -124,12 +124,18 @@ def _fmt(value: Optional[float], digits: int = 3) -> str:
     return "-" if value is None else f"{value:.{digits}g}"
 
 
-def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def folders_parser(description: str, default_name: str) -> argparse.ArgumentParser:
+    """The command line of the scripts that read sweep folders: ``DIR [DIR...] [--out DIR]
+    [--name NAME]`` (outputs go to ``OUT/NAME.*``)."""
+    parser = argparse.ArgumentParser(description=description)
     parser.add_argument("folders", nargs="+", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "docs" / "results")
-    parser.add_argument("--name", default="torque_figure3")
-    args = parser.parse_args(argv)
+    parser.add_argument("--name", default=default_name)
+    return parser
+
+
+def main(argv=None) -> int:
+    args = folders_parser(__doc__.splitlines()[0], "torque_figure3").parse_args(argv)
     tasks = [load_sweep(folder) for folder in args.folders]
     args.out.mkdir(parents=True, exist_ok=True)
     report = []

@@ -25,7 +25,6 @@ Prints a Markdown table and writes NAME.json.
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import json
 import pathlib
@@ -98,11 +97,7 @@ def markdown(rows: List[Dict[str, object]]) -> str:
 
 
 def main(argv=None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("folders", nargs="+", type=pathlib.Path)
-    parser.add_argument("--out", type=pathlib.Path, default=REPO / "docs" / "results")
-    parser.add_argument("--name", default="velocity")
-    args = parser.parse_args(argv)
+    args = figure3.folders_parser(__doc__.splitlines()[0], "velocity").parse_args(argv)
     rows = [row for folder in args.folders for row in task_rows(folder)]
     print(markdown(rows))
     args.out.mkdir(parents=True, exist_ok=True)

@@ -92,8 +92,6 @@ def successor_values(
     values = value_of(obs)
     last = value_of(next_obs[-1:])
     next_values = jnp.concatenate([values[1:], last], axis=0)
-    if num_steps == 1:
-        return values, last
     num_truncations = min(max_truncations, num_steps - 1)  # the last step's is exact already
     if num_truncations <= 0:
         return values, next_values
