@@ -834,6 +834,10 @@ def _plan(args) -> List[Dict[str, Any]]:
         breakdown += [dict(kind="rollout", name=f"rollout-{train_envs}-{mode}", num_envs=train_envs,
                            mode=mode, iters=args.rcpo_iters, overrides=rcpo_over)
                       for mode in ("policy", "random")]
+        # The same train_step with each network's Adam state as one flat vector: fewer, larger
+        # kernels per SGD step (190 -> 152 fused kernels on XLA:CPU); is it faster on the card?
+        breakdown.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-flatopt", num_envs=train_envs,
+                              iters=args.rcpo_iters, overrides=dict(rcpo_over, flat_optimizer_state=True)))
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
     # triple that both target ratios need.
@@ -884,7 +888,8 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
     rollout = the policy rollout; our_wrappers = random-action rollout - env_physics (what
     ``RecordFinalObs`` and ``ResetNonfiniteEnvs`` add); policy_and_bookkeeping = policy rollout -
     random-action rollout (sampling, episode sums, stored transitions); gae_and_rest =
-    rollout_and_gae - rollout (values, GAE, normaliser update, lambda step, metrics).
+    rollout_and_gae - rollout (values, GAE, normaliser update, lambda step, metrics). With
+    ``rcpo-N-flatopt`` (flat Adam states): flat_optimizer_saving = t_full - its step time.
     ``None`` unless both rcpo variants ran.
     """
     by_name = {r["name"]: r for r in results if r.get("status") == "ok"}
@@ -905,6 +910,9 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
         out["our_wrappers_s"] = random["median_call_s"] - out["env_physics_s"]
     if policy and random:
         out["policy_and_bookkeeping_s"] = policy["median_call_s"] - random["median_call_s"]
+    flat = by_name.get(f"rcpo-{num_envs}-flatopt")
+    if flat:
+        out["flat_optimizer_saving_s"] = t_full - flat["median_step_s"]
     return out
 
 

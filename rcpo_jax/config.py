@@ -43,6 +43,10 @@ class RCPOConfig:
       theta_max: radius of the L2 ball Gamma_theta projects the actor parameters onto after each
         actor update; ``None`` disables the projection.
       max_grad_norm: global-norm gradient clipping for actor and critic; ``None`` disables it.
+      flat_optimizer_state: keep each network's Adam moments as one flat vector
+        (``optax.flatten``) instead of one array per parameter: the same updates, in fewer and
+        larger kernels per SGD step (XLA:CPU: 152 fused kernels per minibatch step instead of
+        190 for Ant's networks). Off by default until a GPU benchmark shows it faster.
     PPO learner:
       num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
         ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a
@@ -80,6 +84,7 @@ class RCPOConfig:
     critic_lr: LearningRate = 1e-3
     theta_max: Optional[float] = None
     max_grad_norm: Optional[float] = None
+    flat_optimizer_state: bool = False
     num_envs: int = 4096
     num_timesteps: int = 50_000_000
     episode_length: int = 1000

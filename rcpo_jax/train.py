@@ -113,9 +113,11 @@ def make_networks(cfg: RCPOConfig, env) -> ActorCritic:
 def _adam(cfg: RCPOConfig, rate) -> optax.GradientTransformation:
     schedule = per_update_schedule(rate, cfg.sgd_updates_per_iteration)
     adam = optax.adam(schedule)
-    if cfg.max_grad_norm is None:
-        return adam
-    return optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
+    if cfg.max_grad_norm is not None:
+        adam = optax.chain(optax.clip_by_global_norm(cfg.max_grad_norm), adam)
+    # Flat: the moments of every parameter array in one vector, so each SGD step updates them
+    # in a few large kernels rather than a few per array (a launch-bound cost on a GPU).
+    return optax.flatten(adam) if cfg.flat_optimizer_state else adam
 
 
 def _strongly_typed(tree, dtypes=None):

@@ -132,6 +132,24 @@ def test_one_value_pass_gives_every_successor_value_on_real_rollouts():
     np.testing.assert_allclose(np.asarray(next_values)[term == 0], expected[term == 0], rtol=1e-6)
 
 
+def test_flat_optimizer_state_gives_the_same_training():
+    """``flat_optimizer_state`` (one Adam moment vector per network, ``optax.flatten``) changes
+    the layout of the optimizer state, not the updates: two iterations (32 minibatch steps) with
+    global-norm clipping end at the same parameters as the per-array optimizer, to float
+    rounding (the global norm sums in another order; over tens of iterations RL amplifies such
+    differences, so a longer run is not a test of the layout)."""
+    cfg = bandit_config(iterations=2, max_grad_norm=0.5)
+    per_array, per_array_metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(3))
+    flat, flat_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=True)))(
+        jax.random.PRNGKey(3))
+    # The flat state holds each moment as one vector of all the network's parameters.
+    assert len(jax.tree.leaves(flat.actor_opt_state)) < len(jax.tree.leaves(per_array.actor_opt_state))
+    for name in ("actor_params", "critic_params"):
+        for a, b in zip(jax.tree.leaves(getattr(per_array, name)), jax.tree.leaves(getattr(flat, name))):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(flat_metrics["actor_loss"], per_array_metrics["actor_loss"], rtol=1e-4, atol=1e-6)
+
+
 def test_metrics_have_one_row_per_iteration(two_seed_run):
     cfg, _, metrics = two_seed_run
     for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps"):
