@@ -16,6 +16,10 @@ them, plus:
   best_feasible_fixed  the fixed-lambda group (lambda > 0) with the highest mean reward among the
                 feasible ones; RCPO succeeds if it is feasible and its mean reward is at least that
                 group's mean reward minus 2 standard errors of the difference.
+  outcome       "clear" when that holds without the noise allowances too (mean J_C <= alpha and
+                mean reward >= the best feasible fixed lambda's), "within noise" when it holds
+                only with them (with 3 seeds and one diverged seed the allowances are wide: read
+                ``seeds_feasible`` beside it), "fails" otherwise.
 
 Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/results] [--name torque_figure3]
 Writes NAME.json (every group and member row) and NAME.png (rows: reward, J_C with the alpha
@@ -79,8 +83,15 @@ def verdict(groups: List[Dict[str, object]]) -> Dict[str, object]:
         else:
             slack = 2 * math.hypot(g["reward_sem"] or 0.0, best["reward_sem"] or 0.0)
             beats = bool(g["reward_mean"] >= best["reward_mean"] - slack)
+        success = bool(g["feasible"] and beats is not False)
+        clear = (g["cost_mean"] is not None and g["cost_mean"] <= g["cost_limit"]
+                 and (best is None or g["reward_mean"] >= best["reward_mean"]))
+        seeds_feasible = (round(g["feasible_fraction"] * g["seeds"])
+                          if g["feasible_fraction"] is not None else None)
         out[g["group"]] = {"feasible": g["feasible"], "reward_at_least_best_feasible_fixed": beats,
-                           "success": bool(g["feasible"] and beats is not False)}
+                           "success": success,
+                           "outcome": ("clear" if clear else "within noise") if success else "fails",
+                           "seeds_feasible": f"{seeds_feasible}/{g['seeds']}"}
     return out
 
 

@@ -52,7 +52,19 @@ def test_table_and_success_when_rcpo_matches_the_best_feasible_fixed_lambda(tmp_
     verdict = figure3.verdict(task["groups"])
     assert verdict["best_feasible_fixed"] == "fixed_lambda1"
     assert verdict["rcpo_alpha0.25"] == {"feasible": True, "reward_at_least_best_feasible_fixed": True,
-                                         "success": True}
+                                         "success": True, "outcome": "clear", "seeds_feasible": "2/3"}
+
+
+def test_a_success_that_needs_the_noise_allowances_says_so(tmp_path):
+    # One of three RCPO seeds diverged (J_C 0.8, reward -20): the mean J_C 0.43 and reward 13 pass
+    # only within 2 standard errors of alpha and of the best fixed lambda's 29.
+    _write_sweep(tmp_path, {
+        ("rcpo", 0.0): [(30.0, 0.25), (-20.0, 0.8), (29.0, 0.24)],
+        ("fixed_lambda", 0.3): [(29.0, 0.2), (30.0, 0.21), (28.0, 0.2)],
+    })
+    verdict = figure3.verdict(figure3.load_sweep(tmp_path)["groups"])["rcpo_alpha0.25"]
+    assert verdict["success"] is True
+    assert verdict["outcome"] == "within noise" and verdict["seeds_feasible"] == "2/3"
 
 
 def test_failure_when_rcpo_is_infeasible_or_below_the_best_fixed_lambda(tmp_path):
@@ -63,7 +75,7 @@ def test_failure_when_rcpo_is_infeasible_or_below_the_best_fixed_lambda(tmp_path
                          ("fixed_lambda", 1.0): [(9.0, 0.2)] * 3})
     a = figure3.verdict(figure3.load_sweep(infeasible)["groups"])["rcpo_alpha0.25"]
     b = figure3.verdict(figure3.load_sweep(worse)["groups"])["rcpo_alpha0.25"]
-    assert a["feasible"] is False and a["success"] is False
+    assert a["feasible"] is False and a["success"] is False and a["outcome"] == "fails"
     assert b["feasible"] is True and b["reward_at_least_best_feasible_fixed"] is False and b["success"] is False
 
 
