@@ -18,8 +18,9 @@ them, plus:
                 group's mean reward minus 2 standard errors of the difference.
   outcome       "clear" when that holds without the noise allowances too (mean J_C <= alpha and
                 mean reward >= the best feasible fixed lambda's), "within noise" when it holds
-                only with them (with 3 seeds and one diverged seed the allowances are wide: read
-                ``seeds_feasible`` beside it), "fails" otherwise.
+                only with them, or when RCPO's reward is unknown (no episode ended); with 3
+                seeds and one diverged seed the allowances are wide, so read ``seeds_feasible``
+                beside it. "fails" otherwise.
 
 Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/results] [--name torque_figure3]
 Writes NAME.json (every group and member row) and NAME.png (rows: reward, J_C with the alpha
@@ -84,8 +85,9 @@ def verdict(groups: List[Dict[str, object]]) -> Dict[str, object]:
             slack = 2 * math.hypot(g["reward_sem"] or 0.0, best["reward_sem"] or 0.0)
             beats = bool(g["reward_mean"] >= best["reward_mean"] - slack)
         success = bool(g["feasible"] and beats is not False)
+        # "clear": the same test without the allowances (an unknown reward is never clear)
         clear = (g["cost_mean"] is not None and g["cost_mean"] <= g["cost_limit"]
-                 and (best is None or g["reward_mean"] >= best["reward_mean"]))
+                 and (best is None or beats is True and g["reward_mean"] >= best["reward_mean"]))
         seeds_feasible = (round(g["feasible_fraction"] * g["seeds"])
                           if g["feasible_fraction"] is not None else None)
         out[g["group"]] = {"feasible": g["feasible"], "reward_at_least_best_feasible_fixed": beats,

@@ -67,6 +67,16 @@ def test_a_success_that_needs_the_noise_allowances_says_so(tmp_path):
     assert verdict["outcome"] == "within noise" and verdict["seeds_feasible"] == "2/3"
 
 
+def test_a_feasible_rcpo_run_with_no_finished_episode_is_not_a_clear_success(tmp_path):
+    # As halfcheetah cut short: J_C is estimated from the rollout, but no episode ended, so the
+    # reward is unknown (NaN in the metrics); the verdict must not claim the reward comparison.
+    _write_sweep(tmp_path, {("rcpo", 0.0): [(float("nan"), 0.2)] * 3,
+                            ("fixed_lambda", 1.0): [(9.0, 0.2)] * 3})
+    verdict = figure3.verdict(figure3.load_sweep(tmp_path)["groups"])["rcpo_alpha0.25"]
+    assert verdict["reward_at_least_best_feasible_fixed"] is None
+    assert verdict["outcome"] == "within noise" and verdict["seeds_feasible"] == "3/3"
+
+
 def test_failure_when_rcpo_is_infeasible_or_below_the_best_fixed_lambda(tmp_path):
     infeasible, worse = tmp_path / "a", tmp_path / "b"
     _write_sweep(infeasible, {("rcpo", 0.0): [(10.0, 0.40), (10.0, 0.41), (10.0, 0.39)],
