@@ -838,6 +838,10 @@ def _plan(args) -> List[Dict[str, Any]]:
         # kernels per SGD step (190 -> 152 fused kernels on XLA:CPU); is it faster on the card?
         breakdown.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-flatopt", num_envs=train_envs,
                               iters=args.rcpo_iters, overrides=dict(rcpo_over, flat_optimizer_state=True)))
+        # Mixed precision: the critic (most of the FLOPs: its value passes and 128 SGD steps)
+        # computing in bfloat16 with float32 parameters; how much of the step does it save?
+        breakdown.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-bf16", num_envs=train_envs,
+                              iters=args.rcpo_iters, overrides=dict(rcpo_over, critic_dtype="bfloat16")))
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
     # triple that both target ratios need.
@@ -889,7 +893,8 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
     ``RecordFinalObs`` and ``ResetNonfiniteEnvs`` add); policy_and_bookkeeping = policy rollout -
     random-action rollout (sampling, episode sums, stored transitions); gae_and_rest =
     rollout_and_gae - rollout (values, GAE, normaliser update, lambda step, metrics). With
-    ``rcpo-N-flatopt`` (flat Adam states): flat_optimizer_saving = t_full - its step time.
+    ``rcpo-N-flatopt`` (flat Adam states): flat_optimizer_saving = t_full - its step time; with
+    ``rcpo-N-bf16`` (bfloat16 critic): bf16_critic_saving, likewise.
     ``None`` unless both rcpo variants ran.
     """
     by_name = {r["name"]: r for r in results if r.get("status") == "ok"}
@@ -913,6 +918,9 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
     flat = by_name.get(f"rcpo-{num_envs}-flatopt")
     if flat:
         out["flat_optimizer_saving_s"] = t_full - flat["median_step_s"]
+    bf16 = by_name.get(f"rcpo-{num_envs}-bf16")
+    if bf16:
+        out["bf16_critic_saving_s"] = t_full - bf16["median_step_s"]
     return out
 
 

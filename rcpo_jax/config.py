@@ -15,6 +15,7 @@ from typing import Any, Dict, Optional, Tuple
 from rcpo_jax.schedules import LearningRate, Schedule, as_schedule, check_timescales
 
 CONSTRAINTS = ("mean", "sum", "discounted")
+CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
@@ -47,6 +48,12 @@ class RCPOConfig:
         (``optax.flatten``) instead of one array per parameter: the same updates, in fewer and
         larger kernels per SGD step (XLA:CPU: 152 fused kernels per minibatch step instead of
         190 for Ant's networks). Off by default until a GPU benchmark shows it faster.
+      critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: its
+        matmuls and activations in bfloat16, its parameters, gradients, Adam states and output
+        values in float32). The critic holds most of the FLOPs (Ant: 5 layers of 256 against
+        the actor's 4 of 32); the actor stays float32 because PPO's probability ratios need
+        it. "float32" by default until a GPU benchmark shows bfloat16 faster with the same
+        learning.
     PPO learner:
       num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
         ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a
@@ -85,6 +92,7 @@ class RCPOConfig:
     theta_max: Optional[float] = None
     max_grad_norm: Optional[float] = None
     flat_optimizer_state: bool = False
+    critic_dtype: str = "float32"
     num_envs: int = 4096
     num_timesteps: int = 50_000_000
     episode_length: int = 1000
@@ -261,9 +269,10 @@ def _validate(cfg: RCPOConfig) -> None:
     for name in ("policy_hidden_sizes", "value_hidden_sizes"):
         value = getattr(cfg, name)
         _require(len(value) > 0 and all(v > 0 for v in value), name, "a non-empty tuple of positive ints", value)
-    for name in ("normalize_observations", "normalize_advantage", "learn_lambda"):
+    for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state"):
         _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
     _require(cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint)
+    _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)
     _require(cfg.constraint_estimator in ESTIMATORS, "constraint_estimator", f"one of {ESTIMATORS}", cfg.constraint_estimator)
     if cfg.env == CUSTOM_ENV:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)

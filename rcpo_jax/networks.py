@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from typing import Sequence
+from typing import Any, Sequence
 
 import flax.linen as nn
 import jax
@@ -12,19 +12,24 @@ from brax.training.distribution import NormalTanhDistribution
 
 
 class MLP(nn.Module):
-    """Swish MLP with a linear output layer (Brax PPO's network shape)."""
+    """Swish MLP with a linear output layer (Brax PPO's network shape).
+
+    ``dtype`` is the compute dtype of the layers (inputs, matmuls, activations); parameters
+    stay float32 (so do their gradients and optimizer states) and the output is float32.
+    """
 
     hidden_sizes: Sequence[int]
     output_size: int
     output_scale: float = 1.0
+    dtype: Any = jnp.float32
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
-        """``[..., in] -> [..., output_size]``."""
+        """``[..., in] -> [..., output_size]`` (float32)."""
         for width in self.hidden_sizes:
-            x = nn.swish(nn.Dense(width, kernel_init=nn.initializers.lecun_uniform())(x))
+            x = nn.swish(nn.Dense(width, kernel_init=nn.initializers.lecun_uniform(), dtype=self.dtype)(x))
         init = nn.initializers.variance_scaling(self.output_scale, "fan_in", "uniform")
-        return nn.Dense(self.output_size, kernel_init=init)(x)
+        return nn.Dense(self.output_size, kernel_init=init, dtype=self.dtype)(x).astype(jnp.float32)
 
 
 class CategoricalDistribution:
@@ -86,13 +91,18 @@ def make_actor_critic(
     num_discrete_actions: int | None,
     policy_hidden_sizes: Sequence[int],
     value_hidden_sizes: Sequence[int],
+    critic_dtype: Any = jnp.float32,
 ) -> ActorCritic:
-    """Builds the actor (tanh-Gaussian, or categorical when ``num_discrete_actions``) and critic."""
+    """Builds the actor (tanh-Gaussian, or categorical when ``num_discrete_actions``) and critic.
+
+    ``critic_dtype`` is the critic's compute dtype (bfloat16: mixed precision, float32
+    parameters); the actor always computes in float32, as PPO's probability ratios need it.
+    """
     if num_discrete_actions:
         distribution = CategoricalDistribution(num_discrete_actions)
     else:
         distribution = NormalTanhDistribution(event_size=action_size)
     # A small last layer starts the policy near its prior (mean 0, softplus std ~ 0.7).
     actor = MLP(tuple(policy_hidden_sizes), distribution.param_size, output_scale=0.01)
-    critic = MLP(tuple(value_hidden_sizes), 1)
+    critic = MLP(tuple(value_hidden_sizes), 1, dtype=critic_dtype)
     return ActorCritic(actor, critic, distribution, bool(num_discrete_actions))

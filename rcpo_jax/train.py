@@ -106,7 +106,7 @@ def make_networks(cfg: RCPOConfig, env) -> ActorCritic:
     """The actor-critic for ``env`` (categorical if it declares ``num_discrete_actions``)."""
     return make_actor_critic(
         env.action_size, getattr(env, "num_discrete_actions", None),
-        cfg.policy_hidden_sizes, cfg.value_hidden_sizes,
+        cfg.policy_hidden_sizes, cfg.value_hidden_sizes, critic_dtype=jnp.dtype(cfg.critic_dtype),
     )
 
 

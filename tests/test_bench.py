@@ -41,12 +41,13 @@ def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(throu
         dict(name="rollout-4096-policy", status="ok", median_call_s=0.15),
         dict(name="rollout-4096-random", status="ok", median_call_s=0.12),
         dict(name="rcpo-4096-flatopt", status="ok", median_step_s=0.9, env_steps_per_call=327_680),
+        dict(name="rcpo-4096-bf16", status="ok", median_step_s=0.95, env_steps_per_call=327_680),
     ]
     split = throughput.time_breakdown(results, 4096, num_epochs=4)
     assert split == pytest.approx(dict(
         step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.1, rollout_s=0.15,
         gae_and_rest_s=0.05, our_wrappers_s=0.02, policy_and_bookkeeping_s=0.03,
-        flat_optimizer_saving_s=0.1))
+        flat_optimizer_saving_s=0.1, bf16_critic_saving_s=0.05))
 
 
 def test_time_breakdown_needs_both_rcpo_variants(throughput):
@@ -76,8 +77,9 @@ def test_plan_runs_the_training_size_triple_first(throughput):
     names = [spec["name"] for spec in throughput._plan(args)]
     assert names[:7] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1",
                          "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-flatopt"]
-    assert names[7:13] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
-    assert names[13:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton"]
+    assert names[7] == "rcpo-4096-bf16"
+    assert names[8:14] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
+    assert names[14:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton"]
     ppo = {spec["name"]: spec for spec in throughput._plan(args) if spec["kind"] == "ppo"}
     assert ppo["ppo-4096"]["num_timesteps"] == 2 and ppo["ppo-4096"]["measure_policies"]
     assert ppo["ppo-1024"]["num_timesteps"] == 1 and not ppo["ppo-1024"]["measure_policies"]
@@ -87,14 +89,14 @@ def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
     assert [spec["name"] for spec in throughput._plan(args)] == [
         "limit-4096", "rcpo-4096", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
-        "rcpo-4096-flatopt"]
+        "rcpo-4096-flatopt", "rcpo-4096-bf16"]
 
 
 def test_plan_without_the_training_size_still_runs_the_breakdown(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
     assert [spec["name"] for spec in throughput._plan(args)] == [
         "rcpo-1024", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
-        "rcpo-4096-flatopt"]
+        "rcpo-4096-flatopt", "rcpo-4096-bf16"]
 
 
 def test_fusion_counter_counts_fusion_calls_per_computation():

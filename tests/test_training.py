@@ -191,3 +191,18 @@ def test_lambda_stays_within_its_reach_times_the_largest_violation(two_seed_run)
         lam = np.asarray(metrics["lagrange_multiplier"][seed])
         assert np.all(lam <= cfg.lambda_init + np.cumsum(rates * gap) + 1e-5)
         assert lam.max() <= lambda_reach(cfg.lambda_lr, cfg.num_iterations) * gap.max() + 1e-5
+
+
+def test_bfloat16_critic_converges_to_the_same_optimum():
+    """Mixed precision keeps the result: with the critic computing in bfloat16, RCPO still ends
+    at lambda* = 1, J_C <= alpha and a* = 0.5 on the bandit, averaged over 4 seeds (single
+    bandit seeds scatter as much in float32: J_C 0.12-0.29 over 6 seeds)."""
+    cfg = bandit_config(critic_dtype="bfloat16")
+    states, metrics = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(jax.random.split(jax.random.PRNGKey(0), 4))
+    tail = cfg.num_iterations // 5
+    lam = float(np.mean(metrics["lagrange_multiplier"][:, -1]))
+    assert 0.8 < lam < 1.25, f"mean lambda {lam}, expected about lambda* = 1"
+    constraint = float(np.mean(metrics["episode_cost"][:, -tail:]))
+    assert constraint <= ALPHA + 0.03, f"mean J_C {constraint} > alpha {ALPHA} + 0.03"
+    actions = [greedy_action(cfg, jax.tree.map(lambda x: x[seed], states)) for seed in range(4)]
+    assert abs(np.mean(actions) - np.sqrt(ALPHA)) < 0.15, f"greedy actions {actions}, a* = 0.5"
