@@ -802,6 +802,17 @@ def _write(spec, result, t0) -> int:
 # orchestrator
 # ---------------------------------------------------------------------------------------------
 
+XLA_VARIANTS = {
+    # MJX's recommended flag: Triton for every GEMM.
+    "triton": "--xla_gpu_triton_gemm_any=true",
+    # Loops inside CUDA graphs: XLA's default command-buffer set (fusions, cuBLAS, cuDNN, custom
+    # calls) leaves while loops out, so each iteration of MJX's solver loops and of our scans
+    # launches its graphs from the host and reads a data-dependent loop predicate back.
+    "cmdbuf": "--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL",
+}
+"""Name suffix -> the XLA flag its ``--SUFFIX-variant`` runs under."""
+
+
 def _plan(args) -> List[Dict[str, Any]]:
     """Workers in device order: most wanted first, so a budget cut drops the least wanted."""
     sizes = [int(s) for s in args.sizes.split(",") if s]
@@ -865,18 +876,22 @@ def _plan(args) -> List[Dict[str, Any]]:
             plan += breakdown
     if train_envs not in sizes:
         plan += breakdown
-    if args.triton_variant:
-        tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " --xla_gpu_triton_gemm_any=true").strip())
+    # XLA-flag variants at the training size, last: each runs limit, a short Brax PPO and rcpo-jax
+    # under the same flags, so a flag that speeds the physics moves all three.
+    for suffix, flag in XLA_VARIANTS.items():
+        if not getattr(args, f"{suffix}_variant"):
+            continue
+        tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flag).strip())
         if "limit" in parts:
-            plan.append(dict(kind="limit", name=f"limit-{train_envs}-triton", num_envs=train_envs,
+            plan.append(dict(kind="limit", name=f"limit-{train_envs}-{suffix}", num_envs=train_envs,
                              limit_steps=args.limit_steps, iters=args.iters, env=tv))
         if "ppo" in parts:
-            plan.append(dict(kind="ppo", name=f"ppo-{train_envs}-triton", num_envs=train_envs,
+            plan.append(dict(kind="ppo", name=f"ppo-{train_envs}-{suffix}", num_envs=train_envs,
                              num_timesteps=args.ppo_short_steps, epochs=args.ppo_short_epochs,
                              eval_envs=args.eval_envs, eval_steps=args.eval_steps,
                              measure_policies=False, overrides=ppo_over, env=tv))
         if "rcpo" in parts:
-            plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-triton", num_envs=train_envs,
+            plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
                              iters=args.rcpo_iters, overrides=rcpo_over, env=tv))
     return plan
 
@@ -1142,6 +1157,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--triton-variant", action="store_true",
                    help="also run limit and a short PPO at --train-envs with "
                         "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)")
+    p.add_argument("--cmdbuf-variant", action="store_true",
+                   help="also run limit, a short PPO and rcpo at --train-envs with while loops and "
+                        "conditionals in CUDA graphs (XLA_FLAGS=--xla_gpu_enable_command_buffer="
+                        "+WHILE,+CONDITIONAL), after the Triton ones")
     p.add_argument("--serial", action="store_true",
                    help="start each worker only at its turn (no concurrent compiles)")
     p.add_argument("--budget-s", type=float, default=0,

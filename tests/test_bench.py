@@ -73,13 +73,17 @@ def test_plan_runs_the_training_size_triple_first(throughput):
     # A budget cut drops the tail of the plan, so limit, Brax PPO and rcpo-jax at 4096 envs (the
     # two target ratios) and the time breakdown come first, then the other sizes, then Triton.
     args = throughput.build_parser().parse_args(
-        ["--breakdown", "--triton-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
+        ["--breakdown", "--triton-variant", "--cmdbuf-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
     names = [spec["name"] for spec in throughput._plan(args)]
     assert names[:7] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1",
                          "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-flatopt"]
     assert names[7] == "rcpo-4096-bf16"
     assert names[8:14] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
-    assert names[14:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton"]
+    assert names[14:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton",
+                          "limit-4096-cmdbuf", "ppo-4096-cmdbuf", "rcpo-4096-cmdbuf"]
+    flags = {spec["name"]: spec["env"]["XLA_FLAGS"] for spec in throughput._plan(args) if "env" in spec}
+    assert flags["rcpo-4096-cmdbuf"].endswith("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL")
+    assert flags["limit-4096-triton"].endswith("--xla_gpu_triton_gemm_any=true")
     ppo = {spec["name"]: spec for spec in throughput._plan(args) if spec["kind"] == "ppo"}
     assert ppo["ppo-4096"]["num_timesteps"] == 2 and ppo["ppo-4096"]["measure_policies"]
     assert ppo["ppo-1024"]["num_timesteps"] == 1 and not ppo["ppo-1024"]["measure_policies"]
