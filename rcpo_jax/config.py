@@ -47,13 +47,14 @@ class RCPOConfig:
       flat_optimizer_state: keep each network's Adam moments as one flat vector
         (``optax.flatten``) instead of one array per parameter: the same updates, in fewer and
         larger kernels per SGD step (XLA:CPU: 152 fused kernels per minibatch step instead of
-        190 for Ant's networks). Off by default until a GPU benchmark shows it faster.
+        190 for Ant's networks); 8.8 ms of a 355 ms Ant step less on an H100. Off by default
+        because checkpoints saved with the other layout would not restore.
       critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: its
         matmuls and activations in bfloat16, its parameters, gradients, Adam states and output
         values in float32). The critic holds most of the FLOPs (Ant: 5 layers of 256 against
         the actor's 4 of 32); the actor stays float32 because PPO's probability ratios need
-        it. "float32" by default until a GPU benchmark shows bfloat16 faster with the same
-        learning.
+        it. bfloat16 saves 19.3 ms of a 355 ms Ant step on an H100; "float32" stays the default
+        until an MJX learning run shows the same results.
     PPO learner:
       num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
         ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a
