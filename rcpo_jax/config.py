@@ -53,8 +53,8 @@ class RCPOConfig:
         matmuls and activations in bfloat16, its parameters, gradients, Adam states and output
         values in float32). The critic holds most of the FLOPs (Ant: 5 layers of 256 against
         the actor's 4 of 32); the actor stays float32 because PPO's probability ratios need
-        it. bfloat16 saves 19.3 ms of a 355 ms Ant step on an H100; "float32" stays the default
-        until an MJX learning run shows the same results.
+        it. bfloat16 saves 19.3 ms of a 355 ms Ant step on an H100 but learned worse on MJX
+        swimmer (docs/benchmarks.md), so "float32" is the default.
     PPO learner:
       num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
         ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a
