@@ -49,12 +49,13 @@ class RCPOConfig:
         larger kernels per SGD step (XLA:CPU: 152 fused kernels per minibatch step instead of
         190 for Ant's networks); 8.8 ms of a 355 ms Ant step less on an H100. Off by default
         because checkpoints saved with the other layout would not restore.
-      critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: its
-        matmuls and activations in bfloat16, its parameters, gradients, Adam states and output
-        values in float32). The critic holds most of the FLOPs (Ant: 5 layers of 256 against
-        the actor's 4 of 32); the actor stays float32 because PPO's probability ratios need
-        it. bfloat16 saves 19.3 ms of a 355 ms Ant step on an H100 but learned worse on MJX
-        swimmer (docs/benchmarks.md), so "float32" is the default.
+      critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: the
+        matmuls and activations of its hidden layers in bfloat16; its output layer, parameters,
+        gradients, Adam states and values in float32). The critic holds most of the FLOPs
+        (Ant: 5 layers of 256 against the actor's 4 of 32); the actor stays float32 because
+        PPO's probability ratios need it. bfloat16 saved 19.3 ms of a 355 ms Ant step on an
+        H100; MJX learning checks have not shown it keeps results (docs/benchmarks.md), so
+        "float32" is the default.
     PPO learner:
       num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
         ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a

@@ -14,8 +14,10 @@ from brax.training.distribution import NormalTanhDistribution
 class MLP(nn.Module):
     """Swish MLP with a linear output layer (Brax PPO's network shape).
 
-    ``dtype`` is the compute dtype of the layers (inputs, matmuls, activations); parameters
-    stay float32 (so do their gradients and optimizer states) and the output is float32.
+    ``dtype`` is the compute dtype of the hidden layers (inputs, matmuls, activations); the
+    output layer computes in float32 (where the output's rounding matters most, as in the usual
+    mixed-precision recipe), and parameters stay float32 (so do their gradients and optimizer
+    states).
     """
 
     hidden_sizes: Sequence[int]
@@ -29,7 +31,7 @@ class MLP(nn.Module):
         for width in self.hidden_sizes:
             x = nn.swish(nn.Dense(width, kernel_init=nn.initializers.lecun_uniform(), dtype=self.dtype)(x))
         init = nn.initializers.variance_scaling(self.output_scale, "fan_in", "uniform")
-        return nn.Dense(self.output_size, kernel_init=init, dtype=self.dtype)(x).astype(jnp.float32)
+        return nn.Dense(self.output_size, kernel_init=init, dtype=jnp.float32)(x.astype(jnp.float32))
 
 
 class CategoricalDistribution:
