@@ -802,6 +802,17 @@ def _write(spec, result, t0) -> int:
 # orchestrator
 # ---------------------------------------------------------------------------------------------
 
+OPTION_VARIANTS = {
+    # Each network's Adam state as one flat vector: fewer, larger kernels per SGD step
+    # (190 -> 152 fused kernels on XLA:CPU).
+    "flatopt": (dict(flat_optimizer_state=True), "flat_optimizer_saving_s"),
+    # Mixed precision: the critic (most of the FLOPs: its value passes and 128 SGD steps)
+    # computing in bfloat16 with float32 parameters.
+    "bf16": (dict(critic_dtype="bfloat16"), "bf16_critic_saving_s"),
+}
+"""Name suffix -> (config overrides, ``time_breakdown`` key of the seconds per step it saves)
+for the ``--breakdown`` variants of opt-in speed options."""
+
 XLA_VARIANTS = {
     # MJX's recommended flag: Triton for every GEMM.
     "triton": "--xla_gpu_triton_gemm_any=true",
@@ -845,14 +856,10 @@ def _plan(args) -> List[Dict[str, Any]]:
         breakdown += [dict(kind="rollout", name=f"rollout-{train_envs}-{mode}", num_envs=train_envs,
                            mode=mode, iters=args.rcpo_iters, overrides=rcpo_over)
                       for mode in ("policy", "random")]
-        # The same train_step with each network's Adam state as one flat vector: fewer, larger
-        # kernels per SGD step (190 -> 152 fused kernels on XLA:CPU); is it faster on the card?
-        breakdown.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-flatopt", num_envs=train_envs,
-                              iters=args.rcpo_iters, overrides=dict(rcpo_over, flat_optimizer_state=True)))
-        # Mixed precision: the critic (most of the FLOPs: its value passes and 128 SGD steps)
-        # computing in bfloat16 with float32 parameters; how much of the step does it save?
-        breakdown.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-bf16", num_envs=train_envs,
-                              iters=args.rcpo_iters, overrides=dict(rcpo_over, critic_dtype="bfloat16")))
+        # The same train_step with each opt-in speed option (OPTION_VARIANTS).
+        breakdown += [dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
+                           iters=args.rcpo_iters, overrides=dict(rcpo_over, **option))
+                      for suffix, (option, _) in OPTION_VARIANTS.items()]
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
     # triple that both target ratios need.
@@ -908,8 +915,8 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
     ``RecordFinalObs`` and ``ResetNonfiniteEnvs`` add); policy_and_bookkeeping = policy rollout -
     random-action rollout (sampling, episode sums, stored transitions); gae_and_rest =
     rollout_and_gae - rollout (values, GAE, normaliser update, lambda step, metrics). With
-    ``rcpo-N-flatopt`` (flat Adam states): flat_optimizer_saving = t_full - its step time; with
-    ``rcpo-N-bf16`` (bfloat16 critic): bf16_critic_saving, likewise.
+    each ``OPTION_VARIANTS`` variant ``rcpo-N-SUFFIX`` (``flatopt``: flat Adam states, ``bf16``:
+    bfloat16 critic): its saving key = t_full - its step time.
     ``None`` unless both rcpo variants ran.
     """
     by_name = {r["name"]: r for r in results if r.get("status") == "ok"}
@@ -930,12 +937,10 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
         out["our_wrappers_s"] = random["median_call_s"] - out["env_physics_s"]
     if policy and random:
         out["policy_and_bookkeeping_s"] = policy["median_call_s"] - random["median_call_s"]
-    flat = by_name.get(f"rcpo-{num_envs}-flatopt")
-    if flat:
-        out["flat_optimizer_saving_s"] = t_full - flat["median_step_s"]
-    bf16 = by_name.get(f"rcpo-{num_envs}-bf16")
-    if bf16:
-        out["bf16_critic_saving_s"] = t_full - bf16["median_step_s"]
+    for suffix, (_, saving_key) in OPTION_VARIANTS.items():
+        variant = by_name.get(f"rcpo-{num_envs}-{suffix}")
+        if variant:
+            out[saving_key] = t_full - variant["median_step_s"]
     return out
 
 
@@ -1155,7 +1160,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also rcpo at --train-envs with 1 SGD epoch and its rollout alone (policy and random "
                         "actions): splits a train_step into physics, wrappers, policy, GAE and SGD")
     p.add_argument("--triton-variant", action="store_true",
-                   help="also run limit and a short PPO at --train-envs with "
+                   help="also run limit, a short PPO and rcpo at --train-envs with "
                         "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)")
     p.add_argument("--cmdbuf-variant", action="store_true",
                    help="also run limit, a short PPO and rcpo at --train-envs with while loops and "

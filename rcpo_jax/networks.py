@@ -31,7 +31,7 @@ class MLP(nn.Module):
         for width in self.hidden_sizes:
             x = nn.swish(nn.Dense(width, kernel_init=nn.initializers.lecun_uniform(), dtype=self.dtype)(x))
         init = nn.initializers.variance_scaling(self.output_scale, "fan_in", "uniform")
-        return nn.Dense(self.output_size, kernel_init=init, dtype=jnp.float32)(x.astype(jnp.float32))
+        return nn.Dense(self.output_size, kernel_init=init, dtype=jnp.float32)(x)  # casts x up
 
 
 class CategoricalDistribution:
