@@ -5,6 +5,8 @@
 #   preset   the Ant torque preset (RCPO, 50M steps) beside the same run with lambda fixed at 0:
 #            does J_C reach alpha; the unconstrained policy's torque
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
+#   profile  bench/profile_step.py: one traced train_step at 4096 envs, kernel time by named
+#            scope (PROFILE_ARGS adds flags, e.g. "--override critic_dtype=\"bfloat16\"")
 #   sweep    Ant torque: RCPO alpha 0.12, 0.25 vs fixed lambda 0 (unconstrained), 0.3, 1, 3; 3 seeds
 #   pid      Ant torque at alpha 0.12 with the PID Lagrangian (kp = kd = 5), 3 seeds, one jit
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
@@ -49,6 +51,10 @@ for part in "$@"; do
       # call cut by the device budget still returns the variants that finished.
       OUT="$out" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" \
         --budget-s $((budget - 15)) 2>&1 | quiet | tee "$out/bench_log.txt" ;;
+    profile)
+      read -r -a profile_args <<< "${PROFILE_ARGS:-}"
+      OUT="$out" timeout "${PROFILE_S:-150}" python3 bench/profile_step.py "${profile_args[@]}" 2>&1 \
+        | quiet | tee "$out/profile_log.txt" ;;
     sweep)
       train_part sweep "${SWEEP_S:-300}" --preset ant_torque "${small[@]}" --seeds 3 \
         --cost-limits 0.12,0.25 --fixed-lambda 0,0.3,1,3 ;;

@@ -803,15 +803,17 @@ def _write(spec, result, t0) -> int:
 # ---------------------------------------------------------------------------------------------
 
 OPTION_VARIANTS = {
-    # Each network's Adam state as one flat vector: fewer, larger kernels per SGD step
-    # (190 -> 152 fused kernels on XLA:CPU).
-    "flatopt": (dict(flat_optimizer_state=True), "flat_optimizer_saving_s"),
+    # Each network's Adam state as one array per parameter (the layout before the flat default):
+    # more, smaller kernels per SGD step (152 -> 190 fused kernels on XLA:CPU).
+    "perarray": (dict(flat_optimizer_state=False), "flat_optimizer_saving_s", True),
     # Mixed precision: the critic (most of the FLOPs: its value passes and 128 SGD steps)
     # computing in bfloat16 with float32 parameters.
-    "bf16": (dict(critic_dtype="bfloat16"), "bf16_critic_saving_s"),
+    "bf16": (dict(critic_dtype="bfloat16"), "bf16_critic_saving_s", False),
 }
-"""Name suffix -> (config overrides, ``time_breakdown`` key of the seconds per step it saves)
-for the ``--breakdown`` variants of opt-in speed options."""
+"""Name suffix -> (config overrides, ``time_breakdown`` key of the seconds per step the option
+saves, whether the overrides *turn off* a default option) for the ``--breakdown`` variants:
+the saving is t(default) - t(variant) for an opt-in option, t(variant) - t(default) for one the
+variant turns off."""
 
 XLA_VARIANTS = {
     # MJX's recommended flag: Triton for every GEMM.
@@ -856,10 +858,11 @@ def _plan(args) -> List[Dict[str, Any]]:
         breakdown += [dict(kind="rollout", name=f"rollout-{train_envs}-{mode}", num_envs=train_envs,
                            mode=mode, iters=args.rcpo_iters, overrides=rcpo_over)
                       for mode in ("policy", "random")]
-        # The same train_step with each opt-in speed option (OPTION_VARIANTS).
+    # The same train_step with each speed option (OPTION_VARIANTS) on or off.
+    if (args.breakdown or args.option_variants) and "rcpo" in parts:
         breakdown += [dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
                            iters=args.rcpo_iters, overrides=dict(rcpo_over, **option))
-                      for suffix, (option, _) in OPTION_VARIANTS.items()]
+                      for suffix, (option, _, _) in OPTION_VARIANTS.items()]
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
     # triple that both target ratios need.
@@ -915,8 +918,9 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
     ``RecordFinalObs`` and ``ResetNonfiniteEnvs`` add); policy_and_bookkeeping = policy rollout -
     random-action rollout (sampling, episode sums, stored transitions); gae_and_rest =
     rollout_and_gae - rollout (values, GAE, normaliser update, lambda step, metrics). With
-    each ``OPTION_VARIANTS`` variant ``rcpo-N-SUFFIX`` (``flatopt``: flat Adam states, ``bf16``:
-    bfloat16 critic): its saving key = t_full - its step time.
+    each ``OPTION_VARIANTS`` variant ``rcpo-N-SUFFIX`` (``perarray``: per-array Adam states, i.e.
+    the flat default off; ``bf16``: bfloat16 critic): its option's saving key = t_full - its step
+    time (the negative for a variant that turns a default off).
     ``None`` unless both rcpo variants ran.
     """
     by_name = {r["name"]: r for r in results if r.get("status") == "ok"}
@@ -937,10 +941,11 @@ def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int
         out["our_wrappers_s"] = random["median_call_s"] - out["env_physics_s"]
     if policy and random:
         out["policy_and_bookkeeping_s"] = policy["median_call_s"] - random["median_call_s"]
-    for suffix, (_, saving_key) in OPTION_VARIANTS.items():
+    for suffix, (_, saving_key, turns_off_default) in OPTION_VARIANTS.items():
         variant = by_name.get(f"rcpo-{num_envs}-{suffix}")
         if variant:
-            out[saving_key] = t_full - variant["median_step_s"]
+            saving = t_full - variant["median_step_s"]
+            out[saving_key] = -saving if turns_off_default else saving
     return out
 
 
@@ -1159,6 +1164,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--breakdown", action="store_true",
                    help="also rcpo at --train-envs with 1 SGD epoch and its rollout alone (policy and random "
                         "actions): splits a train_step into physics, wrappers, policy, GAE and SGD")
+    p.add_argument("--option-variants", action="store_true",
+                   help="also rcpo at --train-envs with each OPTION_VARIANTS option (per-array Adam, "
+                        "bfloat16 critic; --breakdown includes them)")
     p.add_argument("--triton-variant", action="store_true",
                    help="also run limit, a short PPO and rcpo at --train-envs with "
                         "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)")

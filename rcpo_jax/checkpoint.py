@@ -242,6 +242,21 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
         raise CheckpointError(f"checkpoint {path} does not match the TrainState of its config: {shown}")
 
 
+# Config fields added after checkpoints were first written whose default has changed since: a
+# checkpoint that predates the field ran with the value here (its state has that layout).
+LEGACY_DEFAULTS: Dict[str, Any] = {"flat_optimizer_state": False}
+
+
+def saved_config(values: Mapping[str, Any]) -> RCPOConfig:
+    """The ``RCPOConfig`` of a checkpoint's metadata dict; fields it predates take
+    ``LEGACY_DEFAULTS`` (else today's defaults).
+
+    Raises ValueError/TypeError for unknown fields or invalid values.
+    """
+    legacy = {name: value for name, value in LEGACY_DEFAULTS.items() if name not in values}
+    return RCPOConfig.from_dict({**legacy, **values})
+
+
 def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False
             ) -> Tuple[RCPOConfig, Any]:
     """Loads checkpoint ``step`` (default: the latest) of ``run_dir``.
@@ -274,7 +289,7 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
         raise CheckpointError(f"checkpoint {path} does not exist; available iterations: {steps}")
     meta = read_meta(path)
     try:
-        cfg = RCPOConfig.from_dict(meta["config"])
+        cfg = saved_config(meta["config"])
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"checkpoint {path}: invalid config in its metadata: {error}") from None
     if single_device:

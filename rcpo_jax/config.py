@@ -47,8 +47,9 @@ class RCPOConfig:
       flat_optimizer_state: keep each network's Adam moments as one flat vector
         (``optax.flatten``) instead of one array per parameter: the same updates, in fewer and
         larger kernels per SGD step (XLA:CPU: 152 fused kernels per minibatch step instead of
-        190 for Ant's networks); 8.8 ms of a 355 ms Ant step less on an H100. Off by default
-        because checkpoints saved with the other layout would not restore.
+        190 for Ant's networks); 8.8 ms of a 355 ms Ant step less on an H100. On by default;
+        checkpoints saved before it existed (one array per parameter) restore with it off
+        (``checkpoint.LEGACY_DEFAULTS``).
       critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: the
         matmuls and activations of its hidden layers in bfloat16; its output layer, parameters,
         gradients, Adam states and values in float32). The critic holds most of the FLOPs
@@ -93,7 +94,7 @@ class RCPOConfig:
     critic_lr: LearningRate = 1e-3
     theta_max: Optional[float] = None
     max_grad_norm: Optional[float] = None
-    flat_optimizer_state: bool = False
+    flat_optimizer_state: bool = True
     critic_dtype: str = "float32"
     num_envs: int = 4096
     num_timesteps: int = 50_000_000

@@ -180,8 +180,11 @@ def make_unroll(
     def step(actor_params, normalizer, carry: RolloutCarry, _):
         key, action_key = jax.random.split(carry.key)
         state = carry.env_state
-        action, raw_action, log_prob = sample(actor_params, normalizer, state.obs, action_key)
-        next_state = env.step(state, action)
+        # Named scopes label the kernels in a profile (bench/profile_step.py); no runtime cost.
+        with jax.named_scope("policy"):
+            action, raw_action, log_prob = sample(actor_params, normalizer, state.obs, action_key)
+        with jax.named_scope("env_step"):
+            next_state = env.step(state, action)
         reset_bad = next_state.info[NONFINITE_KEY]
         cost = next_state.info[COST_KEY]
         truncation = next_state.info["truncation"]

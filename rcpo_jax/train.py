@@ -256,20 +256,24 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         actor_params, critic_params, actor_opt, critic_opt, key = carry
         key, entropy_key = jax.random.split(key)
         obs, raw_action, log_prob, advantage, target = minibatch
-        (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-            actor_params, networks, obs, raw_action, log_prob, advantage,
-            par.device_key(entropy_key), cfg.clip_epsilon, cfg.entropy_cost,
-            cfg.normalize_advantage, par)
-        # Gradients averaged before the update: the global minibatch's gradient, and the same
-        # Adam state on every device.
-        actor_grads = par.mean(actor_grads)
-        updates, actor_opt = actor_optimizer.update(actor_grads, actor_opt, actor_params)
-        actor_params = project_actor_params(optax.apply_updates(actor_params, updates), cfg.theta_max)
-        (critic_value, critic_info), critic_grads = jax.value_and_grad(critic_loss, has_aux=True)(
-            critic_params, networks, obs, target)
-        critic_grads = par.mean(critic_grads)
-        updates, critic_opt = critic_optimizer.update(critic_grads, critic_opt, critic_params)
-        critic_params = optax.apply_updates(critic_params, updates)
+        with jax.named_scope("actor_gradient"):
+            (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
+                actor_params, networks, obs, raw_action, log_prob, advantage,
+                par.device_key(entropy_key), cfg.clip_epsilon, cfg.entropy_cost,
+                cfg.normalize_advantage, par)
+            # Gradients averaged before the update: the global minibatch's gradient, and the
+            # same Adam state on every device.
+            actor_grads = par.mean(actor_grads)
+        with jax.named_scope("actor_adam"):
+            updates, actor_opt = actor_optimizer.update(actor_grads, actor_opt, actor_params)
+            actor_params = project_actor_params(optax.apply_updates(actor_params, updates), cfg.theta_max)
+        with jax.named_scope("critic_gradient"):
+            (critic_value, critic_info), critic_grads = jax.value_and_grad(critic_loss, has_aux=True)(
+                critic_params, networks, obs, target)
+            critic_grads = par.mean(critic_grads)
+        with jax.named_scope("critic_adam"):
+            updates, critic_opt = critic_optimizer.update(critic_grads, critic_opt, critic_params)
+            critic_params = optax.apply_updates(critic_params, updates)
         info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
         return (actor_params, critic_params, actor_opt, critic_opt, key), info
 
@@ -277,20 +281,24 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         # Sharded, each device shuffles its own transitions (its own key), so a minibatch is
         # 1/N of it from every device: a stratified sample of the global batch. On one device
         # (or a mesh of one) this is the unsharded shuffle.
-        permutation = jax.random.permutation(par.device_key(key), num_transitions)
-        minibatches = jax.tree.map(
-            lambda x: x[permutation].reshape((cfg.num_minibatches, minibatch_size) + x.shape[1:]),
-            flat_batch)
+        with jax.named_scope("shuffle"):
+            permutation = jax.random.permutation(par.device_key(key), num_transitions)
+            minibatches = jax.tree.map(
+                lambda x: x[permutation].reshape((cfg.num_minibatches, minibatch_size) + x.shape[1:]),
+                flat_batch)
         return jax.lax.scan(sgd_step, carry, minibatches)
 
     def train_step(state: TrainState) -> Tuple[TrainState, Metrics]:
         rng, rollout_key, sgd_key, epoch_key = jax.random.split(state.rng, 4)
-        carry, data = collect(state, rollout_key)
+        with jax.named_scope("rollout"):
+            carry, data = collect(state, rollout_key)
         normalizer = state.normalizer
         if cfg.normalize_observations:
-            normalizer = running_statistics.update(normalizer, data.obs, pmap_axis_name=par.axis_name)
+            with jax.named_scope("normalizer"):
+                normalizer = running_statistics.update(normalizer, data.obs, pmap_axis_name=par.axis_name)
         multiplier = state.lagrange_multiplier
-        advantages, targets = advantages_and_targets(state.critic_params, normalizer, data, multiplier)
+        with jax.named_scope("gae"):
+            advantages, targets = advantages_and_targets(state.critic_params, normalizer, data, multiplier)
 
         flatten = lambda x: x.reshape((num_transitions,) + x.shape[3:])
         normalized_obs = normalize(data.obs, normalizer, cfg.normalize_observations)
@@ -298,9 +306,10 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             flatten, (normalized_obs, data.raw_action, data.log_prob, advantages, targets))
         sgd_carry = (state.actor_params, state.critic_params, state.actor_opt_state,
                      state.critic_opt_state, sgd_key)
-        sgd_carry, sgd_info = jax.lax.scan(
-            lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
-            jax.random.split(epoch_key, cfg.num_epochs))
+        with jax.named_scope("sgd"):
+            sgd_carry, sgd_info = jax.lax.scan(
+                lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
+                jax.random.split(epoch_key, cfg.num_epochs))
         actor_params, critic_params, actor_opt, critic_opt, _ = sgd_carry
         sgd_info = par.mean(sgd_info)
 

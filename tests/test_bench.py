@@ -40,7 +40,7 @@ def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(throu
         dict(name="limit-4096", status="ok", steps_per_s=3_276_800.0),
         dict(name="rollout-4096-policy", status="ok", median_call_s=0.15),
         dict(name="rollout-4096-random", status="ok", median_call_s=0.12),
-        dict(name="rcpo-4096-flatopt", status="ok", median_step_s=0.9, env_steps_per_call=327_680),
+        dict(name="rcpo-4096-perarray", status="ok", median_step_s=1.1, env_steps_per_call=327_680),
         dict(name="rcpo-4096-bf16", status="ok", median_step_s=0.95, env_steps_per_call=327_680),
     ]
     split = throughput.time_breakdown(results, 4096, num_epochs=4)
@@ -76,7 +76,7 @@ def test_plan_runs_the_training_size_triple_first(throughput):
         ["--breakdown", "--triton-variant", "--cmdbuf-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
     names = [spec["name"] for spec in throughput._plan(args)]
     assert names[:7] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1",
-                         "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-flatopt"]
+                         "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-perarray"]
     assert names[7] == "rcpo-4096-bf16"
     assert names[8:14] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
     assert names[14:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton",
@@ -93,14 +93,22 @@ def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
     assert [spec["name"] for spec in throughput._plan(args)] == [
         "limit-4096", "rcpo-4096", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
-        "rcpo-4096-flatopt", "rcpo-4096-bf16"]
+        "rcpo-4096-perarray", "rcpo-4096-bf16"]
+
+
+def test_option_variants_alone_follow_the_training_size(throughput):
+    args = throughput.build_parser().parse_args(["--sizes", "4096,1024", "--parts", "rcpo", "--option-variants"])
+    assert [spec["name"] for spec in throughput._plan(args)] == [
+        "rcpo-4096", "rcpo-4096-perarray", "rcpo-4096-bf16", "rcpo-1024"]
+    overrides = {spec["name"]: spec["overrides"] for spec in throughput._plan(args)}
+    assert overrides["rcpo-4096-perarray"] == dict(flat_optimizer_state=False)
 
 
 def test_plan_without_the_training_size_still_runs_the_breakdown(throughput):
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
     assert [spec["name"] for spec in throughput._plan(args)] == [
         "rcpo-1024", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
-        "rcpo-4096-flatopt", "rcpo-4096-bf16"]
+        "rcpo-4096-perarray", "rcpo-4096-bf16"]
 
 
 def test_fusion_counter_counts_fusion_calls_per_computation():

@@ -93,6 +93,32 @@ def test_resume_with_extended_timesteps_is_bit_identical(straight_run, tmp_path)
     assert metric_rows(half) == metric_rows(run_dir)
 
 
+def test_a_checkpoint_older_than_a_changed_default_restores_and_resumes_as_saved(straight_run, tmp_path):
+    """A checkpoint from before ``flat_optimizer_state`` existed (per-array Adam moments, no such
+    field in its config) restores with the field off (``checkpoint.LEGACY_DEFAULTS``) and resumes
+    exactly as it would have: 4 + 4 iterations == the straight 8 with the per-array layout."""
+    old = tmp_path / "old"
+    assert cli.main(bandit_flags(4, "--run-dir", str(old), "--checkpoint-every", "2",
+                                 "--flat-optimizer-state", "false")) == 0
+    for step in checkpoint.list_checkpoints(old):  # what such a run wrote: no newer fields
+        meta_file = checkpoint.checkpoint_dir(old) / str(step) / checkpoint.META_ITEM / "metadata"
+        meta = json.loads(meta_file.read_text())
+        for field in ("flat_optimizer_state", "critic_dtype"):
+            del meta["config"][field]
+        meta_file.write_text(json.dumps(meta))
+    cfg, state = checkpoint.restore_latest(old)
+    assert cfg.flat_optimizer_state is False and cfg.critic_dtype == "float32"
+    assert rcpo_jax.RCPOConfig().flat_optimizer_state is True  # the default it predates
+    assert cli.main(["--resume", str(old), "--num-timesteps", str(8 * STEPS_PER_ITERATION)] + QUIET) == 0
+    cfg, resumed = checkpoint.restore_latest(old)
+    straight_dir, _, _ = straight_run
+    per_array = tmp_path / "per_array"
+    assert cli.main(bandit_flags(8, "--run-dir", str(per_array), "--checkpoint-every", "8",
+                                 "--flat-optimizer-state", "false")) == 0
+    assert_same_tree(checkpoint.restore_latest(per_array)[1], resumed)
+    assert metric_rows(old) == metric_rows(per_array)
+
+
 _PAUSING_CLI = textwrap.dedent("""
     # The CLI with orbax's commit step paused at one folder: the test kills this process there.
     import os, pathlib, sys, time

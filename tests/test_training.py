@@ -139,7 +139,8 @@ def test_flat_optimizer_state_gives_the_same_training():
     rounding (the global norm sums in another order; over tens of iterations RL amplifies such
     differences, so a longer run is not a test of the layout)."""
     cfg = bandit_config(iterations=2, max_grad_norm=0.5)
-    per_array, per_array_metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(3))
+    per_array, per_array_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=False)))(
+        jax.random.PRNGKey(3))
     flat, flat_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=True)))(
         jax.random.PRNGKey(3))
     # The flat state holds each moment as one vector of all the network's parameters.
@@ -164,19 +165,27 @@ def test_theta_projection_bounds_the_actor_norm():
     assert np.all(metrics["actor_param_norm"] <= 2.0 + 1e-4)
 
 
-def test_pid_lagrangian_damps_the_multiplier(two_seed_run):
+def test_pid_lagrangian_damps_the_multiplier():
     """PID terms (Stooke et al. 2020) react to the violation itself, not only to its integral:
-    on the same seeds lambda overshoots lambda* = 1 less than with the paper's plain update, and
-    the run ends feasible. (Whether the violation area also shrinks is noisy on this bandit; the
-    comparison at scale belongs to the learning-results benchmarks.)"""
-    cfg, _, plain = two_seed_run
+    on the same 6 seeds lambda overshoots lambda* = 1 less than with the paper's plain update,
+    and ends near lambda* and feasible, as means over the seeds. (A single seed is chaotic over
+    1,500 iterations: its tail J_C moved from 0.25 to 0.38 with a rounding-level change of the
+    optimizer layout, and over 16 other seeds the tail J_C has sd 0.04-0.05, so the bound
+    alpha + 0.06 is about three standard errors of a 6-seed mean; a multiplier that failed to
+    act would leave J_C near the unconstrained 1. Whether the violation area also shrinks is
+    noisy here; the comparison at scale is in docs/results.md.)"""
+    cfg = bandit_config()
+    keys = jax.random.split(jax.random.PRNGKey(0), 6)
+    _, plain = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(keys)
     pid_cfg = cfg.replace(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)
-    _, pid = jax.jit(jax.vmap(rcpo_jax.make_train(pid_cfg)))(jax.random.split(jax.random.PRNGKey(0), 2))
+    _, pid = jax.jit(jax.vmap(rcpo_jax.make_train(pid_cfg)))(keys)
     tail = cfg.num_iterations // 5
-    for seed in range(2):
-        assert np.max(pid["lagrange_multiplier"][seed]) < np.max(plain["lagrange_multiplier"][seed])
-        assert 0.8 < float(pid["lagrange_multiplier"][seed, -1]) < 1.25
-        assert float(np.mean(pid["episode_cost"][seed, -tail:])) <= ALPHA + 0.03
+    overshoot = lambda m: float(np.mean(np.max(m["lagrange_multiplier"], axis=1)))  # noqa: E731
+    assert overshoot(pid) < overshoot(plain) - 0.2, (overshoot(pid), overshoot(plain))
+    final = float(np.mean(pid["lagrange_multiplier"][:, -1]))
+    assert 0.8 < final < 1.25, f"mean final lambda {final}, expected about lambda* = 1"
+    constraint = float(np.mean(pid["episode_cost"][:, -tail:]))
+    assert constraint <= ALPHA + 0.06, f"mean tail J_C {constraint} > alpha {ALPHA} + 0.06"
 
 
 def test_lambda_stays_within_its_reach_times_the_largest_violation(two_seed_run):
