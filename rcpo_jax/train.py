@@ -102,6 +102,11 @@ def observation_size(env) -> int:
     return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 
+SGD_DIAGNOSTICS = ("policy_loss", "entropy", "approx_kl", "clip_fraction", "value_loss",
+                   "actor_loss", "critic_loss")
+"""The per-minibatch diagnostics of the losses, averaged over an iteration's SGD steps."""
+
+
 def make_networks(cfg: RCPOConfig, env) -> ActorCritic:
     """The actor-critic for ``env`` (categorical if it declares ``num_discrete_actions``)."""
     return make_actor_critic(
@@ -253,7 +258,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
                    data.truncation, cfg.discount, cfg.gae_lambda)
 
     def sgd_step(carry, minibatch):
-        actor_params, critic_params, actor_opt, critic_opt, key = carry
+        actor_params, critic_params, actor_opt, critic_opt, key, info_sums = carry
         key, entropy_key = jax.random.split(key)
         obs, raw_action, log_prob, advantage, target = minibatch
         with jax.named_scope("actor_gradient"):
@@ -275,7 +280,10 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             updates, critic_opt = critic_optimizer.update(critic_grads, critic_opt, critic_params)
             critic_params = optax.apply_updates(critic_params, updates)
         info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
-        return (actor_params, critic_params, actor_opt, critic_opt, key), info
+        # Summed in the carry, not stacked as scan outputs: one small add per minibatch step
+        # instead of one buffer write per diagnostic (a kernel each on a GPU).
+        info_sums = jax.tree.map(jnp.add, info_sums, info)
+        return (actor_params, critic_params, actor_opt, critic_opt, key, info_sums), None
 
     def sgd_epoch(carry, key, flat_batch):
         # Sharded, each device shuffles its own transitions (its own key), so a minibatch is
@@ -304,14 +312,17 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         normalized_obs = normalize(data.obs, normalizer, cfg.normalize_observations)
         flat_batch = jax.tree.map(
             flatten, (normalized_obs, data.raw_action, data.log_prob, advantages, targets))
+        zero_sgd_info = {name: jnp.zeros((), jnp.float32) for name in SGD_DIAGNOSTICS}
         sgd_carry = (state.actor_params, state.critic_params, state.actor_opt_state,
-                     state.critic_opt_state, sgd_key)
+                     state.critic_opt_state, sgd_key, zero_sgd_info)
         with jax.named_scope("sgd"):
-            sgd_carry, sgd_info = jax.lax.scan(
+            sgd_carry, _ = jax.lax.scan(
                 lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
                 jax.random.split(epoch_key, cfg.num_epochs))
-        actor_params, critic_params, actor_opt, critic_opt, _ = sgd_carry
-        sgd_info = par.mean(sgd_info)
+        actor_params, critic_params, actor_opt, critic_opt, _, info_sums = sgd_carry
+        # means over the epochs' minibatch steps (and the devices); a non-finite loss in any
+        # step makes its sum non-finite
+        sgd_info = par.mean(jax.tree.map(lambda x: x / cfg.sgd_updates_per_iteration, info_sums))
 
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
@@ -356,8 +367,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         # Non-finite values are caught on the device: the state stays at the last good one (the
         # host loop stops on the flags) rather than carrying NaNs forward.
         nonfinite = {
-            "nonfinite_actor_loss": ~jnp.all(jnp.isfinite(sgd_info["actor_loss"])),
-            "nonfinite_critic_loss": ~jnp.all(jnp.isfinite(sgd_info["critic_loss"])),
+            "nonfinite_actor_loss": ~jnp.isfinite(sgd_info["actor_loss"]),
+            "nonfinite_critic_loss": ~jnp.isfinite(sgd_info["critic_loss"]),
             "nonfinite_actor_params": ~jnp.isfinite(optax.tree.norm(actor_params)),
             "nonfinite_critic_params": ~jnp.isfinite(optax.tree.norm(critic_params)),
             "nonfinite_lambda": ~jnp.isfinite(new_multiplier),
@@ -384,7 +395,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             "nonfinite_env_resets": completed.nonfinite_resets,
             "update_ok": update_ok,
             **{name: flag.astype(jnp.float32) for name, flag in nonfinite.items()},
-            **{name: jnp.mean(value) for name, value in sgd_info.items()},
+            **sgd_info,
         }
         return new_state, metrics
 
