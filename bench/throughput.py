@@ -886,23 +886,27 @@ def _plan(args) -> List[Dict[str, Any]]:
             plan += breakdown
     if train_envs not in sizes:
         plan += breakdown
-    # XLA-flag variants at the training size, last: each runs limit, a short Brax PPO and rcpo-jax
-    # under the same flags, so a flag that speeds the physics moves all three.
+    # XLA-flag variants at the training size, last: each runs rcpo-jax, the limit and a short
+    # Brax PPO under the same flags, so a flag that speeds the physics moves all three. rcpo-jax
+    # of every flag first (whether a flag helps our step is the open question; the limit and
+    # PPO under it give the ratios), so a budget cut drops PPO runs before any rcpo run.
+    flagged = []
     for suffix, flag in XLA_VARIANTS.items():
         if not getattr(args, f"{suffix}_variant"):
             continue
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flag).strip())
-        if "limit" in parts:
-            plan.append(dict(kind="limit", name=f"limit-{train_envs}-{suffix}", num_envs=train_envs,
-                             limit_steps=args.limit_steps, iters=args.iters, env=tv))
-        if "ppo" in parts:
-            plan.append(dict(kind="ppo", name=f"ppo-{train_envs}-{suffix}", num_envs=train_envs,
-                             num_timesteps=args.ppo_short_steps, epochs=args.ppo_short_epochs,
-                             eval_envs=args.eval_envs, eval_steps=args.eval_steps,
-                             measure_policies=False, overrides=ppo_over, env=tv))
         if "rcpo" in parts:
-            plan.append(dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
-                             iters=args.rcpo_iters, overrides=rcpo_over, env=tv))
+            flagged.append((0, dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
+                                    iters=args.rcpo_iters, overrides=rcpo_over, env=tv)))
+        if "limit" in parts:
+            flagged.append((1, dict(kind="limit", name=f"limit-{train_envs}-{suffix}", num_envs=train_envs,
+                                    limit_steps=args.limit_steps, iters=args.iters, env=tv)))
+        if "ppo" in parts:
+            flagged.append((2, dict(kind="ppo", name=f"ppo-{train_envs}-{suffix}", num_envs=train_envs,
+                                    num_timesteps=args.ppo_short_steps, epochs=args.ppo_short_epochs,
+                                    eval_envs=args.eval_envs, eval_steps=args.eval_steps,
+                                    measure_policies=False, overrides=ppo_over, env=tv)))
+    plan += [spec for _, spec in sorted(flagged, key=lambda item: item[0])]
     return plan
 
 

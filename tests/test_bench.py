@@ -79,8 +79,8 @@ def test_plan_runs_the_training_size_triple_first(throughput):
                          "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-perarray"]
     assert names[7] == "rcpo-4096-bf16"
     assert names[8:14] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
-    assert names[14:] == ["limit-4096-triton", "ppo-4096-triton", "rcpo-4096-triton",
-                          "limit-4096-cmdbuf", "ppo-4096-cmdbuf", "rcpo-4096-cmdbuf"]
+    assert names[14:] == ["rcpo-4096-triton", "rcpo-4096-cmdbuf", "limit-4096-triton",
+                          "limit-4096-cmdbuf", "ppo-4096-triton", "ppo-4096-cmdbuf"]
     flags = {spec["name"]: spec["env"]["XLA_FLAGS"] for spec in throughput._plan(args) if "env" in spec}
     assert flags["rcpo-4096-cmdbuf"].endswith("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL")
     assert flags["limit-4096-triton"].endswith("--xla_gpu_triton_gemm_any=true")
