@@ -43,7 +43,7 @@ from rcpo_jax.rollout import (
     zero_episode_stats,
 )
 from rcpo_jax.schedules import as_schedule, per_update_schedule
-from rcpo_jax.types import TrainState, Transition
+from rcpo_jax.types import Minibatch, SGDCarry, TrainState, Transition
 
 Metrics = Dict[str, jax.Array]
 
@@ -257,35 +257,38 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         return gae(rewards, as_unrolls(values), as_unrolls(next_values), data.termination,
                    data.truncation, cfg.discount, cfg.gae_lambda)
 
-    def sgd_step(carry, minibatch):
-        actor_params, critic_params, actor_opt, critic_opt, key, info_sums = carry
-        key, entropy_key = jax.random.split(key)
-        obs, raw_action, log_prob, advantage, target = minibatch
+    def sgd_step(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, None]:
+        key, entropy_key = jax.random.split(carry.key)
         with jax.named_scope("actor_gradient"):
             (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-                actor_params, networks, obs, raw_action, log_prob, advantage,
-                par.device_key(entropy_key), cfg.clip_epsilon, cfg.entropy_cost,
-                cfg.normalize_advantage, par)
+                carry.actor_params, networks, minibatch.normalized_obs, minibatch.raw_action,
+                minibatch.log_prob, minibatch.advantage, par.device_key(entropy_key),
+                cfg.clip_epsilon, cfg.entropy_cost, cfg.normalize_advantage, par)
             # Gradients averaged before the update: the global minibatch's gradient, and the
             # same Adam state on every device.
             actor_grads = par.mean(actor_grads)
         with jax.named_scope("actor_adam"):
-            updates, actor_opt = actor_optimizer.update(actor_grads, actor_opt, actor_params)
-            actor_params = project_actor_params(optax.apply_updates(actor_params, updates), cfg.theta_max)
+            updates, actor_opt_state = actor_optimizer.update(
+                actor_grads, carry.actor_opt_state, carry.actor_params)
+            actor_params = project_actor_params(
+                optax.apply_updates(carry.actor_params, updates), cfg.theta_max)
         with jax.named_scope("critic_gradient"):
             (critic_value, critic_info), critic_grads = jax.value_and_grad(critic_loss, has_aux=True)(
-                critic_params, networks, obs, target)
+                carry.critic_params, networks, minibatch.normalized_obs, minibatch.value_target)
             critic_grads = par.mean(critic_grads)
         with jax.named_scope("critic_adam"):
-            updates, critic_opt = critic_optimizer.update(critic_grads, critic_opt, critic_params)
-            critic_params = optax.apply_updates(critic_params, updates)
+            updates, critic_opt_state = critic_optimizer.update(
+                critic_grads, carry.critic_opt_state, carry.critic_params)
+            critic_params = optax.apply_updates(carry.critic_params, updates)
         info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
         # Summed in the carry, not stacked as scan outputs: one small add per minibatch step
         # instead of one buffer write per diagnostic (a kernel each on a GPU).
-        info_sums = jax.tree.map(jnp.add, info_sums, info)
-        return (actor_params, critic_params, actor_opt, critic_opt, key, info_sums), None
+        sums = jax.tree.map(jnp.add, carry.diagnostic_sums, info)
+        return SGDCarry(actor_params=actor_params, critic_params=critic_params,
+                        actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
+                        key=key, diagnostic_sums=sums), None
 
-    def sgd_epoch(carry, key, flat_batch):
+    def sgd_epoch(carry: SGDCarry, key: jax.Array, flat_batch: Minibatch) -> Tuple[SGDCarry, None]:
         # Sharded, each device shuffles its own transitions (its own key), so a minibatch is
         # 1/N of it from every device: a stratified sample of the global batch. On one device
         # (or a mesh of one) this is the unsharded shuffle.
@@ -311,18 +314,21 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         flatten = lambda x: x.reshape((num_transitions,) + x.shape[3:])
         normalized_obs = normalize(data.obs, normalizer, cfg.normalize_observations)
         flat_batch = jax.tree.map(
-            flatten, (normalized_obs, data.raw_action, data.log_prob, advantages, targets))
-        zero_sgd_info = {name: jnp.zeros((), jnp.float32) for name in SGD_DIAGNOSTICS}
-        sgd_carry = (state.actor_params, state.critic_params, state.actor_opt_state,
-                     state.critic_opt_state, sgd_key, zero_sgd_info)
+            flatten, Minibatch(normalized_obs, data.raw_action, data.log_prob, advantages, targets))
+        sgd_carry = SGDCarry(
+            actor_params=state.actor_params, critic_params=state.critic_params,
+            actor_opt_state=state.actor_opt_state, critic_opt_state=state.critic_opt_state,
+            key=sgd_key,
+            diagnostic_sums={name: jnp.zeros((), jnp.float32) for name in SGD_DIAGNOSTICS})
         with jax.named_scope("sgd"):
             sgd_carry, _ = jax.lax.scan(
                 lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
                 jax.random.split(epoch_key, cfg.num_epochs))
-        actor_params, critic_params, actor_opt, critic_opt, _, info_sums = sgd_carry
+        actor_params, critic_params = sgd_carry.actor_params, sgd_carry.critic_params
         # means over the epochs' minibatch steps (and the devices); a non-finite loss in any
         # step makes its sum non-finite
-        sgd_info = par.mean(jax.tree.map(lambda x: x / cfg.sgd_updates_per_iteration, info_sums))
+        sgd_info = par.mean(jax.tree.map(
+            lambda x: x / cfg.sgd_updates_per_iteration, sgd_carry.diagnostic_sums))
 
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
@@ -348,8 +354,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         new_state = TrainState(
             actor_params=actor_params,
             critic_params=critic_params,
-            actor_opt_state=actor_opt,
-            critic_opt_state=critic_opt,
+            actor_opt_state=sgd_carry.actor_opt_state,
+            critic_opt_state=sgd_carry.critic_opt_state,
             lambda_opt_state=lambda_opt,
             lagrange_multiplier=new_multiplier,
             lagrange_integral=new_integral,

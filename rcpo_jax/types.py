@@ -34,6 +34,43 @@ class Transition(NamedTuple):
     next_obs: jax.Array
 
 
+class Minibatch(NamedTuple):
+    """Flattened transitions for the SGD steps, ``[N, ...]`` (``[M, N, ...]`` stacked as
+    minibatches).
+
+    Attributes:
+      normalized_obs: ``[N, obs_size]`` observations through the iteration's normaliser.
+      raw_action: ``[N, action_size]`` or ``[N]`` int32, as in ``Transition``.
+      log_prob: ``[N]`` behaviour log-probabilities.
+      advantage: ``[N]`` GAE advantages of the penalized reward.
+      value_target: ``[N]`` the critic's regression targets.
+    """
+
+    normalized_obs: jax.Array
+    raw_action: jax.Array
+    log_prob: jax.Array
+    advantage: jax.Array
+    value_target: jax.Array
+
+
+@struct.dataclass
+class SGDCarry:
+    """What the SGD scan carries across minibatch steps.
+
+    Attributes:
+      actor_params, critic_params, actor_opt_state, critic_opt_state: as in ``TrainState``.
+      key: PRNG key for the entropy samples.
+      diagnostic_sums: ``{name: []}`` running sums of the per-step loss diagnostics.
+    """
+
+    actor_params: Any
+    critic_params: Any
+    actor_opt_state: Any
+    critic_opt_state: Any
+    key: jax.Array
+    diagnostic_sums: Any
+
+
 @struct.dataclass
 class EpisodeStats:
     """Per-env running sums of the current episode, ``[B]`` each."""
