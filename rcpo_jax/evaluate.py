@@ -16,7 +16,7 @@ import inspect
 import json
 import pathlib
 import sys
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Callable, Dict, List, NamedTuple, Optional
 
 import numpy as np
 
@@ -33,6 +33,30 @@ def _accepts_key(policy: Callable) -> bool:
         return True
     positional = [p for p in params if p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)]
     return len(positional) >= 2
+
+
+class EvalCarry(NamedTuple):
+    """The evaluation loop's state; ``[B]`` per episode unless noted.
+
+    Attributes:
+      state: the batched env state.
+      alive: 1.0 while the episode has not ended.
+      reward, cost, discounted_cost: the episode sums so far.
+      discount_power: gamma^t of the next step.
+      steps: agent steps taken in the episode.
+      t: ``[]`` loop iteration.
+      key: PRNG key for the policy's samples.
+    """
+
+    state: Any
+    alive: jax.Array
+    reward: jax.Array
+    cost: jax.Array
+    discounted_cost: jax.Array
+    discount_power: jax.Array
+    steps: jax.Array
+    t: jax.Array
+    key: jax.Array
 
 
 def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=None,
@@ -79,29 +103,33 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
         reset_key, loop_key = jax.random.split(key)
         state = batched.reset(jax.random.split(reset_key, num_episodes))
         zeros = jnp.zeros((num_episodes,), jnp.float32)
-        # (state, alive, reward, cost, discounted cost, discount power, env steps, t, key)
-        carry = (state, jnp.ones((num_episodes,), jnp.float32), zeros, zeros, zeros,
-                 jnp.ones((num_episodes,), jnp.float32), zeros, jnp.zeros((), jnp.int32), loop_key)
+        ones = jnp.ones((num_episodes,), jnp.float32)
+        carry = EvalCarry(state=state, alive=ones, reward=zeros, cost=zeros, discounted_cost=zeros,
+                          discount_power=ones, steps=zeros, t=jnp.zeros((), jnp.int32), key=loop_key)
 
-        def cond(c):
-            return (c[7] < max_steps) & jnp.any(c[1] > 0)
+        def cond(c: EvalCarry):
+            return (c.t < max_steps) & jnp.any(c.alive > 0)
 
-        def body(c):
-            state, alive, reward, cost, disc_cost, power, steps, t, key = c
-            key, action_key = jax.random.split(key)
-            action = policy(state.obs, action_key) if with_key else policy(state.obs)
-            nxt = batched.step(state, action)
-            c_t = nxt.info[COST_KEY]
+        def body(c: EvalCarry) -> EvalCarry:
+            key, action_key = jax.random.split(c.key)
+            action = policy(c.state.obs, action_key) if with_key else policy(c.state.obs)
+            nxt = batched.step(c.state, action)
+            cost_t = nxt.info[COST_KEY]
             # Episode sums as training keeps them (rollout.make_unroll): one discount per agent step.
-            reward = reward + alive * nxt.reward
-            cost = cost + alive * c_t
-            disc_cost = disc_cost + alive * power * c_t
-            power = jnp.where(alive > 0, power * discount, power)
-            steps = steps + alive
-            alive = alive * (1.0 - nxt.done)
-            return nxt, alive, reward, cost, disc_cost, power, steps, t + 1, key
+            return EvalCarry(
+                state=nxt,
+                alive=c.alive * (1.0 - nxt.done),
+                reward=c.reward + c.alive * nxt.reward,
+                cost=c.cost + c.alive * cost_t,
+                discounted_cost=c.discounted_cost + c.alive * c.discount_power * cost_t,
+                discount_power=jnp.where(c.alive > 0, c.discount_power * discount, c.discount_power),
+                steps=c.steps + c.alive,
+                t=c.t + 1,
+                key=key,
+            )
 
-        _, _, reward, cost, disc_cost, _, steps, _, _ = jax.lax.while_loop(cond, body, carry)
+        final = jax.lax.while_loop(cond, body, carry)
+        reward, cost, disc_cost, steps = final.reward, final.cost, final.discounted_cost, final.steps
         return {
             "reward": reward,
             "cost_sum": cost,
