@@ -7,6 +7,9 @@
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
 #   profile  bench/profile_step.py: one traced train_step at 4096 envs, kernel time by named
 #            scope (PROFILE_ARGS adds flags, e.g. "--override critic_dtype=\"bfloat16\"")
+#   dtype    the bfloat16 critic's learning check at GPU scale: Ant torque at a binding alpha
+#            (0.12), RCPO, 3 seeds per critic dtype (float32, bfloat16) in one jit each,
+#            DTYPE_STEPS env steps per member (default 2e7), each run under DTYPE_S (105 s)
 #   sweep    Ant torque: RCPO alpha 0.12, 0.25 vs fixed lambda 0 (unconstrained), 0.3, 1, 3; 3 seeds
 #   pid      Ant torque at alpha 0.12 with the PID Lagrangian (kp = kd = 5), 3 seeds, one jit
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
@@ -55,6 +58,11 @@ for part in "$@"; do
       read -r -a profile_args <<< "${PROFILE_ARGS:-}"
       OUT="$out" timeout "${PROFILE_S:-150}" python3 bench/profile_step.py "${profile_args[@]}" 2>&1 \
         | quiet | tee "$out/profile_log.txt" ;;
+    dtype)
+      for dtype in float32 bfloat16; do
+        train_part "dtype_$dtype" "${DTYPE_S:-105}" --preset ant_torque --seeds 3 --cost-limit 0.12 \
+          --num-timesteps "${DTYPE_STEPS:-20000000}" --log-every 4 --critic-dtype "$dtype"
+      done ;;
     sweep)
       train_part sweep "${SWEEP_S:-300}" --preset ant_torque "${small[@]}" --seeds 3 \
         --cost-limits 0.12,0.25 --fixed-lambda 0,0.3,1,3 ;;
