@@ -150,8 +150,10 @@ def main(argv=None) -> int:
     step = jax.jit(trainer.train_step, donate_argnums=(0,))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     state = jax.tree.map(lambda x: jax.device_put(x.copy()), _strip_weak(state))
+    # The traced calls run this executable, so the profile's hlo_op names are its instructions.
     compiled = step.lower(state).compile()
     names = op_names(compiled.as_text())
+    step = compiled
     for _ in range(2):  # warm-up
         state, metrics = step(state)
         jax.block_until_ready(state)
