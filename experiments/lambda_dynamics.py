@@ -20,7 +20,8 @@ Tasks (all run on a CPU in minutes):
 Usage: python experiments/lambda_dynamics.py [--tasks bandit,mars_rover] [--seeds 3]
        python experiments/lambda_dynamics.py --folders plain=sweep:rcpo_alpha0.12 pid=pid
        (the same figures for the RCPO members of GPU sweep folders, e.g. the Ant `sweep` and
-       `pid` parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration)
+       `pid` parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration;
+       LABEL=DIR1+DIR2 pools the members of several sweeps of one setting, e.g. seeds 0-2 and 3-5)
 Writes docs/results/lambda_dynamics.json and docs/results/lambda_dynamics.png (or --out DIR).
 """
 
@@ -79,21 +80,30 @@ def summarize_curves(alpha: float, estimate: np.ndarray, steps_per_iteration: np
     return out
 
 
-def summarize_folder(folder: pathlib.Path, group: Optional[str] = None) -> Dict[str, object]:
+def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     """The same figures for the RCPO members of a ``train.py`` sweep folder (e.g. the GPU
     session's ``sweep`` and ``pid`` parts), or for the members of ``group`` (RCPO or a
     fixed-lambda baseline, e.g. ``fixed_lambda0`` for the unconstrained reference); members are
-    cut to the iterations all of them logged (a sweep stopped by a time limit)."""
+    cut to the iterations all of them logged (a sweep stopped by a time limit). ``folder`` may
+    be a list of folders: their members are pooled (e.g. seeds 0-2 and 3-5 of one setting run
+    as two sweeps); member names are then prefixed ``FOLDER/``."""
     from rcpo_jax.plots import load_sweep
 
-    members, _, logged = load_sweep(folder)
-    chosen = [m for m in members if (m["kind"] == "rcpo" if group is None else m["group"] == group)
-              and m["name"] in logged]
+    folders = [pathlib.Path(f) for f in (folder if isinstance(folder, (list, tuple)) else [folder])]
+    chosen, logged = [], {}
+    for path in folders:
+        members, _, path_logged = load_sweep(path)
+        for m in members:
+            if (m["kind"] == "rcpo" if group is None else m["group"] == group) and m["name"] in path_logged:
+                name = f"{path}/{m['name']}" if len(folders) > 1 else m["name"]
+                chosen.append(dict(m, name=name))
+                logged[name] = path_logged[m["name"]]
+    where = "+".join(str(f) for f in folders)
     if not chosen:
-        raise ValueError(f"{folder}: no logged {'RCPO member' if group is None else 'member in group ' + group}")
+        raise ValueError(f"{where}: no logged {'RCPO member' if group is None else 'member in group ' + group}")
     alphas = {m["cost_limit"] for m in chosen}
     if len(alphas) != 1:
-        raise ValueError(f"{folder}: RCPO members at several alphas {sorted(alphas)}; pass a group")
+        raise ValueError(f"{where}: RCPO members at several alphas {sorted(alphas)}; pass a group")
     n = min(logged[m["name"]]["env_steps"].size for m in chosen)
     curve = lambda key: np.stack([logged[m["name"]][key][:n] for m in chosen])
     steps = np.diff(curve("env_steps"), axis=1, prepend=0.0)
@@ -109,7 +119,7 @@ def main(argv=None) -> int:
     parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma list of {list(TASKS)}")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--out", default=str(REPO / "docs" / "results"))
-    parser.add_argument("--folders", nargs="+", metavar="LABEL=DIR[:GROUP]",
+    parser.add_argument("--folders", nargs="+", metavar="LABEL=DIR[+DIR...][:GROUP]",
                         help="instead of training: summarize the RCPO members of sweep folders "
                              "(e.g. plain=sweep:rcpo_alpha0.12 pid=pid) and print / write "
                              "lambda_dynamics_folders.json")
@@ -167,8 +177,8 @@ def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
         label, _, where = spec.partition("=")
         folder, _, group = where.partition(":")
         if not label or not folder:
-            raise SystemExit(f"--folders: expected LABEL=DIR[:GROUP], got {spec!r}")
-        figures = summarize_folder(pathlib.Path(folder), group or None)
+            raise SystemExit(f"--folders: expected LABEL=DIR[+DIR...][:GROUP], got {spec!r}")
+        figures = summarize_folder(folder.split("+"), group or None)
         report[label] = dict(folder=folder, group=group or None, **figures)
         print(f"{label:8s} {_figures_line(figures)}  ({len(figures['members'])} members,"
               f" {figures['env_steps'] / 1e6:.1f}M steps)", flush=True)

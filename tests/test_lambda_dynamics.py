@@ -49,6 +49,26 @@ def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
         lambda_dynamics.summarize_folder(_only_baselines(tmp_path))
 
 
+def test_several_folders_pool_their_members(tmp_path):
+    # seeds 0 and 1 of one setting run as two sweeps (the same member name in each): pooled,
+    # each keeps its own figures, named by folder
+    alpha = 0.25
+    rows = lambda excess: [dict(episode_cost=alpha + excess, lagrange_multiplier=1.0, episode_reward=1.0,  # noqa: E731
+                                env_steps=1000.0 * (k + 1)) for k in range(4)]
+    folders = []
+    for index, excess in enumerate((0.1, 0.3)):
+        folder = tmp_path / f"part{index}"
+        members = [_member(folder, "rcpo_alpha0.25_seed0", "rcpo_alpha0.25", "rcpo", alpha, rows(excess))]
+        (folder / "sweep.json").write_text(json.dumps({"members": members}))
+        folders.append(folder)
+    figures = lambda_dynamics.summarize_folder(folders)
+    assert figures["members"] == [f"{folders[0]}/rcpo_alpha0.25_seed0", f"{folders[1]}/rcpo_alpha0.25_seed0"]
+    assert figures["violation_area"] == pytest.approx([4e-4, 1.2e-3])
+    assert figures["violation_area_mean"] == pytest.approx(8e-4)
+    single = lambda_dynamics.summarize_folder(folders[0])
+    assert single["members"] == ["rcpo_alpha0.25_seed0"]
+
+
 def _only_baselines(tmp_path):
     folder = tmp_path / "baselines"
     members = [_member(folder, "fixed_lambda0_seed0", "fixed_lambda0", "fixed_lambda", 0.1,
