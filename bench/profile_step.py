@@ -70,8 +70,8 @@ def _stat(event, key: str) -> Optional[str]:
     return None
 
 
-def device_kernels(profile, cpu: bool) -> List[Tuple[str, str, float, float]]:
-    """``[(kernel name, hlo_op or "", start ns, duration ns)]`` of the device's kernels.
+def device_kernels(profile, cpu: bool) -> List[Tuple[str, str, float]]:
+    """``[(kernel name, hlo_op or "", duration ns)]`` of the device's kernels.
 
     On a GPU these are the events of the device plane's stream lines; on a CPU (``--cpu-test``)
     the events of XLA's host client threads.
@@ -92,18 +92,17 @@ def device_kernels(profile, cpu: bool) -> List[Tuple[str, str, float, float]]:
             for event in line.events:
                 if event.name.startswith("ThunkExecutor"):
                     continue
-                kernels.append((event.name, _stat(event, "hlo_op") or "", event.start_ns,
-                                event.duration_ns))
+                kernels.append((event.name, _stat(event, "hlo_op") or "", event.duration_ns))
     return kernels
 
 
-def summarise(kernels: Iterable[Tuple[str, str, float, float]], names: Dict[str, str],
+def summarise(kernels: Iterable[Tuple[str, str, float]], names: Dict[str, str],
               steps: int) -> Dict[str, object]:
     """Per-scope and per-kernel totals (milliseconds per train_step)."""
     kernels = list(kernels)
     by_scope = collections.defaultdict(lambda: [0.0, 0])
     by_kernel = collections.defaultdict(lambda: [0.0, 0, ""])
-    for name, hlo_op, _, duration in kernels:
+    for name, hlo_op, duration in kernels:
         op_name = names.get(hlo_op, names.get(name, ""))
         scope = scope_of(op_name)
         by_scope[scope][0] += duration / 1e6 / steps

@@ -43,9 +43,8 @@ def test_scope_of_takes_the_most_specific_named_scope(profile_step, op_name, sco
 def test_summarise_sums_kernel_time_per_scope_and_per_step(profile_step):
     names = profile_step.op_names(HLO)
     # two traced steps: the policy fusion 3 ms + 1 ms, the critic gemm 4 ms twice, a copy 2 ms
-    kernels = [("loop_fusion_7", "fusion.7", 0, 3e6), ("loop_fusion_7", "fusion.7", 10, 1e6),
-               ("sm90_gemm", "gemm.2", 20, 4e6), ("sm90_gemm", "gemm.2", 30, 4e6),
-               ("copy", "copy.1", 40, 2e6)]
+    kernels = [("loop_fusion_7", "fusion.7", 3e6), ("loop_fusion_7", "fusion.7", 1e6),
+               ("sm90_gemm", "gemm.2", 4e6), ("sm90_gemm", "gemm.2", 4e6), ("copy", "copy.1", 2e6)]
     summary = profile_step.summarise(kernels, names, steps=2)
     assert summary["kernels_per_step"] == 2.5
     assert summary["kernel_ms_per_step"] == pytest.approx(7.0)
