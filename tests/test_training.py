@@ -167,15 +167,14 @@ def test_theta_projection_bounds_the_actor_norm():
 
 def test_pid_lagrangian_damps_the_multiplier():
     """PID terms (Stooke et al. 2020) react to the violation itself, not only to its integral:
-    on the same 6 seeds lambda overshoots lambda* = 1 less than with the paper's plain update,
-    and ends near lambda* and feasible, as means over the seeds. (A single seed is chaotic over
-    1,500 iterations: its tail J_C moved from 0.25 to 0.38 with a rounding-level change of the
-    optimizer layout, and over 16 other seeds the tail J_C has sd 0.04-0.05, so the bound
-    alpha + 0.06 is about three standard errors of a 6-seed mean; a multiplier that failed to
-    act would leave J_C near the unconstrained 1. Whether the violation area also shrinks is
-    noisy here; the comparison at scale is in docs/results.md.)"""
+    on the same 16 seeds lambda overshoots lambda* = 1 less than with the paper's plain update,
+    and ends near lambda* and feasible (J_C <= alpha + 0.03), as means over the seeds. (A
+    single seed is chaotic over 1,500 iterations: its tail J_C moved from 0.25 to 0.38 with a
+    rounding-level change of the optimizer layout; the 16-seed mean has a standard error of
+    about 0.013. Whether the violation area also shrinks is noisy here; the comparison at scale
+    is in docs/results.md.)"""
     cfg = bandit_config()
-    keys = jax.random.split(jax.random.PRNGKey(0), 6)
+    keys = jax.random.split(jax.random.PRNGKey(0), 16)  # vmapped in one jit: ~30 s on 2 CPU cores
     _, plain = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(keys)
     pid_cfg = cfg.replace(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)
     _, pid = jax.jit(jax.vmap(rcpo_jax.make_train(pid_cfg)))(keys)
@@ -185,7 +184,7 @@ def test_pid_lagrangian_damps_the_multiplier():
     final = float(np.mean(pid["lagrange_multiplier"][:, -1]))
     assert 0.8 < final < 1.25, f"mean final lambda {final}, expected about lambda* = 1"
     constraint = float(np.mean(pid["episode_cost"][:, -tail:]))
-    assert constraint <= ALPHA + 0.06, f"mean tail J_C {constraint} > alpha {ALPHA} + 0.06"
+    assert constraint <= ALPHA + 0.03, f"mean tail J_C {constraint} > alpha {ALPHA} + 0.03"
 
 
 def test_lambda_stays_within_its_reach_times_the_largest_violation(two_seed_run):
