@@ -23,6 +23,7 @@ them, plus:
                 beside it. "fails" otherwise.
 
 Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/results] [--name torque_figure3]
+(``DIR+DIR`` for one task pools sweeps of the same settings over other seeds, ``load_sweep``.)
 Writes NAME.json (every group and member row) and NAME.png (rows: reward, J_C with the alpha
 line, lambda; one column per task; mean over seeds, shaded min-max).
 """
@@ -30,6 +31,7 @@ line, lambda; one column per task; mean over seeds, shaded min-max).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import pathlib
@@ -41,6 +43,8 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
+from rcpo_jax import RCPOConfig  # noqa: E402
+from rcpo_jax.checkpoint import LEGACY_DEFAULTS  # noqa: E402
 from rcpo_jax.plots import load_sweep as read_sweep  # noqa: E402
 from rcpo_jax.sweep import Member, group_results, member_result  # noqa: E402
 
@@ -48,10 +52,49 @@ from rcpo_jax.sweep import Member, group_results, member_result  # noqa: E402
 NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps")}
 
 
-def load_sweep(folder: pathlib.Path) -> Dict[str, object]:
-    """One task's sweep: its config, members with their metrics and result rows, and groups."""
-    entries, _, logged = read_sweep(folder)
-    config = json.loads((folder / "config.json").read_text())
+# Config fields that may differ between pooled sweeps: the first seed each ran.
+POOLABLE_FIELDS = {"seed"}
+
+
+def _config_value(config: Dict[str, object], name: str) -> object:
+    """``config[name]``, or for a field the sweep predates the value it ran with: the
+    checkpoint's ``LEGACY_DEFAULTS``, else ``RCPOConfig``'s default."""
+    if name in config:
+        return config[name]
+    if name in LEGACY_DEFAULTS:
+        return LEGACY_DEFAULTS[name]
+    field = RCPOConfig.__dataclass_fields__.get(name)
+    return None if field is None or field.default is dataclasses.MISSING else field.default
+
+
+def load_sweep(folder) -> Dict[str, object]:
+    """One task's sweep: its config, members with their metrics and result rows, and groups.
+
+    ``folder`` may be ``"DIR+DIR..."`` (or a list of folders): sweeps of the same settings over
+    other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled into one
+    task. Their configs must agree except in ``POOLABLE_FIELDS``, and no (group, seed) may
+    appear twice: a seed rerun is not another sample."""
+    parts = folder if isinstance(folder, (list, tuple)) else str(folder).split("+")
+    folders = [pathlib.Path(f) for f in parts]
+    entries, logged, config = [], {}, None
+    for path in folders:
+        path_entries, _, path_logged = read_sweep(path)
+        path_config = json.loads((path / "config.json").read_text())
+        if config is None:
+            config = path_config
+        else:
+            differing = sorted(k for k in set(config) | set(path_config) if k not in POOLABLE_FIELDS
+                               and _config_value(config, k) != _config_value(path_config, k))
+            if differing:
+                raise ValueError(f"{path}: cannot pool with {folders[0]}: config differs in {differing}")
+        seen = {(e["group"], e["seed"]) for e in entries}
+        for entry in path_entries:
+            if (entry["group"], entry["seed"]) in seen:
+                raise ValueError(f"{path}: {entry['group']} seed {entry['seed']} is already in an earlier folder")
+            # names stay as they are: they hold the group and the seed, unique after the check above
+            entries.append(entry)
+            if entry["name"] in path_logged:
+                logged[entry["name"]] = path_logged[entry["name"]]
     fields = set(Member.__dataclass_fields__)
     members = [Member(**{k: v for k, v in entry.items() if k in fields}) for entry in entries]
     curves = {m.name: logged.get(m.name, NO_ROWS) for m in members}
@@ -67,7 +110,8 @@ def load_sweep(folder: pathlib.Path) -> Dict[str, object]:
         group["feasible"] = None if group["cost_mean"] is None else bool(group["cost_mean"] <= group["cost_limit"] + 2 * sem)
         group["env_steps"] = min(r["env_steps"] for r in of_group)
     return dict(task=config["env"], cost=config["cost"], alpha=config["cost_limit"], config=config,
-                members=members, rows=rows, groups=groups, curves=curves, folder=str(folder))
+                members=members, rows=rows, groups=groups, curves=curves,
+                folder="+".join(str(f) for f in folders))
 
 
 def verdict(groups: List[Dict[str, object]]) -> Dict[str, object]:
@@ -141,7 +185,8 @@ def folders_parser(description: str, default_name: str) -> argparse.ArgumentPars
     """The command line of the scripts that read sweep folders: ``DIR [DIR...] [--out DIR]
     [--name NAME]`` (outputs go to ``OUT/NAME.*``)."""
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("folders", nargs="+", type=pathlib.Path)
+    parser.add_argument("folders", nargs="+", metavar="DIR[+DIR...]",
+                        help="one sweep folder per task; DIR+DIR pools sweeps of other seeds")
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "docs" / "results")
     parser.add_argument("--name", default=default_name)
     return parser

@@ -14,14 +14,15 @@ figure3 = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(figure3)
 
 
-def _write_sweep(folder: pathlib.Path, finals: dict, alpha: float = 0.25, iterations: int = 20):
+def _write_sweep(folder: pathlib.Path, finals: dict, alpha: float = 0.25, iterations: int = 20,
+                 first_seed: int = 0, config_extra: dict = None):
     """A sweep folder whose member (group, seed) ends at reward r and J_C c: finals maps
     (kind, lambda_init) to a list of (r, c) per seed; the curves ramp linearly to the final value
     over the first half, then stay there."""
     members = []
     for kind, lam in finals:
         group = f"rcpo_alpha{alpha:g}" if kind == "rcpo" else f"fixed_lambda{lam:g}"
-        for seed, (reward, cost) in enumerate(finals[(kind, lam)]):
+        for seed, (reward, cost) in enumerate(finals[(kind, lam)], start=first_seed):
             name = f"{group}_seed{seed}"
             members.append(dict(index=len(members), name=name, kind=kind, seed=seed, cost_limit=alpha,
                                 lambda_init=lam, learn_lambda=kind == "rcpo", group=group,
@@ -32,7 +33,8 @@ def _write_sweep(folder: pathlib.Path, finals: dict, alpha: float = 0.25, iterat
             (folder / "members" / name).mkdir(parents=True)
             (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (folder / "sweep.json").write_text(json.dumps({"members": members}))
-    (folder / "config.json").write_text(json.dumps({"env": "toy", "cost": "torque", "cost_limit": alpha}))
+    config = {"env": "toy", "cost": "torque", "cost_limit": alpha, "seed": first_seed, **(config_extra or {})}
+    (folder / "config.json").write_text(json.dumps(config))
 
 
 def test_table_and_success_when_rcpo_matches_the_best_feasible_fixed_lambda(tmp_path):
@@ -99,3 +101,32 @@ def test_a_sweep_cut_short_reports_what_it_logged(tmp_path):
     assert rows["rcpo_alpha0.25_seed0"]["env_steps"] == 6000
     figure3.plot([task], tmp_path / "f.png")
     assert (tmp_path / "f.png").stat().st_size > 0
+
+
+def test_sweeps_over_other_seeds_pool_into_one_task(tmp_path):
+    # Seeds 0-1 and 2-3 of one setting run as two sweeps: pooled they are one 4-seed task, which
+    # decides what neither half does (alone, each half's RCPO group has one infeasible seed of 2).
+    first, second = tmp_path / "s0", tmp_path / "s2"
+    _write_sweep(first, {("rcpo", 0.0): [(10.0, 0.24), (10.0, 0.3)], ("fixed_lambda", 1.0): [(9.0, 0.2)] * 2})
+    # A field the first sweep predates, at the value it ran with, is not a difference.
+    _write_sweep(second, {("rcpo", 0.0): [(10.0, 0.22), (10.0, 0.24)], ("fixed_lambda", 1.0): [(9.0, 0.2)] * 2},
+                 first_seed=2, config_extra={"flat_optimizer_state": False})
+    task = figure3.load_sweep(f"{first}+{second}")
+    groups = {g["group"]: g for g in task["groups"]}
+    assert groups["rcpo_alpha0.25"]["seeds"] == 4 and groups["fixed_lambda1"]["seeds"] == 4
+    assert groups["rcpo_alpha0.25"]["cost_mean"] == pytest.approx((0.24 + 0.3 + 0.22 + 0.24) / 4)
+    assert len(task["rows"]) == 8 and task["folder"] == f"{first}+{second}"
+    assert figure3.verdict(task["groups"])["rcpo_alpha0.25"]["seeds_feasible"] == "3/4"
+    figure3.plot([task], tmp_path / "f.png")
+
+
+def test_pooling_refuses_other_settings_and_repeated_seeds(tmp_path):
+    base, other, same_seeds = tmp_path / "a", tmp_path / "b", tmp_path / "c"
+    finals = {("rcpo", 0.0): [(10.0, 0.24)]}
+    _write_sweep(base, finals)
+    _write_sweep(other, finals, first_seed=1, config_extra={"lambda_lr": 0.5})
+    _write_sweep(same_seeds, finals)
+    with pytest.raises(ValueError, match=r"config differs in \['lambda_lr'\]"):
+        figure3.load_sweep(f"{base}+{other}")
+    with pytest.raises(ValueError, match="seed 0 is already in an earlier folder"):
+        figure3.load_sweep(f"{base}+{same_seeds}")
