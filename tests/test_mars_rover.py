@@ -44,6 +44,7 @@ def test_reference_optimum_of_the_preset_map(preset_config):
     assert float(optimum["goal_prob"]) > 0.9
 
 
+@pytest.mark.slow
 def test_rcpo_mars_rover_is_feasible_and_reaches_the_goal(preset_config):
     cfg = preset_config
     state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))

@@ -144,6 +144,7 @@ def test_nonfinite_loss_stops_the_cli_cleanly_and_keeps_the_last_checkpoint(blow
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 3
 
 
+@pytest.mark.slow
 def test_mjx_env_with_nonfinite_velocity_is_reset_by_the_training_wrappers():
     """MJX swimmer, 3 envs: env 1's qvel is set to NaN; after one step through the training
     wrappers it is back at its reset state (marked done, nonfinite, reward and cost 0, a finite

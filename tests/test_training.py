@@ -165,6 +165,7 @@ def test_theta_projection_bounds_the_actor_norm():
     assert np.all(metrics["actor_param_norm"] <= 2.0 + 1e-4)
 
 
+@pytest.mark.slow
 def test_pid_lagrangian_damps_the_multiplier():
     """PID terms (Stooke et al. 2020) react to the violation itself, not only to its integral:
     on the same 16 seeds lambda overshoots lambda* = 1 less than with the paper's plain update,
@@ -201,6 +202,7 @@ def test_lambda_stays_within_its_reach_times_the_largest_violation(two_seed_run)
         assert lam.max() <= lambda_reach(cfg.lambda_lr, cfg.num_iterations) * gap.max() + 1e-5
 
 
+@pytest.mark.slow
 def test_bfloat16_critic_converges_to_the_same_optimum():
     """Mixed precision keeps the result: with the critic computing in bfloat16, RCPO still ends
     at lambda* = 1, J_C <= alpha and a* = 0.5 on the bandit, averaged over 4 seeds (single
