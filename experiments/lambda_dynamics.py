@@ -85,19 +85,16 @@ def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     session's ``sweep`` and ``pid`` parts), or for the members of ``group`` (RCPO or a
     fixed-lambda baseline, e.g. ``fixed_lambda0`` for the unconstrained reference); members are
     cut to the iterations all of them logged (a sweep stopped by a time limit). ``folder`` may
-    be a list of folders: their members are pooled (e.g. seeds 0-2 and 3-5 of one setting run
-    as two sweeps); member names are then prefixed ``FOLDER/``."""
-    from rcpo_jax.plots import load_sweep
+    be a list of folders (or ``"DIR+DIR..."``) of one setting over other seeds (e.g. seeds 0-2
+    and 3-5 run as two sweeps): ``rcpo_jax.plots.load_pooled_sweep`` pools their members and
+    refuses differing settings or a repeated (group, seed)."""
+    from rcpo_jax.plots import load_pooled_sweep
 
-    folders = [pathlib.Path(f) for f in (folder if isinstance(folder, (list, tuple)) else [folder])]
-    chosen, logged = [], {}
-    for path in folders:
-        members, _, path_logged = load_sweep(path)
-        for m in members:
-            if (m["kind"] == "rcpo" if group is None else m["group"] == group) and m["name"] in path_logged:
-                name = f"{path}/{m['name']}" if len(folders) > 1 else m["name"]
-                chosen.append(dict(m, name=name))
-                logged[name] = path_logged[m["name"]]
+    parts = folder if isinstance(folder, (list, tuple)) else str(folder).split("+")
+    folders = [pathlib.Path(f) for f in parts]
+    _, members, logged = load_pooled_sweep(folders)
+    chosen = [m for m in members
+              if (m["kind"] == "rcpo" if group is None else m["group"] == group) and m["name"] in logged]
     where = "+".join(str(f) for f in folders)
     if not chosen:
         raise ValueError(f"{where}: no logged {'RCPO member' if group is None else 'member in group ' + group}")
@@ -178,7 +175,7 @@ def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
         folder, _, group = where.partition(":")
         if not label or not folder:
             raise SystemExit(f"--folders: expected LABEL=DIR[+DIR...][:GROUP], got {spec!r}")
-        figures = summarize_folder(folder.split("+"), group or None)
+        figures = summarize_folder(folder, group or None)
         report[label] = dict(folder=folder, group=group or None, **figures)
         print(f"{label:8s} {_figures_line(figures)}  ({len(figures['members'])} members,"
               f" {figures['env_steps'] / 1e6:.1f}M steps)", flush=True)

@@ -31,7 +31,6 @@ line, lambda; one column per task; mean over seeds, shaded min-max).
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import math
 import pathlib
@@ -43,58 +42,24 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rcpo_jax import RCPOConfig  # noqa: E402
-from rcpo_jax.checkpoint import LEGACY_DEFAULTS  # noqa: E402
-from rcpo_jax.plots import load_sweep as read_sweep  # noqa: E402
+from rcpo_jax.plots import load_pooled_sweep  # noqa: E402
 from rcpo_jax.sweep import Member, group_results, member_result  # noqa: E402
 
 # The curves ``member_result`` and the plot read; a member that logged nothing gets them empty.
 NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps")}
 
 
-# Config fields that may differ between pooled sweeps: the first seed each ran.
-POOLABLE_FIELDS = {"seed"}
-
-
-def _config_value(config: Dict[str, object], name: str) -> object:
-    """``config[name]``, or for a field the sweep predates the value it ran with: the
-    checkpoint's ``LEGACY_DEFAULTS``, else ``RCPOConfig``'s default."""
-    if name in config:
-        return config[name]
-    if name in LEGACY_DEFAULTS:
-        return LEGACY_DEFAULTS[name]
-    field = RCPOConfig.__dataclass_fields__.get(name)
-    return None if field is None or field.default is dataclasses.MISSING else field.default
-
-
 def load_sweep(folder) -> Dict[str, object]:
     """One task's sweep: its config, members with their metrics and result rows, and groups.
 
     ``folder`` may be ``"DIR+DIR..."`` (or a list of folders): sweeps of the same settings over
-    other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled into one
-    task. Their configs must agree except in ``POOLABLE_FIELDS``, and no (group, seed) may
-    appear twice: a seed rerun is not another sample."""
+    other seeds, pooled into one task by ``rcpo_jax.plots.load_pooled_sweep`` (their configs
+    must agree except for the seed, and no (group, seed) may appear twice)."""
     parts = folder if isinstance(folder, (list, tuple)) else str(folder).split("+")
     folders = [pathlib.Path(f) for f in parts]
-    entries, logged, config = [], {}, None
-    for path in folders:
-        path_entries, _, path_logged = read_sweep(path)
-        path_config = json.loads((path / "config.json").read_text())
-        if config is None:
-            config = path_config
-        else:
-            differing = sorted(k for k in set(config) | set(path_config) if k not in POOLABLE_FIELDS
-                               and _config_value(config, k) != _config_value(path_config, k))
-            if differing:
-                raise ValueError(f"{path}: cannot pool with {folders[0]}: config differs in {differing}")
-        seen = {(e["group"], e["seed"]) for e in entries}
-        for entry in path_entries:
-            if (entry["group"], entry["seed"]) in seen:
-                raise ValueError(f"{path}: {entry['group']} seed {entry['seed']} is already in an earlier folder")
-            # names stay as they are: they hold the group and the seed, unique after the check above
-            entries.append(entry)
-            if entry["name"] in path_logged:
-                logged[entry["name"]] = path_logged[entry["name"]]
+    config, entries, logged = load_pooled_sweep(folders)
+    if not config:
+        raise ValueError(f"{'+'.join(map(str, folders))}: no config.json (the task, cost and alpha are read from it)")
     fields = set(Member.__dataclass_fields__)
     members = [Member(**{k: v for k, v in entry.items() if k in fields}) for entry in entries]
     curves = {m.name: logged.get(m.name, NO_ROWS) for m in members}

@@ -247,6 +247,20 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
 LEGACY_DEFAULTS: Dict[str, Any] = {"flat_optimizer_state": False}
 
 
+def ran_with(values: Mapping[str, Any], name: str) -> Any:
+    """The value of config field ``name`` that a run saved as ``values`` ran with: its own, else
+    for a field it predates ``LEGACY_DEFAULTS``' value, else ``RCPOConfig``'s default (``None``
+    for a field ``RCPOConfig`` does not have or that has no default). Unlike ``saved_config``,
+    it reads one field and validates nothing (a test sweep's config need not be a whole valid
+    ``RCPOConfig``)."""
+    if name in values:
+        return values[name]
+    if name in LEGACY_DEFAULTS:
+        return LEGACY_DEFAULTS[name]
+    field = RCPOConfig.__dataclass_fields__.get(name)
+    return None if field is None or field.default is dataclasses.MISSING else field.default
+
+
 def saved_config(values: Mapping[str, Any]) -> RCPOConfig:
     """The ``RCPOConfig`` of a checkpoint's metadata dict; fields it predates take
     ``LEGACY_DEFAULTS`` (else today's defaults).

@@ -223,6 +223,53 @@ def load_sweep(sweep_dir: pathlib.Path):
     return info["members"], results, metrics
 
 
+# Config fields that may differ between sweeps pooled by ``load_pooled_sweep``: the first seed.
+POOLABLE_FIELDS = frozenset({"seed"})
+
+
+def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, object]], Dict[str, Dict[str, np.ndarray]]]:
+    """``(config, members, member_metrics)`` of one or more sweep folders of the same settings
+    over other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled as
+    one sweep; ``load_sweep``'s members and metrics, and the first ``config.json`` among the
+    folders (``{}`` if none has one).
+
+    ``sweep_dirs`` is a folder, a list of folders, or ``"DIR+DIR..."``. The folders' configs
+    must agree except in ``POOLABLE_FIELDS`` (a field one of them predates counts at the value
+    it ran with, ``checkpoint.ran_with``; a folder without ``config.json`` is not compared), and
+    no (group, seed) may appear twice: a seed rerun is not another sample. Member names stay as
+    the sweeps wrote them (they hold the group and the seed, so they are unique after that
+    check).
+
+    Raises ValueError naming the folder for a differing setting or a repeated (group, seed).
+    """
+    from rcpo_jax.checkpoint import ran_with
+
+    parts = sweep_dirs if isinstance(sweep_dirs, (list, tuple)) else str(sweep_dirs).split("+")
+    folders = [pathlib.Path(f) for f in parts]
+    members, metrics, config = [], {}, None
+    for folder in folders:
+        folder_members, _, folder_metrics = load_sweep(folder)
+        config_file = folder / "config.json"
+        if not config_file.exists():
+            pass  # nothing to compare (a hand-made folder, or one archived without it)
+        elif config is None:
+            config, config_folder = json.loads(config_file.read_text()), folder
+        else:
+            folder_config = json.loads(config_file.read_text())
+            differing = sorted(k for k in set(config) | set(folder_config) if k not in POOLABLE_FIELDS
+                               and ran_with(config, k) != ran_with(folder_config, k))
+            if differing:
+                raise ValueError(f"{folder}: cannot pool with {config_folder}: config differs in {differing}")
+        seen = {(m["group"], m["seed"]) for m in members}
+        for member in folder_members:
+            if (member["group"], member["seed"]) in seen:
+                raise ValueError(f"{folder}: {member['group']} seed {member['seed']} is already in an earlier folder")
+            members.append(member)
+            if member["name"] in folder_metrics:
+                metrics[member["name"]] = folder_metrics[member["name"]]
+    return config or {}, members, metrics
+
+
 def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str, Metrics],
                         title: str = "RCPO sweep"):
     """All members' reward, J_C (with every alpha) and lambda curves in one figure, a colour

@@ -395,3 +395,14 @@ def test_kill_9_at_random_times_never_breaks_the_latest_checkpoint(straight_run,
     _, state = checkpoint.restore_latest(run_dir)
     assert_same_tree(straight_state, state)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
+
+
+def test_ran_with_reads_a_saved_field_or_the_value_a_run_predating_it_used():
+    saved = {"env": "toy", "flat_optimizer_state": True, "lambda_lr": 0.5}
+    assert checkpoint.ran_with(saved, "lambda_lr") == 0.5
+    assert checkpoint.ran_with(saved, "flat_optimizer_state") is True
+    # a field the run predates: its legacy value, not today's default
+    assert checkpoint.ran_with({}, "flat_optimizer_state") is False
+    assert rcpo_jax.RCPOConfig().flat_optimizer_state is True
+    assert checkpoint.ran_with({}, "num_envs") == rcpo_jax.RCPOConfig().num_envs
+    assert checkpoint.ran_with({}, "no_such_field") is None

@@ -13,10 +13,10 @@ lambda_dynamics = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(lambda_dynamics)
 
 
-def _member(folder, name, group, kind, alpha, rows):
+def _member(folder, name, group, kind, alpha, rows, seed=0):
     (folder / "members" / name).mkdir(parents=True)
     (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    return dict(name=name, group=group, kind=kind, seed=0, cost_limit=alpha, lambda_init=0.0,
+    return dict(name=name, group=group, kind=kind, seed=seed, cost_limit=alpha, lambda_init=0.0,
                 learn_lambda=kind == "rcpo", label=group, index=0)
 
 
@@ -50,23 +50,30 @@ def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
 
 
 def test_several_folders_pool_their_members(tmp_path):
-    # seeds 0 and 1 of one setting run as two sweeps (the same member name in each): pooled,
-    # each keeps its own figures, named by folder
+    # seeds 0 and 1 of one setting run as two sweeps: pooled, each keeps its own figures
     alpha = 0.25
     rows = lambda excess: [dict(episode_cost=alpha + excess, lagrange_multiplier=1.0, episode_reward=1.0,  # noqa: E731
                                 env_steps=1000.0 * (k + 1)) for k in range(4)]
     folders = []
-    for index, excess in enumerate((0.1, 0.3)):
-        folder = tmp_path / f"part{index}"
-        members = [_member(folder, "rcpo_alpha0.25_seed0", "rcpo_alpha0.25", "rcpo", alpha, rows(excess))]
+    for seed, excess in enumerate((0.1, 0.3)):
+        folder = tmp_path / f"part{seed}"
+        members = [_member(folder, f"rcpo_alpha0.25_seed{seed}", "rcpo_alpha0.25", "rcpo", alpha, rows(excess), seed)]
         (folder / "sweep.json").write_text(json.dumps({"members": members}))
+        (folder / "config.json").write_text(json.dumps({"env": "toy", "seed": seed, "cost_limit": alpha}))
         folders.append(folder)
     figures = lambda_dynamics.summarize_folder(folders)
-    assert figures["members"] == [f"{folders[0]}/rcpo_alpha0.25_seed0", f"{folders[1]}/rcpo_alpha0.25_seed0"]
+    assert figures["members"] == ["rcpo_alpha0.25_seed0", "rcpo_alpha0.25_seed1"]
     assert figures["violation_area"] == pytest.approx([4e-4, 1.2e-3])
     assert figures["violation_area_mean"] == pytest.approx(8e-4)
+    assert lambda_dynamics.summarize_folder(f"{folders[0]}+{folders[1]}") == figures
     single = lambda_dynamics.summarize_folder(folders[0])
     assert single["members"] == ["rcpo_alpha0.25_seed0"]
+    # the same seed twice is one sample, not two; another setting is not the same comparison
+    with pytest.raises(ValueError, match="seed 0 is already in an earlier folder"):
+        lambda_dynamics.summarize_folder([folders[0], folders[0]])
+    (folders[1] / "config.json").write_text(json.dumps({"env": "toy", "seed": 1, "cost_limit": 0.5}))
+    with pytest.raises(ValueError, match=r"config differs in \['cost_limit'\]"):
+        lambda_dynamics.summarize_folder(folders)
 
 
 def _only_baselines(tmp_path):

@@ -130,3 +130,10 @@ def test_pooling_refuses_other_settings_and_repeated_seeds(tmp_path):
         figure3.load_sweep(f"{base}+{other}")
     with pytest.raises(ValueError, match="seed 0 is already in an earlier folder"):
         figure3.load_sweep(f"{base}+{same_seeds}")
+
+
+def test_a_folder_without_its_config_is_refused_by_name(tmp_path):
+    _write_sweep(tmp_path, {("rcpo", 0.0): [(10.0, 0.24)]})
+    (tmp_path / "config.json").unlink()
+    with pytest.raises(ValueError, match="no config.json"):
+        figure3.load_sweep(tmp_path)
