@@ -16,6 +16,7 @@ for non-finite values, e.g. ``episode_reward`` before the first finished episode
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
 import pathlib
@@ -356,8 +357,10 @@ def default_hooks(progress: str = "auto", tensorboard: bool = True, csv_log: boo
 
 # ----------------------------------------------------------------------------- readers
 def read_jsonl(path: pathlib.Path) -> List[Row]:
-    """The rows of a ``metrics.jsonl`` file (``None`` stays ``None``)."""
-    with open(path) as f:
+    """The rows of a ``metrics.jsonl`` file, or of a gzipped one (``.gz``: how ``bench/results``
+    archives them); ``None`` stays ``None``."""
+    path = pathlib.Path(path)
+    with (gzip.open(path, "rt") if path.suffix == ".gz" else open(path)) as f:
         return [json.loads(line) for line in f if line.strip()]
 
 
@@ -369,22 +372,25 @@ def rows_to_arrays(rows: Sequence[Row]) -> Dict[str, np.ndarray]:
 
 
 def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
-    """A run's metrics as ``{name: [num_iterations]}`` arrays from ``metrics.jsonl`` (or
-    ``metrics.csv``); NaN where a value was not available.
+    """A run's metrics as ``{name: [num_iterations]}`` arrays from ``metrics.jsonl`` (or an
+    archived ``metrics.jsonl.gz``, or ``metrics.csv``); NaN where a value was not available.
 
     Raises:
-      FileNotFoundError naming the run folder when it has neither file.
+      FileNotFoundError naming the run folder when it has none of these files.
     """
     run_dir = pathlib.Path(run_dir)
     jsonl, table = run_dir / "metrics.jsonl", run_dir / "metrics.csv"
     if jsonl.exists() and jsonl.stat().st_size > 0:
         return rows_to_arrays(read_jsonl(jsonl))
+    archived = run_dir / "metrics.jsonl.gz"
+    if archived.exists():
+        return rows_to_arrays(read_jsonl(archived))
     if table.exists():
         with open(table, newline="") as f:
             rows = [{k: (None if v == "" else float(v)) for k, v in row.items()}
                     for row in csv.DictReader(f)]
         return rows_to_arrays(rows)
-    raise FileNotFoundError(f"{run_dir}: no metrics.jsonl or metrics.csv (not a run folder?)")
+    raise FileNotFoundError(f"{run_dir}: no metrics.jsonl, metrics.jsonl.gz or metrics.csv (not a run folder?)")
 
 
 def _tfrecords(path: pathlib.Path):

@@ -3,6 +3,7 @@ tiny bandit run of the CLI (trains in seconds)."""
 
 import contextlib
 import csv
+import gzip
 import io
 import json
 import types
@@ -159,3 +160,15 @@ def test_format_helpers():
     assert logs.tensorboard_tag("lambda_lr") == "lr/lambda_lr"
     assert logs.tensorboard_tag("something_new") == "other/something_new"
     assert logs.ordered_columns(["z", "env_steps", "iteration"]) == ["iteration", "env_steps", "z"]
+
+
+def test_load_metrics_reads_an_archived_gzipped_jsonl(tmp_path):
+    rows = [dict(iteration=1, env_steps=32.0, episode_reward=None), dict(iteration=2, env_steps=64.0, episode_reward=1.5)]
+    with gzip.open(tmp_path / "metrics.jsonl.gz", "wt") as f:
+        f.write("".join(json.dumps(r) + "\n" for r in rows))
+    metrics = logs.load_metrics(tmp_path)
+    assert metrics["env_steps"].tolist() == [32.0, 64.0]
+    assert np.isnan(metrics["episode_reward"][0]) and metrics["episode_reward"][1] == 1.5
+    (tmp_path / "metrics.jsonl.gz").unlink()
+    with pytest.raises(FileNotFoundError, match="no metrics.jsonl, metrics.jsonl.gz or metrics.csv"):
+        logs.load_metrics(tmp_path)

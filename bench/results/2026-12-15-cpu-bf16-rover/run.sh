@@ -10,5 +10,5 @@ for dtype in float32 bfloat16; do
     --tensorboard false --progress lines --checkpoint-every 0 --log-every 10 --run-dir "$out/$dtype"
 done
 python3 experiments/lambda_dynamics.py --folders float32="$out/float32" bfloat16="$out/bfloat16" --out "$out"
-# The committed copy keeps each member's metrics.jsonl gzipped (members/*/metrics.jsonl.gz); to
-# summarise it again: find bench/results/2026-12-15-cpu-bf16-rover -name '*.jsonl.gz' -exec gunzip -k {} \;
+# The committed copy keeps each member's metrics.jsonl gzipped (members/*/metrics.jsonl.gz), which
+# rcpo_jax.logs.load_metrics reads as it is, so the summary above runs on the committed folders.

@@ -10,10 +10,10 @@ for dtype in float32 bfloat16; do
     --flat-optimizer-state false --run-dir "$out/$dtype"
 done
 # then: python3 experiments/lambda_dynamics.py --folders float32="$out/float32" bfloat16="$out/bfloat16" --out "$out"
-# (about 15 min on 2 CPU cores). The committed copy keeps members/*/metrics.jsonl gzipped; to
-# summarise it: find bench/results/2026-12-15-cpu-bf16-swimmer/seeds3to5 -name "*.jsonl.gz" -exec gunzip -k {} \;
-# The 6-seed figures of docs/benchmarks.md (seeds 0-2 from the folders above, pooled; after the
-# gunzip above), written as ../comparison_6seeds.json:
+# (about 15 min on 2 CPU cores). The committed copy keeps members/*/metrics.jsonl gzipped, which
+# rcpo_jax.logs.load_metrics reads as it is.
+# The 6-seed figures of docs/benchmarks.md (seeds 0-2 from the folders above, pooled), written as
+# ../comparison_6seeds.json:
 #   python3 experiments/lambda_dynamics.py --folders \
 #     float32=bench/results/2026-12-15-cpu-pid-swimmer/plain+bench/results/2026-12-15-cpu-bf16-swimmer/seeds3to5/float32 \
 #     bfloat16=bench/results/2026-12-15-cpu-bf16-swimmer/f32_output+bench/results/2026-12-15-cpu-bf16-swimmer/seeds3to5/bfloat16
