@@ -88,10 +88,9 @@ def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     be a list of folders (or ``"DIR+DIR..."``) of one setting over other seeds (e.g. seeds 0-2
     and 3-5 run as two sweeps): ``rcpo_jax.plots.load_pooled_sweep`` pools their members and
     refuses differing settings or a repeated (group, seed)."""
-    from rcpo_jax.plots import load_pooled_sweep
+    from rcpo_jax.plots import load_pooled_sweep, sweep_folders
 
-    parts = folder if isinstance(folder, (list, tuple)) else str(folder).split("+")
-    folders = [pathlib.Path(f) for f in parts]
+    folders = sweep_folders(folder)
     _, members, logged = load_pooled_sweep(folders)
     chosen = [m for m in members
               if (m["kind"] == "rcpo" if group is None else m["group"] == group) and m["name"] in logged]

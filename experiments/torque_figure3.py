@@ -42,7 +42,7 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rcpo_jax.plots import load_pooled_sweep  # noqa: E402
+from rcpo_jax.plots import load_pooled_sweep, sweep_folders  # noqa: E402
 from rcpo_jax.sweep import Member, group_results, member_result  # noqa: E402
 
 # The curves ``member_result`` and the plot read; a member that logged nothing gets them empty.
@@ -55,8 +55,7 @@ def load_sweep(folder) -> Dict[str, object]:
     ``folder`` may be ``"DIR+DIR..."`` (or a list of folders): sweeps of the same settings over
     other seeds, pooled into one task by ``rcpo_jax.plots.load_pooled_sweep`` (their configs
     must agree except for the seed, and no (group, seed) may appear twice)."""
-    parts = folder if isinstance(folder, (list, tuple)) else str(folder).split("+")
-    folders = [pathlib.Path(f) for f in parts]
+    folders = sweep_folders(folder)
     config, entries, logged = load_pooled_sweep(folders)
     if not config:
         raise ValueError(f"{'+'.join(map(str, folders))}: no config.json (the task, cost and alpha are read from it)")

@@ -227,25 +227,29 @@ def load_sweep(sweep_dir: pathlib.Path):
 POOLABLE_FIELDS = frozenset({"seed"})
 
 
+def sweep_folders(sweep_dirs) -> List[pathlib.Path]:
+    """The folders of a pooled-sweep argument: a folder, a list of folders, or ``"DIR+DIR..."``."""
+    parts = sweep_dirs if isinstance(sweep_dirs, (list, tuple)) else str(sweep_dirs).split("+")
+    return [pathlib.Path(f) for f in parts]
+
+
 def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, object]], Dict[str, Dict[str, np.ndarray]]]:
     """``(config, members, member_metrics)`` of one or more sweep folders of the same settings
     over other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled as
     one sweep; ``load_sweep``'s members and metrics, and the first ``config.json`` among the
     folders (``{}`` if none has one).
 
-    ``sweep_dirs`` is a folder, a list of folders, or ``"DIR+DIR..."``. The folders' configs
-    must agree except in ``POOLABLE_FIELDS`` (a field one of them predates counts at the value
-    it ran with, ``checkpoint.ran_with``; a folder without ``config.json`` is not compared), and
-    no (group, seed) may appear twice: a seed rerun is not another sample. Member names stay as
-    the sweeps wrote them (they hold the group and the seed, so they are unique after that
-    check).
+    ``sweep_dirs`` is what ``sweep_folders`` reads. The folders' configs must agree except in
+    ``POOLABLE_FIELDS`` (a field one of them predates counts at the value it ran with,
+    ``checkpoint.ran_with``; a folder without ``config.json`` is not compared), and no (group,
+    seed) may appear twice: a seed rerun is not another sample. Member names stay as the sweeps
+    wrote them (they hold the group and the seed, so they are unique after that check).
 
     Raises ValueError naming the folder for a differing setting or a repeated (group, seed).
     """
     from rcpo_jax.checkpoint import ran_with
 
-    parts = sweep_dirs if isinstance(sweep_dirs, (list, tuple)) else str(sweep_dirs).split("+")
-    folders = [pathlib.Path(f) for f in parts]
+    folders = sweep_folders(sweep_dirs)
     members, metrics, config = [], {}, None
     for folder in folders:
         folder_members, _, folder_metrics = load_sweep(folder)
