@@ -102,11 +102,6 @@ def observation_size(env) -> int:
     return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 
-SGD_DIAGNOSTICS = ("policy_loss", "entropy", "approx_kl", "clip_fraction", "value_loss",
-                   "actor_loss", "critic_loss")
-"""The per-minibatch diagnostics of the losses, averaged over an iteration's SGD steps."""
-
-
 def make_networks(cfg: RCPOConfig, env) -> ActorCritic:
     """The actor-critic for ``env`` (categorical if it declares ``num_discrete_actions``)."""
     return make_actor_critic(
@@ -257,7 +252,10 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         return gae(rewards, as_unrolls(values), as_unrolls(next_values), data.termination,
                    data.truncation, cfg.discount, cfg.gae_lambda)
 
-    def sgd_step(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, None]:
+    def minibatch_update(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, Metrics]:
+        """One actor and one critic Adam step on a minibatch: the carry with new parameters, optimizer
+        states and key (its ``diagnostic_sums`` as they were), and the losses' ``{name: []}``
+        diagnostics."""
         key, entropy_key = jax.random.split(carry.key)
         with jax.named_scope("actor_gradient"):
             (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
@@ -281,12 +279,25 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
                 critic_grads, carry.critic_opt_state, carry.critic_params)
             critic_params = optax.apply_updates(carry.critic_params, updates)
         info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
+        return carry.replace(actor_params=actor_params, critic_params=critic_params,
+                             actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
+                             key=key), info
+
+    def sgd_step(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, None]:
+        carry_after, info = minibatch_update(carry, minibatch)
         # Summed in the carry, not stacked as scan outputs: one small add per minibatch step
         # instead of one buffer write per diagnostic (a kernel each on a GPU).
-        sums = jax.tree.map(jnp.add, carry.diagnostic_sums, info)
-        return SGDCarry(actor_params=actor_params, critic_params=critic_params,
-                        actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
-                        key=key, diagnostic_sums=sums), None
+        return carry_after.replace(
+            diagnostic_sums=jax.tree.map(jnp.add, carry.diagnostic_sums, info)), None
+
+    def zero_diagnostics(carry: SGDCarry, flat_batch: Minibatch) -> Metrics:
+        """``{name: 0.}`` for every diagnostic the losses return, found by tracing one minibatch
+        update (nothing runs), so a diagnostic added to a loss needs no list kept beside it."""
+        one_minibatch = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct((minibatch_size,) + x.shape[1:], x.dtype), flat_batch)
+        _, info = jax.eval_shape(minibatch_update, carry, one_minibatch)
+        # float32 sums whatever the loss dtype (a bfloat16 critic): hundreds of steps are added
+        return jax.tree.map(lambda x: jnp.zeros(x.shape, jnp.float32), info)
 
     def sgd_epoch(carry: SGDCarry, key: jax.Array, flat_batch: Minibatch) -> Tuple[SGDCarry, None]:
         # Sharded, each device shuffles its own transitions (its own key), so a minibatch is
@@ -318,8 +329,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         sgd_carry = SGDCarry(
             actor_params=state.actor_params, critic_params=state.critic_params,
             actor_opt_state=state.actor_opt_state, critic_opt_state=state.critic_opt_state,
-            key=sgd_key,
-            diagnostic_sums={name: jnp.zeros((), jnp.float32) for name in SGD_DIAGNOSTICS})
+            key=sgd_key, diagnostic_sums={})
+        sgd_carry = sgd_carry.replace(diagnostic_sums=zero_diagnostics(sgd_carry, flat_batch))
         with jax.named_scope("sgd"):
             sgd_carry, _ = jax.lax.scan(
                 lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
