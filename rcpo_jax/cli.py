@@ -117,6 +117,10 @@ def _add_distributed_flags(parser: argparse.ArgumentParser) -> None:
                        help="processes in the run (default: detected)")
     group.add_argument("--process-id", type=int, metavar="I",
                        help="this process's index, 0 to N-1 (default: detected)")
+    group.add_argument("--cpu-threads", type=_positive_int, metavar="N",
+                       help="run on the first N CPUs only, which sizes XLA's CPU thread pool "
+                       "(Linux). 1 avoids jaxlib's CPU LAPACK deadlock that MJX can hit with "
+                       "many envs per call (rcpo_jax/host.py; the run warns when at risk)")
 
 
 def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
@@ -131,6 +135,18 @@ def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) 
     from rcpo_jax.parallel import initialize_distributed
 
     initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
+
+
+def _limit_cpu_threads(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
+    """``--cpu-threads``: before anything starts a JAX backend (its pool size is fixed then)."""
+    if args.cpu_threads is None:
+        return
+    from rcpo_jax.host import limit_cpu_threads
+
+    try:
+        limit_cpu_threads(args.cpu_threads)
+    except (ValueError, RuntimeError) as error:
+        parser.error(str(error))
 
 
 def _with_devices(cfg: RCPOConfig, args: argparse.Namespace, parser: argparse.ArgumentParser) -> RCPOConfig:
@@ -305,6 +321,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     args = parser.parse_args(argv)
     if args.resume and _sweep_requested(args):
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
+    _limit_cpu_threads(args, parser)
     _start_processes(args, parser)
     state = None
     if args.resume:

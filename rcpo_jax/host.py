@@ -1,0 +1,91 @@
+"""The host CPU under JAX: how many threads XLA's CPU client gets, and when MJX on that client
+risks jaxlib's LAPACK thread-pool deadlock.
+
+MJX factors each env's mass matrix (and, with the Newton solver, its Hessian) with a batched
+Cholesky; on the CPU backend jaxlib runs it as a LAPACK custom call that splits a large batch over
+XLA's intra-op thread pool (``ParallelBatchMap`` in ``jaxlib/cpu/lapack_kernels.cc``) and blocks
+the pool thread that called it until the pieces are done. When as many such calls run at once as
+the pool has threads, every thread waits on work queued behind it and the run stops for good at
+0% CPU, without an error. Seen here (jax 0.10.2, 2 cores): MJX swimmer, velocity preset, 3 x 2048
+envs vmapped in one jit, in both of two tries (the second with
+``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false``, which does not reach this pool); at 2 x 2048
+envs (below the split size) it ran, and with a one-thread pool 3 x 2048 ran.
+
+jaxlib splits a batch of ``B`` matrices of order ``n`` only when the pool has more than one thread
+and ``B * n**3 // 3 >= 200_000`` FLOP, so there are two ways out: fewer envs per jitted call, or
+a one-thread pool (``limit_cpu_threads(1)``, ``train.py --cpu-threads 1``), which never splits.
+The pool is sized from the process's CPU affinity when the CPU client starts, hence the limit
+must be set before JAX's first computation.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Optional
+
+# jaxlib's kMinWorkPerTask: a LAPACK batch below this many FLOP runs on the calling thread.
+LAPACK_MIN_WORK_PER_TASK = 200_000
+
+
+def available_cpus() -> int:
+    """How many CPUs this process may run on (its affinity where the OS has one), which is the
+    size XLA gives its CPU thread pool."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def limit_cpu_threads(num_threads: int) -> None:
+    """Restricts this process (and so XLA's CPU thread pool) to its first ``num_threads`` CPUs.
+
+    Raises:
+      ValueError: ``num_threads`` is outside ``[1, available_cpus()]``.
+      RuntimeError: a JAX backend has already started (its pool is sized; the limit would not
+        reach it), or the OS has no CPU affinity (macOS, Windows).
+    """
+    from jax._src import xla_bridge
+
+    cpus = available_cpus()
+    if not 1 <= num_threads <= cpus:
+        raise ValueError(f"cpu_threads must be in [1, {cpus}] (the CPUs this process may use), "
+                         f"got {num_threads}")
+    if not hasattr(os, "sched_setaffinity"):
+        raise RuntimeError("cpu_threads: this OS has no CPU affinity (os.sched_setaffinity); run "
+                           "on Linux, or keep the envs per jitted call below the LAPACK split size")
+    if xla_bridge.backends_are_initialized():
+        raise RuntimeError("cpu_threads: a JAX backend has already started; set the limit before "
+                           "JAX's first computation")
+    os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:num_threads])
+
+
+def lapack_split_batch(dofs: int) -> Optional[int]:
+    """The smallest batch of ``dofs x dofs`` Cholesky factorizations that jaxlib splits over a
+    multi-thread pool (``B * n**3 // 3 >= 200,000``): 219 for Ant (14 dofs), 4,879 for swimmer
+    (5); ``None`` for one dof (its cost rounds to 0 FLOP, so it is never split)."""
+    cost = dofs ** 3 // 3
+    return -(-LAPACK_MIN_WORK_PER_TASK // cost) if cost > 0 else None
+
+
+def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
+                            num_threads: Optional[int] = None) -> Optional[str]:
+    """A warning when one jitted call would hand jaxlib's CPU LAPACK a batch it splits over a
+    multi-thread pool (the deadlock in the module docstring), else ``None``.
+
+    Args:
+      env: the training env; only MJX/Brax envs (with ``sys.nv``) can be at risk.
+      envs_per_call: envs one device steps in one call (``num_envs / num_devices`` x sweep members).
+      platform: the backend's platform (``jax.default_backend()``); only ``"cpu"`` is at risk.
+      num_threads: XLA's CPU pool size (default ``available_cpus()``).
+    """
+    dofs = getattr(getattr(env, "sys", None), "nv", None)
+    threads = available_cpus() if num_threads is None else num_threads
+    if platform != "cpu" or threads <= 1 or not isinstance(dofs, int) or dofs < 1:
+        return None
+    split = lapack_split_batch(dofs)
+    if split is None or envs_per_call < split:
+        return None
+    return (f"warning: on the CPU, {envs_per_call} envs per jitted call of a {dofs}-dof MJX model "
+            f"(split size {split}) makes jaxlib's batched Cholesky wait on XLA's {threads}-thread "
+            f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host.py). "
+            f"If progress stops, rerun with --cpu-threads 1 (one core) or fewer than {split} "
+            f"envs per call.")
