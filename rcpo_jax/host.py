@@ -67,7 +67,8 @@ def lapack_split_batch(dofs: int) -> Optional[int]:
 
 
 def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
-                            num_threads: Optional[int] = None) -> Optional[str]:
+                            num_threads: Optional[int] = None,
+                            remedy: str = "--cpu-threads 1 (one core)") -> Optional[str]:
     """A warning when one jitted call would hand jaxlib's CPU LAPACK a batch it splits over a
     multi-thread pool (the deadlock in the module docstring), else ``None``.
 
@@ -76,6 +77,7 @@ def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
       envs_per_call: envs one device steps in one call (``num_envs / num_devices`` x sweep members).
       platform: the backend's platform (``jax.default_backend()``); only ``"cpu"`` is at risk.
       num_threads: XLA's CPU pool size (default ``available_cpus()``).
+      remedy: how the reader gets a one-thread pool (the CLI's flag by default).
     """
     dofs = getattr(getattr(env, "sys", None), "nv", None)
     threads = available_cpus() if num_threads is None else num_threads
@@ -87,5 +89,4 @@ def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
     return (f"warning: on the CPU, {envs_per_call} envs per jitted call of a {dofs}-dof MJX model "
             f"(split size {split}) makes jaxlib's batched Cholesky wait on XLA's {threads}-thread "
             f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host.py). "
-            f"If progress stops, rerun with --cpu-threads 1 (one core) or fewer than {split} "
-            f"envs per call.")
+            f"If progress stops, rerun with {remedy} or fewer than {split} envs per call.")

@@ -5,6 +5,7 @@ import os
 import subprocess
 import sys
 import types
+import warnings
 
 import pytest
 
@@ -118,3 +119,18 @@ def test_the_lines_before_compiling_carry_the_warning(monkeypatch, tmp_path):
                       lambda_init=0.0, learn_lambda=True) for seed in range(2)]
     header = _sweep_header(members)(ctx, 0)
     assert "\nwarning: on the CPU, 8192 envs per jitted call" in header
+
+
+def test_make_train_warns_library_users(monkeypatch):
+    """The library path (Colab's CPU has 2 cores) warns too, naming the library's remedy."""
+    from rcpo_jax import RCPOConfig, make_train
+
+    monkeypatch.setattr(host, "available_cpus", lambda: 2)
+    at_risk = RCPOConfig(env="ant", cost="torque", cost_limit=0.12, num_envs=256, batch_size=64,
+                         num_minibatches=8, num_epochs=4, unroll_length=10, lambda_lr=0.008,
+                         num_timesteps=51_200)
+    with pytest.warns(RuntimeWarning, match=r"limit_cpu_threads\(1\)"):
+        make_train(at_risk)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        make_train(at_risk.replace(num_envs=128))  # below Ant's 219
