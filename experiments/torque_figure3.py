@@ -23,7 +23,8 @@ them, plus:
                 beside it. "fails" otherwise.
 
 Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/results] [--name torque_figure3]
-(``DIR+DIR`` for one task pools sweeps of the same settings over other seeds, ``load_sweep``.)
+(``DIR+DIR`` for one task pools sweeps of the same settings over other seeds, ``load_sweep``;
+a single run's folder counts as a one-member sweep, so resumable runs pool too.)
 Writes NAME.json (every group and member row) and NAME.png (rows: reward, J_C with the alpha
 line, lambda; one column per task; mean over seeds, shaded min-max).
 """

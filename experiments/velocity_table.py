@@ -4,8 +4,9 @@ published PyTorch numbers, with the wall-clock time each sweep took here.
 
 Each input folder is one ``train.py --preset TASK_velocity --seeds N`` sweep (what
 ``bench/gpu_session.sh OUT velocity:TASK`` runs and archives as ``velocity_TASK.tgz``; plain
-``velocity`` is Ant's). Folders are read as ``experiments/torque_figure3.py`` reads them (so a
-sweep cut by its time limit reports what it logged). Per task and RCPO group:
+``velocity`` is Ant's), or a single run of the preset (``--resume`` continues those, not
+sweeps), ``DIR+DIR`` pooling seeds. Folders are read as ``experiments/torque_figure3.py`` reads
+them (so a sweep cut by its time limit reports what it logged). Per task and RCPO group:
 
   reward, cost  mean ± std over seeds of the last 10% of iterations (``sweep.tail_mean``); the
                 cost is J_C, the episode's summed velocity cost (limit 25 per 1000 steps);

@@ -208,10 +208,16 @@ def load_sweep(sweep_dir: pathlib.Path):
 
     A sweep stopped early (killed, or cut by a time limit) has no ``results.json`` and may have
     members that logged nothing yet (an empty ``metrics.jsonl``): those are left out of
-    ``member_metrics`` and ``results`` is empty, so what was logged can still be read."""
+    ``member_metrics`` and ``results`` is empty, so what was logged can still be read.
+
+    A single run's folder (``config.json`` and ``metrics.jsonl``, no ``sweep.json``) reads as a
+    sweep of one member, named as a one-seed sweep of its config would name it; so runs that
+    can be resumed (``--resume`` takes no sweep) pool with sweeps and with each other."""
     from rcpo_jax.logs import load_metrics
 
     sweep_dir = pathlib.Path(sweep_dir)
+    if not (sweep_dir / "sweep.json").exists() and (sweep_dir / "config.json").exists():
+        return _load_single_run(sweep_dir)
     info = json.loads((sweep_dir / "sweep.json").read_text())
     results = json.loads((sweep_dir / "results.json").read_text()) if (sweep_dir / "results.json").exists() else []
     metrics = {}
@@ -221,6 +227,21 @@ def load_sweep(sweep_dir: pathlib.Path):
         except FileNotFoundError:  # no rows logged (yet)
             continue
     return info["members"], results, metrics
+
+
+def _load_single_run(run_dir: pathlib.Path):
+    """``load_sweep`` of a single run's folder: its one member, no results rows."""
+    from rcpo_jax.checkpoint import saved_config
+    from rcpo_jax.logs import load_metrics
+    from rcpo_jax.sweep import SweepSpec
+
+    cfg = saved_config(json.loads((run_dir / "config.json").read_text()))
+    member = SweepSpec().members(cfg)[0].to_dict()
+    try:
+        metrics = {member["name"]: load_metrics(run_dir)}
+    except FileNotFoundError:  # no rows logged (yet)
+        metrics = {}
+    return [member], [], metrics
 
 
 # Config fields that may differ between sweeps pooled by ``load_pooled_sweep``: the first seed.

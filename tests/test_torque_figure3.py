@@ -137,3 +137,25 @@ def test_a_folder_without_its_config_is_refused_by_name(tmp_path):
     (tmp_path / "config.json").unlink()
     with pytest.raises(ValueError, match="no config.json"):
         figure3.load_sweep(tmp_path)
+
+
+def test_a_single_run_reads_as_a_one_member_sweep_and_pools_with_a_sweep(tmp_path):
+    """A resumable single run (seed 0) pooled with a one-jit sweep of seed 1 at the same
+    settings: one RCPO group of two seeds, named as a sweep names its members."""
+    from rcpo_jax import cli
+
+    flags = ["--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
+             "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",
+             "--episode-length", "1", "--num-timesteps", "160", "--lambda-lr", "0.001",
+             "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8",
+             "--normalize-observations", "false", "--quiet", "--plots", "false",
+             "--tensorboard", "false"]
+    single, sweep = tmp_path / "single", tmp_path / "sweep"
+    assert cli.main(flags + ["--run-dir", str(single)]) == 0
+    assert cli.main(flags + ["--seed", "1", "--seeds", "1", "--run-dir", str(sweep)]) == 0
+    alone = figure3.load_sweep(single)
+    assert [r["member"] for r in alone["rows"]] == [f"{alone['groups'][0]['group']}_seed0"]
+    assert alone["rows"][0]["env_steps"] == 160
+    task = figure3.load_sweep(f"{single}+{sweep}")
+    assert len(task["groups"]) == 1 and task["groups"][0]["seeds"] == 2
+    assert task["groups"][0]["group"].startswith("rcpo_alpha")
