@@ -90,3 +90,17 @@ def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
             f"(split size {split}) makes jaxlib's batched Cholesky wait on XLA's {threads}-thread "
             f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host.py). "
             f"If progress stops, rerun with {remedy} or fewer than {split} envs per call.")
+
+
+def trainer_deadlock_warning(trainer, members: int = 1,
+                             remedy: str = "--cpu-threads 1 (one core)") -> Optional[str]:
+    """``lapack_deadlock_warning`` for a built ``Trainer`` on the current backend: its envs per
+    device (``num_envs`` over its mesh), times ``members`` runs vmapped into the same call (a
+    sweep's). ``None`` for ``trainer=None`` (nothing built to judge)."""
+    if trainer is None:
+        return None
+    import jax
+
+    devices = trainer.mesh.size if trainer.mesh is not None else 1
+    return lapack_deadlock_warning(trainer.env, trainer.config.num_envs // devices * members,
+                                   jax.default_backend(), remedy=remedy)

@@ -29,7 +29,7 @@ from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Seque
 
 import numpy as np
 
-from rcpo_jax.host import lapack_deadlock_warning
+from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.runner import Hook, RunContext
 from rcpo_jax.schedules import lambda_reach
 
@@ -96,9 +96,7 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
     # feasible (the commonest surprise with the three-timescale ordering).
     reach = (f"lambda can rise by at most {lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x "
              f"(J_C - alpha) in this run" if cfg.learn_lambda else f"lambda fixed at {cfg.lambda_init:g}")
-    envs_per_device = cfg.num_envs // (mesh.size if mesh is not None else 1)
-    warning = lapack_deadlock_warning(getattr(ctx.trainer, "env", None), envs_per_device,
-                                      jax.default_backend())
+    warning = trainer_deadlock_warning(ctx.trainer)
     return (f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
             f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "
             f"alpha={cfg.resolved_cost_limit:g} ({cfg.resolved_constraint}), "

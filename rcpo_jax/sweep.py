@@ -35,7 +35,7 @@ from typing import Any, Dict, List, Optional, Sequence, TextIO, Tuple
 import numpy as np
 
 from rcpo_jax.config import RCPOConfig
-from rcpo_jax.host import lapack_deadlock_warning
+from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.schedules import lambda_reach
 
 Row = Dict[str, Any]
@@ -304,8 +304,7 @@ def _sweep_header(members: Sequence[Member]):
                  f"{lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x (J_C - alpha)"
                  if any(m.learn_lambda for m in members) else "every lambda fixed")
         # the members are vmapped: one call steps all of their envs
-        warning = lapack_deadlock_warning(getattr(ctx.trainer, "env", None),
-                                          cfg.num_envs * len(members), jax.default_backend())
+        warning = trainer_deadlock_warning(ctx.trainer, members=len(members))
         return (f"RCPO sweep on {cfg.env}/{cfg.cost}: {len(members)} members vmapped in one jit, "
                 f"{cfg.num_iterations} iterations x {cfg.env_steps_per_iteration} env steps each, "
                 f"{cfg.num_envs} envs per member ({cfg.resolved_constraint} constraint), "

@@ -25,7 +25,7 @@ from jax.sharding import Mesh
 from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig, check_divisible_by_devices
 from rcpo_jax.gae import compute_gae, max_truncations_per_env, successor_values
-from rcpo_jax.host import lapack_deadlock_warning
+from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.lagrange import (
     make_lagrange_optimizer,
     penalized_reward,
@@ -459,10 +459,8 @@ def make_train(cfg: RCPOConfig, env=None) -> Callable:
     batch at which jaxlib's LAPACK can deadlock (``rcpo_jax.host``; the CLI says it in its header).
     """
     trainer = make_trainer(cfg, env)
-    envs_per_device = cfg.num_envs // (trainer.mesh.size if trainer.mesh is not None else 1)
-    warning = lapack_deadlock_warning(
-        trainer.env, envs_per_device, jax.default_backend(),
-        remedy="rcpo_jax.host.limit_cpu_threads(1) before JAX's first computation (one core)")
+    warning = trainer_deadlock_warning(
+        trainer, remedy="rcpo_jax.host.limit_cpu_threads(1) before JAX's first computation (one core)")
     if warning:
         warnings.warn(warning + " Seeds vmapped together count together.", RuntimeWarning, stacklevel=2)
     return trainer.train

@@ -113,8 +113,12 @@ def test_the_lines_before_compiling_carry_the_warning(monkeypatch, tmp_path):
     cfg = RCPOConfig(env="swimmer", cost="velocity", num_envs=4096, batch_size=256,
                      num_minibatches=32, unroll_length=10, num_timesteps=10_000_000)
     ctx = types.SimpleNamespace(cfg=cfg, run_dir=tmp_path, trainer=types.SimpleNamespace(
-        env=fake_env(5), mesh=None))
+        config=cfg, env=fake_env(5), mesh=None))
     assert "warning" not in run_header(ctx, 0)  # 4,096 < 4,879
+    wide = cfg.replace(num_envs=8192)
+    wide_ctx = types.SimpleNamespace(cfg=wide, run_dir=tmp_path, trainer=types.SimpleNamespace(
+        config=wide, env=fake_env(5), mesh=None))
+    assert "\nwarning: on the CPU, 8192 envs per jitted call" in run_header(wide_ctx, 0)
     members = [Member(index=seed, name=f"rcpo_seed{seed}", kind="rcpo", seed=seed, cost_limit=25.0,
                       lambda_init=0.0, learn_lambda=True) for seed in range(2)]
     header = _sweep_header(members)(ctx, 0)
