@@ -15,6 +15,11 @@ them (so a sweep cut by its time limit reports what it logged). Per task and RCP
   wall s        the sweep's elapsed time at its last logged iteration (its members train in one
                 jit, so this is the time for all seeds together, compile included).
 
+A run whose config predates ``stagger_episodes`` (or turned it off) ran with every env's episode
+in lockstep: in a task that never terminates its rollout J_C estimate spikes once per episode, so
+a 10% tail can miss the spike (docs/results.md). Its row says so (``lockstep_episodes``) and the
+table marks its cost "(lockstep)".
+
 The published figures are OmniSafe's benchmark table at 1e7 steps, cost limit 25 (PyTorch,
 MuJoCo proper, CPU envs; ``../shared/reference/anchors.md``). Brax/MJX models differ from
 Gymnasium's (rewards, masses, reset noise), so they are a reference point, not a like-for-like
@@ -51,7 +56,10 @@ PUBLISHED_STEPS_PER_S = 1900  # that library's rate (CPU envs, one GPU), for the
 
 def task_rows(folder: pathlib.Path) -> List[Dict[str, object]]:
     """One row per RCPO group of a velocity sweep folder (see the module docstring)."""
+    from rcpo_jax.checkpoint import ran_with
+
     task = figure3.load_sweep(folder)
+    lockstep = not ran_with(task["config"], "stagger_episodes")
     if task["cost"] != "velocity":
         raise ValueError(f"{folder}: cost is {task['cost']!r}, not 'velocity'")
     wall = [float(c["wall_time"][-1]) for c in task["curves"].values()
@@ -65,7 +73,7 @@ def task_rows(folder: pathlib.Path) -> List[Dict[str, object]]:
             task=task["task"], group=g["group"], seeds=g["seeds"], env_steps=g["env_steps"],
             reward_mean=g["reward_mean"], reward_std=g["reward_std"],
             cost_mean=g["cost_mean"], cost_std=g["cost_std"], cost_limit=g["cost_limit"],
-            feasible=g["feasible"], lambda_mean=g["lambda_mean"],
+            feasible=g["feasible"], lambda_mean=g["lambda_mean"], lockstep_episodes=lockstep,
             wall_s=max(wall) if wall else None,
             published_rcpo=published.get("RCPO"), published_ppo_lag=published.get("PPO-Lag"),
             folder=str(folder),
@@ -88,10 +96,14 @@ def markdown(rows: List[Dict[str, object]]) -> str:
     for r in rows:
         lines.append(
             f"| {r['task']} | {r['seeds']} | {r['env_steps'] / 1e6:.1f}M | {_pm(r['reward_mean'], r['reward_std'], 0)} | "
-            f"{_pm(r['cost_mean'], r['cost_std'], 1)} | {'yes' if r['feasible'] else 'no'} | "
+            f"{_pm(r['cost_mean'], r['cost_std'], 1)}{' (lockstep)' if r.get('lockstep_episodes') else ''} | "
+            f"{'yes' if r['feasible'] else 'no'} | "
             f"{'-' if r['lambda_mean'] is None else format(r['lambda_mean'], '.3g')} | "
             f"{'-' if r['wall_s'] is None else format(r['wall_s'], '.0f')} | "
             f"{pub(r['published_rcpo'])} | {pub(r['published_ppo_lag'])} |")
+    if any(r.get("lockstep_episodes") for r in rows):
+        lines.append("\n(lockstep): the run's envs started their episodes together (it predates "
+                     "`stagger_episodes`), so its tail J_C estimate is biased (docs/results.md).")
     lines.append(f"\nOmniSafe's library runs about {PUBLISHED_STEPS_PER_S:,} env steps/s: 1e7 steps "
                  f"take it about {1e7 / PUBLISHED_STEPS_PER_S / 3600:.1f} h per seed.")
     return "\n".join(lines)

@@ -69,6 +69,18 @@ class RCPOConfig:
     Run:
       env, cost, env_kwargs: registered env and cost names and constructor overrides.
       num_timesteps, episode_length, action_repeat, seed.
+      stagger_episodes: start each env's first episode at a random point of its time limit (its
+        step counter drawn uniformly from [0, episode_length), in multiples of action_repeat),
+        as rsl_rl's ``OnPolicyRunner.learn(init_at_random_ep_len=True)`` does
+        for legged_gym. Without it all envs reset together and,
+        in an env that never terminates (swimmer, halfcheetah), every episode ends in the same
+        iteration forever: each iteration's rollout then sees one window of the episode, so the
+        "rollout" J_C estimate swings with the episode's phase (swimmer velocity: 521 in the
+        iteration after each reset, ~0 between; docs/results.md) and lambda with it. The
+        shortened first episodes are not samples of J_C or of the episode reward: an episode
+        truncated before its full ``episode_length`` is left out of ``completed_episode_cost``,
+        ``episode_reward`` and the "episodes" estimator (one that terminates is kept). On by
+        default; runs saved before it existed ran without it (``checkpoint.LEGACY_DEFAULTS``).
       num_devices: data parallelism (docs/multidevice.md). 1 (default): one device, the
         single-device trainer. N > 1: the first N devices of ``jax.devices()`` (every process's,
         in a multi-process run) each step ``num_envs / N`` envs and take ``1 / N`` of every
@@ -100,6 +112,7 @@ class RCPOConfig:
     num_timesteps: int = 50_000_000
     episode_length: int = 1000
     action_repeat: int = 1
+    stagger_episodes: bool = True
     unroll_length: int = 5
     batch_size: int = 2048
     num_minibatches: int = 32
@@ -272,7 +285,8 @@ def _validate(cfg: RCPOConfig) -> None:
     for name in ("policy_hidden_sizes", "value_hidden_sizes"):
         value = getattr(cfg, name)
         _require(len(value) > 0 and all(v > 0 for v in value), name, "a non-empty tuple of positive ints", value)
-    for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state"):
+    for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state",
+                 "stagger_episodes"):
         _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
     _require(cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint)
     _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)

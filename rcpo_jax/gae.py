@@ -50,15 +50,22 @@ def compute_gae(
     return advantages, advantages + values
 
 
+def steps_per_episode(episode_length: int, action_repeat: int = 1) -> int:
+    """Agent steps of an episode that runs to its time limit: ``ceil(episode_length /
+    action_repeat)`` (Brax's ``EpisodeWrapper`` adds ``action_repeat`` to the step counter per
+    agent step and truncates once it reaches ``episode_length``)."""
+    return max(-(-episode_length // action_repeat), 1)
+
+
 def max_truncations_per_env(num_steps: int, episode_length: int, action_repeat: int = 1) -> int:
     """The most time-limit truncations one env can have in ``num_steps`` consecutive env steps.
 
     Brax's ``EpisodeWrapper`` truncates when an episode's step counter (``action_repeat`` per env
     step, reset to 0 after every episode end) reaches ``episode_length``, so two truncations of
-    one env are at least ``ceil(episode_length / action_repeat)`` env steps apart.
+    one env are at least ``steps_per_episode`` env steps apart, whatever step the first episode
+    started at (``stagger_episodes``).
     """
-    steps_per_episode = max(-(-episode_length // action_repeat), 1)
-    return -(-num_steps // steps_per_episode)
+    return -(-num_steps // steps_per_episode(episode_length, action_repeat))
 
 
 def successor_values(

@@ -10,6 +10,7 @@ from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers import training as brax_training
 from brax.training.acme import running_statistics
 
+from rcpo_jax.gae import steps_per_episode
 from rcpo_jax.networks import ActorCritic
 from rcpo_jax.parallel import DataParallel, sample_shard_rows
 from rcpo_jax.types import EpisodeStats, Transition
@@ -99,6 +100,29 @@ def wrap_for_training(env: Env, episode_length: int, action_repeat: int) -> Env:
     return brax_training.AutoResetWrapper(env)
 
 
+STEPS_KEY = "steps"  # Brax's EpisodeWrapper: the episode's env steps so far (action_repeat per agent step)
+
+
+def stagger_episodes(env_state: State, key: jax.Array, episode_length: int, action_repeat: int) -> State:
+    """Starts each env's episode at a random point of its time limit (``stagger_episodes``).
+
+    Draws every env's step counter uniformly from ``{0, action_repeat, ...}`` below
+    ``episode_length``, so time-limit truncations, which would otherwise all come in the same
+    step, are spread over the episode length and each iteration's rollout sees every phase of an
+    episode. Only the counter changes; the physics is the reset state's.
+
+    Args:
+      env_state: batched reset state of ``wrap_for_training``'s env, ``info["steps"]`` ``[B]``.
+      key: PRNG key.
+
+    Returns:
+      ``env_state`` with ``info["steps"]`` ``[B]`` (its dtype) replaced by the drawn counters.
+    """
+    steps = env_state.info[STEPS_KEY]
+    agent_steps = jax.random.randint(key, steps.shape, 0, steps_per_episode(episode_length, action_repeat))
+    return env_state.replace(info={**env_state.info, STEPS_KEY: (agent_steps * action_repeat).astype(steps.dtype)})
+
+
 def zero_episode_stats(num_envs: int) -> EpisodeStats:
     """Fresh per-env sums, ``[B]`` each; every field its own buffer so the state can be donated."""
     zeros = lambda: jnp.zeros((num_envs,), jnp.float32)  # noqa: E731
@@ -166,12 +190,16 @@ def make_unroll(
     constraint: str,
     normalize_observations: bool,
     parallel: DataParallel = DataParallel(),
+    full_episode_steps: int = 1,
 ) -> Callable:
     """Returns ``unroll(actor_params, normalizer, carry) -> (carry, Transition [T, B, ...])``.
 
     Runs ``unroll_length`` steps of the batched training env with the stochastic policy and keeps
     each env's running episode sums, adding finished episodes to ``carry.completed`` (``[B]``
-    per-env sums; ``B`` is the per-device env count when sharded).
+    per-env sums; ``B`` is the per-device env count when sharded). An episode counts there if it
+    terminated, or was truncated after ``full_episode_steps`` agent steps (``steps_per_episode``):
+    one truncated sooner started part-way through its time limit (``stagger_episodes``) and is
+    not a sample of J_C; nor is one ended by a non-finite reset.
     """
     from rcpo_jax.lagrange import episode_constraint_value  # local: avoids an import cycle
 
@@ -198,7 +226,10 @@ def make_unroll(
             length=stats.length + 1.0,
         )
         finished = episode_constraint_value(stats.cost, stats.discounted_cost, stats.length, constraint)
-        ended = done * (1.0 - reset_bad)  # an episode cut short by a reset is not a sample of J_C
+        # an episode cut short by a non-finite reset, or by a time limit it started part-way
+        # through (stagger_episodes), is not a sample of J_C
+        cut_short = truncation * (stats.length < full_episode_steps)
+        ended = done * (1.0 - reset_bad) * (1.0 - cut_short)
         # per-env sums, reduced once after the rollout: elementwise adds fuse with the episode
         # sums above, four reductions per env step would not (7 fewer kernels per step on CPU)
         completed = CompletedEpisodes(

@@ -24,7 +24,7 @@ from jax.sharding import Mesh
 
 from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig, check_divisible_by_devices
-from rcpo_jax.gae import compute_gae, max_truncations_per_env, successor_values
+from rcpo_jax.gae import compute_gae, max_truncations_per_env, steps_per_episode, successor_values
 from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.lagrange import (
     make_lagrange_optimizer,
@@ -41,6 +41,7 @@ from rcpo_jax.rollout import (
     RolloutCarry,
     make_unroll,
     normalize,
+    stagger_episodes,
     wrap_for_training,
     zero_episode_stats,
 )
@@ -182,7 +183,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
     critic_optimizer = _adam(cfg, cfg.critic_lr)
     lambda_optimizer = make_lagrange_optimizer(as_schedule(cfg.lambda_lr))
     unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, constraint,
-                         cfg.normalize_observations, par)
+                         cfg.normalize_observations, par,
+                         full_episode_steps=steps_per_episode(cfg.episode_length, cfg.action_repeat))
     # Per device: its envs' transitions, and its share of each minibatch (all of them on one).
     num_transitions = cfg.unrolls_per_iteration * cfg.unroll_length * cfg.num_envs // shards
     minibatch_size = num_transitions // cfg.num_minibatches
@@ -200,6 +202,10 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         reward-shaping baselines (``learn_lambda=False`` holds lambda at ``lambda_init``)."""
         env_key, actor_key, critic_key, rng = jax.random.split(key, 4)
         env_state = train_env.reset(jax.random.split(env_key, cfg.num_envs))
+        if cfg.stagger_episodes:
+            # fold_in, not a fifth split: the other streams stay those of an unstaggered run
+            env_state = stagger_episodes(env_state, jax.random.fold_in(env_key, 1),
+                                         cfg.episode_length, cfg.action_repeat)
         step_dtypes = jax.tree.map(
             lambda t: t.dtype, jax.eval_shape(train_env.step, env_state, dummy_action()))
         env_state = _strongly_typed(env_state, step_dtypes)

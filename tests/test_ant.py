@@ -32,8 +32,11 @@ def test_ant_train_steps_give_finite_metrics(ant_run):
             assert np.isfinite(row[name]), name
         # The torque penalty is mean |a| over actuators: in [0, 1].
         assert 0.0 < row["episode_cost"] <= 1.0
-    # Episodes are 6 steps and each iteration runs 8 per env, so episodes completed.
-    assert rows[0]["episodes_completed"] >= 4 and np.isfinite(rows[0]["episode_reward"])
+    # Episodes are 6 steps and each iteration runs 8 per env. The first, staggered episode of an
+    # env whose counter started at k ends after 6 - k steps and does not count; its next ends a
+    # full one by step 12 - k <= 12, so in 16 steps every env completes at least one.
+    assert rows[0]["episodes_completed"] + rows[1]["episodes_completed"] >= 4
+    assert np.isfinite(rows[1]["episode_reward"])
     # J_C > alpha at the start, so lambda rose from 0.
     assert rows[-1]["lagrange_multiplier"] > 0.0
     assert step._cache_size() == 1

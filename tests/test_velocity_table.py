@@ -14,7 +14,8 @@ velocity_table = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(velocity_table)
 
 
-def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="velocity", iterations=20):
+def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="velocity", iterations=20,
+                          stagger=True):
     """RCPO members, one per (reward, cost) in ``finals`` (a seed each), flat at those values;
     member k's clock ends at 10 x (k + 1) seconds."""
     members = []
@@ -28,7 +29,10 @@ def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="vel
         (folder / "members" / name).mkdir(parents=True)
         (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (folder / "sweep.json").write_text(json.dumps({"members": members}))
-    (folder / "config.json").write_text(json.dumps({"env": task, "cost": cost, "cost_limit": 25.0}))
+    config = {"env": task, "cost": cost, "cost_limit": 25.0}
+    if stagger is not None:
+        config["stagger_episodes"] = stagger
+    (folder / "config.json").write_text(json.dumps(config))
 
 
 def test_row_holds_seed_statistics_wall_clock_and_published_figures(tmp_path):
@@ -52,3 +56,19 @@ def test_infeasible_mean_and_a_torque_sweep_are_told_apart(tmp_path):
     assert velocity_table.task_rows(over)[0]["feasible"] is False
     with pytest.raises(ValueError, match="not 'velocity'"):
         velocity_table.task_rows(torque)
+
+
+@pytest.mark.parametrize("stagger", [None, False])
+def test_runs_in_lockstep_are_marked(tmp_path, stagger):
+    """A config without ``stagger_episodes`` (older runs) or with it off ran in lockstep."""
+    _write_velocity_sweep(tmp_path, [(1000.0, 20.0)], stagger=stagger)
+    (row,) = velocity_table.task_rows(tmp_path)
+    assert row["lockstep_episodes"] is True
+    table = velocity_table.markdown([row])
+    assert "| 20.0 ± 0.0 (lockstep) | yes |" in table and "predates `stagger_episodes`" in table
+
+
+def test_staggered_runs_are_not_marked(tmp_path):
+    _write_velocity_sweep(tmp_path, [(1000.0, 20.0)])
+    (row,) = velocity_table.task_rows(tmp_path)
+    assert row["lockstep_episodes"] is False and "lockstep" not in velocity_table.markdown([row])
