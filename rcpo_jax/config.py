@@ -71,10 +71,10 @@ class RCPOConfig:
       num_timesteps, episode_length, action_repeat, seed.
       stagger_episodes: start each env's first episode at a random point of its time limit (its
         step counter drawn uniformly from [0, episode_length), in multiples of action_repeat),
-        as rsl_rl's ``OnPolicyRunner.learn(init_at_random_ep_len=True)`` does
-        for legged_gym. Without it all envs reset together and,
-        in an env that never terminates (swimmer, halfcheetah), every episode ends in the same
-        iteration forever: each iteration's rollout then sees one window of the episode, so the
+        as rsl_rl's ``OnPolicyRunner.learn(init_at_random_ep_len=True)`` does for legged_gym.
+        Without it all envs reset together and, in an env that never terminates (swimmer,
+        halfcheetah), every episode ends in the same iteration forever: each iteration's
+        rollout then sees one window of the episode, so the
         "rollout" J_C estimate swings with the episode's phase (swimmer velocity: 521 in the
         iteration after each reset, ~0 between; docs/results.md) and lambda with it. The
         shortened first episodes are not samples of J_C or of the episode reward: an episode
