@@ -13,7 +13,7 @@ else
   python3 train.py --preset swimmer_velocity --seed 0 --plots false --tensorboard false --progress lines \
     --checkpoint-every 4 --keep-checkpoints 2 --log-every 2 --run-dir "$out"
 fi
-# Seeds 1 and 2 the same way (--seed 1 / --seed 2, other folders), then pooled:
-#   python3 experiments/velocity_table.py "$out"+runs/velocity_swimmer_cpu_seed1+runs/velocity_swimmer_cpu_seed2
-# Its "final" cost is the last 10% of iterations' rollout estimate, which the lockstep episodes
-# bias (docs/results.md): read the completed episodes' J_C (completed_episode_cost) beside it.
+# Superseded: this run predates stagger_episodes (its episodes are in lockstep, which biases its
+# rollout J_C estimate: docs/results.md), and resuming it keeps it so. The staggered run of the same
+# seed is bench/results/2026-12-17-cpu-velocity-swimmer-staggered-seed0; new seeds go beside that
+# one (velocity_table.py refuses to pool runs whose configs differ but for the seed).
