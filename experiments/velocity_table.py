@@ -103,7 +103,8 @@ def markdown(rows: List[Dict[str, object]]) -> str:
             f"{pub(r['published_rcpo'])} | {pub(r['published_ppo_lag'])} |")
     if any(r.get("lockstep_episodes") for r in rows):
         lines.append("\n(lockstep): the run's envs started their episodes together (it predates "
-                     "`stagger_episodes`), so its tail J_C estimate is biased (docs/results.md).")
+                     "`stagger_episodes` or turned it off), so its tail J_C estimate is biased "
+                     "(docs/results.md).")
     lines.append(f"\nOmniSafe's library runs about {PUBLISHED_STEPS_PER_S:,} env steps/s: 1e7 steps "
                  f"take it about {1e7 / PUBLISHED_STEPS_PER_S / 3600:.1f} h per seed.")
     return "\n".join(lines)
