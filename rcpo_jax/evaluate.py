@@ -16,11 +16,14 @@ import inspect
 import json
 import pathlib
 import sys
-from typing import Any, Callable, Dict, List, NamedTuple, Optional
+from typing import TYPE_CHECKING, Any, Callable, Dict, List, NamedTuple, Optional
 
 import numpy as np
 
 from rcpo_jax.config import RCPOConfig
+
+if TYPE_CHECKING:  # for the annotations only: the functions below import jax themselves
+    import jax
 
 
 def _accepts_key(policy: Callable) -> bool:
