@@ -1,0 +1,52 @@
+#!/usr/bin/env python
+"""Swimmer velocity, seed 0, on the CPU: the plain multiplier update (2026-12-17 staggered run)
+beside the PID Lagrangian (kp = kd = 0.01, smoothing 0.9), both staggered, one run each. Per
+iteration: the rollout J_C estimate that drives lambda (limit 25 dashed), the episode reward and
+lambda. From the repo root:
+  python bench/results/2026-12-17-cpu-velocity-swimmer-pid-seed0/plot.py
+writes docs/results/velocity_swimmer_pid_cpu.png."""
+
+import gzip
+import json
+import pathlib
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+
+HERE = pathlib.Path(__file__).resolve().parent
+RUNS = {"plain update": HERE.parent / "2026-12-17-cpu-velocity-swimmer-staggered-seed0" / "metrics.jsonl.gz",
+        "PID 0.01 / 0.01 / 0.9": HERE / "metrics.jsonl.gz"}
+OUT = HERE.parents[2] / "docs" / "results" / "velocity_swimmer_pid_cpu.png"
+
+
+def rows(path):
+    with gzip.open(path, "rt") as f:
+        by_steps = {}
+        for line in f:
+            row = json.loads(line)
+            by_steps[row["env_steps"]] = row  # a resumed run may log an iteration twice
+    return [by_steps[k] for k in sorted(by_steps)]
+
+
+fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
+for label, path in RUNS.items():
+    data = rows(path)
+    steps = [r["env_steps"] / 1e6 for r in data]
+    value = lambda key: [float("nan") if r.get(key) is None else r[key] for r in data]  # noqa: E731
+    axes[0].plot(steps, value("episode_cost"), lw=1, label=label)
+    axes[1].plot(steps, value("episode_reward"), lw=1, label=label)
+    axes[2].plot(steps, value("lagrange_multiplier"), lw=1, label=label)
+axes[0].axhline(25, color="k", ls="--", lw=1)
+axes[0].set_yscale("symlog", linthresh=10)
+axes[0].set_ylabel("rollout J_C estimate")
+axes[1].set_ylabel("episode reward")
+axes[2].set_ylabel("lambda")
+axes[2].set_xlabel("env steps (M)")
+axes[0].legend()
+fig.suptitle("MJX swimmer, velocity cost (limit 25), seed 0, 2048 envs, CPU, one run each")
+fig.tight_layout()
+OUT.parent.mkdir(parents=True, exist_ok=True)
+fig.savefig(OUT, dpi=90)
+print(f"wrote {OUT}")
