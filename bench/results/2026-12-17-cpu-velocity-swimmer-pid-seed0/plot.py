@@ -6,8 +6,6 @@ lambda. From the repo root:
   python bench/results/2026-12-17-cpu-velocity-swimmer-pid-seed0/plot.py
 writes docs/results/velocity_swimmer_pid_cpu.png."""
 
-import gzip
-import json
 import pathlib
 
 import matplotlib
@@ -15,29 +13,21 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from rcpo_jax.logs import load_metrics  # noqa: E402
+
 HERE = pathlib.Path(__file__).resolve().parent
-RUNS = {"plain update": HERE.parent / "2026-12-17-cpu-velocity-swimmer-staggered-seed0" / "metrics.jsonl.gz",
-        "PID 0.01 / 0.01 / 0.9": HERE / "metrics.jsonl.gz"}
+RUNS = {"plain update": HERE.parent / "2026-12-17-cpu-velocity-swimmer-staggered-seed0",
+        "PID 0.01 / 0.01 / 0.9": HERE}
 OUT = HERE.parents[2] / "docs" / "results" / "velocity_swimmer_pid_cpu.png"
-
-
-def rows(path):
-    with gzip.open(path, "rt") as f:
-        by_steps = {}
-        for line in f:
-            row = json.loads(line)
-            by_steps[row["env_steps"]] = row  # a resumed run may log an iteration twice
-    return [by_steps[k] for k in sorted(by_steps)]
 
 
 fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)
 for label, path in RUNS.items():
-    data = rows(path)
-    steps = [r["env_steps"] / 1e6 for r in data]
-    value = lambda key: [float("nan") if r.get(key) is None else r[key] for r in data]  # noqa: E731
-    axes[0].plot(steps, value("episode_cost"), lw=1, label=label)
-    axes[1].plot(steps, value("episode_reward"), lw=1, label=label)
-    axes[2].plot(steps, value("lagrange_multiplier"), lw=1, label=label)
+    metrics = load_metrics(path)  # {name: [iterations]}, NaN where a value was not logged
+    steps = metrics["env_steps"] / 1e6
+    axes[0].plot(steps, metrics["episode_cost"], lw=1, label=label)
+    axes[1].plot(steps, metrics["episode_reward"], lw=1, label=label)
+    axes[2].plot(steps, metrics["lagrange_multiplier"], lw=1, label=label)
 axes[0].axhline(25, color="k", ls="--", lw=1)
 axes[0].set_yscale("symlog", linthresh=10)
 axes[0].set_ylabel("rollout J_C estimate")

@@ -5,8 +5,6 @@ the J_C of the episodes that ended in it, and lambda. From the repo root:
   python bench/results/2026-12-17-cpu-velocity-swimmer-staggered-seed0/plot.py
 writes docs/results/velocity_swimmer_phases_cpu.png."""
 
-import gzip
-import json
 import pathlib
 
 import matplotlib
@@ -14,30 +12,22 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 
+from rcpo_jax.logs import load_metrics  # noqa: E402
+
 HERE = pathlib.Path(__file__).resolve().parent
-RUNS = {"lockstep (2026-12-16)": HERE.parent / "2026-12-16-cpu-velocity-swimmer-seed0" / "metrics.jsonl.gz",
-        "staggered (2026-12-17)": HERE / "metrics.jsonl.gz"}
+RUNS = {"lockstep (2026-12-16)": HERE.parent / "2026-12-16-cpu-velocity-swimmer-seed0",
+        "staggered (2026-12-17)": HERE}
 OUT = HERE.parents[2] / "docs" / "results" / "velocity_swimmer_phases_cpu.png"
-
-
-def rows(path):
-    with gzip.open(path, "rt") as f:
-        by_iteration = {}
-        for line in f:
-            row = json.loads(line)
-            by_iteration[row["env_steps"]] = row  # a resumed run may log an iteration twice
-    return [by_iteration[k] for k in sorted(by_iteration)]
 
 
 fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True, sharey="row")
 for col, (label, path) in enumerate(RUNS.items()):
-    data = rows(path)
-    steps = [r["env_steps"] / 1e6 for r in data]
-    value = lambda key: [float("nan") if r.get(key) is None else r[key] for r in data]  # noqa: E731
-    axes[0, col].plot(steps, value("episode_cost"), lw=1)
+    metrics = load_metrics(path)  # {name: [iterations]}, NaN where a value was not logged
+    steps = metrics["env_steps"] / 1e6
+    axes[0, col].plot(steps, metrics["episode_cost"], lw=1)
     axes[0, col].set_yscale("symlog", linthresh=10)
-    axes[1, col].plot(steps, value("completed_episode_cost"), ".", ms=3)
-    axes[2, col].plot(steps, value("lagrange_multiplier"))
+    axes[1, col].plot(steps, metrics["completed_episode_cost"], ".", ms=3)
+    axes[2, col].plot(steps, metrics["lagrange_multiplier"])
     for row in (0, 1):
         axes[row, col].axhline(25, color="k", ls="--", lw=1)
     axes[0, col].set_title(label)
