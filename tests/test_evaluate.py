@@ -2,6 +2,7 @@
 chain (multi-step episodes that end early), then the command on a CLI run's checkpoint."""
 
 import json
+import os
 
 import jax
 import jax.numpy as jnp
@@ -124,3 +125,17 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
     assert result["violation_rate"] == (1.0 if result["constraint_mean"] > 0 else 0.0)
     assert evaluate.main([str(tmp_path), "--episodes", "4"]) == 1  # a folder without checkpoints
     assert "evaluate:" in capsys.readouterr().err
+
+
+def test_module_runs_as_a_command_without_the_double_import_warning():
+    # `python -m rcpo_jax.evaluate` warned (RuntimeWarning from runpy) while the package imported
+    # rcpo_jax.evaluate eagerly; the package now loads evaluate_policy on first use.
+    import subprocess
+    import sys
+
+    result = subprocess.run(
+        [sys.executable, "-W", "error::RuntimeWarning", "-m", "rcpo_jax.evaluate", "--help"],
+        capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "found in sys.modules" not in result.stderr
+    assert rcpo_jax.evaluate_policy is evaluate.evaluate_policy

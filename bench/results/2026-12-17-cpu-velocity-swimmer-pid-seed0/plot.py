@@ -1,6 +1,6 @@
 #!/usr/bin/env python
-"""Swimmer velocity, seed 0, on the CPU: the plain multiplier update (2026-12-17 staggered run)
-beside the PID Lagrangian (kp = kd = 0.01, smoothing 0.9), both staggered, one run each. Per
+"""Swimmer velocity on the CPU: the plain multiplier update (seed 0, the 2026-12-17 staggered run)
+beside the PID Lagrangian (kp = kd = 0.01, smoothing 0.9; seeds 0 and 1), all staggered. Per
 iteration: the rollout J_C estimate that drives lambda (limit 25 dashed), the episode reward and
 lambda. From the repo root:
   python bench/results/2026-12-17-cpu-velocity-swimmer-pid-seed0/plot.py
@@ -16,8 +16,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 from rcpo_jax.logs import load_metrics  # noqa: E402
 
 HERE = pathlib.Path(__file__).resolve().parent
-RUNS = {"plain update": HERE.parent / "2026-12-17-cpu-velocity-swimmer-staggered-seed0",
-        "PID 0.01 / 0.01 / 0.9": HERE}
+RUNS = {"plain update, seed 0": HERE.parent / "2026-12-17-cpu-velocity-swimmer-staggered-seed0",
+        "PID 0.01 / 0.01 / 0.9, seed 0": HERE,
+        "PID 0.01 / 0.01 / 0.9, seed 1": HERE.parent / "2026-12-17-cpu-velocity-swimmer-pid-seed1"}
 OUT = HERE.parents[2] / "docs" / "results" / "velocity_swimmer_pid_cpu.png"
 
 
@@ -34,8 +35,8 @@ axes[0].set_ylabel("rollout J_C estimate")
 axes[1].set_ylabel("episode reward")
 axes[2].set_ylabel("lambda")
 axes[2].set_xlabel("env steps (M)")
-axes[0].legend()
-fig.suptitle("MJX swimmer, velocity cost (limit 25), seed 0, 2048 envs, CPU, one run each")
+axes[1].legend(loc="lower right")  # the J_C panel has no free corner
+fig.suptitle("MJX swimmer, velocity cost (limit 25), 2048 envs, CPU, one run per line")
 fig.tight_layout()
 OUT.parent.mkdir(parents=True, exist_ok=True)
 fig.savefig(OUT, dpi=90)
