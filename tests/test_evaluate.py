@@ -3,6 +3,8 @@ chain (multi-step episodes that end early), then the command on a CLI run's chec
 
 import json
 import os
+import subprocess
+import sys
 
 import jax
 import jax.numpy as jnp
@@ -130,9 +132,6 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
 def test_module_runs_as_a_command_without_the_double_import_warning():
     # `python -m rcpo_jax.evaluate` warned (RuntimeWarning from runpy) while the package imported
     # rcpo_jax.evaluate eagerly; the package now loads evaluate_policy on first use.
-    import subprocess
-    import sys
-
     result = subprocess.run(
         [sys.executable, "-W", "error::RuntimeWarning", "-m", "rcpo_jax.evaluate", "--help"],
         capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
