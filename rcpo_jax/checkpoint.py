@@ -244,7 +244,8 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
 
 # Config fields added after checkpoints were first written whose default has changed since: a
 # checkpoint that predates the field ran with the value here (its state has that layout).
-LEGACY_DEFAULTS: Dict[str, Any] = {"flat_optimizer_state": False, "stagger_episodes": False}
+LEGACY_DEFAULTS: Dict[str, Any] = {"flat_optimizer_state": False, "stagger_episodes": False,
+                                   "lambda_update": "paper"}
 
 
 def ran_with(values: Mapping[str, Any], name: str) -> Any:

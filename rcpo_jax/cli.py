@@ -17,7 +17,7 @@ from rcpo_jax.schedules import Schedule
 
 _TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
 _RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
-_OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm")
+_OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm", "pid_kp", "pid_kd", "pid_smoothing")
 _OPTIONAL_STR_FIELDS = ("constraint",)
 
 

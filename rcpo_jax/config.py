@@ -12,11 +12,22 @@ import json
 import math
 from typing import Any, Dict, Optional, Tuple
 
+from rcpo_jax.lagrange import LAMBDA_UPDATES, MultiplierRule
 from rcpo_jax.schedules import LearningRate, Schedule, as_schedule, check_timescales
 
 CONSTRAINTS = ("mean", "sum", "discounted")
 CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
+UPDATE_DEFAULTS: Dict[str, Dict[str, Any]] = {
+    "paper": {"lambda_lr": 0.02, "pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0},
+    "normalized": {"lambda_lr": None, "pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8},
+}
+"""What ``lambda_lr`` and the PID fields take when left ``None``, per ``lambda_update`` (their
+units differ: see ``RCPOConfig``). The normalized update's ``None`` rate is
+``NORMALIZED_RATE_FRACTION`` of the actor's per-iteration rate (``resolved_lambda_lr``)."""
+NORMALIZED_RATE_FRACTION = 0.5
+"""eta1(k) / eta2(k) of the normalized update's default rate: lambda one timescale below the actor
+by a fixed factor, whatever the actor's schedule and the number of SGD updates per iteration."""
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
 
@@ -25,7 +36,7 @@ CUSTOM_ENV = "custom"
 class RCPOConfig:
     """Configuration of one RCPO run (defaults: Brax's published Ant PPO settings).
 
-    Algorithm (seed notation):
+    Algorithm (the notation of Tessler, Mankowitz & Mannor 2019):
       cost_limit: alpha, the bound on J_C; ``None`` takes the env/cost default.
       constraint: how J_C aggregates one episode's penalties: "mean" (per-step average, the
         paper's torque constraint), "sum", or "discounted" (sum of discount^t c_t); ``None`` takes
@@ -33,14 +44,30 @@ class RCPOConfig:
       constraint_estimator: the Monte-Carlo estimate of J_C that drives lambda each iteration:
         "rollout" uses every transition of the iteration's rollout; "episodes" uses the episodes
         that ended during it (lambda does not move in an iteration where none ended).
+      lambda_update: how lambda moves (``rcpo_jax.lagrange``). "paper": Algorithm 1's
+        lambda <- Gamma_lambda[lambda + eta1 (J_C - alpha)], eta1 in lambda per unit of J_C.
+        "normalized" (default): lambda = kappa x mu, kappa the ratio of the per-step reward and
+        cost spreads of the first rollout, and mu dimensionless, moved in log space by the
+        violation (J_C - alpha) / max_so_far |J_C - alpha|; the same config then gives the same
+        relative trajectory (lambda x cost scale, J_C / alpha) whatever the cost's units
+        (docs/multiplier.md).
       lambda_init, lambda_max: lambda_0 and the projection Gamma_lambda onto [0, lambda_max].
-      pid_kp, pid_kd, pid_smoothing: the PID-Lagrangian option (Stooke et al. 2020): proportional
-        and derivative gains on an exponential moving average (factor ``pid_smoothing``) of J_C,
-        added to the integral term (whose gain is eta1). 0, 0 (default): the paper's update.
+        With "normalized", ``lambda_max`` bounds mu (lambda <= lambda_max x kappa) and
+        ``lambda_init`` is lambda only in iteration 0 (and for fixed-lambda runs); the update
+        starts from mu_0 = ``multiplier_init`` once kappa is known (after iteration 0).
+      multiplier_init: mu_0 of the "normalized" update, in units of kappa.
+      pid_kp, pid_kd, pid_smoothing: the PID-Lagrangian terms (Stooke, Achiam & Abbeel 2020):
+        proportional and derivative gains on an exponential moving average (factor
+        ``pid_smoothing``) added to the integral term (whose gain is eta1). "paper": on J_C, in
+        lambda per unit of J_C (0, 0: the paper's update exactly); "normalized": on v, in log mu
+        per unit of v. ``None`` takes the update's default (``UPDATE_DEFAULTS``).
       learn_lambda: false holds lambda at ``lambda_init``: the fixed-penalty reward-shaping
         baseline of the paper's comparison (the timescale check still applies).
       lambda_lr, actor_lr, critic_lr: eta1 < eta2 < eta3; a float or a ``Schedule`` over
-        iterations. Compared per iteration, see ``schedules.check_timescales``.
+        iterations. Compared per iteration, see ``schedules.check_timescales``. ``lambda_lr``
+        is in the update's units ("normalized": log mu per unit of v, so lambda changes by
+        about lambda_lr x lambda x (J_C - alpha) / (2 alpha) per iteration near the limit);
+        ``None`` takes the update's default.
       theta_max: radius of the L2 ball Gamma_theta projects the actor parameters onto after each
         actor update; ``None`` disables the projection.
       max_grad_norm: global-norm gradient clipping for actor and critic; ``None`` disables it.
@@ -63,7 +90,7 @@ class RCPOConfig:
         time) and runs ``num_epochs`` passes of ``num_minibatches`` minibatches of ``batch_size``
         segments, as Brax PPO does.
       discount, gae_lambda: GAE(gamma, lambda); ``gae_lambda=1`` is the pure Monte-Carlo
-        advantage the seed names for when the guiding-penalty assumption fails.
+        advantage the paper names for when the guiding-penalty assumption fails.
       clip_epsilon, entropy_cost, reward_scaling, normalize_observations, normalize_advantage.
       policy_hidden_sizes, value_hidden_sizes: MLP widths (Brax PPO's defaults).
     Run:
@@ -95,13 +122,16 @@ class RCPOConfig:
     cost_limit: Optional[float] = None
     constraint: Optional[str] = None
     constraint_estimator: str = "rollout"
+    lambda_update: str = "normalized"
     lambda_init: float = 0.0
     lambda_max: float = 100.0
+    multiplier_init: float = 1.0
+    gap_decay: float = 1.0
     learn_lambda: bool = True
-    pid_kp: float = 0.0
-    pid_kd: float = 0.0
-    pid_smoothing: float = 0.0
-    lambda_lr: LearningRate = 0.02
+    pid_kp: Optional[float] = None
+    pid_kd: Optional[float] = None
+    pid_smoothing: Optional[float] = None
+    lambda_lr: Optional[LearningRate] = None
     actor_lr: LearningRate = 3e-4
     critic_lr: LearningRate = 1e-3
     theta_max: Optional[float] = None
@@ -162,6 +192,30 @@ class RCPOConfig:
     def sgd_updates_per_iteration(self) -> int:
         """Optimizer updates the actor (and the critic) take in one iteration."""
         return self.num_epochs * self.num_minibatches
+
+    def resolved(self, name: str) -> Any:
+        """``lambda_lr`` or a PID field, its ``lambda_update``'s default where ``None``."""
+        value = getattr(self, name)
+        return UPDATE_DEFAULTS[self.lambda_update][name] if value is None else value
+
+    @property
+    def resolved_lambda_lr(self) -> LearningRate:
+        """eta1 as the multiplier update reads it: ``lambda_lr``, else the update's default (for
+        "normalized", ``NORMALIZED_RATE_FRACTION`` x actor_lr(k) x SGD updates per iteration)."""
+        if self.lambda_lr is None and self.lambda_update == "normalized":
+            actor = as_schedule(self.actor_lr)
+            return dataclasses.replace(
+                actor, init=actor.init * self.sgd_updates_per_iteration * NORMALIZED_RATE_FRACTION)
+        return self.resolved("lambda_lr")
+
+    @property
+    def multiplier_rule(self) -> MultiplierRule:
+        """The static settings of lambda's update."""
+        return MultiplierRule(update=self.lambda_update, rate=self.resolved_lambda_lr,
+                              lambda_max=float(self.lambda_max), kp=float(self.resolved("pid_kp")),
+                              kd=float(self.resolved("pid_kd")),
+                              smoothing=float(self.resolved("pid_smoothing")),
+                              initial=float(self.multiplier_init), gap_decay=float(self.gap_decay))
 
     @property
     def resolved_cost_limit(self) -> float:
@@ -276,9 +330,14 @@ def _validate(cfg: RCPOConfig) -> None:
         _finite(cfg.lambda_init) and 0 <= cfg.lambda_init <= cfg.lambda_max,
         "lambda_init", f"in [0, lambda_max={cfg.lambda_max}]", cfg.lambda_init,
     )
+    _require(cfg.lambda_update in LAMBDA_UPDATES, "lambda_update", f"one of {LAMBDA_UPDATES}", cfg.lambda_update)
     for name in ("pid_kp", "pid_kd"):
-        _require(_finite(getattr(cfg, name)) and getattr(cfg, name) >= 0, name, "finite and >= 0", getattr(cfg, name))
-    _require(_finite(cfg.pid_smoothing) and 0 <= cfg.pid_smoothing < 1, "pid_smoothing", "in [0, 1)", cfg.pid_smoothing)
+        value = cfg.resolved(name)
+        _require(_finite(value) and value >= 0, name, "None or finite and >= 0", getattr(cfg, name))
+    smoothing = cfg.resolved("pid_smoothing")
+    _require(_finite(smoothing) and 0 <= smoothing < 1, "pid_smoothing", "None or in [0, 1)", cfg.pid_smoothing)
+    _require(_finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max, "multiplier_init",
+             f"in (0, lambda_max={cfg.lambda_max}]", cfg.multiplier_init)
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
         _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)
@@ -303,8 +362,8 @@ def _validate(cfg: RCPOConfig) -> None:
     limit = cfg.cost_limit
     _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
     for name in ("lambda_lr", "actor_lr", "critic_lr"):
-        value = getattr(cfg, name)
+        value = cfg.resolved_lambda_lr if name == "lambda_lr" else getattr(cfg, name)
         _require(isinstance(value, Schedule) or _finite(value), name, "a float or a Schedule", value)
         as_schedule(value).validate(name)
-    check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
+    check_timescales(cfg.resolved_lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
                      cfg.sgd_updates_per_iteration)

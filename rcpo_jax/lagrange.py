@@ -1,17 +1,40 @@
-"""The Lagrangian side of RCPO: penalized reward, the J_C estimate, lambda's update and the
-projections Gamma_lambda and Gamma_theta."""
+"""The Lagrangian side of RCPO (Tessler, Mankowitz & Mannor 2019): penalized reward, the J_C
+estimate, lambda's update and the projections Gamma_lambda and Gamma_theta.
+
+Two multiplier updates (``RCPOConfig.lambda_update``):
+
+* "paper": Algorithm 1 line 10, lambda <- Gamma_lambda[lambda + eta1(k) (J_C - alpha)], optionally
+  with the PID terms of Stooke, Achiam & Abbeel (2020) on top (gains in lambda per unit of J_C).
+* "normalized": the same integral control in units that do not depend on the cost's (or the
+  reward's) scale. lambda = kappa * mu: kappa, the penalty unit, is the ratio of the per-step
+  reward and cost spreads of the first rollout that has a cost spread; mu is dimensionless and
+  moves in log space on the normalized violation v = (J_C - alpha) / G, G the largest
+  |J_C - alpha| so far: log mu_I <- log mu_I + eta1(k) v, and
+  mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})) with v~ an exponential moving average of v.
+  Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v, hence mu,
+  unchanged: lambda x s follows the same trajectory (docs/multiplier.md).
+"""
 
 from __future__ import annotations
 
-from typing import Optional, Tuple
+import dataclasses
+from typing import NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optax
+
+from rcpo_jax.schedules import LearningRate, as_schedule, lambda_reach
+
+LAMBDA_UPDATES = ("paper", "normalized")
+MIN_RELATIVE_MULTIPLIER = 1e-3
+"""The normalized update's floor on mu = lambda / kappa: log mu cannot run off to -inf while the
+constraint is slack, so lambda can rise again within a few iterations once it binds."""
 
 
 def penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: jax.Array) -> jax.Array:
-    """r_hat = r - lambda * c (seed Definition 2.3); any shape, broadcast against ``[]`` lambda."""
+    """r_hat = r - lambda * c (Definition 2.3 of the paper); any shape, broadcast against ``[]`` lambda."""
     return reward - lagrange_multiplier * cost
 
 
@@ -50,7 +73,7 @@ def episode_constraint_value(
 
 
 def lagrange_gradient(constraint_estimate: jax.Array, cost_limit: float) -> jax.Array:
-    """grad_lambda L(lambda, theta) = -(J_C - alpha) (seed eq. 7); ``[]``."""
+    """grad_lambda L(lambda, theta) = -(J_C - alpha) (the paper's eq. 7); ``[]``."""
     return -(constraint_estimate - cost_limit)
 
 
@@ -119,9 +142,169 @@ def pid_lagrange_multiplier(
     return multiplier, jnp.where(has_estimate, smoothed, smoothed_constraint)
 
 
+def normalized_violation(constraint_estimate: jax.Array, cost_limit: jax.Array,
+                         gap_scale: jax.Array, decay: float = 1.0) -> Tuple[jax.Array, jax.Array]:
+    """v = (J_C - alpha) / G in [-1, 1], with G the largest |J_C - alpha| so far (including this
+    iteration's): scale-free (J_C, alpha and G scale together) and, unlike a gap relative to
+    alpha, as large for a limit a few percent below the unconstrained cost as for one far below.
+
+    Args:
+      constraint_estimate, cost_limit: ``[]`` J_C estimate and alpha.
+      gap_scale: ``[]`` G before this iteration (0 before any).
+
+    Returns:
+      ``(v [], G [])``; v is 0 while every gap so far is 0.
+    """
+    gap = constraint_estimate - cost_limit
+    gap_scale = jnp.maximum(decay * gap_scale, jnp.abs(gap))
+    return jnp.where(gap_scale > 0, gap / jnp.where(gap_scale > 0, gap_scale, 1.0), 0.0), gap_scale
+
+
+def rollout_spread(values: jax.Array, parallel=None) -> jax.Array:
+    """Standard deviation of every element of ``values`` (``[U, T, B]`` per-step rewards or
+    costs), over the global batch when ``parallel`` (a ``DataParallel``) is sharded; ``[]``."""
+    mean = jnp.mean(values)
+    square = jnp.mean(jnp.square(values))
+    if parallel is not None:
+        mean, square = parallel.mean(mean), parallel.mean(square)
+    return jnp.sqrt(jnp.maximum(square - mean * mean, 0.0))
+
+
+def penalty_unit(reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
+    """kappa = reward spread / cost spread (per step): lambda's unit in the normalized update,
+    reward per unit of cost. A constant reward counts as spread 1. NaN while the cost has no
+    spread (nothing yet says what a unit of cost is worth); ``[]``."""
+    reward_unit = jnp.where(reward_spread > 0, reward_spread, 1.0)
+    return jnp.where(cost_spread > 0, reward_unit / jnp.where(cost_spread > 0, cost_spread, 1.0), jnp.nan)
+
+
+@dataclasses.dataclass(frozen=True)
+class MultiplierRule:
+    """How lambda moves each iteration (static: fixed for a compiled trainer).
+
+    Attributes:
+      update: "paper" or "normalized" (see the module docstring).
+      rate: eta1(k), a float or ``Schedule`` over iterations; "paper": lambda per unit of
+        J_C - alpha, "normalized": log mu per unit of v.
+      lambda_max: Gamma_lambda's bound; "normalized" bounds mu (lambda <= lambda_max x kappa).
+      kp, kd, smoothing: PID gains and the moving-average factor ("paper": lambda per unit of
+        J_C; "normalized": log mu per unit of v).
+      initial: mu_0 of the normalized update (lambda_0 = mu_0 x kappa once kappa is known).
+    """
+
+    update: str = "paper"
+    rate: LearningRate = 0.02
+    lambda_max: float = 100.0
+    kp: float = 0.0
+    kd: float = 0.0
+    smoothing: float = 0.0
+    initial: float = 1.0
+    gap_decay: float = 1.0
+
+    def optimizer(self) -> optax.GradientTransformation:
+        """The paper update's SGD on the integral term."""
+        return make_lagrange_optimizer(as_schedule(self.rate))
+
+
+def describe_reach(rule: MultiplierRule, num_iterations: int) -> str:
+    """How far lambda can move in ``num_iterations``, for a run's header: "paper": by at most
+    ``sum_k eta1(k)`` x (J_C - alpha); "normalized": by a factor of at most exp(sum_k eta1(k))
+    (the violation v is at most 1), on top of the PID terms."""
+    reach = lambda_reach(rule.rate, num_iterations)
+    if rule.update == "normalized":
+        factor = float(np.exp(min(reach, 700.0)))
+        return (f"lambda = kappa x mu, mu from {rule.initial:g} can grow by a factor of at most "
+                f"{factor:.3g} (exp of sum eta1 = {reach:.3g})")
+    return f"lambda can rise by at most {reach:.3g} x (J_C - alpha)"
+
+
+class MultiplierUpdate(NamedTuple):
+    """One iteration's multiplier step: the new lambda and what the next step needs.
+
+    Attributes (``[]`` each, but ``opt_state``):
+      multiplier: lambda for the next iteration's penalized reward.
+      integral: "paper": the integral term I (lambda units); "normalized": log mu_I.
+      smoothed: the moving average the PID terms read ("paper": of J_C; "normalized": of v);
+        NaN before the first estimate.
+      scale: kappa of the normalized update (NaN until the first rollout with a cost spread;
+        unused by "paper").
+      gap_scale: the normalized update's largest |J_C - alpha| so far (0 before any).
+      opt_state: the paper update's SGD state.
+    """
+
+    multiplier: jax.Array
+    integral: jax.Array
+    smoothed: jax.Array
+    scale: jax.Array
+    gap_scale: jax.Array
+    opt_state: optax.OptState
+
+
+def initial_integral(rule: MultiplierRule, lambda_init: jax.Array) -> jax.Array:
+    """The integral term of a fresh state: lambda_0 ("paper") or log mu_0 ("normalized")."""
+    if rule.update == "normalized":
+        return jnp.log(jnp.asarray(rule.initial, jnp.float32)) + 0.0 * lambda_init
+    return lambda_init + 0.0  # its own buffer, so the state can be donated
+
+
+def multiplier_step(
+    rule: MultiplierRule,
+    previous: MultiplierUpdate,
+    constraint_estimate: jax.Array,
+    cost_limit: jax.Array,
+    learning: jax.Array,
+    iteration: jax.Array,
+    reward_spread: jax.Array,
+    cost_spread: jax.Array,
+) -> MultiplierUpdate:
+    """lambda_{k+1} from lambda_k and the iteration's Monte-Carlo J_C estimate.
+
+    Args:
+      rule: the update and its settings.
+      previous: the state after the previous iteration.
+      constraint_estimate, cost_limit: ``[]`` J_C estimate and alpha.
+      learning: ``[]`` bool, false where lambda must not move (no estimate this iteration, or a
+        fixed-lambda baseline): everything is returned as it was.
+      iteration: ``[]`` int32 k, the index of eta1(k).
+      reward_spread, cost_spread: ``[]`` per-step spreads of this rollout (``rollout_spread``),
+        read by "normalized" until kappa is set.
+
+    Returns:
+      The ``MultiplierUpdate`` after iteration k.
+    """
+    if rule.update == "paper":
+        integral, opt_state = update_lagrange_multiplier(
+            previous.integral, previous.opt_state, rule.optimizer(), constraint_estimate,
+            cost_limit, rule.lambda_max, learning)
+        multiplier, smoothed = pid_lagrange_multiplier(
+            integral, previous.multiplier, previous.smoothed, constraint_estimate, cost_limit,
+            rule.lambda_max, learning, rule.kp, rule.kd, rule.smoothing)
+        return MultiplierUpdate(multiplier, integral, smoothed, previous.scale, previous.gap_scale, opt_state)
+
+    scale = jnp.where(jnp.isnan(previous.scale), penalty_unit(reward_spread, cost_spread), previous.scale)
+    violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale,
+                                                rule.gap_decay)
+    first = jnp.isnan(previous.smoothed)
+    last = jnp.where(first, violation, previous.smoothed)
+    smoothed = rule.smoothing * last + (1.0 - rule.smoothing) * violation
+    log_floor = jnp.log(MIN_RELATIVE_MULTIPLIER * rule.initial)
+    log_ceiling = jnp.log(rule.lambda_max)
+    integral = jnp.clip(previous.integral + as_schedule(rule.rate)(iteration) * violation,
+                        log_floor, log_ceiling)
+    log_mu = jnp.clip(integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last),
+                      log_floor, log_ceiling)
+    multiplier = jnp.where(jnp.isnan(scale), 0.0, scale * jnp.exp(log_mu))
+    # until kappa is known lambda stays 0 and the integral does not wind up
+    move = learning & ~jnp.isnan(scale)
+    keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
+    return MultiplierUpdate(keep(multiplier, previous.multiplier), keep(integral, previous.integral),
+                            keep(smoothed, previous.smoothed), jnp.where(learning, scale, previous.scale),
+                            keep(gap_scale, previous.gap_scale), previous.opt_state)
+
+
 def project_actor_params(actor_params, theta_max: Optional[float]):
     """Gamma_theta: projects the actor parameters onto the L2 ball of radius ``theta_max``
-    (a compact convex set, as the seed's convergence proof assumes); identity for ``None``."""
+    (a compact convex set, as the paper's convergence proof assumes); identity for ``None``."""
     if theta_max is None:
         return actor_params
     norm = optax.tree.norm(actor_params)

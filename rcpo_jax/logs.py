@@ -30,8 +30,8 @@ from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Seque
 import numpy as np
 
 from rcpo_jax.host import trainer_deadlock_warning
+from rcpo_jax.lagrange import describe_reach
 from rcpo_jax.runner import Hook, RunContext
-from rcpo_jax.schedules import lambda_reach
 
 Row = Dict[str, Any]
 PROGRESS_MODES = ("auto", "bar", "lines", "none")
@@ -94,8 +94,8 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
                    f"({cfg.num_envs // mesh.size} envs each)")
     # Said up front: a budget whose lambda cannot reach the penalty a task needs cannot end
     # feasible (the commonest surprise with the three-timescale ordering).
-    reach = (f"lambda can rise by at most {lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x "
-             f"(J_C - alpha) in this run" if cfg.learn_lambda else f"lambda fixed at {cfg.lambda_init:g}")
+    reach = (f"{describe_reach(cfg.multiplier_rule, cfg.num_iterations)} in this run"
+             if cfg.learn_lambda else f"lambda fixed at {cfg.lambda_init:g}")
     warning = trainer_deadlock_warning(ctx.trainer)
     return (f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
             f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "

@@ -36,7 +36,7 @@ import numpy as np
 
 from rcpo_jax.config import RCPOConfig
 from rcpo_jax.host import trainer_deadlock_warning
-from rcpo_jax.schedules import lambda_reach
+from rcpo_jax.lagrange import describe_reach
 
 Row = Dict[str, Any]
 MEMBERS_DIR = "members"
@@ -300,8 +300,7 @@ def _sweep_header(members: Sequence[Member]):
         import jax
 
         cfg = ctx.cfg
-        reach = (f"an RCPO member's lambda can rise by at most "
-                 f"{lambda_reach(cfg.lambda_lr, cfg.num_iterations):.3g} x (J_C - alpha)"
+        reach = (f"for an RCPO member, {describe_reach(cfg.multiplier_rule, cfg.num_iterations)}"
                  if any(m.learn_lambda for m in members) else "every lambda fixed")
         # the members are vmapped: one call steps all of their envs
         warning = trainer_deadlock_warning(ctx.trainer, members=len(members))

@@ -27,12 +27,13 @@ from rcpo_jax.config import RCPOConfig, check_divisible_by_devices
 from rcpo_jax.gae import compute_gae, max_truncations_per_env, steps_per_episode, successor_values
 from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.lagrange import (
-    make_lagrange_optimizer,
+    MultiplierUpdate,
+    initial_integral,
+    multiplier_step,
     penalized_reward,
     project_actor_params,
     rollout_constraint_estimate,
-    pid_lagrange_multiplier,
-    update_lagrange_multiplier,
+    rollout_spread,
 )
 from rcpo_jax.losses import actor_loss, critic_loss
 from rcpo_jax.networks import ActorCritic, make_actor_critic
@@ -181,7 +182,8 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
     constraint = cfg.resolved_constraint
     actor_optimizer = _adam(cfg, cfg.actor_lr)
     critic_optimizer = _adam(cfg, cfg.critic_lr)
-    lambda_optimizer = make_lagrange_optimizer(as_schedule(cfg.lambda_lr))
+    multiplier_rule = cfg.multiplier_rule
+    lambda_optimizer = multiplier_rule.optimizer()
     unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, constraint,
                          cfg.normalize_observations, par,
                          full_episode_steps=steps_per_episode(cfg.episode_length, cfg.action_repeat))
@@ -221,8 +223,10 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             critic_opt_state=critic_optimizer.init(critic_params),
             lambda_opt_state=lambda_optimizer.init(multiplier),
             lagrange_multiplier=multiplier,
-            lagrange_integral=multiplier + 0.0,  # its own buffer, so the state can be donated
+            lagrange_integral=initial_integral(multiplier_rule, multiplier),
             smoothed_constraint=jnp.full((), jnp.nan, jnp.float32),
+            multiplier_scale=jnp.full((), jnp.nan, jnp.float32),
+            constraint_gap_scale=jnp.zeros((), jnp.float32),
             normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
             env_state=env_state,
             episode_stats=zero_episode_stats(cfg.num_envs),
@@ -360,13 +364,16 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             has_estimate = completed.count > 0
             estimate = jnp.where(has_estimate, completed.constraint / jnp.maximum(completed.count, 1.0),
                                  state.last_constraint_estimate)
-        learning = has_estimate & state.learn_lambda
-        new_integral, lambda_opt = update_lagrange_multiplier(
-            state.lagrange_integral, state.lambda_opt_state, lambda_optimizer, estimate,
-            state.cost_limit, cfg.lambda_max, learning)
-        new_multiplier, smoothed = pid_lagrange_multiplier(
-            new_integral, multiplier, state.smoothed_constraint, estimate, state.cost_limit,
-            cfg.lambda_max, learning, cfg.pid_kp, cfg.pid_kd, cfg.pid_smoothing)
+        if multiplier_rule.update == "normalized":
+            spreads = rollout_spread(data.reward, par), rollout_spread(data.cost, par)
+        else:
+            spreads = jnp.zeros(()), jnp.zeros(())
+        step = multiplier_step(
+            multiplier_rule,
+            MultiplierUpdate(multiplier, state.lagrange_integral, state.smoothed_constraint,
+                             state.multiplier_scale, state.constraint_gap_scale, state.lambda_opt_state),
+            estimate, state.cost_limit, has_estimate & state.learn_lambda, state.iteration, *spreads)
+        new_multiplier = step.multiplier
 
         episode_reward = jnp.where(completed.count > 0, completed.reward / jnp.maximum(completed.count, 1.0),
                                    state.last_episode_reward)
@@ -375,10 +382,12 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             critic_params=critic_params,
             actor_opt_state=sgd_carry.actor_opt_state,
             critic_opt_state=sgd_carry.critic_opt_state,
-            lambda_opt_state=lambda_opt,
+            lambda_opt_state=step.opt_state,
             lagrange_multiplier=new_multiplier,
-            lagrange_integral=new_integral,
-            smoothed_constraint=smoothed,
+            lagrange_integral=step.integral,
+            smoothed_constraint=step.smoothed,
+            multiplier_scale=step.scale,
+            constraint_gap_scale=step.gap_scale,
             normalizer=normalizer,
             env_state=_strongly_typed(carry.env_state),
             episode_stats=carry.episode_stats,
@@ -413,7 +422,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
                 completed.count > 0, completed.constraint / jnp.maximum(completed.count, 1.0), jnp.nan),
             "step_reward": par.mean(jnp.mean(data.reward)),
             "step_cost": par.mean(jnp.mean(data.cost)),
-            "lambda_lr": as_schedule(cfg.lambda_lr)(k),
+            "lambda_lr": as_schedule(cfg.resolved_lambda_lr)(k),
             "actor_lr": as_schedule(cfg.actor_lr)(k),
             "critic_lr": as_schedule(cfg.critic_lr)(k),
             "actor_param_norm": optax.tree.norm(actor_params),

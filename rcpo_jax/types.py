@@ -90,9 +90,12 @@ class TrainState:
       actor_params, critic_params: network parameters theta and v.
       actor_opt_state, critic_opt_state, lambda_opt_state: the three optax states.
       lagrange_multiplier: ``[]`` lambda, always in [0, lambda_max].
-      lagrange_integral: ``[]`` the integral term I that the lambda optimizer updates; equal to
-        lambda unless the PID terms (``pid_kp``, ``pid_kd``) are on.
-      smoothed_constraint: ``[]`` moving average of J_C for the PID terms (NaN before any).
+      lagrange_integral: ``[]`` the integral term of lambda's update: I in lambda units ("paper";
+        equal to lambda unless the PID terms are on) or log mu_I ("normalized").
+      smoothed_constraint: ``[]`` moving average the PID terms read: of J_C ("paper") or of the
+        normalized violation ("normalized"); NaN before any estimate.
+      multiplier_scale: ``[]`` kappa, lambda's unit in the "normalized" update (NaN until set).
+      constraint_gap_scale: ``[]`` the "normalized" update's largest |J_C - alpha| so far.
       normalizer: running observation statistics (brax ``running_statistics``).
       env_state: batched ``brax.envs.State`` of the ``num_envs`` envs.
       episode_stats: running sums of each env's current episode.
@@ -112,6 +115,8 @@ class TrainState:
     lagrange_multiplier: jax.Array
     lagrange_integral: jax.Array
     smoothed_constraint: jax.Array
+    multiplier_scale: jax.Array
+    constraint_gap_scale: jax.Array
     normalizer: RunningStatisticsState
     env_state: Any
     episode_stats: EpisodeStats

@@ -1,12 +1,21 @@
 """The lambda update, its projection, the J_C estimators and Gamma_theta, by hand-computed values."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
 import pytest
 
 from rcpo_jax.lagrange import (
+    MIN_RELATIVE_MULTIPLIER,
+    MultiplierRule,
+    MultiplierUpdate,
     episode_constraint_value,
+    initial_integral,
+    multiplier_step,
+    normalized_violation,
+    penalty_unit,
+    rollout_spread,
     lagrange_gradient,
     make_lagrange_optimizer,
     penalized_reward,
@@ -15,6 +24,7 @@ from rcpo_jax.lagrange import (
     rollout_constraint_estimate,
     update_lagrange_multiplier,
 )
+from rcpo_jax.schedules import Schedule
 
 
 def step(multiplier, estimate, alpha, lr=0.1, lambda_max=10.0, has_estimate=True):
@@ -122,3 +132,107 @@ def test_pid_first_estimate_has_no_derivative_and_no_estimate_keeps_lambda():
     multiplier, smoothed = pid(1.0, 0.0, float("nan"), 0.5, kd=10.0, smoothing=0.9)
     assert (multiplier, smoothed) == pytest.approx((1.0, 0.5))
     assert pid(1.0, 0.7, 0.3, 5.0, kp=1.0, has_estimate=False) == pytest.approx((0.7, 0.3))
+
+
+# ----- the normalized (scale-free) update, against a NumPy reference ---------------------------
+
+
+def test_normalized_violation_is_scale_free_and_bounded():
+    estimates = [0.5, 0.3, 0.05, 0.9]
+    for scale in (0.01, 1.0, 100.0):
+        gap_scale, values = jnp.float32(0.0), []
+        for estimate in estimates:
+            v, gap_scale = normalized_violation(jnp.float32(estimate * scale), jnp.float32(0.25 * scale), gap_scale)
+            values.append(float(v))
+        # G: 0.25, 0.25, 0.25, 0.65
+        np.testing.assert_allclose(values, [1.0, 0.05 / 0.25, -0.2 / 0.25, 1.0], rtol=1e-5)
+        assert float(gap_scale) == pytest.approx(0.65 * scale, rel=1e-5)
+    v, g = normalized_violation(jnp.float32(0.25), jnp.float32(0.25), jnp.float32(0.0))
+    assert (float(v), float(g)) == (0.0, 0.0)
+
+
+def test_rollout_spread_and_penalty_unit():
+    rewards = jnp.array([[1.0, 3.0], [1.0, 3.0]])
+    assert float(rollout_spread(rewards)) == pytest.approx(1.0)
+    assert float(penalty_unit(jnp.float32(1.0), jnp.float32(0.25))) == pytest.approx(4.0)
+    assert float(penalty_unit(jnp.float32(0.0), jnp.float32(0.5))) == pytest.approx(2.0)  # constant reward
+    assert np.isnan(float(penalty_unit(jnp.float32(1.0), jnp.float32(0.0))))  # no cost spread yet
+
+
+def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, initial, lambda_max):
+    """NumPy transcription of the normalized update's docstring, float64."""
+    scale, integral, smoothed, gap_scale = np.nan, np.log(initial), np.nan, 0.0
+    lambdas = []
+    for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
+        if np.isnan(scale) and cost_spread > 0:
+            scale = (reward_spread if reward_spread > 0 else 1.0) / cost_spread
+        if np.isnan(scale):
+            lambdas.append(0.0)
+            continue
+        gap_scale = max(gap_scale, abs(estimate - alpha))
+        v = (estimate - alpha) / gap_scale if gap_scale > 0 else 0.0
+        last = v if np.isnan(smoothed) else smoothed
+        smoothed = smoothing * last + (1 - smoothing) * v
+        low, high = np.log(MIN_RELATIVE_MULTIPLIER * initial), np.log(lambda_max)
+        integral = np.clip(integral + rate(k) * v, low, high)
+        log_mu = np.clip(integral + kp * smoothed + kd * max(0.0, smoothed - last), low, high)
+        lambdas.append(scale * np.exp(log_mu))
+    return np.array(lambdas)
+
+
+def run_rule(rule, estimates, alpha, spreads, learning=None):
+    state = MultiplierUpdate(jnp.float32(0.0), initial_integral(rule, jnp.float32(0.0)),
+                             jnp.float32(np.nan), jnp.float32(np.nan), jnp.float32(0.0),
+                             rule.optimizer().init(jnp.float32(0.0)))
+    step = jax.jit(lambda *args: multiplier_step(rule, *args))
+    lambdas = []
+    for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
+        flag = True if learning is None else learning[k]
+        state = step(state, jnp.float32(estimate), jnp.float32(alpha), jnp.asarray(flag),
+                     jnp.int32(k), jnp.float32(reward_spread), jnp.float32(cost_spread))
+        lambdas.append(float(state.multiplier))
+    return np.array(lambdas), state
+
+
+def test_normalized_update_matches_numpy_reference():
+    rng = np.random.default_rng(0)
+    estimates = np.concatenate([rng.uniform(0.3, 0.9, 20), rng.uniform(0.0, 0.2, 20), [0.25] * 5])
+    spreads = [(0.0, 0.0), (0.4, 0.0)] + [(0.5, 0.2)] + [(7.0, 9.0)] * 42  # kappa set at k = 2
+    schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
+    rule = MultiplierRule(update="normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0,
+                          smoothing=0.7, initial=0.5)
+    got, state = run_rule(rule, estimates, 0.25, spreads)
+    want = reference_normalized(estimates, 0.25, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.5, 20.0)
+    np.testing.assert_allclose(got, want, rtol=2e-5)
+    assert got[0] == got[1] == 0.0 and got[2] > 0  # nothing moves until kappa is known
+    assert float(state.scale) == pytest.approx(2.5)  # the first spreads, not the later ones
+
+
+def test_normalized_update_floor_ceiling_and_frozen_steps():
+    rule = MultiplierRule(update="normalized", rate=5.0, lambda_max=8.0, initial=1.0)
+    spreads = [(1.0, 0.5)] * 6
+    high, _ = run_rule(rule, [10.0] * 6, 0.25, spreads)  # v = 1: 5 per step in log mu
+    assert high[-1] == pytest.approx(2.0 * 8.0, rel=1e-5)  # kappa x lambda_max
+    low, _ = run_rule(rule, [0.0] * 6, 0.25, spreads)
+    assert low[-1] == pytest.approx(2.0 * MIN_RELATIVE_MULTIPLIER, rel=1e-5)
+    frozen, state = run_rule(rule, [10.0] * 3, 0.25, spreads, learning=[True, False, False])
+    assert frozen[1] == frozen[2] == frozen[0]
+    assert float(state.integral) == pytest.approx(np.log(8.0), rel=1e-5)  # the integral is capped too
+
+
+def test_paper_rule_is_the_plain_update_bit_for_bit():
+    rule = MultiplierRule(update="paper", rate=0.1, lambda_max=10.0, kp=0.5, kd=0.3, smoothing=0.9)
+    estimates = [0.5, 0.7, 0.2, 0.1, 0.9]
+    got, _ = run_rule(rule, estimates, 0.25, [(1.0, 1.0)] * 5)
+    optimizer = make_lagrange_optimizer(0.1)
+    integral, previous, smoothed = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(np.nan)
+    opt_state = optimizer.init(integral)
+    want = []
+    for estimate in estimates:
+        integral, opt_state = update_lagrange_multiplier(
+            integral, opt_state, optimizer, jnp.float32(estimate), jnp.float32(0.25), 10.0, jnp.asarray(True))
+        previous, smoothed = pid_lagrange_multiplier(
+            integral, previous, smoothed, jnp.float32(estimate), jnp.float32(0.25), 10.0,
+            jnp.asarray(True), 0.5, 0.3, 0.9)
+        want.append(float(previous))
+    assert got.tolist() == want
