@@ -38,6 +38,7 @@ import numpy as np
 from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig
 from rcpo_jax.runner import Hook, NonFiniteError, RunContext
+from rcpo_jax.train import GUARDED_STATE_FIELDS
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
@@ -47,11 +48,10 @@ _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)
 """Config fields a resume may change: they do not enter the math of any iteration (schedules
 are indexed by the iteration k, not by the run's length), only how many iterations run."""
-# TrainState fields that must be finite to be saved; env_state is guarded by the env reset and
-# last_episode_reward is NaN by design until the first episode ends.
-_MUST_BE_FINITE = ("actor_params", "critic_params", "actor_opt_state", "critic_opt_state",
-                   "lambda_opt_state", "lagrange_multiplier", "lagrange_integral", "normalizer", "episode_stats",
-                   "cost_limit", "last_constraint_estimate")
+# TrainState fields that must be finite to be saved: those the per-update guard checks, and the
+# constant cost limit. env_state is guarded by the env reset; last_episode_reward and
+# smoothed_constraint are NaN by design until the first episode or estimate.
+_MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields) + ("cost_limit",)
 
 
 class CheckpointError(RuntimeError):

@@ -32,6 +32,7 @@ import numpy as np
 from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.runner import Hook, RunContext
 from rcpo_jax.schedules import lambda_reach
+from rcpo_jax.train import GUARDED_NAMES
 
 Row = Dict[str, Any]
 PROGRESS_MODES = ("auto", "bar", "lines", "none")
@@ -55,9 +56,7 @@ TAG_GROUPS: Mapping[str, str] = MappingProxyType({
         "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "actor_loss",
         "critic_loss")},
     **{name: "health" for name in (
-        "actor_param_norm", "update_ok", "nonfinite_env_resets", "nonfinite_actor_loss",
-        "nonfinite_critic_loss", "nonfinite_actor_params", "nonfinite_critic_params",
-        "nonfinite_lambda")},
+        "actor_param_norm", "update_ok", "nonfinite_env_resets") + GUARDED_NAMES},
     **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
 })
 # The x axis (global step) and its integer twin: not logged as scalars.

@@ -16,15 +16,15 @@ import numpy as np
 
 from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig
-from rcpo_jax.train import Trainer, make_trainer
+from rcpo_jax.train import GUARDED_NAMES, Trainer, make_trainer
 
 Row = Dict[str, Any]
-NONFINITE_FLAGS = ("nonfinite_actor_loss", "nonfinite_critic_loss", "nonfinite_actor_params",
-                   "nonfinite_critic_params", "nonfinite_lambda")
 
 
 class NonFiniteError(RuntimeError):
-    """Training produced a non-finite loss, parameter or lambda; the message names which."""
+    """Training produced a non-finite value in a guarded part of an update (a loss, parameters,
+    an optimizer state, lambda, the normaliser, ...: ``train.GUARDED_NAMES``); the message
+    names which."""
 
 
 @dataclasses.dataclass
@@ -103,7 +103,7 @@ def first_nonfinite(rows: Sequence[Row]) -> Optional[Tuple[List[str], Row]]:
     """``(names, row)`` of the first row whose non-finite flags fired (names without the
     ``nonfinite_`` prefix), or ``None`` if every update was finite."""
     for row in rows:
-        bad = [name[len("nonfinite_"):] for name in NONFINITE_FLAGS if row.get(name)]
+        bad = [name[len("nonfinite_"):] for name in GUARDED_NAMES if row.get(name)]
         if bad:
             return bad, row
     return None

@@ -50,6 +50,52 @@ from rcpo_jax.types import Minibatch, SGDCarry, TrainState, Transition
 
 Metrics = Dict[str, jax.Array]
 
+GUARDED_STATE_FIELDS: Tuple[Tuple[str, Tuple[str, ...]], ...] = (
+    ("actor_params", ("actor_params",)),
+    ("critic_params", ("critic_params",)),
+    ("actor_opt_state", ("actor_opt_state",)),
+    ("critic_opt_state", ("critic_opt_state",)),
+    ("lambda_opt_state", ("lambda_opt_state",)),
+    ("lambda", ("lagrange_multiplier", "lagrange_integral")),
+    ("normalizer", ("normalizer",)),
+    ("episode_stats", ("episode_stats",)),
+    ("constraint_estimate", ("last_constraint_estimate",)),
+)
+"""``(part, TrainState fields)`` the per-update guard checks after every update: everything a
+checkpoint must hold finite (``checkpoint.nonfinite_fields``) except the constant ``cost_limit``."""
+GUARDED_LOSSES = ("actor_loss", "critic_loss")
+GUARDED_NAMES: Tuple[str, ...] = tuple(
+    f"nonfinite_{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS))
+"""The metric names of the guard's flags (``nonfinite_flags``), in the order they are reported."""
+
+
+def _any_nonfinite(tree) -> jax.Array:
+    """``bool []``: whether any floating-point leaf of ``tree`` holds a NaN or inf."""
+    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+    if not leaves:
+        return jnp.zeros((), bool)
+    return ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
+
+
+def nonfinite_flags(losses: Dict[str, jax.Array], state: TrainState) -> Dict[str, jax.Array]:
+    """The per-update non-finite guard.
+
+    Args:
+      losses: the update's ``actor_loss`` and ``critic_loss`` (``[]`` each, means over its SGD
+        steps, so one non-finite step makes them non-finite); other entries are ignored.
+      state: the ``TrainState`` the update produced (one device's view when data-parallel).
+
+    Returns:
+      ``{name: bool []}`` for every name of ``GUARDED_NAMES``: true where that loss, or any
+      floating-point leaf of the state fields of ``GUARDED_STATE_FIELDS`` (parameters, each
+      optimizer state, lambda and its integral, the normaliser, the running episode sums, the
+      J_C estimate), is NaN or inf.
+    """
+    flags = {f"nonfinite_{name}": ~jnp.isfinite(losses[name]) for name in GUARDED_LOSSES}
+    for part, fields in GUARDED_STATE_FIELDS:
+        flags[f"nonfinite_{part}"] = _any_nonfinite([getattr(state, f) for f in fields])
+    return flags
+
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
@@ -390,15 +436,12 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             iteration=state.iteration + 1,
         )
         # Non-finite values are caught on the device: the state stays at the last good one (the
-        # host loop stops on the flags) rather than carrying NaNs forward.
-        nonfinite = {
-            "nonfinite_actor_loss": ~jnp.isfinite(sgd_info["actor_loss"]),
-            "nonfinite_critic_loss": ~jnp.isfinite(sgd_info["critic_loss"]),
-            "nonfinite_actor_params": ~jnp.isfinite(optax.tree.norm(actor_params)),
-            "nonfinite_critic_params": ~jnp.isfinite(optax.tree.norm(critic_params)),
-            "nonfinite_lambda": ~jnp.isfinite(new_multiplier),
-        }
-        update_ok = ~jnp.any(jnp.stack(list(nonfinite.values())))
+        # host loop stops on the flags) rather than carrying NaNs forward. Flags are combined
+        # over the devices, so every device keeps or drops the update alike.
+        nonfinite = nonfinite_flags(sgd_info, new_state)
+        combined = par.sum(jnp.stack(list(nonfinite.values())).astype(jnp.int32)) > 0
+        nonfinite = dict(zip(nonfinite, combined))
+        update_ok = ~jnp.any(combined)
         new_state = jax.tree.map(lambda new, old: jnp.where(update_ok, new, old), new_state, state)
         k = state.iteration
         metrics = {

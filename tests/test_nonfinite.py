@@ -10,6 +10,8 @@ from brax.envs.base import Env, State
 import envs.registry
 import rcpo_jax
 from rcpo_jax import checkpoint, cli
+from rcpo_jax import train as rcpo_train
+from rcpo_jax.train import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
 
 STEPS_PER_ITERATION = 16  # 8 envs x 2 unrolls of 1 step (the flags below)
 FLAGS = [
@@ -180,3 +182,145 @@ def test_mjx_env_with_nonfinite_velocity_is_reset_by_the_training_wrappers():
     # The other envs stepped as they do beside an unpoisoned env 1.
     np.testing.assert_allclose(hit.obs[[0, 2]], clean.obs[[0, 2]], rtol=1e-6, atol=1e-6)
     np.testing.assert_allclose(hit.reward[[0, 2]], clean.reward[[0, 2]], rtol=1e-6, atol=1e-6)
+
+
+def test_a_nonfinite_optimizer_state_stops_the_cli_at_its_first_update(tmp_path, capsys):
+    """Huge learning rates overflow the critic's Adam moments at update 1 while the losses and
+    parameters stay finite: the run stops there (exit 3), logs nothing of the failing chunk,
+    writes no summary and no checkpoint."""
+    run_dir = tmp_path / "run"
+    code = cli.main(["--preset", "bandit_known_optimum", "--actor-lr", "1e6", "--critic-lr", "1e7",
+                     "--num-timesteps", str(20 * 256), "--log-every", "5", "--checkpoint-every", "0",
+                     "--run-dir", str(run_dir), "--quiet", "--plots", "false", "--tensorboard", "false"])
+    err = capsys.readouterr().err
+    assert code == 3, err
+    assert "non-finite critic_opt_state at update 1 " in err, err
+    assert "no checkpoint was saved before the failure" in err
+    assert (run_dir / "metrics.jsonl").read_text() == ""
+    assert not (run_dir / "summary.json").exists()
+    assert checkpoint.list_checkpoints(run_dir) == []
+
+
+# ----- the per-update guard, part by part -----
+
+def _tiny_bandit(**changes):
+    return rcpo_jax.RCPOConfig(
+        env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8, num_minibatches=2,
+        num_epochs=2, episode_length=1, num_timesteps=4 * STEPS_PER_ITERATION, lambda_lr=1e-3,
+        policy_hidden_sizes=(8,), value_hidden_sizes=(8,), normalize_observations=True).replace(**changes)
+
+
+def _float_leaves(tree):
+    return [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
+
+
+def _poison(tree, value=np.nan):
+    """``tree`` with the first element of its first floating-point leaf set to ``value``."""
+    leaves, treedef = jax.tree.flatten(tree)
+    index = next(i for i, x in enumerate(leaves) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact))
+    leaves[index] = jnp.asarray(leaves[index]).ravel().at[0].set(value).reshape(jnp.shape(leaves[index]))
+    return jax.tree.unflatten(treedef, leaves)
+
+
+@pytest.fixture(scope="module")
+def bandit_step():
+    """``(trainer, jitted train_step, fresh state)`` of a tiny bandit run with the normaliser on."""
+    trainer = rcpo_jax.make_trainer(_tiny_bandit())
+    return trainer, jax.jit(trainer.train_step), jax.jit(trainer.init)(jax.random.PRNGKey(0))
+
+
+def test_every_guarded_name_is_a_metric_and_the_guard_covers_what_a_checkpoint_refuses(bandit_step):
+    _, step, state = bandit_step
+    _, metrics = step(state)
+    assert set(GUARDED_NAMES) <= set(metrics)
+    guarded = {f for _, fields in GUARDED_STATE_FIELDS for f in fields}
+    assert set(checkpoint._MUST_BE_FINITE) - guarded == {"cost_limit"}  # constant, set from the config
+
+
+@pytest.mark.parametrize("part,fields", GUARDED_STATE_FIELDS, ids=[p for p, _ in GUARDED_STATE_FIELDS])
+@pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf], ids=["nan", "inf", "-inf"])
+def test_the_guard_flags_each_part_of_the_state_alone(bandit_step, part, fields, value):
+    _, _, state = bandit_step
+    losses = {"actor_loss": jnp.zeros(()), "critic_loss": jnp.zeros(())}
+    assert not any(bool(f) for f in nonfinite_flags(losses, state).values())
+    for field in fields:
+        leaves = _float_leaves(getattr(state, field))
+        if not leaves:  # e.g. the lambda SGD state: a step count only, nothing can overflow
+            assert all(jnp.issubdtype(jnp.asarray(x).dtype, jnp.integer)
+                       for x in jax.tree.leaves(getattr(state, field))), field
+            continue
+        flags = nonfinite_flags(losses, state.replace(**{field: _poison(getattr(state, field), value)}))
+        assert [name for name, flag in flags.items() if flag] == [f"nonfinite_{part}"], field
+
+
+@pytest.mark.parametrize("loss", ["actor_loss", "critic_loss"])
+def test_the_guard_flags_each_loss_alone(bandit_step, loss):
+    _, _, state = bandit_step
+    losses = {"actor_loss": jnp.zeros(()), "critic_loss": jnp.zeros(()), loss: jnp.asarray(np.nan)}
+    flags = nonfinite_flags(losses, state)
+    assert [name for name, flag in flags.items() if flag] == [f"nonfinite_{loss}"]
+
+
+def _assert_update_dropped(before, after, metrics, expected):
+    """The update's flags include ``expected``, ``update_ok`` is 0 and the state is ``before``."""
+    fired = {name for name in GUARDED_NAMES if metrics[name]}
+    assert set(expected) <= fired, fired
+    assert not metrics["update_ok"]
+    for x, y in zip(jax.tree.leaves(before), jax.tree.leaves(after)):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+
+
+@pytest.mark.parametrize("field,expected", [
+    ("actor_params", ["nonfinite_actor_params"]),
+    ("critic_params", ["nonfinite_critic_params"]),
+    ("actor_opt_state", ["nonfinite_actor_opt_state"]),
+    ("critic_opt_state", ["nonfinite_critic_opt_state"]),
+    ("lagrange_integral", ["nonfinite_lambda"]),
+    ("normalizer", ["nonfinite_normalizer"]),
+    ("episode_stats", ["nonfinite_episode_stats"]),
+])
+def test_a_nonfinite_value_in_the_state_is_caught_by_a_real_update(bandit_step, field, expected):
+    """A NaN planted in one part of the state spreads through one real ``train_step``; the
+    guard flags that part and the update is dropped (the state returned is the one given)."""
+    _, step, state = bandit_step
+    poisoned = state.replace(**{field: _poison(getattr(state, field))})
+    after, metrics = step(poisoned)
+    _assert_update_dropped(poisoned, after, jax.device_get(metrics), expected)
+
+
+def _with_nan_gradient(loss_fn):
+    """``loss_fn`` plus ``sqrt(0 * sum(first leaf))``: the same (finite) loss, a NaN gradient."""
+    def wrapped(params, *args):
+        value, info = loss_fn(params, *args)
+        return value + jnp.sqrt(0.0 * jnp.sum(jax.tree.leaves(params)[0])), info
+    return wrapped
+
+
+@pytest.mark.parametrize("network", ["actor", "critic"])
+def test_a_nonfinite_gradient_with_a_finite_loss_is_caught(monkeypatch, network):
+    """One SGD step per update (so the loss is the one of the step whose gradient is NaN)."""
+    monkeypatch.setattr(rcpo_train, f"{network}_loss", _with_nan_gradient(getattr(rcpo_train, f"{network}_loss")))
+    trainer = rcpo_jax.make_trainer(_tiny_bandit(num_minibatches=1, num_epochs=1, lambda_lr=1e-4))
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    after, metrics = jax.device_get(jax.jit(trainer.train_step)(state))
+    assert not metrics[f"nonfinite_{network}_loss"]  # the loss itself is finite
+    _assert_update_dropped(state, after, metrics,
+                           [f"nonfinite_{network}_opt_state", f"nonfinite_{network}_params"])
+
+
+class HugeObservationBandit(_CountingBandit):
+    """Observes 1e30 (finite, so the env checks pass): the normaliser's variance overflows."""
+
+    def reset(self, rng):
+        return super().reset(rng).replace(obs=jnp.full((1,), 1e30, jnp.float32))
+
+    def step(self, state, action):
+        return super().step(state, action).replace(obs=jnp.full((1,), 1e30, jnp.float32))
+
+
+def test_an_overflowing_normaliser_is_caught():
+    cfg = _tiny_bandit(env="custom", cost_limit=0.25, constraint="mean")
+    trainer = rcpo_jax.make_trainer(cfg, env=HugeObservationBandit())
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    after, metrics = jax.device_get(jax.jit(trainer.train_step)(state))
+    _assert_update_dropped(state, after, metrics, ["nonfinite_normalizer"])
