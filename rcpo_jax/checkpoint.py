@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import fcntl
 import json
 import math
 import os
 import pathlib
 import shutil
+import socket
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import jax
@@ -451,6 +453,75 @@ def check_fresh_run_dir(run_dir) -> None:
         raise CheckpointError(f"{checkpoint_dir(run_dir)} already holds checkpoints (iterations "
                               f"{steps}); continue that run with --resume {run_dir} or pick "
                               "another --run-dir")
+
+
+RUN_LOCK = "run.lock"
+"""File of the run folder that a run, resume or sweep locks while it writes there."""
+
+
+class RunDirInUse(CheckpointError):
+    """Another live process holds the run folder's lock; the message names the folder and it."""
+
+
+def _lock_holder(fd: int) -> str:
+    text = os.pread(fd, 256, 0).decode(errors="replace").strip()
+    return text or "another process"
+
+
+def _in_use(run_dir: pathlib.Path, fd: int) -> RunDirInUse:
+    return RunDirInUse(f"{run_dir} is in use by {_lock_holder(fd)} (it holds {run_dir / RUN_LOCK}); "
+                       "wait for it to end or stop it, or pick another --run-dir")
+
+
+def check_run_dir_free(run_dir) -> None:
+    """Raises ``RunDirInUse`` if a live process holds ``run_dir``'s lock; changes nothing on disk
+    (the lock is tried and released at once). A lock file left by a process that died is free."""
+    run_dir = pathlib.Path(run_dir)
+    try:
+        fd = os.open(run_dir / RUN_LOCK, os.O_RDONLY)
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise _in_use(run_dir, fd) from None
+    finally:
+        os.close(fd)
+
+
+class RunDirLock:
+    """The exclusive lock of one run folder, held until ``release`` (or the process's end).
+
+    An advisory ``flock`` on ``RUN_DIR/run.lock``: the kernel drops it when its holder exits,
+    however it dies (``kill -9`` included), so a lock file left behind never blocks a later run.
+    The file stays and names its last holder (``pid N on HOST``); only a live lock counts. It
+    guards processes on one machine (and file systems whose ``flock`` spans machines).
+    """
+
+    def __init__(self, run_dir):
+        self.run_dir = pathlib.Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._fd: Optional[int] = os.open(self.run_dir / RUN_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            error = _in_use(self.run_dir, self._fd)
+            os.close(self._fd)
+            self._fd = None
+            raise error from None
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the only descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self) -> "RunDirLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
 
 
 class CheckpointHook(Hook):

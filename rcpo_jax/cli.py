@@ -4,6 +4,7 @@ print progress and write the run folder (resolved config, per-update metrics as 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
 import json
@@ -323,9 +324,15 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
     _limit_cpu_threads(args, parser)
     _start_processes(args, parser)
+    with contextlib.ExitStack() as held:  # the run folder's lock, released however main ends
+        return _train(args, parser, held)
+
+
+def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
+           held: contextlib.ExitStack) -> int:
     state = None
     if args.resume:
-        resumed = _resume(args, parser)
+        resumed = _resume(args, parser, held)
         if resumed is None:
             return 0
         cfg, preset, run_dir, state = resumed
@@ -339,7 +346,7 @@ def main(argv: Optional[List[str]] = None) -> int:
             _say(note, flush=True)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
-        _refuse_to_mix_runs(run_dir, parser)
+        _claim_run_dir(run_dir, parser, held, fresh=True)
         if _sweep_requested(args):
             return _sweep(args, cfg, run_dir, parser)
     from rcpo_jax.runner import NonFiniteError
@@ -366,22 +373,38 @@ def _fail(parser: argparse.ArgumentParser, message: str):
     parser.exit(2, f"{parser.prog}: error: {message}\n")
 
 
-def _refuse_to_mix_runs(run_dir: pathlib.Path, parser: argparse.ArgumentParser) -> None:
-    from rcpo_jax.checkpoint import CheckpointError, check_fresh_run_dir
+def _claim_run_dir(run_dir: pathlib.Path, parser: argparse.ArgumentParser,
+                   held: contextlib.ExitStack, fresh: bool) -> None:
+    """Takes the run folder's lock (process 0; kept in ``held``) so no other run writes there,
+    and, for a new run (``fresh``), refuses a folder that holds checkpoints already. Exit status 2
+    if another live process holds it; a refused new run writes nothing."""
+    from rcpo_jax import checkpoint
+    from rcpo_jax.parallel import is_main_process
 
     try:
-        check_fresh_run_dir(run_dir)
-    except CheckpointError as error:
+        if fresh:
+            checkpoint.check_run_dir_free(run_dir)  # "in use" first: it is the reason
+            checkpoint.check_fresh_run_dir(run_dir)
+        if is_main_process():
+            held.enter_context(checkpoint.RunDirLock(run_dir))
+        if fresh:  # again under the lock: a run that ended meanwhile may have saved some
+            checkpoint.check_fresh_run_dir(run_dir)
+    except checkpoint.CheckpointError as error:
         _fail(parser, str(error))
 
 
-def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser):
+def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: contextlib.ExitStack):
     """Restores ``--resume RUN_DIR`` -> ``(cfg, None, run_dir, state)``, or ``None`` if the run is
-    complete already. Refused (exit 2, nothing written) if the checkpoint cannot be read or the
-    flags change the math; otherwise the metrics rows after the checkpoint are dropped."""
+    complete already. Refused (exit 2, nothing written) if another process holds the folder, the
+    checkpoint cannot be read or the flags change the math; otherwise the folder is locked (in
+    ``held``) and the metrics rows after the checkpoint are dropped."""
     from rcpo_jax import checkpoint
 
     run_dir = pathlib.Path(args.resume)
+    try:
+        checkpoint.check_run_dir_free(run_dir)
+    except checkpoint.CheckpointError as error:
+        _fail(parser, str(error))
     if args.preset is not None:
         _fail(parser, "--preset cannot be combined with --resume: the run continues with the "
                      "config saved in its checkpoint")
@@ -406,6 +429,10 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser):
         _say(f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
              "do (pass a larger --num-timesteps to train on)", flush=True)
         return None
+    _claim_run_dir(run_dir, parser, held, fresh=False)
+    if checkpoint.list_checkpoints(run_dir)[-1:] != [iteration]:  # another run saved meanwhile
+        _fail(parser, f"{run_dir}: its checkpoints changed while this resume was reading them "
+                      "(another run wrote there); run --resume again")
     kept = 0
     if is_main_process():
         kept = checkpoint.truncate_metrics(run_dir / "metrics.jsonl", iteration)

@@ -139,15 +139,10 @@ _PAUSING_CLI = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("pause_at", [
-    "checkpoints/4.orbax-checkpoint-tmp/state",  # mid-save: metadata item done, arrays not committed
-    # everything written, folder not yet renamed (same mechanism; slow to keep CI short)
-    pytest.param("checkpoints/4", marks=pytest.mark.slow),
-])
-def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
-        straight_run, tmp_path, pause_at):
-    straight_dir, _, straight_state = straight_run
-    run_dir, marker = tmp_path / "run", tmp_path / "paused"
+def _start_paused(tmp_path, run_dir, pause_at):
+    """The CLI (8 bandit iterations, a checkpoint every 2) in a subprocess, returned once it is
+    paused at orbax's commit of ``pause_at`` (it sleeps there, holding the run folder)."""
+    marker = tmp_path / "paused"
     script = tmp_path / "pausing_cli.py"
     script.write_text(_PAUSING_CLI)
     env = {**os.environ, "PAUSE_AT": pause_at, "PAUSE_MARKER": str(marker)}
@@ -156,17 +151,34 @@ def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
             [sys.executable, str(script)] + bandit_flags(8, "--run-dir", str(run_dir),
                                                         "--checkpoint-every", "2"),
             env=env, stdout=log, stderr=subprocess.STDOUT)
-        try:
-            deadline = time.monotonic() + 240
-            while not marker.exists():
-                assert proc.poll() is None, (tmp_path / "log").read_text()
-                assert time.monotonic() < deadline, "the save of iteration 4 never started"
-                time.sleep(0.05)
-            os.kill(proc.pid, signal.SIGKILL)
-        finally:
-            proc.kill()
-            proc.wait()
+    try:
+        deadline = time.monotonic() + 240
+        while not marker.exists():
+            assert proc.poll() is None, (tmp_path / "log").read_text()
+            assert time.monotonic() < deadline, f"the save at {pause_at} never started"
+            time.sleep(0.05)
+    except BaseException:
+        _kill_9(proc)
+        raise
+    return proc
+
+
+def _kill_9(proc):
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
     assert proc.returncode == -signal.SIGKILL
+
+
+@pytest.mark.parametrize("pause_at", [
+    "checkpoints/4.orbax-checkpoint-tmp/state",  # mid-save: metadata item done, arrays not committed
+    # everything written, folder not yet renamed (same mechanism; slow to keep CI short)
+    pytest.param("checkpoints/4", marks=pytest.mark.slow),
+])
+def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
+        straight_run, tmp_path, pause_at):
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    _kill_9(_start_paused(tmp_path, run_dir, pause_at))
     ckpt_dir = checkpoint.checkpoint_dir(run_dir)
     assert (ckpt_dir / "4.orbax-checkpoint-tmp").is_dir()  # the kill hit the save of 4
     assert checkpoint.list_checkpoints(run_dir) == [2]
@@ -183,6 +195,32 @@ def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
     if (run_dir / "metrics.csv").exists():  # the results hooks' CSV twin: no duplicates either
         with open(run_dir / "metrics.csv", newline="") as f:
             assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 9))
+
+
+def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_holder_does_not_block(
+        straight_run, tmp_path, capsys):
+    """While a run holds its folder (paused in the save of iteration 4), a --resume and a new run
+    into the same folder are refused at once (exit 2, naming the folder and the holder's pid) and
+    write nothing; once the holder is killed, its lock is no obstacle: --resume continues it and
+    ends bit-identical to the straight run, one row per update."""
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    holder = _start_paused(tmp_path, run_dir, "checkpoints/4.orbax-checkpoint-tmp/state")
+    try:
+        before = snapshot(run_dir)
+        for argv in (["--resume", str(run_dir)] + QUIET, bandit_flags(8, "--run-dir", str(run_dir))):
+            with pytest.raises(SystemExit) as exit_info:
+                cli.main(argv)
+            assert exit_info.value.code == 2
+            err = capsys.readouterr().err
+            assert f"{run_dir} is in use by pid {holder.pid}" in err, err
+            assert snapshot(run_dir) == before
+    finally:
+        _kill_9(holder)
+    assert cli.main(["--resume", str(run_dir), "--log-every", "2"] + QUIET) == 0
+    _, resumed = checkpoint.restore_latest(run_dir)
+    assert_same_tree(straight_state, resumed)
+    assert metric_rows(run_dir) == metric_rows(straight_dir)
 
 
 def _truncate(path):  # as a full disk or an interrupted copy would
