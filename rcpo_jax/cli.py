@@ -8,6 +8,7 @@ import contextlib
 import dataclasses
 import datetime
 import json
+import math
 import pathlib
 import sys
 from typing import Any, Dict, List, Optional
@@ -39,6 +40,52 @@ def _parse_rate(text: str):
     return float(text)
 
 
+def _parse_int(text: str) -> int:
+    """An integer, also written as a float with no fraction (``1e6``); anything else (``1.5``,
+    ``1e400``, ``abc``) is refused rather than truncated."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value == int(value)):
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
+    return int(value)
+
+
+def _int_at_least(minimum: int, allowed: Optional[str] = None):
+    """``_parse_int`` of a value ``>= minimum``; ``allowed`` words the range in the error."""
+    def parse(text: str) -> int:
+        try:
+            value = _parse_int(text)
+        except argparse.ArgumentTypeError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(
+                f"must be {allowed or f'an integer >= {minimum}'}, got {text!r}")
+        return value
+    return parse
+
+
+_positive_int = _int_at_least(1, "a positive integer")
+
+
+def _parse_env_kwargs(text: str) -> tuple:
+    """A JSON object of env constructor arguments -> ``((name, value), ...)``."""
+    try:
+        value = json.loads(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({error}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', "
+            f"got {text!r}")
+    return tuple(value.items())
+
+
 def _parse_optional(convert):
     def parse(text: str):
         return None if text.strip().lower() in ("none", "null", "") else convert(text)
@@ -56,12 +103,12 @@ def _field_parser(field: dataclasses.Field):
     if name in _OPTIONAL_STR_FIELDS:
         return _parse_optional(str)
     if name == "env_kwargs":
-        return lambda text: tuple(json.loads(text).items())
+        return _parse_env_kwargs
     default = field.default
     if isinstance(default, bool):
         return _parse_bool
     if isinstance(default, int):
-        return lambda text: int(float(text)) if "e" in text.lower() else int(text)
+        return _parse_int
     if isinstance(default, float):
         return float
     return str
@@ -78,7 +125,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--preset", help=f"a preset name ({', '.join(list_presets())}) or JSON path; "
                      "default: ENV_COST, or ENV_COST_cpu when no GPU is present")
     run.add_argument("--run-dir", help="output folder (default runs/ENV_COST_TIMESTAMP)")
-    run.add_argument("--log-every", type=int, default=10, help="iterations between progress lines")
+    run.add_argument("--log-every", type=_positive_int, default=10,
+                     help="iterations between progress lines")
     run.add_argument("--quiet", action="store_true", help="print only the final summary")
     _add_checkpoint_flags(parser)
     _add_results_flags(parser)
@@ -97,10 +145,10 @@ def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--resume", metavar="RUN_DIR",
                        help="continue RUN_DIR from its latest checkpoint, appending to its "
                        "metrics.jsonl; config flags may only extend --num-timesteps")
-    group.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
+    group.add_argument("--checkpoint-every", type=_int_at_least(0), default=50, metavar="N",
                        help="save the full training state every N updates, at the first log "
                        "chunk end at or after each multiple of N (0: only at the end; default 50)")
-    group.add_argument("--keep-checkpoints", type=int, default=3, metavar="K",
+    group.add_argument("--keep-checkpoints", type=_positive_int, default=3, metavar="K",
                        help="keep the last K checkpoints (default 3)")
 
 
@@ -194,14 +242,6 @@ def _add_results_flags(parser: argparse.ArgumentParser) -> None:
                        help="reward-shaping baselines with lambda held fixed, e.g. 0,0.1,1")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
 
 
 def _float_list(what: str):
@@ -277,11 +317,13 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
 def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool = False,
         preset: Optional[str] = None, state=None, checkpoint_every: int = 50,
         keep_checkpoints: int = 3,
-        progress: str = "auto", tensorboard: bool = True, plots: bool = True) -> Dict[str, Any]:
+        progress: str = "auto", tensorboard: bool = True, plots: bool = True,
+        env=None) -> Dict[str, Any]:
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
     ``state`` (a restored ``TrainState``) resumes a run: ``metrics.jsonl`` is appended to, not
-    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.checkpoint``).
+    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.checkpoint``). ``env``:
+    the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
     ``plots`` choose the results hooks (``logs.default_hooks``): metrics.csv always.
@@ -302,7 +344,7 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool
             (run_dir / "metrics.jsonl").write_text("")
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
     hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints))
-    summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state)
+    summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
     last = summary["final"]
     _say(f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
@@ -330,7 +372,7 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
            held: contextlib.ExitStack) -> int:
-    state = None
+    state = env = None  # a resumed run builds its env from the saved config
     if args.resume:
         resumed = _resume(args, parser, held)
         if resumed is None:
@@ -346,6 +388,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
             _say(note, flush=True)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
+        _check_folder_path(run_dir, "--run-dir", parser)
+        env = _build_env(cfg, parser)
         _claim_run_dir(run_dir, parser, held, fresh=True)
         if _sweep_requested(args):
             return _sweep(args, cfg, run_dir, parser)
@@ -354,10 +398,34 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
     try:
         run(cfg, run_dir, log_every=args.log_every, quiet=args.quiet, preset=preset, state=state,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
-            progress=args.progress, tensorboard=args.tensorboard, plots=args.plots)
+            progress=args.progress, tensorboard=args.tensorboard, plots=args.plots, env=env)
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir)
     return 0
+
+
+def _check_folder_path(path: pathlib.Path, flag: str, parser: argparse.ArgumentParser) -> None:
+    """Refuses ``path`` if it, or the nearest of its parents that exists, is not a folder."""
+    for existing in (path, *path.parents):
+        if existing.exists():
+            if not existing.is_dir():
+                parser.error(f"{flag}: {existing} is a file, not a folder")
+            return
+
+
+def _build_env(cfg: RCPOConfig, parser: argparse.ArgumentParser):
+    """The run's unbatched env, built before the run folder is made: constructor arguments
+    (``--env-kwargs``, merged over the preset's) that the env refuses are a one-line error."""
+    from rcpo_jax.train import build_env
+
+    try:
+        return build_env(cfg)
+    except Exception as error:  # the env's own checks raise what they like
+        if not cfg.env_kwargs:
+            raise
+        detail = "".join(str(error).strip().splitlines()[:1])
+        parser.error(f"env_kwargs: env {cfg.env!r} refused {dict(cfg.env_kwargs)}: "
+                     f"{type(error).__name__}: {detail}")
 
 
 # ----- checkpoints and --resume (docs/checkpoints.md) -----
@@ -401,6 +469,7 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
     from rcpo_jax import checkpoint
 
     run_dir = pathlib.Path(args.resume)
+    _check_folder_path(run_dir, "--resume", parser)
     try:
         checkpoint.check_run_dir_free(run_dir)
     except checkpoint.CheckpointError as error:

@@ -134,8 +134,7 @@ class RCPOConfig:
         # Normalise container fields so configs compare equal whatever their source (JSON, CLI).
         object.__setattr__(self, "policy_hidden_sizes", tuple(int(x) for x in self.policy_hidden_sizes))
         object.__setattr__(self, "value_hidden_sizes", tuple(int(x) for x in self.value_hidden_sizes))
-        env_kwargs = self.env_kwargs.items() if isinstance(self.env_kwargs, dict) else self.env_kwargs
-        object.__setattr__(self, "env_kwargs", tuple(sorted((str(k), v) for k, v in env_kwargs)))
+        object.__setattr__(self, "env_kwargs", _env_kwargs_pairs(self.env_kwargs))
         for name in ("lambda_lr", "actor_lr", "critic_lr"):
             value = getattr(self, name)
             if isinstance(value, dict):
@@ -207,6 +206,22 @@ class RCPOConfig:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+def _env_kwargs_pairs(value) -> Tuple[Tuple[str, Any], ...]:
+    """``env_kwargs`` as sorted ``(name, value)`` pairs, from a dict or from pairs.
+
+    Raises:
+      ValueError naming the field for anything else (a list of values, a number, ...).
+    """
+    pairs = value.items() if isinstance(value, dict) else value
+    try:
+        pairs = [(k, v) for k, v in pairs]
+    except (TypeError, ValueError):
+        pairs = None
+    _require(pairs is not None and all(isinstance(k, str) for k, _ in pairs), "env_kwargs",
+             "a dict of env constructor arguments (name -> value)", value)
+    return tuple(sorted(pairs))
 
 
 def _registered_cost(cfg: RCPOConfig):

@@ -160,9 +160,11 @@ def run_training(
     hooks: Sequence[Hook] = (),
     log_every: int = 10,
     state=None,
+    env=None,
 ) -> Dict[str, Any]:
     """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
-    the run, calling ``hooks`` after each chunk of iterations.
+    the run, calling ``hooks`` after each chunk of iterations. ``env``: the unbatched env, if
+    built already (default: built from ``cfg``, see ``train.make_trainer``).
 
     With ``cfg.num_devices != 1`` it trains data-parallel (docs/multidevice.md); in a
     multi-process run every process calls this, and only process 0 runs the hooks that are not
@@ -179,7 +181,7 @@ def run_training(
     hooks = _hooks_here(hooks)
     if main:
         run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = make_trainer(cfg)
+    trainer = make_trainer(cfg, env)
     ctx = RunContext(cfg, run_dir, trainer)
     start = time.perf_counter()
     if state is None:

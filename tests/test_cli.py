@@ -66,3 +66,39 @@ def test_tiny_run_writes_the_run_folder(tmp_path, capsys):
     assert summary["final"]["env_steps"] == 160
     out = capsys.readouterr().out
     assert "steps/s" in out and "lambda" in out and "done:" in out
+
+
+ROVER = ["--preset", "mars_rover_crater", "--num-timesteps", "8192", "--quiet"]
+
+
+@pytest.mark.parametrize("flags,expected", [
+    (["--env-kwargs", "[1]"], "--env-kwargs: must be a JSON object"),
+    (["--env-kwargs", '{"foo": 1}'], "env_kwargs: env 'mars_rover' refused {"),
+    (["--env-kwargs", '{"slip_prob": 2}'], "slip_prob: must be in [0, 1], got 2"),
+    (["--num-envs", "1e400"], "--num-envs: must be an integer, got '1e400'"),
+    (["--keep-checkpoints", "0"], "--keep-checkpoints: must be a positive integer, got '0'"),
+    (["--checkpoint-every", "-1"], "--checkpoint-every: must be an integer >= 0, got '-1'"),
+    (["--log-every", "0"], "--log-every: must be a positive integer, got '0'"),
+], ids=["env_kwargs_list", "env_kwargs_unknown", "env_kwargs_out_of_range", "num_envs_overflow",
+        "keep_0", "checkpoint_every_negative", "log_every_0"])
+def test_bad_run_input_is_one_clear_error_before_anything_is_made(tmp_path, capsys, flags, expected):
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(ROVER + ["--run-dir", str(run_dir)] + flags)
+    assert exit_info.value.code == 2
+    captured = capsys.readouterr()
+    assert expected in captured.err, captured.err
+    assert "Traceback" not in captured.err and "compiling" not in captured.out
+    assert not run_dir.exists()  # no half-made run folder
+
+
+@pytest.mark.parametrize("where", ["itself", "parent"])
+def test_a_run_dir_that_is_a_file_is_refused(tmp_path, capsys, where):
+    existing = tmp_path / "notes.txt"
+    existing.write_text("keep me")
+    run_dir = existing if where == "itself" else existing / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(ROVER + ["--run-dir", str(run_dir)])
+    assert exit_info.value.code == 2
+    assert f"--run-dir: {existing} is a file, not a folder" in capsys.readouterr().err
+    assert existing.read_text() == "keep me"
