@@ -38,7 +38,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcpo_jax import parallel
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.runner import Hook, NonFiniteError, RunContext
 from rcpo_jax.train import GUARDED_STATE_FIELDS
 
@@ -373,7 +373,10 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
       ValueError naming every field that would change the math (with saved and given values),
       or if the new ``num_timesteps`` ends the run before iteration k.
     """
-    values = {**saved.to_dict(), **dict(overrides)}
+    overrides = dict(overrides)
+    if "env_kwargs" in overrides:  # merged over the saved ones, as over a preset's
+        overrides["env_kwargs"] = merge_env_kwargs(saved.env_kwargs, overrides["env_kwargs"])
+    values = {**saved.to_dict(), **overrides}
     candidate = RCPOConfig.from_dict(values)
     changed = [f.name for f in dataclasses.fields(RCPOConfig)
                if getattr(candidate, f.name) != getattr(saved, f.name)]

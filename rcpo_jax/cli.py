@@ -13,7 +13,7 @@ import pathlib
 import sys
 from typing import Any, Dict, List, Optional
 
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.presets import list_presets, load_preset
 from rcpo_jax.schedules import Schedule
 
@@ -21,6 +21,11 @@ _TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
 _RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
 _OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm")
 _OPTIONAL_STR_FIELDS = ("constraint",)
+_FIELD_HELP = {
+    "env_kwargs": "JSON object of env constructor arguments, merged over the preset's env_kwargs: "
+                  "a name given here replaces the preset's value, the preset's other names stay "
+                  "(e.g. '{\"slip_prob\": 0.1}' on mars_rover_crater keeps its layout and rewards)",
+}
 
 
 def _parse_bool(text: str) -> bool:
@@ -135,7 +140,7 @@ def build_parser() -> argparse.ArgumentParser:
     for field in dataclasses.fields(RCPOConfig):
         flag = "--" + field.name.replace("_", "-")
         fields.add_argument(flag, dest=field.name, type=_field_parser(field), default=None,
-                            metavar=field.name.upper())
+                            metavar=field.name.upper(), help=_FIELD_HELP.get(field.name))
     return parser
 
 
@@ -310,6 +315,8 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
         if preset not in list_presets():
             preset, note = None, f"no preset for {env}/{cost}: using RCPOConfig defaults"
     values = load_preset(preset) if preset else {}
+    if "env_kwargs" in overrides:  # merged over the preset's, not replacing them
+        overrides["env_kwargs"] = merge_env_kwargs(values.get("env_kwargs", ()), overrides["env_kwargs"])
     values.update(overrides)
     return RCPOConfig.from_dict(values), preset, note
 

@@ -224,6 +224,13 @@ def _env_kwargs_pairs(value) -> Tuple[Tuple[str, Any], ...]:
     return tuple(sorted(pairs))
 
 
+def merge_env_kwargs(base, override) -> Tuple[Tuple[str, Any], ...]:
+    """``override``'s env constructor arguments merged over ``base``'s (each a dict or pairs):
+    a name in both takes ``override``'s value, the others keep theirs. Sorted pairs, as
+    ``RCPOConfig.env_kwargs`` holds them."""
+    return _env_kwargs_pairs({**dict(_env_kwargs_pairs(base)), **dict(_env_kwargs_pairs(override))})
+
+
 def _registered_cost(cfg: RCPOConfig):
     from envs.registry import cost_spec  # light: no env is built
 

@@ -4,7 +4,8 @@ import json
 
 import pytest
 
-from rcpo_jax import cli
+from rcpo_jax import RCPOConfig, cli
+from rcpo_jax.presets import load_preset
 
 BANDIT_FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
@@ -102,3 +103,24 @@ def test_a_run_dir_that_is_a_file_is_refused(tmp_path, capsys, where):
     assert exit_info.value.code == 2
     assert f"--run-dir: {existing} is a file, not a folder" in capsys.readouterr().err
     assert existing.read_text() == "keep me"
+
+
+def test_env_kwargs_merge_over_the_presets_and_the_help_says_so(capsys):
+    preset = dict(RCPOConfig.from_dict(load_preset("mars_rover_crater")).env_kwargs)
+    assert set(preset) >= {"layout", "slip_prob", "step_reward", "goal_reward"}
+    args = cli.build_parser().parse_args(["--preset", "mars_rover_crater", "--env-kwargs", '{"slip_prob": 0.1}'])
+    cfg, _, _ = cli.resolve_config(args)
+    assert dict(cfg.env_kwargs) == {**preset, "slip_prob": 0.1}
+    with pytest.raises(SystemExit):
+        cli.main(["--help"])
+    assert "merged over the preset's" in " ".join(capsys.readouterr().out.split())
+
+
+def test_resume_merges_env_kwargs_over_the_saved_ones():
+    from rcpo_jax.checkpoint import resume_config
+
+    saved = RCPOConfig.from_dict(load_preset("mars_rover_crater"))
+    same = resume_config(saved, {"env_kwargs": (("slip_prob", 0.2),)}, iteration=1)
+    assert same == saved  # a subset equal to the saved values is no change
+    with pytest.raises(ValueError, match="cannot change env_kwargs"):
+        resume_config(saved, {"env_kwargs": (("slip_prob", 0.1),)}, iteration=1)
