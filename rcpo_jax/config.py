@@ -10,7 +10,10 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import typing
 from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
 
 from rcpo_jax.schedules import LearningRate, Schedule, as_schedule, check_timescales
 
@@ -250,6 +253,61 @@ def _finite(x) -> bool:
     return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
 
 
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)  # the smallest normal float32
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_RANGE = f"0 or {FLOAT32_TINY:.4g} <= |x| < {FLOAT32_MAX:.4g}"
+"""The magnitudes a float field may take: what float32 holds as a normal number (smaller ones
+become 0 on accelerators, which flush subnormals, and larger ones inf)."""
+
+
+def _float_fields() -> Tuple[str, ...]:
+    """Names of the ``RCPOConfig`` fields whose type admits a float (``float``,
+    ``Optional[float]``, ``LearningRate``), from the annotations: a new float field is covered."""
+    hints = typing.get_type_hints(RCPOConfig)
+    return tuple(f.name for f in dataclasses.fields(RCPOConfig)
+                 if hints[f.name] is float or float in typing.get_args(hints[f.name]))
+
+
+def _check_float32(name: str, value) -> None:
+    """Raises ``ValueError`` naming ``name`` if the number ``value`` is not finite or is outside
+    ``FLOAT32_RANGE``; leaves anything that is not a number to the field's own check."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return
+    try:
+        magnitude = abs(float(value))
+    except OverflowError:  # an int beyond any float
+        magnitude = math.inf
+    ok = math.isfinite(magnitude) and magnitude < FLOAT32_MAX and (magnitude == 0 or magnitude >= FLOAT32_TINY)
+    _require(ok, name, f"a finite number that float32 holds ({FLOAT32_RANGE})", value)
+
+
+def check_float32_fields(cfg: RCPOConfig) -> None:
+    """Every float field of ``cfg`` (and every number of a ``Schedule``) against
+    ``FLOAT32_RANGE``, and every learning-rate schedule over the run's iterations: the device
+    computes in float32, so a value it cannot hold would silently be 0 or inf there.
+
+    Raises:
+      ValueError naming the field (``actor_lr.tau`` for a schedule's parameter), the allowed
+      range and the value, or for a schedule the first iteration where it falls below it.
+    """
+    for name in _float_fields():
+        value = getattr(cfg, name)
+        if isinstance(value, Schedule):
+            for part in dataclasses.fields(Schedule):
+                _check_float32(f"{name}.{part.name}", getattr(value, part.name))
+        else:
+            _check_float32(name, value)
+    k = np.arange(cfg.num_iterations)
+    for name in ("lambda_lr", "actor_lr", "critic_lr"):
+        rates = as_schedule(getattr(cfg, name)).numpy(k)
+        low = np.nonzero(rates < FLOAT32_TINY)[0]
+        if low.size:
+            raise ValueError(
+                f"{name}: must stay in float32's range ({FLOAT32_RANGE}) over the run's "
+                f"{cfg.num_iterations} iterations, but falls to {rates[low[0]]:.4g}, below float32's "
+                f"smallest normal {FLOAT32_TINY:.4g} (0 on the device), at iteration k={int(low[0])}")
+
+
 def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
     """Raises ``ValueError`` naming the field unless ``cfg`` splits evenly over ``num_devices``:
     every device steps ``num_envs / num_devices`` envs and takes ``batch_size * unroll_length /
@@ -270,7 +328,8 @@ def _validate(cfg: RCPOConfig) -> None:
                  "batch_size", "num_minibatches", "num_epochs"):
         value = getattr(cfg, name)
         _require(_is_int(value) and value > 0, name, "a positive integer", value)
-    _require(_is_int(cfg.seed), "seed", "an integer", cfg.seed)
+    # jax.random.PRNGKey folds a seed to 32 bits (2**32 gives seed 0's key) or overflows
+    _require(_is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "an integer in [0, 2**32)", cfg.seed)
     _require(_is_int(cfg.num_devices) and cfg.num_devices >= 0, "num_devices",
              "0 (all devices), 1 (one device) or a device count N > 1", cfg.num_devices)
     total_segments = cfg.batch_size * cfg.num_minibatches
@@ -328,5 +387,6 @@ def _validate(cfg: RCPOConfig) -> None:
         value = getattr(cfg, name)
         _require(isinstance(value, Schedule) or _finite(value), name, "a float or a Schedule", value)
         as_schedule(value).validate(name)
+    check_float32_fields(cfg)
     check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
                      cfg.sgd_updates_per_iteration)

@@ -80,8 +80,11 @@ ROVER = ["--preset", "mars_rover_crater", "--num-timesteps", "8192", "--quiet"]
     (["--keep-checkpoints", "0"], "--keep-checkpoints: must be a positive integer, got '0'"),
     (["--checkpoint-every", "-1"], "--checkpoint-every: must be an integer >= 0, got '-1'"),
     (["--log-every", "0"], "--log-every: must be a positive integer, got '0'"),
+    (["--cost-limit", "1e39"], "cost_limit: must be a finite number that float32 holds"),
+    (["--lambda-lr", "1e-48", "--actor-lr", "1e-47", "--critic-lr", "1e-46"],
+     "lambda_lr: must be a finite number that float32 holds"),
 ], ids=["env_kwargs_list", "env_kwargs_unknown", "env_kwargs_out_of_range", "num_envs_overflow",
-        "keep_0", "checkpoint_every_negative", "log_every_0"])
+        "keep_0", "checkpoint_every_negative", "log_every_0", "cost_limit_1e39", "rates_underflow"])
 def test_bad_run_input_is_one_clear_error_before_anything_is_made(tmp_path, capsys, flags, expected):
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as exit_info:

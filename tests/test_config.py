@@ -81,3 +81,24 @@ def test_config_is_frozen_and_round_trips_through_dict():
 def test_every_shipped_preset_builds(name):
     cfg = RCPOConfig.from_dict(load_preset(name))
     assert cfg.num_iterations >= 1
+
+
+@pytest.mark.parametrize("changes,field", [
+    ({"cost_limit": 1e39}, "cost_limit"),
+    ({"lambda_max": 1e39}, "lambda_max"),
+    ({"lambda_max": 3.5e38, "lambda_init": 3.4e38}, "lambda_max"),
+    ({"lambda_lr": 1e-48, "actor_lr": 1e-47, "critic_lr": 1e-46}, "lambda_lr"),
+    ({"entropy_cost": 1e-45}, "entropy_cost"),
+    ({"actor_lr": Schedule(3e-4, kind="inverse_power", tau=1e-300, power=1.0)}, r"actor_lr\.tau"),
+    ({"critic_lr": Schedule(1e39)}, r"critic_lr\.init"),
+    ({"seed": 2**32}, "seed"),  # PRNGKey(2**32) is PRNGKey(0)
+])
+def test_values_the_device_cannot_hold_are_refused_naming_the_field(changes, field):
+    with pytest.raises(ValueError, match=rf"^{field}: must be .*(float32|2\*\*32).*got"):
+        RCPOConfig().replace(**changes)
+
+
+def test_a_schedule_that_decays_below_float32_within_the_run_is_refused():
+    tiny = Schedule(1e-30, kind="inverse_power", tau=1.0, power=4.0)  # 1e-30 / (1 + k)^4
+    with pytest.raises(ValueError, match=r"^lambda_lr: .*below float32's smallest normal .* at iteration k=\d+"):
+        RCPOConfig(num_timesteps=100 * 327680, lambda_lr=tiny)
