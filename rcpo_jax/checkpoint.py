@@ -376,18 +376,24 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
     overrides = dict(overrides)
     if "env_kwargs" in overrides:  # merged over the saved ones, as over a preset's
         overrides["env_kwargs"] = merge_env_kwargs(saved.env_kwargs, overrides["env_kwargs"])
-    values = {**saved.to_dict(), **overrides}
-    candidate = RCPOConfig.from_dict(values)
-    changed = [f.name for f in dataclasses.fields(RCPOConfig)
-               if getattr(candidate, f.name) != getattr(saved, f.name)]
+    # Field by field against the saved config, before validating the whole candidate: a change
+    # that is refused anyway is reported as such, not as whatever check it also breaks.
+    given = {}
+    for name, value in overrides.items():
+        try:
+            given[name] = getattr(saved.replace(**{name: value}), name)  # normalised (tuples, ...)
+        except (TypeError, ValueError):  # invalid beside the saved values: not the saved value
+            given[name] = value
+    changed = [name for name, value in given.items() if value != getattr(saved, name)]
     refused = [name for name in changed if name not in RESUMABLE_FIELDS]
     if refused:
-        details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {getattr(candidate, n)!r})"
+        details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {given[n]!r})"
                             for n in refused)
         raise ValueError(f"--resume: cannot change {details}: these fields change the training "
                          f"math, so the resumed run would not continue the saved one; only "
                          f"{', '.join(RESUMABLE_FIELDS)} (and run options such as --log-every) "
                          "may change. Start a new run instead.")
+    candidate = RCPOConfig.from_dict({**saved.to_dict(), **{n: overrides[n] for n in changed}})
     if candidate.num_iterations < iteration:
         raise ValueError(f"num_timesteps: {candidate.num_timesteps} gives "
                          f"{candidate.num_iterations} iterations, but the checkpoint is at "

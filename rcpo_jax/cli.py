@@ -34,15 +34,46 @@ def _parse_bool(text: str) -> bool:
         return True
     if lowered in ("0", "false", "no", "off"):
         return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+    raise argparse.ArgumentTypeError(f"must be true or false, got {text!r}")
+
+
+def _parse_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
 
 
 def _parse_rate(text: str):
     """A float, or a schedule as JSON: '{"kind": "inverse_power", "init": 3e-4, "tau": 50, "power": 0.7}'."""
     text = text.strip()
-    if text.startswith("{"):
-        return Schedule(**json.loads(text))
-    return float(text)
+    if not text.startswith("{"):
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                "must be a number or a schedule as a JSON object, e.g. '{\"kind\": "
+                f"\"inverse_power\", \"init\": 3e-4, \"tau\": 100, \"power\": 0.6}}', got {text!r}") from None
+    try:
+        values = json.loads(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"must be a number or a schedule, not valid JSON ({error}): "
+                                         f"{text!r}") from None
+    try:
+        return Schedule.from_dict(values)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
+
+
+def _parse_sizes(text: str) -> tuple:
+    """Layer widths ``64,64`` -> ``(64, 64)``."""
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, got {text!r}")
+    return sizes
 
 
 def _parse_int(text: str) -> int:
@@ -83,7 +114,7 @@ def _parse_env_kwargs(text: str) -> tuple:
     try:
         value = json.loads(text)
     except ValueError as error:
-        raise argparse.ArgumentTypeError(f"not valid JSON ({error}): {text!r}") from None
+        raise argparse.ArgumentTypeError(f"must be a JSON object, not valid JSON ({error}): {text!r}") from None
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(
             f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', "
@@ -91,22 +122,28 @@ def _parse_env_kwargs(text: str) -> tuple:
     return tuple(value.items())
 
 
-def _parse_optional(convert):
+def _parse_optional(convert, what: str):
+    """``none``/``null``/empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
     def parse(text: str):
-        return None if text.strip().lower() in ("none", "null", "") else convert(text)
+        if text.strip().lower() in ("none", "null", ""):
+            return None
+        try:
+            return convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}") from None
     return parse
 
 
 def _field_parser(field: dataclasses.Field):
     name = field.name
     if name in _TUPLE_FIELDS:
-        return lambda text: tuple(int(x) for x in text.split(",") if x.strip())
+        return _parse_sizes
     if name in _RATE_FIELDS:
         return _parse_rate
     if name in _OPTIONAL_FLOAT_FIELDS:
-        return _parse_optional(float)
+        return _parse_optional(float, "a number")
     if name in _OPTIONAL_STR_FIELDS:
-        return _parse_optional(str)
+        return _parse_optional(str, "a name")
     if name == "env_kwargs":
         return _parse_env_kwargs
     default = field.default
@@ -115,7 +152,7 @@ def _field_parser(field: dataclasses.Field):
     if isinstance(default, int):
         return _parse_int
     if isinstance(default, float):
-        return float
+        return _parse_float
     return str
 
 

@@ -141,7 +141,10 @@ class RCPOConfig:
         for name in ("lambda_lr", "actor_lr", "critic_lr"):
             value = getattr(self, name)
             if isinstance(value, dict):
-                object.__setattr__(self, name, Schedule(**value))
+                try:
+                    object.__setattr__(self, name, Schedule.from_dict(value))
+                except ValueError as error:
+                    raise ValueError(f"{name}: {error}") from None
         _validate(self)
 
     # ----- derived sizes -----
@@ -385,7 +388,8 @@ def _validate(cfg: RCPOConfig) -> None:
     _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
     for name in ("lambda_lr", "actor_lr", "critic_lr"):
         value = getattr(cfg, name)
-        _require(isinstance(value, Schedule) or _finite(value), name, "a float or a Schedule", value)
+        _require(isinstance(value, Schedule) or (_finite(value) and value > 0), name,
+                 "a finite number > 0 or a Schedule", value)
         as_schedule(value).validate(name)
     check_float32_fields(cfg)
     check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,

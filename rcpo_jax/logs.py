@@ -372,25 +372,36 @@ def rows_to_arrays(rows: Sequence[Row]) -> Dict[str, np.ndarray]:
                            np.float64) for name in names}
 
 
+class NoMetricsYet(ValueError):
+    """A run folder's metrics log exists but holds no rows; the message names it."""
+
+
 def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
     """A run's metrics as ``{name: [num_iterations]}`` arrays from ``metrics.jsonl`` (or an
     archived ``metrics.jsonl.gz``, or ``metrics.csv``); NaN where a value was not available.
 
     Raises:
-      FileNotFoundError naming the run folder when it has none of these files.
+      FileNotFoundError naming the run folder when it has none of these files;
+      ``NoMetricsYet`` naming the log when they hold no rows yet (a run before its first chunk
+      of updates ended).
     """
     run_dir = pathlib.Path(run_dir)
     jsonl, table = run_dir / "metrics.jsonl", run_dir / "metrics.csv"
-    if jsonl.exists() and jsonl.stat().st_size > 0:
-        return rows_to_arrays(read_jsonl(jsonl))
     archived = run_dir / "metrics.jsonl.gz"
+    if jsonl.exists() and read_jsonl(jsonl):
+        return rows_to_arrays(read_jsonl(jsonl))
     if archived.exists():
         return rows_to_arrays(read_jsonl(archived))
+    rows = []
     if table.exists():
         with open(table, newline="") as f:
             rows = [{k: (None if v == "" else float(v)) for k, v in row.items()}
                     for row in csv.DictReader(f)]
+    if rows:
         return rows_to_arrays(rows)
+    if jsonl.exists() or table.exists():
+        raise NoMetricsYet(f"{jsonl if jsonl.exists() else table} has no rows yet (the run has not "
+                         "finished its first chunk of updates)")
     raise FileNotFoundError(f"{run_dir}: no metrics.jsonl, metrics.jsonl.gz or metrics.csv (not a run folder?)")
 
 

@@ -213,7 +213,7 @@ def load_sweep(sweep_dir: pathlib.Path):
     A single run's folder (``config.json`` and ``metrics.jsonl``, no ``sweep.json``) reads as a
     sweep of one member, named as a one-seed sweep of its config would name it; so runs that
     can be resumed (``--resume`` takes no sweep) pool with sweeps and with each other."""
-    from rcpo_jax.logs import load_metrics
+    from rcpo_jax.logs import NoMetricsYet, load_metrics
 
     sweep_dir = pathlib.Path(sweep_dir)
     if not (sweep_dir / "sweep.json").exists() and (sweep_dir / "config.json").exists():
@@ -224,7 +224,7 @@ def load_sweep(sweep_dir: pathlib.Path):
     for member in info["members"]:
         try:
             metrics[member["name"]] = load_metrics(sweep_dir / "members" / member["name"])
-        except FileNotFoundError:  # no rows logged (yet)
+        except (FileNotFoundError, NoMetricsYet):  # no rows logged (yet)
             continue
     return info["members"], results, metrics
 
@@ -420,7 +420,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     for run_dir in args.run_dirs:
         try:
             paths = plot_any(run_dir, args.out)
-        except FileNotFoundError as error:
+        except (FileNotFoundError, ValueError) as error:
             parser.error(str(error))
         for path in paths:
             print(path)

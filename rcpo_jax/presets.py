@@ -25,13 +25,20 @@ def load_preset(name_or_path: str) -> Dict[str, Any]:
     """The field values of a preset, by name (``configs/NAME.json``) or by path to a JSON file.
 
     Raises:
-      ValueError listing the available presets if ``name_or_path`` matches none.
+      ValueError listing the available presets if ``name_or_path`` matches none, or naming the
+      file if it is not a JSON object.
     """
     path = pathlib.Path(name_or_path)
     if not path.suffix:
         path = PRESET_DIR / f"{name_or_path}.json"
     if not path.is_file():
         raise ValueError(f"preset: {name_or_path!r} not found; available: {list_presets()}")
-    values = json.loads(path.read_text())
+    try:
+        values = json.loads(path.read_text())
+    except ValueError as error:
+        raise ValueError(f"preset {path}: not valid JSON ({error})") from None
+    if not isinstance(values, dict):
+        raise ValueError(f"preset {path}: must be a JSON object of config fields, got a "
+                         f"{type(values).__name__}")
     values.pop("_comment", None)
     return values

@@ -87,7 +87,7 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
 
     base_env = build_env(cfg, env)
     if not renderable(base_env):
-        raise ValueError(f"render: env {cfg.env!r} has no physics pipeline to draw; only Brax "
+        raise ValueError(f"env {cfg.env!r} has no physics pipeline to draw; only Brax "
                          "PipelineEnvs (the MJX locomotion envs) can be rendered")
     steps = num_steps if num_steps is not None else -(-cfg.episode_length // cfg.action_repeat)
     if not (isinstance(steps, int) and steps >= 1):

@@ -9,7 +9,7 @@ compiles) and with jax.numpy inside optax (for training); tests assert the two a
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable, Union
+from typing import Any, Callable, Mapping, Union
 
 import jax.numpy as jnp
 import numpy as np
@@ -31,10 +31,29 @@ class Schedule:
     tau: float = 1.0
     power: float = 1.0
 
+    @classmethod
+    def from_dict(cls, values: Mapping[str, Any]) -> "Schedule":
+        """A schedule from its JSON form, e.g. ``{"kind": "inverse_power", "init": 3e-4, ...}``.
+
+        Raises:
+          ValueError listing unknown keys (and the valid ones) or naming a missing ``init``.
+        """
+        valid = [f.name for f in dataclasses.fields(cls)]
+        unknown = sorted(set(values) - set(valid))
+        if unknown:
+            raise ValueError(f"unknown schedule key(s) {unknown}; valid: {valid}")
+        if "init" not in values:
+            raise ValueError(f"a schedule needs its initial rate 'init'; valid keys: {valid}")
+        return cls(**values)
+
     def validate(self, field: str) -> None:
         """Raises ``ValueError`` naming ``field`` if a parameter is out of range."""
         if self.kind not in SCHEDULE_KINDS:
             raise ValueError(f"{field}.kind: {self.kind!r} is not one of {SCHEDULE_KINDS}")
+        for name in ("init", "tau", "power"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{field}.{name}: must be a number, got {value!r}")
         if not (np.isfinite(self.init) and self.init > 0):
             raise ValueError(f"{field}: initial rate must be finite and > 0, got {self.init}")
         if self.kind == "inverse_power":

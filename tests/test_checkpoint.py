@@ -278,6 +278,9 @@ def test_resume_refuses_math_changes_naming_the_fields(straight_run, capsys):
     for flags, expected in [
         (["--cost-limit", "0.1", "--discount", "0.5"], ["cost_limit", "discount", "0.5"]),
         (["--seed", "3"], ["seed"]),
+        # refused as a change first, not as the timescale ordering the new rates also break
+        (["--seed", "3", "--lambda-lr", "0.5", "--actor-lr", "1e-5"],
+         ["cannot change lambda_lr (checkpoint 0.001, given 0.5), actor_lr", "seed (checkpoint 0, given 3)"]),
         (["--num-timesteps", str(6 * STEPS_PER_ITERATION)], ["num_timesteps", "iteration 8"]),
         (["--preset", "ant_torque"], ["--preset cannot be combined"]),
     ]:

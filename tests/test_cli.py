@@ -127,3 +127,52 @@ def test_resume_merges_env_kwargs_over_the_saved_ones():
     assert same == saved  # a subset equal to the saved values is no change
     with pytest.raises(ValueError, match="cannot change env_kwargs"):
         resume_config(saved, {"env_kwargs": (("slip_prob", 0.1),)}, iteration=1)
+
+
+def _preset_file(tmp_path, text):
+    path = tmp_path / "preset.json"
+    path.write_text(text)
+    return str(path)
+
+
+@pytest.mark.parametrize("flags,expected", [
+    (lambda t: ["--preset", _preset_file(t, '{"env": "bandit",')], "preset {path}: not valid JSON"),
+    (lambda t: ["--preset", _preset_file(t, '[1, 2]')],
+     "preset {path}: must be a JSON object of config fields, got a list"),
+    (["--actor-lr", "inf"], "actor_lr: must be a finite number > 0 or a Schedule, got inf"),
+    (["--actor-lr", '{"init": 3e-4,'], "argument --actor-lr: must be a number or a schedule, not valid JSON"),
+    (["--actor-lr", '{"init": 3e-4, "speed": 2}'],
+     "argument --actor-lr: unknown schedule key(s) ['speed']; valid: ['init', 'kind', 'tau', 'power']"),
+    (["--actor-lr", '{"init": "abc"}'], "actor_lr.init: must be a number, got 'abc'"),
+    (["--num-envs", "abc"], "argument --num-envs: must be an integer, got 'abc'"),
+    (["--seed", "1.5"], "argument --seed: must be an integer, got '1.5'"),
+    (["--seed", "1.5e0"], "argument --seed: must be an integer, got '1.5e0'"),
+    (["--discount", "abc"], "argument --discount: must be a number, got 'abc'"),
+    (["--cost-limit", "abc"], "argument --cost-limit: must be a number or none, got 'abc'"),
+    (["--policy-hidden-sizes", "8,x"],
+     "argument --policy-hidden-sizes: must be comma-separated positive integers, got '8,x'"),
+], ids=["preset_malformed", "preset_list", "rate_inf", "rate_bad_json", "rate_unknown_key",
+        "rate_init_abc", "int_abc", "seed_fraction", "seed_fraction_e", "float_abc",
+        "optional_float_abc", "sizes_abc"])
+def test_unclear_input_gets_a_clear_message(tmp_path, capsys, flags, expected):
+    flags = flags(tmp_path) if callable(flags) else ["--preset", "bandit_known_optimum"] + flags
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(flags + ["--run-dir", str(tmp_path / "run"), "--quiet"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert expected.format(path=tmp_path / "preset.json") in err, err
+    assert "invalid" not in err and "Traceback" not in err
+
+
+def test_every_config_flag_refuses_garbage_naming_itself(capsys):
+    """No flag answers with a Python-internal parser name ("invalid <lambda> value")."""
+    import dataclasses
+
+    for field in dataclasses.fields(RCPOConfig):
+        if field.type in ("str", "Optional[str]"):
+            continue  # any text is a string; the config names the field (test_config.py)
+        flag = "--" + field.name.replace("_", "-")
+        with pytest.raises(SystemExit):
+            cli.build_parser().parse_args([flag, "@@"])
+        err = capsys.readouterr().err.strip().splitlines()[-1]
+        assert err.startswith(f"train.py: error: argument {flag}: must be"), err

@@ -129,3 +129,13 @@ def test_plotting_failure_at_the_end_of_a_run_is_reported_not_raised(tmp_path):
     ctx = types.SimpleNamespace(run_dir=tmp_path / "empty")
     plots.PlotOnEnd(stream=out).on_end(ctx, None, {})
     assert "plots: not written" in out.getvalue()
+
+
+def test_an_empty_metrics_log_is_reported_as_such(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    (run_dir / "metrics.jsonl").write_text("")
+    with pytest.raises(SystemExit):
+        plots.main([str(run_dir)])
+    err = capsys.readouterr().err
+    assert f"{run_dir / 'metrics.jsonl'} has no rows yet" in err, err

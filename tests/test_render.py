@@ -100,5 +100,18 @@ def test_an_env_without_physics_is_refused_before_compiling():
     cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
                      num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16,
                      lambda_lr=1e-3)
-    with pytest.raises(ValueError, match="render: env 'bandit' has no physics pipeline"):
+    with pytest.raises(ValueError, match="^env 'bandit' has no physics pipeline"):
         render.rollout(cfg, lambda obs: obs, jax.random.PRNGKey(0))
+
+
+def test_the_command_prefixes_its_errors_once(monkeypatch, tmp_path, capsys):
+    from rcpo_jax import evaluate
+
+    cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
+                     num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16,
+                     lambda_lr=1e-3)
+    monkeypatch.setattr(evaluate, "load_run_policy", lambda run_dir, deterministic: (cfg, lambda obs: obs))
+    assert render.main([str(tmp_path), "--no-mp4"]) == 1
+    err = capsys.readouterr().err
+    assert err.startswith("render: env 'bandit' has no physics pipeline"), err
+    assert err.count("render:") == 1
