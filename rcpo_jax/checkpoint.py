@@ -164,8 +164,11 @@ def open_manager(run_dir, keep: int):
     return ocp.CheckpointManager(directory, options=options)
 
 
-def save_checkpoint(manager, state, cfg: RCPOConfig) -> pathlib.Path:
-    """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``state.iteration``.
+def save_checkpoint(manager, state, cfg: RCPOConfig,
+                    run_options: Optional[Mapping[str, Any]] = None) -> pathlib.Path:
+    """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``state.iteration``;
+    ``run_options`` (e.g. the CLI's ``log_every``, ``checkpoint_every``, ``keep_checkpoints``, which
+    ``--resume`` keeps) go into its metadata.
 
     Raises:
       NonFiniteError if a learned quantity of ``state`` is NaN or inf (nothing is written).
@@ -184,6 +187,7 @@ def save_checkpoint(manager, state, cfg: RCPOConfig) -> pathlib.Path:
         "config": cfg.to_dict(),
         "leaves": leaf_specs(state),
         "versions": _versions(),
+        "run_options": dict(run_options or {}),
     }
     directory = pathlib.Path(manager.directory)
     saved = manager.save(iteration, args=ocp.args.Composite(**{
@@ -535,7 +539,8 @@ class RunDirLock:
 
 class CheckpointHook(Hook):
     """Saves the state at the first chunk end at or after every multiple of ``every`` iterations
-    (0: only at the end) and at the end of the run, keeping the last ``keep``.
+    (0: only at the end) and at the end of the run, keeping the last ``keep``. Each checkpoint
+    records ``every``, ``keep`` and ``log_every`` (if given) as its ``run_options``.
 
     A chunk whose metrics flag a non-finite update never reaches ``on_chunk`` (the runner raises
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
@@ -543,10 +548,15 @@ class CheckpointHook(Hook):
 
     all_processes = True  # a save of a multi-process state is collective (docs/multidevice.md)
 
-    def __init__(self, every: int, keep: int = 3):
+    def __init__(self, every: int, keep: int = 3, log_every: Optional[int] = None):
         if every < 0:
             raise ValueError(f"checkpoint_every: must be >= 0, got {every}")
+        if keep < 1:
+            raise ValueError(f"keep_checkpoints: must be >= 1, got {keep}")
         self.every, self.keep = every, keep
+        self.run_options = {"checkpoint_every": every, "keep_checkpoints": keep}
+        if log_every is not None:
+            self.run_options["log_every"] = log_every
         self.manager = None
         self.last_saved: Optional[int] = None
         self.saved: List[int] = []
@@ -556,7 +566,7 @@ class CheckpointHook(Hook):
         self.last_saved = int(parallel.host_value(state.iteration))
 
     def _save(self, ctx: RunContext, state) -> None:
-        save_checkpoint(self.manager, state, ctx.cfg)
+        save_checkpoint(self.manager, state, ctx.cfg, self.run_options)
         self.last_saved = int(parallel.host_value(state.iteration))
         self.saved.append(self.last_saved)
 

@@ -21,6 +21,9 @@ _TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
 _RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
 _OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm")
 _OPTIONAL_STR_FIELDS = ("constraint",)
+RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3}
+"""Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
+the run unless they are given again."""
 _FIELD_HELP = {
     "env_kwargs": "JSON object of env constructor arguments, merged over the preset's env_kwargs: "
                   "a name given here replaces the preset's value, the preset's other names stay "
@@ -167,8 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--preset", help=f"a preset name ({', '.join(list_presets())}) or JSON path; "
                      "default: ENV_COST, or ENV_COST_cpu when no GPU is present")
     run.add_argument("--run-dir", help="output folder (default runs/ENV_COST_TIMESTAMP)")
-    run.add_argument("--log-every", type=_positive_int, default=10,
-                     help="iterations between progress lines")
+    run.add_argument("--log-every", type=_positive_int, metavar="N",
+                     help=f"iterations between progress lines (default {RUN_OPTIONS['log_every']}; "
+                     "--resume keeps the run's)")
     run.add_argument("--quiet", action="store_true", help="print only the final summary")
     _add_checkpoint_flags(parser)
     _add_results_flags(parser)
@@ -187,11 +191,13 @@ def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--resume", metavar="RUN_DIR",
                        help="continue RUN_DIR from its latest checkpoint, appending to its "
                        "metrics.jsonl; config flags may only extend --num-timesteps")
-    group.add_argument("--checkpoint-every", type=_int_at_least(0), default=50, metavar="N",
+    group.add_argument("--checkpoint-every", type=_int_at_least(0), metavar="N",
                        help="save the full training state every N updates, at the first log "
-                       "chunk end at or after each multiple of N (0: only at the end; default 50)")
-    group.add_argument("--keep-checkpoints", type=_positive_int, default=3, metavar="K",
-                       help="keep the last K checkpoints (default 3)")
+                       "chunk end at or after each multiple of N (0: only at the end; default "
+                       f"{RUN_OPTIONS['checkpoint_every']}; --resume keeps the run's)")
+    group.add_argument("--keep-checkpoints", type=_positive_int, metavar="K",
+                       help=f"keep the last K checkpoints (default {RUN_OPTIONS['keep_checkpoints']}; "
+                       "--resume keeps the run's)")
 
 
 def _add_distributed_flags(parser: argparse.ArgumentParser) -> None:
@@ -358,9 +364,10 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
     return RCPOConfig.from_dict(values), preset, note
 
 
-def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool = False,
-        preset: Optional[str] = None, state=None, checkpoint_every: int = 50,
-        keep_checkpoints: int = 3,
+def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["log_every"],
+        quiet: bool = False, preset: Optional[str] = None, state=None,
+        checkpoint_every: int = RUN_OPTIONS["checkpoint_every"],
+        keep_checkpoints: int = RUN_OPTIONS["keep_checkpoints"],
         progress: str = "auto", tensorboard: bool = True, plots: bool = True,
         env=None) -> Dict[str, Any]:
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
@@ -387,7 +394,7 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool
         if state is None:
             (run_dir / "metrics.jsonl").write_text("")
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
-    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints))
+    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints, log_every))
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
     last = summary["final"]
@@ -417,6 +424,8 @@ def main(argv: Optional[List[str]] = None) -> int:
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
            held: contextlib.ExitStack) -> int:
     state = env = None  # a resumed run builds its env from the saved config
+    if not args.resume:
+        _resolve_run_options(args, {})
     if args.resume:
         resumed = _resume(args, parser, held)
         if resumed is None:
@@ -446,6 +455,13 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir)
     return 0
+
+
+def _resolve_run_options(args: argparse.Namespace, saved: Dict[str, Any]) -> None:
+    """Sets each run option not given as a flag to its ``saved`` value, else its default."""
+    for name, default in RUN_OPTIONS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, saved.get(name, default))
 
 
 def _check_folder_path(path: pathlib.Path, flag: str, parser: argparse.ArgumentParser) -> None:
@@ -531,6 +547,8 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
     from rcpo_jax.parallel import host_value, is_main_process, resolve_num_devices
 
     iteration = int(host_value(state.iteration))
+    latest = checkpoint.checkpoint_dir(run_dir) / str(iteration)
+    _resolve_run_options(args, checkpoint.read_meta(latest).get("run_options", {}))
     overrides = _explicit_fields(args)
     try:
         if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here

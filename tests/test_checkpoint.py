@@ -447,3 +447,22 @@ def test_ran_with_reads_a_saved_field_or_the_value_a_run_predating_it_used():
     assert rcpo_jax.RCPOConfig().flat_optimizer_state is True
     assert checkpoint.ran_with({}, "num_envs") == rcpo_jax.RCPOConfig().num_envs
     assert checkpoint.ran_with({}, "no_such_field") is None
+
+
+def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
+    run_dir = tmp_path / "run"
+    flags = bandit_flags(4, "--run-dir", str(run_dir), "--checkpoint-every", "1", "--keep-checkpoints", "5")
+    flags[flags.index("--log-every") + 1] = "1"
+    assert cli.main(flags) == 0
+    assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3, 4]
+    # Resumed without them: a checkpoint every update, 5 kept, one update per chunk, as before.
+    assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(8 * STEPS_PER_ITERATION)] + QUIET) == 0
+    assert checkpoint.list_checkpoints(run_dir) == [4, 5, 6, 7, 8]
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert len({row["wall_time"] for row in rows[4:]}) == 4  # each chunk's rows share a wall_time
+    # Given again, an option replaces the saved one; the others stay.
+    assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(10 * STEPS_PER_ITERATION),
+                     "--checkpoint-every", "2"] + QUIET) == 0
+    assert checkpoint.list_checkpoints(run_dir) == [5, 6, 7, 8, 10]
+    meta = checkpoint.read_meta(checkpoint.checkpoint_dir(run_dir) / "10")
+    assert meta["run_options"] == {"log_every": 1, "checkpoint_every": 2, "keep_checkpoints": 5}
