@@ -8,6 +8,7 @@ read-only properties. Change a config with ``cfg.replace(field=value)``, which v
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
 import typing
@@ -135,8 +136,8 @@ class RCPOConfig:
 
     def __post_init__(self):
         # Normalise container fields so configs compare equal whatever their source (JSON, CLI).
-        object.__setattr__(self, "policy_hidden_sizes", tuple(int(x) for x in self.policy_hidden_sizes))
-        object.__setattr__(self, "value_hidden_sizes", tuple(int(x) for x in self.value_hidden_sizes))
+        for name in ("policy_hidden_sizes", "value_hidden_sizes"):
+            object.__setattr__(self, name, _int_tuple(name, getattr(self, name)))
         object.__setattr__(self, "env_kwargs", _env_kwargs_pairs(self.env_kwargs))
         for name in ("lambda_lr", "actor_lr", "critic_lr"):
             value = getattr(self, name)
@@ -253,7 +254,30 @@ def _is_int(x) -> bool:
 
 
 def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an int beyond any float
+        return False
+
+
+def _int_tuple(name: str, value) -> Tuple[int, ...]:
+    """A list or tuple of positive ints as a tuple; anything else raises ``ValueError``."""
+    ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(_is_int(v) and v > 0 for v in value)
+    _require(ok, name, "a non-empty tuple of positive ints", value)
+    return tuple(value)
+
+
+def _check_names(cfg: RCPOConfig) -> None:
+    """Every ``str`` (or ``Optional[str]``) field holds a string (or ``None``), from the
+    annotations, before the checks that look it up in a table of names."""
+    for name, types in _field_types():
+        if str in types:
+            optional = type(None) in types
+            value = getattr(cfg, name)
+            _require(isinstance(value, str) or (optional and value is None), name,
+                     "a name (a string)" + (" or None" if optional else ""), value)
 
 
 FLOAT32_TINY = float(np.finfo(np.float32).tiny)  # the smallest normal float32
@@ -263,19 +287,20 @@ FLOAT32_RANGE = f"0 or {FLOAT32_TINY:.4g} <= |x| < {FLOAT32_MAX:.4g}"
 become 0 on accelerators, which flush subnormals, and larger ones inf)."""
 
 
-def _float_fields() -> Tuple[str, ...]:
-    """Names of the ``RCPOConfig`` fields whose type admits a float (``float``,
-    ``Optional[float]``, ``LearningRate``), from the annotations: a new float field is covered."""
+@functools.lru_cache(maxsize=None)
+def _field_types() -> Tuple[Tuple[str, Tuple[Any, ...]], ...]:
+    """``(name, the types its annotation admits)`` of every ``RCPOConfig`` field, e.g.
+    ``(float, NoneType)`` for ``Optional[float]``: the generic checks follow the annotations, so
+    a new field is covered by them."""
     hints = typing.get_type_hints(RCPOConfig)
-    return tuple(f.name for f in dataclasses.fields(RCPOConfig)
-                 if hints[f.name] is float or float in typing.get_args(hints[f.name]))
+    return tuple((f.name, typing.get_args(hints[f.name]) or (hints[f.name],))
+                 for f in dataclasses.fields(RCPOConfig))
 
 
 def _check_float32(name: str, value) -> None:
-    """Raises ``ValueError`` naming ``name`` if the number ``value`` is not finite or is outside
-    ``FLOAT32_RANGE``; leaves anything that is not a number to the field's own check."""
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        return
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a number (not a bool) that is
+    finite and inside ``FLOAT32_RANGE``."""
+    _require(isinstance(value, (int, float)) and not isinstance(value, bool), name, "a number", value)
     try:
         magnitude = abs(float(value))
     except OverflowError:  # an int beyond any float
@@ -293,11 +318,13 @@ def check_float32_fields(cfg: RCPOConfig) -> None:
       ValueError naming the field (``actor_lr.tau`` for a schedule's parameter), the allowed
       range and the value, or for a schedule the first iteration where it falls below it.
     """
-    for name in _float_fields():
+    for name, types in _field_types():
         value = getattr(cfg, name)
-        if isinstance(value, Schedule):
-            for part in dataclasses.fields(Schedule):
-                _check_float32(f"{name}.{part.name}", getattr(value, part.name))
+        if float not in types or (value is None and type(None) in types):
+            continue
+        if isinstance(value, Schedule) and Schedule in types:
+            for part in ("init", "tau", "power"):
+                _check_float32(f"{name}.{part}", getattr(value, part))
         else:
             _check_float32(name, value)
     k = np.arange(cfg.num_iterations)
@@ -327,6 +354,7 @@ def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
 
 def _validate(cfg: RCPOConfig) -> None:
     """All field checks, in one place; see ``RCPOConfig``."""
+    _check_names(cfg)
     for name in ("num_envs", "num_timesteps", "episode_length", "action_repeat", "unroll_length",
                  "batch_size", "num_minibatches", "num_epochs"):
         value = getattr(cfg, name)
@@ -366,9 +394,6 @@ def _validate(cfg: RCPOConfig) -> None:
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
         _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)
-    for name in ("policy_hidden_sizes", "value_hidden_sizes"):
-        value = getattr(cfg, name)
-        _require(len(value) > 0 and all(v > 0 for v in value), name, "a non-empty tuple of positive ints", value)
     for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state",
                  "stagger_episodes"):
         _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))

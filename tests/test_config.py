@@ -102,3 +102,43 @@ def test_a_schedule_that_decays_below_float32_within_the_run_is_refused():
     tiny = Schedule(1e-30, kind="inverse_power", tau=1.0, power=4.0)  # 1e-30 / (1 + k)^4
     with pytest.raises(ValueError, match=r"^lambda_lr: .*below float32's smallest normal .* at iteration k=\d+"):
         RCPOConfig(num_timesteps=100 * 327680, lambda_lr=tiny)
+
+
+# ----- fault suite: bad values for every field, chosen by the field's type -----
+
+_NAN, _INF = float("nan"), float("inf")
+_NON_FINITE = [_NAN, _INF, -_INF]
+_OUTSIDE_FLOAT32 = [1e39, -1e39, 1e-39, 1e-45, 10**400]  # overflow; subnormal and underflow; beyond float64
+_BAD_BY_TYPE = {
+    "float": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False, None],
+    "Optional[float]": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False],
+    "LearningRate": _NON_FINITE + _OUTSIDE_FLOAT32 + ["3e-4", True, None, 0.0, -1e-3,
+                                                      Schedule(_NAN), Schedule(3e-4, tau=_INF),
+                                                      Schedule("abc"), Schedule(3e-4, kind="cosine"),
+                                                      Schedule(3e-4, kind="inverse_power", power=_NAN),
+                                                      Schedule(1e39), Schedule(1e-45)],
+    "int": [True, False, 2.5, 4.0, "4", None, _NAN, _INF],
+    "bool": [1, 0, "yes", "false", None, 1.0],
+    "str": [3, None, "", "no-such-name", ["rollout"]],
+    "Optional[str]": [3, "", "no-such-name", ["mean"]],
+    "Tuple[int, ...]": [(), (0,), (-8,), (1.5,), (True,), ("8",), 8, "64,64", None],
+    "Tuple[Tuple[str, Any], ...]": [[1], 5, "ab", {1: 2}, None],
+}
+
+
+def _bad_values():
+    cases = []
+    for field in dataclasses.fields(RCPOConfig):
+        assert field.type in _BAD_BY_TYPE, f"{field.name}: add bad values for type {field.type!r}"
+        cases += [pytest.param(field.name, value, id=f"{field.name}={value!r}"[:60])
+                  for value in _BAD_BY_TYPE[field.type]]
+    return cases
+
+
+@pytest.mark.parametrize("field,value", _bad_values())
+def test_every_field_refuses_every_bad_value_naming_itself(field, value):
+    """NaN, inf, values float32 cannot hold, wrong types and bools where numbers are expected:
+    a ``ValueError`` whose message starts with the field's name (``actor_lr.tau`` for a schedule's
+    part), raised by the config itself, before anything is built."""
+    with pytest.raises(ValueError, match=rf"^{field}\b"):
+        RCPOConfig().replace(**{field: value})
