@@ -295,11 +295,9 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
 
     Raises:
       CheckpointError naming the folder if there is no checkpoint, or it is truncated, corrupted
-      or of another TrainState layout. Nothing on disk is modified.
+      or of another TrainState layout (with the other checkpoints to fall back on). Nothing on
+      disk is modified.
     """
-    import orbax.checkpoint as ocp
-    from rcpo_jax.train import make_trainer
-
     steps = list_checkpoints(run_dir)
     if not steps:
         raise CheckpointError(f"no checkpoint in {checkpoint_dir(run_dir)}")
@@ -307,6 +305,21 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
     path = checkpoint_dir(run_dir) / str(step)
     if step not in steps:
         raise CheckpointError(f"checkpoint {path} does not exist; available iterations: {steps}")
+    try:
+        return _restore_from(path, env, single_device)
+    except CheckpointError as error:
+        others = [s for s in steps if s != step]
+        if not others:
+            raise
+        raise CheckpointError(f"{error}; earlier checkpoints: {others} (move {path} away to resume "
+                              f"from {others[-1]})") from None
+
+
+def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOConfig, Any]:
+    """``restore`` of the committed checkpoint folder ``path``; ``CheckpointError`` naming it."""
+    import orbax.checkpoint as ocp
+    from rcpo_jax.train import make_trainer
+
     meta = read_meta(path)
     try:
         cfg = saved_config(meta["config"])
@@ -327,11 +340,8 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
             STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))}))[STATE_ITEM]
         state = _with_empty(target, restored)
     except Exception as error:  # orbax/tensorstore raise many types for damaged files
-        others = [s for s in steps if s != step]
-        hint = (f"; earlier checkpoints: {others} (move {path} away to resume from "
-                f"{others[-1]})") if others else ""
         raise CheckpointError(f"checkpoint {path} is damaged or truncated and cannot be restored "
-                              f"({type(error).__name__}: {_first_line(error)}){hint}") from None
+                              f"({type(error).__name__}: {_first_line(error)})") from None
     if int(parallel.host_value(state.iteration)) != meta["iteration"]:
         raise CheckpointError(f"checkpoint {path}: its state is at iteration "
                               f"{int(state.iteration)}, its metadata says {meta['iteration']}")

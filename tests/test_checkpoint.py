@@ -223,6 +223,33 @@ def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_holder_does_not_b
     assert metric_rows(run_dir) == metric_rows(straight_dir)
 
 
+def test_two_runs_started_at_once_on_one_folder_do_not_mix(straight_run, tmp_path):
+    """Two CLI processes (seeds 0 and 1) started together on one new folder: one trains, the
+    other exits 2 saying the folder is in use or already holds checkpoints; the folder holds the
+    winner's run alone: its config, one CSV header, one row per update, its checkpoints."""
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    procs = {seed: subprocess.Popen(
+        [sys.executable, "-m", "rcpo_jax.cli"] + bandit_flags(8, "--run-dir", str(run_dir),
+                                                            "--checkpoint-every", "2", "--seed", str(seed)),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for seed in (0, 1)}
+    results = {seed: (proc.wait(timeout=300), proc.stderr.read()) for seed, proc in procs.items()}
+    codes = sorted(code for code, _ in results.values())
+    assert codes == [0, 2], results
+    winner = next(seed for seed, (code, _) in results.items() if code == 0)
+    loser_err = next(err for code, err in results.values() if code == 2)
+    assert "is in use by pid" in loser_err or "already holds checkpoints" in loser_err, loser_err
+    cfg, state = checkpoint.restore_latest(run_dir)
+    assert cfg.seed == winner and int(state.iteration) == 8
+    assert json.loads((run_dir / "config.json").read_text())["seed"] == winner
+    assert [r["iteration"] for r in metric_rows(run_dir)] == list(range(1, 9))
+    with open(run_dir / "metrics.csv", newline="") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 9))
+    if winner == 0:  # the straight run's seed: the same run exactly
+        assert_same_tree(straight_state, state)
+        assert metric_rows(run_dir) == metric_rows(straight_dir)
+
+
 def _truncate(path):  # as a full disk or an interrupted copy would
     path.write_bytes(path.read_bytes()[: path.stat().st_size // 2])
 
@@ -254,6 +281,54 @@ def test_damaged_checkpoint_is_refused_naming_its_path_and_nothing_is_written(
     # The earlier checkpoint is untouched and loads.
     _, state = checkpoint.restore(run_dir, step=6)
     assert int(state.iteration) == 6
+
+
+def _delete(path):  # a lost file
+    path.unlink()
+
+
+@pytest.mark.parametrize("damage", [
+    _truncate,
+    pytest.param(_flip_a_byte, marks=pytest.mark.slow),
+    pytest.param(_delete, marks=pytest.mark.slow),
+], ids=["truncated", "bit_flip", "deleted"])
+def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
+        straight_run, tmp_path, capsys, damage):
+    """Every file of the latest checkpoint in turn: either the checkpoint is refused
+    (``CheckpointError`` naming it and the earlier one to fall back on; ``--resume`` exits 2 with
+    that one line and writes nothing), or the file is one restoring does not read and the state
+    comes back bit for bit. Never a half-loaded or different state, never a traceback."""
+    source, _, saved_state = straight_run
+    latest = checkpoint.checkpoint_dir(source) / "8"
+    files = sorted(str(p.relative_to(source)) for p in latest.rglob("*") if p.is_file())
+    assert len(files) >= 8, files
+    refused = []
+    for i, name in enumerate(files):
+        run_dir = tmp_path / str(i)
+        shutil.copytree(source, run_dir)
+        damage(run_dir / name)
+        before = snapshot(run_dir)
+        try:
+            _, state = checkpoint.restore_latest(run_dir)
+        except checkpoint.CheckpointError as error:
+            message = str(error)
+            assert message.startswith(f"checkpoint {run_dir / 'checkpoints' / '8'}"), (name, message)
+            assert "earlier checkpoints: [6]" in message, (name, message)
+            with pytest.raises(SystemExit) as exit_info:
+                cli.main(["--resume", str(run_dir)] + QUIET)
+            assert exit_info.value.code == 2, name
+            err = capsys.readouterr().err  # the same refusal (which array fails first may vary)
+            assert err.startswith(f"train.py: error: checkpoint {run_dir / 'checkpoints' / '8'}"), (name, err)
+            assert err.count("\n") == 1 and "earlier checkpoints: [6]" in err, (name, err)
+            assert snapshot(run_dir) == before, name
+            refused.append(name)
+        else:
+            assert_same_tree(saved_state, state)
+    # what holds the state and its description is always among the refused
+    for needed in ("checkpoints/8/meta/metadata", "checkpoints/8/state/manifest.ocdbt",
+                   "checkpoints/8/state/_METADATA"):
+        assert needed in refused, (needed, refused)
+    assert any(name.startswith("checkpoints/8/state/d/") for name in refused), refused
 
 
 def test_unreadable_or_mismatched_metadata_is_refused_naming_the_path(straight_run, tmp_path):
@@ -409,30 +484,77 @@ def test_mjx_ant_resume_is_bit_identical(tmp_path):
     assert metric_rows(tmp_path / "a") == metric_rows(tmp_path / "b")
 
 
-@pytest.mark.slow
-def test_kill_9_at_random_times_never_breaks_the_latest_checkpoint(straight_run, tmp_path):
-    """Kills the CLI at random moments (checkpoint every update), each time checking that the
-    latest checkpoint loads, then resumes to the end: still bit-identical to the straight run."""
-    straight_dir, _, straight_state = straight_run
-    run_dir = tmp_path / "run"
-    rng = np.random.default_rng(0)
-    flags = bandit_flags(8, "--checkpoint-every", "1", "--keep-checkpoints", "2")
-    resume = ["--resume", str(run_dir), "--log-every", "2"] + QUIET
-    for _ in range(6):
-        argv = resume if checkpoint.list_checkpoints(run_dir) else flags + ["--run-dir", str(run_dir)]
-        proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.cli"] + argv,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        # Let the first run reach its training loop (imports + compile) before the kill window.
-        time.sleep(rng.uniform(6.0, 12.0))
+def _complete_rows(run_dir):
+    """The metric rows of ``run_dir``'s log, without a last line torn by a kill."""
+    rows = []
+    path = run_dir / "metrics.jsonl"
+    for line in (path.read_text().splitlines() if path.exists() else []):
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            pass
+    return rows
+
+
+def _kill_at_a_random_point(argv, run_dir, rng, last_row=6):
+    """Runs the CLI in a subprocess and sends it SIGKILL at a random moment of its training:
+    once its log holds 1 to 4 rows past its latest checkpoint (at most ``last_row``), after a
+    random delay of up to 0.25 s. Returns whether the kill landed before it ended by itself."""
+    start = (checkpoint.list_checkpoints(run_dir) or [0])[-1]  # a resume logs on from there
+    target = min(start + int(rng.integers(1, 5)), last_row)
+    proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.cli"] + argv,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while len(_complete_rows(run_dir)) < target and proc.poll() is None:
+            assert time.monotonic() < deadline, "the run never started training"
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.25))
+    finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        if checkpoint.list_checkpoints(run_dir):
-            checkpoint.restore_latest(run_dir)  # must load every time
-    if not checkpoint.list_checkpoints(run_dir):
-        pytest.skip("no kill landed after the first save on this machine")
-    cfg, state = checkpoint.restore_latest(run_dir)
-    if int(state.iteration) < 8:
-        assert cli.main(resume) == 0
+    return proc.returncode == -signal.SIGKILL
+
+
+def _assert_nothing_lost_or_mixed(run_dir):
+    """After a kill: the log holds updates 1, 2, ... once each (a torn last line aside), every
+    committed checkpoint's updates are logged, and the latest checkpoint loads, finite."""
+    iterations = [row["iteration"] for row in _complete_rows(run_dir)]
+    assert iterations == list(range(1, len(iterations) + 1)), iterations
+    steps = checkpoint.list_checkpoints(run_dir)
+    if steps:
+        assert steps[-1] <= len(iterations), (steps, iterations)
+        _, state = checkpoint.restore_latest(run_dir)
+        assert int(state.iteration) == steps[-1]
+        assert checkpoint.nonfinite_fields(state) == []
+
+
+@pytest.mark.parametrize("rounds,seed", [
+    (1, 0),
+    pytest.param(3, 1, marks=pytest.mark.slow),
+    pytest.param(6, 2, marks=pytest.mark.slow),
+], ids=["one_round", "three_rounds", "six_rounds"])
+def test_kill_9_at_random_points_loses_and_mixes_nothing_and_resume_is_exact(
+        straight_run, tmp_path, rounds, seed):
+    """Kills the CLI (a checkpoint every 2 updates) at random points, resuming it each time;
+    after each kill nothing is lost or mixed, and the finished run is bit-identical to the
+    straight one, with one row per update."""
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    rng = np.random.default_rng(seed)
+    fresh = bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2", "--keep-checkpoints", "2")
+    resume = ["--resume", str(run_dir)] + QUIET
+    landed = []
+    for _ in range(rounds):
+        argv = resume if checkpoint.list_checkpoints(run_dir) else fresh
+        landed.append(_kill_at_a_random_point(argv, run_dir, rng))
+        _assert_nothing_lost_or_mixed(run_dir)
+    assert any(landed), "no kill landed before its run ended"
+    if checkpoint.list_checkpoints(run_dir):
+        code = cli.main(resume)
+    else:  # killed before the first save: a new run into the folder is allowed
+        code = cli.main(fresh)
+    assert code == 0
     _, state = checkpoint.restore_latest(run_dir)
     assert_same_tree(straight_state, state)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
