@@ -317,16 +317,22 @@ def _sweep_requested(args: argparse.Namespace) -> bool:
     return bool(args.seeds or args.cost_limits or args.fixed_lambda)
 
 
-def _sweep(args: argparse.Namespace, cfg: RCPOConfig, run_dir: pathlib.Path,
-           parser: argparse.ArgumentParser) -> int:
-    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit."""
-    from rcpo_jax.sweep import SweepSpec, run_sweep
+def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.ArgumentParser):
+    """The validated ``SweepSpec`` of the sweep flags (usage error if it does not fit ``cfg``)."""
+    from rcpo_jax.sweep import SweepSpec
 
     try:
         spec = SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or ())
         spec.validate(cfg)
     except ValueError as error:
         parser.error(str(error))
+    return spec
+
+
+def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path) -> int:
+    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit."""
+    from rcpo_jax.sweep import run_sweep
+
     run_sweep(cfg, spec, run_dir, log_every=args.log_every,
               progress="none" if args.quiet else args.progress,
               tensorboard=args.tensorboard, plots=args.plots)
@@ -443,9 +449,10 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
         run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
         _check_folder_path(run_dir, "--run-dir", parser)
         env = _build_env(cfg, parser)
+        spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
         _claim_run_dir(run_dir, parser, held, fresh=True)
-        if _sweep_requested(args):
-            return _sweep(args, cfg, run_dir, parser)
+        if spec is not None:
+            return _sweep(args, cfg, spec, run_dir)
     from rcpo_jax.runner import NonFiniteError
 
     try:
