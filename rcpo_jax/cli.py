@@ -290,8 +290,6 @@ def _add_results_flags(parser: argparse.ArgumentParser) -> None:
                        help="reward-shaping baselines with lambda held fixed, e.g. 0,0.1,1")
 
 
-
-
 def _float_list(what: str):
     """Comma-separated floats, each finite and >= 0 (checked while parsing: before any compile)."""
     def parse(text: str):
@@ -430,14 +428,13 @@ def main(argv: Optional[List[str]] = None) -> int:
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
            held: contextlib.ExitStack) -> int:
     state = env = None  # a resumed run builds its env from the saved config
-    if not args.resume:
-        _resolve_run_options(args, {})
     if args.resume:
-        resumed = _resume(args, parser, held)
+        resumed = _resume(args, parser, held)  # run options: the run's, unless given
         if resumed is None:
             return 0
         cfg, preset, run_dir, state = resumed
     else:
+        _resolve_run_options(args, {})
         try:
             cfg, preset, note = resolve_config(args)
         except (ValueError, TypeError) as error:

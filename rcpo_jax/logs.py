@@ -388,11 +388,11 @@ def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
     run_dir = pathlib.Path(run_dir)
     jsonl, table = run_dir / "metrics.jsonl", run_dir / "metrics.csv"
     archived = run_dir / "metrics.jsonl.gz"
-    if jsonl.exists() and read_jsonl(jsonl):
-        return rows_to_arrays(read_jsonl(jsonl))
+    rows = read_jsonl(jsonl) if jsonl.exists() else []
+    if rows:
+        return rows_to_arrays(rows)
     if archived.exists():
         return rows_to_arrays(read_jsonl(archived))
-    rows = []
     if table.exists():
         with open(table, newline="") as f:
             rows = [{k: (None if v == "" else float(v)) for k, v in row.items()}

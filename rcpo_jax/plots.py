@@ -408,6 +408,8 @@ class PlotOnEnd(Hook):
 
 
 def main(argv: Optional[List[str]] = None) -> int:
+    from rcpo_jax.logs import NoMetricsYet
+
     parser = argparse.ArgumentParser(
         prog="python -m rcpo_jax.plots",
         description="Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).")
@@ -420,7 +422,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     for run_dir in args.run_dirs:
         try:
             paths = plot_any(run_dir, args.out)
-        except (FileNotFoundError, ValueError) as error:
+        except (FileNotFoundError, NoMetricsYet) as error:
             parser.error(str(error))
         for path in paths:
             print(path)

@@ -54,6 +54,8 @@ class Schedule:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)):
                 raise ValueError(f"{field}.{name}: must be a number, got {value!r}")
+            if abs(value) > float(np.finfo(np.float64).max):  # an int beyond any float
+                raise ValueError(f"{field}.{name}: must be finite, got {value!r}")
         if not (np.isfinite(self.init) and self.init > 0):
             raise ValueError(f"{field}: initial rate must be finite and > 0, got {self.init}")
         if self.kind == "inverse_power":

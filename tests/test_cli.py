@@ -1,10 +1,12 @@
 """The command line: flag parsing, presets, errors before any compile, and a tiny full run."""
 
+import dataclasses
 import json
 
 import pytest
 
 from rcpo_jax import RCPOConfig, cli
+from rcpo_jax.checkpoint import resume_config
 from rcpo_jax.presets import load_preset
 
 BANDIT_FLAGS = [
@@ -120,8 +122,6 @@ def test_env_kwargs_merge_over_the_presets_and_the_help_says_so(capsys):
 
 
 def test_resume_merges_env_kwargs_over_the_saved_ones():
-    from rcpo_jax.checkpoint import resume_config
-
     saved = RCPOConfig.from_dict(load_preset("mars_rover_crater"))
     same = resume_config(saved, {"env_kwargs": (("slip_prob", 0.2),)}, iteration=1)
     assert same == saved  # a subset equal to the saved values is no change
@@ -166,8 +166,6 @@ def test_unclear_input_gets_a_clear_message(tmp_path, capsys, flags, expected):
 
 def test_every_config_flag_refuses_garbage_naming_itself(capsys):
     """No flag answers with a Python-internal parser name ("invalid <lambda> value")."""
-    import dataclasses
-
     for field in dataclasses.fields(RCPOConfig):
         if field.type in ("str", "Optional[str]"):
             continue  # any text is a string; the config names the field (test_config.py)

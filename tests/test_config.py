@@ -116,7 +116,7 @@ _BAD_BY_TYPE = {
                                                       Schedule(_NAN), Schedule(3e-4, tau=_INF),
                                                       Schedule("abc"), Schedule(3e-4, kind="cosine"),
                                                       Schedule(3e-4, kind="inverse_power", power=_NAN),
-                                                      Schedule(1e39), Schedule(1e-45)],
+                                                      Schedule(1e39), Schedule(1e-45), Schedule(10**400)],
     "int": [True, False, 2.5, 4.0, "4", None, _NAN, _INF],
     "bool": [1, 0, "yes", "false", None, 1.0],
     "str": [3, None, "", "no-such-name", ["rollout"]],

@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rcpo_jax import render
+from rcpo_jax import evaluate, render
 from rcpo_jax.config import RCPOConfig
 
 STEPS = 5
@@ -105,8 +105,6 @@ def test_an_env_without_physics_is_refused_before_compiling():
 
 
 def test_the_command_prefixes_its_errors_once(monkeypatch, tmp_path, capsys):
-    from rcpo_jax import evaluate
-
     cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
                      num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16,
                      lambda_lr=1e-3)
