@@ -24,11 +24,13 @@ from __future__ import annotations
 
 import csv
 import dataclasses
+import fcntl
 import json
 import math
 import os
 import pathlib
 import shutil
+import socket
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import jax
@@ -36,8 +38,9 @@ import jax.numpy as jnp
 import numpy as np
 
 from rcpo_jax import parallel
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.runner import Hook, NonFiniteError, RunContext
+from rcpo_jax.train import GUARDED_STATE_FIELDS
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
@@ -47,11 +50,10 @@ _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)
 """Config fields a resume may change: they do not enter the math of any iteration (schedules
 are indexed by the iteration k, not by the run's length), only how many iterations run."""
-# TrainState fields that must be finite to be saved; env_state is guarded by the env reset and
-# last_episode_reward is NaN by design until the first episode ends.
-_MUST_BE_FINITE = ("actor_params", "critic_params", "actor_opt_state", "critic_opt_state",
-                   "lambda_opt_state", "lagrange_multiplier", "lagrange_integral", "normalizer", "episode_stats",
-                   "cost_limit", "last_constraint_estimate")
+# TrainState fields that must be finite to be saved: those the per-update guard checks, and the
+# constant cost limit. env_state is guarded by the env reset; last_episode_reward and
+# smoothed_constraint are NaN by design until the first episode or estimate.
+_MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields) + ("cost_limit",)
 
 
 class CheckpointError(RuntimeError):
@@ -162,8 +164,11 @@ def open_manager(run_dir, keep: int):
     return ocp.CheckpointManager(directory, options=options)
 
 
-def save_checkpoint(manager, state, cfg: RCPOConfig) -> pathlib.Path:
-    """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``state.iteration``.
+def save_checkpoint(manager, state, cfg: RCPOConfig,
+                    run_options: Optional[Mapping[str, Any]] = None) -> pathlib.Path:
+    """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``state.iteration``;
+    ``run_options`` (e.g. the CLI's ``log_every``, ``checkpoint_every``, ``keep_checkpoints``, which
+    ``--resume`` keeps) go into its metadata.
 
     Raises:
       NonFiniteError if a learned quantity of ``state`` is NaN or inf (nothing is written).
@@ -182,6 +187,7 @@ def save_checkpoint(manager, state, cfg: RCPOConfig) -> pathlib.Path:
         "config": cfg.to_dict(),
         "leaves": leaf_specs(state),
         "versions": _versions(),
+        "run_options": dict(run_options or {}),
     }
     directory = pathlib.Path(manager.directory)
     saved = manager.save(iteration, args=ocp.args.Composite(**{
@@ -290,11 +296,9 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
 
     Raises:
       CheckpointError naming the folder if there is no checkpoint, or it is truncated, corrupted
-      or of another TrainState layout. Nothing on disk is modified.
+      or of another TrainState layout (with the other checkpoints to fall back on). Nothing on
+      disk is modified.
     """
-    import orbax.checkpoint as ocp
-    from rcpo_jax.train import make_trainer
-
     steps = list_checkpoints(run_dir)
     if not steps:
         raise CheckpointError(f"no checkpoint in {checkpoint_dir(run_dir)}")
@@ -302,6 +306,21 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
     path = checkpoint_dir(run_dir) / str(step)
     if step not in steps:
         raise CheckpointError(f"checkpoint {path} does not exist; available iterations: {steps}")
+    try:
+        return _restore_from(path, env, single_device)
+    except CheckpointError as error:
+        others = [s for s in steps if s != step]
+        if not others:
+            raise
+        raise CheckpointError(f"{error}; earlier checkpoints: {others} (move {path} away to resume "
+                              f"from {others[-1]})") from None
+
+
+def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOConfig, Any]:
+    """``restore`` of the committed checkpoint folder ``path``; ``CheckpointError`` naming it."""
+    import orbax.checkpoint as ocp
+    from rcpo_jax.train import make_trainer
+
     meta = read_meta(path)
     try:
         cfg = saved_config(meta["config"])
@@ -322,11 +341,8 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
             STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))}))[STATE_ITEM]
         state = _with_empty(target, restored)
     except Exception as error:  # orbax/tensorstore raise many types for damaged files
-        others = [s for s in steps if s != step]
-        hint = (f"; earlier checkpoints: {others} (move {path} away to resume from "
-                f"{others[-1]})") if others else ""
         raise CheckpointError(f"checkpoint {path} is damaged or truncated and cannot be restored "
-                              f"({type(error).__name__}: {_first_line(error)}){hint}") from None
+                              f"({type(error).__name__}: {_first_line(error)})") from None
     if int(parallel.host_value(state.iteration)) != meta["iteration"]:
         raise CheckpointError(f"checkpoint {path}: its state is at iteration "
                               f"{int(state.iteration)}, its metadata says {meta['iteration']}")
@@ -372,18 +388,27 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
       ValueError naming every field that would change the math (with saved and given values),
       or if the new ``num_timesteps`` ends the run before iteration k.
     """
-    values = {**saved.to_dict(), **dict(overrides)}
-    candidate = RCPOConfig.from_dict(values)
-    changed = [f.name for f in dataclasses.fields(RCPOConfig)
-               if getattr(candidate, f.name) != getattr(saved, f.name)]
+    overrides = dict(overrides)
+    if "env_kwargs" in overrides:  # merged over the saved ones, as over a preset's
+        overrides["env_kwargs"] = merge_env_kwargs(saved.env_kwargs, overrides["env_kwargs"])
+    # Field by field against the saved config, before validating the whole candidate: a change
+    # that is refused anyway is reported as such, not as whatever check it also breaks.
+    given = {}
+    for name, value in overrides.items():
+        try:
+            given[name] = getattr(saved.replace(**{name: value}), name)  # normalised (tuples, ...)
+        except (TypeError, ValueError):  # invalid beside the saved values: not the saved value
+            given[name] = value
+    changed = [name for name, value in given.items() if value != getattr(saved, name)]
     refused = [name for name in changed if name not in RESUMABLE_FIELDS]
     if refused:
-        details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {getattr(candidate, n)!r})"
+        details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {given[n]!r})"
                             for n in refused)
         raise ValueError(f"--resume: cannot change {details}: these fields change the training "
                          f"math, so the resumed run would not continue the saved one; only "
                          f"{', '.join(RESUMABLE_FIELDS)} (and run options such as --log-every) "
                          "may change. Start a new run instead.")
+    candidate = RCPOConfig.from_dict({**saved.to_dict(), **{n: overrides[n] for n in changed}})
     if candidate.num_iterations < iteration:
         raise ValueError(f"num_timesteps: {candidate.num_timesteps} gives "
                          f"{candidate.num_iterations} iterations, but the checkpoint is at "
@@ -454,9 +479,79 @@ def check_fresh_run_dir(run_dir) -> None:
                               "another --run-dir")
 
 
+RUN_LOCK = "run.lock"
+"""File of the run folder that a run, resume or sweep locks while it writes there."""
+
+
+class RunDirInUse(CheckpointError):
+    """Another live process holds the run folder's lock; the message names the folder and it."""
+
+
+def _lock_holder(fd: int) -> str:
+    text = os.pread(fd, 256, 0).decode(errors="replace").strip()
+    return text or "another process"
+
+
+def _in_use(run_dir: pathlib.Path, fd: int) -> RunDirInUse:
+    return RunDirInUse(f"{run_dir} is in use by {_lock_holder(fd)} (it holds {run_dir / RUN_LOCK}); "
+                       "wait for it to end or stop it, or pick another --run-dir")
+
+
+def check_run_dir_free(run_dir) -> None:
+    """Raises ``RunDirInUse`` if a live process holds ``run_dir``'s lock; changes nothing on disk
+    (the lock is tried and released at once). A lock file left by a process that died is free."""
+    run_dir = pathlib.Path(run_dir)
+    try:
+        fd = os.open(run_dir / RUN_LOCK, os.O_RDONLY)
+    except (FileNotFoundError, NotADirectoryError):
+        return
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        raise _in_use(run_dir, fd) from None
+    finally:
+        os.close(fd)
+
+
+class RunDirLock:
+    """The exclusive lock of one run folder, held until ``release`` (or the process's end).
+
+    An advisory ``flock`` on ``RUN_DIR/run.lock``: the kernel drops it when its holder exits,
+    however it dies (``kill -9`` included), so a lock file left behind never blocks a later run.
+    The file stays and names its last holder (``pid N on HOST``); only a live lock counts. It
+    guards processes on one machine (and file systems whose ``flock`` spans machines).
+    """
+
+    def __init__(self, run_dir):
+        self.run_dir = pathlib.Path(run_dir)
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self._fd: Optional[int] = os.open(self.run_dir / RUN_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            error = _in_use(self.run_dir, self._fd)
+            os.close(self._fd)
+            self._fd = None
+            raise error from None
+        os.ftruncate(self._fd, 0)
+        os.pwrite(self._fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the only descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self) -> "RunDirLock":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
 class CheckpointHook(Hook):
     """Saves the state at the first chunk end at or after every multiple of ``every`` iterations
-    (0: only at the end) and at the end of the run, keeping the last ``keep``.
+    (0: only at the end) and at the end of the run, keeping the last ``keep``. Each checkpoint
+    records ``every``, ``keep`` and ``log_every`` (if given) as its ``run_options``.
 
     A chunk whose metrics flag a non-finite update never reaches ``on_chunk`` (the runner raises
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
@@ -464,10 +559,15 @@ class CheckpointHook(Hook):
 
     all_processes = True  # a save of a multi-process state is collective (docs/multidevice.md)
 
-    def __init__(self, every: int, keep: int = 3):
+    def __init__(self, every: int, keep: int = 3, log_every: Optional[int] = None):
         if every < 0:
             raise ValueError(f"checkpoint_every: must be >= 0, got {every}")
+        if keep < 1:
+            raise ValueError(f"keep_checkpoints: must be >= 1, got {keep}")
         self.every, self.keep = every, keep
+        self.run_options = {"checkpoint_every": every, "keep_checkpoints": keep}
+        if log_every is not None:
+            self.run_options["log_every"] = log_every
         self.manager = None
         self.last_saved: Optional[int] = None
         self.saved: List[int] = []
@@ -477,7 +577,7 @@ class CheckpointHook(Hook):
         self.last_saved = int(parallel.host_value(state.iteration))
 
     def _save(self, ctx: RunContext, state) -> None:
-        save_checkpoint(self.manager, state, ctx.cfg)
+        save_checkpoint(self.manager, state, ctx.cfg, self.run_options)
         self.last_saved = int(parallel.host_value(state.iteration))
         self.saved.append(self.last_saved)
 

@@ -4,14 +4,16 @@ print progress and write the run folder (resolved config, per-update metrics as 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import datetime
 import json
+import math
 import pathlib
 import sys
 from typing import Any, Dict, List, Optional
 
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.presets import list_presets, load_preset
 from rcpo_jax.schedules import Schedule
 
@@ -19,6 +21,14 @@ _TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
 _RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
 _OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm", "pid_kp", "pid_kd", "pid_smoothing")
 _OPTIONAL_STR_FIELDS = ("constraint",)
+RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3}
+"""Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
+the run unless they are given again."""
+_FIELD_HELP = {
+    "env_kwargs": "JSON object of env constructor arguments, merged over the preset's env_kwargs: "
+                  "a name given here replaces the preset's value, the preset's other names stay "
+                  "(e.g. '{\"slip_prob\": 0.1}' on mars_rover_crater keeps its layout and rewards)",
+}
 
 
 def _parse_bool(text: str) -> bool:
@@ -27,42 +37,125 @@ def _parse_bool(text: str) -> bool:
         return True
     if lowered in ("0", "false", "no", "off"):
         return False
-    raise argparse.ArgumentTypeError(f"expected true/false, got {text!r}")
+    raise argparse.ArgumentTypeError(f"must be true or false, got {text!r}")
+
+
+def _parse_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
 
 
 def _parse_rate(text: str):
     """A float, or a schedule as JSON: '{"kind": "inverse_power", "init": 3e-4, "tau": 50, "power": 0.7}'."""
     text = text.strip()
-    if text.startswith("{"):
-        return Schedule(**json.loads(text))
-    return float(text)
+    if not text.startswith("{"):
+        try:
+            return float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                "must be a number or a schedule as a JSON object, e.g. '{\"kind\": "
+                f"\"inverse_power\", \"init\": 3e-4, \"tau\": 100, \"power\": 0.6}}', got {text!r}") from None
+    try:
+        values = json.loads(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"must be a number or a schedule, not valid JSON ({error}): "
+                                         f"{text!r}") from None
+    try:
+        return Schedule.from_dict(values)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(str(error)) from None
 
 
-def _parse_optional(convert):
+def _parse_sizes(text: str) -> tuple:
+    """Layer widths ``64,64`` -> ``(64, 64)``."""
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 1:
+        raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, got {text!r}")
+    return sizes
+
+
+def _parse_int(text: str) -> int:
+    """An integer, also written as a float with no fraction (``1e6``); anything else (``1.5``,
+    ``1e400``, ``abc``) is refused rather than truncated."""
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value == int(value)):
+        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
+    return int(value)
+
+
+def _int_at_least(minimum: int, allowed: Optional[str] = None):
+    """``_parse_int`` of a value ``>= minimum``; ``allowed`` words the range in the error."""
+    def parse(text: str) -> int:
+        try:
+            value = _parse_int(text)
+        except argparse.ArgumentTypeError:
+            value = None
+        if value is None or value < minimum:
+            raise argparse.ArgumentTypeError(
+                f"must be {allowed or f'an integer >= {minimum}'}, got {text!r}")
+        return value
+    return parse
+
+
+_positive_int = _int_at_least(1, "a positive integer")
+
+
+def _parse_env_kwargs(text: str) -> tuple:
+    """A JSON object of env constructor arguments -> ``((name, value), ...)``."""
+    try:
+        value = json.loads(text)
+    except ValueError as error:
+        raise argparse.ArgumentTypeError(f"must be a JSON object, not valid JSON ({error}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(
+            f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', "
+            f"got {text!r}")
+    return tuple(value.items())
+
+
+def _parse_optional(convert, what: str):
+    """``none``/``null``/empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
     def parse(text: str):
-        return None if text.strip().lower() in ("none", "null", "") else convert(text)
+        if text.strip().lower() in ("none", "null", ""):
+            return None
+        try:
+            return convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}") from None
     return parse
 
 
 def _field_parser(field: dataclasses.Field):
     name = field.name
     if name in _TUPLE_FIELDS:
-        return lambda text: tuple(int(x) for x in text.split(",") if x.strip())
+        return _parse_sizes
     if name in _RATE_FIELDS:
         return _parse_rate
     if name in _OPTIONAL_FLOAT_FIELDS:
-        return _parse_optional(float)
+        return _parse_optional(float, "a number")
     if name in _OPTIONAL_STR_FIELDS:
-        return _parse_optional(str)
+        return _parse_optional(str, "a name")
     if name == "env_kwargs":
-        return lambda text: tuple(json.loads(text).items())
+        return _parse_env_kwargs
     default = field.default
     if isinstance(default, bool):
         return _parse_bool
     if isinstance(default, int):
-        return lambda text: int(float(text)) if "e" in text.lower() else int(text)
+        return _parse_int
     if isinstance(default, float):
-        return float
+        return _parse_float
     return str
 
 
@@ -77,7 +170,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--preset", help=f"a preset name ({', '.join(list_presets())}) or JSON path; "
                      "default: ENV_COST, or ENV_COST_cpu when no GPU is present")
     run.add_argument("--run-dir", help="output folder (default runs/ENV_COST_TIMESTAMP)")
-    run.add_argument("--log-every", type=int, default=10, help="iterations between progress lines")
+    run.add_argument("--log-every", type=_positive_int, metavar="N",
+                     help=f"iterations between progress lines (default {RUN_OPTIONS['log_every']}; "
+                     "--resume keeps the run's)")
     run.add_argument("--quiet", action="store_true", help="print only the final summary")
     _add_checkpoint_flags(parser)
     _add_results_flags(parser)
@@ -86,7 +181,7 @@ def build_parser() -> argparse.ArgumentParser:
     for field in dataclasses.fields(RCPOConfig):
         flag = "--" + field.name.replace("_", "-")
         fields.add_argument(flag, dest=field.name, type=_field_parser(field), default=None,
-                            metavar=field.name.upper())
+                            metavar=field.name.upper(), help=_FIELD_HELP.get(field.name))
     return parser
 
 
@@ -96,11 +191,13 @@ def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--resume", metavar="RUN_DIR",
                        help="continue RUN_DIR from its latest checkpoint, appending to its "
                        "metrics.jsonl; config flags may only extend --num-timesteps")
-    group.add_argument("--checkpoint-every", type=int, default=50, metavar="N",
+    group.add_argument("--checkpoint-every", type=_int_at_least(0), metavar="N",
                        help="save the full training state every N updates, at the first log "
-                       "chunk end at or after each multiple of N (0: only at the end; default 50)")
-    group.add_argument("--keep-checkpoints", type=int, default=3, metavar="K",
-                       help="keep the last K checkpoints (default 3)")
+                       "chunk end at or after each multiple of N (0: only at the end; default "
+                       f"{RUN_OPTIONS['checkpoint_every']}; --resume keeps the run's)")
+    group.add_argument("--keep-checkpoints", type=_positive_int, metavar="K",
+                       help=f"keep the last K checkpoints (default {RUN_OPTIONS['keep_checkpoints']}; "
+                       "--resume keeps the run's)")
 
 
 def _add_distributed_flags(parser: argparse.ArgumentParser) -> None:
@@ -193,16 +290,6 @@ def _add_results_flags(parser: argparse.ArgumentParser) -> None:
                        help="reward-shaping baselines with lambda held fixed, e.g. 0,0.1,1")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a positive integer, got {text!r}")
-    return value
-
-
 def _float_list(what: str):
     """Comma-separated floats, each finite and >= 0 (checked while parsing: before any compile)."""
     def parse(text: str):
@@ -228,16 +315,22 @@ def _sweep_requested(args: argparse.Namespace) -> bool:
     return bool(args.seeds or args.cost_limits or args.fixed_lambda)
 
 
-def _sweep(args: argparse.Namespace, cfg: RCPOConfig, run_dir: pathlib.Path,
-           parser: argparse.ArgumentParser) -> int:
-    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit."""
-    from rcpo_jax.sweep import SweepSpec, run_sweep
+def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.ArgumentParser):
+    """The validated ``SweepSpec`` of the sweep flags (usage error if it does not fit ``cfg``)."""
+    from rcpo_jax.sweep import SweepSpec
 
     try:
         spec = SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or ())
         spec.validate(cfg)
     except ValueError as error:
         parser.error(str(error))
+    return spec
+
+
+def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path) -> int:
+    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit."""
+    from rcpo_jax.sweep import run_sweep
+
     run_sweep(cfg, spec, run_dir, log_every=args.log_every,
               progress="none" if args.quiet else args.progress,
               tensorboard=args.tensorboard, plots=args.plots)
@@ -269,18 +362,23 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
         if preset not in list_presets():
             preset, note = None, f"no preset for {env}/{cost}: using RCPOConfig defaults"
     values = load_preset(preset) if preset else {}
+    if "env_kwargs" in overrides:  # merged over the preset's, not replacing them
+        overrides["env_kwargs"] = merge_env_kwargs(values.get("env_kwargs", ()), overrides["env_kwargs"])
     values.update(overrides)
     return RCPOConfig.from_dict(values), preset, note
 
 
-def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool = False,
-        preset: Optional[str] = None, state=None, checkpoint_every: int = 50,
-        keep_checkpoints: int = 3,
-        progress: str = "auto", tensorboard: bool = True, plots: bool = True) -> Dict[str, Any]:
+def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["log_every"],
+        quiet: bool = False, preset: Optional[str] = None, state=None,
+        checkpoint_every: int = RUN_OPTIONS["checkpoint_every"],
+        keep_checkpoints: int = RUN_OPTIONS["keep_checkpoints"],
+        progress: str = "auto", tensorboard: bool = True, plots: bool = True,
+        env=None) -> Dict[str, Any]:
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
     ``state`` (a restored ``TrainState``) resumes a run: ``metrics.jsonl`` is appended to, not
-    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.checkpoint``).
+    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.checkpoint``). ``env``:
+    the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
     ``plots`` choose the results hooks (``logs.default_hooks``): metrics.csv always.
@@ -300,8 +398,8 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = 10, quiet: bool
         if state is None:
             (run_dir / "metrics.jsonl").write_text("")
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
-    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints))
-    summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state)
+    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints, log_every))
+    summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
     last = summary["final"]
     _say(f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
@@ -323,13 +421,20 @@ def main(argv: Optional[List[str]] = None) -> int:
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
     _limit_cpu_threads(args, parser)
     _start_processes(args, parser)
-    state = None
+    with contextlib.ExitStack() as held:  # the run folder's lock, released however main ends
+        return _train(args, parser, held)
+
+
+def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
+           held: contextlib.ExitStack) -> int:
+    state = env = None  # a resumed run builds its env from the saved config
     if args.resume:
-        resumed = _resume(args, parser)
+        resumed = _resume(args, parser, held)  # run options: the run's, unless given
         if resumed is None:
             return 0
         cfg, preset, run_dir, state = resumed
     else:
+        _resolve_run_options(args, {})
         try:
             cfg, preset, note = resolve_config(args)
         except (ValueError, TypeError) as error:
@@ -339,18 +444,52 @@ def main(argv: Optional[List[str]] = None) -> int:
             _say(note, flush=True)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
-        _refuse_to_mix_runs(run_dir, parser)
-        if _sweep_requested(args):
-            return _sweep(args, cfg, run_dir, parser)
+        _check_folder_path(run_dir, "--run-dir", parser)
+        env = _build_env(cfg, parser)
+        spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
+        _claim_run_dir(run_dir, parser, held, fresh=True)
+        if spec is not None:
+            return _sweep(args, cfg, spec, run_dir)
     from rcpo_jax.runner import NonFiniteError
 
     try:
         run(cfg, run_dir, log_every=args.log_every, quiet=args.quiet, preset=preset, state=state,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
-            progress=args.progress, tensorboard=args.tensorboard, plots=args.plots)
+            progress=args.progress, tensorboard=args.tensorboard, plots=args.plots, env=env)
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir)
     return 0
+
+
+def _resolve_run_options(args: argparse.Namespace, saved: Dict[str, Any]) -> None:
+    """Sets each run option not given as a flag to its ``saved`` value, else its default."""
+    for name, default in RUN_OPTIONS.items():
+        if getattr(args, name) is None:
+            setattr(args, name, saved.get(name, default))
+
+
+def _check_folder_path(path: pathlib.Path, flag: str, parser: argparse.ArgumentParser) -> None:
+    """Refuses ``path`` if it, or the nearest of its parents that exists, is not a folder."""
+    for existing in (path, *path.parents):
+        if existing.exists():
+            if not existing.is_dir():
+                parser.error(f"{flag}: {existing} is a file, not a folder")
+            return
+
+
+def _build_env(cfg: RCPOConfig, parser: argparse.ArgumentParser):
+    """The run's unbatched env, built before the run folder is made: constructor arguments
+    (``--env-kwargs``, merged over the preset's) that the env refuses are a one-line error."""
+    from rcpo_jax.train import build_env
+
+    try:
+        return build_env(cfg)
+    except Exception as error:  # the env's own checks raise what they like
+        if not cfg.env_kwargs:
+            raise
+        detail = "".join(str(error).strip().splitlines()[:1])
+        parser.error(f"env_kwargs: env {cfg.env!r} refused {dict(cfg.env_kwargs)}: "
+                     f"{type(error).__name__}: {detail}")
 
 
 # ----- checkpoints and --resume (docs/checkpoints.md) -----
@@ -366,22 +505,39 @@ def _fail(parser: argparse.ArgumentParser, message: str):
     parser.exit(2, f"{parser.prog}: error: {message}\n")
 
 
-def _refuse_to_mix_runs(run_dir: pathlib.Path, parser: argparse.ArgumentParser) -> None:
-    from rcpo_jax.checkpoint import CheckpointError, check_fresh_run_dir
+def _claim_run_dir(run_dir: pathlib.Path, parser: argparse.ArgumentParser,
+                   held: contextlib.ExitStack, fresh: bool) -> None:
+    """Takes the run folder's lock (process 0; kept in ``held``) so no other run writes there,
+    and, for a new run (``fresh``), refuses a folder that holds checkpoints already. Exit status 2
+    if another live process holds it; a refused new run writes nothing."""
+    from rcpo_jax import checkpoint
+    from rcpo_jax.parallel import is_main_process
 
     try:
-        check_fresh_run_dir(run_dir)
-    except CheckpointError as error:
+        if fresh:
+            checkpoint.check_run_dir_free(run_dir)  # "in use" first: it is the reason
+            checkpoint.check_fresh_run_dir(run_dir)
+        if is_main_process():
+            held.enter_context(checkpoint.RunDirLock(run_dir))
+        if fresh:  # again under the lock: a run that ended meanwhile may have saved some
+            checkpoint.check_fresh_run_dir(run_dir)
+    except checkpoint.CheckpointError as error:
         _fail(parser, str(error))
 
 
-def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser):
+def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: contextlib.ExitStack):
     """Restores ``--resume RUN_DIR`` -> ``(cfg, None, run_dir, state)``, or ``None`` if the run is
-    complete already. Refused (exit 2, nothing written) if the checkpoint cannot be read or the
-    flags change the math; otherwise the metrics rows after the checkpoint are dropped."""
+    complete already. Refused (exit 2, nothing written) if another process holds the folder, the
+    checkpoint cannot be read or the flags change the math; otherwise the folder is locked (in
+    ``held``) and the metrics rows after the checkpoint are dropped."""
     from rcpo_jax import checkpoint
 
     run_dir = pathlib.Path(args.resume)
+    _check_folder_path(run_dir, "--resume", parser)
+    try:
+        checkpoint.check_run_dir_free(run_dir)
+    except checkpoint.CheckpointError as error:
+        _fail(parser, str(error))
     if args.preset is not None:
         _fail(parser, "--preset cannot be combined with --resume: the run continues with the "
                      "config saved in its checkpoint")
@@ -395,6 +551,8 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser):
     from rcpo_jax.parallel import host_value, is_main_process, resolve_num_devices
 
     iteration = int(host_value(state.iteration))
+    latest = checkpoint.checkpoint_dir(run_dir) / str(iteration)
+    _resolve_run_options(args, checkpoint.read_meta(latest).get("run_options", {}))
     overrides = _explicit_fields(args)
     try:
         if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here
@@ -406,6 +564,10 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser):
         _say(f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
              "do (pass a larger --num-timesteps to train on)", flush=True)
         return None
+    _claim_run_dir(run_dir, parser, held, fresh=False)
+    if checkpoint.list_checkpoints(run_dir)[-1:] != [iteration]:  # another run saved meanwhile
+        _fail(parser, f"{run_dir}: its checkpoints changed while this resume was reading them "
+                      "(another run wrote there); run --resume again")
     kept = 0
     if is_main_process():
         kept = checkpoint.truncate_metrics(run_dir / "metrics.jsonl", iteration)

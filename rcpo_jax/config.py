@@ -8,9 +8,13 @@ read-only properties. Change a config with ``cfg.replace(field=value)``, which v
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import math
+import typing
 from typing import Any, Dict, Optional, Tuple
+
+import numpy as np
 
 from rcpo_jax.lagrange import LAMBDA_UPDATES, MultiplierRule
 from rcpo_jax.schedules import LearningRate, Schedule, as_schedule, check_timescales
@@ -162,14 +166,16 @@ class RCPOConfig:
 
     def __post_init__(self):
         # Normalise container fields so configs compare equal whatever their source (JSON, CLI).
-        object.__setattr__(self, "policy_hidden_sizes", tuple(int(x) for x in self.policy_hidden_sizes))
-        object.__setattr__(self, "value_hidden_sizes", tuple(int(x) for x in self.value_hidden_sizes))
-        env_kwargs = self.env_kwargs.items() if isinstance(self.env_kwargs, dict) else self.env_kwargs
-        object.__setattr__(self, "env_kwargs", tuple(sorted((str(k), v) for k, v in env_kwargs)))
+        for name in ("policy_hidden_sizes", "value_hidden_sizes"):
+            object.__setattr__(self, name, _int_tuple(name, getattr(self, name)))
+        object.__setattr__(self, "env_kwargs", _env_kwargs_pairs(self.env_kwargs))
         for name in ("lambda_lr", "actor_lr", "critic_lr"):
             value = getattr(self, name)
             if isinstance(value, dict):
-                object.__setattr__(self, name, Schedule(**value))
+                try:
+                    object.__setattr__(self, name, Schedule.from_dict(value))
+                except ValueError as error:
+                    raise ValueError(f"{name}: {error}") from None
         _validate(self)
 
     # ----- derived sizes -----
@@ -263,6 +269,29 @@ class RCPOConfig:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
 
 
+def _env_kwargs_pairs(value) -> Tuple[Tuple[str, Any], ...]:
+    """``env_kwargs`` as sorted ``(name, value)`` pairs, from a dict or from pairs.
+
+    Raises:
+      ValueError naming the field for anything else (a list of values, a number, ...).
+    """
+    pairs = value.items() if isinstance(value, dict) else value
+    try:
+        pairs = [(k, v) for k, v in pairs]
+    except (TypeError, ValueError):
+        pairs = None
+    _require(pairs is not None and all(isinstance(k, str) for k, _ in pairs), "env_kwargs",
+             "a dict of env constructor arguments (name -> value)", value)
+    return tuple(sorted(pairs))
+
+
+def merge_env_kwargs(base, override) -> Tuple[Tuple[str, Any], ...]:
+    """``override``'s env constructor arguments merged over ``base``'s (each a dict or pairs):
+    a name in both takes ``override``'s value, the others keep theirs. Sorted pairs, as
+    ``RCPOConfig.env_kwargs`` holds them."""
+    return _env_kwargs_pairs({**dict(_env_kwargs_pairs(base)), **dict(_env_kwargs_pairs(override))})
+
+
 def _registered_cost(cfg: RCPOConfig):
     from envs.registry import cost_spec  # light: no env is built
 
@@ -279,7 +308,100 @@ def _is_int(x) -> bool:
 
 
 def _finite(x) -> bool:
-    return isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        return False
+    try:
+        return math.isfinite(x)
+    except OverflowError:  # an int beyond any float
+        return False
+
+
+def _int_tuple(name: str, value) -> Tuple[int, ...]:
+    """A list or tuple of positive ints as a tuple; anything else raises ``ValueError``."""
+    ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(_is_int(v) and v > 0 for v in value)
+    _require(ok, name, "a non-empty tuple of positive ints", value)
+    return tuple(value)
+
+
+def _check_names(cfg: RCPOConfig) -> None:
+    """Every ``str`` (or ``Optional[str]``) field holds a string (or ``None``), from the
+    annotations, before the checks that look it up in a table of names."""
+    for name, types in _field_types():
+        if str in types:
+            optional = type(None) in types
+            value = getattr(cfg, name)
+            _require(isinstance(value, str) or (optional and value is None), name,
+                     "a name (a string)" + (" or None" if optional else ""), value)
+
+
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)  # the smallest normal float32
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_RANGE = f"0 or {FLOAT32_TINY:.4g} <= |x| < {FLOAT32_MAX:.4g}"
+"""The magnitudes a float field may take: what float32 holds as a normal number (smaller ones
+become 0 on accelerators, which flush subnormals, and larger ones inf)."""
+
+
+@functools.lru_cache(maxsize=None)
+def _field_types() -> Tuple[Tuple[str, Tuple[Any, ...]], ...]:
+    """``(name, the types its annotation admits)`` of every ``RCPOConfig`` field, e.g.
+    ``(float, NoneType)`` for ``Optional[float]``: the generic checks follow the annotations, so
+    a new field is covered by them."""
+    hints = typing.get_type_hints(RCPOConfig)
+    return tuple((f.name, typing.get_args(hints[f.name]) or (hints[f.name],))
+                 for f in dataclasses.fields(RCPOConfig))
+
+
+def _check_float32(name: str, value) -> None:
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a number (not a bool) that is
+    finite and inside ``FLOAT32_RANGE``."""
+    _require(isinstance(value, (int, float)) and not isinstance(value, bool), name, "a number", value)
+    try:
+        magnitude = abs(float(value))
+    except OverflowError:  # an int beyond any float
+        magnitude = math.inf
+    ok = math.isfinite(magnitude) and magnitude < FLOAT32_MAX and (magnitude == 0 or magnitude >= FLOAT32_TINY)
+    _require(ok, name, f"a finite number that float32 holds ({FLOAT32_RANGE})", value)
+
+
+def check_float32_fields(cfg: RCPOConfig) -> None:
+    """Every float field of ``cfg`` (and every number of a ``Schedule``) against
+    ``FLOAT32_RANGE``, and every learning-rate schedule over the run's iterations: the device
+    computes in float32, so a value it cannot hold would silently be 0 or inf there.
+
+    Raises:
+      ValueError naming the field (``actor_lr.tau`` for a schedule's parameter), the allowed
+      range and the value, or for a schedule the first iteration where it falls below it.
+    """
+    _check_float32_values(cfg)
+    _check_float32_schedules(cfg)
+
+
+def _check_float32_values(cfg: RCPOConfig) -> None:
+    """The per-field half of ``check_float32_fields``: runs before the checks that compare
+    fields with each other, so a value float32 cannot hold is named first."""
+    for name, types in _field_types():
+        value = getattr(cfg, name)
+        if float not in types or (value is None and type(None) in types):
+            continue
+        if isinstance(value, Schedule) and Schedule in types:
+            for part in ("init", "tau", "power"):
+                _check_float32(f"{name}.{part}", getattr(value, part))
+        else:
+            _check_float32(name, value)
+
+
+def _check_float32_schedules(cfg: RCPOConfig) -> None:
+    """The schedule half of ``check_float32_fields`` (needs valid sizes and rates)."""
+    k = np.arange(cfg.num_iterations)
+    for name in ("lambda_lr", "actor_lr", "critic_lr"):
+        rate = cfg.resolved_lambda_lr if name == "lambda_lr" else getattr(cfg, name)
+        rates = as_schedule(rate).numpy(k)
+        low = np.nonzero(rates < FLOAT32_TINY)[0]
+        if low.size:
+            raise ValueError(
+                f"{name}: must stay in float32's range ({FLOAT32_RANGE}) over the run's "
+                f"{cfg.num_iterations} iterations, but falls to {rates[low[0]]:.4g}, below float32's "
+                f"smallest normal {FLOAT32_TINY:.4g} (0 on the device), at iteration k={int(low[0])}")
 
 
 def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
@@ -298,11 +420,14 @@ def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
 
 def _validate(cfg: RCPOConfig) -> None:
     """All field checks, in one place; see ``RCPOConfig``."""
+    _check_names(cfg)
+    _check_float32_values(cfg)
     for name in ("num_envs", "num_timesteps", "episode_length", "action_repeat", "unroll_length",
                  "batch_size", "num_minibatches", "num_epochs"):
         value = getattr(cfg, name)
         _require(_is_int(value) and value > 0, name, "a positive integer", value)
-    _require(_is_int(cfg.seed), "seed", "an integer", cfg.seed)
+    # jax.random.PRNGKey folds a seed to 32 bits (2**32 gives seed 0's key) or overflows
+    _require(_is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "an integer in [0, 2**32)", cfg.seed)
     _require(_is_int(cfg.num_devices) and cfg.num_devices >= 0, "num_devices",
              "0 (all devices), 1 (one device) or a device count N > 1", cfg.num_devices)
     total_segments = cfg.batch_size * cfg.num_minibatches
@@ -341,9 +466,6 @@ def _validate(cfg: RCPOConfig) -> None:
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
         _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)
-    for name in ("policy_hidden_sizes", "value_hidden_sizes"):
-        value = getattr(cfg, name)
-        _require(len(value) > 0 and all(v > 0 for v in value), name, "a non-empty tuple of positive ints", value)
     for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state",
                  "stagger_episodes"):
         _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
@@ -361,9 +483,12 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(cfg.cost in valid[cfg.env], "cost", f"one of {list(valid[cfg.env])} for env {cfg.env!r}", cfg.cost)
     limit = cfg.cost_limit
     _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
-    for name in ("lambda_lr", "actor_lr", "critic_lr"):
+    for name in ("actor_lr", "critic_lr", "lambda_lr"):  # lambda's default follows actor_lr
         value = cfg.resolved_lambda_lr if name == "lambda_lr" else getattr(cfg, name)
-        _require(isinstance(value, Schedule) or _finite(value), name, "a float or a Schedule", value)
+        _require(isinstance(value, Schedule) or (_finite(value) and value > 0), name,
+                 "None, a finite number > 0 or a Schedule" if name == "lambda_lr"
+                 else "a finite number > 0 or a Schedule", getattr(cfg, name))
         as_schedule(value).validate(name)
+    _check_float32_schedules(cfg)
     check_timescales(cfg.resolved_lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
                      cfg.sgd_updates_per_iteration)

@@ -32,6 +32,7 @@ import numpy as np
 from rcpo_jax.host import trainer_deadlock_warning
 from rcpo_jax.lagrange import describe_reach
 from rcpo_jax.runner import Hook, RunContext
+from rcpo_jax.train import GUARDED_NAMES
 
 Row = Dict[str, Any]
 PROGRESS_MODES = ("auto", "bar", "lines", "none")
@@ -55,9 +56,7 @@ TAG_GROUPS: Mapping[str, str] = MappingProxyType({
         "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "actor_loss",
         "critic_loss")},
     **{name: "health" for name in (
-        "actor_param_norm", "update_ok", "nonfinite_env_resets", "nonfinite_actor_loss",
-        "nonfinite_critic_loss", "nonfinite_actor_params", "nonfinite_critic_params",
-        "nonfinite_lambda")},
+        "actor_param_norm", "update_ok", "nonfinite_env_resets") + GUARDED_NAMES},
     **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
 })
 # The x axis (global step) and its integer twin: not logged as scalars.
@@ -373,25 +372,36 @@ def rows_to_arrays(rows: Sequence[Row]) -> Dict[str, np.ndarray]:
                            np.float64) for name in names}
 
 
+class NoMetricsYet(ValueError):
+    """A run folder's metrics log exists but holds no rows; the message names it."""
+
+
 def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
     """A run's metrics as ``{name: [num_iterations]}`` arrays from ``metrics.jsonl`` (or an
     archived ``metrics.jsonl.gz``, or ``metrics.csv``); NaN where a value was not available.
 
     Raises:
-      FileNotFoundError naming the run folder when it has none of these files.
+      FileNotFoundError naming the run folder when it has none of these files;
+      ``NoMetricsYet`` naming the log when they hold no rows yet (a run before its first chunk
+      of updates ended).
     """
     run_dir = pathlib.Path(run_dir)
     jsonl, table = run_dir / "metrics.jsonl", run_dir / "metrics.csv"
-    if jsonl.exists() and jsonl.stat().st_size > 0:
-        return rows_to_arrays(read_jsonl(jsonl))
     archived = run_dir / "metrics.jsonl.gz"
+    rows = read_jsonl(jsonl) if jsonl.exists() else []
+    if rows:
+        return rows_to_arrays(rows)
     if archived.exists():
         return rows_to_arrays(read_jsonl(archived))
     if table.exists():
         with open(table, newline="") as f:
             rows = [{k: (None if v == "" else float(v)) for k, v in row.items()}
                     for row in csv.DictReader(f)]
+    if rows:
         return rows_to_arrays(rows)
+    if jsonl.exists() or table.exists():
+        raise NoMetricsYet(f"{jsonl if jsonl.exists() else table} has no rows yet (the run has not "
+                         "finished its first chunk of updates)")
     raise FileNotFoundError(f"{run_dir}: no metrics.jsonl, metrics.jsonl.gz or metrics.csv (not a run folder?)")
 
 

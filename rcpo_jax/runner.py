@@ -16,15 +16,15 @@ import numpy as np
 
 from rcpo_jax import parallel
 from rcpo_jax.config import RCPOConfig
-from rcpo_jax.train import Trainer, make_trainer
+from rcpo_jax.train import GUARDED_NAMES, Trainer, make_trainer
 
 Row = Dict[str, Any]
-NONFINITE_FLAGS = ("nonfinite_actor_loss", "nonfinite_critic_loss", "nonfinite_actor_params",
-                   "nonfinite_critic_params", "nonfinite_lambda")
 
 
 class NonFiniteError(RuntimeError):
-    """Training produced a non-finite loss, parameter or lambda; the message names which."""
+    """Training produced a non-finite value in a guarded part of an update (a loss, parameters,
+    an optimizer state, lambda, the normaliser, ...: ``train.GUARDED_NAMES``); the message
+    names which."""
 
 
 @dataclasses.dataclass
@@ -103,7 +103,7 @@ def first_nonfinite(rows: Sequence[Row]) -> Optional[Tuple[List[str], Row]]:
     """``(names, row)`` of the first row whose non-finite flags fired (names without the
     ``nonfinite_`` prefix), or ``None`` if every update was finite."""
     for row in rows:
-        bad = [name[len("nonfinite_"):] for name in NONFINITE_FLAGS if row.get(name)]
+        bad = [name[len("nonfinite_"):] for name in GUARDED_NAMES if row.get(name)]
         if bad:
             return bad, row
     return None
@@ -160,9 +160,11 @@ def run_training(
     hooks: Sequence[Hook] = (),
     log_every: int = 10,
     state=None,
+    env=None,
 ) -> Dict[str, Any]:
     """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
-    the run, calling ``hooks`` after each chunk of iterations.
+    the run, calling ``hooks`` after each chunk of iterations. ``env``: the unbatched env, if
+    built already (default: built from ``cfg``, see ``train.make_trainer``).
 
     With ``cfg.num_devices != 1`` it trains data-parallel (docs/multidevice.md); in a
     multi-process run every process calls this, and only process 0 runs the hooks that are not
@@ -179,7 +181,7 @@ def run_training(
     hooks = _hooks_here(hooks)
     if main:
         run_dir.mkdir(parents=True, exist_ok=True)
-    trainer = make_trainer(cfg)
+    trainer = make_trainer(cfg, env)
     ctx = RunContext(cfg, run_dir, trainer)
     start = time.perf_counter()
     if state is None:

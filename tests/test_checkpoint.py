@@ -139,15 +139,10 @@ _PAUSING_CLI = textwrap.dedent("""
 """)
 
 
-@pytest.mark.parametrize("pause_at", [
-    "checkpoints/4.orbax-checkpoint-tmp/state",  # mid-save: metadata item done, arrays not committed
-    # everything written, folder not yet renamed (same mechanism; slow to keep CI short)
-    pytest.param("checkpoints/4", marks=pytest.mark.slow),
-])
-def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
-        straight_run, tmp_path, pause_at):
-    straight_dir, _, straight_state = straight_run
-    run_dir, marker = tmp_path / "run", tmp_path / "paused"
+def _start_paused(tmp_path, run_dir, pause_at):
+    """The CLI (8 bandit iterations, a checkpoint every 2) in a subprocess, returned once it is
+    paused at orbax's commit of ``pause_at`` (it sleeps there, holding the run folder)."""
+    marker = tmp_path / "paused"
     script = tmp_path / "pausing_cli.py"
     script.write_text(_PAUSING_CLI)
     env = {**os.environ, "PAUSE_AT": pause_at, "PAUSE_MARKER": str(marker)}
@@ -156,17 +151,34 @@ def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
             [sys.executable, str(script)] + bandit_flags(8, "--run-dir", str(run_dir),
                                                         "--checkpoint-every", "2"),
             env=env, stdout=log, stderr=subprocess.STDOUT)
-        try:
-            deadline = time.monotonic() + 240
-            while not marker.exists():
-                assert proc.poll() is None, (tmp_path / "log").read_text()
-                assert time.monotonic() < deadline, "the save of iteration 4 never started"
-                time.sleep(0.05)
-            os.kill(proc.pid, signal.SIGKILL)
-        finally:
-            proc.kill()
-            proc.wait()
+    try:
+        deadline = time.monotonic() + 240
+        while not marker.exists():
+            assert proc.poll() is None, (tmp_path / "log").read_text()
+            assert time.monotonic() < deadline, f"the save at {pause_at} never started"
+            time.sleep(0.05)
+    except BaseException:
+        _kill_9(proc)
+        raise
+    return proc
+
+
+def _kill_9(proc):
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
     assert proc.returncode == -signal.SIGKILL
+
+
+@pytest.mark.parametrize("pause_at", [
+    "checkpoints/4.orbax-checkpoint-tmp/state",  # mid-save: metadata item done, arrays not committed
+    # everything written, folder not yet renamed (same mechanism; slow to keep CI short)
+    pytest.param("checkpoints/4", marks=pytest.mark.slow),
+])
+def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
+        straight_run, tmp_path, pause_at):
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    _kill_9(_start_paused(tmp_path, run_dir, pause_at))
     ckpt_dir = checkpoint.checkpoint_dir(run_dir)
     assert (ckpt_dir / "4.orbax-checkpoint-tmp").is_dir()  # the kill hit the save of 4
     assert checkpoint.list_checkpoints(run_dir) == [2]
@@ -183,6 +195,59 @@ def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
     if (run_dir / "metrics.csv").exists():  # the results hooks' CSV twin: no duplicates either
         with open(run_dir / "metrics.csv", newline="") as f:
             assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 9))
+
+
+def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_holder_does_not_block(
+        straight_run, tmp_path, capsys):
+    """While a run holds its folder (paused in the save of iteration 4), a --resume and a new run
+    into the same folder are refused at once (exit 2, naming the folder and the holder's pid) and
+    write nothing; once the holder is killed, its lock is no obstacle: --resume continues it and
+    ends bit-identical to the straight run, one row per update."""
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    holder = _start_paused(tmp_path, run_dir, "checkpoints/4.orbax-checkpoint-tmp/state")
+    try:
+        before = snapshot(run_dir)
+        for argv in (["--resume", str(run_dir)] + QUIET, bandit_flags(8, "--run-dir", str(run_dir))):
+            with pytest.raises(SystemExit) as exit_info:
+                cli.main(argv)
+            assert exit_info.value.code == 2
+            err = capsys.readouterr().err
+            assert f"{run_dir} is in use by pid {holder.pid}" in err, err
+            assert snapshot(run_dir) == before
+    finally:
+        _kill_9(holder)
+    assert cli.main(["--resume", str(run_dir), "--log-every", "2"] + QUIET) == 0
+    _, resumed = checkpoint.restore_latest(run_dir)
+    assert_same_tree(straight_state, resumed)
+    assert metric_rows(run_dir) == metric_rows(straight_dir)
+
+
+def test_two_runs_started_at_once_on_one_folder_do_not_mix(straight_run, tmp_path):
+    """Two CLI processes (seeds 0 and 1) started together on one new folder: one trains, the
+    other exits 2 saying the folder is in use or already holds checkpoints; the folder holds the
+    winner's run alone: its config, one CSV header, one row per update, its checkpoints."""
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    procs = {seed: subprocess.Popen(
+        [sys.executable, "-m", "rcpo_jax.cli"] + bandit_flags(8, "--run-dir", str(run_dir),
+                                                            "--checkpoint-every", "2", "--seed", str(seed)),
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for seed in (0, 1)}
+    results = {seed: (proc.wait(timeout=300), proc.stderr.read()) for seed, proc in procs.items()}
+    codes = sorted(code for code, _ in results.values())
+    assert codes == [0, 2], results
+    winner = next(seed for seed, (code, _) in results.items() if code == 0)
+    loser_err = next(err for code, err in results.values() if code == 2)
+    assert "is in use by pid" in loser_err or "already holds checkpoints" in loser_err, loser_err
+    cfg, state = checkpoint.restore_latest(run_dir)
+    assert cfg.seed == winner and int(state.iteration) == 8
+    assert json.loads((run_dir / "config.json").read_text())["seed"] == winner
+    assert [r["iteration"] for r in metric_rows(run_dir)] == list(range(1, 9))
+    with open(run_dir / "metrics.csv", newline="") as f:
+        assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 9))
+    if winner == 0:  # the straight run's seed: the same run exactly
+        assert_same_tree(straight_state, state)
+        assert metric_rows(run_dir) == metric_rows(straight_dir)
 
 
 def _truncate(path):  # as a full disk or an interrupted copy would
@@ -218,6 +283,54 @@ def test_damaged_checkpoint_is_refused_naming_its_path_and_nothing_is_written(
     assert int(state.iteration) == 6
 
 
+def _delete(path):  # a lost file
+    path.unlink()
+
+
+@pytest.mark.parametrize("damage", [
+    _truncate,
+    pytest.param(_flip_a_byte, marks=pytest.mark.slow),
+    pytest.param(_delete, marks=pytest.mark.slow),
+], ids=["truncated", "bit_flip", "deleted"])
+def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
+        straight_run, tmp_path, capsys, damage):
+    """Every file of the latest checkpoint in turn: either the checkpoint is refused
+    (``CheckpointError`` naming it and the earlier one to fall back on; ``--resume`` exits 2 with
+    that one line and writes nothing), or the file is one restoring does not read and the state
+    comes back bit for bit. Never a half-loaded or different state, never a traceback."""
+    source, _, saved_state = straight_run
+    latest = checkpoint.checkpoint_dir(source) / "8"
+    files = sorted(str(p.relative_to(source)) for p in latest.rglob("*") if p.is_file())
+    assert len(files) >= 8, files
+    refused = []
+    for i, name in enumerate(files):
+        run_dir = tmp_path / str(i)
+        shutil.copytree(source, run_dir)
+        damage(run_dir / name)
+        before = snapshot(run_dir)
+        try:
+            _, state = checkpoint.restore_latest(run_dir)
+        except checkpoint.CheckpointError as error:
+            message = str(error)
+            assert message.startswith(f"checkpoint {run_dir / 'checkpoints' / '8'}"), (name, message)
+            assert "earlier checkpoints: [6]" in message, (name, message)
+            with pytest.raises(SystemExit) as exit_info:
+                cli.main(["--resume", str(run_dir)] + QUIET)
+            assert exit_info.value.code == 2, name
+            err = capsys.readouterr().err  # the same refusal (which array fails first may vary)
+            assert err.startswith(f"train.py: error: checkpoint {run_dir / 'checkpoints' / '8'}"), (name, err)
+            assert err.count("\n") == 1 and "earlier checkpoints: [6]" in err, (name, err)
+            assert snapshot(run_dir) == before, name
+            refused.append(name)
+        else:
+            assert_same_tree(saved_state, state)
+    # what holds the state and its description is always among the refused
+    for needed in ("checkpoints/8/meta/metadata", "checkpoints/8/state/manifest.ocdbt",
+                   "checkpoints/8/state/_METADATA"):
+        assert needed in refused, (needed, refused)
+    assert any(name.startswith("checkpoints/8/state/d/") for name in refused), refused
+
+
 def test_unreadable_or_mismatched_metadata_is_refused_naming_the_path(straight_run, tmp_path):
     run_dir = tmp_path / "run"
     shutil.copytree(straight_run[0], run_dir)
@@ -240,6 +353,9 @@ def test_resume_refuses_math_changes_naming_the_fields(straight_run, capsys):
     for flags, expected in [
         (["--cost-limit", "0.1", "--discount", "0.5"], ["cost_limit", "discount", "0.5"]),
         (["--seed", "3"], ["seed"]),
+        # refused as a change first, not as the timescale ordering the new rates also break
+        (["--seed", "3", "--lambda-lr", "0.5", "--actor-lr", "1e-5"],
+         ["cannot change lambda_lr (checkpoint 0.001, given 0.5), actor_lr", "seed (checkpoint 0, given 3)"]),
         (["--num-timesteps", str(6 * STEPS_PER_ITERATION)], ["num_timesteps", "iteration 8"]),
         (["--preset", "ant_torque"], ["--preset cannot be combined"]),
     ]:
@@ -368,30 +484,77 @@ def test_mjx_ant_resume_is_bit_identical(tmp_path):
     assert metric_rows(tmp_path / "a") == metric_rows(tmp_path / "b")
 
 
-@pytest.mark.slow
-def test_kill_9_at_random_times_never_breaks_the_latest_checkpoint(straight_run, tmp_path):
-    """Kills the CLI at random moments (checkpoint every update), each time checking that the
-    latest checkpoint loads, then resumes to the end: still bit-identical to the straight run."""
-    straight_dir, _, straight_state = straight_run
-    run_dir = tmp_path / "run"
-    rng = np.random.default_rng(0)
-    flags = bandit_flags(8, "--checkpoint-every", "1", "--keep-checkpoints", "2")
-    resume = ["--resume", str(run_dir), "--log-every", "2"] + QUIET
-    for _ in range(6):
-        argv = resume if checkpoint.list_checkpoints(run_dir) else flags + ["--run-dir", str(run_dir)]
-        proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.cli"] + argv,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-        # Let the first run reach its training loop (imports + compile) before the kill window.
-        time.sleep(rng.uniform(6.0, 12.0))
+def _complete_rows(run_dir):
+    """The metric rows of ``run_dir``'s log, without a last line torn by a kill."""
+    rows = []
+    path = run_dir / "metrics.jsonl"
+    for line in (path.read_text().splitlines() if path.exists() else []):
+        try:
+            rows.append(json.loads(line))
+        except ValueError:
+            pass
+    return rows
+
+
+def _kill_at_a_random_point(argv, run_dir, rng, last_row=6):
+    """Runs the CLI in a subprocess and sends it SIGKILL at a random moment of its training:
+    once its log holds 1 to 4 rows past its latest checkpoint (at most ``last_row``), after a
+    random delay of up to 0.25 s. Returns whether the kill landed before it ended by itself."""
+    start = (checkpoint.list_checkpoints(run_dir) or [0])[-1]  # a resume logs on from there
+    target = min(start + int(rng.integers(1, 5)), last_row)
+    proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.cli"] + argv,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 240
+        while len(_complete_rows(run_dir)) < target and proc.poll() is None:
+            assert time.monotonic() < deadline, "the run never started training"
+            time.sleep(0.01)
+        time.sleep(rng.uniform(0.0, 0.25))
+    finally:
         proc.send_signal(signal.SIGKILL)
         proc.wait()
-        if checkpoint.list_checkpoints(run_dir):
-            checkpoint.restore_latest(run_dir)  # must load every time
-    if not checkpoint.list_checkpoints(run_dir):
-        pytest.skip("no kill landed after the first save on this machine")
-    cfg, state = checkpoint.restore_latest(run_dir)
-    if int(state.iteration) < 8:
-        assert cli.main(resume) == 0
+    return proc.returncode == -signal.SIGKILL
+
+
+def _assert_nothing_lost_or_mixed(run_dir):
+    """After a kill: the log holds updates 1, 2, ... once each (a torn last line aside), every
+    committed checkpoint's updates are logged, and the latest checkpoint loads, finite."""
+    iterations = [row["iteration"] for row in _complete_rows(run_dir)]
+    assert iterations == list(range(1, len(iterations) + 1)), iterations
+    steps = checkpoint.list_checkpoints(run_dir)
+    if steps:
+        assert steps[-1] <= len(iterations), (steps, iterations)
+        _, state = checkpoint.restore_latest(run_dir)
+        assert int(state.iteration) == steps[-1]
+        assert checkpoint.nonfinite_fields(state) == []
+
+
+@pytest.mark.parametrize("rounds,seed", [
+    (1, 0),
+    pytest.param(3, 1, marks=pytest.mark.slow),
+    pytest.param(6, 2, marks=pytest.mark.slow),
+], ids=["one_round", "three_rounds", "six_rounds"])
+def test_kill_9_at_random_points_loses_and_mixes_nothing_and_resume_is_exact(
+        straight_run, tmp_path, rounds, seed):
+    """Kills the CLI (a checkpoint every 2 updates) at random points, resuming it each time;
+    after each kill nothing is lost or mixed, and the finished run is bit-identical to the
+    straight one, with one row per update."""
+    straight_dir, _, straight_state = straight_run
+    run_dir = tmp_path / "run"
+    rng = np.random.default_rng(seed)
+    fresh = bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2", "--keep-checkpoints", "2")
+    resume = ["--resume", str(run_dir)] + QUIET
+    landed = []
+    for _ in range(rounds):
+        argv = resume if checkpoint.list_checkpoints(run_dir) else fresh
+        landed.append(_kill_at_a_random_point(argv, run_dir, rng))
+        _assert_nothing_lost_or_mixed(run_dir)
+    assert any(landed), "no kill landed before its run ended"
+    if checkpoint.list_checkpoints(run_dir):
+        code = cli.main(resume)
+    else:  # killed before the first save: a new run into the folder is allowed
+        code = cli.main(fresh)
+    assert code == 0
     _, state = checkpoint.restore_latest(run_dir)
     assert_same_tree(straight_state, state)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
@@ -406,3 +569,22 @@ def test_ran_with_reads_a_saved_field_or_the_value_a_run_predating_it_used():
     assert rcpo_jax.RCPOConfig().flat_optimizer_state is True
     assert checkpoint.ran_with({}, "num_envs") == rcpo_jax.RCPOConfig().num_envs
     assert checkpoint.ran_with({}, "no_such_field") is None
+
+
+def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
+    run_dir = tmp_path / "run"
+    flags = bandit_flags(4, "--run-dir", str(run_dir), "--checkpoint-every", "1", "--keep-checkpoints", "5")
+    flags[flags.index("--log-every") + 1] = "1"
+    assert cli.main(flags) == 0
+    assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3, 4]
+    # Resumed without them: a checkpoint every update, 5 kept, one update per chunk, as before.
+    assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(8 * STEPS_PER_ITERATION)] + QUIET) == 0
+    assert checkpoint.list_checkpoints(run_dir) == [4, 5, 6, 7, 8]
+    rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
+    assert len({row["wall_time"] for row in rows[4:]}) == 4  # each chunk's rows share a wall_time
+    # Given again, an option replaces the saved one; the others stay.
+    assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(10 * STEPS_PER_ITERATION),
+                     "--checkpoint-every", "2"] + QUIET) == 0
+    assert checkpoint.list_checkpoints(run_dir) == [5, 6, 7, 8, 10]
+    meta = checkpoint.read_meta(checkpoint.checkpoint_dir(run_dir) / "10")
+    assert meta["run_options"] == {"log_every": 1, "checkpoint_every": 2, "keep_checkpoints": 5}

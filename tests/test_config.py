@@ -81,3 +81,65 @@ def test_config_is_frozen_and_round_trips_through_dict():
 def test_every_shipped_preset_builds(name):
     cfg = RCPOConfig.from_dict(load_preset(name))
     assert cfg.num_iterations >= 1
+
+
+@pytest.mark.parametrize("changes,field", [
+    ({"cost_limit": 1e39}, "cost_limit"),
+    ({"lambda_max": 1e39}, "lambda_max"),
+    ({"lambda_max": 3.5e38, "lambda_init": 3.4e38}, "lambda_max"),
+    ({"lambda_lr": 1e-48, "actor_lr": 1e-47, "critic_lr": 1e-46}, "lambda_lr"),
+    ({"entropy_cost": 1e-45}, "entropy_cost"),
+    ({"actor_lr": Schedule(3e-4, kind="inverse_power", tau=1e-300, power=1.0)}, r"actor_lr\.tau"),
+    ({"critic_lr": Schedule(1e39)}, r"critic_lr\.init"),
+    ({"seed": 2**32}, "seed"),  # PRNGKey(2**32) is PRNGKey(0)
+])
+def test_values_the_device_cannot_hold_are_refused_naming_the_field(changes, field):
+    with pytest.raises(ValueError, match=rf"^{field}: must be .*(float32|2\*\*32).*got"):
+        RCPOConfig().replace(**changes)
+
+
+def test_a_schedule_that_decays_below_float32_within_the_run_is_refused():
+    tiny = Schedule(1e-30, kind="inverse_power", tau=1.0, power=4.0)  # 1e-30 / (1 + k)^4
+    with pytest.raises(ValueError, match=r"^lambda_lr: .*below float32's smallest normal .* at iteration k=\d+"):
+        RCPOConfig(num_timesteps=100 * 327680, lambda_lr=tiny)
+
+
+# ----- fault suite: bad values for every field, chosen by the field's type -----
+
+_NAN, _INF = float("nan"), float("inf")
+_NON_FINITE = [_NAN, _INF, -_INF]
+_OUTSIDE_FLOAT32 = [1e39, -1e39, 1e-39, 1e-45, 10**400]  # overflow; subnormal and underflow; beyond float64
+_BAD_RATES = _NON_FINITE + _OUTSIDE_FLOAT32 + ["3e-4", True, 0.0, -1e-3, Schedule(_NAN), Schedule(3e-4, tau=_INF),
+                                             Schedule("abc"), Schedule(3e-4, kind="cosine"),
+                                             Schedule(3e-4, kind="inverse_power", power=_NAN),
+                                             Schedule(1e39), Schedule(1e-45), Schedule(10**400)]
+_BAD_BY_TYPE = {
+    "float": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False, None],
+    "Optional[float]": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False],
+    "LearningRate": _BAD_RATES + [None],
+    "Optional[LearningRate]": _BAD_RATES,  # None: the multiplier update's default
+    "int": [True, False, 2.5, 4.0, "4", None, _NAN, _INF],
+    "bool": [1, 0, "yes", "false", None, 1.0],
+    "str": [3, None, "", "no-such-name", ["rollout"]],
+    "Optional[str]": [3, "", "no-such-name", ["mean"]],
+    "Tuple[int, ...]": [(), (0,), (-8,), (1.5,), (True,), ("8",), 8, "64,64", None],
+    "Tuple[Tuple[str, Any], ...]": [[1], 5, "ab", {1: 2}, None],
+}
+
+
+def _bad_values():
+    cases = []
+    for field in dataclasses.fields(RCPOConfig):
+        assert field.type in _BAD_BY_TYPE, f"{field.name}: add bad values for type {field.type!r}"
+        cases += [pytest.param(field.name, value, id=f"{field.name}={value!r}"[:60])
+                  for value in _BAD_BY_TYPE[field.type]]
+    return cases
+
+
+@pytest.mark.parametrize("field,value", _bad_values())
+def test_every_field_refuses_every_bad_value_naming_itself(field, value):
+    """NaN, inf, values float32 cannot hold, wrong types and bools where numbers are expected:
+    a ``ValueError`` whose message starts with the field's name (``actor_lr.tau`` for a schedule's
+    part), raised by the config itself, before anything is built."""
+    with pytest.raises(ValueError, match=rf"^{field}\b"):
+        RCPOConfig().replace(**{field: value})
