@@ -45,6 +45,7 @@ import envs  # noqa: E402
 from envs import finite_cmdp, mars_rover, tiny  # noqa: E402
 from rcpo_jax.config import RCPOConfig  # noqa: E402
 from rcpo_jax.presets import load_preset  # noqa: E402
+from rcpo_jax.schedules import Schedule  # noqa: E402
 from rcpo_jax.train import make_trainer  # noqa: E402
 
 SEEDS = 3
@@ -71,6 +72,8 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
                            "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
+    # the variant measured beside it: a stronger proportional term, G the running max
+    "normalized_kp3": {"*": {"lambda_update": "normalized", "pid_kp": 3.0, "pid_smoothing": 0.0, "gap_decay": 1.0}},
 }
 
 
@@ -89,12 +92,14 @@ RANDOM_SETTINGS = dict(
     cost_limit=1.0, discount=DISCOUNT, gae_lambda=0.95, episode_length=64, num_envs=32,
     unroll_length=16, batch_size=32, num_minibatches=4, num_epochs=4, reward_scaling=1.0,
     entropy_cost=0.01, normalize_observations=False, policy_hidden_sizes=(32,),
-    value_hidden_sizes=(32,), actor_lr=3e-3, critic_lr=1e-2, stagger_episodes=True,
+    value_hidden_sizes=(32,), actor_lr=Schedule(3e-3, kind="inverse_power", tau=50.0, power=1.0),
+    critic_lr=1e-2, stagger_episodes=True,
 )
 """PPO settings of every random member: 2,048 env steps (32 episodes of 64 steps, gamma^64 ~
-1e-3 of the discounted tail cut) per iteration. ``cost_limit`` is a placeholder: each member's
+1e-3 of the discounted tail cut) per iteration; a Robbins-Monro actor rate (the paper's
+Assumption 2.3), so the final policy settles. ``cost_limit`` is a placeholder: each member's
 alpha is passed to ``train``."""
-RANDOM_ITERATIONS = 300
+RANDOM_ITERATIONS = 600
 
 
 def random_instances(num_discrete: int = 16, num_continuous: int = 8, first_seed: int = 0
@@ -228,8 +233,9 @@ CHAIN_SETTINGS = dict(env="risky_chain", cost="crater", cost_limit=0.1, constrai
                       constraint_estimator="episodes", num_envs=64, unroll_length=8, batch_size=64,
                       num_minibatches=4, num_epochs=4, episode_length=16, discount=0.97,
                       reward_scaling=1.0, entropy_cost=0.01, normalize_observations=False,
-                      policy_hidden_sizes=(16,), value_hidden_sizes=(16,), actor_lr=3e-3, critic_lr=1e-2)
-CHAIN_ITERATIONS = 300
+                      policy_hidden_sizes=(16,), value_hidden_sizes=(16,),
+                      actor_lr=Schedule(3e-3, kind="inverse_power", tau=50.0, power=1.0), critic_lr=1e-2)
+CHAIN_ITERATIONS = 600
 
 
 def train_chain(method: str, seeds: int, iterations: Optional[int] = None) -> List[Dict[str, object]]:

@@ -60,6 +60,9 @@ class RCPOConfig:
         ``lambda_init`` is lambda only in iteration 0 (and for fixed-lambda runs); the update
         starts from mu_0 = ``multiplier_init`` once kappa is known (after iteration 0).
       multiplier_init: mu_0 of the "normalized" update, in units of kappa.
+      gap_decay: the "normalized" update's gap scale G_k = max(|J_C,k - alpha|, gap_decay x
+        G_{k-1}): 1 keeps the largest gap of the run, below 1 lets G follow the recent gaps once
+        the first transient is over (0.99: a half-life of 69 iterations).
       pid_kp, pid_kd, pid_smoothing: the PID-Lagrangian terms (Stooke, Achiam & Abbeel 2020):
         proportional and derivative gains on an exponential moving average (factor
         ``pid_smoothing``) added to the integral term (whose gain is eta1). "paper": on J_C, in
@@ -130,7 +133,7 @@ class RCPOConfig:
     lambda_init: float = 0.0
     lambda_max: float = 100.0
     multiplier_init: float = 1.0
-    gap_decay: float = 1.0
+    gap_decay: float = 0.99
     learn_lambda: bool = True
     pid_kp: Optional[float] = None
     pid_kd: Optional[float] = None
@@ -463,6 +466,7 @@ def _validate(cfg: RCPOConfig) -> None:
     _require(_finite(smoothing) and 0 <= smoothing < 1, "pid_smoothing", "None or in [0, 1)", cfg.pid_smoothing)
     _require(_finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max, "multiplier_init",
              f"in (0, lambda_max={cfg.lambda_max}]", cfg.multiplier_init)
+    _require(_finite(cfg.gap_decay) and 0 < cfg.gap_decay <= 1, "gap_decay", "in (0, 1]", cfg.gap_decay)
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
         _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)

@@ -144,13 +144,15 @@ def pid_lagrange_multiplier(
 
 def normalized_violation(constraint_estimate: jax.Array, cost_limit: jax.Array,
                          gap_scale: jax.Array, decay: float = 1.0) -> Tuple[jax.Array, jax.Array]:
-    """v = (J_C - alpha) / G in [-1, 1], with G the largest |J_C - alpha| so far (including this
-    iteration's): scale-free (J_C, alpha and G scale together) and, unlike a gap relative to
-    alpha, as large for a limit a few percent below the unconstrained cost as for one far below.
+    """v = (J_C - alpha) / G in [-1, 1], with G_k = max(|J_C,k - alpha|, decay x G_{k-1}) (the
+    largest gap so far for decay 1): scale-free (J_C, alpha and G scale together) and, unlike a
+    gap relative to alpha, as large for a limit a few percent below the unconstrained cost as for
+    one far below it. A decay below 1 lets G shrink to the recent gaps after the first transient.
 
     Args:
       constraint_estimate, cost_limit: ``[]`` J_C estimate and alpha.
       gap_scale: ``[]`` G before this iteration (0 before any).
+      decay: the factor on the previous G.
 
     Returns:
       ``(v [], G [])``; v is 0 while every gap so far is 0.
@@ -190,6 +192,7 @@ class MultiplierRule:
       kp, kd, smoothing: PID gains and the moving-average factor ("paper": lambda per unit of
         J_C; "normalized": log mu per unit of v).
       initial: mu_0 of the normalized update (lambda_0 = mu_0 x kappa once kappa is known).
+      gap_decay: per-iteration decay of the normalized update's gap scale (1: the running max).
     """
 
     update: str = "paper"
