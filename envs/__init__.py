@@ -26,6 +26,7 @@ from envs.costs import (
     torso_xy,
     velocity_cost,
 )
+from envs.physics import PHYSICS_IMPLS
 from envs.registry import (
     DEFAULT_LIMITS,
     CostSpec,
@@ -34,6 +35,7 @@ from envs.registry import (
     env_spec,
     list_envs,
     make,
+    mjx_envs,
     register_cost,
 )
 
@@ -60,6 +62,7 @@ __all__ = [
     "DEFAULT_LIMITS",
     "EnvSpec",
     "MarsRover",
+    "PHYSICS_IMPLS",
     "RiskyChain",
     "center_of_mass_xy",
     "cost_spec",
@@ -67,6 +70,7 @@ __all__ = [
     "list_envs",
     "make",
     "make_velocity_cost",
+    "mjx_envs",
     "register_cost",
     "root_slide_xy",
     "step_speed",

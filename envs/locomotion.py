@@ -9,9 +9,11 @@ import warnings
 
 import dataclasses
 import functools
-from typing import Callable
+import importlib
+from typing import Callable, Optional
 
 from envs.costs import PositionFn, center_of_mass_xy, root_slide_xy, torso_xy
+from envs.physics import check_physics_impl, warp_env_class
 
 
 @dataclasses.dataclass(frozen=True)
@@ -43,26 +45,54 @@ LOCOMOTION: dict = {
 }
 """Velocity thresholds: Safety-Gymnasium ``Safety*Velocity-v1`` (see docs/envs.md)."""
 
+_BRAX_CLASSES = {
+    "ant": ("brax.envs.ant", "Ant"),
+    "halfcheetah": ("brax.envs.half_cheetah", "Halfcheetah"),
+    "hopper": ("brax.envs.hopper", "Hopper"),
+    "walker2d": ("brax.envs.walker2d", "Walker2d"),
+    "humanoid": ("brax.envs.humanoid", "Humanoid"),
+}
+"""Module and class of each Brax env (swimmer: ``MjxSwimmer``), for the Warp subclasses."""
 
-def build_locomotion(name: str, **overrides):
+
+def build_locomotion(name: str, physics_impl: str = "jax", num_worlds: Optional[int] = None,
+                     **overrides):
     """Builds Brax's ``name`` env on the MJX backend (unless ``backend`` is overridden).
 
     Args:
       name: a key of ``LOCOMOTION``.
+      physics_impl: ``"jax"`` (Brax's MJX pipeline) or ``"warp"`` (MJX's Warp implementation of
+        the same model and options; needs the ``[warp]`` extra and the MJX backend).
+      num_worlds: Warp only, and required there: how many envs one vmapped call steps (sizes
+        Warp's contact buffer, which all of them share; see ``envs.physics``).
       **overrides: keyword arguments for the Brax env constructor (e.g. ``n_frames``).
 
     Returns:
       An unbatched ``brax.envs.PipelineEnv``.
     """
+    check_physics_impl(physics_impl)
+    if physics_impl == "jax" and num_worlds is not None:
+        raise ValueError("num_worlds: only for physics_impl='warp' (the JAX implementation "
+                         "sizes its buffers per env)")
     overrides = {"backend": "mjx", **overrides}
     with warnings.catch_warnings():
         # Brax warns on every model load that its own pipelines are unmaintained; we use MJX.
         warnings.filterwarnings("ignore", message="Brax System, piplines and environments")
+        if physics_impl == "warp":
+            return warp_env_class(_brax_class(name))(num_worlds=num_worlds, **overrides)
         if name == "swimmer":
             return MjxSwimmer(**overrides)
         from brax import envs as brax_envs  # heavy import, deferred until an env is built
 
         return brax_envs.get_environment(LOCOMOTION[name].brax_name, **overrides)
+
+
+def _brax_class(name: str) -> type:
+    """The Brax ``PipelineEnv`` class of task ``name`` (imports Brax)."""
+    if name == "swimmer":
+        return _mjx_swimmer_class()
+    module, cls = _BRAX_CLASSES[name]
+    return getattr(importlib.import_module(module), cls)
 
 
 def locomotion_factory(name: str) -> Callable[..., object]:

@@ -12,6 +12,7 @@ from typing import Callable, Dict, Mapping, Optional
 
 from envs.costs import CostFn, make_velocity_cost, torque_cost
 from envs.locomotion import LOCOMOTION, locomotion_factory
+from envs.physics import check_physics_impl
 
 CONSTRAINTS = ("mean", "sum", "discounted")
 
@@ -219,12 +220,17 @@ def register_cost(
     _REGISTRY[env_name] = dataclasses.replace(spec, costs=costs)
 
 
-def make(name: str, cost: Optional[str] = None, **overrides):
+def make(name: str, cost: Optional[str] = None, physics_impl: str = "jax",
+         num_worlds: Optional[int] = None, **overrides):
     """Builds the constrained env ``name`` whose step writes the penalty to ``info["cost"]``.
 
     Args:
       name: a registered env name (see ``list_envs``).
       cost: one of the env's cost names; ``None`` takes the first registered.
+      physics_impl: the MJX implementation of the MJX envs (``mjx_envs()``): ``"jax"`` or
+        ``"warp"`` (see ``envs.physics``); the other envs have no MJX physics and take only
+        ``"jax"``, the default.
+      num_worlds: with ``"warp"``: how many envs one vmapped call steps (required there).
       **overrides: keyword arguments for the underlying env constructor.
 
     Returns:
@@ -234,5 +240,16 @@ def make(name: str, cost: Optional[str] = None, **overrides):
     from envs.wrappers import CostWrapper  # imports Brax: deferred so that listing stays light
 
     spec = env_spec(name)
+    check_physics_impl(physics_impl)
+    if name in LOCOMOTION:
+        overrides = {**overrides, "physics_impl": physics_impl, "num_worlds": num_worlds}
+    elif physics_impl != "jax" or num_worlds is not None:
+        raise ValueError(f"physics_impl: {name!r} has no MJX physics; physics_impl={physics_impl!r} "
+                         f"and num_worlds apply only to {list(mjx_envs())}")
     cost = cost if cost is not None else next(iter(spec.costs))
     return CostWrapper(spec.factory(**overrides), cost_spec(name, cost).fn)
+
+
+def mjx_envs() -> tuple:
+    """Names of the registered envs that run on MJX (and so take ``physics_impl``)."""
+    return tuple(LOCOMOTION)

@@ -57,6 +57,10 @@ class RCPOConfig:
         PPO's probability ratios need it. bfloat16 saved 19.3 ms of a 355 ms Ant step on an
         H100; MJX learning checks have not shown it keeps results (docs/benchmarks.md), so
         "float32" is the default.
+      physics_impl: MJX's implementation for the MJX envs: "jax" (default; Brax's MJX pipeline)
+        or "warp" (MJX's Warp implementation of the same model and options; needs the [warp]
+        extra; one device, ``num_devices = 1``). See ``envs.physics`` and docs/benchmarks.md for
+        where the two differ.
     PPO learner:
       num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
         ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a
@@ -108,6 +112,7 @@ class RCPOConfig:
     max_grad_norm: Optional[float] = None
     flat_optimizer_state: bool = True
     critic_dtype: str = "float32"
+    physics_impl: str = "jax"
     num_envs: int = 4096
     num_timesteps: int = 50_000_000
     episode_length: int = 1000
@@ -290,6 +295,10 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
     _require(cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint)
     _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)
+    _require(cfg.physics_impl in ("jax", "warp"), "physics_impl", "one of ('jax', 'warp')", cfg.physics_impl)
+    _require(cfg.physics_impl == "jax" or cfg.num_devices == 1, "physics_impl",
+             "'jax' when num_devices != 1 (Warp's contact buffer is shared by the envs of one call, "
+             "not split over devices)", cfg.physics_impl)
     _require(cfg.constraint_estimator in ESTIMATORS, "constraint_estimator", f"one of {ESTIMATORS}", cfg.constraint_estimator)
     if cfg.env == CUSTOM_ENV:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)

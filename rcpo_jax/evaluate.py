@@ -97,7 +97,7 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
         raise ValueError(f"episode_length: must be a positive integer, got {episode_length!r}")
     constraint = cfg.resolved_constraint
     discount = cfg.discount
-    base_env = build_env(cfg, env)
+    base_env = build_env(cfg, env, num_worlds=num_episodes)
     batched = brax_training.EpisodeWrapper(brax_training.VmapWrapper(base_env), length, cfg.action_repeat)
     max_steps = -(-length // cfg.action_repeat)  # agent steps until the episode limit
     with_key = _accepts_key(policy)

@@ -85,7 +85,7 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
     from rcpo_jax.rollout import COST_KEY
     from rcpo_jax.train import build_env
 
-    base_env = build_env(cfg, env)
+    base_env = build_env(cfg, env, num_worlds=1)
     if not renderable(base_env):
         raise ValueError(f"render: env {cfg.env!r} has no physics pipeline to draw; only Brax "
                          "PipelineEnvs (the MJX locomotion envs) can be rendered")
@@ -237,7 +237,7 @@ def render_policy(cfg: RCPOConfig, policy: Callable, out_dir: Union[str, pathlib
     """
     from rcpo_jax.train import build_env
 
-    base_env = build_env(cfg, env)
+    base_env = build_env(cfg, env, num_worlds=1)
     ro = rollout(cfg, policy, key, num_steps, env=base_env)
     out_dir = pathlib.Path(out_dir)
     result = {"html": save_html(out_dir / "rollout.html", base_env, ro), "mp4": None,

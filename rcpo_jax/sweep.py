@@ -128,6 +128,10 @@ class SweepSpec:
             raise ValueError(f"num_devices: a sweep vmaps its runs on one device, so it must be 1, "
                              f"got {cfg.num_devices} (run data-parallel training without "
                              "--seeds/--cost-limits/--fixed-lambda)")
+        if cfg.physics_impl != "jax":
+            raise ValueError(f"physics_impl: a sweep runs on 'jax' only, got {cfg.physics_impl!r} "
+                             "(it vmaps whole runs, and Warp's contact buffer would have to be "
+                             "sized for the envs of all of them)")
         if self.cost_limits and not cfg.learn_lambda:
             raise ValueError("cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
                              "is false, so the sweep has none (drop --cost-limits, or --learn-lambda)")
@@ -377,6 +381,8 @@ def run_sweep(
     from rcpo_jax.train import make_trainer
 
     out = sys.stdout if stream is None else stream
+    if cfg.physics_impl != "jax":
+        spec.validate(cfg)  # raises: sweeps run on the JAX implementation only
     members = spec.members(cfg)
     progress_hooks = make_progress(progress, stream, status=_sweep_status(len(members)),
                                    header=_sweep_header(members))

@@ -90,13 +90,21 @@ class Trainer:
         return 1 if self.mesh is None else self.mesh.size
 
 
-def build_env(cfg: RCPOConfig, env=None):
-    """The unbatched constrained env: ``env`` if given, else ``envs.make(cfg.env, cfg.cost)``."""
+def build_env(cfg: RCPOConfig, env=None, num_worlds: Optional[int] = None):
+    """The unbatched constrained env: ``env`` if given, else ``envs.make(cfg.env, cfg.cost)``.
+
+    ``num_worlds`` (``physics_impl="warp"`` only): how many envs one vmapped call steps, which
+    sizes Warp's contact buffer; default ``cfg.num_envs``.
+    """
     if env is not None:
         return env
     import envs  # the library itself depends on no particular env
 
-    return envs.make(cfg.env, cost=cfg.cost, **dict(cfg.env_kwargs))
+    if cfg.physics_impl == "jax":
+        return envs.make(cfg.env, cost=cfg.cost, **dict(cfg.env_kwargs))
+    return envs.make(cfg.env, cost=cfg.cost, physics_impl=cfg.physics_impl,
+                     num_worlds=cfg.num_envs if num_worlds is None else num_worlds,
+                     **dict(cfg.env_kwargs))
 
 
 def observation_size(env) -> int:
