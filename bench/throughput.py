@@ -214,12 +214,16 @@ def _log(name: str, msg: str):
     print(f"[{name}] {msg}", flush=True)
 
 
-def _env(num_envs_unused=None, episode_length: int = 1000):
-    """The benchmarked env: MJX Ant with the torque cost, wrapped as Brax's trainers wrap it."""
+def _env(num_envs: Optional[int] = None, episode_length: int = 1000, physics_impl: str = "jax"):
+    """The benchmarked env: MJX Ant with the torque cost, wrapped as Brax's trainers wrap it
+    (``physics_impl="warp"``: MJX's Warp implementation, its contact buffer for ``num_envs``)."""
     import envs as rcpo_envs
     from brax.envs.wrappers import training as brax_training
 
-    base = rcpo_envs.make("ant", cost="torque")  # brax get_environment("ant", backend="mjx")
+    if physics_impl == "jax":
+        base = rcpo_envs.make("ant", cost="torque")  # brax get_environment("ant", backend="mjx")
+    else:
+        base = rcpo_envs.make("ant", cost="torque", physics_impl=physics_impl, num_worlds=num_envs)
     return base, brax_training.wrap(base, episode_length=episode_length, action_repeat=1)
 
 
@@ -245,14 +249,15 @@ def random_action_scan(env, num_envs: int, steps: int):
     return run
 
 
-def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str) -> Dict[str, Any]:
+def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str,
+                physics_impl: str = "jax") -> Dict[str, Any]:
     """Raw env throughput: random uniform actions in [-1, 1], a jitted scan of ``steps`` steps."""
     import jax
     import jax.numpy as jnp
 
     mon = CompileMonitor()
     t0 = _now()
-    base, env = _env()
+    base, env = _env(num_envs, physics_impl=physics_impl)
     act = env.action_size
 
     scan = random_action_scan(env, num_envs, steps)
@@ -754,7 +759,8 @@ def worker_main(spec: Dict[str, Any]) -> int:
     result: Dict[str, Any] = dict(name=name, kind=kind, spec=spec)
     try:
         if kind == "limit":
-            result.update(bench_limit(spec["num_envs"], spec["limit_steps"], spec["iters"], turn, name))
+            result.update(bench_limit(spec["num_envs"], spec["limit_steps"], spec["iters"], turn, name,
+                                      spec.get("physics_impl", "jax")))
         elif kind == "ppo":
             result.update(bench_ppo(
                 spec["num_envs"], spec["num_timesteps"], spec["epochs"], turn, name,
@@ -907,7 +913,29 @@ def _plan(args) -> List[Dict[str, Any]]:
                                     eval_envs=args.eval_envs, eval_steps=args.eval_steps,
                                     measure_policies=False, overrides=ppo_over, env=tv)))
     plan += [spec for _, spec in sorted(flagged, key=lambda item: item[0])]
-    return plan
+    return _with_physics_impls(plan, args.physics_impls)
+
+
+def _with_physics_impls(plan: List[Dict[str, Any]], impls: str) -> List[Dict[str, Any]]:
+    """``plan`` with, after each plain limit and rcpo worker, the same worker on each other MJX
+    physics implementation of ``impls`` (comma list; ``NAME-IMPL``, e.g. ``limit-4096-warp``).
+    A list without "jax" drops the JAX workers."""
+    impls = [i for i in impls.split(",") if i]
+    out = []
+    for spec in plan:
+        plain = spec["kind"] in ("limit", "rcpo") and spec["name"] == f"{spec['kind']}-{spec['num_envs']}"
+        if not plain:
+            out.append(spec)
+            continue
+        for impl in impls:
+            if impl == "jax":
+                out.append(spec)
+            elif spec["kind"] == "limit":
+                out.append(dict(spec, name=f"{spec['name']}-{impl}", physics_impl=impl))
+            else:
+                out.append(dict(spec, name=f"{spec['name']}-{impl}",
+                                overrides=dict(spec.get("overrides", {}), physics_impl=impl)))
+    return out
 
 
 def time_breakdown(results: List[Dict[str, Any]], num_envs: int, num_epochs: int = 4) -> Optional[Dict[str, float]]:
@@ -1184,6 +1212,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wall-clock budget; later variants are skipped / stopped (0: none)")
     p.add_argument("--reserve-s", type=float, default=20,
                    help="do not start a variant with less than this left of the budget")
+    p.add_argument("--physics-impls", default="jax",
+                   help="comma list of MJX implementations for the limit and rcpo workers (jax, "
+                   "warp); each but jax adds NAME-IMPL workers")
     p.add_argument("--cpu-test", action="store_true",
                    help="tiny CPU smoke test: JAX_PLATFORMS=cpu and tiny sizes unless given")
     p.add_argument("--_worker", help=argparse.SUPPRESS)
