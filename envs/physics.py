@@ -216,6 +216,11 @@ def warp_env_class(base: type) -> type:
                                  "all of them)")
             if not warp_available():
                 raise ImportError(f"physics_impl='warp' needs warp-lang: {WARP_EXTRA_HINT}")
+            import warp  # optional dependency (the [warp] extra): only when a Warp env is built
+
+            # Warp prints a line for every kernel module it loads (hundreds per compile); its
+            # overflow warnings are kernel printouts and stay on.
+            warp.config.quiet = True
             super().__init__(**{**kwargs, "backend": "mjx"})
             contacts, rows = capacity(self.sys)
             self.sys = warp_system(self.sys)
