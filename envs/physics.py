@@ -31,7 +31,8 @@ One difference is not removed (docs/benchmarks.md has the measurements): MuJoCo 
 start the constraint solver from whichever of ``qacc_warmstart`` and ``qacc_smooth`` has the
 lower cost, MuJoCo Warp (for the Euler and implicit integrators) always from
 ``qacc_warmstart``. Where the solver converges within its iterations the start does not matter;
-with Brax's 1-iteration settings for Ant and Humanoid it does.
+where it stops at its iteration limit (Brax's 1-iteration Ant, Walker2d's 4 at some steps) it
+does.
 
 Nothing here imports Brax, MuJoCo or Warp at module import (``envs`` stays light): they load
 when a Warp env is built.

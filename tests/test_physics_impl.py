@@ -15,9 +15,10 @@ from envs import physics
 from rcpo_jax.cli import build_parser, resolve_config
 
 TASKS = ("ant", "halfcheetah", "hopper", "walker2d", "humanoid", "swimmer")
-SOLVER_STOPS_EARLY = ("ant", "humanoid")
-"""Brax runs their MJX solver for 1 Newton iteration (4 line-search steps): not converged, so the
-solver's starting point (MuJoCo Warp's differs from MJX-JAX's, see ``envs.physics``) shows."""
+SOLVER_STOPS_EARLY = ("ant", "walker2d")
+"""Their MJX solver stops at its iteration limit, unconverged (Ant: Brax's 1 Newton iteration;
+Walker2d: at some steps its 4), so the solver's starting point, where MuJoCo Warp differs from
+MJX-JAX (see ``envs.physics``), shows."""
 
 # Capacity overflows (contacts, constraint rows, ...) that would drop physics; hitting the solver's
 # iteration limit (Brax's 1-iteration settings do so by design) is not one.
@@ -162,7 +163,7 @@ def _assert_same_physics(name, warm_start=True):
           f"step, max |qpos|, |qvel| from JAX's: Warp {warp_gap[0]:.2e}, {warp_gap[1]:.2e}; "
           f"MuJoCo C {c_gap[0]:.2e}, {c_gap[1]:.2e}; overflow flags {flags:#x}")
     assert flags & CAPACITY_FLAGS == 0
-    assert reset_gap <= 1e-6
+    assert reset_gap <= 1e-5  # float32 rounding of the observation (Humanoid's: 1.2e-6)
     assert warp_gap[0] <= GAP_FACTOR * c_gap[0] and warp_gap[1] <= GAP_FACTOR * c_gap[1]
 
 
@@ -189,9 +190,9 @@ def test_warp_steps_like_jax(name):
     solve. Two float32 implementations that sum in different orders are expected within a few
     times that; 10x leaves room, and a real mismatch is far beyond it (Ant at Brax's options:
     Warp 0.14 in qpos and 6.6 in qvel per step, from the solver start). No capacity overflow
-    (dropped contacts or constraint rows) is allowed. Ant and Humanoid differ at Brax's options
-    (expected failure, reason above); ``test_warp_steps_like_jax_without_warm_start`` shows that
-    that is the only difference.
+    (dropped contacts or constraint rows) is allowed. Ant and Walker2d differ (expected
+    failure, reason above); ``test_warp_steps_like_jax_without_warm_start``
+    checks that that is the only difference.
     """
     _assert_same_physics(name)
 
@@ -200,7 +201,7 @@ def test_warp_steps_like_jax(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SOLVER_STOPS_EARLY)
 def test_warp_steps_like_jax_without_warm_start(name):
-    """Ant and Humanoid with the warm start disabled in both implementations (both then start
+    """Ant and Walker2d with the warm start disabled in both implementations (both then start
     the solver from qacc_smooth): the same physics, to the tolerance of ``test_warp_steps_like_jax``."""
     _assert_same_physics(name, warm_start=False)
 
