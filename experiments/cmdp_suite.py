@@ -55,9 +55,14 @@ COST_SCALES = (0.01, 1.0, 100.0)
 PAPER_RATES: Dict[str, object] = {
     "bandit": {"init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0},
     "mars_rover": 0.09,
+    # the library's paper default, 0.02, on the actor's Robbins-Monro schedule (a constant 0.02
+    # would break eta1 < eta2 once the actor's rate has decayed below it)
+    "random": {"init": 0.02, "kind": "inverse_power", "tau": 50.0, "power": 1.0},
+    "risky_chain": {"init": 0.02, "kind": "inverse_power", "tau": 50.0, "power": 1.0},
 }
-"""``lambda_lr`` of the paper's update that the bandit and rover presets carried before the
-normalized update became the default (the library's paper default, 0.02, elsewhere)."""
+"""``lambda_lr`` of the paper's update per member family: what the bandit and rover presets carried
+before the normalized update became the default, and for the suite's own families the library's
+paper default."""
 _PID_BANDIT = {"pid_kp": 0.5, "pid_kd": 0.5, "pid_smoothing": 0.9}
 
 METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
@@ -66,14 +71,14 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
               **{name: {"lambda_update": "paper", "lambda_lr": rate} for name, rate in PAPER_RATES.items()}},
     # the paper's integral term plus PID at the gains the docs give per constraint: 0.5 for the
     # bandit, 5 for the rover; members without documented gains take the bandit's
-    "pid": {"*": {"lambda_update": "paper", **_PID_BANDIT},
-            "bandit": {"lambda_update": "paper", "lambda_lr": PAPER_RATES["bandit"], **_PID_BANDIT},
+    "pid": {**{name: {"lambda_update": "paper", "lambda_lr": rate, **_PID_BANDIT}
+               for name, rate in PAPER_RATES.items()},
             "mars_rover": {"lambda_update": "paper", "lambda_lr": PAPER_RATES["mars_rover"],
                            "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
-    # the variant measured beside it: a stronger proportional term, G the running max
-    "normalized_kp3": {"*": {"lambda_update": "normalized", "pid_kp": 3.0, "pid_smoothing": 0.0, "gap_decay": 1.0}},
+    # the variant measured beside it: G following the recent gaps
+    "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},
 }
 
 
@@ -82,7 +87,7 @@ def method_overrides(method: str, member_family: str) -> Dict[str, object]:
     multiplier update (``lambda_lr`` and the PID fields left at ``None`` take the update's
     defaults unless the member's preset sets its own)."""
     table = METHODS[method]
-    return dict(table.get(member_family, table["*"]))
+    return dict(table.get(member_family, table.get("*", {})))
 
 
 # ----- random finite CMDPs -------------------------------------------------------------------
@@ -289,9 +294,11 @@ NAMED = {"bandit": train_bandit, "risky_chain": train_chain, "mars_rover": train
 
 def run_suite(methods: Sequence[str], members: Sequence[str], seeds: int = SEEDS,
               iterations_scale: float = 1.0, num_discrete: int = 16, num_continuous: int = 8,
-              log: Callable[[str], None] = print) -> List[Dict[str, object]]:
+              log: Callable[[str], None] = print,
+              save: Callable[[List[Dict[str, object]]], None] = lambda rows: None) -> List[Dict[str, object]]:
     """Rows (one per member, method and seed) of the suite. ``members`` names ``NAMED``
-    entries and/or "random" (all random instances)."""
+    entries and/or "random" (all random instances). ``save(rows)`` is called after every group,
+    so a run cut short keeps what finished."""
     rows: List[Dict[str, object]] = []
     instances = random_instances(num_discrete, num_continuous) if "random" in members else []
     for method in methods:
@@ -302,10 +309,12 @@ def run_suite(methods: Sequence[str], members: Sequence[str], seeds: int = SEEDS
                 for group in filter(None, groups):
                     rows += train_random(method, group, seeds, max(1, int(RANDOM_ITERATIONS * iterations_scale)))
                     log(_progress(rows, method, f"random x{len(group)}"))
+                    save(rows)
             else:
                 iterations = None if iterations_scale == 1.0 else max(1, int(_default_iterations(name) * iterations_scale))
                 rows += NAMED[name](method, seeds, iterations)
                 log(_progress(rows, method, name))
+                save(rows)
     return rows
 
 
@@ -356,14 +365,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--num-continuous", type=int, default=8)
     parser.add_argument("--out", type=pathlib.Path)
     args = parser.parse_args(argv)
+
+    def save(rows):
+        if args.out:
+            args.out.mkdir(parents=True, exist_ok=True)
+            (args.out / "suite.json").write_text(json.dumps(rows, indent=1))
+            (args.out / "table.md").write_text(summary_table(rows) + "\n")
+
     rows = run_suite(args.methods.split(","), args.members.split(","), args.seeds, args.iterations_scale,
-                     args.num_discrete, args.num_continuous)
-    table = summary_table(rows)
-    print(table)
-    if args.out:
-        args.out.mkdir(parents=True, exist_ok=True)
-        (args.out / "suite.json").write_text(json.dumps(rows, indent=1))
-        (args.out / "table.md").write_text(table + "\n")
+                     args.num_discrete, args.num_continuous, save=save)
+    print(summary_table(rows))
     return 0
 
 

@@ -137,7 +137,7 @@ class RCPOConfig:
     lambda_init: float = 0.0
     lambda_max: float = 100.0
     multiplier_init: float = 1.0
-    gap_decay: float = 0.99
+    gap_decay: float = 1.0
     learn_lambda: bool = True
     pid_kp: Optional[float] = None
     pid_kd: Optional[float] = None

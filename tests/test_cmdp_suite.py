@@ -50,4 +50,4 @@ def test_normalized_update_gives_the_same_relative_trajectory_at_every_cost_scal
 def test_the_papers_update_depends_on_the_cost_scale():
     lam, ratio = relative_trajectories("paper")
     assert np.max(np.abs(lam[2] - lam[1])) > 0.5 * np.max(np.abs(lam[1]))
-    assert np.max(np.abs(ratio[0] - ratio[1])) > 0.05
+    assert np.max(np.abs(ratio[2] - ratio[1])) > 0.05

@@ -147,6 +147,10 @@ def test_normalized_violation_is_scale_free_and_bounded():
         # G: 0.25, 0.25, 0.25, 0.65
         np.testing.assert_allclose(values, [1.0, 0.05 / 0.25, -0.2 / 0.25, 1.0], rtol=1e-5)
         assert float(gap_scale) == pytest.approx(0.65 * scale, rel=1e-5)
+    # with a decay, G shrinks towards the recent gaps: 0.25, then max(0.05, 0.125) = 0.125
+    v, g = normalized_violation(jnp.float32(0.5), jnp.float32(0.25), jnp.float32(0.0), 0.5)
+    v, g = normalized_violation(jnp.float32(0.3), jnp.float32(0.25), g, 0.5)
+    assert (float(v), float(g)) == pytest.approx((0.4, 0.125), rel=1e-5)
     v, g = normalized_violation(jnp.float32(0.25), jnp.float32(0.25), jnp.float32(0.0))
     assert (float(v), float(g)) == (0.0, 0.0)
 
@@ -159,7 +163,7 @@ def test_rollout_spread_and_penalty_unit():
     assert np.isnan(float(penalty_unit(jnp.float32(1.0), jnp.float32(0.0))))  # no cost spread yet
 
 
-def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, initial, lambda_max):
+def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, initial, lambda_max, decay):
     """NumPy transcription of the normalized update's docstring, float64."""
     scale, integral, smoothed, gap_scale = np.nan, np.log(initial), np.nan, 0.0
     lambdas = []
@@ -169,7 +173,7 @@ def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, ini
         if np.isnan(scale):
             lambdas.append(0.0)
             continue
-        gap_scale = max(gap_scale, abs(estimate - alpha))
+        gap_scale = max(decay * gap_scale, abs(estimate - alpha))
         v = (estimate - alpha) / gap_scale if gap_scale > 0 else 0.0
         last = v if np.isnan(smoothed) else smoothed
         smoothed = smoothing * last + (1 - smoothing) * v
@@ -199,11 +203,12 @@ def test_normalized_update_matches_numpy_reference():
     estimates = np.concatenate([rng.uniform(0.3, 0.9, 20), rng.uniform(0.0, 0.2, 20), [0.25] * 5])
     spreads = [(0.0, 0.0), (0.4, 0.0)] + [(0.5, 0.2)] + [(7.0, 9.0)] * 42  # kappa set at k = 2
     schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
-    rule = MultiplierRule(update="normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0,
-                          smoothing=0.7, initial=0.5)
-    got, state = run_rule(rule, estimates, 0.25, spreads)
-    want = reference_normalized(estimates, 0.25, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.5, 20.0)
-    np.testing.assert_allclose(got, want, rtol=2e-5)
+    for decay in (1.0, 0.9):
+        rule = MultiplierRule(update="normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0,
+                              smoothing=0.7, initial=0.5, gap_decay=decay)
+        got, state = run_rule(rule, estimates, 0.25, spreads)
+        want = reference_normalized(estimates, 0.25, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.5, 20.0, decay)
+        np.testing.assert_allclose(got, want, rtol=2e-5)
     assert got[0] == got[1] == 0.0 and got[2] > 0  # nothing moves until kappa is known
     assert float(state.scale) == pytest.approx(2.5)  # the first spreads, not the later ones
 

@@ -8,6 +8,7 @@ import pytest
 
 import rcpo_jax
 from rcpo_jax import RCPOConfig
+from rcpo_jax.lagrange import MIN_RELATIVE_MULTIPLIER
 from rcpo_jax.presets import load_preset
 
 ALPHA = 0.25
@@ -49,7 +50,9 @@ def test_without_the_constraint_the_policy_goes_past_the_feasible_optimum():
     cfg = bandit_config(cost_limit=10.0, iterations=600)
     state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
     assert greedy_action(cfg, state) > 0.9
-    assert float(metrics["lagrange_multiplier"][-1]) == 0.0
+    # the normalized update's floor: mu at MIN_RELATIVE_MULTIPLIER x mu_0, lambda = kappa x mu
+    floor = MIN_RELATIVE_MULTIPLIER * cfg.multiplier_init * float(state.multiplier_scale)
+    assert float(metrics["lagrange_multiplier"][-1]) == pytest.approx(floor, rel=1e-4)
     assert float(metrics["episode_cost"][-1]) > ALPHA
 
 
@@ -188,18 +191,24 @@ def test_pid_lagrangian_damps_the_multiplier():
     assert constraint <= ALPHA + 0.03, f"mean tail J_C {constraint} > alpha {ALPHA} + 0.03"
 
 
-def test_lambda_stays_within_its_reach_times_the_largest_violation(two_seed_run):
-    """lambda_K <= lambda_0 + sum_k eta1(k) max(0, J_C,k - alpha) <= reach x the largest gap: the
-    bound the run header prints (``schedules.lambda_reach``)."""
+def test_lambda_stays_within_its_reach(two_seed_run):
+    """The bound the run header prints (``lagrange.describe_reach``) for the normalized update:
+    log mu_I rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), and the P term adds at
+    most kp, so lambda <= kappa mu_0 exp(sum_k eta1(k) max(0, v_k) + kp)."""
     from rcpo_jax.schedules import lambda_reach
 
-    cfg, _, metrics = two_seed_run
+    cfg, states, metrics = two_seed_run
+    rule = cfg.multiplier_rule
     rates = np.asarray(metrics["lambda_lr"][0])
+    reach = lambda_reach(rule.rate, cfg.num_iterations)
+    np.testing.assert_allclose(np.sum(rates), reach, rtol=1e-4)
     for seed in range(2):
-        gap = np.maximum(np.asarray(metrics["episode_cost"][seed]) - ALPHA, 0.0)
+        kappa = float(states.multiplier_scale[seed])
         lam = np.asarray(metrics["lagrange_multiplier"][seed])
-        assert np.all(lam <= cfg.lambda_init + np.cumsum(rates * gap) + 1e-5)
-        assert lam.max() <= lambda_reach(cfg.lambda_lr, cfg.num_iterations) * gap.max() + 1e-5
+        # the violation v_k <= 1, so the integral's rise up to k is at most sum_{j<=k} eta1(j)
+        bound = kappa * rule.initial * np.exp(np.cumsum(rates) + rule.kp + 2 * rule.kd)
+        assert np.all(lam <= bound * (1 + 1e-5))
+        assert lam.max() <= kappa * rule.initial * np.exp(reach + rule.kp + 2 * rule.kd) * (1 + 1e-5)
 
 
 @pytest.mark.slow
