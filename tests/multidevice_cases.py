@@ -27,20 +27,22 @@ ITERATIONS = 3
 
 # One update per iteration is the whole batch (num_minibatches = 1), so the mean of the devices'
 # gradients is the global batch's gradient; the entropy estimate's noise is per device, hence 0.
+# The paper's multiplier update: the normalized one reads the rollout's reward and cost spreads,
+# reduced across devices in another order than on one device (equal only to float rounding).
 BANDIT = dict(env="bandit", cost="square", cost_limit=0.25, num_envs=8, unroll_length=1,
               batch_size=8, num_minibatches=1, num_epochs=2, episode_length=1,
               num_timesteps=8 * ITERATIONS, discount=0.9, reward_scaling=1.0, entropy_cost=0.0,
               normalize_observations=True, policy_hidden_sizes=(8,), value_hidden_sizes=(8,),
-              lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
+              lambda_update="paper", lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
 CHAIN = dict(env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes",
              num_envs=8, unroll_length=4, batch_size=8, num_minibatches=1, num_epochs=2,
              episode_length=8, num_timesteps=32 * ITERATIONS, discount=0.97, reward_scaling=1.0,
              entropy_cost=0.0, normalize_observations=True, policy_hidden_sizes=(8,),
-             value_hidden_sizes=(8,), lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
+             value_hidden_sizes=(8,), lambda_update="paper", lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
 CLI_BANDIT = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
     "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
-    "--entropy-cost", "0.01", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
+    "--entropy-cost", "0.01", "--lambda-update", "paper", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
     "--value-hidden-sizes", "8", "--log-every", "2", "--quiet", "--plots", "false",
     "--tensorboard", "false",
 ]

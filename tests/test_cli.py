@@ -139,7 +139,7 @@ def _preset_file(tmp_path, text):
     (lambda t: ["--preset", _preset_file(t, '{"env": "bandit",')], "preset {path}: not valid JSON"),
     (lambda t: ["--preset", _preset_file(t, '[1, 2]')],
      "preset {path}: must be a JSON object of config fields, got a list"),
-    (["--actor-lr", "inf"], "actor_lr: must be a finite number > 0 or a Schedule, got inf"),
+    (["--actor-lr", "inf"], "actor_lr: must be a finite number that float32 holds"),
     (["--actor-lr", '{"init": 3e-4,'], "argument --actor-lr: must be a number or a schedule, not valid JSON"),
     (["--actor-lr", '{"init": 3e-4, "speed": 2}'],
      "argument --actor-lr: unknown schedule key(s) ['speed']; valid: ['init', 'kind', 'tau', 'power']"),

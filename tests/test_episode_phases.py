@@ -117,7 +117,7 @@ def test_the_episodes_estimator_waits_for_full_episodes():
     alpha 0.5 every update raises it by eta1 * 0.5; partial episodes (J_C 0 or 1 from part of an
     episode) would pull it down or leave the sign to chance."""
     cfg = clock_config(True, constraint_estimator="episodes", learn_lambda=True, cost_limit=0.5,
-                       lambda_lr=1e-3)
+                       lambda_update="paper", lambda_lr=1e-3)
     _, metrics = run(cfg)
     lam = metrics["lagrange_multiplier"]
     updates = np.cumsum(metrics["episodes_completed"] > 0)

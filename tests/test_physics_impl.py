@@ -13,6 +13,7 @@ import envs
 import rcpo_jax
 from envs import physics
 from rcpo_jax.cli import build_parser, resolve_config
+from rcpo_jax.presets import load_preset
 
 TASKS = ("ant", "halfcheetah", "hopper", "walker2d", "humanoid", "swimmer")
 SOLVER_STOPS_EARLY = ("ant", "walker2d")
@@ -37,7 +38,8 @@ def test_config_and_cli_take_physics_impl():
                             num_minibatches=2)
     args = build_parser().parse_args(["--env", "ant", "--cost", "torque", "--physics-impl", "warp"])
     cfg, _, _ = resolve_config(args, has_gpu=False)
-    assert cfg.physics_impl == "warp" and cfg.num_envs == 64  # the CPU preset, on Warp
+    cpu_preset = load_preset("ant_torque_cpu")
+    assert cfg.physics_impl == "warp" and cfg.num_envs == cpu_preset["num_envs"]  # the CPU preset, on Warp
 
 
 def test_make_checks_physics_impl():
