@@ -6,6 +6,10 @@ import pytest
 
 import rcpo_jax
 
+# MJX Ant compiles for about a minute on 2 CPU cores; CI keeps one MJX task unmarked (swimmer,
+# tests/test_envs.py) and the tiny end-to-end training runs on the pure-JAX envs.
+pytestmark = pytest.mark.slow
+
 
 @pytest.fixture(scope="module")
 def ant_run():
