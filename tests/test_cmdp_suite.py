@@ -51,3 +51,13 @@ def test_the_papers_update_depends_on_the_cost_scale():
     lam, ratio = relative_trajectories("paper")
     assert np.max(np.abs(lam[2] - lam[1])) > 0.5 * np.max(np.abs(lam[1]))
     assert np.max(np.abs(ratio[2] - ratio[1])) > 0.05
+
+
+def test_the_default_solves_suite_members_at_both_extreme_cost_scales():
+    """Two random members of the suite, penalties at scale 0.01 and 100, one seed each, at the
+    suite's budget: the final stochastic policy, evaluated exactly, is feasible within 3% of the
+    cost range and within 10% of the optimum's return (the suite's scoring rule)."""
+    instances = [suite.random_instances(16, 0)[i] for i in (9, 5)]  # scale 0.01 and 100
+    rows = suite.train_random("normalized", instances, seeds=1, iterations=suite.RANDOM_ITERATIONS)
+    for row in rows:
+        assert row["solved"], row
