@@ -136,7 +136,8 @@ def main(argv=None) -> int:
     import jax
     from jax.profiler import ProfileData
 
-    from throughput import _rcpo_trainer, _strip_weak
+    from harness import strip_weak
+    from throughput import rcpo_trainer
 
     overrides = {}
     for item in args.override:
@@ -145,10 +146,10 @@ def main(argv=None) -> int:
     if args.cpu_test:
         overrides.update(batch_size=8, num_minibatches=2, lambda_lr=1e-4)
         args.num_envs = min(args.num_envs, 16)
-    cfg, trainer, _, _ = _rcpo_trainer(args.num_envs, overrides)
+    cfg, trainer, _, _ = rcpo_trainer(args.num_envs, overrides)
     step = jax.jit(trainer.train_step, donate_argnums=(0,))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    state = jax.tree.map(lambda x: jax.device_put(x.copy()), _strip_weak(state))
+    state = jax.tree.map(lambda x: jax.device_put(x.copy()), strip_weak(state))
     # The traced calls run this executable, so the profile's hlo_op names are its instructions.
     compiled = step.lower(state).compile()
     names = op_names(compiled.as_text())

@@ -1,4 +1,4 @@
-"""bench/throughput.py's pure helpers (the GPU measurements themselves run only in bench/)."""
+"""bench/throughput.py's and bench/variants.py's pure helpers (the GPU measurements run only in bench/)."""
 
 import json
 import os
@@ -18,7 +18,12 @@ def throughput():
     return load_bench_module("throughput.py")
 
 
-def test_time_breakdown_splits_a_step_into_rollout_and_sgd(throughput):
+@pytest.fixture(scope="module")
+def variants():
+    return load_bench_module("variants.py")
+
+
+def test_time_breakdown_splits_a_step_into_rollout_and_sgd(variants):
     # 4 epochs take 1.0 s, 1 epoch 0.4 s: an epoch is 0.2 s, so SGD 0.8 s and rollout + GAE 0.2 s;
     # 327,680 steps at a raw 1.6384M steps/s is 0.2 s of physics.
     results = [
@@ -26,11 +31,11 @@ def test_time_breakdown_splits_a_step_into_rollout_and_sgd(throughput):
         dict(name="rcpo-4096-epochs1", status="ok", median_step_s=0.4, env_steps_per_call=327_680),
         dict(name="limit-4096", status="ok", steps_per_s=1_638_400.0),
     ]
-    split = throughput.time_breakdown(results, 4096, num_epochs=4)
+    split = variants.time_breakdown(results, 4096, num_epochs=4)
     assert split == pytest.approx(dict(step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.2))
 
 
-def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(throughput):
+def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(variants):
     # rollout + GAE 0.2 s of which the policy rollout alone is 0.15 s (GAE and the rest 0.05 s);
     # random actions through our wrappers 0.12 s against 0.1 s of raw physics (Brax's wrappers):
     # our wrappers 0.02 s, policy and bookkeeping 0.03 s.
@@ -43,70 +48,70 @@ def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(throu
         dict(name="rcpo-4096-perarray", status="ok", median_step_s=1.1, env_steps_per_call=327_680),
         dict(name="rcpo-4096-bf16", status="ok", median_step_s=0.95, env_steps_per_call=327_680),
     ]
-    split = throughput.time_breakdown(results, 4096, num_epochs=4)
+    split = variants.time_breakdown(results, 4096, num_epochs=4)
     assert split == pytest.approx(dict(
         step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.1, rollout_s=0.15,
         gae_and_rest_s=0.05, our_wrappers_s=0.02, policy_and_bookkeeping_s=0.03,
         flat_optimizer_saving_s=0.1, bf16_critic_saving_s=0.05))
 
 
-def test_time_breakdown_needs_both_rcpo_variants(throughput):
+def test_time_breakdown_needs_both_rcpo_variants(variants):
     results = [dict(name="rcpo-4096", status="ok", median_step_s=1.0, env_steps_per_call=1),
                dict(name="rcpo-4096-epochs1", status="skipped")]
-    assert throughput.time_breakdown(results, 4096) is None
+    assert variants.time_breakdown(results, 4096) is None
 
 
-def test_breakdown_variant_passes_the_config_checks(throughput):
+def test_breakdown_variant_passes_the_config_checks(throughput, variants):
     # The one-epoch variant has 32 actor updates per iteration, so its lambda_lr must be below
     # 3e-4 x 32 for RCPOConfig's timescale check (the first GPU run failed there).
     from rcpo_jax import RCPOConfig
 
     args = throughput.build_parser().parse_args(
         ["--sizes", "4096", "--parts", "rcpo", "--breakdown", "--triton-variant"])
-    for spec in throughput._plan(args):
+    for spec in variants.plan(args):
         cfg = RCPOConfig(env="ant", cost="torque", num_envs=spec["num_envs"], batch_size=2048,
                          num_minibatches=32, **spec["overrides"])
         assert cfg.num_epochs in (1, 4)
 
 
-def test_plan_runs_the_training_size_triple_first(throughput):
+def test_plan_runs_the_training_size_triple_first(throughput, variants):
     # A budget cut drops the tail of the plan, so limit, Brax PPO and rcpo-jax at 4096 envs (the
     # two target ratios) and the time breakdown come first, then the other sizes, then Triton.
     args = throughput.build_parser().parse_args(
         ["--breakdown", "--triton-variant", "--cmdbuf-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
-    names = [spec["name"] for spec in throughput._plan(args)]
+    names = [spec["name"] for spec in variants.plan(args)]
     assert names[:7] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1",
                          "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-perarray"]
     assert names[7] == "rcpo-4096-bf16"
     assert names[8:14] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
     assert names[14:] == ["rcpo-4096-triton", "rcpo-4096-cmdbuf", "limit-4096-triton",
                           "limit-4096-cmdbuf", "ppo-4096-triton", "ppo-4096-cmdbuf"]
-    flags = {spec["name"]: spec["env"]["XLA_FLAGS"] for spec in throughput._plan(args) if "env" in spec}
+    flags = {spec["name"]: spec["env"]["XLA_FLAGS"] for spec in variants.plan(args) if "env" in spec}
     assert flags["rcpo-4096-cmdbuf"].endswith("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL")
     assert flags["limit-4096-triton"].endswith("--xla_gpu_triton_gemm_any=true")
-    ppo = {spec["name"]: spec for spec in throughput._plan(args) if spec["kind"] == "ppo"}
+    ppo = {spec["name"]: spec for spec in variants.plan(args) if spec["kind"] == "ppo"}
     assert ppo["ppo-4096"]["num_timesteps"] == 2 and ppo["ppo-4096"]["measure_policies"]
     assert ppo["ppo-1024"]["num_timesteps"] == 1 and not ppo["ppo-1024"]["measure_policies"]
 
 
-def test_plan_with_one_size_puts_the_breakdown_after_it(throughput):
+def test_plan_with_one_size_puts_the_breakdown_after_it(throughput, variants):
     args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
-    assert [spec["name"] for spec in throughput._plan(args)] == [
+    assert [spec["name"] for spec in variants.plan(args)] == [
         "limit-4096", "rcpo-4096", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
         "rcpo-4096-perarray", "rcpo-4096-bf16"]
 
 
-def test_option_variants_alone_follow_the_training_size(throughput):
+def test_option_variants_alone_follow_the_training_size(throughput, variants):
     args = throughput.build_parser().parse_args(["--sizes", "4096,1024", "--parts", "rcpo", "--option-variants"])
-    assert [spec["name"] for spec in throughput._plan(args)] == [
+    assert [spec["name"] for spec in variants.plan(args)] == [
         "rcpo-4096", "rcpo-4096-perarray", "rcpo-4096-bf16", "rcpo-1024"]
-    overrides = {spec["name"]: spec["overrides"] for spec in throughput._plan(args)}
+    overrides = {spec["name"]: spec["overrides"] for spec in variants.plan(args)}
     assert overrides["rcpo-4096-perarray"] == dict(flat_optimizer_state=False)
 
 
-def test_plan_without_the_training_size_still_runs_the_breakdown(throughput):
+def test_plan_without_the_training_size_still_runs_the_breakdown(throughput, variants):
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
-    assert [spec["name"] for spec in throughput._plan(args)] == [
+    assert [spec["name"] for spec in variants.plan(args)] == [
         "rcpo-1024", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
         "rcpo-4096-perarray", "rcpo-4096-bf16"]
 
@@ -131,7 +136,7 @@ def test_fusion_counter_counts_fusion_calls_per_computation():
 
 
 @pytest.mark.slow
-def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path):
+def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path, throughput):
     """The rcpo-jax worker end to end on MJX Ant (8 envs, CPU): init is compiled before the
     worker's turn, so inside the turn it only runs (an eager 4096-env MJX init took ~66 s of each
     turn on an H100), and the timed train_steps compile nothing."""
@@ -154,7 +159,7 @@ def test_rollout_alone_variants_time_one_train_steps_collection(throughput):
     overrides = dict(batch_size=8, num_minibatches=2, lambda_lr=1e-4)
     for mode in ("policy", "random"):
         result = throughput.bench_rollout(8, mode, iters=2, overrides=overrides)
-        cfg, *_ = throughput._rcpo_trainer(8, overrides)
+        cfg, *_ = throughput.rcpo_trainer(8, overrides)
         assert result["env_steps_per_call"] == cfg.env_steps_per_iteration
         assert result["compiles_during_device_phase"]["backend_compiles"] == 0
         assert result["median_call_s"] > 0 and result["steps_per_s"] > 0
