@@ -358,7 +358,7 @@ def default_hooks(progress: str = "auto", tensorboard: bool = True, csv_log: boo
 
 # ----------------------------------------------------------------------------- readers
 def read_jsonl(path: pathlib.Path) -> List[Row]:
-    """The rows of a ``metrics.jsonl`` file, or of a gzipped one (``.gz``: how ``bench/results``
+    """The rows of a ``metrics.jsonl`` file, or of a gzipped one (``.gz``: how ``results/``
     archives them); ``None`` stays ``None``."""
     path = pathlib.Path(path)
     with (gzip.open(path, "rt") if path.suffix == ".gz" else open(path)) as f:

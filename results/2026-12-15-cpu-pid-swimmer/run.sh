@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The CPU plain-vs-PID comparison on MJX swimmer (docs/results.md). From the repo root:
-#   bash bench/results/2026-12-15-cpu-pid-swimmer/run.sh [OUT]   (about 25 min on 2 CPU cores)
+#   bash results/2026-12-15-cpu-pid-swimmer/run.sh [OUT]   (about 25 min on 2 CPU cores)
 set -euo pipefail
 out=${1:-runs/pid_swimmer}
 common=(--preset swimmer_torque --num-envs 128 --batch-size 64 --num-minibatches 8 --num-epochs 4

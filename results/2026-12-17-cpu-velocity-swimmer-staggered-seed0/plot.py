@@ -2,7 +2,7 @@
 """Swimmer velocity, seed 0, on the CPU: the lockstep run (2026-12-16, before stagger_episodes)
 beside the staggered one (2026-12-17). Per iteration: the rollout J_C estimate that drives lambda,
 the J_C of the episodes that ended in it, and lambda. From the repo root:
-  python bench/results/2026-12-17-cpu-velocity-swimmer-staggered-seed0/plot.py
+  python results/2026-12-17-cpu-velocity-swimmer-staggered-seed0/plot.py
 writes docs/results/velocity_swimmer_phases_cpu.png."""
 
 import pathlib
@@ -17,7 +17,7 @@ from rcpo_jax.logs import load_metrics  # noqa: E402
 HERE = pathlib.Path(__file__).resolve().parent
 RUNS = {"lockstep (2026-12-16)": HERE.parent / "2026-12-16-cpu-velocity-swimmer-seed0",
         "staggered (2026-12-17)": HERE}
-OUT = HERE.parents[2] / "docs" / "results" / "velocity_swimmer_phases_cpu.png"
+OUT = HERE.parents[1] / "docs" / "results" / "velocity_swimmer_phases_cpu.png"
 
 
 fig, axes = plt.subplots(3, 2, figsize=(11, 8), sharex=True, sharey="row")

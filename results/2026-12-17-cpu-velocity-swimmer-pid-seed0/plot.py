@@ -3,7 +3,7 @@
 beside the PID Lagrangian (kp = kd = 0.01, smoothing 0.9; seeds 0 and 1), all staggered. Per
 iteration: the rollout J_C estimate that drives lambda (limit 25 dashed), the episode reward and
 lambda. From the repo root:
-  python bench/results/2026-12-17-cpu-velocity-swimmer-pid-seed0/plot.py
+  python results/2026-12-17-cpu-velocity-swimmer-pid-seed0/plot.py
 writes docs/results/velocity_swimmer_pid_cpu.png."""
 
 import pathlib
@@ -19,7 +19,7 @@ HERE = pathlib.Path(__file__).resolve().parent
 RUNS = {"plain update, seed 0": HERE.parent / "2026-12-17-cpu-velocity-swimmer-staggered-seed0",
         "PID 0.01 / 0.01 / 0.9, seed 0": HERE,
         "PID 0.01 / 0.01 / 0.9, seed 1": HERE.parent / "2026-12-17-cpu-velocity-swimmer-pid-seed1"}
-OUT = HERE.parents[2] / "docs" / "results" / "velocity_swimmer_pid_cpu.png"
+OUT = HERE.parents[1] / "docs" / "results" / "velocity_swimmer_pid_cpu.png"
 
 
 fig, axes = plt.subplots(3, 1, figsize=(8, 8), sharex=True)

@@ -15,5 +15,5 @@ done
 # The 6-seed figures of docs/benchmarks.md (seeds 0-2 from the folders above, pooled), written as
 # ../comparison_6seeds.json:
 #   python3 experiments/lambda_dynamics.py --folders \
-#     float32=bench/results/2026-12-15-cpu-pid-swimmer/plain+bench/results/2026-12-15-cpu-bf16-swimmer/seeds3to5/float32 \
-#     bfloat16=bench/results/2026-12-15-cpu-bf16-swimmer/f32_output+bench/results/2026-12-15-cpu-bf16-swimmer/seeds3to5/bfloat16
+#     float32=results/2026-12-15-cpu-pid-swimmer/plain+results/2026-12-15-cpu-bf16-swimmer/seeds3to5/float32 \
+#     bfloat16=results/2026-12-15-cpu-bf16-swimmer/f32_output+results/2026-12-15-cpu-bf16-swimmer/seeds3to5/bfloat16

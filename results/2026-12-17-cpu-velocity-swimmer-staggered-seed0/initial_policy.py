@@ -1,7 +1,7 @@
 """J_C of the swimmer velocity preset's initial policy (seed 0's init, sampled actions) on 128
 fresh 1000-step episodes, to set beside the first iterations' rollout estimates (444, 233), which
 see the physics of all envs bunched near the reset. From the repo root (about 1 min on 2 cores):
-    python3 bench/results/2026-12-17-cpu-velocity-swimmer-staggered-seed0/initial_policy.py
+    python3 results/2026-12-17-cpu-velocity-swimmer-staggered-seed0/initial_policy.py
 """
 import dataclasses
 import json

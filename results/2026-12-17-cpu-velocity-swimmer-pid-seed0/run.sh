@@ -4,7 +4,7 @@
 # of J_C, smoothing 0.9: a gap of 20 counts adds 0.2 to lambda, about the reward per step at the
 # velocity threshold). The plain-update twin is ../2026-12-17-cpu-velocity-swimmer-staggered-seed0.
 # A resumable single run on the 2-core CPU machine, 2048 envs. From the repo root:
-#   bash bench/results/2026-12-17-cpu-velocity-swimmer-pid-seed0/run.sh [OUT]
+#   bash results/2026-12-17-cpu-velocity-swimmer-pid-seed0/run.sh [OUT]
 # (SEED=1 bash ... runs another seed, into runs/velocity_swimmer_cpu_pid_seed1 by default)
 # then: python3 experiments/lambda_dynamics.py --folders plain=PLAIN_OUT pid=OUT
 set -euo pipefail

@@ -2,7 +2,7 @@
 # The bfloat16 critic's learning check on the Mars rover (known optimum: P(crater) <= 0.05,
 # lambda* = 0.63): the mars_rover_crater preset (critic: one hidden layer of 32), 6 seeds in one
 # jit per critic dtype. From the repo root, about 3 min on 2 CPU cores:
-#   bash bench/results/2026-12-15-cpu-bf16-rover/run.sh [OUT]
+#   bash results/2026-12-15-cpu-bf16-rover/run.sh [OUT]
 set -euo pipefail
 out=${1:-runs/bf16_rover}
 for dtype in float32 bfloat16; do
