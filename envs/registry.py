@@ -18,8 +18,7 @@ CONSTRAINTS = ("mean", "sum", "discounted")
 
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     # torque: J_C = episode mean of mean_i |a_i|; alpha about half the torque of the unconstrained
-    # policy trained on a GPU (lambda fixed at 0, 3 seeds; docs/envs.md): ant 0.241 (50M steps),
-    # halfcheetah 0.48, hopper 0.51, walker2d 0.46, humanoid 0.50, swimmer 0.58 (3.4M-10M steps).
+    # policy trained on a GPU (lambda fixed at 0; docs/envs.md has the trained torques).
     # velocity: Safety-Gymnasium's 25 per 1000 steps.
     "ant": {"torque": 0.12, "velocity": 25.0},
     "halfcheetah": {"torque": 0.25, "velocity": 25.0},

@@ -80,16 +80,15 @@ class RCPOConfig:
       max_grad_norm: global-norm gradient clipping for actor and critic; ``None`` disables it.
       flat_optimizer_state: keep each network's Adam moments as one flat vector
         (``optax.flatten``) instead of one array per parameter: the same updates, in fewer and
-        larger kernels per SGD step (XLA:CPU: 152 fused kernels per minibatch step instead of
-        190 for Ant's networks); 8.8 ms of a 355 ms Ant step less on an H100. On by default;
-        checkpoints saved before it existed (one array per parameter) restore with it off
-        (``checkpoint.LEGACY_DEFAULTS``).
+        larger kernels per SGD step, which is launch-bound on a GPU (kernel counts and timings:
+        docs/benchmarks.md). On by default; checkpoints whose config lacks the field (one array
+        per parameter) restore with it off (``checkpoint.LEGACY_DEFAULTS``).
       critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: the
         matmuls and activations of its hidden layers in bfloat16; its output layer, parameters,
         gradients, Adam states and values in float32). The critic holds most of the FLOPs
         (Ant: 5 layers of 256 against the actor's 4 of 32); the actor stays float32 because
-        PPO's probability ratios need it. bfloat16 saved 19.3 ms of a 355 ms Ant step on an
-        H100; MJX learning checks have not shown it keeps results (docs/benchmarks.md), so
+        PPO's probability ratios need it. bfloat16 shortens an Ant step on a GPU, but the MJX
+        learning checks have not shown that it keeps results (both in docs/benchmarks.md), so
         "float32" is the default.
       physics_impl: MJX's implementation for the MJX envs: "jax" (default; Brax's MJX pipeline)
         or "warp" (MJX's Warp implementation of the same model and options; needs the [warp]
@@ -113,12 +112,13 @@ class RCPOConfig:
         Without it all envs reset together and, in an env that never terminates (swimmer,
         halfcheetah), every episode ends in the same iteration forever: each iteration's
         rollout then sees one window of the episode, so the
-        "rollout" J_C estimate swings with the episode's phase (swimmer velocity: 521 in the
-        iteration after each reset, ~0 between; docs/results.md) and lambda with it. The
+        "rollout" J_C estimate swings with the episode's phase (swimmer velocity: large in the
+        iteration after each reset, near 0 between; docs/results.md) and lambda with it. The
         shortened first episodes are not samples of J_C or of the episode reward: an episode
         truncated before its full ``episode_length`` is left out of ``completed_episode_cost``,
         ``episode_reward`` and the "episodes" estimator (one that terminates is kept). On by
-        default; runs saved before it existed ran without it (``checkpoint.LEGACY_DEFAULTS``).
+        default; checkpoints whose config lacks the field ran without it
+        (``checkpoint.LEGACY_DEFAULTS``).
       num_devices: data parallelism (docs/multidevice.md). 1 (default): one device, the
         single-device trainer. N > 1: the first N devices of ``jax.devices()`` (every process's,
         in a multi-process run) each step ``num_envs / N`` envs and take ``1 / N`` of every

@@ -27,8 +27,8 @@ def actor_loss(
     """PPO clipped surrogate on the penalized-reward advantage, minus an entropy bonus.
 
     L = -mean(min(rho A, clip(rho, 1 - eps, 1 + eps) A)) - entropy_cost * mean(H[pi]),
-    rho = pi_theta(a|s) / pi_behaviour(a|s). This is the seed's eq. 8 gradient with the PPO base
-    learner of the paper's MuJoCo experiments.
+    rho = pi_theta(a|s) / pi_behaviour(a|s). This is the gradient of eq. 8 of Tessler, Mankowitz
+    & Mannor (2019) with the PPO base learner of the paper's MuJoCo experiments.
 
     Args:
       normalized_obs: ``[N, obs]``; raw_actions: ``[N, act]`` or ``[N]`` int32;

@@ -46,7 +46,7 @@ def shard_map(f, mesh: Mesh, in_specs, out_specs):
 @dataclasses.dataclass(frozen=True)
 class DataParallel:
     """The collectives of one ``train_step``; with ``axis_name=None`` (one device) each is the
-    identity, so the single-device trainer runs exactly the operations it always did.
+    identity, so the single-device trainer runs no extra operation.
 
     Attributes:
       axis_name: the mesh axis inside ``shard_map``, or ``None``.

@@ -42,8 +42,8 @@ class ResetNonfiniteEnvs(Wrapper):
 
     Goes between ``RecordFinalObs`` and Brax's ``AutoResetWrapper``, so the auto-reset's own
     ``where`` over the physics state does the replacement (a second pass after it, a ``where`` and
-    a finiteness test per ``mjx.Data`` leaf, cost ~140 more fused kernels per env step as XLA:CPU
-    compiles it: ``bench/fusions.py``). The step is recorded as a termination with reward and
+    a finiteness test per ``mjx.Data`` leaf, would add many fused kernels to every env step:
+    ``bench/fusions.py`` counts them). The step is recorded as a termination with reward and
     cost 0, a finite successor observation (the reset one) and ``info["nonfinite"] = 1``, so
     neither GAE nor the episode sums see a NaN.
 
@@ -231,7 +231,7 @@ def make_unroll(
         cut_short = truncation * (stats.length < full_episode_steps)
         ended = done * (1.0 - reset_bad) * (1.0 - cut_short)
         # per-env sums, reduced once after the rollout: elementwise adds fuse with the episode
-        # sums above, four reductions per env step would not (7 fewer kernels per step on CPU)
+        # sums above, four reductions per env step would not (fewer kernels per step)
         completed = CompletedEpisodes(
             count=carry.completed.count + ended,
             reward=carry.completed.reward + ended * stats.reward,

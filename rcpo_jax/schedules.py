@@ -1,7 +1,8 @@
 """Learning-rate schedules for the three RCPO timescales and the check that orders them.
 
 A schedule is indexed by the RCPO iteration k (one rollout + one round of actor/critic SGD + one
-lambda step), never by optimizer updates: the seed's eta_i(k) are per-iteration step sizes. The
+lambda step), never by optimizer updates: the eta_i(k) of Tessler, Mankowitz & Mannor (2019) are
+per-iteration step sizes. The
 same formula is evaluated with NumPy on the host (for the ordering check, before anything
 compiles) and with jax.numpy inside optax (for training); tests assert the two agree.
 """
@@ -23,7 +24,7 @@ class Schedule:
 
     The inverse-power form meets the Robbins-Monro conditions (sum eta = inf, sum eta^2 < inf)
     for 0.5 < power <= 1; choosing a larger power for lambda than for the actor also gives
-    eta1 / eta2 -> 0, the seed's Assumption 2.3.
+    eta1 / eta2 -> 0, Assumption 2.3 of Tessler, Mankowitz & Mannor (2019).
     """
 
     init: float
@@ -117,8 +118,8 @@ def check_timescales(
     The rates compared are per RCPO iteration: lambda takes one step per iteration, while actor and
     critic each take ``sgd_updates_per_iteration`` (epochs x minibatches) optimizer steps, so their
     per-iteration rates are ``lr(k) * sgd_updates_per_iteration``. (Comparing a single lambda step
-    with a single minibatch step instead would make lambda move ~100x slower than the ordering
-    requires, which a public reimplementation found too slow to reach the constraint.)
+    with a single minibatch step instead would make lambda move ``sgd_updates_per_iteration``
+    times slower than the ordering requires: too slow to reach the constraint.)
 
     Raises:
       ValueError naming the rates and the first iteration k where the ordering fails.

@@ -156,7 +156,7 @@ def build_env(cfg: RCPOConfig, env=None, num_worlds: Optional[int] = None):
 
 def observation_size(env) -> int:
     """Observation length of an unbatched env, found by tracing ``reset`` (Brax's own
-    ``observation_size`` runs an eager MJX reset: tens of seconds on a CPU)."""
+    ``observation_size`` runs an eager MJX reset, which is slow on a CPU)."""
     return int(jax.eval_shape(env.reset, jax.random.PRNGKey(0)).obs.shape[-1])
 
 
