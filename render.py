@@ -2,7 +2,7 @@
 """Render a rollout of a run's latest checkpoint: ``python render.py RUN_DIR``.
 
 Writes RUN_DIR/render/rollout.html (Brax's viewer) and rollout.mp4 (MuJoCo's renderer, where an
-OpenGL context exists). Same as ``python -m rcpo_jax.render``; see docs/results-tools.md.
+OpenGL context exists). Same as ``python -m rcpo_jax.host.render``; see docs/results-tools.md.
 """
 
 import os
@@ -16,6 +16,6 @@ if __name__ == "__main__":
     if (not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY")
             and ctypes.util.find_library("EGL") is not None):
         os.environ["MUJOCO_GL"] = "egl"
-    from rcpo_jax.render import main
+    from rcpo_jax.host.render import main
 
     sys.exit(main())

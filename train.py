@@ -7,7 +7,7 @@ Every ``RCPOConfig`` field is a flag (``--cost-limit 0.2``); ``--preset`` picks 
 
 import sys
 
-from rcpo_jax.cli import main
+from rcpo_jax.host.cli import main
 
 if __name__ == "__main__":
     sys.exit(main())

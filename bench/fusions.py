@@ -3,7 +3,7 @@ needs no GPU.
 
 Compiles, for MJX Ant with the torque cost, (1) a ``lax.scan`` of env steps through Brax's own
 training wrappers (``brax.envs.wrappers.training.wrap``, what the bench's limit steps), (2) the
-same through ``rcpo_jax.rollout.wrap_for_training``, and (3) rcpo-jax's ``train_step``, and
+same through ``rcpo_jax.core.rollout.wrap_for_training``, and (3) rcpo-jax's ``train_step``, and
 prints the number of ``fusion`` calls in the largest computations of each (the scan body is
 among them). Counts depend on the backend (default: this machine's; XLA:GPU also merges
 independent small kernels horizontally, which XLA:CPU does not, so CPU counts are an upper bound
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
 
     import envs
     import rcpo_jax
-    from rcpo_jax.rollout import wrap_for_training
+    from rcpo_jax.core.rollout import wrap_for_training
     from throughput import random_action_scan  # bench/ is sys.path[0] when run as a script
 
     num_envs = args.num_envs

@@ -74,7 +74,7 @@ def parse_args(argv=None) -> argparse.Namespace:
 def config_for(args, num_devices: int):
     """The ``ant_torque`` preset at ``num_devices`` times the per-device sizes."""
     from rcpo_jax import RCPOConfig
-    from rcpo_jax.presets import load_preset
+    from rcpo_jax.core.presets import load_preset
 
     values = load_preset("ant_torque")
     values.update(num_envs=args.envs_per_device * num_devices,
@@ -97,9 +97,9 @@ def worker(args) -> Dict[str, Any]:
     """One device count: build, compile, warm up, time. Runs in its own process."""
     import jax
 
-    from rcpo_jax import parallel
-    from rcpo_jax.runner import compile_chunk
-    from rcpo_jax.train import make_trainer
+    from rcpo_jax.core import parallel
+    from rcpo_jax.host.runner import compile_chunk
+    from rcpo_jax.core.train import make_trainer
 
     mesh_of_one = args.worker == "1m"
     count = 1 if mesh_of_one else int(args.worker)

@@ -92,37 +92,37 @@ def _locomotion_spec(name: str) -> EnvSpec:
 
 
 def _mars_rover(**overrides):
-    from envs.mars_rover import MarsRover
+    from envs.mars_rover import MarsRover  # imports Brax: deferred so that listing stays light
 
     return MarsRover(**overrides)
 
 
 def _mars_rover_crater(state, action, next_state):
-    from envs.mars_rover import crater_cost
+    from envs.mars_rover import crater_cost  # imports Brax: deferred so that listing stays light
 
     return crater_cost(state, action, next_state)
 
 
 def _bandit(**overrides):
-    from envs.tiny import ConstrainedBandit
+    from envs.tiny import ConstrainedBandit  # imports Brax: deferred so that listing stays light
 
     return ConstrainedBandit(**overrides)
 
 
 def _squared_action(state, action, next_state):
-    from envs.tiny import squared_action_cost
+    from envs.tiny import squared_action_cost  # imports Brax: deferred so that listing stays light
 
     return squared_action_cost(state, action, next_state)
 
 
 def _risky_chain(**overrides):
-    from envs.tiny import RiskyChain
+    from envs.tiny import RiskyChain  # imports Brax: deferred so that listing stays light
 
     return RiskyChain(**overrides)
 
 
 def _chain_crater(state, action, next_state):
-    from envs.tiny import chain_crater_cost
+    from envs.tiny import chain_crater_cost  # imports Brax: deferred so that listing stays light
 
     return chain_crater_cost(state, action, next_state)
 

@@ -43,10 +43,10 @@ if str(REPO) not in sys.path:  # run as a script from anywhere
 
 import envs  # noqa: E402
 from envs import finite_cmdp, mars_rover, tiny  # noqa: E402
-from rcpo_jax.config import RCPOConfig  # noqa: E402
-from rcpo_jax.presets import load_preset  # noqa: E402
-from rcpo_jax.schedules import Schedule  # noqa: E402
-from rcpo_jax.train import make_trainer  # noqa: E402
+from rcpo_jax.core.config import RCPOConfig  # noqa: E402
+from rcpo_jax.core.presets import load_preset  # noqa: E402
+from rcpo_jax.core.schedules import Schedule  # noqa: E402
+from rcpo_jax.core.train import make_trainer  # noqa: E402
 
 SEEDS = 3
 DISCOUNT = 0.9

@@ -2,7 +2,7 @@
 """Lambda dynamics: the paper's plain multiplier update against the PID Lagrangian (issue 7).
 
 For each task, trains ``--seeds`` seeds with the plain update (``pid_kp = pid_kd = 0``) and the
-same seeds with PID gains, each group one vmapped sweep (``rcpo_jax.sweep.run_sweep``), and
+same seeds with PID gains, each group one vmapped sweep (``rcpo_jax.host.runner.run_sweep``), and
 reports per group, averaged over seeds:
 
   violation_area   sum over iterations of max(0, J_C,k - alpha) x (env steps per iteration) / 1e6:
@@ -42,9 +42,11 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rcpo_jax.config import RCPOConfig  # noqa: E402
-from rcpo_jax.presets import load_preset  # noqa: E402
-from rcpo_jax.sweep import SweepSpec, run_sweep, tail_mean  # noqa: E402
+from rcpo_jax.core.config import RCPOConfig  # noqa: E402
+from rcpo_jax.core.presets import load_preset  # noqa: E402
+from rcpo_jax.host.results import load_pooled_sweep, sweep_folders  # noqa: E402
+from rcpo_jax.host.runner import run_sweep  # noqa: E402
+from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
 
 
 # Task -> (preset, PID gains). Gains are in lambda per unit of J_C - alpha, so they scale with
@@ -86,9 +88,8 @@ def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     fixed-lambda baseline, e.g. ``fixed_lambda0`` for the unconstrained reference); members are
     cut to the iterations all of them logged (a sweep stopped by a time limit). ``folder`` may
     be a list of folders (or ``"DIR+DIR..."``) of one setting over other seeds (e.g. seeds 0-2
-    and 3-5 run as two sweeps): ``rcpo_jax.plots.load_pooled_sweep`` pools their members and
+    and 3-5 run as two sweeps): ``rcpo_jax.host.results.load_pooled_sweep`` pools their members and
     refuses differing settings or a repeated (group, seed)."""
-    from rcpo_jax.plots import load_pooled_sweep, sweep_folders
 
     folders = sweep_folders(folder)
     _, members, logged = load_pooled_sweep(folders)

@@ -4,7 +4,7 @@ constraint, per task (issue 7).
 
 Each input folder is one ``train.py --seeds N --fixed-lambda ...`` sweep of one task (what
 ``bench/gpu_session.sh OUT torque:TASK`` runs on the GPU and archives as ``torque_TASK.tgz``).
-The folders are read with ``rcpo_jax.plots.load_sweep`` (``sweep.json`` and each member's
+The folders are read with ``rcpo_jax.host.results.load_sweep`` (``sweep.json`` and each member's
 metrics), not ``results.json``, so a sweep stopped by its time limit still reports the iterations
 it logged (its ``env_steps`` column says how far it got).
 
@@ -43,8 +43,8 @@ import numpy as np
 REPO = pathlib.Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from rcpo_jax.plots import load_pooled_sweep, sweep_folders  # noqa: E402
-from rcpo_jax.sweep import Member, group_results, member_result  # noqa: E402
+from rcpo_jax.host.results import load_pooled_sweep, sweep_folders  # noqa: E402
+from rcpo_jax.host.sweep import Member, group_results, member_result  # noqa: E402
 
 # The curves ``member_result`` and the plot read; a member that logged nothing gets them empty.
 NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps")}
@@ -54,7 +54,7 @@ def load_sweep(folder) -> Dict[str, object]:
     """One task's sweep: its config, members with their metrics and result rows, and groups.
 
     ``folder`` may be ``"DIR+DIR..."`` (or a list of folders): sweeps of the same settings over
-    other seeds, pooled into one task by ``rcpo_jax.plots.load_pooled_sweep`` (their configs
+    other seeds, pooled into one task by ``rcpo_jax.host.results.load_pooled_sweep`` (their configs
     must agree except for the seed, and no (group, seed) may appear twice)."""
     folders = sweep_folders(folder)
     config, entries, logged = load_pooled_sweep(folders)

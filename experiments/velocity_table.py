@@ -56,7 +56,7 @@ PUBLISHED_STEPS_PER_S = 1900  # that library's rate (CPU envs, one GPU), for the
 
 def task_rows(folder: pathlib.Path) -> List[Dict[str, object]]:
     """One row per RCPO group of a velocity sweep folder (see the module docstring)."""
-    from rcpo_jax.checkpoint import ran_with
+    from rcpo_jax.host.checkpoint import ran_with
 
     task = figure3.load_sweep(folder)
     lockstep = not ran_with(task["config"], "stagger_episodes")

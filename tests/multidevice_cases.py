@@ -20,7 +20,8 @@ import jax  # noqa: E402
 import numpy as np  # noqa: E402
 
 import rcpo_jax  # noqa: E402
-from rcpo_jax import RCPOConfig, checkpoint, cli  # noqa: E402
+from rcpo_jax import RCPOConfig
+from rcpo_jax.host import checkpoint, cli  # noqa: E402
 
 NUM_DEVICES = 4
 ITERATIONS = 3

@@ -20,8 +20,8 @@ import numpy as np
 import pytest
 
 import rcpo_jax
-from rcpo_jax import checkpoint, cli
-from rcpo_jax.runner import NonFiniteError, RunContext
+from rcpo_jax.host import checkpoint, cli
+from rcpo_jax.host.hooks import NonFiniteError, RunContext
 
 STEPS_PER_ITERATION = 16
 BANDIT = [
@@ -134,7 +134,7 @@ _PAUSING_CLI = textwrap.dedent("""
         return await finalize(self, *args, **kwargs)
 
     temporary_path.finalize = paused_finalize
-    from rcpo_jax import cli
+    from rcpo_jax.host import cli
     sys.exit(cli.main(sys.argv[1:]))
 """)
 
@@ -230,7 +230,7 @@ def test_two_runs_started_at_once_on_one_folder_do_not_mix(straight_run, tmp_pat
     straight_dir, _, straight_state = straight_run
     run_dir = tmp_path / "run"
     procs = {seed: subprocess.Popen(
-        [sys.executable, "-m", "rcpo_jax.cli"] + bandit_flags(8, "--run-dir", str(run_dir),
+        [sys.executable, "-m", "rcpo_jax.host.cli"] + bandit_flags(8, "--run-dir", str(run_dir),
                                                             "--checkpoint-every", "2", "--seed", str(seed)),
         stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for seed in (0, 1)}
     results = {seed: (proc.wait(timeout=300), proc.stderr.read()) for seed, proc in procs.items()}
@@ -502,7 +502,7 @@ def _kill_at_a_random_point(argv, run_dir, rng, last_row=6):
     random delay of up to 0.25 s. Returns whether the kill landed before it ended by itself."""
     start = (checkpoint.list_checkpoints(run_dir) or [0])[-1]  # a resume logs on from there
     target = min(start + int(rng.integers(1, 5)), last_row)
-    proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.cli"] + argv,
+    proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli"] + argv,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
         deadline = time.monotonic() + 240

@@ -5,9 +5,11 @@ import json
 
 import pytest
 
-from rcpo_jax import RCPOConfig, cli
-from rcpo_jax.checkpoint import resume_config
-from rcpo_jax.presets import load_preset
+from rcpo_jax import RCPOConfig
+
+from rcpo_jax.host import cli
+from rcpo_jax.host.checkpoint import resume_config
+from rcpo_jax.core.presets import load_preset
 
 BANDIT_FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
@@ -48,7 +50,7 @@ def test_without_gpu_the_cpu_preset_is_announced():
 
 
 def test_chunk_length_divides_the_run():
-    from rcpo_jax.runner import chunk_length
+    from rcpo_jax.host.runner import chunk_length
 
     assert chunk_length(152, 10) == 8
     assert chunk_length(7, 10) == 7

@@ -5,7 +5,7 @@ import dataclasses
 import pytest
 
 from rcpo_jax import RCPOConfig, Schedule
-from rcpo_jax.presets import list_presets, load_preset
+from rcpo_jax.core.presets import list_presets, load_preset
 
 
 def test_defaults_are_brax_ant_settings_and_valid():

@@ -9,8 +9,8 @@ import pytest
 
 import rcpo_jax
 from rcpo_jax import RCPOConfig
-from rcpo_jax import runner
-from rcpo_jax.presets import load_preset
+from rcpo_jax.host import runner
+from rcpo_jax.core.presets import load_preset
 
 # Primitives that leave the device mid-program (host callbacks, infeed/outfeed) or print.
 HOST_PRIMITIVES = {"pure_callback", "io_callback", "debug_callback", "callback", "infeed", "outfeed",

@@ -10,8 +10,8 @@ from brax.envs.base import Env, State
 
 import rcpo_jax
 from rcpo_jax import RCPOConfig
-from rcpo_jax.gae import steps_per_episode
-from rcpo_jax.rollout import COST_KEY
+from rcpo_jax.core.gae import steps_per_episode
+from rcpo_jax.core.rollout import COST_KEY
 
 EPISODE_LENGTH = 10
 
@@ -125,7 +125,7 @@ def test_the_episodes_estimator_waits_for_full_episodes():
 
 
 def test_runs_saved_before_the_field_ran_in_lockstep():
-    from rcpo_jax.checkpoint import ran_with, saved_config
+    from rcpo_jax.host.checkpoint import ran_with, saved_config
 
     old = clock_config(False).to_dict()
     del old["stagger_episodes"]

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import rcpo_jax
-from rcpo_jax import cli, evaluate
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.core import evaluate as evaluator
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.host import cli, evaluate
 
 
 def bandit_config(**changes):
@@ -102,13 +103,13 @@ def test_trained_bandit_policy_evaluates_to_its_greedy_action():
 
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match="num_episodes: must be a positive integer"):
-        evaluate.make_evaluator(bandit_config(), constant(0.1), 0)
+        evaluator.make_evaluator(bandit_config(), constant(0.1), 0)
     with pytest.raises(SystemExit):
         evaluate.main(["/nonexistent-run", "--episodes", "0"])
 
 
 def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
-    pytest.importorskip("rcpo_jax.checkpoint")
+    pytest.importorskip("rcpo_jax.host.checkpoint")
     run_dir = tmp_path / "run"
     flags = ["--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
              "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",
@@ -130,11 +131,11 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
 
 
 def test_module_runs_as_a_command_without_the_double_import_warning():
-    # `python -m rcpo_jax.evaluate` warned (RuntimeWarning from runpy) while the package imported
-    # rcpo_jax.evaluate eagerly; the package now loads evaluate_policy on first use.
+    # `python -m rcpo_jax.host.evaluate` would warn (RuntimeWarning from runpy) if the package
+    # imported the command's module; it imports evaluate_policy from rcpo_jax.core.evaluate.
     result = subprocess.run(
-        [sys.executable, "-W", "error::RuntimeWarning", "-m", "rcpo_jax.evaluate", "--help"],
+        [sys.executable, "-W", "error::RuntimeWarning", "-m", "rcpo_jax.host.evaluate", "--help"],
         capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "found in sys.modules" not in result.stderr
-    assert rcpo_jax.evaluate_policy is evaluate.evaluate_policy
+    assert rcpo_jax.evaluate_policy is evaluate.evaluate_policy is evaluator.evaluate_policy

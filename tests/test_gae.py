@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from rcpo_jax.gae import compute_gae, max_truncations_per_env, successor_values
+from rcpo_jax.core.gae import compute_gae, max_truncations_per_env, successor_values
 
 
 def reference_gae(rewards, values, next_values, terminations, truncations, discount, lam):

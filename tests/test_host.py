@@ -9,7 +9,7 @@ import warnings
 
 import pytest
 
-from rcpo_jax import cli, host
+from rcpo_jax.host import cli, cpu as host
 
 
 def numpy_reference_split(batch: int, order: int, threads: int) -> bool:
@@ -89,7 +89,7 @@ def test_one_thread_gives_xla_a_pool_of_one():
     """The pool is what matters (jaxlib never splits on a pool of one): count XLA's Eigen
     worker threads in a fresh process after --cpu-threads' limit."""
     program = (
-        "from rcpo_jax.host import limit_cpu_threads\n"
+        "from rcpo_jax.host.cpu import limit_cpu_threads\n"
         "limit_cpu_threads(1)\n"
         "import os, jax, jax.numpy as jnp\n"
         "x = jnp.eye(3)[None].repeat(4, 0)\n"
@@ -105,9 +105,9 @@ def test_one_thread_gives_xla_a_pool_of_one():
 
 def test_the_lines_before_compiling_carry_the_warning(monkeypatch, tmp_path):
     """A single run counts its envs per device; a sweep's vmapped members count together."""
-    from rcpo_jax.config import RCPOConfig
-    from rcpo_jax.logs import run_header
-    from rcpo_jax.sweep import Member, _sweep_header
+    from rcpo_jax.core.config import RCPOConfig
+    from rcpo_jax.host.logs import run_header
+    from rcpo_jax.host.sweep import Member, sweep_header
 
     monkeypatch.setattr(host, "available_cpus", lambda: 2)
     cfg = RCPOConfig(env="swimmer", cost="velocity", num_envs=4096, batch_size=256,
@@ -121,7 +121,7 @@ def test_the_lines_before_compiling_carry_the_warning(monkeypatch, tmp_path):
     assert "\nwarning: on the CPU, 8192 envs per jitted call" in run_header(wide_ctx, 0)
     members = [Member(index=seed, name=f"rcpo_seed{seed}", kind="rcpo", seed=seed, cost_limit=25.0,
                       lambda_init=0.0, learn_lambda=True) for seed in range(2)]
-    header = _sweep_header(members)(ctx, 0)
+    header = sweep_header(members)(ctx, 0)
     assert "\nwarning: on the CPU, 8192 envs per jitted call" in header
 
 

@@ -6,7 +6,7 @@ import numpy as np
 import optax
 import pytest
 
-from rcpo_jax.lagrange import (
+from rcpo_jax.core.lagrange import (
     MIN_RELATIVE_MULTIPLIER,
     MultiplierRule,
     MultiplierUpdate,
@@ -24,7 +24,7 @@ from rcpo_jax.lagrange import (
     rollout_constraint_estimate,
     update_lagrange_multiplier,
 )
-from rcpo_jax.schedules import Schedule
+from rcpo_jax.core.schedules import Schedule
 
 
 def step(multiplier, estimate, alpha, lr=0.1, lambda_max=10.0, has_estimate=True):

@@ -11,8 +11,8 @@ import types
 import numpy as np
 import pytest
 
-from rcpo_jax import cli, logs
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.host import cli, logs, results
+from rcpo_jax.core.config import RCPOConfig
 
 BANDIT_FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
@@ -30,7 +30,7 @@ def cli_run(tmp_path_factory):
     with contextlib.redirect_stdout(out):
         assert cli.main(BANDIT_FLAGS + ["--run-dir", str(run_dir), "--log-every", "5",
                                         "--progress", "lines", "--checkpoint-every", "0"]) == 0
-    rows = logs.read_jsonl(run_dir / "metrics.jsonl")
+    rows = results.read_jsonl(run_dir / "metrics.jsonl")
     return run_dir, out.getvalue(), rows
 
 
@@ -41,7 +41,7 @@ def test_csv_has_one_row_per_iteration_with_the_metric_columns(cli_run):
         f.seek(0)
         header = next(csv.reader(f))
     assert len(table) == len(rows) == 10
-    assert header[:len(logs.LEADING_COLUMNS)] == list(logs.LEADING_COLUMNS)
+    assert header[:len(results.LEADING_COLUMNS)] == list(results.LEADING_COLUMNS)
     for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "actor_param_norm"):
         assert name in header, name
     for csv_row, json_row in zip(table, rows):
@@ -56,7 +56,7 @@ def test_tensorboard_events_hold_every_metric_the_rates_and_the_config(cli_run):
     run_dir, _, rows = cli_run
     event_files = list((run_dir / "tensorboard").glob("events.out.tfevents.*"))
     assert len(event_files) == 1
-    scalars = logs.read_tensorboard_scalars(run_dir / "tensorboard")
+    scalars = results.read_tensorboard_scalars(run_dir / "tensorboard")
     steps = np.array([r["env_steps"] for r in rows])
     for name, tag in (("episode_cost", "rcpo/episode_cost"), ("lagrange_multiplier", "rcpo/lagrange_multiplier"),
                       ("cost_limit", "rcpo/cost_limit"), ("lambda_lr", "lr/lambda_lr"),
@@ -145,7 +145,7 @@ def test_csv_of_a_resumed_run_appends_under_the_same_header(tmp_path):
         table = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in table] == [1, 2, 3, 4]
     assert "new_metric" not in table[0] and table[3]["episode_reward"] == ""
-    metrics = logs.load_metrics(tmp_path)  # falls back to the CSV when there is no JSONL
+    metrics = results.load_metrics(tmp_path)  # falls back to the CSV when there is no JSONL
     assert np.isnan(metrics["episode_reward"][3]) and metrics["env_steps"][-1] == 64.0
     # A fresh run in the same folder starts the file anew.
     fresh = logs.CsvLogger()
@@ -159,16 +159,16 @@ def test_format_helpers():
     assert logs.format_value(None).strip() == "n/a"
     assert logs.tensorboard_tag("lambda_lr") == "lr/lambda_lr"
     assert logs.tensorboard_tag("something_new") == "other/something_new"
-    assert logs.ordered_columns(["z", "env_steps", "iteration"]) == ["iteration", "env_steps", "z"]
+    assert results.ordered_columns(["z", "env_steps", "iteration"]) == ["iteration", "env_steps", "z"]
 
 
 def test_load_metrics_reads_an_archived_gzipped_jsonl(tmp_path):
     rows = [dict(iteration=1, env_steps=32.0, episode_reward=None), dict(iteration=2, env_steps=64.0, episode_reward=1.5)]
     with gzip.open(tmp_path / "metrics.jsonl.gz", "wt") as f:
         f.write("".join(json.dumps(r) + "\n" for r in rows))
-    metrics = logs.load_metrics(tmp_path)
+    metrics = results.load_metrics(tmp_path)
     assert metrics["env_steps"].tolist() == [32.0, 64.0]
     assert np.isnan(metrics["episode_reward"][0]) and metrics["episode_reward"][1] == 1.5
     (tmp_path / "metrics.jsonl.gz").unlink()
     with pytest.raises(FileNotFoundError, match="no metrics.jsonl, metrics.jsonl.gz or metrics.csv"):
-        logs.load_metrics(tmp_path)
+        results.load_metrics(tmp_path)

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rcpo_jax.losses import actor_loss, critic_loss
-from rcpo_jax.networks import CategoricalDistribution
+from rcpo_jax.core.losses import actor_loss, critic_loss
+from rcpo_jax.core.networks import CategoricalDistribution
 
 
 class Identity:

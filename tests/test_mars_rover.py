@@ -13,7 +13,7 @@ import pytest
 import envs
 import rcpo_jax
 from envs import mars_rover
-from rcpo_jax.presets import load_preset
+from rcpo_jax.core.presets import load_preset
 
 NUM_EVAL_EPISODES = 8192
 

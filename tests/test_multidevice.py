@@ -18,8 +18,10 @@ import pytest
 
 import multidevice_cases as cases
 import rcpo_jax
-from rcpo_jax import RCPOConfig, checkpoint, cli, parallel
-from rcpo_jax.sweep import SweepSpec
+from rcpo_jax import RCPOConfig
+from rcpo_jax.core import parallel
+from rcpo_jax.host import checkpoint, cli
+from rcpo_jax.host.sweep import SweepSpec
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TOLERANCE = 1e-5
@@ -101,7 +103,7 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
                                 str(4 * cases.CLI_STEPS_PER_ITERATION), "--run-dir", str(mp_dir),
                                 "--distributed", "--coordinator-address", f"localhost:{port}",
                                 "--num-processes", "2"]
-    procs = [subprocess.Popen([sys.executable, "-m", "rcpo_jax.cli", *flags, "--process-id", str(i)],
+    procs = [subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli", *flags, "--process-id", str(i)],
                               env=_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
              for i in range(2)]
     outputs = []

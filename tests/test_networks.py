@@ -4,8 +4,8 @@ import jax
 import jax.numpy as jnp
 import pytest
 
-from rcpo_jax.config import RCPOConfig
-from rcpo_jax.networks import MLP, make_actor_critic
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.networks import MLP, make_actor_critic
 
 
 def test_bfloat16_mlp_keeps_float32_parameters_gradients_and_outputs():

@@ -9,9 +9,9 @@ from brax.envs.base import Env, State
 
 import envs.registry
 import rcpo_jax
-from rcpo_jax import checkpoint, cli
-from rcpo_jax import train as rcpo_train
-from rcpo_jax.train import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
+from rcpo_jax.host import checkpoint, cli
+from rcpo_jax.core import train as rcpo_train
+from rcpo_jax.core.guard import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
 
 STEPS_PER_ITERATION = 16  # 8 envs x 2 unrolls of 1 step (the flags below)
 FLAGS = [
@@ -152,7 +152,7 @@ def test_mjx_env_with_nonfinite_velocity_is_reset_by_the_training_wrappers():
     wrappers it is back at its reset state (marked done, nonfinite, reward and cost 0, a finite
     final observation), and envs 0 and 2 stepped exactly as they do without the poisoned env."""
     import envs as rcpo_envs
-    from rcpo_jax.rollout import FINAL_OBS_KEY, NONFINITE_KEY, wrap_for_training
+    from rcpo_jax.core.rollout import FINAL_OBS_KEY, NONFINITE_KEY, wrap_for_training
 
     env = wrap_for_training(rcpo_envs.make("swimmer", cost="torque"), episode_length=1000,
                             action_repeat=1)

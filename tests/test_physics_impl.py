@@ -12,8 +12,8 @@ import pytest
 import envs
 import rcpo_jax
 from envs import physics
-from rcpo_jax.cli import build_parser, resolve_config
-from rcpo_jax.presets import load_preset
+from rcpo_jax.host.cli import build_parser, resolve_config
+from rcpo_jax.core.presets import load_preset
 
 TASKS = ("ant", "halfcheetah", "hopper", "walker2d", "humanoid", "swimmer")
 SOLVER_STOPS_EARLY = ("ant", "walker2d")

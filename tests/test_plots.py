@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rcpo_jax import plots
+from rcpo_jax.host import plots
+from rcpo_jax.host.results import is_sweep, load_sweep
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
 
@@ -102,7 +103,7 @@ def write_sweep(sweep_dir: pathlib.Path):
 
 def test_sweep_folder_gets_one_figure_of_all_members_and_a_pareto_plot(tmp_path, capsys):
     write_sweep(tmp_path / "sweep")
-    assert plots.is_sweep(tmp_path / "sweep")
+    assert is_sweep(tmp_path / "sweep")
     assert plots.main([str(tmp_path / "sweep")]) == 0
     printed = capsys.readouterr().out.split()
     assert printed == [str(tmp_path / "sweep" / "plots" / n) for n in ("sweep.png", "pareto.png")]
@@ -114,7 +115,7 @@ def test_a_sweep_cut_short_is_plotted_from_what_its_members_logged(tmp_path):
     write_sweep(tmp_path / "sweep")
     (tmp_path / "sweep" / "results.json").unlink()                   # killed before the end
     (tmp_path / "sweep" / "members" / "fixed_lambda1_seed1" / "metrics.jsonl").write_text("")
-    members, results, member_metrics = plots.load_sweep(tmp_path / "sweep")
+    members, results, member_metrics = load_sweep(tmp_path / "sweep")
     assert len(members) == 6 and results == []
     assert sorted(member_metrics) == sorted(m["name"] for m in members if m["name"] != "fixed_lambda1_seed1")
     paths = plots.plot_sweep(tmp_path / "sweep")

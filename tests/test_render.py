@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rcpo_jax import evaluate, render
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.host import evaluate, render
+from rcpo_jax.core.config import RCPOConfig
 
 STEPS = 5
 
@@ -27,7 +27,7 @@ def ant_rollout():
     """(cfg, env, Rollout) of an untrained policy on MJX Ant (the network as ``init`` makes it)."""
     import envs
 
-    from rcpo_jax.train import make_networks, observation_size
+    from rcpo_jax.core.train import make_networks, observation_size
 
     cfg = RCPOConfig(env="ant", cost="torque", num_envs=4, unroll_length=4, batch_size=4,
                      num_minibatches=2, num_epochs=2, episode_length=50, num_timesteps=64,
@@ -80,7 +80,7 @@ def test_mp4_through_egl_in_a_fresh_process(ant_rollout, tmp_path):
     np.save(tmp_path / "qpos.npy", ro.qpos)
     script = (
         "import sys, numpy as np, envs\n"
-        "from rcpo_jax import render\n"
+        "from rcpo_jax.host import render\n"
         "env = envs.make('ant', cost='torque')\n"
         "path = render.save_mp4(sys.argv[1], env.sys.mj_model, np.load(sys.argv[2]), fps=20,"
         " width=160, height=120)\n"

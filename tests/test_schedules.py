@@ -6,7 +6,7 @@ import numpy as np
 import optax
 import pytest
 
-from rcpo_jax.schedules import Schedule, check_timescales, lambda_reach, per_update_schedule
+from rcpo_jax.core.schedules import Schedule, check_timescales, lambda_reach, per_update_schedule
 
 
 @pytest.mark.parametrize("schedule", [

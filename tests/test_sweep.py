@@ -10,8 +10,9 @@ import jax
 import numpy as np
 import pytest
 
-from rcpo_jax import cli, logs, sweep
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.host import cli, sweep
+from rcpo_jax.host.results import load_metrics, read_jsonl
+from rcpo_jax.core.config import RCPOConfig
 
 FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
@@ -51,13 +52,13 @@ def test_members_are_seeds_times_limits_and_baselines(swept):
 
 def test_each_member_matches_the_single_run_with_its_seed_and_settings(swept):
     run_dir, cfg, _ = swept
-    from rcpo_jax.train import make_trainer
+    from rcpo_jax.core.train import make_trainer
 
     train = jax.jit(make_trainer(cfg).train)
     for member in member_list(run_dir):
         _, single = train(jax.random.PRNGKey(member["seed"]), member["cost_limit"],
                           member["lambda_init"], member["learn_lambda"])
-        swept_metrics = logs.load_metrics(run_dir / "members" / member["name"])
+        swept_metrics = load_metrics(run_dir / "members" / member["name"])
         for name in ("lagrange_multiplier", "episode_cost"):
             np.testing.assert_allclose(swept_metrics[name], np.asarray(single[name]), rtol=2e-3,
                                        atol=1e-5, err_msg=f"{member['name']}: {name}")
@@ -70,12 +71,13 @@ def test_an_rcpo_member_matches_the_cli_single_run_of_its_config(swept, tmp_path
     name = "rcpo_alpha0.4_seed4"
     member_cfg = RCPOConfig.from_dict(json.loads((run_dir / "members" / name / "config.json").read_text()))
     assert member_cfg.seed == 4 and member_cfg.cost_limit == 0.4
-    from rcpo_jax.runner import JsonlLogger, run_training
+    from rcpo_jax.host.logs import JsonlLogger
+    from rcpo_jax.host.runner import run_training
 
     (tmp_path / "single").mkdir()
     run_training(member_cfg, tmp_path / "single", [JsonlLogger()], log_every=20)
-    single = logs.load_metrics(tmp_path / "single")
-    member = logs.load_metrics(run_dir / "members" / name)
+    single = load_metrics(tmp_path / "single")
+    member = load_metrics(run_dir / "members" / name)
     for metric in ("lagrange_multiplier", "episode_cost"):
         np.testing.assert_allclose(member[metric], single[metric], rtol=2e-3, atol=1e-5, err_msg=metric)
 
@@ -91,7 +93,7 @@ def test_results_table_is_printed_and_saved(swept):
                    "final_lambda", "feasible", "status"):
         assert column in table[0], column
     for row in results:
-        metrics = logs.load_metrics(run_dir / "members" / row["member"])
+        metrics = load_metrics(run_dir / "members" / row["member"])
         tail = max(1, int(np.ceil(sweep.TAIL_FRACTION * cfg.num_iterations)))
         assert row["final_cost"] == pytest.approx(np.mean(metrics["episode_cost"][-tail:]))
         assert row["feasible"] == (row["final_cost"] <= row["cost_limit"])
@@ -110,7 +112,7 @@ def test_member_folders_hold_their_logs_and_the_sweep_its_plots(swept):
     run_dir, cfg, _ = swept
     for member in member_list(run_dir):
         folder = run_dir / "members" / member["name"]
-        assert len(logs.read_jsonl(folder / "metrics.jsonl")) == cfg.num_iterations
+        assert len(read_jsonl(folder / "metrics.jsonl")) == cfg.num_iterations
         assert (folder / "metrics.csv").exists() and (folder / "summary.json").exists()
         assert list((folder / "tensorboard").glob("events.out.tfevents.*"))
         assert json.loads((folder / "member.json").read_text())["name"] == member["name"]
@@ -121,8 +123,8 @@ def test_member_folders_hold_their_logs_and_the_sweep_its_plots(swept):
 
 
 def test_a_member_folder_can_be_evaluated_from_its_checkpoint(swept, capsys):
-    pytest.importorskip("rcpo_jax.checkpoint")
-    from rcpo_jax import evaluate
+    pytest.importorskip("rcpo_jax.host.checkpoint")
+    from rcpo_jax.host import evaluate
 
     run_dir, _, _ = swept
     folder = run_dir / "members" / "fixed_lambda1_seed3"

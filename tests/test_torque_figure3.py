@@ -142,7 +142,7 @@ def test_a_folder_without_its_config_is_refused_by_name(tmp_path):
 def test_a_single_run_reads_as_a_one_member_sweep_and_pools_with_a_sweep(tmp_path):
     """A resumable single run (seed 0) pooled with a one-jit sweep of seed 1 at the same
     settings: one RCPO group of two seeds, named as a sweep names its members."""
-    from rcpo_jax import cli
+    from rcpo_jax.host import cli
 
     flags = ["--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
              "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",

@@ -8,8 +8,8 @@ import pytest
 
 import rcpo_jax
 from rcpo_jax import RCPOConfig
-from rcpo_jax.lagrange import MIN_RELATIVE_MULTIPLIER
-from rcpo_jax.presets import load_preset
+from rcpo_jax.core.lagrange import MIN_RELATIVE_MULTIPLIER
+from rcpo_jax.core.presets import load_preset
 
 ALPHA = 0.25
 
@@ -120,7 +120,7 @@ def test_one_value_pass_gives_every_successor_value_on_real_rollouts():
     env with 2-step time limits (several truncations per env per iteration, terminations from
     the crater): V(obs[t + 1]) is V(next_obs[t]) wherever step t did not end its episode, and
     the gathered truncated steps' values are V of their final observations."""
-    from rcpo_jax.gae import max_truncations_per_env, successor_values
+    from rcpo_jax.core.gae import max_truncations_per_env, successor_values
 
     cfg = RCPOConfig(env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes",
                      num_envs=8, unroll_length=3, batch_size=8, num_minibatches=4, num_epochs=1,
@@ -199,7 +199,7 @@ def test_lambda_stays_within_its_reach(two_seed_run):
     """The bound the run header prints (``lagrange.describe_reach``) for the normalized update:
     log mu_I rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), and the P term adds at
     most kp, so lambda <= kappa mu_0 exp(sum_k eta1(k) max(0, v_k) + kp)."""
-    from rcpo_jax.schedules import lambda_reach
+    from rcpo_jax.core.schedules import lambda_reach
 
     cfg, states, metrics = two_seed_run
     rule = cfg.multiplier_rule

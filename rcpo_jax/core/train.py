@@ -7,7 +7,7 @@ One iteration (``train_step``), all on the device:
 vmapped over seeds.
 
 With ``num_devices != 1`` (or an explicit ``mesh``) the same ``train_step`` runs inside
-``shard_map``, data-parallel over the mesh (``rcpo_jax.parallel``, docs/multidevice.md).
+``shard_map``, data-parallel over the mesh (``rcpo_jax.core.parallel``, docs/multidevice.md).
 """
 
 from __future__ import annotations
@@ -22,11 +22,14 @@ import optax
 from brax.training.acme import running_statistics, specs
 from jax.sharding import Mesh
 
-from rcpo_jax import parallel
-from rcpo_jax.config import RCPOConfig, check_divisible_by_devices
-from rcpo_jax.gae import compute_gae, max_truncations_per_env, steps_per_episode, successor_values
-from rcpo_jax.host import trainer_deadlock_warning
-from rcpo_jax.lagrange import (
+import envs
+from rcpo_jax.core import parallel
+from rcpo_jax.core.config import RCPOConfig, check_divisible_by_devices
+from rcpo_jax.core.guard import guard_update
+from rcpo_jax.core.gae import compute_gae, max_truncations_per_env, steps_per_episode, successor_values
+from rcpo_jax.host.cpu import trainer_deadlock_warning
+from rcpo_jax.core.lagrange import (
+    MultiplierRule,
     MultiplierUpdate,
     initial_integral,
     multiplier_step,
@@ -35,9 +38,9 @@ from rcpo_jax.lagrange import (
     rollout_constraint_estimate,
     rollout_spread,
 )
-from rcpo_jax.losses import actor_loss, critic_loss
-from rcpo_jax.networks import ActorCritic, make_actor_critic
-from rcpo_jax.rollout import (
+from rcpo_jax.core.losses import actor_loss, critic_loss
+from rcpo_jax.core.networks import ActorCritic, make_actor_critic
+from rcpo_jax.core.rollout import (
     CompletedEpisodes,
     RolloutCarry,
     make_unroll,
@@ -46,57 +49,10 @@ from rcpo_jax.rollout import (
     wrap_for_training,
     zero_episode_stats,
 )
-from rcpo_jax.schedules import as_schedule, per_update_schedule
-from rcpo_jax.types import Minibatch, SGDCarry, TrainState, Transition
+from rcpo_jax.core.schedules import as_schedule, per_update_schedule
+from rcpo_jax.core.types import Minibatch, SGDCarry, TrainState, Transition
 
 Metrics = Dict[str, jax.Array]
-
-GUARDED_STATE_FIELDS: Tuple[Tuple[str, Tuple[str, ...]], ...] = (
-    ("actor_params", ("actor_params",)),
-    ("critic_params", ("critic_params",)),
-    ("actor_opt_state", ("actor_opt_state",)),
-    ("critic_opt_state", ("critic_opt_state",)),
-    ("lambda_opt_state", ("lambda_opt_state",)),
-    ("lambda", ("lagrange_multiplier", "lagrange_integral", "constraint_gap_scale")),
-    ("normalizer", ("normalizer",)),
-    ("episode_stats", ("episode_stats",)),
-    ("constraint_estimate", ("last_constraint_estimate",)),
-)
-"""``(part, TrainState fields)`` the per-update guard checks after every update: everything a
-checkpoint must hold finite (``checkpoint.nonfinite_fields``) except the constant ``cost_limit``."""
-GUARDED_LOSSES = ("actor_loss", "critic_loss")
-GUARDED_NAMES: Tuple[str, ...] = tuple(
-    f"nonfinite_{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS))
-"""The metric names of the guard's flags (``nonfinite_flags``), in the order they are reported."""
-
-
-def _any_nonfinite(tree) -> jax.Array:
-    """``bool []``: whether any floating-point leaf of ``tree`` holds a NaN or inf."""
-    leaves = [x for x in jax.tree.leaves(tree) if jnp.issubdtype(jnp.asarray(x).dtype, jnp.inexact)]
-    if not leaves:
-        return jnp.zeros((), bool)
-    return ~jnp.all(jnp.stack([jnp.all(jnp.isfinite(x)) for x in leaves]))
-
-
-def nonfinite_flags(losses: Dict[str, jax.Array], state: TrainState) -> Dict[str, jax.Array]:
-    """The per-update non-finite guard.
-
-    Args:
-      losses: the update's ``actor_loss`` and ``critic_loss`` (``[]`` each, means over its SGD
-        steps, so one non-finite step makes them non-finite); other entries are ignored.
-      state: the ``TrainState`` the update produced (one device's view when data-parallel).
-
-    Returns:
-      ``{name: bool []}`` for every name of ``GUARDED_NAMES``: true where that loss, or any
-      floating-point leaf of the state fields of ``GUARDED_STATE_FIELDS`` (parameters, each
-      optimizer state, lambda and its integral, the normaliser, the running episode sums, the
-      J_C estimate), is NaN or inf.
-    """
-    flags = {f"nonfinite_{name}": ~jnp.isfinite(losses[name]) for name in GUARDED_LOSSES}
-    for part, fields in GUARDED_STATE_FIELDS:
-        flags[f"nonfinite_{part}"] = _any_nonfinite([getattr(state, f) for f in fields])
-    return flags
-
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
@@ -145,8 +101,6 @@ def build_env(cfg: RCPOConfig, env=None, num_worlds: Optional[int] = None):
     """
     if env is not None:
         return env
-    import envs  # the library itself depends on no particular env
-
     if cfg.physics_impl == "jax":
         return envs.make(cfg.env, cost=cfg.cost, **dict(cfg.env_kwargs))
     return envs.make(cfg.env, cost=cfg.cost, physics_impl=cfg.physics_impl,
@@ -205,6 +159,110 @@ def trainer_mesh(cfg: RCPOConfig, mesh: Optional[Mesh] = None) -> Optional[Mesh]
                          f"mesh given ({dict(mesh.shape)}; expected a 1-D mesh named {parallel.AXIS!r})")
     check_divisible_by_devices(cfg, count)
     return mesh if mesh is not None else parallel.make_mesh(count)
+
+
+def constraint_estimate(cfg: RCPOConfig, data: Transition, completed: CompletedEpisodes,
+                        last_estimate: jax.Array, par: parallel.DataParallel) -> Tuple[jax.Array, jax.Array]:
+    """The iteration's Monte-Carlo J_C estimate that lambda's step reads.
+
+    Args:
+      cfg: ``constraint_estimator`` picks "rollout" (every step of the rollout) or the
+        completed episodes' mean (kept from the last iteration when none completed).
+      data: the iteration's ``Transition`` ``[U, T, B, ...]``.
+      completed: the completed episodes' sums over the envs (and the devices), ``[]`` each.
+      last_estimate: ``[]`` the previous iteration's estimate.
+      par: the data-parallel axis ("rollout" averages over it).
+
+    Returns:
+      ``(estimate [], has_estimate bool [])``.
+    """
+    if cfg.constraint_estimator == "rollout":
+        estimate = par.mean(rollout_constraint_estimate(
+            data.cost, cfg.resolved_constraint, cfg.episode_length, cfg.discount))
+        return estimate, jnp.asarray(True)
+    has_estimate = completed.count > 0
+    estimate = jnp.where(has_estimate, completed.constraint / jnp.maximum(completed.count, 1.0),
+                         last_estimate)
+    return estimate, has_estimate
+
+
+def multiplier_spreads(rule: MultiplierRule, data: Transition,
+                       par: parallel.DataParallel) -> Tuple[jax.Array, jax.Array]:
+    """``(reward spread [], cost spread [])`` of the rollout for the "normalized" update (zeros
+    for "paper", which does not read them)."""
+    if rule.update == "normalized":
+        return rollout_spread(data.reward, par), rollout_spread(data.cost, par)
+    return jnp.zeros(()), jnp.zeros(())
+
+
+def previous_multiplier_update(state: TrainState) -> MultiplierUpdate:
+    """The multiplier's part of ``state``, as ``multiplier_step`` reads it."""
+    return MultiplierUpdate(state.lagrange_multiplier, state.lagrange_integral, state.smoothed_constraint,
+                            state.multiplier_scale, state.constraint_gap_scale, state.lambda_opt_state)
+
+
+def next_state(state: TrainState, sgd_carry: SGDCarry, step: MultiplierUpdate, normalizer,
+               carry: RolloutCarry, estimate: jax.Array, completed: CompletedEpisodes,
+               rng: jax.Array) -> TrainState:
+    """The state after one iteration, before the non-finite guard: new parameters and optimizer
+    states, lambda's step, the normaliser, the envs and their running episode sums, the J_C
+    estimate and the completed episodes' mean reward (the last one kept if none completed)."""
+    episode_reward = jnp.where(completed.count > 0, completed.reward / jnp.maximum(completed.count, 1.0),
+                               state.last_episode_reward)
+    return TrainState(
+        actor_params=sgd_carry.actor_params,
+        critic_params=sgd_carry.critic_params,
+        actor_opt_state=sgd_carry.actor_opt_state,
+        critic_opt_state=sgd_carry.critic_opt_state,
+        lambda_opt_state=step.opt_state,
+        lagrange_multiplier=step.multiplier,
+        lagrange_integral=step.integral,
+        smoothed_constraint=step.smoothed,
+        multiplier_scale=step.scale,
+        constraint_gap_scale=step.gap_scale,
+        normalizer=normalizer,
+        env_state=_strongly_typed(carry.env_state),
+        episode_stats=carry.episode_stats,
+        cost_limit=state.cost_limit,
+        learn_lambda=state.learn_lambda,
+        last_constraint_estimate=estimate,
+        last_episode_reward=episode_reward,
+        rng=rng,
+        iteration=state.iteration + 1,
+    )
+
+
+def iteration_metrics(cfg: RCPOConfig, state: TrainState, proposed: TrainState, data: Transition,
+                      completed: CompletedEpisodes, nonfinite: Dict[str, jax.Array],
+                      update_ok: jax.Array, sgd_info: Metrics,
+                      par: parallel.DataParallel) -> Metrics:
+    """The ``{name: []}`` metrics of iteration k = ``state.iteration``: env steps, the episode
+    reward and the J_C estimate vs alpha, lambda, the three learning rates, the guard's flags and
+    the losses' diagnostics. Values of the update come from ``proposed`` (before the guard), so
+    a dropped update still shows what went wrong."""
+    k = state.iteration
+    estimate = proposed.last_constraint_estimate
+    return {
+        "env_steps": (k + 1) * cfg.env_steps_per_iteration,
+        "episode_reward": proposed.last_episode_reward,
+        "episode_cost": estimate,
+        "cost_limit": state.cost_limit,
+        "constraint_violation": estimate - state.cost_limit,
+        "lagrange_multiplier": proposed.lagrange_multiplier,
+        "episodes_completed": completed.count,
+        "completed_episode_cost": jnp.where(
+            completed.count > 0, completed.constraint / jnp.maximum(completed.count, 1.0), jnp.nan),
+        "step_reward": par.mean(jnp.mean(data.reward)),
+        "step_cost": par.mean(jnp.mean(data.cost)),
+        "lambda_lr": as_schedule(cfg.resolved_lambda_lr)(k),
+        "actor_lr": as_schedule(cfg.actor_lr)(k),
+        "critic_lr": as_schedule(cfg.critic_lr)(k),
+        "actor_param_norm": optax.tree.norm(proposed.actor_params),
+        "nonfinite_env_resets": completed.nonfinite_resets,
+        "update_ok": update_ok,
+        **{name: flag.astype(jnp.float32) for name, flag in nonfinite.items()},
+        **sgd_info,
+    }
 
 
 def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trainer:
@@ -376,18 +434,10 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
                 flat_batch)
         return jax.lax.scan(sgd_step, carry, minibatches)
 
-    def train_step(state: TrainState) -> Tuple[TrainState, Metrics]:
-        rng, rollout_key, sgd_key, epoch_key = jax.random.split(state.rng, 4)
-        with jax.named_scope("rollout"):
-            carry, data = collect(state, rollout_key)
-        normalizer = state.normalizer
-        if cfg.normalize_observations:
-            with jax.named_scope("normalizer"):
-                normalizer = running_statistics.update(normalizer, data.obs, pmap_axis_name=par.axis_name)
-        multiplier = state.lagrange_multiplier
-        with jax.named_scope("gae"):
-            advantages, targets = advantages_and_targets(state.critic_params, normalizer, data, multiplier)
-
+    def sgd(state: TrainState, normalizer, data: Transition, advantages, targets,
+            sgd_key: jax.Array, epoch_key: jax.Array) -> Tuple[SGDCarry, Metrics]:
+        """The epochs of actor and critic minibatch steps -> (carry, ``{name: []}`` means of the
+        losses' diagnostics over the steps and the devices)."""
         flatten = lambda x: x.reshape((num_transitions,) + x.shape[3:])
         normalized_obs = normalize(data.obs, normalizer, cfg.normalize_observations)
         flat_batch = jax.tree.map(
@@ -401,88 +451,35 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             sgd_carry, _ = jax.lax.scan(
                 lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
                 jax.random.split(epoch_key, cfg.num_epochs))
-        actor_params, critic_params = sgd_carry.actor_params, sgd_carry.critic_params
         # means over the epochs' minibatch steps (and the devices); a non-finite loss in any
         # step makes its sum non-finite
-        sgd_info = par.mean(jax.tree.map(
+        return sgd_carry, par.mean(jax.tree.map(
             lambda x: x / cfg.sgd_updates_per_iteration, sgd_carry.diagnostic_sums))
 
+    def train_step(state: TrainState) -> Tuple[TrainState, Metrics]:
+        rng, rollout_key, sgd_key, epoch_key = jax.random.split(state.rng, 4)
+        with jax.named_scope("rollout"):
+            carry, data = collect(state, rollout_key)
+        normalizer = state.normalizer
+        if cfg.normalize_observations:
+            with jax.named_scope("normalizer"):
+                normalizer = running_statistics.update(normalizer, data.obs, pmap_axis_name=par.axis_name)
+        with jax.named_scope("gae"):
+            advantages, targets = advantages_and_targets(
+                state.critic_params, normalizer, data, state.lagrange_multiplier)
+        sgd_carry, sgd_info = sgd(state, normalizer, data, advantages, targets, sgd_key, epoch_key)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
         completed = par.sum(jax.tree.map(jnp.sum, carry.completed))
-        if cfg.constraint_estimator == "rollout":
-            estimate = par.mean(rollout_constraint_estimate(
-                data.cost, constraint, cfg.episode_length, cfg.discount))
-            has_estimate = jnp.asarray(True)
-        else:
-            has_estimate = completed.count > 0
-            estimate = jnp.where(has_estimate, completed.constraint / jnp.maximum(completed.count, 1.0),
-                                 state.last_constraint_estimate)
-        if multiplier_rule.update == "normalized":
-            spreads = rollout_spread(data.reward, par), rollout_spread(data.cost, par)
-        else:
-            spreads = jnp.zeros(()), jnp.zeros(())
+        estimate, has_estimate = constraint_estimate(cfg, data, completed, state.last_constraint_estimate, par)
         step = multiplier_step(
-            multiplier_rule,
-            MultiplierUpdate(multiplier, state.lagrange_integral, state.smoothed_constraint,
-                             state.multiplier_scale, state.constraint_gap_scale, state.lambda_opt_state),
-            estimate, state.cost_limit, has_estimate & state.learn_lambda, state.iteration, *spreads)
-        new_multiplier = step.multiplier
-
-        episode_reward = jnp.where(completed.count > 0, completed.reward / jnp.maximum(completed.count, 1.0),
-                                   state.last_episode_reward)
-        new_state = TrainState(
-            actor_params=actor_params,
-            critic_params=critic_params,
-            actor_opt_state=sgd_carry.actor_opt_state,
-            critic_opt_state=sgd_carry.critic_opt_state,
-            lambda_opt_state=step.opt_state,
-            lagrange_multiplier=new_multiplier,
-            lagrange_integral=step.integral,
-            smoothed_constraint=step.smoothed,
-            multiplier_scale=step.scale,
-            constraint_gap_scale=step.gap_scale,
-            normalizer=normalizer,
-            env_state=_strongly_typed(carry.env_state),
-            episode_stats=carry.episode_stats,
-            cost_limit=state.cost_limit,
-            learn_lambda=state.learn_lambda,
-            last_constraint_estimate=estimate,
-            last_episode_reward=episode_reward,
-            rng=rng,
-            iteration=state.iteration + 1,
-        )
-        # Non-finite values are caught on the device: the state stays at the last good one (the
-        # host loop stops on the flags) rather than carrying NaNs forward. Flags are combined
-        # over the devices, so every device keeps or drops the update alike.
-        nonfinite = nonfinite_flags(sgd_info, new_state)
-        combined = par.sum(jnp.stack(list(nonfinite.values())).astype(jnp.int32)) > 0
-        nonfinite = dict(zip(nonfinite, combined))
-        update_ok = ~jnp.any(combined)
-        new_state = jax.tree.map(lambda new, old: jnp.where(update_ok, new, old), new_state, state)
-        k = state.iteration
-        metrics = {
-            "env_steps": (k + 1) * cfg.env_steps_per_iteration,
-            "episode_reward": episode_reward,
-            "episode_cost": estimate,
-            "cost_limit": state.cost_limit,
-            "constraint_violation": estimate - state.cost_limit,
-            "lagrange_multiplier": new_multiplier,
-            "episodes_completed": completed.count,
-            "completed_episode_cost": jnp.where(
-                completed.count > 0, completed.constraint / jnp.maximum(completed.count, 1.0), jnp.nan),
-            "step_reward": par.mean(jnp.mean(data.reward)),
-            "step_cost": par.mean(jnp.mean(data.cost)),
-            "lambda_lr": as_schedule(cfg.resolved_lambda_lr)(k),
-            "actor_lr": as_schedule(cfg.actor_lr)(k),
-            "critic_lr": as_schedule(cfg.critic_lr)(k),
-            "actor_param_norm": optax.tree.norm(actor_params),
-            "nonfinite_env_resets": completed.nonfinite_resets,
-            "update_ok": update_ok,
-            **{name: flag.astype(jnp.float32) for name, flag in nonfinite.items()},
-            **sgd_info,
-        }
-        return new_state, metrics
+            multiplier_rule, previous_multiplier_update(state), estimate, state.cost_limit,
+            has_estimate & state.learn_lambda, state.iteration,
+            *multiplier_spreads(multiplier_rule, data, par))
+        proposed = next_state(state, sgd_carry, step, normalizer, carry, estimate, completed, rng)
+        new_state, nonfinite, update_ok = guard_update(state, proposed, sgd_info, par)
+        return new_state, iteration_metrics(cfg, state, proposed, data, completed, nonfinite,
+                                            update_ok, sgd_info, par)
 
     state_sharding = None
     if mesh is not None:
@@ -522,11 +519,11 @@ def make_train(cfg: RCPOConfig, env=None) -> Callable:
     ``jax.jit(train)(key)`` runs the whole training as one compiled program;
     ``jax.vmap(train)(keys)`` trains several seeds at once. Metrics are ``[num_iterations]`` arrays.
     On a multi-core CPU, warns (``RuntimeWarning``) when an MJX env's envs per device reach the
-    batch at which jaxlib's LAPACK can deadlock (``rcpo_jax.host``; the CLI says it in its header).
+    batch at which jaxlib's LAPACK can deadlock (``rcpo_jax.host.cpu``; the CLI says it in its header).
     """
     trainer = make_trainer(cfg, env)
     warning = trainer_deadlock_warning(
-        trainer, remedy="rcpo_jax.host.limit_cpu_threads(1) before JAX's first computation (one core)")
+        trainer, remedy="rcpo_jax.host.cpu.limit_cpu_threads(1) before JAX's first computation (one core)")
     if warning:
         warnings.warn(warning + " Seeds vmapped together count together.", RuntimeWarning, stacklevel=2)
     return trainer.train

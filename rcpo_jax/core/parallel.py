@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from rcpo_jax.types import TrainState
+from rcpo_jax.core.types import TrainState
 
 AXIS = "devices"
 """Name of the mesh axis the envs and the batch are sharded along."""

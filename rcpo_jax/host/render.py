@@ -11,7 +11,7 @@
   found and no display is set). Without GL it returns ``None`` and says why; without
   imageio-ffmpeg it writes an animated GIF instead.
 
-Command: ``python -m rcpo_jax.render RUN_DIR`` (or ``python render.py RUN_DIR``) renders the run's
+Command: ``python -m rcpo_jax.host.render RUN_DIR`` (or ``python render.py RUN_DIR``) renders the run's
 latest checkpoint into ``RUN_DIR/render/rollout.html`` and ``rollout.mp4``.
 """
 
@@ -26,9 +26,17 @@ import sys
 import types
 from typing import Any, Callable, Dict, List, Optional, TextIO, Union
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from brax.envs.wrappers import training as brax_training
+from brax.io import html
 
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.evaluate import accepts_key
+from rcpo_jax.core.rollout import COST_KEY
+from rcpo_jax.core.train import build_env
+from rcpo_jax.host import evaluate
 
 RENDER_DIR = "render"
 
@@ -77,14 +85,6 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
     Raises:
       ValueError if the env has no physics pipeline (e.g. the tiny bandit), before compiling.
     """
-    import jax
-    import jax.numpy as jnp
-    from brax.envs.wrappers import training as brax_training
-
-    from rcpo_jax.evaluate import _accepts_key
-    from rcpo_jax.rollout import COST_KEY
-    from rcpo_jax.train import build_env
-
     base_env = build_env(cfg, env, num_worlds=1)
     if not renderable(base_env):
         raise ValueError(f"env {cfg.env!r} has no physics pipeline to draw; only Brax "
@@ -93,7 +93,7 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"num_steps: must be a positive integer, got {num_steps!r}")
     wrapped = brax_training.EpisodeWrapper(base_env, cfg.episode_length, cfg.action_repeat)
-    with_key = _accepts_key(policy)
+    with_key = accepts_key(policy)
 
     def play(key):
         reset_key, loop_key = jax.random.split(key)
@@ -123,16 +123,12 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
 
 def html_states(ro: Rollout) -> List[Any]:
     """The per-step objects ``brax.io.html.render`` reads (only their ``x``: body transforms)."""
-    import jax
-
     x = ro.states.x
     return [types.SimpleNamespace(x=jax.tree.map(lambda a, i=i: a[i], x)) for i in range(len(ro.qpos))]
 
 
 def save_html(path: Union[str, pathlib.Path], env, ro: Rollout, height: int = 480) -> pathlib.Path:
     """Writes Brax's HTML viewer of the rollout (``env.sys`` and each step's transforms)."""
-    from brax.io import html
-
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text(html.render(env.sys, html_states(ro), height=height))
@@ -145,7 +141,7 @@ class RendererUnavailable(RuntimeError):
 
 def _camera(mj_model, camera):
     """``camera`` if given, else the model's first named camera, else a tracking camera on body 1."""
-    import mujoco
+    import mujoco  # only an MP4 needs MuJoCo's renderer
 
     if camera is not None:
         return camera
@@ -166,7 +162,7 @@ def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 48
     Raises:
       RendererUnavailable when no OpenGL context can be made (headless without ``MUJOCO_GL``).
     """
-    import mujoco
+    import mujoco  # only an MP4 needs MuJoCo's renderer
 
     try:
         renderer = mujoco.Renderer(mj_model, height, width)
@@ -207,9 +203,9 @@ def save_mp4(path: Union[str, pathlib.Path], mj_model, qpos: np.ndarray, fps: fl
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
-        import imageio_ffmpeg
+        import imageio_ffmpeg  # optional dependency: the [render] extra
     except ImportError:
-        from PIL import Image
+        from PIL import Image  # matplotlib's dependency, for the GIF fallback
 
         gif = path.with_suffix(".gif")
         images = [Image.fromarray(f) for f in frames]
@@ -235,8 +231,6 @@ def render_policy(cfg: RCPOConfig, policy: Callable, out_dir: Union[str, pathlib
     Returns:
       ``{"html": path, "mp4": path or None, "steps": T, "reward": sum, "cost": sum}``.
     """
-    from rcpo_jax.train import build_env
-
     base_env = build_env(cfg, env, num_worlds=1)
     ro = rollout(cfg, policy, key, num_steps, env=base_env)
     out_dir = pathlib.Path(out_dir)
@@ -256,7 +250,7 @@ def _want_egl() -> bool:
 
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(
-        prog="python -m rcpo_jax.render",
+        prog="python -m rcpo_jax.host.render",
         description="Render a rollout of a run's latest checkpoint as Brax's HTML viewer and an MP4.")
     parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path)
     parser.add_argument("--steps", type=int, help="agent steps (default: one full episode)")
@@ -276,13 +270,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     if argv is None and not args.no_mp4 and _want_egl():
         # MuJoCo picks its GL backend when first imported: start again with EGL selected.
         os.environ["MUJOCO_GL"] = "egl"
-        os.execv(sys.executable, [sys.executable, "-m", "rcpo_jax.render"] + sys.argv[1:])
-    import jax
-
-    from rcpo_jax.evaluate import load_run_policy
-
+        os.execv(sys.executable, [sys.executable, "-m", "rcpo_jax.host.render"] + sys.argv[1:])
     try:
-        cfg, policy = load_run_policy(args.run_dir, deterministic=not args.stochastic)
+        cfg, policy = evaluate.load_run_policy(args.run_dir, deterministic=not args.stochastic)
         result = render_policy(cfg, policy, args.out or args.run_dir / RENDER_DIR,
                                jax.random.PRNGKey(args.seed), args.steps, mp4=not args.no_mp4,
                                width=args.width, height=args.height)

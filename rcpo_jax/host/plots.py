@@ -4,12 +4,12 @@ Single run (``plot_run``), into ``RUN_DIR/plots/``:
   ``training.png`` (the four panels below in one figure), ``reward.png`` (mean episode reward),
   ``constraint.png`` (the J_C estimate with the alpha line), ``lambda.png`` (the Lagrange
   multiplier), ``steps_per_second.png`` (env steps/s per logged chunk), against env steps.
-Sweep (``plot_sweep``, a folder written by ``rcpo_jax.sweep``):
+Sweep (``plot_sweep``, a folder written by ``rcpo_jax.host.sweep``):
   ``sweep.png`` (every member's reward, J_C with each alpha, lambda; one colour per setting) and
   ``pareto.png`` (final reward vs final J_C, one point per member, the alphas as vertical lines,
   the non-dominated members joined).
 
-Command: ``python -m rcpo_jax.plots RUN_DIR [RUN_DIR ...]`` (or ``python plot.py ...``) detects
+Command: ``python -m rcpo_jax.host.plots RUN_DIR [RUN_DIR ...]`` (or ``python plot.py ...``) detects
 which kind each folder is.
 
 Figures are built with ``matplotlib.figure.Figure`` (never pyplot), so importing this module
@@ -26,7 +26,8 @@ from typing import Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
 import numpy as np
 
-from rcpo_jax.runner import Hook
+from rcpo_jax.host.hooks import Hook
+from rcpo_jax.host.results import NoMetricsYet, is_sweep, load_metrics, load_sweep
 
 PLOTS_DIR = "plots"
 Metrics = Mapping[str, np.ndarray]
@@ -34,7 +35,7 @@ PANELS = ("reward", "constraint", "lambda", "steps_per_second")
 
 
 def _figure(rows: int = 1, cols: int = 1, size: Tuple[float, float] = (6.0, 4.0)):
-    from matplotlib.figure import Figure
+    from matplotlib.figure import Figure  # heavy: matplotlib loads when a figure is drawn
 
     fig = Figure(figsize=(size[0] * cols, size[1] * rows), layout="constrained")
     axes = fig.subplots(rows, cols, squeeze=False)
@@ -153,8 +154,6 @@ def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> L
       run_dir: a folder with ``metrics.jsonl`` (or ``metrics.csv``).
       out_dir: where to write (default ``run_dir/plots``).
     """
-    from rcpo_jax.logs import load_metrics
-
     run_dir = pathlib.Path(run_dir)
     metrics = load_metrics(run_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else run_dir / PLOTS_DIR
@@ -191,7 +190,7 @@ def pareto_mask(reward: np.ndarray, cost: np.ndarray) -> np.ndarray:
 
 def _group_colors(groups: Sequence[str]) -> Dict[str, tuple]:
     """One colour per setting: RCPO limits from viridis, fixed-lambda baselines from a grey-red map."""
-    from matplotlib import colormaps
+    from matplotlib import colormaps  # heavy: matplotlib loads when a figure is drawn
 
     rcpo = [g for g in dict.fromkeys(groups) if g.startswith("rcpo")]
     fixed = [g for g in dict.fromkeys(groups) if not g.startswith("rcpo")]
@@ -200,99 +199,6 @@ def _group_colors(groups: Sequence[str]) -> Dict[str, tuple]:
         for i, name in enumerate(names):
             colors[name] = cmap(0.15 + 0.7 * i / max(len(names) - 1, 1))
     return colors
-
-
-def load_sweep(sweep_dir: pathlib.Path):
-    """``(members, results, member_metrics)`` of a sweep folder: ``sweep.json``'s member list,
-    ``results.json``'s rows and each member's ``{name: [N]}`` metrics.
-
-    A sweep stopped early (killed, or cut by a time limit) has no ``results.json`` and may have
-    members that logged nothing yet (an empty ``metrics.jsonl``): those are left out of
-    ``member_metrics`` and ``results`` is empty, so what was logged can still be read.
-
-    A single run's folder (``config.json`` and ``metrics.jsonl``, no ``sweep.json``) reads as a
-    sweep of one member, named as a one-seed sweep of its config would name it; so runs that
-    can be resumed (``--resume`` takes no sweep) pool with sweeps and with each other."""
-    from rcpo_jax.logs import NoMetricsYet, load_metrics
-
-    sweep_dir = pathlib.Path(sweep_dir)
-    if not (sweep_dir / "sweep.json").exists() and (sweep_dir / "config.json").exists():
-        return _load_single_run(sweep_dir)
-    info = json.loads((sweep_dir / "sweep.json").read_text())
-    results = json.loads((sweep_dir / "results.json").read_text()) if (sweep_dir / "results.json").exists() else []
-    metrics = {}
-    for member in info["members"]:
-        try:
-            metrics[member["name"]] = load_metrics(sweep_dir / "members" / member["name"])
-        except (FileNotFoundError, NoMetricsYet):  # no rows logged (yet)
-            continue
-    return info["members"], results, metrics
-
-
-def _load_single_run(run_dir: pathlib.Path):
-    """``load_sweep`` of a single run's folder: its one member, no results rows."""
-    from rcpo_jax.checkpoint import saved_config
-    from rcpo_jax.logs import load_metrics
-    from rcpo_jax.sweep import SweepSpec
-
-    cfg = saved_config(json.loads((run_dir / "config.json").read_text()))
-    member = SweepSpec().members(cfg)[0].to_dict()
-    try:
-        metrics = {member["name"]: load_metrics(run_dir)}
-    except FileNotFoundError:  # no rows logged (yet)
-        metrics = {}
-    return [member], [], metrics
-
-
-# Config fields that may differ between sweeps pooled by ``load_pooled_sweep``: the first seed.
-POOLABLE_FIELDS = frozenset({"seed"})
-
-
-def sweep_folders(sweep_dirs) -> List[pathlib.Path]:
-    """The folders of a pooled-sweep argument: a folder, a list of folders, or ``"DIR+DIR..."``."""
-    parts = sweep_dirs if isinstance(sweep_dirs, (list, tuple)) else str(sweep_dirs).split("+")
-    return [pathlib.Path(f) for f in parts]
-
-
-def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, object]], Dict[str, Dict[str, np.ndarray]]]:
-    """``(config, members, member_metrics)`` of one or more sweep folders of the same settings
-    over other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled as
-    one sweep; ``load_sweep``'s members and metrics, and the first ``config.json`` among the
-    folders (``{}`` if none has one).
-
-    ``sweep_dirs`` is what ``sweep_folders`` reads. The folders' configs must agree except in
-    ``POOLABLE_FIELDS`` (a field one of them predates counts at the value it ran with,
-    ``checkpoint.ran_with``; a folder without ``config.json`` is not compared), and no (group,
-    seed) may appear twice: a seed rerun is not another sample. Member names stay as the sweeps
-    wrote them (they hold the group and the seed, so they are unique after that check).
-
-    Raises ValueError naming the folder for a differing setting or a repeated (group, seed).
-    """
-    from rcpo_jax.checkpoint import ran_with
-
-    folders = sweep_folders(sweep_dirs)
-    members, metrics, config = [], {}, None
-    for folder in folders:
-        folder_members, _, folder_metrics = load_sweep(folder)
-        config_file = folder / "config.json"
-        if not config_file.exists():
-            pass  # nothing to compare (a hand-made folder, or one archived without it)
-        elif config is None:
-            config, config_folder = json.loads(config_file.read_text()), folder
-        else:
-            folder_config = json.loads(config_file.read_text())
-            differing = sorted(k for k in set(config) | set(folder_config) if k not in POOLABLE_FIELDS
-                               and ran_with(config, k) != ran_with(folder_config, k))
-            if differing:
-                raise ValueError(f"{folder}: cannot pool with {config_folder}: config differs in {differing}")
-        seen = {(m["group"], m["seed"]) for m in members}
-        for member in folder_members:
-            if (member["group"], member["seed"]) in seen:
-                raise ValueError(f"{folder}: {member['group']} seed {member['seed']} is already in an earlier folder")
-            members.append(member)
-            if member["name"] in folder_metrics:
-                metrics[member["name"]] = folder_metrics[member["name"]]
-    return config or {}, members, metrics
 
 
 def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str, Metrics],
@@ -333,7 +239,7 @@ def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str,
 
 
 def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constraint"):
-    """Final reward vs final J_C, one point per member (``results`` rows of ``rcpo_jax.sweep``).
+    """Final reward vs final J_C, one point per member (``results`` rows of ``rcpo_jax.host.sweep``).
 
     RCPO members are circles coloured by alpha with alpha drawn as a dashed vertical line in the
     same colour; fixed-lambda baselines are squares; the non-dominated members are joined.
@@ -380,11 +286,6 @@ def plot_sweep(sweep_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) 
     return paths
 
 
-def is_sweep(run_dir: pathlib.Path) -> bool:
-    """Whether ``run_dir`` was written by ``rcpo_jax.sweep`` (it has ``sweep.json``)."""
-    return (pathlib.Path(run_dir) / "sweep.json").exists()
-
-
 def plot_any(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> List[pathlib.Path]:
     """``plot_sweep`` or ``plot_run``, whichever the folder is."""
     return (plot_sweep if is_sweep(run_dir) else plot_run)(run_dir, out_dir)
@@ -408,10 +309,8 @@ class PlotOnEnd(Hook):
 
 
 def main(argv: Optional[List[str]] = None) -> int:
-    from rcpo_jax.logs import NoMetricsYet
-
     parser = argparse.ArgumentParser(
-        prog="python -m rcpo_jax.plots",
+        prog="python -m rcpo_jax.host.plots",
         description="Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).")
     parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", type=pathlib.Path)
     parser.add_argument("--out", type=pathlib.Path, help="output folder (default RUN_DIR/plots; "

@@ -2,31 +2,28 @@
 violation rate, all episodes vmapped and stepped on the device.
 
 ``evaluate_policy(cfg, policy, num_episodes, key)`` needs only a policy (e.g.
-``rcpo_jax.make_policy(cfg, state)``); the command loads a run folder's latest checkpoint:
-
-    python -m rcpo_jax.evaluate RUN_DIR --episodes 100      (or: python evaluate.py RUN_DIR)
-
-prints the numbers and writes ``RUN_DIR/eval.json``.
+``rcpo_jax.make_policy(cfg, state)``); the command that evaluates a run folder's checkpoint is
+``rcpo_jax.host.evaluate``.
 """
 
 from __future__ import annotations
 
-import argparse
 import inspect
-import json
-import pathlib
-import sys
-from typing import TYPE_CHECKING, Any, Callable, Dict, List, NamedTuple, Optional
+from typing import Any, Callable, Dict, NamedTuple, Optional
 
+import jax
+import jax.numpy as jnp
 import numpy as np
+from brax.envs.wrappers import training as brax_training
 
-from rcpo_jax.config import RCPOConfig
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.lagrange import episode_constraint_value
+from rcpo_jax.core.rollout import COST_KEY, add_step
+from rcpo_jax.core.train import build_env
+from rcpo_jax.core.types import EpisodeStats
 
-if TYPE_CHECKING:  # for the annotations only: the functions below import jax themselves
-    import jax
 
-
-def _accepts_key(policy: Callable) -> bool:
+def accepts_key(policy: Callable) -> bool:
     """Whether ``policy`` takes a PRNG key after the observation (``make_policy``'s do)."""
     try:
         params = list(inspect.signature(policy).parameters.values())
@@ -44,20 +41,15 @@ class EvalCarry(NamedTuple):
     Attributes:
       state: the batched env state.
       alive: 1.0 while the episode has not ended.
-      reward, cost, discounted_cost: the episode sums so far.
-      discount_power: gamma^t of the next step.
-      steps: agent steps taken in the episode.
+      episode: the episode sums so far, as training keeps them (``rollout.add_step``); its
+        ``length`` counts agent steps.
       t: ``[]`` loop iteration.
       key: PRNG key for the policy's samples.
     """
 
     state: Any
     alive: jax.Array
-    reward: jax.Array
-    cost: jax.Array
-    discounted_cost: jax.Array
-    discount_power: jax.Array
-    steps: jax.Array
+    episode: EpisodeStats
     t: jax.Array
     key: jax.Array
 
@@ -82,14 +74,6 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
       ``run(key)`` -> dict of ``[B]`` arrays: ``reward`` (undiscounted return), ``cost_sum``,
       ``discounted_cost``, ``length`` (env steps), ``constraint`` (J_C of the episode).
     """
-    import jax
-    import jax.numpy as jnp
-    from brax.envs.wrappers import training as brax_training
-
-    from rcpo_jax.lagrange import episode_constraint_value
-    from rcpo_jax.rollout import COST_KEY
-    from rcpo_jax.train import build_env
-
     if not (isinstance(num_episodes, int) and num_episodes >= 1):
         raise ValueError(f"num_episodes: must be a positive integer, got {num_episodes!r}")
     length = cfg.episode_length if episode_length is None else int(episode_length)
@@ -100,15 +84,15 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
     base_env = build_env(cfg, env, num_worlds=num_episodes)
     batched = brax_training.EpisodeWrapper(brax_training.VmapWrapper(base_env), length, cfg.action_repeat)
     max_steps = -(-length // cfg.action_repeat)  # agent steps until the episode limit
-    with_key = _accepts_key(policy)
+    with_key = accepts_key(policy)
 
     def run(key: jax.Array) -> Dict[str, jax.Array]:
         reset_key, loop_key = jax.random.split(key)
         state = batched.reset(jax.random.split(reset_key, num_episodes))
         zeros = jnp.zeros((num_episodes,), jnp.float32)
         ones = jnp.ones((num_episodes,), jnp.float32)
-        carry = EvalCarry(state=state, alive=ones, reward=zeros, cost=zeros, discounted_cost=zeros,
-                          discount_power=ones, steps=zeros, t=jnp.zeros((), jnp.int32), key=loop_key)
+        carry = EvalCarry(state=state, alive=ones, episode=EpisodeStats(zeros, zeros, zeros, ones, zeros),
+                          t=jnp.zeros((), jnp.int32), key=loop_key)
 
         def cond(c: EvalCarry):
             return (c.t < max_steps) & jnp.any(c.alive > 0)
@@ -117,28 +101,18 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
             key, action_key = jax.random.split(c.key)
             action = policy(c.state.obs, action_key) if with_key else policy(c.state.obs)
             nxt = batched.step(c.state, action)
-            cost_t = nxt.info[COST_KEY]
-            # Episode sums as training keeps them (rollout.make_unroll): one discount per agent step.
-            return EvalCarry(
-                state=nxt,
-                alive=c.alive * (1.0 - nxt.done),
-                reward=c.reward + c.alive * nxt.reward,
-                cost=c.cost + c.alive * cost_t,
-                discounted_cost=c.discounted_cost + c.alive * c.discount_power * cost_t,
-                discount_power=jnp.where(c.alive > 0, c.discount_power * discount, c.discount_power),
-                steps=c.steps + c.alive,
-                t=c.t + 1,
-                key=key,
-            )
+            episode = add_step(c.episode, nxt.reward, nxt.info[COST_KEY], discount, alive=c.alive)
+            return EvalCarry(state=nxt, alive=c.alive * (1.0 - nxt.done), episode=episode,
+                             t=c.t + 1, key=key)
 
-        final = jax.lax.while_loop(cond, body, carry)
-        reward, cost, disc_cost, steps = final.reward, final.cost, final.discounted_cost, final.steps
+        episode = jax.lax.while_loop(cond, body, carry).episode
         return {
-            "reward": reward,
-            "cost_sum": cost,
-            "discounted_cost": disc_cost,
-            "length": steps * cfg.action_repeat,
-            "constraint": episode_constraint_value(cost, disc_cost, steps, constraint),
+            "reward": episode.reward,
+            "cost_sum": episode.cost,
+            "discounted_cost": episode.discounted_cost,
+            "length": episode.length * cfg.action_repeat,
+            "constraint": episode_constraint_value(episode.cost, episode.discounted_cost,
+                                                   episode.length, constraint),
         }
 
     return run
@@ -196,83 +170,7 @@ def evaluate_policy(cfg: RCPOConfig, policy: Callable, num_episodes: int, key, e
     Returns:
       ``summarize``'s dict.
     """
-    import jax
-
     run = jax.jit(make_evaluator(cfg, policy, num_episodes, env, episode_length))
     episodes = jax.device_get(run(key))
     alpha = cfg.resolved_cost_limit if cost_limit is None else float(cost_limit)
     return summarize(episodes, alpha, cfg.resolved_constraint)
-
-
-def format_report(result: Dict[str, Any]) -> str:
-    """Three lines: reward, J_C vs alpha, violation rate."""
-    verdict = "satisfied" if result["feasible"] else "VIOLATED"
-    return (f"episodes: {result['num_episodes']} (mean length {result['length_mean']:.1f} env steps)\n"
-            f"reward: {result['reward_mean']:.4g} +- {result['reward_std']:.3g}\n"
-            f"J_C ({result['constraint']}): {result['constraint_mean']:.4g} +- "
-            f"{result['constraint_std']:.3g} vs alpha {result['cost_limit']:g}: {verdict}\n"
-            f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}")
-
-
-def load_run_policy(run_dir: pathlib.Path, deterministic: bool = True):
-    """``(cfg, policy)`` of a run folder's latest checkpoint, through ``rcpo_jax.load_policy``
-    (``rcpo_jax.checkpoint``).
-
-    Raises:
-      RuntimeError if this installation has no checkpoint support.
-    """
-    import rcpo_jax
-
-    load = getattr(rcpo_jax, "load_policy", None)
-    if load is None:
-        try:
-            from rcpo_jax.checkpoint import load_policy as load
-        except ImportError as error:
-            raise RuntimeError("checkpoint loading (rcpo_jax.load_policy / rcpo_jax.checkpoint) is "
-                               f"not available in this installation: {error}") from None
-    return load(run_dir, deterministic=deterministic)
-
-
-def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m rcpo_jax.evaluate",
-        description="Evaluate a run's latest checkpoint on fresh episodes: reward, J_C vs alpha, "
-                    "violation rate.")
-    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path)
-    parser.add_argument("--episodes", type=int, default=100, help="episodes (vmapped; default 100)")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed of the resets (default 0)")
-    parser.add_argument("--stochastic", action="store_true",
-                        help="sample actions instead of the deterministic mode")
-    parser.add_argument("--cost-limit", type=float, help="alpha to judge against (default: the run's)")
-    parser.add_argument("--episode-length", type=int, help="steps per episode (default: the run's)")
-    parser.add_argument("--out", type=pathlib.Path, help="JSON output (default RUN_DIR/eval.json)")
-    args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error(f"--episodes: must be a positive integer, got {args.episodes}")
-    if args.cost_limit is not None and not (np.isfinite(args.cost_limit) and args.cost_limit >= 0):
-        parser.error(f"--cost-limit: must be finite and >= 0 (alpha), got {args.cost_limit}")
-    if args.episode_length is not None and args.episode_length < 1:
-        parser.error(f"--episode-length: must be a positive integer, got {args.episode_length}")
-    if not args.run_dir.is_dir():
-        parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
-    import jax
-
-    try:
-        cfg, policy = load_run_policy(args.run_dir, deterministic=not args.stochastic)
-    except (RuntimeError, FileNotFoundError, ValueError) as error:
-        print(f"evaluate: {error}", file=sys.stderr)
-        return 1
-    result = evaluate_policy(cfg, policy, args.episodes, jax.random.PRNGKey(args.seed),
-                             cost_limit=args.cost_limit, episode_length=args.episode_length)
-    result["policy"] = "stochastic" if args.stochastic else "deterministic"
-    result["seed"] = args.seed
-    print(f"{args.run_dir}: {cfg.env}/{cfg.cost}, {result['policy']} policy")
-    print(format_report(result))
-    out = args.out or args.run_dir / "eval.json"
-    out.write_text(json.dumps(result, indent=2) + "\n")
-    print(f"written: {out}")
-    return 0
-
-
-if __name__ == "__main__":
-    sys.exit(main())

@@ -1,4 +1,5 @@
-"""Named presets: JSON files in the repository's ``configs/`` folder, one per env/cost setting."""
+"""Named presets: JSON files in the repository's ``configs/`` folder, one per env/cost setting
+(installed as ``rcpo_jax/configs``, package data of rcpo_jax)."""
 
 from __future__ import annotations
 
@@ -7,10 +8,11 @@ import pathlib
 from typing import Any, Dict, List
 
 def _preset_dir() -> pathlib.Path:
-    # ``configs`` is a (data-only) package so presets ship with a wheel install too.
-    import configs
-
-    return pathlib.Path(configs.__file__).resolve().parent
+    """``rcpo_jax/configs`` where the package is installed (pyproject.toml maps the repository's
+    ``configs/`` there), else the checkout's top-level ``configs/``."""
+    package = pathlib.Path(__file__).resolve().parents[1]
+    installed = package / "configs"
+    return installed if installed.is_dir() else package.parent / "configs"
 
 
 PRESET_DIR = _preset_dir()

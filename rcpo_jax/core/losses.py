@@ -7,8 +7,8 @@ from typing import Dict, Tuple
 import jax
 import jax.numpy as jnp
 
-from rcpo_jax.networks import ActorCritic
-from rcpo_jax.parallel import DataParallel
+from rcpo_jax.core.networks import ActorCritic
+from rcpo_jax.core.parallel import DataParallel
 
 
 def actor_loss(

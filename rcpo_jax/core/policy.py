@@ -6,8 +6,9 @@ from typing import Callable, Optional
 
 import jax
 
-from rcpo_jax.config import RCPOConfig
-from rcpo_jax.rollout import normalize
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.rollout import normalize
+from rcpo_jax.core.train import build_env, make_networks
 
 
 def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) -> Callable:
@@ -23,8 +24,6 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
     Returns:
       A jittable function ``[..., obs] -> [..., action_size]`` (or ``[...]`` int32 if discrete).
     """
-    from rcpo_jax.train import build_env, make_networks
-
     networks = make_networks(cfg, build_env(cfg, env))
     actor_params, normalizer = state.actor_params, state.normalizer
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Tuple
+from typing import Callable, NamedTuple, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -10,10 +10,11 @@ from brax.envs.base import Env, State, Wrapper
 from brax.envs.wrappers import training as brax_training
 from brax.training.acme import running_statistics
 
-from rcpo_jax.gae import steps_per_episode
-from rcpo_jax.networks import ActorCritic
-from rcpo_jax.parallel import DataParallel, sample_shard_rows
-from rcpo_jax.types import EpisodeStats, Transition
+from rcpo_jax.core.gae import steps_per_episode
+from rcpo_jax.core.lagrange import episode_constraint_value
+from rcpo_jax.core.networks import ActorCritic
+from rcpo_jax.core.parallel import DataParallel, sample_shard_rows
+from rcpo_jax.core.types import EpisodeStats, Transition
 
 COST_KEY = "cost"
 FINAL_OBS_KEY = "final_obs"
@@ -182,6 +183,35 @@ def normalize(obs: jax.Array, normalizer, enabled: bool) -> jax.Array:
     return running_statistics.normalize(obs, normalizer)
 
 
+def add_step(stats: EpisodeStats, reward: jax.Array, cost: jax.Array, discount: float,
+             alive: Optional[jax.Array] = None) -> EpisodeStats:
+    """The running episode sums after one more agent step: reward, cost, the discounted cost
+    (one discount per agent step) and the length.
+
+    Args:
+      stats: the sums so far, ``[B]`` each.
+      reward, cost: ``[B]`` the step's reward and penalty c_t.
+      discount: gamma.
+      alive: ``[B]`` 1.0 for an episode still running, 0.0 for one that ended (its sums stay as
+        they are: evaluation); ``None``: every env is running (training, which resets them).
+    """
+    if alive is None:
+        return EpisodeStats(
+            reward=stats.reward + reward,
+            cost=stats.cost + cost,
+            discounted_cost=stats.discounted_cost + stats.discount_power * cost,
+            discount_power=stats.discount_power * discount,
+            length=stats.length + 1.0,
+        )
+    return EpisodeStats(
+        reward=stats.reward + alive * reward,
+        cost=stats.cost + alive * cost,
+        discounted_cost=stats.discounted_cost + alive * stats.discount_power * cost,
+        discount_power=jnp.where(alive > 0, stats.discount_power * discount, stats.discount_power),
+        length=stats.length + alive,
+    )
+
+
 def make_unroll(
     env: Env,
     networks: ActorCritic,
@@ -201,8 +231,6 @@ def make_unroll(
     one truncated sooner started part-way through its time limit (``stagger_episodes``) and is
     not a sample of J_C; nor is one ended by a non-finite reset.
     """
-    from rcpo_jax.lagrange import episode_constraint_value  # local: avoids an import cycle
-
     sample = make_policy_sampler(networks, normalize_observations, parallel)
 
     def step(actor_params, normalizer, carry: RolloutCarry, _):
@@ -217,14 +245,7 @@ def make_unroll(
         cost = next_state.info[COST_KEY]
         truncation = next_state.info["truncation"]
         done = next_state.done
-        stats = carry.episode_stats
-        stats = EpisodeStats(
-            reward=stats.reward + next_state.reward,
-            cost=stats.cost + cost,
-            discounted_cost=stats.discounted_cost + stats.discount_power * cost,
-            discount_power=stats.discount_power * discount,
-            length=stats.length + 1.0,
-        )
+        stats = add_step(carry.episode_stats, next_state.reward, cost, discount)
         finished = episode_constraint_value(stats.cost, stats.discounted_cost, stats.length, constraint)
         # an episode cut short by a non-finite reset, or by a time limit it started part-way
         # through (stagger_episodes), is not a sample of J_C

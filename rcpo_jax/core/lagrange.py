@@ -25,7 +25,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from rcpo_jax.schedules import LearningRate, as_schedule, lambda_reach
+from rcpo_jax.core.schedules import LearningRate, as_schedule, lambda_reach
 
 LAMBDA_UPDATES = ("paper", "normalized")
 MIN_RELATIVE_MULTIPLIER = 1e-3

@@ -88,7 +88,7 @@ def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
         return None
     return (f"warning: on the CPU, {envs_per_call} envs per jitted call of a {dofs}-dof MJX model "
             f"(split size {split}) makes jaxlib's batched Cholesky wait on XLA's {threads}-thread "
-            f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host.py). "
+            f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host/cpu.py). "
             f"If progress stops, rerun with {remedy} or fewer than {split} envs per call.")
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import fcntl
+import importlib.metadata as md
 import json
 import math
 import os
@@ -37,10 +38,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from rcpo_jax import parallel
-from rcpo_jax.config import RCPOConfig, merge_env_kwargs
-from rcpo_jax.runner import Hook, NonFiniteError, RunContext
-from rcpo_jax.train import GUARDED_STATE_FIELDS
+from rcpo_jax.core import parallel
+from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
+from rcpo_jax.core.policy import make_policy
+from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
+from rcpo_jax.core.train import make_trainer
+from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
@@ -145,7 +148,7 @@ def _all_finite(x) -> bool:
 def open_manager(run_dir, keep: int):
     """A synchronous orbax ``CheckpointManager`` on ``RUN_DIR/checkpoints`` keeping the last
     ``keep`` checkpoints; it removes tmp folders left by killed saves."""
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
 
     if keep < 1:
         raise ValueError(f"keep_checkpoints: must be >= 1, got {keep}")
@@ -173,7 +176,7 @@ def save_checkpoint(manager, state, cfg: RCPOConfig,
     Raises:
       NonFiniteError if a learned quantity of ``state`` is NaN or inf (nothing is written).
     """
-    import orbax.checkpoint as ocp
+    import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
 
     iteration = int(parallel.host_value(state.iteration))
     bad = nonfinite_fields(state)
@@ -204,8 +207,6 @@ def save_checkpoint(manager, state, cfg: RCPOConfig,
 
 
 def _versions() -> Dict[str, str]:
-    import importlib.metadata as md
-
     out = {}
     for package in ("jax", "jaxlib", "brax", "mujoco-mjx", "flax", "optax", "orbax-checkpoint"):
         try:
@@ -318,8 +319,7 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
 
 def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOConfig, Any]:
     """``restore`` of the committed checkpoint folder ``path``; ``CheckpointError`` naming it."""
-    import orbax.checkpoint as ocp
-    from rcpo_jax.train import make_trainer
+    import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
 
     meta = read_meta(path)
     try:
@@ -367,8 +367,6 @@ def load_policy(run_dir, deterministic: bool = True, env=None, step: Optional[in
       ``(cfg, policy)`` with ``policy(obs [..., obs_size], key=None) -> action`` (jittable,
       normaliser applied; ``deterministic=False`` samples and needs ``key``), see ``make_policy``.
     """
-    from rcpo_jax.policy import make_policy
-
     cfg, state = restore(run_dir, step, env, single_device=True)
     return cfg, make_policy(cfg, state, env=env, deterministic=deterministic)
 
@@ -598,3 +596,22 @@ class CheckpointHook(Hook):
         if self.manager is not None:
             self.manager.close()
             self.manager = None
+
+
+def save_member_checkpoints(state, members: Sequence[Any], ctxs: Sequence[RunContext], out) -> None:
+    """Each sweep member's final state as a checkpoint of its own folder.
+
+    Args:
+      state: the sweep's vmapped ``TrainState`` (leaves ``[M, ...]``).
+      members: the members (``.index`` on the vmapped axis, ``.name``), as ``sweep.Member``.
+      ctxs: the members' contexts (their config and folder), in the same order.
+      out: the stream a member that cannot be saved is reported to.
+    """
+    for m, ctx in zip(members, ctxs):
+        manager = open_manager(ctx.run_dir, 1)
+        try:
+            save_checkpoint(manager, jax.tree.map(lambda x: x[m.index], state), ctx.cfg)
+        except Exception as error:  # noqa: BLE001 - e.g. a non-finite member: the others still save
+            print(f"checkpoints: {m.name} not saved ({error})", file=out, flush=True)
+        finally:
+            manager.close()

@@ -2,14 +2,16 @@
 
 Members = seeds x (RCPO at each cost limit alpha + reward-shaping baselines at each fixed
 lambda), the comparison of the RCPO paper. One ``jax.vmap`` of ``trainer.init`` over the members'
-keys, alphas, initial lambdas and ``learn_lambda`` flags builds a batched state; a host loop runs
-the jitted ``lax.scan`` of the vmapped ``train_step`` in chunks (as ``runner.run_training`` does)
-so progress shows and every member's metrics are logged between chunks.
+keys, alphas, initial lambdas and ``learn_lambda`` flags builds a batched state, which
+``runner.run_sweep`` trains with the one host loop (``runner.run_training`` over a ``[members]``
+axis); ``SweepLogs`` here fans each chunk's rows out to every member's logs.
+
+This module holds the members, the fan-out hook and the results tables; it runs nothing.
 
 A member is the single run with the same settings: ``train(PRNGKey(seed), alpha, lambda_init,
 learn_lambda)`` of the same config, up to float reassociation under vmap.
 
-Folder written by ``run_sweep`` (``RUN_DIR``):
+Folder written by ``runner.run_sweep`` (``RUN_DIR``):
 
   config.json                 the base config
   sweep.json                  the sweep's seeds, limits, fixed lambdas and member list
@@ -28,17 +30,16 @@ import dataclasses
 import json
 import math
 import pathlib
-import sys
-import time
-from typing import Any, Dict, List, Optional, Sequence, TextIO, Tuple
+from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
+import jax
 import numpy as np
 
-from rcpo_jax.config import RCPOConfig
-from rcpo_jax.host import trainer_deadlock_warning
-from rcpo_jax.lagrange import describe_reach
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.lagrange import describe_reach
+from rcpo_jax.host.cpu import trainer_deadlock_warning
+from rcpo_jax.host.hooks import Hook, Row, RunContext
 
-Row = Dict[str, Any]
 MEMBERS_DIR = "members"
 TAIL_FRACTION = 0.1
 """``final_*`` columns average the last ``TAIL_FRACTION`` of the iterations (at least one)."""
@@ -278,10 +279,10 @@ def _write_csv(path: pathlib.Path, rows: Sequence[Row]) -> None:
         writer.writerows({k: ("" if v is None else v) for k, v in row.items()} for row in rows)
 
 
-# ----------------------------------------------------------------------------- the loop
+# ----------------------------------------------------------------------------- the fan-out
 @dataclasses.dataclass
 class SweepResult:
-    """What ``run_sweep`` returns.
+    """What ``runner.run_sweep`` returns.
 
     Attributes:
       members: the ``Member`` list (index = position on the vmapped axis).
@@ -299,10 +300,27 @@ class SweepResult:
     summary: Dict[str, Any]
 
 
-def _sweep_header(members: Sequence[Member]):
-    def header(ctx, start_iteration):
-        import jax
+def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member],
+                      run_dir: pathlib.Path) -> None:
+    """The files a sweep writes before it trains: ``config.json``, ``sweep.json`` and each
+    member's folder (``config.json``, ``member.json``, an empty ``metrics.jsonl``)."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / "config.json").write_text(cfg.to_json() + "\n")
+    (run_dir / "sweep.json").write_text(json.dumps({
+        "num_seeds": spec.num_seeds, "cost_limits": list(spec.cost_limits),
+        "fixed_lambdas": list(spec.fixed_lambdas), "tail_fraction": TAIL_FRACTION,
+        "members": [m.to_dict() for m in members]}, indent=2) + "\n")
+    for m in members:
+        folder = run_dir / MEMBERS_DIR / m.name
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "config.json").write_text(m.config(cfg).to_json() + "\n")
+        (folder / "member.json").write_text(json.dumps(m.to_dict(), indent=2) + "\n")
+        (folder / "metrics.jsonl").write_text("")
 
+
+def sweep_header(members: Sequence[Member]):
+    """The progress display's header of a sweep: ``(ctx, start_iteration) -> str``."""
+    def header(ctx, start_iteration):
         cfg = ctx.cfg
         reach = (f"for an RCPO member, {describe_reach(cfg.multiplier_rule, cfg.num_iterations)}"
                  if any(m.learn_lambda for m in members) else "every lambda fixed")
@@ -315,7 +333,8 @@ def _sweep_header(members: Sequence[Member]):
     return header
 
 
-def _sweep_status(num_members: int):
+def sweep_status(num_members: int):
+    """The progress display's status of a sweep: ``(ctx, progress_row) -> str``."""
     def status(ctx, row):
         rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
         return (f"steps/member {int(row['env_steps']):>9d} | {rate:9.0f} steps/s (all) | "
@@ -324,201 +343,91 @@ def _sweep_status(num_members: int):
     return status
 
 
-def _rows_of_chunk(metrics: Dict[str, np.ndarray], member: int, cfg: RCPOConfig,
-                   first_iteration: int, wall_time: float) -> List[Row]:
-    """Member ``member``'s rows of one chunk from ``{name: [chunk, M]}`` metrics, shaped as
-    ``runner.run_training``'s rows (Python floats, ``None`` for non-finite)."""
-    from rcpo_jax.runner import rows_of_chunk
-
-    return rows_of_chunk({k: v[:, member] for k, v in metrics.items()}, cfg, first_iteration, wall_time)
+_ROW_FIELDS = ("iteration", "steps_this_run", "wall_time")  # added to the metrics by the runner
 
 
-def _failure(rows: Sequence[Row]) -> Optional[str]:
-    from rcpo_jax.runner import first_nonfinite
-
-    found = first_nonfinite(rows)
-    if found is None:
-        return None
-    bad, row = found
-    return f"non-finite {', '.join(bad)} at update {int(row['iteration'])}"
-
-
-def run_sweep(
-    cfg: RCPOConfig,
-    spec: SweepSpec,
-    run_dir: pathlib.Path,
-    log_every: int = 10,
-    progress: str = "auto",
-    tensorboard: bool = True,
-    plots: bool = True,
-    checkpoints: bool = True,
-    env=None,
-    stream: Optional[TextIO] = None,
-) -> SweepResult:
-    """Trains every member of ``spec`` at once and writes the sweep folder (module docstring).
-
-    A member whose update goes non-finite keeps its last good state (``train_step`` holds it) and
-    is marked in the ``status`` column; the others go on.
+class SweepLogs(Hook):
+    """The hook that makes a run over a ``[members]`` axis a sweep: it fans each chunk's
+    ``[M][chunk]`` rows out to every member's own hooks (in ``members/NAME/``), shows one
+    progress row across the members, and at the end writes the results tables, each member's
+    ``summary.json`` and (with ``save_checkpoints``) its final state.
 
     Args:
-      cfg: the base config (seed: the first seed; cost_limit: the baselines' reference alpha).
-      spec: seeds, alphas and fixed lambdas.
-      run_dir: the sweep folder.
-      log_every: iterations per jitted chunk (rounded down to a divisor of the run).
-      progress: one of ``logs.PROGRESS_MODES``.
-      tensorboard, plots: write per-member event files; write the PNGs at the end.
-      checkpoints: save each member's final state to ``members/NAME/checkpoints`` (so that
-        ``python -m rcpo_jax.evaluate`` and ``rcpo_jax.render`` work on a member folder).
-      env: optional custom unbatched env, as for ``make_trainer``.
-      stream: where progress and the table are printed (default stdout).
+      members: the sweep's members, in the order of the vmapped axis.
+      progress: the progress hooks of the sweep (``logs.make_progress`` with ``sweep_status``).
+      member_hooks: builds one member's hooks (called once per member).
+      save_checkpoints: ``(state [M, ...], member contexts) -> None``, or ``None`` for none.
+
+    After ``on_end``: ``state``, ``metrics`` (``{name: [M, N]}``), ``results`` and ``groups``.
     """
-    import jax
-    import jax.numpy as jnp
 
-    from rcpo_jax.logs import CsvLogger, TensorBoardLogger, make_progress
-    from rcpo_jax.runner import JsonlLogger, RunContext, chunk_length, compile_chunk
-    from rcpo_jax.train import make_trainer
+    def __init__(self, members: Sequence[Member], progress: Sequence[Hook],
+                 member_hooks: Callable[[], List[Hook]],
+                 save_checkpoints: Optional[Callable[[Any, List[RunContext]], None]] = None):
+        self.members = list(members)
+        self.progress = list(progress)
+        self.member_hooks = member_hooks
+        self.save_checkpoints = save_checkpoints
+        self.ctxs: List[RunContext] = []
+        self.hooks: List[List[Hook]] = []
+        self.rows: List[List[Row]] = []
+        self.state = None
+        self.metrics: Dict[str, np.ndarray] = {}
+        self.results: List[Row] = []
+        self.groups: List[Row] = []
 
-    out = sys.stdout if stream is None else stream
-    if cfg.physics_impl != "jax":
-        spec.validate(cfg)  # raises: sweeps run on the JAX implementation only
-    members = spec.members(cfg)
-    progress_hooks = make_progress(progress, stream, status=_sweep_status(len(members)),
-                                   header=_sweep_header(members))
-    run_dir = pathlib.Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / "config.json").write_text(cfg.to_json() + "\n")
-    (run_dir / "sweep.json").write_text(json.dumps({
-        "num_seeds": spec.num_seeds, "cost_limits": list(spec.cost_limits),
-        "fixed_lambdas": list(spec.fixed_lambdas), "tail_fraction": TAIL_FRACTION,
-        "members": [m.to_dict() for m in members]}, indent=2) + "\n")
-
-    start = time.perf_counter()
-    trainer = make_trainer(cfg, env)
-    sweep_ctx = RunContext(cfg, run_dir, trainer)
-    member_ctxs, member_hooks = [], []
-    for m in members:
-        folder = run_dir / MEMBERS_DIR / m.name
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "config.json").write_text(m.config(cfg).to_json() + "\n")
-        (folder / "member.json").write_text(json.dumps(m.to_dict(), indent=2) + "\n")
-        (folder / "metrics.jsonl").write_text("")
-        member_ctxs.append(RunContext(m.config(cfg), folder, trainer))
-        member_hooks.append([JsonlLogger(), CsvLogger()] + ([TensorBoardLogger()] if tensorboard else []))
-
-    keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
-    limits = jnp.asarray([m.cost_limit for m in members], jnp.float32)
-    lambdas = jnp.asarray([m.lambda_init for m in members], jnp.float32)
-    learn = jnp.asarray([m.learn_lambda for m in members], bool)
-    state = jax.jit(jax.vmap(trainer.init))(keys, limits, lambdas, learn)
-    chunk = chunk_length(cfg.num_iterations, log_every)
-
-    for hook in progress_hooks:
-        hook.on_start(sweep_ctx, state)
-    for ctx, hooks in zip(member_ctxs, member_hooks):
-        for hook in hooks:
+    def on_start(self, ctx, state):
+        self.ctxs = [RunContext(m.config(ctx.cfg), ctx.run_dir / MEMBERS_DIR / m.name, ctx.trainer)
+                     for m in self.members]
+        self.hooks = [self.member_hooks() for _ in self.members]
+        self.rows = [[] for _ in self.members]
+        for hook in self.progress:
             hook.on_start(ctx, state)
-    compiled, sweep_ctx.compile_seconds = compile_chunk(jax.vmap(trainer.train_step), state, chunk)
-    timed_start = time.perf_counter()
-    chunks: List[Dict[str, np.ndarray]] = []
-    failures: List[Optional[str]] = [None] * len(members)
-    num_chunks = cfg.num_iterations // chunk
-    try:
-        pending = compiled(state)
-        for index in range(num_chunks):
-            state, metrics = pending
-            if index + 1 < num_chunks:
-                # Dispatched asynchronously: the device runs the next chunk while the host logs
-                # this one (M members' rows can take a while to write).
-                pending = compiled(state)
-            metrics = {k: np.asarray(v) for k, v in jax.device_get(metrics).items()}  # [chunk, M]
-            sweep_ctx.train_seconds = time.perf_counter() - timed_start
-            chunks.append(metrics)
-            last_rows = []
-            for m, ctx, hooks in zip(members, member_ctxs, member_hooks):
-                ctx.compile_seconds, ctx.train_seconds = sweep_ctx.compile_seconds, sweep_ctx.train_seconds
-                rows = _rows_of_chunk(metrics, m.index, cfg, 0, sweep_ctx.train_seconds)
-                failures[m.index] = failures[m.index] or _failure(rows)
-                for hook in hooks:
-                    hook.on_chunk(ctx, None, rows)
-                last_rows.append(rows[-1])
-            for hook in progress_hooks:  # state: donated to the next chunk already
-                hook.on_chunk(sweep_ctx, None, [_progress_row(last_rows, members)])
-    except Exception as error:
-        for hook in progress_hooks:
-            hook.on_failure(sweep_ctx, error)
-        for ctx, hooks in zip(member_ctxs, member_hooks):
+        for member_ctx, hooks in zip(self.ctxs, self.hooks):
             for hook in hooks:
-                hook.on_failure(ctx, error)
-        raise
+                hook.on_start(member_ctx, state)
 
-    all_metrics = {k: np.concatenate([c[k] for c in chunks], axis=0).T for k in chunks[0]}  # [M, N]
-    results = [member_result(m, {k: v[m.index] for k, v in all_metrics.items()}, failures[m.index])
-               for m in members]
-    groups = group_results(results)
-    total_steps = len(members) * cfg.num_iterations * cfg.env_steps_per_iteration
-    summary = {
-        "members": len(members),
-        "compile_seconds": sweep_ctx.compile_seconds,
-        "train_seconds": sweep_ctx.train_seconds,
-        "total_seconds": time.perf_counter() - start,
-        "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
-        "env_steps_per_second": total_steps / max(sweep_ctx.train_seconds, 1e-9),
-        "failed_members": [r["member"] for r in results if r["status"] != "ok"],
-    }
-    (run_dir / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    _write_csv(run_dir / "results.csv", results)
-    _write_csv(run_dir / "groups.csv", groups)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
-    for hook in progress_hooks:
-        hook.on_end(sweep_ctx, state, summary)
-    if checkpoints:
-        _save_member_checkpoints(state, members, member_ctxs, out)
-    for m, ctx, hooks in zip(members, member_ctxs, member_hooks):
-        member_summary = {"final": {k: (float(v[m.index, -1]) if np.isfinite(v[m.index, -1]) else None)
-                                    for k, v in all_metrics.items()},
-                          "result": results[m.index], **summary}
-        (ctx.run_dir / "summary.json").write_text(json.dumps(member_summary, indent=2) + "\n")
-        for hook in hooks:
-            hook.on_end(ctx, None, member_summary)
+    def on_chunk(self, ctx, state, rows):
+        last_rows = []
+        for m, member_ctx, hooks, member_rows in zip(self.members, self.ctxs, self.hooks, rows):
+            member_ctx.compile_seconds, member_ctx.train_seconds = ctx.compile_seconds, ctx.train_seconds
+            self.rows[m.index].extend(member_rows)
+            for hook in hooks:
+                hook.on_chunk(member_ctx, None, member_rows)
+            last_rows.append(member_rows[-1])
+        for hook in self.progress:  # state: donated to the next chunk already
+            hook.on_chunk(ctx, None, [_progress_row(last_rows, self.members)])
 
-    print(f"sweep done: {len(members)} members x {summary['env_steps_per_member']} env steps in "
-          f"{summary['train_seconds']:.1f}s ({summary['env_steps_per_second']:.0f} env steps/s "
-          f"in all, compile {summary['compile_seconds']:.1f}s); final values average the last "
-          f"{TAIL_FRACTION:.0%} of iterations", file=out, flush=True)
-    print(format_table(groups, GROUP_COLUMNS), file=out, flush=True)
-    if len(members) <= 32:
-        print(format_table(results, MEMBER_COLUMNS), file=out, flush=True)
-    if plots:
-        try:
-            from rcpo_jax.plots import plot_sweep
+    def on_failure(self, ctx, error):
+        for hook in self.progress:
+            hook.on_failure(ctx, error)
+        for member_ctx, hooks in zip(self.ctxs, self.hooks):
+            for hook in hooks:
+                hook.on_failure(member_ctx, error)
 
-            paths = plot_sweep(run_dir)
-            print(f"plots: {', '.join(str(p) for p in paths)}", file=out, flush=True)
-        except Exception as error:  # noqa: BLE001 - plotting must not fail a finished sweep
-            print(f"plots: not written ({type(error).__name__}: {error})", file=out, flush=True)
-    print(f"results: {run_dir / 'results.csv'} (per member), {run_dir / 'groups.csv'} (per setting)",
-          file=out, flush=True)
-    return SweepResult(members, state, all_metrics, results, groups, summary)
-
-
-def _save_member_checkpoints(state, members: Sequence[Member], ctxs, out: TextIO) -> None:
-    """Each member's final state as a checkpoint of its own folder (``rcpo_jax.checkpoint``)."""
-    import jax
-
-    try:
-        from rcpo_jax.checkpoint import open_manager, save_checkpoint
-    except ImportError as error:
-        print(f"checkpoints: not saved ({error})", file=out, flush=True)
-        return
-    for m, ctx in zip(members, ctxs):
-        manager = open_manager(ctx.run_dir, 1)
-        try:
-            save_checkpoint(manager, jax.tree.map(lambda x: x[m.index], state), ctx.cfg)
-        except Exception as error:  # noqa: BLE001 - e.g. a non-finite member: the others still save
-            print(f"checkpoints: {m.name} not saved ({error})", file=out, flush=True)
-        finally:
-            manager.close()
+    def on_end(self, ctx, state, summary):
+        self.state = state
+        names = [k for k in self.rows[0][0] if k not in _ROW_FIELDS] if self.rows[0] else []
+        self.metrics = {k: np.array([[np.nan if r[k] is None else r[k] for r in rows] for rows in self.rows],
+                                    np.float64) for k in names}  # [M, N]
+        self.results = [member_result(m, {k: v[m.index] for k, v in self.metrics.items()},
+                                      ctx.failures[m.index]) for m in self.members]
+        self.groups = group_results(self.results)
+        run_dir = ctx.run_dir
+        (run_dir / "results.json").write_text(json.dumps(self.results, indent=2) + "\n")
+        _write_csv(run_dir / "results.csv", self.results)
+        _write_csv(run_dir / "groups.csv", self.groups)
+        for hook in self.progress:
+            hook.on_end(ctx, state, summary)
+        if self.save_checkpoints is not None:
+            self.save_checkpoints(state, self.ctxs)
+        for m, member_ctx, hooks in zip(self.members, self.ctxs, self.hooks):
+            final = {k: (float(v[m.index, -1]) if np.isfinite(v[m.index, -1]) else None)
+                     for k, v in self.metrics.items()}
+            member_summary = {"final": final, "result": self.results[m.index], **summary}
+            (member_ctx.run_dir / "summary.json").write_text(json.dumps(member_summary, indent=2) + "\n")
+            for hook in hooks:
+                hook.on_end(member_ctx, None, member_summary)
 
 
 def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:

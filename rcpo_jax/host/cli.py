@@ -13,9 +13,20 @@ import pathlib
 import sys
 from typing import Any, Dict, List, Optional
 
-from rcpo_jax.config import RCPOConfig, merge_env_kwargs
-from rcpo_jax.presets import list_presets, load_preset
-from rcpo_jax.schedules import Schedule
+import jax
+
+from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
+from rcpo_jax.core import parallel
+from rcpo_jax.core.presets import list_presets, load_preset
+from rcpo_jax.core.schedules import Schedule
+from rcpo_jax.core.train import build_env
+from rcpo_jax.host import checkpoint
+from rcpo_jax.host.checkpoint import CheckpointHook, checkpoint_dir, list_checkpoints
+from rcpo_jax.host.cpu import limit_cpu_threads
+from rcpo_jax.host.hooks import NonFiniteError
+from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
+from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
+from rcpo_jax.host.sweep import SweepSpec, parse_float_list
 
 _TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
 _RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
@@ -217,7 +228,7 @@ def _add_distributed_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--cpu-threads", type=_positive_int, metavar="N",
                        help="run on the first N CPUs only, which sizes XLA's CPU thread pool "
                        "(Linux). 1 avoids jaxlib's CPU LAPACK deadlock that MJX can hit with "
-                       "many envs per call (rcpo_jax/host.py; the run warns when at risk)")
+                       "many envs per call (rcpo_jax/host/cpu.py; the run warns when at risk)")
 
 
 def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
@@ -229,17 +240,13 @@ def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) 
         if given:
             parser.error(f"{', '.join(given)}: only with --distributed")
         return
-    from rcpo_jax.parallel import initialize_distributed
-
-    initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
+    parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
 
 
 def _limit_cpu_threads(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     """``--cpu-threads``: before anything starts a JAX backend (its pool size is fixed then)."""
     if args.cpu_threads is None:
         return
-    from rcpo_jax.host import limit_cpu_threads
-
     try:
         limit_cpu_threads(args.cpu_threads)
     except (ValueError, RuntimeError) as error:
@@ -249,30 +256,24 @@ def _limit_cpu_threads(args: argparse.Namespace, parser: argparse.ArgumentParser
 def _with_devices(cfg: RCPOConfig, args: argparse.Namespace, parser: argparse.ArgumentParser) -> RCPOConfig:
     """``cfg`` with ``num_devices`` resolved to a device count (``--distributed`` defaults it to
     0, all devices), checked against the devices present before anything compiles."""
-    from rcpo_jax.parallel import resolve_num_devices
-
     if args.distributed and args.num_devices is None:
         cfg = cfg.replace(num_devices=0)
     if cfg.num_devices == 1:
         return cfg
     try:  # replace() validates the split of num_envs and the minibatches over the devices
-        return cfg.replace(num_devices=resolve_num_devices(cfg.num_devices))
+        return cfg.replace(num_devices=parallel.resolve_num_devices(cfg.num_devices))
     except ValueError as error:
         parser.error(str(error))
 
 
 def _say(*args, **kwargs) -> None:
     """``print`` on process 0 only (every process runs the CLI in a multi-process run)."""
-    from rcpo_jax.parallel import is_main_process
-
-    if is_main_process():
+    if parallel.is_main_process():
         print(*args, **kwargs)
 
 
 def _add_results_flags(parser: argparse.ArgumentParser) -> None:
     """--progress, --tensorboard, --plots and the sweep flags (docs/results-tools.md)."""
-    from rcpo_jax.logs import PROGRESS_MODES
-
     group = parser.add_argument_group("results (docs/results-tools.md)")
     group.add_argument("--progress", choices=PROGRESS_MODES, default="auto",
                        help="auto: a progress bar with ETA on a terminal, plain lines otherwise "
@@ -293,10 +294,6 @@ def _add_results_flags(parser: argparse.ArgumentParser) -> None:
 def _float_list(what: str):
     """Comma-separated floats, each finite and >= 0 (checked while parsing: before any compile)."""
     def parse(text: str):
-        import math
-
-        from rcpo_jax.sweep import parse_float_list
-
         try:
             values = parse_float_list(text, what)
         except ValueError as error:
@@ -317,8 +314,6 @@ def _sweep_requested(args: argparse.Namespace) -> bool:
 
 def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.ArgumentParser):
     """The validated ``SweepSpec`` of the sweep flags (usage error if it does not fit ``cfg``)."""
-    from rcpo_jax.sweep import SweepSpec
-
     try:
         spec = SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or ())
         spec.validate(cfg)
@@ -328,18 +323,18 @@ def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.Argu
 
 
 def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path) -> int:
-    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit."""
-    from rcpo_jax.sweep import run_sweep
-
-    run_sweep(cfg, spec, run_dir, log_every=args.log_every,
-              progress="none" if args.quiet else args.progress,
-              tensorboard=args.tensorboard, plots=args.plots)
+    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit; exit
+    status 3 if every member went non-finite (the runner's failure policy)."""
+    try:
+        run_sweep(cfg, spec, run_dir, log_every=args.log_every,
+                  progress="none" if args.quiet else args.progress,
+                  tensorboard=args.tensorboard, plots=args.plots)
+    except NonFiniteError as error:
+        return _report_nonfinite(error, run_dir)
     return 0
 
 
 def _has_gpu() -> bool:
-    import jax
-
     return any(d.platform == "gpu" for d in jax.devices())
 
 
@@ -377,7 +372,7 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["lo
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
     ``state`` (a restored ``TrainState``) resumes a run: ``metrics.jsonl`` is appended to, not
-    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.checkpoint``). ``env``:
+    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.host.checkpoint``). ``env``:
     the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
@@ -386,13 +381,8 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["lo
     Returns:
       The summary dict (final metrics, wall time, throughput).
     """
-    from rcpo_jax.checkpoint import CheckpointHook
-    from rcpo_jax.logs import default_hooks
-    from rcpo_jax.parallel import is_main_process
-    from rcpo_jax.runner import JsonlLogger, run_training, with_resolved_devices
-
     cfg = with_resolved_devices(cfg)
-    if is_main_process():
+    if parallel.is_main_process():
         run_dir.mkdir(parents=True, exist_ok=True)
         (run_dir / "config.json").write_text(cfg.to_json() + "\n")
         if state is None:
@@ -450,8 +440,6 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
         _claim_run_dir(run_dir, parser, held, fresh=True)
         if spec is not None:
             return _sweep(args, cfg, spec, run_dir)
-    from rcpo_jax.runner import NonFiniteError
-
     try:
         run(cfg, run_dir, log_every=args.log_every, quiet=args.quiet, preset=preset, state=state,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
@@ -480,8 +468,6 @@ def _check_folder_path(path: pathlib.Path, flag: str, parser: argparse.ArgumentP
 def _build_env(cfg: RCPOConfig, parser: argparse.ArgumentParser):
     """The run's unbatched env, built before the run folder is made: constructor arguments
     (``--env-kwargs``, merged over the preset's) that the env refuses are a one-line error."""
-    from rcpo_jax.train import build_env
-
     try:
         return build_env(cfg)
     except Exception as error:  # the env's own checks raise what they like
@@ -510,14 +496,11 @@ def _claim_run_dir(run_dir: pathlib.Path, parser: argparse.ArgumentParser,
     """Takes the run folder's lock (process 0; kept in ``held``) so no other run writes there,
     and, for a new run (``fresh``), refuses a folder that holds checkpoints already. Exit status 2
     if another live process holds it; a refused new run writes nothing."""
-    from rcpo_jax import checkpoint
-    from rcpo_jax.parallel import is_main_process
-
     try:
         if fresh:
             checkpoint.check_run_dir_free(run_dir)  # "in use" first: it is the reason
             checkpoint.check_fresh_run_dir(run_dir)
-        if is_main_process():
+        if parallel.is_main_process():
             held.enter_context(checkpoint.RunDirLock(run_dir))
         if fresh:  # again under the lock: a run that ended meanwhile may have saved some
             checkpoint.check_fresh_run_dir(run_dir)
@@ -530,8 +513,6 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
     complete already. Refused (exit 2, nothing written) if another process holds the folder, the
     checkpoint cannot be read or the flags change the math; otherwise the folder is locked (in
     ``held``) and the metrics rows after the checkpoint are dropped."""
-    from rcpo_jax import checkpoint
-
     run_dir = pathlib.Path(args.resume)
     _check_folder_path(run_dir, "--resume", parser)
     try:
@@ -548,15 +529,13 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         saved, state = checkpoint.restore_latest(run_dir)
     except checkpoint.CheckpointError as error:
         _fail(parser, str(error))
-    from rcpo_jax.parallel import host_value, is_main_process, resolve_num_devices
-
-    iteration = int(host_value(state.iteration))
+    iteration = int(parallel.host_value(state.iteration))
     latest = checkpoint.checkpoint_dir(run_dir) / str(iteration)
     _resolve_run_options(args, checkpoint.read_meta(latest).get("run_options", {}))
     overrides = _explicit_fields(args)
     try:
         if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here
-            overrides["num_devices"] = resolve_num_devices(0)
+            overrides["num_devices"] = parallel.resolve_num_devices(0)
         cfg = checkpoint.resume_config(saved, overrides, iteration)
     except (ValueError, TypeError) as error:
         _fail(parser, str(error))
@@ -569,7 +548,7 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         _fail(parser, f"{run_dir}: its checkpoints changed while this resume was reading them "
                       "(another run wrote there); run --resume again")
     kept = 0
-    if is_main_process():
+    if parallel.is_main_process():
         kept = checkpoint.truncate_metrics(run_dir / "metrics.jsonl", iteration)
         checkpoint.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
     _say(f"resuming {run_dir} from {checkpoint.checkpoint_dir(run_dir) / str(iteration)}: "
@@ -579,8 +558,6 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
 
 def _report_nonfinite(error: Exception, run_dir: pathlib.Path) -> int:
     """One clear message on stderr (no traceback) and exit status 3."""
-    from rcpo_jax.checkpoint import checkpoint_dir, list_checkpoints
-
     steps = list_checkpoints(run_dir)
     where = (f"last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}" if steps
              else "no checkpoint was saved before the failure")

@@ -5,9 +5,10 @@
 * ``CsvLogger``: ``metrics.csv``, one row per RCPO iteration.
 * ``TensorBoardLogger``: TensorBoard event files (tensorboardX) under ``tensorboard/``: every
   metric against env steps, the config as text, the final summary as text.
-* ``default_hooks``: the set the CLI installs.
-* Readers: ``read_jsonl``, ``load_metrics`` (a run's metrics as ``[num_iterations]`` arrays) and
-  ``read_tensorboard_scalars`` (event files, without TensorBoard installed).
+* ``JsonlLogger``: ``metrics.jsonl``, one JSON object per RCPO iteration.
+
+The readers of these files are in ``rcpo_jax.host.results``; ``runner.default_hooks`` is the set
+the CLI installs.
 
 Every hook sees the per-iteration rows of ``runner.run_training`` (dicts of Python floats, ``None``
 for non-finite values, e.g. ``episode_reward`` before the first finished episode).
@@ -16,34 +17,27 @@ for non-finite values, e.g. ``episode_reward`` before the first finished episode
 from __future__ import annotations
 
 import csv
-import gzip
 import json
 import math
-import pathlib
 import shutil
-import struct
 import sys
 import time
 from types import MappingProxyType
-from typing import Any, Callable, Dict, Iterable, List, Mapping, Optional, Sequence, TextIO, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, TextIO
 
+import jax
 import numpy as np
+from tqdm.auto import tqdm
 
-from rcpo_jax.host import trainer_deadlock_warning
-from rcpo_jax.lagrange import describe_reach
-from rcpo_jax.runner import Hook, RunContext
-from rcpo_jax.train import GUARDED_NAMES
+from rcpo_jax.core.lagrange import describe_reach
+from rcpo_jax.core.guard import GUARDED_NAMES
+from rcpo_jax.host.cpu import trainer_deadlock_warning
+from rcpo_jax.host.hooks import Hook, Row, RunContext
+from rcpo_jax.host.results import ordered_columns
 
-Row = Dict[str, Any]
 PROGRESS_MODES = ("auto", "bar", "lines", "none")
 TENSORBOARD_DIR = "tensorboard"
 
-# Leading CSV columns, in this order; every other metric follows alphabetically.
-LEADING_COLUMNS = (
-    "iteration", "env_steps", "wall_time", "steps_this_run", "episode_reward", "episode_cost",
-    "cost_limit", "constraint_violation", "lagrange_multiplier", "lambda_lr", "actor_lr",
-    "critic_lr",
-)
 
 # TensorBoard tag group of each metric (anything unlisted goes to "other/").
 TAG_GROUPS: Mapping[str, str] = MappingProxyType({
@@ -79,8 +73,6 @@ def format_duration(seconds: Optional[float]) -> str:
 
 def run_header(ctx: RunContext, start_iteration: int) -> str:
     """The line printed before compiling: env, sizes, alpha and the constraint, devices."""
-    import jax
-
     cfg = ctx.cfg
     resumed = f", resuming at iteration {start_iteration}" if start_iteration else ""
     mesh = getattr(ctx.trainer, "mesh", None)
@@ -160,15 +152,11 @@ class Progress(Hook):
         return sys.stdout if self.stream is None else self.stream
 
     def on_start(self, ctx, state):
-        import jax
-
         # A sweep's state has one iteration count per member, all equal.
         self.start_iteration = int(np.max(jax.device_get(state.iteration)))
         self.total = ctx.cfg.num_iterations
         print(self.header(ctx, self.start_iteration), file=self._out(), flush=True)
         if self.mode == "bar":
-            from tqdm.auto import tqdm
-
             # A pseudo-terminal may report a 0 x 0 size (``script``, ``docker -t``): tqdm would
             # then draw nothing, so give it a fixed size instead of following the terminal.
             size = shutil.get_terminal_size(fallback=(0, 0))
@@ -214,11 +202,17 @@ def make_progress(mode: str = "auto", stream: Optional[TextIO] = None, **kwargs)
     return [] if mode == "none" else [Progress(mode, stream, **kwargs)]
 
 
-# ----------------------------------------------------------------------------- CSV
-def ordered_columns(names: Iterable[str]) -> List[str]:
-    """``LEADING_COLUMNS`` present in ``names`` first, then the rest sorted."""
-    names = set(names)
-    return [c for c in LEADING_COLUMNS if c in names] + sorted(names - set(LEADING_COLUMNS))
+# ----------------------------------------------------------------------------- JSON lines, CSV
+class JsonlLogger(Hook):
+    """Appends every iteration's metrics to ``run_dir/metrics.jsonl``."""
+
+    def __init__(self, filename: str = "metrics.jsonl"):
+        self.filename = filename
+
+    def on_chunk(self, ctx, state, rows):
+        with open(ctx.run_dir / self.filename, "a") as log:
+            for row in rows:
+                log.write(json.dumps(row) + "\n")
 
 
 def _csv_cell(value) -> Any:
@@ -238,8 +232,6 @@ class CsvLogger(Hook):
         self.columns: Optional[List[str]] = None
 
     def on_start(self, ctx, state):
-        import jax
-
         path = ctx.run_dir / self.filename
         fresh = int(np.max(jax.device_get(state.iteration))) == 0
         self.columns = None
@@ -298,7 +290,7 @@ class TensorBoardLogger(Hook):
         self._last_steps = 0.0
 
     def on_start(self, ctx, state):
-        from tensorboardX import SummaryWriter
+        from tensorboardX import SummaryWriter  # optional dependency: tensorboardX
 
         self.writer = SummaryWriter(logdir=str(ctx.run_dir / self.subdir), flush_secs=30)
         self._last_wall, self._last_steps = 0.0, 0.0
@@ -336,109 +328,3 @@ class TensorBoardLogger(Hook):
         if self.writer is not None:
             self.writer.close()
             self.writer = None
-
-
-# ----------------------------------------------------------------------------- default set
-def default_hooks(progress: str = "auto", tensorboard: bool = True, csv_log: bool = True,
-                  plots: bool = True, stream: Optional[TextIO] = None) -> List[Hook]:
-    """The results hooks the CLI adds beside ``JsonlLogger``: the progress display (``progress``
-    is one of ``PROGRESS_MODES``; first, so the bar is closed before other hooks print at the
-    end), CSV, TensorBoard and PNG plots at the end of the run."""
-    hooks: List[Hook] = make_progress(progress, stream)
-    if csv_log:
-        hooks.append(CsvLogger())
-    if tensorboard:
-        hooks.append(TensorBoardLogger())
-    if plots:
-        from rcpo_jax.plots import PlotOnEnd
-
-        hooks.append(PlotOnEnd(stream=stream))
-    return hooks
-
-
-# ----------------------------------------------------------------------------- readers
-def read_jsonl(path: pathlib.Path) -> List[Row]:
-    """The rows of a ``metrics.jsonl`` file, or of a gzipped one (``.gz``: how ``bench/results``
-    archives them); ``None`` stays ``None``."""
-    path = pathlib.Path(path)
-    with (gzip.open(path, "rt") if path.suffix == ".gz" else open(path)) as f:
-        return [json.loads(line) for line in f if line.strip()]
-
-
-def rows_to_arrays(rows: Sequence[Row]) -> Dict[str, np.ndarray]:
-    """Rows -> ``{metric: [num_rows] float64}``; ``None`` and missing values become NaN."""
-    names = ordered_columns({k for row in rows for k in row})
-    return {name: np.array([np.nan if row.get(name) is None else float(row[name]) for row in rows],
-                           np.float64) for name in names}
-
-
-class NoMetricsYet(ValueError):
-    """A run folder's metrics log exists but holds no rows; the message names it."""
-
-
-def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
-    """A run's metrics as ``{name: [num_iterations]}`` arrays from ``metrics.jsonl`` (or an
-    archived ``metrics.jsonl.gz``, or ``metrics.csv``); NaN where a value was not available.
-
-    Raises:
-      FileNotFoundError naming the run folder when it has none of these files;
-      ``NoMetricsYet`` naming the log when they hold no rows yet (a run before its first chunk
-      of updates ended).
-    """
-    run_dir = pathlib.Path(run_dir)
-    jsonl, table = run_dir / "metrics.jsonl", run_dir / "metrics.csv"
-    archived = run_dir / "metrics.jsonl.gz"
-    rows = read_jsonl(jsonl) if jsonl.exists() else []
-    if rows:
-        return rows_to_arrays(rows)
-    if archived.exists():
-        return rows_to_arrays(read_jsonl(archived))
-    if table.exists():
-        with open(table, newline="") as f:
-            rows = [{k: (None if v == "" else float(v)) for k, v in row.items()}
-                    for row in csv.DictReader(f)]
-    if rows:
-        return rows_to_arrays(rows)
-    if jsonl.exists() or table.exists():
-        raise NoMetricsYet(f"{jsonl if jsonl.exists() else table} has no rows yet (the run has not "
-                         "finished its first chunk of updates)")
-    raise FileNotFoundError(f"{run_dir}: no metrics.jsonl, metrics.jsonl.gz or metrics.csv (not a run folder?)")
-
-
-def _tfrecords(path: pathlib.Path):
-    """The records of one TFRecord file (TensorBoard's event-file format; CRCs not checked)."""
-    with open(path, "rb") as f:
-        while True:
-            header = f.read(12)  # uint64 length, uint32 masked CRC of the length
-            if len(header) < 12:
-                return
-            (length,) = struct.unpack("<Q", header[:8])
-            data = f.read(length)
-            f.read(4)  # masked CRC of the data
-            if len(data) < length:
-                return
-            yield data
-
-
-def read_tensorboard_scalars(logdir: pathlib.Path) -> Dict[str, Tuple[np.ndarray, np.ndarray]]:
-    """Scalars of every event file under ``logdir``: ``{tag: (steps [N], values [N])}`` in
-    step order; text summaries are returned under ``"text/<tag>"`` with ``values`` the strings."""
-    from tensorboardX.proto import event_pb2
-
-    scalars: Dict[str, List[Tuple[int, Any]]] = {}
-    for path in sorted(pathlib.Path(logdir).rglob("events.out.tfevents.*")):
-        for record in _tfrecords(path):
-            event = event_pb2.Event.FromString(record)
-            for value in event.summary.value:
-                if value.HasField("simple_value"):
-                    scalars.setdefault(value.tag, []).append((event.step, value.simple_value))
-                elif value.metadata.plugin_data.plugin_name == "text":
-                    text = b"".join(value.tensor.string_val).decode()
-                    scalars.setdefault("text/" + value.tag.split("/")[0], []).append((event.step, text))
-    out = {}
-    for tag, pairs in scalars.items():
-        pairs.sort(key=lambda p: p[0])
-        steps = np.array([p[0] for p in pairs], np.int64)
-        values = [p[1] for p in pairs]
-        out[tag] = (steps, np.array(values, object if tag.startswith("text/") else np.float64))
-    return out

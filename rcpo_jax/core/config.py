@@ -16,8 +16,9 @@ from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
-from rcpo_jax.lagrange import LAMBDA_UPDATES, MultiplierRule
-from rcpo_jax.schedules import LearningRate, Schedule, as_schedule, check_timescales
+from envs.registry import cost_spec, list_envs
+from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
+from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales
 
 CONSTRAINTS = ("mean", "sum", "discounted")
 CRITIC_DTYPES = ("float32", "bfloat16")
@@ -48,7 +49,7 @@ class RCPOConfig:
       constraint_estimator: the Monte-Carlo estimate of J_C that drives lambda each iteration:
         "rollout" uses every transition of the iteration's rollout; "episodes" uses the episodes
         that ended during it (lambda does not move in an iteration where none ended).
-      lambda_update: how lambda moves (``rcpo_jax.lagrange``). "paper": Algorithm 1's
+      lambda_update: how lambda moves (``rcpo_jax.core.lagrange``). "paper": Algorithm 1's
         lambda <- Gamma_lambda[lambda + eta1 (J_C - alpha)], eta1 in lambda per unit of J_C.
         "normalized" (default): lambda = kappa x mu, kappa the ratio of the per-step reward and
         cost spreads of the first rollout, and mu dimensionless, moved in log space by the
@@ -301,8 +302,6 @@ def merge_env_kwargs(base, override) -> Tuple[Tuple[str, Any], ...]:
 
 
 def _registered_cost(cfg: RCPOConfig):
-    from envs.registry import cost_spec  # light: no env is built
-
     return cost_spec(cfg.env, cfg.cost)
 
 
@@ -489,8 +488,6 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)
         _require(cfg.constraint is not None, "constraint", f"set explicitly when env={CUSTOM_ENV!r}", None)
     else:
-        from envs.registry import list_envs
-
         valid = list_envs()
         _require(cfg.env in valid, "env", f"one of {sorted(valid) + [CUSTOM_ENV]}", cfg.env)
         _require(cfg.cost in valid[cfg.env], "cost", f"one of {list(valid[cfg.env])} for env {cfg.env!r}", cfg.cost)

@@ -1,0 +1,84 @@
+"""The evaluation command: a run folder's latest checkpoint on fresh episodes (reward, the
+constraint J_C vs alpha, the violation rate), through ``rcpo_jax.core.evaluate.evaluate_policy``
+(which needs only a policy, e.g. ``rcpo_jax.make_policy(cfg, state)``):
+
+    python -m rcpo_jax.host.evaluate RUN_DIR --episodes 100      (or: python evaluate.py RUN_DIR)
+
+prints the numbers and writes ``RUN_DIR/eval.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import pathlib
+import sys
+from typing import Any, Dict, List, Optional
+
+import jax
+import numpy as np
+
+from rcpo_jax.core.evaluate import evaluate_policy
+from rcpo_jax.host.checkpoint import load_policy
+
+
+def format_report(result: Dict[str, Any]) -> str:
+    """Three lines: reward, J_C vs alpha, violation rate."""
+    verdict = "satisfied" if result["feasible"] else "VIOLATED"
+    return (f"episodes: {result['num_episodes']} (mean length {result['length_mean']:.1f} env steps)\n"
+            f"reward: {result['reward_mean']:.4g} +- {result['reward_std']:.3g}\n"
+            f"J_C ({result['constraint']}): {result['constraint_mean']:.4g} +- "
+            f"{result['constraint_std']:.3g} vs alpha {result['cost_limit']:g}: {verdict}\n"
+            f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}")
+
+
+def load_run_policy(run_dir: pathlib.Path, deterministic: bool = True):
+    """``(cfg, policy)`` of a run folder's latest checkpoint (``checkpoint.load_policy``).
+
+    Raises:
+      CheckpointError (a ``RuntimeError``) if the folder has no readable checkpoint.
+    """
+    return load_policy(run_dir, deterministic=deterministic)
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m rcpo_jax.host.evaluate",
+        description="Evaluate a run's latest checkpoint on fresh episodes: reward, J_C vs alpha, "
+                    "violation rate.")
+    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path)
+    parser.add_argument("--episodes", type=int, default=100, help="episodes (vmapped; default 100)")
+    parser.add_argument("--seed", type=int, default=0, help="PRNG seed of the resets (default 0)")
+    parser.add_argument("--stochastic", action="store_true",
+                        help="sample actions instead of the deterministic mode")
+    parser.add_argument("--cost-limit", type=float, help="alpha to judge against (default: the run's)")
+    parser.add_argument("--episode-length", type=int, help="steps per episode (default: the run's)")
+    parser.add_argument("--out", type=pathlib.Path, help="JSON output (default RUN_DIR/eval.json)")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        parser.error(f"--episodes: must be a positive integer, got {args.episodes}")
+    if args.cost_limit is not None and not (np.isfinite(args.cost_limit) and args.cost_limit >= 0):
+        parser.error(f"--cost-limit: must be finite and >= 0 (alpha), got {args.cost_limit}")
+    if args.episode_length is not None and args.episode_length < 1:
+        parser.error(f"--episode-length: must be a positive integer, got {args.episode_length}")
+    if not args.run_dir.is_dir():
+        parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
+    try:
+        cfg, policy = load_run_policy(args.run_dir, deterministic=not args.stochastic)
+    except (RuntimeError, FileNotFoundError, ValueError) as error:
+        print(f"evaluate: {error}", file=sys.stderr)
+        return 1
+    result = evaluate_policy(cfg, policy, args.episodes, jax.random.PRNGKey(args.seed),
+                             cost_limit=args.cost_limit, episode_length=args.episode_length)
+    result["policy"] = "stochastic" if args.stochastic else "deterministic"
+    result["seed"] = args.seed
+    print(f"{args.run_dir}: {cfg.env}/{cfg.cost}, {result['policy']} policy")
+    print(format_report(result))
+    out = args.out or args.run_dir / "eval.json"
+    out.write_text(json.dumps(result, indent=2) + "\n")
+    print(f"written: {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

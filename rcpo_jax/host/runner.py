@@ -1,0 +1,353 @@
+"""The host loop: runs the jitted ``train_step`` in chunks and hands each chunk's metrics to
+hooks (``rcpo_jax.host.hooks``): one run, or a sweep of runs vmapped over a ``[members]`` axis.
+
+``run_training`` is the one loop. ``run_sweep`` builds a sweep's vmapped state and its fan-out
+hook (``sweep.SweepLogs``) and runs it through ``run_training``; ``default_hooks`` is the set of
+results hooks the CLI installs beside the JSON-lines log.
+
+Failure policy (one run and sweep alike): a member whose update goes non-finite keeps its last
+good state (``train_step`` holds it) and is recorded in ``RunContext.failures``; the run stops
+with ``NonFiniteError`` (hooks' ``on_failure`` first) once every member has failed, before the
+hooks see that chunk. A single run is one member, so it stops at its first non-finite update.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import pathlib
+import sys
+import time
+from typing import Any, Dict, List, Optional, Sequence, TextIO, Tuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from rcpo_jax.core import parallel
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX
+from rcpo_jax.core.train import Trainer, make_trainer
+from rcpo_jax.host.checkpoint import save_member_checkpoints
+from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext
+from rcpo_jax.host.logs import CsvLogger, JsonlLogger, TensorBoardLogger, make_progress
+from rcpo_jax.host.plots import PlotOnEnd, plot_sweep
+from rcpo_jax.host.sweep import (
+    GROUP_COLUMNS,
+    MEMBER_COLUMNS,
+    TAIL_FRACTION,
+    SweepLogs,
+    SweepResult,
+    SweepSpec,
+    format_table,
+    sweep_header,
+    sweep_status,
+    write_sweep_files,
+)
+
+
+def _to_python(value) -> Any:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def chunk_length(num_iterations: int, log_every: int) -> int:
+    """Largest divisor of ``num_iterations`` not above ``log_every``: each jitted call runs this
+    many iterations, so one compiled program covers the run and the host syncs only per chunk."""
+    log_every = max(1, min(log_every, num_iterations))
+    return max(d for d in range(1, log_every + 1) if num_iterations % d == 0)
+
+
+def rows_of_chunk(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int,
+                  wall_time: float) -> List[Row]:
+    """One row per iteration from a chunk's ``{name: [chunk]}`` metrics: Python floats (``None``
+    for non-finite) plus ``iteration`` (1-based), ``steps_this_run`` and ``wall_time``."""
+    chunk = next(iter(metrics.values())).shape[0]
+    rows = []
+    for i in range(chunk):
+        row = {k: _to_python(np.asarray(v)[i]) for k, v in metrics.items()}
+        row["iteration"] = int(row["env_steps"]) // cfg.env_steps_per_iteration
+        row["steps_this_run"] = row["env_steps"] - first_iteration * cfg.env_steps_per_iteration
+        row["wall_time"] = wall_time
+        rows.append(row)
+    return rows
+
+
+def first_nonfinite(rows: Sequence[Row]) -> Optional[Tuple[List[str], Row]]:
+    """``(names, row)`` of the first row whose non-finite flags fired (names without the
+    ``nonfinite_`` prefix), or ``None`` if every update was finite."""
+    for row in rows:
+        bad = [name[len(NONFINITE_PREFIX):] for name in GUARDED_NAMES if row.get(name)]
+        if bad:
+            return bad, row
+    return None
+
+
+def compile_chunk(train_step, state, chunk: int, trainer: Optional[Trainer] = None) -> Tuple[Any, float]:
+    """Compiles ``chunk`` iterations of ``train_step`` as one ``lax.scan``, with ``state``'s
+    buffers donated; returns ``(compiled, compile seconds)``.
+
+    For a data-parallel ``trainer`` the state keeps its placement from chunk to chunk (env
+    state sharded, the rest replicated) and the metrics come back replicated.
+    """
+
+    def train_chunk(s):
+        return jax.lax.scan(lambda c, _: train_step(c), s, None, length=chunk)
+
+    start = time.perf_counter()
+    if trainer is not None and trainer.mesh is not None:
+        jitted = jax.jit(train_chunk, donate_argnums=0, in_shardings=(trainer.state_sharding,),
+                         out_shardings=(trainer.state_sharding, parallel.replicated(trainer.mesh)))
+    else:
+        jitted = jax.jit(train_chunk, donate_argnums=0)
+    compiled = jitted.lower(state).compile()
+    return compiled, time.perf_counter() - start
+
+
+def with_resolved_devices(cfg: RCPOConfig) -> RCPOConfig:
+    """``cfg`` with ``num_devices = 0`` (all devices) replaced by the count it means here, so
+    the saved config and checkpoints record the layout the run used."""
+    if cfg.num_devices == 0:
+        return cfg.replace(num_devices=parallel.resolve_num_devices(0))
+    return cfg
+
+
+def _hooks_here(hooks: Sequence[Hook]) -> List[Hook]:
+    """The hooks this process runs: all on process 0, the ``all_processes`` ones elsewhere."""
+    main = parallel.is_main_process()
+    return [hook for hook in hooks if main or getattr(hook, "all_processes", False)]
+
+
+def _member_rows(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int,
+                 wall_time: float, members: Optional[Sequence[str]]) -> List[List[Row]]:
+    """``[members][chunk]`` rows of a chunk's metrics (``[chunk]`` each, or ``[chunk, M]`` over a
+    member axis); a single run is one member."""
+    if members is None:
+        return [rows_of_chunk(metrics, cfg, first_iteration, wall_time)]
+    return [rows_of_chunk({k: v[:, i] for k, v in metrics.items()}, cfg, first_iteration, wall_time)
+            for i in range(len(members))]
+
+
+def record_failures(member_rows: Sequence[Sequence[Row]], failures: List[Optional[str]],
+                    members: Optional[Sequence[str]] = None) -> None:
+    """Records each member's first non-finite update in ``failures`` (``"non-finite NAMES at
+    update K"``, ``None`` while finite).
+
+    Raises:
+      NonFiniteError once every member has failed (the message names the update, and for a
+      sweep the members).
+    """
+    first = None
+    for index, rows in enumerate(member_rows):
+        found = first_nonfinite(rows)
+        if found and failures[index] is None:
+            bad, row = found
+            failures[index] = f"non-finite {', '.join(bad)} at update {int(row['iteration'])}"
+            first = first or (bad, row)
+    if first is None or not all(failures):
+        return
+    bad, row = first
+    where = "" if members is None else f" (every member has failed: {', '.join(members)})"
+    raise NonFiniteError(
+        f"non-finite {', '.join(bad)} at update {int(row['iteration'])} "
+        f"(env step {int(row['env_steps'])}){where}; training stopped, the state and checkpoints "
+        "of the last good update are kept")
+
+
+def _summary(cfg: RCPOConfig, ctx: RunContext, last_rows: Sequence[Row], total_seconds: float,
+             members: Optional[Sequence[str]]) -> Dict[str, Any]:
+    """``summary.json`` of a run (final metrics, feasibility) or of a sweep (member count, the
+    failed members)."""
+    timing = {"compile_seconds": ctx.compile_seconds, "train_seconds": ctx.train_seconds,
+              "total_seconds": total_seconds}
+    steps = sum(row.get("steps_this_run", 0) for row in last_rows)
+    rate = steps / max(ctx.train_seconds, 1e-9)
+    if members is None:
+        last = last_rows[0] if last_rows else {}
+        return {"final": last, **timing, "env_steps_per_second": rate,
+                "feasible": last.get("episode_cost") is not None and last["episode_cost"] <= last["cost_limit"]}
+    return {"members": len(members), **timing,
+            "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
+            "env_steps_per_second": rate,
+            "failed_members": [name for name, failure in zip(members, ctx.failures) if failure]}
+
+
+def run_training(
+    cfg: RCPOConfig,
+    run_dir: pathlib.Path,
+    hooks: Sequence[Hook] = (),
+    log_every: int = 10,
+    state=None,
+    env=None,
+    *,
+    trainer: Optional[Trainer] = None,
+    members: Optional[Sequence[str]] = None,
+) -> Dict[str, Any]:
+    """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
+    the run, calling ``hooks`` after each chunk of iterations and writing ``summary.json``.
+
+    With ``cfg.num_devices != 1`` it trains data-parallel (docs/multidevice.md); in a
+    multi-process run every process calls this, and only process 0 runs the hooks that are not
+    ``all_processes`` and writes ``summary.json``.
+
+    Args:
+      cfg: the run's config.
+      run_dir: the run folder.
+      hooks: called in order on start, after each chunk, at the end or on a failure.
+      log_every: iterations per jitted chunk (rounded down to a divisor of the run).
+      state: the ``TrainState`` to start from (a restored one resumes the run); with ``members``
+        the vmapped state, leaves ``[M, ...]`` (required then).
+      env: the unbatched env, if built already (default: built from ``cfg``).
+      trainer: the trainer, if built already (default: ``make_trainer(cfg, env)``).
+      members: names of the runs on the leading axis of a vmapped ``state`` (a sweep): each
+        chunk runs ``vmap(train_step)``, the next chunk is dispatched before the hooks see this
+        one (their ``state`` is ``None`` in ``on_chunk``) and they get ``[M][chunk]`` rows.
+
+    Returns:
+      The summary dict (see ``_summary``).
+
+    Raises:
+      NonFiniteError once every member's update went non-finite (module docstring).
+    """
+    cfg = with_resolved_devices(cfg)
+    main = parallel.is_main_process()
+    hooks = _hooks_here(hooks)
+    if main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    trainer = make_trainer(cfg, env) if trainer is None else trainer
+    ctx = RunContext(cfg, run_dir, trainer, failures=[None] * (1 if members is None else len(members)))
+    start = time.perf_counter()
+    if state is None:
+        if members is not None:
+            raise ValueError("members: a run over a member axis starts from the vmapped state given")
+        init = trainer.init if trainer.mesh is not None else jax.jit(trainer.init)  # placed already
+        state = init(jax.random.PRNGKey(cfg.seed))
+    first_iteration = int(np.max(parallel.host_value(state.iteration)))
+    remaining = cfg.num_iterations - first_iteration
+    # A resumed run keeps the uninterrupted run's chunk when it fits (checkpoints fall on its
+    # boundaries), so it replays the same compiled program: bit-identity cannot hinge on how
+    # XLA treats scans of different lengths (docs/checkpoints.md).
+    chunk = chunk_length(cfg.num_iterations, log_every)
+    if remaining % chunk:
+        chunk = chunk_length(max(remaining, 1), log_every)
+    step = trainer.train_step if members is None else jax.vmap(trainer.train_step)
+
+    for hook in hooks:
+        hook.on_start(ctx, state)
+    compiled, ctx.compile_seconds = compile_chunk(step, state, chunk, trainer)
+    timed_start = time.perf_counter()
+    overlap = members is not None
+    num_chunks = remaining // chunk
+    last_rows: List[Row] = []
+    try:
+        pending = None
+        for index in range(num_chunks):
+            state, metrics = compiled(state) if pending is None else pending
+            if overlap and index + 1 < num_chunks:
+                # Dispatched asynchronously: the device runs the next chunk while the host logs
+                # this one (M members' rows can take a while to write).
+                pending = compiled(state)
+            metrics = jax.tree.map(parallel.host_value, metrics)
+            ctx.train_seconds = time.perf_counter() - timed_start
+            member_rows = _member_rows(metrics, cfg, first_iteration, ctx.train_seconds, members)
+            record_failures(member_rows, ctx.failures, members)
+            last_rows = [rows[-1] for rows in member_rows]
+            for hook in hooks:
+                hook.on_chunk(ctx, None if overlap else state,
+                              member_rows[0] if members is None else member_rows)
+    except Exception as error:
+        for hook in hooks:
+            hook.on_failure(ctx, error)
+        raise
+    summary = _summary(cfg, ctx, last_rows, time.perf_counter() - start, members)
+    if main:
+        (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    for hook in hooks:
+        hook.on_end(ctx, state, summary)
+    return summary
+
+
+def default_hooks(progress: str = "auto", tensorboard: bool = True, csv_log: bool = True,
+                  plots: bool = True, stream: Optional[TextIO] = None) -> List[Hook]:
+    """The results hooks the CLI adds beside ``JsonlLogger``: the progress display (``progress``
+    is one of ``logs.PROGRESS_MODES``; first, so the bar is closed before other hooks print at
+    the end), CSV, TensorBoard and PNG plots at the end of the run."""
+    hooks: List[Hook] = make_progress(progress, stream)
+    if csv_log:
+        hooks.append(CsvLogger())
+    if tensorboard:
+        hooks.append(TensorBoardLogger())
+    if plots:
+        hooks.append(PlotOnEnd(stream=stream))
+    return hooks
+
+
+def run_sweep(
+    cfg: RCPOConfig,
+    spec: SweepSpec,
+    run_dir: pathlib.Path,
+    log_every: int = 10,
+    progress: str = "auto",
+    tensorboard: bool = True,
+    plots: bool = True,
+    checkpoints: bool = True,
+    env=None,
+    stream: Optional[TextIO] = None,
+) -> SweepResult:
+    """Trains every member of ``spec`` at once and writes the sweep folder (``rcpo_jax.host.sweep``'s
+    docstring): ``run_training`` over the members' vmapped state, with ``sweep.SweepLogs``
+    fanning each chunk's rows out to the members' logs.
+
+    A member whose update goes non-finite keeps its last good state and is marked in the
+    ``status`` column; the others go on (the run stops once all have failed).
+
+    Args:
+      cfg: the base config (seed: the first seed; cost_limit: the baselines' reference alpha).
+      spec: seeds, alphas and fixed lambdas.
+      run_dir: the sweep folder.
+      log_every: iterations per jitted chunk (rounded down to a divisor of the run).
+      progress: one of ``logs.PROGRESS_MODES``.
+      tensorboard, plots: write per-member event files; write the PNGs at the end.
+      checkpoints: save each member's final state to ``members/NAME/checkpoints`` (so that
+        ``python -m rcpo_jax.host.evaluate`` and ``rcpo_jax.host.render`` work on a member folder).
+      env: optional custom unbatched env, as for ``make_trainer``.
+      stream: where progress and the table are printed (default stdout).
+    """
+    out = sys.stdout if stream is None else stream
+    if cfg.physics_impl != "jax":
+        spec.validate(cfg)  # raises: sweeps run on the JAX implementation only
+    members = spec.members(cfg)
+    run_dir = pathlib.Path(run_dir)
+    write_sweep_files(cfg, spec, members, run_dir)
+    trainer = make_trainer(cfg, env)
+    keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
+    limits = jnp.asarray([m.cost_limit for m in members], jnp.float32)
+    lambdas = jnp.asarray([m.lambda_init for m in members], jnp.float32)
+    learn = jnp.asarray([m.learn_lambda for m in members], bool)
+    state = jax.jit(jax.vmap(trainer.init))(keys, limits, lambdas, learn)
+    progress_hooks = make_progress(progress, stream, status=sweep_status(len(members)),
+                                   header=sweep_header(members))
+    logs = SweepLogs(members, progress_hooks,
+                     lambda: [JsonlLogger(), CsvLogger()] + ([TensorBoardLogger()] if tensorboard else []),
+                     save_checkpoints=(lambda s, ctxs: save_member_checkpoints(s, members, ctxs, out))
+                     if checkpoints else None)
+    summary = run_training(cfg, run_dir, [logs], log_every, state, trainer=trainer,
+                           members=[m.name for m in members])
+
+    print(f"sweep done: {len(members)} members x {summary['env_steps_per_member']} env steps in "
+          f"{summary['train_seconds']:.1f}s ({summary['env_steps_per_second']:.0f} env steps/s "
+          f"in all, compile {summary['compile_seconds']:.1f}s); final values average the last "
+          f"{TAIL_FRACTION:.0%} of iterations", file=out, flush=True)
+    print(format_table(logs.groups, GROUP_COLUMNS), file=out, flush=True)
+    if len(members) <= 32:
+        print(format_table(logs.results, MEMBER_COLUMNS), file=out, flush=True)
+    if plots:
+        try:
+            paths = plot_sweep(run_dir)
+            print(f"plots: {', '.join(str(p) for p in paths)}", file=out, flush=True)
+        except Exception as error:  # noqa: BLE001 - plotting must not fail a finished sweep
+            print(f"plots: not written ({type(error).__name__}: {error})", file=out, flush=True)
+    print(f"results: {run_dir / 'results.csv'} (per member), {run_dir / 'groups.csv'} (per setting)",
+          file=out, flush=True)
+    return SweepResult(members, logs.state, logs.metrics, logs.results, logs.groups, summary)
