@@ -15,6 +15,7 @@ Custom-env contract (see docs/envs.md):
 
 import importlib
 
+import envs.quiet_mjx  # noqa: F401  first: MJX's import without its optional-backend lines
 from envs.costs import (
     COST_KEY,
     CostFn,
