@@ -22,6 +22,13 @@ PositionFn = Callable[[object], jax.Array]
 """``position_fn(pipeline_state) -> [2]`` world (x, y) of the point whose speed is constrained."""
 
 
+def crater_cost(state, action: jax.Array, next_state) -> jax.Array:
+    """``[]`` 1.0 on the step that drives into a crater, else 0: the ``fell_in_crater`` metric
+    of the grid worlds that have craters (``MarsRover``, ``RiskyChain``; the episode ends there)."""
+    del state, action
+    return next_state.metrics["fell_in_crater"].astype(jnp.float32)
+
+
 def torque_cost(state, action: jax.Array, next_state) -> jax.Array:
     """Average absolute torque command over the actuators (the RCPO paper's MuJoCo penalty).
 

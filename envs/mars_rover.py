@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
+from envs.costs import crater_cost  # noqa: F401  the rover's cost, shared with RiskyChain
 from envs.tiny import RNG_KEY, discrete_action
 
 DEFAULT_MAP = """
@@ -191,12 +192,6 @@ class MarsRover(Env):
     @property
     def backend(self) -> str:
         return "jax"
-
-
-def crater_cost(state, action: jax.Array, next_state) -> jax.Array:
-    """``[]`` 1.0 on the step that drives into a crater, else 0 (the episode ends there)."""
-    del state, action
-    return next_state.metrics["fell_in_crater"].astype(jnp.float32)
 
 
 # ---------------------------------------------------------------------------------------------

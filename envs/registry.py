@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Dict, Mapping, Optional
 
-from envs.costs import CostFn, make_velocity_cost, torque_cost
+from envs.costs import CostFn, crater_cost, make_velocity_cost, torque_cost
 from envs.locomotion import LOCOMOTION, locomotion_factory
 from envs.physics import check_physics_impl
 
@@ -97,12 +97,6 @@ def _mars_rover(**overrides):
     return MarsRover(**overrides)
 
 
-def _mars_rover_crater(state, action, next_state):
-    from envs.mars_rover import crater_cost  # imports Brax: deferred so that listing stays light
-
-    return crater_cost(state, action, next_state)
-
-
 def _bandit(**overrides):
     from envs.tiny import ConstrainedBandit  # imports Brax: deferred so that listing stays light
 
@@ -121,19 +115,13 @@ def _risky_chain(**overrides):
     return RiskyChain(**overrides)
 
 
-def _chain_crater(state, action, next_state):
-    from envs.tiny import chain_crater_cost  # imports Brax: deferred so that listing stays light
-
-    return chain_crater_cost(state, action, next_state)
-
-
 _REGISTRY: Dict[str, EnvSpec] = {
     **{name: _locomotion_spec(name) for name in LOCOMOTION},
     "mars_rover": EnvSpec(
         factory=_mars_rover,
         costs={
             "crater": CostSpec(
-                fn=_mars_rover_crater,
+                fn=crater_cost,
                 default_limit=_limit("mars_rover", "crater"),
                 constraint="sum",
                 description="1 on driving into a crater (ends the episode); J_C = P(crater)",
@@ -157,7 +145,7 @@ _REGISTRY: Dict[str, EnvSpec] = {
         factory=_risky_chain,
         costs={
             "crater": CostSpec(
-                fn=_chain_crater,
+                fn=crater_cost,
                 default_limit=_limit("risky_chain", "crater"),
                 constraint="sum",
                 description="1 when the shortcut drops into the crater; J_C = P(crater)",

@@ -154,12 +154,6 @@ class RiskyChain(Env):
         return "jax"
 
 
-def chain_crater_cost(state, action: jax.Array, next_state) -> jax.Array:
-    """``[]`` 1.0 when the step fell into the ``RiskyChain`` crater, else 0."""
-    del state, action
-    return next_state.metrics["fell_in_crater"].astype(jnp.float32)
-
-
 def risky_chain_optimum(
     chain_length: int = 3,
     jump_risk: float = 0.2,

@@ -1,13 +1,13 @@
 """Non-finite values: a diverged env is reset and counted, a non-finite update stops the CLI
-cleanly with its checkpoints intact. The test-only envs live here, not in envs/."""
+cleanly with its checkpoints intact. The test-only envs build on envs.tiny.ConstrainedBandit."""
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Env, State
 
 import envs.registry
+from envs.tiny import ConstrainedBandit
 import rcpo_jax
 from rcpo_jax.host import checkpoint, cli
 from rcpo_jax.core import train as rcpo_train
@@ -23,35 +23,23 @@ FLAGS = [
 ]
 
 
-class _CountingBandit(Env):
-    """The one-step bandit (reward a, cost a^2 in ``info["cost"]``) with a 1-d ``pipeline_state``
-    and a per-env step counter ``info["t"]``, which Brax's auto-reset carries across episodes."""
+class _CountingBandit(ConstrainedBandit):
+    """``envs.tiny.ConstrainedBandit`` (reward a) writing its cost a^2 to ``info["cost"]`` itself,
+    with a 1-d ``pipeline_state`` and a per-env step counter ``info["t"]``, which Brax's
+    auto-reset carries across episodes."""
 
     def reset(self, rng):
-        return State(pipeline_state=jnp.zeros((1,), jnp.float32), obs=jnp.ones((1,), jnp.float32),
-                     reward=jnp.zeros((), jnp.float32), done=jnp.zeros((), jnp.float32), metrics={},
-                     info={"cost": jnp.zeros((), jnp.float32), "t": jnp.zeros((), jnp.int32),
-                           **self.extra_info(rng)})
+        return super().reset(rng).replace(
+            pipeline_state=jnp.zeros((1,), jnp.float32),
+            info={"cost": jnp.zeros((), jnp.float32), "t": jnp.zeros((), jnp.int32), **self.extra_info(rng)})
 
     def extra_info(self, rng):
         return {}
 
     def step(self, state, action):
         a = jnp.clip(action[0], -1.0, 1.0)
-        info = {**state.info, "cost": a * a, "t": state.info["t"] + 1}
-        return state.replace(reward=a, done=jnp.ones((), jnp.float32), info=info)
-
-    @property
-    def observation_size(self):
-        return 1
-
-    @property
-    def action_size(self):
-        return 1
-
-    @property
-    def backend(self):
-        return "jax"
+        state = super().step(state, action)
+        return state.replace(info={**state.info, "cost": a * a, "t": state.info["t"] + 1})
 
 
 class PoisonedBandit(_CountingBandit):
