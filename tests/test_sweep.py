@@ -175,3 +175,20 @@ def test_spec_validation_and_parsing():
         sweep.SweepSpec(num_seeds=0)
     assert sweep.tail_mean(np.array([np.nan] * 9 + [2.0])) == 2.0
     assert sweep.tail_mean(np.array([np.nan, np.nan])) is None
+
+
+def test_the_failure_policy_records_each_member_and_stops_once_all_have_failed():
+    """runner.record_failures, shared by a single run (one member) and a sweep."""
+    from rcpo_jax.host.hooks import NonFiniteError
+    from rcpo_jax.host.runner import record_failures
+
+    ok = {"iteration": 3, "env_steps": 48, "nonfinite_actor_loss": 0.0}
+    bad = {**ok, "nonfinite_actor_loss": 1.0}
+    failures = [None, None]
+    record_failures([[ok], [bad]], failures, ["a", "b"])
+    assert failures == [None, "non-finite actor_loss at update 3"]
+    with pytest.raises(NonFiniteError, match=r"^non-finite actor_loss at update 3 \(env step 48\) \(every member"):
+        record_failures([[bad], [ok]], failures, ["a", "b"])
+    single = [None]
+    with pytest.raises(NonFiniteError, match=r"^non-finite actor_loss at update 3 \(env step 48\); training stopped"):
+        record_failures([[bad]], single)

@@ -376,7 +376,7 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["lo
     the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
-    ``plots`` choose the results hooks (``logs.default_hooks``): metrics.csv always.
+    ``plots`` choose the results hooks (``runner.default_hooks``): metrics.csv always.
 
     Returns:
       The summary dict (final metrics, wall time, throughput).
