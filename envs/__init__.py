@@ -15,10 +15,12 @@ Custom-env contract (see docs/envs.md):
 
 import importlib
 
+import envs.quiet_mjx  # noqa: F401  first: MJX's import without its optional-backend lines
 from envs.costs import (
     COST_KEY,
     CostFn,
     center_of_mass_xy,
+    crater_cost,
     make_velocity_cost,
     root_slide_xy,
     step_speed,
@@ -65,6 +67,7 @@ __all__ = [
     "PHYSICS_IMPLS",
     "RiskyChain",
     "center_of_mass_xy",
+    "crater_cost",
     "cost_spec",
     "env_spec",
     "list_envs",
