@@ -31,8 +31,10 @@ One difference is not removed (docs/benchmarks.md has the measurements): MuJoCo 
 start the constraint solver from whichever of ``qacc_warmstart`` and ``qacc_smooth`` has the
 lower cost, MuJoCo Warp (for the Euler and implicit integrators) always from
 ``qacc_warmstart``. Where the solver converges within its iterations the start does not matter;
-where it stops at its iteration limit (Brax's 1-iteration Ant, Walker2d's 4 at some steps) it
-does.
+where it stops at its iteration limit (Brax's 1-iteration Ant and Humanoid, Walker2d's 4 at some
+steps) it does. (MuJoCo C, the reference the tests also step, differs from both in its line
+search: it counts every cost evaluation against ``ls_iterations``, MJX-JAX and Warp count
+bracket updates, so at Brax's 4 line-search iterations C stops at another step size.)
 
 Nothing here imports Brax, MuJoCo or Warp at module import (``envs`` stays light): they load
 when a Warp env is built.

@@ -16,10 +16,10 @@ from rcpo_jax.host.cli import build_parser, resolve_config
 from rcpo_jax.core.presets import load_preset
 
 TASKS = ("ant", "halfcheetah", "hopper", "walker2d", "humanoid", "swimmer")
-SOLVER_STOPS_EARLY = ("ant", "walker2d")
-"""Their MJX solver stops at its iteration limit, unconverged (Ant: Brax's 1 Newton iteration;
-Walker2d: at some steps its 4), so the solver's starting point, where MuJoCo Warp differs from
-MJX-JAX (see ``envs.physics``), shows."""
+SOLVER_STOPS_EARLY = ("ant", "walker2d", "humanoid")
+"""Their MJX solver stops at its iteration limit, unconverged (Ant and Humanoid: Brax's 1 Newton
+iteration; Walker2d: at some steps its 4), so the solver's starting point, where MuJoCo Warp
+differs from MJX-JAX (see ``envs.physics``), shows."""
 
 # Capacity overflows (contacts, constraint rows, ...) that would drop physics; hitting the solver's
 # iteration limit (Brax's 1-iteration settings do so by design) is not one.
@@ -85,8 +85,8 @@ def _without_warm_start(jax_env, warp_env):
 
 def _compare(name, warm_start=True, num_envs=2, num_steps=200):
     """JAX rollout of ``num_steps`` env steps from ``num_envs`` resets with uniform random
-    actions; then one env step from each of its states with the same action, on Warp and on
-    MuJoCo C (float64, the same model and options).
+    actions; then one env step from each of its states with the controls JAX applied there
+    (``ctrl``), on Warp and on MuJoCo C (float64, the same model and options).
 
     Returns ``(reset_gap, warp_gaps, c_gaps, Warp overflow flags)``, a gap being
     ``(max |qpos - JAX's|, max |qvel - JAX's|)`` over all steps and envs."""
@@ -110,46 +110,50 @@ def _compare(name, warm_start=True, num_envs=2, num_steps=200):
     template = warp_env._warp_data
 
     @jax.jit
-    def warp_steps_from(states, actions):
+    def warp_steps_from(states, controls):
         def body(_, inputs):
-            ps, action = inputs
+            ps, control = inputs
 
             def as_warp(q, qd, act, warm, time):  # the JAX state, every integrated quantity
                 data = template.replace(qpos=q, qvel=qd, act=act, qacc_warmstart=warm, time=time)
                 return physics._brax_state(warp_env.sys, data)
             state = jax.vmap(as_warp)(ps.qpos, ps.qvel, ps.act, ps.qacc_warmstart, ps.time)
-            nxt = jax.vmap(warp_env.pipeline_step)(state, action)
+            nxt = jax.vmap(warp_env.pipeline_step)(state, control)
             return None, (nxt.qpos, nxt.qvel, nxt._impl.overflow)
-        return jax.lax.scan(body, None, (states, actions))[1]
+        return jax.lax.scan(body, None, (states, controls))[1]
 
     first, states = jax_rollout(keys, actions)
     warp_first = jax.jit(jax.vmap(warp_env.reset))(keys)
     reset_gap = max(float(jnp.abs(warp_first.obs - jax.vmap(jax_env.reset)(keys).obs).max()),
                     float(jnp.abs(warp_first.pipeline_state.qpos - first.qpos).max()))
     before = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b[:-1]]), first, states)
-    qpos, qvel, overflow = warp_steps_from(before, actions)
+    # The controls JAX's pipeline applied, not the env's actions: an env may map its actions
+    # onto the actuators' ctrlrange first (Brax's Humanoid scales [-1, 1] to its [-0.4, 0.4]),
+    # and raw actions would be clipped to that range instead, another problem for Warp and C.
+    controls = states.ctrl
+    qpos, qvel, overflow = warp_steps_from(before, controls)
     c_qpos, c_qvel = _mujoco_steps_from(physics.model_with_options(jax_env.sys), before,
-                                        np.asarray(actions), jax_env._n_frames)
+                                        np.asarray(controls), jax_env._n_frames)
     gaps = lambda q, v: (float(np.abs(np.asarray(q) - states.qpos).max()),  # noqa: E731
                          float(np.abs(np.asarray(v) - states.qvel).max()))
     flags = int(np.bitwise_or.reduce(np.asarray(overflow).ravel()))
     return reset_gap, gaps(qpos, qvel), gaps(c_qpos, c_qvel), flags
 
 
-def _mujoco_steps_from(model, states, actions, n_frames):
+def _mujoco_steps_from(model, states, controls, n_frames):
     """One env step (``n_frames`` ``mj_step``) of MuJoCo C from each state of ``states``
-    (``[T, B, ...]``) with ``actions[t, b]``: ``(qpos [T, B, nq], qvel [T, B, nv])``."""
+    (``[T, B, ...]``) with ``ctrl = controls[t, b]``: ``(qpos [T, B, nq], qvel [T, B, nv])``."""
     data = mujoco.MjData(model)
     fields = ("qpos", "qvel", "act", "qacc_warmstart", "time")
     host = {f: np.asarray(getattr(states, f), np.float64) for f in fields}
     qpos, qvel = np.zeros(host["qpos"].shape), np.zeros(host["qvel"].shape)
-    for t, b in np.ndindex(actions.shape[:2]):
+    for t, b in np.ndindex(controls.shape[:2]):
         for f in fields:
             if f == "time":
                 data.time = host[f][t, b]
             else:
                 getattr(data, f)[:] = host[f][t, b]
-        data.ctrl[:] = actions[t, b]
+        data.ctrl[:] = controls[t, b]
         for _ in range(n_frames):
             mujoco.mj_step(model, data)
         qpos[t, b], qvel[t, b] = data.qpos, data.qvel
@@ -192,9 +196,16 @@ def test_warp_steps_like_jax(name):
     solve. Two float32 implementations that sum in different orders are expected within a few
     times that; 10x leaves room, and a real mismatch is far beyond it (Ant at Brax's options:
     Warp 0.14 in qpos and 6.6 in qvel per step, from the solver start). No capacity overflow
-    (dropped contacts or constraint rows) is allowed. Ant and Walker2d differ (expected
-    failure, reason above); ``test_warp_steps_like_jax_without_warm_start``
-    checks that that is the only difference.
+    (dropped contacts or constraint rows) is allowed. Ant, Walker2d and Humanoid differ
+    (expected failure, reason above); ``test_warp_steps_like_jax_without_warm_start`` checks
+    that that is the only difference.
+
+    At Brax's options (Ant, Humanoid: 4 line-search iterations) MuJoCo C's own gap is mostly
+    not rounding: C counts every cost evaluation of its line search against ``ls_iterations``
+    (the start and the first Newton point take two), MJX-JAX and Warp (one bracketing algorithm)
+    count bracket updates of three evaluations each, so C stops its line search earlier, at
+    another step size. With the line search run to the end both agree to rounding (float64
+    MJX-JAX). The criterion is looser for those tasks (docs/benchmarks.md has the figures).
     """
     _assert_same_physics(name)
 
@@ -203,8 +214,9 @@ def test_warp_steps_like_jax(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SOLVER_STOPS_EARLY)
 def test_warp_steps_like_jax_without_warm_start(name):
-    """Ant and Walker2d with the warm start disabled in both implementations (both then start
-    the solver from qacc_smooth): the same physics, to the tolerance of ``test_warp_steps_like_jax``."""
+    """Ant, Walker2d and Humanoid with the warm start disabled in both implementations (both
+    then start the solver from qacc_smooth): the same physics, to the tolerance of
+    ``test_warp_steps_like_jax``."""
     _assert_same_physics(name, warm_start=False)
 
 
