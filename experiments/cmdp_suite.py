@@ -52,13 +52,16 @@ SEEDS = 3
 DISCOUNT = 0.9
 COST_SCALES = (0.01, 1.0, 100.0)
 
+ROBBINS_MONRO = {"kind": "inverse_power", "tau": 50.0, "power": 1.0}
+"""The actor's Robbins-Monro schedule shape of the suite's own families (rate / (1 + k/50)); the
+paper's lambda rate for them follows the same shape."""
 PAPER_RATES: Dict[str, object] = {
     "bandit": {"init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0},
     "mars_rover": 0.09,
     # the library's paper default, 0.02, on the actor's Robbins-Monro schedule (a constant 0.02
     # would break eta1 < eta2 once the actor's rate has decayed below it)
-    "random": {"init": 0.02, "kind": "inverse_power", "tau": 50.0, "power": 1.0},
-    "risky_chain": {"init": 0.02, "kind": "inverse_power", "tau": 50.0, "power": 1.0},
+    "random": {"init": 0.02, **ROBBINS_MONRO},
+    "risky_chain": {"init": 0.02, **ROBBINS_MONRO},
 }
 """``lambda_lr`` of the paper's update per member family: what the bandit and rover presets carried
 before the normalized update became the default, and for the suite's own families the library's
@@ -97,7 +100,7 @@ RANDOM_SETTINGS = dict(
     cost_limit=1.0, discount=DISCOUNT, gae_lambda=0.95, episode_length=64, num_envs=32,
     unroll_length=16, batch_size=32, num_minibatches=4, num_epochs=4, reward_scaling=1.0,
     entropy_cost=0.01, normalize_observations=False, policy_hidden_sizes=(32,),
-    value_hidden_sizes=(32,), actor_lr=Schedule(3e-3, kind="inverse_power", tau=50.0, power=1.0),
+    value_hidden_sizes=(32,), actor_lr=Schedule(3e-3, **ROBBINS_MONRO),
     critic_lr=1e-2, stagger_episodes=True,
 )
 """PPO settings of every random member: 2,048 env steps (32 episodes of 64 steps, gamma^64 ~
@@ -239,7 +242,7 @@ CHAIN_SETTINGS = dict(env="risky_chain", cost="crater", cost_limit=0.1, constrai
                       num_minibatches=4, num_epochs=4, episode_length=16, discount=0.97,
                       reward_scaling=1.0, entropy_cost=0.01, normalize_observations=False,
                       policy_hidden_sizes=(16,), value_hidden_sizes=(16,),
-                      actor_lr=Schedule(3e-3, kind="inverse_power", tau=50.0, power=1.0), critic_lr=1e-2)
+                      actor_lr=Schedule(3e-3, **ROBBINS_MONRO), critic_lr=1e-2)
 CHAIN_ITERATIONS = 600
 
 

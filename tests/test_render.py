@@ -16,7 +16,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rcpo_jax.host import evaluate, render
+from rcpo_jax.host import render
 from rcpo_jax.core.config import RCPOConfig
 
 STEPS = 5
@@ -108,7 +108,7 @@ def test_the_command_prefixes_its_errors_once(monkeypatch, tmp_path, capsys):
     cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
                      num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16,
                      lambda_lr=1e-3)
-    monkeypatch.setattr(evaluate, "load_run_policy", lambda run_dir, deterministic: (cfg, lambda obs: obs))
+    monkeypatch.setattr(render, "load_policy", lambda run_dir, deterministic: (cfg, lambda obs: obs))
     assert render.main([str(tmp_path), "--no-mp4"]) == 1
     err = capsys.readouterr().err
     assert err.startswith("render: env 'bandit' has no physics pipeline"), err

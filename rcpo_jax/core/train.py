@@ -161,6 +161,12 @@ def trainer_mesh(cfg: RCPOConfig, mesh: Optional[Mesh] = None) -> Optional[Mesh]
     return mesh if mesh is not None else parallel.make_mesh(count)
 
 
+def completed_mean(total: jax.Array, completed: CompletedEpisodes, otherwise) -> jax.Array:
+    """``[]`` mean of ``total`` (a sum over ``completed``'s episodes) per completed episode, or
+    ``otherwise`` in an iteration where none completed."""
+    return jnp.where(completed.count > 0, total / jnp.maximum(completed.count, 1.0), otherwise)
+
+
 def constraint_estimate(cfg: RCPOConfig, data: Transition, completed: CompletedEpisodes,
                         last_estimate: jax.Array, par: parallel.DataParallel) -> Tuple[jax.Array, jax.Array]:
     """The iteration's Monte-Carlo J_C estimate that lambda's step reads.
@@ -180,10 +186,7 @@ def constraint_estimate(cfg: RCPOConfig, data: Transition, completed: CompletedE
         estimate = par.mean(rollout_constraint_estimate(
             data.cost, cfg.resolved_constraint, cfg.episode_length, cfg.discount))
         return estimate, jnp.asarray(True)
-    has_estimate = completed.count > 0
-    estimate = jnp.where(has_estimate, completed.constraint / jnp.maximum(completed.count, 1.0),
-                         last_estimate)
-    return estimate, has_estimate
+    return completed_mean(completed.constraint, completed, last_estimate), completed.count > 0
 
 
 def multiplier_spreads(rule: MultiplierRule, data: Transition,
@@ -207,8 +210,7 @@ def next_state(state: TrainState, sgd_carry: SGDCarry, step: MultiplierUpdate, n
     """The state after one iteration, before the non-finite guard: new parameters and optimizer
     states, lambda's step, the normaliser, the envs and their running episode sums, the J_C
     estimate and the completed episodes' mean reward (the last one kept if none completed)."""
-    episode_reward = jnp.where(completed.count > 0, completed.reward / jnp.maximum(completed.count, 1.0),
-                               state.last_episode_reward)
+    episode_reward = completed_mean(completed.reward, completed, state.last_episode_reward)
     return TrainState(
         actor_params=sgd_carry.actor_params,
         critic_params=sgd_carry.critic_params,
@@ -250,8 +252,7 @@ def iteration_metrics(cfg: RCPOConfig, state: TrainState, proposed: TrainState, 
         "constraint_violation": estimate - state.cost_limit,
         "lagrange_multiplier": proposed.lagrange_multiplier,
         "episodes_completed": completed.count,
-        "completed_episode_cost": jnp.where(
-            completed.count > 0, completed.constraint / jnp.maximum(completed.count, 1.0), jnp.nan),
+        "completed_episode_cost": completed_mean(completed.constraint, completed, jnp.nan),
         "step_reward": par.mean(jnp.mean(data.reward)),
         "step_cost": par.mean(jnp.mean(data.cost)),
         "lambda_lr": as_schedule(cfg.resolved_lambda_lr)(k),

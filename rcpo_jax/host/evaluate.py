@@ -32,15 +32,6 @@ def format_report(result: Dict[str, Any]) -> str:
             f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}")
 
 
-def load_run_policy(run_dir: pathlib.Path, deterministic: bool = True):
-    """``(cfg, policy)`` of a run folder's latest checkpoint (``checkpoint.load_policy``).
-
-    Raises:
-      CheckpointError (a ``RuntimeError``) if the folder has no readable checkpoint.
-    """
-    return load_policy(run_dir, deterministic=deterministic)
-
-
 def main(argv: Optional[List[str]] = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m rcpo_jax.host.evaluate",
@@ -64,7 +55,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
     try:
-        cfg, policy = load_run_policy(args.run_dir, deterministic=not args.stochastic)
+        cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
     except (RuntimeError, FileNotFoundError, ValueError) as error:
         print(f"evaluate: {error}", file=sys.stderr)
         return 1

@@ -36,7 +36,7 @@ from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.evaluate import accepts_key
 from rcpo_jax.core.rollout import COST_KEY
 from rcpo_jax.core.train import build_env
-from rcpo_jax.host import evaluate
+from rcpo_jax.host.checkpoint import load_policy
 
 RENDER_DIR = "render"
 
@@ -272,7 +272,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         os.environ["MUJOCO_GL"] = "egl"
         os.execv(sys.executable, [sys.executable, "-m", "rcpo_jax.host.render"] + sys.argv[1:])
     try:
-        cfg, policy = evaluate.load_run_policy(args.run_dir, deterministic=not args.stochastic)
+        cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
         result = render_policy(cfg, policy, args.out or args.run_dir / RENDER_DIR,
                                jax.random.PRNGKey(args.seed), args.steps, mp4=not args.no_mp4,
                                width=args.width, height=args.height)
