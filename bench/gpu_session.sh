@@ -5,6 +5,7 @@
 #   ant_default  the Ant torque preset with the default (normalized) multiplier beside the paper's
 #            update at the preset's former rate (lambda_lr 0.03), 3 seeds each in one jit each,
 #            each under ANT_S (280 s): does the default end feasible where the paper's did not
+#   ant_bounded  the same preset and seeds with bounded_penalty (r - lambda c) / (1 + lambda / kappa)
 #   preset   the Ant torque preset (RCPO, 50M steps) beside the same run with lambda fixed at 0:
 #            does J_C reach alpha; the unconstrained policy's torque
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
@@ -50,6 +51,10 @@ for part in "$@"; do
       train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4
       train_part ant_paper "${ANT_S:-280}" --preset ant_torque --seeds 3 --lambda-update paper \
         --lambda-lr 0.03 --log-every 4 ;;
+    ant_bounded)
+      # the same with the penalized reward divided by 1 + lambda / kappa (bounded_penalty)
+      train_part ant_bounded "${ANT_S:-280}" --preset ant_torque --seeds 3 --bounded-penalty true \
+        --log-every 4 ;;
     preset)
       # The preset (RCPO, alpha 0.25) and the same run unconstrained (fixed lambda 0), one jit.
       train_part preset "${PRESET_S:-270}" --preset ant_torque --fixed-lambda 0 --log-every 8 ;;

@@ -80,8 +80,10 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
                            "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
-    # the variant measured beside it: G following the recent gaps
+    # the variants measured beside it: G following the recent gaps; the penalized reward
+    # divided by 1 + lambda / kappa
     "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},
+    "normalized_bounded": {"*": {"lambda_update": "normalized", "bounded_penalty": True}},
 }
 
 

@@ -229,3 +229,24 @@ def test_bfloat16_critic_converges_to_the_same_optimum():
     assert constraint <= ALPHA + 0.03, f"mean J_C {constraint} > alpha {ALPHA} + 0.03"
     actions = [greedy_action(cfg, jax.tree.map(lambda x: x[seed], states)) for seed in range(4)]
     assert abs(np.mean(actions) - np.sqrt(ALPHA)) < 0.15, f"greedy actions {actions}, a* = 0.5"
+
+
+def test_bounded_penalty_keeps_the_maximiser_and_bounds_the_critic_targets():
+    """At a fixed lambda = 50 the bounded penalized reward (r - lambda c) / (1 + lambda) is the
+    paper's divided by 51: the same maximiser (a = 1 / (2 lambda) = 0.01 for reward a, penalty a^2),
+    but value targets 51 times smaller, so the critic's squared error is about 51^2 times smaller
+    (the paper's form, whose critic lags, is still far from the maximiser after these iterations)."""
+    runs = {}
+    for bounded in (False, True):
+        cfg = bandit_config(iterations=300, lambda_update="paper", lambda_init=50.0, learn_lambda=False,
+                            bounded_penalty=bounded)
+        state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
+        runs[bounded] = greedy_action(cfg, state), float(np.mean(metrics["critic_loss"][:50]))
+    action = runs[True][0]
+    assert abs(action - 0.01) < 0.05, f"bounded: greedy a = {action}, maximiser 0.01"
+    assert runs[False][1] > 100 * runs[True][1], runs
+
+
+def test_bounded_penalty_defaults_per_update():
+    assert RCPOConfig(lambda_update="paper").resolved("bounded_penalty") is False
+    assert RCPOConfig(lambda_update="paper", bounded_penalty=True).resolved("bounded_penalty") is True

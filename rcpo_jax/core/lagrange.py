@@ -38,6 +38,27 @@ def penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: ja
     return reward - lagrange_multiplier * cost
 
 
+def bounded_penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: jax.Array,
+                             unit: jax.Array) -> jax.Array:
+    """(r - lambda c) / (1 + lambda / u): the penalized reward divided by a positive factor of
+    lambda, so it stays a convex combination of r and -u c, as large as those whatever lambda
+    grows to (``u`` is lambda's unit: kappa for "normalized", 1 for "paper").
+
+    At a fixed lambda this rescales the Lagrangian, so its maximiser over policies is the
+    same; what it changes is that the critic's targets and the GAE advantages do not grow with
+    lambda (a critic fitting r - lambda c with lambda in the hundreds falls behind whenever lambda
+    moves). The convex form is the one of Lagrangian PPO in OmniSafe (Ji et al., JMLR), which
+    divides the advantage A_R - lambda A_C by 1 + lambda.
+
+    Args:
+      reward, cost: any shape; lagrange_multiplier, unit: ``[]`` (``unit > 0``).
+
+    Returns:
+      The bounded penalized reward, the shape of ``reward``.
+    """
+    return penalized_reward(reward, cost, lagrange_multiplier) / (1.0 + lagrange_multiplier / unit)
+
+
 def rollout_constraint_estimate(
     costs: jax.Array, constraint: str, episode_length: int, discount: float
 ) -> jax.Array:
@@ -241,6 +262,13 @@ class MultiplierUpdate(NamedTuple):
     scale: jax.Array
     gap_scale: jax.Array
     opt_state: optax.OptState
+
+
+def lambda_unit(rule: MultiplierRule, scale: jax.Array) -> jax.Array:
+    """lambda's unit u: kappa (``scale``, ``[]``) for "normalized" once known, else 1; ``[]``."""
+    if rule.update == "normalized":
+        return jnp.where(jnp.isnan(scale) | (scale <= 0), 1.0, scale)
+    return jnp.ones_like(scale)
 
 
 def initial_integral(rule: MultiplierRule, lambda_init: jax.Array) -> jax.Array:
