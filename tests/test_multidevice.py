@@ -192,3 +192,9 @@ def test_distributed_settings_need_the_distributed_flag():
 def test_host_value_reads_replicated_and_local_arrays():
     assert parallel.host_value(jax.numpy.arange(3)).tolist() == [0, 1, 2]
     assert np.asarray(parallel.host_value(np.float32(2.5))) == 2.5
+
+
+def test_process_barrier_is_a_no_op_in_one_process():
+    """The coordination-service barrier before orbax's first collective (its multi-process path
+    runs in the two-process test above) does nothing without jax.distributed."""
+    assert parallel.wait_for_all_processes("single") is None

@@ -22,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
+from jax._src import distributed as jax_distributed  # the coordination client has no public accessor
 
 from rcpo_jax.core.types import TrainState
 
@@ -186,6 +187,21 @@ def initialize_distributed(coordinator_address: Optional[str] = None,
         pass
     jax.distributed.initialize(coordinator_address=coordinator_address,
                                num_processes=num_processes, process_id=process_id)
+
+
+PROCESS_BARRIER_TIMEOUT_MS = 600_000
+"""How long ``wait_for_all_processes`` waits for the slowest process."""
+
+
+def wait_for_all_processes(name: str) -> None:
+    """Blocks until every process of a multi-process run reaches the barrier ``name`` (a no-op in
+    one process). It waits on the coordination service, not on a device collective: the first
+    gloo collective of a CPU run sets up its context with a fixed 30 s wait, which fails when
+    process 0 is still writing its run folder's first files (logs, plots, TensorBoard) while the
+    others have reached the collective. ``name`` must be unique per call site and run."""
+    if jax.process_count() == 1:
+        return
+    jax_distributed.global_state.client.wait_at_barrier(name, PROCESS_BARRIER_TIMEOUT_MS)
 
 
 def is_main_process() -> bool:

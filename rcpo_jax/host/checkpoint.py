@@ -164,6 +164,8 @@ def open_manager(run_dir, keep: int):
     directory = checkpoint_dir(run_dir).absolute()
     if parallel.is_main_process():
         shutil.rmtree(directory / _TRASH, ignore_errors=True)  # left by a kill during pruning
+    # orbax's manager syncs the processes with a device collective: arrive there together
+    parallel.wait_for_all_processes(f"open_manager:{directory}")
     return ocp.CheckpointManager(directory, options=options)
 
 
