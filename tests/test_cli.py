@@ -41,9 +41,9 @@ def test_flags_override_the_preset():
     assert cfg.actor_lr.kind == "inverse_power"
 
 
-def test_bounded_penalty_flag_takes_true_false_or_none():
+def test_bounded_penalty_flag_takes_true_or_false():
     parse = lambda text: cli.build_parser().parse_args(["--bounded-penalty", text]).bounded_penalty  # noqa: E731
-    assert (parse("true"), parse("off"), parse("none")) == (True, False, None)
+    assert (parse("true"), parse("off")) == (True, False)
 
 
 def test_without_gpu_the_cpu_preset_is_announced():
@@ -156,12 +156,12 @@ def _preset_file(tmp_path, text):
     (["--seed", "1.5e0"], "argument --seed: must be an integer, got '1.5e0'"),
     (["--discount", "abc"], "argument --discount: must be a number, got 'abc'"),
     (["--cost-limit", "abc"], "argument --cost-limit: must be a number or none, got 'abc'"),
-    (["--bounded-penalty", "abc"], "argument --bounded-penalty: must be true or false or none, got 'abc'"),
+    (["--bounded-penalty", "abc"], "argument --bounded-penalty: must be true or false, got 'abc'"),
     (["--policy-hidden-sizes", "8,x"],
      "argument --policy-hidden-sizes: must be comma-separated positive integers, got '8,x'"),
 ], ids=["preset_malformed", "preset_list", "rate_inf", "rate_bad_json", "rate_unknown_key",
         "rate_init_abc", "int_abc", "seed_fraction", "seed_fraction_e", "float_abc",
-        "optional_float_abc", "optional_bool_abc", "sizes_abc"])
+        "optional_float_abc", "bool_abc", "sizes_abc"])
 def test_unclear_input_gets_a_clear_message(tmp_path, capsys, flags, expected):
     flags = flags(tmp_path) if callable(flags) else ["--preset", "bandit_known_optimum"] + flags
     with pytest.raises(SystemExit) as exit_info:

@@ -120,7 +120,6 @@ _BAD_BY_TYPE = {
     "Optional[LearningRate]": _BAD_RATES,  # None: the multiplier update's default
     "int": [True, False, 2.5, 4.0, "4", None, _NAN, _INF],
     "bool": [1, 0, "yes", "false", None, 1.0],
-    "Optional[bool]": [1, 0, "yes", "false", 1.0],
     "str": [3, None, "", "no-such-name", ["rollout"]],
     "Optional[str]": [3, "", "no-such-name", ["mean"]],
     "Tuple[int, ...]": [(), (0,), (-8,), (1.5,), (True,), ("8",), 8, "64,64", None],

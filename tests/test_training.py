@@ -247,6 +247,6 @@ def test_bounded_penalty_keeps_the_maximiser_and_bounds_the_critic_targets():
     assert runs[False][1] > 100 * runs[True][1], runs
 
 
-def test_bounded_penalty_defaults_per_update():
-    assert RCPOConfig(lambda_update="paper").resolved("bounded_penalty") is False
-    assert RCPOConfig(lambda_update="paper", bounded_penalty=True).resolved("bounded_penalty") is True
+def test_bounded_penalty_is_off_by_default_for_either_update():
+    for update in ("paper", "normalized"):
+        assert RCPOConfig(lambda_update=update).bounded_penalty is False

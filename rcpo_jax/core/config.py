@@ -24,13 +24,11 @@ CONSTRAINTS = ("mean", "sum", "discounted")
 CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
 UPDATE_DEFAULTS: Dict[str, Dict[str, Any]] = {
-    "paper": {"lambda_lr": 0.02, "pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0,
-              "bounded_penalty": False},
-    "normalized": {"lambda_lr": None, "pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8,
-                   "bounded_penalty": False},
+    "paper": {"lambda_lr": 0.02, "pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0},
+    "normalized": {"lambda_lr": None, "pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8},
 }
-"""What ``lambda_lr``, the PID fields and ``bounded_penalty`` take when left ``None``, per
-``lambda_update`` (the rates' and gains' units differ: see ``RCPOConfig``). The normalized update's ``None`` rate is
+"""What ``lambda_lr`` and the PID fields take when left ``None``, per ``lambda_update`` (their
+units differ: see ``RCPOConfig``). The normalized update's ``None`` rate is
 ``NORMALIZED_RATE_FRACTION`` of the actor's per-iteration rate (``resolved_lambda_lr``)."""
 NORMALIZED_RATE_FRACTION = 0.5
 """eta1(k) / eta2(k) of the normalized update's default rate: lambda one timescale below the actor
@@ -75,7 +73,7 @@ class RCPOConfig:
         of the paper's r - lambda c, u = kappa ("normalized") or 1 ("paper"): a positive factor
         per iteration, so the Lagrangian's maximiser at a given lambda is unchanged, but the
         penalized reward stays a convex combination of r and -u c whatever lambda grows to, and
-        the critic's targets do not grow with lambda. ``None`` takes the update's default.
+        the critic's targets do not grow with lambda. Off by default (docs/multiplier.md).
       learn_lambda: false holds lambda at ``lambda_init``: the fixed-penalty reward-shaping
         baseline of the paper's comparison (the timescale check still applies).
       lambda_lr, actor_lr, critic_lr: eta1 < eta2 < eta3; a float or a ``Schedule`` over
@@ -150,7 +148,7 @@ class RCPOConfig:
     pid_kp: Optional[float] = None
     pid_kd: Optional[float] = None
     pid_smoothing: Optional[float] = None
-    bounded_penalty: Optional[bool] = None
+    bounded_penalty: bool = False
     lambda_lr: Optional[LearningRate] = None
     actor_lr: LearningRate = 3e-4
     critic_lr: LearningRate = 1e-3
@@ -479,13 +477,11 @@ def _validate(cfg: RCPOConfig) -> None:
     _require(_finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max, "multiplier_init",
              f"in (0, lambda_max={cfg.lambda_max}]", cfg.multiplier_init)
     _require(_finite(cfg.gap_decay) and 0 < cfg.gap_decay <= 1, "gap_decay", "in (0, 1]", cfg.gap_decay)
-    _require(cfg.bounded_penalty is None or isinstance(cfg.bounded_penalty, bool), "bounded_penalty",
-             "None or a bool", cfg.bounded_penalty)
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
         _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)
     for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state",
-                 "stagger_episodes"):
+                 "stagger_episodes", "bounded_penalty"):
         _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
     _require(cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint)
     _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)

@@ -298,7 +298,6 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
     actor_optimizer = _adam(cfg, cfg.actor_lr)
     critic_optimizer = _adam(cfg, cfg.critic_lr)
     multiplier_rule = cfg.multiplier_rule
-    bounded_penalty = bool(cfg.resolved("bounded_penalty"))
     lambda_optimizer = multiplier_rule.optimizer()
     unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, constraint,
                          cfg.normalize_observations, par,
@@ -364,13 +363,13 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             carry, None, length=cfg.unrolls_per_iteration,
         )
 
-    def advantages_and_targets(critic_params, normalizer, data: Transition, multiplier, penalty_unit):
+    def advantages_and_targets(critic_params, normalizer, data: Transition, multiplier, multiplier_scale):
         """GAE on the penalized reward for each unroll; ``[U, T, B]`` arrays."""
         value_of = lambda obs: networks.value(
             critic_params, normalize(obs, normalizer, cfg.normalize_observations))
-        if bounded_penalty:
+        if cfg.bounded_penalty:
             rewards = cfg.reward_scaling * bounded_penalized_reward(
-                data.reward, data.cost, multiplier, penalty_unit)
+                data.reward, data.cost, multiplier, lambda_unit(multiplier_rule, multiplier_scale))
         else:
             rewards = cfg.reward_scaling * penalized_reward(data.reward, data.cost, multiplier)
         # The U unrolls are consecutive steps of the same envs: one value pass over the
@@ -475,7 +474,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         with jax.named_scope("gae"):
             advantages, targets = advantages_and_targets(
                 state.critic_params, normalizer, data, state.lagrange_multiplier,
-                lambda_unit(multiplier_rule, state.multiplier_scale))
+                state.multiplier_scale)
         sgd_carry, sgd_info = sgd(state, normalizer, data, advantages, targets, sgd_key, epoch_key)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.

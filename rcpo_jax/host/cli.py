@@ -32,7 +32,6 @@ _TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
 _RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
 _OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm", "pid_kp", "pid_kd", "pid_smoothing")
 _OPTIONAL_STR_FIELDS = ("constraint",)
-_OPTIONAL_BOOL_FIELDS = ("bounded_penalty",)
 RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3}
 """Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
 the run unless they are given again."""
@@ -144,7 +143,7 @@ def _parse_optional(convert, what: str):
             return None
         try:
             return convert(text)
-        except (ValueError, argparse.ArgumentTypeError):
+        except ValueError:
             raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}") from None
     return parse
 
@@ -159,8 +158,6 @@ def _field_parser(field: dataclasses.Field):
         return _parse_optional(float, "a number")
     if name in _OPTIONAL_STR_FIELDS:
         return _parse_optional(str, "a name")
-    if name in _OPTIONAL_BOOL_FIELDS:
-        return _parse_optional(_parse_bool, "true or false")
     if name == "env_kwargs":
         return _parse_env_kwargs
     default = field.default
