@@ -5,7 +5,7 @@
 #   ant_default  the Ant torque preset with the default (normalized) multiplier beside the paper's
 #            update at the preset's former rate (lambda_lr 0.03), 3 seeds each in one jit each,
 #            each under ANT_S (280 s): does the default end feasible where the paper's did not
-#   ant_normalized  the first half of ant_default alone
+#   ant_normalized  the first half of ant_default alone (ANT_ARGS: flags added to the default's run)
 #   ant_bounded  the same preset and seeds with bounded_penalty (r - lambda c) / (1 + lambda / kappa)
 #   preset   the Ant torque preset (RCPO, 50M steps) beside the same run with lambda fixed at 0:
 #            does J_C reach alpha; the unconstrained policy's torque
@@ -49,12 +49,15 @@ for part in "$@"; do
   echo "=== $part $(date +%T)" | tee -a "$log"
   case $part in
     ant_default)
-      train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4
+      # ANT_ARGS adds flags to the default's run (e.g. multiplier settings being measured)
+      read -r -a ant_args <<< "${ANT_ARGS:-}"
+      train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 "${ant_args[@]}"
       train_part ant_paper "${ANT_S:-280}" --preset ant_torque --seeds 3 --lambda-update paper \
         --lambda-lr 0.03 --log-every 4 ;;
     ant_normalized)
       # the default alone, when device time is short
-      train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 ;;
+      read -r -a ant_args <<< "${ANT_ARGS:-}"
+      train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 "${ant_args[@]}" ;;
     ant_bounded)
       # the same with the penalized reward divided by 1 + lambda / kappa (bounded_penalty)
       train_part ant_bounded "${ANT_S:-280}" --preset ant_torque --seeds 3 --bounded-penalty true \

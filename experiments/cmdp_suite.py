@@ -80,6 +80,9 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
                            "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
+    # the normalized update's first defaults (lagging P term, no D term, G the running max)
+    "normalized_previous": {"*": {"lambda_update": "normalized", "pid_kd": 0.0, "pid_smoothing": 0.8,
+                                  "gap_decay": 1.0}},
     # the variants measured beside it: G following the recent gaps; the penalized reward
     # divided by 1 + lambda / kappa
     "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},

@@ -119,6 +119,32 @@ def test_a_checkpoint_older_than_a_changed_default_restores_and_resumes_as_saved
     assert metric_rows(old) == metric_rows(per_array)
 
 
+def test_a_run_resumed_after_a_multiplier_default_changed_keeps_the_values_it_ran_with(tmp_path, monkeypatch):
+    """PID fields left ``None`` resolve to ``UPDATE_DEFAULTS``; a checkpoint records what they
+    resolved to, so a changed default does not change a resumed run, and a checkpoint from before
+    the record restores with ``LEGACY_RESOLVED``."""
+    run_dir = tmp_path / "run"
+    assert cli.main(bandit_flags(2, "--run-dir", str(run_dir), "--checkpoint-every", "2")) == 0
+    cfg, _ = checkpoint.restore_latest(run_dir)
+    assert cfg.lambda_update == "normalized" and cfg.pid_kd is None
+    meta_file = checkpoint.checkpoint_dir(run_dir) / "2" / checkpoint.META_ITEM / "metadata"
+    meta = json.loads(meta_file.read_text())
+    ran_with = {name: cfg.resolved(name) for name in checkpoint.RESOLVED_FIELDS}
+    assert meta["resolved"] == ran_with
+    # today's default moves: the restored config keeps the recorded value, a fresh one takes the new
+    changed = {**rcpo_jax.core.config.UPDATE_DEFAULTS["normalized"], "pid_kd": ran_with["pid_kd"] + 2.0}
+    monkeypatch.setitem(rcpo_jax.core.config.UPDATE_DEFAULTS, "normalized", changed)
+    restored, _ = checkpoint.restore_latest(run_dir)
+    assert restored.pid_kd == ran_with["pid_kd"] and cfg.resolved("pid_kd") == ran_with["pid_kd"] + 2.0
+    assert restored.pid_smoothing is None  # unchanged defaults stay None
+    # a checkpoint from before the record: the defaults of that time
+    del meta["resolved"]
+    meta_file.write_text(json.dumps(meta))
+    legacy, _ = checkpoint.restore_latest(run_dir)
+    assert {name: legacy.resolved(name) for name in checkpoint.RESOLVED_FIELDS} == \
+        checkpoint.LEGACY_RESOLVED["normalized"]
+
+
 _PAUSING_CLI = textwrap.dedent("""
     # The CLI with orbax's commit step paused at one folder: the test kills this process there.
     import os, pathlib, sys, time

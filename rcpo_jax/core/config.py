@@ -25,7 +25,7 @@ CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
 UPDATE_DEFAULTS: Dict[str, Dict[str, Any]] = {
     "paper": {"lambda_lr": 0.02, "pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0},
-    "normalized": {"lambda_lr": None, "pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8},
+    "normalized": {"lambda_lr": None, "pid_kp": 1.0, "pid_kd": 1.0, "pid_smoothing": 0.5},
 }
 """What ``lambda_lr`` and the PID fields take when left ``None``, per ``lambda_update`` (their
 units differ: see ``RCPOConfig``). The normalized update's ``None`` rate is
@@ -63,7 +63,7 @@ class RCPOConfig:
       multiplier_init: mu_0 of the "normalized" update, in units of kappa.
       gap_decay: the "normalized" update's gap scale G_k = max(|J_C,k - alpha|, gap_decay x
         G_{k-1}): 1 keeps the largest gap of the run, below 1 lets G follow the recent gaps once
-        the first transient is over (0.99: a half-life of 69 iterations).
+        the first transient is over (0.999, the default: a half-life of 693 iterations; 0.99: 69).
       pid_kp, pid_kd, pid_smoothing: the PID-Lagrangian terms (Stooke, Achiam & Abbeel 2020):
         proportional and derivative gains on an exponential moving average (factor
         ``pid_smoothing``) added to the integral term (whose gain is eta1). "paper": on J_C, in
@@ -143,7 +143,7 @@ class RCPOConfig:
     lambda_init: float = 0.0
     lambda_max: float = 100.0
     multiplier_init: float = 1.0
-    gap_decay: float = 1.0
+    gap_decay: float = 0.999
     learn_lambda: bool = True
     pid_kp: Optional[float] = None
     pid_kd: Optional[float] = None

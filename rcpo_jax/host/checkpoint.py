@@ -190,6 +190,7 @@ def save_checkpoint(manager, state, cfg: RCPOConfig,
         "iteration": iteration,
         "env_steps": iteration * cfg.env_steps_per_iteration,
         "config": cfg.to_dict(),
+        "resolved": {name: cfg.resolved(name) for name in RESOLVED_FIELDS},
         "leaves": leaf_specs(state),
         "versions": _versions(),
         "run_options": dict(run_options or {}),
@@ -254,7 +255,18 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
 # Config fields added after checkpoints were first written whose default has changed since: a
 # checkpoint that predates the field ran with the value here (its state has that layout).
 LEGACY_DEFAULTS: Dict[str, Any] = {"flat_optimizer_state": False, "stagger_episodes": False,
-                                   "lambda_update": "paper"}
+                                   "lambda_update": "paper", "gap_decay": 1.0}
+
+RESOLVED_FIELDS = ("pid_kp", "pid_kd", "pid_smoothing")
+"""Fields a config may leave ``None`` (the update's default, ``UPDATE_DEFAULTS``): a checkpoint
+records the values they resolved to (metadata key ``resolved``), so a run resumed after a default
+changed continues with the values it ran with."""
+LEGACY_RESOLVED: Dict[str, Dict[str, float]] = {
+    "paper": {"pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0},
+    "normalized": {"pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8},
+}
+"""What ``RESOLVED_FIELDS`` left ``None`` resolved to, per ``lambda_update``, in checkpoints
+written before the metadata recorded them."""
 
 
 def ran_with(values: Mapping[str, Any], name: str) -> Any:
@@ -271,14 +283,26 @@ def ran_with(values: Mapping[str, Any], name: str) -> Any:
     return None if field is None or field.default is dataclasses.MISSING else field.default
 
 
-def saved_config(values: Mapping[str, Any]) -> RCPOConfig:
+def saved_config(values: Mapping[str, Any], resolved: Optional[Mapping[str, Any]] = None) -> RCPOConfig:
     """The ``RCPOConfig`` of a checkpoint's metadata dict; fields it predates take
     ``LEGACY_DEFAULTS`` (else today's defaults).
+
+    Args:
+      values: the metadata's ``config``.
+      resolved: the metadata's ``resolved`` (what ``RESOLVED_FIELDS`` left ``None`` ran with);
+        ``None`` for a checkpoint written before it was recorded (``LEGACY_RESOLVED``). A field
+        whose recorded value differs from today's default is set to it explicitly; where they
+        agree it stays ``None``, so the config equals the one the run was started with.
 
     Raises ValueError/TypeError for unknown fields or invalid values.
     """
     legacy = {name: value for name, value in LEGACY_DEFAULTS.items() if name not in values}
-    return RCPOConfig.from_dict({**legacy, **values})
+    cfg = RCPOConfig.from_dict({**legacy, **values})
+    if resolved is None:
+        resolved = LEGACY_RESOLVED.get(cfg.lambda_update, {})
+    ran = {name: resolved[name] for name in RESOLVED_FIELDS
+           if name in resolved and getattr(cfg, name) is None and resolved[name] != cfg.resolved(name)}
+    return cfg.replace(**ran) if ran else cfg
 
 
 def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False
@@ -325,7 +349,7 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
 
     meta = read_meta(path)
     try:
-        cfg = saved_config(meta["config"])
+        cfg = saved_config(meta["config"], meta.get("resolved"))
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"checkpoint {path}: invalid config in its metadata: {error}") from None
     if single_device:
