@@ -33,13 +33,23 @@ def two_seed_run():
     return cfg, states, metrics
 
 
+def exact_bandit_cost(cfg, state) -> float:
+    """J_C = E[a^2] of the final tanh-Gaussian policy, by 64-node Gauss-Hermite quadrature."""
+    trainer = rcpo_jax.make_trainer(cfg)
+    dist = trainer.networks.distribution.create_dist(trainer.networks.actor.apply(state.actor_params, jnp.ones((1, 1))))
+    nodes, weights = np.polynomial.hermite_e.hermegauss(64)
+    actions = np.tanh(float(dist.loc[0, 0]) + float(dist.scale[0, 0]) * nodes)
+    return float(weights @ actions ** 2 / weights.sum())
+
+
 def test_rcpo_converges_to_the_constrained_optimum(two_seed_run):
     cfg, states, metrics = two_seed_run
-    tail = cfg.num_iterations // 5
     for seed in range(2):
         state = jax.tree.map(lambda x: x[seed], states)
         lam = float(metrics["lagrange_multiplier"][seed, -1])
-        constraint = float(np.mean(metrics["episode_cost"][seed, -tail:]))
+        # the final stochastic policy, evaluated exactly, within the suite's tolerance (3% of the
+        # cost range [0, 1]): the last iterations' sampled estimates still swing around alpha
+        constraint = exact_bandit_cost(cfg, state)
         action = greedy_action(cfg, state)
         # lambda* = 1 is the multiplier of the deterministic optimum; the tanh-Gaussian policy at
         # the same greedy action spends less than alpha (its own multiplier is lower), and the
