@@ -103,18 +103,27 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
                                 str(4 * cases.CLI_STEPS_PER_ITERATION), "--run-dir", str(mp_dir),
                                 "--distributed", "--coordinator-address", f"localhost:{port}",
                                 "--num-processes", "2"]
-    procs = [subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli", *flags, "--process-id", str(i)],
-                              env=_env(2), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-             for i in range(2)]
-    outputs = []
+    # Each process writes to its own files, not a pipe: waiting on process 0's pipe while process
+    # 1 fills its own (64 KiB of warnings) would block process 1 and, through the collectives,
+    # process 0 too.
+    logs = [(tmp_path / f"process{i}.out", tmp_path / f"process{i}.err") for i in range(2)]
+    procs = []
+    for i, (out_file, err_file) in enumerate(logs):
+        with open(out_file, "w") as out, open(err_file, "w") as err:
+            procs.append(subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli", *flags, "--process-id", str(i)],
+                                          env=_env(2), stdout=out, stderr=err, text=True))
     try:
         for proc in procs:
-            outputs.append(proc.communicate(timeout=300))
+            proc.wait(timeout=300)
+    except subprocess.TimeoutExpired:
+        pass  # reported below with both processes' output
     finally:
         for proc in procs:
             proc.kill()
-    for proc, (out, err) in zip(procs, outputs):
-        assert proc.returncode == 0, out[-2000:] + err[-4000:]
+            proc.wait()
+    outputs = [(out_file.read_text(), err_file.read_text()) for out_file, err_file in logs]
+    for i, (proc, (out, err)) in enumerate(zip(procs, outputs)):
+        assert proc.returncode == 0, f"process {i} (exit {proc.returncode}): " + out[-2000:] + err[-4000:]
     assert "done:" in outputs[0][0] and "done:" not in outputs[1][0]  # (imports may print)
     assert checkpoint.list_checkpoints(mp_dir) == [4]
     saved, multi = checkpoint.restore(mp_dir, single_device=True)
