@@ -289,17 +289,17 @@ def saved_config(values: Mapping[str, Any], resolved: Optional[Mapping[str, Any]
 
     Args:
       values: the metadata's ``config``.
-      resolved: the metadata's ``resolved`` (what ``RESOLVED_FIELDS`` left ``None`` ran with);
-        ``None`` for a checkpoint written before it was recorded (``LEGACY_RESOLVED``). A field
-        whose recorded value differs from today's default is set to it explicitly; where they
-        agree it stays ``None``, so the config equals the one the run was started with.
+      resolved: what ``RESOLVED_FIELDS`` left ``None`` ran with (the metadata's ``resolved``, or
+        ``LEGACY_RESOLVED`` for a checkpoint written before it was recorded); ``None`` leaves
+        them ``None`` (e.g. a run folder's config.json, read for its labels). A field whose
+        recorded value differs from today's default is set to it explicitly; where they agree
+        it stays ``None``, so the config equals the one the run was started with.
 
     Raises ValueError/TypeError for unknown fields or invalid values.
     """
     legacy = {name: value for name, value in LEGACY_DEFAULTS.items() if name not in values}
     cfg = RCPOConfig.from_dict({**legacy, **values})
-    if resolved is None:
-        resolved = LEGACY_RESOLVED.get(cfg.lambda_update, {})
+    resolved = resolved or {}
     ran = {name: resolved[name] for name in RESOLVED_FIELDS
            if name in resolved and getattr(cfg, name) is None and resolved[name] != cfg.resolved(name)}
     return cfg.replace(**ran) if ran else cfg
@@ -349,7 +349,10 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
 
     meta = read_meta(path)
     try:
-        cfg = saved_config(meta["config"], meta.get("resolved"))
+        resolved = meta.get("resolved")
+        if resolved is None:  # written before checkpoints recorded it
+            resolved = LEGACY_RESOLVED.get(ran_with(meta["config"], "lambda_update"), {})
+        cfg = saved_config(meta["config"], resolved)
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"checkpoint {path}: invalid config in its metadata: {error}") from None
     if single_device:
