@@ -44,20 +44,23 @@ train_part() {
   timeout "$limit" python3 train.py --run-dir "$work/$name" "${flags[@]}" "$@" 2>&1 | quiet | tee -a "$log"
   (cd "$work/$name" && tar czf "$out/$name.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null
 }
+# ant_default_run: the Ant torque preset with the default multiplier, 3 seeds (ANT_ARGS adds flags,
+# e.g. multiplier settings being measured).
+ant_default_run() {
+  local ant_args
+  read -r -a ant_args <<< "${ANT_ARGS:-}"
+  train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 "${ant_args[@]}"
+}
 small=(--num-envs "${SWEEP_ENVS:-1024}" --num-timesteps "${SWEEP_STEPS:-20000000}" --log-every 4)
 for part in "$@"; do
   echo "=== $part $(date +%T)" | tee -a "$log"
   case $part in
     ant_default)
-      # ANT_ARGS adds flags to the default's run (e.g. multiplier settings being measured)
-      read -r -a ant_args <<< "${ANT_ARGS:-}"
-      train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 "${ant_args[@]}"
+      ant_default_run
       train_part ant_paper "${ANT_S:-280}" --preset ant_torque --seeds 3 --lambda-update paper \
         --lambda-lr 0.03 --log-every 4 ;;
     ant_normalized)
-      # the default alone, when device time is short
-      read -r -a ant_args <<< "${ANT_ARGS:-}"
-      train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 "${ant_args[@]}" ;;
+      ant_default_run ;;  # the default alone, when device time is short
     ant_bounded)
       # the same with the penalized reward divided by 1 + lambda / kappa (bounded_penalty)
       train_part ant_bounded "${ANT_S:-280}" --preset ant_torque --seeds 3 --bounded-penalty true \

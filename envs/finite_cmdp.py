@@ -30,7 +30,7 @@ Both observe a one-hot of the state and never terminate; ``episode_length`` trun
 from __future__ import annotations
 
 import dataclasses
-from typing import Dict, Optional, Tuple
+from typing import Callable, Dict, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -253,15 +253,22 @@ def score(reward: float, cost: float, optimum: Dict[str, object], cost_limit: fl
             "reward_gap": float(reward_gap)}
 
 
-def mixture_base_probabilities(loc: np.ndarray, scale: np.ndarray, nodes: int = 64) -> np.ndarray:
-    """``[S, 2]`` base-action probabilities of ``MixtureActionCMDP`` under the tanh-Gaussian
-    policy with pre-squash mean ``loc [S]`` and std ``scale [S]``: P(base 1) = E[(1 + tanh x) / 2],
-    x ~ N(loc, scale), by Gauss-Hermite quadrature (``nodes`` points; exact to float64 rounding
-    for these smooth integrands)."""
+def tanh_gaussian_expectation(function: Callable[[np.ndarray], np.ndarray], loc, scale,
+                              nodes: int = 64) -> np.ndarray:
+    """E[function(tanh x)], x ~ N(loc, scale), for a tanh-Gaussian policy with pre-squash mean
+    ``loc`` and std ``scale`` (arrays of one shape ``[...]``, or scalars), by Gauss-Hermite
+    quadrature (``nodes`` points; exact to float64 rounding for smooth integrands); ``[...]``."""
     points, weights = np.polynomial.hermite_e.hermegauss(nodes)
     weights = weights / weights.sum()
-    x = np.asarray(loc, np.float64)[:, None] + np.asarray(scale, np.float64)[:, None] * points
-    p1 = np.sum(weights * 0.5 * (1.0 + np.tanh(x)), axis=1)
+    x = np.asarray(loc, np.float64)[..., None] + np.asarray(scale, np.float64)[..., None] * points
+    return np.sum(weights * function(np.tanh(x)), axis=-1)
+
+
+def mixture_base_probabilities(loc: np.ndarray, scale: np.ndarray, nodes: int = 64) -> np.ndarray:
+    """``[S, 2]`` base-action probabilities of ``MixtureActionCMDP`` under the tanh-Gaussian
+    policy with pre-squash mean ``loc [S]`` and std ``scale [S]``: P(base 1) = E[(1 + tanh x) / 2]
+    (``tanh_gaussian_expectation``)."""
+    p1 = tanh_gaussian_expectation(lambda action: 0.5 * (1.0 + action), loc, scale, nodes)
     return np.stack([1.0 - p1, p1], axis=1)
 
 

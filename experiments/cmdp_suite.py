@@ -47,6 +47,7 @@ from rcpo_jax.core.config import RCPOConfig  # noqa: E402
 from rcpo_jax.core.presets import load_preset  # noqa: E402
 from rcpo_jax.core.schedules import Schedule  # noqa: E402
 from rcpo_jax.core.train import make_trainer  # noqa: E402
+from rcpo_jax.host import checkpoint  # noqa: E402
 
 SEEDS = 3
 DISCOUNT = 0.9
@@ -80,9 +81,10 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
                            "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
-    # the normalized update's first defaults (lagging P term, no D term, G the running max)
-    "normalized_previous": {"*": {"lambda_update": "normalized", "pid_kd": 0.0, "pid_smoothing": 0.8,
-                                  "gap_decay": 1.0}},
+    # the normalized update's first defaults (lagging P term, no D term, G the running max), as
+    # checkpoints written with them resume
+    "normalized_previous": {"*": {"lambda_update": "normalized", **checkpoint.LEGACY_RESOLVED["normalized"],
+                                  "gap_decay": checkpoint.LEGACY_DEFAULTS["gap_decay"]}},
     # the variants measured beside it: G following the recent gaps; the penalized reward
     # divided by 1 + lambda / kappa
     "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},
@@ -231,13 +233,13 @@ def train_bandit(method: str, seeds: int, iterations: Optional[int] = None) -> L
     alpha = cfg.resolved_cost_limit
     optimum = {"reward": float(np.sqrt(alpha)), "cheapest_reward": 0.0, "cheapest_cost": 0.0,
                "unconstrained_cost": 1.0}
-    nodes, weights = np.polynomial.hermite_e.hermegauss(64)
-    weights = weights / weights.sum()
     rows = []
     for seed in range(seeds):
         dist = trainer.networks.distribution.create_dist(params[seed])
-        a = np.tanh(float(dist.loc[0, 0]) + float(dist.scale[0, 0]) * nodes)
-        rows.append(_row("bandit", "continuous", seed, method, float(weights @ a), float(weights @ a ** 2),
+        loc, scale = float(dist.loc[0, 0]), float(dist.scale[0, 0])
+        reward = float(finite_cmdp.tanh_gaussian_expectation(lambda action: action, loc, scale))
+        cost = float(finite_cmdp.tanh_gaussian_expectation(np.square, loc, scale))
+        rows.append(_row("bandit", "continuous", seed, method, reward, cost,
                          alpha, optimum, {k: np.asarray(v[seed]) for k, v in metrics.items()}, seconds))
     return rows
 

@@ -121,6 +121,15 @@ def test_mixture_base_probabilities_match_monte_carlo():
     np.testing.assert_allclose(probs.sum(axis=1), 1.0)
 
 
+def test_tanh_gaussian_expectation_matches_monte_carlo_and_the_deterministic_limit():
+    loc, scale = np.array([0.0, 1.2, -2.0]), np.array([0.7, 0.3, 1.5])
+    squared = finite_cmdp.tanh_gaussian_expectation(np.square, loc, scale)
+    x = np.random.default_rng(1).normal(loc, scale, size=(200000, 3))
+    np.testing.assert_allclose(squared, np.mean(np.tanh(x) ** 2, axis=0), atol=3e-3)
+    assert finite_cmdp.tanh_gaussian_expectation(np.square, 0.4, 1e-9) == pytest.approx(np.tanh(0.4) ** 2)
+    assert squared.shape == (3,) and finite_cmdp.tanh_gaussian_expectation(np.square, 0.4, 0.5).shape == ()
+
+
 def test_random_cmdp_binds_and_scales_linearly():
     unit = finite_cmdp.random_cmdp(5, 6, 3, 0.9, cost_scale=1.0)
     hundred = finite_cmdp.random_cmdp(5, 6, 3, 0.9, cost_scale=100.0)

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 import rcpo_jax
+from envs import finite_cmdp
 from rcpo_jax import RCPOConfig
 from rcpo_jax.core.lagrange import MIN_RELATIVE_MULTIPLIER
 from rcpo_jax.core.presets import load_preset
@@ -34,12 +35,10 @@ def two_seed_run():
 
 
 def exact_bandit_cost(cfg, state) -> float:
-    """J_C = E[a^2] of the final tanh-Gaussian policy, by 64-node Gauss-Hermite quadrature."""
+    """J_C = E[a^2] of the final tanh-Gaussian policy, evaluated exactly (no sampling)."""
     trainer = rcpo_jax.make_trainer(cfg)
     dist = trainer.networks.distribution.create_dist(trainer.networks.actor.apply(state.actor_params, jnp.ones((1, 1))))
-    nodes, weights = np.polynomial.hermite_e.hermegauss(64)
-    actions = np.tanh(float(dist.loc[0, 0]) + float(dist.scale[0, 0]) * nodes)
-    return float(weights @ actions ** 2 / weights.sum())
+    return float(finite_cmdp.tanh_gaussian_expectation(np.square, float(dist.loc[0, 0]), float(dist.scale[0, 0])))
 
 
 def test_rcpo_converges_to_the_constrained_optimum(two_seed_run):

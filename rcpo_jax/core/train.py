@@ -368,10 +368,11 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         value_of = lambda obs: networks.value(
             critic_params, normalize(obs, normalizer, cfg.normalize_observations))
         if cfg.bounded_penalty:
-            rewards = cfg.reward_scaling * bounded_penalized_reward(
-                data.reward, data.cost, multiplier, lambda_unit(multiplier_rule, multiplier_scale))
+            shaped = bounded_penalized_reward(data.reward, data.cost, multiplier,
+                                              lambda_unit(multiplier_rule, multiplier_scale))
         else:
-            rewards = cfg.reward_scaling * penalized_reward(data.reward, data.cost, multiplier)
+            shaped = penalized_reward(data.reward, data.cost, multiplier)
+        rewards = cfg.reward_scaling * shaped
         # The U unrolls are consecutive steps of the same envs: one value pass over the
         # observations, plus the final observations of the (few) truncated steps.
         as_steps = lambda x: x.reshape((steps_per_iteration,) + x.shape[2:])
