@@ -36,6 +36,7 @@ from rcpo_jax.host.plots import PlotOnEnd, plot_sweep
 from rcpo_jax.host.sweep import (
     GROUP_COLUMNS,
     MEMBER_COLUMNS,
+    COST_METRIC,
     TAIL_FRACTION,
     SweepLogs,
     SweepResult,
@@ -43,6 +44,7 @@ from rcpo_jax.host.sweep import (
     format_table,
     sweep_header,
     sweep_status,
+    tail_length,
     write_sweep_files,
 )
 
@@ -155,22 +157,51 @@ def record_failures(member_rows: Sequence[Sequence[Row]], failures: List[Optiona
         "of the last good update are kept")
 
 
-def _summary(cfg: RCPOConfig, ctx: RunContext, last_rows: Sequence[Row], total_seconds: float,
-             members: Optional[Sequence[str]]) -> Dict[str, Any]:
-    """``summary.json`` of a run (final metrics, feasibility) or of a sweep (member count, the
-    failed members)."""
+def _summary(cfg: RCPOConfig, ctx: RunContext, last_rows: Sequence[Row], tail: "TailCosts",
+             total_seconds: float, members: Optional[Sequence[str]]) -> Dict[str, Any]:
+    """``summary.json`` of a run (final metrics; feasibility from the last 10% of iterations,
+    with its basis stated) or of a sweep (member count, the failed members; each member's
+    feasibility is in ``results.csv``)."""
     timing = {"compile_seconds": ctx.compile_seconds, "train_seconds": ctx.train_seconds,
               "total_seconds": total_seconds}
     steps = sum(row.get("steps_this_run", 0) for row in last_rows)
     rate = steps / max(ctx.train_seconds, 1e-9)
     if members is None:
-        last = last_rows[0] if last_rows else {}
-        return {"final": last, **timing, "env_steps_per_second": rate,
-                "feasible": last.get("episode_cost") is not None and last["episode_cost"] <= last["cost_limit"]}
+        final_cost = tail.mean()
+        return {"final": last_rows[0] if last_rows else {}, **timing, "env_steps_per_second": rate,
+                "final_cost": final_cost, "cost_limit": cfg.resolved_cost_limit,
+                "feasible": None if final_cost is None else bool(final_cost <= cfg.resolved_cost_limit),
+                "feasible_basis": tail.basis()}
     return {"members": len(members), **timing,
             "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
             "env_steps_per_second": rate,
             "failed_members": [name for name, failure in zip(members, ctx.failures) if failure]}
+
+
+@dataclasses.dataclass
+class TailCosts:
+    """The J_C estimates of a run's last ``TAIL_FRACTION`` of iterations (those from
+    ``first`` on, 1-based), gathered chunk by chunk: what ``summary.json`` judges feasibility
+    on, rather than the last iteration's single noisy estimate."""
+
+    first: int
+    metric: str = COST_METRIC
+    values: List[float] = dataclasses.field(default_factory=list)
+
+    @classmethod
+    def of_run(cls, num_iterations: int) -> "TailCosts":
+        return cls(first=num_iterations - tail_length(num_iterations) + 1)
+
+    def add(self, rows: Sequence[Row]) -> None:
+        self.values += [row[self.metric] for row in rows
+                        if row["iteration"] >= self.first and row.get(self.metric) is not None]
+
+    def mean(self) -> Optional[float]:
+        return float(np.mean(self.values)) if self.values else None
+
+    def basis(self) -> str:
+        return (f"mean {self.metric} over iterations {self.first} to the end "
+                f"({len(self.values)} finite values seen by this process)")
 
 
 def run_training(
@@ -240,6 +271,7 @@ def run_training(
     overlap = members is not None
     num_chunks = remaining // chunk
     last_rows: List[Row] = []
+    tail = TailCosts.of_run(cfg.num_iterations)
     try:
         pending = None
         for index in range(num_chunks):
@@ -253,6 +285,7 @@ def run_training(
             member_rows = _member_rows(metrics, cfg, first_iteration, ctx.train_seconds, members)
             record_failures(member_rows, ctx.failures, members)
             last_rows = [rows[-1] for rows in member_rows]
+            tail.add(member_rows[0])
             for hook in hooks:
                 hook.on_chunk(ctx, None if overlap else state,
                               member_rows[0] if members is None else member_rows)
@@ -260,7 +293,7 @@ def run_training(
         for hook in hooks:
             hook.on_failure(ctx, error)
         raise
-    summary = _summary(cfg, ctx, last_rows, time.perf_counter() - start, members)
+    summary = _summary(cfg, ctx, last_rows, tail, time.perf_counter() - start, members)
     if main:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for hook in hooks:

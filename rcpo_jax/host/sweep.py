@@ -42,7 +42,10 @@ from rcpo_jax.host.hooks import Hook, Row, RunContext
 
 MEMBERS_DIR = "members"
 TAIL_FRACTION = 0.1
-"""``final_*`` columns average the last ``TAIL_FRACTION`` of the iterations (at least one)."""
+"""``final_*`` columns, and a run's feasibility, average the last ``TAIL_FRACTION`` of the
+iterations (at least one)."""
+COST_METRIC = "episode_cost"
+"""The metric final costs and feasibility are judged on: each iteration's J_C estimate."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -186,13 +189,19 @@ def parse_float_list(text: str, name: str) -> Tuple[float, ...]:
 
 
 # ----------------------------------------------------------------------------- results
+def tail_length(num_values: int, fraction: float = TAIL_FRACTION) -> int:
+    """How many of ``num_values`` per-iteration values the final figures average:
+    ``ceil(fraction * num_values)``, at least 1."""
+    return max(1, int(math.ceil(fraction * num_values)))
+
+
 def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> Optional[float]:
-    """Mean of the finite entries among the last ``ceil(fraction * N)`` (at least 1) of ``[N]``
-    values; ``None`` if there are none."""
+    """Mean of the finite entries among the last ``tail_length(N)`` of ``[N]`` values; ``None``
+    if there are none."""
     values = np.asarray(values, np.float64)
     if values.size == 0:
         return None
-    tail = values[-max(1, int(math.ceil(fraction * values.size))):]
+    tail = values[-tail_length(values.size, fraction):]
     tail = tail[np.isfinite(tail)]
     return float(tail.mean()) if tail.size else None
 
@@ -200,7 +209,7 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> Optional[f
 def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optional[str]) -> Row:
     """One row of the results table from a member's ``{name: [N]}`` metrics."""
     reward = tail_mean(metrics["episode_reward"])
-    cost = tail_mean(metrics["episode_cost"])
+    cost = tail_mean(metrics[COST_METRIC])
     lam = metrics["lagrange_multiplier"]
     return {
         "member": member.name, "group": member.group, "label": member.label, "kind": member.kind,
