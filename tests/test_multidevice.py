@@ -92,6 +92,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+@pytest.mark.slow  # two processes' collectives time out on a loaded 2-core machine; fast stand-in: test_distributed.py
 def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path):
     """Two processes x 2 devices (jax.distributed on localhost) == one process x 4 devices for
     4 iterations: the same checkpoint (saved collectively) and metrics, written once; only
