@@ -39,6 +39,7 @@ from envs.registry import (
     make,
     mjx_envs,
     register_cost,
+    register_env,
 )
 
 _LAZY = {
@@ -75,6 +76,7 @@ __all__ = [
     "make_velocity_cost",
     "mjx_envs",
     "register_cost",
+    "register_env",
     "root_slide_xy",
     "step_speed",
     "torque_cost",

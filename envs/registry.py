@@ -155,6 +155,9 @@ _REGISTRY: Dict[str, EnvSpec] = {
 }
 
 
+_BUILT_IN = frozenset(_REGISTRY)
+
+
 def list_envs() -> Dict[str, tuple]:
     """Returns ``{env_name: (cost_name, ...)}`` for every registered environment."""
     return {name: tuple(spec.costs) for name, spec in _REGISTRY.items()}
@@ -177,6 +180,18 @@ def cost_spec(env_name: str, cost: str) -> CostSpec:
     return spec.costs[cost]
 
 
+def _checked_cost(fn: CostFn, default_limit: float, constraint: str, description: str) -> CostSpec:
+    """A ``CostSpec`` of user values; ``ValueError`` naming the argument for a bad one."""
+    if constraint not in CONSTRAINTS:
+        raise ValueError(f"constraint: unknown {constraint!r}; valid: {list(CONSTRAINTS)}")
+    if not callable(fn):
+        raise ValueError(f"fn: must be callable cost_fn(state, action, next_state), got {fn!r}")
+    limit = float(default_limit)
+    if not limit >= 0.0 or limit == float("inf"):
+        raise ValueError(f"default_limit: must be finite and >= 0, got {default_limit!r}")
+    return CostSpec(fn, limit, constraint, description)
+
+
 def register_cost(
     env_name: str,
     cost_name: str,
@@ -196,15 +211,40 @@ def register_cost(
       description: one line for listings.
     """
     spec = env_spec(env_name)
-    if constraint not in CONSTRAINTS:
-        raise ValueError(f"constraint: unknown {constraint!r}; valid: {list(CONSTRAINTS)}")
-    if not callable(fn):
-        raise ValueError(f"fn: must be callable cost_fn(state, action, next_state), got {fn!r}")
-    limit = float(default_limit)
-    if not limit >= 0.0 or limit == float("inf"):
-        raise ValueError(f"default_limit: must be finite and >= 0, got {default_limit!r}")
-    costs = {**spec.costs, cost_name: CostSpec(fn, limit, constraint, description)}
+    costs = {**spec.costs, cost_name: _checked_cost(fn, default_limit, constraint, description)}
     _REGISTRY[env_name] = dataclasses.replace(spec, costs=costs)
+
+
+def register_env(
+    name: str,
+    factory: Callable[..., object],
+    cost_name: str,
+    cost_fn: CostFn,
+    default_limit: float,
+    constraint: str = "mean",
+    description: str = "user-defined environment",
+) -> None:
+    """Adds (or replaces) a user environment with its first cost, so that ``make(name)``,
+    ``RCPOConfig(env=name, cost=cost_name)`` and sweeps take it by name like a built-in one;
+    ``register_cost`` adds more costs to it.
+
+    Args:
+      name: the env's name; the built-in names (``list_envs()`` before any registration) are
+        refused, so a built-in env cannot be replaced by accident.
+      factory: ``factory(**env_kwargs)`` -> an unbatched ``brax.envs.Env`` (docs/envs.md has
+        the contract); ``make`` wraps it so that its step writes ``cost_fn``'s penalty to
+        ``info["cost"]``.
+      cost_name, cost_fn, default_limit, constraint, description: the first cost, as in
+        ``register_cost``; ``description`` describes the env.
+    """
+    if not isinstance(name, str) or not name:
+        raise ValueError(f"name: must be a non-empty string, got {name!r}")
+    if name in _BUILT_IN:
+        raise ValueError(f"name: {name!r} is a built-in env ({sorted(_BUILT_IN)}); choose another name")
+    if not callable(factory):
+        raise ValueError(f"factory: must be callable factory(**env_kwargs) -> Env, got {factory!r}")
+    cost = _checked_cost(cost_fn, default_limit, constraint, "user-defined cost")
+    _REGISTRY[name] = EnvSpec(factory=factory, costs={cost_name: cost}, description=description)
 
 
 def make(name: str, cost: Optional[str] = None, physics_impl: str = "jax",

@@ -21,6 +21,7 @@ import pytest  # noqa: E402
 import envs  # noqa: E402
 from envs import registry  # noqa: E402
 from envs.locomotion import LOCOMOTION  # noqa: E402
+from rcpo_jax import RCPOConfig, make_train  # noqa: E402
 
 LOCOMOTION_ENVS = ("ant", "halfcheetah", "hopper", "walker2d", "humanoid", "swimmer")
 FAST_MJX_ENV = "swimmer"  # the one MJX task tested unmarked: the quickest to compile, and our port
@@ -114,6 +115,41 @@ def test_register_cost_validates(scratch_registry):
         envs.register_cost("bandit", "c", fn, -1.0)
     with pytest.raises(ValueError, match="^fn: "):
         envs.register_cost("bandit", "c", 3.0, 0.1)
+
+
+def test_register_env_trains_by_name(scratch_registry):
+    """A user env registered by name is built by make, validated by the config and trained like
+    a built-in one, its cost's default alpha taken when the config sets none."""
+    def abs_action(state, action, next_state):
+        del state, next_state
+        return jnp.abs(action[0])
+
+    envs.register_env("my_bandit", envs.ConstrainedBandit, "abs", abs_action, default_limit=0.3)
+    assert envs.list_envs()["my_bandit"] == ("abs",)
+    state = jax.jit(envs.make("my_bandit").step)(jax.jit(envs.make("my_bandit").reset)(jax.random.PRNGKey(0)),
+                                                 jnp.array([-0.4]))
+    np.testing.assert_allclose(state.info["cost"], 0.4, rtol=1e-6)
+    cfg = RCPOConfig(env="my_bandit", cost="abs", num_envs=4, batch_size=4, num_minibatches=1, unroll_length=1,
+                     episode_length=1, num_timesteps=8, policy_hidden_sizes=(4,), value_hidden_sizes=(4,))
+    assert cfg.resolved_cost_limit == 0.3 and cfg.resolved_constraint == "mean"
+    _, metrics = jax.jit(make_train(cfg))(jax.random.PRNGKey(0))
+    assert metrics["cost_limit"].shape == (2,) and np.all(metrics["cost_limit"] == np.float32(0.3))
+    assert np.all(np.isfinite(metrics["step_cost"]))
+
+
+def test_register_env_validates(scratch_registry):
+    fn = lambda s, a, n: jnp.zeros(())  # noqa: E731
+    with pytest.raises(ValueError, match="^name: 'ant' is a built-in env"):
+        envs.register_env("ant", envs.ConstrainedBandit, "c", fn, 0.1)
+    with pytest.raises(ValueError, match="^name: "):
+        envs.register_env("", envs.ConstrainedBandit, "c", fn, 0.1)
+    with pytest.raises(ValueError, match="^factory: "):
+        envs.register_env("mine", 3, "c", fn, 0.1)
+    with pytest.raises(ValueError, match="^constraint: "):
+        envs.register_env("mine", envs.ConstrainedBandit, "c", fn, 0.1, constraint="max")
+    with pytest.raises(ValueError, match="^default_limit: "):
+        envs.register_env("mine", envs.ConstrainedBandit, "c", fn, float("inf"))
+    assert "mine" not in envs.list_envs()
 
 
 # ----------------------------------------------------------------------------- cost functions
