@@ -1,4 +1,4 @@
-"""Turn bench/throughput.py's throughput.json files into docs/benchmarks.md's table and plot.
+"""Turn bench/throughput.py's throughput.json files into docs/performance.md's table and plot.
 
     python bench/report.py RUN/throughput.json [MORE.json ...] [--png docs/benchmarks_throughput.png]
 

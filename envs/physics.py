@@ -27,7 +27,7 @@ Three things differ from the JAX pipeline and are handled here:
   its first ``mjx.forward``, and its reset state and observation are JAX's
   (``quaternion_slices``).
 
-One difference is not removed (docs/benchmarks.md has the measurements): MuJoCo C and MJX-JAX
+One difference is not removed (docs/performance.md has the measurements): MuJoCo C and MJX-JAX
 start the constraint solver from whichever of ``qacc_warmstart`` and ``qacc_smooth`` has the
 lower cost, MuJoCo Warp (for the Euler and implicit integrators) always from
 ``qacc_warmstart``. Where the solver converges within its iterations the start does not matter;
