@@ -7,7 +7,7 @@ XLA's intra-op thread pool (``ParallelBatchMap`` in ``jaxlib/cpu/lapack_kernels.
 the pool thread that called it until the pieces are done. When as many such calls run at once as
 the pool has threads, every thread waits on work queued behind it and the run stops for good at
 0% CPU, without an error (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` does not reach this
-pool). The README ("MJX on a CPU with many envs per call can hang") has the case it was found on.
+pool). docs/performance.md ("On a CPU") has the case it was found on.
 
 jaxlib splits a batch of ``B`` matrices of order ``n`` only when the pool has more than one thread
 and ``B * n**3 // 3 >= 200_000`` FLOP, so there are two ways out: fewer envs per jitted call, or
