@@ -16,7 +16,6 @@
 #            (0.12), RCPO, 3 seeds per critic dtype (float32, bfloat16) in one jit each,
 #            DTYPE_STEPS env steps per member (default 2e7), each run under DTYPE_S (105 s)
 #   sweep    Ant torque: RCPO alpha 0.12, 0.25 vs fixed lambda 0 (unconstrained), 0.3, 1, 3; 3 seeds
-#   pid      Ant torque at alpha 0.12 with the PID Lagrangian (kp = kd = 5), 3 seeds, one jit
 #   velocity Ant velocity (Safety-Gymnasium, limit 25, 1e7 steps): RCPO, 3 seeds, one jit
 #   velocity:TASK  the same for another task's TASK_velocity preset
 #   torque:TASK  the paper's Figure 3 for one task (ant, halfcheetah, hopper, walker2d, humanoid,
@@ -26,7 +25,7 @@
 #            TORQUE_ARGS adds flags to every task. Tasks other than Ant run at batch_size 256 (half
 #            their presets': twice the iterations, so lambda can move twice as far)
 # Usage (device machine, wheels installed): bash bench/gpu_session.sh OUTDIR PART [PART...]
-# Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, PID_S, VELOCITY_S (seconds).
+# Per-part limits come from PRESET_S, BENCH_S, SWEEP_S, VELOCITY_S (seconds).
 set -uo pipefail
 out=${1:?output folder}; shift
 work=/tmp/gpu_session
@@ -88,10 +87,6 @@ for part in "$@"; do
     sweep)
       train_part sweep "${SWEEP_S:-300}" --preset ant_torque "${small[@]}" --seeds 3 \
         --cost-limits 0.12,0.25 --fixed-lambda 0,0.3,1,3 ;;
-    pid)
-      # Ant torque at a binding alpha (0.12, half the unconstrained 0.241) with the PID multiplier.
-      train_part pid "${PID_S:-200}" --preset ant_torque "${small[@]}" --seeds 3 --cost-limit 0.12 \
-        --pid-kp 5 --pid-kd 5 --pid-smoothing 0.9 ;;
     velocity|velocity:*)
       task=${part#velocity}; task=${task#:}   # plain "velocity" is Ant's, archived as velocity.tgz
       train_part "${part/:/_}" "${VELOCITY_S:-200}" --preset "${task:-ant}_velocity" --seeds 3 --log-every 2 ;;

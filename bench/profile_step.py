@@ -5,7 +5,7 @@ MJX Ant, torque cost, ``--num-envs`` envs, batch 2048, unroll 5, 32 minibatches,
 ``jax.profiler``, reads the trace back with ``jax.profiler.ProfileData`` and sums the device
 kernels by the named scope of the code that emitted them (``rollout/env_step``,
 ``rollout/policy``, ``gae``, ``sgd/critic_gradient``, ...; the scopes are set in
-``rcpo_jax/core/train.py`` and ``rcpo_jax/core/rollout.py`` and cost nothing at run time). A kernel is
+``rcpo_jax/core/train.py``, ``sgd.py`` and ``rollout.py`` and cost nothing at run time). A kernel is
 matched to its scope through the compiled HLO's ``op_name`` metadata of the instruction the
 profiler names in its ``hlo_op`` stat.
 

@@ -294,13 +294,13 @@ def bench_rollout(num_envs: int, mode: str, iters: int = 5, turn: Optional[Turn]
     if mode == "policy":
         def run(state, key):
             carry, data = trainer.collect(state, key)
-            return state.replace(env_state=carry.env_state, episode_stats=carry.episode_stats), data
+            return state.replace(envs=carry.envs), data
     else:
         scan = random_action_scan(trainer.env, num_envs, steps)
 
         def run(state, key):
-            env_state, _ = scan(state.env_state, key)
-            return state.replace(env_state=env_state), jnp.mean(env_state.info["cost"])
+            env_state, _ = scan(state.envs.env_state, key)
+            return state.replace(envs=state.envs.replace(env_state=env_state)), jnp.mean(env_state.info["cost"])
 
     key = jax.random.PRNGKey(0)
     init_lowered = jax.jit(trainer.init).lower(key)

@@ -67,18 +67,10 @@ PAPER_RATES: Dict[str, object] = {
 """``lambda_lr`` of the paper's update per member family: what the bandit and rover presets carried
 before the normalized update became the default, and for the suite's own families the library's
 paper default."""
-_PID_BANDIT = {"pid_kp": 0.5, "pid_kd": 0.5, "pid_smoothing": 0.9}
-
 METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
     # the paper's update at each member's former preset rate
     "paper": {"*": {"lambda_update": "paper"},
               **{name: {"lambda_update": "paper", "lambda_lr": rate} for name, rate in PAPER_RATES.items()}},
-    # the paper's integral term plus PID at the gains the docs give per constraint: 0.5 for the
-    # bandit, 5 for the rover; members without documented gains take the bandit's
-    "pid": {**{name: {"lambda_update": "paper", "lambda_lr": rate, **_PID_BANDIT}
-               for name, rate in PAPER_RATES.items()},
-            "mars_rover": {"lambda_update": "paper", "lambda_lr": PAPER_RATES["mars_rover"],
-                           "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
     # the normalized update's first defaults (lagging P term, no D term, G the running max), as
@@ -147,7 +139,7 @@ def _policy_tables(trainer, states, continuous: bool, num_states: int) -> np.nda
         dist = networks.distribution.create_dist(params)
         return jnp.concatenate([dist.loc, dist.scale], axis=-1)
 
-    out = np.asarray(jax.vmap(one)(states.actor_params), np.float64)
+    out = np.asarray(jax.vmap(one)(states.learner.actor_params), np.float64)
     if continuous:
         return np.stack([finite_cmdp.mixture_base_probabilities(o[:, 0], o[:, 1]) for o in out])
     return out
@@ -229,7 +221,7 @@ def train_bandit(method: str, seeds: int, iterations: Optional[int] = None) -> L
     """The preset bandit; exact J_R = E[a], J_C = E[a^2] under the tanh-Gaussian policy."""
     cfg = _preset_config("bandit_known_optimum", method, "bandit", iterations)
     trainer, states, metrics, seconds = _train_seeds(cfg, seeds)
-    params = jax.vmap(lambda p: trainer.networks.actor.apply(p, jnp.ones((1, 1))))(states.actor_params)
+    params = jax.vmap(lambda p: trainer.networks.actor.apply(p, jnp.ones((1, 1))))(states.learner.actor_params)
     alpha = cfg.resolved_cost_limit
     optimum = {"reward": float(np.sqrt(alpha)), "cheapest_reward": 0.0, "cheapest_cost": 0.0,
                "unconstrained_cost": 1.0}
@@ -261,7 +253,7 @@ def train_chain(method: str, seeds: int, iterations: Optional[int] = None) -> Li
     trainer, states, metrics, seconds = _train_seeds(cfg, seeds)
     env = tiny.RiskyChain()
     start_obs = jax.nn.one_hot(0, env.observation_size)[None]
-    probs = jax.vmap(lambda p: jax.nn.softmax(trainer.networks.actor.apply(p, start_obs)[0]))(states.actor_params)
+    probs = jax.vmap(lambda p: jax.nn.softmax(trainer.networks.actor.apply(p, start_obs)[0]))(states.learner.actor_params)
     alpha = cfg.resolved_cost_limit
     optimum = tiny.risky_chain_optimum(alpha=alpha)
     walk, jump = optimum["walk_value"], optimum["jump_value"]
@@ -290,7 +282,7 @@ def train_rover(method: str, seeds: int, iterations: Optional[int] = None) -> Li
                  "cheapest_cost": float(safest["crater_prob"]), "unconstrained_cost": float(greedy["crater_prob"])}
     rows = []
     for seed in range(seeds):
-        params = jax.tree.map(lambda x: x[seed], states.actor_params)
+        params = jax.tree.map(lambda x: x[seed], states.learner.actor_params)
         values = jax.jit(lambda p: mars_rover.evaluate_policy(
             env, lambda obs: trainer.networks.actor.apply(p, obs), horizon=horizon))(params)
         rows.append(_row("mars_rover", "discrete", seed, method, float(values["mean_return"]),

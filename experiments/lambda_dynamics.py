@@ -1,9 +1,10 @@
 #!/usr/bin/env python
-"""Lambda dynamics: the paper's plain multiplier update against the PID Lagrangian (issue 7).
+"""Lambda dynamics: the paper's multiplier update (Algorithm 1) against the normalized one.
 
-For each task, trains ``--seeds`` seeds with the plain update (``pid_kp = pid_kd = 0``) and the
-same seeds with PID gains, each group one vmapped sweep (``rcpo_jax.host.runner.run_sweep``), and
-reports per group, averaged over seeds:
+For each task, trains ``--seeds`` seeds with each of the two multiplier updates
+(``lambda_update`` "paper", at the rate the task's preset carried for it, and "normalized", the
+default), each group one vmapped sweep (``rcpo_jax.host.runner.run_sweep``), and reports per
+group, averaged over seeds:
 
   violation_area   sum over iterations of max(0, J_C,k - alpha) x (env steps per iteration) / 1e6:
                    the area above alpha of the J_C curve, in J_C x million env steps;
@@ -18,9 +19,9 @@ Tasks (all run on a CPU in minutes):
   mars_rover   the ``mars_rover_crater`` preset (P(crater) <= 0.05; lambda* = 0.63).
 
 Usage: python experiments/lambda_dynamics.py [--tasks bandit,mars_rover] [--seeds 3]
-       python experiments/lambda_dynamics.py --folders plain=sweep:rcpo_alpha0.12 pid=pid
-       (the same figures for the RCPO members of GPU sweep folders, e.g. the Ant `sweep` and
-       `pid` parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration;
+       python experiments/lambda_dynamics.py --folders float32=DIR bfloat16=DIR2:rcpo_alpha0.12
+       (the same figures for the RCPO members of sweep folders, e.g. the Ant `sweep` or `dtype`
+       parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration;
        LABEL=DIR1+DIR2 pools the members of several sweeps of one setting, e.g. seeds 0-2 and 3-5)
 Writes docs/results/lambda_dynamics.json and docs/results/lambda_dynamics.png (or --out DIR).
 """
@@ -28,7 +29,6 @@ Writes docs/results/lambda_dynamics.json and docs/results/lambda_dynamics.png (o
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import io
 import json
 import pathlib
@@ -49,12 +49,14 @@ from rcpo_jax.host.runner import run_sweep  # noqa: E402
 from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
 
 
-# Task -> (preset, PID gains). Gains are in lambda per unit of J_C - alpha, so they scale with
-# J_C's range.
+# Task -> (preset, the paper update's settings: the lambda_lr its preset carried for it, as
+# experiments/cmdp_suite.py's PAPER_RATES).
 TASKS = {
-    "bandit": ("bandit_known_optimum", dict(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)),
-    "mars_rover": ("mars_rover_crater", dict(pid_kp=5.0, pid_kd=5.0, pid_smoothing=0.9)),
+    "bandit": ("bandit_known_optimum", dict(lambda_update="paper", lambda_lr={
+        "init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0})),
+    "mars_rover": ("mars_rover_crater", dict(lambda_update="paper", lambda_lr=0.09)),
 }
+GROUPS = ("paper", "normalized")
 
 
 def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:
@@ -84,7 +86,7 @@ def summarize_curves(alpha: float, estimate: np.ndarray, steps_per_iteration: np
 
 def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     """The same figures for the RCPO members of a ``train.py`` sweep folder (e.g. the GPU
-    session's ``sweep`` and ``pid`` parts), or for the members of ``group`` (RCPO or a
+    session's ``sweep`` part), or for the members of ``group`` (RCPO or a
     fixed-lambda baseline, e.g. ``fixed_lambda0`` for the unconstrained reference); members are
     cut to the iterations all of them logged (a sweep stopped by a time limit). ``folder`` may
     be a list of folders (or ``"DIR+DIR..."``) of one setting over other seeds (e.g. seeds 0-2
@@ -118,7 +120,7 @@ def main(argv=None) -> int:
     parser.add_argument("--out", default=str(REPO / "docs" / "results"))
     parser.add_argument("--folders", nargs="+", metavar="LABEL=DIR[+DIR...][:GROUP]",
                         help="instead of training: summarize the RCPO members of sweep folders "
-                             "(e.g. plain=sweep:rcpo_alpha0.12 pid=pid) and print / write "
+                             "(e.g. float32=DIR bfloat16=DIR2) and print / write "
                              "lambda_dynamics_folders.json")
     args = parser.parse_args(argv)
     if args.folders:
@@ -136,12 +138,12 @@ def main(argv=None) -> int:
                                      seeds=args.seeds, date=time.strftime("%Y-%m-%d"), tasks={})
     curves: Dict[str, Dict[str, Dict[str, np.ndarray]]] = {}
     for task in tasks:
-        preset, pid = TASKS[task]
+        preset, paper = TASKS[task]
         base = RCPOConfig(**load_preset(preset))
         report["tasks"][task] = dict(cost_limit=base.resolved_cost_limit, num_timesteps=base.num_timesteps,
-                                     pid=pid, groups={})
+                                     paper=paper, groups={})
         curves[task] = {}
-        for group, cfg in (("plain", base), ("pid", dataclasses.replace(base, **pid))):
+        for group, cfg in zip(GROUPS, (RCPOConfig(**{**load_preset(preset), **paper}), base)):
             start = time.perf_counter()
             with tempfile.TemporaryDirectory() as tmp:
                 result = run_sweep(cfg, SweepSpec(num_seeds=args.seeds), pathlib.Path(tmp), log_every=50,
@@ -152,7 +154,7 @@ def main(argv=None) -> int:
             report["tasks"][task]["groups"][group] = figures
             curves[task][group] = {k: result.metrics[k] for k in
                                    ("episode_cost", "lagrange_multiplier", "episode_reward")}
-            print(f"{task:10s} {group:5s} {_figures_line(figures)} (alpha {cfg.resolved_cost_limit:g})"
+            print(f"{task:10s} {group:10s} {_figures_line(figures)} (alpha {cfg.resolved_cost_limit:g})"
                   f"  [{figures['wall_s']:.0f} s]", flush=True)
     (out_dir / "lambda_dynamics.json").write_text(json.dumps(report, indent=2) + "\n")
     plot(report, curves, out_dir / "lambda_dynamics.png")
@@ -196,7 +198,7 @@ def plot(report, curves, path: pathlib.Path) -> None:
     fig, axes = plt.subplots(len(tasks), 2, figsize=(10, 3.2 * len(tasks)), squeeze=False)
     for row, task in enumerate(tasks):
         alpha = report["tasks"][task]["cost_limit"]
-        for group, color in (("plain", "tab:blue"), ("pid", "tab:orange")):
+        for group, color in zip(GROUPS, ("tab:blue", "tab:orange")):
             m = curves[task][group]
             for col, values in enumerate((m["episode_cost"], m["lagrange_multiplier"])):
                 ax = axes[row, col]

@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 
 import rcpo_jax  # noqa: E402
 from rcpo_jax import RCPOConfig
+from rcpo_jax.core.types import state_field  # noqa: E402
 from rcpo_jax.host import checkpoint, cli  # noqa: E402
 
 NUM_DEVICES = 4
@@ -73,26 +74,26 @@ def equivalence(values) -> dict:
     single, single_metrics = train(cfg)
     sharded, sharded_metrics = train(cfg.replace(num_devices=NUM_DEVICES))
     return {
-        "params": max_difference((single.actor_params, single.critic_params),
-                                 (sharded.actor_params, sharded.critic_params)),
-        "lambda": [float(single.lagrange_multiplier), float(sharded.lagrange_multiplier)],
-        "normalizer": max_difference(single.normalizer, sharded.normalizer),
-        "env_obs": max_difference(single.env_state.obs, sharded.env_state.obs),
+        "params": max_difference((single.learner.actor_params, single.learner.critic_params),
+                                 (sharded.learner.actor_params, sharded.learner.critic_params)),
+        "lambda": [float(single.multiplier.value), float(sharded.multiplier.value)],
+        "normalizer": max_difference(single.learner.normalizer, sharded.learner.normalizer),
+        "env_obs": max_difference(single.envs.env_state.obs, sharded.envs.env_state.obs),
         "metrics": {k: max_difference(single_metrics[k], sharded_metrics[k]) for k in single_metrics},
         "episodes": float(np.sum(single_metrics["episodes_completed"])),
-        "env_spec": str(sharded.env_state.obs.sharding.spec),
+        "env_spec": str(sharded.envs.env_state.obs.sharding.spec),
     }
 
 
 def replicas_identical(state) -> dict:
     """For each replicated field: whether every device holds bitwise the same value."""
     out = {}
-    for name in ("actor_params", "critic_params", "actor_opt_state", "critic_opt_state",
-                 "lagrange_multiplier", "normalizer", "rng", "iteration"):
+    for name in ("learner", "multiplier", "rng", "iteration"):
         same = True
-        for leaf in jax.tree.leaves(getattr(state, name)):
+        for leaf in jax.tree.leaves(state_field(state, name)):
             shards = [np.asarray(s.data) for s in leaf.addressable_shards]
-            same &= len(shards) == NUM_DEVICES and all(np.array_equal(shards[0], s) for s in shards)
+            same &= len(shards) == NUM_DEVICES and all(np.array_equal(shards[0], s, equal_nan=True)
+                                                        for s in shards)
         out[name] = bool(same)
     return out
 
@@ -145,7 +146,7 @@ def sharded_resume(run_dir: str) -> dict:
     _, policy = rcpo_jax.load_policy(straight)  # one device, whatever the run used
     action = np.asarray(jax.jit(policy)(np.ones((1, 1), np.float32)))
     return {"bitwise": bool(bitwise), "same_rows": rows(straight) == rows(half),
-            "num_devices": cfg.num_devices, "restored_spec": str(state.env_state.obs.sharding.spec),
+            "num_devices": cfg.num_devices, "restored_spec": str(state.envs.env_state.obs.sharding.spec),
             "restored_replicas": replicas_identical(state), "policy_action_finite":
             bool(np.all(np.isfinite(action)))}
 

@@ -49,7 +49,7 @@ def test_ant_train_steps_give_finite_metrics(ant_run):
 def test_ant_policy_from_state(ant_run):
     cfg, trainer, state, _, _ = ant_run
     policy = jax.jit(rcpo_jax.make_policy(cfg, state))
-    obs = state.env_state.obs
+    obs = state.envs.env_state.obs
     action = policy(obs)
     assert action.shape == (cfg.num_envs, 8)
     assert np.all(np.abs(np.asarray(action)) <= 1.0)

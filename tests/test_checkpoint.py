@@ -471,10 +471,10 @@ def test_mjx_ant_state_round_trips(tmp_path):
     loaded_cfg, restored = checkpoint.restore_latest(tmp_path)
     assert loaded_cfg == cfg
     assert_same_tree(state, restored)
-    assert set(restored.env_state.info) >= {"cost", "first_obs", "first_pipeline_state", "steps"}
+    assert set(restored.envs.env_state.info) >= {"cost", "first_obs", "first_pipeline_state", "steps"}
     # (load_policy = restore + make_policy; tested on the bandit, one Ant restore is enough here)
     policy = rcpo_jax.make_policy(loaded_cfg, restored)
-    assert policy(restored.env_state.obs).shape == (4, 8)
+    assert policy(restored.envs.env_state.obs).shape == (4, 8)
 
 
 def test_a_nonfinite_state_is_never_saved(tmp_path):
@@ -485,8 +485,8 @@ def test_a_nonfinite_state_is_never_saved(tmp_path):
     ctx = RunContext(cfg, tmp_path, trainer)
     hook.on_start(ctx, state)
     bad = state.replace(iteration=state.iteration + 1,
-                        lagrange_multiplier=jax.numpy.asarray(np.nan, np.float32))
-    with pytest.raises(NonFiniteError, match="lagrange_multiplier"):
+                        multiplier=state.multiplier.replace(value=jax.numpy.asarray(np.nan, np.float32)))
+    with pytest.raises(NonFiniteError, match="multiplier.value"):
         hook.on_chunk(ctx, bad, [{"iteration": 1}])
     assert checkpoint.list_checkpoints(tmp_path) == []
     hook.on_chunk(ctx, state.replace(iteration=state.iteration + 1), [{"iteration": 1}])

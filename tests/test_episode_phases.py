@@ -70,11 +70,11 @@ def run(cfg):
 def test_staggered_counters_cover_the_time_limit_in_action_repeats(action_repeat):
     cfg = clock_config(True, action_repeat=action_repeat, num_timesteps=256 * 2 * 3 * 4)
     steps = np.asarray(rcpo_jax.make_trainer(cfg, env=PhaseClock()).init(jax.random.PRNGKey(3))
-                       .env_state.info["steps"])
+                       .envs.env_state.info["steps"])
     allowed = action_repeat * np.arange(steps_per_episode(EPISODE_LENGTH, action_repeat))
     assert set(np.unique(steps)) == set(allowed)  # 256 draws reach every phase
     unstaggered = rcpo_jax.make_trainer(cfg.replace(stagger_episodes=False), env=PhaseClock())
-    assert not np.any(np.asarray(unstaggered.init(jax.random.PRNGKey(3)).env_state.info["steps"]))
+    assert not np.any(np.asarray(unstaggered.init(jax.random.PRNGKey(3)).envs.env_state.info["steps"]))
 
 
 def test_lockstep_rollout_estimate_swings_with_the_phase_and_staggered_does_not():
@@ -103,7 +103,7 @@ def test_episodes_started_part_way_are_not_samples_of_the_constraint_or_reward()
     assert not counted[:4].any() and counted[4:].all()
     np.testing.assert_allclose(metrics["completed_episode_cost"][counted], 1.0)
     np.testing.assert_allclose(metrics["episode_reward"][counted], float(EPISODE_LENGTH))
-    offsets = np.asarray(first.env_state.info["steps"]).astype(int)
+    offsets = np.asarray(first.envs.env_state.info["steps"]).astype(int)
     first_end = np.where(offsets == 0, EPISODE_LENGTH, EPISODE_LENGTH - offsets)  # partial unless 0
     total_steps = 2 * iterations
     full = np.where(total_steps >= first_end, (total_steps - first_end) // EPISODE_LENGTH, 0)

@@ -9,10 +9,9 @@ import pytest
 from rcpo_jax.core.lagrange import (
     MIN_RELATIVE_MULTIPLIER,
     MultiplierRule,
-    MultiplierUpdate,
     bounded_penalized_reward,
     episode_constraint_value,
-    initial_integral,
+    init_multiplier,
     lambda_unit,
     multiplier_step,
     normalized_violation,
@@ -21,12 +20,18 @@ from rcpo_jax.core.lagrange import (
     lagrange_gradient,
     make_lagrange_optimizer,
     penalized_reward,
-    pid_lagrange_multiplier,
     project_actor_params,
     rollout_constraint_estimate,
     update_lagrange_multiplier,
 )
+from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.schedules import Schedule
+
+
+def make_rule(update, rate=0.02, lambda_max=100.0, kp=0.0, kd=0.0, smoothing=0.0, initial=1.0, gap_decay=1.0):
+    """A ``MultiplierRule`` (every field required) with the tests' usual settings."""
+    return MultiplierRule(update=update, rate=rate, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing,
+                          initial=initial, gap_decay=gap_decay)
 
 
 def step(multiplier, estimate, alpha, lr=0.1, lambda_max=10.0, has_estimate=True):
@@ -89,7 +94,7 @@ def test_bounded_penalized_reward_matches_numpy_and_stays_between_r_and_minus_u_
 
 
 def test_lambda_unit_is_kappa_for_normalized_and_one_for_paper():
-    normalized, paper = MultiplierRule(update="normalized"), MultiplierRule(update="paper")
+    normalized, paper = make_rule("normalized"), make_rule("paper")
     assert float(lambda_unit(normalized, jnp.float32(2.5))) == 2.5
     assert float(lambda_unit(normalized, jnp.float32(np.nan))) == 1.0  # kappa not known yet
     assert float(lambda_unit(paper, jnp.float32(2.5))) == 1.0
@@ -130,34 +135,6 @@ def test_lambda_schedule_counts_iterations():
         multiplier, state = update_lagrange_multiplier(
             multiplier, state, optimizer, jnp.float32(1.25), 0.25, 100.0, jnp.asarray(True))
     assert float(multiplier) == pytest.approx(0.1 * (1 + 1 / 2 + 1 / 3), rel=1e-6)
-
-
-def pid(integral, previous, smoothed, estimate, alpha=0.25, kp=0.0, kd=0.0, smoothing=0.0,
-        has_estimate=True, lambda_max=10.0):
-    multiplier, new_smoothed = pid_lagrange_multiplier(
-        jnp.float32(integral), jnp.float32(previous), jnp.float32(smoothed), jnp.float32(estimate),
-        jnp.float32(alpha), lambda_max, jnp.asarray(has_estimate), kp, kd, smoothing)
-    return float(multiplier), float(new_smoothed)
-
-
-def test_pid_with_zero_gains_is_the_plain_update():
-    assert pid(1.3, 0.7, 0.4, 0.9) == pytest.approx((1.3, 0.9))
-
-
-def test_pid_proportional_and_derivative_terms():
-    # J~_k = 0.5 * 0.4 + 0.5 * 0.8 = 0.6; P = 2 * (0.6 - 0.25); D = 3 * max(0, 0.6 - 0.4).
-    multiplier, smoothed = pid(1.0, 0.0, 0.4, 0.8, kp=2.0, kd=3.0, smoothing=0.5)
-    assert smoothed == pytest.approx(0.6)
-    assert multiplier == pytest.approx(1.0 + 2 * 0.35 + 3 * 0.2)
-    # A falling cost gives no derivative push, and the result is projected onto [0, lambda_max].
-    assert pid(0.1, 0.0, 0.8, 0.0, kp=1.0, kd=5.0)[0] == 0.0
-    assert pid(9.0, 0.0, 0.0, 5.0, kp=1.0)[0] == 10.0
-
-
-def test_pid_first_estimate_has_no_derivative_and_no_estimate_keeps_lambda():
-    multiplier, smoothed = pid(1.0, 0.0, float("nan"), 0.5, kd=10.0, smoothing=0.9)
-    assert (multiplier, smoothed) == pytest.approx((1.0, 0.5))
-    assert pid(1.0, 0.7, 0.3, 5.0, kp=1.0, has_estimate=False) == pytest.approx((0.7, 0.3))
 
 
 # ----- the normalized (scale-free) update, against a NumPy reference ---------------------------
@@ -211,16 +188,14 @@ def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, ini
 
 
 def run_rule(rule, estimates, alpha, spreads, learning=None):
-    state = MultiplierUpdate(jnp.float32(0.0), initial_integral(rule, jnp.float32(0.0)),
-                             jnp.float32(np.nan), jnp.float32(np.nan), jnp.float32(0.0),
-                             rule.optimizer().init(jnp.float32(0.0)))
+    state = init_multiplier(rule, jnp.float32(0.0), jnp.float32(alpha), jnp.asarray(True))
     step = jax.jit(lambda *args: multiplier_step(rule, *args))
     lambdas = []
     for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
         flag = True if learning is None else learning[k]
-        state = step(state, jnp.float32(estimate), jnp.float32(alpha), jnp.asarray(flag),
+        state = step(state, jnp.float32(estimate), jnp.asarray(flag),
                      jnp.int32(k), jnp.float32(reward_spread), jnp.float32(cost_spread))
-        lambdas.append(float(state.multiplier))
+        lambdas.append(float(state.value))
     return np.array(lambdas), state
 
 
@@ -230,17 +205,17 @@ def test_normalized_update_matches_numpy_reference():
     spreads = [(0.0, 0.0), (0.4, 0.0)] + [(0.5, 0.2)] + [(7.0, 9.0)] * 42  # kappa set at k = 2
     schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
     for decay in (1.0, 0.9):
-        rule = MultiplierRule(update="normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0,
-                              smoothing=0.7, initial=0.5, gap_decay=decay)
+        rule = make_rule("normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0,
+                         smoothing=0.7, initial=0.5, gap_decay=decay)
         got, state = run_rule(rule, estimates, 0.25, spreads)
         want = reference_normalized(estimates, 0.25, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.5, 20.0, decay)
         np.testing.assert_allclose(got, want, rtol=2e-5)
     assert got[0] == got[1] == 0.0 and got[2] > 0  # nothing moves until kappa is known
-    assert float(state.scale) == pytest.approx(2.5)  # the first spreads, not the later ones
+    assert float(state.kappa) == pytest.approx(2.5)  # the first spreads, not the later ones
 
 
 def test_normalized_update_floor_ceiling_and_frozen_steps():
-    rule = MultiplierRule(update="normalized", rate=5.0, lambda_max=8.0, initial=1.0)
+    rule = make_rule("normalized", rate=5.0, lambda_max=8.0, initial=1.0)
     spreads = [(1.0, 0.5)] * 6
     high, _ = run_rule(rule, [10.0] * 6, 0.25, spreads)  # v = 1: 5 per step in log mu
     assert high[-1] == pytest.approx(2.0 * 8.0, rel=1e-5)  # kappa x lambda_max
@@ -252,18 +227,35 @@ def test_normalized_update_floor_ceiling_and_frozen_steps():
 
 
 def test_paper_rule_is_the_plain_update_bit_for_bit():
-    rule = MultiplierRule(update="paper", rate=0.1, lambda_max=10.0, kp=0.5, kd=0.3, smoothing=0.9)
+    """The "paper" rule is Algorithm 1 line 10 exactly: the PID gains, which only the
+    normalized update reads, change nothing."""
+    rule = make_rule("paper", rate=0.1, lambda_max=10.0, kp=0.5, kd=0.3, smoothing=0.9)
     estimates = [0.5, 0.7, 0.2, 0.1, 0.9]
-    got, _ = run_rule(rule, estimates, 0.25, [(1.0, 1.0)] * 5)
+    got, state = run_rule(rule, estimates, 0.25, [(1.0, 1.0)] * 5, learning=[True, True, False, True, True])
     optimizer = make_lagrange_optimizer(0.1)
-    integral, previous, smoothed = jnp.float32(0.0), jnp.float32(0.0), jnp.float32(np.nan)
-    opt_state = optimizer.init(integral)
+    multiplier = jnp.float32(0.0)
+    opt_state = optimizer.init(multiplier)
     want = []
-    for estimate in estimates:
-        integral, opt_state = update_lagrange_multiplier(
-            integral, opt_state, optimizer, jnp.float32(estimate), jnp.float32(0.25), 10.0, jnp.asarray(True))
-        previous, smoothed = pid_lagrange_multiplier(
-            integral, previous, smoothed, jnp.float32(estimate), jnp.float32(0.25), 10.0,
-            jnp.asarray(True), 0.5, 0.3, 0.9)
-        want.append(float(previous))
+    for estimate, learning in zip(estimates, [True, True, False, True, True]):
+        multiplier, opt_state = update_lagrange_multiplier(
+            multiplier, opt_state, optimizer, jnp.float32(estimate), jnp.float32(0.25), 10.0, jnp.asarray(learning))
+        want.append(float(multiplier))
     assert got.tolist() == want
+    assert float(state.integral) == want[-1] and np.isnan(float(state.smoothed))
+
+
+def test_a_fixed_lambda_state_does_not_move_under_either_rule():
+    for rule in (make_rule("paper", rate=0.1), make_rule("normalized", rate=0.5)):
+        state = init_multiplier(rule, jnp.float32(0.7), jnp.float32(0.25), jnp.asarray(False))
+        for k in range(3):
+            state = multiplier_step(rule, state, jnp.float32(0.9), jnp.asarray(True), jnp.int32(k),
+                                    jnp.float32(1.0), jnp.float32(0.5))
+        assert float(state.value) == pytest.approx(0.7), rule.update
+
+
+def test_the_paper_update_refuses_pid_gains():
+    RCPOConfig(lambda_update="paper", pid_kp=0.0, pid_kd=None)  # None or 0: Algorithm 1 itself
+    for name in ("pid_kp", "pid_kd", "pid_smoothing"):
+        with pytest.raises(ValueError, match=f"{name}: .*'paper'"):
+            RCPOConfig(lambda_update="paper", **{name: 0.5})
+        RCPOConfig(lambda_update="normalized", **{name: 0.5})

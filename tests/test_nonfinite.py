@@ -10,8 +10,9 @@ import envs.registry
 from envs.tiny import ConstrainedBandit
 import rcpo_jax
 from rcpo_jax.host import checkpoint, cli
-from rcpo_jax.core import train as rcpo_train
+from rcpo_jax.core import sgd as rcpo_sgd
 from rcpo_jax.core.guard import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
+from rcpo_jax.core.types import replace_state_field, state_field
 
 STEPS_PER_ITERATION = 16  # 8 envs x 2 unrolls of 1 step (the flags below)
 FLAGS = [
@@ -79,7 +80,7 @@ def test_nonfinite_physics_is_reset_counted_and_training_stays_finite():
         value_hidden_sizes=(8,), normalize_observations=True)
     trainer = rcpo_jax.make_trainer(cfg, env=env)
     init_state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    poisoned = int(np.sum(init_state.env_state.info["poisoned"]))
+    poisoned = int(np.sum(init_state.envs.env_state.info["poisoned"]))
     assert 0 < poisoned < cfg.num_envs
     state, metrics = jax.jit(trainer.train)(jax.random.PRNGKey(0))
     resets = np.asarray(metrics["nonfinite_env_resets"])
@@ -91,8 +92,8 @@ def test_nonfinite_physics_is_reset_counted_and_training_stays_finite():
             assert np.all(np.isfinite(values)), name
         if name.startswith("nonfinite_") and name != "nonfinite_env_resets":
             assert not np.any(values), name
-    for leaf in jax.tree.leaves((state.actor_params, state.critic_params, state.normalizer,
-                                 state.env_state.obs, state.env_state.pipeline_state)):
+    for leaf in jax.tree.leaves((state.learner.actor_params, state.learner.critic_params, state.learner.normalizer,
+                                 state.envs.env_state.obs, state.envs.env_state.pipeline_state)):
         assert np.all(np.isfinite(leaf))
 
 
@@ -222,7 +223,7 @@ def test_every_guarded_name_is_a_metric_and_the_guard_covers_what_a_checkpoint_r
     _, metrics = step(state)
     assert set(GUARDED_NAMES) <= set(metrics)
     guarded = {f for _, fields in GUARDED_STATE_FIELDS for f in fields}
-    assert set(checkpoint._MUST_BE_FINITE) - guarded == {"cost_limit"}  # constant, set from the config
+    assert set(checkpoint._MUST_BE_FINITE) - guarded == {"multiplier.cost_limit"}  # constant, set from the config
 
 
 @pytest.mark.parametrize("part,fields", GUARDED_STATE_FIELDS, ids=[p for p, _ in GUARDED_STATE_FIELDS])
@@ -232,12 +233,12 @@ def test_the_guard_flags_each_part_of_the_state_alone(bandit_step, part, fields,
     losses = {"actor_loss": jnp.zeros(()), "critic_loss": jnp.zeros(())}
     assert not any(bool(f) for f in nonfinite_flags(losses, state).values())
     for field in fields:
-        leaves = _float_leaves(getattr(state, field))
+        leaves = _float_leaves(state_field(state, field))
         if not leaves:  # e.g. the lambda SGD state: a step count only, nothing can overflow
             assert all(jnp.issubdtype(jnp.asarray(x).dtype, jnp.integer)
-                       for x in jax.tree.leaves(getattr(state, field))), field
+                       for x in jax.tree.leaves(state_field(state, field))), field
             continue
-        flags = nonfinite_flags(losses, state.replace(**{field: _poison(getattr(state, field), value)}))
+        flags = nonfinite_flags(losses, replace_state_field(state, field, _poison(state_field(state, field), value)))
         assert [name for name, flag in flags.items() if flag] == [f"nonfinite_{part}"], field
 
 
@@ -259,19 +260,19 @@ def _assert_update_dropped(before, after, metrics, expected):
 
 
 @pytest.mark.parametrize("field,expected", [
-    ("actor_params", ["nonfinite_actor_params"]),
-    ("critic_params", ["nonfinite_critic_params"]),
-    ("actor_opt_state", ["nonfinite_actor_opt_state"]),
-    ("critic_opt_state", ["nonfinite_critic_opt_state"]),
-    ("lagrange_integral", ["nonfinite_lambda"]),
-    ("normalizer", ["nonfinite_normalizer"]),
-    ("episode_stats", ["nonfinite_episode_stats"]),
+    ("learner.actor_params", ["nonfinite_actor_params"]),
+    ("learner.critic_params", ["nonfinite_critic_params"]),
+    ("learner.actor_opt_state", ["nonfinite_actor_opt_state"]),
+    ("learner.critic_opt_state", ["nonfinite_critic_opt_state"]),
+    ("multiplier.integral", ["nonfinite_lambda"]),
+    ("learner.normalizer", ["nonfinite_normalizer"]),
+    ("envs.episode_stats", ["nonfinite_episode_stats"]),
 ])
 def test_a_nonfinite_value_in_the_state_is_caught_by_a_real_update(bandit_step, field, expected):
     """A NaN planted in one part of the state spreads through one real ``train_step``; the
     guard flags that part and the update is dropped (the state returned is the one given)."""
     _, step, state = bandit_step
-    poisoned = state.replace(**{field: _poison(getattr(state, field))})
+    poisoned = replace_state_field(state, field, _poison(state_field(state, field)))
     after, metrics = step(poisoned)
     _assert_update_dropped(poisoned, after, jax.device_get(metrics), expected)
 
@@ -287,7 +288,7 @@ def _with_nan_gradient(loss_fn):
 @pytest.mark.parametrize("network", ["actor", "critic"])
 def test_a_nonfinite_gradient_with_a_finite_loss_is_caught(monkeypatch, network):
     """One SGD step per update (so the loss is the one of the step whose gradient is NaN)."""
-    monkeypatch.setattr(rcpo_train, f"{network}_loss", _with_nan_gradient(getattr(rcpo_train, f"{network}_loss")))
+    monkeypatch.setattr(rcpo_sgd, f"{network}_loss", _with_nan_gradient(getattr(rcpo_sgd, f"{network}_loss")))
     trainer = rcpo_jax.make_trainer(_tiny_bandit(num_minibatches=1, num_epochs=1, lambda_lr=1e-4))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     after, metrics = jax.device_get(jax.jit(trainer.train_step)(state))

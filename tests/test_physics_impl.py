@@ -239,5 +239,5 @@ def test_warp_trains_ant_on_cpu():
     assert 0.0 < float(metrics["episode_cost"]) <= 1.0
     assert float(metrics["lagrange_multiplier"]) > 0.0
     assert step._cache_size() == 1
-    flags = int(np.bitwise_or.reduce(np.asarray(state.env_state.pipeline_state._impl.overflow)))
+    flags = int(np.bitwise_or.reduce(np.asarray(state.envs.env_state.pipeline_state._impl.overflow)))
     assert flags & CAPACITY_FLAGS == 0

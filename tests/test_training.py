@@ -37,7 +37,7 @@ def two_seed_run():
 def exact_bandit_cost(cfg, state) -> float:
     """J_C = E[a^2] of the final tanh-Gaussian policy, evaluated exactly (no sampling)."""
     trainer = rcpo_jax.make_trainer(cfg)
-    dist = trainer.networks.distribution.create_dist(trainer.networks.actor.apply(state.actor_params, jnp.ones((1, 1))))
+    dist = trainer.networks.distribution.create_dist(trainer.networks.actor.apply(state.learner.actor_params, jnp.ones((1, 1))))
     return float(finite_cmdp.tanh_gaussian_expectation(np.square, float(dist.loc[0, 0]), float(dist.scale[0, 0])))
 
 
@@ -64,7 +64,7 @@ def test_without_the_constraint_the_policy_goes_past_the_feasible_optimum():
     state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
     assert greedy_action(cfg, state) > 0.9
     # the normalized update's floor: mu at MIN_RELATIVE_MULTIPLIER x mu_0, lambda = kappa x mu
-    floor = MIN_RELATIVE_MULTIPLIER * cfg.multiplier_init * float(state.multiplier_scale)
+    floor = MIN_RELATIVE_MULTIPLIER * cfg.multiplier_init * float(state.multiplier.kappa)
     assert float(metrics["lagrange_multiplier"][-1]) == pytest.approx(floor, rel=1e-4)
     assert float(metrics["episode_cost"][-1]) > ALPHA
 
@@ -160,9 +160,9 @@ def test_flat_optimizer_state_gives_the_same_training():
     flat, flat_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=True)))(
         jax.random.PRNGKey(3))
     # The flat state holds each moment as one vector of all the network's parameters.
-    assert len(jax.tree.leaves(flat.actor_opt_state)) < len(jax.tree.leaves(per_array.actor_opt_state))
+    assert len(jax.tree.leaves(flat.learner.actor_opt_state)) < len(jax.tree.leaves(per_array.learner.actor_opt_state))
     for name in ("actor_params", "critic_params"):
-        for a, b in zip(jax.tree.leaves(getattr(per_array, name)), jax.tree.leaves(getattr(flat, name))):
+        for a, b in zip(jax.tree.leaves(getattr(per_array.learner, name)), jax.tree.leaves(getattr(flat.learner, name))):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(flat_metrics["actor_loss"], per_array_metrics["actor_loss"], rtol=1e-4, atol=1e-6)
 
@@ -181,29 +181,6 @@ def test_theta_projection_bounds_the_actor_norm():
     assert np.all(metrics["actor_param_norm"] <= 2.0 + 1e-4)
 
 
-@pytest.mark.slow
-def test_pid_lagrangian_damps_the_multiplier():
-    """PID terms (Stooke et al. 2020) react to the violation itself, not only to its integral:
-    on the same 16 seeds lambda overshoots lambda* = 1 less than with the paper's plain update,
-    and ends near lambda* and feasible (J_C <= alpha + 0.03), as means over the seeds. (A
-    single seed is chaotic over 1,500 iterations: its tail J_C moved from 0.25 to 0.38 with a
-    rounding-level change of the optimizer layout; the 16-seed mean has a standard error of
-    about 0.013. Whether the violation area also shrinks is noisy here; the comparison at scale
-    is in docs/results.md.)"""
-    cfg = bandit_config()
-    keys = jax.random.split(jax.random.PRNGKey(0), 16)  # vmapped in one jit: ~30 s on 2 CPU cores
-    _, plain = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(keys)
-    pid_cfg = cfg.replace(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)
-    _, pid = jax.jit(jax.vmap(rcpo_jax.make_train(pid_cfg)))(keys)
-    tail = cfg.num_iterations // 5
-    overshoot = lambda m: float(np.mean(np.max(m["lagrange_multiplier"], axis=1)))  # noqa: E731
-    assert overshoot(pid) < overshoot(plain) - 0.2, (overshoot(pid), overshoot(plain))
-    final = float(np.mean(pid["lagrange_multiplier"][:, -1]))
-    assert 0.8 < final < 1.25, f"mean final lambda {final}, expected about lambda* = 1"
-    constraint = float(np.mean(pid["episode_cost"][:, -tail:]))
-    assert constraint <= ALPHA + 0.03, f"mean tail J_C {constraint} > alpha {ALPHA} + 0.03"
-
-
 def test_lambda_stays_within_its_reach(two_seed_run):
     """The bound the run header prints (``lagrange.describe_reach``) for the normalized update:
     log mu_I rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), and the P term adds at
@@ -216,7 +193,7 @@ def test_lambda_stays_within_its_reach(two_seed_run):
     reach = lambda_reach(rule.rate, cfg.num_iterations)
     np.testing.assert_allclose(np.sum(rates), reach, rtol=1e-4)
     for seed in range(2):
-        kappa = float(states.multiplier_scale[seed])
+        kappa = float(states.multiplier.kappa[seed])
         lam = np.asarray(metrics["lagrange_multiplier"][seed])
         # the violation v_k <= 1, so the integral's rise up to k is at most sum_{j<=k} eta1(j)
         bound = kappa * rule.initial * np.exp(np.cumsum(rates) + rule.kp + 2 * rule.kd)

@@ -64,11 +64,11 @@ class RCPOConfig:
       gap_decay: the "normalized" update's gap scale G_k = max(|J_C,k - alpha|, gap_decay x
         G_{k-1}): 1 keeps the largest gap of the run, below 1 lets G follow the recent gaps once
         the first transient is over (0.999, the default: a half-life of 693 iterations; 0.99: 69).
-      pid_kp, pid_kd, pid_smoothing: the PID-Lagrangian terms (Stooke, Achiam & Abbeel 2020):
-        proportional and derivative gains on an exponential moving average (factor
-        ``pid_smoothing``) added to the integral term (whose gain is eta1). "paper": on J_C, in
-        lambda per unit of J_C (0, 0: the paper's update exactly); "normalized": on v, in log mu
-        per unit of v. ``None`` takes the update's default (``UPDATE_DEFAULTS``).
+      pid_kp, pid_kd, pid_smoothing: the "normalized" update's PID-Lagrangian terms (Stooke,
+        Achiam & Abbeel 2020): proportional and derivative gains on an exponential moving
+        average (factor ``pid_smoothing``) of v added to the integral term (whose gain is eta1),
+        in log mu per unit of v. "paper" is Algorithm 1 exactly and has none (``None`` or 0
+        only). ``None`` takes the update's default (``UPDATE_DEFAULTS``).
       bounded_penalty: train the critic and the actor on (r - lambda c) / (1 + lambda / u) instead
         of the paper's r - lambda c, u = kappa ("normalized") or 1 ("paper"): a positive factor
         per iteration, so the Lagrangian's maximiser at a given lambda is unchanged, but the
@@ -474,6 +474,10 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(_finite(value) and value >= 0, name, "None or finite and >= 0", getattr(cfg, name))
     smoothing = cfg.resolved("pid_smoothing")
     _require(_finite(smoothing) and 0 <= smoothing < 1, "pid_smoothing", "None or in [0, 1)", cfg.pid_smoothing)
+    for name in ("pid_kp", "pid_kd", "pid_smoothing"):
+        _require(cfg.lambda_update == "normalized" or cfg.resolved(name) == 0, name,
+                 "None or 0 with lambda_update 'paper' (Algorithm 1 has no PID terms; the "
+                 "'normalized' update reads them)", getattr(cfg, name))
     _require(_finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max, "multiplier_init",
              f"in (0, lambda_max={cfg.lambda_max}]", cfg.multiplier_init)
     _require(_finite(cfg.gap_decay) and 0 < cfg.gap_decay <= 1, "gap_decay", "in (0, 1]", cfg.gap_decay)

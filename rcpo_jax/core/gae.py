@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
-from typing import Tuple
+from typing import Callable, Tuple
 
 import jax
 import jax.numpy as jnp
+
+from rcpo_jax.core.types import Transition
 
 
 def compute_gae(
@@ -113,3 +115,32 @@ def successor_values(
 
     next_values = jax.vmap(per_env, in_axes=(1, 1, 1), out_axes=1)(truncations, next_obs, next_values)
     return values, next_values
+
+
+def advantages_and_targets(value_of: Callable, data: Transition, rewards: jax.Array,
+                           max_truncations: int, discount: float, gae_lambda: float
+                           ) -> Tuple[jax.Array, jax.Array]:
+    """GAE for each unroll of an iteration's ``U`` consecutive unrolls of the same envs.
+
+    One value pass over all ``U T`` steps' observations (``successor_values``), plus the final
+    observations of the (few) truncated steps, then ``compute_gae`` per unroll.
+
+    Args:
+      value_of: ``[N, obs_size]`` raw observations -> ``[N]`` values (any leading shape).
+      data: the ``Transition`` ``[U, T, B, ...]``.
+      rewards: ``[U, T, B]`` the rewards to estimate advantages of (the penalized reward, scaled).
+      max_truncations: static bound on one env's truncations in the ``U T`` steps
+        (``max_truncations_per_env``).
+      discount, gae_lambda: GAE's gamma and lambda.
+
+    Returns:
+      ``(advantages, value_targets)``, ``[U, T, B]`` each.
+    """
+    num_steps = data.reward.shape[0] * data.reward.shape[1]
+    as_steps = lambda x: x.reshape((num_steps,) + x.shape[2:])  # noqa: E731
+    values, next_values = successor_values(
+        value_of, as_steps(data.obs), as_steps(data.next_obs), as_steps(data.truncation), max_truncations)
+    as_unrolls = lambda x: x.reshape(data.reward.shape)  # noqa: E731
+    gae = jax.vmap(compute_gae, in_axes=(0, 0, 0, 0, 0, None, None))
+    return gae(rewards, as_unrolls(values), as_unrolls(next_values), data.termination,
+               data.truncation, discount, gae_lambda)

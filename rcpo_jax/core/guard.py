@@ -14,22 +14,23 @@ import jax
 import jax.numpy as jnp
 
 from rcpo_jax.core.parallel import DataParallel
-from rcpo_jax.core.types import TrainState
+from rcpo_jax.core.types import TrainState, state_field
 
 NONFINITE_PREFIX = "nonfinite_"
 GUARDED_STATE_FIELDS: Tuple[Tuple[str, Tuple[str, ...]], ...] = (
-    ("actor_params", ("actor_params",)),
-    ("critic_params", ("critic_params",)),
-    ("actor_opt_state", ("actor_opt_state",)),
-    ("critic_opt_state", ("critic_opt_state",)),
-    ("lambda_opt_state", ("lambda_opt_state",)),
-    ("lambda", ("lagrange_multiplier", "lagrange_integral", "constraint_gap_scale")),
-    ("normalizer", ("normalizer",)),
-    ("episode_stats", ("episode_stats",)),
+    ("actor_params", ("learner.actor_params",)),
+    ("critic_params", ("learner.critic_params",)),
+    ("actor_opt_state", ("learner.actor_opt_state",)),
+    ("critic_opt_state", ("learner.critic_opt_state",)),
+    ("lambda_opt_state", ("multiplier.opt_state",)),
+    ("lambda", ("multiplier.value", "multiplier.integral", "multiplier.gap_scale")),
+    ("normalizer", ("learner.normalizer",)),
+    ("episode_stats", ("envs.episode_stats",)),
     ("constraint_estimate", ("last_constraint_estimate",)),
 )
-"""``(part, TrainState fields)`` the per-update guard checks after every update: everything a
-checkpoint must hold finite (``checkpoint.nonfinite_fields``) except the constant ``cost_limit``."""
+"""``(part, TrainState field paths)`` the per-update guard checks after every update (dotted
+paths, ``types.state_field``): everything a checkpoint must hold finite
+(``checkpoint.nonfinite_fields``) except the constant ``multiplier.cost_limit``."""
 GUARDED_LOSSES = ("actor_loss", "critic_loss")
 GUARDED_NAMES: Tuple[str, ...] = tuple(
     f"{NONFINITE_PREFIX}{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS))
@@ -60,7 +61,7 @@ def nonfinite_flags(losses: Dict[str, jax.Array], state: TrainState) -> Dict[str
     """
     flags = {f"{NONFINITE_PREFIX}{name}": ~jnp.isfinite(losses[name]) for name in GUARDED_LOSSES}
     for part, fields in GUARDED_STATE_FIELDS:
-        flags[f"{NONFINITE_PREFIX}{part}"] = _any_nonfinite([getattr(state, f) for f in fields])
+        flags[f"{NONFINITE_PREFIX}{part}"] = _any_nonfinite([state_field(state, f) for f in fields])
     return flags
 
 

@@ -1,24 +1,28 @@
 """The Lagrangian side of RCPO (Tessler, Mankowitz & Mannor 2019): penalized reward, the J_C
 estimate, lambda's update and the projections Gamma_lambda and Gamma_theta.
 
-Two multiplier updates (``RCPOConfig.lambda_update``):
+Two multiplier updates (``RCPOConfig.lambda_update``), both ``multiplier_step``:
 
-* "paper": Algorithm 1 line 10, lambda <- Gamma_lambda[lambda + eta1(k) (J_C - alpha)], optionally
-  with the PID terms of Stooke, Achiam & Abbeel (2020) on top (gains in lambda per unit of J_C).
+* "paper": Algorithm 1 line 10 exactly, lambda <- Gamma_lambda[lambda + eta1(k) (J_C - alpha)]
+  (SGD on lambda; Gamma_lambda clips to [0, lambda_max]).
 * "normalized": the same integral control in units that do not depend on the cost's (or the
   reward's) scale. lambda = kappa * mu: kappa, the penalty unit, is the ratio of the per-step
   reward and cost spreads of the first rollout that has a cost spread; mu is dimensionless and
   moves in log space on the normalized violation v = (J_C - alpha) / G, G the largest
   |J_C - alpha| so far: log mu_I <- log mu_I + eta1(k) v, and
-  mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})) with v~ an exponential moving average of v.
+  mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})) with v~ an exponential moving average of v
+  (proportional and derivative terms after the PID Lagrangian of Stooke, Achiam & Abbeel 2020).
   Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v, hence mu,
   unchanged: lambda x s follows the same trajectory (docs/multiplier.md).
+
+The update's state is a ``types.MultiplierState``: ``init_multiplier`` makes a fresh one and
+``multiplier_step`` takes one and returns the next.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import NamedTuple, Optional, Tuple
+from typing import Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +30,7 @@ import numpy as np
 import optax
 
 from rcpo_jax.core.schedules import LearningRate, as_schedule, lambda_reach
+from rcpo_jax.core.types import MultiplierState
 
 LAMBDA_UPDATES = ("paper", "normalized")
 MIN_RELATIVE_MULTIPLIER = 1e-3
@@ -128,41 +133,6 @@ def update_lagrange_multiplier(
     return new_multiplier, opt_state
 
 
-def pid_lagrange_multiplier(
-    integral: jax.Array,
-    previous_multiplier: jax.Array,
-    smoothed_constraint: jax.Array,
-    constraint_estimate: jax.Array,
-    cost_limit: jax.Array,
-    lambda_max: float,
-    has_estimate: jax.Array,
-    kp: float,
-    kd: float,
-    smoothing: float,
-) -> Tuple[jax.Array, jax.Array]:
-    """PID Lagrangian (Stooke, Achiam & Abbeel, ICML 2020) on top of the integral term.
-
-    ``integral`` is the plain multiplier already updated by ``update_lagrange_multiplier`` (its
-    gain Ki is eta1). With an exponential moving average J~ of J_C (``smoothing`` in [0, 1)):
-      lambda = clip(I + kp (J~_k - alpha) + kd max(0, J~_k - J~_{k-1}), 0, lambda_max).
-    ``kp = kd = 0`` gives lambda = I: the paper's update exactly. Without a new estimate the
-    multiplier and the average stay as they were.
-
-    Args:
-      integral, previous_multiplier, smoothed_constraint (J~_{k-1}, NaN before the first
-        estimate), constraint_estimate, cost_limit: ``[]``.
-
-    Returns:
-      ``(lambda [], J~_k [])``.
-    """
-    first = jnp.isnan(smoothed_constraint)
-    previous = jnp.where(first, constraint_estimate, smoothed_constraint)
-    smoothed = smoothing * previous + (1.0 - smoothing) * constraint_estimate
-    pid = (integral + kp * (smoothed - cost_limit) + kd * jnp.maximum(0.0, smoothed - previous))
-    multiplier = jnp.where(has_estimate, jnp.clip(pid, 0.0, lambda_max), previous_multiplier)
-    return multiplier, jnp.where(has_estimate, smoothed, smoothed_constraint)
-
-
 def normalized_violation(constraint_estimate: jax.Array, cost_limit: jax.Array,
                          gap_scale: jax.Array, decay: float = 1.0) -> Tuple[jax.Array, jax.Array]:
     """v = (J_C - alpha) / G in [-1, 1], with G_k = max(|J_C,k - alpha|, decay x G_{k-1}) (the
@@ -203,30 +173,31 @@ def penalty_unit(reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
 
 @dataclasses.dataclass(frozen=True)
 class MultiplierRule:
-    """How lambda moves each iteration (static: fixed for a compiled trainer).
+    """How lambda moves each iteration (static: fixed for a compiled trainer). Every field is
+    required: the one place that builds it is ``RCPOConfig.multiplier_rule``.
 
     Attributes:
       update: "paper" or "normalized" (see the module docstring).
       rate: eta1(k), a float or ``Schedule`` over iterations; "paper": lambda per unit of
         J_C - alpha, "normalized": log mu per unit of v.
       lambda_max: Gamma_lambda's bound; "normalized" bounds mu (lambda <= lambda_max x kappa).
-      kp, kd, smoothing: PID gains and the moving-average factor ("paper": lambda per unit of
-        J_C; "normalized": log mu per unit of v).
+      kp, kd, smoothing: the "normalized" update's proportional and derivative gains (log mu per
+        unit of v) and the moving-average factor of v; "paper" does not read them.
       initial: mu_0 of the normalized update (lambda_0 = mu_0 x kappa once kappa is known).
       gap_decay: per-iteration decay of the normalized update's gap scale (1: the running max).
     """
 
-    update: str = "paper"
-    rate: LearningRate = 0.02
-    lambda_max: float = 100.0
-    kp: float = 0.0
-    kd: float = 0.0
-    smoothing: float = 0.0
-    initial: float = 1.0
-    gap_decay: float = 1.0
+    update: str
+    rate: LearningRate
+    lambda_max: float
+    kp: float
+    kd: float
+    smoothing: float
+    initial: float
+    gap_decay: float
 
     def optimizer(self) -> optax.GradientTransformation:
-        """The paper update's SGD on the integral term."""
+        """The paper update's SGD on lambda."""
         return make_lagrange_optimizer(as_schedule(self.rate))
 
 
@@ -242,77 +213,99 @@ def describe_reach(rule: MultiplierRule, num_iterations: int) -> str:
     return f"lambda can rise by at most {reach:.3g} x (J_C - alpha)"
 
 
-class MultiplierUpdate(NamedTuple):
-    """One iteration's multiplier step: the new lambda and what the next step needs.
+def lambda_unit(rule: MultiplierRule, kappa: jax.Array) -> jax.Array:
+    """lambda's unit u: ``kappa`` (``[]``) for "normalized" once known, else 1; ``[]``."""
+    if rule.update == "normalized":
+        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
+    return jnp.ones_like(kappa)
 
-    Attributes (``[]`` each, but ``opt_state``):
-      multiplier: lambda for the next iteration's penalized reward.
-      integral: "paper": the integral term I (lambda units); "normalized": log mu_I.
-      smoothed: the moving average the PID terms read ("paper": of J_C; "normalized": of v);
-        NaN before the first estimate.
-      scale: kappa of the normalized update (NaN until the first rollout with a cost spread;
-        unused by "paper").
-      gap_scale: the normalized update's largest |J_C - alpha| so far (0 before any).
-      opt_state: the paper update's SGD state.
+
+def shaped_reward(rule: MultiplierRule, bounded: bool, reward: jax.Array, cost: jax.Array,
+                  multiplier: MultiplierState) -> jax.Array:
+    """The reward the learner maximises at the current lambda: ``penalized_reward`` r - lambda c,
+    or with ``bounded`` (``RCPOConfig.bounded_penalty``) ``bounded_penalized_reward``.
+
+    Args:
+      reward, cost: any shape (``[U, T, B]`` in training).
+
+    Returns:
+      The shaped reward, the shape of ``reward``.
     """
-
-    multiplier: jax.Array
-    integral: jax.Array
-    smoothed: jax.Array
-    scale: jax.Array
-    gap_scale: jax.Array
-    opt_state: optax.OptState
+    if bounded:
+        return bounded_penalized_reward(reward, cost, multiplier.value, lambda_unit(rule, multiplier.kappa))
+    return penalized_reward(reward, cost, multiplier.value)
 
 
-def lambda_unit(rule: MultiplierRule, scale: jax.Array) -> jax.Array:
-    """lambda's unit u: kappa (``scale``, ``[]``) for "normalized" once known, else 1; ``[]``."""
+def init_multiplier(rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array,
+                    learn_lambda: jax.Array) -> MultiplierState:
+    """A fresh ``MultiplierState``: lambda = ``lambda_init`` (``[]`` float32), the integral term
+    at lambda_0 ("paper") or log mu_0 ("normalized"), no moving average, kappa or gap yet.
+
+    Args:
+      lambda_init: ``[]`` float32 lambda_0.
+      cost_limit: ``[]`` float32 alpha.
+      learn_lambda: ``[]`` bool; false holds lambda at ``lambda_init``.
+    """
     if rule.update == "normalized":
-        return jnp.where(jnp.isnan(scale) | (scale <= 0), 1.0, scale)
-    return jnp.ones_like(scale)
+        integral = jnp.log(jnp.asarray(rule.initial, jnp.float32)) + 0.0 * lambda_init
+    else:
+        integral = lambda_init + 0.0  # its own buffer, so the state can be donated
+    return MultiplierState(
+        value=lambda_init,
+        integral=integral,
+        smoothed=jnp.full((), jnp.nan, jnp.float32),
+        kappa=jnp.full((), jnp.nan, jnp.float32),
+        gap_scale=jnp.zeros((), jnp.float32),
+        opt_state=rule.optimizer().init(lambda_init),
+        cost_limit=cost_limit,
+        learn_lambda=learn_lambda,
+    )
 
 
-def initial_integral(rule: MultiplierRule, lambda_init: jax.Array) -> jax.Array:
-    """The integral term of a fresh state: lambda_0 ("paper") or log mu_0 ("normalized")."""
+def multiplier_spreads(rule: MultiplierRule, reward: jax.Array, cost: jax.Array,
+                       parallel=None) -> Tuple[jax.Array, jax.Array]:
+    """``(reward spread [], cost spread [])`` of the rollout's ``[U, T, B]`` rewards and costs
+    for the "normalized" update (zeros for "paper", which does not read them); over the global
+    batch when ``parallel`` (a ``DataParallel``) is sharded."""
     if rule.update == "normalized":
-        return jnp.log(jnp.asarray(rule.initial, jnp.float32)) + 0.0 * lambda_init
-    return lambda_init + 0.0  # its own buffer, so the state can be donated
+        return rollout_spread(reward, parallel), rollout_spread(cost, parallel)
+    return jnp.zeros(()), jnp.zeros(())
 
 
 def multiplier_step(
     rule: MultiplierRule,
-    previous: MultiplierUpdate,
+    previous: MultiplierState,
     constraint_estimate: jax.Array,
-    cost_limit: jax.Array,
-    learning: jax.Array,
+    has_estimate: jax.Array,
     iteration: jax.Array,
     reward_spread: jax.Array,
     cost_spread: jax.Array,
-) -> MultiplierUpdate:
+) -> MultiplierState:
     """lambda_{k+1} from lambda_k and the iteration's Monte-Carlo J_C estimate.
 
     Args:
       rule: the update and its settings.
-      previous: the state after the previous iteration.
-      constraint_estimate, cost_limit: ``[]`` J_C estimate and alpha.
-      learning: ``[]`` bool, false where lambda must not move (no estimate this iteration, or a
-        fixed-lambda baseline): everything is returned as it was.
+      previous: the multiplier state after the previous iteration (its ``cost_limit`` is alpha).
+      constraint_estimate: ``[]`` J_C estimate.
+      has_estimate: ``[]`` bool, false in an iteration without an estimate. Where it or
+        ``previous.learn_lambda`` (a fixed-lambda baseline) is false lambda does not move:
+        everything is returned as it was but the "paper" SGD step count.
       iteration: ``[]`` int32 k, the index of eta1(k).
-      reward_spread, cost_spread: ``[]`` per-step spreads of this rollout (``rollout_spread``),
+      reward_spread, cost_spread: ``[]`` per-step spreads of this rollout (``multiplier_spreads``),
         read by "normalized" until kappa is set.
 
     Returns:
-      The ``MultiplierUpdate`` after iteration k.
+      The ``MultiplierState`` after iteration k.
     """
+    learning = has_estimate & previous.learn_lambda
+    cost_limit = previous.cost_limit
     if rule.update == "paper":
-        integral, opt_state = update_lagrange_multiplier(
+        multiplier, opt_state = update_lagrange_multiplier(
             previous.integral, previous.opt_state, rule.optimizer(), constraint_estimate,
             cost_limit, rule.lambda_max, learning)
-        multiplier, smoothed = pid_lagrange_multiplier(
-            integral, previous.multiplier, previous.smoothed, constraint_estimate, cost_limit,
-            rule.lambda_max, learning, rule.kp, rule.kd, rule.smoothing)
-        return MultiplierUpdate(multiplier, integral, smoothed, previous.scale, previous.gap_scale, opt_state)
+        return previous.replace(value=multiplier, integral=multiplier, opt_state=opt_state)
 
-    scale = jnp.where(jnp.isnan(previous.scale), penalty_unit(reward_spread, cost_spread), previous.scale)
+    kappa = jnp.where(jnp.isnan(previous.kappa), penalty_unit(reward_spread, cost_spread), previous.kappa)
     violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale,
                                                 rule.gap_decay)
     first = jnp.isnan(previous.smoothed)
@@ -324,13 +317,14 @@ def multiplier_step(
                         log_floor, log_ceiling)
     log_mu = jnp.clip(integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last),
                       log_floor, log_ceiling)
-    multiplier = jnp.where(jnp.isnan(scale), 0.0, scale * jnp.exp(log_mu))
+    multiplier = jnp.where(jnp.isnan(kappa), 0.0, kappa * jnp.exp(log_mu))
     # until kappa is known lambda stays 0 and the integral does not wind up
-    move = learning & ~jnp.isnan(scale)
+    move = learning & ~jnp.isnan(kappa)
     keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
-    return MultiplierUpdate(keep(multiplier, previous.multiplier), keep(integral, previous.integral),
-                            keep(smoothed, previous.smoothed), jnp.where(learning, scale, previous.scale),
-                            keep(gap_scale, previous.gap_scale), previous.opt_state)
+    return previous.replace(value=keep(multiplier, previous.value), integral=keep(integral, previous.integral),
+                            smoothed=keep(smoothed, previous.smoothed),
+                            kappa=jnp.where(learning, kappa, previous.kappa),
+                            gap_scale=keep(gap_scale, previous.gap_scale))
 
 
 def project_actor_params(actor_params, theta_max: Optional[float]):

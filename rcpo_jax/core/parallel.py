@@ -28,8 +28,9 @@ from rcpo_jax.core.types import TrainState
 
 AXIS = "devices"
 """Name of the mesh axis the envs and the batch are sharded along."""
-SHARDED_FIELDS = ("env_state", "episode_stats")
-"""``TrainState`` fields sharded along the env axis (leading dimension ``num_envs``)."""
+SHARDED_FIELDS = ("envs",)
+"""``TrainState`` fields sharded along the env axis (every leaf's leading dimension is
+``num_envs``): the envs' state and their running episode sums (``types.EnvsState``)."""
 
 
 def shard_map(f, mesh: Mesh, in_specs, out_specs):

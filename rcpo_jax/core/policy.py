@@ -9,6 +9,7 @@ import jax
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.rollout import normalize
 from rcpo_jax.core.train import build_env, make_networks
+from rcpo_jax.core.types import TrainState
 
 
 def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) -> Callable:
@@ -16,7 +17,8 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
 
     Args:
       cfg: the run's config (network sizes, normalisation).
-      state: a ``TrainState`` (or anything with ``actor_params`` and ``normalizer``).
+      state: a ``TrainState``, or its ``learner`` (a ``LearnerState``: anything with
+        ``actor_params`` and ``normalizer``).
       env: the unbatched env, if not buildable from ``cfg`` (custom envs).
       deterministic: the distribution's mode (tanh of the Gaussian mean, or the argmax) if true,
         else a sample, which needs ``key``.
@@ -25,7 +27,8 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
       A jittable function ``[..., obs] -> [..., action_size]`` (or ``[...]`` int32 if discrete).
     """
     networks = make_networks(cfg, build_env(cfg, env))
-    actor_params, normalizer = state.actor_params, state.normalizer
+    learner = state.learner if isinstance(state, TrainState) else state
+    actor_params, normalizer = learner.actor_params, learner.normalizer
 
     def policy(obs: jax.Array, key: Optional[jax.Array] = None) -> jax.Array:
         dist_params = networks.actor.apply(

@@ -1,4 +1,6 @@
-"""Environment wrapping and on-device data collection with ``lax.scan``."""
+"""Environment wrapping, the envs' initial state and on-device data collection with ``lax.scan``:
+``init_envs`` resets the batched training env, ``make_unroll`` steps it ``T`` times,
+``make_collect`` runs the ``U`` unrolls of one iteration."""
 
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from rcpo_jax.core.gae import steps_per_episode
 from rcpo_jax.core.lagrange import episode_constraint_value
 from rcpo_jax.core.networks import ActorCritic
 from rcpo_jax.core.parallel import DataParallel, sample_shard_rows
-from rcpo_jax.core.types import EpisodeStats, Transition
+from rcpo_jax.core.types import EnvsState, EpisodeStats, TrainState, Transition
 
 COST_KEY = "cost"
 FINAL_OBS_KEY = "final_obs"
@@ -152,10 +154,45 @@ def _finite_per_env(tree, num_envs: int) -> jax.Array:
 
 
 class RolloutCarry(NamedTuple):
-    env_state: State
-    episode_stats: EpisodeStats
+    """What the unroll scan carries: the envs, the completed episodes' per-env sums ``[B]``
+    and the PRNG key of the policy's samples."""
+
+    envs: EnvsState
     completed: CompletedEpisodes
     key: jax.Array
+
+
+def strongly_typed(tree, dtypes=None):
+    """Leaves cast to ``dtypes`` (default: their own) without JAX's weak types.
+
+    Brax envs mix Python floats into their states, so ``reset`` and ``step`` return leaves that
+    differ in dtype or weak type; a carried state with one fixed signature keeps ``train_step``
+    to a single compilation.
+    """
+    dtypes = dtypes if dtypes is not None else jax.tree.map(lambda x: jnp.asarray(x).dtype, tree)
+    return jax.tree.map(lambda x, d: jnp.asarray(x, d) + jnp.zeros((), d), tree, dtypes)
+
+
+def zero_actions(env: Env, num_envs: int) -> jax.Array:
+    """``[B]`` int32 (an env with ``num_discrete_actions``) or ``[B, action_size]`` float32 zeros:
+    an action batch of the right type, for tracing ``env.step``."""
+    if getattr(env, "num_discrete_actions", None):
+        return jnp.zeros((num_envs,), jnp.int32)
+    return jnp.zeros((num_envs, env.action_size), jnp.float32)
+
+
+def init_envs(env: Env, key: jax.Array, num_envs: int, episode_length: int, action_repeat: int,
+              stagger: bool) -> EnvsState:
+    """The ``num_envs`` envs of ``wrap_for_training``'s ``env`` reset from ``key``, each env's
+    step counter drawn if ``stagger`` (``stagger_episodes``), with the dtypes ``env.step``
+    returns (``strongly_typed``), and zero episode sums; ``[B, ...]`` leaves."""
+    env_state = env.reset(jax.random.split(key, num_envs))
+    if stagger:
+        # fold_in, not another split: the run's other streams stay those of an unstaggered run
+        env_state = stagger_episodes(env_state, jax.random.fold_in(key, 1), episode_length, action_repeat)
+    step_dtypes = jax.tree.map(lambda t: t.dtype, jax.eval_shape(env.step, env_state, zero_actions(env, num_envs)))
+    return EnvsState(env_state=strongly_typed(env_state, step_dtypes),
+                     episode_stats=zero_episode_stats(num_envs))
 
 
 def make_policy_sampler(networks: ActorCritic, normalize_observations: bool,
@@ -235,7 +272,7 @@ def make_unroll(
 
     def step(actor_params, normalizer, carry: RolloutCarry, _):
         key, action_key = jax.random.split(carry.key)
-        state = carry.env_state
+        state = carry.envs.env_state
         # Named scopes label the kernels in a profile (bench/profile_step.py); no runtime cost.
         with jax.named_scope("policy"):
             action, raw_action, log_prob = sample(actor_params, normalizer, state.obs, action_key)
@@ -245,7 +282,7 @@ def make_unroll(
         cost = next_state.info[COST_KEY]
         truncation = next_state.info["truncation"]
         done = next_state.done
-        stats = add_step(carry.episode_stats, next_state.reward, cost, discount)
+        stats = add_step(carry.envs.episode_stats, next_state.reward, cost, discount)
         finished = episode_constraint_value(stats.cost, stats.discounted_cost, stats.length, constraint)
         # an episode cut short by a non-finite reset, or by a time limit it started part-way
         # through (stagger_episodes), is not a sample of J_C
@@ -277,7 +314,7 @@ def make_unroll(
             truncation=truncation,
             next_obs=next_state.info[FINAL_OBS_KEY],
         )
-        return RolloutCarry(next_state, stats, completed, key), transition
+        return RolloutCarry(EnvsState(next_state, stats), completed, key), transition
 
     def unroll(actor_params, normalizer, carry: RolloutCarry) -> Tuple[RolloutCarry, Transition]:
         return jax.lax.scan(
@@ -285,3 +322,18 @@ def make_unroll(
         )
 
     return unroll
+
+
+def make_collect(unroll: Callable, unrolls_per_iteration: int) -> Callable:
+    """Returns ``collect(state, key) -> (RolloutCarry, Transition [U, T, B, ...])``: the
+    ``U = unrolls_per_iteration`` consecutive unrolls of one iteration with ``state``'s policy,
+    from ``state.envs``, with no episode completed yet (``unroll`` from ``make_unroll``)."""
+
+    def collect(state: TrainState, key: jax.Array) -> Tuple[RolloutCarry, Transition]:
+        zero = lambda: jnp.zeros_like(state.envs.episode_stats.reward)  # noqa: E731  [B] per env
+        carry = RolloutCarry(state.envs, CompletedEpisodes(zero(), zero(), zero(), zero()), key)
+        learner = state.learner
+        return jax.lax.scan(lambda c, _: unroll(learner.actor_params, learner.normalizer, c),
+                            carry, None, length=unrolls_per_iteration)
+
+    return collect

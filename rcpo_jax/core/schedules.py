@@ -94,8 +94,8 @@ def lambda_reach(lambda_lr: LearningRate, num_iterations: int) -> float:
     """The most lambda can rise over ``num_iterations`` plain-SGD steps per unit of sustained
     constraint gap: ``sum_k eta1(k)``, since lambda_K <= lambda_0 + sum_k eta1(k) max(0, J_C,k -
     alpha). If fixed-lambda runs show a task needs a larger lambda than reach x gap, RCPO cannot
-    become feasible within that budget whatever its other settings (the PID option's
-    proportional term adds ``pid_kp`` x gap on top)."""
+    become feasible within that budget whatever its other settings (for the "paper" update; the
+    "normalized" update's reach is in log mu: ``lagrange.describe_reach``)."""
     return float(np.sum(as_schedule(lambda_lr).numpy(np.arange(num_iterations))))
 
 

@@ -1,8 +1,10 @@
 """``make_trainer`` / ``make_train``: the pure-functional RCPO trainer.
 
 One iteration (``train_step``), all on the device:
-  rollout (lax.scan) -> penalized reward r - lambda c -> GAE -> actor and critic SGD
-  (lax.scan over epochs x minibatches, one optimizer each) -> lambda step from the J_C estimate.
+  rollout (``rollout.make_collect``: lax.scan of env steps) -> normaliser update -> penalized
+  reward r - lambda c and GAE (``lagrange.shaped_reward``, ``gae.advantages_and_targets``) ->
+  actor and critic SGD (``sgd.make_sgd``: lax.scan over epochs x minibatches) -> J_C estimate ->
+  lambda step (``lagrange.multiplier_step``) -> the non-finite guard (``guard.guard_update``).
 ``train(key)`` is ``init`` followed by a ``lax.scan`` of ``train_step``, so it can be jitted and
 vmapped over seeds.
 
@@ -25,36 +27,34 @@ from jax.sharding import Mesh
 import envs
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, check_divisible_by_devices
+from rcpo_jax.core.gae import advantages_and_targets, max_truncations_per_env, steps_per_episode
 from rcpo_jax.core.guard import guard_update
-from rcpo_jax.core.gae import compute_gae, max_truncations_per_env, steps_per_episode, successor_values
-from rcpo_jax.host.cpu import trainer_deadlock_warning
 from rcpo_jax.core.lagrange import (
     MultiplierRule,
-    MultiplierUpdate,
-    bounded_penalized_reward,
-    initial_integral,
-    lambda_unit,
+    init_multiplier,
+    multiplier_spreads,
     multiplier_step,
-    penalized_reward,
-    project_actor_params,
     rollout_constraint_estimate,
-    rollout_spread,
+    shaped_reward,
 )
-from rcpo_jax.core.losses import actor_loss, critic_loss
 from rcpo_jax.core.networks import ActorCritic, make_actor_critic
 from rcpo_jax.core.rollout import (
     CompletedEpisodes,
     RolloutCarry,
+    init_envs,
+    make_collect,
     make_unroll,
     normalize,
-    stagger_episodes,
+    strongly_typed,
     wrap_for_training,
-    zero_episode_stats,
 )
 from rcpo_jax.core.schedules import as_schedule, per_update_schedule
-from rcpo_jax.core.types import Minibatch, SGDCarry, TrainState, Transition
+from rcpo_jax.core.sgd import make_sgd
+from rcpo_jax.core.types import LearnerState, MultiplierState, TrainState, Transition
+from rcpo_jax.host.cpu import trainer_deadlock_warning
 
 Metrics = Dict[str, jax.Array]
+
 
 @dataclasses.dataclass(frozen=True)
 class Trainer:
@@ -75,8 +75,9 @@ class Trainer:
       state_sharding: the ``TrainState`` of ``NamedSharding`` s of that placement (``None``
         for one device).
       collect: ``(TrainState, key) -> (RolloutCarry, Transition [U, T, B, ...])``, the data
-        collection of one ``train_step`` (``U`` unrolls of ``T`` steps of the ``B`` envs) as it
-        runs there, for timing it apart (``bench/throughput.py``); ``None`` when data-parallel.
+        collection of one ``train_step`` (``U`` unrolls of ``T`` steps of the ``B`` envs,
+        ``rollout.make_collect``) as it runs there, for timing it apart
+        (``bench/throughput.py``); ``None`` when data-parallel.
     """
 
     config: RCPOConfig
@@ -134,17 +135,6 @@ def _adam(cfg: RCPOConfig, rate) -> optax.GradientTransformation:
     return optax.flatten(adam) if cfg.flat_optimizer_state else adam
 
 
-def _strongly_typed(tree, dtypes=None):
-    """Leaves cast to ``dtypes`` (default: their own) without JAX's weak types.
-
-    Brax envs mix Python floats into their states, so ``reset`` and ``step`` return leaves that
-    differ in dtype or weak type; a carried state with one fixed signature keeps ``train_step``
-    to a single compilation.
-    """
-    dtypes = dtypes if dtypes is not None else jax.tree.map(lambda x: jnp.asarray(x).dtype, tree)
-    return jax.tree.map(lambda x, d: jnp.asarray(x, d) + jnp.zeros((), d), tree, dtypes)
-
-
 def trainer_mesh(cfg: RCPOConfig, mesh: Optional[Mesh] = None) -> Optional[Mesh]:
     """The mesh a trainer for ``cfg`` runs on: ``mesh`` if given (its size must be the resolved
     ``num_devices``), else one over the first ``num_devices`` devices, or ``None`` (the
@@ -191,46 +181,90 @@ def constraint_estimate(cfg: RCPOConfig, data: Transition, completed: CompletedE
     return completed_mean(completed.constraint, completed, last_estimate), completed.count > 0
 
 
-def multiplier_spreads(rule: MultiplierRule, data: Transition,
-                       par: parallel.DataParallel) -> Tuple[jax.Array, jax.Array]:
-    """``(reward spread [], cost spread [])`` of the rollout for the "normalized" update (zeros
-    for "paper", which does not read them)."""
-    if rule.update == "normalized":
-        return rollout_spread(data.reward, par), rollout_spread(data.cost, par)
-    return jnp.zeros(()), jnp.zeros(())
+def init_learner(networks: ActorCritic, actor_optimizer: optax.GradientTransformation,
+                 critic_optimizer: optax.GradientTransformation, actor_key: jax.Array,
+                 critic_key: jax.Array, obs_size: int) -> LearnerState:
+    """Fresh networks (initialised from their keys on a ``[1, obs_size]`` observation), their
+    optimizer states and an empty observation normaliser."""
+    dummy_obs = jnp.zeros((1, obs_size), jnp.float32)
+    actor_params = networks.actor.init(actor_key, dummy_obs)
+    critic_params = networks.critic.init(critic_key, dummy_obs)
+    return LearnerState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        actor_opt_state=actor_optimizer.init(actor_params),
+        critic_opt_state=critic_optimizer.init(critic_params),
+        normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
+    )
 
 
-def previous_multiplier_update(state: TrainState) -> MultiplierUpdate:
-    """The multiplier's part of ``state``, as ``multiplier_step`` reads it."""
-    return MultiplierUpdate(state.lagrange_multiplier, state.lagrange_integral, state.smoothed_constraint,
-                            state.multiplier_scale, state.constraint_gap_scale, state.lambda_opt_state)
+def make_init(cfg: RCPOConfig, train_env, networks: ActorCritic,
+              actor_optimizer: optax.GradientTransformation,
+              critic_optimizer: optax.GradientTransformation, obs_size: int) -> Callable:
+    """Returns ``init(key, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState``.
+
+    ``cost_limit`` (alpha), ``lambda_init`` and ``learn_lambda`` default to the config; as
+    arrays they make the state vmappable over limits and over fixed-lambda reward-shaping
+    baselines (``learn_lambda=False`` holds lambda at ``lambda_init``).
+    """
+    rule = cfg.multiplier_rule
+    alpha = cfg.resolved_cost_limit
+
+    def init(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
+        env_key, actor_key, critic_key, rng = jax.random.split(key, 4)
+        multiplier = init_multiplier(
+            rule, jnp.asarray(cfg.lambda_init if lambda_init is None else lambda_init, jnp.float32),
+            jnp.asarray(alpha if cost_limit is None else cost_limit, jnp.float32),
+            jnp.asarray(cfg.learn_lambda if learn_lambda is None else learn_lambda, bool))
+        return TrainState(
+            learner=init_learner(networks, actor_optimizer, critic_optimizer, actor_key, critic_key, obs_size),
+            multiplier=multiplier,
+            envs=init_envs(train_env, env_key, cfg.num_envs, cfg.episode_length, cfg.action_repeat,
+                           cfg.stagger_episodes),
+            last_constraint_estimate=jnp.zeros((), jnp.float32),
+            last_episode_reward=jnp.full((), jnp.nan, jnp.float32),
+            rng=rng,
+            iteration=jnp.zeros((), jnp.int32),
+        )
+
+    return init
 
 
-def next_state(state: TrainState, sgd_carry: SGDCarry, step: MultiplierUpdate, normalizer,
+def update_normalizer(cfg: RCPOConfig, learner: LearnerState, data: Transition,
+                      par: parallel.DataParallel) -> LearnerState:
+    """``learner`` with its normaliser updated by the iteration's ``[U, T, B, obs_size]``
+    observations (over every device's), or as it is with ``normalize_observations`` off."""
+    if not cfg.normalize_observations:
+        return learner
+    with jax.named_scope("normalizer"):
+        return learner.replace(normalizer=running_statistics.update(
+            learner.normalizer, data.obs, pmap_axis_name=par.axis_name))
+
+
+def penalized_advantages(cfg: RCPOConfig, rule: MultiplierRule, networks: ActorCritic,
+                         learner: LearnerState, multiplier: MultiplierState, data: Transition,
+                         max_truncations: int) -> Tuple[jax.Array, jax.Array]:
+    """``(advantages, value_targets)``, ``[U, T, B]`` each: GAE of ``reward_scaling`` x the
+    penalized reward at the current lambda, with the critic of ``learner`` through its
+    normaliser."""
+    value_of = lambda obs: networks.value(  # noqa: E731
+        learner.critic_params, normalize(obs, learner.normalizer, cfg.normalize_observations))
+    rewards = cfg.reward_scaling * shaped_reward(rule, cfg.bounded_penalty, data.reward, data.cost, multiplier)
+    return advantages_and_targets(value_of, data, rewards, max_truncations, cfg.discount, cfg.gae_lambda)
+
+
+def next_state(state: TrainState, learner: LearnerState, multiplier: MultiplierState,
                carry: RolloutCarry, estimate: jax.Array, completed: CompletedEpisodes,
                rng: jax.Array) -> TrainState:
-    """The state after one iteration, before the non-finite guard: new parameters and optimizer
-    states, lambda's step, the normaliser, the envs and their running episode sums, the J_C
-    estimate and the completed episodes' mean reward (the last one kept if none completed)."""
-    episode_reward = completed_mean(completed.reward, completed, state.last_episode_reward)
+    """The state after one iteration, before the non-finite guard: the updated learner and
+    multiplier, the envs after the rollout, the J_C estimate (``[]``) and the completed
+    episodes' mean reward (the last one kept if none completed)."""
     return TrainState(
-        actor_params=sgd_carry.actor_params,
-        critic_params=sgd_carry.critic_params,
-        actor_opt_state=sgd_carry.actor_opt_state,
-        critic_opt_state=sgd_carry.critic_opt_state,
-        lambda_opt_state=step.opt_state,
-        lagrange_multiplier=step.multiplier,
-        lagrange_integral=step.integral,
-        smoothed_constraint=step.smoothed,
-        multiplier_scale=step.scale,
-        constraint_gap_scale=step.gap_scale,
-        normalizer=normalizer,
-        env_state=_strongly_typed(carry.env_state),
-        episode_stats=carry.episode_stats,
-        cost_limit=state.cost_limit,
-        learn_lambda=state.learn_lambda,
+        learner=learner,
+        multiplier=multiplier,
+        envs=carry.envs.replace(env_state=strongly_typed(carry.envs.env_state)),
         last_constraint_estimate=estimate,
-        last_episode_reward=episode_reward,
+        last_episode_reward=completed_mean(completed.reward, completed, state.last_episode_reward),
         rng=rng,
         iteration=state.iteration + 1,
     )
@@ -246,13 +280,14 @@ def iteration_metrics(cfg: RCPOConfig, state: TrainState, proposed: TrainState, 
     a dropped update still shows what went wrong."""
     k = state.iteration
     estimate = proposed.last_constraint_estimate
+    cost_limit = state.multiplier.cost_limit
     return {
         "env_steps": (k + 1) * cfg.env_steps_per_iteration,
         "episode_reward": proposed.last_episode_reward,
         "episode_cost": estimate,
-        "cost_limit": state.cost_limit,
-        "constraint_violation": estimate - state.cost_limit,
-        "lagrange_multiplier": proposed.lagrange_multiplier,
+        "cost_limit": cost_limit,
+        "constraint_violation": estimate - cost_limit,
+        "lagrange_multiplier": proposed.multiplier.value,
         "episodes_completed": completed.count,
         "completed_episode_cost": completed_mean(completed.constraint, completed, jnp.nan),
         "step_reward": par.mean(jnp.mean(data.reward)),
@@ -260,7 +295,7 @@ def iteration_metrics(cfg: RCPOConfig, state: TrainState, proposed: TrainState, 
         "lambda_lr": as_schedule(cfg.resolved_lambda_lr)(k),
         "actor_lr": as_schedule(cfg.actor_lr)(k),
         "critic_lr": as_schedule(cfg.critic_lr)(k),
-        "actor_param_norm": optax.tree.norm(proposed.actor_params),
+        "actor_param_norm": optax.tree.norm(proposed.learner.actor_params),
         "nonfinite_env_resets": completed.nonfinite_resets,
         "update_ok": update_ok,
         **{name: flag.astype(jnp.float32) for name, flag in nonfinite.items()},
@@ -286,206 +321,37 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
       over the devices (before anything is traced).
     """
     mesh = trainer_mesh(cfg, mesh)
-    shards = 1 if mesh is None else mesh.size
-    par = parallel.DataParallel(None if mesh is None else parallel.AXIS, shards)
+    par = parallel.DataParallel(None if mesh is None else parallel.AXIS, 1 if mesh is None else mesh.size)
     base_env = build_env(cfg, env)
-    num_discrete_actions = getattr(base_env, "num_discrete_actions", None)
     train_env = wrap_for_training(base_env, cfg.episode_length, cfg.action_repeat)
     networks = make_networks(cfg, base_env)
-    obs_size = observation_size(base_env)
-    alpha = cfg.resolved_cost_limit
-    constraint = cfg.resolved_constraint
-    actor_optimizer = _adam(cfg, cfg.actor_lr)
-    critic_optimizer = _adam(cfg, cfg.critic_lr)
-    multiplier_rule = cfg.multiplier_rule
-    lambda_optimizer = multiplier_rule.optimizer()
-    unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, constraint,
+    rule = cfg.multiplier_rule
+    actor_optimizer, critic_optimizer = _adam(cfg, cfg.actor_lr), _adam(cfg, cfg.critic_lr)
+    init = make_init(cfg, train_env, networks, actor_optimizer, critic_optimizer, observation_size(base_env))
+    unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, cfg.resolved_constraint,
                          cfg.normalize_observations, par,
                          full_episode_steps=steps_per_episode(cfg.episode_length, cfg.action_repeat))
-    # Per device: its envs' transitions, and its share of each minibatch (all of them on one).
-    num_transitions = cfg.unrolls_per_iteration * cfg.unroll_length * cfg.num_envs // shards
-    minibatch_size = num_transitions // cfg.num_minibatches
-    steps_per_iteration = cfg.unrolls_per_iteration * cfg.unroll_length  # per env
-    max_truncations = max_truncations_per_env(steps_per_iteration, cfg.episode_length, cfg.action_repeat)
-
-    def dummy_action():
-        if num_discrete_actions:
-            return jnp.zeros((cfg.num_envs,), jnp.int32)
-        return jnp.zeros((cfg.num_envs, base_env.action_size), jnp.float32)
-
-    def init(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
-        """A fresh state. ``cost_limit`` (alpha), ``lambda_init`` and ``learn_lambda`` default to
-        the config; as arrays they make the state vmappable over limits and over fixed-lambda
-        reward-shaping baselines (``learn_lambda=False`` holds lambda at ``lambda_init``)."""
-        env_key, actor_key, critic_key, rng = jax.random.split(key, 4)
-        env_state = train_env.reset(jax.random.split(env_key, cfg.num_envs))
-        if cfg.stagger_episodes:
-            # fold_in, not a fifth split: the other streams stay those of an unstaggered run
-            env_state = stagger_episodes(env_state, jax.random.fold_in(env_key, 1),
-                                         cfg.episode_length, cfg.action_repeat)
-        step_dtypes = jax.tree.map(
-            lambda t: t.dtype, jax.eval_shape(train_env.step, env_state, dummy_action()))
-        env_state = _strongly_typed(env_state, step_dtypes)
-        dummy_obs = jnp.zeros((1, obs_size), jnp.float32)
-        actor_params = networks.actor.init(actor_key, dummy_obs)
-        critic_params = networks.critic.init(critic_key, dummy_obs)
-        multiplier = jnp.asarray(cfg.lambda_init if lambda_init is None else lambda_init, jnp.float32)
-        learn_lambda = cfg.learn_lambda if learn_lambda is None else learn_lambda
-        return TrainState(
-            actor_params=actor_params,
-            critic_params=critic_params,
-            actor_opt_state=actor_optimizer.init(actor_params),
-            critic_opt_state=critic_optimizer.init(critic_params),
-            lambda_opt_state=lambda_optimizer.init(multiplier),
-            lagrange_multiplier=multiplier,
-            lagrange_integral=initial_integral(multiplier_rule, multiplier),
-            smoothed_constraint=jnp.full((), jnp.nan, jnp.float32),
-            multiplier_scale=jnp.full((), jnp.nan, jnp.float32),
-            constraint_gap_scale=jnp.zeros((), jnp.float32),
-            normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
-            env_state=env_state,
-            episode_stats=zero_episode_stats(cfg.num_envs),
-            cost_limit=jnp.asarray(alpha if cost_limit is None else cost_limit, jnp.float32),
-            learn_lambda=jnp.asarray(learn_lambda, bool),
-            last_constraint_estimate=jnp.zeros((), jnp.float32),
-            last_episode_reward=jnp.full((), jnp.nan, jnp.float32),
-            rng=rng,
-            iteration=jnp.zeros((), jnp.int32),
-        )
-
-    def collect(state: TrainState, key: jax.Array):
-        """All unrolls of one iteration -> (carry, Transition ``[U, T, B, ...]``)."""
-        zero = lambda: jnp.zeros_like(state.episode_stats.reward)  # noqa: E731  [B] per env
-        carry = RolloutCarry(state.env_state, state.episode_stats,
-                             CompletedEpisodes(zero(), zero(), zero(), zero()), key)
-        return jax.lax.scan(
-            lambda c, _: unroll(state.actor_params, state.normalizer, c),
-            carry, None, length=cfg.unrolls_per_iteration,
-        )
-
-    def advantages_and_targets(critic_params, normalizer, data: Transition, multiplier, multiplier_scale):
-        """GAE on the penalized reward for each unroll; ``[U, T, B]`` arrays."""
-        value_of = lambda obs: networks.value(
-            critic_params, normalize(obs, normalizer, cfg.normalize_observations))
-        if cfg.bounded_penalty:
-            shaped = bounded_penalized_reward(data.reward, data.cost, multiplier,
-                                              lambda_unit(multiplier_rule, multiplier_scale))
-        else:
-            shaped = penalized_reward(data.reward, data.cost, multiplier)
-        rewards = cfg.reward_scaling * shaped
-        # The U unrolls are consecutive steps of the same envs: one value pass over the
-        # observations, plus the final observations of the (few) truncated steps.
-        as_steps = lambda x: x.reshape((steps_per_iteration,) + x.shape[2:])
-        values, next_values = successor_values(
-            value_of, as_steps(data.obs), as_steps(data.next_obs), as_steps(data.truncation),
-            max_truncations)
-        as_unrolls = lambda x: x.reshape(data.reward.shape)
-        gae = jax.vmap(compute_gae, in_axes=(0, 0, 0, 0, 0, None, None))
-        return gae(rewards, as_unrolls(values), as_unrolls(next_values), data.termination,
-                   data.truncation, cfg.discount, cfg.gae_lambda)
-
-    def minibatch_update(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, Metrics]:
-        """One actor and one critic Adam step on a minibatch: the carry with new parameters, optimizer
-        states and key (its ``diagnostic_sums`` as they were), and the losses' ``{name: []}``
-        diagnostics."""
-        key, entropy_key = jax.random.split(carry.key)
-        with jax.named_scope("actor_gradient"):
-            (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-                carry.actor_params, networks, minibatch.normalized_obs, minibatch.raw_action,
-                minibatch.log_prob, minibatch.advantage, par.device_key(entropy_key),
-                cfg.clip_epsilon, cfg.entropy_cost, cfg.normalize_advantage, par)
-            # Gradients averaged before the update: the global minibatch's gradient, and the
-            # same Adam state on every device.
-            actor_grads = par.mean(actor_grads)
-        with jax.named_scope("actor_adam"):
-            updates, actor_opt_state = actor_optimizer.update(
-                actor_grads, carry.actor_opt_state, carry.actor_params)
-            actor_params = project_actor_params(
-                optax.apply_updates(carry.actor_params, updates), cfg.theta_max)
-        with jax.named_scope("critic_gradient"):
-            (critic_value, critic_info), critic_grads = jax.value_and_grad(critic_loss, has_aux=True)(
-                carry.critic_params, networks, minibatch.normalized_obs, minibatch.value_target)
-            critic_grads = par.mean(critic_grads)
-        with jax.named_scope("critic_adam"):
-            updates, critic_opt_state = critic_optimizer.update(
-                critic_grads, carry.critic_opt_state, carry.critic_params)
-            critic_params = optax.apply_updates(carry.critic_params, updates)
-        info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
-        return carry.replace(actor_params=actor_params, critic_params=critic_params,
-                             actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state,
-                             key=key), info
-
-    def sgd_step(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, None]:
-        carry_after, info = minibatch_update(carry, minibatch)
-        # Summed in the carry, not stacked as scan outputs: one small add per minibatch step
-        # instead of one buffer write per diagnostic (a kernel each on a GPU).
-        return carry_after.replace(
-            diagnostic_sums=jax.tree.map(jnp.add, carry.diagnostic_sums, info)), None
-
-    def zero_diagnostics(carry: SGDCarry, flat_batch: Minibatch) -> Metrics:
-        """``{name: 0.}`` for every diagnostic the losses return, found by tracing one minibatch
-        update (nothing runs), so a diagnostic added to a loss needs no list kept beside it."""
-        one_minibatch = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct((minibatch_size,) + x.shape[1:], x.dtype), flat_batch)
-        _, info = jax.eval_shape(minibatch_update, carry, one_minibatch)
-        # float32 sums whatever the loss dtype (a bfloat16 critic): hundreds of steps are added
-        return jax.tree.map(lambda x: jnp.zeros(x.shape, jnp.float32), info)
-
-    def sgd_epoch(carry: SGDCarry, key: jax.Array, flat_batch: Minibatch) -> Tuple[SGDCarry, None]:
-        # Sharded, each device shuffles its own transitions (its own key), so a minibatch is
-        # 1/N of it from every device: a stratified sample of the global batch. On one device
-        # (or a mesh of one) this is the unsharded shuffle.
-        with jax.named_scope("shuffle"):
-            permutation = jax.random.permutation(par.device_key(key), num_transitions)
-            minibatches = jax.tree.map(
-                lambda x: x[permutation].reshape((cfg.num_minibatches, minibatch_size) + x.shape[1:]),
-                flat_batch)
-        return jax.lax.scan(sgd_step, carry, minibatches)
-
-    def sgd(state: TrainState, normalizer, data: Transition, advantages, targets,
-            sgd_key: jax.Array, epoch_key: jax.Array) -> Tuple[SGDCarry, Metrics]:
-        """The epochs of actor and critic minibatch steps -> (carry, ``{name: []}`` means of the
-        losses' diagnostics over the steps and the devices)."""
-        flatten = lambda x: x.reshape((num_transitions,) + x.shape[3:])
-        normalized_obs = normalize(data.obs, normalizer, cfg.normalize_observations)
-        flat_batch = jax.tree.map(
-            flatten, Minibatch(normalized_obs, data.raw_action, data.log_prob, advantages, targets))
-        sgd_carry = SGDCarry(
-            actor_params=state.actor_params, critic_params=state.critic_params,
-            actor_opt_state=state.actor_opt_state, critic_opt_state=state.critic_opt_state,
-            key=sgd_key, diagnostic_sums={})
-        sgd_carry = sgd_carry.replace(diagnostic_sums=zero_diagnostics(sgd_carry, flat_batch))
-        with jax.named_scope("sgd"):
-            sgd_carry, _ = jax.lax.scan(
-                lambda c, k: sgd_epoch(c, k, flat_batch), sgd_carry,
-                jax.random.split(epoch_key, cfg.num_epochs))
-        # means over the epochs' minibatch steps (and the devices); a non-finite loss in any
-        # step makes its sum non-finite
-        return sgd_carry, par.mean(jax.tree.map(
-            lambda x: x / cfg.sgd_updates_per_iteration, sgd_carry.diagnostic_sums))
+    collect = make_collect(unroll, cfg.unrolls_per_iteration)
+    sgd = make_sgd(cfg, networks, actor_optimizer, critic_optimizer, par)
+    max_truncations = max_truncations_per_env(cfg.unrolls_per_iteration * cfg.unroll_length,
+                                              cfg.episode_length, cfg.action_repeat)
 
     def train_step(state: TrainState) -> Tuple[TrainState, Metrics]:
         rng, rollout_key, sgd_key, epoch_key = jax.random.split(state.rng, 4)
         with jax.named_scope("rollout"):
             carry, data = collect(state, rollout_key)
-        normalizer = state.normalizer
-        if cfg.normalize_observations:
-            with jax.named_scope("normalizer"):
-                normalizer = running_statistics.update(normalizer, data.obs, pmap_axis_name=par.axis_name)
+        learner = update_normalizer(cfg, state.learner, data, par)
         with jax.named_scope("gae"):
-            advantages, targets = advantages_and_targets(
-                state.critic_params, normalizer, data, state.lagrange_multiplier,
-                state.multiplier_scale)
-        sgd_carry, sgd_info = sgd(state, normalizer, data, advantages, targets, sgd_key, epoch_key)
+            advantages, targets = penalized_advantages(cfg, rule, networks, learner, state.multiplier,
+                                                       data, max_truncations)
+        learner, sgd_info = sgd(learner, data, advantages, targets, sgd_key, epoch_key)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
         completed = par.sum(jax.tree.map(jnp.sum, carry.completed))
         estimate, has_estimate = constraint_estimate(cfg, data, completed, state.last_constraint_estimate, par)
-        step = multiplier_step(
-            multiplier_rule, previous_multiplier_update(state), estimate, state.cost_limit,
-            has_estimate & state.learn_lambda, state.iteration,
-            *multiplier_spreads(multiplier_rule, data, par))
-        proposed = next_state(state, sgd_carry, step, normalizer, carry, estimate, completed, rng)
+        multiplier = multiplier_step(rule, state.multiplier, estimate, has_estimate, state.iteration,
+                                     *multiplier_spreads(rule, data.reward, data.cost, par))
+        proposed = next_state(state, learner, multiplier, carry, estimate, completed, rng)
         new_state, nonfinite, update_ok = guard_update(state, proposed, sgd_info, par)
         return new_state, iteration_metrics(cfg, state, proposed, data, completed, nonfinite,
                                             update_ok, sgd_info, par)

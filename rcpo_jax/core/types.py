@@ -1,7 +1,20 @@
-"""Carried and collected data: the trajectory batch and the training state."""
+"""Carried and collected data: the trajectory batch and the training state with its parts.
+
+``TrainState`` nests three ``flax.struct`` parts beside four ``[]`` scalars:
+
+  learner     LearnerState      the networks' parameters, their Adam states, the normaliser
+  multiplier  MultiplierState   lambda and what its update carries, alpha, learn_lambda
+  envs        EnvsState         the batched env state and each env's running episode sums
+                                (the one part sharded over devices; ``parallel.SHARDED_FIELDS``)
+  last_constraint_estimate, last_episode_reward, rng, iteration
+
+Code that lists state fields (``guard.GUARDED_STATE_FIELDS``, the checkpoints' finite-field
+check) names them by dotted path, ``"learner.actor_params"``; ``state_field`` reads one.
+"""
 
 from __future__ import annotations
 
+import functools
 from typing import Any, NamedTuple
 
 import jax
@@ -34,43 +47,6 @@ class Transition(NamedTuple):
     next_obs: jax.Array
 
 
-class Minibatch(NamedTuple):
-    """Flattened transitions for the SGD steps, ``[N, ...]`` (``[M, N, ...]`` stacked as
-    minibatches).
-
-    Attributes:
-      normalized_obs: ``[N, obs_size]`` observations through the iteration's normaliser.
-      raw_action: ``[N, action_size]`` or ``[N]`` int32, as in ``Transition``.
-      log_prob: ``[N]`` behaviour log-probabilities.
-      advantage: ``[N]`` GAE advantages of the penalized reward.
-      value_target: ``[N]`` the critic's regression targets.
-    """
-
-    normalized_obs: jax.Array
-    raw_action: jax.Array
-    log_prob: jax.Array
-    advantage: jax.Array
-    value_target: jax.Array
-
-
-@struct.dataclass
-class SGDCarry:
-    """What the SGD scan carries across minibatch steps.
-
-    Attributes:
-      actor_params, critic_params, actor_opt_state, critic_opt_state: as in ``TrainState``.
-      key: PRNG key for the entropy samples.
-      diagnostic_sums: ``{name: []}`` running sums of the per-step loss diagnostics.
-    """
-
-    actor_params: Any
-    critic_params: Any
-    actor_opt_state: Any
-    critic_opt_state: Any
-    key: jax.Array
-    diagnostic_sums: Any
-
-
 @struct.dataclass
 class EpisodeStats:
     """Per-env running sums of the current episode, ``[B]`` each."""
@@ -83,46 +59,95 @@ class EpisodeStats:
 
 
 @struct.dataclass
-class TrainState:
-    """Everything a run carries from one iteration to the next.
+class LearnerState:
+    """The actor-critic learner: what the SGD epochs update, and the observation normaliser they
+    read (updated once per iteration, before them).
 
     Attributes:
       actor_params, critic_params: network parameters theta and v.
-      actor_opt_state, critic_opt_state, lambda_opt_state: the three optax states.
-      lagrange_multiplier: ``[]`` lambda, always in [0, lambda_max].
-      lagrange_integral: ``[]`` the integral term of lambda's update: I in lambda units ("paper";
-        equal to lambda unless the PID terms are on) or log mu_I ("normalized").
-      smoothed_constraint: ``[]`` moving average the PID terms read: of J_C ("paper") or of the
-        normalized violation ("normalized"); NaN before any estimate.
-      multiplier_scale: ``[]`` kappa, lambda's unit in the "normalized" update (NaN until set).
-      constraint_gap_scale: ``[]`` the "normalized" update's largest |J_C - alpha| so far.
+      actor_opt_state, critic_opt_state: their optax (Adam) states.
       normalizer: running observation statistics (brax ``running_statistics``).
-      env_state: batched ``brax.envs.State`` of the ``num_envs`` envs.
-      episode_stats: running sums of each env's current episode.
-      cost_limit: ``[]`` alpha of this run (an array, so runs with different limits vmap).
-      learn_lambda: ``[]`` bool; false for the reward-shaping baseline with lambda held fixed.
-      last_constraint_estimate: ``[]`` latest J_C estimate (reused if none is available).
-      last_episode_reward: ``[]`` mean reward of the latest completed episodes (NaN before any).
-      rng: PRNG key for the next iteration.
-      iteration: ``[]`` int32 count k of completed iterations.
     """
 
     actor_params: Any
     critic_params: Any
     actor_opt_state: Any
     critic_opt_state: Any
-    lambda_opt_state: Any
-    lagrange_multiplier: jax.Array
-    lagrange_integral: jax.Array
-    smoothed_constraint: jax.Array
-    multiplier_scale: jax.Array
-    constraint_gap_scale: jax.Array
     normalizer: RunningStatisticsState
-    env_state: Any
-    episode_stats: EpisodeStats
+
+
+@struct.dataclass
+class MultiplierState:
+    """Lambda and everything its update (``lagrange.multiplier_step``) reads and writes.
+
+    Attributes (``[]`` each, but ``opt_state``):
+      value: lambda, always in [0, lambda_max] ("paper") or [0, lambda_max x kappa]
+        ("normalized"); the next iteration's penalized reward reads it.
+      integral: the integral term: lambda itself for "paper" (Algorithm 1 has no other term),
+        log mu_I for "normalized".
+      smoothed: the "normalized" update's moving average of the violation v (NaN before the
+        first estimate, and always for "paper").
+      kappa: lambda's unit in the "normalized" update, reward spread / cost spread of the first
+        rollout with a cost spread (NaN until then, and always for "paper").
+      gap_scale: the "normalized" update's G, the (decayed) largest |J_C - alpha| so far (0
+        before any).
+      opt_state: the "paper" update's SGD state (its step count indexes eta1(k)).
+      cost_limit: alpha of this run (an array, so runs with different limits vmap).
+      learn_lambda: bool; false for the reward-shaping baseline with lambda held fixed.
+    """
+
+    value: jax.Array
+    integral: jax.Array
+    smoothed: jax.Array
+    kappa: jax.Array
+    gap_scale: jax.Array
+    opt_state: Any
     cost_limit: jax.Array
     learn_lambda: jax.Array
+
+
+@struct.dataclass
+class EnvsState:
+    """The ``num_envs`` training envs, ``[B, ...]`` leaves (sharded along ``B`` over devices).
+
+    Attributes:
+      env_state: batched ``brax.envs.State`` of the training env (``rollout.wrap_for_training``).
+      episode_stats: running sums of each env's current episode.
+    """
+
+    env_state: Any
+    episode_stats: EpisodeStats
+
+
+@struct.dataclass
+class TrainState:
+    """Everything a run carries from one iteration to the next.
+
+    Attributes:
+      learner: parameters, optimizer states and normaliser (``LearnerState``).
+      multiplier: lambda and its update's state (``MultiplierState``).
+      envs: the training envs and their running episode sums (``EnvsState``).
+      last_constraint_estimate: ``[]`` latest J_C estimate (reused if none is available).
+      last_episode_reward: ``[]`` mean reward of the latest completed episodes (NaN before any).
+      rng: PRNG key for the next iteration.
+      iteration: ``[]`` int32 count k of completed iterations.
+    """
+
+    learner: LearnerState
+    multiplier: MultiplierState
+    envs: EnvsState
     last_constraint_estimate: jax.Array
     last_episode_reward: jax.Array
     rng: jax.Array
     iteration: jax.Array
+
+
+def state_field(state, path: str):
+    """The part of ``state`` at the dotted ``path`` (``"multiplier.value"``, ``"envs"``)."""
+    return functools.reduce(getattr, path.split("."), state)
+
+
+def replace_state_field(state, path: str, value):
+    """``state`` with the part at the dotted ``path`` replaced by ``value`` (a new state)."""
+    name, _, rest = path.partition(".")
+    return state.replace(**{name: replace_state_field(getattr(state, name), rest, value) if rest else value})

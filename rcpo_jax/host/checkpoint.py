@@ -43,20 +43,22 @@ from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
 from rcpo_jax.core.train import make_trainer
+from rcpo_jax.core.types import state_field
 from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 STATE_ITEM, META_ITEM = "state", "meta"
 _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)
 """Config fields a resume may change: they do not enter the math of any iteration (schedules
 are indexed by the iteration k, not by the run's length), only how many iterations run."""
-# TrainState fields that must be finite to be saved: those the per-update guard checks, and the
-# constant cost limit. env_state is guarded by the env reset; last_episode_reward and
-# smoothed_constraint are NaN by design until the first episode or estimate.
-_MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields) + ("cost_limit",)
+# TrainState fields (dotted paths) that must be finite to be saved: those the per-update guard
+# checks, and the constant cost limit. envs.env_state is guarded by the env reset;
+# last_episode_reward, multiplier.smoothed and multiplier.kappa are NaN by design until the first
+# episode or estimate.
+_MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields) + ("multiplier.cost_limit",)
 
 
 class CheckpointError(RuntimeError):
@@ -123,10 +125,10 @@ def abstract_state(trainer, device: Optional[jax.Device] = None):
 
 
 def nonfinite_fields(state) -> List[str]:
-    """Names of the ``TrainState`` fields (of ``_MUST_BE_FINITE``) holding a NaN or inf."""
+    """Paths of the ``TrainState`` fields (of ``_MUST_BE_FINITE``) holding a NaN or inf."""
     bad = []
     for name in _MUST_BE_FINITE:
-        leaves = [x for x in jax.tree.leaves(getattr(state, name))
+        leaves = [x for x in jax.tree.leaves(state_field(state, name))
                   if np.issubdtype(getattr(x, "dtype", None) or np.asarray(x).dtype, np.floating)]
         if not all(_all_finite(x) for x in leaves):
             bad.append(name)

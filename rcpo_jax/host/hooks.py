@@ -17,7 +17,7 @@ Row = Dict[str, Any]
 
 class NonFiniteError(RuntimeError):
     """Training produced a non-finite value in a guarded part of an update (a loss, parameters,
-    an optimizer state, lambda, the normaliser, ...: ``core.train.GUARDED_NAMES``); the message
+    an optimizer state, lambda, the normaliser, ...: ``core.guard.GUARDED_NAMES``); the message
     names which."""
 
 
