@@ -195,7 +195,7 @@ def _row(member, kind, seed, method, reward, cost, alpha, optimum, metrics, seco
             "reward": float(reward), "cost": float(cost), "cost_limit": float(alpha),
             "optimal_reward": float(optimum["reward"]), **verdict,
             "final_lambda": float(lam[-1]), "max_lambda": float(np.max(lam)),
-            "tail_estimate": float(np.nanmean(metrics["episode_cost"][-tail:])),
+            "tail_estimate": float(np.nanmean(metrics["constraint_estimate"][-tail:])),
             "iterations": int(lam.shape[0]), "group_seconds": float(seconds)}
 
 

@@ -12,7 +12,7 @@ group, averaged over seeds:
   final_reward     the episode reward averaged over the last 10% of iterations (``sweep.tail_mean``);
   final_cost, final_lambda  J_C and lambda over the same tail.
 
-J_C,k is the estimate that drove lambda at iteration k (the logged ``episode_cost``), so the area measures what the multiplier reacted to, not a separate evaluation.
+J_C,k is the estimate that drove lambda at iteration k (the logged ``constraint_estimate``), so the area measures what the multiplier reacted to, not a separate evaluation.
 
 Tasks (all run on a CPU in minutes):
   bandit       reward a, cost a^2, alpha 0.25: a* = 0.5, lambda* = 1 (the test suite's setting).
@@ -61,8 +61,8 @@ GROUPS = ("paper", "normalized")
 
 def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:
     """Per-member figures from ``run_sweep``'s ``{name: [M, iterations]}`` metrics."""
-    steps = np.broadcast_to(cfg.num_timesteps / cfg.num_iterations, metrics["episode_cost"].shape)
-    return summarize_curves(cfg.resolved_cost_limit, metrics["episode_cost"], steps,
+    steps = np.broadcast_to(cfg.num_timesteps / cfg.num_iterations, metrics["constraint_estimate"].shape)
+    return summarize_curves(cfg.resolved_cost_limit, metrics["constraint_estimate"], steps,
                             metrics["lagrange_multiplier"], metrics["episode_reward"])
 
 
@@ -106,7 +106,7 @@ def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     n = min(logged[m["name"]]["env_steps"].size for m in chosen)
     curve = lambda key: np.stack([logged[m["name"]][key][:n] for m in chosen])
     steps = np.diff(curve("env_steps"), axis=1, prepend=0.0)
-    out = summarize_curves(alphas.pop(), curve("episode_cost"), steps, curve("lagrange_multiplier"),
+    out = summarize_curves(alphas.pop(), curve("constraint_estimate"), steps, curve("lagrange_multiplier"),
                            curve("episode_reward"))
     out.update(members=[m["name"] for m in chosen], iterations=n,
                env_steps=float(curve("env_steps")[:, -1].min()))
@@ -153,7 +153,7 @@ def main(argv=None) -> int:
             figures["wall_s"] = time.perf_counter() - start
             report["tasks"][task]["groups"][group] = figures
             curves[task][group] = {k: result.metrics[k] for k in
-                                   ("episode_cost", "lagrange_multiplier", "episode_reward")}
+                                   ("constraint_estimate", "lagrange_multiplier", "episode_reward")}
             print(f"{task:10s} {group:10s} {_figures_line(figures)} (alpha {cfg.resolved_cost_limit:g})"
                   f"  [{figures['wall_s']:.0f} s]", flush=True)
     (out_dir / "lambda_dynamics.json").write_text(json.dumps(report, indent=2) + "\n")
@@ -200,7 +200,7 @@ def plot(report, curves, path: pathlib.Path) -> None:
         alpha = report["tasks"][task]["cost_limit"]
         for group, color in zip(GROUPS, ("tab:blue", "tab:orange")):
             m = curves[task][group]
-            for col, values in enumerate((m["episode_cost"], m["lagrange_multiplier"])):
+            for col, values in enumerate((m["constraint_estimate"], m["lagrange_multiplier"])):
                 ax = axes[row, col]
                 x = np.arange(values.shape[1])
                 ax.plot(x, np.nanmean(values, axis=0), color=color, label=group)

@@ -47,7 +47,7 @@ from rcpo_jax.host.results import load_pooled_sweep, sweep_folders  # noqa: E402
 from rcpo_jax.host.sweep import Member, group_results, member_result  # noqa: E402
 
 # The curves ``member_result`` and the plot read; a member that logged nothing gets them empty.
-NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps")}
+NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "constraint_estimate", "lagrange_multiplier", "env_steps")}
 
 
 def load_sweep(folder) -> Dict[str, object]:
@@ -124,7 +124,7 @@ def plot(tasks: List[Dict[str, object]], path: pathlib.Path) -> None:
             steps = task["curves"][names[0]]["env_steps"][:n] / 1e6
             label = task["groups"][[g["group"] for g in task["groups"]].index(group)]["label"]
             style = dict(color=f"C{g_index}", lw=2.2 if group.startswith("rcpo") else 1.2)
-            for row, key in enumerate(("episode_reward", "episode_cost", "lagrange_multiplier")):
+            for row, key in enumerate(("episode_reward", "constraint_estimate", "lagrange_multiplier")):
                 values = np.stack([task["curves"][name][key][:n] for name in names])
                 ax = axes[row, col]
                 ax.plot(steps, values.mean(0), label=label if row == 0 else None, **style)

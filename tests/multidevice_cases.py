@@ -106,7 +106,7 @@ def replication() -> dict:
     state, metrics = train(cfg)
     return {"identical": replicas_identical(state),
             "finite": bool(all(np.all(np.isfinite(np.asarray(metrics[k])))
-                               for k in ("policy_loss", "value_loss", "lagrange_multiplier")))}
+                               for k in ("actor_loss", "critic_loss", "lagrange_multiplier")))}
 
 
 def errors() -> dict:

@@ -31,11 +31,11 @@ def test_ant_train_steps_give_finite_metrics(ant_run):
     cfg, _, state, rows, step = ant_run
     assert len(rows) == 2
     for row in rows:
-        for name in ("episode_cost", "lagrange_multiplier", "policy_loss", "value_loss", "entropy",
+        for name in ("constraint_estimate", "lagrange_multiplier", "actor_loss", "critic_loss", "entropy",
                      "step_reward", "step_cost"):
             assert np.isfinite(row[name]), name
         # The torque penalty is mean |a| over actuators: in [0, 1].
-        assert 0.0 < row["episode_cost"] <= 1.0
+        assert 0.0 < row["constraint_estimate"] <= 1.0
     # Episodes are 6 steps and each iteration runs 8 per env. The first, staggered episode of an
     # env whose counter started at k ends after 6 - k steps and does not count; its next ends a
     # full one by step 12 - k <= 12, so in 16 steps every env completes at least one.

@@ -70,7 +70,7 @@ def test_tiny_run_writes_the_run_folder(tmp_path, capsys):
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert len(rows) == 10
     assert [r["env_steps"] for r in rows] == [16 * (i + 1) for i in range(10)]
-    for key in ("episode_reward", "episode_cost", "lagrange_multiplier", "actor_lr"):
+    for key in ("episode_reward", "constraint_estimate", "lagrange_multiplier", "actor_lr"):
         assert rows[-1][key] is not None
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["final"]["env_steps"] == 160

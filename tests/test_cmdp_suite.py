@@ -30,7 +30,7 @@ def relative_trajectories(method: str):
     alphas = np.array([i.cost_limit for i in instances])
     _, _, metrics, _ = suite.train_group(suite.random_config(method, ITERATIONS), instances, seeds=1)
     lam = np.asarray(metrics["lagrange_multiplier"]) * SCALES[:, None]
-    ratio = np.asarray(metrics["episode_cost"]) / alphas[:, None]
+    ratio = np.asarray(metrics["constraint_estimate"]) / alphas[:, None]
     return lam, ratio
 
 

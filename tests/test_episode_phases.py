@@ -84,9 +84,9 @@ def test_lockstep_rollout_estimate_swings_with_the_phase_and_staggered_does_not(
     from the first time limit on (step 10, iteration 5) every iteration sees all phases: 1 within
     sampling noise (sd ~0.13 at 256 envs)."""
     _, lockstep = run(clock_config(False))
-    np.testing.assert_allclose(lockstep["episode_cost"], [5.0, 0, 0, 0, 0] * 2 + [5.0, 0])
+    np.testing.assert_allclose(lockstep["constraint_estimate"], [5.0, 0, 0, 0, 0] * 2 + [5.0, 0])
     _, staggered = run(clock_config(True))
-    cost = staggered["episode_cost"]
+    cost = staggered["constraint_estimate"]
     assert cost[0] >= 5.0  # all first steps, and the second starts of envs whose counter began at 9
     assert np.all(np.abs(cost[5:] - 1.0) < 0.5), cost
     assert abs(cost[5:].mean() - 1.0) < 0.15  # lockstep's mean over whole periods is 1 too
@@ -101,7 +101,7 @@ def test_episodes_started_part_way_are_not_samples_of_the_constraint_or_reward()
     counted = metrics["episodes_completed"] > 0
     # the first 8 steps end partial episodes only; full ones end from step 10 (iteration 4) on
     assert not counted[:4].any() and counted[4:].all()
-    np.testing.assert_allclose(metrics["completed_episode_cost"][counted], 1.0)
+    np.testing.assert_allclose(metrics["episode_cost"][counted], 1.0)
     np.testing.assert_allclose(metrics["episode_reward"][counted], float(EPISODE_LENGTH))
     offsets = np.asarray(first.envs.env_state.info["steps"]).astype(int)
     first_end = np.where(offsets == 0, EPISODE_LENGTH, EPISODE_LENGTH - offsets)  # partial unless 0

@@ -25,7 +25,7 @@ def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
     # J_C is 0.1 above alpha for the first 5 of 10 iterations of 2,000 env steps: area 1e-3.
     # The second seed logged only 8 iterations (cut by a time limit): both are cut to 8.
     def rows(iterations, peak):
-        return [dict(episode_cost=alpha + (0.1 if k < 5 else -0.02), lagrange_multiplier=peak * min(k, 5) / 5,
+        return [dict(constraint_estimate=alpha + (0.1 if k < 5 else -0.02), lagrange_multiplier=peak * min(k, 5) / 5,
                      episode_reward=float(k), env_steps=2000.0 * (k + 1)) for k in range(iterations)]
     members = [_member(tmp_path, "rcpo_alpha0.12_seed0", "rcpo_alpha0.12", "rcpo", alpha, rows(10, 1.0)),
                _member(tmp_path, "rcpo_alpha0.12_seed1", "rcpo_alpha0.12", "rcpo", alpha, rows(8, 2.0)),
@@ -52,7 +52,7 @@ def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
 def test_several_folders_pool_their_members(tmp_path):
     # seeds 0 and 1 of one setting run as two sweeps: pooled, each keeps its own figures
     alpha = 0.25
-    rows = lambda excess: [dict(episode_cost=alpha + excess, lagrange_multiplier=1.0, episode_reward=1.0,  # noqa: E731
+    rows = lambda excess: [dict(constraint_estimate=alpha + excess, lagrange_multiplier=1.0, episode_reward=1.0,  # noqa: E731
                                 env_steps=1000.0 * (k + 1)) for k in range(4)]
     folders = []
     for seed, excess in enumerate((0.1, 0.3)):
@@ -79,6 +79,6 @@ def test_several_folders_pool_their_members(tmp_path):
 def _only_baselines(tmp_path):
     folder = tmp_path / "baselines"
     members = [_member(folder, "fixed_lambda0_seed0", "fixed_lambda0", "fixed_lambda", 0.1,
-                       [dict(episode_cost=0.2, lagrange_multiplier=0.0, episode_reward=1.0, env_steps=10.0)])]
+                       [dict(constraint_estimate=0.2, lagrange_multiplier=0.0, episode_reward=1.0, env_steps=10.0)])]
     (folder / "sweep.json").write_text(json.dumps({"members": members}))
     return folder

@@ -42,10 +42,10 @@ def test_csv_has_one_row_per_iteration_with_the_metric_columns(cli_run):
         header = next(csv.reader(f))
     assert len(table) == len(rows) == 10
     assert header[:len(results.LEADING_COLUMNS)] == list(results.LEADING_COLUMNS)
-    for name in ("policy_loss", "value_loss", "entropy", "approx_kl", "actor_param_norm"):
+    for name in ("actor_loss", "critic_loss", "entropy", "approx_kl", "actor_param_norm"):
         assert name in header, name
     for csv_row, json_row in zip(table, rows):
-        for name in ("env_steps", "episode_cost", "lagrange_multiplier", "lambda_lr", "actor_lr",
+        for name in ("env_steps", "constraint_estimate", "lagrange_multiplier", "lambda_lr", "actor_lr",
                      "critic_lr", "wall_time"):
             assert float(csv_row[name]) == pytest.approx(json_row[name], rel=1e-12), name
     # The learning rates are the ones in force at each update (constant here: the flags' values).
@@ -58,10 +58,10 @@ def test_tensorboard_events_hold_every_metric_the_rates_and_the_config(cli_run):
     assert len(event_files) == 1
     scalars = results.read_tensorboard_scalars(run_dir / "tensorboard")
     steps = np.array([r["env_steps"] for r in rows])
-    for name, tag in (("episode_cost", "rcpo/episode_cost"), ("lagrange_multiplier", "rcpo/lagrange_multiplier"),
+    for name, tag in (("constraint_estimate", "rcpo/constraint_estimate"), ("lagrange_multiplier", "rcpo/lagrange_multiplier"),
                       ("cost_limit", "rcpo/cost_limit"), ("lambda_lr", "lr/lambda_lr"),
                       ("actor_lr", "lr/actor_lr"), ("critic_lr", "lr/critic_lr"),
-                      ("policy_loss", "loss/policy_loss")):
+                      ("actor_loss", "loss/actor_loss"), ("episode_cost", "rcpo/episode_cost")):
         tb_steps, values = scalars[tag]
         np.testing.assert_array_equal(tb_steps, steps, err_msg=tag)
         np.testing.assert_allclose(values, [r[name] for r in rows], rtol=1e-6, err_msg=tag)
@@ -100,7 +100,7 @@ def _ctx(tmp_path, iterations=10, train_seconds=0.0):
 
 def _row(iteration, **extra):
     row = {"iteration": iteration, "env_steps": 16.0 * iteration, "steps_this_run": 16.0 * iteration,
-           "episode_reward": 0.5, "episode_cost": 0.2, "cost_limit": 0.25,
+           "episode_reward": 0.5, "constraint_estimate": 0.2, "cost_limit": 0.25,
            "lagrange_multiplier": 0.1, "wall_time": 1.0}
     row.update(extra)
     return row

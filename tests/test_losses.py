@@ -60,4 +60,4 @@ def test_critic_loss_is_half_mean_squared_error():
     targets = jnp.array([0.0, 4.0, 0.0])
     loss, info = critic_loss(values, stub_networks(), None, targets)
     assert float(loss) == pytest.approx(0.5 * (1 + 4 + 0) / 3)
-    assert float(info["value_loss"]) == float(loss)
+    assert info == {}  # the loss itself is the critic's one diagnostic (critic_loss)

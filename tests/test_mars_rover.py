@@ -56,4 +56,4 @@ def test_rcpo_mars_rover_is_feasible_and_reaches_the_goal(preset_config):
     # The multiplier had to rise above lambda* to push the policy off the rim.
     assert float(np.max(metrics["lagrange_multiplier"])) > 0.63
     # Early on the constraint was violated (the unconstrained rim route): lambda did real work.
-    assert float(np.max(metrics["episode_cost"][10:100])) > alpha
+    assert float(np.max(metrics["constraint_estimate"][10:100])) > alpha

@@ -88,7 +88,7 @@ def test_nonfinite_physics_is_reset_counted_and_training_stays_finite():
     assert resets[2] == poisoned and resets.sum() == resets[2]
     np.testing.assert_array_equal(metrics["update_ok"], True)
     for name, values in metrics.items():
-        if name != "completed_episode_cost":
+        if name != "episode_cost":
             assert np.all(np.isfinite(values)), name
         if name.startswith("nonfinite_") and name != "nonfinite_env_resets":
             assert not np.any(values), name

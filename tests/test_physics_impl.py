@@ -234,9 +234,9 @@ def test_warp_trains_ant_on_cpu():
     step = jax.jit(trainer.train_step)
     for _ in range(cfg.num_iterations):
         state, metrics = step(state)
-        for name in ("episode_cost", "lagrange_multiplier", "policy_loss", "value_loss"):
+        for name in ("constraint_estimate", "lagrange_multiplier", "actor_loss", "critic_loss"):
             assert np.isfinite(metrics[name]), name
-    assert 0.0 < float(metrics["episode_cost"]) <= 1.0
+    assert 0.0 < float(metrics["constraint_estimate"]) <= 1.0
     assert float(metrics["lagrange_multiplier"]) > 0.0
     assert step._cache_size() == 1
     flags = int(np.bitwise_or.reduce(np.asarray(state.envs.env_state.pipeline_state._impl.overflow)))

@@ -36,7 +36,7 @@ def write_run(run_dir: pathlib.Path, iterations=30, chunk=5, alpha=0.25, seed=0,
         rows.append({
             "iteration": k, "env_steps": 16 * k, "steps_this_run": 16 * k, "wall_time": wall,
             "episode_reward": None if k == 1 else float(np.tanh(k / 10) + 0.05 * rng.normal()),
-            "episode_cost": float(0.5 * np.exp(-k / 10) + 0.2),
+            "constraint_estimate": float(0.5 * np.exp(-k / 10) + 0.2),
             "cost_limit": alpha if cost_limit is None else cost_limit,
             "lagrange_multiplier": float(0.02 * k),
         })
@@ -95,7 +95,7 @@ def write_sweep(sweep_dir: pathlib.Path):
                             "cost_limit": alpha})
             results.append({"member": name, "group": group, "label": label, "kind": kind,
                             "cost_limit": alpha, "final_reward": rows[-1]["episode_reward"],
-                            "final_cost": rows[-1]["episode_cost"] + 0.1 * i})
+                            "final_cost": rows[-1]["constraint_estimate"] + 0.1 * i})
     (sweep_dir / "sweep.json").write_text(json.dumps({"members": members}))
     (sweep_dir / "results.json").write_text(json.dumps(results))
     (sweep_dir / "config.json").write_text(json.dumps({"env": "bandit", "cost": "square"}))

@@ -59,7 +59,7 @@ def test_each_member_matches_the_single_run_with_its_seed_and_settings(swept):
         _, single = train(jax.random.PRNGKey(member["seed"]), member["cost_limit"],
                           member["lambda_init"], member["learn_lambda"])
         swept_metrics = load_metrics(run_dir / "members" / member["name"])
-        for name in ("lagrange_multiplier", "episode_cost"):
+        for name in ("lagrange_multiplier", "constraint_estimate"):
             np.testing.assert_allclose(swept_metrics[name], np.asarray(single[name]), rtol=2e-3,
                                        atol=1e-5, err_msg=f"{member['name']}: {name}")
         if not member["learn_lambda"]:
@@ -78,7 +78,7 @@ def test_an_rcpo_member_matches_the_cli_single_run_of_its_config(swept, tmp_path
     run_training(member_cfg, tmp_path / "single", [JsonlLogger()], log_every=20)
     single = load_metrics(tmp_path / "single")
     member = load_metrics(run_dir / "members" / name)
-    for metric in ("lagrange_multiplier", "episode_cost"):
+    for metric in ("lagrange_multiplier", "constraint_estimate"):
         np.testing.assert_allclose(member[metric], single[metric], rtol=2e-3, atol=1e-5, err_msg=metric)
 
 
@@ -95,7 +95,7 @@ def test_results_table_is_printed_and_saved(swept):
     for row in results:
         metrics = load_metrics(run_dir / "members" / row["member"])
         tail = max(1, int(np.ceil(sweep.TAIL_FRACTION * cfg.num_iterations)))
-        assert row["final_cost"] == pytest.approx(np.mean(metrics["episode_cost"][-tail:]))
+        assert row["final_cost"] == pytest.approx(np.mean(metrics["constraint_estimate"][-tail:]))
         assert row["feasible"] == (row["final_cost"] <= row["cost_limit"])
         assert row["status"] == "ok"
     with open(run_dir / "groups.csv", newline="") as f:

@@ -28,7 +28,7 @@ def _write_sweep(folder: pathlib.Path, finals: dict, alpha: float = 0.25, iterat
                                 lambda_init=lam, learn_lambda=kind == "rcpo", group=group,
                                 label=group))
             ramp = np.minimum(np.arange(1, iterations + 1) / (iterations / 2), 1.0)
-            rows = [dict(episode_reward=float(reward * f), episode_cost=float(1.0 - (1.0 - cost) * f),
+            rows = [dict(episode_reward=float(reward * f), constraint_estimate=float(1.0 - (1.0 - cost) * f),
                          lagrange_multiplier=lam, env_steps=1000.0 * (k + 1)) for k, f in enumerate(ramp)]
             (folder / "members" / name).mkdir(parents=True)
             (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))

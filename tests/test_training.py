@@ -66,14 +66,14 @@ def test_without_the_constraint_the_policy_goes_past_the_feasible_optimum():
     # the normalized update's floor: mu at MIN_RELATIVE_MULTIPLIER x mu_0, lambda = kappa x mu
     floor = MIN_RELATIVE_MULTIPLIER * cfg.multiplier_init * float(state.multiplier.kappa)
     assert float(metrics["lagrange_multiplier"][-1]) == pytest.approx(floor, rel=1e-4)
-    assert float(metrics["episode_cost"][-1]) > ALPHA
+    assert float(metrics["constraint_estimate"][-1]) > ALPHA
 
 
 def test_zero_cost_limit_stays_finite():
     cfg = bandit_config(cost_limit=0.0, iterations=50, lambda_max=5.0)
     state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
     for name, values in metrics.items():
-        if name != "completed_episode_cost":
+        if name != "episode_cost":
             assert np.all(np.isfinite(values)), name
     assert 0 < float(metrics["lagrange_multiplier"][-1]) <= 5.0
 
@@ -87,7 +87,7 @@ def test_same_seed_gives_identical_metrics_and_vmap_member_matches_single_run(tw
     for name in first:
         np.testing.assert_array_equal(first[name], second[name], err_msg=name)
     _, other = train(jax.random.PRNGKey(4))
-    assert not np.array_equal(first["episode_cost"], other["episode_cost"])
+    assert not np.array_equal(first["constraint_estimate"], other["constraint_estimate"])
     # A member of a vmapped run is the single run with that key (up to float reassociation).
     keys = jnp.stack([jax.random.PRNGKey(3), jax.random.PRNGKey(4)])
     _, batched = jax.jit(jax.vmap(rcpo_jax.make_train(short)))(keys)
@@ -169,7 +169,7 @@ def test_flat_optimizer_state_gives_the_same_training():
 
 def test_metrics_have_one_row_per_iteration(two_seed_run):
     cfg, _, metrics = two_seed_run
-    for name in ("episode_reward", "episode_cost", "lagrange_multiplier", "env_steps"):
+    for name in ("episode_reward", "constraint_estimate", "lagrange_multiplier", "env_steps"):
         assert metrics[name].shape == (2, cfg.num_iterations), name
     np.testing.assert_array_equal(
         metrics["env_steps"][0], cfg.env_steps_per_iteration * np.arange(1, cfg.num_iterations + 1))
@@ -211,7 +211,7 @@ def test_bfloat16_critic_converges_to_the_same_optimum():
     tail = cfg.num_iterations // 5
     lam = float(np.mean(metrics["lagrange_multiplier"][:, -1]))
     assert 0.8 < lam < 1.25, f"mean lambda {lam}, expected about lambda* = 1"
-    constraint = float(np.mean(metrics["episode_cost"][:, -tail:]))
+    constraint = float(np.mean(metrics["constraint_estimate"][:, -tail:]))
     assert constraint <= ALPHA + 0.03, f"mean J_C {constraint} > alpha {ALPHA} + 0.03"
     actions = [greedy_action(cfg, jax.tree.map(lambda x: x[seed], states)) for seed in range(4)]
     assert abs(np.mean(actions) - np.sqrt(ALPHA)) < 0.15, f"greedy actions {actions}, a* = 0.5"

@@ -19,11 +19,11 @@ def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="vel
     """RCPO members, one per (reward, cost) in ``finals`` (a seed each), flat at those values;
     member k's clock ends at 10 x (k + 1) seconds."""
     members = []
-    for seed, (reward, episode_cost) in enumerate(finals):
+    for seed, (reward, constraint_estimate) in enumerate(finals):
         name = f"rcpo_alpha25_seed{seed}"
         members.append(dict(index=seed, name=name, kind="rcpo", seed=seed, cost_limit=25.0,
                             lambda_init=0.0, learn_lambda=True, group="rcpo_alpha25", label="RCPO"))
-        rows = [dict(episode_reward=reward, episode_cost=episode_cost, lagrange_multiplier=0.5,
+        rows = [dict(episode_reward=reward, constraint_estimate=constraint_estimate, lagrange_multiplier=0.5,
                      env_steps=1000.0 * (k + 1), wall_time=10.0 * (seed + 1) * (k + 1) / iterations)
                 for k in range(iterations)]
         (folder / "members" / name).mkdir(parents=True)

@@ -121,7 +121,7 @@ class RCPOConfig:
         "rollout" J_C estimate swings with the episode's phase (swimmer velocity: large in the
         iteration after each reset, near 0 between; docs/results.md) and lambda with it. The
         shortened first episodes are not samples of J_C or of the episode reward: an episode
-        truncated before its full ``episode_length`` is left out of ``completed_episode_cost``,
+        truncated before its full ``episode_length`` is left out of ``episode_cost``,
         ``episode_reward`` and the "episodes" estimator (one that terminates is kept). On by
         default; checkpoints whose config lacks the field ran without it
         (``checkpoint.LEGACY_DEFAULTS``).

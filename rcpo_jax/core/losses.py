@@ -37,7 +37,8 @@ def actor_loss(
         advantages are normalised with the whole minibatch's mean and std.
 
     Returns:
-      ``(loss [], diagnostics)`` with the surrogate, entropy, approximate KL and clip fraction.
+      ``(loss [], diagnostics)``: the loss is -surrogate - entropy_cost x entropy; the
+      diagnostics are the entropy, the approximate KL and the clip fraction.
     """
     dist_params = networks.actor.apply(actor_params, normalized_obs)
     log_probs = networks.distribution.log_prob(dist_params, raw_actions)
@@ -49,10 +50,8 @@ def actor_loss(
         ratio * advantages, jnp.clip(ratio, 1 - clip_epsilon, 1 + clip_epsilon) * advantages
     )
     entropy = networks.distribution.entropy(dist_params, key).mean()
-    policy_loss = -surrogate.mean()
-    loss = policy_loss - entropy_cost * entropy
+    loss = -surrogate.mean() - entropy_cost * entropy
     diagnostics = {
-        "policy_loss": policy_loss,
         "entropy": entropy,
         "approx_kl": jnp.mean((ratio - 1.0) - log_ratio),
         "clip_fraction": jnp.mean(jnp.abs(ratio - 1.0) > clip_epsilon),
@@ -73,8 +72,8 @@ def critic_loss(
       normalized_obs: ``[N, obs]``; value_targets: ``[N]``.
 
     Returns:
-      ``(loss [], {"value_loss": loss})``.
+      ``(loss [], {})``: the loss is the only diagnostic (logged as ``critic_loss``).
     """
     values = networks.value(critic_params, normalized_obs)
     loss = 0.5 * jnp.mean(jnp.square(values - value_targets))
-    return loss, {"value_loss": loss}
+    return loss, {}

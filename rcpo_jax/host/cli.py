@@ -394,7 +394,7 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["lo
     last = summary["final"]
     _say(f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
          f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s); final "
-         f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['episode_cost'])} vs alpha "
+         f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['constraint_estimate'])} vs alpha "
          f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
          flush=True)
     return summary

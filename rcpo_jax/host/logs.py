@@ -42,13 +42,11 @@ TENSORBOARD_DIR = "tensorboard"
 # TensorBoard tag group of each metric (anything unlisted goes to "other/").
 TAG_GROUPS: Mapping[str, str] = MappingProxyType({
     **{name: "rcpo" for name in (
-        "episode_reward", "episode_cost", "cost_limit", "constraint_violation",
-        "lagrange_multiplier", "episodes_completed", "completed_episode_cost", "step_reward",
+        "episode_reward", "constraint_estimate", "cost_limit", "constraint_violation",
+        "lagrange_multiplier", "episodes_completed", "episode_cost", "step_reward",
         "step_cost")},
     **{name: "lr" for name in ("lambda_lr", "actor_lr", "critic_lr")},
-    **{name: "loss" for name in (
-        "policy_loss", "value_loss", "entropy", "approx_kl", "clip_fraction", "actor_loss",
-        "critic_loss")},
+    **{name: "loss" for name in ("entropy", "approx_kl", "clip_fraction", "actor_loss", "critic_loss")},
     **{name: "health" for name in (
         "actor_param_norm", "update_ok", "nonfinite_env_resets") + GUARDED_NAMES},
     **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
@@ -99,7 +97,7 @@ def run_status(ctx: RunContext, row: Row) -> str:
     """One run's status: env steps, env steps/s, reward, J_C vs alpha, lambda."""
     rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
     return (f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | "
-            f"reward {format_value(row['episode_reward'])} | J_C {format_value(row['episode_cost'])} "
+            f"reward {format_value(row['episode_reward'])} | J_C {format_value(row['constraint_estimate'])} "
             f"(alpha {row['cost_limit']:g}) | lambda {format_value(row['lagrange_multiplier'])}")
 
 

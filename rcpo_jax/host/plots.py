@@ -91,13 +91,17 @@ def draw_panel(ax, panel: str, metrics: Metrics, label: Optional[str] = None,
         ax.plot(*_finite(x, np.asarray(metrics["episode_reward"])), **style)
         ax.set_ylabel("mean episode reward")
     elif panel == "constraint":
-        ax.plot(*_finite(x, np.asarray(metrics["episode_cost"])), **style)
+        ax.plot(*_finite(x, np.asarray(metrics["constraint_estimate"])),
+                **{**style, "label": label or "constraint_estimate (drives lambda)"})
+        if label is None and "episode_cost" in metrics:  # one run: its completed episodes too
+            ax.plot(*_finite(x, np.asarray(metrics["episode_cost"], np.float64)), marker=".", linestyle="none",
+                    markersize=3, color="gray", alpha=0.7, label="episode_cost (completed episodes)")
         if alpha_line and "cost_limit" in metrics:
             limit = np.asarray(metrics["cost_limit"], np.float64)
             ax.plot(x, limit, linestyle="--", color="crimson" if color is None else color,
                     alpha=0.8 * line_alpha, linewidth=1.0,
                     label=None if label else f"alpha = {np.nanmax(limit):g}")
-        ax.set_ylabel("J_C estimate")
+        ax.set_ylabel("J_C")
     elif panel == "lambda":
         ax.plot(*_finite(x, np.asarray(metrics["lagrange_multiplier"])), **style)
         ax.set_ylabel("lambda (Lagrange multiplier)")
@@ -120,8 +124,8 @@ def plot_training(metrics: Metrics, title: str = "RCPO"):
     """The four panels of one run in one 2 x 2 figure.
 
     Args:
-      metrics: ``{name: [N]}`` with ``env_steps``, ``episode_reward``, ``episode_cost``,
-        ``cost_limit``, ``lagrange_multiplier`` and ``wall_time`` (as ``train`` returns them,
+      metrics: ``{name: [N]}`` with ``env_steps``, ``episode_reward``, ``constraint_estimate``,
+        ``cost_limit``, ``lagrange_multiplier``, optionally ``episode_cost``, and ``wall_time`` (as ``train`` returns them,
         plus ``wall_time``; without it the throughput panel is left out).
 
     Returns:

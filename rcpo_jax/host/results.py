@@ -24,7 +24,7 @@ from rcpo_jax.host.sweep import MEMBERS_DIR, SweepSpec
 
 # Leading CSV columns, in this order; every other metric follows alphabetically.
 LEADING_COLUMNS = (
-    "iteration", "env_steps", "wall_time", "steps_this_run", "episode_reward", "episode_cost",
+    "iteration", "env_steps", "wall_time", "steps_this_run", "episode_reward", "constraint_estimate",
     "cost_limit", "constraint_violation", "lagrange_multiplier", "lambda_lr", "actor_lr",
     "critic_lr",
 )

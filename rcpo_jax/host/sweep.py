@@ -44,7 +44,7 @@ MEMBERS_DIR = "members"
 TAIL_FRACTION = 0.1
 """``final_*`` columns, and a run's feasibility, average the last ``TAIL_FRACTION`` of the
 iterations (at least one)."""
-COST_METRIC = "episode_cost"
+COST_METRIC = "constraint_estimate"
 """The metric final costs and feasibility are judged on: each iteration's J_C estimate."""
 
 
@@ -443,7 +443,7 @@ def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
     """The row the sweep's progress display shows: shared counters plus across-member figures."""
     first = last_rows[0]
     lambdas = [r["lagrange_multiplier"] for r in last_rows if r["lagrange_multiplier"] is not None]
-    feasible = sum(r["episode_cost"] is not None and r["episode_cost"] <= m.cost_limit
+    feasible = sum(r["constraint_estimate"] is not None and r["constraint_estimate"] <= m.cost_limit
                    for r, m in zip(last_rows, members))
     return {
         "iteration": first["iteration"], "env_steps": first["env_steps"],
