@@ -18,7 +18,7 @@ and the final *stochastic* policy is evaluated exactly (no sampling): solved mea
 3% of the cost range and within 10% of the optimum's return, both relative to the cheapest
 policy (``envs.finite_cmdp.score``).
 
-Usage: ``python experiments/cmdp_suite.py --out results/cmdp_suite`` (all members, all methods,
+Usage: ``python experiments/cmdp_suite.py --out runs/cmdp_suite`` (all members, all methods,
 3 seeds; ``--methods``, ``--members``, ``--seeds``, ``--iterations-scale`` to run less), which
 writes ``suite.json`` and prints the markdown table of docs/results.md.
 """

@@ -23,7 +23,7 @@ Usage: python experiments/lambda_dynamics.py [--tasks bandit,mars_rover] [--seed
        (the same figures for the RCPO members of sweep folders, e.g. the Ant `sweep` or `dtype`
        parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration;
        LABEL=DIR1+DIR2 pools the members of several sweeps of one setting, e.g. seeds 0-2 and 3-5)
-Writes docs/results/lambda_dynamics.json and docs/results/lambda_dynamics.png (or --out DIR).
+Writes lambda_dynamics.json and lambda_dynamics.png to --out (default docs/figures).
 """
 
 from __future__ import annotations
@@ -117,7 +117,7 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma list of {list(TASKS)}")
     parser.add_argument("--seeds", type=int, default=3)
-    parser.add_argument("--out", default=str(REPO / "docs" / "results"))
+    parser.add_argument("--out", default=str(REPO / "docs" / "figures"))
     parser.add_argument("--folders", nargs="+", metavar="LABEL=DIR[+DIR...][:GROUP]",
                         help="instead of training: summarize the RCPO members of sweep folders "
                              "(e.g. float32=DIR bfloat16=DIR2) and print / write "

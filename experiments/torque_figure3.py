@@ -22,7 +22,7 @@ them, plus:
                 seeds and one diverged seed the allowances are wide, so read ``seeds_feasible``
                 beside it. "fails" otherwise.
 
-Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/results] [--name torque_figure3]
+Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/figures] [--name torque_figure3]
 (``DIR+DIR`` for one task pools sweeps of the same settings over other seeds, ``load_sweep``;
 a single run's folder counts as a one-member sweep, so resumable runs pool too.)
 Writes NAME.json (every group and member row) and NAME.png (rows: reward, J_C with the alpha
@@ -152,7 +152,7 @@ def folders_parser(description: str, default_name: str) -> argparse.ArgumentPars
     parser = argparse.ArgumentParser(description=description)
     parser.add_argument("folders", nargs="+", metavar="DIR[+DIR...]",
                         help="one sweep folder per task; DIR+DIR pools sweeps of other seeds")
-    parser.add_argument("--out", type=pathlib.Path, default=REPO / "docs" / "results")
+    parser.add_argument("--out", type=pathlib.Path, default=REPO / "docs" / "figures")
     parser.add_argument("--name", default=default_name)
     return parser
 

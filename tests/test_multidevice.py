@@ -1,4 +1,4 @@
-"""Data-parallel training (``num_devices``, docs/multidevice.md) on forced CPU host devices.
+"""Data-parallel training (``num_devices``, docs/performance.md) on forced CPU host devices.
 
 The suite's process has one CPU device (conftest), and JAX reads ``XLA_FLAGS`` only at import,
 so the 4-device cases run in a subprocess (``multidevice_cases.py``, one JSON result) and the

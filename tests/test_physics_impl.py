@@ -205,7 +205,7 @@ def test_warp_steps_like_jax(name):
     (the start and the first Newton point take two), MJX-JAX and Warp (one bracketing algorithm)
     count bracket updates of three evaluations each, so C stops its line search earlier, at
     another step size. With the line search run to the end both agree to rounding (float64
-    MJX-JAX). The criterion is looser for those tasks (docs/benchmarks.md has the figures).
+    MJX-JAX). The criterion is looser for those tasks (docs/performance.md has the figures).
     """
     _assert_same_physics(name)
 

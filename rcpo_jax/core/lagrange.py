@@ -13,7 +13,7 @@ Two multiplier updates (``RCPOConfig.lambda_update``), both ``multiplier_step``:
   mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})) with v~ an exponential moving average of v
   (proportional and derivative terms after the PID Lagrangian of Stooke, Achiam & Abbeel 2020).
   Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v, hence mu,
-  unchanged: lambda x s follows the same trajectory (docs/multiplier.md).
+  unchanged: lambda x s follows the same trajectory (docs/algorithm.md).
 
 The update's state is a ``types.MultiplierState``: ``init_multiplier`` makes a fresh one and
 ``multiplier_step`` takes one and returns the next.

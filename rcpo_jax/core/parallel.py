@@ -1,4 +1,4 @@
-"""Data parallelism over devices and processes (``RCPOConfig.num_devices``, docs/multidevice.md).
+"""Data parallelism over devices and processes (``RCPOConfig.num_devices``, docs/performance.md).
 
 The sharded trainer runs the single-device ``train_step`` inside ``shard_map`` over a 1-D
 ``jax.sharding.Mesh`` whose axis is ``AXIS``. The env state and the per-env episode sums are

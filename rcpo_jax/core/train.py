@@ -9,7 +9,7 @@ One iteration (``train_step``), all on the device:
 vmapped over seeds.
 
 With ``num_devices != 1`` (or an explicit ``mesh``) the same ``train_step`` runs inside
-``shard_map``, data-parallel over the mesh (``rcpo_jax.core.parallel``, docs/multidevice.md).
+``shard_map``, data-parallel over the mesh (``rcpo_jax.core.parallel``, docs/performance.md).
 """
 
 from __future__ import annotations

@@ -218,7 +218,7 @@ def run_training(
     """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
     the run, calling ``hooks`` after each chunk of iterations and writing ``summary.json``.
 
-    With ``cfg.num_devices != 1`` it trains data-parallel (docs/multidevice.md); in a
+    With ``cfg.num_devices != 1`` it trains data-parallel (docs/performance.md); in a
     multi-process run every process calls this, and only process 0 runs the hooks that are not
     ``all_processes`` and writes ``summary.json``.
 
@@ -258,7 +258,7 @@ def run_training(
     remaining = cfg.num_iterations - first_iteration
     # A resumed run keeps the uninterrupted run's chunk when it fits (checkpoints fall on its
     # boundaries), so it replays the same compiled program: bit-identity cannot hinge on how
-    # XLA treats scans of different lengths (docs/checkpoints.md).
+    # XLA treats scans of different lengths (docs/runs.md).
     chunk = chunk_length(cfg.num_iterations, log_every)
     if remaining % chunk:
         chunk = chunk_length(max(remaining, 1), log_every)
