@@ -2,7 +2,8 @@
 """Render a rollout of a run's latest checkpoint: ``python render.py RUN_DIR``.
 
 Writes RUN_DIR/render/rollout.html (Brax's viewer) and rollout.mp4 (MuJoCo's renderer, where an
-OpenGL context exists). Same as ``python -m rcpo_jax.host.render``; see docs/results-tools.md.
+OpenGL context exists). Same as ``rcpo-render`` and ``python -m
+rcpo_jax.host.render``; see docs/results-tools.md.
 """
 
 import os
@@ -18,4 +19,4 @@ if __name__ == "__main__":
         os.environ["MUJOCO_GL"] = "egl"
     from rcpo_jax.host.render import main
 
-    sys.exit(main())
+    sys.exit(main(prog="render.py"))

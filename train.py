@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """Train RCPO from the command line: ``python train.py --env ant --cost torque``.
 
-Every ``RCPOConfig`` field is a flag (``--cost-limit 0.2``); ``--preset`` picks a file in
-``configs/``; ``python train.py --help`` lists them all.
+The same command as ``rcpo-train`` (installed with the package). Every ``RCPOConfig`` field is a
+flag (``--cost-limit 0.2``); ``--env`` and ``--cost`` pick a preset in ``configs/``;
+``python train.py --help`` lists the flags, their defaults and examples.
 """
 
 import sys
@@ -10,4 +11,4 @@ import sys
 from rcpo_jax.host.cli import main
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="train.py"))

@@ -32,7 +32,7 @@ out=${1:?output folder}; shift
 work=/tmp/gpu_session
 mkdir -p "$work"
 export PYTHONUNBUFFERED=1
-flags=(--plots false --tensorboard false --progress lines --checkpoint-every 0)
+flags=(--no-plots --no-tensorboard --progress lines --checkpoint-every 0)
 log="$out/log.txt"
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee -a "$log"
 python3 -c "import jax, brax, mujoco; print('jax', jax.__version__, jax.devices(), 'brax', brax.__version__, 'mujoco', mujoco.__version__)" 2>&1 | grep -v -i warp | tee -a "$log" || exit 1
@@ -63,7 +63,7 @@ for part in "$@"; do
       ant_default_run ;;  # the default alone, when device time is short
     ant_bounded)
       # the same with the penalized reward divided by 1 + lambda / kappa (bounded_penalty)
-      train_part ant_bounded "${ANT_S:-280}" --preset ant_torque --seeds 3 --bounded-penalty true \
+      train_part ant_bounded "${ANT_S:-280}" --preset ant_torque --seeds 3 --bounded-penalty \
         --log-every 4 ;;
     preset)
       # The preset (RCPO, alpha 0.25) and the same run unconstrained (fixed lambda 0), one jit.

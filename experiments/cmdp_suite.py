@@ -3,7 +3,7 @@
 Members (``suite_members``):
 
 * ``bandit``: the one-step continuous bandit (reward a, penalty a^2, alpha 0.25; optimum a = 0.5),
-  the ``bandit_known_optimum`` preset;
+  the ``bandit_square`` preset;
 * ``risky_chain``: the chain with a risky shortcut (P(crater) <= 0.1; the optimum jumps with
   probability 0.5), discrete;
 * ``mars_rover``: the paper's grid world, the ``mars_rover_crater`` preset (P(crater) <= 0.05,
@@ -26,7 +26,6 @@ writes ``suite.json`` and prints the markdown table of docs/results.md.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import pathlib
 import sys
@@ -41,32 +40,32 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(REPO))
 
-import envs  # noqa: E402
 from envs import finite_cmdp, mars_rover, tiny  # noqa: E402
 from rcpo_jax.core.config import RCPOConfig  # noqa: E402
 from rcpo_jax.core.presets import load_preset  # noqa: E402
 from rcpo_jax.core.schedules import Schedule  # noqa: E402
 from rcpo_jax.core.train import make_trainer  # noqa: E402
-from rcpo_jax.host import checkpoint  # noqa: E402
 
 SEEDS = 3
 DISCOUNT = 0.9
 COST_SCALES = (0.01, 1.0, 100.0)
 
 ROBBINS_MONRO = {"kind": "inverse_power", "tau": 50.0, "power": 1.0}
-"""The actor's Robbins-Monro schedule shape of the suite's own families (rate / (1 + k/50)); the
-paper's lambda rate for them follows the same shape."""
+"""The actor's Robbins-Monro schedule shape of the suite's own families (rate / (1 + k/50));
+lambda's rates for them follow the same shape."""
+NORMALIZED_RATE = Schedule(0.024, **ROBBINS_MONRO)
+"""``lambda_lr`` of the normalized update on the suite's own families: half the actor's
+per-iteration rate, 0.5 x 3e-3 x 16 SGD updates, on the actor's schedule (eta1 < eta2 < eta3)."""
 PAPER_RATES: Dict[str, object] = {
     "bandit": {"init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0},
     "mars_rover": 0.09,
-    # the library's paper default, 0.02, on the actor's Robbins-Monro schedule (a constant 0.02
-    # would break eta1 < eta2 once the actor's rate has decayed below it)
+    # 0.02 on the actor's Robbins-Monro schedule (a constant 0.02 would break eta1 < eta2
+    # once the actor's rate has decayed below it)
     "random": {"init": 0.02, **ROBBINS_MONRO},
     "risky_chain": {"init": 0.02, **ROBBINS_MONRO},
 }
-"""``lambda_lr`` of the paper's update per member family: what the bandit and rover presets carried
-before the normalized update became the default, and for the suite's own families the library's
-paper default."""
+"""``lambda_lr`` of the paper's update per member family: the bandit's and the rover's paper rates
+(docs/multiplier.md), and 0.02 on the actor's schedule for the suite's own families."""
 _PID_BANDIT = {"pid_kp": 0.5, "pid_kd": 0.5, "pid_smoothing": 0.9}
 
 METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
@@ -81,10 +80,10 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
                            "pid_kp": 5.0, "pid_kd": 5.0, "pid_smoothing": 0.9}},
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
-    # the normalized update's first defaults (lagging P term, no D term, G the running max), as
-    # checkpoints written with them resume
-    "normalized_previous": {"*": {"lambda_update": "normalized", **checkpoint.LEGACY_RESOLVED["normalized"],
-                                  "gap_decay": checkpoint.LEGACY_DEFAULTS["gap_decay"]}},
+    # the normalized update with a lagging P term, no D term and G the running max (the
+    # comparison of docs/results.md)
+    "normalized_previous": {"*": {"lambda_update": "normalized", "pid_kp": 1.0, "pid_kd": 0.0,
+                                  "pid_smoothing": 0.8, "gap_decay": 1.0}},
     # the variants measured beside it: G following the recent gaps; the penalized reward
     # divided by 1 + lambda / kappa
     "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},
@@ -93,9 +92,9 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
 
 
 def method_overrides(method: str, member_family: str) -> Dict[str, object]:
-    """The config fields ``method`` sets on a member of ``member_family``: every field of the
-    multiplier update (``lambda_lr`` and the PID fields left at ``None`` take the update's
-    defaults unless the member's preset sets its own)."""
+    """The config fields ``method`` sets on a member of ``member_family``: the multiplier update's
+    fields that differ from the member's settings (its preset, or ``RANDOM_SETTINGS`` /
+    ``CHAIN_SETTINGS``, which carry the normalized update's ``lambda_lr``)."""
     table = METHODS[method]
     return dict(table.get(member_family, table.get("*", {})))
 
@@ -108,7 +107,7 @@ RANDOM_SETTINGS = dict(
     unroll_length=16, batch_size=32, num_minibatches=4, num_epochs=4, reward_scaling=1.0,
     entropy_cost=0.01, normalize_observations=False, policy_hidden_sizes=(32,),
     value_hidden_sizes=(32,), actor_lr=Schedule(3e-3, **ROBBINS_MONRO),
-    critic_lr=1e-2, stagger_episodes=True,
+    critic_lr=1e-2, lambda_lr=NORMALIZED_RATE, stagger_episodes=True,
 )
 """PPO settings of every random member: 2,048 env steps (32 episodes of 64 steps, gamma^64 ~
 1e-3 of the discounted tail cut) per iteration; a Robbins-Monro actor rate (the paper's
@@ -227,7 +226,7 @@ def _preset_config(preset: str, method: str, family: str, iterations: Optional[i
 
 def train_bandit(method: str, seeds: int, iterations: Optional[int] = None) -> List[Dict[str, object]]:
     """The preset bandit; exact J_R = E[a], J_C = E[a^2] under the tanh-Gaussian policy."""
-    cfg = _preset_config("bandit_known_optimum", method, "bandit", iterations)
+    cfg = _preset_config("bandit_square", method, "bandit", iterations)
     trainer, states, metrics, seconds = _train_seeds(cfg, seeds)
     params = jax.vmap(lambda p: trainer.networks.actor.apply(p, jnp.ones((1, 1))))(states.actor_params)
     alpha = cfg.resolved_cost_limit
@@ -249,7 +248,8 @@ CHAIN_SETTINGS = dict(env="risky_chain", cost="crater", cost_limit=0.1, constrai
                       num_minibatches=4, num_epochs=4, episode_length=16, discount=0.97,
                       reward_scaling=1.0, entropy_cost=0.01, normalize_observations=False,
                       policy_hidden_sizes=(16,), value_hidden_sizes=(16,),
-                      actor_lr=Schedule(3e-3, **ROBBINS_MONRO), critic_lr=1e-2)
+                      actor_lr=Schedule(3e-3, **ROBBINS_MONRO), critic_lr=1e-2,
+                      lambda_lr=NORMALIZED_RATE)
 CHAIN_ITERATIONS = 600
 
 
@@ -331,7 +331,7 @@ def run_suite(methods: Sequence[str], members: Sequence[str], seeds: int = SEEDS
 def _default_iterations(name: str) -> int:
     if name == "risky_chain":
         return CHAIN_ITERATIONS
-    preset = {"bandit": "bandit_known_optimum", "mars_rover": "mars_rover_crater"}[name]
+    preset = {"bandit": "bandit_square", "mars_rover": "mars_rover_crater"}[name]
     return RCPOConfig(**load_preset(preset)).num_iterations
 
 

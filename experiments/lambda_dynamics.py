@@ -52,7 +52,7 @@ from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
 # Task -> (preset, PID gains). Gains are in lambda per unit of J_C - alpha, so they scale with
 # J_C's range.
 TASKS = {
-    "bandit": ("bandit_known_optimum", dict(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)),
+    "bandit": ("bandit_square", dict(pid_kp=0.5, pid_kd=0.5, pid_smoothing=0.9)),
     "mars_rover": ("mars_rover_crater", dict(pid_kp=5.0, pid_kd=5.0, pid_smoothing=0.9)),
 }
 

@@ -56,10 +56,9 @@ PUBLISHED_STEPS_PER_S = 1900  # that library's rate (CPU envs, one GPU), for the
 
 def task_rows(folder: pathlib.Path) -> List[Dict[str, object]]:
     """One row per RCPO group of a velocity sweep folder (see the module docstring)."""
-    from rcpo_jax.host.checkpoint import ran_with
-
     task = figure3.load_sweep(folder)
-    lockstep = not ran_with(task["config"], "stagger_episodes")
+    # a config.json without the field is of a run whose episodes all started together
+    lockstep = not task["config"].get("stagger_episodes", False)
     if task["cost"] != "velocity":
         raise ValueError(f"{folder}: cost is {task['cost']!r}, not 'velocity'")
     wall = [float(c["wall_time"][-1]) for c in task["curves"].values()

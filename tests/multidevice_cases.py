@@ -44,8 +44,8 @@ CLI_BANDIT = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
     "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
     "--entropy-cost", "0.01", "--lambda-update", "paper", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
-    "--value-hidden-sizes", "8", "--log-every", "2", "--quiet", "--plots", "false",
-    "--tensorboard", "false",
+    "--value-hidden-sizes", "8", "--log-every", "2", "--quiet", "--no-plots",
+    "--no-tensorboard",
 ]
 CLI_STEPS_PER_ITERATION = 16
 
@@ -133,7 +133,7 @@ def sharded_resume(run_dir: str) -> dict:
     shutil.copytree(straight, half)
     for later in (6, 8):
         shutil.rmtree(os.path.join(checkpoint.checkpoint_dir(half), str(later)))
-    assert cli.main(["--resume", half, "--quiet", "--plots", "false", "--tensorboard", "false"]
+    assert cli.main(["--resume", half, "--quiet", "--no-plots", "--no-tensorboard"]
                     + steps) == 0
     cfg, state = checkpoint.restore_latest(straight)
     _, resumed = checkpoint.restore_latest(half)

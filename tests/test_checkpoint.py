@@ -28,10 +28,10 @@ BANDIT = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
     "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
     "--lambda-lr", "0.001", "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8",
-    "--normalize-observations", "false", "--quiet", "--log-every", "2",
-    "--plots", "false", "--tensorboard", "false",  # results hooks: tested elsewhere, cost seconds
+    "--no-normalize-observations", "--quiet", "--log-every", "2",
+    "--no-plots", "--no-tensorboard",  # results hooks: tested elsewhere, cost seconds
 ]
-QUIET = ["--quiet", "--plots", "false", "--tensorboard", "false"]  # run options for resumes
+QUIET = ["--quiet", "--no-plots", "--no-tensorboard"]  # run options for resumes
 RUN_ONLY_COLUMNS = ("wall_time", "steps_this_run")  # differ between processes by design
 
 
@@ -93,56 +93,33 @@ def test_resume_with_extended_timesteps_is_bit_identical(straight_run, tmp_path)
     assert metric_rows(half) == metric_rows(run_dir)
 
 
-def test_a_checkpoint_older_than_a_changed_default_restores_and_resumes_as_saved(straight_run, tmp_path):
-    """A checkpoint from before ``flat_optimizer_state`` existed (per-array Adam moments, no such
-    field in its config) restores with the field off (``checkpoint.LEGACY_DEFAULTS``) and resumes
-    exactly as it would have: 4 + 4 iterations == the straight 8 with the per-array layout."""
+def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(straight_run, tmp_path, capsys):
+    """A checkpoint written by another version of the format (rcpo-jax < 1.0 wrote version 1,
+    whose configs left fields ``None``) is refused by ``restore`` and by ``--resume``: one line
+    naming the version found, the version this code reads and what to do; nothing is written."""
+    straight_dir, _, _ = straight_run
     old = tmp_path / "old"
-    assert cli.main(bandit_flags(4, "--run-dir", str(old), "--checkpoint-every", "2",
-                                 "--flat-optimizer-state", "false")) == 0
-    for step in checkpoint.list_checkpoints(old):  # what such a run wrote: no newer fields
+    shutil.copytree(straight_dir, old)
+    for step in checkpoint.list_checkpoints(old):
         meta_file = checkpoint.checkpoint_dir(old) / str(step) / checkpoint.META_ITEM / "metadata"
         meta = json.loads(meta_file.read_text())
-        for field in ("flat_optimizer_state", "critic_dtype"):
-            del meta["config"][field]
+        meta["format"] = 1
+        meta["config"]["lambda_lr"] = None  # what such a run recorded
         meta_file.write_text(json.dumps(meta))
-    cfg, state = checkpoint.restore_latest(old)
-    assert cfg.flat_optimizer_state is False and cfg.critic_dtype == "float32"
-    assert rcpo_jax.RCPOConfig().flat_optimizer_state is True  # the default it predates
-    assert cli.main(["--resume", str(old), "--num-timesteps", str(8 * STEPS_PER_ITERATION)] + QUIET) == 0
-    cfg, resumed = checkpoint.restore_latest(old)
-    straight_dir, _, _ = straight_run
-    per_array = tmp_path / "per_array"
-    assert cli.main(bandit_flags(8, "--run-dir", str(per_array), "--checkpoint-every", "8",
-                                 "--flat-optimizer-state", "false")) == 0
-    assert_same_tree(checkpoint.restore_latest(per_array)[1], resumed)
-    assert metric_rows(old) == metric_rows(per_array)
-
-
-def test_a_run_resumed_after_a_multiplier_default_changed_keeps_the_values_it_ran_with(tmp_path, monkeypatch):
-    """PID fields left ``None`` resolve to ``UPDATE_DEFAULTS``; a checkpoint records what they
-    resolved to, so a changed default does not change a resumed run, and a checkpoint from before
-    the record restores with ``LEGACY_RESOLVED``."""
-    run_dir = tmp_path / "run"
-    assert cli.main(bandit_flags(2, "--run-dir", str(run_dir), "--checkpoint-every", "2")) == 0
-    cfg, _ = checkpoint.restore_latest(run_dir)
-    assert cfg.lambda_update == "normalized" and cfg.pid_kd is None
-    meta_file = checkpoint.checkpoint_dir(run_dir) / "2" / checkpoint.META_ITEM / "metadata"
-    meta = json.loads(meta_file.read_text())
-    ran_with = {name: cfg.resolved(name) for name in checkpoint.RESOLVED_FIELDS}
-    assert meta["resolved"] == ran_with
-    # today's default moves: the restored config keeps the recorded value, a fresh one takes the new
-    changed = {**rcpo_jax.core.config.UPDATE_DEFAULTS["normalized"], "pid_kd": ran_with["pid_kd"] + 2.0}
-    monkeypatch.setitem(rcpo_jax.core.config.UPDATE_DEFAULTS, "normalized", changed)
-    restored, _ = checkpoint.restore_latest(run_dir)
-    assert restored.pid_kd == ran_with["pid_kd"] and cfg.resolved("pid_kd") == ran_with["pid_kd"] + 2.0
-    assert restored.pid_smoothing is None  # unchanged defaults stay None
-    # a checkpoint from before the record: the defaults of that time
-    del meta["resolved"]
-    meta_file.write_text(json.dumps(meta))
-    legacy, _ = checkpoint.restore_latest(run_dir)
-    assert {name: legacy.resolved(name) for name in checkpoint.RESOLVED_FIELDS} == \
-        checkpoint.LEGACY_RESOLVED["normalized"]
+    before = snapshot(old)
+    expected = (f"checkpoint {checkpoint.checkpoint_dir(old) / '8'}: format version 1, this rcpo-jax "
+                f"reads version {checkpoint.FORMAT_VERSION}; retrain with this version, or resume and "
+                "evaluate it with rcpo-jax < 1.0")
+    with pytest.raises(checkpoint.CheckpointError) as error:
+        checkpoint.restore_latest(old)
+    assert str(error.value) == expected
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--resume", str(old), "--num-timesteps", str(16 * STEPS_PER_ITERATION)] + QUIET)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [f"rcpo-train: error: {expected}"]
+    assert snapshot(old) == before
+    assert checkpoint.FORMAT_VERSION == 2
 
 
 _PAUSING_CLI = textwrap.dedent("""
@@ -344,7 +321,7 @@ def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
                 cli.main(["--resume", str(run_dir)] + QUIET)
             assert exit_info.value.code == 2, name
             err = capsys.readouterr().err  # the same refusal (which array fails first may vary)
-            assert err.startswith(f"train.py: error: checkpoint {run_dir / 'checkpoints' / '8'}"), (name, err)
+            assert err.startswith(f"rcpo-train: error: checkpoint {run_dir / 'checkpoints' / '8'}"), (name, err)
             assert err.count("\n") == 1 and "earlier checkpoints: [6]" in err, (name, err)
             assert snapshot(run_dir) == before, name
             refused.append(name)
@@ -393,7 +370,7 @@ def test_resume_refuses_math_changes_naming_the_fields(straight_run, capsys):
         for text in expected:
             assert text in err, (flags, err)
     # Equal values and logging-only options are fine; a complete run has nothing to do.
-    assert cli.main(["--resume", str(run_dir), "--discount", "0.97", "--log-every", "1",
+    assert cli.main(["--resume", str(run_dir), "--discount", str(straight_run[1].discount), "--log-every", "1",
                      "--checkpoint-every", "1"]) == 0
     assert "nothing to do" in capsys.readouterr().out
     assert snapshot(run_dir) == before
@@ -584,17 +561,6 @@ def test_kill_9_at_random_points_loses_and_mixes_nothing_and_resume_is_exact(
     _, state = checkpoint.restore_latest(run_dir)
     assert_same_tree(straight_state, state)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
-
-
-def test_ran_with_reads_a_saved_field_or_the_value_a_run_predating_it_used():
-    saved = {"env": "toy", "flat_optimizer_state": True, "lambda_lr": 0.5}
-    assert checkpoint.ran_with(saved, "lambda_lr") == 0.5
-    assert checkpoint.ran_with(saved, "flat_optimizer_state") is True
-    # a field the run predates: its legacy value, not today's default
-    assert checkpoint.ran_with({}, "flat_optimizer_state") is False
-    assert rcpo_jax.RCPOConfig().flat_optimizer_state is True
-    assert checkpoint.ran_with({}, "num_envs") == rcpo_jax.RCPOConfig().num_envs
-    assert checkpoint.ran_with({}, "no_such_field") is None
 
 
 def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):

@@ -5,17 +5,18 @@ import json
 
 import pytest
 
-from rcpo_jax import RCPOConfig
-
+from envs.registry import list_envs
+from rcpo_jax import RCPOConfig, Schedule
+from rcpo_jax.core.config import FIELD_CHOICES, field_docs
+from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.host import cli
 from rcpo_jax.host.checkpoint import resume_config
-from rcpo_jax.core.presets import load_preset
 
 BANDIT_FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
     "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
     "--num-timesteps", "160", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
-    "--value-hidden-sizes", "8", "--normalize-observations", "false",
+    "--value-hidden-sizes", "8", "--no-normalize-observations",
 ]
 
 
@@ -41,9 +42,189 @@ def test_flags_override_the_preset():
     assert cfg.actor_lr.kind == "inverse_power"
 
 
-def test_bounded_penalty_flag_takes_true_or_false():
-    parse = lambda text: cli.build_parser().parse_args(["--bounded-penalty", text]).bounded_penalty  # noqa: E731
-    assert (parse("true"), parse("off")) == (True, False)
+def test_booleans_are_switches_with_a_no_form():
+    """Every bool config field and bool run option is ``--x`` / ``--no-x``; a config field not
+    given stays ``None`` (the preset's value stands)."""
+    parse = lambda *flags: cli.build_parser().parse_args(list(flags))  # noqa: E731
+    bools = [f.name for f in dataclasses.fields(RCPOConfig) if f.type == "bool"]
+    assert set(bools) >= {"learn_lambda", "bounded_penalty", "normalize_observations"}
+    for name in bools:
+        flag = name.replace("_", "-")
+        assert getattr(parse(f"--{flag}"), name) is True
+        assert getattr(parse(f"--no-{flag}"), name) is False
+        assert getattr(parse(), name) is None
+    for name, default in (("tensorboard", True), ("plots", True), ("quiet", False), ("distributed", False)):
+        assert getattr(parse(), name) is default
+        assert getattr(parse(f"--{name}"), name) is True and getattr(parse(f"--no-{name}"), name) is False
+    cfg, _, _ = cli.resolve_config(parse("--preset", "bandit_square", "--bounded-penalty",
+                                         "--no-normalize-advantage"))
+    assert cfg.bounded_penalty is True and cfg.normalize_advantage is False
+    with pytest.raises(SystemExit):
+        parse("--bounded-penalty", "true")  # no value: a switch
+
+
+def _sample_value(field):
+    """A value the flag of ``field`` parses: its default as typed on the command line."""
+    return cli._shown(field.default) if field.default is not None else "none"
+
+
+def test_every_flag_also_takes_underscores():
+    parser = cli.build_parser()
+    for field in dataclasses.fields(RCPOConfig):
+        dashed, underscored = "--" + field.name.replace("_", "-"), "--" + field.name
+        if field.type == "bool":
+            for prefix in ("--", "--no-", "--no_"):
+                flags = [prefix + field.name]
+                assert getattr(parser.parse_args(flags), field.name) is (prefix == "--"), flags
+            continue
+        value = _sample_value(field)
+        assert parser.parse_args([underscored, value]) == parser.parse_args([dashed, value]), field.name
+        assert parser.parse_args([f"{underscored}={value}"]) == parser.parse_args([dashed, value])
+    for flags, name, expected in ((["--run_dir", "out"], "run_dir", "out"), (["--log_every", "3"], "log_every", 3),
+                                  (["--checkpoint_every=0"], "checkpoint_every", 0), (["--no_plots"], "plots", False),
+                                  (["--no_tensorboard"], "tensorboard", False), (["--cost_limits", "0.1"], "cost_limits", (0.1,)),
+                                  (["--cpu_threads", "1"], "cpu_threads", 1)):
+        assert getattr(parser.parse_args(flags), name) == expected, flags
+    # values are never rewritten: only the flag's name before "="
+    args = parser.parse_args(["--env_kwargs", '{"slip_prob": 0.1}', "--run_dir=a_b"])
+    assert args.env_kwargs == (("slip_prob", 0.1),) and args.run_dir == "a_b"
+
+
+def test_help_shows_every_fields_docstring_default_and_allowed_values(capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--help"])
+    assert exit_info.value.code == 0
+    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the lines
+    docs = field_docs()
+    for field in dataclasses.fields(RCPOConfig):
+        flag = "--" + field.name.replace("_", "-")
+        help_text = cli.field_help(field)
+        assert docs[field.name] and docs[field.name] in help_text, field.name
+        assert f"Default: {cli._shown(field.default)}." in help_text, field.name
+        assert flag in text and " ".join(help_text.replace("%%", "%").split()) in text, field.name
+    for name, allowed in FIELD_CHOICES.items():
+        assert f"One of: {', '.join(allowed)}." in cli.field_help(RCPOConfig.__dataclass_fields__[name])
+    env_help = cli.field_help(RCPOConfig.__dataclass_fields__["env"])
+    assert all(env in env_help for env in list_envs())
+    assert "Default: 0.0192." in text and "Default: 32,32,32,32." in text and "Default: none." in text
+    # grouped, with the run options in their own groups, and the examples
+    for title in ("environment and run:", "constraint and multiplier:", "PPO learner:", "networks:",
+                  "devices and processes", "run folder and logging", "checkpoints", "sweeps"):
+        assert title in text, title
+    group = text.index("constraint and multiplier:")
+    assert group < text.index("--lambda-lr RATE", group) < text.index("PPO learner:")
+    assert "examples:" in text and "rcpo-train --resume" in text and "rcpo-eval" in text
+    assert "--num_timesteps" in text  # the underscore spelling is explained
+
+
+def test_every_field_is_in_one_help_group_and_its_parser_follows_the_annotation():
+    grouped = [name for _, names in cli.FIELD_GROUPS for name in names]
+    assert sorted(grouped) == sorted(f.name for f in dataclasses.fields(RCPOConfig))
+    parser = cli.build_parser()
+    args = parser.parse_args(["--lambda-lr", '{"init": 0.01, "kind": "inverse_power", "tau": 10}',
+                              "--cost-limit", "none", "--constraint", "null", "--theta-max", "2",
+                              "--policy-hidden-sizes", "8,4", "--num-envs", "1e3"])
+    assert isinstance(args.lambda_lr, Schedule) and args.lambda_lr.tau == 10
+    assert (args.cost_limit, args.constraint, args.theta_max) == (None, None, 2.0)
+    assert args.policy_hidden_sizes == (8, 4) and args.num_envs == 1000
+    with pytest.raises(TypeError, match="new_field: no command-line parser"):
+        cli._value_parser("new_field", complex)
+
+
+def test_env_and_cost_pick_their_preset():
+    args = cli.build_parser().parse_args(["--env", "bandit", "--cost", "square", "--seed", "3"])
+    cfg, preset, note = cli.resolve_config(args, has_gpu=False)
+    assert preset == "bandit_square" and note == ""
+    assert cfg == RCPOConfig.from_dict({**load_preset("bandit_square"), "seed": 3})
+
+
+def test_an_env_and_cost_without_a_preset_are_refused_listing_the_presets(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--env", "risky_chain", "--cost", "crater", "--num-envs", "8", "--run-dir", str(run_dir)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("rcpo-train: error: no preset for env 'risky_chain' and cost 'crater'")
+    for name in list_presets():
+        assert name in err[0]
+    assert "--preset NAME" in err[0] and "--defaults" in err[0]
+    assert "missing: --num-timesteps, --episode-length" in err[0] and "--num-envs," not in err[0].split("missing:")[1]
+    assert not run_dir.exists()
+
+
+def test_defaults_takes_rcpoconfigs_defaults_and_says_so():
+    args = cli.build_parser().parse_args(["--env", "risky_chain", "--cost", "crater", "--defaults",
+                                          "--lambda-lr", "0.001"])
+    cfg, preset, note = cli.resolve_config(args, has_gpu=True)
+    assert preset is None
+    assert cfg == RCPOConfig(env="risky_chain", cost="crater", lambda_lr=0.001)
+    assert cfg.num_envs == RCPOConfig.num_envs and cfg.num_timesteps == RCPOConfig.num_timesteps
+    assert "--defaults" in note and "sized for Ant on a GPU" in note and str(RCPOConfig.num_envs) in note
+    # it also replaces an existing preset, and does not mix with --preset or --resume
+    cfg, preset, _ = cli.resolve_config(cli.build_parser().parse_args(["--env", "bandit", "--cost", "square",
+                                                                       "--defaults"]), has_gpu=True)
+    assert preset is None and cfg.num_envs == RCPOConfig.num_envs
+    with pytest.raises(ValueError, match="--defaults: not with --preset"):
+        cli.resolve_config(cli.build_parser().parse_args(["--preset", "bandit_square", "--defaults"]))
+
+
+def test_defaults_cannot_be_combined_with_resume(tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        cli.main(["--resume", str(tmp_path), "--defaults"])
+    assert exit_info.value.code == 2
+    assert "--defaults cannot be combined with --resume" in capsys.readouterr().err
+
+
+def test_every_size_given_trains_an_env_and_cost_without_a_preset(tmp_path, capsys):
+    sizes = {"num_envs": 8, "num_timesteps": 32 * 3, "episode_length": 4, "unroll_length": 2,
+             "batch_size": 4, "num_minibatches": 4, "num_epochs": 1}
+    assert set(sizes) == set(cli.SIZE_FIELDS)
+    flags = ["--env", "risky_chain", "--cost", "crater"]
+    for name, value in sizes.items():
+        flags += ["--" + name.replace("_", "-"), str(value)]
+    flags += ["--lambda-lr", "0.001", "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8"]
+    cfg, preset, note = cli.resolve_config(cli.build_parser().parse_args(flags), has_gpu=True)
+    assert preset is None and "no preset for risky_chain/crater" in note
+    assert {name: getattr(cfg, name) for name in sizes} == sizes
+    run_dir = tmp_path / "run"
+    assert cli.main(flags + ["--run-dir", str(run_dir), "--quiet", "--no-plots", "--no-tensorboard",
+                             "--checkpoint-every", "0"]) == 0
+    assert "no preset for risky_chain/crater" in capsys.readouterr().out
+    assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == cfg.num_iterations == 3
+
+
+def test_console_scripts_name_callable_entry_points(capsys):
+    """pyproject.toml's [project.scripts]: each target imports, is callable, and answers
+    ``--help`` under its own name (what the installed script runs)."""
+    import importlib
+    import pathlib
+    tomllib = pytest.importorskip("tomllib")
+
+    pyproject = tomllib.loads((pathlib.Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
+    scripts = pyproject["project"]["scripts"]
+    assert set(scripts) == {"rcpo-train", "rcpo-eval", "rcpo-plot", "rcpo-render"}
+    for name, target in scripts.items():
+        module, _, function = target.partition(":")
+        entry = getattr(importlib.import_module(module), function)
+        assert callable(entry), target
+        with pytest.raises(SystemExit) as exit_info:
+            entry(["--help"])
+        assert exit_info.value.code == 0, name
+        out = capsys.readouterr().out
+        assert out.startswith(f"usage: {name} "), (name, out[:80])
+        assert "examples:" in out, name
+
+
+def test_train_py_help_runs_as_a_script():
+    import pathlib
+    import subprocess
+    import sys
+
+    repo = pathlib.Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "train.py", "--help"], cwd=repo, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.startswith("usage: train.py ") and "--num-timesteps" in done.stdout
 
 
 def test_without_gpu_the_cpu_preset_is_announced():
@@ -156,14 +337,14 @@ def _preset_file(tmp_path, text):
     (["--seed", "1.5e0"], "argument --seed: must be an integer, got '1.5e0'"),
     (["--discount", "abc"], "argument --discount: must be a number, got 'abc'"),
     (["--cost-limit", "abc"], "argument --cost-limit: must be a number or none, got 'abc'"),
-    (["--bounded-penalty", "abc"], "argument --bounded-penalty: must be true or false, got 'abc'"),
+    (["--bounded-penalty", "abc"], "unrecognized arguments: abc"),
     (["--policy-hidden-sizes", "8,x"],
      "argument --policy-hidden-sizes: must be comma-separated positive integers, got '8,x'"),
 ], ids=["preset_malformed", "preset_list", "rate_inf", "rate_bad_json", "rate_unknown_key",
         "rate_init_abc", "int_abc", "seed_fraction", "seed_fraction_e", "float_abc",
         "optional_float_abc", "bool_abc", "sizes_abc"])
 def test_unclear_input_gets_a_clear_message(tmp_path, capsys, flags, expected):
-    flags = flags(tmp_path) if callable(flags) else ["--preset", "bandit_known_optimum"] + flags
+    flags = flags(tmp_path) if callable(flags) else ["--preset", "bandit_square"] + flags
     with pytest.raises(SystemExit) as exit_info:
         cli.main(flags + ["--run-dir", str(tmp_path / "run"), "--quiet"])
     assert exit_info.value.code == 2
@@ -175,10 +356,10 @@ def test_unclear_input_gets_a_clear_message(tmp_path, capsys, flags, expected):
 def test_every_config_flag_refuses_garbage_naming_itself(capsys):
     """No flag answers with a Python-internal parser name ("invalid <lambda> value")."""
     for field in dataclasses.fields(RCPOConfig):
-        if field.type in ("str", "Optional[str]"):
-            continue  # any text is a string; the config names the field (test_config.py)
+        if field.type in ("str", "Optional[str]", "bool"):
+            continue  # any text is a string (the config names the field: test_config.py); bools take no value
         flag = "--" + field.name.replace("_", "-")
         with pytest.raises(SystemExit):
             cli.build_parser().parse_args([flag, "@@"])
         err = capsys.readouterr().err.strip().splitlines()[-1]
-        assert err.startswith(f"train.py: error: argument {flag}: must be"), err
+        assert err.startswith(f"rcpo-train: error: argument {flag}: must be"), err

@@ -5,6 +5,7 @@ import dataclasses
 import pytest
 
 from rcpo_jax import RCPOConfig, Schedule
+from rcpo_jax.core.config import FIELD_CHOICES, field_docs
 from rcpo_jax.core.presets import list_presets, load_preset
 
 
@@ -79,8 +80,48 @@ def test_config_is_frozen_and_round_trips_through_dict():
 
 @pytest.mark.parametrize("name", list_presets())
 def test_every_shipped_preset_builds(name):
-    cfg = RCPOConfig.from_dict(load_preset(name))
+    """Every preset validates, and states each multiplier setting it depends on: a preset whose
+    sizes differ from the defaults' sets its own ``lambda_lr`` (the default is eta1 for the
+    default sizes, not a fraction of the preset's actor rate)."""
+    values = load_preset(name)
+    cfg = RCPOConfig.from_dict(values)
     assert cfg.num_iterations >= 1
+    assert "lambda_lr" in values, f"{name}: state lambda_lr (eta1) explicitly"
+
+
+# Fields whose default None means "off" or "the env/cost's registered default" (documented so).
+_NONE_MEANS_OFF_OR_REGISTERED = {"cost_limit", "constraint", "theta_max", "max_grad_norm"}
+
+
+def test_every_field_has_a_docstring_and_a_concrete_default():
+    """The docstring under each field is its --help (``field_docs``); every default is a value,
+    except the documented "off" / "registered default" Nones, whose docstrings say so."""
+    docs = field_docs()
+    for field in dataclasses.fields(RCPOConfig):
+        doc = docs[field.name]
+        assert doc, f"{field.name}: add a one-line docstring under the field"
+        assert len(doc) <= 100, f"{field.name}: keep the docstring to one line ({len(doc)} chars)"
+        assert field.default is not dataclasses.MISSING, field.name
+        if field.name in _NONE_MEANS_OFF_OR_REGISTERED:
+            assert field.default is None and "None:" in doc, (field.name, doc)
+        else:
+            assert field.default is not None, f"{field.name}: give a concrete default"
+    for name, allowed in FIELD_CHOICES.items():  # the CLI lists these as the allowed values
+        assert getattr(RCPOConfig(), name) in allowed or getattr(RCPOConfig, name) is None, name
+
+
+def test_the_default_multiplier_rate_is_half_the_actors_per_iteration_rate_at_the_default_sizes():
+    """``lambda_lr``'s default 0.0192 is 0.5 x actor_lr 3e-4 x 128 SGD updates per iteration."""
+    cfg = RCPOConfig()
+    assert cfg.lambda_lr == pytest.approx(0.5 * cfg.actor_lr * cfg.sgd_updates_per_iteration)
+    rule = cfg.multiplier_rule
+    assert (rule.update, rule.kp, rule.kd, rule.smoothing) == ("normalized", 1.0, 1.0, 0.5)
+
+
+def test_the_papers_update_has_no_pid_terms():
+    rule = RCPOConfig(lambda_update="paper").multiplier_rule
+    assert (rule.kp, rule.kd, rule.smoothing) == (0.0, 0.0, 0.0)
+    assert rule.rate == RCPOConfig().lambda_lr
 
 
 @pytest.mark.parametrize("changes,field", [
@@ -117,7 +158,6 @@ _BAD_BY_TYPE = {
     "float": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False, None],
     "Optional[float]": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False],
     "LearningRate": _BAD_RATES + [None],
-    "Optional[LearningRate]": _BAD_RATES,  # None: the multiplier update's default
     "int": [True, False, 2.5, 4.0, "4", None, _NAN, _INF],
     "bool": [1, 0, "yes", "false", None, 1.0],
     "str": [3, None, "", "no-such-name", ["rollout"]],

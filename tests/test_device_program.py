@@ -62,7 +62,7 @@ def _check_chunk(cfg: RCPOConfig):
 
 
 def test_bandit_chunk_is_one_device_program_with_donated_state():
-    values = dict(load_preset("bandit_known_optimum"), num_timesteps=64 * 4 * 4)
+    values = dict(load_preset("bandit_square"), num_timesteps=64 * 4 * 4)
     _check_chunk(RCPOConfig(**values))
 
 

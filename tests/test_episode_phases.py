@@ -124,13 +124,7 @@ def test_the_episodes_estimator_waits_for_full_episodes():
     np.testing.assert_allclose(lam, 1e-3 * 0.5 * updates, rtol=1e-5, atol=1e-8)
 
 
-def test_runs_saved_before_the_field_ran_in_lockstep():
-    from rcpo_jax.host.checkpoint import ran_with, saved_config
-
-    old = clock_config(False).to_dict()
-    del old["stagger_episodes"]
-    assert ran_with(old, "stagger_episodes") is False
-    assert saved_config(old).stagger_episodes is False
+def test_staggering_is_on_by_default_and_takes_only_a_bool():
     assert RCPOConfig().stagger_episodes is True
     with pytest.raises(ValueError, match="stagger_episodes: must be a bool"):
         clock_config(1)

@@ -115,8 +115,8 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
              "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",
              "--episode-length", "1", "--num-timesteps", "160", "--lambda-lr", "0.001",
              "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8",
-             "--normalize-observations", "false", "--run-dir", str(run_dir), "--quiet",
-             "--tensorboard", "false", "--plots", "false"]
+             "--no-normalize-observations", "--run-dir", str(run_dir), "--quiet",
+             "--no-tensorboard", "--no-plots"]
     assert cli.main(flags) == 0
     capsys.readouterr()
     assert evaluate.main([str(run_dir), "--episodes", "10", "--cost-limit", "0.0"]) == 0

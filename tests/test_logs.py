@@ -18,7 +18,7 @@ BANDIT_FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
     "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
     "--num-timesteps", "160", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
-    "--value-hidden-sizes", "8", "--normalize-observations", "false",
+    "--value-hidden-sizes", "8", "--no-normalize-observations",
 ]
 
 
@@ -129,7 +129,7 @@ def test_auto_mode_falls_back_to_plain_lines_off_a_terminal_and_none_is_quiet():
     assert logs.make_progress("none") == []
     with pytest.raises(ValueError, match="progress: must be one of"):
         logs.make_progress("fancy")
-    args = cli.build_parser().parse_args(["--quiet", "--tensorboard", "off", "--plots", "false"])
+    args = cli.build_parser().parse_args(["--quiet", "--no-tensorboard", "--no-plots"])
     assert args.quiet and args.tensorboard is False and args.plots is False
 
 

@@ -17,9 +17,9 @@ STEPS_PER_ITERATION = 16  # 8 envs x 2 unrolls of 1 step (the flags below)
 FLAGS = [
     "--cost", "square", "--num-envs", "8", "--unroll-length", "1", "--batch-size", "8",
     "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1", "--lambda-lr", "0.001",
-    "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8", "--normalize-observations", "false",
+    "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8", "--no-normalize-observations",
     "--quiet", "--log-every", "1", "--checkpoint-every", "1", "--keep-checkpoints", "10",
-    "--plots", "false", "--tensorboard", "false",
+    "--no-plots", "--no-tensorboard",
 ]
 
 
@@ -127,8 +127,8 @@ def test_nonfinite_loss_stops_the_cli_cleanly_and_keeps_the_last_checkpoint(blow
     assert cfg.env == blow_up_env and int(state.iteration) == 3
     assert checkpoint.nonfinite_fields(state) == []
     # Resuming replays update 4 exactly, so it fails the same way and still keeps 1-3.
-    assert cli.main(["--resume", str(run_dir), "--quiet", "--log-every", "1", "--plots", "false",
-                     "--tensorboard", "false"]) == 3
+    assert cli.main(["--resume", str(run_dir), "--quiet", "--log-every", "1", "--no-plots",
+                     "--no-tensorboard"]) == 3
     assert "at update 4" in capsys.readouterr().err
     assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3]
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 3
@@ -177,9 +177,9 @@ def test_a_nonfinite_optimizer_state_stops_the_cli_at_its_first_update(tmp_path,
     parameters stay finite: the run stops there (exit 3), logs nothing of the failing chunk,
     writes no summary and no checkpoint."""
     run_dir = tmp_path / "run"
-    code = cli.main(["--preset", "bandit_known_optimum", "--actor-lr", "1e6", "--critic-lr", "1e7",
+    code = cli.main(["--preset", "bandit_square", "--actor-lr", "1e6", "--critic-lr", "1e7",
                      "--num-timesteps", str(20 * 256), "--log-every", "5", "--checkpoint-every", "0",
-                     "--run-dir", str(run_dir), "--quiet", "--plots", "false", "--tensorboard", "false"])
+                     "--run-dir", str(run_dir), "--quiet", "--no-plots", "--no-tensorboard"])
     err = capsys.readouterr().err
     assert code == 3, err
     assert "non-finite critic_opt_state at update 1 " in err, err

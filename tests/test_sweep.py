@@ -18,7 +18,7 @@ FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
     "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
     "--num-timesteps", "640", "--lambda-lr", "0.001", "--actor-lr", "0.003", "--critic-lr", "0.01",
-    "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8", "--normalize-observations", "false",
+    "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8", "--no-normalize-observations",
     "--seed", "3",
 ]
 SWEEP_FLAGS = ["--seeds", "2", "--cost-limits", "0.1,0.4", "--fixed-lambda", "0,1"]
@@ -136,7 +136,7 @@ def test_a_member_folder_can_be_evaluated_from_its_checkpoint(swept, capsys):
 
 
 def test_a_sweep_with_learn_lambda_false_has_only_fixed_lambda_members():
-    """``--seeds 3 --learn-lambda false`` is three seeds of the fixed-penalty run at lambda_init
+    """``--seeds 3 --no-learn-lambda`` is three seeds of the fixed-penalty run at lambda_init
     (it used to run three RCPO members, lambda learned); --fixed-lambda still names the lambdas,
     and --cost-limits (RCPO alphas) is refused."""
     cfg = RCPOConfig(env="bandit", cost="square", learn_lambda=False, lambda_init=0.5, seed=3)
@@ -156,7 +156,7 @@ def test_a_sweep_with_learn_lambda_false_has_only_fixed_lambda_members():
     (["--fixed-lambda", "nan"], "argument --fixed-lambda: every lambda must be finite and >= 0"),
     (["--fixed-lambda", "200"], "fixed_lambdas (--fixed-lambda): every lambda must be in [0, lambda_max=100]"),
     (["--seeds", "0"], "argument --seeds: must be a positive integer, got '0'"),
-    (["--learn-lambda", "false", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
+    (["--no-learn-lambda", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
     (["--seeds", "2", "--resume", "runs/x"], "--resume: not available for sweeps"),
 ])
 def test_bad_sweep_flags_are_refused_before_anything_compiles(flags, message, capsys, tmp_path):

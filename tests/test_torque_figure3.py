@@ -108,9 +108,8 @@ def test_sweeps_over_other_seeds_pool_into_one_task(tmp_path):
     # decides what neither half does (alone, each half's RCPO group has one infeasible seed of 2).
     first, second = tmp_path / "s0", tmp_path / "s2"
     _write_sweep(first, {("rcpo", 0.0): [(10.0, 0.24), (10.0, 0.3)], ("fixed_lambda", 1.0): [(9.0, 0.2)] * 2})
-    # A field the first sweep predates, at the value it ran with, is not a difference.
     _write_sweep(second, {("rcpo", 0.0): [(10.0, 0.22), (10.0, 0.24)], ("fixed_lambda", 1.0): [(9.0, 0.2)] * 2},
-                 first_seed=2, config_extra={"flat_optimizer_state": False})
+                 first_seed=2)
     task = figure3.load_sweep(f"{first}+{second}")
     groups = {g["group"]: g for g in task["groups"]}
     assert groups["rcpo_alpha0.25"]["seeds"] == 4 and groups["fixed_lambda1"]["seeds"] == 4
@@ -130,6 +129,11 @@ def test_pooling_refuses_other_settings_and_repeated_seeds(tmp_path):
         figure3.load_sweep(f"{base}+{other}")
     with pytest.raises(ValueError, match="seed 0 is already in an earlier folder"):
         figure3.load_sweep(f"{base}+{same_seeds}")
+    # a field one folder's config lacks is a difference too (configs of one version have them all)
+    lacking = tmp_path / "d"
+    _write_sweep(lacking, finals, first_seed=1, config_extra={"flat_optimizer_state": True})
+    with pytest.raises(ValueError, match=r"config differs in \['flat_optimizer_state'\]"):
+        figure3.load_sweep(f"{base}+{lacking}")
 
 
 def test_a_folder_without_its_config_is_refused_by_name(tmp_path):
@@ -148,8 +152,8 @@ def test_a_single_run_reads_as_a_one_member_sweep_and_pools_with_a_sweep(tmp_pat
              "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",
              "--episode-length", "1", "--num-timesteps", "160", "--lambda-lr", "0.001",
              "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8",
-             "--normalize-observations", "false", "--quiet", "--plots", "false",
-             "--tensorboard", "false"]
+             "--no-normalize-observations", "--quiet", "--no-plots",
+             "--no-tensorboard"]
     single, sweep = tmp_path / "single", tmp_path / "sweep"
     assert cli.main(flags + ["--run-dir", str(single)]) == 0
     assert cli.main(flags + ["--seed", "1", "--seeds", "1", "--run-dir", str(sweep)]) == 0

@@ -16,8 +16,8 @@ ALPHA = 0.25
 
 
 def bandit_config(cost_limit=ALPHA, iterations=1500, **changes):
-    """The ``bandit_known_optimum`` preset at ``iterations`` iterations of 64 x 4 steps."""
-    values = dict(load_preset("bandit_known_optimum"), cost_limit=cost_limit, num_timesteps=64 * 4 * iterations)
+    """The ``bandit_square`` preset at ``iterations`` iterations of 64 x 4 steps."""
+    values = dict(load_preset("bandit_square"), cost_limit=cost_limit, num_timesteps=64 * 4 * iterations)
     values.update(changes)
     return RCPOConfig(**values)
 

@@ -7,10 +7,13 @@ read-only properties. Change a config with ``cfg.replace(field=value)``, which v
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import functools
+import inspect
 import json
 import math
+import textwrap
 import typing
 from typing import Any, Dict, Optional, Tuple
 
@@ -23,161 +26,116 @@ from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_t
 CONSTRAINTS = ("mean", "sum", "discounted")
 CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
-UPDATE_DEFAULTS: Dict[str, Dict[str, Any]] = {
-    "paper": {"lambda_lr": 0.02, "pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0},
-    "normalized": {"lambda_lr": None, "pid_kp": 1.0, "pid_kd": 1.0, "pid_smoothing": 0.5},
-}
-"""What ``lambda_lr`` and the PID fields take when left ``None``, per ``lambda_update`` (their
-units differ: see ``RCPOConfig``). The normalized update's ``None`` rate is
-``NORMALIZED_RATE_FRACTION`` of the actor's per-iteration rate (``resolved_lambda_lr``)."""
-NORMALIZED_RATE_FRACTION = 0.5
-"""eta1(k) / eta2(k) of the normalized update's default rate: lambda one timescale below the actor
-by a fixed factor, whatever the actor's schedule and the number of SGD updates per iteration."""
+PHYSICS_IMPLS = ("jax", "warp")
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
+FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
+    "constraint": CONSTRAINTS,
+    "constraint_estimator": ESTIMATORS,
+    "lambda_update": LAMBDA_UPDATES,
+    "critic_dtype": CRITIC_DTYPES,
+    "physics_impl": PHYSICS_IMPLS,
+}
+"""The names a ``str`` field may take (``env`` and ``cost``: the registry's, ``envs.registry``)."""
 
 
 @dataclasses.dataclass(frozen=True)
 class RCPOConfig:
-    """Configuration of one RCPO run (defaults: Brax's published Ant PPO settings).
+    """Configuration of one RCPO run (Tessler, Mankowitz & Mannor 2019).
 
-    Algorithm (the notation of Tessler, Mankowitz & Mannor 2019):
-      cost_limit: alpha, the bound on J_C; ``None`` takes the env/cost default.
-      constraint: how J_C aggregates one episode's penalties: "mean" (per-step average, the
-        paper's torque constraint), "sum", or "discounted" (sum of discount^t c_t); ``None`` takes
-        the env/cost default.
-      constraint_estimator: the Monte-Carlo estimate of J_C that drives lambda each iteration:
-        "rollout" uses every transition of the iteration's rollout; "episodes" uses the episodes
-        that ended during it (lambda does not move in an iteration where none ended).
-      lambda_update: how lambda moves (``rcpo_jax.core.lagrange``). "paper": Algorithm 1's
-        lambda <- Gamma_lambda[lambda + eta1 (J_C - alpha)], eta1 in lambda per unit of J_C.
-        "normalized" (default): lambda = kappa x mu, kappa the ratio of the per-step reward and
-        cost spreads of the first rollout, and mu dimensionless, moved in log space by the
-        violation (J_C - alpha) / max_so_far |J_C - alpha|; the same config then gives the same
-        relative trajectory (lambda x cost scale, J_C / alpha) whatever the cost's units
-        (docs/multiplier.md).
-      lambda_init, lambda_max: lambda_0 and the projection Gamma_lambda onto [0, lambda_max].
-        With "normalized", ``lambda_max`` bounds mu (lambda <= lambda_max x kappa) and
-        ``lambda_init`` is lambda only in iteration 0 (and for fixed-lambda runs); the update
-        starts from mu_0 = ``multiplier_init`` once kappa is known (after iteration 0).
-      multiplier_init: mu_0 of the "normalized" update, in units of kappa.
-      gap_decay: the "normalized" update's gap scale G_k = max(|J_C,k - alpha|, gap_decay x
-        G_{k-1}): 1 keeps the largest gap of the run, below 1 lets G follow the recent gaps once
-        the first transient is over (0.999, the default: a half-life of 693 iterations; 0.99: 69).
-      pid_kp, pid_kd, pid_smoothing: the PID-Lagrangian terms (Stooke, Achiam & Abbeel 2020):
-        proportional and derivative gains on an exponential moving average (factor
-        ``pid_smoothing``) added to the integral term (whose gain is eta1). "paper": on J_C, in
-        lambda per unit of J_C (0, 0: the paper's update exactly); "normalized": on v, in log mu
-        per unit of v. ``None`` takes the update's default (``UPDATE_DEFAULTS``).
-      bounded_penalty: train the critic and the actor on (r - lambda c) / (1 + lambda / u) instead
-        of the paper's r - lambda c, u = kappa ("normalized") or 1 ("paper"): a positive factor
-        per iteration, so the Lagrangian's maximiser at a given lambda is unchanged, but the
-        penalized reward stays a convex combination of r and -u c whatever lambda grows to, and
-        the critic's targets do not grow with lambda. Off by default (docs/multiplier.md).
-      learn_lambda: false holds lambda at ``lambda_init``: the fixed-penalty reward-shaping
-        baseline of the paper's comparison (the timescale check still applies).
-      lambda_lr, actor_lr, critic_lr: eta1 < eta2 < eta3; a float or a ``Schedule`` over
-        iterations. Compared per iteration, see ``schedules.check_timescales``. ``lambda_lr``
-        is in the update's units ("normalized": log mu per unit of v, so lambda changes by
-        about lambda_lr x lambda x (J_C - alpha) / (2 alpha) per iteration near the limit);
-        ``None`` takes the update's default.
-      theta_max: radius of the L2 ball Gamma_theta projects the actor parameters onto after each
-        actor update; ``None`` disables the projection.
-      max_grad_norm: global-norm gradient clipping for actor and critic; ``None`` disables it.
-      flat_optimizer_state: keep each network's Adam moments as one flat vector
-        (``optax.flatten``) instead of one array per parameter: the same updates, in fewer and
-        larger kernels per SGD step, which is launch-bound on a GPU (kernel counts and timings:
-        docs/benchmarks.md). On by default; checkpoints whose config lacks the field (one array
-        per parameter) restore with it off (``checkpoint.LEGACY_DEFAULTS``).
-      critic_dtype: the critic's compute dtype, "float32" or "bfloat16" (mixed precision: the
-        matmuls and activations of its hidden layers in bfloat16; its output layer, parameters,
-        gradients, Adam states and values in float32). The critic holds most of the FLOPs
-        (Ant: 5 layers of 256 against the actor's 4 of 32); the actor stays float32 because
-        PPO's probability ratios need it. bfloat16 shortens an Ant step on a GPU, but the MJX
-        learning checks have not shown that it keeps results (both in docs/benchmarks.md), so
-        "float32" is the default.
-      physics_impl: MJX's implementation for the MJX envs: "jax" (default; Brax's MJX pipeline)
-        or "warp" (MJX's Warp implementation of the same model and options; needs the [warp]
-        extra; one device, ``num_devices = 1``). See ``envs.physics`` and docs/benchmarks.md for
-        where the two differ.
-    PPO learner:
-      num_envs, unroll_length, batch_size, num_minibatches, num_epochs: each iteration collects
-        ``batch_size * num_minibatches`` segments of ``unroll_length`` steps (``num_envs`` at a
-        time) and runs ``num_epochs`` passes of ``num_minibatches`` minibatches of ``batch_size``
-        segments, as Brax PPO does.
-      discount, gae_lambda: GAE(gamma, lambda); ``gae_lambda=1`` is the pure Monte-Carlo
-        advantage the paper names for when the guiding-penalty assumption fails.
-      clip_epsilon, entropy_cost, reward_scaling, normalize_observations, normalize_advantage.
-      policy_hidden_sizes, value_hidden_sizes: MLP widths (Brax PPO's defaults).
-    Run:
-      env, cost, env_kwargs: registered env and cost names and constructor overrides.
-      num_timesteps, episode_length, action_repeat, seed.
-      stagger_episodes: start each env's first episode at a random point of its time limit (its
-        step counter drawn uniformly from [0, episode_length), in multiples of action_repeat),
-        as rsl_rl's ``OnPolicyRunner.learn(init_at_random_ep_len=True)`` does for legged_gym.
-        Without it all envs reset together and, in an env that never terminates (swimmer,
-        halfcheetah), every episode ends in the same iteration forever: each iteration's
-        rollout then sees one window of the episode, so the
-        "rollout" J_C estimate swings with the episode's phase (swimmer velocity: large in the
-        iteration after each reset, near 0 between; docs/results.md) and lambda with it. The
-        shortened first episodes are not samples of J_C or of the episode reward: an episode
-        truncated before its full ``episode_length`` is left out of ``completed_episode_cost``,
-        ``episode_reward`` and the "episodes" estimator (one that terminates is kept). On by
-        default; checkpoints whose config lacks the field ran without it
-        (``checkpoint.LEGACY_DEFAULTS``).
-      num_devices: data parallelism (docs/multidevice.md). 1 (default): one device, the
-        single-device trainer. N > 1: the first N devices of ``jax.devices()`` (every process's,
-        in a multi-process run) each step ``num_envs / N`` envs and take ``1 / N`` of every
-        minibatch; gradients, normaliser statistics, J_C and metrics are averaged across them,
-        so parameters, optimizer states and lambda are the same on every device. 0: all devices,
-        resolved when the trainer is built (``parallel.resolve_num_devices``). ``num_envs`` and
-        ``batch_size * unroll_length`` (a minibatch's transitions) must be multiples of N.
+    The defaults are Brax's published Ant PPO settings under the paper's torque constraint, with
+    the "normalized" multiplier update. The docstring under each field is its ``--help``; the
+    longer explanations are in docs/configuration.md.
     """
 
     env: str = "ant"
+    """Registered environment name, or "custom" for an env passed to make_train(cfg, env=...)."""
     cost: str = "torque"
+    """Registered cost of the env: the per-step penalty c_t whose aggregate J_C is constrained."""
     cost_limit: Optional[float] = None
+    """alpha, the bound on J_C, finite and >= 0; None: the env/cost's registered default."""
     constraint: Optional[str] = None
+    """How J_C aggregates an episode's penalties; None: the env/cost's registered default."""
     constraint_estimator: str = "rollout"
+    """The J_C estimate that drives lambda: every rollout transition, or the episodes that ended."""
     lambda_update: str = "normalized"
+    """How lambda moves: Algorithm 1 ("paper") or the scale-free update in log space ("normalized")."""
     lambda_init: float = 0.0
+    """lambda_0, in [0, lambda_max] ("normalized": lambda in iteration 0, and while not learned)."""
     lambda_max: float = 100.0
+    """Upper end of lambda's projection onto [0, lambda_max], > 0 ("normalized": the bound on mu)."""
     multiplier_init: float = 1.0
+    """mu_0 of the "normalized" update (lambda = kappa x mu), in (0, lambda_max]."""
     gap_decay: float = 0.999
+    """Decay of the "normalized" update's gap scale G_k, in (0, 1]; 1 keeps the run's largest gap."""
     learn_lambda: bool = True
-    pid_kp: Optional[float] = None
-    pid_kd: Optional[float] = None
-    pid_smoothing: Optional[float] = None
+    """Learn lambda; off holds it at lambda_init (the fixed-penalty reward-shaping baseline)."""
+    pid_kp: float = 1.0
+    """Proportional gain of the "normalized" update (log mu per unit of violation), >= 0."""
+    pid_kd: float = 1.0
+    """Derivative gain of the "normalized" update (log mu per unit of violation), >= 0."""
+    pid_smoothing: float = 0.5
+    """Moving-average factor of the violation the "normalized" P and D terms read, in [0, 1)."""
     bounded_penalty: bool = False
-    lambda_lr: Optional[LearningRate] = None
+    """Train on (r - lambda c) / (1 + lambda / u) instead of r - lambda c (u: kappa, or 1 for "paper")."""
+    lambda_lr: LearningRate = 0.0192
+    """eta1, lambda's step per iteration in its update's units, > 0: a number or a schedule."""
     actor_lr: LearningRate = 3e-4
+    """eta2, the actor's Adam step size per SGD update, > 0: a number or a schedule."""
     critic_lr: LearningRate = 1e-3
+    """eta3, the critic's Adam step size per SGD update, > 0; eta1 < eta2 < eta3 per iteration."""
     theta_max: Optional[float] = None
+    """Radius of the L2 ball the actor parameters are projected onto, > 0; None: no projection."""
     max_grad_norm: Optional[float] = None
+    """Global-norm clipping of the actor's and the critic's gradients, > 0; None: no clipping."""
     flat_optimizer_state: bool = True
+    """Keep each network's Adam moments as one flat vector: the same updates in fewer kernels."""
     critic_dtype: str = "float32"
+    """Compute dtype of the critic's hidden layers ("bfloat16": mixed precision, float32 output)."""
     physics_impl: str = "jax"
+    """MJX implementation of the MJX envs ("warp": needs the [warp] extra and num_devices 1)."""
     num_envs: int = 4096
+    """Environments stepped at once, a positive integer; batch_size x num_minibatches its multiple."""
     num_timesteps: int = 50_000_000
+    """Environment steps of the whole run (counting repeated actions), at least one iteration's."""
     episode_length: int = 1000
+    """Time limit of an episode in environment steps, a positive integer."""
     action_repeat: int = 1
+    """Environment steps per agent action, a positive integer."""
     stagger_episodes: bool = True
+    """Start each env's first episode at a random point of its time limit (envs out of phase)."""
     unroll_length: int = 5
+    """Agent steps per rollout segment, a positive integer."""
     batch_size: int = 2048
+    """Segments per minibatch, a positive integer."""
     num_minibatches: int = 32
+    """Minibatches per epoch, a positive integer; an iteration collects batch_size x this many segments."""
     num_epochs: int = 4
+    """Passes of SGD over each iteration's segments, a positive integer."""
     discount: float = 0.97
+    """gamma, the discount of the rewards (and of a "discounted" J_C), in [0, 1)."""
     gae_lambda: float = 0.95
+    """lambda of GAE, in [0, 1]; 1 is the pure Monte-Carlo advantage."""
     clip_epsilon: float = 0.3
+    """PPO's clipping range of the probability ratio, > 0."""
     entropy_cost: float = 1e-2
+    """Weight of the entropy bonus in the actor's loss, >= 0."""
     reward_scaling: float = 10.0
+    """Factor on the penalized reward that the critic and the actor train on, > 0."""
     normalize_observations: bool = True
+    """Normalise observations by their running mean and standard deviation."""
     normalize_advantage: bool = True
+    """Normalise the advantages of each minibatch to mean 0 and standard deviation 1."""
     policy_hidden_sizes: Tuple[int, ...] = (32, 32, 32, 32)
+    """Widths of the actor MLP's hidden layers, one or more positive integers."""
     value_hidden_sizes: Tuple[int, ...] = (256, 256, 256, 256, 256)
+    """Widths of the critic MLP's hidden layers, one or more positive integers."""
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()
+    """Env constructor arguments (name -> value), as the env accepts them."""
     seed: int = 0
+    """Seed of the run's PRNG key, an integer in [0, 2**32)."""
     num_devices: int = 1
+    """Data-parallel devices: 1 (one device), N > 1 (the first N) or 0 (all); N divides num_envs."""
 
     def __post_init__(self):
         # Normalise container fields so configs compare equal whatever their source (JSON, CLI).
@@ -214,29 +172,15 @@ class RCPOConfig:
         """Optimizer updates the actor (and the critic) take in one iteration."""
         return self.num_epochs * self.num_minibatches
 
-    def resolved(self, name: str) -> Any:
-        """``lambda_lr`` or a PID field, its ``lambda_update``'s default where ``None``."""
-        value = getattr(self, name)
-        return UPDATE_DEFAULTS[self.lambda_update][name] if value is None else value
-
-    @property
-    def resolved_lambda_lr(self) -> LearningRate:
-        """eta1 as the multiplier update reads it: ``lambda_lr``, else the update's default (for
-        "normalized", ``NORMALIZED_RATE_FRACTION`` x actor_lr(k) x SGD updates per iteration)."""
-        if self.lambda_lr is None and self.lambda_update == "normalized":
-            actor = as_schedule(self.actor_lr)
-            return dataclasses.replace(
-                actor, init=actor.init * self.sgd_updates_per_iteration * NORMALIZED_RATE_FRACTION)
-        return self.resolved("lambda_lr")
-
     @property
     def multiplier_rule(self) -> MultiplierRule:
-        """The static settings of lambda's update."""
-        return MultiplierRule(update=self.lambda_update, rate=self.resolved_lambda_lr,
-                              lambda_max=float(self.lambda_max), kp=float(self.resolved("pid_kp")),
-                              kd=float(self.resolved("pid_kd")),
-                              smoothing=float(self.resolved("pid_smoothing")),
-                              initial=float(self.multiplier_init), gap_decay=float(self.gap_decay))
+        """The static settings of lambda's update. The PID fields belong to the "normalized"
+        update: the paper's (Algorithm 1) has no such terms."""
+        pid = ({"kp": float(self.pid_kp), "kd": float(self.pid_kd), "smoothing": float(self.pid_smoothing)}
+               if self.lambda_update == "normalized" else {})
+        return MultiplierRule(update=self.lambda_update, rate=self.lambda_lr,
+                              lambda_max=float(self.lambda_max), initial=float(self.multiplier_init),
+                              gap_decay=float(self.gap_decay), **pid)
 
     @property
     def resolved_cost_limit(self) -> float:
@@ -282,6 +226,26 @@ class RCPOConfig:
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+@functools.lru_cache(maxsize=None)
+def field_docs() -> Dict[str, str]:
+    """``{name: docstring}`` of every ``RCPOConfig`` field, whitespace collapsed to single spaces:
+    the string literal on the line after the field in the class's source. Python keeps no such
+    attribute docstrings at run time, so the source is read (``inspect.getsource``) and parsed
+    (``ast``); a field without one, or a package installed without its sources, gives ``""``."""
+    try:
+        source = textwrap.dedent(inspect.getsource(RCPOConfig))
+    except (OSError, TypeError):
+        return {f.name: "" for f in dataclasses.fields(RCPOConfig)}
+    body = ast.parse(source).body[0].body
+    docs = {}
+    for node, after in zip(body, body[1:]):
+        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
+                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
+                and isinstance(after.value.value, str)):
+            docs[node.target.id] = " ".join(after.value.value.split())
+    return {f.name: docs.get(f.name, "") for f in dataclasses.fields(RCPOConfig)}
 
 
 def _env_kwargs_pairs(value) -> Tuple[Tuple[str, Any], ...]:
@@ -407,8 +371,7 @@ def _check_float32_schedules(cfg: RCPOConfig) -> None:
     """The schedule half of ``check_float32_fields`` (needs valid sizes and rates)."""
     k = np.arange(cfg.num_iterations)
     for name in ("lambda_lr", "actor_lr", "critic_lr"):
-        rate = cfg.resolved_lambda_lr if name == "lambda_lr" else getattr(cfg, name)
-        rates = as_schedule(rate).numpy(k)
+        rates = as_schedule(getattr(cfg, name)).numpy(k)
         low = np.nonzero(rates < FLOAT32_TINY)[0]
         if low.size:
             raise ValueError(
@@ -470,22 +433,22 @@ def _validate(cfg: RCPOConfig) -> None:
     )
     _require(cfg.lambda_update in LAMBDA_UPDATES, "lambda_update", f"one of {LAMBDA_UPDATES}", cfg.lambda_update)
     for name in ("pid_kp", "pid_kd"):
-        value = cfg.resolved(name)
-        _require(_finite(value) and value >= 0, name, "None or finite and >= 0", getattr(cfg, name))
-    smoothing = cfg.resolved("pid_smoothing")
-    _require(_finite(smoothing) and 0 <= smoothing < 1, "pid_smoothing", "None or in [0, 1)", cfg.pid_smoothing)
+        value = getattr(cfg, name)
+        _require(_finite(value) and value >= 0, name, "finite and >= 0", value)
+    _require(_finite(cfg.pid_smoothing) and 0 <= cfg.pid_smoothing < 1, "pid_smoothing", "in [0, 1)",
+             cfg.pid_smoothing)
     _require(_finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max, "multiplier_init",
              f"in (0, lambda_max={cfg.lambda_max}]", cfg.multiplier_init)
     _require(_finite(cfg.gap_decay) and 0 < cfg.gap_decay <= 1, "gap_decay", "in (0, 1]", cfg.gap_decay)
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
         _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)
-    for name in ("normalize_observations", "normalize_advantage", "learn_lambda", "flat_optimizer_state",
-                 "stagger_episodes", "bounded_penalty"):
-        _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
+    for name, types in _field_types():
+        if bool in types:
+            _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
     _require(cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint)
     _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)
-    _require(cfg.physics_impl in ("jax", "warp"), "physics_impl", "one of ('jax', 'warp')", cfg.physics_impl)
+    _require(cfg.physics_impl in PHYSICS_IMPLS, "physics_impl", f"one of {PHYSICS_IMPLS}", cfg.physics_impl)
     _require(cfg.physics_impl == "jax" or cfg.num_devices == 1, "physics_impl",
              "'jax' when num_devices != 1 (Warp's contact buffer is shared by the envs of one call, "
              "not split over devices)", cfg.physics_impl)
@@ -499,12 +462,11 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(cfg.cost in valid[cfg.env], "cost", f"one of {list(valid[cfg.env])} for env {cfg.env!r}", cfg.cost)
     limit = cfg.cost_limit
     _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
-    for name in ("actor_lr", "critic_lr", "lambda_lr"):  # lambda's default follows actor_lr
-        value = cfg.resolved_lambda_lr if name == "lambda_lr" else getattr(cfg, name)
+    for name in ("actor_lr", "critic_lr", "lambda_lr"):
+        value = getattr(cfg, name)
         _require(isinstance(value, Schedule) or (_finite(value) and value > 0), name,
-                 "None, a finite number > 0 or a Schedule" if name == "lambda_lr"
-                 else "a finite number > 0 or a Schedule", getattr(cfg, name))
+                 "a finite number > 0 or a Schedule", value)
         as_schedule(value).validate(name)
     _check_float32_schedules(cfg)
-    check_timescales(cfg.resolved_lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
+    check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
                      cfg.sgd_updates_per_iteration)

@@ -23,7 +23,6 @@ shards; process 0 writes the metadata and commits); our own file operations run 
 from __future__ import annotations
 
 import csv
-import dataclasses
 import fcntl
 import importlib.metadata as md
 import json
@@ -47,7 +46,9 @@ from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+"""Version of the checkpoint layout (metadata keys, ``TrainState`` structure, config fields)
+this code writes and reads; a checkpoint of any other version is refused (``read_meta``)."""
 STATE_ITEM, META_ITEM = "state", "meta"
 _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)
@@ -61,6 +62,10 @@ _MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields)
 
 class CheckpointError(RuntimeError):
     """A checkpoint is missing, unreadable or does not match this code; the message names it."""
+
+
+class CheckpointVersionError(CheckpointError):
+    """A checkpoint of another ``FORMAT_VERSION``; the message names both versions and the remedy."""
 
 
 def checkpoint_dir(run_dir) -> pathlib.Path:
@@ -190,7 +195,6 @@ def save_checkpoint(manager, state, cfg: RCPOConfig,
         "iteration": iteration,
         "env_steps": iteration * cfg.env_steps_per_iteration,
         "config": cfg.to_dict(),
-        "resolved": {name: cfg.resolved(name) for name in RESOLVED_FIELDS},
         "leaves": leaf_specs(state),
         "versions": _versions(),
         "run_options": dict(run_options or {}),
@@ -225,7 +229,8 @@ def read_meta(path) -> Dict[str, Any]:
     """The JSON metadata of the checkpoint folder ``path``.
 
     Raises:
-      CheckpointError naming ``path`` if it is missing or unreadable.
+      CheckpointError naming ``path`` if it is missing or unreadable; ``CheckpointVersionError``
+      (one line: the version found, ``FORMAT_VERSION``, what to do) if another version wrote it.
     """
     path = pathlib.Path(path)
     meta_file = path / META_ITEM / "metadata"
@@ -233,9 +238,13 @@ def read_meta(path) -> Dict[str, Any]:
         meta = json.loads(meta_file.read_text())
     except (OSError, ValueError) as error:
         raise CheckpointError(f"checkpoint {path}: cannot read its metadata {meta_file}: {error}") from None
-    if meta.get("format") != FORMAT_VERSION:
-        raise CheckpointError(f"checkpoint {path}: format {meta.get('format')!r}, this code reads "
-                              f"format {FORMAT_VERSION}")
+    found = meta.get("format")
+    if found != FORMAT_VERSION:
+        older = not isinstance(found, int) or found < FORMAT_VERSION
+        remedy = ("retrain with this version, or resume and evaluate it with rcpo-jax < 1.0" if older
+                  else "use the newer rcpo-jax that wrote it")
+        raise CheckpointVersionError(f"checkpoint {path}: format version {found!r}, this rcpo-jax "
+                                     f"reads version {FORMAT_VERSION}; {remedy}")
     return meta
 
 
@@ -250,59 +259,6 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
     if problems:
         shown = "; ".join(problems[:5]) + (f"; ... ({len(problems)} in all)" if len(problems) > 5 else "")
         raise CheckpointError(f"checkpoint {path} does not match the TrainState of its config: {shown}")
-
-
-# Config fields added after checkpoints were first written whose default has changed since: a
-# checkpoint that predates the field ran with the value here (its state has that layout).
-LEGACY_DEFAULTS: Dict[str, Any] = {"flat_optimizer_state": False, "stagger_episodes": False,
-                                   "lambda_update": "paper", "gap_decay": 1.0}
-
-RESOLVED_FIELDS = ("pid_kp", "pid_kd", "pid_smoothing")
-"""Fields a config may leave ``None`` (the update's default, ``UPDATE_DEFAULTS``): a checkpoint
-records the values they resolved to (metadata key ``resolved``), so a run resumed after a default
-changed continues with the values it ran with."""
-LEGACY_RESOLVED: Dict[str, Dict[str, float]] = {
-    "paper": {"pid_kp": 0.0, "pid_kd": 0.0, "pid_smoothing": 0.0},
-    "normalized": {"pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8},
-}
-"""What ``RESOLVED_FIELDS`` left ``None`` resolved to, per ``lambda_update``, in checkpoints
-written before the metadata recorded them."""
-
-
-def ran_with(values: Mapping[str, Any], name: str) -> Any:
-    """The value of config field ``name`` that a run saved as ``values`` ran with: its own, else
-    for a field it predates ``LEGACY_DEFAULTS``' value, else ``RCPOConfig``'s default (``None``
-    for a field ``RCPOConfig`` does not have or that has no default). Unlike ``saved_config``,
-    it reads one field and validates nothing (a test sweep's config need not be a whole valid
-    ``RCPOConfig``)."""
-    if name in values:
-        return values[name]
-    if name in LEGACY_DEFAULTS:
-        return LEGACY_DEFAULTS[name]
-    field = RCPOConfig.__dataclass_fields__.get(name)
-    return None if field is None or field.default is dataclasses.MISSING else field.default
-
-
-def saved_config(values: Mapping[str, Any], resolved: Optional[Mapping[str, Any]] = None) -> RCPOConfig:
-    """The ``RCPOConfig`` of a checkpoint's metadata dict; fields it predates take
-    ``LEGACY_DEFAULTS`` (else today's defaults).
-
-    Args:
-      values: the metadata's ``config``.
-      resolved: what ``RESOLVED_FIELDS`` left ``None`` ran with (the metadata's ``resolved``, or
-        ``LEGACY_RESOLVED`` for a checkpoint written before it was recorded); ``None`` leaves
-        them ``None`` (e.g. a run folder's config.json, read for its labels). A field whose
-        recorded value differs from today's default is set to it explicitly; where they agree
-        it stays ``None``, so the config equals the one the run was started with.
-
-    Raises ValueError/TypeError for unknown fields or invalid values.
-    """
-    legacy = {name: value for name, value in LEGACY_DEFAULTS.items() if name not in values}
-    cfg = RCPOConfig.from_dict({**legacy, **values})
-    resolved = resolved or {}
-    ran = {name: resolved[name] for name in RESOLVED_FIELDS
-           if name in resolved and getattr(cfg, name) is None and resolved[name] != cfg.resolved(name)}
-    return cfg.replace(**ran) if ran else cfg
 
 
 def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False
@@ -335,6 +291,8 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
         raise CheckpointError(f"checkpoint {path} does not exist; available iterations: {steps}")
     try:
         return _restore_from(path, env, single_device)
+    except CheckpointVersionError:
+        raise  # the run's other checkpoints are of the same version
     except CheckpointError as error:
         others = [s for s in steps if s != step]
         if not others:
@@ -349,10 +307,7 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
 
     meta = read_meta(path)
     try:
-        resolved = meta.get("resolved")
-        if resolved is None:  # written before checkpoints recorded it
-            resolved = LEGACY_RESOLVED.get(ran_with(meta["config"], "lambda_update"), {})
-        cfg = saved_config(meta["config"], resolved)
+        cfg = RCPOConfig.from_dict(meta["config"])
     except (KeyError, TypeError, ValueError) as error:
         raise CheckpointError(f"checkpoint {path}: invalid config in its metadata: {error}") from None
     if single_device:

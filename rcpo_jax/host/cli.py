@@ -1,5 +1,11 @@
-"""Command-line driver: parse flags into a config, run the jitted ``train_step`` from a host loop,
-print progress and write the run folder (resolved config, per-update metrics as JSON lines)."""
+"""The training command, ``rcpo-train`` (also ``python train.py``): parse flags into a config, run
+the jitted ``train_step`` from a host loop, print progress and write the run folder (the config,
+per-update metrics as JSON lines, checkpoints).
+
+Each ``RCPOConfig`` field is a flag whose help is the docstring under the field
+(``config.field_docs``), with its default and, for a name, the allowed values; its value parser
+follows the field's annotation (``_value_parser``), so a new field needs no change here.
+"""
 
 from __future__ import annotations
 
@@ -11,52 +17,98 @@ import json
 import math
 import pathlib
 import sys
-from typing import Any, Dict, List, Optional
+import textwrap
+import typing
+from typing import Any, Callable, Dict, List, Optional
 
 import jax
 
-from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
+from envs.registry import list_envs
 from rcpo_jax.core import parallel
+from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, field_docs, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.core.schedules import Schedule
 from rcpo_jax.core.train import build_env
 from rcpo_jax.host import checkpoint
 from rcpo_jax.host.checkpoint import CheckpointHook, checkpoint_dir, list_checkpoints
 from rcpo_jax.host.cpu import limit_cpu_threads
+from rcpo_jax.host.flags import ArgumentParser, int_at_least, on_off, parse_float, parse_int, positive_int
 from rcpo_jax.host.hooks import NonFiniteError
 from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
 from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
 from rcpo_jax.host.sweep import SweepSpec, parse_float_list
 
-_TUPLE_FIELDS = ("policy_hidden_sizes", "value_hidden_sizes")
-_RATE_FIELDS = ("lambda_lr", "actor_lr", "critic_lr")
-_OPTIONAL_FLOAT_FIELDS = ("cost_limit", "theta_max", "max_grad_norm", "pid_kp", "pid_kd", "pid_smoothing")
-_OPTIONAL_STR_FIELDS = ("constraint",)
+PROG = "rcpo-train"
 RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3}
 """Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
 the run unless they are given again."""
-_FIELD_HELP = {
-    "env_kwargs": "JSON object of env constructor arguments, merged over the preset's env_kwargs: "
-                  "a name given here replaces the preset's value, the preset's other names stay "
-                  "(e.g. '{\"slip_prob\": 0.1}' on mars_rover_crater keeps its layout and rewards)",
-}
+SIZE_FIELDS = ("num_envs", "num_timesteps", "episode_length", "unroll_length", "batch_size",
+               "num_minibatches", "num_epochs")
+"""The fields that size a run. An env/cost without a preset trains only if every one of them is
+given as a flag, or with ``--defaults`` (``RCPOConfig``'s, sized for Ant on a GPU): the defaults
+of one task are no size for another (a one-step bandit at 4096 envs x 50M steps)."""
+FIELD_GROUPS = (
+    ("environment and run", ("env", "cost", "env_kwargs", "num_timesteps", "num_envs",
+                             "episode_length", "action_repeat", "stagger_episodes", "physics_impl",
+                             "seed")),
+    ("constraint and multiplier", ("cost_limit", "constraint", "constraint_estimator",
+                                   "lambda_update", "lambda_lr", "lambda_init", "lambda_max",
+                                   "learn_lambda", "multiplier_init", "gap_decay", "pid_kp",
+                                   "pid_kd", "pid_smoothing", "bounded_penalty")),
+    ("PPO learner", ("actor_lr", "critic_lr", "unroll_length", "batch_size", "num_minibatches",
+                     "num_epochs", "discount", "gae_lambda", "clip_epsilon", "entropy_cost",
+                     "reward_scaling", "normalize_observations", "normalize_advantage",
+                     "max_grad_norm", "theta_max", "flat_optimizer_state")),
+    ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
+    ("devices and processes (docs/multidevice.md)", ("num_devices",)),
+)
+"""The help's groups of config flags, in order; every ``RCPOConfig`` field is in exactly one
+(``build_parser`` checks it). The last group also holds the multi-process flags."""
+_FORMAT_NOTES = {"env_kwargs": "a JSON object, merged over the preset's env_kwargs: a name given "
+                               "here replaces the preset's value, its other names stay"}
+EXAMPLES = """\
+examples:
+  rcpo-train --env ant --cost torque
+      RCPO on MJX Ant under the torque constraint (preset ant_torque; ant_torque_cpu without a GPU)
+  rcpo-train --env bandit --cost square --run-dir runs/bandit
+      the one-step bandit with a known optimum (preset bandit_square), seconds on a CPU
+  rcpo-train --env ant --cost torque --seeds 3 --fixed-lambda 0
+      a sweep in one jit: 3 seeds of RCPO beside 3 seeds of PPO with lambda held at 0
+  rcpo-train --resume runs/bandit --num-timesteps 768000
+      continue runs/bandit from its latest checkpoint, to twice its budget
+  rcpo-eval runs/bandit --episodes 100
+      its policy on 100 fresh episodes: reward, J_C against alpha, the violation rate
+"""
+"""The help's example commands (``python train.py`` takes the same flags as ``rcpo-train``)."""
 
 
-def _parse_bool(text: str) -> bool:
-    lowered = text.strip().lower()
-    if lowered in ("1", "true", "yes", "on"):
-        return True
-    if lowered in ("0", "false", "no", "off"):
-        return False
-    raise argparse.ArgumentTypeError(f"must be true or false, got {text!r}")
+def preset_rule() -> str:
+    """How the command picks its preset, as its help states it."""
+    sizes = ", ".join(_flag(f) for f in SIZE_FIELDS)
+    return (f"Without --preset, --env ENV --cost COST starts from configs/ENV_COST.json "
+            f"(ENV_COST_cpu.json when no GPU is present and it exists), and flags override its "
+            f"values. An env/cost with no preset is refused unless every size is given ({sizes}) "
+            f"or --defaults takes RCPOConfig's defaults, sized for Ant on a GPU. The defaults "
+            f"shown with each flag are RCPOConfig's. Presets: {', '.join(list_presets())}.")
 
 
-def _parse_float(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+def _epilog() -> str:
+    """Presets, value formats and examples, after the flags in ``--help``."""
+    def paragraph(title: str, text: str) -> str:
+        return f"{title}:\n" + textwrap.fill(text, 98, initial_indent="  ", subsequent_indent="  ",
+                                                  break_on_hyphens=False)
+    values = ("RATE is a number or a schedule as JSON, '{\"kind\": \"inverse_power\", \"init\": 3e-4, "
+              "\"tau\": 100, \"power\": 0.6}': init / (1 + k / tau)^power at iteration k. W,W,... are "
+              "layer widths. \"none\" clears an optional value. Every flag also takes underscores "
+              "for its dashes: --num_timesteps is --num-timesteps, --no_plots is --no-plots.")
+    return "\n\n".join([paragraph("presets", preset_rule()), paragraph("values", values), EXAMPLES])
 
+
+class PresetNotFound(ValueError):
+    """No preset for the env/cost and not every size given; the message lists the presets."""
+
+
+# ----- value parsers (errors say what was expected, never "invalid <lambda> value") -----
 
 def _parse_rate(text: str):
     """A float, or a schedule as JSON: '{"kind": "inverse_power", "init": 3e-4, "tau": 50, "power": 0.7}'."""
@@ -90,39 +142,6 @@ def _parse_sizes(text: str) -> tuple:
     return sizes
 
 
-def _parse_int(text: str) -> int:
-    """An integer, also written as a float with no fraction (``1e6``); anything else (``1.5``,
-    ``1e400``, ``abc``) is refused rather than truncated."""
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        value = float(text)
-    except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value == int(value)):
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
-    return int(value)
-
-
-def _int_at_least(minimum: int, allowed: Optional[str] = None):
-    """``_parse_int`` of a value ``>= minimum``; ``allowed`` words the range in the error."""
-    def parse(text: str) -> int:
-        try:
-            value = _parse_int(text)
-        except argparse.ArgumentTypeError:
-            value = None
-        if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(
-                f"must be {allowed or f'an integer >= {minimum}'}, got {text!r}")
-        return value
-    return parse
-
-
-_positive_int = _int_at_least(1, "a positive integer")
-
-
 def _parse_env_kwargs(text: str) -> tuple:
     """A JSON object of env constructor arguments -> ``((name, value), ...)``."""
     try:
@@ -136,64 +155,161 @@ def _parse_env_kwargs(text: str) -> tuple:
     return tuple(value.items())
 
 
-def _parse_optional(convert, what: str):
+def _parse_optional(convert: Callable[[str], Any], what: str):
     """``none``/``null``/empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
     def parse(text: str):
         if text.strip().lower() in ("none", "null", ""):
             return None
         try:
             return convert(text)
-        except ValueError:
+        except (ValueError, argparse.ArgumentTypeError):
             raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}") from None
     return parse
 
 
-def _field_parser(field: dataclasses.Field):
-    name = field.name
-    if name in _TUPLE_FIELDS:
-        return _parse_sizes
-    if name in _RATE_FIELDS:
-        return _parse_rate
-    if name in _OPTIONAL_FLOAT_FIELDS:
-        return _parse_optional(float, "a number")
-    if name in _OPTIONAL_STR_FIELDS:
-        return _parse_optional(str, "a name")
-    if name == "env_kwargs":
-        return _parse_env_kwargs
-    default = field.default
-    if isinstance(default, bool):
-        return _parse_bool
-    if isinstance(default, int):
-        return _parse_int
-    if isinstance(default, float):
-        return _parse_float
-    return str
+_PARSERS: Dict[Any, tuple] = {
+    int: (parse_int, "N"),
+    float: (parse_float, "X"),
+    str: (str, "NAME"),
+    typing.Union[float, Schedule]: (_parse_rate, "RATE"),
+    typing.Tuple[int, ...]: (_parse_sizes, "W,W,..."),
+    typing.Tuple[typing.Tuple[str, Any], ...]: (_parse_env_kwargs, "JSON"),
+}
+"""``annotation -> (value parser, metavar)`` of the config fields' annotations (``bool`` fields
+are ``--x/--no-x`` switches instead; ``Optional[T]`` takes T's parser or ``none``)."""
+_WHAT = {int: "an integer", float: "a number", str: "a name"}
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """Flags: run options plus one ``--field-name`` per ``RCPOConfig`` field."""
-    parser = argparse.ArgumentParser(
-        prog="train.py",
-        description="Train RCPO (Reward Constrained Policy Optimization) on a constrained env.",
-        allow_abbrev=False,
+def _value_parser(name: str, annotation) -> tuple:
+    """``(parser, metavar)`` of config field ``name`` from its annotation.
+
+    Raises:
+      TypeError naming the field for an annotation without a parser (add it to ``_PARSERS``).
+    """
+    args = typing.get_args(annotation)
+    if typing.get_origin(annotation) is typing.Union and type(None) in args:
+        inner = typing.Union[tuple(a for a in args if a is not type(None))]
+        convert, metavar = _value_parser(name, inner)
+        return _parse_optional(convert, _WHAT.get(inner, "a value")), metavar
+    if annotation not in _PARSERS:
+        raise TypeError(f"{name}: no command-line parser for its annotation {annotation!r}")
+    return _PARSERS[annotation]
+
+
+def _shown(value) -> str:
+    """A default as the help shows it (as it would be typed)."""
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return on_off(value)
+    if isinstance(value, Schedule):
+        return json.dumps(dataclasses.asdict(value))
+    if isinstance(value, tuple):
+        if value and not all(isinstance(v, int) for v in value):
+            return json.dumps(dict(value))
+        return ",".join(str(v) for v in value) if value else "{}"
+    return str(value)
+
+
+def _allowed(name: str) -> Optional[str]:
+    """The allowed names of a name field (the choice tuples and the env registry), else None."""
+    if name in FIELD_CHOICES:
+        return ", ".join(FIELD_CHOICES[name])
+    registry = list_envs()
+    if name == "env":
+        return ", ".join(registry)
+    if name == "cost":
+        by_costs: Dict[tuple, List[str]] = {}
+        for env, costs in registry.items():
+            by_costs.setdefault(tuple(costs), []).append(env)
+        return "; ".join(f"{', '.join(costs)} ({', '.join(envs)})" for costs, envs in by_costs.items())
+    return None
+
+
+def field_help(field: dataclasses.Field) -> str:
+    """A config flag's help: the field's docstring, its default and, for a name, the allowed
+    values (for numbers the docstring gives the range)."""
+    parts = [field_docs()[field.name]]
+    if field.name in _FORMAT_NOTES:
+        parts.append(f"On the command line {_FORMAT_NOTES[field.name]}.")
+    allowed = _allowed(field.name)
+    if allowed:
+        parts.append(f"One of: {allowed}.")
+    parts.append(f"Default: {_shown(field.default)}.")
+    return " ".join(parts).replace("%", "%%")
+
+
+def _flag(name: str) -> str:
+    return "--" + name.replace("_", "-")
+
+
+def _add_config_flags(groups: Dict[str, Any]) -> None:
+    """One flag per ``RCPOConfig`` field, into ``groups`` (``{title: argument group}`` of
+    ``FIELD_GROUPS``); each defaults to ``None``: not given, the preset's value stands."""
+    fields = {f.name: f for f in dataclasses.fields(RCPOConfig)}
+    grouped = [name for _, names in FIELD_GROUPS for name in names]
+    if sorted(grouped) != sorted(fields):
+        raise AssertionError(f"FIELD_GROUPS must name every RCPOConfig field once: missing "
+                             f"{sorted(set(fields) - set(grouped))}, extra or repeated "
+                             f"{sorted(n for n in grouped if n not in fields or grouped.count(n) > 1)}")
+    hints = typing.get_type_hints(RCPOConfig)
+    for title, names in FIELD_GROUPS:
+        group = groups[title]
+        for name in names:
+            field = fields[name]
+            if hints[name] is bool:
+                group.add_argument(_flag(name), dest=name, action=argparse.BooleanOptionalAction,
+                                   default=None, help=field_help(field))
+            else:
+                convert, metavar = _value_parser(name, hints[name])
+                group.add_argument(_flag(name), dest=name, type=convert, default=None,
+                                   metavar=metavar, help=field_help(field))
+
+
+def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+    """The flags of ``rcpo-train``: run options in their groups, and one ``--field-name`` per
+    ``RCPOConfig`` field in ``FIELD_GROUPS``."""
+    parser = ArgumentParser(
+        prog=prog,
+        description="Train RCPO (Reward Constrained Policy Optimization; Tessler, Mankowitz & Mannor "
+                    "2019)\non a constrained env. Config flags override the preset's values (see "
+                    "\"presets\" below);\nrun options set where and how it runs.",
+        epilog=_epilog(),
     )
-    run = parser.add_argument_group("run")
-    run.add_argument("--preset", help=f"a preset name ({', '.join(list_presets())}) or JSON path; "
-                     "default: ENV_COST, or ENV_COST_cpu when no GPU is present")
-    run.add_argument("--run-dir", help="output folder (default runs/ENV_COST_TIMESTAMP)")
-    run.add_argument("--log-every", type=_positive_int, metavar="N",
-                     help=f"iterations between progress lines (default {RUN_OPTIONS['log_every']}; "
-                     "--resume keeps the run's)")
-    run.add_argument("--quiet", action="store_true", help="print only the final summary")
+    preset = parser.add_argument_group("preset")
+    preset.add_argument("--preset", metavar="NAME_OR_PATH",
+                        help="a preset name (configs/NAME.json) or a JSON file of config fields; "
+                        "default: ENV_COST of --env and --cost, ENV_COST_cpu when no GPU is present")
+    preset.add_argument("--defaults", action="store_true",
+                        help="start from RCPOConfig's defaults (sized for Ant on a GPU: "
+                        f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps) instead "
+                        "of a preset, e.g. for an env/cost that has none")
+    groups = {title: parser.add_argument_group(title) for title, _ in FIELD_GROUPS}
+    _add_config_flags(groups)
+    _add_distributed_flags(groups[FIELD_GROUPS[-1][0]])
+    _add_run_flags(parser)
     _add_checkpoint_flags(parser)
-    _add_results_flags(parser)
-    _add_distributed_flags(parser)
-    fields = parser.add_argument_group("config fields (override the preset)")
-    for field in dataclasses.fields(RCPOConfig):
-        flag = "--" + field.name.replace("_", "-")
-        fields.add_argument(flag, dest=field.name, type=_field_parser(field), default=None,
-                            metavar=field.name.upper(), help=_FIELD_HELP.get(field.name))
+    _add_sweep_flags(parser)
     return parser
+
+
+def _add_run_flags(parser: argparse.ArgumentParser) -> None:
+    """--run-dir, logging and the results hooks (docs/results-tools.md)."""
+    group = parser.add_argument_group("run folder and logging (docs/results-tools.md)")
+    group.add_argument("--run-dir", metavar="DIR",
+                       help="output folder (default: runs/ENV_COST_TIMESTAMP)")
+    group.add_argument("--log-every", type=positive_int, metavar="N",
+                       help=f"iterations between progress lines (default: {RUN_OPTIONS['log_every']}; "
+                       "--resume keeps the run's)")
+    group.add_argument("--quiet", action=argparse.BooleanOptionalAction, default=False,
+                       help="print only the final summary (default: off)")
+    group.add_argument("--progress", choices=PROGRESS_MODES, default="auto",
+                       help="auto: a progress bar with ETA on a terminal, plain lines otherwise "
+                       "(CI, nohup); --quiet means none (default: auto)")
+    group.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=True,
+                       help="write TensorBoard event files to RUN_DIR/tensorboard (default: on)")
+    group.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
+                       help="write PNG plots to RUN_DIR/plots at the end (default: on)")
 
 
 def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
@@ -202,30 +318,29 @@ def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument("--resume", metavar="RUN_DIR",
                        help="continue RUN_DIR from its latest checkpoint, appending to its "
                        "metrics.jsonl; config flags may only extend --num-timesteps")
-    group.add_argument("--checkpoint-every", type=_int_at_least(0), metavar="N",
+    group.add_argument("--checkpoint-every", type=int_at_least(0), metavar="N",
                        help="save the full training state every N updates, at the first log "
-                       "chunk end at or after each multiple of N (0: only at the end; default "
+                       "chunk end at or after each multiple of N (0: only at the end; default: "
                        f"{RUN_OPTIONS['checkpoint_every']}; --resume keeps the run's)")
-    group.add_argument("--keep-checkpoints", type=_positive_int, metavar="K",
-                       help=f"keep the last K checkpoints (default {RUN_OPTIONS['keep_checkpoints']}; "
+    group.add_argument("--keep-checkpoints", type=positive_int, metavar="K",
+                       help=f"keep the last K checkpoints (default: {RUN_OPTIONS['keep_checkpoints']}; "
                        "--resume keeps the run's)")
 
 
-def _add_distributed_flags(parser: argparse.ArgumentParser) -> None:
-    """--distributed and its coordinator settings (docs/multidevice.md); --num-devices is the
-    config field."""
-    group = parser.add_argument_group("devices and processes (docs/multidevice.md)")
-    group.add_argument("--distributed", action="store_true",
+def _add_distributed_flags(group) -> None:
+    """--distributed, its coordinator settings and --cpu-threads into the argument group
+    ``group`` (docs/multidevice.md), beside the config field --num-devices."""
+    group.add_argument("--distributed", action=argparse.BooleanOptionalAction, default=False,
                        help="multi-process (multi-host) run: call jax.distributed.initialize "
                        "first and train over every process's devices (--num-devices defaults "
-                       "to 0, all of them); only process 0 prints and writes logs")
+                       "to 0, all of them); only process 0 prints and writes logs (default: off)")
     group.add_argument("--coordinator-address", metavar="HOST:PORT",
                        help="process 0's address (default: detected from SLURM, Open MPI, ...)")
-    group.add_argument("--num-processes", type=_positive_int, metavar="N",
+    group.add_argument("--num-processes", type=positive_int, metavar="N",
                        help="processes in the run (default: detected)")
-    group.add_argument("--process-id", type=int, metavar="I",
+    group.add_argument("--process-id", type=int_at_least(0), metavar="I",
                        help="this process's index, 0 to N-1 (default: detected)")
-    group.add_argument("--cpu-threads", type=_positive_int, metavar="N",
+    group.add_argument("--cpu-threads", type=positive_int, metavar="N",
                        help="run on the first N CPUs only, which sizes XLA's CPU thread pool "
                        "(Linux). 1 avoids jaxlib's CPU LAPACK deadlock that MJX can hit with "
                        "many envs per call (rcpo_jax/host/cpu.py; the run warns when at risk)")
@@ -272,18 +387,10 @@ def _say(*args, **kwargs) -> None:
         print(*args, **kwargs)
 
 
-def _add_results_flags(parser: argparse.ArgumentParser) -> None:
-    """--progress, --tensorboard, --plots and the sweep flags (docs/results-tools.md)."""
-    group = parser.add_argument_group("results (docs/results-tools.md)")
-    group.add_argument("--progress", choices=PROGRESS_MODES, default="auto",
-                       help="auto: a progress bar with ETA on a terminal, plain lines otherwise "
-                       "(CI, nohup); --quiet means none")
-    group.add_argument("--tensorboard", type=_parse_bool, default=True, metavar="BOOL",
-                       help="write TensorBoard event files to RUN_DIR/tensorboard (default true)")
-    group.add_argument("--plots", type=_parse_bool, default=True, metavar="BOOL",
-                       help="write PNG plots to RUN_DIR/plots at the end (default true)")
+def _add_sweep_flags(parser: argparse.ArgumentParser) -> None:
+    """--seeds, --cost-limits, --fixed-lambda (docs/results-tools.md)."""
     sweep = parser.add_argument_group("sweeps: vmap whole runs in one jit (docs/results-tools.md)")
-    sweep.add_argument("--seeds", type=_positive_int, metavar="N",
+    sweep.add_argument("--seeds", type=positive_int, metavar="N",
                        help="train N seeds (--seed, --seed + 1, ...) at once")
     sweep.add_argument("--cost-limits", type=_float_list("alpha"), metavar="A,B,...",
                        help="RCPO members at each cost limit alpha, e.g. 0.1,0.2,0.4")
@@ -322,7 +429,8 @@ def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.Argu
     return spec
 
 
-def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path) -> int:
+def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path,
+           prog: str = PROG) -> int:
     """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit; exit
     status 3 if every member went non-finite (the runner's failure policy)."""
     try:
@@ -330,7 +438,7 @@ def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Pat
                   progress="none" if args.quiet else args.progress,
                   tensorboard=args.tensorboard, plots=args.plots)
     except NonFiniteError as error:
-        return _report_nonfinite(error, run_dir)
+        return _report_nonfinite(error, run_dir, prog)
     return 0
 
 
@@ -339,28 +447,62 @@ def _has_gpu() -> bool:
 
 
 def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> tuple:
-    """Preset values overridden by explicit flags -> ``(RCPOConfig, preset name, note)``."""
-    overrides = {f.name: getattr(args, f.name) for f in dataclasses.fields(RCPOConfig)
-                 if getattr(args, f.name) is not None}
-    note = ""
-    preset = args.preset
-    if preset is None:
-        env = overrides.get("env", RCPOConfig.env)
-        cost = overrides.get("cost", RCPOConfig.cost)
-        preset = f"{env}_{cost}"
+    """The run's config: a preset's values overridden by the config flags given.
+
+    The preset is ``--preset``; else ``ENV_COST`` of ``--env`` and ``--cost`` (``ENV_COST_cpu``
+    where ``has_gpu`` is false, default: no GPU present, and that preset exists); else, with
+    every ``SIZE_FIELDS`` flag given or ``--defaults``, none (``RCPOConfig``'s defaults).
+    ``--defaults`` also takes the place of an existing ENV_COST preset.
+
+    Returns:
+      ``(cfg, preset name or None, note)``: the note says where the values came from when that
+      is not the preset asked for (printed before the run's header), else ``""``.
+
+    Raises:
+      PresetNotFound listing the presets and the ways on, for an env/cost with no preset;
+      ValueError for ``--defaults`` with ``--preset`` and for invalid values.
+    """
+    overrides = _explicit_fields(args)
+    if args.preset is not None:
+        if args.defaults:
+            raise ValueError("--defaults: not with --preset (it replaces the preset)")
+        return _with_overrides(load_preset(args.preset), overrides), args.preset, ""
+    env = overrides.get("env", RCPOConfig.env)
+    cost = overrides.get("cost", RCPOConfig.cost)
+    sizes = f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps"
+    if args.defaults:
+        note = (f"--defaults: RCPOConfig's defaults, sized for Ant on a GPU ({sizes}), for every "
+                "field not given as a flag")
+        return _with_overrides({}, overrides), None, note
+    name, presets = f"{env}_{cost}", list_presets()
+    if name in presets:
         if has_gpu is None:
             has_gpu = _has_gpu()
-        if not has_gpu and f"{preset}_cpu" in list_presets():
-            preset = f"{preset}_cpu"
-            note = (f"no GPU found: using the reduced CPU preset {preset!r} (see configs/); "
-                    f"pass --preset {env}_{cost} for the full run")
-        if preset not in list_presets():
-            preset, note = None, f"no preset for {env}/{cost}: using RCPOConfig defaults"
-    values = load_preset(preset) if preset else {}
-    if "env_kwargs" in overrides:  # merged over the preset's, not replacing them
+        if not has_gpu and f"{name}_cpu" in presets:
+            note = (f"no GPU found: using the reduced CPU preset '{name}_cpu' (see configs/); "
+                    f"pass --preset {name} for the full run")
+            return _with_overrides(load_preset(f"{name}_cpu"), overrides), f"{name}_cpu", note
+        return _with_overrides(load_preset(name), overrides), name, ""
+    missing = [_flag(f) for f in SIZE_FIELDS if f not in overrides]
+    if missing:
+        raise PresetNotFound(
+            f"no preset for env {env!r} and cost {cost!r} (configs/{name}.json); the presets are "
+            f"{', '.join(presets)}. Pass --preset NAME, or size the run yourself with every one of "
+            f"{', '.join(_flag(f) for f in SIZE_FIELDS)} (missing: {', '.join(missing)}), or pass "
+            f"--defaults for RCPOConfig's defaults, sized for Ant on a GPU ({sizes})")
+    note = f"no preset for {env}/{cost}: the sizes given, RCPOConfig's defaults for the other fields"
+    return _with_overrides({}, overrides), None, note
+
+
+def _with_overrides(values: Dict[str, Any], overrides: Dict[str, Any]) -> RCPOConfig:
+    """``RCPOConfig`` of a preset's ``values`` with the flags' ``overrides`` over them
+    (``env_kwargs`` merged over the preset's, not replacing them)."""
+    values = dict(values)
+    overrides = dict(overrides)
+    if "env_kwargs" in overrides:
         overrides["env_kwargs"] = merge_env_kwargs(values.get("env_kwargs", ()), overrides["env_kwargs"])
     values.update(overrides)
-    return RCPOConfig.from_dict(values), preset, note
+    return RCPOConfig.from_dict(values)
 
 
 def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["log_every"],
@@ -404,8 +546,11 @@ def _fmt(value) -> str:
     return "   n/a" if value is None else f"{value:8.4g}"
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    parser = build_parser()
+def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
+    """``rcpo-train``: parses ``argv`` (default ``sys.argv[1:]``), trains, returns the exit
+    status (0; 2 for refused input, before anything is built; 3 for a run that went non-finite).
+    ``prog`` names the command in its usage and error lines."""
+    parser = build_parser(prog)
     args = parser.parse_args(argv)
     if args.resume and _sweep_requested(args):
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
@@ -427,6 +572,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
         _resolve_run_options(args, {})
         try:
             cfg, preset, note = resolve_config(args)
+        except PresetNotFound as error:
+            _fail(parser, str(error))
         except (ValueError, TypeError) as error:
             parser.error(str(error))
         cfg = _with_devices(cfg, args, parser)
@@ -439,13 +586,13 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
         spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
         _claim_run_dir(run_dir, parser, held, fresh=True)
         if spec is not None:
-            return _sweep(args, cfg, spec, run_dir)
+            return _sweep(args, cfg, spec, run_dir, parser.prog)
     try:
         run(cfg, run_dir, log_every=args.log_every, quiet=args.quiet, preset=preset, state=state,
             checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
             progress=args.progress, tensorboard=args.tensorboard, plots=args.plots, env=env)
     except NonFiniteError as error:
-        return _report_nonfinite(error, run_dir)
+        return _report_nonfinite(error, run_dir, parser.prog)
     return 0
 
 
@@ -519,8 +666,9 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         checkpoint.check_run_dir_free(run_dir)
     except checkpoint.CheckpointError as error:
         _fail(parser, str(error))
-    if args.preset is not None:
-        _fail(parser, "--preset cannot be combined with --resume: the run continues with the "
+    if args.preset is not None or args.defaults:
+        flag = "--preset" if args.preset is not None else "--defaults"
+        _fail(parser, f"{flag} cannot be combined with --resume: the run continues with the "
                      "config saved in its checkpoint")
     if args.run_dir is not None and pathlib.Path(args.run_dir).resolve() != run_dir.resolve():
         _fail(parser, f"--run-dir {args.run_dir} differs from --resume {args.resume}: a resumed "
@@ -556,12 +704,12 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
     return cfg, None, run_dir, state
 
 
-def _report_nonfinite(error: Exception, run_dir: pathlib.Path) -> int:
+def _report_nonfinite(error: Exception, run_dir: pathlib.Path, prog: str = PROG) -> int:
     """One clear message on stderr (no traceback) and exit status 3."""
     steps = list_checkpoints(run_dir)
     where = (f"last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}" if steps
              else "no checkpoint was saved before the failure")
-    _say(f"train.py: error: {error}\n{where}", file=sys.stderr, flush=True)
+    _say(f"{prog}: error: {error}\n{where}", file=sys.stderr, flush=True)
     return 3
 
 

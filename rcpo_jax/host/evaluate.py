@@ -2,7 +2,7 @@
 constraint J_C vs alpha, the violation rate), through ``rcpo_jax.core.evaluate.evaluate_policy``
 (which needs only a policy, e.g. ``rcpo_jax.make_policy(cfg, state)``):
 
-    python -m rcpo_jax.host.evaluate RUN_DIR --episodes 100      (or: python evaluate.py RUN_DIR)
+    rcpo-eval RUN_DIR --episodes 100      (or: python evaluate.py RUN_DIR)
 
 prints the numbers and writes ``RUN_DIR/eval.json``.
 """
@@ -16,10 +16,10 @@ import sys
 from typing import Any, Dict, List, Optional
 
 import jax
-import numpy as np
 
 from rcpo_jax.core.evaluate import evaluate_policy
 from rcpo_jax.host.checkpoint import load_policy
+from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, positive_int
 
 
 def format_report(result: Dict[str, Any]) -> str:
@@ -32,26 +32,35 @@ def format_report(result: Dict[str, Any]) -> str:
             f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}")
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m rcpo_jax.host.evaluate",
+def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
+    """The flags of ``rcpo-eval`` (also ``python evaluate.py``)."""
+    parser = ArgumentParser(
+        prog=prog,
         description="Evaluate a run's latest checkpoint on fresh episodes: reward, J_C vs alpha, "
-                    "violation rate.")
-    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path)
-    parser.add_argument("--episodes", type=int, default=100, help="episodes (vmapped; default 100)")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed of the resets (default 0)")
-    parser.add_argument("--stochastic", action="store_true",
-                        help="sample actions instead of the deterministic mode")
-    parser.add_argument("--cost-limit", type=float, help="alpha to judge against (default: the run's)")
-    parser.add_argument("--episode-length", type=int, help="steps per episode (default: the run's)")
-    parser.add_argument("--out", type=pathlib.Path, help="JSON output (default RUN_DIR/eval.json)")
+                    "violation rate;\nwrites RUN_DIR/eval.json.",
+        epilog="examples:\n  rcpo-eval runs/bandit --episodes 100\n"
+               "  rcpo-eval runs/ant --stochastic --cost-limit 0.1 --out ant_eval.json")
+    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path,
+                        help="a run folder written by rcpo-train (its checkpoints/)")
+    parser.add_argument("--episodes", type=positive_int, default=100, metavar="N",
+                        help="episodes, vmapped (default: 100)")
+    parser.add_argument("--seed", type=int_at_least(0), default=0, metavar="N",
+                        help="PRNG seed of the resets (default: 0)")
+    parser.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=False,
+                        help="sample actions instead of taking the policy's mode (default: off)")
+    parser.add_argument("--cost-limit", type=finite_at_least_zero("alpha"), metavar="ALPHA",
+                        help="alpha to judge against (default: the run's)")
+    parser.add_argument("--episode-length", type=positive_int, metavar="N",
+                        help="steps per episode (default: the run's)")
+    parser.add_argument("--out", type=pathlib.Path, metavar="FILE",
+                        help="JSON output (default: RUN_DIR/eval.json)")
+    return parser
+
+
+def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
+    """``rcpo-eval``: returns the exit status (0; 1 if the run cannot be read; 2 for bad flags)."""
+    parser = build_parser(prog)
     args = parser.parse_args(argv)
-    if args.episodes < 1:
-        parser.error(f"--episodes: must be a positive integer, got {args.episodes}")
-    if args.cost_limit is not None and not (np.isfinite(args.cost_limit) and args.cost_limit >= 0):
-        parser.error(f"--cost-limit: must be finite and >= 0 (alpha), got {args.cost_limit}")
-    if args.episode_length is not None and args.episode_length < 1:
-        parser.error(f"--episode-length: must be a positive integer, got {args.episode_length}")
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
     try:
@@ -72,4 +81,4 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="python -m rcpo_jax.host.evaluate"))

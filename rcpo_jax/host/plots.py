@@ -26,6 +26,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
 import numpy as np
 
+from rcpo_jax.host.flags import ArgumentParser
 from rcpo_jax.host.hooks import Hook
 from rcpo_jax.host.results import NoMetricsYet, is_sweep, load_metrics, load_sweep
 
@@ -308,13 +309,23 @@ class PlotOnEnd(Hook):
         print(f"plots: {paths[0].parent}/ ({', '.join(p.name for p in paths)})", file=out, flush=True)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m rcpo_jax.host.plots",
-        description="Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).")
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", type=pathlib.Path)
-    parser.add_argument("--out", type=pathlib.Path, help="output folder (default RUN_DIR/plots; "
-                        "only with a single RUN_DIR)")
+def build_parser(prog: str = "rcpo-plot") -> argparse.ArgumentParser:
+    """The flags of ``rcpo-plot`` (also ``python plot.py``)."""
+    parser = ArgumentParser(
+        prog=prog,
+        description="Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).",
+        epilog="examples:\n  rcpo-plot runs/bandit\n  rcpo-plot runs/sweep_a runs/sweep_b\n"
+               "  rcpo-plot runs/bandit --out figures/bandit")
+    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", type=pathlib.Path,
+                        help="run or sweep folders written by rcpo-train")
+    parser.add_argument("--out", type=pathlib.Path, metavar="DIR",
+                        help="output folder (default: RUN_DIR/plots; only with a single RUN_DIR)")
+    return parser
+
+
+def main(argv: Optional[List[str]] = None, prog: str = "rcpo-plot") -> int:
+    """``rcpo-plot``: returns the exit status (0; 2 for bad flags or a folder without metrics)."""
+    parser = build_parser(prog)
     args = parser.parse_args(argv)
     if args.out and len(args.run_dirs) > 1:
         parser.error("--out: allowed with one RUN_DIR only")
@@ -329,4 +340,4 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="python -m rcpo_jax.host.plots"))

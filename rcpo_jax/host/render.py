@@ -37,6 +37,7 @@ from rcpo_jax.core.evaluate import accepts_key
 from rcpo_jax.core.rollout import COST_KEY
 from rcpo_jax.core.train import build_env
 from rcpo_jax.host.checkpoint import load_policy
+from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
 
 RENDER_DIR = "render"
 
@@ -248,33 +249,46 @@ def _want_egl() -> bool:
             and not os.environ.get("WAYLAND_DISPLAY") and ctypes.util.find_library("EGL") is not None)
 
 
-def main(argv: Optional[List[str]] = None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="python -m rcpo_jax.host.render",
-        description="Render a rollout of a run's latest checkpoint as Brax's HTML viewer and an MP4.")
-    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path)
-    parser.add_argument("--steps", type=int, help="agent steps (default: one full episode)")
-    parser.add_argument("--seed", type=int, default=0, help="PRNG seed of the reset (default 0)")
-    parser.add_argument("--stochastic", action="store_true", help="sample actions instead of the mode")
-    parser.add_argument("--out", type=pathlib.Path, help="output folder (default RUN_DIR/render)")
-    parser.add_argument("--no-mp4", action="store_true", help="write the HTML file only")
-    parser.add_argument("--width", type=int, default=640)
-    parser.add_argument("--height", type=int, default=480)
+def build_parser(prog: str = "rcpo-render") -> argparse.ArgumentParser:
+    """The flags of ``rcpo-render`` (also ``python render.py``)."""
+    parser = ArgumentParser(
+        prog=prog,
+        description="Render a rollout of a run's latest checkpoint as Brax's HTML viewer and an MP4.",
+        epilog="examples:\n  rcpo-render runs/ant\n  rcpo-render runs/ant --no-mp4 --steps 200\n"
+               "  rcpo-render runs/ant --stochastic --seed 3 --width 1280 --height 720")
+    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path,
+                        help="a run folder written by rcpo-train (its checkpoints/)")
+    parser.add_argument("--steps", type=positive_int, metavar="N",
+                        help="agent steps (default: one full episode)")
+    parser.add_argument("--seed", type=int_at_least(0), default=0, metavar="N",
+                        help="PRNG seed of the reset (default: 0)")
+    parser.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=False,
+                        help="sample actions instead of taking the policy's mode (default: off)")
+    parser.add_argument("--out", type=pathlib.Path, metavar="DIR",
+                        help="output folder (default: RUN_DIR/render)")
+    parser.add_argument("--mp4", action=argparse.BooleanOptionalAction, default=True,
+                        help="write rollout.mp4 beside rollout.html (default: on)")
+    parser.add_argument("--width", type=positive_int, default=640, metavar="PIXELS",
+                        help="video width (default: 640)")
+    parser.add_argument("--height", type=positive_int, default=480, metavar="PIXELS",
+                        help="video height (default: 480)")
+    return parser
+
+
+def main(argv: Optional[List[str]] = None, prog: str = "rcpo-render") -> int:
+    """``rcpo-render``: returns the exit status (0; 1 if the run cannot be read; 2 for bad flags)."""
+    parser = build_parser(prog)
     args = parser.parse_args(argv)
-    for name in ("steps", "width", "height"):
-        value = getattr(args, name)
-        if value is not None and value < 1:
-            parser.error(f"--{name}: must be a positive integer, got {value}")
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
-    if argv is None and not args.no_mp4 and _want_egl():
+    if argv is None and args.mp4 and _want_egl():
         # MuJoCo picks its GL backend when first imported: start again with EGL selected.
         os.environ["MUJOCO_GL"] = "egl"
         os.execv(sys.executable, [sys.executable, "-m", "rcpo_jax.host.render"] + sys.argv[1:])
     try:
         cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
         result = render_policy(cfg, policy, args.out or args.run_dir / RENDER_DIR,
-                               jax.random.PRNGKey(args.seed), args.steps, mp4=not args.no_mp4,
+                               jax.random.PRNGKey(args.seed), args.steps, mp4=args.mp4,
                                width=args.width, height=args.height)
     except (RuntimeError, FileNotFoundError, ValueError) as error:
         print(f"render: {error}", file=sys.stderr)
@@ -287,4 +301,4 @@ def main(argv: Optional[List[str]] = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(prog="python -m rcpo_jax.host.render"))

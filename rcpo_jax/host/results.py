@@ -18,7 +18,7 @@ from typing import Any, Dict, Iterable, List, Sequence, Tuple
 
 import numpy as np
 
-from rcpo_jax.host.checkpoint import ran_with, saved_config
+from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.host.hooks import Row
 from rcpo_jax.host.sweep import MEMBERS_DIR, SweepSpec
 
@@ -149,8 +149,15 @@ def load_sweep(sweep_dir: pathlib.Path):
 
 
 def _load_single_run(run_dir: pathlib.Path):
-    """``load_sweep`` of a single run's folder: its one member, no results rows."""
-    cfg = saved_config(json.loads((run_dir / "config.json").read_text()))
+    """``load_sweep`` of a single run's folder: its one member, no results rows.
+
+    Raises ValueError naming ``config.json`` if this version's ``RCPOConfig`` refuses it.
+    """
+    config_file = run_dir / "config.json"
+    try:
+        cfg = RCPOConfig.from_dict(json.loads(config_file.read_text()))
+    except (TypeError, ValueError) as error:
+        raise ValueError(f"{config_file}: not a config this rcpo-jax reads ({error})") from None
     member = SweepSpec().members(cfg)[0].to_dict()
     try:
         metrics = {member["name"]: load_metrics(run_dir)}
@@ -176,8 +183,7 @@ def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, obj
     folders (``{}`` if none has one).
 
     ``sweep_dirs`` is what ``sweep_folders`` reads. The folders' configs must agree except in
-    ``POOLABLE_FIELDS`` (a field one of them predates counts at the value it ran with,
-    ``checkpoint.ran_with``; a folder without ``config.json`` is not compared), and no (group,
+    ``POOLABLE_FIELDS`` (a folder without ``config.json`` is not compared), and no (group,
     seed) may appear twice: a seed rerun is not another sample. Member names stay as the sweeps
     wrote them (they hold the group and the seed, so they are unique after that check).
 
@@ -195,7 +201,7 @@ def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, obj
         else:
             folder_config = json.loads(config_file.read_text())
             differing = sorted(k for k in set(config) | set(folder_config) if k not in POOLABLE_FIELDS
-                               and ran_with(config, k) != ran_with(folder_config, k))
+                               and config.get(k) != folder_config.get(k))
             if differing:
                 raise ValueError(f"{folder}: cannot pool with {config_folder}: config differs in {differing}")
         seen = {(m["group"], m["seed"]) for m in members}

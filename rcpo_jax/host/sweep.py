@@ -135,7 +135,7 @@ class SweepSpec:
                              "sized for the envs of all of them)")
         if self.cost_limits and not cfg.learn_lambda:
             raise ValueError("cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
-                             "is false, so the sweep has none (drop --cost-limits, or --learn-lambda)")
+                             "is false, so the sweep has none (drop --cost-limits, or --no-learn-lambda)")
         for value in self.fixed_lambdas:
             if value > cfg.lambda_max:
                 raise ValueError(f"fixed_lambdas (--fixed-lambda): every lambda must be in [0, "
