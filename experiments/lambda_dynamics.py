@@ -52,7 +52,7 @@ from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
 # Task -> (preset, the paper update's settings: the lambda_lr its preset carried for it, as
 # experiments/cmdp_suite.py's PAPER_RATES).
 TASKS = {
-    "bandit": ("bandit_known_optimum", dict(lambda_update="paper", lambda_lr={
+    "bandit": ("bandit_square", dict(lambda_update="paper", lambda_lr={
         "init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0})),
     "mars_rover": ("mars_rover_crater", dict(lambda_update="paper", lambda_lr=0.09)),
 }
