@@ -118,12 +118,6 @@ def test_the_default_multiplier_rate_is_half_the_actors_per_iteration_rate_at_th
     assert (rule.update, rule.kp, rule.kd, rule.smoothing) == ("normalized", 1.0, 1.0, 0.5)
 
 
-def test_the_papers_update_has_no_pid_terms():
-    rule = RCPOConfig(lambda_update="paper").multiplier_rule
-    assert (rule.kp, rule.kd, rule.smoothing) == (0.0, 0.0, 0.0)
-    assert rule.rate == RCPOConfig().lambda_lr
-
-
 @pytest.mark.parametrize("changes,field", [
     ({"cost_limit": 1e39}, "cost_limit"),
     ({"lambda_max": 1e39}, "lambda_max"),

@@ -130,7 +130,7 @@ def test_register_env_trains_by_name(scratch_registry):
                                                  jnp.array([-0.4]))
     np.testing.assert_allclose(state.info["cost"], 0.4, rtol=1e-6)
     cfg = RCPOConfig(env="my_bandit", cost="abs", num_envs=4, batch_size=4, num_minibatches=1, unroll_length=1,
-                     episode_length=1, num_timesteps=8, policy_hidden_sizes=(4,), value_hidden_sizes=(4,))
+                     episode_length=1, num_timesteps=8, lambda_lr=1e-4, policy_hidden_sizes=(4,), value_hidden_sizes=(4,))
     assert cfg.resolved_cost_limit == 0.3 and cfg.resolved_constraint == "mean"
     _, metrics = jax.jit(make_train(cfg))(jax.random.PRNGKey(0))
     assert metrics["cost_limit"].shape == (2,) and np.all(metrics["cost_limit"] == np.float32(0.3))

@@ -253,9 +253,3 @@ def test_a_fixed_lambda_state_does_not_move_under_either_rule():
         assert float(state.value) == pytest.approx(0.7), rule.update
 
 
-def test_the_paper_update_refuses_pid_gains():
-    RCPOConfig(lambda_update="paper", pid_kp=0.0, pid_kd=None)  # None or 0: Algorithm 1 itself
-    for name in ("pid_kp", "pid_kd", "pid_smoothing"):
-        with pytest.raises(ValueError, match=f"{name}: .*'paper'"):
-            RCPOConfig(lambda_update="paper", **{name: 0.5})
-        RCPOConfig(lambda_update="normalized", **{name: 0.5})

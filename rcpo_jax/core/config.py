@@ -174,13 +174,12 @@ class RCPOConfig:
 
     @property
     def multiplier_rule(self) -> MultiplierRule:
-        """The static settings of lambda's update. The PID fields belong to the "normalized"
-        update: the paper's (Algorithm 1) has no such terms."""
-        pid = ({"kp": float(self.pid_kp), "kd": float(self.pid_kd), "smoothing": float(self.pid_smoothing)}
-               if self.lambda_update == "normalized" else {})
+        """The static settings of lambda's update (the "paper" update, Algorithm 1, reads no PID
+        gains)."""
         return MultiplierRule(update=self.lambda_update, rate=self.lambda_lr,
-                              lambda_max=float(self.lambda_max), initial=float(self.multiplier_init),
-                              gap_decay=float(self.gap_decay), **pid)
+                              lambda_max=float(self.lambda_max), kp=float(self.pid_kp), kd=float(self.pid_kd),
+                              smoothing=float(self.pid_smoothing), initial=float(self.multiplier_init),
+                              gap_decay=float(self.gap_decay))
 
     @property
     def resolved_cost_limit(self) -> float:
