@@ -10,7 +10,7 @@ from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.schedules import Schedule, check_timescales
 from rcpo_jax.core.train import Trainer, make_train, make_trainer
 from rcpo_jax.core.types import TrainState, Transition
-from rcpo_jax.host.checkpoint import load_policy, restore_latest
+from rcpo_jax.host.checkpoints import load_policy, restore_latest
 
 __all__ = [
     "RCPOConfig",

@@ -22,7 +22,7 @@ import numpy as np  # noqa: E402
 import rcpo_jax  # noqa: E402
 from rcpo_jax import RCPOConfig
 from rcpo_jax.core.types import state_field  # noqa: E402
-from rcpo_jax.host import checkpoint, cli  # noqa: E402
+from rcpo_jax.host import checkpoints, cli  # noqa: E402
 
 NUM_DEVICES = 4
 ITERATIONS = 3
@@ -130,14 +130,14 @@ def sharded_resume(run_dir: str) -> dict:
     flags = CLI_BANDIT + ["--num-devices", str(NUM_DEVICES), "--checkpoint-every", "2"]
     steps = ["--num-timesteps", str(8 * CLI_STEPS_PER_ITERATION)]
     assert cli.main(flags + steps + ["--run-dir", straight]) == 0
-    assert checkpoint.list_checkpoints(straight) == [4, 6, 8]
+    assert checkpoints.list_checkpoints(straight) == [4, 6, 8]
     shutil.copytree(straight, half)
     for later in (6, 8):
-        shutil.rmtree(os.path.join(checkpoint.checkpoint_dir(half), str(later)))
+        shutil.rmtree(os.path.join(checkpoints.checkpoint_dir(half), str(later)))
     assert cli.main(["--resume", half, "--quiet", "--no-plots", "--no-tensorboard"]
                     + steps) == 0
-    cfg, state = checkpoint.restore_latest(straight)
-    _, resumed = checkpoint.restore_latest(half)
+    cfg, state = checkpoints.restore_latest(straight)
+    _, resumed = checkpoints.restore_latest(half)
     bitwise = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
                   for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(resumed)))
     rows = lambda d: [{k: v for k, v in json.loads(line).items()  # noqa: E731

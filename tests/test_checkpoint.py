@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 import rcpo_jax
-from rcpo_jax.host import checkpoint, cli
+from rcpo_jax.host import checkpoints, run_folder, cli
 from rcpo_jax.host.hooks import NonFiniteError, RunContext
 
 STEPS_PER_ITERATION = 16
@@ -63,19 +63,20 @@ def straight_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("straight") / "run"
     assert cli.main(bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2",
                                  "--keep-checkpoints", "2")) == 0
-    cfg, state = checkpoint.restore_latest(run_dir)
+    cfg, state = checkpoints.restore_latest(run_dir)
     return run_dir, cfg, state
 
 
 def test_checkpoints_are_kept_pruned_and_hold_the_config(straight_run):
     run_dir, cfg, state = straight_run
-    assert checkpoint.list_checkpoints(run_dir) == [6, 8]
-    assert sorted(p.name for p in checkpoint.checkpoint_dir(run_dir).iterdir()) == ["6", "8"]
+    assert checkpoints.list_checkpoints(run_dir) == [6, 8]
+    assert sorted(p.name for p in checkpoints.checkpoint_dir(run_dir).iterdir()) == ["6", "8"]
     assert int(state.iteration) == 8 and cfg.num_iterations == 8
-    meta = checkpoint.read_meta(checkpoint.checkpoint_dir(run_dir) / "8")
+    meta = checkpoints.read_meta(checkpoints.checkpoint_dir(run_dir) / "8")
     assert meta["iteration"] == 8 and meta["env_steps"] == 8 * STEPS_PER_ITERATION
     assert rcpo_jax.RCPOConfig.from_dict(meta["config"]) == cfg
     assert rcpo_jax.RCPOConfig.from_dict(json.loads((run_dir / "config.json").read_text())) == cfg
+    assert not (run_dir / run_folder.RUN_LOCK).exists()  # the run removed its lock when it ended
 
 
 def test_resume_with_extended_timesteps_is_bit_identical(straight_run, tmp_path):
@@ -84,10 +85,10 @@ def test_resume_with_extended_timesteps_is_bit_identical(straight_run, tmp_path)
     run_dir, _, straight_state = straight_run
     half = tmp_path / "half"
     assert cli.main(bandit_flags(4, "--run-dir", str(half), "--checkpoint-every", "2")) == 0
-    assert checkpoint.list_checkpoints(half) == [2, 4]
+    assert checkpoints.list_checkpoints(half) == [2, 4]
     assert cli.main(["--resume", str(half), "--num-timesteps", str(8 * STEPS_PER_ITERATION),
                      "--log-every", "4"] + QUIET) == 0
-    cfg, state = checkpoint.restore_latest(half)
+    cfg, state = checkpoints.restore_latest(half)
     assert cfg.num_iterations == 8
     assert_same_tree(straight_state, state)
     assert metric_rows(half) == metric_rows(run_dir)
@@ -100,18 +101,18 @@ def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(s
     straight_dir, _, _ = straight_run
     old = tmp_path / "old"
     shutil.copytree(straight_dir, old)
-    for step in checkpoint.list_checkpoints(old):
-        meta_file = checkpoint.checkpoint_dir(old) / str(step) / checkpoint.META_ITEM / "metadata"
+    for step in checkpoints.list_checkpoints(old):
+        meta_file = checkpoints.checkpoint_dir(old) / str(step) / checkpoints.META_ITEM / "metadata"
         meta = json.loads(meta_file.read_text())
         meta["format"] = 1
         meta["config"]["lambda_lr"] = None  # what such a run recorded
         meta_file.write_text(json.dumps(meta))
     before = snapshot(old)
-    expected = (f"checkpoint {checkpoint.checkpoint_dir(old) / '8'}: format version 1, this rcpo-jax "
-                f"reads version {checkpoint.FORMAT_VERSION}; retrain with this version, or resume and "
+    expected = (f"checkpoint {checkpoints.checkpoint_dir(old) / '8'}: format version 1, this rcpo-jax "
+                f"reads version {checkpoints.FORMAT_VERSION}; retrain with this version, or resume and "
                 "evaluate it with rcpo-jax < 1.0")
-    with pytest.raises(checkpoint.CheckpointError) as error:
-        checkpoint.restore_latest(old)
+    with pytest.raises(checkpoints.CheckpointError) as error:
+        checkpoints.restore_latest(old)
     assert str(error.value) == expected
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["--resume", str(old), "--num-timesteps", str(16 * STEPS_PER_ITERATION)] + QUIET)
@@ -119,7 +120,7 @@ def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(s
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"rcpo-train: error: {expected}"]
     assert snapshot(old) == before
-    assert checkpoint.FORMAT_VERSION == 2
+    assert checkpoints.FORMAT_VERSION == 2
 
 
 _PAUSING_CLI = textwrap.dedent("""
@@ -182,17 +183,17 @@ def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
     straight_dir, _, straight_state = straight_run
     run_dir = tmp_path / "run"
     _kill_9(_start_paused(tmp_path, run_dir, pause_at))
-    ckpt_dir = checkpoint.checkpoint_dir(run_dir)
+    ckpt_dir = checkpoints.checkpoint_dir(run_dir)
     assert (ckpt_dir / "4.orbax-checkpoint-tmp").is_dir()  # the kill hit the save of 4
-    assert checkpoint.list_checkpoints(run_dir) == [2]
-    _, state = checkpoint.restore_latest(run_dir)
+    assert checkpoints.list_checkpoints(run_dir) == [2]
+    _, state = checkpoints.restore_latest(run_dir)
     assert int(state.iteration) == 2
     # Rows 3 and 4 were logged before the save; resuming drops them and logs them again.
     assert [r["iteration"] for r in metric_rows(run_dir)] == [1, 2, 3, 4]
 
     assert cli.main(["--resume", str(run_dir), "--log-every", "2"] + QUIET) == 0
     assert not (ckpt_dir / "4.orbax-checkpoint-tmp").exists()  # cleaned up by the next writer
-    _, resumed = checkpoint.restore_latest(run_dir)
+    _, resumed = checkpoints.restore_latest(run_dir)
     assert_same_tree(straight_state, resumed)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
     if (run_dir / "metrics.csv").exists():  # the results hooks' CSV twin: no duplicates either
@@ -221,7 +222,7 @@ def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_holder_does_not_b
     finally:
         _kill_9(holder)
     assert cli.main(["--resume", str(run_dir), "--log-every", "2"] + QUIET) == 0
-    _, resumed = checkpoint.restore_latest(run_dir)
+    _, resumed = checkpoints.restore_latest(run_dir)
     assert_same_tree(straight_state, resumed)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
 
@@ -242,7 +243,7 @@ def test_two_runs_started_at_once_on_one_folder_do_not_mix(straight_run, tmp_pat
     winner = next(seed for seed, (code, _) in results.items() if code == 0)
     loser_err = next(err for code, err in results.values() if code == 2)
     assert "is in use by pid" in loser_err or "already holds checkpoints" in loser_err, loser_err
-    cfg, state = checkpoint.restore_latest(run_dir)
+    cfg, state = checkpoints.restore_latest(run_dir)
     assert cfg.seed == winner and int(state.iteration) == 8
     assert json.loads((run_dir / "config.json").read_text())["seed"] == winner
     assert [r["iteration"] for r in metric_rows(run_dir)] == list(range(1, 9))
@@ -268,21 +269,21 @@ def test_damaged_checkpoint_is_refused_naming_its_path_and_nothing_is_written(
         straight_run, tmp_path, damage):
     run_dir = tmp_path / "run"
     shutil.copytree(straight_run[0], run_dir)
-    latest = checkpoint.checkpoint_dir(run_dir) / "8"
+    latest = checkpoints.checkpoint_dir(run_dir) / "8"
     data = [p for p in (latest / "state").rglob("*") if p.is_file() and p.parent.name == "d"]
     assert data
     for path in data:  # every array data file of the state
         damage(path)
     before = snapshot(run_dir)
-    with pytest.raises(checkpoint.CheckpointError, match=str(latest)) as error:
-        checkpoint.restore_latest(run_dir)
+    with pytest.raises(checkpoints.CheckpointError, match=str(latest)) as error:
+        checkpoints.restore_latest(run_dir)
     assert "earlier checkpoints: [6]" in str(error.value)
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["--resume", str(run_dir), "--num-timesteps", "1000"])
     assert exit_info.value.code == 2
     assert snapshot(run_dir) == before
     # The earlier checkpoint is untouched and loads.
-    _, state = checkpoint.restore(run_dir, step=6)
+    _, state = checkpoints.restore(run_dir, step=6)
     assert int(state.iteration) == 6
 
 
@@ -302,7 +303,7 @@ def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
     that one line and writes nothing), or the file is one restoring does not read and the state
     comes back bit for bit. Never a half-loaded or different state, never a traceback."""
     source, _, saved_state = straight_run
-    latest = checkpoint.checkpoint_dir(source) / "8"
+    latest = checkpoints.checkpoint_dir(source) / "8"
     files = sorted(str(p.relative_to(source)) for p in latest.rglob("*") if p.is_file())
     assert len(files) >= 8, files
     refused = []
@@ -312,8 +313,8 @@ def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
         damage(run_dir / name)
         before = snapshot(run_dir)
         try:
-            _, state = checkpoint.restore_latest(run_dir)
-        except checkpoint.CheckpointError as error:
+            _, state = checkpoints.restore_latest(run_dir)
+        except checkpoints.CheckpointError as error:
             message = str(error)
             assert message.startswith(f"checkpoint {run_dir / 'checkpoints' / '8'}"), (name, message)
             assert "earlier checkpoints: [6]" in message, (name, message)
@@ -337,17 +338,17 @@ def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
 def test_unreadable_or_mismatched_metadata_is_refused_naming_the_path(straight_run, tmp_path):
     run_dir = tmp_path / "run"
     shutil.copytree(straight_run[0], run_dir)
-    meta_file = checkpoint.checkpoint_dir(run_dir) / "8" / "meta" / "metadata"
+    meta_file = checkpoints.checkpoint_dir(run_dir) / "8" / "meta" / "metadata"
     meta = json.loads(meta_file.read_text())
     meta["leaves"][0][1] = [3, 3]  # a TrainState of another layout
     meta_file.write_text(json.dumps(meta))
-    with pytest.raises(checkpoint.CheckpointError, match="does not match the TrainState") as error:
-        checkpoint.restore_latest(run_dir)
-    assert str(checkpoint.checkpoint_dir(run_dir) / "8") in str(error.value)
+    with pytest.raises(checkpoints.CheckpointError, match="does not match the TrainState") as error:
+        checkpoints.restore_latest(run_dir)
+    assert str(checkpoints.checkpoint_dir(run_dir) / "8") in str(error.value)
     assert meta["leaves"][0][0] in str(error.value)
     meta_file.write_text('{"format": 1, "conf')
-    with pytest.raises(checkpoint.CheckpointError, match=f"{meta_file}"):
-        checkpoint.restore_latest(run_dir)
+    with pytest.raises(checkpoints.CheckpointError, match=f"{meta_file}"):
+        checkpoints.restore_latest(run_dir)
 
 
 def test_resume_refuses_math_changes_naming_the_fields(straight_run, capsys):
@@ -395,18 +396,41 @@ def test_load_policy_from_a_run_folder(straight_run):
     assert np.all(np.isfinite(sampler(obs, jax.random.PRNGKey(0))))
 
 
+def test_the_lock_file_is_removed_on_release_and_a_lock_on_a_deleted_file_does_not_count(tmp_path):
+    """Released, the lock deletes its file; a process that opened the file just before that
+    deletion and locks it afterwards holds a file no longer in the folder: it must not count
+    that as holding the folder, or two runs could write there at once."""
+    run_dir = tmp_path / "run"
+    lock = run_folder.RunDirLock(run_dir)
+    path = run_dir / run_folder.RUN_LOCK
+    assert path.read_text().startswith(f"pid {os.getpid()} on ")
+    with pytest.raises(run_folder.RunDirInUse, match="is in use by pid"):
+        run_folder.RunDirLock(run_dir)
+    stale = os.open(path, os.O_RDWR)  # opened by a second process just before the release
+    lock.release()
+    assert not path.exists()
+    assert not run_folder._is_file_at(stale, path)
+    os.close(stale)
+    with run_folder.RunDirLock(run_dir):  # free again: a new file, locked
+        assert path.exists()
+        replaced = os.open(path, os.O_RDWR)
+        assert run_folder._is_file_at(replaced, path)
+        os.close(replaced)
+    assert not path.exists()
+
+
 def test_truncating_the_logs_drops_later_and_torn_rows(tmp_path):
     log = tmp_path / "metrics.jsonl"
     log.write_text("".join(json.dumps({"iteration": i, "x": i}) + "\n" for i in range(1, 6))
                    + '{"iteration": 6, "x"')
-    assert checkpoint.truncate_metrics(log, 3) == 3
+    assert run_folder.truncate_metrics(log, 3) == 3
     assert [json.loads(line)["iteration"] for line in log.read_text().splitlines()] == [1, 2, 3]
-    assert checkpoint.truncate_metrics(tmp_path / "missing.jsonl", 3) == 0
+    assert run_folder.truncate_metrics(tmp_path / "missing.jsonl", 3) == 0
     table = tmp_path / "metrics.csv"
     table.write_text("iteration,x\n" + "".join(f"{i},{i}\n" for i in range(1, 6)) + "6,")
-    assert checkpoint.truncate_csv(table, 3) == 3
+    assert run_folder.truncate_csv(table, 3) == 3
     assert table.read_text() == "iteration,x\n1,1\n2,2\n3,3\n"
-    assert checkpoint.truncate_csv(tmp_path / "missing.csv", 3) == 0
+    assert run_folder.truncate_csv(tmp_path / "missing.csv", 3) == 0
 
 
 def _ant_config():
@@ -439,13 +463,13 @@ def test_mjx_ant_state_round_trips(tmp_path):
     training through --resume is the slow test below)."""
     cfg = _ant_config()
     trainer = rcpo_jax.make_trainer(cfg)
-    abstract = checkpoint.abstract_state(trainer)
+    abstract = checkpoints.abstract_state(trainer)
     assert any(0 in leaf.shape for leaf in jax.tree.leaves(abstract))  # orbax can't save those
     state = _random_like(abstract).replace(iteration=jax.numpy.asarray(3, jax.numpy.int32))
-    manager = checkpoint.open_manager(tmp_path, keep=1)
-    checkpoint.save_checkpoint(manager, state, cfg)
+    manager = checkpoints.open_manager(tmp_path, keep=1)
+    checkpoints.save_checkpoint(manager, state, cfg)
     manager.close()
-    loaded_cfg, restored = checkpoint.restore_latest(tmp_path)
+    loaded_cfg, restored = checkpoints.restore_latest(tmp_path)
     assert loaded_cfg == cfg
     assert_same_tree(state, restored)
     assert set(restored.envs.env_state.info) >= {"cost", "first_obs", "first_pipeline_state", "steps"}
@@ -458,16 +482,16 @@ def test_a_nonfinite_state_is_never_saved(tmp_path):
     cfg = cli.resolve_config(cli.build_parser().parse_args(bandit_flags(8)))[0]
     trainer = rcpo_jax.make_trainer(cfg)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    hook = checkpoint.CheckpointHook(every=1)
+    hook = checkpoints.CheckpointHook(every=1)
     ctx = RunContext(cfg, tmp_path, trainer)
     hook.on_start(ctx, state)
     bad = state.replace(iteration=state.iteration + 1,
                         multiplier=state.multiplier.replace(value=jax.numpy.asarray(np.nan, np.float32)))
     with pytest.raises(NonFiniteError, match="multiplier.value"):
         hook.on_chunk(ctx, bad, [{"iteration": 1}])
-    assert checkpoint.list_checkpoints(tmp_path) == []
+    assert checkpoints.list_checkpoints(tmp_path) == []
     hook.on_chunk(ctx, state.replace(iteration=state.iteration + 1), [{"iteration": 1}])
-    assert checkpoint.list_checkpoints(tmp_path) == [1]
+    assert checkpoints.list_checkpoints(tmp_path) == [1]
 
 
 @pytest.mark.slow
@@ -481,8 +505,8 @@ def test_mjx_ant_resume_is_bit_identical(tmp_path):
     assert cli.main(flags + ["--num-timesteps", str(2 * steps), "--run-dir", str(tmp_path / "a")]) == 0
     assert cli.main(flags + ["--num-timesteps", str(steps), "--run-dir", str(tmp_path / "b")]) == 0
     assert cli.main(["--resume", str(tmp_path / "b"), "--num-timesteps", str(2 * steps)] + QUIET) == 0
-    _, straight = checkpoint.restore_latest(tmp_path / "a")
-    _, resumed = checkpoint.restore_latest(tmp_path / "b")
+    _, straight = checkpoints.restore_latest(tmp_path / "a")
+    _, resumed = checkpoints.restore_latest(tmp_path / "b")
     assert_same_tree(straight, resumed)
     assert metric_rows(tmp_path / "a") == metric_rows(tmp_path / "b")
 
@@ -503,7 +527,7 @@ def _kill_at_a_random_point(argv, run_dir, rng, last_row=6):
     """Runs the CLI in a subprocess and sends it SIGKILL at a random moment of its training:
     once its log holds 1 to 4 rows past its latest checkpoint (at most ``last_row``), after a
     random delay of up to 0.25 s. Returns whether the kill landed before it ended by itself."""
-    start = (checkpoint.list_checkpoints(run_dir) or [0])[-1]  # a resume logs on from there
+    start = (checkpoints.list_checkpoints(run_dir) or [0])[-1]  # a resume logs on from there
     target = min(start + int(rng.integers(1, 5)), last_row)
     proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli"] + argv,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
@@ -524,12 +548,12 @@ def _assert_nothing_lost_or_mixed(run_dir):
     committed checkpoint's updates are logged, and the latest checkpoint loads, finite."""
     iterations = [row["iteration"] for row in _complete_rows(run_dir)]
     assert iterations == list(range(1, len(iterations) + 1)), iterations
-    steps = checkpoint.list_checkpoints(run_dir)
+    steps = checkpoints.list_checkpoints(run_dir)
     if steps:
         assert steps[-1] <= len(iterations), (steps, iterations)
-        _, state = checkpoint.restore_latest(run_dir)
+        _, state = checkpoints.restore_latest(run_dir)
         assert int(state.iteration) == steps[-1]
-        assert checkpoint.nonfinite_fields(state) == []
+        assert checkpoints.nonfinite_fields(state) == []
 
 
 @pytest.mark.parametrize("rounds,seed", [
@@ -549,16 +573,16 @@ def test_kill_9_at_random_points_loses_and_mixes_nothing_and_resume_is_exact(
     resume = ["--resume", str(run_dir)] + QUIET
     landed = []
     for _ in range(rounds):
-        argv = resume if checkpoint.list_checkpoints(run_dir) else fresh
+        argv = resume if checkpoints.list_checkpoints(run_dir) else fresh
         landed.append(_kill_at_a_random_point(argv, run_dir, rng))
         _assert_nothing_lost_or_mixed(run_dir)
     assert any(landed), "no kill landed before its run ended"
-    if checkpoint.list_checkpoints(run_dir):
+    if checkpoints.list_checkpoints(run_dir):
         code = cli.main(resume)
     else:  # killed before the first save: a new run into the folder is allowed
         code = cli.main(fresh)
     assert code == 0
-    _, state = checkpoint.restore_latest(run_dir)
+    _, state = checkpoints.restore_latest(run_dir)
     assert_same_tree(straight_state, state)
     assert metric_rows(run_dir) == metric_rows(straight_dir)
 
@@ -568,15 +592,15 @@ def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
     flags = bandit_flags(4, "--run-dir", str(run_dir), "--checkpoint-every", "1", "--keep-checkpoints", "5")
     flags[flags.index("--log-every") + 1] = "1"
     assert cli.main(flags) == 0
-    assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3, 4]
+    assert checkpoints.list_checkpoints(run_dir) == [1, 2, 3, 4]
     # Resumed without them: a checkpoint every update, 5 kept, one update per chunk, as before.
     assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(8 * STEPS_PER_ITERATION)] + QUIET) == 0
-    assert checkpoint.list_checkpoints(run_dir) == [4, 5, 6, 7, 8]
+    assert checkpoints.list_checkpoints(run_dir) == [4, 5, 6, 7, 8]
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert len({row["wall_time"] for row in rows[4:]}) == 4  # each chunk's rows share a wall_time
     # Given again, an option replaces the saved one; the others stay.
     assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(10 * STEPS_PER_ITERATION),
                      "--checkpoint-every", "2"] + QUIET) == 0
-    assert checkpoint.list_checkpoints(run_dir) == [5, 6, 7, 8, 10]
-    meta = checkpoint.read_meta(checkpoint.checkpoint_dir(run_dir) / "10")
+    assert checkpoints.list_checkpoints(run_dir) == [5, 6, 7, 8, 10]
+    meta = checkpoints.read_meta(checkpoints.checkpoint_dir(run_dir) / "10")
     assert meta["run_options"] == {"log_every": 1, "checkpoint_every": 2, "keep_checkpoints": 5}

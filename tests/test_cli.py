@@ -10,7 +10,7 @@ from rcpo_jax import RCPOConfig, Schedule
 from rcpo_jax.core.config import FIELD_CHOICES, field_docs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.host import cli
-from rcpo_jax.host.checkpoint import resume_config
+from rcpo_jax.host.checkpoints import resume_config
 
 BANDIT_FLAGS = [
     "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",

@@ -11,7 +11,7 @@ import subprocess
 import sys
 
 import multidevice_cases as cases
-from rcpo_jax.host import checkpoint
+from rcpo_jax.host import checkpoints
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 ITERATIONS = 4
@@ -44,10 +44,10 @@ def test_one_distributed_process_matches_the_same_run_without_distributed(tmp_pa
                                                     "--process-id", "0"])
     _train(tmp_path / "plain", ["--num-devices", "2"])
     assert "done:" in distributed.stdout
-    assert checkpoint.list_checkpoints(tmp_path / "distributed") == [2, 4]
-    saved, restored = checkpoint.restore(tmp_path / "distributed", single_device=True)
+    assert checkpoints.list_checkpoints(tmp_path / "distributed") == [2, 4]
+    saved, restored = checkpoints.restore(tmp_path / "distributed", single_device=True)
     assert saved.num_devices == 2  # --distributed: every device of the process
-    _, plain = checkpoint.restore(tmp_path / "plain", single_device=True)
+    _, plain = checkpoints.restore(tmp_path / "plain", single_device=True)
     assert cases.max_difference(plain, restored) == 0.0
     rows = lambda d: [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
     assert [r["lagrange_multiplier"] for r in rows(tmp_path / "distributed")] == \

@@ -109,7 +109,7 @@ def test_bad_arguments_are_refused():
 
 
 def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
-    pytest.importorskip("rcpo_jax.host.checkpoint")
+    pytest.importorskip("rcpo_jax.host.checkpoints")
     run_dir = tmp_path / "run"
     flags = ["--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
              "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",

@@ -20,7 +20,7 @@ import multidevice_cases as cases
 import rcpo_jax
 from rcpo_jax import RCPOConfig
 from rcpo_jax.core import parallel
-from rcpo_jax.host import checkpoint, cli
+from rcpo_jax.host import checkpoints, cli
 from rcpo_jax.host.sweep import SweepSpec
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -126,10 +126,10 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
     for i, (proc, (out, err)) in enumerate(zip(procs, outputs)):
         assert proc.returncode == 0, f"process {i} (exit {proc.returncode}): " + out[-2000:] + err[-4000:]
     assert "done:" in outputs[0][0] and "done:" not in outputs[1][0]  # (imports may print)
-    assert checkpoint.list_checkpoints(mp_dir) == [4]
-    saved, multi = checkpoint.restore(mp_dir, single_device=True)
+    assert checkpoints.list_checkpoints(mp_dir) == [4]
+    saved, multi = checkpoints.restore(mp_dir, single_device=True)
     assert saved.num_devices == 4  # --distributed: all devices of both processes
-    _, single = checkpoint.restore(run_dir / "straight", step=4, single_device=True)
+    _, single = checkpoints.restore(run_dir / "straight", step=4, single_device=True)
     assert cases.max_difference(single, multi) < TOLERANCE
     lambdas = lambda d: [json.loads(line)["lagrange_multiplier"]  # noqa: E731
                          for line in (d / "metrics.jsonl").read_text().splitlines()]
@@ -190,7 +190,7 @@ def test_only_process_zero_prints_and_writes_logs(tmp_path, monkeypatch, capsys)
     assert cli.main(flags + ["--num-timesteps", "32", "--run-dir", str(run_dir)]) == 0
     assert capsys.readouterr().out == ""
     assert sorted(p.name for p in run_dir.iterdir()) == ["checkpoints"]
-    assert checkpoint.list_checkpoints(run_dir) == [2]
+    assert checkpoints.list_checkpoints(run_dir) == [2]
 
 
 def test_distributed_settings_need_the_distributed_flag():

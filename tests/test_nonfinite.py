@@ -9,7 +9,7 @@ import pytest
 import envs.registry
 from envs.tiny import ConstrainedBandit
 import rcpo_jax
-from rcpo_jax.host import checkpoint, cli
+from rcpo_jax.host import checkpoints, cli
 from rcpo_jax.core import sgd as rcpo_sgd
 from rcpo_jax.core.guard import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
 from rcpo_jax.core.types import replace_state_field, state_field
@@ -117,21 +117,21 @@ def test_nonfinite_loss_stops_the_cli_cleanly_and_keeps_the_last_checkpoint(blow
     err = capsys.readouterr().err
     assert code == 3
     assert "non-finite critic_loss" in err and "at update 4" in err, err
-    assert f"last good checkpoint: {checkpoint.checkpoint_dir(run_dir) / '3'}" in err
+    assert f"last good checkpoint: {checkpoints.checkpoint_dir(run_dir) / '3'}" in err
     assert "Traceback" not in err
     # Updates 1-3 are logged and checkpointed; nothing of update 4 was written.
-    assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3]
-    assert sorted(p.name for p in checkpoint.checkpoint_dir(run_dir).iterdir()) == ["1", "2", "3"]
+    assert checkpoints.list_checkpoints(run_dir) == [1, 2, 3]
+    assert sorted(p.name for p in checkpoints.checkpoint_dir(run_dir).iterdir()) == ["1", "2", "3"]
     lines = (run_dir / "metrics.jsonl").read_text().splitlines()
     assert len(lines) == 3
-    cfg, state = checkpoint.restore_latest(run_dir)
+    cfg, state = checkpoints.restore_latest(run_dir)
     assert cfg.env == blow_up_env and int(state.iteration) == 3
-    assert checkpoint.nonfinite_fields(state) == []
+    assert checkpoints.nonfinite_fields(state) == []
     # Resuming replays update 4 exactly, so it fails the same way and still keeps 1-3.
     assert cli.main(["--resume", str(run_dir), "--quiet", "--log-every", "1", "--no-plots",
                      "--no-tensorboard"]) == 3
     assert "at update 4" in capsys.readouterr().err
-    assert checkpoint.list_checkpoints(run_dir) == [1, 2, 3]
+    assert checkpoints.list_checkpoints(run_dir) == [1, 2, 3]
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 3
 
 
@@ -187,7 +187,7 @@ def test_a_nonfinite_optimizer_state_stops_the_cli_at_its_first_update(tmp_path,
     assert "no checkpoint was saved before the failure" in err
     assert (run_dir / "metrics.jsonl").read_text() == ""
     assert not (run_dir / "summary.json").exists()
-    assert checkpoint.list_checkpoints(run_dir) == []
+    assert checkpoints.list_checkpoints(run_dir) == []
 
 
 # ----- the per-update guard, part by part -----
@@ -223,7 +223,7 @@ def test_every_guarded_name_is_a_metric_and_the_guard_covers_what_a_checkpoint_r
     _, metrics = step(state)
     assert set(GUARDED_NAMES) <= set(metrics)
     guarded = {f for _, fields in GUARDED_STATE_FIELDS for f in fields}
-    assert set(checkpoint._MUST_BE_FINITE) - guarded == {"multiplier.cost_limit"}  # constant, set from the config
+    assert set(checkpoints._MUST_BE_FINITE) - guarded == {"multiplier.cost_limit"}  # constant, set from the config
 
 
 @pytest.mark.parametrize("part,fields", GUARDED_STATE_FIELDS, ids=[p for p, _ in GUARDED_STATE_FIELDS])

@@ -30,7 +30,7 @@ GUARDED_STATE_FIELDS: Tuple[Tuple[str, Tuple[str, ...]], ...] = (
 )
 """``(part, TrainState field paths)`` the per-update guard checks after every update (dotted
 paths, ``types.state_field``): everything a checkpoint must hold finite
-(``checkpoint.nonfinite_fields``) except the constant ``multiplier.cost_limit``."""
+(``checkpoints.nonfinite_fields``) except the constant ``multiplier.cost_limit``."""
 GUARDED_LOSSES = ("actor_loss", "critic_loss")
 GUARDED_NAMES: Tuple[str, ...] = tuple(
     f"{NONFINITE_PREFIX}{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS))

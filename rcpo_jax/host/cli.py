@@ -29,8 +29,8 @@ from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, field_docs, merge_en
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.core.schedules import Schedule
 from rcpo_jax.core.train import build_env
-from rcpo_jax.host import checkpoint
-from rcpo_jax.host.checkpoint import CheckpointHook, checkpoint_dir, list_checkpoints
+from rcpo_jax.host import checkpoints, run_folder
+from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints
 from rcpo_jax.host.cpu import limit_cpu_threads
 from rcpo_jax.host.flags import ArgumentParser, int_at_least, on_off, parse_float, parse_int, positive_int
 from rcpo_jax.host.hooks import NonFiniteError
@@ -645,13 +645,13 @@ def _claim_run_dir(run_dir: pathlib.Path, parser: argparse.ArgumentParser,
     if another live process holds it; a refused new run writes nothing."""
     try:
         if fresh:
-            checkpoint.check_run_dir_free(run_dir)  # "in use" first: it is the reason
-            checkpoint.check_fresh_run_dir(run_dir)
+            run_folder.check_run_dir_free(run_dir)  # "in use" first: it is the reason
+            run_folder.check_fresh_run_dir(run_dir)
         if parallel.is_main_process():
-            held.enter_context(checkpoint.RunDirLock(run_dir))
+            held.enter_context(run_folder.RunDirLock(run_dir))
         if fresh:  # again under the lock: a run that ended meanwhile may have saved some
-            checkpoint.check_fresh_run_dir(run_dir)
-    except checkpoint.CheckpointError as error:
+            run_folder.check_fresh_run_dir(run_dir)
+    except checkpoints.CheckpointError as error:
         _fail(parser, str(error))
 
 
@@ -663,8 +663,8 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
     run_dir = pathlib.Path(args.resume)
     _check_folder_path(run_dir, "--resume", parser)
     try:
-        checkpoint.check_run_dir_free(run_dir)
-    except checkpoint.CheckpointError as error:
+        run_folder.check_run_dir_free(run_dir)
+    except checkpoints.CheckpointError as error:
         _fail(parser, str(error))
     if args.preset is not None or args.defaults:
         flag = "--preset" if args.preset is not None else "--defaults"
@@ -674,17 +674,17 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         _fail(parser, f"--run-dir {args.run_dir} differs from --resume {args.resume}: a resumed "
                      "run writes to its own folder")
     try:
-        saved, state = checkpoint.restore_latest(run_dir)
-    except checkpoint.CheckpointError as error:
+        saved, state = checkpoints.restore_latest(run_dir)
+    except checkpoints.CheckpointError as error:
         _fail(parser, str(error))
     iteration = int(parallel.host_value(state.iteration))
-    latest = checkpoint.checkpoint_dir(run_dir) / str(iteration)
-    _resolve_run_options(args, checkpoint.read_meta(latest).get("run_options", {}))
+    latest = checkpoints.checkpoint_dir(run_dir) / str(iteration)
+    _resolve_run_options(args, checkpoints.read_meta(latest).get("run_options", {}))
     overrides = _explicit_fields(args)
     try:
         if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here
             overrides["num_devices"] = parallel.resolve_num_devices(0)
-        cfg = checkpoint.resume_config(saved, overrides, iteration)
+        cfg = checkpoints.resume_config(saved, overrides, iteration)
     except (ValueError, TypeError) as error:
         _fail(parser, str(error))
     if iteration >= cfg.num_iterations:
@@ -692,14 +692,14 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
              "do (pass a larger --num-timesteps to train on)", flush=True)
         return None
     _claim_run_dir(run_dir, parser, held, fresh=False)
-    if checkpoint.list_checkpoints(run_dir)[-1:] != [iteration]:  # another run saved meanwhile
+    if checkpoints.list_checkpoints(run_dir)[-1:] != [iteration]:  # another run saved meanwhile
         _fail(parser, f"{run_dir}: its checkpoints changed while this resume was reading them "
                       "(another run wrote there); run --resume again")
     kept = 0
     if parallel.is_main_process():
-        kept = checkpoint.truncate_metrics(run_dir / "metrics.jsonl", iteration)
-        checkpoint.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
-    _say(f"resuming {run_dir} from {checkpoint.checkpoint_dir(run_dir) / str(iteration)}: "
+        kept = run_folder.truncate_metrics(run_dir / "metrics.jsonl", iteration)
+        run_folder.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
+    _say(f"resuming {run_dir} from {checkpoints.checkpoint_dir(run_dir) / str(iteration)}: "
          f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept", flush=True)
     return cfg, None, run_dir, state
 

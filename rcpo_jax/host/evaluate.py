@@ -18,7 +18,7 @@ from typing import Any, Dict, List, Optional
 import jax
 
 from rcpo_jax.core.evaluate import evaluate_policy
-from rcpo_jax.host.checkpoint import load_policy
+from rcpo_jax.host.checkpoints import load_policy
 from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, positive_int
 
 

@@ -29,7 +29,7 @@ from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX
 from rcpo_jax.core.train import Trainer, make_trainer
-from rcpo_jax.host.checkpoint import save_member_checkpoints
+from rcpo_jax.host.checkpoints import save_member_checkpoints
 from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext
 from rcpo_jax.host.logs import CsvLogger, JsonlLogger, TensorBoardLogger, make_progress
 from rcpo_jax.host.plots import PlotOnEnd, plot_sweep

@@ -12,7 +12,7 @@ Saves are synchronous and atomic: orbax writes ``<k>.orbax-checkpoint-tmp`` and 
 folders count as checkpoints; a process killed mid-save leaves at most a tmp folder, which is
 ignored and cleaned up by the next writer. Old checkpoints are first renamed out of the way
 (``todelete_subdir``) and then deleted, so a kill during pruning cannot leave a half-deleted
-folder that still looks committed. docs/checkpoints.md has the full story.
+folder that still looks committed. docs/runs.md has the full story.
 
 A data-parallel run (``num_devices > 1``) saves the same global ``TrainState`` (the sharded env
 state as one ``[num_envs, ...]`` array) and ``restore`` places it back on the run's mesh. In a
@@ -22,15 +22,11 @@ shards; process 0 writes the metadata and commits); our own file operations run 
 
 from __future__ import annotations
 
-import csv
-import fcntl
 import importlib.metadata as md
 import json
 import math
-import os
 import pathlib
 import shutil
-import socket
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import jax
@@ -400,138 +396,6 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
     return candidate
 
 
-def truncate_metrics(path, iteration: int) -> int:
-    """Drops the rows of the JSON-lines log ``path`` after ``iteration`` (and a torn last line),
-    atomically (tmp file + ``os.replace``), so a resumed run appends without duplicates.
-
-    Returns:
-      The number of rows kept. A missing file is created empty.
-    """
-    path = pathlib.Path(path)
-    kept = []
-    if path.exists():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except ValueError:
-                continue  # a line torn by a kill mid-write
-            if row.get("iteration") is not None and row["iteration"] <= iteration:
-                kept.append(line)
-    _atomic_write(path, "".join(line + "\n" for line in kept))
-    return len(kept)
-
-
-def truncate_csv(path, iteration: int) -> int:
-    """``truncate_metrics`` for a CSV log with an ``iteration`` column (``metrics.csv``): keeps
-    the header and the complete rows up to ``iteration``. Returns the rows kept (0 if missing)."""
-    path = pathlib.Path(path)
-    if not path.exists():
-        return 0
-    lines = path.read_text().splitlines()
-    if not lines:
-        return 0
-    header = next(csv.reader([lines[0]]))
-    if "iteration" not in header:
-        raise CheckpointError(f"{path}: no 'iteration' column; cannot drop rows after {iteration}")
-    column = header.index("iteration")
-    kept = [lines[0]]
-    for line in lines[1:]:
-        cells = next(csv.reader([line]), [])
-        try:
-            complete = len(cells) == len(header) and float(cells[column]) <= iteration
-        except ValueError:
-            complete = False
-        if complete:
-            kept.append(line)
-    _atomic_write(path, "".join(line + "\n" for line in kept))
-    return len(kept) - 1
-
-
-def _atomic_write(path: pathlib.Path, text: str) -> None:
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
-def check_fresh_run_dir(run_dir) -> None:
-    """Raises ``CheckpointError`` if ``run_dir`` already holds checkpoints: a new run there would
-    mix with them (pass ``--resume`` to continue it instead)."""
-    steps = list_checkpoints(run_dir)
-    if steps:
-        raise CheckpointError(f"{checkpoint_dir(run_dir)} already holds checkpoints (iterations "
-                              f"{steps}); continue that run with --resume {run_dir} or pick "
-                              "another --run-dir")
-
-
-RUN_LOCK = "run.lock"
-"""File of the run folder that a run, resume or sweep locks while it writes there."""
-
-
-class RunDirInUse(CheckpointError):
-    """Another live process holds the run folder's lock; the message names the folder and it."""
-
-
-def _lock_holder(fd: int) -> str:
-    text = os.pread(fd, 256, 0).decode(errors="replace").strip()
-    return text or "another process"
-
-
-def _in_use(run_dir: pathlib.Path, fd: int) -> RunDirInUse:
-    return RunDirInUse(f"{run_dir} is in use by {_lock_holder(fd)} (it holds {run_dir / RUN_LOCK}); "
-                       "wait for it to end or stop it, or pick another --run-dir")
-
-
-def check_run_dir_free(run_dir) -> None:
-    """Raises ``RunDirInUse`` if a live process holds ``run_dir``'s lock; changes nothing on disk
-    (the lock is tried and released at once). A lock file left by a process that died is free."""
-    run_dir = pathlib.Path(run_dir)
-    try:
-        fd = os.open(run_dir / RUN_LOCK, os.O_RDONLY)
-    except (FileNotFoundError, NotADirectoryError):
-        return
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
-        raise _in_use(run_dir, fd) from None
-    finally:
-        os.close(fd)
-
-
-class RunDirLock:
-    """The exclusive lock of one run folder, held until ``release`` (or the process's end).
-
-    An advisory ``flock`` on ``RUN_DIR/run.lock``: the kernel drops it when its holder exits,
-    however it dies (``kill -9`` included), so a lock file left behind never blocks a later run.
-    The file stays and names its last holder (``pid N on HOST``); only a live lock counts. It
-    guards processes on one machine (and file systems whose ``flock`` spans machines).
-    """
-
-    def __init__(self, run_dir):
-        self.run_dir = pathlib.Path(run_dir)
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        self._fd: Optional[int] = os.open(self.run_dir / RUN_LOCK, os.O_RDWR | os.O_CREAT, 0o644)
-        try:
-            fcntl.flock(self._fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            error = _in_use(self.run_dir, self._fd)
-            os.close(self._fd)
-            self._fd = None
-            raise error from None
-        os.ftruncate(self._fd, 0)
-        os.pwrite(self._fd, f"pid {os.getpid()} on {socket.gethostname()}\n".encode(), 0)
-
-    def release(self) -> None:
-        if self._fd is not None:
-            os.close(self._fd)  # closing the only descriptor drops the flock
-            self._fd = None
-
-    def __enter__(self) -> "RunDirLock":
-        return self
-
-    def __exit__(self, *exc) -> None:
-        self.release()
-
-
 class CheckpointHook(Hook):
     """Saves the state at the first chunk end at or after every multiple of ``every`` iterations
     (0: only at the end) and at the end of the run, keeping the last ``keep``. Each checkpoint
@@ -541,7 +405,7 @@ class CheckpointHook(Hook):
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
     """
 
-    all_processes = True  # a save of a multi-process state is collective (docs/multidevice.md)
+    all_processes = True  # a save of a multi-process state is collective (docs/performance.md)
 
     def __init__(self, every: int, keep: int = 3, log_every: Optional[int] = None):
         if every < 0:
