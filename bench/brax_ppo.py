@@ -46,7 +46,7 @@ SHIM_NOTE = (
 def ant_env(num_envs: Optional[int] = None, episode_length: int = 1000, physics_impl: str = "jax"):
     """The benchmarked env: MJX Ant with the torque cost, wrapped as Brax's trainers wrap it
     (``physics_impl="warp"``: MJX's Warp implementation, its contact buffer for ``num_envs``)."""
-    import envs as rcpo_envs
+    from rcpo_jax import envs as rcpo_envs
     from brax.envs.wrappers import training as brax_training
 
     if physics_impl == "jax":

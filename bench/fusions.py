@@ -47,7 +47,7 @@ def main(argv=None) -> int:
     import jax
     from brax.envs.wrappers import training as brax_training
 
-    import envs
+    from rcpo_jax import envs
     import rcpo_jax
     from rcpo_jax.core.rollout import wrap_for_training
     from throughput import random_action_scan  # bench/ is sys.path[0] when run as a script

@@ -15,8 +15,8 @@ Custom-env contract (see docs/envs.md):
 
 import importlib
 
-import envs.quiet_mjx  # noqa: F401  first: MJX's import without its optional-backend lines
-from envs.costs import (
+from . import quiet_mjx  # noqa: F401  first: MJX's import without its optional-backend lines
+from .costs import (
     COST_KEY,
     CostFn,
     center_of_mass_xy,
@@ -28,8 +28,8 @@ from envs.costs import (
     torso_xy,
     velocity_cost,
 )
-from envs.physics import PHYSICS_IMPLS
-from envs.registry import (
+from .physics import PHYSICS_IMPLS
+from .registry import (
     DEFAULT_LIMITS,
     CostSpec,
     EnvSpec,
@@ -43,17 +43,17 @@ from envs.registry import (
 )
 
 _LAZY = {
-    "CostWrapper": "envs.wrappers",
-    "MarsRover": "envs.mars_rover",
-    "ConstrainedBandit": "envs.tiny",
-    "RiskyChain": "envs.tiny",
+    "CostWrapper": "rcpo_jax.envs.wrappers",
+    "MarsRover": "rcpo_jax.envs.mars_rover",
+    "ConstrainedBandit": "rcpo_jax.envs.tiny",
+    "RiskyChain": "rcpo_jax.envs.tiny",
 }
 
 
 def __getattr__(name):
     if name in _LAZY:
         return getattr(importlib.import_module(_LAZY[name]), name)
-    raise AttributeError(f"module 'envs' has no attribute {name!r}")
+    raise AttributeError(f"module 'rcpo_jax.envs' has no attribute {name!r}")
 
 
 __all__ = [

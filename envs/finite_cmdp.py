@@ -39,8 +39,8 @@ from brax.envs.base import Env, State
 from flax import struct
 from scipy.optimize import linprog
 
-from envs.costs import COST_KEY
-from envs.tiny import RNG_KEY, discrete_action
+from .costs import COST_KEY
+from .tiny import RNG_KEY, discrete_action
 
 
 @struct.dataclass

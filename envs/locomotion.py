@@ -12,8 +12,8 @@ import functools
 import importlib
 from typing import Callable, Optional
 
-from envs.costs import PositionFn, center_of_mass_xy, root_slide_xy, torso_xy
-from envs.physics import check_physics_impl, warp_env_class
+from .costs import PositionFn, center_of_mass_xy, root_slide_xy, torso_xy
+from .physics import check_physics_impl, warp_env_class
 
 
 @dataclasses.dataclass(frozen=True)

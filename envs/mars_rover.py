@@ -35,8 +35,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
-from envs.costs import crater_cost  # noqa: F401  the rover's cost, shared with RiskyChain
-from envs.tiny import RNG_KEY, discrete_action
+from .costs import crater_cost  # noqa: F401  the rover's cost, shared with RiskyChain
+from .tiny import RNG_KEY, discrete_action
 
 DEFAULT_MAP = """
 . . . . . . . . . .

@@ -14,9 +14,9 @@ from typing import Callable, Dict
 import jax
 import jax.numpy as jnp
 
-from envs.costs import step_speed
-from envs.locomotion import LOCOMOTION
-from envs.registry import cost_spec, make
+from .costs import step_speed
+from .locomotion import LOCOMOTION
+from .registry import cost_spec, make
 
 PolicyFn = Callable[[jax.Array, jax.Array], jax.Array]
 """``policy_fn(obs [obs_size], key) -> action [action_size]``."""

@@ -10,9 +10,9 @@ from __future__ import annotations
 import dataclasses
 from typing import Callable, Dict, Mapping, Optional
 
-from envs.costs import CostFn, crater_cost, make_velocity_cost, torque_cost
-from envs.locomotion import LOCOMOTION, locomotion_factory
-from envs.physics import check_physics_impl
+from .costs import CostFn, crater_cost, make_velocity_cost, torque_cost
+from .locomotion import LOCOMOTION, locomotion_factory
+from .physics import check_physics_impl
 
 CONSTRAINTS = ("mean", "sum", "discounted")
 
@@ -91,25 +91,25 @@ def _locomotion_spec(name: str) -> EnvSpec:
 
 
 def _mars_rover(**overrides):
-    from envs.mars_rover import MarsRover  # imports Brax: deferred so that listing stays light
+    from .mars_rover import MarsRover  # imports Brax: deferred so that listing stays light
 
     return MarsRover(**overrides)
 
 
 def _bandit(**overrides):
-    from envs.tiny import ConstrainedBandit  # imports Brax: deferred so that listing stays light
+    from .tiny import ConstrainedBandit  # imports Brax: deferred so that listing stays light
 
     return ConstrainedBandit(**overrides)
 
 
 def _squared_action(state, action, next_state):
-    from envs.tiny import squared_action_cost  # imports Brax: deferred so that listing stays light
+    from .tiny import squared_action_cost  # imports Brax: deferred so that listing stays light
 
     return squared_action_cost(state, action, next_state)
 
 
 def _risky_chain(**overrides):
-    from envs.tiny import RiskyChain  # imports Brax: deferred so that listing stays light
+    from .tiny import RiskyChain  # imports Brax: deferred so that listing stays light
 
     return RiskyChain(**overrides)
 
@@ -264,7 +264,7 @@ def make(name: str, cost: Optional[str] = None, physics_impl: str = "jax",
       An unbatched ``brax.envs.Env`` whose ``step`` sets ``state.info["cost"]`` (float32 scalar).
       Discrete-action envs also expose ``num_discrete_actions`` (through the wrapper).
     """
-    from envs.wrappers import CostWrapper  # imports Brax: deferred so that listing stays light
+    from .wrappers import CostWrapper  # imports Brax: deferred so that listing stays light
 
     spec = env_spec(name)
     check_physics_impl(physics_impl)

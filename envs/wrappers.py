@@ -6,7 +6,7 @@ import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
 
-from envs.costs import COST_KEY, CostFn
+from .costs import COST_KEY, CostFn
 
 
 class CostWrapper(Wrapper):

@@ -40,7 +40,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(REPO))
 
-from envs import finite_cmdp, mars_rover, tiny  # noqa: E402
+from rcpo_jax.envs import finite_cmdp, mars_rover, tiny  # noqa: E402
 from rcpo_jax.core.config import RCPOConfig  # noqa: E402
 from rcpo_jax.core.presets import load_preset  # noqa: E402
 from rcpo_jax.core.schedules import Schedule  # noqa: E402

@@ -5,7 +5,7 @@ import json
 
 import pytest
 
-from envs.registry import list_envs
+from rcpo_jax.envs.registry import list_envs
 from rcpo_jax import RCPOConfig, Schedule
 from rcpo_jax.core.config import FIELD_CHOICES, field_docs
 from rcpo_jax.core.presets import list_presets, load_preset

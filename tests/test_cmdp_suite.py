@@ -14,7 +14,7 @@ import pathlib
 import numpy as np
 import pytest
 
-from envs import finite_cmdp
+from rcpo_jax.envs import finite_cmdp
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("cmdp_suite", REPO / "experiments" / "cmdp_suite.py")

@@ -18,9 +18,9 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
-import envs  # noqa: E402
-from envs import registry  # noqa: E402
-from envs.locomotion import LOCOMOTION  # noqa: E402
+from rcpo_jax import envs  # noqa: E402
+from rcpo_jax.envs import registry  # noqa: E402
+from rcpo_jax.envs.locomotion import LOCOMOTION  # noqa: E402
 from rcpo_jax import RCPOConfig, make_train  # noqa: E402
 
 LOCOMOTION_ENVS = ("ant", "halfcheetah", "hopper", "walker2d", "humanoid", "swimmer")
@@ -345,8 +345,8 @@ def test_mjx_swimmer_matches_mujoco_c():
 
 # ----------------------------------------------------------------------------- Mars rover
 
-from envs import mars_rover as mr  # noqa: E402
-from envs import tiny  # noqa: E402
+from rcpo_jax.envs import mars_rover as mr  # noqa: E402
+from rcpo_jax.envs import tiny  # noqa: E402
 
 SMALL_MAP = """
 S . .

@@ -8,8 +8,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from envs import finite_cmdp
-from envs.costs import COST_KEY
+from rcpo_jax.envs import finite_cmdp
+from rcpo_jax.envs.costs import COST_KEY
 
 GAMMA = 0.8
 

@@ -55,7 +55,7 @@ def test_warning_only_where_the_batch_is_split_on_a_multi_thread_cpu_pool():
 
 
 def test_the_warning_reads_the_real_mjx_model():
-    import envs
+    from rcpo_jax import envs
 
     ant = envs.make("ant", cost="torque")
     assert host.lapack_deadlock_warning(ant, 219, "cpu", num_threads=2) is not None

@@ -10,9 +10,9 @@ import jax
 import numpy as np
 import pytest
 
-import envs
+from rcpo_jax import envs
 import rcpo_jax
-from envs import mars_rover
+from rcpo_jax.envs import mars_rover
 from rcpo_jax.core.presets import load_preset
 
 NUM_EVAL_EPISODES = 8192

@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import envs.registry
-from envs.tiny import ConstrainedBandit
+import rcpo_jax.envs.registry
+from rcpo_jax.envs.tiny import ConstrainedBandit
 import rcpo_jax
 from rcpo_jax.host import checkpoints, cli
 from rcpo_jax.core import sgd as rcpo_sgd
@@ -140,7 +140,7 @@ def test_mjx_env_with_nonfinite_velocity_is_reset_by_the_training_wrappers():
     """MJX swimmer, 3 envs: env 1's qvel is set to NaN; after one step through the training
     wrappers it is back at its reset state (marked done, nonfinite, reward and cost 0, a finite
     final observation), and envs 0 and 2 stepped exactly as they do without the poisoned env."""
-    import envs as rcpo_envs
+    from rcpo_jax import envs as rcpo_envs
     from rcpo_jax.core.rollout import FINAL_OBS_KEY, NONFINITE_KEY, wrap_for_training
 
     env = wrap_for_training(rcpo_envs.make("swimmer", cost="torque"), episode_length=1000,

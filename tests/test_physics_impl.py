@@ -9,9 +9,9 @@ import mujoco
 import numpy as np
 import pytest
 
-import envs
+from rcpo_jax import envs
 import rcpo_jax
-from envs import physics
+from rcpo_jax.envs import physics
 from rcpo_jax.host.cli import build_parser, resolve_config
 from rcpo_jax.core.presets import load_preset
 

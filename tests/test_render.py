@@ -25,7 +25,7 @@ STEPS = 5
 @pytest.fixture(scope="module")
 def ant_rollout():
     """(cfg, env, Rollout) of an untrained policy on MJX Ant (the network as ``init`` makes it)."""
-    import envs
+    from rcpo_jax import envs
 
     from rcpo_jax.core.train import make_networks, observation_size
 

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 import rcpo_jax
-from envs import finite_cmdp
+from rcpo_jax.envs import finite_cmdp
 from rcpo_jax import RCPOConfig
 from rcpo_jax.core.lagrange import MIN_RELATIVE_MULTIPLIER
 from rcpo_jax.core.presets import load_preset

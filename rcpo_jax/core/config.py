@@ -19,7 +19,7 @@ from typing import Any, Dict, Optional, Tuple
 
 import numpy as np
 
-from envs.registry import cost_spec, list_envs
+from rcpo_jax.envs.registry import cost_spec, list_envs
 from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales
 

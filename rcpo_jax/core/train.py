@@ -24,7 +24,7 @@ import optax
 from brax.training.acme import running_statistics, specs
 from jax.sharding import Mesh
 
-import envs
+from rcpo_jax import envs
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, check_divisible_by_devices
 from rcpo_jax.core.gae import advantages_and_targets, max_truncations_per_env, steps_per_episode

@@ -23,7 +23,7 @@ from typing import Any, Callable, Dict, List, Optional
 
 import jax
 
-from envs.registry import list_envs
+from rcpo_jax.envs.registry import list_envs
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, field_docs, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
