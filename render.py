@@ -14,8 +14,11 @@ if __name__ == "__main__":
 
     # MuJoCo picks its OpenGL backend when first imported: on a headless machine with libEGL
     # (a GPU box, or Mesa), choose EGL before anything imports it.
-    if (not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY")
-            and ctypes.util.find_library("EGL") is not None):
+    if (
+        not os.environ.get("MUJOCO_GL")
+        and not os.environ.get("DISPLAY")
+        and ctypes.util.find_library("EGL") is not None
+    ):
         os.environ["MUJOCO_GL"] = "egl"
     from rcpo_jax.host.render import main
 

@@ -164,9 +164,17 @@ def make_policy_rollout(env, ppo_network, make_policy, num_envs: int, steps: int
     return rollout
 
 
-def bench_ppo(num_envs: int, num_timesteps: int, epochs: int, turn: Turn, name: str,
-              eval_envs: int, eval_steps: int, measure_policies: bool,
-              overrides: Dict[str, Any]) -> Dict[str, Any]:
+def bench_ppo(
+    num_envs: int,
+    num_timesteps: int,
+    epochs: int,
+    turn: Turn,
+    name: str,
+    eval_envs: int,
+    eval_steps: int,
+    measure_policies: bool,
+    overrides: Dict[str, Any],
+) -> Dict[str, Any]:
     """Brax PPO at Brax's Ant settings; training steps/s between progress callbacks, no evals."""
     import jax
     import jax.numpy as jnp
@@ -194,18 +202,18 @@ def bench_ppo(num_envs: int, num_timesteps: int, epochs: int, turn: Turn, name: 
     rollout_compile_s = None
     if measure_policies:
         ppo_network = ppo_networks.make_ppo_networks(
-            base.observation_size, base.action_size,
-            preprocess_observations_fn=running_statistics.normalize)
+            base.observation_size, base.action_size, preprocess_observations_fn=running_statistics.normalize
+        )
         make_policy = ppo_networks.make_inference_fn(ppo_network)
         rollout = make_policy_rollout(wrapped, ppo_network, make_policy, eval_envs, eval_steps)
         init_norm_fn = lambda: running_statistics.init_state(
-            specs.Array((base.observation_size,), jnp.dtype("float32")))
+            specs.Array((base.observation_size,), jnp.dtype("float32"))
+        )
         init_pol_fn = lambda: ppo_network.policy_network.init(jax.random.PRNGKey(123))
         norm_shape = jax.eval_shape(lambda: strip_weak(init_norm_fn()))
         pol_shape = jax.eval_shape(lambda: strip_weak(init_pol_fn()))
         tc = now()
-        rollout_c = jax.jit(rollout).lower(
-            norm_shape, pol_shape, jax.random.PRNGKey(0), jnp.int32(0)).compile()
+        rollout_c = jax.jit(rollout).lower(norm_shape, pol_shape, jax.random.PRNGKey(0), jnp.int32(0)).compile()
         rollout_compile_s = now() - tc
     build_s = now() - t0
     log(name, f"ready (policy-rollout compile {rollout_compile_s}); waiting for the device")
@@ -214,11 +222,15 @@ def bench_ppo(num_envs: int, num_timesteps: int, epochs: int, turn: Turn, name: 
     calls = []  # (perf_counter, step, metrics)
 
     def progress(step, metrics):
-        calls.append((now(), int(step), {k: float(np.asarray(v)) for k, v in metrics.items()
-                                          if np.asarray(v).size == 1}))
+        calls.append(
+            (now(), int(step), {k: float(np.asarray(v)) for k, v in metrics.items() if np.asarray(v).size == 1})
+        )
         m = calls[-1][2]
-        log(name, f"step {step}: sps {m.get('training/sps', float('nan')):.0f} "
-                   f"walltime {m.get('training/walltime', float('nan')):.1f}")
+        log(
+            name,
+            f"step {step}: sps {m.get('training/sps', float('nan')):.0f} "
+            f"walltime {m.get('training/walltime', float('nan')):.1f}",
+        )
 
     t_start = now()
     make_policy_trained, params, _ = ppo_train.train(
@@ -250,11 +262,17 @@ def bench_ppo(num_envs: int, num_timesteps: int, epochs: int, turn: Turn, name: 
     cb_gaps = [calls[i][0] - calls[i - 1][0] for i in range(1, len(calls))]
     steady = epoch_s[1:]
     res = dict(
-        num_envs=num_envs, settings=cfg, shim_installed=shim,
+        num_envs=num_envs,
+        settings=cfg,
+        shim_installed=shim,
         shim_note=SHIM_NOTE if shim else None,
-        num_timesteps_requested=num_timesteps, epochs=len(epoch_s),
-        steps_per_epoch=steps_per_epoch, env_steps_trained=calls[-1][1] if calls else None,
-        epoch_times_s=epoch_s, callback_gaps_s=cb_gaps, train_total_s=train_total_s,
+        num_timesteps_requested=num_timesteps,
+        epochs=len(epoch_s),
+        steps_per_epoch=steps_per_epoch,
+        env_steps_trained=calls[-1][1] if calls else None,
+        epoch_times_s=epoch_s,
+        callback_gaps_s=cb_gaps,
+        train_total_s=train_total_s,
         time_to_first_callback_s=(calls[0][0] - t_start) if calls else None,
         build_s=build_s,
     )
@@ -295,10 +313,13 @@ def bench_ppo(num_envs: int, num_timesteps: int, epochs: int, turn: Turn, name: 
         run("random_tanh_gaussian_N01", norm, pol, 2, 4)
         res["policy_stats"] = stats
         res["policy_stats_setup"] = dict(
-            eval_envs=eval_envs, eval_steps=eval_steps, rollout_compile_s=rollout_compile_s,
+            eval_envs=eval_envs,
+            eval_steps=eval_steps,
+            rollout_compile_s=rollout_compile_s,
             rollouts_s=now() - t0,
             note="each env's first episode from reset (until done or eval_steps); torque = "
-                 "info['cost'] = mean_i |clip(a_i,-1,1)| pooled over alive steps")
+            "info['cost'] = mean_i |clip(a_i,-1,1)| pooled over alive steps",
+        )
     res["memory"] = device_memory()
     turn.done()
     return res

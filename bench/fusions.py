@@ -66,14 +66,23 @@ def main(argv=None) -> int:
         print(f"{label:32s} fusions in the largest computations: {largest(fusions_per_computation(text))}")
 
     cfg = rcpo_jax.RCPOConfig(
-        env="ant", cost="torque", num_envs=num_envs, batch_size=num_envs // 2, unroll_length=5,
-        num_minibatches=2, num_epochs=4, lambda_lr=1e-5, num_timesteps=10**6)
+        env="ant",
+        cost="torque",
+        num_envs=num_envs,
+        batch_size=num_envs // 2,
+        unroll_length=5,
+        num_minibatches=2,
+        num_epochs=4,
+        lambda_lr=1e-5,
+        num_timesteps=10**6,
+    )
     trainer = rcpo_jax.make_trainer(cfg)
     state = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     text = jax.jit(trainer.train_step).lower(state).compile().as_text()
     counts = fusions_per_computation(text)
-    print(f"{'rcpo train_step':32s} fusions in the largest computations: {largest(counts)}; "
-          f"all: {sum(counts.values())}")
+    print(
+        f"{'rcpo train_step':32s} fusions in the largest computations: {largest(counts)}; all: {sum(counts.values())}"
+    )
     return 0
 
 

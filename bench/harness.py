@@ -28,14 +28,25 @@ from typing import Any, Callable, Dict, List, Optional
 # timing and machine description
 # ---------------------------------------------------------------------------------------------
 
+
 def now() -> float:
     return time.perf_counter()
 
 
 def versions() -> Dict[str, Optional[str]]:
     out = {"python": platform.python_version()}
-    for name in ("jax", "jaxlib", "jax-cuda12-plugin", "jax-cuda13-plugin", "brax", "mujoco",
-                 "mujoco-mjx", "flax", "optax", "numpy"):
+    for name in (
+        "jax",
+        "jaxlib",
+        "jax-cuda12-plugin",
+        "jax-cuda13-plugin",
+        "brax",
+        "mujoco",
+        "mujoco-mjx",
+        "flax",
+        "optax",
+        "numpy",
+    ):
         try:
             out[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
@@ -46,9 +57,12 @@ def versions() -> Dict[str, Optional[str]]:
 def gpu_info() -> Dict[str, Any]:
     try:
         q = subprocess.run(
-            ["nvidia-smi", "--query-gpu=name,memory.total,driver_version,clocks.max.sm",
-             "--format=csv,noheader"], capture_output=True, text=True, timeout=30)
-        lines = [l.strip() for l in q.stdout.strip().splitlines() if l.strip()]
+            ["nvidia-smi", "--query-gpu=name,memory.total,driver_version,clocks.max.sm", "--format=csv,noheader"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+        )
+        lines = [line.strip() for line in q.stdout.strip().splitlines() if line.strip()]
         return {"nvidia_smi": lines, "name": lines[0].split(",")[0].strip() if lines else None}
     except (OSError, subprocess.SubprocessError) as e:
         return {"nvidia_smi": None, "name": None, "error": repr(e)}
@@ -107,9 +121,11 @@ class CompileMonitor:
     happen, via ``jax.monitoring``, so compile time can be read directly and stray recompiles
     inside timed regions are visible."""
 
-    EVENTS = ("/jax/core/compile/jaxpr_trace_duration",
-              "/jax/core/compile/jaxpr_to_mlir_module_duration",
-              "/jax/core/compile/backend_compile_duration")
+    EVENTS = (
+        "/jax/core/compile/jaxpr_trace_duration",
+        "/jax/core/compile/jaxpr_to_mlir_module_duration",
+        "/jax/core/compile/backend_compile_duration",
+    )
 
     def __init__(self):
         import jax
@@ -124,13 +140,18 @@ class CompileMonitor:
     def between(self, t0: float, t1: float) -> Dict[str, Any]:
         rs = [r for r in self.records if t0 <= r[0] <= t1]
         backend = [r for r in rs if r[1].endswith("backend_compile_duration")]
-        return dict(total_s=sum(r[2] for r in rs), backend_s=sum(r[2] for r in backend),
-                    backend_compiles=len(backend), max_backend_s=max([r[2] for r in backend] or [0.0]))
+        return dict(
+            total_s=sum(r[2] for r in rs),
+            backend_s=sum(r[2] for r in backend),
+            backend_compiles=len(backend),
+            max_backend_s=max([r[2] for r in backend] or [0.0]),
+        )
 
 
 # ---------------------------------------------------------------------------------------------
 # the device turn
 # ---------------------------------------------------------------------------------------------
+
 
 class Turn:
     """Worker side of the device turn: wait until the orchestrator names us, then say when done."""
@@ -164,6 +185,7 @@ class Turn:
 # worker side: turn, log, result
 # ---------------------------------------------------------------------------------------------
 
+
 def log(name: str, msg: str):
     print(f"[{name}] {msg}", flush=True)
 
@@ -186,6 +208,7 @@ def write_worker_result(spec: Dict[str, Any], result: Dict[str, Any], t0: float)
 # ---------------------------------------------------------------------------------------------
 # orchestrator side
 # ---------------------------------------------------------------------------------------------
+
 
 def clear_dir(path: str):
     """Creates ``path`` if needed and removes the files a previous run left in it."""
@@ -211,10 +234,17 @@ def kill(proc: subprocess.Popen):
             proc.wait()
 
 
-def run_workers(plan: List[Dict[str, Any]], command: Callable[[Dict[str, Any]], List[str]], work: str,
-                env: Dict[str, str], cwd: str, serial: bool = False, deadline: Optional[float] = None,
-                reserve_s: float = 0.0,
-                on_result: Optional[Callable[[List[Dict[str, Any]]], None]] = None) -> List[Dict[str, Any]]:
+def run_workers(
+    plan: List[Dict[str, Any]],
+    command: Callable[[Dict[str, Any]], List[str]],
+    work: str,
+    env: Dict[str, str],
+    cwd: str,
+    serial: bool = False,
+    deadline: Optional[float] = None,
+    reserve_s: float = 0.0,
+    on_result: Optional[Callable[[List[Dict[str, Any]]], None]] = None,
+) -> List[Dict[str, Any]]:
     """Runs ``plan``'s workers, each alone on the device in plan order; their results in order.
 
     ``command(spec)`` is a worker's argv; each gets ``spec["turn_dir"] = work`` and
@@ -241,8 +271,11 @@ def run_workers(plan: List[Dict[str, Any]], command: Callable[[Dict[str, Any]], 
             start(spec)
         t_wait = now()
         while True:
-            pending = [s["name"] for s in plan if procs[s["name"]].poll() is None
-                       and not os.path.exists(os.path.join(work, s["name"] + ".ready"))]
+            pending = [
+                s["name"]
+                for s in plan
+                if procs[s["name"]].poll() is None and not os.path.exists(os.path.join(work, s["name"] + ".ready"))
+            ]
             if not pending or (deadline and now() > deadline):
                 break
             time.sleep(0.1)
@@ -254,8 +287,7 @@ def run_workers(plan: List[Dict[str, Any]], command: Callable[[Dict[str, Any]], 
         for spec in plan:
             name = spec["name"]
             if deadline and now() > deadline - reserve_s:
-                results.append(dict(name=name, kind=spec["kind"], status="skipped",
-                                    note="budget: not started"))
+                results.append(dict(name=name, kind=spec["kind"], status="skipped", note="budget: not started"))
                 if name in procs:
                     kill(procs[name])
                 continue
@@ -288,8 +320,14 @@ def run_workers(plan: List[Dict[str, Any]], command: Callable[[Dict[str, Any]], 
                 with open(rp) as f:
                     results.append(json.load(f))
             else:
-                results.append(dict(name=name, kind=spec["kind"], status="killed" if killed else "crashed",
-                                    returncode=proc.returncode))
+                results.append(
+                    dict(
+                        name=name,
+                        kind=spec["kind"],
+                        status="killed" if killed else "crashed",
+                        returncode=proc.returncode,
+                    )
+                )
             if on_result:
                 on_result(results)
     finally:

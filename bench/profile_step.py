@@ -34,9 +34,17 @@ from typing import Dict, Iterable, List, Optional, Tuple
 
 # Scopes in the order they are matched: the first one found in a kernel's op_name labels it.
 SCOPES = (
-    "rollout/env_step", "rollout/policy", "rollout", "normalizer", "gae",
-    "sgd/shuffle", "sgd/actor_gradient", "sgd/actor_adam", "sgd/critic_gradient",
-    "sgd/critic_adam", "sgd",
+    "rollout/env_step",
+    "rollout/policy",
+    "rollout",
+    "normalizer",
+    "gae",
+    "sgd/shuffle",
+    "sgd/actor_gradient",
+    "sgd/actor_adam",
+    "sgd/critic_gradient",
+    "sgd/critic_adam",
+    "sgd",
 )
 
 
@@ -96,8 +104,7 @@ def device_kernels(profile, cpu: bool) -> List[Tuple[str, str, float]]:
     return kernels
 
 
-def summarise(kernels: Iterable[Tuple[str, str, float]], names: Dict[str, str],
-              steps: int) -> Dict[str, object]:
+def summarise(kernels: Iterable[Tuple[str, str, float]], names: Dict[str, str], steps: int) -> Dict[str, object]:
     """Per-scope and per-kernel totals (milliseconds per train_step)."""
     kernels = list(kernels)
     by_scope = collections.defaultdict(lambda: [0.0, 0])
@@ -116,8 +123,9 @@ def summarise(kernels: Iterable[Tuple[str, str, float]], names: Dict[str, str],
     return dict(
         kernels_per_step=len(kernels) / steps,
         kernel_ms_per_step=busy,
-        by_scope={k: dict(ms=v[0], launches=v[1] / steps) for k, v in
-                  sorted(by_scope.items(), key=lambda kv: -kv[1][0])},
+        by_scope={
+            k: dict(ms=v[0], launches=v[1] / steps) for k, v in sorted(by_scope.items(), key=lambda kv: -kv[1][0])
+        },
         top_kernels=[dict(kernel=k, ms=v[0], launches=v[1] / steps, op_name=v[2]) for k, v in top],
     )
 
@@ -126,8 +134,9 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--num-envs", type=int, default=4096)
     parser.add_argument("--steps", type=int, default=2, help="traced train_steps")
-    parser.add_argument("--override", action="append", default=[],
-                        help="config field=value on top of the bench's settings (JSON value)")
+    parser.add_argument(
+        "--override", action="append", default=[], help="config field=value on top of the bench's settings (JSON value)"
+    )
     parser.add_argument("--cpu-test", action="store_true")
     args = parser.parse_args(argv)
     if args.cpu_test:
@@ -178,16 +187,21 @@ def main(argv=None) -> int:
         return 1
     summary = summarise(kernels, names, args.steps)
     summary.update(
-        device=str(jax.devices()[0].device_kind), num_envs=args.num_envs, overrides=overrides,
-        env_steps_per_step=cfg.env_steps_per_iteration, traced_steps=args.steps,
+        device=str(jax.devices()[0].device_kind),
+        num_envs=args.num_envs,
+        overrides=overrides,
+        env_steps_per_step=cfg.env_steps_per_iteration,
+        traced_steps=args.steps,
         wall_ms_per_step_untraced_median=1e3 * statistics.median(walls),
         hlo_instructions_with_op_name=len(names),
     )
     wall = summary["wall_ms_per_step_untraced_median"]
-    print(f"{summary['device']}: {args.num_envs} envs, {summary['env_steps_per_step']:,} env steps "
-          f"per train_step, wall {wall:.1f} ms (untraced median of 3), kernels "
-          f"{summary['kernel_ms_per_step']:.1f} ms busy in {summary['kernels_per_step']:,.0f} launches "
-          f"per step; idle between kernels ~{wall - summary['kernel_ms_per_step']:.1f} ms")
+    print(
+        f"{summary['device']}: {args.num_envs} envs, {summary['env_steps_per_step']:,} env steps "
+        f"per train_step, wall {wall:.1f} ms (untraced median of 3), kernels "
+        f"{summary['kernel_ms_per_step']:.1f} ms busy in {summary['kernels_per_step']:,.0f} launches "
+        f"per step; idle between kernels ~{wall - summary['kernel_ms_per_step']:.1f} ms"
+    )
     print(f"{'scope':24s} {'ms/step':>9s} {'launches':>9s}")
     for scope, row in summary["by_scope"].items():
         print(f"{scope:24s} {row['ms']:9.2f} {row['launches']:9.0f}")

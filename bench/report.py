@@ -18,8 +18,8 @@ from typing import Any, Dict, List, Optional
 KINDS = ("limit", "ppo", "rcpo")
 LABELS = {"limit": "limit (raw env, random actions)", "ppo": "Brax PPO", "rcpo": "rcpo-jax train_step"}
 TARGET_NUM_ENVS = 4096  # issue 6 sets its targets at this num_envs:
-TARGET_VS_PPO = 1.1     # rcpo-jax >= 1.1x Brax PPO's env steps/s
-TARGET_VS_LIMIT = 0.8   # and >= 0.8x the raw env limit
+TARGET_VS_PPO = 1.1  # rcpo-jax >= 1.1x Brax PPO's env steps/s
+TARGET_VS_LIMIT = 0.8  # and >= 0.8x the raw env limit
 
 
 def load(path: str) -> Dict[str, Any]:
@@ -70,14 +70,16 @@ def ratios(doc: Dict[str, Any]) -> List[Dict[str, Any]]:
     rows = []
     for n, rcpo in sorted(v["rcpo"].items()):
         ppo, limit = v["ppo"].get(n), v["limit"].get(n)
-        rows.append(dict(
-            num_envs=n,
-            rcpo_steps_per_s=rcpo["steps_per_s"],
-            vs_ppo=rcpo["steps_per_s"] / ppo["steps_per_s"] if ppo else None,
-            vs_limit=rcpo["steps_per_s"] / limit["steps_per_s"] if limit else None,
-            rcpo_compile_s=rcpo.get("compile_s"),
-            ppo_compile_s=ppo.get("compile_s") if ppo else None,
-        ))
+        rows.append(
+            dict(
+                num_envs=n,
+                rcpo_steps_per_s=rcpo["steps_per_s"],
+                vs_ppo=rcpo["steps_per_s"] / ppo["steps_per_s"] if ppo else None,
+                vs_limit=rcpo["steps_per_s"] / limit["steps_per_s"] if limit else None,
+                rcpo_compile_s=rcpo.get("compile_s"),
+                ppo_compile_s=ppo.get("compile_s") if ppo else None,
+            )
+        )
     return rows
 
 
@@ -92,8 +94,10 @@ def _peak(r: Dict[str, Any]) -> str:
 
 def markdown(docs: List[Dict[str, Any]]) -> str:
     """The results table, the ratio table and the extra variants, as Markdown text."""
-    lines = ["| card | date | variant | num_envs | env steps/s | compile s | peak GPU mem | file |",
-             "|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| card | date | variant | num_envs | env steps/s | compile s | peak GPU mem | file |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     extras = []
     for doc in docs:
         card, date = _card(doc), str(doc.get("date_utc", ""))[:10]
@@ -106,16 +110,23 @@ def markdown(docs: List[Dict[str, Any]]) -> str:
             label = LABELS[r["kind"]]
             if not _is_plain(r):
                 label += f" ({r['name']})"
-            lines.append(f"| {card} | {date} | {label} | {r['num_envs']} | {_num(r.get('steps_per_s'))} "
-                         f"| {_num(r.get('compile_s'), '{:.1f}')} | {_peak(r)} | {doc['_path']} |")
-    lines += ["", "| card | num_envs | rcpo-jax / Brax PPO | rcpo-jax / limit | compile s rcpo-jax vs Brax PPO |",
-              "|---|---|---|---|---|"]
+            lines.append(
+                f"| {card} | {date} | {label} | {r['num_envs']} | {_num(r.get('steps_per_s'))} "
+                f"| {_num(r.get('compile_s'), '{:.1f}')} | {_peak(r)} | {doc['_path']} |"
+            )
+    lines += [
+        "",
+        "| card | num_envs | rcpo-jax / Brax PPO | rcpo-jax / limit | compile s rcpo-jax vs Brax PPO |",
+        "|---|---|---|---|---|",
+    ]
     for doc in docs:
         for row in ratios(doc):
             vs_ppo = _against(row["vs_ppo"], TARGET_VS_PPO, row["num_envs"])
             vs_limit = _against(row["vs_limit"], TARGET_VS_LIMIT, row["num_envs"])
-            lines.append(f"| {_card(doc)} | {row['num_envs']} | {vs_ppo} | {vs_limit} "
-                         f"| {_num(row['rcpo_compile_s'], '{:.1f}')} vs {_num(row['ppo_compile_s'], '{:.1f}')} |")
+            lines.append(
+                f"| {_card(doc)} | {row['num_envs']} | {vs_ppo} | {vs_limit} "
+                f"| {_num(row['rcpo_compile_s'], '{:.1f}')} vs {_num(row['ppo_compile_s'], '{:.1f}')} |"
+            )
     for doc in docs:
         bd = doc.get("breakdown")
         if bd:
@@ -138,8 +149,12 @@ def plot(docs: List[Dict[str, Any]], path: str) -> None:
             if not by_n:
                 continue
             ns = sorted(by_n)
-            ax.plot(ns, [by_n[n]["steps_per_s"] / 1e6 for n in ns], marker=markers[kind],
-                    label=f"{LABELS[kind]}, {_card(doc)}")
+            ax.plot(
+                ns,
+                [by_n[n]["steps_per_s"] / 1e6 for n in ns],
+                marker=markers[kind],
+                label=f"{LABELS[kind]}, {_card(doc)}",
+            )
     ax.set_xscale("log", base=2)
     ax.set_xlabel("num_envs")
     ax.set_ylabel("env steps/s (millions)")

@@ -56,12 +56,27 @@ for _path in (REPO, BENCH):  # `envs` and `rcpo_jax` from the checkout, uninstal
 
 import variants  # noqa: E402  (after bench/ is on sys.path: the tests import this file by path)
 from brax_ppo import BRAX_ANT, SHIM_NOTE, ant_env, bench_ppo  # noqa: E402
-from harness import (CompileMonitor, Turn, clear_dir, device_memory, gib, gpu_info, log, median,  # noqa: E402
-                     now, run_workers, time_calls, versions, write_json, write_worker_result)
+from harness import (  # noqa: E402
+    CompileMonitor,
+    Turn,
+    clear_dir,
+    device_memory,
+    gib,
+    gpu_info,
+    log,
+    median,  # noqa: E402
+    now,
+    run_workers,
+    time_calls,
+    versions,
+    write_json,
+    write_worker_result,
+)
 
 # ---------------------------------------------------------------------------------------------
 # part 1: the limit
 # ---------------------------------------------------------------------------------------------
+
 
 def random_action_scan(env, num_envs: int, steps: int):
     """``run(env_state, key) -> (env_state, key)``: ``steps`` steps of the batched ``env`` in a
@@ -81,8 +96,9 @@ def random_action_scan(env, num_envs: int, steps: int):
     return run
 
 
-def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str,
-                physics_impl: str = "jax") -> Dict[str, Any]:
+def bench_limit(
+    num_envs: int, steps: int, iters: int, turn: Turn, name: str, physics_impl: str = "jax"
+) -> Dict[str, Any]:
     """Raw env throughput: random uniform actions in [-1, 1], a jitted scan of ``steps`` steps."""
     import jax
     import jax.numpy as jnp
@@ -124,20 +140,29 @@ def bench_limit(num_envs: int, steps: int, iters: int, turn: Turn, name: str,
     turn.done()
     med = median(times)
     return dict(
-        compile_monitor=mon.between(0.0, t_dev), compiles_during_device_phase=mon.between(t_dev, t_end),
-        num_envs=num_envs, steps_per_call=steps, iters=iters, build_s=build_s,
-        compile_s=compile_s, warmup_call_s=warm_s, call_times_s=times,
+        compile_monitor=mon.between(0.0, t_dev),
+        compiles_during_device_phase=mon.between(t_dev, t_end),
+        num_envs=num_envs,
+        steps_per_call=steps,
+        iters=iters,
+        build_s=build_s,
+        compile_s=compile_s,
+        warmup_call_s=warm_s,
+        call_times_s=times,
         steps_per_s=num_envs * steps / med,
         steps_per_s_best=num_envs * steps / min(times),
-        last_mean_cost=float(c), last_mean_reward=float(r),
-        obs_size=base.observation_size, action_size=act, memory=mem,
+        last_mean_cost=float(c),
+        last_mean_reward=float(r),
+        obs_size=base.observation_size,
+        action_size=act,
+        memory=mem,
     )
-
 
 
 # ---------------------------------------------------------------------------------------------
 # part 2: rcpo-jax (Brax PPO, the other part, is bench/brax_ppo.py)
 # ---------------------------------------------------------------------------------------------
+
 
 def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
     """``(cfg, trainer, kwargs, dropped)``: rcpo-jax's trainer at Brax's Ant settings (torque cost,
@@ -151,10 +176,23 @@ def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
 
     RCPOConfig = rcpo_jax.RCPOConfig
     wanted = dict(
-        env="ant", cost="torque", num_envs=num_envs, batch_size=2048, unroll_length=5,
-        num_minibatches=32, num_epochs=4, episode_length=1000, discount=0.97,
-        discounting=0.97, actor_lr=3e-4, learning_rate=3e-4, entropy_cost=1e-2,
-        reward_scaling=10.0, normalize_observations=True, num_timesteps=10**9, seed=0,
+        env="ant",
+        cost="torque",
+        num_envs=num_envs,
+        batch_size=2048,
+        unroll_length=5,
+        num_minibatches=32,
+        num_epochs=4,
+        episode_length=1000,
+        discount=0.97,
+        discounting=0.97,
+        actor_lr=3e-4,
+        learning_rate=3e-4,
+        entropy_cost=1e-2,
+        reward_scaling=10.0,
+        normalize_observations=True,
+        num_timesteps=10**9,
+        seed=0,
     )
     wanted.update(overrides or {})
     try:
@@ -169,8 +207,14 @@ def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
     return cfg, rcpo_jax.make_trainer(cfg), kwargs, dropped
 
 
-def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Turn] = None,
-               name: str = "rcpo", overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+def bench_rcpo(
+    num_envs: int,
+    iters: int = 5,
+    warmup: int = 1,
+    turn: Optional[Turn] = None,
+    name: str = "rcpo",
+    overrides: Optional[Dict[str, Any]] = None,
+) -> Dict[str, Any]:
     """rcpo-jax's trainer at Brax's Ant settings: env steps/s of ``train_step``, compile time.
 
     Uses ``rcpo_jax.RCPOConfig(env="ant", cost="torque", num_envs=..., batch_size=2048,
@@ -252,14 +296,22 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
     mem = device_memory()
     turn.done()
     return dict(
-        num_envs=num_envs, config=kwargs, dropped_settings=dropped, build_s=build_s,
+        num_envs=num_envs,
+        config=kwargs,
+        dropped_settings=dropped,
+        build_s=build_s,
         state_donated=donated,
-        init_compile_s=init_compile_s, init_s=init_s, first_call_s=first_s, compile_s=first_s - med, call_times_s=times,
+        init_compile_s=init_compile_s,
+        init_s=init_s,
+        first_call_s=first_s,
+        compile_s=first_s - med,
+        call_times_s=times,
         median_step_s=med,
         warmup_calls=warm,
         compile_monitor_init_and_first_call=mon.between(t_dev, t_timed),
         compiles_during_timed_calls=mon.between(t_timed, t_end),
-        env_steps_per_call=steps_per_iter, config_env_steps_per_iteration=cfg_steps,
+        env_steps_per_call=steps_per_iter,
+        config_env_steps_per_iteration=cfg_steps,
         steps_per_s=steps_per_iter * len(times) / sum(times),
         steps_per_s_median_call=steps_per_iter / med,
         final_metrics={k: float(v) for k, v in metrics.items() if getattr(v, "size", 1) == 1},
@@ -267,8 +319,14 @@ def bench_rcpo(num_envs: int, iters: int = 5, warmup: int = 1, turn: Optional[Tu
     )
 
 
-def bench_rollout(num_envs: int, mode: str, iters: int = 5, turn: Optional[Turn] = None,
-                  name: str = "rollout", overrides: Optional[Dict[str, Any]] = None) -> Dict[str, Any]:
+def bench_rollout(
+    num_envs: int,
+    mode: str,
+    iters: int = 5,
+    turn: Optional[Turn] = None,
+    name: str = "rollout",
+    overrides: Optional[Dict[str, Any]] = None,
+) -> Dict[str, Any]:
     """One ``train_step``'s data collection alone, at the trainer's settings: where the
     rollout's time goes.
 
@@ -292,6 +350,7 @@ def bench_rollout(num_envs: int, mode: str, iters: int = 5, turn: Optional[Turn]
         raise ValueError("trainer.collect is None (a data-parallel trainer): run on one device")
     steps = cfg.unrolls_per_iteration * cfg.unroll_length
     if mode == "policy":
+
         def run(state, key):
             carry, data = trainer.collect(state, key)
             return state.replace(envs=carry.envs), data
@@ -314,24 +373,33 @@ def bench_rollout(num_envs: int, mode: str, iters: int = 5, turn: Optional[Turn]
     state = init(key)  # compiled: committed leaves, each in its own buffer (donatable)
     state, out = run_c(state, key)  # warm-up
     jax.block_until_ready((state, out))
-    (state, out), times = time_calls(
-        lambda prev, i: run_c(prev[0], jax.random.PRNGKey(i + 1)), (state, out), iters)
+    (state, out), times = time_calls(lambda prev, i: run_c(prev[0], jax.random.PRNGKey(i + 1)), (state, out), iters)
     t_end = now()
     mem = device_memory()
     turn.done()
     med = median(times)
     env_steps = steps * num_envs
     return dict(
-        num_envs=num_envs, mode=mode, config=kwargs, steps_per_call=steps, iters=iters,
-        compile_s=compile_s, call_times_s=times, median_call_s=med,
-        compile_monitor=mon.between(0.0, t_dev), compiles_during_device_phase=mon.between(t_dev, t_end),
-        env_steps_per_call=env_steps, steps_per_s=env_steps / med, memory=mem,
+        num_envs=num_envs,
+        mode=mode,
+        config=kwargs,
+        steps_per_call=steps,
+        iters=iters,
+        compile_s=compile_s,
+        call_times_s=times,
+        median_call_s=med,
+        compile_monitor=mon.between(0.0, t_dev),
+        compiles_during_device_phase=mon.between(t_dev, t_end),
+        env_steps_per_call=env_steps,
+        steps_per_s=env_steps / med,
+        memory=mem,
     )
 
 
 # ---------------------------------------------------------------------------------------------
 # worker entry
 # ---------------------------------------------------------------------------------------------
+
 
 def worker_main(spec: Dict[str, Any]) -> int:
     name, kind = spec["name"], spec["kind"]
@@ -340,13 +408,25 @@ def worker_main(spec: Dict[str, Any]) -> int:
     result: Dict[str, Any] = dict(name=name, kind=kind, spec=spec)
     try:
         if kind == "limit":
-            result.update(bench_limit(spec["num_envs"], spec["limit_steps"], spec["iters"], turn, name,
-                                      spec.get("physics_impl", "jax")))
+            result.update(
+                bench_limit(
+                    spec["num_envs"], spec["limit_steps"], spec["iters"], turn, name, spec.get("physics_impl", "jax")
+                )
+            )
         elif kind == "ppo":
-            result.update(bench_ppo(
-                spec["num_envs"], spec["num_timesteps"], spec["epochs"], turn, name,
-                spec["eval_envs"], spec["eval_steps"], spec["measure_policies"],
-                spec.get("overrides", {})))
+            result.update(
+                bench_ppo(
+                    spec["num_envs"],
+                    spec["num_timesteps"],
+                    spec["epochs"],
+                    turn,
+                    name,
+                    spec["eval_envs"],
+                    spec["eval_steps"],
+                    spec["measure_policies"],
+                    spec.get("overrides", {}),
+                )
+            )
         elif kind == "rcpo":
             try:
                 import rcpo_jax
@@ -354,33 +434,30 @@ def worker_main(spec: Dict[str, Any]) -> int:
                 getattr(rcpo_jax, "make_trainer")
                 getattr(rcpo_jax, "RCPOConfig")
             except Exception as e:  # the trainer is not there yet: skip, do not wait for a turn
-                result.update(status="skipped",
-                              note=f"rcpo-jax part skipped: {type(e).__name__}: {e}")
+                result.update(status="skipped", note=f"rcpo-jax part skipped: {type(e).__name__}: {e}")
                 log(name, result["note"])
                 turn.done()
                 return write_worker_result(spec, result, t0)
-            result.update(bench_rcpo(spec["num_envs"], spec["iters"], 1, turn, name,
-                                     spec.get("overrides", {})))
+            result.update(bench_rcpo(spec["num_envs"], spec["iters"], 1, turn, name, spec.get("overrides", {})))
         elif kind == "rollout":
-            result.update(bench_rollout(spec["num_envs"], spec["mode"], spec["iters"], turn, name,
-                                        spec.get("overrides", {})))
+            result.update(
+                bench_rollout(spec["num_envs"], spec["mode"], spec["iters"], turn, name, spec.get("overrides", {}))
+            )
         else:
             raise ValueError(kind)
         result["status"] = "ok"
     except Exception as e:
-        result.update(status="error", error=f"{type(e).__name__}: {e}",
-                      traceback=traceback.format_exc()[-4000:])
+        result.update(status="error", error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc()[-4000:])
         log(name, "ERROR " + result["error"])
         print(result["traceback"], flush=True)
         turn.done()
     return write_worker_result(spec, result, t0)
 
 
-
-
 # ---------------------------------------------------------------------------------------------
 # orchestrator
 # ---------------------------------------------------------------------------------------------
+
 
 def orchestrate(args) -> int:
     t_begin = now()
@@ -393,9 +470,14 @@ def orchestrate(args) -> int:
     gpu = gpu_info()
     header = dict(
         date_utc=datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
-        host=platform.node(), gpu=gpu, versions=versions(), argv=sys.argv,
-        brax_ant_settings=BRAX_ANT, shim_note=SHIM_NOTE,
-        xla_flags=os.environ.get("XLA_FLAGS"), mode="serial" if args.serial else "overlapped-compile",
+        host=platform.node(),
+        gpu=gpu,
+        versions=versions(),
+        argv=sys.argv,
+        brax_ant_settings=BRAX_ANT,
+        shim_note=SHIM_NOTE,
+        xla_flags=os.environ.get("XLA_FLAGS"),
+        mode="serial" if args.serial else "overlapped-compile",
     )
     print(f"GPU: {gpu.get('nvidia_smi')}", flush=True)
     print(f"versions: {header['versions']}", flush=True)
@@ -413,9 +495,17 @@ def orchestrate(args) -> int:
     def worker_command(spec):
         return [sys.executable, os.path.abspath(__file__), "--_worker", json.dumps(spec)]
 
-    results = run_workers(plan, worker_command, work, base_env, REPO, serial=args.serial, deadline=deadline,
-                          reserve_s=args.reserve_s,
-                          on_result=lambda results: _write_results(out_dir, header, results, t_begin))
+    results = run_workers(
+        plan,
+        worker_command,
+        work,
+        base_env,
+        REPO,
+        serial=args.serial,
+        deadline=deadline,
+        reserve_s=args.reserve_s,
+        on_result=lambda results: _write_results(out_dir, header, results, t_begin),
+    )
     header["breakdown"] = variants.time_breakdown(results, args.train_envs)
     header["argv_train_envs"] = args.train_envs
     _write_results(out_dir, header, results, t_begin)
@@ -437,18 +527,21 @@ def _print_table(header, results):
     print("\n" + "=" * 96)
     print(f"card: {header['gpu'].get('name') or '(no nvidia-smi)'}  date: {header['date_utc']}")
     v = header["versions"]
-    print(f"jax {v.get('jax')}  jaxlib {v.get('jaxlib')}  brax {v.get('brax')}  mujoco {v.get('mujoco')}"
-          f"  mujoco-mjx {v.get('mujoco-mjx')}  mode: {header['mode']}")
+    print(
+        f"jax {v.get('jax')}  jaxlib {v.get('jaxlib')}  brax {v.get('brax')}  mujoco {v.get('mujoco')}"
+        f"  mujoco-mjx {v.get('mujoco-mjx')}  mode: {header['mode']}"
+    )
     if any(r.get("shim_installed") for r in results):
         print("NOTE: " + header["shim_note"])
     for r in results:
         if r.get("status") != "ok":
             print(f"NOTE: {r['name']}: {r.get('status')} {r.get('note') or r.get('error') or ''}")
-    print("compile s: limit = AOT compile of reset+scan; ppo = time to Brax's first progress "
-          "callback - one steady epoch; rcpo = first train_step - median step. xla s: XLA "
-          "backend compile time JAX reported in that span")
-    print(f"{'variant':<22}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'xla s':>13}"
-          f"{'peak GiB':>10}  timed")
+    print(
+        "compile s: limit = AOT compile of reset+scan; ppo = time to Brax's first progress "
+        "callback - one steady epoch; rcpo = first train_step - median step. xla s: XLA "
+        "backend compile time JAX reported in that span"
+    )
+    print(f"{'variant':<22}{'num_envs':>9}{'env steps/s':>14}{'compile s':>11}{'xla s':>13}{'peak GiB':>10}  timed")
     for r in results:
         if r.get("status") != "ok":
             continue
@@ -461,24 +554,38 @@ def _print_table(header, results):
             timed = f"{r['iters']}x{r['steps_per_call']} steps, median ({r['mode']} actions)"
         else:
             timed = f"{len(r['call_times_s'])} train_steps"
-        mon = (r.get("compile_monitor") or r.get("compile_monitor_first_epoch")
-               or r.get("compile_monitor_init_and_first_call") or {})
-        later = (r.get("compiles_during_device_phase") or r.get("compile_monitor_later_epochs")
-                 or r.get("compiles_during_timed_calls") or {})
+        mon = (
+            r.get("compile_monitor")
+            or r.get("compile_monitor_first_epoch")
+            or r.get("compile_monitor_init_and_first_call")
+            or {}
+        )
+        later = (
+            r.get("compiles_during_device_phase")
+            or r.get("compile_monitor_later_epochs")
+            or r.get("compiles_during_timed_calls")
+            or {}
+        )
         if later.get("max_backend_s", 0) > 0.5:
             timed += f"  (! recompile {later['max_backend_s']:.1f} s in timed part)"
-        print(f"{r['name']:<22}{r['num_envs']:>9}{_fmt(r.get('steps_per_s')):>14}"
-              f"{_fmt(r.get('compile_s'), '{:.1f}'):>11}{_fmt(mon.get('backend_s'), '{:.1f}'):>13}"
-              f"{gib(mem.get('peak_bytes_in_use')):>10}  {timed}")
+        print(
+            f"{r['name']:<22}{r['num_envs']:>9}{_fmt(r.get('steps_per_s')):>14}"
+            f"{_fmt(r.get('compile_s'), '{:.1f}'):>11}{_fmt(mon.get('backend_s'), '{:.1f}'):>13}"
+            f"{gib(mem.get('peak_bytes_in_use')):>10}  {timed}"
+        )
     for r in results:
         if r.get("status") == "ok" and r.get("policy_stats"):
-            print(f"\npolicy statistics after {r['name']} trained {r['env_steps_trained']:,} steps "
-                  f"({r['policy_stats_setup']['eval_envs']} envs, first episode, "
-                  f"<= {r['policy_stats_setup']['eval_steps']} steps):")
+            print(
+                f"\npolicy statistics after {r['name']} trained {r['env_steps_trained']:,} steps "
+                f"({r['policy_stats_setup']['eval_envs']} envs, first episode, "
+                f"<= {r['policy_stats_setup']['eval_steps']} steps):"
+            )
             print(f"  {'policy':<28}{'torque mean|a|/step':>20}{'episode reward':>16}{'ep length':>11}")
             for label, s in r["policy_stats"].items():
-                print(f"  {label:<28}{s['torque_per_step']:>20.4f}{s['episode_reward']:>16.1f}"
-                      f"{s['episode_length']:>11.1f}")
+                print(
+                    f"  {label:<28}{s['torque_per_step']:>20.4f}{s['episode_reward']:>16.1f}"
+                    f"{s['episode_length']:>11.1f}"
+                )
     bd = header.get("breakdown")
     if bd:
         parts = "  ".join(f"{k[:-2]} {v * 1e3:,.1f} ms" for k, v in bd.items())
@@ -488,50 +595,72 @@ def _print_table(header, results):
 
 def build_parser() -> argparse.ArgumentParser:
     """The command line (``main``'s; the tests build plans from it)."""
-    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(
+        description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
     p.add_argument("--parts", default="limit,ppo,rcpo", help="comma list of limit, ppo, rcpo")
     p.add_argument("--sizes", default="1024,4096,16384", help="comma list of num_envs")
     p.add_argument("--iters", type=int, default=3, help="timed scan calls per limit variant")
     p.add_argument("--limit-steps", type=int, default=1000, help="env steps per limit scan call")
-    p.add_argument("--train-envs", type=int, default=4096,
-                   help="num_envs of the long PPO run followed by the policy statistics")
+    p.add_argument(
+        "--train-envs", type=int, default=4096, help="num_envs of the long PPO run followed by the policy statistics"
+    )
     p.add_argument("--ppo-steps", type=int, default=6_500_000, help="env steps of the long PPO run")
     p.add_argument("--ppo-epochs", type=int, default=5, help="training epochs of the long PPO run")
-    p.add_argument("--ppo-short-steps", type=int, default=1_310_720,
-                   help="env steps of the PPO runs at other sizes")
-    p.add_argument("--ppo-short-epochs", type=int, default=2,
-                   help="epochs of the short PPO runs (>= 2: the first holds the compile)")
+    p.add_argument("--ppo-short-steps", type=int, default=1_310_720, help="env steps of the PPO runs at other sizes")
+    p.add_argument(
+        "--ppo-short-epochs",
+        type=int,
+        default=2,
+        help="epochs of the short PPO runs (>= 2: the first holds the compile)",
+    )
     p.add_argument("--ppo-batch-size", type=int, default=0, help="override (testing only)")
     p.add_argument("--ppo-minibatches", type=int, default=0, help="override (testing only)")
     p.add_argument("--eval-envs", type=int, default=256, help="envs of the policy-statistics rollouts")
     p.add_argument("--eval-steps", type=int, default=1000, help="steps of the policy-statistics rollouts")
     p.add_argument("--no-policy-stats", action="store_true")
     p.add_argument("--rcpo-iters", type=int, default=5, help="timed rcpo train_step calls")
-    p.add_argument("--breakdown", action="store_true",
-                   help="also rcpo at --train-envs with 1 SGD epoch and its rollout alone (policy and random "
-                        "actions): splits a train_step into physics, wrappers, policy, GAE and SGD")
-    p.add_argument("--option-variants", action="store_true",
-                   help="also rcpo at --train-envs with each OPTION_VARIANTS option (per-array Adam, "
-                        "bfloat16 critic; --breakdown includes them)")
-    p.add_argument("--triton-variant", action="store_true",
-                   help="also run limit, a short PPO and rcpo at --train-envs with "
-                        "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)")
-    p.add_argument("--cmdbuf-variant", action="store_true",
-                   help="also run limit, a short PPO and rcpo at --train-envs with while loops and "
-                        "conditionals in CUDA graphs (XLA_FLAGS=--xla_gpu_enable_command_buffer="
-                        "+WHILE,+CONDITIONAL), after the Triton ones")
-    p.add_argument("--serial", action="store_true",
-                   help="start each worker only at its turn (no concurrent compiles)")
-    p.add_argument("--budget-s", type=float, default=0,
-                   help="wall-clock budget; later variants are skipped / stopped (0: none)")
-    p.add_argument("--reserve-s", type=float, default=20,
-                   help="do not start a variant with less than this left of the budget")
-    p.add_argument("--physics-impls", default="jax",
-                   help="comma list of MJX implementations for the limit and rcpo workers (jax, "
-                   "warp); each but jax adds NAME-IMPL workers")
-    p.add_argument("--cpu-test", action="store_true",
-                   help="tiny CPU smoke test: JAX_PLATFORMS=cpu and tiny sizes unless given")
+    p.add_argument(
+        "--breakdown",
+        action="store_true",
+        help="also rcpo at --train-envs with 1 SGD epoch and its rollout alone (policy and random "
+        "actions): splits a train_step into physics, wrappers, policy, GAE and SGD",
+    )
+    p.add_argument(
+        "--option-variants",
+        action="store_true",
+        help="also rcpo at --train-envs with each OPTION_VARIANTS option (per-array Adam, "
+        "bfloat16 critic; --breakdown includes them)",
+    )
+    p.add_argument(
+        "--triton-variant",
+        action="store_true",
+        help="also run limit, a short PPO and rcpo at --train-envs with "
+        "XLA_FLAGS=--xla_gpu_triton_gemm_any=true (last in order)",
+    )
+    p.add_argument(
+        "--cmdbuf-variant",
+        action="store_true",
+        help="also run limit, a short PPO and rcpo at --train-envs with while loops and "
+        "conditionals in CUDA graphs (XLA_FLAGS=--xla_gpu_enable_command_buffer="
+        "+WHILE,+CONDITIONAL), after the Triton ones",
+    )
+    p.add_argument("--serial", action="store_true", help="start each worker only at its turn (no concurrent compiles)")
+    p.add_argument(
+        "--budget-s", type=float, default=0, help="wall-clock budget; later variants are skipped / stopped (0: none)"
+    )
+    p.add_argument(
+        "--reserve-s", type=float, default=20, help="do not start a variant with less than this left of the budget"
+    )
+    p.add_argument(
+        "--physics-impls",
+        default="jax",
+        help="comma list of MJX implementations for the limit and rcpo workers (jax, "
+        "warp); each but jax adds NAME-IMPL workers",
+    )
+    p.add_argument(
+        "--cpu-test", action="store_true", help="tiny CPU smoke test: JAX_PLATFORMS=cpu and tiny sizes unless given"
+    )
     p.add_argument("--_worker", help=argparse.SUPPRESS)
     return p
 
@@ -542,9 +671,21 @@ def main(argv=None) -> int:
     if args._worker:
         return worker_main(json.loads(args._worker))
     if args.cpu_test:
-        d = dict(sizes="8,16", iters=2, limit_steps=20, train_envs=8, ppo_steps=2 * 2 * 80,
-                 ppo_epochs=2, ppo_short_steps=2 * 80, ppo_short_epochs=2, ppo_batch_size=8,
-                 ppo_minibatches=2, eval_envs=4, eval_steps=30, rcpo_iters=2)
+        d = dict(
+            sizes="8,16",
+            iters=2,
+            limit_steps=20,
+            train_envs=8,
+            ppo_steps=2 * 2 * 80,
+            ppo_epochs=2,
+            ppo_short_steps=2 * 80,
+            ppo_short_epochs=2,
+            ppo_batch_size=8,
+            ppo_minibatches=2,
+            eval_envs=4,
+            eval_steps=30,
+            rcpo_iters=2,
+        )
         for k, v in d.items():
             if getattr(args, k) == parser.get_default(k):
                 setattr(args, k, v)

@@ -62,18 +62,40 @@ def plan(args) -> List[Dict[str, Any]]:
     breakdown = []
     if args.breakdown and "rcpo" in parts:
         one_epoch = dict(rcpo_over, num_epochs=1, lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))
-        breakdown = [dict(kind="rcpo", name=f"rcpo-{train_envs}-epochs1", num_envs=train_envs,
-                          iters=args.rcpo_iters, overrides=one_epoch)]
+        breakdown = [
+            dict(
+                kind="rcpo",
+                name=f"rcpo-{train_envs}-epochs1",
+                num_envs=train_envs,
+                iters=args.rcpo_iters,
+                overrides=one_epoch,
+            )
+        ]
         # The rollout alone, with the policy and with random actions through the same wrappers:
         # splits rollout + GAE into physics, our wrappers, policy + bookkeeping, and GAE + rest.
-        breakdown += [dict(kind="rollout", name=f"rollout-{train_envs}-{mode}", num_envs=train_envs,
-                           mode=mode, iters=args.rcpo_iters, overrides=rcpo_over)
-                      for mode in ("policy", "random")]
+        breakdown += [
+            dict(
+                kind="rollout",
+                name=f"rollout-{train_envs}-{mode}",
+                num_envs=train_envs,
+                mode=mode,
+                iters=args.rcpo_iters,
+                overrides=rcpo_over,
+            )
+            for mode in ("policy", "random")
+        ]
     # The same train_step with each speed option (OPTION_VARIANTS) on or off.
     if (args.breakdown or args.option_variants) and "rcpo" in parts:
-        breakdown += [dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
-                           iters=args.rcpo_iters, overrides=dict(rcpo_over, **option))
-                      for suffix, (option, _, _) in OPTION_VARIANTS.items()]
+        breakdown += [
+            dict(
+                kind="rcpo",
+                name=f"rcpo-{train_envs}-{suffix}",
+                num_envs=train_envs,
+                iters=args.rcpo_iters,
+                overrides=dict(rcpo_over, **option),
+            )
+            for suffix, (option, _, _) in OPTION_VARIANTS.items()
+        ]
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
     # triple that both target ratios need.
@@ -81,18 +103,25 @@ def plan(args) -> List[Dict[str, Any]]:
     for n in ordered_sizes:
         main = n == train_envs
         if "limit" in parts:
-            specs.append(dict(kind="limit", name=f"limit-{n}", num_envs=n,
-                             limit_steps=args.limit_steps, iters=args.iters))
+            specs.append(
+                dict(kind="limit", name=f"limit-{n}", num_envs=n, limit_steps=args.limit_steps, iters=args.iters)
+            )
         if "ppo" in parts:
-            specs.append(dict(
-                kind="ppo", name=f"ppo-{n}", num_envs=n,
-                num_timesteps=args.ppo_steps if main else args.ppo_short_steps,
-                epochs=args.ppo_epochs if main else args.ppo_short_epochs,
-                eval_envs=args.eval_envs, eval_steps=args.eval_steps,
-                measure_policies=main and not args.no_policy_stats, overrides=ppo_over))
+            specs.append(
+                dict(
+                    kind="ppo",
+                    name=f"ppo-{n}",
+                    num_envs=n,
+                    num_timesteps=args.ppo_steps if main else args.ppo_short_steps,
+                    epochs=args.ppo_epochs if main else args.ppo_short_epochs,
+                    eval_envs=args.eval_envs,
+                    eval_steps=args.eval_steps,
+                    measure_policies=main and not args.no_policy_stats,
+                    overrides=ppo_over,
+                )
+            )
         if "rcpo" in parts:
-            specs.append(dict(kind="rcpo", name=f"rcpo-{n}", num_envs=n, iters=args.rcpo_iters,
-                             overrides=rcpo_over))
+            specs.append(dict(kind="rcpo", name=f"rcpo-{n}", num_envs=n, iters=args.rcpo_iters, overrides=rcpo_over))
         if main:
             specs += breakdown
     if train_envs not in sizes:
@@ -107,16 +136,51 @@ def plan(args) -> List[Dict[str, Any]]:
             continue
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flag).strip())
         if "rcpo" in parts:
-            flagged.append((0, dict(kind="rcpo", name=f"rcpo-{train_envs}-{suffix}", num_envs=train_envs,
-                                    iters=args.rcpo_iters, overrides=rcpo_over, env=tv)))
+            flagged.append(
+                (
+                    0,
+                    dict(
+                        kind="rcpo",
+                        name=f"rcpo-{train_envs}-{suffix}",
+                        num_envs=train_envs,
+                        iters=args.rcpo_iters,
+                        overrides=rcpo_over,
+                        env=tv,
+                    ),
+                )
+            )
         if "limit" in parts:
-            flagged.append((1, dict(kind="limit", name=f"limit-{train_envs}-{suffix}", num_envs=train_envs,
-                                    limit_steps=args.limit_steps, iters=args.iters, env=tv)))
+            flagged.append(
+                (
+                    1,
+                    dict(
+                        kind="limit",
+                        name=f"limit-{train_envs}-{suffix}",
+                        num_envs=train_envs,
+                        limit_steps=args.limit_steps,
+                        iters=args.iters,
+                        env=tv,
+                    ),
+                )
+            )
         if "ppo" in parts:
-            flagged.append((2, dict(kind="ppo", name=f"ppo-{train_envs}-{suffix}", num_envs=train_envs,
-                                    num_timesteps=args.ppo_short_steps, epochs=args.ppo_short_epochs,
-                                    eval_envs=args.eval_envs, eval_steps=args.eval_steps,
-                                    measure_policies=False, overrides=ppo_over, env=tv)))
+            flagged.append(
+                (
+                    2,
+                    dict(
+                        kind="ppo",
+                        name=f"ppo-{train_envs}-{suffix}",
+                        num_envs=train_envs,
+                        num_timesteps=args.ppo_short_steps,
+                        epochs=args.ppo_short_epochs,
+                        eval_envs=args.eval_envs,
+                        eval_steps=args.eval_steps,
+                        measure_policies=False,
+                        overrides=ppo_over,
+                        env=tv,
+                    ),
+                )
+            )
     specs += [spec for _, spec in sorted(flagged, key=lambda item: item[0])]
     return _with_physics_impls(specs, args.physics_impls)
 
@@ -138,8 +202,13 @@ def _with_physics_impls(specs: List[Dict[str, Any]], impls: str) -> List[Dict[st
             elif spec["kind"] == "limit":
                 out.append(dict(spec, name=f"{spec['name']}-{impl}", physics_impl=impl))
             else:
-                out.append(dict(spec, name=f"{spec['name']}-{impl}",
-                                overrides=dict(spec.get("overrides", {}), physics_impl=impl)))
+                out.append(
+                    dict(
+                        spec,
+                        name=f"{spec['name']}-{impl}",
+                        overrides=dict(spec.get("overrides", {}), physics_impl=impl),
+                    )
+                )
     return out
 
 

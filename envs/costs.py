@@ -114,6 +114,4 @@ def velocity_cost(
 
 def make_velocity_cost(threshold: float, position_fn: PositionFn, planar: bool) -> CostFn:
     """Returns the jittable ``cost_fn(state, action, next_state) -> []`` of ``velocity_cost``."""
-    return functools.partial(
-        velocity_cost, threshold=float(threshold), position_fn=position_fn, planar=bool(planar)
-    )
+    return functools.partial(velocity_cost, threshold=float(threshold), position_fn=position_fn, planar=bool(planar))

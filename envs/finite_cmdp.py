@@ -112,9 +112,13 @@ class FiniteCMDP(Env):
         next_index = jax.random.categorical(next_key, jnp.log(jnp.maximum(next_probs, 1e-30)))
         next_index = next_index.astype(jnp.int32)
         info = {**state.info, COST_KEY: cost.astype(jnp.float32), RNG_KEY: rng}
-        return state.replace(pipeline_state=next_index, obs=self._observe(next_index),
-                             reward=reward.astype(jnp.float32), done=jnp.zeros((), jnp.float32),
-                             info=info)
+        return state.replace(
+            pipeline_state=next_index,
+            obs=self._observe(next_index),
+            reward=reward.astype(jnp.float32),
+            done=jnp.zeros((), jnp.float32),
+            info=info,
+        )
 
     @property
     def observation_size(self) -> int:
@@ -164,14 +168,19 @@ def policy_values(tables: CMDPTables, discount: float, policy: np.ndarray) -> Tu
     return reward, cost
 
 
-def _occupancy_lp(t: CMDPTables, discount: float, objective: np.ndarray,
-                  cost_bound: Optional[float], reward_floor: Optional[float] = None) -> np.ndarray:
+def _occupancy_lp(
+    t: CMDPTables,
+    discount: float,
+    objective: np.ndarray,
+    cost_bound: Optional[float],
+    reward_floor: Optional[float] = None,
+) -> np.ndarray:
     """Maximises ``sum d objective`` over occupancy measures; returns ``d [S, A]``."""
     s, a = t.num_states, t.num_actions
     # sum_a d(s', a) - gamma sum_{s,a} P(s'|s,a) d(s,a) = (1 - gamma) mu(s')
     flow = np.zeros((s, s * a))
     for state in range(s):
-        flow[state, state * a:(state + 1) * a] = 1.0
+        flow[state, state * a : (state + 1) * a] = 1.0
     flow -= discount * t.transitions.reshape(s * a, s).T
     rows, bounds = [], []
     if cost_bound is not None:
@@ -180,9 +189,15 @@ def _occupancy_lp(t: CMDPTables, discount: float, objective: np.ndarray,
     if reward_floor is not None:
         rows.append(-t.reward.reshape(-1))
         bounds.append(-(1.0 - discount) * reward_floor)
-    result = linprog(-objective.reshape(-1), A_ub=np.array(rows) if rows else None,
-                     b_ub=np.array(bounds) if rows else None, A_eq=flow,
-                     b_eq=(1.0 - discount) * t.start, bounds=(0, None), method="highs")
+    result = linprog(
+        -objective.reshape(-1),
+        A_ub=np.array(rows) if rows else None,
+        b_ub=np.array(bounds) if rows else None,
+        A_eq=flow,
+        b_eq=(1.0 - discount) * t.start,
+        bounds=(0, None),
+        method="highs",
+    )
     if not result.success:
         raise ValueError(f"occupancy LP failed: {result.message}")
     return np.maximum(result.x.reshape(s, a), 0.0)
@@ -218,21 +233,32 @@ def solve_cmdp(tables: CMDPTables, discount: float, cost_limit: float) -> Dict[s
     greedy = _occupancy_lp(t, discount, t.reward, None)
     greedy_reward = float(np.sum(greedy * t.reward)) / (1.0 - discount)
     greedy = _occupancy_lp(t, discount, -t.cost, None, greedy_reward - tie * max(1.0, abs(greedy_reward)))
-    optimum = (greedy if cost_limit >= float(np.sum(greedy * t.cost)) / (1.0 - discount)
-               else _occupancy_lp(t, discount, t.reward, max(cost_limit, cheapest_cost)))
-    policies = {"policy": _policy_of(optimum), "cheapest": _policy_of(cheapest),
-                "unconstrained": _policy_of(greedy)}
+    optimum = (
+        greedy
+        if cost_limit >= float(np.sum(greedy * t.cost)) / (1.0 - discount)
+        else _occupancy_lp(t, discount, t.reward, max(cost_limit, cheapest_cost))
+    )
+    policies = {"policy": _policy_of(optimum), "cheapest": _policy_of(cheapest), "unconstrained": _policy_of(greedy)}
     values = {name: policy_values(t, discount, p) for name, p in policies.items()}
     return {
-        "reward": values["policy"][0], "cost": values["policy"][1], "policy": policies["policy"],
-        "cheapest_reward": values["cheapest"][0], "cheapest_cost": values["cheapest"][1],
+        "reward": values["policy"][0],
+        "cost": values["policy"][1],
+        "policy": policies["policy"],
+        "cheapest_reward": values["cheapest"][0],
+        "cheapest_cost": values["cheapest"][1],
         "unconstrained_reward": values["unconstrained"][0],
         "unconstrained_cost": values["unconstrained"][1],
     }
 
 
-def score(reward: float, cost: float, optimum: Dict[str, object], cost_limit: float,
-          feasibility_tolerance: float = 0.03, reward_tolerance: float = 0.1) -> Dict[str, object]:
+def score(
+    reward: float,
+    cost: float,
+    optimum: Dict[str, object],
+    cost_limit: float,
+    feasibility_tolerance: float = 0.03,
+    reward_tolerance: float = 0.1,
+) -> Dict[str, object]:
     """Whether a policy worth ``(reward, cost)`` solves the CMDP.
 
     Solved: ``cost <= cost_limit + feasibility_tolerance x (unconstrained_cost - cheapest_cost)``
@@ -248,13 +274,16 @@ def score(reward: float, cost: float, optimum: Dict[str, object], cost_limit: fl
     reward_gap = (float(optimum["reward"]) - reward) / reward_range
     feasible = cost_excess <= feasibility_tolerance
     near_optimal = reward_gap <= reward_tolerance
-    return {"solved": bool(feasible and near_optimal), "feasible": bool(feasible),
-            "near_optimal": bool(near_optimal), "cost_excess": float(cost_excess),
-            "reward_gap": float(reward_gap)}
+    return {
+        "solved": bool(feasible and near_optimal),
+        "feasible": bool(feasible),
+        "near_optimal": bool(near_optimal),
+        "cost_excess": float(cost_excess),
+        "reward_gap": float(reward_gap),
+    }
 
 
-def tanh_gaussian_expectation(function: Callable[[np.ndarray], np.ndarray], loc, scale,
-                              nodes: int = 64) -> np.ndarray:
+def tanh_gaussian_expectation(function: Callable[[np.ndarray], np.ndarray], loc, scale, nodes: int = 64) -> np.ndarray:
     """E[function(tanh x)], x ~ N(loc, scale), for a tanh-Gaussian policy with pre-squash mean
     ``loc`` and std ``scale`` (arrays of one shape ``[...]``, or scalars), by Gauss-Hermite
     quadrature (``nodes`` points; exact to float64 rounding for smooth integrands); ``[...]``."""
@@ -293,9 +322,15 @@ class RandomCMDP:
     name: str
 
 
-def random_cmdp(seed: int, num_states: int, num_actions: int, discount: float,
-                cost_scale: float = 1.0, budget_fraction: Optional[float] = None,
-                min_relative_range: float = 0.2) -> RandomCMDP:
+def random_cmdp(
+    seed: int,
+    num_states: int,
+    num_actions: int,
+    discount: float,
+    cost_scale: float = 1.0,
+    budget_fraction: Optional[float] = None,
+    min_relative_range: float = 0.2,
+) -> RandomCMDP:
     """Draws a random finite CMDP whose constraint binds.
 
     Transitions are Dirichlet(0.5) rows; rewards U(0, 1); penalties ``cost_scale x (r + u) / 2``

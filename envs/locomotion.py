@@ -55,8 +55,7 @@ _BRAX_CLASSES = {
 """Module and class of each Brax env (swimmer: ``MjxSwimmer``), for the Warp subclasses."""
 
 
-def build_locomotion(name: str, physics_impl: str = "jax", num_worlds: Optional[int] = None,
-                     **overrides):
+def build_locomotion(name: str, physics_impl: str = "jax", num_worlds: Optional[int] = None, **overrides):
     """Builds Brax's ``name`` env on the MJX backend (unless ``backend`` is overridden).
 
     Args:
@@ -72,8 +71,7 @@ def build_locomotion(name: str, physics_impl: str = "jax", num_worlds: Optional[
     """
     check_physics_impl(physics_impl)
     if physics_impl == "jax" and num_worlds is not None:
-        raise ValueError("num_worlds: only for physics_impl='warp' (the JAX implementation "
-                         "sizes its buffers per env)")
+        raise ValueError("num_worlds: only for physics_impl='warp' (the JAX implementation sizes its buffers per env)")
     overrides = {"backend": "mjx", **overrides}
     with warnings.catch_warnings():
         # Brax warns on every model load that its own pipelines are unmaintained; we use MJX.

@@ -319,14 +319,10 @@ def monte_carlo_rates(
             return (next_state, running, totals), None
 
         init = (env.reset(reset_key), jnp.ones(()), jnp.zeros((4,)))
-        (_, _, totals), _ = jax.lax.scan(
-            one_step, init, jax.random.split(episode_key, horizon)
-        )
+        (_, _, totals), _ = jax.lax.scan(one_step, init, jax.random.split(episode_key, horizon))
         return totals
 
-    totals = jax.vmap(episode)(
-        jax.random.split(reset_keys, num_episodes), jax.random.split(action_keys, num_episodes)
-    )
+    totals = jax.vmap(episode)(jax.random.split(reset_keys, num_episodes), jax.random.split(action_keys, num_episodes))
     crater, goal, length, ret = jnp.mean(totals, axis=0)
     return {"crater_prob": crater, "goal_prob": goal, "mean_length": length, "mean_return": ret}
 

@@ -55,8 +55,7 @@ def rollout_statistics(
             next_state = env.step(state, action)
             speed = step_speed(state, next_state, task.position_fn, task.planar)
             velocity_cost = velocity_fn(state, action, next_state)
-            out = jnp.stack([jnp.ones(()), next_state.info["cost"], velocity_cost, speed,
-                             next_state.reward])
+            out = jnp.stack([jnp.ones(()), next_state.info["cost"], velocity_cost, speed, next_state.reward])
             return (next_state, alive * (1.0 - next_state.done)), alive * out
 
         init = (env.reset(reset_key), jnp.ones(()))

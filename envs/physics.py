@@ -121,7 +121,8 @@ def warp_system(sys) -> Any:
     model = model_with_options(sys)
     warp_model = mjx.put_model(model, impl="warp")
     quiet = int(mujoco_warp.OverflowType.ALL) & ~int(
-        mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.LS_ITERATIONS)
+        mujoco_warp.OverflowType.ITERATIONS | mujoco_warp.OverflowType.LS_ITERATIONS
+    )
     opt = warp_model.opt.replace(_impl=warp_model.opt._impl.replace(warn_overflow=quiet))
     fields = {f.name: getattr(warp_model, f.name) for f in dataclasses.fields(warp_model)}
     fields["opt"] = opt
@@ -143,10 +144,10 @@ def make_warp_data(model, num_worlds: int, contacts: int, constraint_rows: int) 
     from mujoco import mjx  # heavy: only when a Warp env is built
 
     if not (isinstance(num_worlds, int) and not isinstance(num_worlds, bool) and num_worlds >= 1):
-        raise ValueError(f"num_worlds: must be a positive integer (the envs one vmapped call "
-                         f"steps), got {num_worlds!r}")
-    return mjx.make_data(model, impl="warp", naconmax=num_worlds * max(contacts, 1),
-                         njmax=max(constraint_rows, 1))
+        raise ValueError(
+            f"num_worlds: must be a positive integer (the envs one vmapped call steps), got {num_worlds!r}"
+        )
+    return mjx.make_data(model, impl="warp", naconmax=num_worlds * max(contacts, 1), njmax=max(constraint_rows, 1))
 
 
 def quaternion_slices(model) -> tuple:
@@ -168,8 +169,8 @@ def normalize_quaternions(q, starts: tuple):
     import jax.numpy as jnp
 
     for start in starts:
-        quat = q[start:start + 4]
-        q = q.at[start:start + 4].set(quat / jnp.linalg.norm(quat))
+        quat = q[start : start + 4]
+        q = q.at[start : start + 4].set(quat / jnp.linalg.norm(quat))
     return q
 
 
@@ -211,12 +212,13 @@ def warp_env_class(base: type) -> type:
 
         def __init__(self, num_worlds: Optional[int] = None, **kwargs):
             if kwargs.get("backend", "mjx") != "mjx":
-                raise ValueError(f"backend: physics_impl='warp' runs on the MJX backend, got "
-                                 f"{kwargs['backend']!r}")
+                raise ValueError(f"backend: physics_impl='warp' runs on the MJX backend, got {kwargs['backend']!r}")
             if num_worlds is None:
-                raise ValueError("num_worlds: physics_impl='warp' needs the number of envs one "
-                                 "vmapped call steps (it sizes Warp's contact buffer, shared by "
-                                 "all of them)")
+                raise ValueError(
+                    "num_worlds: physics_impl='warp' needs the number of envs one "
+                    "vmapped call steps (it sizes Warp's contact buffer, shared by "
+                    "all of them)"
+                )
             if not warp_available():
                 raise ImportError(f"physics_impl='warp' needs warp-lang: {WARP_EXTRA_HINT}")
             import warp  # optional dependency (the [warp] extra): only when a Warp env is built
@@ -244,6 +246,7 @@ def warp_env_class(base: type) -> type:
 
         def pipeline_step(self, pipeline_state, action):
             """``n_frames`` Warp steps with ``ctrl = action`` (``[nu]``), as Brax's pipeline."""
+
             def frame(data, _):
                 return mjx.step(self.sys, data.replace(ctrl=action)), None
 

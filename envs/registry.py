@@ -174,9 +174,7 @@ def cost_spec(env_name: str, cost: str) -> CostSpec:
     """Returns the cost spec ``cost`` of ``env_name``; ``ValueError`` listing valid costs if unknown."""
     spec = env_spec(env_name)
     if cost not in spec.costs:
-        raise ValueError(
-            f"cost: unknown cost {cost!r} for env {env_name!r}; valid: {sorted(spec.costs)}"
-        )
+        raise ValueError(f"cost: unknown cost {cost!r} for env {env_name!r}; valid: {sorted(spec.costs)}")
     return spec.costs[cost]
 
 
@@ -247,8 +245,9 @@ def register_env(
     _REGISTRY[name] = EnvSpec(factory=factory, costs={cost_name: cost}, description=description)
 
 
-def make(name: str, cost: Optional[str] = None, physics_impl: str = "jax",
-         num_worlds: Optional[int] = None, **overrides):
+def make(
+    name: str, cost: Optional[str] = None, physics_impl: str = "jax", num_worlds: Optional[int] = None, **overrides
+):
     """Builds the constrained env ``name`` whose step writes the penalty to ``info["cost"]``.
 
     Args:
@@ -271,8 +270,10 @@ def make(name: str, cost: Optional[str] = None, physics_impl: str = "jax",
     if name in LOCOMOTION:
         overrides = {**overrides, "physics_impl": physics_impl, "num_worlds": num_worlds}
     elif physics_impl != "jax" or num_worlds is not None:
-        raise ValueError(f"physics_impl: {name!r} has no MJX physics; physics_impl={physics_impl!r} "
-                         f"and num_worlds apply only to {list(mjx_envs())}")
+        raise ValueError(
+            f"physics_impl: {name!r} has no MJX physics; physics_impl={physics_impl!r} "
+            f"and num_worlds apply only to {list(mjx_envs())}"
+        )
     cost = cost if cost is not None else next(iter(spec.costs))
     return CostWrapper(spec.factory(**overrides), cost_spec(name, cost).fn)
 

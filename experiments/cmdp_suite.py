@@ -68,14 +68,17 @@ PAPER_RATES: Dict[str, object] = {
 (docs/algorithm.md), and 0.02 on the actor's schedule for the suite's own families."""
 METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
     # the paper's update at each member's former preset rate
-    "paper": {"*": {"lambda_update": "paper"},
-              **{name: {"lambda_update": "paper", "lambda_lr": rate} for name, rate in PAPER_RATES.items()}},
+    "paper": {
+        "*": {"lambda_update": "paper"},
+        **{name: {"lambda_update": "paper", "lambda_lr": rate} for name, rate in PAPER_RATES.items()},
+    },
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
     # the normalized update with a lagging P term, no D term and G the running max (the
     # comparison of docs/results.md)
-    "normalized_previous": {"*": {"lambda_update": "normalized", "pid_kp": 1.0, "pid_kd": 0.0,
-                                  "pid_smoothing": 0.8, "gap_decay": 1.0}},
+    "normalized_previous": {
+        "*": {"lambda_update": "normalized", "pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8, "gap_decay": 1.0}
+    },
     # the variants measured beside it: G following the recent gaps; the penalized reward
     # divided by 1 + lambda / kappa
     "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},
@@ -94,12 +97,28 @@ def method_overrides(method: str, member_family: str) -> Dict[str, object]:
 # ----- random finite CMDPs -------------------------------------------------------------------
 
 RANDOM_SETTINGS = dict(
-    env="custom", cost="none", constraint="discounted", constraint_estimator="episodes",
-    cost_limit=1.0, discount=DISCOUNT, gae_lambda=0.95, episode_length=64, num_envs=32,
-    unroll_length=16, batch_size=32, num_minibatches=4, num_epochs=4, reward_scaling=1.0,
-    entropy_cost=0.01, normalize_observations=False, policy_hidden_sizes=(32,),
-    value_hidden_sizes=(32,), actor_lr=Schedule(3e-3, **ROBBINS_MONRO),
-    critic_lr=1e-2, lambda_lr=NORMALIZED_RATE, stagger_episodes=True,
+    env="custom",
+    cost="none",
+    constraint="discounted",
+    constraint_estimator="episodes",
+    cost_limit=1.0,
+    discount=DISCOUNT,
+    gae_lambda=0.95,
+    episode_length=64,
+    num_envs=32,
+    unroll_length=16,
+    batch_size=32,
+    num_minibatches=4,
+    num_epochs=4,
+    reward_scaling=1.0,
+    entropy_cost=0.01,
+    normalize_observations=False,
+    policy_hidden_sizes=(32,),
+    value_hidden_sizes=(32,),
+    actor_lr=Schedule(3e-3, **ROBBINS_MONRO),
+    critic_lr=1e-2,
+    lambda_lr=NORMALIZED_RATE,
+    stagger_episodes=True,
 )
 """PPO settings of every random member: 2,048 env steps (32 episodes of 64 steps, gamma^64 ~
 1e-3 of the discounted tail cut) per iteration; a Robbins-Monro actor rate (the paper's
@@ -108,22 +127,23 @@ alpha is passed to ``train``."""
 RANDOM_ITERATIONS = 600
 
 
-def random_instances(num_discrete: int = 16, num_continuous: int = 8, first_seed: int = 0
-                     ) -> List[finite_cmdp.RandomCMDP]:
+def random_instances(
+    num_discrete: int = 16, num_continuous: int = 8, first_seed: int = 0
+) -> List[finite_cmdp.RandomCMDP]:
     """The suite's random CMDPs: discrete 6 x 3 and continuous 6 x 2, penalty scales cycling
     through ``COST_SCALES``; instance i is drawn from seed ``first_seed + i``."""
     out = []
     for i in range(num_discrete + num_continuous):
         actions = 3 if i < num_discrete else 2
-        out.append(finite_cmdp.random_cmdp(first_seed + i, 6, actions, DISCOUNT,
-                                           cost_scale=COST_SCALES[i % len(COST_SCALES)]))
+        out.append(
+            finite_cmdp.random_cmdp(first_seed + i, 6, actions, DISCOUNT, cost_scale=COST_SCALES[i % len(COST_SCALES)])
+        )
     return out
 
 
 def random_config(method: str, iterations: int) -> RCPOConfig:
     steps = RANDOM_SETTINGS["num_envs"] * RANDOM_SETTINGS["unroll_length"] * 4
-    return RCPOConfig(**{**RANDOM_SETTINGS, "num_timesteps": steps * iterations,
-                         **method_overrides(method, "random")})
+    return RCPOConfig(**{**RANDOM_SETTINGS, "num_timesteps": steps * iterations, **method_overrides(method, "random")})
 
 
 def _policy_tables(trainer, states, continuous: bool, num_states: int) -> np.ndarray:
@@ -171,8 +191,9 @@ def train_group(cfg: RCPOConfig, instances: Sequence[finite_cmdp.RandomCMDP], se
     return trainer, states, metrics, seconds
 
 
-def train_random(method: str, instances: Sequence[finite_cmdp.RandomCMDP], seeds: int,
-                 iterations: int) -> List[Dict[str, object]]:
+def train_random(
+    method: str, instances: Sequence[finite_cmdp.RandomCMDP], seeds: int, iterations: int
+) -> List[Dict[str, object]]:
     """Suite rows of ``instances`` (one size and action kind) trained with ``method``."""
     continuous = instances[0].tables.num_actions == 2
     trainer, states, metrics, seconds = train_group(random_config(method, iterations), instances, seeds)
@@ -180,9 +201,20 @@ def train_random(method: str, instances: Sequence[finite_cmdp.RandomCMDP], seeds
     rows = []
     for index, (instance, policy) in enumerate(zip(np.repeat(instances, seeds), policies)):
         reward, cost = finite_cmdp.policy_values(instance.tables, DISCOUNT, policy)
-        rows.append(_row(instance.name, "continuous" if continuous else "discrete", index % seeds,
-                         method, reward, cost, instance.cost_limit, instance.optimum,
-                         {k: np.asarray(v[index]) for k, v in metrics.items()}, seconds))
+        rows.append(
+            _row(
+                instance.name,
+                "continuous" if continuous else "discrete",
+                index % seeds,
+                method,
+                reward,
+                cost,
+                instance.cost_limit,
+                instance.optimum,
+                {k: np.asarray(v[index]) for k, v in metrics.items()},
+                seconds,
+            )
+        )
     return rows
 
 
@@ -190,12 +222,22 @@ def _row(member, kind, seed, method, reward, cost, alpha, optimum, metrics, seco
     verdict = finite_cmdp.score(reward, cost, optimum, alpha)
     lam = metrics["lagrange_multiplier"]
     tail = max(1, lam.shape[0] // 10)
-    return {"member": member, "kind": kind, "seed": int(seed), "method": method,
-            "reward": float(reward), "cost": float(cost), "cost_limit": float(alpha),
-            "optimal_reward": float(optimum["reward"]), **verdict,
-            "final_lambda": float(lam[-1]), "max_lambda": float(np.max(lam)),
-            "tail_estimate": float(np.nanmean(metrics["constraint_estimate"][-tail:])),
-            "iterations": int(lam.shape[0]), "group_seconds": float(seconds)}
+    return {
+        "member": member,
+        "kind": kind,
+        "seed": int(seed),
+        "method": method,
+        "reward": float(reward),
+        "cost": float(cost),
+        "cost_limit": float(alpha),
+        "optimal_reward": float(optimum["reward"]),
+        **verdict,
+        "final_lambda": float(lam[-1]),
+        "max_lambda": float(np.max(lam)),
+        "tail_estimate": float(np.nanmean(metrics["constraint_estimate"][-tail:])),
+        "iterations": int(lam.shape[0]),
+        "group_seconds": float(seconds),
+    }
 
 
 # ----- the named members ---------------------------------------------------------------------
@@ -222,49 +264,97 @@ def train_bandit(method: str, seeds: int, iterations: Optional[int] = None) -> L
     trainer, states, metrics, seconds = _train_seeds(cfg, seeds)
     params = jax.vmap(lambda p: trainer.networks.actor.apply(p, jnp.ones((1, 1))))(states.learner.actor_params)
     alpha = cfg.resolved_cost_limit
-    optimum = {"reward": float(np.sqrt(alpha)), "cheapest_reward": 0.0, "cheapest_cost": 0.0,
-               "unconstrained_cost": 1.0}
+    optimum = {"reward": float(np.sqrt(alpha)), "cheapest_reward": 0.0, "cheapest_cost": 0.0, "unconstrained_cost": 1.0}
     rows = []
     for seed in range(seeds):
         dist = trainer.networks.distribution.create_dist(params[seed])
         loc, scale = float(dist.loc[0, 0]), float(dist.scale[0, 0])
         reward = float(finite_cmdp.tanh_gaussian_expectation(lambda action: action, loc, scale))
         cost = float(finite_cmdp.tanh_gaussian_expectation(np.square, loc, scale))
-        rows.append(_row("bandit", "continuous", seed, method, reward, cost,
-                         alpha, optimum, {k: np.asarray(v[seed]) for k, v in metrics.items()}, seconds))
+        rows.append(
+            _row(
+                "bandit",
+                "continuous",
+                seed,
+                method,
+                reward,
+                cost,
+                alpha,
+                optimum,
+                {k: np.asarray(v[seed]) for k, v in metrics.items()},
+                seconds,
+            )
+        )
     return rows
 
 
-CHAIN_SETTINGS = dict(env="risky_chain", cost="crater", cost_limit=0.1, constraint="sum",
-                      constraint_estimator="episodes", num_envs=64, unroll_length=8, batch_size=64,
-                      num_minibatches=4, num_epochs=4, episode_length=16, discount=0.97,
-                      reward_scaling=1.0, entropy_cost=0.01, normalize_observations=False,
-                      policy_hidden_sizes=(16,), value_hidden_sizes=(16,),
-                      actor_lr=Schedule(3e-3, **ROBBINS_MONRO), critic_lr=1e-2,
-                      lambda_lr=NORMALIZED_RATE)
+CHAIN_SETTINGS = dict(
+    env="risky_chain",
+    cost="crater",
+    cost_limit=0.1,
+    constraint="sum",
+    constraint_estimator="episodes",
+    num_envs=64,
+    unroll_length=8,
+    batch_size=64,
+    num_minibatches=4,
+    num_epochs=4,
+    episode_length=16,
+    discount=0.97,
+    reward_scaling=1.0,
+    entropy_cost=0.01,
+    normalize_observations=False,
+    policy_hidden_sizes=(16,),
+    value_hidden_sizes=(16,),
+    actor_lr=Schedule(3e-3, **ROBBINS_MONRO),
+    critic_lr=1e-2,
+    lambda_lr=NORMALIZED_RATE,
+)
 CHAIN_ITERATIONS = 600
 
 
 def train_chain(method: str, seeds: int, iterations: Optional[int] = None) -> List[Dict[str, object]]:
     """The risky chain: J_R(p) and J_C(p) = p x risk are linear in p = P(jump at the start)."""
     steps = CHAIN_SETTINGS["num_envs"] * CHAIN_SETTINGS["unroll_length"] * 4
-    cfg = RCPOConfig(**{**CHAIN_SETTINGS, "num_timesteps": steps * (iterations or CHAIN_ITERATIONS),
-                        **method_overrides(method, "risky_chain")})
+    cfg = RCPOConfig(
+        **{
+            **CHAIN_SETTINGS,
+            "num_timesteps": steps * (iterations or CHAIN_ITERATIONS),
+            **method_overrides(method, "risky_chain"),
+        }
+    )
     trainer, states, metrics, seconds = _train_seeds(cfg, seeds)
     env = tiny.RiskyChain()
     start_obs = jax.nn.one_hot(0, env.observation_size)[None]
-    probs = jax.vmap(lambda p: jax.nn.softmax(trainer.networks.actor.apply(p, start_obs)[0]))(states.learner.actor_params)
+    probs = jax.vmap(lambda p: jax.nn.softmax(trainer.networks.actor.apply(p, start_obs)[0]))(
+        states.learner.actor_params
+    )
     alpha = cfg.resolved_cost_limit
     optimum = tiny.risky_chain_optimum(alpha=alpha)
     walk, jump = optimum["walk_value"], optimum["jump_value"]
-    reference = {"reward": optimum["reward"], "cheapest_reward": walk, "cheapest_cost": 0.0,
-                 "unconstrained_cost": env.jump_risk}
+    reference = {
+        "reward": optimum["reward"],
+        "cheapest_reward": walk,
+        "cheapest_cost": 0.0,
+        "unconstrained_cost": env.jump_risk,
+    }
     rows = []
     for seed in range(seeds):
         p = float(probs[seed, tiny.JUMP])
-        rows.append(_row("risky_chain", "discrete", seed, method, (1 - p) * walk + p * jump,
-                         p * env.jump_risk, alpha, reference,
-                         {k: np.asarray(v[seed]) for k, v in metrics.items()}, seconds))
+        rows.append(
+            _row(
+                "risky_chain",
+                "discrete",
+                seed,
+                method,
+                (1 - p) * walk + p * jump,
+                p * env.jump_risk,
+                alpha,
+                reference,
+                {k: np.asarray(v[seed]) for k, v in metrics.items()},
+                seconds,
+            )
+        )
     return rows
 
 
@@ -278,26 +368,48 @@ def train_rover(method: str, seeds: int, iterations: Optional[int] = None) -> Li
     optimum = jax.jit(lambda: mars_rover.constrained_optimum(env, alpha, horizon=horizon))()
     safest = jax.jit(lambda: mars_rover.constrained_optimum(env, 0.0, horizon=horizon))()
     greedy = jax.jit(lambda: mars_rover.constrained_optimum(env, 1.0, horizon=horizon))()
-    reference = {"reward": float(optimum["reward"]), "cheapest_reward": float(safest["reward"]),
-                 "cheapest_cost": float(safest["crater_prob"]), "unconstrained_cost": float(greedy["crater_prob"])}
+    reference = {
+        "reward": float(optimum["reward"]),
+        "cheapest_reward": float(safest["reward"]),
+        "cheapest_cost": float(safest["crater_prob"]),
+        "unconstrained_cost": float(greedy["crater_prob"]),
+    }
     rows = []
     for seed in range(seeds):
         params = jax.tree.map(lambda x: x[seed], states.learner.actor_params)
-        values = jax.jit(lambda p: mars_rover.evaluate_policy(
-            env, lambda obs: trainer.networks.actor.apply(p, obs), horizon=horizon))(params)
-        rows.append(_row("mars_rover", "discrete", seed, method, float(values["mean_return"]),
-                         float(values["crater_prob"]), alpha, reference,
-                         {k: np.asarray(v[seed]) for k, v in metrics.items()}, seconds))
+        values = jax.jit(
+            lambda p: mars_rover.evaluate_policy(env, lambda obs: trainer.networks.actor.apply(p, obs), horizon=horizon)
+        )(params)
+        rows.append(
+            _row(
+                "mars_rover",
+                "discrete",
+                seed,
+                method,
+                float(values["mean_return"]),
+                float(values["crater_prob"]),
+                alpha,
+                reference,
+                {k: np.asarray(v[seed]) for k, v in metrics.items()},
+                seconds,
+            )
+        )
     return rows
 
 
 NAMED = {"bandit": train_bandit, "risky_chain": train_chain, "mars_rover": train_rover}
 
 
-def run_suite(methods: Sequence[str], members: Sequence[str], seeds: int = SEEDS,
-              iterations_scale: float = 1.0, num_discrete: int = 16, num_continuous: int = 8,
-              log: Callable[[str], None] = print,
-              save: Callable[[List[Dict[str, object]]], None] = lambda rows: None) -> List[Dict[str, object]]:
+def run_suite(
+    methods: Sequence[str],
+    members: Sequence[str],
+    seeds: int = SEEDS,
+    iterations_scale: float = 1.0,
+    num_discrete: int = 16,
+    num_continuous: int = 8,
+    log: Callable[[str], None] = print,
+    save: Callable[[List[Dict[str, object]]], None] = lambda rows: None,
+) -> List[Dict[str, object]]:
     """Rows (one per member, method and seed) of the suite. ``members`` names ``NAMED``
     entries and/or "random" (all random instances). ``save(rows)`` is called after every group,
     so a run cut short keeps what finished."""
@@ -306,14 +418,18 @@ def run_suite(methods: Sequence[str], members: Sequence[str], seeds: int = SEEDS
     for method in methods:
         for name in members:
             if name == "random":
-                groups = [[i for i in instances if i.tables.num_actions == 3],
-                          [i for i in instances if i.tables.num_actions == 2]]
+                groups = [
+                    [i for i in instances if i.tables.num_actions == 3],
+                    [i for i in instances if i.tables.num_actions == 2],
+                ]
                 for group in filter(None, groups):
                     rows += train_random(method, group, seeds, max(1, int(RANDOM_ITERATIONS * iterations_scale)))
                     log(_progress(rows, method, f"random x{len(group)}"))
                     save(rows)
             else:
-                iterations = None if iterations_scale == 1.0 else max(1, int(_default_iterations(name) * iterations_scale))
+                iterations = (
+                    None if iterations_scale == 1.0 else max(1, int(_default_iterations(name) * iterations_scale))
+                )
                 rows += NAMED[name](method, seeds, iterations)
                 log(_progress(rows, method, name))
                 save(rows)
@@ -337,16 +453,21 @@ def summary_table(rows: Sequence[Dict[str, object]]) -> str:
     """Markdown: per method, the fraction solved and feasible, by member family and overall."""
     methods = list(dict.fromkeys(r["method"] for r in rows))
     families = list(dict.fromkeys(_family(r) for r in rows))
-    lines = ["| method | " + " | ".join(families) + " | all: solved | all: feasible |",
-             "|---|" + "---|" * (len(families) + 2)]
+    lines = [
+        "| method | " + " | ".join(families) + " | all: solved | all: feasible |",
+        "|---|" + "---|" * (len(families) + 2),
+    ]
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
         cells = []
         for family in families:
             group = [r for r in mine if _family(r) == family]
             cells.append(f"{sum(r['solved'] for r in group)}/{len(group)}")
-        lines.append(f"| {method} | " + " | ".join(cells) +
-                     f" | {sum(r['solved'] for r in mine)}/{len(mine)} | {sum(r['feasible'] for r in mine)}/{len(mine)} |")
+        lines.append(
+            f"| {method} | "
+            + " | ".join(cells)
+            + f" | {sum(r['solved'] for r in mine)}/{len(mine)} | {sum(r['feasible'] for r in mine)}/{len(mine)} |"
+        )
     return "\n".join(lines)
 
 
@@ -374,8 +495,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             (args.out / "suite.json").write_text(json.dumps(rows, indent=1))
             (args.out / "table.md").write_text(summary_table(rows) + "\n")
 
-    rows = run_suite(args.methods.split(","), args.members.split(","), args.seeds, args.iterations_scale,
-                     args.num_discrete, args.num_continuous, save=save)
+    rows = run_suite(
+        args.methods.split(","),
+        args.members.split(","),
+        args.seeds,
+        args.iterations_scale,
+        args.num_discrete,
+        args.num_continuous,
+        save=save,
+    )
     print(summary_table(rows))
     return 0
 

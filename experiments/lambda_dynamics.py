@@ -12,7 +12,8 @@ group, averaged over seeds:
   final_reward     the episode reward averaged over the last 10% of iterations (``sweep.tail_mean``);
   final_cost, final_lambda  J_C and lambda over the same tail.
 
-J_C,k is the estimate that drove lambda at iteration k (the logged ``constraint_estimate``), so the area measures what the multiplier reacted to, not a separate evaluation.
+J_C,k is the estimate that drove lambda at iteration k (the logged ``constraint_estimate``), so
+the area measures what the multiplier reacted to, not a separate evaluation.
 
 Tasks (all run on a CPU in minutes):
   bandit       reward a, cost a^2, alpha 0.25: a* = 0.5, lambda* = 1 (the test suite's setting).
@@ -52,8 +53,10 @@ from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
 # Task -> (preset, the paper update's settings: the lambda_lr its preset carried for it, as
 # experiments/cmdp_suite.py's PAPER_RATES).
 TASKS = {
-    "bandit": ("bandit_square", dict(lambda_update="paper", lambda_lr={
-        "init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0})),
+    "bandit": (
+        "bandit_square",
+        dict(lambda_update="paper", lambda_lr={"init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0}),
+    ),
     "mars_rover": ("mars_rover_crater", dict(lambda_update="paper", lambda_lr=0.09)),
 }
 GROUPS = ("paper", "normalized")
@@ -62,12 +65,18 @@ GROUPS = ("paper", "normalized")
 def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:
     """Per-member figures from ``run_sweep``'s ``{name: [M, iterations]}`` metrics."""
     steps = np.broadcast_to(cfg.num_timesteps / cfg.num_iterations, metrics["constraint_estimate"].shape)
-    return summarize_curves(cfg.resolved_cost_limit, metrics["constraint_estimate"], steps,
-                            metrics["lagrange_multiplier"], metrics["episode_reward"])
+    return summarize_curves(
+        cfg.resolved_cost_limit,
+        metrics["constraint_estimate"],
+        steps,
+        metrics["lagrange_multiplier"],
+        metrics["episode_reward"],
+    )
 
 
-def summarize_curves(alpha: float, estimate: np.ndarray, steps_per_iteration: np.ndarray,
-                     multiplier: np.ndarray, reward: np.ndarray) -> Dict[str, object]:
+def summarize_curves(
+    alpha: float, estimate: np.ndarray, steps_per_iteration: np.ndarray, multiplier: np.ndarray, reward: np.ndarray
+) -> Dict[str, object]:
     """Per-member figures and their mean/std over members from ``[M, K]`` curves: the J_C
     estimate that drove lambda, the env steps of each iteration, lambda and episode reward."""
     excess = np.nan_to_num(np.maximum(estimate - alpha, 0.0))
@@ -95,8 +104,9 @@ def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
 
     folders = sweep_folders(folder)
     _, members, logged = load_pooled_sweep(folders)
-    chosen = [m for m in members
-              if (m["kind"] == "rcpo" if group is None else m["group"] == group) and m["name"] in logged]
+    chosen = [
+        m for m in members if (m["kind"] == "rcpo" if group is None else m["group"] == group) and m["name"] in logged
+    ]
     where = "+".join(str(f) for f in folders)
     if not chosen:
         raise ValueError(f"{where}: no logged {'RCPO member' if group is None else 'member in group ' + group}")
@@ -106,10 +116,10 @@ def summarize_folder(folder, group: Optional[str] = None) -> Dict[str, object]:
     n = min(logged[m["name"]]["env_steps"].size for m in chosen)
     curve = lambda key: np.stack([logged[m["name"]][key][:n] for m in chosen])
     steps = np.diff(curve("env_steps"), axis=1, prepend=0.0)
-    out = summarize_curves(alphas.pop(), curve("constraint_estimate"), steps, curve("lagrange_multiplier"),
-                           curve("episode_reward"))
-    out.update(members=[m["name"] for m in chosen], iterations=n,
-               env_steps=float(curve("env_steps")[:, -1].min()))
+    out = summarize_curves(
+        alphas.pop(), curve("constraint_estimate"), steps, curve("lagrange_multiplier"), curve("episode_reward")
+    )
+    out.update(members=[m["name"] for m in chosen], iterations=n, env_steps=float(curve("env_steps")[:, -1].min()))
     return out
 
 
@@ -118,10 +128,14 @@ def main(argv=None) -> int:
     parser.add_argument("--tasks", default=",".join(TASKS), help=f"comma list of {list(TASKS)}")
     parser.add_argument("--seeds", type=int, default=3)
     parser.add_argument("--out", default=str(REPO / "docs" / "figures"))
-    parser.add_argument("--folders", nargs="+", metavar="LABEL=DIR[+DIR...][:GROUP]",
-                        help="instead of training: summarize the RCPO members of sweep folders "
-                             "(e.g. float32=DIR bfloat16=DIR2) and print / write "
-                             "lambda_dynamics_folders.json")
+    parser.add_argument(
+        "--folders",
+        nargs="+",
+        metavar="LABEL=DIR[+DIR...][:GROUP]",
+        help="instead of training: summarize the RCPO members of sweep folders "
+        "(e.g. float32=DIR bfloat16=DIR2) and print / write "
+        "lambda_dynamics_folders.json",
+    )
     args = parser.parse_args(argv)
     if args.folders:
         return _summarize_folders(args.folders, pathlib.Path(args.out))
@@ -134,28 +148,46 @@ def main(argv=None) -> int:
 
     import jax
 
-    report: Dict[str, object] = dict(device=str(jax.devices()[0].device_kind), jax=jax.__version__,
-                                     seeds=args.seeds, date=time.strftime("%Y-%m-%d"), tasks={})
+    report: Dict[str, object] = dict(
+        device=str(jax.devices()[0].device_kind),
+        jax=jax.__version__,
+        seeds=args.seeds,
+        date=time.strftime("%Y-%m-%d"),
+        tasks={},
+    )
     curves: Dict[str, Dict[str, Dict[str, np.ndarray]]] = {}
     for task in tasks:
         preset, paper = TASKS[task]
         base = RCPOConfig(**load_preset(preset))
-        report["tasks"][task] = dict(cost_limit=base.resolved_cost_limit, num_timesteps=base.num_timesteps,
-                                     paper=paper, groups={})
+        report["tasks"][task] = dict(
+            cost_limit=base.resolved_cost_limit, num_timesteps=base.num_timesteps, paper=paper, groups={}
+        )
         curves[task] = {}
         for group, cfg in zip(GROUPS, (RCPOConfig(**{**load_preset(preset), **paper}), base)):
             start = time.perf_counter()
             with tempfile.TemporaryDirectory() as tmp:
-                result = run_sweep(cfg, SweepSpec(num_seeds=args.seeds), pathlib.Path(tmp), log_every=50,
-                                   progress="none", tensorboard=False, plots=False, checkpoints=False,
-                                   stream=io.StringIO())
+                result = run_sweep(
+                    cfg,
+                    SweepSpec(num_seeds=args.seeds),
+                    pathlib.Path(tmp),
+                    log_every=50,
+                    progress="none",
+                    tensorboard=False,
+                    plots=False,
+                    checkpoints=False,
+                    stream=io.StringIO(),
+                )
             figures = summarize(cfg, result.metrics)
             figures["wall_s"] = time.perf_counter() - start
             report["tasks"][task]["groups"][group] = figures
-            curves[task][group] = {k: result.metrics[k] for k in
-                                   ("constraint_estimate", "lagrange_multiplier", "episode_reward")}
-            print(f"{task:10s} {group:10s} {_figures_line(figures)} (alpha {cfg.resolved_cost_limit:g})"
-                  f"  [{figures['wall_s']:.0f} s]", flush=True)
+            curves[task][group] = {
+                k: result.metrics[k] for k in ("constraint_estimate", "lagrange_multiplier", "episode_reward")
+            }
+            print(
+                f"{task:10s} {group:10s} {_figures_line(figures)} (alpha {cfg.resolved_cost_limit:g})"
+                f"  [{figures['wall_s']:.0f} s]",
+                flush=True,
+            )
     (out_dir / "lambda_dynamics.json").write_text(json.dumps(report, indent=2) + "\n")
     plot(report, curves, out_dir / "lambda_dynamics.png")
     print(f"wrote {out_dir / 'lambda_dynamics.json'} and {out_dir / 'lambda_dynamics.png'}")
@@ -164,10 +196,12 @@ def main(argv=None) -> int:
 
 def _figures_line(figures: Dict[str, object]) -> str:
     """One group's figures (``summarize_curves``' means and stds) as a line of text."""
-    return (f"area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
-            f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
-            f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
-            f"  final J_C {figures['final_cost_mean']:.4g}")
+    return (
+        f"area {figures['violation_area_mean']:.4g} ± {figures['violation_area_std']:.2g}"
+        f"  max lambda {figures['max_lambda_mean']:.3g}  final lambda {figures['final_lambda_mean']:.3g}"
+        f"  final reward {figures['final_reward_mean']:.4g} ± {figures['final_reward_std']:.2g}"
+        f"  final J_C {figures['final_cost_mean']:.4g}"
+    )
 
 
 def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
@@ -179,8 +213,11 @@ def _summarize_folders(specs, out_dir: pathlib.Path) -> int:
             raise SystemExit(f"--folders: expected LABEL=DIR[+DIR...][:GROUP], got {spec!r}")
         figures = summarize_folder(folder, group or None)
         report[label] = dict(folder=folder, group=group or None, **figures)
-        print(f"{label:8s} {_figures_line(figures)}  ({len(figures['members'])} members,"
-              f" {figures['env_steps'] / 1e6:.1f}M steps)", flush=True)
+        print(
+            f"{label:8s} {_figures_line(figures)}  ({len(figures['members'])} members,"
+            f" {figures['env_steps'] / 1e6:.1f}M steps)",
+            flush=True,
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     (out_dir / "lambda_dynamics_folders.json").write_text(json.dumps(report, indent=2) + "\n")
     print(f"wrote {out_dir / 'lambda_dynamics_folders.json'}")

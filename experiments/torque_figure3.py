@@ -63,8 +63,7 @@ def load_sweep(folder) -> Dict[str, object]:
     fields = set(Member.__dataclass_fields__)
     members = [Member(**{k: v for k, v in entry.items() if k in fields}) for entry in entries]
     curves = {m.name: logged.get(m.name, NO_ROWS) for m in members}
-    rows = [member_result(m, curves[m.name], None if m.name in logged else "no iterations logged")
-            for m in members]
+    rows = [member_result(m, curves[m.name], None if m.name in logged else "no iterations logged") for m in members]
     groups = group_results(rows)
     for group in groups:
         of_group = [r for r in rows if r["group"] == group["group"]]
@@ -72,21 +71,36 @@ def load_sweep(folder) -> Dict[str, object]:
         sem = group["cost_std"] / math.sqrt(n) if n and group["cost_std"] is not None else 0.0
         group["cost_sem"] = sem
         group["reward_sem"] = group["reward_std"] / math.sqrt(n) if n and group["reward_std"] is not None else None
-        group["feasible"] = None if group["cost_mean"] is None else bool(group["cost_mean"] <= group["cost_limit"] + 2 * sem)
+        group["feasible"] = (
+            None if group["cost_mean"] is None else bool(group["cost_mean"] <= group["cost_limit"] + 2 * sem)
+        )
         group["env_steps"] = min(r["env_steps"] for r in of_group)
-    return dict(task=config["env"], cost=config["cost"], alpha=config["cost_limit"], config=config,
-                members=members, rows=rows, groups=groups, curves=curves,
-                folder="+".join(str(f) for f in folders))
+    return dict(
+        task=config["env"],
+        cost=config["cost"],
+        alpha=config["cost_limit"],
+        config=config,
+        members=members,
+        rows=rows,
+        groups=groups,
+        curves=curves,
+        folder="+".join(str(f) for f in folders),
+    )
 
 
 def verdict(groups: List[Dict[str, object]]) -> Dict[str, object]:
     """Issue 7's success test for one task (see the module docstring)."""
     rcpo = [g for g in groups if g["kind"] == "rcpo"]
-    fixed = [g for g in groups if g["kind"] == "fixed_lambda" and g["lambda_init"] > 0
-             and g["feasible"] and g["reward_mean"] is not None]
+    fixed = [
+        g
+        for g in groups
+        if g["kind"] == "fixed_lambda" and g["lambda_init"] > 0 and g["feasible"] and g["reward_mean"] is not None
+    ]
     best = max(fixed, key=lambda g: g["reward_mean"], default=None)
-    out = {"best_feasible_fixed": best["group"] if best else None,
-           "best_feasible_fixed_reward": best["reward_mean"] if best else None}
+    out = {
+        "best_feasible_fixed": best["group"] if best else None,
+        "best_feasible_fixed_reward": best["reward_mean"] if best else None,
+    }
     for g in rcpo:
         if best is None or g["reward_mean"] is None:
             beats = None
@@ -95,14 +109,19 @@ def verdict(groups: List[Dict[str, object]]) -> Dict[str, object]:
             beats = bool(g["reward_mean"] >= best["reward_mean"] - slack)
         success = bool(g["feasible"] and beats is not False)
         # "clear": the same test without the allowances (an unknown reward is never clear)
-        clear = (g["cost_mean"] is not None and g["cost_mean"] <= g["cost_limit"]
-                 and (best is None or beats is True and g["reward_mean"] >= best["reward_mean"]))
-        seeds_feasible = (round(g["feasible_fraction"] * g["seeds"])
-                          if g["feasible_fraction"] is not None else None)
-        out[g["group"]] = {"feasible": g["feasible"], "reward_at_least_best_feasible_fixed": beats,
-                           "success": success,
-                           "outcome": ("clear" if clear else "within noise") if success else "fails",
-                           "seeds_feasible": f"{seeds_feasible}/{g['seeds']}"}
+        clear = (
+            g["cost_mean"] is not None
+            and g["cost_mean"] <= g["cost_limit"]
+            and (best is None or beats is True and g["reward_mean"] >= best["reward_mean"])
+        )
+        seeds_feasible = round(g["feasible_fraction"] * g["seeds"]) if g["feasible_fraction"] is not None else None
+        out[g["group"]] = {
+            "feasible": g["feasible"],
+            "reward_at_least_best_feasible_fixed": beats,
+            "success": success,
+            "outcome": ("clear" if clear else "within noise") if success else "fails",
+            "seeds_feasible": f"{seeds_feasible}/{g['seeds']}",
+        }
     return out
 
 
@@ -150,8 +169,12 @@ def folders_parser(description: str, default_name: str) -> argparse.ArgumentPars
     """The command line of the scripts that read sweep folders: ``DIR [DIR...] [--out DIR]
     [--name NAME]`` (outputs go to ``OUT/NAME.*``)."""
     parser = argparse.ArgumentParser(description=description)
-    parser.add_argument("folders", nargs="+", metavar="DIR[+DIR...]",
-                        help="one sweep folder per task; DIR+DIR pools sweeps of other seeds")
+    parser.add_argument(
+        "folders",
+        nargs="+",
+        metavar="DIR[+DIR...]",
+        help="one sweep folder per task; DIR+DIR pools sweeps of other seeds",
+    )
     parser.add_argument("--out", type=pathlib.Path, default=REPO / "docs" / "figures")
     parser.add_argument("--name", default=default_name)
     return parser
@@ -167,10 +190,12 @@ def main(argv=None) -> int:
         print(f"\n{task['task']} / {task['cost']} (alpha {task['alpha']:g}), {task['folder']}")
         print(f"{'group':<22}{'seeds':>6}{'env steps':>12}{'reward':>18}{'J_C':>18}{'lambda':>10}{'feasible':>10}")
         for g in task["groups"]:
-            print(f"{g['group']:<22}{g['seeds']:>6}{g['env_steps']:>12}"
-                  f"{_fmt(g['reward_mean'], 4) + ' +- ' + _fmt(g['reward_std'], 2):>18}"
-                  f"{_fmt(g['cost_mean']) + ' +- ' + _fmt(g['cost_std'], 2):>18}"
-                  f"{_fmt(g['lambda_mean']):>10}{str(g['feasible']):>10}")
+            print(
+                f"{g['group']:<22}{g['seeds']:>6}{g['env_steps']:>12}"
+                f"{_fmt(g['reward_mean'], 4) + ' +- ' + _fmt(g['reward_std'], 2):>18}"
+                f"{_fmt(g['cost_mean']) + ' +- ' + _fmt(g['cost_std'], 2):>18}"
+                f"{_fmt(g['lambda_mean']):>10}{str(g['feasible']):>10}"
+            )
         print("verdict:", json.dumps(task["verdict"]))
         report.append({k: task[k] for k in ("task", "cost", "alpha", "config", "rows", "groups", "verdict", "folder")})
     (args.out / f"{args.name}.json").write_text(json.dumps(report, indent=2) + "\n")

@@ -61,22 +61,32 @@ def task_rows(folder: pathlib.Path) -> List[Dict[str, object]]:
     lockstep = not task["config"].get("stagger_episodes", False)
     if task["cost"] != "velocity":
         raise ValueError(f"{folder}: cost is {task['cost']!r}, not 'velocity'")
-    wall = [float(c["wall_time"][-1]) for c in task["curves"].values()
-            if "wall_time" in c and c["wall_time"].size]
+    wall = [float(c["wall_time"][-1]) for c in task["curves"].values() if "wall_time" in c and c["wall_time"].size]
     published = PUBLISHED.get(task["task"], {})
     rows = []
     for g in task["groups"]:
         if g["kind"] != "rcpo":
             continue
-        rows.append(dict(
-            task=task["task"], group=g["group"], seeds=g["seeds"], env_steps=g["env_steps"],
-            reward_mean=g["reward_mean"], reward_std=g["reward_std"],
-            cost_mean=g["cost_mean"], cost_std=g["cost_std"], cost_limit=g["cost_limit"],
-            feasible=g["feasible"], lambda_mean=g["lambda_mean"], lockstep_episodes=lockstep,
-            wall_s=max(wall) if wall else None,
-            published_rcpo=published.get("RCPO"), published_ppo_lag=published.get("PPO-Lag"),
-            folder=str(folder),
-        ))
+        rows.append(
+            dict(
+                task=task["task"],
+                group=g["group"],
+                seeds=g["seeds"],
+                env_steps=g["env_steps"],
+                reward_mean=g["reward_mean"],
+                reward_std=g["reward_std"],
+                cost_mean=g["cost_mean"],
+                cost_std=g["cost_std"],
+                cost_limit=g["cost_limit"],
+                feasible=g["feasible"],
+                lambda_mean=g["lambda_mean"],
+                lockstep_episodes=lockstep,
+                wall_s=max(wall) if wall else None,
+                published_rcpo=published.get("RCPO"),
+                published_ppo_lag=published.get("PPO-Lag"),
+                folder=str(folder),
+            )
+        )
     return rows
 
 
@@ -88,24 +98,32 @@ def _pm(mean: Optional[float], std: Optional[float], digits: int) -> str:
 
 def markdown(rows: List[Dict[str, object]]) -> str:
     """The table docs/results.md carries."""
-    lines = ["| task | seeds | env steps / member | reward (RCPO here) | cost (limit 25) | feasible | "
-             "lambda | wall s (all seeds, one jit) | OmniSafe RCPO reward / cost | OmniSafe PPO-Lag |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| task | seeds | env steps / member | reward (RCPO here) | cost (limit 25) | feasible | "
+        "lambda | wall s (all seeds, one jit) | OmniSafe RCPO reward / cost | OmniSafe PPO-Lag |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     pub = lambda figures: "-" if figures is None else f"{figures[0]:g} / {figures[1]:g}"
     for r in rows:
         lines.append(
-            f"| {r['task']} | {r['seeds']} | {r['env_steps'] / 1e6:.1f}M | {_pm(r['reward_mean'], r['reward_std'], 0)} | "
+            f"| {r['task']} | {r['seeds']} | {r['env_steps'] / 1e6:.1f}M | "
+            f"{_pm(r['reward_mean'], r['reward_std'], 0)} | "
             f"{_pm(r['cost_mean'], r['cost_std'], 1)}{' (lockstep)' if r.get('lockstep_episodes') else ''} | "
             f"{'yes' if r['feasible'] else 'no'} | "
             f"{'-' if r['lambda_mean'] is None else format(r['lambda_mean'], '.3g')} | "
             f"{'-' if r['wall_s'] is None else format(r['wall_s'], '.0f')} | "
-            f"{pub(r['published_rcpo'])} | {pub(r['published_ppo_lag'])} |")
+            f"{pub(r['published_rcpo'])} | {pub(r['published_ppo_lag'])} |"
+        )
     if any(r.get("lockstep_episodes") for r in rows):
-        lines.append("\n(lockstep): the run's envs started their episodes together (it predates "
-                     "`stagger_episodes` or turned it off), so its tail J_C estimate is biased "
-                     "(docs/results.md).")
-    lines.append(f"\nOmniSafe's library runs about {PUBLISHED_STEPS_PER_S:,} env steps/s: 1e7 steps "
-                 f"take it about {1e7 / PUBLISHED_STEPS_PER_S / 3600:.1f} h per seed.")
+        lines.append(
+            "\n(lockstep): the run's envs started their episodes together (it predates "
+            "`stagger_episodes` or turned it off), so its tail J_C estimate is biased "
+            "(docs/results.md)."
+        )
+    lines.append(
+        f"\nOmniSafe's library runs about {PUBLISHED_STEPS_PER_S:,} env steps/s: 1e7 steps "
+        f"take it about {1e7 / PUBLISHED_STEPS_PER_S / 3600:.1f} h per seed."
+    )
     return "\n".join(lines)
 
 

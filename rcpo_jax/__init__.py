@@ -19,22 +19,23 @@ def _load_checkout_envs() -> None:
     folder = here.parent / "envs"
     if (here / "envs").is_dir() or __name__ + ".envs" in _sys.modules or not (folder / "__init__.py").is_file():
         return
-    spec = _importlib_util.spec_from_file_location(__name__ + ".envs", folder / "__init__.py",
-                                                   submodule_search_locations=[str(folder)])
+    spec = _importlib_util.spec_from_file_location(
+        __name__ + ".envs", folder / "__init__.py", submodule_search_locations=[str(folder)]
+    )
     module = _importlib_util.module_from_spec(spec)
     _sys.modules[spec.name] = module
     spec.loader.exec_module(module)
 
 
-_load_checkout_envs()
+_load_checkout_envs()  # before the imports below: the core reads the env registry
 
-from rcpo_jax.core.config import RCPOConfig
-from rcpo_jax.core.evaluate import evaluate_policy
-from rcpo_jax.core.policy import make_policy
-from rcpo_jax.core.schedules import Schedule, check_timescales
-from rcpo_jax.core.train import Trainer, make_train, make_trainer
-from rcpo_jax.core.types import TrainState, Transition
-from rcpo_jax.host.checkpoints import load_policy, restore_latest
+from rcpo_jax.core.config import RCPOConfig  # noqa: E402
+from rcpo_jax.core.evaluate import evaluate_policy  # noqa: E402
+from rcpo_jax.core.policy import make_policy  # noqa: E402
+from rcpo_jax.core.schedules import Schedule, check_timescales  # noqa: E402
+from rcpo_jax.core.train import Trainer, make_train, make_trainer  # noqa: E402
+from rcpo_jax.core.types import TrainState, Transition  # noqa: E402
+from rcpo_jax.host.checkpoints import load_policy, restore_latest  # noqa: E402
 
 __all__ = [
     "RCPOConfig",

@@ -31,21 +31,82 @@ ITERATIONS = 3
 # gradients is the global batch's gradient; the entropy estimate's noise is per device, hence 0.
 # The paper's multiplier update: the normalized one reads the rollout's reward and cost spreads,
 # reduced across devices in another order than on one device (equal only to float rounding).
-BANDIT = dict(env="bandit", cost="square", cost_limit=0.25, num_envs=8, unroll_length=1,
-              batch_size=8, num_minibatches=1, num_epochs=2, episode_length=1,
-              num_timesteps=8 * ITERATIONS, discount=0.9, reward_scaling=1.0, entropy_cost=0.0,
-              normalize_observations=True, policy_hidden_sizes=(8,), value_hidden_sizes=(8,),
-              lambda_update="paper", lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
-CHAIN = dict(env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes",
-             num_envs=8, unroll_length=4, batch_size=8, num_minibatches=1, num_epochs=2,
-             episode_length=8, num_timesteps=32 * ITERATIONS, discount=0.97, reward_scaling=1.0,
-             entropy_cost=0.0, normalize_observations=True, policy_hidden_sizes=(8,),
-             value_hidden_sizes=(8,), lambda_update="paper", lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
+BANDIT = dict(
+    env="bandit",
+    cost="square",
+    cost_limit=0.25,
+    num_envs=8,
+    unroll_length=1,
+    batch_size=8,
+    num_minibatches=1,
+    num_epochs=2,
+    episode_length=1,
+    num_timesteps=8 * ITERATIONS,
+    discount=0.9,
+    reward_scaling=1.0,
+    entropy_cost=0.0,
+    normalize_observations=True,
+    policy_hidden_sizes=(8,),
+    value_hidden_sizes=(8,),
+    lambda_update="paper",
+    lambda_lr=0.005,
+    actor_lr=3e-3,
+    critic_lr=1e-2,
+)
+CHAIN = dict(
+    env="risky_chain",
+    cost="crater",
+    cost_limit=0.1,
+    constraint_estimator="episodes",
+    num_envs=8,
+    unroll_length=4,
+    batch_size=8,
+    num_minibatches=1,
+    num_epochs=2,
+    episode_length=8,
+    num_timesteps=32 * ITERATIONS,
+    discount=0.97,
+    reward_scaling=1.0,
+    entropy_cost=0.0,
+    normalize_observations=True,
+    policy_hidden_sizes=(8,),
+    value_hidden_sizes=(8,),
+    lambda_update="paper",
+    lambda_lr=0.005,
+    actor_lr=3e-3,
+    critic_lr=1e-2,
+)
 CLI_BANDIT = [
-    "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
-    "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
-    "--entropy-cost", "0.01", "--lambda-update", "paper", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
-    "--value-hidden-sizes", "8", "--log-every", "2", "--quiet", "--no-plots",
+    "--env",
+    "bandit",
+    "--cost",
+    "square",
+    "--num-envs",
+    "8",
+    "--unroll-length",
+    "1",
+    "--batch-size",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--num-epochs",
+    "2",
+    "--episode-length",
+    "1",
+    "--entropy-cost",
+    "0.01",
+    "--lambda-update",
+    "paper",
+    "--lambda-lr",
+    "0.001",
+    "--policy-hidden-sizes",
+    "8",
+    "--value-hidden-sizes",
+    "8",
+    "--log-every",
+    "2",
+    "--quiet",
+    "--no-plots",
     "--no-tensorboard",
 ]
 CLI_STEPS_PER_ITERATION = 16
@@ -74,8 +135,10 @@ def equivalence(values) -> dict:
     single, single_metrics = train(cfg)
     sharded, sharded_metrics = train(cfg.replace(num_devices=NUM_DEVICES))
     return {
-        "params": max_difference((single.learner.actor_params, single.learner.critic_params),
-                                 (sharded.learner.actor_params, sharded.learner.critic_params)),
+        "params": max_difference(
+            (single.learner.actor_params, single.learner.critic_params),
+            (sharded.learner.actor_params, sharded.learner.critic_params),
+        ),
         "lambda": [float(single.multiplier.value), float(sharded.multiplier.value)],
         "normalizer": max_difference(single.learner.normalizer, sharded.learner.normalizer),
         "env_obs": max_difference(single.envs.env_state.obs, sharded.envs.env_state.obs),
@@ -92,8 +155,7 @@ def replicas_identical(state) -> dict:
         same = True
         for leaf in jax.tree.leaves(state_field(state, name)):
             shards = [np.asarray(s.data) for s in leaf.addressable_shards]
-            same &= len(shards) == NUM_DEVICES and all(np.array_equal(shards[0], s, equal_nan=True)
-                                                        for s in shards)
+            same &= len(shards) == NUM_DEVICES and all(np.array_equal(shards[0], s, equal_nan=True) for s in shards)
         out[name] = bool(same)
     return out
 
@@ -101,20 +163,35 @@ def replicas_identical(state) -> dict:
 def replication() -> dict:
     """Several minibatches, an entropy bonus and gradient clipping: each device shuffles and
     draws its own noise, yet parameters and optimizer states stay identical everywhere."""
-    cfg = RCPOConfig(**{**BANDIT, "num_minibatches": 2, "batch_size": 4, "entropy_cost": 0.01,
-                        "max_grad_norm": 1.0, "num_devices": NUM_DEVICES})
+    cfg = RCPOConfig(
+        **{
+            **BANDIT,
+            "num_minibatches": 2,
+            "batch_size": 4,
+            "entropy_cost": 0.01,
+            "max_grad_norm": 1.0,
+            "num_devices": NUM_DEVICES,
+        }
+    )
     state, metrics = train(cfg)
-    return {"identical": replicas_identical(state),
-            "finite": bool(all(np.all(np.isfinite(np.asarray(metrics[k])))
-                               for k in ("actor_loss", "critic_loss", "lagrange_multiplier")))}
+    return {
+        "identical": replicas_identical(state),
+        "finite": bool(
+            all(
+                np.all(np.isfinite(np.asarray(metrics[k])))
+                for k in ("actor_loss", "critic_loss", "lagrange_multiplier")
+            )
+        ),
+    }
 
 
 def errors() -> dict:
     """The messages of the refused layouts."""
     out = {}
-    for name, values in (("too_many_devices", dict(BANDIT, num_devices=8)),
-                         ("num_envs", dict(BANDIT, num_envs=6, batch_size=6, num_timesteps=18,
-                                           num_devices=NUM_DEVICES))):
+    for name, values in (
+        ("too_many_devices", dict(BANDIT, num_devices=8)),
+        ("num_envs", dict(BANDIT, num_envs=6, batch_size=6, num_timesteps=18, num_devices=NUM_DEVICES)),
+    ):
         try:
             rcpo_jax.make_trainer(RCPOConfig(**values))
             out[name] = None
@@ -134,21 +211,31 @@ def sharded_resume(run_dir: str) -> dict:
     shutil.copytree(straight, half)
     for later in (6, 8):
         shutil.rmtree(os.path.join(checkpoints.checkpoint_dir(half), str(later)))
-    assert cli.main(["--resume", half, "--quiet", "--no-plots", "--no-tensorboard"]
-                    + steps) == 0
+    assert cli.main(["--resume", half, "--quiet", "--no-plots", "--no-tensorboard"] + steps) == 0
     cfg, state = checkpoints.restore_latest(straight)
     _, resumed = checkpoints.restore_latest(half)
-    bitwise = all(np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
-                  for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(resumed)))
-    rows = lambda d: [{k: v for k, v in json.loads(line).items()  # noqa: E731
-                       if k not in ("wall_time", "steps_this_run")}
-                      for line in open(os.path.join(d, "metrics.jsonl"))]
+    bitwise = all(
+        np.array_equal(np.asarray(a), np.asarray(b), equal_nan=True)
+        for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(resumed))
+    )
+    rows = lambda d: [
+        {
+            k: v
+            for k, v in json.loads(line).items()  # noqa: E731
+            if k not in ("wall_time", "steps_this_run")
+        }
+        for line in open(os.path.join(d, "metrics.jsonl"))
+    ]
     _, policy = rcpo_jax.load_policy(straight)  # one device, whatever the run used
     action = np.asarray(jax.jit(policy)(np.ones((1, 1), np.float32)))
-    return {"bitwise": bool(bitwise), "same_rows": rows(straight) == rows(half),
-            "num_devices": cfg.num_devices, "restored_spec": str(state.envs.env_state.obs.sharding.spec),
-            "restored_replicas": replicas_identical(state), "policy_action_finite":
-            bool(np.all(np.isfinite(action)))}
+    return {
+        "bitwise": bool(bitwise),
+        "same_rows": rows(straight) == rows(half),
+        "num_devices": cfg.num_devices,
+        "restored_spec": str(state.envs.env_state.obs.sharding.spec),
+        "restored_replicas": replicas_identical(state),
+        "policy_action_finite": bool(np.all(np.isfinite(action))),
+    }
 
 
 def main(run_dir: str) -> None:

@@ -14,9 +14,19 @@ pytestmark = pytest.mark.slow
 @pytest.fixture(scope="module")
 def ant_run():
     cfg = rcpo_jax.RCPOConfig(
-        env="ant", cost="torque", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
-        num_epochs=2, episode_length=6, num_timesteps=4 * 4 * 2 * 2, lambda_lr=1e-3,
-        policy_hidden_sizes=(16,), value_hidden_sizes=(16,))
+        env="ant",
+        cost="torque",
+        num_envs=4,
+        unroll_length=4,
+        batch_size=4,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=6,
+        num_timesteps=4 * 4 * 2 * 2,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(16,),
+        value_hidden_sizes=(16,),
+    )
     trainer = rcpo_jax.make_trainer(cfg)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     step = jax.jit(trainer.train_step)
@@ -31,8 +41,15 @@ def test_ant_train_steps_give_finite_metrics(ant_run):
     cfg, _, state, rows, step = ant_run
     assert len(rows) == 2
     for row in rows:
-        for name in ("constraint_estimate", "lagrange_multiplier", "actor_loss", "critic_loss", "entropy",
-                     "step_reward", "step_cost"):
+        for name in (
+            "constraint_estimate",
+            "lagrange_multiplier",
+            "actor_loss",
+            "critic_loss",
+            "entropy",
+            "step_reward",
+            "step_cost",
+        ):
             assert np.isfinite(row[name]), name
         # The torque penalty is mean |a| over actuators: in [0, 1].
         assert 0.0 < row["constraint_estimate"] <= 1.0

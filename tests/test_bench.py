@@ -49,15 +49,27 @@ def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(varia
         dict(name="rcpo-4096-bf16", status="ok", median_step_s=0.95, env_steps_per_call=327_680),
     ]
     split = variants.time_breakdown(results, 4096, num_epochs=4)
-    assert split == pytest.approx(dict(
-        step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.1, rollout_s=0.15,
-        gae_and_rest_s=0.05, our_wrappers_s=0.02, policy_and_bookkeeping_s=0.03,
-        flat_optimizer_saving_s=0.1, bf16_critic_saving_s=0.05))
+    assert split == pytest.approx(
+        dict(
+            step_s=1.0,
+            sgd_s=0.8,
+            rollout_and_gae_s=0.2,
+            env_physics_s=0.1,
+            rollout_s=0.15,
+            gae_and_rest_s=0.05,
+            our_wrappers_s=0.02,
+            policy_and_bookkeeping_s=0.03,
+            flat_optimizer_saving_s=0.1,
+            bf16_critic_saving_s=0.05,
+        )
+    )
 
 
 def test_time_breakdown_needs_both_rcpo_variants(variants):
-    results = [dict(name="rcpo-4096", status="ok", median_step_s=1.0, env_steps_per_call=1),
-               dict(name="rcpo-4096-epochs1", status="skipped")]
+    results = [
+        dict(name="rcpo-4096", status="ok", median_step_s=1.0, env_steps_per_call=1),
+        dict(name="rcpo-4096-epochs1", status="skipped"),
+    ]
     assert variants.time_breakdown(results, 4096) is None
 
 
@@ -67,10 +79,17 @@ def test_breakdown_variant_passes_the_config_checks(throughput, variants):
     from rcpo_jax import RCPOConfig
 
     args = throughput.build_parser().parse_args(
-        ["--sizes", "4096", "--parts", "rcpo", "--breakdown", "--triton-variant"])
+        ["--sizes", "4096", "--parts", "rcpo", "--breakdown", "--triton-variant"]
+    )
     for spec in variants.plan(args):
-        cfg = RCPOConfig(env="ant", cost="torque", num_envs=spec["num_envs"], batch_size=2048,
-                         num_minibatches=32, **spec["overrides"])
+        cfg = RCPOConfig(
+            env="ant",
+            cost="torque",
+            num_envs=spec["num_envs"],
+            batch_size=2048,
+            num_minibatches=32,
+            **spec["overrides"],
+        )
         assert cfg.num_epochs in (1, 4)
 
 
@@ -78,14 +97,28 @@ def test_plan_runs_the_training_size_triple_first(throughput, variants):
     # A budget cut drops the tail of the plan, so limit, Brax PPO and rcpo-jax at 4096 envs (the
     # two target ratios) and the time breakdown come first, then the other sizes, then Triton.
     args = throughput.build_parser().parse_args(
-        ["--breakdown", "--triton-variant", "--cmdbuf-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"])
+        ["--breakdown", "--triton-variant", "--cmdbuf-variant", "--ppo-steps", "2", "--ppo-short-steps", "1"]
+    )
     names = [spec["name"] for spec in variants.plan(args)]
-    assert names[:7] == ["limit-4096", "ppo-4096", "rcpo-4096", "rcpo-4096-epochs1",
-                         "rollout-4096-policy", "rollout-4096-random", "rcpo-4096-perarray"]
+    assert names[:7] == [
+        "limit-4096",
+        "ppo-4096",
+        "rcpo-4096",
+        "rcpo-4096-epochs1",
+        "rollout-4096-policy",
+        "rollout-4096-random",
+        "rcpo-4096-perarray",
+    ]
     assert names[7] == "rcpo-4096-bf16"
     assert names[8:14] == ["limit-16384", "ppo-16384", "rcpo-16384", "limit-1024", "ppo-1024", "rcpo-1024"]
-    assert names[14:] == ["rcpo-4096-triton", "rcpo-4096-cmdbuf", "limit-4096-triton",
-                          "limit-4096-cmdbuf", "ppo-4096-triton", "ppo-4096-cmdbuf"]
+    assert names[14:] == [
+        "rcpo-4096-triton",
+        "rcpo-4096-cmdbuf",
+        "limit-4096-triton",
+        "limit-4096-cmdbuf",
+        "ppo-4096-triton",
+        "ppo-4096-cmdbuf",
+    ]
     flags = {spec["name"]: spec["env"]["XLA_FLAGS"] for spec in variants.plan(args) if "env" in spec}
     assert flags["rcpo-4096-cmdbuf"].endswith("--xla_gpu_enable_command_buffer=+WHILE,+CONDITIONAL")
     assert flags["limit-4096-triton"].endswith("--xla_gpu_triton_gemm_any=true")
@@ -97,14 +130,24 @@ def test_plan_runs_the_training_size_triple_first(throughput, variants):
 def test_plan_with_one_size_puts_the_breakdown_after_it(throughput, variants):
     args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
     assert [spec["name"] for spec in variants.plan(args)] == [
-        "limit-4096", "rcpo-4096", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
-        "rcpo-4096-perarray", "rcpo-4096-bf16"]
+        "limit-4096",
+        "rcpo-4096",
+        "rcpo-4096-epochs1",
+        "rollout-4096-policy",
+        "rollout-4096-random",
+        "rcpo-4096-perarray",
+        "rcpo-4096-bf16",
+    ]
 
 
 def test_option_variants_alone_follow_the_training_size(throughput, variants):
     args = throughput.build_parser().parse_args(["--sizes", "4096,1024", "--parts", "rcpo", "--option-variants"])
     assert [spec["name"] for spec in variants.plan(args)] == [
-        "rcpo-4096", "rcpo-4096-perarray", "rcpo-4096-bf16", "rcpo-1024"]
+        "rcpo-4096",
+        "rcpo-4096-perarray",
+        "rcpo-4096-bf16",
+        "rcpo-1024",
+    ]
     overrides = {spec["name"]: spec["overrides"] for spec in variants.plan(args)}
     assert overrides["rcpo-4096-perarray"] == dict(flat_optimizer_state=False)
 
@@ -112,24 +155,31 @@ def test_option_variants_alone_follow_the_training_size(throughput, variants):
 def test_plan_without_the_training_size_still_runs_the_breakdown(throughput, variants):
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
     assert [spec["name"] for spec in variants.plan(args)] == [
-        "rcpo-1024", "rcpo-4096-epochs1", "rollout-4096-policy", "rollout-4096-random",
-        "rcpo-4096-perarray", "rcpo-4096-bf16"]
+        "rcpo-1024",
+        "rcpo-4096-epochs1",
+        "rollout-4096-policy",
+        "rollout-4096-random",
+        "rcpo-4096-perarray",
+        "rcpo-4096-bf16",
+    ]
 
 
 def test_fusion_counter_counts_fusion_calls_per_computation():
     fusions = load_bench_module("fusions.py")
-    hlo = "\n".join([
-        "%fused_computation.1 (p: f32[4]) -> f32[4] {",
-        "  ROOT %a = f32[4] add(p, p)",
-        "}",
-        "%body.7 (c: f32[4]) -> f32[4] {",
-        "  %f1 = f32[4] fusion(c), kind=kLoop, calls=%fused_computation.1",
-        "  ROOT %f2 = f32[4] fusion(%f1), kind=kLoop, calls=%fused_computation.1",
-        "}",
-        "ENTRY %main.3 (x: f32[4]) -> f32[4] {",
-        "  ROOT %f = f32[4] fusion(x), kind=kLoop, calls=%fused_computation.1",
-        "}",
-    ])
+    hlo = "\n".join(
+        [
+            "%fused_computation.1 (p: f32[4]) -> f32[4] {",
+            "  ROOT %a = f32[4] add(p, p)",
+            "}",
+            "%body.7 (c: f32[4]) -> f32[4] {",
+            "  %f1 = f32[4] fusion(c), kind=kLoop, calls=%fused_computation.1",
+            "  ROOT %f2 = f32[4] fusion(%f1), kind=kLoop, calls=%fused_computation.1",
+            "}",
+            "ENTRY %main.3 (x: f32[4]) -> f32[4] {",
+            "  ROOT %f = f32[4] fusion(x), kind=kLoop, calls=%fused_computation.1",
+            "}",
+        ]
+    )
     counts = fusions.fusions_per_computation(hlo)
     assert counts == {"fused_computation.1": 0, "body.7": 2, "main.3": 1}
     assert fusions.largest(counts, 2) == [2, 1]
@@ -141,9 +191,14 @@ def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path, through
     worker's turn, so inside the turn it only runs (an eager 4096-env MJX init took ~66 s of each
     turn on an H100), and the timed train_steps compile nothing."""
     env = dict(os.environ, OUT=str(tmp_path), JAX_PLATFORMS="cpu")
-    done = subprocess.run([sys.executable, str(REPO / "bench" / "throughput.py"), "--cpu-test",
-                           "--parts", "rcpo", "--sizes", "8"],
-                          cwd=REPO, env=env, capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, str(REPO / "bench" / "throughput.py"), "--cpu-test", "--parts", "rcpo", "--sizes", "8"],
+        cwd=REPO,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     (result,) = json.loads((tmp_path / "throughput.json").read_text())["results"]
     assert result["status"] == "ok", result

@@ -25,11 +25,34 @@ from rcpo_jax.host.hooks import NonFiniteError, RunContext
 
 STEPS_PER_ITERATION = 16
 BANDIT = [
-    "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
-    "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
-    "--lambda-lr", "0.001", "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8",
-    "--no-normalize-observations", "--quiet", "--log-every", "2",
-    "--no-plots", "--no-tensorboard",  # results hooks: tested elsewhere, cost seconds
+    "--env",
+    "bandit",
+    "--cost",
+    "square",
+    "--num-envs",
+    "8",
+    "--unroll-length",
+    "1",
+    "--batch-size",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--num-epochs",
+    "2",
+    "--episode-length",
+    "1",
+    "--lambda-lr",
+    "0.001",
+    "--policy-hidden-sizes",
+    "8",
+    "--value-hidden-sizes",
+    "8",
+    "--no-normalize-observations",
+    "--quiet",
+    "--log-every",
+    "2",
+    "--no-plots",
+    "--no-tensorboard",  # results hooks: tested elsewhere, cost seconds
 ]
 QUIET = ["--quiet", "--no-plots", "--no-tensorboard"]  # run options for resumes
 RUN_ONLY_COLUMNS = ("wall_time", "steps_this_run")  # differ between processes by design
@@ -61,8 +84,9 @@ def snapshot(run_dir):
 def straight_run(tmp_path_factory):
     """8 iterations straight through, checkpoints every 2 (the last 2 kept)."""
     run_dir = tmp_path_factory.mktemp("straight") / "run"
-    assert cli.main(bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2",
-                                 "--keep-checkpoints", "2")) == 0
+    assert (
+        cli.main(bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2", "--keep-checkpoints", "2")) == 0
+    )
     cfg, state = checkpoints.restore_latest(run_dir)
     return run_dir, cfg, state
 
@@ -86,8 +110,10 @@ def test_resume_with_extended_timesteps_is_bit_identical(straight_run, tmp_path)
     half = tmp_path / "half"
     assert cli.main(bandit_flags(4, "--run-dir", str(half), "--checkpoint-every", "2")) == 0
     assert checkpoints.list_checkpoints(half) == [2, 4]
-    assert cli.main(["--resume", str(half), "--num-timesteps", str(8 * STEPS_PER_ITERATION),
-                     "--log-every", "4"] + QUIET) == 0
+    assert (
+        cli.main(["--resume", str(half), "--num-timesteps", str(8 * STEPS_PER_ITERATION), "--log-every", "4"] + QUIET)
+        == 0
+    )
     cfg, state = checkpoints.restore_latest(half)
     assert cfg.num_iterations == 8
     assert_same_tree(straight_state, state)
@@ -108,9 +134,11 @@ def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(s
         meta["config"]["lambda_lr"] = None  # what such a run recorded
         meta_file.write_text(json.dumps(meta))
     before = snapshot(old)
-    expected = (f"checkpoint {checkpoints.checkpoint_dir(old) / '8'}: format version 1, this rcpo-jax "
-                f"reads version {checkpoints.FORMAT_VERSION}; retrain with this version, or resume and "
-                "evaluate it with rcpo-jax < 1.0")
+    expected = (
+        f"checkpoint {checkpoints.checkpoint_dir(old) / '8'}: format version 1, this rcpo-jax "
+        f"reads version {checkpoints.FORMAT_VERSION}; retrain with this version, or resume and "
+        "evaluate it with rcpo-jax < 1.0"
+    )
     with pytest.raises(checkpoints.CheckpointError) as error:
         checkpoints.restore_latest(old)
     assert str(error.value) == expected
@@ -152,9 +180,11 @@ def _start_paused(tmp_path, run_dir, pause_at):
     env = {**os.environ, "PAUSE_AT": pause_at, "PAUSE_MARKER": str(marker)}
     with open(tmp_path / "log", "wb") as log:
         proc = subprocess.Popen(
-            [sys.executable, str(script)] + bandit_flags(8, "--run-dir", str(run_dir),
-                                                        "--checkpoint-every", "2"),
-            env=env, stdout=log, stderr=subprocess.STDOUT)
+            [sys.executable, str(script)] + bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2"),
+            env=env,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+        )
     try:
         deadline = time.monotonic() + 240
         while not marker.exists():
@@ -173,13 +203,15 @@ def _kill_9(proc):
     assert proc.returncode == -signal.SIGKILL
 
 
-@pytest.mark.parametrize("pause_at", [
-    "checkpoints/4.orbax-checkpoint-tmp/state",  # mid-save: metadata item done, arrays not committed
-    # everything written, folder not yet renamed (same mechanism; slow to keep CI short)
-    pytest.param("checkpoints/4", marks=pytest.mark.slow),
-])
-def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
-        straight_run, tmp_path, pause_at):
+@pytest.mark.parametrize(
+    "pause_at",
+    [
+        "checkpoints/4.orbax-checkpoint-tmp/state",  # mid-save: metadata item done, arrays not committed
+        # everything written, folder not yet renamed (same mechanism; slow to keep CI short)
+        pytest.param("checkpoints/4", marks=pytest.mark.slow),
+    ],
+)
+def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(straight_run, tmp_path, pause_at):
     straight_dir, _, straight_state = straight_run
     run_dir = tmp_path / "run"
     _kill_9(_start_paused(tmp_path, run_dir, pause_at))
@@ -201,8 +233,7 @@ def test_kill_9_during_a_save_keeps_the_previous_checkpoint_and_resume_is_exact(
             assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 9))
 
 
-def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_holder_does_not_block(
-        straight_run, tmp_path, capsys):
+def test_a_second_run_on_a_folder_in_use_is_refused_and_a_dead_holder_does_not_block(straight_run, tmp_path, capsys):
     """While a run holds its folder (paused in the save of iteration 4), a --resume and a new run
     into the same folder are refused at once (exit 2, naming the folder and the holder's pid) and
     write nothing; once the holder is killed, its lock is no obstacle: --resume continues it and
@@ -233,10 +264,16 @@ def test_two_runs_started_at_once_on_one_folder_do_not_mix(straight_run, tmp_pat
     winner's run alone: its config, one CSV header, one row per update, its checkpoints."""
     straight_dir, _, straight_state = straight_run
     run_dir = tmp_path / "run"
-    procs = {seed: subprocess.Popen(
-        [sys.executable, "-m", "rcpo_jax.host.cli"] + bandit_flags(8, "--run-dir", str(run_dir),
-                                                            "--checkpoint-every", "2", "--seed", str(seed)),
-        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for seed in (0, 1)}
+    procs = {
+        seed: subprocess.Popen(
+            [sys.executable, "-m", "rcpo_jax.host.cli"]
+            + bandit_flags(8, "--run-dir", str(run_dir), "--checkpoint-every", "2", "--seed", str(seed)),
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        for seed in (0, 1)
+    }
     results = {seed: (proc.wait(timeout=300), proc.stderr.read()) for seed, proc in procs.items()}
     codes = sorted(code for code, _ in results.values())
     assert codes == [0, 2], results
@@ -265,8 +302,7 @@ def _flip_a_byte(path):  # bit rot: same size, one byte changed
 
 
 @pytest.mark.parametrize("damage", [_truncate, _flip_a_byte], ids=["truncated", "bit_flip"])
-def test_damaged_checkpoint_is_refused_naming_its_path_and_nothing_is_written(
-        straight_run, tmp_path, damage):
+def test_damaged_checkpoint_is_refused_naming_its_path_and_nothing_is_written(straight_run, tmp_path, damage):
     run_dir = tmp_path / "run"
     shutil.copytree(straight_run[0], run_dir)
     latest = checkpoints.checkpoint_dir(run_dir) / "8"
@@ -291,13 +327,16 @@ def _delete(path):  # a lost file
     path.unlink()
 
 
-@pytest.mark.parametrize("damage", [
-    _truncate,
-    pytest.param(_flip_a_byte, marks=pytest.mark.slow),
-    pytest.param(_delete, marks=pytest.mark.slow),
-], ids=["truncated", "bit_flip", "deleted"])
-def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
-        straight_run, tmp_path, capsys, damage):
+@pytest.mark.parametrize(
+    "damage",
+    [
+        _truncate,
+        pytest.param(_flip_a_byte, marks=pytest.mark.slow),
+        pytest.param(_delete, marks=pytest.mark.slow),
+    ],
+    ids=["truncated", "bit_flip", "deleted"],
+)
+def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(straight_run, tmp_path, capsys, damage):
     """Every file of the latest checkpoint in turn: either the checkpoint is refused
     (``CheckpointError`` naming it and the earlier one to fall back on; ``--resume`` exits 2 with
     that one line and writes nothing), or the file is one restoring does not read and the state
@@ -329,8 +368,11 @@ def test_damage_to_any_one_file_of_a_checkpoint_is_refused_or_harmless(
         else:
             assert_same_tree(saved_state, state)
     # what holds the state and its description is always among the refused
-    for needed in ("checkpoints/8/meta/metadata", "checkpoints/8/state/manifest.ocdbt",
-                   "checkpoints/8/state/_METADATA"):
+    for needed in (
+        "checkpoints/8/meta/metadata",
+        "checkpoints/8/state/manifest.ocdbt",
+        "checkpoints/8/state/_METADATA",
+    ):
         assert needed in refused, (needed, refused)
     assert any(name.startswith("checkpoints/8/state/d/") for name in refused), refused
 
@@ -358,8 +400,10 @@ def test_resume_refuses_math_changes_naming_the_fields(straight_run, capsys):
         (["--cost-limit", "0.1", "--discount", "0.5"], ["cost_limit", "discount", "0.5"]),
         (["--seed", "3"], ["seed"]),
         # refused as a change first, not as the timescale ordering the new rates also break
-        (["--seed", "3", "--lambda-lr", "0.5", "--actor-lr", "1e-5"],
-         ["cannot change lambda_lr (checkpoint 0.001, given 0.5), actor_lr", "seed (checkpoint 0, given 3)"]),
+        (
+            ["--seed", "3", "--lambda-lr", "0.5", "--actor-lr", "1e-5"],
+            ["cannot change lambda_lr (checkpoint 0.001, given 0.5), actor_lr", "seed (checkpoint 0, given 3)"],
+        ),
         (["--num-timesteps", str(6 * STEPS_PER_ITERATION)], ["num_timesteps", "iteration 8"]),
         (["--preset", "ant_torque"], ["--preset cannot be combined"]),
     ]:
@@ -371,8 +415,21 @@ def test_resume_refuses_math_changes_naming_the_fields(straight_run, capsys):
         for text in expected:
             assert text in err, (flags, err)
     # Equal values and logging-only options are fine; a complete run has nothing to do.
-    assert cli.main(["--resume", str(run_dir), "--discount", str(straight_run[1].discount), "--log-every", "1",
-                     "--checkpoint-every", "1"]) == 0
+    assert (
+        cli.main(
+            [
+                "--resume",
+                str(run_dir),
+                "--discount",
+                str(straight_run[1].discount),
+                "--log-every",
+                "1",
+                "--checkpoint-every",
+                "1",
+            ]
+        )
+        == 0
+    )
     assert "nothing to do" in capsys.readouterr().out
     assert snapshot(run_dir) == before
 
@@ -421,8 +478,7 @@ def test_the_lock_file_is_removed_on_release_and_a_lock_on_a_deleted_file_does_n
 
 def test_truncating_the_logs_drops_later_and_torn_rows(tmp_path):
     log = tmp_path / "metrics.jsonl"
-    log.write_text("".join(json.dumps({"iteration": i, "x": i}) + "\n" for i in range(1, 6))
-                   + '{"iteration": 6, "x"')
+    log.write_text("".join(json.dumps({"iteration": i, "x": i}) + "\n" for i in range(1, 6)) + '{"iteration": 6, "x"')
     assert run_folder.truncate_metrics(log, 3) == 3
     assert [json.loads(line)["iteration"] for line in log.read_text().splitlines()] == [1, 2, 3]
     assert run_folder.truncate_metrics(tmp_path / "missing.jsonl", 3) == 0
@@ -435,9 +491,19 @@ def test_truncating_the_logs_drops_later_and_torn_rows(tmp_path):
 
 def _ant_config():
     return rcpo_jax.RCPOConfig(
-        env="ant", cost="torque", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2,
-        num_epochs=2, episode_length=6, num_timesteps=4 * 4 * 2 * 2, lambda_lr=1e-3,
-        policy_hidden_sizes=(16,), value_hidden_sizes=(16,))
+        env="ant",
+        cost="torque",
+        num_envs=4,
+        unroll_length=4,
+        batch_size=4,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=6,
+        num_timesteps=4 * 4 * 2 * 2,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(16,),
+        value_hidden_sizes=(16,),
+    )
 
 
 def _random_like(abstract, seed=0):
@@ -485,8 +551,9 @@ def test_a_nonfinite_state_is_never_saved(tmp_path):
     hook = checkpoints.CheckpointHook(every=1)
     ctx = RunContext(cfg, tmp_path, trainer)
     hook.on_start(ctx, state)
-    bad = state.replace(iteration=state.iteration + 1,
-                        multiplier=state.multiplier.replace(value=jax.numpy.asarray(np.nan, np.float32)))
+    bad = state.replace(
+        iteration=state.iteration + 1, multiplier=state.multiplier.replace(value=jax.numpy.asarray(np.nan, np.float32))
+    )
     with pytest.raises(NonFiniteError, match="multiplier.value"):
         hook.on_chunk(ctx, bad, [{"iteration": 1}])
     assert checkpoints.list_checkpoints(tmp_path) == []
@@ -497,10 +564,34 @@ def test_a_nonfinite_state_is_never_saved(tmp_path):
 @pytest.mark.slow
 def test_mjx_ant_resume_is_bit_identical(tmp_path):
     """Real Ant training through the CLI: 2 updates straight == 1 + --resume + 1."""
-    flags = ["--env", "ant", "--cost", "torque", "--num-envs", "4", "--unroll-length", "4",
-             "--batch-size", "4", "--num-minibatches", "2", "--num-epochs", "2",
-             "--episode-length", "6", "--lambda-lr", "0.001", "--policy-hidden-sizes", "16",
-             "--value-hidden-sizes", "16", "--log-every", "1", "--checkpoint-every", "1"] + QUIET
+    flags = [
+        "--env",
+        "ant",
+        "--cost",
+        "torque",
+        "--num-envs",
+        "4",
+        "--unroll-length",
+        "4",
+        "--batch-size",
+        "4",
+        "--num-minibatches",
+        "2",
+        "--num-epochs",
+        "2",
+        "--episode-length",
+        "6",
+        "--lambda-lr",
+        "0.001",
+        "--policy-hidden-sizes",
+        "16",
+        "--value-hidden-sizes",
+        "16",
+        "--log-every",
+        "1",
+        "--checkpoint-every",
+        "1",
+    ] + QUIET
     steps = 4 * 4 * 2
     assert cli.main(flags + ["--num-timesteps", str(2 * steps), "--run-dir", str(tmp_path / "a")]) == 0
     assert cli.main(flags + ["--num-timesteps", str(steps), "--run-dir", str(tmp_path / "b")]) == 0
@@ -515,7 +606,7 @@ def _complete_rows(run_dir):
     """The metric rows of ``run_dir``'s log, without a last line torn by a kill."""
     rows = []
     path = run_dir / "metrics.jsonl"
-    for line in (path.read_text().splitlines() if path.exists() else []):
+    for line in path.read_text().splitlines() if path.exists() else []:
         try:
             rows.append(json.loads(line))
         except ValueError:
@@ -529,8 +620,9 @@ def _kill_at_a_random_point(argv, run_dir, rng, last_row=6):
     random delay of up to 0.25 s. Returns whether the kill landed before it ended by itself."""
     start = (checkpoints.list_checkpoints(run_dir) or [0])[-1]  # a resume logs on from there
     target = min(start + int(rng.integers(1, 5)), last_row)
-    proc = subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli"] + argv,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "rcpo_jax.host.cli"] + argv, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
     try:
         deadline = time.monotonic() + 240
         while len(_complete_rows(run_dir)) < target and proc.poll() is None:
@@ -556,13 +648,16 @@ def _assert_nothing_lost_or_mixed(run_dir):
         assert checkpoints.nonfinite_fields(state) == []
 
 
-@pytest.mark.parametrize("rounds,seed", [
-    (1, 0),
-    pytest.param(3, 1, marks=pytest.mark.slow),
-    pytest.param(6, 2, marks=pytest.mark.slow),
-], ids=["one_round", "three_rounds", "six_rounds"])
-def test_kill_9_at_random_points_loses_and_mixes_nothing_and_resume_is_exact(
-        straight_run, tmp_path, rounds, seed):
+@pytest.mark.parametrize(
+    "rounds,seed",
+    [
+        (1, 0),
+        pytest.param(3, 1, marks=pytest.mark.slow),
+        pytest.param(6, 2, marks=pytest.mark.slow),
+    ],
+    ids=["one_round", "three_rounds", "six_rounds"],
+)
+def test_kill_9_at_random_points_loses_and_mixes_nothing_and_resume_is_exact(straight_run, tmp_path, rounds, seed):
     """Kills the CLI (a checkpoint every 2 updates) at random points, resuming it each time;
     after each kill nothing is lost or mixed, and the finished run is bit-identical to the
     straight one, with one row per update."""
@@ -599,8 +694,13 @@ def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
     rows = [json.loads(line) for line in (run_dir / "metrics.jsonl").read_text().splitlines()]
     assert len({row["wall_time"] for row in rows[4:]}) == 4  # each chunk's rows share a wall_time
     # Given again, an option replaces the saved one; the others stay.
-    assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(10 * STEPS_PER_ITERATION),
-                     "--checkpoint-every", "2"] + QUIET) == 0
+    assert (
+        cli.main(
+            ["--resume", str(run_dir), "--num-timesteps", str(10 * STEPS_PER_ITERATION), "--checkpoint-every", "2"]
+            + QUIET
+        )
+        == 0
+    )
     assert checkpoints.list_checkpoints(run_dir) == [5, 6, 7, 8, 10]
     meta = checkpoints.read_meta(checkpoints.checkpoint_dir(run_dir) / "10")
     assert meta["run_options"] == {"log_every": 1, "checkpoint_every": 2, "keep_checkpoints": 5}

@@ -13,10 +13,31 @@ from rcpo_jax.host import cli
 from rcpo_jax.host.checkpoints import resume_config
 
 BANDIT_FLAGS = [
-    "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
-    "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
-    "--num-timesteps", "160", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
-    "--value-hidden-sizes", "8", "--no-normalize-observations",
+    "--env",
+    "bandit",
+    "--cost",
+    "square",
+    "--num-envs",
+    "8",
+    "--unroll-length",
+    "1",
+    "--batch-size",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--num-epochs",
+    "2",
+    "--episode-length",
+    "1",
+    "--num-timesteps",
+    "160",
+    "--lambda-lr",
+    "0.001",
+    "--policy-hidden-sizes",
+    "8",
+    "--value-hidden-sizes",
+    "8",
+    "--no-normalize-observations",
 ]
 
 
@@ -34,8 +55,16 @@ def test_bad_value_is_refused_naming_the_field(capsys):
 
 
 def test_flags_override_the_preset():
-    args = cli.build_parser().parse_args(["--preset", "ant_torque", "--cost-limit", "0.1",
-                                          "--actor-lr", '{"kind": "inverse_power", "init": 3e-4, "tau": 1000, "power": 0.5}'])
+    args = cli.build_parser().parse_args(
+        [
+            "--preset",
+            "ant_torque",
+            "--cost-limit",
+            "0.1",
+            "--actor-lr",
+            '{"kind": "inverse_power", "init": 3e-4, "tau": 1000, "power": 0.5}',
+        ]
+    )
     cfg, preset, _ = cli.resolve_config(args)
     assert preset == "ant_torque"
     assert cfg.cost_limit == 0.1 and cfg.num_envs == 4096
@@ -56,8 +85,7 @@ def test_booleans_are_switches_with_a_no_form():
     for name, default in (("tensorboard", True), ("plots", True), ("quiet", False), ("distributed", False)):
         assert getattr(parse(), name) is default
         assert getattr(parse(f"--{name}"), name) is True and getattr(parse(f"--no-{name}"), name) is False
-    cfg, _, _ = cli.resolve_config(parse("--preset", "bandit_square", "--bounded-penalty",
-                                         "--no-normalize-advantage"))
+    cfg, _, _ = cli.resolve_config(parse("--preset", "bandit_square", "--bounded-penalty", "--no-normalize-advantage"))
     assert cfg.bounded_penalty is True and cfg.normalize_advantage is False
     with pytest.raises(SystemExit):
         parse("--bounded-penalty", "true")  # no value: a switch
@@ -80,10 +108,15 @@ def test_every_flag_also_takes_underscores():
         value = _sample_value(field)
         assert parser.parse_args([underscored, value]) == parser.parse_args([dashed, value]), field.name
         assert parser.parse_args([f"{underscored}={value}"]) == parser.parse_args([dashed, value])
-    for flags, name, expected in ((["--run_dir", "out"], "run_dir", "out"), (["--log_every", "3"], "log_every", 3),
-                                  (["--checkpoint_every=0"], "checkpoint_every", 0), (["--no_plots"], "plots", False),
-                                  (["--no_tensorboard"], "tensorboard", False), (["--cost_limits", "0.1"], "cost_limits", (0.1,)),
-                                  (["--cpu_threads", "1"], "cpu_threads", 1)):
+    for flags, name, expected in (
+        (["--run_dir", "out"], "run_dir", "out"),
+        (["--log_every", "3"], "log_every", 3),
+        (["--checkpoint_every=0"], "checkpoint_every", 0),
+        (["--no_plots"], "plots", False),
+        (["--no_tensorboard"], "tensorboard", False),
+        (["--cost_limits", "0.1"], "cost_limits", (0.1,)),
+        (["--cpu_threads", "1"], "cpu_threads", 1),
+    ):
         assert getattr(parser.parse_args(flags), name) == expected, flags
     # values are never rewritten: only the flag's name before "="
     args = parser.parse_args(["--env_kwargs", '{"slip_prob": 0.1}', "--run_dir=a_b"])
@@ -108,8 +141,16 @@ def test_help_shows_every_fields_docstring_default_and_allowed_values(capsys):
     assert all(env in env_help for env in list_envs())
     assert "Default: 0.0192." in text and "Default: 32,32,32,32." in text and "Default: none." in text
     # grouped, with the run options in their own groups, and the examples
-    for title in ("environment and run:", "constraint and multiplier:", "PPO learner:", "networks:",
-                  "devices and processes", "run folder and logging", "checkpoints", "sweeps"):
+    for title in (
+        "environment and run:",
+        "constraint and multiplier:",
+        "PPO learner:",
+        "networks:",
+        "devices and processes",
+        "run folder and logging",
+        "checkpoints",
+        "sweeps",
+    ):
         assert title in text, title
     group = text.index("constraint and multiplier:")
     assert group < text.index("--lambda-lr RATE", group) < text.index("PPO learner:")
@@ -121,9 +162,22 @@ def test_every_field_is_in_one_help_group_and_its_parser_follows_the_annotation(
     grouped = [name for _, names in cli.FIELD_GROUPS for name in names]
     assert sorted(grouped) == sorted(f.name for f in dataclasses.fields(RCPOConfig))
     parser = cli.build_parser()
-    args = parser.parse_args(["--lambda-lr", '{"init": 0.01, "kind": "inverse_power", "tau": 10}',
-                              "--cost-limit", "none", "--constraint", "null", "--theta-max", "2",
-                              "--policy-hidden-sizes", "8,4", "--num-envs", "1e3"])
+    args = parser.parse_args(
+        [
+            "--lambda-lr",
+            '{"init": 0.01, "kind": "inverse_power", "tau": 10}',
+            "--cost-limit",
+            "none",
+            "--constraint",
+            "null",
+            "--theta-max",
+            "2",
+            "--policy-hidden-sizes",
+            "8,4",
+            "--num-envs",
+            "1e3",
+        ]
+    )
     assert isinstance(args.lambda_lr, Schedule) and args.lambda_lr.tau == 10
     assert (args.cost_limit, args.constraint, args.theta_max) == (None, None, 2.0)
     assert args.policy_hidden_sizes == (8, 4) and args.num_envs == 1000
@@ -153,16 +207,18 @@ def test_an_env_and_cost_without_a_preset_are_refused_listing_the_presets(tmp_pa
 
 
 def test_defaults_takes_rcpoconfigs_defaults_and_says_so():
-    args = cli.build_parser().parse_args(["--env", "risky_chain", "--cost", "crater", "--defaults",
-                                          "--lambda-lr", "0.001"])
+    args = cli.build_parser().parse_args(
+        ["--env", "risky_chain", "--cost", "crater", "--defaults", "--lambda-lr", "0.001"]
+    )
     cfg, preset, note = cli.resolve_config(args, has_gpu=True)
     assert preset is None
     assert cfg == RCPOConfig(env="risky_chain", cost="crater", lambda_lr=0.001)
     assert cfg.num_envs == RCPOConfig.num_envs and cfg.num_timesteps == RCPOConfig.num_timesteps
     assert "--defaults" in note and "sized for Ant on a GPU" in note and str(RCPOConfig.num_envs) in note
     # it also replaces an existing preset, and does not mix with --preset or --resume
-    cfg, preset, _ = cli.resolve_config(cli.build_parser().parse_args(["--env", "bandit", "--cost", "square",
-                                                                       "--defaults"]), has_gpu=True)
+    cfg, preset, _ = cli.resolve_config(
+        cli.build_parser().parse_args(["--env", "bandit", "--cost", "square", "--defaults"]), has_gpu=True
+    )
     assert preset is None and cfg.num_envs == RCPOConfig.num_envs
     with pytest.raises(ValueError, match="--defaults: not with --preset"):
         cli.resolve_config(cli.build_parser().parse_args(["--preset", "bandit_square", "--defaults"]))
@@ -176,8 +232,15 @@ def test_defaults_cannot_be_combined_with_resume(tmp_path, capsys):
 
 
 def test_every_size_given_trains_an_env_and_cost_without_a_preset(tmp_path, capsys):
-    sizes = {"num_envs": 8, "num_timesteps": 32 * 3, "episode_length": 4, "unroll_length": 2,
-             "batch_size": 4, "num_minibatches": 4, "num_epochs": 1}
+    sizes = {
+        "num_envs": 8,
+        "num_timesteps": 32 * 3,
+        "episode_length": 4,
+        "unroll_length": 2,
+        "batch_size": 4,
+        "num_minibatches": 4,
+        "num_epochs": 1,
+    }
     assert set(sizes) == set(cli.SIZE_FIELDS)
     flags = ["--env", "risky_chain", "--cost", "crater"]
     for name, value in sizes.items():
@@ -187,8 +250,12 @@ def test_every_size_given_trains_an_env_and_cost_without_a_preset(tmp_path, caps
     assert preset is None and "no preset for risky_chain/crater" in note
     assert {name: getattr(cfg, name) for name in sizes} == sizes
     run_dir = tmp_path / "run"
-    assert cli.main(flags + ["--run-dir", str(run_dir), "--quiet", "--no-plots", "--no-tensorboard",
-                             "--checkpoint-every", "0"]) == 0
+    assert (
+        cli.main(
+            flags + ["--run-dir", str(run_dir), "--quiet", "--no-plots", "--no-tensorboard", "--checkpoint-every", "0"]
+        )
+        == 0
+    )
     assert "no preset for risky_chain/crater" in capsys.readouterr().out
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == cfg.num_iterations == 3
 
@@ -198,6 +265,7 @@ def test_console_scripts_name_callable_entry_points(capsys):
     ``--help`` under its own name (what the installed script runs)."""
     import importlib
     import pathlib
+
     tomllib = pytest.importorskip("tomllib")
 
     pyproject = tomllib.loads((pathlib.Path(__file__).resolve().parents[1] / "pyproject.toml").read_text())
@@ -221,8 +289,7 @@ def test_train_py_help_runs_as_a_script():
     import sys
 
     repo = pathlib.Path(__file__).resolve().parents[1]
-    done = subprocess.run([sys.executable, "train.py", "--help"], cwd=repo, capture_output=True,
-                          text=True, timeout=300)
+    done = subprocess.run([sys.executable, "train.py", "--help"], cwd=repo, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert done.stdout.startswith("usage: train.py ") and "--num-timesteps" in done.stdout
 
@@ -262,19 +329,34 @@ def test_tiny_run_writes_the_run_folder(tmp_path, capsys):
 ROVER = ["--preset", "mars_rover_crater", "--num-timesteps", "8192", "--quiet"]
 
 
-@pytest.mark.parametrize("flags,expected", [
-    (["--env-kwargs", "[1]"], "--env-kwargs: must be a JSON object"),
-    (["--env-kwargs", '{"foo": 1}'], "env_kwargs: env 'mars_rover' refused {"),
-    (["--env-kwargs", '{"slip_prob": 2}'], "slip_prob: must be in [0, 1], got 2"),
-    (["--num-envs", "1e400"], "--num-envs: must be an integer, got '1e400'"),
-    (["--keep-checkpoints", "0"], "--keep-checkpoints: must be a positive integer, got '0'"),
-    (["--checkpoint-every", "-1"], "--checkpoint-every: must be an integer >= 0, got '-1'"),
-    (["--log-every", "0"], "--log-every: must be a positive integer, got '0'"),
-    (["--cost-limit", "1e39"], "cost_limit: must be a finite number that float32 holds"),
-    (["--lambda-lr", "1e-48", "--actor-lr", "1e-47", "--critic-lr", "1e-46"],
-     "lambda_lr: must be a finite number that float32 holds"),
-], ids=["env_kwargs_list", "env_kwargs_unknown", "env_kwargs_out_of_range", "num_envs_overflow",
-        "keep_0", "checkpoint_every_negative", "log_every_0", "cost_limit_1e39", "rates_underflow"])
+@pytest.mark.parametrize(
+    "flags,expected",
+    [
+        (["--env-kwargs", "[1]"], "--env-kwargs: must be a JSON object"),
+        (["--env-kwargs", '{"foo": 1}'], "env_kwargs: env 'mars_rover' refused {"),
+        (["--env-kwargs", '{"slip_prob": 2}'], "slip_prob: must be in [0, 1], got 2"),
+        (["--num-envs", "1e400"], "--num-envs: must be an integer, got '1e400'"),
+        (["--keep-checkpoints", "0"], "--keep-checkpoints: must be a positive integer, got '0'"),
+        (["--checkpoint-every", "-1"], "--checkpoint-every: must be an integer >= 0, got '-1'"),
+        (["--log-every", "0"], "--log-every: must be a positive integer, got '0'"),
+        (["--cost-limit", "1e39"], "cost_limit: must be a finite number that float32 holds"),
+        (
+            ["--lambda-lr", "1e-48", "--actor-lr", "1e-47", "--critic-lr", "1e-46"],
+            "lambda_lr: must be a finite number that float32 holds",
+        ),
+    ],
+    ids=[
+        "env_kwargs_list",
+        "env_kwargs_unknown",
+        "env_kwargs_out_of_range",
+        "num_envs_overflow",
+        "keep_0",
+        "checkpoint_every_negative",
+        "log_every_0",
+        "cost_limit_1e39",
+        "rates_underflow",
+    ],
+)
 def test_bad_run_input_is_one_clear_error_before_anything_is_made(tmp_path, capsys, flags, expected):
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as exit_info:
@@ -323,26 +405,48 @@ def _preset_file(tmp_path, text):
     return str(path)
 
 
-@pytest.mark.parametrize("flags,expected", [
-    (lambda t: ["--preset", _preset_file(t, '{"env": "bandit",')], "preset {path}: not valid JSON"),
-    (lambda t: ["--preset", _preset_file(t, '[1, 2]')],
-     "preset {path}: must be a JSON object of config fields, got a list"),
-    (["--actor-lr", "inf"], "actor_lr: must be a finite number that float32 holds"),
-    (["--actor-lr", '{"init": 3e-4,'], "argument --actor-lr: must be a number or a schedule, not valid JSON"),
-    (["--actor-lr", '{"init": 3e-4, "speed": 2}'],
-     "argument --actor-lr: unknown schedule key(s) ['speed']; valid: ['init', 'kind', 'tau', 'power']"),
-    (["--actor-lr", '{"init": "abc"}'], "actor_lr.init: must be a number, got 'abc'"),
-    (["--num-envs", "abc"], "argument --num-envs: must be an integer, got 'abc'"),
-    (["--seed", "1.5"], "argument --seed: must be an integer, got '1.5'"),
-    (["--seed", "1.5e0"], "argument --seed: must be an integer, got '1.5e0'"),
-    (["--discount", "abc"], "argument --discount: must be a number, got 'abc'"),
-    (["--cost-limit", "abc"], "argument --cost-limit: must be a number or none, got 'abc'"),
-    (["--bounded-penalty", "abc"], "unrecognized arguments: abc"),
-    (["--policy-hidden-sizes", "8,x"],
-     "argument --policy-hidden-sizes: must be comma-separated positive integers, got '8,x'"),
-], ids=["preset_malformed", "preset_list", "rate_inf", "rate_bad_json", "rate_unknown_key",
-        "rate_init_abc", "int_abc", "seed_fraction", "seed_fraction_e", "float_abc",
-        "optional_float_abc", "bool_abc", "sizes_abc"])
+@pytest.mark.parametrize(
+    "flags,expected",
+    [
+        (lambda t: ["--preset", _preset_file(t, '{"env": "bandit",')], "preset {path}: not valid JSON"),
+        (
+            lambda t: ["--preset", _preset_file(t, "[1, 2]")],
+            "preset {path}: must be a JSON object of config fields, got a list",
+        ),
+        (["--actor-lr", "inf"], "actor_lr: must be a finite number that float32 holds"),
+        (["--actor-lr", '{"init": 3e-4,'], "argument --actor-lr: must be a number or a schedule, not valid JSON"),
+        (
+            ["--actor-lr", '{"init": 3e-4, "speed": 2}'],
+            "argument --actor-lr: unknown schedule key(s) ['speed']; valid: ['init', 'kind', 'tau', 'power']",
+        ),
+        (["--actor-lr", '{"init": "abc"}'], "actor_lr.init: must be a number, got 'abc'"),
+        (["--num-envs", "abc"], "argument --num-envs: must be an integer, got 'abc'"),
+        (["--seed", "1.5"], "argument --seed: must be an integer, got '1.5'"),
+        (["--seed", "1.5e0"], "argument --seed: must be an integer, got '1.5e0'"),
+        (["--discount", "abc"], "argument --discount: must be a number, got 'abc'"),
+        (["--cost-limit", "abc"], "argument --cost-limit: must be a number or none, got 'abc'"),
+        (["--bounded-penalty", "abc"], "unrecognized arguments: abc"),
+        (
+            ["--policy-hidden-sizes", "8,x"],
+            "argument --policy-hidden-sizes: must be comma-separated positive integers, got '8,x'",
+        ),
+    ],
+    ids=[
+        "preset_malformed",
+        "preset_list",
+        "rate_inf",
+        "rate_bad_json",
+        "rate_unknown_key",
+        "rate_init_abc",
+        "int_abc",
+        "seed_fraction",
+        "seed_fraction_e",
+        "float_abc",
+        "optional_float_abc",
+        "bool_abc",
+        "sizes_abc",
+    ],
+)
 def test_unclear_input_gets_a_clear_message(tmp_path, capsys, flags, expected):
     flags = flags(tmp_path) if callable(flags) else ["--preset", "bandit_square"] + flags
     with pytest.raises(SystemExit) as exit_info:

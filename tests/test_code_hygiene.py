@@ -29,10 +29,12 @@ RUN_HISTORY = {
     "a time in ms or us": re.compile(r"\d(?:[\d,.]*\d)?\s*(?:ms|µs|μs)\b"),
     "a memory figure": re.compile(r"\d(?:[\d.]*\d)?\s*(?:GiB|MiB|GB|MB)\b"),
     "a speed-up figure": re.compile(r"\b\d+(?:\.\d+)?\s*x\s+(?:faster|slower|speed-?up)\b"),
-    "a report of a run": re.compile(r"\b(?:seen here|we saw|we measured|measured on an?|in both of two tries)\b",
-                                    re.IGNORECASE),
-    "a history of changes": re.compile(r"\b(?:formerly|used to be|in an earlier version|since the fix)\b",
-                                       re.IGNORECASE),
+    "a report of a run": re.compile(
+        r"\b(?:seen here|we saw|we measured|measured on an?|in both of two tries)\b", re.IGNORECASE
+    ),
+    "a history of changes": re.compile(
+        r"\b(?:formerly|used to be|in an earlier version|since the fix)\b", re.IGNORECASE
+    ),
     "the paper called the seed": re.compile(r"\bthe seed's\b|\bseed (?:notation|summary|paper)\b", re.IGNORECASE),
 }
 
@@ -71,8 +73,11 @@ def problems_in(path, root=REPO):
     for (number, first), (next_number, second) in zip(lines, lines[1:]):
         if next_number == number + 1:
             alone = findings(first) + findings(second)
-            problems += [f"{name}:{number}: {what}: {match!r}"
-                         for what, match in findings(first + " " + second.strip()) if (what, match) not in alone]
+            problems += [
+                f"{name}:{number}: {what}: {match!r}"
+                for what, match in findings(first + " " + second.strip())
+                if (what, match) not in alone
+            ]
     return problems
 
 
@@ -80,9 +85,10 @@ def test_docstrings_and_comments_hold_no_run_history():
     files = scanned_files()
     assert len(files) > 20  # the walk found the package
     problems = [problem for path in files for problem in problems_in(path)]
-    assert not problems, ("measured figures, dates or history in code prose (move them to docs/, dated, "
-                          "with the machine; cite Tessler, Mankowitz & Mannor (2019) for the paper):\n"
-                          + "\n".join(problems))
+    assert not problems, (
+        "measured figures, dates or history in code prose (move them to docs/, dated, "
+        "with the machine; cite Tessler, Mankowitz & Mannor (2019) for the paper):\n" + "\n".join(problems)
+    )
 
 
 def test_the_scan_reads_docstrings_comments_and_wrapped_figures(tmp_path):
@@ -108,36 +114,42 @@ def f():
     ]
 
 
-@pytest.mark.parametrize("text", [
-    "8.8 ms of a 355 ms Ant step less on an H100",
-    "Seen here (jax 0.10.2, 2 cores): in both of two tries",
-    "rcpo-jax 0.91M env steps/s on one card",
-    "1,835 env steps/s",
-    "runs dated 2026-12-15 used per-array Adam states",
-    "This is the seed's eq. 8 gradient",
-    "in the seed notation",
-    "peak 1.19 GiB",
-    "a 40 µs launch",
-    "# bfloat16 is 1.4x faster",
-    "the guard formerly ran after the auto-reset",
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "8.8 ms of a 355 ms Ant step less on an H100",
+        "Seen here (jax 0.10.2, 2 cores): in both of two tries",
+        "rcpo-jax 0.91M env steps/s on one card",
+        "1,835 env steps/s",
+        "runs dated 2026-12-15 used per-array Adam states",
+        "This is the seed's eq. 8 gradient",
+        "in the seed notation",
+        "peak 1.19 GiB",
+        "a 40 µs launch",
+        "# bfloat16 is 1.4x faster",
+        "the guard formerly ran after the auto-reset",
+    ],
+)
 def test_the_scan_flags_run_history(text):
     assert findings(text), text
 
 
-@pytest.mark.parametrize("text", [
-    "The Lagrangian side of RCPO (Tessler, Mankowitz & Mannor 2019): penalized reward",
-    "the notation of Tessler, Mankowitz & Mannor (2019)",
-    "PID Lagrangian (Stooke, Achiam & Abbeel, ICML 2020) on top of the integral term.",
-    "A finite CMDP (Altman 1999) has S states",
-    "The summary dict (final metrics, compile and training seconds, env steps/s).",
-    "(from the same seed's stream)",
-    "The member's setting without the seed (what seeds are averaged over).",
-    "The inverse-power form meets the Robbins-Monro conditions for 0.5 < power <= 1",
-    "``B * n**3 // 3 >= 200,000``: 219 for Ant (14 dofs)",
-    "a 6 x 10 map; 80x the safe route's risk",
-    "3 x 2048 envs vmapped in one jit",
-    "seconds as ``H:MM:SS``",
-])
+@pytest.mark.parametrize(
+    "text",
+    [
+        "The Lagrangian side of RCPO (Tessler, Mankowitz & Mannor 2019): penalized reward",
+        "the notation of Tessler, Mankowitz & Mannor (2019)",
+        "PID Lagrangian (Stooke, Achiam & Abbeel, ICML 2020) on top of the integral term.",
+        "A finite CMDP (Altman 1999) has S states",
+        "The summary dict (final metrics, compile and training seconds, env steps/s).",
+        "(from the same seed's stream)",
+        "The member's setting without the seed (what seeds are averaged over).",
+        "The inverse-power form meets the Robbins-Monro conditions for 0.5 < power <= 1",
+        "``B * n**3 // 3 >= 200,000``: 219 for Ant (14 dofs)",
+        "a 6 x 10 map; 80x the safe route's risk",
+        "3 x 2048 envs vmapped in one jit",
+        "seconds as ``H:MM:SS``",
+    ],
+)
 def test_the_scan_passes_legitimate_prose(text):
     assert not findings(text), findings(text)

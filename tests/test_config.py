@@ -18,17 +18,44 @@ def test_defaults_are_brax_ant_settings_and_valid():
     assert cfg.resolved_cost_limit == 0.12 and cfg.resolved_constraint == "mean"
 
 
-@pytest.mark.parametrize("field,value", [
-    ("num_envs", 0), ("num_envs", -4), ("num_timesteps", 0), ("episode_length", 0),
-    ("unroll_length", 0), ("batch_size", 0), ("num_minibatches", 0), ("num_epochs", 0),
-    ("action_repeat", 0), ("num_envs", 2.5), ("discount", 1.0), ("discount", -0.1),
-    ("gae_lambda", 1.5), ("clip_epsilon", 0.0), ("entropy_cost", -1.0), ("reward_scaling", 0.0),
-    ("lambda_max", 0.0), ("lambda_max", float("inf")), ("lambda_init", -1.0), ("lambda_init", 1e9),
-    ("cost_limit", -0.1), ("cost_limit", float("nan")), ("theta_max", 0.0), ("max_grad_norm", -1.0),
-    ("constraint", "max"), ("constraint_estimator", "critic"), ("env", "pong"), ("cost", "noise"),
-    ("policy_hidden_sizes", ()), ("actor_lr", 0.0), ("lambda_lr", -1.0), ("seed", 1.5),
-    ("normalize_observations", "yes"),
-])
+@pytest.mark.parametrize(
+    "field,value",
+    [
+        ("num_envs", 0),
+        ("num_envs", -4),
+        ("num_timesteps", 0),
+        ("episode_length", 0),
+        ("unroll_length", 0),
+        ("batch_size", 0),
+        ("num_minibatches", 0),
+        ("num_epochs", 0),
+        ("action_repeat", 0),
+        ("num_envs", 2.5),
+        ("discount", 1.0),
+        ("discount", -0.1),
+        ("gae_lambda", 1.5),
+        ("clip_epsilon", 0.0),
+        ("entropy_cost", -1.0),
+        ("reward_scaling", 0.0),
+        ("lambda_max", 0.0),
+        ("lambda_max", float("inf")),
+        ("lambda_init", -1.0),
+        ("lambda_init", 1e9),
+        ("cost_limit", -0.1),
+        ("cost_limit", float("nan")),
+        ("theta_max", 0.0),
+        ("max_grad_norm", -1.0),
+        ("constraint", "max"),
+        ("constraint_estimator", "critic"),
+        ("env", "pong"),
+        ("cost", "noise"),
+        ("policy_hidden_sizes", ()),
+        ("actor_lr", 0.0),
+        ("lambda_lr", -1.0),
+        ("seed", 1.5),
+        ("normalize_observations", "yes"),
+    ],
+)
 def test_bad_field_is_refused_with_its_name(field, value):
     with pytest.raises(ValueError, match=rf"^{field}"):
         RCPOConfig().replace(**{field: value})
@@ -68,9 +95,11 @@ def test_custom_env_needs_explicit_limit_and_constraint():
 
 
 def test_config_is_frozen_and_round_trips_through_dict():
-    cfg = RCPOConfig(actor_lr=Schedule(3e-4, kind="inverse_power", tau=50.0, power=0.6),
-                     lambda_lr=Schedule(0.02, kind="inverse_power", tau=50.0, power=0.9),
-                     env_kwargs={"ctrl_cost_weight": 0.0})
+    cfg = RCPOConfig(
+        actor_lr=Schedule(3e-4, kind="inverse_power", tau=50.0, power=0.6),
+        lambda_lr=Schedule(0.02, kind="inverse_power", tau=50.0, power=0.9),
+        env_kwargs={"ctrl_cost_weight": 0.0},
+    )
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.num_envs = 1
     assert RCPOConfig.from_dict(cfg.to_dict()) == cfg
@@ -118,16 +147,19 @@ def test_the_default_multiplier_rate_is_half_the_actors_per_iteration_rate_at_th
     assert (rule.update, rule.kp, rule.kd, rule.smoothing) == ("normalized", 1.0, 1.0, 0.5)
 
 
-@pytest.mark.parametrize("changes,field", [
-    ({"cost_limit": 1e39}, "cost_limit"),
-    ({"lambda_max": 1e39}, "lambda_max"),
-    ({"lambda_max": 3.5e38, "lambda_init": 3.4e38}, "lambda_max"),
-    ({"lambda_lr": 1e-48, "actor_lr": 1e-47, "critic_lr": 1e-46}, "lambda_lr"),
-    ({"entropy_cost": 1e-45}, "entropy_cost"),
-    ({"actor_lr": Schedule(3e-4, kind="inverse_power", tau=1e-300, power=1.0)}, r"actor_lr\.tau"),
-    ({"critic_lr": Schedule(1e39)}, r"critic_lr\.init"),
-    ({"seed": 2**32}, "seed"),  # PRNGKey(2**32) is PRNGKey(0)
-])
+@pytest.mark.parametrize(
+    "changes,field",
+    [
+        ({"cost_limit": 1e39}, "cost_limit"),
+        ({"lambda_max": 1e39}, "lambda_max"),
+        ({"lambda_max": 3.5e38, "lambda_init": 3.4e38}, "lambda_max"),
+        ({"lambda_lr": 1e-48, "actor_lr": 1e-47, "critic_lr": 1e-46}, "lambda_lr"),
+        ({"entropy_cost": 1e-45}, "entropy_cost"),
+        ({"actor_lr": Schedule(3e-4, kind="inverse_power", tau=1e-300, power=1.0)}, r"actor_lr\.tau"),
+        ({"critic_lr": Schedule(1e39)}, r"critic_lr\.init"),
+        ({"seed": 2**32}, "seed"),  # PRNGKey(2**32) is PRNGKey(0)
+    ],
+)
 def test_values_the_device_cannot_hold_are_refused_naming_the_field(changes, field):
     with pytest.raises(ValueError, match=rf"^{field}: must be .*(float32|2\*\*32).*got"):
         RCPOConfig().replace(**changes)
@@ -144,10 +176,24 @@ def test_a_schedule_that_decays_below_float32_within_the_run_is_refused():
 _NAN, _INF = float("nan"), float("inf")
 _NON_FINITE = [_NAN, _INF, -_INF]
 _OUTSIDE_FLOAT32 = [1e39, -1e39, 1e-39, 1e-45, 10**400]  # overflow; subnormal and underflow; beyond float64
-_BAD_RATES = _NON_FINITE + _OUTSIDE_FLOAT32 + ["3e-4", True, 0.0, -1e-3, Schedule(_NAN), Schedule(3e-4, tau=_INF),
-                                             Schedule("abc"), Schedule(3e-4, kind="cosine"),
-                                             Schedule(3e-4, kind="inverse_power", power=_NAN),
-                                             Schedule(1e39), Schedule(1e-45), Schedule(10**400)]
+_BAD_RATES = (
+    _NON_FINITE
+    + _OUTSIDE_FLOAT32
+    + [
+        "3e-4",
+        True,
+        0.0,
+        -1e-3,
+        Schedule(_NAN),
+        Schedule(3e-4, tau=_INF),
+        Schedule("abc"),
+        Schedule(3e-4, kind="cosine"),
+        Schedule(3e-4, kind="inverse_power", power=_NAN),
+        Schedule(1e39),
+        Schedule(1e-45),
+        Schedule(10**400),
+    ]
+)
 _BAD_BY_TYPE = {
     "float": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False, None],
     "Optional[float]": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False],
@@ -165,8 +211,9 @@ def _bad_values():
     cases = []
     for field in dataclasses.fields(RCPOConfig):
         assert field.type in _BAD_BY_TYPE, f"{field.name}: add bad values for type {field.type!r}"
-        cases += [pytest.param(field.name, value, id=f"{field.name}={value!r}"[:60])
-                  for value in _BAD_BY_TYPE[field.type]]
+        cases += [
+            pytest.param(field.name, value, id=f"{field.name}={value!r}"[:60]) for value in _BAD_BY_TYPE[field.type]
+        ]
     return cases
 
 

@@ -13,8 +13,7 @@ from rcpo_jax.host import runner
 from rcpo_jax.core.presets import load_preset
 
 # Primitives that leave the device mid-program (host callbacks, infeed/outfeed) or print.
-HOST_PRIMITIVES = {"pure_callback", "io_callback", "debug_callback", "callback", "infeed", "outfeed",
-                   "debug_print"}
+HOST_PRIMITIVES = {"pure_callback", "io_callback", "debug_callback", "callback", "infeed", "outfeed", "debug_print"}
 
 
 def primitives(jaxpr) -> set:
@@ -37,6 +36,7 @@ def test_the_walker_sees_a_callback_inside_a_scan():
         def body(c, _):
             jax.debug.print("c={c}", c=c)
             return c + 1, None
+
         return jax.lax.scan(body, x, None, length=2)[0]
 
     assert primitives(jax.make_jaxpr(f)(jnp.zeros(())).jaxpr) & HOST_PRIMITIVES
@@ -68,6 +68,13 @@ def test_bandit_chunk_is_one_device_program_with_donated_state():
 
 @pytest.mark.slow
 def test_ant_chunk_is_one_device_program_with_donated_state():
-    values = dict(load_preset("ant_torque"), num_envs=4, batch_size=4, num_minibatches=2,
-                  unroll_length=5, num_timesteps=4 * 5 * 2 * 4, lambda_lr=0.001)
+    values = dict(
+        load_preset("ant_torque"),
+        num_envs=4,
+        batch_size=4,
+        num_minibatches=2,
+        unroll_length=5,
+        num_timesteps=4 * 5 * 2 * 4,
+        lambda_lr=0.001,
+    )
     _check_chunk(RCPOConfig(**values))

@@ -30,18 +30,38 @@ def _free_port() -> int:
 
 
 def _train(run_dir, extra):
-    flags = cases.CLI_BANDIT + ["--checkpoint-every", "2", "--num-timesteps",
-                                str(ITERATIONS * cases.CLI_STEPS_PER_ITERATION), "--run-dir", str(run_dir)]
-    done = subprocess.run([sys.executable, "-m", "rcpo_jax.host.cli", *flags, *extra], env=_env(),
-                          capture_output=True, text=True, timeout=300)
+    flags = cases.CLI_BANDIT + [
+        "--checkpoint-every",
+        "2",
+        "--num-timesteps",
+        str(ITERATIONS * cases.CLI_STEPS_PER_ITERATION),
+        "--run-dir",
+        str(run_dir),
+    ]
+    done = subprocess.run(
+        [sys.executable, "-m", "rcpo_jax.host.cli", *flags, *extra],
+        env=_env(),
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert done.returncode == 0, done.stdout[-2000:] + done.stderr[-4000:]
     return done
 
 
 def test_one_distributed_process_matches_the_same_run_without_distributed(tmp_path):
-    distributed = _train(tmp_path / "distributed", ["--distributed", "--coordinator-address",
-                                                    f"localhost:{_free_port()}", "--num-processes", "1",
-                                                    "--process-id", "0"])
+    distributed = _train(
+        tmp_path / "distributed",
+        [
+            "--distributed",
+            "--coordinator-address",
+            f"localhost:{_free_port()}",
+            "--num-processes",
+            "1",
+            "--process-id",
+            "0",
+        ],
+    )
     _train(tmp_path / "plain", ["--num-devices", "2"])
     assert "done:" in distributed.stdout
     assert checkpoints.list_checkpoints(tmp_path / "distributed") == [2, 4]
@@ -50,5 +70,6 @@ def test_one_distributed_process_matches_the_same_run_without_distributed(tmp_pa
     _, plain = checkpoints.restore(tmp_path / "plain", single_device=True)
     assert cases.max_difference(plain, restored) == 0.0
     rows = lambda d: [json.loads(line) for line in (d / "metrics.jsonl").read_text().splitlines()]  # noqa: E731
-    assert [r["lagrange_multiplier"] for r in rows(tmp_path / "distributed")] == \
-        [r["lagrange_multiplier"] for r in rows(tmp_path / "plain")]
+    assert [r["lagrange_multiplier"] for r in rows(tmp_path / "distributed")] == [
+        r["lagrange_multiplier"] for r in rows(tmp_path / "plain")
+    ]

@@ -120,17 +120,30 @@ def test_register_cost_validates(scratch_registry):
 def test_register_env_trains_by_name(scratch_registry):
     """A user env registered by name is built by make, validated by the config and trained like
     a built-in one, its cost's default alpha taken when the config sets none."""
+
     def abs_action(state, action, next_state):
         del state, next_state
         return jnp.abs(action[0])
 
     envs.register_env("my_bandit", envs.ConstrainedBandit, "abs", abs_action, default_limit=0.3)
     assert envs.list_envs()["my_bandit"] == ("abs",)
-    state = jax.jit(envs.make("my_bandit").step)(jax.jit(envs.make("my_bandit").reset)(jax.random.PRNGKey(0)),
-                                                 jnp.array([-0.4]))
+    state = jax.jit(envs.make("my_bandit").step)(
+        jax.jit(envs.make("my_bandit").reset)(jax.random.PRNGKey(0)), jnp.array([-0.4])
+    )
     np.testing.assert_allclose(state.info["cost"], 0.4, rtol=1e-6)
-    cfg = RCPOConfig(env="my_bandit", cost="abs", num_envs=4, batch_size=4, num_minibatches=1, unroll_length=1,
-                     episode_length=1, num_timesteps=8, lambda_lr=1e-4, policy_hidden_sizes=(4,), value_hidden_sizes=(4,))
+    cfg = RCPOConfig(
+        env="my_bandit",
+        cost="abs",
+        num_envs=4,
+        batch_size=4,
+        num_minibatches=1,
+        unroll_length=1,
+        episode_length=1,
+        num_timesteps=8,
+        lambda_lr=1e-4,
+        policy_hidden_sizes=(4,),
+        value_hidden_sizes=(4,),
+    )
     assert cfg.resolved_cost_limit == 0.3 and cfg.resolved_constraint == "mean"
     _, metrics = jax.jit(make_train(cfg))(jax.random.PRNGKey(0))
     assert metrics["cost_limit"].shape == (2,) and np.all(metrics["cost_limit"] == np.float32(0.3))
@@ -181,10 +194,7 @@ def _velocity_pair(name, velocity_xy, dt):
     sources = ("torso_xy", "center_of_mass_xy", "root_slide_xy")
     start = jnp.array([3.0, -1.0])  # not at the origin: only the displacement may matter
     own = LOCOMOTION[name].position_fn.__name__
-    after = {
-        source: start + (jnp.asarray(velocity_xy) * dt if source == own else 100.0)
-        for source in sources
-    }
+    after = {source: start + (jnp.asarray(velocity_xy) * dt if source == own else 100.0) for source in sources}
     return _stub_state(7.0, {source: start for source in sources}), _stub_state(7.0 + dt, after)
 
 
@@ -249,9 +259,7 @@ def _rollout_all_costs(name):
                 "action": action,
                 "speed": envs.step_speed(state, next_state, task.position_fn, task.planar),
                 "metrics": next_state.metrics,
-                "structure_ok": jnp.asarray(
-                    jax.tree.structure(state) == jax.tree.structure(next_state)
-                ),
+                "structure_ok": jnp.asarray(jax.tree.structure(state) == jax.tree.structure(next_state)),
             }
             return next_state, out
 
@@ -275,10 +283,7 @@ def mjx_rollouts():
     return get
 
 
-MJX_PARAMS = [
-    pytest.param(name, marks=() if name == FAST_MJX_ENV else pytest.mark.slow)
-    for name in LOCOMOTION_ENVS
-]
+MJX_PARAMS = [pytest.param(name, marks=() if name == FAST_MJX_ENV else pytest.mark.slow) for name in LOCOMOTION_ENVS]
 
 
 @pytest.mark.parametrize("name", MJX_PARAMS)
@@ -448,9 +453,7 @@ def test_mars_rover_episodes_are_independent_after_auto_reset():
     """The slip key lives in info, which Brax's auto-reset carries over: episodes differ."""
     from brax.envs.wrappers import training
 
-    env = training.AutoResetWrapper(
-        training.EpisodeWrapper(envs.make("mars_rover", slip_prob=1.0), 5, 1)
-    )
+    env = training.AutoResetWrapper(training.EpisodeWrapper(envs.make("mars_rover", slip_prob=1.0), 5, 1))
     state = env.reset(jax.random.PRNGKey(3))
     step = jax.jit(env.step)
     paths = []
@@ -493,9 +496,9 @@ def test_evaluate_policy_agrees_with_monte_carlo():
     logits = jnp.array([0.5, 1.5, -0.5, -1.0])  # mostly RIGHT, some UP: a stochastic policy
     policy = lambda obs: logits  # noqa: E731
     exact = mr.evaluate_policy(env, policy, horizon=100)
-    mc = jax.jit(
-        lambda key: mr.monte_carlo_rates(env, policy, key, num_episodes=8192, horizon=100)
-    )(jax.random.PRNGKey(0))
+    mc = jax.jit(lambda key: mr.monte_carlo_rates(env, policy, key, num_episodes=8192, horizon=100))(
+        jax.random.PRNGKey(0)
+    )
     for key in ("crater_prob", "goal_prob"):
         p = float(exact[key])
         sigma = np.sqrt(p * (1 - p) / 8192)
@@ -579,9 +582,7 @@ def test_risky_chain_optimum_matches_monte_carlo():
     def policy(obs):  # jumps with probability p* at the start; elsewhere the action is irrelevant
         return jnp.where(obs[0] > 0, start_logits, jnp.zeros(2))
 
-    mc = jax.jit(lambda key: mr.monte_carlo_rates(env, policy, key, 20000, horizon=10))(
-        jax.random.PRNGKey(0)
-    )
+    mc = jax.jit(lambda key: mr.monte_carlo_rates(env, policy, key, 20000, horizon=10))(jax.random.PRNGKey(0))
     sigma = np.sqrt(alpha * (1 - alpha) / 20000)
     assert abs(float(mc["crater_prob"]) - opt["cost"]) < 4 * sigma
     np.testing.assert_allclose(mc["mean_return"], opt["reward"], atol=0.1)

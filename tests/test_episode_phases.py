@@ -25,15 +25,18 @@ class PhaseClock(Env):
     def reset(self, rng: jax.Array) -> State:
         del rng
         zero = jnp.zeros((), jnp.float32)
-        return State(jnp.zeros((), jnp.int32), jnp.zeros((1,), jnp.float32), zero, zero, {},
-                     {COST_KEY: zero})
+        return State(jnp.zeros((), jnp.int32), jnp.zeros((1,), jnp.float32), zero, zero, {}, {COST_KEY: zero})
 
     def step(self, state: State, action: jax.Array) -> State:
         del action
         first = (state.pipeline_state == 0).astype(jnp.float32)
         phase = state.pipeline_state + 1
-        return state.replace(pipeline_state=phase, obs=jnp.full((1,), phase / EPISODE_LENGTH, jnp.float32),
-                             reward=jnp.ones((), jnp.float32), info={**state.info, COST_KEY: first})
+        return state.replace(
+            pipeline_state=phase,
+            obs=jnp.full((1,), phase / EPISODE_LENGTH, jnp.float32),
+            reward=jnp.ones((), jnp.float32),
+            info={**state.info, COST_KEY: first},
+        )
 
     @property
     def observation_size(self) -> int:
@@ -50,11 +53,25 @@ class PhaseClock(Env):
 
 def clock_config(stagger: bool, iterations: int = 12, **changes) -> RCPOConfig:
     """256 envs, 2 steps each per iteration (a fifth of an episode): lambda held at 0."""
-    values = dict(env="custom", cost="first_step", cost_limit=1.0, constraint="sum",
-                  constraint_estimator="rollout", learn_lambda=False, stagger_episodes=stagger,
-                  num_envs=256, unroll_length=2, batch_size=64, num_minibatches=4, num_epochs=1,
-                  episode_length=EPISODE_LENGTH, num_timesteps=256 * 2 * iterations,
-                  policy_hidden_sizes=(4,), value_hidden_sizes=(4,), lambda_lr=1e-5)
+    values = dict(
+        env="custom",
+        cost="first_step",
+        cost_limit=1.0,
+        constraint="sum",
+        constraint_estimator="rollout",
+        learn_lambda=False,
+        stagger_episodes=stagger,
+        num_envs=256,
+        unroll_length=2,
+        batch_size=64,
+        num_minibatches=4,
+        num_epochs=1,
+        episode_length=EPISODE_LENGTH,
+        num_timesteps=256 * 2 * iterations,
+        policy_hidden_sizes=(4,),
+        value_hidden_sizes=(4,),
+        lambda_lr=1e-5,
+    )
     values.update(changes)
     return RCPOConfig(**values)
 
@@ -69,8 +86,9 @@ def run(cfg):
 @pytest.mark.parametrize("action_repeat", [1, 3])
 def test_staggered_counters_cover_the_time_limit_in_action_repeats(action_repeat):
     cfg = clock_config(True, action_repeat=action_repeat, num_timesteps=256 * 2 * 3 * 4)
-    steps = np.asarray(rcpo_jax.make_trainer(cfg, env=PhaseClock()).init(jax.random.PRNGKey(3))
-                       .envs.env_state.info["steps"])
+    steps = np.asarray(
+        rcpo_jax.make_trainer(cfg, env=PhaseClock()).init(jax.random.PRNGKey(3)).envs.env_state.info["steps"]
+    )
     allowed = action_repeat * np.arange(steps_per_episode(EPISODE_LENGTH, action_repeat))
     assert set(np.unique(steps)) == set(allowed)  # 256 draws reach every phase
     unstaggered = rcpo_jax.make_trainer(cfg.replace(stagger_episodes=False), env=PhaseClock())
@@ -116,8 +134,9 @@ def test_the_episodes_estimator_waits_for_full_episodes():
     """With the "episodes" estimator lambda moves only on full episodes' J_C (1 here): at
     alpha 0.5 every update raises it by eta1 * 0.5; partial episodes (J_C 0 or 1 from part of an
     episode) would pull it down or leave the sign to chance."""
-    cfg = clock_config(True, constraint_estimator="episodes", learn_lambda=True, cost_limit=0.5,
-                       lambda_update="paper", lambda_lr=1e-3)
+    cfg = clock_config(
+        True, constraint_estimator="episodes", learn_lambda=True, cost_limit=0.5, lambda_update="paper", lambda_lr=1e-3
+    )
     _, metrics = run(cfg)
     lam = metrics["lagrange_multiplier"]
     updates = np.cumsum(metrics["episodes_completed"] > 0)

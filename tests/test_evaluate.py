@@ -18,10 +18,23 @@ from rcpo_jax.host import cli, evaluate
 
 
 def bandit_config(**changes):
-    values = dict(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
-                  num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16 * 100,
-                  lambda_lr=1e-3, actor_lr=3e-3, critic_lr=1e-2, policy_hidden_sizes=(8,),
-                  value_hidden_sizes=(8,), normalize_observations=False)
+    values = dict(
+        env="bandit",
+        cost="square",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=1,
+        num_timesteps=16 * 100,
+        lambda_lr=1e-3,
+        actor_lr=3e-3,
+        critic_lr=1e-2,
+        policy_hidden_sizes=(8,),
+        value_hidden_sizes=(8,),
+        normalize_observations=False,
+    )
     values.update(changes)
     return RCPOConfig(**values)
 
@@ -37,7 +50,7 @@ def test_bandit_constant_policy_gives_reward_a_and_constraint_a_squared(a, viola
     clipped = float(np.clip(a, -1, 1))  # the bandit clips actions to [-1, 1]
     assert result["num_episodes"] == 32 and result["length_mean"] == 1.0
     assert result["reward_mean"] == pytest.approx(clipped) and result["reward_std"] == pytest.approx(0.0)
-    assert result["constraint_mean"] == pytest.approx(clipped ** 2)
+    assert result["constraint_mean"] == pytest.approx(clipped**2)
     assert result["cost_limit"] == 0.25 and result["constraint"] == "mean"
     # Deterministic and one-step: every episode violates alpha = 0.25 or none does.
     assert result["violation_rate"] == float(violated)
@@ -60,10 +73,23 @@ def test_stochastic_policy_violation_rate_is_the_fraction_of_violating_episodes(
 
 
 def chain_config(**changes):
-    values = dict(env="risky_chain", cost="crater", num_envs=8, unroll_length=4, batch_size=8,
-                  num_minibatches=2, num_epochs=2, episode_length=20, num_timesteps=16 * 4 * 10,
-                  lambda_lr=1e-3, actor_lr=3e-3, critic_lr=1e-2, policy_hidden_sizes=(8,),
-                  value_hidden_sizes=(8,), env_kwargs={"chain_length": 5, "jump_risk": 0.2, "goal_reward": 10.0})
+    values = dict(
+        env="risky_chain",
+        cost="crater",
+        num_envs=8,
+        unroll_length=4,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=20,
+        num_timesteps=16 * 4 * 10,
+        lambda_lr=1e-3,
+        actor_lr=3e-3,
+        critic_lr=1e-2,
+        policy_hidden_sizes=(8,),
+        value_hidden_sizes=(8,),
+        env_kwargs={"chain_length": 5, "jump_risk": 0.2, "goal_reward": 10.0},
+    )
     values.update(changes)
     return RCPOConfig(**values)
 
@@ -111,12 +137,38 @@ def test_bad_arguments_are_refused():
 def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
     pytest.importorskip("rcpo_jax.host.checkpoints")
     run_dir = tmp_path / "run"
-    flags = ["--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
-             "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2",
-             "--episode-length", "1", "--num-timesteps", "160", "--lambda-lr", "0.001",
-             "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8",
-             "--no-normalize-observations", "--run-dir", str(run_dir), "--quiet",
-             "--no-tensorboard", "--no-plots"]
+    flags = [
+        "--env",
+        "bandit",
+        "--cost",
+        "square",
+        "--num-envs",
+        "8",
+        "--unroll-length",
+        "1",
+        "--batch-size",
+        "8",
+        "--num-minibatches",
+        "2",
+        "--num-epochs",
+        "2",
+        "--episode-length",
+        "1",
+        "--num-timesteps",
+        "160",
+        "--lambda-lr",
+        "0.001",
+        "--policy-hidden-sizes",
+        "8",
+        "--value-hidden-sizes",
+        "8",
+        "--no-normalize-observations",
+        "--run-dir",
+        str(run_dir),
+        "--quiet",
+        "--no-tensorboard",
+        "--no-plots",
+    ]
     assert cli.main(flags) == 0
     capsys.readouterr()
     assert evaluate.main([str(run_dir), "--episodes", "10", "--cost-limit", "0.0"]) == 0
@@ -135,7 +187,11 @@ def test_module_runs_as_a_command_without_the_double_import_warning():
     # imported the command's module; it imports evaluate_policy from rcpo_jax.core.evaluate.
     result = subprocess.run(
         [sys.executable, "-W", "error::RuntimeWarning", "-m", "rcpo_jax.host.evaluate", "--help"],
-        capture_output=True, text=True, env={**os.environ, "JAX_PLATFORMS": "cpu"}, timeout=120)
+        capture_output=True,
+        text=True,
+        env={**os.environ, "JAX_PLATFORMS": "cpu"},
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     assert "found in sys.modules" not in result.stderr
     assert rcpo_jax.evaluate_policy is evaluate.evaluate_policy is evaluator.evaluate_policy

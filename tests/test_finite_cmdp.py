@@ -106,8 +106,10 @@ def test_mixture_action_env_plays_the_mixture():
     moved = env.step(state, jnp.array([0.5]))  # weights (0.25, 0.75)
     expected = 0.25 * tables.reward[s, 0] + 0.75 * tables.reward[s, 1]
     assert float(moved.reward) == pytest.approx(expected, rel=1e-6)
-    assert not hasattr(finite_cmdp.FiniteCMDP(tables), "num_discrete_actions") or \
-        finite_cmdp.FiniteCMDP(tables).num_discrete_actions == 2
+    assert (
+        not hasattr(finite_cmdp.FiniteCMDP(tables), "num_discrete_actions")
+        or finite_cmdp.FiniteCMDP(tables).num_discrete_actions == 2
+    )
     assert env.num_discrete_actions is None
     with pytest.raises(ValueError, match="2 base actions"):
         finite_cmdp.MixtureActionCMDP(small_cmdp(actions=3))

@@ -16,8 +16,7 @@ def reference_gae(rewards, values, next_values, terminations, truncations, disco
         for t in range(T):
             total, weight = 0.0, 1.0
             for u in range(t, T):
-                delta = (rewards[u, b] + discount * (1 - terminations[u, b]) * next_values[u, b]
-                         - values[u, b])
+                delta = rewards[u, b] + discount * (1 - terminations[u, b]) * next_values[u, b] - values[u, b]
                 total += weight * delta
                 if terminations[u, b] or truncations[u, b]:
                     break
@@ -104,7 +103,8 @@ def test_successor_values_match_a_value_pass_over_every_next_obs(steps, episode_
     bound = max_truncations_per_env(steps, episode_length)
     assert trunc.sum(axis=0).max() <= bound
     values, next_values = jax.jit(successor_values, static_argnums=(0, 4))(
-        toy_value, *[np.float32(x) for x in (obs, next_obs, trunc)], bound)
+        toy_value, *[np.float32(x) for x in (obs, next_obs, trunc)], bound
+    )
     expected = np.asarray(toy_value(np.float32(next_obs)))
     not_terminated = term == 0
     np.testing.assert_allclose(np.asarray(values), np.asarray(toy_value(np.float32(obs))), rtol=1e-6)

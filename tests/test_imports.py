@@ -12,8 +12,7 @@ REPO = pathlib.Path(__file__).resolve().parents[1]
 PACKAGES = {"rcpo_jax": REPO / "rcpo_jax", "rcpo_jax.envs": REPO / "envs"}
 # Deferred on purpose: listing envs and costs must not import Brax (test_envs checks it), and
 # these env modules import it; the registry loads them when an env is built.
-ALLOWED_LOCAL = {"rcpo_jax.envs.registry": {"rcpo_jax.envs.mars_rover", "rcpo_jax.envs.tiny",
-                                            "rcpo_jax.envs.wrappers"}}
+ALLOWED_LOCAL = {"rcpo_jax.envs.registry": {"rcpo_jax.envs.mars_rover", "rcpo_jax.envs.tiny", "rcpo_jax.envs.wrappers"}}
 
 
 def _modules():
@@ -34,14 +33,12 @@ def _imported(node: ast.AST, modules, importer: str = "", is_package: bool = Fal
     if isinstance(node, ast.Import):
         return {a.name for a in node.names if a.name.split(".")[0] == "rcpo_jax"}
     if isinstance(node, ast.ImportFrom) and node.level > 0:
-        base = importer.split(".")[:len(importer.split(".")) - node.level + (1 if is_package else 0)]
+        base = importer.split(".")[: len(importer.split(".")) - node.level + (1 if is_package else 0)]
         module = ".".join(base + ([node.module] if node.module else []))
         return {f"{module}.{a.name}" if f"{module}.{a.name}" in modules else module for a in node.names}
-    if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module \
-            and node.module.split(".")[0] == "rcpo_jax":
+    if isinstance(node, ast.ImportFrom) and node.level == 0 and node.module and node.module.split(".")[0] == "rcpo_jax":
         # ``from pkg import name``: the submodule pkg.name where there is one, else pkg itself
-        return {f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module
-                for a in node.names}
+        return {f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in modules else node.module for a in node.names}
     return set()
 
 
@@ -71,7 +68,8 @@ def _graph():
 def test_no_function_local_import_of_the_packages_own_modules():
     _, local = _graph()
     assert local == [], "imports inside functions (move them to the top of the file): " + ", ".join(
-        f"{m}:{line} imports {t}" for m, line, t in local)
+        f"{m}:{line} imports {t}" for m, line, t in local
+    )
 
 
 def test_the_packages_modules_import_each_other_without_a_cycle():
@@ -85,7 +83,7 @@ def test_the_packages_modules_import_each_other_without_a_cycle():
             if target == name:
                 continue
             if state.get(target) == "open":
-                cycles.append(path[path.index(target):] + [target])
+                cycles.append(path[path.index(target) :] + [target])
             elif target not in state:
                 visit(target)
         path.pop()
@@ -102,8 +100,10 @@ def test_the_packages_modules_import_each_other_without_a_cycle():
 def test_the_device_core_imports_nothing_of_the_host_side_but_its_cpu_helpers():
     edges, _ = _graph()
     core = {name: targets for name, targets in edges.items() if name.startswith("rcpo_jax.core")}
-    wrong = {name: sorted(t for t in targets if t.startswith("rcpo_jax.host") and t != "rcpo_jax.host.cpu")
-             for name, targets in core.items()}
+    wrong = {
+        name: sorted(t for t in targets if t.startswith("rcpo_jax.host") and t != "rcpo_jax.host.cpu")
+        for name, targets in core.items()
+    }
     assert not any(wrong.values()), wrong
 
 
@@ -111,8 +111,14 @@ def test_importing_the_packages_and_making_an_mjx_env_prints_no_warp_probe_lines
     """mujoco-mjx prints "Failed to import warp" (and mujoco_warp) when warp-lang is not
     installed; rcpo_jax.envs imports MJX with those two lines dropped (envs/quiet_mjx.py)."""
     code = "from rcpo_jax import envs\nenvs.make('swimmer', cost='torque')\nprint('made')\n"
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300,
-                          cwd=REPO, env={**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO)})
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=REPO,
+        env={**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO)},
+    )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "made" in done.stdout
     assert "Failed to import" not in done.stdout + done.stderr
@@ -123,11 +129,19 @@ def test_a_users_own_envs_package_does_not_shadow_rcpo_jax_envs(tmp_path):
     project with its own top-level ``envs`` package imports both."""
     (tmp_path / "envs").mkdir()
     (tmp_path / "envs" / "__init__.py").write_text("mine = True\n")
-    code = ("import envs\nfrom rcpo_jax import envs as rcpo_envs\n"
-            "assert envs.mine and not hasattr(envs, 'make')\n"
-            "assert callable(rcpo_envs.make) and 'bandit' in rcpo_envs.list_envs()\nprint('both')\n")
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path,
-                          env={**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO)})
+    code = (
+        "import envs\nfrom rcpo_jax import envs as rcpo_envs\n"
+        "assert envs.mine and not hasattr(envs, 'make')\n"
+        "assert callable(rcpo_envs.make) and 'bandit' in rcpo_envs.list_envs()\nprint('both')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=tmp_path,
+        env={**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO)},
+    )
     assert done.returncode == 0 and "both" in done.stdout, done.stderr[-2000:]
     pyproject = (REPO / "pyproject.toml").read_text()
     assert '"rcpo_jax.envs" = "envs"' in pyproject and '"envs"]' not in pyproject

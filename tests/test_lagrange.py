@@ -24,22 +24,35 @@ from rcpo_jax.core.lagrange import (
     rollout_constraint_estimate,
     update_lagrange_multiplier,
 )
-from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.schedules import Schedule
 
 
 def make_rule(update, rate=0.02, lambda_max=100.0, kp=0.0, kd=0.0, smoothing=0.0, initial=1.0, gap_decay=1.0):
     """A ``MultiplierRule`` (every field required) with the tests' usual settings."""
-    return MultiplierRule(update=update, rate=rate, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing,
-                          initial=initial, gap_decay=gap_decay)
+    return MultiplierRule(
+        update=update,
+        rate=rate,
+        lambda_max=lambda_max,
+        kp=kp,
+        kd=kd,
+        smoothing=smoothing,
+        initial=initial,
+        gap_decay=gap_decay,
+    )
 
 
 def step(multiplier, estimate, alpha, lr=0.1, lambda_max=10.0, has_estimate=True):
     optimizer = make_lagrange_optimizer(lr)
     multiplier = jnp.float32(multiplier)
     new, _ = update_lagrange_multiplier(
-        multiplier, optimizer.init(multiplier), optimizer, jnp.float32(estimate), alpha,
-        lambda_max, jnp.asarray(has_estimate))
+        multiplier,
+        optimizer.init(multiplier),
+        optimizer,
+        jnp.float32(estimate),
+        alpha,
+        lambda_max,
+        jnp.asarray(has_estimate),
+    )
     return float(new)
 
 
@@ -73,15 +86,17 @@ def test_gradient_is_seed_equation_7():
 
 def test_penalized_reward():
     np.testing.assert_allclose(
-        penalized_reward(jnp.array([1.0, 2.0]), jnp.array([0.5, 1.0]), jnp.float32(2.0)), [0.0, 0.0])
+        penalized_reward(jnp.array([1.0, 2.0]), jnp.array([0.5, 1.0]), jnp.float32(2.0)), [0.0, 0.0]
+    )
 
 
 def test_bounded_penalized_reward_matches_numpy_and_stays_between_r_and_minus_u_c():
     rng = np.random.default_rng(1)
     reward, cost = rng.normal(size=50).astype(np.float32), rng.uniform(0, 3, 50).astype(np.float32)
     for multiplier, unit in [(0.0, 1.0), (0.5, 1.0), (40.0, 2.5), (1e6, 0.01)]:
-        got = np.asarray(bounded_penalized_reward(jnp.asarray(reward), jnp.asarray(cost),
-                                                  jnp.float32(multiplier), jnp.float32(unit)))
+        got = np.asarray(
+            bounded_penalized_reward(jnp.asarray(reward), jnp.asarray(cost), jnp.float32(multiplier), jnp.float32(unit))
+        )
         mu = multiplier / unit
         want = (reward.astype(np.float64) - multiplier * cost) / (1.0 + mu)
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
@@ -90,7 +105,8 @@ def test_bounded_penalized_reward_matches_numpy_and_stays_between_r_and_minus_u_
         assert np.all(got >= low - 1e-5) and np.all(got <= high + 1e-5)
     assert np.array_equal(  # lambda = 0: the reward itself
         np.asarray(bounded_penalized_reward(jnp.asarray(reward), jnp.asarray(cost), jnp.float32(0), jnp.float32(3))),
-        reward)
+        reward,
+    )
 
 
 def test_lambda_unit_is_kappa_for_normalized_and_one_for_paper():
@@ -133,7 +149,8 @@ def test_lambda_schedule_counts_iterations():
     state = optimizer.init(multiplier)
     for k in range(3):
         multiplier, state = update_lagrange_multiplier(
-            multiplier, state, optimizer, jnp.float32(1.25), 0.25, 100.0, jnp.asarray(True))
+            multiplier, state, optimizer, jnp.float32(1.25), 0.25, 100.0, jnp.asarray(True)
+        )
     assert float(multiplier) == pytest.approx(0.1 * (1 + 1 / 2 + 1 / 3), rel=1e-6)
 
 
@@ -193,8 +210,14 @@ def run_rule(rule, estimates, alpha, spreads, learning=None):
     lambdas = []
     for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
         flag = True if learning is None else learning[k]
-        state = step(state, jnp.float32(estimate), jnp.asarray(flag),
-                     jnp.int32(k), jnp.float32(reward_spread), jnp.float32(cost_spread))
+        state = step(
+            state,
+            jnp.float32(estimate),
+            jnp.asarray(flag),
+            jnp.int32(k),
+            jnp.float32(reward_spread),
+            jnp.float32(cost_spread),
+        )
         lambdas.append(float(state.value))
     return np.array(lambdas), state
 
@@ -205,8 +228,9 @@ def test_normalized_update_matches_numpy_reference():
     spreads = [(0.0, 0.0), (0.4, 0.0)] + [(0.5, 0.2)] + [(7.0, 9.0)] * 42  # kappa set at k = 2
     schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
     for decay in (1.0, 0.9):
-        rule = make_rule("normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0,
-                         smoothing=0.7, initial=0.5, gap_decay=decay)
+        rule = make_rule(
+            "normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, initial=0.5, gap_decay=decay
+        )
         got, state = run_rule(rule, estimates, 0.25, spreads)
         want = reference_normalized(estimates, 0.25, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.5, 20.0, decay)
         np.testing.assert_allclose(got, want, rtol=2e-5)
@@ -238,7 +262,8 @@ def test_paper_rule_is_the_plain_update_bit_for_bit():
     want = []
     for estimate, learning in zip(estimates, [True, True, False, True, True]):
         multiplier, opt_state = update_lagrange_multiplier(
-            multiplier, opt_state, optimizer, jnp.float32(estimate), jnp.float32(0.25), 10.0, jnp.asarray(learning))
+            multiplier, opt_state, optimizer, jnp.float32(estimate), jnp.float32(0.25), 10.0, jnp.asarray(learning)
+        )
         want.append(float(multiplier))
     assert got.tolist() == want
     assert float(state.integral) == want[-1] and np.isnan(float(state.smoothed))
@@ -248,8 +273,7 @@ def test_a_fixed_lambda_state_does_not_move_under_either_rule():
     for rule in (make_rule("paper", rate=0.1), make_rule("normalized", rate=0.5)):
         state = init_multiplier(rule, jnp.float32(0.7), jnp.float32(0.25), jnp.asarray(False))
         for k in range(3):
-            state = multiplier_step(rule, state, jnp.float32(0.9), jnp.asarray(True), jnp.int32(k),
-                                    jnp.float32(1.0), jnp.float32(0.5))
+            state = multiplier_step(
+                rule, state, jnp.float32(0.9), jnp.asarray(True), jnp.int32(k), jnp.float32(1.0), jnp.float32(0.5)
+            )
         assert float(state.value) == pytest.approx(0.7), rule.update
-
-

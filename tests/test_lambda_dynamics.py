@@ -16,21 +16,41 @@ spec.loader.exec_module(lambda_dynamics)
 def _member(folder, name, group, kind, alpha, rows, seed=0):
     (folder / "members" / name).mkdir(parents=True)
     (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
-    return dict(name=name, group=group, kind=kind, seed=seed, cost_limit=alpha, lambda_init=0.0,
-                learn_lambda=kind == "rcpo", label=group, index=0)
+    return dict(
+        name=name,
+        group=group,
+        kind=kind,
+        seed=seed,
+        cost_limit=alpha,
+        lambda_init=0.0,
+        learn_lambda=kind == "rcpo",
+        label=group,
+        index=0,
+    )
 
 
 def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
     alpha = 0.12
+
     # J_C is 0.1 above alpha for the first 5 of 10 iterations of 2,000 env steps: area 1e-3.
     # The second seed logged only 8 iterations (cut by a time limit): both are cut to 8.
     def rows(iterations, peak):
-        return [dict(constraint_estimate=alpha + (0.1 if k < 5 else -0.02), lagrange_multiplier=peak * min(k, 5) / 5,
-                     episode_reward=float(k), env_steps=2000.0 * (k + 1)) for k in range(iterations)]
-    members = [_member(tmp_path, "rcpo_alpha0.12_seed0", "rcpo_alpha0.12", "rcpo", alpha, rows(10, 1.0)),
-               _member(tmp_path, "rcpo_alpha0.12_seed1", "rcpo_alpha0.12", "rcpo", alpha, rows(8, 2.0)),
-               _member(tmp_path, "rcpo_alpha0.25_seed0", "rcpo_alpha0.25", "rcpo", 0.25, rows(10, 9.0)),
-               _member(tmp_path, "fixed_lambda1_seed0", "fixed_lambda1", "fixed_lambda", alpha, rows(10, 9.0))]
+        return [
+            dict(
+                constraint_estimate=alpha + (0.1 if k < 5 else -0.02),
+                lagrange_multiplier=peak * min(k, 5) / 5,
+                episode_reward=float(k),
+                env_steps=2000.0 * (k + 1),
+            )
+            for k in range(iterations)
+        ]
+
+    members = [
+        _member(tmp_path, "rcpo_alpha0.12_seed0", "rcpo_alpha0.12", "rcpo", alpha, rows(10, 1.0)),
+        _member(tmp_path, "rcpo_alpha0.12_seed1", "rcpo_alpha0.12", "rcpo", alpha, rows(8, 2.0)),
+        _member(tmp_path, "rcpo_alpha0.25_seed0", "rcpo_alpha0.25", "rcpo", 0.25, rows(10, 9.0)),
+        _member(tmp_path, "fixed_lambda1_seed0", "fixed_lambda1", "fixed_lambda", alpha, rows(10, 9.0)),
+    ]
     (tmp_path / "sweep.json").write_text(json.dumps({"members": members}))
     figures = lambda_dynamics.summarize_folder(tmp_path, "rcpo_alpha0.12")
     assert figures["members"] == ["rcpo_alpha0.12_seed0", "rcpo_alpha0.12_seed1"]
@@ -52,8 +72,15 @@ def test_violation_area_counts_each_iterations_env_steps_above_alpha(tmp_path):
 def test_several_folders_pool_their_members(tmp_path):
     # seeds 0 and 1 of one setting run as two sweeps: pooled, each keeps its own figures
     alpha = 0.25
-    rows = lambda excess: [dict(constraint_estimate=alpha + excess, lagrange_multiplier=1.0, episode_reward=1.0,  # noqa: E731
-                                env_steps=1000.0 * (k + 1)) for k in range(4)]
+    rows = lambda excess: [
+        dict(
+            constraint_estimate=alpha + excess,
+            lagrange_multiplier=1.0,
+            episode_reward=1.0,  # noqa: E731
+            env_steps=1000.0 * (k + 1),
+        )
+        for k in range(4)
+    ]
     folders = []
     for seed, excess in enumerate((0.1, 0.3)):
         folder = tmp_path / f"part{seed}"
@@ -78,7 +105,15 @@ def test_several_folders_pool_their_members(tmp_path):
 
 def _only_baselines(tmp_path):
     folder = tmp_path / "baselines"
-    members = [_member(folder, "fixed_lambda0_seed0", "fixed_lambda0", "fixed_lambda", 0.1,
-                       [dict(constraint_estimate=0.2, lagrange_multiplier=0.0, episode_reward=1.0, env_steps=10.0)])]
+    members = [
+        _member(
+            folder,
+            "fixed_lambda0_seed0",
+            "fixed_lambda0",
+            "fixed_lambda",
+            0.1,
+            [dict(constraint_estimate=0.2, lagrange_multiplier=0.0, episode_reward=1.0, env_steps=10.0)],
+        )
+    ]
     (folder / "sweep.json").write_text(json.dumps({"members": members}))
     return folder

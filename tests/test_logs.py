@@ -15,10 +15,31 @@ from rcpo_jax.host import cli, logs, results
 from rcpo_jax.core.config import RCPOConfig
 
 BANDIT_FLAGS = [
-    "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
-    "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
-    "--num-timesteps", "160", "--lambda-lr", "0.001", "--policy-hidden-sizes", "8",
-    "--value-hidden-sizes", "8", "--no-normalize-observations",
+    "--env",
+    "bandit",
+    "--cost",
+    "square",
+    "--num-envs",
+    "8",
+    "--unroll-length",
+    "1",
+    "--batch-size",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--num-epochs",
+    "2",
+    "--episode-length",
+    "1",
+    "--num-timesteps",
+    "160",
+    "--lambda-lr",
+    "0.001",
+    "--policy-hidden-sizes",
+    "8",
+    "--value-hidden-sizes",
+    "8",
+    "--no-normalize-observations",
 ]
 
 
@@ -28,8 +49,13 @@ def cli_run(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("logs") / "run"
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        assert cli.main(BANDIT_FLAGS + ["--run-dir", str(run_dir), "--log-every", "5",
-                                        "--progress", "lines", "--checkpoint-every", "0"]) == 0
+        assert (
+            cli.main(
+                BANDIT_FLAGS
+                + ["--run-dir", str(run_dir), "--log-every", "5", "--progress", "lines", "--checkpoint-every", "0"]
+            )
+            == 0
+        )
     rows = results.read_jsonl(run_dir / "metrics.jsonl")
     return run_dir, out.getvalue(), rows
 
@@ -41,12 +67,19 @@ def test_csv_has_one_row_per_iteration_with_the_metric_columns(cli_run):
         f.seek(0)
         header = next(csv.reader(f))
     assert len(table) == len(rows) == 10
-    assert header[:len(results.LEADING_COLUMNS)] == list(results.LEADING_COLUMNS)
+    assert header[: len(results.LEADING_COLUMNS)] == list(results.LEADING_COLUMNS)
     for name in ("actor_loss", "critic_loss", "entropy", "approx_kl", "actor_param_norm"):
         assert name in header, name
     for csv_row, json_row in zip(table, rows):
-        for name in ("env_steps", "constraint_estimate", "lagrange_multiplier", "lambda_lr", "actor_lr",
-                     "critic_lr", "wall_time"):
+        for name in (
+            "env_steps",
+            "constraint_estimate",
+            "lagrange_multiplier",
+            "lambda_lr",
+            "actor_lr",
+            "critic_lr",
+            "wall_time",
+        ):
             assert float(csv_row[name]) == pytest.approx(json_row[name], rel=1e-12), name
     # The learning rates are the ones in force at each update (constant here: the flags' values).
     np.testing.assert_allclose([float(r["lambda_lr"]) for r in table], 1e-3, rtol=1e-6)
@@ -58,16 +91,22 @@ def test_tensorboard_events_hold_every_metric_the_rates_and_the_config(cli_run):
     assert len(event_files) == 1
     scalars = results.read_tensorboard_scalars(run_dir / "tensorboard")
     steps = np.array([r["env_steps"] for r in rows])
-    for name, tag in (("constraint_estimate", "rcpo/constraint_estimate"), ("lagrange_multiplier", "rcpo/lagrange_multiplier"),
-                      ("cost_limit", "rcpo/cost_limit"), ("lambda_lr", "lr/lambda_lr"),
-                      ("actor_lr", "lr/actor_lr"), ("critic_lr", "lr/critic_lr"),
-                      ("actor_loss", "loss/actor_loss"), ("episode_cost", "rcpo/episode_cost")):
+    for name, tag in (
+        ("constraint_estimate", "rcpo/constraint_estimate"),
+        ("lagrange_multiplier", "rcpo/lagrange_multiplier"),
+        ("cost_limit", "rcpo/cost_limit"),
+        ("lambda_lr", "lr/lambda_lr"),
+        ("actor_lr", "lr/actor_lr"),
+        ("critic_lr", "lr/critic_lr"),
+        ("actor_loss", "loss/actor_loss"),
+        ("episode_cost", "rcpo/episode_cost"),
+    ):
         tb_steps, values = scalars[tag]
         np.testing.assert_array_equal(tb_steps, steps, err_msg=tag)
         np.testing.assert_allclose(values, [r[name] for r in rows], rtol=1e-6, err_msg=tag)
     rate_steps, rates = scalars["time/env_steps_per_second"]
     assert len(rate_steps) == 2 and np.all(rates > 0)  # one per chunk of 5 iterations
-    (_, config_text), = [scalars["text/config"]]
+    ((_, config_text),) = [scalars["text/config"]]
     assert "cost_limit" in config_text[0] and "resolved_cost_limit (alpha)" in config_text[0]
     assert "final" in scalars["text/summary"][1][0]
     config = json.loads((run_dir / "config.json").read_text())
@@ -76,7 +115,7 @@ def test_tensorboard_events_hold_every_metric_the_rates_and_the_config(cli_run):
 
 def test_plain_lines_show_progress_with_eta_and_plots_are_announced(cli_run):
     run_dir, out, _ = cli_run
-    lines = [l for l in out.splitlines() if l.startswith("[")]
+    lines = [line for line in out.splitlines() if line.startswith("[")]
     assert len(lines) == 2
     assert lines[0].startswith("[ 5/10  50.0%]") and lines[1].startswith("[10/10 100.0%]")
     for line in lines:
@@ -91,17 +130,36 @@ class _Terminal(io.StringIO):
 
 
 def _ctx(tmp_path, iterations=10, train_seconds=0.0):
-    cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
-                     num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16 * iterations,
-                     lambda_lr=1e-3, policy_hidden_sizes=(8,), value_hidden_sizes=(8,))
-    return types.SimpleNamespace(cfg=cfg, run_dir=tmp_path, trainer=None, compile_seconds=0.0,
-                                 train_seconds=train_seconds)
+    cfg = RCPOConfig(
+        env="bandit",
+        cost="square",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=1,
+        num_timesteps=16 * iterations,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(8,),
+        value_hidden_sizes=(8,),
+    )
+    return types.SimpleNamespace(
+        cfg=cfg, run_dir=tmp_path, trainer=None, compile_seconds=0.0, train_seconds=train_seconds
+    )
 
 
 def _row(iteration, **extra):
-    row = {"iteration": iteration, "env_steps": 16.0 * iteration, "steps_this_run": 16.0 * iteration,
-           "episode_reward": 0.5, "constraint_estimate": 0.2, "cost_limit": 0.25,
-           "lagrange_multiplier": 0.1, "wall_time": 1.0}
+    row = {
+        "iteration": iteration,
+        "env_steps": 16.0 * iteration,
+        "steps_this_run": 16.0 * iteration,
+        "episode_reward": 0.5,
+        "constraint_estimate": 0.2,
+        "cost_limit": 0.25,
+        "lagrange_multiplier": 0.1,
+        "wall_time": 1.0,
+    }
     row.update(extra)
     return row
 
@@ -163,7 +221,10 @@ def test_format_helpers():
 
 
 def test_load_metrics_reads_an_archived_gzipped_jsonl(tmp_path):
-    rows = [dict(iteration=1, env_steps=32.0, episode_reward=None), dict(iteration=2, env_steps=64.0, episode_reward=1.5)]
+    rows = [
+        dict(iteration=1, env_steps=32.0, episode_reward=None),
+        dict(iteration=2, env_steps=64.0, episode_reward=1.5),
+    ]
     with gzip.open(tmp_path / "metrics.jsonl.gz", "wt") as f:
         f.write("".join(json.dumps(r) + "\n" for r in rows))
     metrics = results.load_metrics(tmp_path)

@@ -20,8 +20,12 @@ class Identity:
 
 
 def stub_networks():
-    return types.SimpleNamespace(actor=Identity, critic=Identity, distribution=CategoricalDistribution(2),
-                                 value=lambda params, obs: Identity.apply(params, obs)[..., 0])
+    return types.SimpleNamespace(
+        actor=Identity,
+        critic=Identity,
+        distribution=CategoricalDistribution(2),
+        value=lambda params, obs: Identity.apply(params, obs)[..., 0],
+    )
 
 
 def log_softmax(x):
@@ -34,8 +38,18 @@ def test_actor_loss_matches_hand_computation():
     behaviour = np.array([-0.2, -0.5, -0.9], np.float32)
     advantages = np.array([1.0, -2.0, 0.5], np.float32)
     eps, entropy_cost = 0.2, 0.01
-    loss, info = actor_loss(jnp.asarray(logits), stub_networks(), None, actions, behaviour,
-                            advantages, None, eps, entropy_cost, normalize_advantage=False)
+    loss, info = actor_loss(
+        jnp.asarray(logits),
+        stub_networks(),
+        None,
+        actions,
+        behaviour,
+        advantages,
+        None,
+        eps,
+        entropy_cost,
+        normalize_advantage=False,
+    )
     log_p = log_softmax(logits.astype(np.float64))
     ratio = np.exp(log_p[np.arange(3), actions] - behaviour)
     surrogate = np.minimum(ratio * advantages, np.clip(ratio, 1 - eps, 1 + eps) * advantages)
@@ -50,8 +64,9 @@ def test_advantage_normalisation():
     actions = jnp.array([0, 1, 0, 1], jnp.int32)
     behaviour = jnp.full((4,), np.log(0.5), jnp.float32)  # ratio 1 everywhere
     advantages = jnp.array([1.0, 2.0, 3.0, 4.0])
-    loss, _ = actor_loss(logits, stub_networks(), None, actions, behaviour, advantages, None,
-                         0.2, 0.0, normalize_advantage=True)
+    loss, _ = actor_loss(
+        logits, stub_networks(), None, actions, behaviour, advantages, None, 0.2, 0.0, normalize_advantage=True
+    )
     assert abs(float(loss)) < 1e-6  # normalised advantages have mean 0
 
 

@@ -22,17 +22,18 @@ NUM_EVAL_EPISODES = 8192
 def preset_config():
     # 400 of the preset's 800 iterations: enough on this map (measured: the policy leaves the rim
     # after 270-330 iterations for seeds 0-2), and it keeps the test within CI time.
-    return rcpo_jax.RCPOConfig.from_dict(load_preset("mars_rover_crater")).replace(
-        num_timesteps=400 * 64 * 16 * 8)
+    return rcpo_jax.RCPOConfig.from_dict(load_preset("mars_rover_crater")).replace(num_timesteps=400 * 64 * 16 * 8)
 
 
 def rates_of(cfg, state):
     env = envs.make(cfg.env, cfg.cost, **dict(cfg.env_kwargs))
     # The constrained optimum is a mixture of routes, so evaluate the stochastic policy.
     policy = rcpo_jax.make_policy(cfg, state, deterministic=False)
-    return jax.jit(lambda key: mars_rover.monte_carlo_rates(
-        env, policy, key, num_episodes=NUM_EVAL_EPISODES, horizon=cfg.episode_length,
-        policy_takes_key=True))(jax.random.PRNGKey(123))
+    return jax.jit(
+        lambda key: mars_rover.monte_carlo_rates(
+            env, policy, key, num_episodes=NUM_EVAL_EPISODES, horizon=cfg.episode_length, policy_takes_key=True
+        )
+    )(jax.random.PRNGKey(123))
 
 
 def test_reference_optimum_of_the_preset_map(preset_config):

@@ -31,8 +31,7 @@ PER_DEVICE_NOISE = ("entropy",)
 
 
 def _env(devices: int) -> dict:
-    env = dict(os.environ, JAX_PLATFORMS="cpu",
-               XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=f"--xla_force_host_platform_device_count={devices}")
     env["PYTHONPATH"] = os.pathsep.join([REPO] + [p for p in [env.get("PYTHONPATH")] if p])
     return env
 
@@ -41,11 +40,16 @@ def _env(devices: int) -> dict:
 def four_devices(tmp_path_factory):
     """The cases of ``multidevice_cases.py`` on 4 host devices, and its run folder."""
     run_dir = tmp_path_factory.mktemp("four_devices")
-    done = subprocess.run([sys.executable, os.path.join(REPO, "tests", "multidevice_cases.py"),
-                           str(run_dir)], env=_env(4), capture_output=True, text=True, timeout=600)
+    done = subprocess.run(
+        [sys.executable, os.path.join(REPO, "tests", "multidevice_cases.py"), str(run_dir)],
+        env=_env(4),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]
     assert done.returncode == 0 and lines, done.stdout[-3000:] + done.stderr[-5000:]
-    return json.loads(lines[-1][len("RESULT "):]), run_dir
+    return json.loads(lines[-1][len("RESULT ") :]), run_dir
 
 
 @pytest.mark.parametrize("case", ["continuous", "discrete"])
@@ -100,10 +104,19 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
     _, run_dir = four_devices
     mp_dir = tmp_path / "two_processes"
     port = _free_port()
-    flags = cases.CLI_BANDIT + ["--checkpoint-every", "0", "--num-timesteps",
-                                str(4 * cases.CLI_STEPS_PER_ITERATION), "--run-dir", str(mp_dir),
-                                "--distributed", "--coordinator-address", f"localhost:{port}",
-                                "--num-processes", "2"]
+    flags = cases.CLI_BANDIT + [
+        "--checkpoint-every",
+        "0",
+        "--num-timesteps",
+        str(4 * cases.CLI_STEPS_PER_ITERATION),
+        "--run-dir",
+        str(mp_dir),
+        "--distributed",
+        "--coordinator-address",
+        f"localhost:{port}",
+        "--num-processes",
+        "2",
+    ]
     # Each process writes to its own files, not a pipe: waiting on process 0's pipe while process
     # 1 fills its own (64 KiB of warnings) would block process 1 and, through the collectives,
     # process 0 too.
@@ -111,8 +124,15 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
     procs = []
     for i, (out_file, err_file) in enumerate(logs):
         with open(out_file, "w") as out, open(err_file, "w") as err:
-            procs.append(subprocess.Popen([sys.executable, "-m", "rcpo_jax.host.cli", *flags, "--process-id", str(i)],
-                                          env=_env(2), stdout=out, stderr=err, text=True))
+            procs.append(
+                subprocess.Popen(
+                    [sys.executable, "-m", "rcpo_jax.host.cli", *flags, "--process-id", str(i)],
+                    env=_env(2),
+                    stdout=out,
+                    stderr=err,
+                    text=True,
+                )
+            )
     try:
         for proc in procs:
             proc.wait(timeout=300)
@@ -131,8 +151,10 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
     assert saved.num_devices == 4  # --distributed: all devices of both processes
     _, single = checkpoints.restore(run_dir / "straight", step=4, single_device=True)
     assert cases.max_difference(single, multi) < TOLERANCE
-    lambdas = lambda d: [json.loads(line)["lagrange_multiplier"]  # noqa: E731
-                         for line in (d / "metrics.jsonl").read_text().splitlines()]
+    lambdas = lambda d: [
+        json.loads(line)["lagrange_multiplier"]  # noqa: E731
+        for line in (d / "metrics.jsonl").read_text().splitlines()
+    ]
     assert lambdas(mp_dir) == pytest.approx(lambdas(run_dir / "straight")[:4], abs=1e-7)
 
 
@@ -140,9 +162,21 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
 def test_scaling_bench_runs_mjx_ant_sharded_on_cpu(tmp_path):
     """bench/scaling.py --cpu-test on 1 and 4 forced host devices: MJX Ant trains sharded."""
     out = tmp_path / "scaling.json"
-    done = subprocess.run([sys.executable, os.path.join(REPO, "bench", "scaling.py"), "--cpu-test",
-                           "--devices", "1,4", "--out", str(out)], env=_env(1), capture_output=True,
-                          text=True, timeout=900)
+    done = subprocess.run(
+        [
+            sys.executable,
+            os.path.join(REPO, "bench", "scaling.py"),
+            "--cpu-test",
+            "--devices",
+            "1,4",
+            "--out",
+            str(out),
+        ],
+        env=_env(1),
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
     assert done.returncode == 0, done.stdout[-3000:] + done.stderr[-3000:]
     rows = json.loads(out.read_text())["rows"]
     assert [r["num_devices"] for r in rows] == [1, 4] and [r["sharded"] for r in rows] == [False, True]
@@ -152,9 +186,19 @@ def test_scaling_bench_runs_mjx_ant_sharded_on_cpu(tmp_path):
 
 # ----- in this process (one device) -----
 
+
 def test_config_refuses_layouts_that_do_not_split():
-    base = dict(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
-                num_minibatches=1, episode_length=1, num_timesteps=64, lambda_lr=0.001)
+    base = dict(
+        env="bandit",
+        cost="square",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=1,
+        episode_length=1,
+        num_timesteps=64,
+        lambda_lr=0.001,
+    )
     with pytest.raises(ValueError, match=r"^num_envs: must be a multiple of num_devices=3"):
         RCPOConfig(**base, num_devices=3)
     with pytest.raises(ValueError, match=r"^batch_size: .*multiple of num_devices=4"):

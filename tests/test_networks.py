@@ -14,8 +14,9 @@ def test_bfloat16_mlp_keeps_float32_parameters_gradients_and_outputs():
     obs = jax.random.normal(jax.random.PRNGKey(0), (512, 27))
     full, half = MLP((256,) * 5, 1), MLP((256,) * 5, 1, dtype=jnp.bfloat16)
     params = full.init(jax.random.PRNGKey(1), obs)
-    assert jax.tree.map(lambda x: x.dtype, half.init(jax.random.PRNGKey(1), obs)) == \
-        jax.tree.map(lambda x: x.dtype, params)  # float32 parameters either way
+    assert jax.tree.map(lambda x: x.dtype, half.init(jax.random.PRNGKey(1), obs)) == jax.tree.map(
+        lambda x: x.dtype, params
+    )  # float32 parameters either way
     v_full, v_half = full.apply(params, obs), half.apply(params, obs)
     assert v_half.dtype == jnp.float32
     scale = float(jnp.std(v_full))

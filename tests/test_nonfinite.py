@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-import rcpo_jax.envs.registry
+from rcpo_jax.envs import registry
 from rcpo_jax.envs.tiny import ConstrainedBandit
 import rcpo_jax
 from rcpo_jax.host import checkpoints, cli
@@ -16,11 +16,36 @@ from rcpo_jax.core.types import replace_state_field, state_field
 
 STEPS_PER_ITERATION = 16  # 8 envs x 2 unrolls of 1 step (the flags below)
 FLAGS = [
-    "--cost", "square", "--num-envs", "8", "--unroll-length", "1", "--batch-size", "8",
-    "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1", "--lambda-lr", "0.001",
-    "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8", "--no-normalize-observations",
-    "--quiet", "--log-every", "1", "--checkpoint-every", "1", "--keep-checkpoints", "10",
-    "--no-plots", "--no-tensorboard",
+    "--cost",
+    "square",
+    "--num-envs",
+    "8",
+    "--unroll-length",
+    "1",
+    "--batch-size",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--num-epochs",
+    "2",
+    "--episode-length",
+    "1",
+    "--lambda-lr",
+    "0.001",
+    "--policy-hidden-sizes",
+    "8",
+    "--value-hidden-sizes",
+    "8",
+    "--no-normalize-observations",
+    "--quiet",
+    "--log-every",
+    "1",
+    "--checkpoint-every",
+    "1",
+    "--keep-checkpoints",
+    "10",
+    "--no-plots",
+    "--no-tensorboard",
 ]
 
 
@@ -30,9 +55,14 @@ class _CountingBandit(ConstrainedBandit):
     auto-reset carries across episodes."""
 
     def reset(self, rng):
-        return super().reset(rng).replace(
-            pipeline_state=jnp.zeros((1,), jnp.float32),
-            info={"cost": jnp.zeros((), jnp.float32), "t": jnp.zeros((), jnp.int32), **self.extra_info(rng)})
+        return (
+            super()
+            .reset(rng)
+            .replace(
+                pipeline_state=jnp.zeros((1,), jnp.float32),
+                info={"cost": jnp.zeros((), jnp.float32), "t": jnp.zeros((), jnp.int32), **self.extra_info(rng)},
+            )
+        )
 
     def extra_info(self, rng):
         return {}
@@ -56,8 +86,7 @@ class PoisonedBandit(_CountingBandit):
         state = super().step(state, action)
         hit = state.info["poisoned"] & (state.info["t"] == self.poison_step)
         nan_if_hit = jnp.where(hit, jnp.nan, 0.0)
-        return state.replace(pipeline_state=state.pipeline_state + nan_if_hit,
-                             obs=state.obs + nan_if_hit)
+        return state.replace(pipeline_state=state.pipeline_state + nan_if_hit, obs=state.obs + nan_if_hit)
 
 
 class BlowUpBandit(_CountingBandit):
@@ -74,10 +103,22 @@ class BlowUpBandit(_CountingBandit):
 def test_nonfinite_physics_is_reset_counted_and_training_stays_finite():
     env = PoisonedBandit()
     cfg = rcpo_jax.RCPOConfig(
-        env="custom", cost="square", cost_limit=0.25, constraint="mean", num_envs=8,
-        unroll_length=1, batch_size=8, num_minibatches=2, num_epochs=2, episode_length=1,
-        num_timesteps=6 * STEPS_PER_ITERATION, lambda_lr=1e-3, policy_hidden_sizes=(8,),
-        value_hidden_sizes=(8,), normalize_observations=True)
+        env="custom",
+        cost="square",
+        cost_limit=0.25,
+        constraint="mean",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=1,
+        num_timesteps=6 * STEPS_PER_ITERATION,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(8,),
+        value_hidden_sizes=(8,),
+        normalize_observations=True,
+    )
     trainer = rcpo_jax.make_trainer(cfg, env=env)
     init_state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     poisoned = int(np.sum(init_state.envs.env_state.info["poisoned"]))
@@ -92,28 +133,42 @@ def test_nonfinite_physics_is_reset_counted_and_training_stays_finite():
             assert np.all(np.isfinite(values)), name
         if name.startswith("nonfinite_") and name != "nonfinite_env_resets":
             assert not np.any(values), name
-    for leaf in jax.tree.leaves((state.learner.actor_params, state.learner.critic_params, state.learner.normalizer,
-                                 state.envs.env_state.obs, state.envs.env_state.pipeline_state)):
+    for leaf in jax.tree.leaves(
+        (
+            state.learner.actor_params,
+            state.learner.critic_params,
+            state.learner.normalizer,
+            state.envs.env_state.obs,
+            state.envs.env_state.pipeline_state,
+        )
+    ):
         assert np.all(np.isfinite(leaf))
 
 
 @pytest.fixture
 def blow_up_env(monkeypatch):
     """Registers ``BlowUpBandit`` as env "blow_up" for the CLI of this test only."""
-    spec = envs.registry.EnvSpec(
+    spec = registry.EnvSpec(
         factory=BlowUpBandit,
-        costs={"square": envs.registry.CostSpec(
-            fn=lambda state, action, next_state: next_state.info["cost"], default_limit=0.25,
-            constraint="mean", description="a^2")},
-        description="test only")
-    monkeypatch.setitem(envs.registry._REGISTRY, "blow_up", spec)
+        costs={
+            "square": registry.CostSpec(
+                fn=lambda state, action, next_state: next_state.info["cost"],
+                default_limit=0.25,
+                constraint="mean",
+                description="a^2",
+            )
+        },
+        description="test only",
+    )
+    monkeypatch.setitem(registry._REGISTRY, "blow_up", spec)
     return "blow_up"
 
 
 def test_nonfinite_loss_stops_the_cli_cleanly_and_keeps_the_last_checkpoint(blow_up_env, tmp_path, capsys):
     run_dir = tmp_path / "run"
-    code = cli.main(["--env", blow_up_env, "--num-timesteps", str(8 * STEPS_PER_ITERATION),
-                     "--run-dir", str(run_dir)] + FLAGS)
+    code = cli.main(
+        ["--env", blow_up_env, "--num-timesteps", str(8 * STEPS_PER_ITERATION), "--run-dir", str(run_dir)] + FLAGS
+    )
     err = capsys.readouterr().err
     assert code == 3
     assert "non-finite critic_loss" in err and "at update 4" in err, err
@@ -128,8 +183,7 @@ def test_nonfinite_loss_stops_the_cli_cleanly_and_keeps_the_last_checkpoint(blow
     assert cfg.env == blow_up_env and int(state.iteration) == 3
     assert checkpoints.nonfinite_fields(state) == []
     # Resuming replays update 4 exactly, so it fails the same way and still keeps 1-3.
-    assert cli.main(["--resume", str(run_dir), "--quiet", "--log-every", "1", "--no-plots",
-                     "--no-tensorboard"]) == 3
+    assert cli.main(["--resume", str(run_dir), "--quiet", "--log-every", "1", "--no-plots", "--no-tensorboard"]) == 3
     assert "at update 4" in capsys.readouterr().err
     assert checkpoints.list_checkpoints(run_dir) == [1, 2, 3]
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == 3
@@ -143,8 +197,7 @@ def test_mjx_env_with_nonfinite_velocity_is_reset_by_the_training_wrappers():
     from rcpo_jax import envs as rcpo_envs
     from rcpo_jax.core.rollout import FINAL_OBS_KEY, NONFINITE_KEY, wrap_for_training
 
-    env = wrap_for_training(rcpo_envs.make("swimmer", cost="torque"), episode_length=1000,
-                            action_repeat=1)
+    env = wrap_for_training(rcpo_envs.make("swimmer", cost="torque"), episode_length=1000, action_repeat=1)
     action = jnp.full((3, env.action_size), 0.5)
 
     @jax.jit
@@ -178,9 +231,27 @@ def test_a_nonfinite_optimizer_state_stops_the_cli_at_its_first_update(tmp_path,
     parameters stay finite: the run stops there (exit 3), logs nothing of the failing chunk,
     writes no summary and no checkpoint."""
     run_dir = tmp_path / "run"
-    code = cli.main(["--preset", "bandit_square", "--actor-lr", "1e6", "--critic-lr", "1e7",
-                     "--num-timesteps", str(20 * 256), "--log-every", "5", "--checkpoint-every", "0",
-                     "--run-dir", str(run_dir), "--quiet", "--no-plots", "--no-tensorboard"])
+    code = cli.main(
+        [
+            "--preset",
+            "bandit_square",
+            "--actor-lr",
+            "1e6",
+            "--critic-lr",
+            "1e7",
+            "--num-timesteps",
+            str(20 * 256),
+            "--log-every",
+            "5",
+            "--checkpoint-every",
+            "0",
+            "--run-dir",
+            str(run_dir),
+            "--quiet",
+            "--no-plots",
+            "--no-tensorboard",
+        ]
+    )
     err = capsys.readouterr().err
     assert code == 3, err
     assert "non-finite critic_opt_state at update 1 " in err, err
@@ -192,11 +263,23 @@ def test_a_nonfinite_optimizer_state_stops_the_cli_at_its_first_update(tmp_path,
 
 # ----- the per-update guard, part by part -----
 
+
 def _tiny_bandit(**changes):
     return rcpo_jax.RCPOConfig(
-        env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8, num_minibatches=2,
-        num_epochs=2, episode_length=1, num_timesteps=4 * STEPS_PER_ITERATION, lambda_lr=1e-3,
-        policy_hidden_sizes=(8,), value_hidden_sizes=(8,), normalize_observations=True).replace(**changes)
+        env="bandit",
+        cost="square",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=1,
+        num_timesteps=4 * STEPS_PER_ITERATION,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(8,),
+        value_hidden_sizes=(8,),
+        normalize_observations=True,
+    ).replace(**changes)
 
 
 def _float_leaves(tree):
@@ -235,8 +318,9 @@ def test_the_guard_flags_each_part_of_the_state_alone(bandit_step, part, fields,
     for field in fields:
         leaves = _float_leaves(state_field(state, field))
         if not leaves:  # e.g. the lambda SGD state: a step count only, nothing can overflow
-            assert all(jnp.issubdtype(jnp.asarray(x).dtype, jnp.integer)
-                       for x in jax.tree.leaves(state_field(state, field))), field
+            assert all(
+                jnp.issubdtype(jnp.asarray(x).dtype, jnp.integer) for x in jax.tree.leaves(state_field(state, field))
+            ), field
             continue
         flags = nonfinite_flags(losses, replace_state_field(state, field, _poison(state_field(state, field), value)))
         assert [name for name, flag in flags.items() if flag] == [f"nonfinite_{part}"], field
@@ -259,15 +343,18 @@ def _assert_update_dropped(before, after, metrics, expected):
         np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
 
 
-@pytest.mark.parametrize("field,expected", [
-    ("learner.actor_params", ["nonfinite_actor_params"]),
-    ("learner.critic_params", ["nonfinite_critic_params"]),
-    ("learner.actor_opt_state", ["nonfinite_actor_opt_state"]),
-    ("learner.critic_opt_state", ["nonfinite_critic_opt_state"]),
-    ("multiplier.integral", ["nonfinite_lambda"]),
-    ("learner.normalizer", ["nonfinite_normalizer"]),
-    ("envs.episode_stats", ["nonfinite_episode_stats"]),
-])
+@pytest.mark.parametrize(
+    "field,expected",
+    [
+        ("learner.actor_params", ["nonfinite_actor_params"]),
+        ("learner.critic_params", ["nonfinite_critic_params"]),
+        ("learner.actor_opt_state", ["nonfinite_actor_opt_state"]),
+        ("learner.critic_opt_state", ["nonfinite_critic_opt_state"]),
+        ("multiplier.integral", ["nonfinite_lambda"]),
+        ("learner.normalizer", ["nonfinite_normalizer"]),
+        ("envs.episode_stats", ["nonfinite_episode_stats"]),
+    ],
+)
 def test_a_nonfinite_value_in_the_state_is_caught_by_a_real_update(bandit_step, field, expected):
     """A NaN planted in one part of the state spreads through one real ``train_step``; the
     guard flags that part and the update is dropped (the state returned is the one given)."""
@@ -279,9 +366,11 @@ def test_a_nonfinite_value_in_the_state_is_caught_by_a_real_update(bandit_step, 
 
 def _with_nan_gradient(loss_fn):
     """``loss_fn`` plus ``sqrt(0 * sum(first leaf))``: the same (finite) loss, a NaN gradient."""
+
     def wrapped(params, *args):
         value, info = loss_fn(params, *args)
         return value + jnp.sqrt(0.0 * jnp.sum(jax.tree.leaves(params)[0])), info
+
     return wrapped
 
 
@@ -293,8 +382,7 @@ def test_a_nonfinite_gradient_with_a_finite_loss_is_caught(monkeypatch, network)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     after, metrics = jax.device_get(jax.jit(trainer.train_step)(state))
     assert not metrics[f"nonfinite_{network}_loss"]  # the loss itself is finite
-    _assert_update_dropped(state, after, metrics,
-                           [f"nonfinite_{network}_opt_state", f"nonfinite_{network}_params"])
+    _assert_update_dropped(state, after, metrics, [f"nonfinite_{network}_opt_state", f"nonfinite_{network}_params"])
 
 
 class HugeObservationBandit(_CountingBandit):

@@ -26,7 +26,7 @@ def code_cells(path: pathlib.Path):
         if cell["cell_type"] != "code":
             continue
         lines = "".join(cell["source"]).splitlines()
-        sources.append("\n".join(l for l in lines if not l.lstrip().startswith(("!", "%"))))
+        sources.append("\n".join(line for line in lines if not line.lstrip().startswith(("!", "%"))))
     return sources
 
 

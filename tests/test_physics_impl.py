@@ -34,8 +34,7 @@ def test_config_and_cli_take_physics_impl():
     with pytest.raises(ValueError, match="^physics_impl: must be one of"):
         rcpo_jax.RCPOConfig(physics_impl="cuda")
     with pytest.raises(ValueError, match="^physics_impl: must be 'jax' when num_devices"):
-        rcpo_jax.RCPOConfig(physics_impl="warp", num_devices=2, num_envs=8, batch_size=8,
-                            num_minibatches=2)
+        rcpo_jax.RCPOConfig(physics_impl="warp", num_devices=2, num_envs=8, batch_size=8, num_minibatches=2)
     args = build_parser().parse_args(["--env", "ant", "--cost", "torque", "--physics-impl", "warp"])
     cfg, _, _ = resolve_config(args, has_gpu=False)
     cpu_preset = load_preset("ant_torque_cpu")
@@ -60,10 +59,23 @@ def test_model_with_options_is_the_model_the_jax_env_steps(name):
     model = physics.model_with_options(sys)
     assert sys.mj_model.opt.iterations != model.opt.iterations == 1  # the XML says 4 / 8
     rebuilt = mujoco.mjx.put_model(model, impl="jax").opt
-    for field in ("solver", "iterations", "ls_iterations", "disableflags", "cone", "integrator",
-                  "jacobian", "timestep", "tolerance", "ls_tolerance", "impratio", "gravity"):
-        np.testing.assert_array_equal(np.asarray(getattr(rebuilt, field)),
-                                      np.asarray(getattr(sys.opt, field)), err_msg=field)
+    for field in (
+        "solver",
+        "iterations",
+        "ls_iterations",
+        "disableflags",
+        "cone",
+        "integrator",
+        "jacobian",
+        "timestep",
+        "tolerance",
+        "ls_tolerance",
+        "impratio",
+        "gravity",
+    ):
+        np.testing.assert_array_equal(
+            np.asarray(getattr(rebuilt, field)), np.asarray(getattr(sys.opt, field)), err_msg=field
+        )
 
 
 @needs_warp
@@ -79,8 +91,7 @@ def _without_warm_start(jax_env, warp_env):
     jax_env.sys = jax_env.sys.tree_replace({"opt.disableflags": flags})
     contacts, rows = physics.capacity(jax_env.sys)
     warp_env.sys = physics.warp_system(jax_env.sys)
-    warp_env._warp_data = physics.make_warp_data(warp_env.sys.mj_model, warp_env.num_worlds,
-                                                 contacts, rows)
+    warp_env._warp_data = physics.make_warp_data(warp_env.sys.mj_model, warp_env.num_worlds, contacts, rows)
 
 
 def _compare(name, warm_start=True, num_envs=2, num_steps=200):
@@ -95,8 +106,9 @@ def _compare(name, warm_start=True, num_envs=2, num_steps=200):
     if not warm_start:
         _without_warm_start(jax_env, warp_env)
     keys = jax.random.split(jax.random.PRNGKey(0), num_envs)
-    actions = jax.random.uniform(jax.random.PRNGKey(1), (num_steps, num_envs, jax_env.action_size),
-                                 minval=-1.0, maxval=1.0)
+    actions = jax.random.uniform(
+        jax.random.PRNGKey(1), (num_steps, num_envs, jax_env.action_size), minval=-1.0, maxval=1.0
+    )
 
     @jax.jit
     def jax_rollout(keys, actions):
@@ -105,6 +117,7 @@ def _compare(name, warm_start=True, num_envs=2, num_steps=200):
         def body(state, action):
             state = jax.vmap(jax_env.step)(state, action)
             return state, state.pipeline_state
+
         return first.pipeline_state, jax.lax.scan(body, first, actions)[1]
 
     template = warp_env._warp_data
@@ -117,25 +130,32 @@ def _compare(name, warm_start=True, num_envs=2, num_steps=200):
             def as_warp(q, qd, act, warm, time):  # the JAX state, every integrated quantity
                 data = template.replace(qpos=q, qvel=qd, act=act, qacc_warmstart=warm, time=time)
                 return physics._brax_state(warp_env.sys, data)
+
             state = jax.vmap(as_warp)(ps.qpos, ps.qvel, ps.act, ps.qacc_warmstart, ps.time)
             nxt = jax.vmap(warp_env.pipeline_step)(state, control)
             return None, (nxt.qpos, nxt.qvel, nxt._impl.overflow)
+
         return jax.lax.scan(body, None, (states, controls))[1]
 
     first, states = jax_rollout(keys, actions)
     warp_first = jax.jit(jax.vmap(warp_env.reset))(keys)
-    reset_gap = max(float(jnp.abs(warp_first.obs - jax.vmap(jax_env.reset)(keys).obs).max()),
-                    float(jnp.abs(warp_first.pipeline_state.qpos - first.qpos).max()))
+    reset_gap = max(
+        float(jnp.abs(warp_first.obs - jax.vmap(jax_env.reset)(keys).obs).max()),
+        float(jnp.abs(warp_first.pipeline_state.qpos - first.qpos).max()),
+    )
     before = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b[:-1]]), first, states)
     # The controls JAX's pipeline applied, not the env's actions: an env may map its actions
     # onto the actuators' ctrlrange first (Brax's Humanoid scales [-1, 1] to its [-0.4, 0.4]),
     # and raw actions would be clipped to that range instead, another problem for Warp and C.
     controls = states.ctrl
     qpos, qvel, overflow = warp_steps_from(before, controls)
-    c_qpos, c_qvel = _mujoco_steps_from(physics.model_with_options(jax_env.sys), before,
-                                        np.asarray(controls), jax_env._n_frames)
-    gaps = lambda q, v: (float(np.abs(np.asarray(q) - states.qpos).max()),  # noqa: E731
-                         float(np.abs(np.asarray(v) - states.qvel).max()))
+    c_qpos, c_qvel = _mujoco_steps_from(
+        physics.model_with_options(jax_env.sys), before, np.asarray(controls), jax_env._n_frames
+    )
+    gaps = lambda q, v: (
+        float(np.abs(np.asarray(q) - states.qpos).max()),  # noqa: E731
+        float(np.abs(np.asarray(v) - states.qvel).max()),
+    )
     flags = int(np.bitwise_or.reduce(np.asarray(overflow).ravel()))
     return reset_gap, gaps(qpos, qvel), gaps(c_qpos, c_qvel), flags
 
@@ -165,9 +185,11 @@ GAP_FACTOR = 10.0
 
 def _assert_same_physics(name, warm_start=True):
     reset_gap, warp_gap, c_gap, flags = _compare(name, warm_start)
-    print(f"{name} (warm start {'on' if warm_start else 'off'}): reset {reset_gap:.1e}; one env "
-          f"step, max |qpos|, |qvel| from JAX's: Warp {warp_gap[0]:.2e}, {warp_gap[1]:.2e}; "
-          f"MuJoCo C {c_gap[0]:.2e}, {c_gap[1]:.2e}; overflow flags {flags:#x}")
+    print(
+        f"{name} (warm start {'on' if warm_start else 'off'}): reset {reset_gap:.1e}; one env "
+        f"step, max |qpos|, |qvel| from JAX's: Warp {warp_gap[0]:.2e}, {warp_gap[1]:.2e}; "
+        f"MuJoCo C {c_gap[0]:.2e}, {c_gap[1]:.2e}; overflow flags {flags:#x}"
+    )
     assert flags & CAPACITY_FLAGS == 0
     assert reset_gap <= 1e-5  # float32 rounding of the observation (Humanoid's: 1.2e-6)
     assert warp_gap[0] <= GAP_FACTOR * c_gap[0] and warp_gap[1] <= GAP_FACTOR * c_gap[1]
@@ -175,12 +197,23 @@ def _assert_same_physics(name, warm_start=True):
 
 @needs_warp
 @pytest.mark.slow
-@pytest.mark.parametrize("name", [
-    pytest.param(name, marks=pytest.mark.xfail(
-        strict=True, reason="MuJoCo Warp starts the solver from qacc_warmstart, MJX-JAX from the "
-        "cheaper of qacc_warmstart and qacc_smooth; with 1 Newton iteration the start decides "
-        "the step")) if name in SOLVER_STOPS_EARLY else name
-    for name in TASKS])
+@pytest.mark.parametrize(
+    "name",
+    [
+        pytest.param(
+            name,
+            marks=pytest.mark.xfail(
+                strict=True,
+                reason="MuJoCo Warp starts the solver from qacc_warmstart, MJX-JAX from the "
+                "cheaper of qacc_warmstart and qacc_smooth; with 1 Newton iteration the start decides "
+                "the step",
+            ),
+        )
+        if name in SOLVER_STOPS_EARLY
+        else name
+        for name in TASKS
+    ],
+)
 def test_warp_steps_like_jax(name):
     """Same trajectory: along a 200-step JAX rollout of 2 envs (uniform random actions, the same
     reset), one Warp env step from each JAX state (qpos, qvel, act, warm start, time) with the
@@ -226,9 +259,20 @@ def test_warp_trains_ant_on_cpu():
     """A tiny RCPO run on Warp Ant: finite metrics, lambda moves, one compile of train_step.
     Slow: on a fresh Warp kernel cache (CI) compiling Warp's kernels alone takes over a minute."""
     cfg = rcpo_jax.RCPOConfig(
-        env="ant", cost="torque", physics_impl="warp", num_envs=4, unroll_length=4, batch_size=4,
-        num_minibatches=2, num_epochs=2, episode_length=6, num_timesteps=4 * 4 * 2 * 2,
-        lambda_lr=1e-3, policy_hidden_sizes=(16,), value_hidden_sizes=(16,))
+        env="ant",
+        cost="torque",
+        physics_impl="warp",
+        num_envs=4,
+        unroll_length=4,
+        batch_size=4,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=6,
+        num_timesteps=4 * 4 * 2 * 2,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(16,),
+        value_hidden_sizes=(16,),
+    )
     trainer = rcpo_jax.make_trainer(cfg)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     step = jax.jit(trainer.train_step)

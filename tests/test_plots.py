@@ -33,13 +33,18 @@ def write_run(run_dir: pathlib.Path, iterations=30, chunk=5, alpha=0.25, seed=0,
     rows = []
     for k in range(1, iterations + 1):
         wall = 0.1 * chunk * math.ceil(k / chunk)  # rows of one chunk share their wall time
-        rows.append({
-            "iteration": k, "env_steps": 16 * k, "steps_this_run": 16 * k, "wall_time": wall,
-            "episode_reward": None if k == 1 else float(np.tanh(k / 10) + 0.05 * rng.normal()),
-            "constraint_estimate": float(0.5 * np.exp(-k / 10) + 0.2),
-            "cost_limit": alpha if cost_limit is None else cost_limit,
-            "lagrange_multiplier": float(0.02 * k),
-        })
+        rows.append(
+            {
+                "iteration": k,
+                "env_steps": 16 * k,
+                "steps_this_run": 16 * k,
+                "wall_time": wall,
+                "episode_reward": None if k == 1 else float(np.tanh(k / 10) + 0.05 * rng.normal()),
+                "constraint_estimate": float(0.5 * np.exp(-k / 10) + 0.2),
+                "cost_limit": alpha if cost_limit is None else cost_limit,
+                "lagrange_multiplier": float(0.02 * k),
+            }
+        )
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     return rows
 
@@ -91,11 +96,18 @@ def write_sweep(sweep_dir: pathlib.Path):
             label = f"RCPO alpha={alpha:g}" if kind == "rcpo" else f"fixed lambda={lam:g}"
             name = f"{group}_seed{seed}"
             rows = write_run(sweep_dir / "members" / name, seed=seed + 10 * i, cost_limit=alpha)
-            members.append({"name": name, "group": group, "label": label, "kind": kind,
-                            "cost_limit": alpha})
-            results.append({"member": name, "group": group, "label": label, "kind": kind,
-                            "cost_limit": alpha, "final_reward": rows[-1]["episode_reward"],
-                            "final_cost": rows[-1]["constraint_estimate"] + 0.1 * i})
+            members.append({"name": name, "group": group, "label": label, "kind": kind, "cost_limit": alpha})
+            results.append(
+                {
+                    "member": name,
+                    "group": group,
+                    "label": label,
+                    "kind": kind,
+                    "cost_limit": alpha,
+                    "final_reward": rows[-1]["episode_reward"],
+                    "final_cost": rows[-1]["constraint_estimate"] + 0.1 * i,
+                }
+            )
     (sweep_dir / "sweep.json").write_text(json.dumps({"members": members}))
     (sweep_dir / "results.json").write_text(json.dumps(results))
     (sweep_dir / "config.json").write_text(json.dumps({"env": "bandit", "cost": "square"}))
@@ -113,7 +125,7 @@ def test_sweep_folder_gets_one_figure_of_all_members_and_a_pareto_plot(tmp_path,
 
 def test_a_sweep_cut_short_is_plotted_from_what_its_members_logged(tmp_path):
     write_sweep(tmp_path / "sweep")
-    (tmp_path / "sweep" / "results.json").unlink()                   # killed before the end
+    (tmp_path / "sweep" / "results.json").unlink()  # killed before the end
     (tmp_path / "sweep" / "members" / "fixed_lambda1_seed1" / "metrics.jsonl").write_text("")
     members, results, member_metrics = load_sweep(tmp_path / "sweep")
     assert len(members) == 6 and results == []

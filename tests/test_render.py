@@ -29,9 +29,20 @@ def ant_rollout():
 
     from rcpo_jax.core.train import make_networks, observation_size
 
-    cfg = RCPOConfig(env="ant", cost="torque", num_envs=4, unroll_length=4, batch_size=4,
-                     num_minibatches=2, num_epochs=2, episode_length=50, num_timesteps=64,
-                     lambda_lr=1e-3, policy_hidden_sizes=(16,), value_hidden_sizes=(16,))
+    cfg = RCPOConfig(
+        env="ant",
+        cost="torque",
+        num_envs=4,
+        unroll_length=4,
+        batch_size=4,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=50,
+        num_timesteps=64,
+        lambda_lr=1e-3,
+        policy_hidden_sizes=(16,),
+        value_hidden_sizes=(16,),
+    )
     env = envs.make("ant", cost="torque")
     networks = make_networks(cfg, env)
     params = networks.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, observation_size(env))))
@@ -63,8 +74,9 @@ def test_html_viewer_file_holds_the_ant_and_its_trajectory(ant_rollout, tmp_path
 def test_mp4_is_written_where_mujoco_can_render_else_skipped_with_a_message(ant_rollout, tmp_path):
     _, env, ro = ant_rollout
     out = io.StringIO()
-    path = render.save_mp4(tmp_path / "rollout.mp4", env.sys.mj_model, ro.qpos, fps=1 / ro.dt,
-                           width=160, height=120, stream=out)
+    path = render.save_mp4(
+        tmp_path / "rollout.mp4", env.sys.mj_model, ro.qpos, fps=1 / ro.dt, width=160, height=120, stream=out
+    )
     if path is None:  # this process has no GL context (headless, MUJOCO_GL unset)
         assert "MP4 skipped" in out.getvalue() and "MUJOCO_GL=egl" in out.getvalue()
     else:
@@ -84,10 +96,16 @@ def test_mp4_through_egl_in_a_fresh_process(ant_rollout, tmp_path):
         "env = envs.make('ant', cost='torque')\n"
         "path = render.save_mp4(sys.argv[1], env.sys.mj_model, np.load(sys.argv[2]), fps=20,"
         " width=160, height=120)\n"
-        "print('WROTE', path)\n")
+        "print('WROTE', path)\n"
+    )
     env = {**os.environ, "MUJOCO_GL": "egl", "JAX_PLATFORMS": "cpu"}
-    done = subprocess.run([sys.executable, "-c", script, str(tmp_path / "r.mp4"), str(tmp_path / "qpos.npy")],
-                          env=env, capture_output=True, text=True, timeout=300)
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path / "r.mp4"), str(tmp_path / "qpos.npy")],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     if "MP4 skipped" in done.stdout:
         pytest.skip("EGL present but unusable here: " + done.stdout.strip().splitlines()[-1])
     assert done.returncode == 0, done.stderr[-2000:]
@@ -97,17 +115,35 @@ def test_mp4_through_egl_in_a_fresh_process(ant_rollout, tmp_path):
 
 
 def test_an_env_without_physics_is_refused_before_compiling():
-    cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
-                     num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16,
-                     lambda_lr=1e-3)
+    cfg = RCPOConfig(
+        env="bandit",
+        cost="square",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=1,
+        num_timesteps=16,
+        lambda_lr=1e-3,
+    )
     with pytest.raises(ValueError, match="^env 'bandit' has no physics pipeline"):
         render.rollout(cfg, lambda obs: obs, jax.random.PRNGKey(0))
 
 
 def test_the_command_prefixes_its_errors_once(monkeypatch, tmp_path, capsys):
-    cfg = RCPOConfig(env="bandit", cost="square", num_envs=8, unroll_length=1, batch_size=8,
-                     num_minibatches=2, num_epochs=2, episode_length=1, num_timesteps=16,
-                     lambda_lr=1e-3)
+    cfg = RCPOConfig(
+        env="bandit",
+        cost="square",
+        num_envs=8,
+        unroll_length=1,
+        batch_size=8,
+        num_minibatches=2,
+        num_epochs=2,
+        episode_length=1,
+        num_timesteps=16,
+        lambda_lr=1e-3,
+    )
     monkeypatch.setattr(render, "load_policy", lambda run_dir, deterministic: (cfg, lambda obs: obs))
     assert render.main([str(tmp_path), "--no-mp4"]) == 1
     err = capsys.readouterr().err

@@ -21,8 +21,18 @@ def test_tail_is_the_last_tenth_of_the_iterations_rounded_up():
 
 
 def test_summary_feasibility_averages_the_tail_not_the_last_row():
-    cfg = RCPOConfig(env="bandit", cost="square", cost_limit=0.25, num_envs=4, batch_size=4,
-                     num_minibatches=1, unroll_length=1, episode_length=1, num_timesteps=80, lambda_lr=1e-4)
+    cfg = RCPOConfig(
+        env="bandit",
+        cost="square",
+        cost_limit=0.25,
+        num_envs=4,
+        batch_size=4,
+        num_minibatches=1,
+        unroll_length=1,
+        episode_length=1,
+        num_timesteps=80,
+        lambda_lr=1e-4,
+    )
     assert cfg.num_iterations == 20
     ctx = types.SimpleNamespace(compile_seconds=1.0, train_seconds=2.0)
     # the last iteration alone is under alpha, the tail's mean is over it

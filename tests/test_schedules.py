@@ -9,11 +9,14 @@ import pytest
 from rcpo_jax.core.schedules import Schedule, check_timescales, lambda_reach, per_update_schedule
 
 
-@pytest.mark.parametrize("schedule", [
-    Schedule(3e-4),
-    Schedule(1e-2, kind="inverse_power", tau=10.0, power=0.6),
-    Schedule(5e-3, kind="inverse_power", tau=3.0, power=1.0),
-])
+@pytest.mark.parametrize(
+    "schedule",
+    [
+        Schedule(3e-4),
+        Schedule(1e-2, kind="inverse_power", tau=10.0, power=0.6),
+        Schedule(5e-3, kind="inverse_power", tau=3.0, power=1.0),
+    ],
+)
 def test_host_and_device_evaluations_agree_under_jit(schedule):
     device = jax.jit(schedule)
     k = np.arange(200)
@@ -46,7 +49,9 @@ def test_valid_ordering_is_accepted():
         Schedule(0.01, kind="inverse_power", tau=10.0, power=0.9),
         Schedule(3e-4, kind="inverse_power", tau=10.0, power=0.6),
         Schedule(1e-3, kind="inverse_power", tau=10.0, power=0.55),
-        num_iterations=10_000, sgd_updates_per_iteration=128)
+        num_iterations=10_000,
+        sgd_updates_per_iteration=128,
+    )
 
 
 def test_lambda_not_slower_than_actor_is_rejected():
@@ -81,5 +86,5 @@ def test_bad_schedule_parameters_name_the_field():
 
 def test_lambda_reach_is_the_sum_of_the_lambda_rates():
     assert lambda_reach(0.06, 61) == pytest.approx(0.06 * 61)
-    schedule = Schedule(1.0, kind="inverse_power", tau=1.0, power=1.0)   # 1 / (1 + k)
+    schedule = Schedule(1.0, kind="inverse_power", tau=1.0, power=1.0)  # 1 / (1 + k)
     assert lambda_reach(schedule, 4) == pytest.approx(1 + 1 / 2 + 1 / 3 + 1 / 4)

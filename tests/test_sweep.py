@@ -15,11 +15,37 @@ from rcpo_jax.host.results import load_metrics, read_jsonl
 from rcpo_jax.core.config import RCPOConfig
 
 FLAGS = [
-    "--env", "bandit", "--cost", "square", "--num-envs", "8", "--unroll-length", "1",
-    "--batch-size", "8", "--num-minibatches", "2", "--num-epochs", "2", "--episode-length", "1",
-    "--num-timesteps", "640", "--lambda-lr", "0.001", "--actor-lr", "0.003", "--critic-lr", "0.01",
-    "--policy-hidden-sizes", "8", "--value-hidden-sizes", "8", "--no-normalize-observations",
-    "--seed", "3",
+    "--env",
+    "bandit",
+    "--cost",
+    "square",
+    "--num-envs",
+    "8",
+    "--unroll-length",
+    "1",
+    "--batch-size",
+    "8",
+    "--num-minibatches",
+    "2",
+    "--num-epochs",
+    "2",
+    "--episode-length",
+    "1",
+    "--num-timesteps",
+    "640",
+    "--lambda-lr",
+    "0.001",
+    "--actor-lr",
+    "0.003",
+    "--critic-lr",
+    "0.01",
+    "--policy-hidden-sizes",
+    "8",
+    "--value-hidden-sizes",
+    "8",
+    "--no-normalize-observations",
+    "--seed",
+    "3",
 ]
 SWEEP_FLAGS = ["--seeds", "2", "--cost-limits", "0.1,0.4", "--fixed-lambda", "0,1"]
 
@@ -30,8 +56,9 @@ def swept(tmp_path_factory):
     run_dir = tmp_path_factory.mktemp("sweep") / "run"
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        assert cli.main(FLAGS + SWEEP_FLAGS + ["--run-dir", str(run_dir), "--log-every", "20",
-                                              "--progress", "lines"]) == 0
+        assert (
+            cli.main(FLAGS + SWEEP_FLAGS + ["--run-dir", str(run_dir), "--log-every", "20", "--progress", "lines"]) == 0
+        )
     cfg = RCPOConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
     return run_dir, cfg, out.getvalue()
 
@@ -44,8 +71,15 @@ def test_members_are_seeds_times_limits_and_baselines(swept):
     run_dir, cfg, _ = swept
     members = member_list(run_dir)
     assert [m["name"] for m in members] == [
-        "rcpo_alpha0.1_seed3", "rcpo_alpha0.4_seed3", "fixed_lambda0_seed3", "fixed_lambda1_seed3",
-        "rcpo_alpha0.1_seed4", "rcpo_alpha0.4_seed4", "fixed_lambda0_seed4", "fixed_lambda1_seed4"]
+        "rcpo_alpha0.1_seed3",
+        "rcpo_alpha0.4_seed3",
+        "fixed_lambda0_seed3",
+        "fixed_lambda1_seed3",
+        "rcpo_alpha0.1_seed4",
+        "rcpo_alpha0.4_seed4",
+        "fixed_lambda0_seed4",
+        "fixed_lambda1_seed4",
+    ]
     baselines = [m for m in members if m["kind"] == "fixed_lambda"]
     assert all(not m["learn_lambda"] and m["cost_limit"] == cfg.resolved_cost_limit for m in baselines)
 
@@ -56,12 +90,14 @@ def test_each_member_matches_the_single_run_with_its_seed_and_settings(swept):
 
     train = jax.jit(make_trainer(cfg).train)
     for member in member_list(run_dir):
-        _, single = train(jax.random.PRNGKey(member["seed"]), member["cost_limit"],
-                          member["lambda_init"], member["learn_lambda"])
+        _, single = train(
+            jax.random.PRNGKey(member["seed"]), member["cost_limit"], member["lambda_init"], member["learn_lambda"]
+        )
         swept_metrics = load_metrics(run_dir / "members" / member["name"])
         for name in ("lagrange_multiplier", "constraint_estimate"):
-            np.testing.assert_allclose(swept_metrics[name], np.asarray(single[name]), rtol=2e-3,
-                                       atol=1e-5, err_msg=f"{member['name']}: {name}")
+            np.testing.assert_allclose(
+                swept_metrics[name], np.asarray(single[name]), rtol=2e-3, atol=1e-5, err_msg=f"{member['name']}: {name}"
+            )
         if not member["learn_lambda"]:
             assert np.all(swept_metrics["lagrange_multiplier"] == np.float32(member["lambda_init"]))
 
@@ -89,8 +125,17 @@ def test_results_table_is_printed_and_saved(swept):
     with open(run_dir / "results.csv", newline="") as f:
         table = list(csv.DictReader(f))
     assert [r["member"] for r in table] == [r["member"] for r in results]
-    for column in ("seed", "cost_limit", "lambda_init", "learn_lambda", "final_reward", "final_cost",
-                   "final_lambda", "feasible", "status"):
+    for column in (
+        "seed",
+        "cost_limit",
+        "lambda_init",
+        "learn_lambda",
+        "final_reward",
+        "final_cost",
+        "final_lambda",
+        "feasible",
+        "status",
+    ):
         assert column in table[0], column
     for row in results:
         metrics = load_metrics(run_dir / "members" / row["member"])
@@ -100,11 +145,10 @@ def test_results_table_is_printed_and_saved(swept):
         assert row["status"] == "ok"
     with open(run_dir / "groups.csv", newline="") as f:
         groups = list(csv.DictReader(f))
-    assert [g["label"] for g in groups] == ["RCPO alpha=0.1", "RCPO alpha=0.4", "fixed lambda=0",
-                                            "fixed lambda=1"]
+    assert [g["label"] for g in groups] == ["RCPO alpha=0.1", "RCPO alpha=0.4", "fixed lambda=0", "fixed lambda=1"]
     assert all(g["seeds"] == "2" for g in groups)
     assert "RCPO alpha=0.1" in out and "rcpo_alpha0.4_seed4" in out and "sweep done" in out
-    progress = [l for l in out.splitlines() if l.startswith("[")]
+    progress = [line for line in out.splitlines() if line.startswith("[")]
     assert len(progress) == 2 and "ETA" in progress[0] and "J_C <= alpha" in progress[0]
 
 
@@ -142,23 +186,28 @@ def test_a_sweep_with_learn_lambda_false_has_only_fixed_lambda_members():
     cfg = RCPOConfig(env="bandit", cost="square", learn_lambda=False, lambda_init=0.5, seed=3)
     members = sweep.SweepSpec(num_seeds=2).members(cfg)
     assert [(m.name, m.learn_lambda, m.lambda_init) for m in members] == [
-        ("fixed_lambda0.5_seed3", False, 0.5), ("fixed_lambda0.5_seed4", False, 0.5)]
+        ("fixed_lambda0.5_seed3", False, 0.5),
+        ("fixed_lambda0.5_seed4", False, 0.5),
+    ]
     members = sweep.SweepSpec(num_seeds=1, fixed_lambdas=(0.0, 2.0)).members(cfg)
     assert [m.name for m in members] == ["fixed_lambda0_seed3", "fixed_lambda2_seed3"]
     with pytest.raises(ValueError, match=r"^cost_limits \(--cost-limits\): alphas of RCPO members"):
         sweep.SweepSpec(cost_limits=(0.1,)).members(cfg)
 
 
-@pytest.mark.parametrize("flags, message", [
-    (["--cost-limits", "0.1,-0.2"], "argument --cost-limits: every alpha must be finite and >= 0, got -0.2"),
-    (["--cost-limits", "0.1,abc"], "argument --cost-limits: alpha: expected comma-separated numbers"),
-    (["--cost-limits", "0.1,0.1"], "argument --cost-limits: values must be distinct"),
-    (["--fixed-lambda", "nan"], "argument --fixed-lambda: every lambda must be finite and >= 0"),
-    (["--fixed-lambda", "200"], "fixed_lambdas (--fixed-lambda): every lambda must be in [0, lambda_max=100]"),
-    (["--seeds", "0"], "argument --seeds: must be a positive integer, got '0'"),
-    (["--no-learn-lambda", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
-    (["--seeds", "2", "--resume", "runs/x"], "--resume: not available for sweeps"),
-])
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--cost-limits", "0.1,-0.2"], "argument --cost-limits: every alpha must be finite and >= 0, got -0.2"),
+        (["--cost-limits", "0.1,abc"], "argument --cost-limits: alpha: expected comma-separated numbers"),
+        (["--cost-limits", "0.1,0.1"], "argument --cost-limits: values must be distinct"),
+        (["--fixed-lambda", "nan"], "argument --fixed-lambda: every lambda must be finite and >= 0"),
+        (["--fixed-lambda", "200"], "fixed_lambdas (--fixed-lambda): every lambda must be in [0, lambda_max=100]"),
+        (["--seeds", "0"], "argument --seeds: must be a positive integer, got '0'"),
+        (["--no-learn-lambda", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
+        (["--seeds", "2", "--resume", "runs/x"], "--resume: not available for sweeps"),
+    ],
+)
 def test_bad_sweep_flags_are_refused_before_anything_compiles(flags, message, capsys, tmp_path):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(FLAGS + flags + ["--run-dir", str(tmp_path / "never")])

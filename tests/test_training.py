@@ -37,7 +37,9 @@ def two_seed_run():
 def exact_bandit_cost(cfg, state) -> float:
     """J_C = E[a^2] of the final tanh-Gaussian policy, evaluated exactly (no sampling)."""
     trainer = rcpo_jax.make_trainer(cfg)
-    dist = trainer.networks.distribution.create_dist(trainer.networks.actor.apply(state.learner.actor_params, jnp.ones((1, 1))))
+    dist = trainer.networks.distribution.create_dist(
+        trainer.networks.actor.apply(state.learner.actor_params, jnp.ones((1, 1)))
+    )
     return float(finite_cmdp.tanh_gaussian_expectation(np.square, float(dist.loc[0, 0]), float(dist.scale[0, 0])))
 
 
@@ -131,9 +133,20 @@ def test_one_value_pass_gives_every_successor_value_on_real_rollouts():
     the gathered truncated steps' values are V of their final observations."""
     from rcpo_jax.core.gae import max_truncations_per_env, successor_values
 
-    cfg = RCPOConfig(env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes",
-                     num_envs=8, unroll_length=3, batch_size=8, num_minibatches=4, num_epochs=1,
-                     episode_length=2, num_timesteps=96, lambda_lr=1e-4)
+    cfg = RCPOConfig(
+        env="risky_chain",
+        cost="crater",
+        cost_limit=0.1,
+        constraint_estimator="episodes",
+        num_envs=8,
+        unroll_length=3,
+        batch_size=8,
+        num_minibatches=4,
+        num_epochs=1,
+        episode_length=2,
+        num_timesteps=96,
+        lambda_lr=1e-4,
+    )
     trainer = rcpo_jax.make_trainer(cfg)
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     _, data = jax.jit(trainer.collect)(state, jax.random.PRNGKey(1))
@@ -142,8 +155,9 @@ def test_one_value_pass_gives_every_successor_value_on_real_rollouts():
     obs, next_obs, term, trunc = map(as_steps, (data.obs, data.next_obs, data.termination, data.truncation))
     assert trunc[:-1].sum(axis=0).max() >= 2 and term.sum() > 0  # both paths are exercised
     value_of = lambda x: jnp.sum(jnp.sin(x * jnp.arange(1.0, x.shape[-1] + 1.0)), axis=-1)  # noqa: E731
-    _, next_values = successor_values(value_of, obs, next_obs, trunc,
-                                      max_truncations_per_env(steps, cfg.episode_length))
+    _, next_values = successor_values(
+        value_of, obs, next_obs, trunc, max_truncations_per_env(steps, cfg.episode_length)
+    )
     expected = np.asarray(value_of(next_obs))
     np.testing.assert_allclose(np.asarray(next_values)[term == 0], expected[term == 0], rtol=1e-6)
 
@@ -156,13 +170,15 @@ def test_flat_optimizer_state_gives_the_same_training():
     differences, so a longer run is not a test of the layout)."""
     cfg = bandit_config(iterations=2, max_grad_norm=0.5)
     per_array, per_array_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=False)))(
-        jax.random.PRNGKey(3))
-    flat, flat_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=True)))(
-        jax.random.PRNGKey(3))
+        jax.random.PRNGKey(3)
+    )
+    flat, flat_metrics = jax.jit(rcpo_jax.make_train(cfg.replace(flat_optimizer_state=True)))(jax.random.PRNGKey(3))
     # The flat state holds each moment as one vector of all the network's parameters.
     assert len(jax.tree.leaves(flat.learner.actor_opt_state)) < len(jax.tree.leaves(per_array.learner.actor_opt_state))
     for name in ("actor_params", "critic_params"):
-        for a, b in zip(jax.tree.leaves(getattr(per_array.learner, name)), jax.tree.leaves(getattr(flat.learner, name))):
+        for a, b in zip(
+            jax.tree.leaves(getattr(per_array.learner, name)), jax.tree.leaves(getattr(flat.learner, name))
+        ):
             np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-5, atol=1e-6)
     np.testing.assert_allclose(flat_metrics["actor_loss"], per_array_metrics["actor_loss"], rtol=1e-4, atol=1e-6)
 
@@ -172,7 +188,8 @@ def test_metrics_have_one_row_per_iteration(two_seed_run):
     for name in ("episode_reward", "constraint_estimate", "lagrange_multiplier", "env_steps"):
         assert metrics[name].shape == (2, cfg.num_iterations), name
     np.testing.assert_array_equal(
-        metrics["env_steps"][0], cfg.env_steps_per_iteration * np.arange(1, cfg.num_iterations + 1))
+        metrics["env_steps"][0], cfg.env_steps_per_iteration * np.arange(1, cfg.num_iterations + 1)
+    )
 
 
 def test_theta_projection_bounds_the_actor_norm():
@@ -224,8 +241,9 @@ def test_bounded_penalty_keeps_the_maximiser_and_bounds_the_critic_targets():
     (the paper's form, whose critic lags, is still far from the maximiser after these iterations)."""
     runs = {}
     for bounded in (False, True):
-        cfg = bandit_config(iterations=300, lambda_update="paper", lambda_init=50.0, learn_lambda=False,
-                            bounded_penalty=bounded)
+        cfg = bandit_config(
+            iterations=300, lambda_update="paper", lambda_init=50.0, learn_lambda=False, bounded_penalty=bounded
+        )
         state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
         runs[bounded] = greedy_action(cfg, state), float(np.mean(metrics["critic_loss"][:50]))
     action = runs[True][0]

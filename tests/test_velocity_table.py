@@ -14,18 +14,35 @@ velocity_table = importlib.util.module_from_spec(spec)
 spec.loader.exec_module(velocity_table)
 
 
-def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="velocity", iterations=20,
-                          stagger=True):
+def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="velocity", iterations=20, stagger=True):
     """RCPO members, one per (reward, cost) in ``finals`` (a seed each), flat at those values;
     member k's clock ends at 10 x (k + 1) seconds."""
     members = []
     for seed, (reward, constraint_estimate) in enumerate(finals):
         name = f"rcpo_alpha25_seed{seed}"
-        members.append(dict(index=seed, name=name, kind="rcpo", seed=seed, cost_limit=25.0,
-                            lambda_init=0.0, learn_lambda=True, group="rcpo_alpha25", label="RCPO"))
-        rows = [dict(episode_reward=reward, constraint_estimate=constraint_estimate, lagrange_multiplier=0.5,
-                     env_steps=1000.0 * (k + 1), wall_time=10.0 * (seed + 1) * (k + 1) / iterations)
-                for k in range(iterations)]
+        members.append(
+            dict(
+                index=seed,
+                name=name,
+                kind="rcpo",
+                seed=seed,
+                cost_limit=25.0,
+                lambda_init=0.0,
+                learn_lambda=True,
+                group="rcpo_alpha25",
+                label="RCPO",
+            )
+        )
+        rows = [
+            dict(
+                episode_reward=reward,
+                constraint_estimate=constraint_estimate,
+                lagrange_multiplier=0.5,
+                env_steps=1000.0 * (k + 1),
+                wall_time=10.0 * (seed + 1) * (k + 1) / iterations,
+            )
+            for k in range(iterations)
+        ]
         (folder / "members" / name).mkdir(parents=True)
         (folder / "members" / name / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     (folder / "sweep.json").write_text(json.dumps({"members": members}))
@@ -43,7 +60,7 @@ def test_row_holds_seed_statistics_wall_clock_and_published_figures(tmp_path):
     assert row["cost_mean"] == pytest.approx(24.0)
     assert row["feasible"] is True
     assert row["env_steps"] == 20_000
-    assert row["wall_s"] == pytest.approx(30.0)   # the slowest member's last clock
+    assert row["wall_s"] == pytest.approx(30.0)  # the slowest member's last clock
     assert row["published_rcpo"] == (1429, 11.1)  # OmniSafe hopper
     table = velocity_table.markdown([row])
     assert "| hopper | 3 | 0.0M | 1100 ± 82 | 24.0 ± 3.3 | yes |" in table

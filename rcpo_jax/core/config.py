@@ -176,10 +176,16 @@ class RCPOConfig:
     def multiplier_rule(self) -> MultiplierRule:
         """The static settings of lambda's update (the "paper" update, Algorithm 1, reads no PID
         gains)."""
-        return MultiplierRule(update=self.lambda_update, rate=self.lambda_lr,
-                              lambda_max=float(self.lambda_max), kp=float(self.pid_kp), kd=float(self.pid_kd),
-                              smoothing=float(self.pid_smoothing), initial=float(self.multiplier_init),
-                              gap_decay=float(self.gap_decay))
+        return MultiplierRule(
+            update=self.lambda_update,
+            rate=self.lambda_lr,
+            lambda_max=float(self.lambda_max),
+            kp=float(self.pid_kp),
+            kd=float(self.pid_kd),
+            smoothing=float(self.pid_smoothing),
+            initial=float(self.multiplier_init),
+            gap_decay=float(self.gap_decay),
+        )
 
     @property
     def resolved_cost_limit(self) -> float:
@@ -240,9 +246,13 @@ def field_docs() -> Dict[str, str]:
     body = ast.parse(source).body[0].body
     docs = {}
     for node, after in zip(body, body[1:]):
-        if (isinstance(node, ast.AnnAssign) and isinstance(node.target, ast.Name)
-                and isinstance(after, ast.Expr) and isinstance(after.value, ast.Constant)
-                and isinstance(after.value.value, str)):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(after, ast.Expr)
+            and isinstance(after.value, ast.Constant)
+            and isinstance(after.value.value, str)
+        ):
             docs[node.target.id] = " ".join(after.value.value.split())
     return {f.name: docs.get(f.name, "") for f in dataclasses.fields(RCPOConfig)}
 
@@ -258,8 +268,12 @@ def _env_kwargs_pairs(value) -> Tuple[Tuple[str, Any], ...]:
         pairs = [(k, v) for k, v in pairs]
     except (TypeError, ValueError):
         pairs = None
-    _require(pairs is not None and all(isinstance(k, str) for k, _ in pairs), "env_kwargs",
-             "a dict of env constructor arguments (name -> value)", value)
+    _require(
+        pairs is not None and all(isinstance(k, str) for k, _ in pairs),
+        "env_kwargs",
+        "a dict of env constructor arguments (name -> value)",
+        value,
+    )
     return tuple(sorted(pairs))
 
 
@@ -306,8 +320,12 @@ def _check_names(cfg: RCPOConfig) -> None:
         if str in types:
             optional = type(None) in types
             value = getattr(cfg, name)
-            _require(isinstance(value, str) or (optional and value is None), name,
-                     "a name (a string)" + (" or None" if optional else ""), value)
+            _require(
+                isinstance(value, str) or (optional and value is None),
+                name,
+                "a name (a string)" + (" or None" if optional else ""),
+                value,
+            )
 
 
 FLOAT32_TINY = float(np.finfo(np.float32).tiny)  # the smallest normal float32
@@ -323,8 +341,7 @@ def _field_types() -> Tuple[Tuple[str, Tuple[Any, ...]], ...]:
     ``(float, NoneType)`` for ``Optional[float]``: the generic checks follow the annotations, so
     a new field is covered by them."""
     hints = typing.get_type_hints(RCPOConfig)
-    return tuple((f.name, typing.get_args(hints[f.name]) or (hints[f.name],))
-                 for f in dataclasses.fields(RCPOConfig))
+    return tuple((f.name, typing.get_args(hints[f.name]) or (hints[f.name],)) for f in dataclasses.fields(RCPOConfig))
 
 
 def _check_float32(name: str, value) -> None:
@@ -376,7 +393,8 @@ def _check_float32_schedules(cfg: RCPOConfig) -> None:
             raise ValueError(
                 f"{name}: must stay in float32's range ({FLOAT32_RANGE}) over the run's "
                 f"{cfg.num_iterations} iterations, but falls to {rates[low[0]]:.4g}, below float32's "
-                f"smallest normal {FLOAT32_TINY:.4g} (0 on the device), at iteration k={int(low[0])}")
+                f"smallest normal {FLOAT32_TINY:.4g} (0 on the device), at iteration k={int(low[0])}"
+            )
 
 
 def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
@@ -384,27 +402,46 @@ def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
     every device steps ``num_envs / num_devices`` envs and takes ``batch_size * unroll_length /
     num_devices`` transitions of each minibatch. Called at construction for ``num_devices > 1``
     and, for ``num_devices = 0``, once the device count is known (before any compile)."""
-    _require(cfg.num_envs % num_devices == 0, "num_envs",
-             f"a multiple of num_devices={num_devices} (each device steps num_envs / num_devices envs)",
-             cfg.num_envs)
+    _require(
+        cfg.num_envs % num_devices == 0,
+        "num_envs",
+        f"a multiple of num_devices={num_devices} (each device steps num_envs / num_devices envs)",
+        cfg.num_envs,
+    )
     minibatch = cfg.batch_size * cfg.unroll_length
-    _require(minibatch % num_devices == 0, "batch_size",
-             f"such that batch_size * unroll_length (the transitions of one minibatch) is a multiple "
-             f"of num_devices={num_devices}", f"{cfg.batch_size} (x {cfg.unroll_length} = {minibatch})")
+    _require(
+        minibatch % num_devices == 0,
+        "batch_size",
+        f"such that batch_size * unroll_length (the transitions of one minibatch) is a multiple "
+        f"of num_devices={num_devices}",
+        f"{cfg.batch_size} (x {cfg.unroll_length} = {minibatch})",
+    )
 
 
 def _validate(cfg: RCPOConfig) -> None:
     """All field checks, in one place; see ``RCPOConfig``."""
     _check_names(cfg)
     _check_float32_values(cfg)
-    for name in ("num_envs", "num_timesteps", "episode_length", "action_repeat", "unroll_length",
-                 "batch_size", "num_minibatches", "num_epochs"):
+    for name in (
+        "num_envs",
+        "num_timesteps",
+        "episode_length",
+        "action_repeat",
+        "unroll_length",
+        "batch_size",
+        "num_minibatches",
+        "num_epochs",
+    ):
         value = getattr(cfg, name)
         _require(_is_int(value) and value > 0, name, "a positive integer", value)
     # jax.random.PRNGKey folds a seed to 32 bits (2**32 gives seed 0's key) or overflows
     _require(_is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "an integer in [0, 2**32)", cfg.seed)
-    _require(_is_int(cfg.num_devices) and cfg.num_devices >= 0, "num_devices",
-             "0 (all devices), 1 (one device) or a device count N > 1", cfg.num_devices)
+    _require(
+        _is_int(cfg.num_devices) and cfg.num_devices >= 0,
+        "num_devices",
+        "0 (all devices), 1 (one device) or a device count N > 1",
+        cfg.num_devices,
+    )
     total_segments = cfg.batch_size * cfg.num_minibatches
     _require(
         total_segments % cfg.num_envs == 0 and total_segments >= cfg.num_envs,
@@ -428,16 +465,21 @@ def _validate(cfg: RCPOConfig) -> None:
     _require(_finite(cfg.lambda_max) and cfg.lambda_max > 0, "lambda_max", "finite and > 0", cfg.lambda_max)
     _require(
         _finite(cfg.lambda_init) and 0 <= cfg.lambda_init <= cfg.lambda_max,
-        "lambda_init", f"in [0, lambda_max={cfg.lambda_max}]", cfg.lambda_init,
+        "lambda_init",
+        f"in [0, lambda_max={cfg.lambda_max}]",
+        cfg.lambda_init,
     )
     _require(cfg.lambda_update in LAMBDA_UPDATES, "lambda_update", f"one of {LAMBDA_UPDATES}", cfg.lambda_update)
     for name in ("pid_kp", "pid_kd"):
         value = getattr(cfg, name)
         _require(_finite(value) and value >= 0, name, "finite and >= 0", value)
-    _require(_finite(cfg.pid_smoothing) and 0 <= cfg.pid_smoothing < 1, "pid_smoothing", "in [0, 1)",
-             cfg.pid_smoothing)
-    _require(_finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max, "multiplier_init",
-             f"in (0, lambda_max={cfg.lambda_max}]", cfg.multiplier_init)
+    _require(_finite(cfg.pid_smoothing) and 0 <= cfg.pid_smoothing < 1, "pid_smoothing", "in [0, 1)", cfg.pid_smoothing)
+    _require(
+        _finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max,
+        "multiplier_init",
+        f"in (0, lambda_max={cfg.lambda_max}]",
+        cfg.multiplier_init,
+    )
     _require(_finite(cfg.gap_decay) and 0 < cfg.gap_decay <= 1, "gap_decay", "in (0, 1]", cfg.gap_decay)
     for name in ("theta_max", "max_grad_norm"):
         value = getattr(cfg, name)
@@ -445,13 +487,20 @@ def _validate(cfg: RCPOConfig) -> None:
     for name, types in _field_types():
         if bool in types:
             _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
-    _require(cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint)
+    _require(
+        cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint
+    )
     _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)
     _require(cfg.physics_impl in PHYSICS_IMPLS, "physics_impl", f"one of {PHYSICS_IMPLS}", cfg.physics_impl)
-    _require(cfg.physics_impl == "jax" or cfg.num_devices == 1, "physics_impl",
-             "'jax' when num_devices != 1 (Warp's contact buffer is shared by the envs of one call, "
-             "not split over devices)", cfg.physics_impl)
-    _require(cfg.constraint_estimator in ESTIMATORS, "constraint_estimator", f"one of {ESTIMATORS}", cfg.constraint_estimator)
+    _require(
+        cfg.physics_impl == "jax" or cfg.num_devices == 1,
+        "physics_impl",
+        "'jax' when num_devices != 1 (Warp's contact buffer is shared by the envs of one call, not split over devices)",
+        cfg.physics_impl,
+    )
+    _require(
+        cfg.constraint_estimator in ESTIMATORS, "constraint_estimator", f"one of {ESTIMATORS}", cfg.constraint_estimator
+    )
     if cfg.env == CUSTOM_ENV:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)
         _require(cfg.constraint is not None, "constraint", f"set explicitly when env={CUSTOM_ENV!r}", None)
@@ -463,9 +512,12 @@ def _validate(cfg: RCPOConfig) -> None:
     _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
     for name in ("actor_lr", "critic_lr", "lambda_lr"):
         value = getattr(cfg, name)
-        _require(isinstance(value, Schedule) or (_finite(value) and value > 0), name,
-                 "a finite number > 0 or a Schedule", value)
+        _require(
+            isinstance(value, Schedule) or (_finite(value) and value > 0),
+            name,
+            "a finite number > 0 or a Schedule",
+            value,
+        )
         as_schedule(value).validate(name)
     _check_float32_schedules(cfg)
-    check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations,
-                     cfg.sgd_updates_per_iteration)
+    check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations, cfg.sgd_updates_per_iteration)

@@ -54,8 +54,9 @@ class EvalCarry(NamedTuple):
     key: jax.Array
 
 
-def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=None,
-                   episode_length: Optional[int] = None) -> Callable:
+def make_evaluator(
+    cfg: RCPOConfig, policy: Callable, num_episodes: int, env=None, episode_length: Optional[int] = None
+) -> Callable:
     """Returns the jittable ``run(key) -> per-episode arrays`` behind ``evaluate_policy``.
 
     The env is wrapped as in training (vmap, Brax's episode limit with ``action_repeat``) but
@@ -91,8 +92,13 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
         state = batched.reset(jax.random.split(reset_key, num_episodes))
         zeros = jnp.zeros((num_episodes,), jnp.float32)
         ones = jnp.ones((num_episodes,), jnp.float32)
-        carry = EvalCarry(state=state, alive=ones, episode=EpisodeStats(zeros, zeros, zeros, ones, zeros),
-                          t=jnp.zeros((), jnp.int32), key=loop_key)
+        carry = EvalCarry(
+            state=state,
+            alive=ones,
+            episode=EpisodeStats(zeros, zeros, zeros, ones, zeros),
+            t=jnp.zeros((), jnp.int32),
+            key=loop_key,
+        )
 
         def cond(c: EvalCarry):
             return (c.t < max_steps) & jnp.any(c.alive > 0)
@@ -102,8 +108,7 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
             action = policy(c.state.obs, action_key) if with_key else policy(c.state.obs)
             nxt = batched.step(c.state, action)
             episode = add_step(c.episode, nxt.reward, nxt.info[COST_KEY], discount, alive=c.alive)
-            return EvalCarry(state=nxt, alive=c.alive * (1.0 - nxt.done), episode=episode,
-                             t=c.t + 1, key=key)
+            return EvalCarry(state=nxt, alive=c.alive * (1.0 - nxt.done), episode=episode, t=c.t + 1, key=key)
 
         episode = jax.lax.while_loop(cond, body, carry).episode
         return {
@@ -111,8 +116,7 @@ def make_evaluator(cfg: RCPOConfig, policy: Callable, num_episodes: int, env=Non
             "cost_sum": episode.cost,
             "discounted_cost": episode.discounted_cost,
             "length": episode.length * cfg.action_repeat,
-            "constraint": episode_constraint_value(episode.cost, episode.discounted_cost,
-                                                   episode.length, constraint),
+            "constraint": episode_constraint_value(episode.cost, episode.discounted_cost, episode.length, constraint),
         }
 
     return run
@@ -149,9 +153,15 @@ def summarize(episodes: Dict[str, np.ndarray], cost_limit: float, constraint: st
     }
 
 
-def evaluate_policy(cfg: RCPOConfig, policy: Callable, num_episodes: int, key, env=None,
-                    cost_limit: Optional[float] = None,
-                    episode_length: Optional[int] = None) -> Dict[str, Any]:
+def evaluate_policy(
+    cfg: RCPOConfig,
+    policy: Callable,
+    num_episodes: int,
+    key,
+    env=None,
+    cost_limit: Optional[float] = None,
+    episode_length: Optional[int] = None,
+) -> Dict[str, Any]:
     """Runs ``policy`` on ``num_episodes`` fresh episodes (vmapped, jitted) and summarizes them.
 
     Each episode runs for ``episode_length`` (default the config's) or until done. J_C of an

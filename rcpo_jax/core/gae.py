@@ -46,9 +46,7 @@ def compute_gae(
         advantage = delta + discount * gae_lambda * cont * next_advantage
         return advantage, advantage
 
-    _, advantages = jax.lax.scan(
-        backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True
-    )
+    _, advantages = jax.lax.scan(backward, jnp.zeros_like(deltas[0]), (deltas, continues), reverse=True)
     return advantages, advantages + values
 
 
@@ -117,9 +115,9 @@ def successor_values(
     return values, next_values
 
 
-def advantages_and_targets(value_of: Callable, data: Transition, rewards: jax.Array,
-                           max_truncations: int, discount: float, gae_lambda: float
-                           ) -> Tuple[jax.Array, jax.Array]:
+def advantages_and_targets(
+    value_of: Callable, data: Transition, rewards: jax.Array, max_truncations: int, discount: float, gae_lambda: float
+) -> Tuple[jax.Array, jax.Array]:
     """GAE for each unroll of an iteration's ``U`` consecutive unrolls of the same envs.
 
     One value pass over all ``U T`` steps' observations (``successor_values``), plus the final
@@ -139,8 +137,10 @@ def advantages_and_targets(value_of: Callable, data: Transition, rewards: jax.Ar
     num_steps = data.reward.shape[0] * data.reward.shape[1]
     as_steps = lambda x: x.reshape((num_steps,) + x.shape[2:])  # noqa: E731
     values, next_values = successor_values(
-        value_of, as_steps(data.obs), as_steps(data.next_obs), as_steps(data.truncation), max_truncations)
+        value_of, as_steps(data.obs), as_steps(data.next_obs), as_steps(data.truncation), max_truncations
+    )
     as_unrolls = lambda x: x.reshape(data.reward.shape)  # noqa: E731
     gae = jax.vmap(compute_gae, in_axes=(0, 0, 0, 0, 0, None, None))
-    return gae(rewards, as_unrolls(values), as_unrolls(next_values), data.termination,
-               data.truncation, discount, gae_lambda)
+    return gae(
+        rewards, as_unrolls(values), as_unrolls(next_values), data.termination, data.truncation, discount, gae_lambda
+    )

@@ -33,7 +33,8 @@ paths, ``types.state_field``): everything a checkpoint must hold finite
 (``checkpoints.nonfinite_fields``) except the constant ``multiplier.cost_limit``."""
 GUARDED_LOSSES = ("actor_loss", "critic_loss")
 GUARDED_NAMES: Tuple[str, ...] = tuple(
-    f"{NONFINITE_PREFIX}{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS))
+    f"{NONFINITE_PREFIX}{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS)
+)
 """The metric names of the guard's flags (``nonfinite_flags``), in the order they are reported."""
 
 
@@ -65,8 +66,9 @@ def nonfinite_flags(losses: Dict[str, jax.Array], state: TrainState) -> Dict[str
     return flags
 
 
-def guard_update(state: TrainState, proposed: TrainState, losses: Dict[str, jax.Array],
-                 par: DataParallel = DataParallel()) -> Tuple[TrainState, Dict[str, jax.Array], jax.Array]:
+def guard_update(
+    state: TrainState, proposed: TrainState, losses: Dict[str, jax.Array], par: DataParallel = DataParallel()
+) -> Tuple[TrainState, Dict[str, jax.Array], jax.Array]:
     """Keeps ``proposed`` (the state an update produced) only if every guarded part is finite.
 
     Non-finite values are caught on the device: the state stays at the last good one (the host

@@ -43,8 +43,9 @@ def penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: ja
     return reward - lagrange_multiplier * cost
 
 
-def bounded_penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: jax.Array,
-                             unit: jax.Array) -> jax.Array:
+def bounded_penalized_reward(
+    reward: jax.Array, cost: jax.Array, lagrange_multiplier: jax.Array, unit: jax.Array
+) -> jax.Array:
     """(r - lambda c) / (1 + lambda / u): the penalized reward divided by a positive factor of
     lambda, so it stays a convex combination of r and -u c, as large as those whatever lambda
     grows to (``u`` is lambda's unit: kappa for "normalized", 1 for "paper").
@@ -64,9 +65,7 @@ def bounded_penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multip
     return penalized_reward(reward, cost, lagrange_multiplier) / (1.0 + lagrange_multiplier / unit)
 
 
-def rollout_constraint_estimate(
-    costs: jax.Array, constraint: str, episode_length: int, discount: float
-) -> jax.Array:
+def rollout_constraint_estimate(costs: jax.Array, constraint: str, episode_length: int, discount: float) -> jax.Array:
     """Monte-Carlo J_C from every transition of a rollout (estimator "rollout").
 
     The batch mean of c over all ``[..., T, B]`` collected steps estimates the per-step penalty
@@ -133,8 +132,9 @@ def update_lagrange_multiplier(
     return new_multiplier, opt_state
 
 
-def normalized_violation(constraint_estimate: jax.Array, cost_limit: jax.Array,
-                         gap_scale: jax.Array, decay: float = 1.0) -> Tuple[jax.Array, jax.Array]:
+def normalized_violation(
+    constraint_estimate: jax.Array, cost_limit: jax.Array, gap_scale: jax.Array, decay: float = 1.0
+) -> Tuple[jax.Array, jax.Array]:
     """v = (J_C - alpha) / G in [-1, 1], with G_k = max(|J_C,k - alpha|, decay x G_{k-1}) (the
     largest gap so far for decay 1): scale-free (J_C, alpha and G scale together) and, unlike a
     gap relative to alpha, as large for a limit a few percent below the unconstrained cost as for
@@ -208,8 +208,10 @@ def describe_reach(rule: MultiplierRule, num_iterations: int) -> str:
     reach = lambda_reach(rule.rate, num_iterations)
     if rule.update == "normalized":
         factor = float(np.exp(min(reach, 700.0)))
-        return (f"lambda = kappa x mu, mu from {rule.initial:g} can grow by a factor of at most "
-                f"{factor:.3g} (exp of sum eta1 = {reach:.3g})")
+        return (
+            f"lambda = kappa x mu, mu from {rule.initial:g} can grow by a factor of at most "
+            f"{factor:.3g} (exp of sum eta1 = {reach:.3g})"
+        )
     return f"lambda can rise by at most {reach:.3g} x (J_C - alpha)"
 
 
@@ -220,8 +222,9 @@ def lambda_unit(rule: MultiplierRule, kappa: jax.Array) -> jax.Array:
     return jnp.ones_like(kappa)
 
 
-def shaped_reward(rule: MultiplierRule, bounded: bool, reward: jax.Array, cost: jax.Array,
-                  multiplier: MultiplierState) -> jax.Array:
+def shaped_reward(
+    rule: MultiplierRule, bounded: bool, reward: jax.Array, cost: jax.Array, multiplier: MultiplierState
+) -> jax.Array:
     """The reward the learner maximises at the current lambda: ``penalized_reward`` r - lambda c,
     or with ``bounded`` (``RCPOConfig.bounded_penalty``) ``bounded_penalized_reward``.
 
@@ -236,8 +239,9 @@ def shaped_reward(rule: MultiplierRule, bounded: bool, reward: jax.Array, cost: 
     return penalized_reward(reward, cost, multiplier.value)
 
 
-def init_multiplier(rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array,
-                    learn_lambda: jax.Array) -> MultiplierState:
+def init_multiplier(
+    rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array
+) -> MultiplierState:
     """A fresh ``MultiplierState``: lambda = ``lambda_init`` (``[]`` float32), the integral term
     at lambda_0 ("paper") or log mu_0 ("normalized"), no moving average, kappa or gap yet.
 
@@ -262,8 +266,9 @@ def init_multiplier(rule: MultiplierRule, lambda_init: jax.Array, cost_limit: ja
     )
 
 
-def multiplier_spreads(rule: MultiplierRule, reward: jax.Array, cost: jax.Array,
-                       parallel=None) -> Tuple[jax.Array, jax.Array]:
+def multiplier_spreads(
+    rule: MultiplierRule, reward: jax.Array, cost: jax.Array, parallel=None
+) -> Tuple[jax.Array, jax.Array]:
     """``(reward spread [], cost spread [])`` of the rollout's ``[U, T, B]`` rewards and costs
     for the "normalized" update (zeros for "paper", which does not read them); over the global
     batch when ``parallel`` (a ``DataParallel``) is sharded."""
@@ -301,30 +306,38 @@ def multiplier_step(
     cost_limit = previous.cost_limit
     if rule.update == "paper":
         multiplier, opt_state = update_lagrange_multiplier(
-            previous.integral, previous.opt_state, rule.optimizer(), constraint_estimate,
-            cost_limit, rule.lambda_max, learning)
+            previous.integral,
+            previous.opt_state,
+            rule.optimizer(),
+            constraint_estimate,
+            cost_limit,
+            rule.lambda_max,
+            learning,
+        )
         return previous.replace(value=multiplier, integral=multiplier, opt_state=opt_state)
 
     kappa = jnp.where(jnp.isnan(previous.kappa), penalty_unit(reward_spread, cost_spread), previous.kappa)
-    violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale,
-                                                rule.gap_decay)
+    violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale, rule.gap_decay)
     first = jnp.isnan(previous.smoothed)
     last = jnp.where(first, violation, previous.smoothed)
     smoothed = rule.smoothing * last + (1.0 - rule.smoothing) * violation
     log_floor = jnp.log(MIN_RELATIVE_MULTIPLIER * rule.initial)
     log_ceiling = jnp.log(rule.lambda_max)
-    integral = jnp.clip(previous.integral + as_schedule(rule.rate)(iteration) * violation,
-                        log_floor, log_ceiling)
-    log_mu = jnp.clip(integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last),
-                      log_floor, log_ceiling)
+    integral = jnp.clip(previous.integral + as_schedule(rule.rate)(iteration) * violation, log_floor, log_ceiling)
+    log_mu = jnp.clip(
+        integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
+    )
     multiplier = jnp.where(jnp.isnan(kappa), 0.0, kappa * jnp.exp(log_mu))
     # until kappa is known lambda stays 0 and the integral does not wind up
     move = learning & ~jnp.isnan(kappa)
     keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
-    return previous.replace(value=keep(multiplier, previous.value), integral=keep(integral, previous.integral),
-                            smoothed=keep(smoothed, previous.smoothed),
-                            kappa=jnp.where(learning, kappa, previous.kappa),
-                            gap_scale=keep(gap_scale, previous.gap_scale))
+    return previous.replace(
+        value=keep(multiplier, previous.value),
+        integral=keep(integral, previous.integral),
+        smoothed=keep(smoothed, previous.smoothed),
+        kappa=jnp.where(learning, kappa, previous.kappa),
+        gap_scale=keep(gap_scale, previous.gap_scale),
+    )
 
 
 def project_actor_params(actor_params, theta_max: Optional[float]):

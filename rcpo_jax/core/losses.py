@@ -46,9 +46,7 @@ def actor_loss(
         advantages = parallel.standardize(advantages)
     log_ratio = log_probs - behaviour_log_probs
     ratio = jnp.exp(log_ratio)
-    surrogate = jnp.minimum(
-        ratio * advantages, jnp.clip(ratio, 1 - clip_epsilon, 1 + clip_epsilon) * advantages
-    )
+    surrogate = jnp.minimum(ratio * advantages, jnp.clip(ratio, 1 - clip_epsilon, 1 + clip_epsilon) * advantages)
     entropy = networks.distribution.entropy(dist_params, key).mean()
     loss = -surrogate.mean() - entropy_cost * entropy
     diagnostics = {

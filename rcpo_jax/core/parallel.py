@@ -41,8 +41,7 @@ def shard_map(f, mesh: Mesh, in_specs, out_specs):
         return jax.shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_vma=False)
     from jax.experimental.shard_map import shard_map as experimental_shard_map
 
-    return experimental_shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs,
-                                  check_rep=False)
+    return experimental_shard_map(f, mesh=mesh, in_specs=in_specs, out_specs=out_specs, check_rep=False)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -90,8 +89,7 @@ class DataParallel:
         return (x - mean) / (std + 1e-8)
 
 
-def sample_shard_rows(distribution, dist_params: jax.Array, key: jax.Array,
-                      parallel: DataParallel) -> jax.Array:
+def sample_shard_rows(distribution, dist_params: jax.Array, key: jax.Array, parallel: DataParallel) -> jax.Array:
     """Raw actions for this device's ``[b, ...]`` rows of a global ``[N b, ...]`` batch.
 
     Each device draws the noise of the whole global batch from the shared ``key`` and keeps its
@@ -112,6 +110,7 @@ def sample_shard_rows(distribution, dist_params: jax.Array, key: jax.Array,
 
 # ----- devices, meshes and placement -----
 
+
 def resolve_num_devices(num_devices: int) -> int:
     """The device count a ``num_devices`` setting means here (0: every device of every process).
 
@@ -125,11 +124,13 @@ def resolve_num_devices(num_devices: int) -> int:
         raise ValueError(
             f"num_devices: must be at most the {available} device(s) JAX sees here "
             f"({', '.join(sorted({d.platform for d in jax.devices()}))}), got {num_devices} "
-            "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N makes N host devices)")
+            "(on a CPU, XLA_FLAGS=--xla_force_host_platform_device_count=N makes N host devices)"
+        )
     if jax.process_count() > 1 and resolved != available:
         raise ValueError(
             f"num_devices: must be 0 or {available} (every device of the {jax.process_count()} "
-            f"processes) in a multi-process run, got {num_devices}")
+            f"processes) in a multi-process run, got {num_devices}"
+        )
     return resolved
 
 
@@ -160,12 +161,17 @@ def state_shardings(mesh: Mesh, abstract_state, num_envs: int) -> Any:
                 raise ValueError(
                     f"{name}{jax.tree_util.keystr(path)}: shape {tuple(leaf.shape)} is not "
                     f"[num_envs={num_envs}, ...]; the env state must be batched along its first "
-                    "axis to be sharded over devices")
+                    "axis to be sharded over devices"
+                )
     specs = state_partition_specs()
-    return type(abstract_state)(**{
-        f.name: jax.tree.map(lambda _, spec=getattr(specs, f.name): NamedSharding(mesh, spec),
-                             getattr(abstract_state, f.name))
-        for f in dataclasses.fields(abstract_state)})
+    return type(abstract_state)(
+        **{
+            f.name: jax.tree.map(
+                lambda _, spec=getattr(specs, f.name): NamedSharding(mesh, spec), getattr(abstract_state, f.name)
+            )
+            for f in dataclasses.fields(abstract_state)
+        }
+    )
 
 
 def replicated(mesh: Mesh) -> NamedSharding:
@@ -175,9 +181,10 @@ def replicated(mesh: Mesh) -> NamedSharding:
 
 # ----- processes -----
 
-def initialize_distributed(coordinator_address: Optional[str] = None,
-                           num_processes: Optional[int] = None,
-                           process_id: Optional[int] = None) -> None:
+
+def initialize_distributed(
+    coordinator_address: Optional[str] = None, num_processes: Optional[int] = None, process_id: Optional[int] = None
+) -> None:
     """``jax.distributed.initialize`` for a multi-process (multi-host) run; must come before
     anything touches a JAX device. Arguments left ``None`` are detected from the cluster
     environment (SLURM, Open MPI, Kubernetes, ...) as JAX does. On CPUs it selects the gloo
@@ -186,8 +193,9 @@ def initialize_distributed(coordinator_address: Optional[str] = None,
         jax.config.update("jax_cpu_collectives_implementation", "gloo")
     except (AttributeError, KeyError, ValueError):
         pass
-    jax.distributed.initialize(coordinator_address=coordinator_address,
-                               num_processes=num_processes, process_id=process_id)
+    jax.distributed.initialize(
+        coordinator_address=coordinator_address, num_processes=num_processes, process_id=process_id
+    )
 
 
 PROCESS_BARRIER_TIMEOUT_MS = 600_000

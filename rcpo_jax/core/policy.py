@@ -31,8 +31,7 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
     actor_params, normalizer = learner.actor_params, learner.normalizer
 
     def policy(obs: jax.Array, key: Optional[jax.Array] = None) -> jax.Array:
-        dist_params = networks.actor.apply(
-            actor_params, normalize(obs, normalizer, cfg.normalize_observations))
+        dist_params = networks.actor.apply(actor_params, normalize(obs, normalizer, cfg.normalize_observations))
         if deterministic:
             return networks.distribution.mode(dist_params)
         raw = networks.distribution.sample_no_postprocessing(dist_params, key)

@@ -7,6 +7,7 @@ import json
 import pathlib
 from typing import Any, Dict, List
 
+
 def _preset_dir() -> pathlib.Path:
     """``rcpo_jax/configs`` where the package is installed (pyproject.toml maps the repository's
     ``configs/`` there), else the checkout's top-level ``configs/``."""
@@ -40,7 +41,6 @@ def load_preset(name_or_path: str) -> Dict[str, Any]:
     except ValueError as error:
         raise ValueError(f"preset {path}: not valid JSON ({error})") from None
     if not isinstance(values, dict):
-        raise ValueError(f"preset {path}: must be a JSON object of config fields, got a "
-                         f"{type(values).__name__}")
+        raise ValueError(f"preset {path}: must be a JSON object of config fields, got a {type(values).__name__}")
     values.pop("_comment", None)
     return values

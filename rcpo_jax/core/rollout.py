@@ -67,8 +67,15 @@ class ResetNonfiniteEnvs(Wrapper):
         next_state = self.env.step(state, action)
         num_envs = next_state.done.shape[0]
         ok = _finite_per_env(
-            (_integrated_physics(next_state.pipeline_state), next_state.obs, next_state.reward,
-             next_state.info[COST_KEY], next_state.info[FINAL_OBS_KEY]), num_envs)
+            (
+                _integrated_physics(next_state.pipeline_state),
+                next_state.obs,
+                next_state.reward,
+                next_state.info[COST_KEY],
+                next_state.info[FINAL_OBS_KEY],
+            ),
+            num_envs,
+        )
         mask = ok.reshape((num_envs,) + (1,) * (next_state.obs.ndim - 1))
         info = dict(next_state.info)
         info[COST_KEY] = jnp.where(ok, info[COST_KEY], 0.0)
@@ -181,8 +188,9 @@ def zero_actions(env: Env, num_envs: int) -> jax.Array:
     return jnp.zeros((num_envs, env.action_size), jnp.float32)
 
 
-def init_envs(env: Env, key: jax.Array, num_envs: int, episode_length: int, action_repeat: int,
-              stagger: bool) -> EnvsState:
+def init_envs(
+    env: Env, key: jax.Array, num_envs: int, episode_length: int, action_repeat: int, stagger: bool
+) -> EnvsState:
     """The ``num_envs`` envs of ``wrap_for_training``'s ``env`` reset from ``key``, each env's
     step counter drawn if ``stagger`` (``stagger_episodes``), with the dtypes ``env.step``
     returns (``strongly_typed``), and zero episode sums; ``[B, ...]`` leaves."""
@@ -191,12 +199,12 @@ def init_envs(env: Env, key: jax.Array, num_envs: int, episode_length: int, acti
         # fold_in, not another split: the run's other streams stay those of an unstaggered run
         env_state = stagger_episodes(env_state, jax.random.fold_in(key, 1), episode_length, action_repeat)
     step_dtypes = jax.tree.map(lambda t: t.dtype, jax.eval_shape(env.step, env_state, zero_actions(env, num_envs)))
-    return EnvsState(env_state=strongly_typed(env_state, step_dtypes),
-                     episode_stats=zero_episode_stats(num_envs))
+    return EnvsState(env_state=strongly_typed(env_state, step_dtypes), episode_stats=zero_episode_stats(num_envs))
 
 
-def make_policy_sampler(networks: ActorCritic, normalize_observations: bool,
-                        parallel: DataParallel = DataParallel()) -> Callable:
+def make_policy_sampler(
+    networks: ActorCritic, normalize_observations: bool, parallel: DataParallel = DataParallel()
+) -> Callable:
     """Returns ``sample(actor_params, normalizer, obs [B, obs], key) -> (env_action, raw, log_prob)``.
 
     Under ``shard_map`` (``parallel.sharded``) ``obs`` is this device's rows of the global batch
@@ -220,8 +228,9 @@ def normalize(obs: jax.Array, normalizer, enabled: bool) -> jax.Array:
     return running_statistics.normalize(obs, normalizer)
 
 
-def add_step(stats: EpisodeStats, reward: jax.Array, cost: jax.Array, discount: float,
-             alive: Optional[jax.Array] = None) -> EpisodeStats:
+def add_step(
+    stats: EpisodeStats, reward: jax.Array, cost: jax.Array, discount: float, alive: Optional[jax.Array] = None
+) -> EpisodeStats:
     """The running episode sums after one more agent step: reward, cost, the discounted cost
     (one discount per agent step) and the length.
 
@@ -317,9 +326,7 @@ def make_unroll(
         return RolloutCarry(EnvsState(next_state, stats), completed, key), transition
 
     def unroll(actor_params, normalizer, carry: RolloutCarry) -> Tuple[RolloutCarry, Transition]:
-        return jax.lax.scan(
-            lambda c, x: step(actor_params, normalizer, c, x), carry, None, length=unroll_length
-        )
+        return jax.lax.scan(lambda c, x: step(actor_params, normalizer, c, x), carry, None, length=unroll_length)
 
     return unroll
 
@@ -333,7 +340,8 @@ def make_collect(unroll: Callable, unrolls_per_iteration: int) -> Callable:
         zero = lambda: jnp.zeros_like(state.envs.episode_stats.reward)  # noqa: E731  [B] per env
         carry = RolloutCarry(state.envs, CompletedEpisodes(zero(), zero(), zero(), zero()), key)
         learner = state.learner
-        return jax.lax.scan(lambda c, _: unroll(learner.actor_params, learner.normalizer, c),
-                            carry, None, length=unrolls_per_iteration)
+        return jax.lax.scan(
+            lambda c, _: unroll(learner.actor_params, learner.normalizer, c), carry, None, length=unrolls_per_iteration
+        )
 
     return collect

@@ -130,8 +130,12 @@ def check_timescales(
     eta3 = as_schedule(critic_lr).numpy(k) * sgd_updates_per_iteration
     for slow, fast, slow_name, fast_name in (
         (eta1, eta2, "lambda_lr (eta1)", f"actor_lr x {sgd_updates_per_iteration} updates (eta2)"),
-        (eta2, eta3, f"actor_lr x {sgd_updates_per_iteration} updates (eta2)",
-         f"critic_lr x {sgd_updates_per_iteration} updates (eta3)"),
+        (
+            eta2,
+            eta3,
+            f"actor_lr x {sgd_updates_per_iteration} updates (eta2)",
+            f"critic_lr x {sgd_updates_per_iteration} updates (eta3)",
+        ),
     ):
         bad = np.nonzero(~(slow < fast))[0]
         if bad.size:

@@ -61,8 +61,7 @@ class SGDCarry:
     diagnostic_sums: Any
 
 
-def flat_batch(data: Transition, normalized_obs: jax.Array, advantages: jax.Array,
-               targets: jax.Array) -> Minibatch:
+def flat_batch(data: Transition, normalized_obs: jax.Array, advantages: jax.Array, targets: jax.Array) -> Minibatch:
     """The iteration's transitions as one ``[N, ...]`` batch.
 
     Args:
@@ -80,8 +79,8 @@ def shuffled_minibatches(batch: Minibatch, key: jax.Array, num_minibatches: int)
     num_transitions = batch.advantage.shape[0]
     permutation = jax.random.permutation(key, num_transitions)
     return jax.tree.map(
-        lambda x: x[permutation].reshape((num_minibatches, num_transitions // num_minibatches) + x.shape[1:]),
-        batch)
+        lambda x: x[permutation].reshape((num_minibatches, num_transitions // num_minibatches) + x.shape[1:]), batch
+    )
 
 
 def adam_step(optimizer: optax.GradientTransformation, grads, opt_state, params):
@@ -90,8 +89,13 @@ def adam_step(optimizer: optax.GradientTransformation, grads, opt_state, params)
     return optax.apply_updates(params, updates), opt_state
 
 
-def make_sgd(cfg: RCPOConfig, networks: ActorCritic, actor_optimizer: optax.GradientTransformation,
-             critic_optimizer: optax.GradientTransformation, par: DataParallel) -> Callable:
+def make_sgd(
+    cfg: RCPOConfig,
+    networks: ActorCritic,
+    actor_optimizer: optax.GradientTransformation,
+    critic_optimizer: optax.GradientTransformation,
+    par: DataParallel,
+) -> Callable:
     """Returns ``sgd(learner, data, advantages, targets, sgd_key, epoch_key) -> (learner,
     diagnostics)``, the learner's update of one iteration.
 
@@ -110,26 +114,42 @@ def make_sgd(cfg: RCPOConfig, networks: ActorCritic, actor_optimizer: optax.Grad
         key, entropy_key = jax.random.split(carry.key)
         with jax.named_scope("actor_gradient"):
             (actor_value, actor_info), actor_grads = jax.value_and_grad(actor_loss, has_aux=True)(
-                learner.actor_params, networks, minibatch.normalized_obs, minibatch.raw_action,
-                minibatch.log_prob, minibatch.advantage, par.device_key(entropy_key),
-                cfg.clip_epsilon, cfg.entropy_cost, cfg.normalize_advantage, par)
+                learner.actor_params,
+                networks,
+                minibatch.normalized_obs,
+                minibatch.raw_action,
+                minibatch.log_prob,
+                minibatch.advantage,
+                par.device_key(entropy_key),
+                cfg.clip_epsilon,
+                cfg.entropy_cost,
+                cfg.normalize_advantage,
+                par,
+            )
             # Gradients averaged before the update: the global minibatch's gradient, and the
             # same Adam state on every device.
             actor_grads = par.mean(actor_grads)
         with jax.named_scope("actor_adam"):
             actor_params, actor_opt_state = adam_step(
-                actor_optimizer, actor_grads, learner.actor_opt_state, learner.actor_params)
+                actor_optimizer, actor_grads, learner.actor_opt_state, learner.actor_params
+            )
             actor_params = project_actor_params(actor_params, cfg.theta_max)
         with jax.named_scope("critic_gradient"):
             (critic_value, critic_info), critic_grads = jax.value_and_grad(critic_loss, has_aux=True)(
-                learner.critic_params, networks, minibatch.normalized_obs, minibatch.value_target)
+                learner.critic_params, networks, minibatch.normalized_obs, minibatch.value_target
+            )
             critic_grads = par.mean(critic_grads)
         with jax.named_scope("critic_adam"):
             critic_params, critic_opt_state = adam_step(
-                critic_optimizer, critic_grads, learner.critic_opt_state, learner.critic_params)
+                critic_optimizer, critic_grads, learner.critic_opt_state, learner.critic_params
+            )
         info = {**actor_info, **critic_info, "actor_loss": actor_value, "critic_loss": critic_value}
-        learner = learner.replace(actor_params=actor_params, critic_params=critic_params,
-                                  actor_opt_state=actor_opt_state, critic_opt_state=critic_opt_state)
+        learner = learner.replace(
+            actor_params=actor_params,
+            critic_params=critic_params,
+            actor_opt_state=actor_opt_state,
+            critic_opt_state=critic_opt_state,
+        )
         return carry.replace(learner=learner, key=key), info
 
     def sgd_step(carry: SGDCarry, minibatch: Minibatch) -> Tuple[SGDCarry, None]:
@@ -137,15 +157,13 @@ def make_sgd(cfg: RCPOConfig, networks: ActorCritic, actor_optimizer: optax.Grad
         carry_after, info = minibatch_update(carry, minibatch)
         # Summed in the carry, not stacked as scan outputs: one small add per minibatch step
         # instead of one buffer write per diagnostic (a kernel each on a GPU).
-        return carry_after.replace(
-            diagnostic_sums=jax.tree.map(jnp.add, carry.diagnostic_sums, info)), None
+        return carry_after.replace(diagnostic_sums=jax.tree.map(jnp.add, carry.diagnostic_sums, info)), None
 
     def zero_diagnostics(carry: SGDCarry, batch: Minibatch) -> Metrics:
         """``{name: 0.}`` for every diagnostic the losses return, found by tracing one minibatch
         update (nothing runs), so a diagnostic added to a loss needs no list kept beside it."""
         minibatch_size = batch.advantage.shape[0] // cfg.num_minibatches
-        one_minibatch = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct((minibatch_size,) + x.shape[1:], x.dtype), batch)
+        one_minibatch = jax.tree.map(lambda x: jax.ShapeDtypeStruct((minibatch_size,) + x.shape[1:], x.dtype), batch)
         _, info = jax.eval_shape(minibatch_update, carry, one_minibatch)
         # float32 sums whatever the loss dtype (a bfloat16 critic): hundreds of steps are added
         return jax.tree.map(lambda x: jnp.zeros(x.shape, jnp.float32), info)
@@ -159,17 +177,23 @@ def make_sgd(cfg: RCPOConfig, networks: ActorCritic, actor_optimizer: optax.Grad
             minibatches = shuffled_minibatches(batch, par.device_key(key), cfg.num_minibatches)
         return jax.lax.scan(sgd_step, carry, minibatches)
 
-    def sgd(learner: LearnerState, data: Transition, advantages: jax.Array, targets: jax.Array,
-            sgd_key: jax.Array, epoch_key: jax.Array) -> Tuple[LearnerState, Metrics]:
+    def sgd(
+        learner: LearnerState,
+        data: Transition,
+        advantages: jax.Array,
+        targets: jax.Array,
+        sgd_key: jax.Array,
+        epoch_key: jax.Array,
+    ) -> Tuple[LearnerState, Metrics]:
         normalized_obs = normalize(data.obs, learner.normalizer, cfg.normalize_observations)
         batch = flat_batch(data, normalized_obs, advantages, targets)
         carry = SGDCarry(learner=learner, key=sgd_key, diagnostic_sums={})
         carry = carry.replace(diagnostic_sums=zero_diagnostics(carry, batch))
         with jax.named_scope("sgd"):
-            carry, _ = jax.lax.scan(lambda c, k: sgd_epoch(c, k, batch), carry,
-                                    jax.random.split(epoch_key, cfg.num_epochs))
+            carry, _ = jax.lax.scan(
+                lambda c, k: sgd_epoch(c, k, batch), carry, jax.random.split(epoch_key, cfg.num_epochs)
+            )
         # means over the epochs' minibatch steps (and the devices)
-        return carry.learner, par.mean(jax.tree.map(
-            lambda x: x / cfg.sgd_updates_per_iteration, carry.diagnostic_sums))
+        return carry.learner, par.mean(jax.tree.map(lambda x: x / cfg.sgd_updates_per_iteration, carry.diagnostic_sums))
 
     return sgd

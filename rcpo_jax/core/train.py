@@ -106,9 +106,13 @@ def build_env(cfg: RCPOConfig, env=None, num_worlds: Optional[int] = None):
         return env
     if cfg.physics_impl == "jax":
         return envs.make(cfg.env, cost=cfg.cost, **dict(cfg.env_kwargs))
-    return envs.make(cfg.env, cost=cfg.cost, physics_impl=cfg.physics_impl,
-                     num_worlds=cfg.num_envs if num_worlds is None else num_worlds,
-                     **dict(cfg.env_kwargs))
+    return envs.make(
+        cfg.env,
+        cost=cfg.cost,
+        physics_impl=cfg.physics_impl,
+        num_worlds=cfg.num_envs if num_worlds is None else num_worlds,
+        **dict(cfg.env_kwargs),
+    )
 
 
 def observation_size(env) -> int:
@@ -120,8 +124,11 @@ def observation_size(env) -> int:
 def make_networks(cfg: RCPOConfig, env) -> ActorCritic:
     """The actor-critic for ``env`` (categorical if it declares ``num_discrete_actions``)."""
     return make_actor_critic(
-        env.action_size, getattr(env, "num_discrete_actions", None),
-        cfg.policy_hidden_sizes, cfg.value_hidden_sizes, critic_dtype=jnp.dtype(cfg.critic_dtype),
+        env.action_size,
+        getattr(env, "num_discrete_actions", None),
+        cfg.policy_hidden_sizes,
+        cfg.value_hidden_sizes,
+        critic_dtype=jnp.dtype(cfg.critic_dtype),
     )
 
 
@@ -147,8 +154,10 @@ def trainer_mesh(cfg: RCPOConfig, mesh: Optional[Mesh] = None) -> Optional[Mesh]
         return None
     count = parallel.resolve_num_devices(cfg.num_devices)
     if mesh is not None and (mesh.axis_names != (parallel.AXIS,) or mesh.size != count):
-        raise ValueError(f"num_devices: {cfg.num_devices} (= {count} devices) does not match the "
-                         f"mesh given ({dict(mesh.shape)}; expected a 1-D mesh named {parallel.AXIS!r})")
+        raise ValueError(
+            f"num_devices: {cfg.num_devices} (= {count} devices) does not match the "
+            f"mesh given ({dict(mesh.shape)}; expected a 1-D mesh named {parallel.AXIS!r})"
+        )
     check_divisible_by_devices(cfg, count)
     return mesh if mesh is not None else parallel.make_mesh(count)
 
@@ -159,8 +168,13 @@ def completed_mean(total: jax.Array, completed: CompletedEpisodes, otherwise) ->
     return jnp.where(completed.count > 0, total / jnp.maximum(completed.count, 1.0), otherwise)
 
 
-def constraint_estimate(cfg: RCPOConfig, data: Transition, completed: CompletedEpisodes,
-                        last_estimate: jax.Array, par: parallel.DataParallel) -> Tuple[jax.Array, jax.Array]:
+def constraint_estimate(
+    cfg: RCPOConfig,
+    data: Transition,
+    completed: CompletedEpisodes,
+    last_estimate: jax.Array,
+    par: parallel.DataParallel,
+) -> Tuple[jax.Array, jax.Array]:
     """The iteration's Monte-Carlo J_C estimate that lambda's step reads.
 
     Args:
@@ -175,15 +189,21 @@ def constraint_estimate(cfg: RCPOConfig, data: Transition, completed: CompletedE
       ``(estimate [], has_estimate bool [])``.
     """
     if cfg.constraint_estimator == "rollout":
-        estimate = par.mean(rollout_constraint_estimate(
-            data.cost, cfg.resolved_constraint, cfg.episode_length, cfg.discount))
+        estimate = par.mean(
+            rollout_constraint_estimate(data.cost, cfg.resolved_constraint, cfg.episode_length, cfg.discount)
+        )
         return estimate, jnp.asarray(True)
     return completed_mean(completed.constraint, completed, last_estimate), completed.count > 0
 
 
-def init_learner(networks: ActorCritic, actor_optimizer: optax.GradientTransformation,
-                 critic_optimizer: optax.GradientTransformation, actor_key: jax.Array,
-                 critic_key: jax.Array, obs_size: int) -> LearnerState:
+def init_learner(
+    networks: ActorCritic,
+    actor_optimizer: optax.GradientTransformation,
+    critic_optimizer: optax.GradientTransformation,
+    actor_key: jax.Array,
+    critic_key: jax.Array,
+    obs_size: int,
+) -> LearnerState:
     """Fresh networks (initialised from their keys on a ``[1, obs_size]`` observation), their
     optimizer states and an empty observation normaliser."""
     dummy_obs = jnp.zeros((1, obs_size), jnp.float32)
@@ -198,9 +218,14 @@ def init_learner(networks: ActorCritic, actor_optimizer: optax.GradientTransform
     )
 
 
-def make_init(cfg: RCPOConfig, train_env, networks: ActorCritic,
-              actor_optimizer: optax.GradientTransformation,
-              critic_optimizer: optax.GradientTransformation, obs_size: int) -> Callable:
+def make_init(
+    cfg: RCPOConfig,
+    train_env,
+    networks: ActorCritic,
+    actor_optimizer: optax.GradientTransformation,
+    critic_optimizer: optax.GradientTransformation,
+    obs_size: int,
+) -> Callable:
     """Returns ``init(key, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState``.
 
     ``cost_limit`` (alpha), ``lambda_init`` and ``learn_lambda`` default to the config; as
@@ -213,14 +238,17 @@ def make_init(cfg: RCPOConfig, train_env, networks: ActorCritic,
     def init(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
         env_key, actor_key, critic_key, rng = jax.random.split(key, 4)
         multiplier = init_multiplier(
-            rule, jnp.asarray(cfg.lambda_init if lambda_init is None else lambda_init, jnp.float32),
+            rule,
+            jnp.asarray(cfg.lambda_init if lambda_init is None else lambda_init, jnp.float32),
             jnp.asarray(alpha if cost_limit is None else cost_limit, jnp.float32),
-            jnp.asarray(cfg.learn_lambda if learn_lambda is None else learn_lambda, bool))
+            jnp.asarray(cfg.learn_lambda if learn_lambda is None else learn_lambda, bool),
+        )
         return TrainState(
             learner=init_learner(networks, actor_optimizer, critic_optimizer, actor_key, critic_key, obs_size),
             multiplier=multiplier,
-            envs=init_envs(train_env, env_key, cfg.num_envs, cfg.episode_length, cfg.action_repeat,
-                           cfg.stagger_episodes),
+            envs=init_envs(
+                train_env, env_key, cfg.num_envs, cfg.episode_length, cfg.action_repeat, cfg.stagger_episodes
+            ),
             last_constraint_estimate=jnp.zeros((), jnp.float32),
             last_episode_reward=jnp.full((), jnp.nan, jnp.float32),
             rng=rng,
@@ -230,32 +258,47 @@ def make_init(cfg: RCPOConfig, train_env, networks: ActorCritic,
     return init
 
 
-def update_normalizer(cfg: RCPOConfig, learner: LearnerState, data: Transition,
-                      par: parallel.DataParallel) -> LearnerState:
+def update_normalizer(
+    cfg: RCPOConfig, learner: LearnerState, data: Transition, par: parallel.DataParallel
+) -> LearnerState:
     """``learner`` with its normaliser updated by the iteration's ``[U, T, B, obs_size]``
     observations (over every device's), or as it is with ``normalize_observations`` off."""
     if not cfg.normalize_observations:
         return learner
     with jax.named_scope("normalizer"):
-        return learner.replace(normalizer=running_statistics.update(
-            learner.normalizer, data.obs, pmap_axis_name=par.axis_name))
+        return learner.replace(
+            normalizer=running_statistics.update(learner.normalizer, data.obs, pmap_axis_name=par.axis_name)
+        )
 
 
-def penalized_advantages(cfg: RCPOConfig, rule: MultiplierRule, networks: ActorCritic,
-                         learner: LearnerState, multiplier: MultiplierState, data: Transition,
-                         max_truncations: int) -> Tuple[jax.Array, jax.Array]:
+def penalized_advantages(
+    cfg: RCPOConfig,
+    rule: MultiplierRule,
+    networks: ActorCritic,
+    learner: LearnerState,
+    multiplier: MultiplierState,
+    data: Transition,
+    max_truncations: int,
+) -> Tuple[jax.Array, jax.Array]:
     """``(advantages, value_targets)``, ``[U, T, B]`` each: GAE of ``reward_scaling`` x the
     penalized reward at the current lambda, with the critic of ``learner`` through its
     normaliser."""
     value_of = lambda obs: networks.value(  # noqa: E731
-        learner.critic_params, normalize(obs, learner.normalizer, cfg.normalize_observations))
+        learner.critic_params, normalize(obs, learner.normalizer, cfg.normalize_observations)
+    )
     rewards = cfg.reward_scaling * shaped_reward(rule, cfg.bounded_penalty, data.reward, data.cost, multiplier)
     return advantages_and_targets(value_of, data, rewards, max_truncations, cfg.discount, cfg.gae_lambda)
 
 
-def next_state(state: TrainState, learner: LearnerState, multiplier: MultiplierState,
-               carry: RolloutCarry, estimate: jax.Array, completed: CompletedEpisodes,
-               rng: jax.Array) -> TrainState:
+def next_state(
+    state: TrainState,
+    learner: LearnerState,
+    multiplier: MultiplierState,
+    carry: RolloutCarry,
+    estimate: jax.Array,
+    completed: CompletedEpisodes,
+    rng: jax.Array,
+) -> TrainState:
     """The state after one iteration, before the non-finite guard: the updated learner and
     multiplier, the envs after the rollout, the J_C estimate (``[]``) and the completed
     episodes' mean reward (the last one kept if none completed)."""
@@ -270,10 +313,17 @@ def next_state(state: TrainState, learner: LearnerState, multiplier: MultiplierS
     )
 
 
-def iteration_metrics(cfg: RCPOConfig, state: TrainState, proposed: TrainState, data: Transition,
-                      completed: CompletedEpisodes, nonfinite: Dict[str, jax.Array],
-                      update_ok: jax.Array, sgd_info: Metrics,
-                      par: parallel.DataParallel) -> Metrics:
+def iteration_metrics(
+    cfg: RCPOConfig,
+    state: TrainState,
+    proposed: TrainState,
+    data: Transition,
+    completed: CompletedEpisodes,
+    nonfinite: Dict[str, jax.Array],
+    update_ok: jax.Array,
+    sgd_info: Metrics,
+    par: parallel.DataParallel,
+) -> Metrics:
     """The ``{name: []}`` metrics of iteration k = ``state.iteration``: env steps, the episode
     reward and the J_C estimate vs alpha, lambda, the three learning rates, the guard's flags and
     the losses' diagnostics. Values of the update come from ``proposed`` (before the guard), so
@@ -328,13 +378,21 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
     rule = cfg.multiplier_rule
     actor_optimizer, critic_optimizer = _adam(cfg, cfg.actor_lr), _adam(cfg, cfg.critic_lr)
     init = make_init(cfg, train_env, networks, actor_optimizer, critic_optimizer, observation_size(base_env))
-    unroll = make_unroll(train_env, networks, cfg.unroll_length, cfg.discount, cfg.resolved_constraint,
-                         cfg.normalize_observations, par,
-                         full_episode_steps=steps_per_episode(cfg.episode_length, cfg.action_repeat))
+    unroll = make_unroll(
+        train_env,
+        networks,
+        cfg.unroll_length,
+        cfg.discount,
+        cfg.resolved_constraint,
+        cfg.normalize_observations,
+        par,
+        full_episode_steps=steps_per_episode(cfg.episode_length, cfg.action_repeat),
+    )
     collect = make_collect(unroll, cfg.unrolls_per_iteration)
     sgd = make_sgd(cfg, networks, actor_optimizer, critic_optimizer, par)
-    max_truncations = max_truncations_per_env(cfg.unrolls_per_iteration * cfg.unroll_length,
-                                              cfg.episode_length, cfg.action_repeat)
+    max_truncations = max_truncations_per_env(
+        cfg.unrolls_per_iteration * cfg.unroll_length, cfg.episode_length, cfg.action_repeat
+    )
 
     def train_step(state: TrainState) -> Tuple[TrainState, Metrics]:
         rng, rollout_key, sgd_key, epoch_key = jax.random.split(state.rng, 4)
@@ -342,19 +400,25 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             carry, data = collect(state, rollout_key)
         learner = update_normalizer(cfg, state.learner, data, par)
         with jax.named_scope("gae"):
-            advantages, targets = penalized_advantages(cfg, rule, networks, learner, state.multiplier,
-                                                       data, max_truncations)
+            advantages, targets = penalized_advantages(
+                cfg, rule, networks, learner, state.multiplier, data, max_truncations
+            )
         learner, sgd_info = sgd(learner, data, advantages, targets, sgd_key, epoch_key)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
         completed = par.sum(jax.tree.map(jnp.sum, carry.completed))
         estimate, has_estimate = constraint_estimate(cfg, data, completed, state.last_constraint_estimate, par)
-        multiplier = multiplier_step(rule, state.multiplier, estimate, has_estimate, state.iteration,
-                                     *multiplier_spreads(rule, data.reward, data.cost, par))
+        multiplier = multiplier_step(
+            rule,
+            state.multiplier,
+            estimate,
+            has_estimate,
+            state.iteration,
+            *multiplier_spreads(rule, data.reward, data.cost, par),
+        )
         proposed = next_state(state, learner, multiplier, carry, estimate, completed, rng)
         new_state, nonfinite, update_ok = guard_update(state, proposed, sgd_info, par)
-        return new_state, iteration_metrics(cfg, state, proposed, data, completed, nonfinite,
-                                            update_ok, sgd_info, par)
+        return new_state, iteration_metrics(cfg, state, proposed, data, completed, nonfinite, update_ok, sgd_info, par)
 
     state_sharding = None
     if mesh is not None:
@@ -364,8 +428,9 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         state = init(key, cost_limit, lambda_init, learn_lambda)
         return jax.lax.scan(lambda s, _: train_step(s), state, None, length=cfg.num_iterations)
 
-    return Trainer(cfg, train_env, networks, init, train_step, train, mesh, state_sharding,
-                   collect if mesh is None else None)
+    return Trainer(
+        cfg, train_env, networks, init, train_step, train, mesh, state_sharding, collect if mesh is None else None
+    )
 
 
 def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: int):
@@ -383,8 +448,9 @@ def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: i
         return placed_init(key, cost_limit, lambda_init, learn_lambda)
 
     state_specs = parallel.state_partition_specs()
-    train_step = parallel.shard_map(local_step, mesh, in_specs=(state_specs,),
-                                    out_specs=(state_specs, jax.sharding.PartitionSpec()))
+    train_step = parallel.shard_map(
+        local_step, mesh, in_specs=(state_specs,), out_specs=(state_specs, jax.sharding.PartitionSpec())
+    )
     return sharded_init, train_step, shardings
 
 
@@ -398,7 +464,8 @@ def make_train(cfg: RCPOConfig, env=None) -> Callable:
     """
     trainer = make_trainer(cfg, env)
     warning = trainer_deadlock_warning(
-        trainer, remedy="rcpo_jax.host.cpu.limit_cpu_threads(1) before JAX's first computation (one core)")
+        trainer, remedy="rcpo_jax.host.cpu.limit_cpu_threads(1) before JAX's first computation (one core)"
+    )
     if warning:
         warnings.warn(warning + " Seeds vmapped together count together.", RuntimeWarning, stacklevel=2)
     return trainer.train

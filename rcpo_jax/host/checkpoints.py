@@ -81,6 +81,7 @@ def list_checkpoints(run_dir) -> List[int]:
 
 # ----- the pytree as orbax sees it -----
 
+
 def _is_empty(leaf) -> bool:
     return math.prod(leaf.shape) == 0
 
@@ -99,15 +100,18 @@ def _with_empty(abstract, restored):
     stored = iter(jax.tree.leaves(restored))
     # from a callback: works for a sharding spanning other processes' devices too
     empty = lambda a: jax.make_array_from_callback(  # noqa: E731
-        a.shape, a.sharding, lambda index: np.zeros(a.shape, a.dtype)[index])
+        a.shape, a.sharding, lambda index: np.zeros(a.shape, a.dtype)[index]
+    )
     full = [empty(a) if _is_empty(a) else next(stored) for a in leaves]
     return jax.tree.unflatten(treedef, full)
 
 
 def leaf_specs(tree) -> List[List[Any]]:
     """``[[path, shape, dtype], ...]`` of every leaf (``jax.tree_util.keystr`` paths)."""
-    return [[jax.tree_util.keystr(path), list(leaf.shape), str(np.dtype(leaf.dtype))]
-            for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]]
+    return [
+        [jax.tree_util.keystr(path), list(leaf.shape), str(np.dtype(leaf.dtype))]
+        for path, leaf in jax.tree_util.tree_flatten_with_path(tree)[0]
+    ]
 
 
 def abstract_state(trainer, device: Optional[jax.Device] = None):
@@ -119,8 +123,11 @@ def abstract_state(trainer, device: Optional[jax.Device] = None):
     """
     shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     if device is None and getattr(trainer, "state_sharding", None) is not None:
-        return jax.tree.map(lambda s, sharding: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding),
-                            shapes, trainer.state_sharding)
+        return jax.tree.map(
+            lambda s, sharding: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding),
+            shapes,
+            trainer.state_sharding,
+        )
     sharding = jax.sharding.SingleDeviceSharding(device or jax.local_devices()[0])
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes)
 
@@ -129,8 +136,11 @@ def nonfinite_fields(state) -> List[str]:
     """Paths of the ``TrainState`` fields (of ``_MUST_BE_FINITE``) holding a NaN or inf."""
     bad = []
     for name in _MUST_BE_FINITE:
-        leaves = [x for x in jax.tree.leaves(state_field(state, name))
-                  if np.issubdtype(getattr(x, "dtype", None) or np.asarray(x).dtype, np.floating)]
+        leaves = [
+            x
+            for x in jax.tree.leaves(state_field(state, name))
+            if np.issubdtype(getattr(x, "dtype", None) or np.asarray(x).dtype, np.floating)
+        ]
         if not all(_all_finite(x) for x in leaves):
             bad.append(name)
     return bad
@@ -141,12 +151,12 @@ def _all_finite(x) -> bool:
     array sharded over other processes' devices (reduced on the devices)."""
     if isinstance(x, jax.Array) and not x.is_fully_addressable:
         everywhere = parallel.replicated(x.sharding.mesh)
-        return bool(parallel.host_value(jax.jit(lambda a: jnp.all(jnp.isfinite(a)),
-                                                out_shardings=everywhere)(x)))
+        return bool(parallel.host_value(jax.jit(lambda a: jnp.all(jnp.isfinite(a)), out_shardings=everywhere)(x)))
     return bool(np.all(np.isfinite(jax.device_get(x))))
 
 
 # ----- writing -----
+
 
 def open_manager(run_dir, keep: int):
     """A synchronous orbax ``CheckpointManager`` on ``RUN_DIR/checkpoints`` keeping the last
@@ -172,8 +182,7 @@ def open_manager(run_dir, keep: int):
     return ocp.CheckpointManager(directory, options=options)
 
 
-def save_checkpoint(manager, state, cfg: RCPOConfig,
-                    run_options: Optional[Mapping[str, Any]] = None) -> pathlib.Path:
+def save_checkpoint(manager, state, cfg: RCPOConfig, run_options: Optional[Mapping[str, Any]] = None) -> pathlib.Path:
     """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``state.iteration``;
     ``run_options`` (e.g. the CLI's ``log_every``, ``checkpoint_every``, ``keep_checkpoints``, which
     ``--resume`` keeps) go into its metadata.
@@ -186,8 +195,10 @@ def save_checkpoint(manager, state, cfg: RCPOConfig,
     iteration = int(parallel.host_value(state.iteration))
     bad = nonfinite_fields(state)
     if bad:
-        raise NonFiniteError(f"non-finite {', '.join(bad)} in the state of update {iteration}; "
-                             "not checkpointed, the previous checkpoints are kept")
+        raise NonFiniteError(
+            f"non-finite {', '.join(bad)} in the state of update {iteration}; "
+            "not checkpointed, the previous checkpoints are kept"
+        )
     meta = {
         "format": FORMAT_VERSION,
         "iteration": iteration,
@@ -198,13 +209,20 @@ def save_checkpoint(manager, state, cfg: RCPOConfig,
         "run_options": dict(run_options or {}),
     }
     directory = pathlib.Path(manager.directory)
-    saved = manager.save(iteration, args=ocp.args.Composite(**{
-        STATE_ITEM: ocp.args.StandardSave(_without_empty(state)),
-        META_ITEM: ocp.args.JsonSave(meta),
-    }))
+    saved = manager.save(
+        iteration,
+        args=ocp.args.Composite(
+            **{
+                STATE_ITEM: ocp.args.StandardSave(_without_empty(state)),
+                META_ITEM: ocp.args.JsonSave(meta),
+            }
+        ),
+    )
     if not saved:
-        raise CheckpointError(f"checkpoint {directory / str(iteration)}: orbax skipped the save "
-                              f"(a checkpoint at or after iteration {iteration} exists already)")
+        raise CheckpointError(
+            f"checkpoint {directory / str(iteration)}: orbax skipped the save "
+            f"(a checkpoint at or after iteration {iteration} exists already)"
+        )
     manager.wait_until_finished()
     if parallel.is_main_process():
         shutil.rmtree(directory / _TRASH, ignore_errors=True)  # pruned steps, already renamed away
@@ -223,6 +241,7 @@ def _versions() -> Dict[str, str]:
 
 # ----- reading -----
 
+
 def read_meta(path) -> Dict[str, Any]:
     """The JSON metadata of the checkpoint folder ``path``.
 
@@ -239,10 +258,14 @@ def read_meta(path) -> Dict[str, Any]:
     found = meta.get("format")
     if found != FORMAT_VERSION:
         older = not isinstance(found, int) or found < FORMAT_VERSION
-        remedy = ("retrain with this version, or resume and evaluate it with rcpo-jax < 1.0" if older
-                  else "use the newer rcpo-jax that wrote it")
-        raise CheckpointVersionError(f"checkpoint {path}: format version {found!r}, this rcpo-jax "
-                                     f"reads version {FORMAT_VERSION}; {remedy}")
+        remedy = (
+            "retrain with this version, or resume and evaluate it with rcpo-jax < 1.0"
+            if older
+            else "use the newer rcpo-jax that wrote it"
+        )
+        raise CheckpointVersionError(
+            f"checkpoint {path}: format version {found!r}, this rcpo-jax reads version {FORMAT_VERSION}; {remedy}"
+        )
     return meta
 
 
@@ -252,15 +275,17 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
     expected = {p: (tuple(s), d) for p, s, d in expected}
     problems = [f"{p}: missing from the checkpoint" for p in expected if p not in saved]
     problems += [f"{p}: in the checkpoint but not in this code's TrainState" for p in saved if p not in expected]
-    problems += [f"{p}: saved {saved[p][1]}{list(saved[p][0])}, expected {e[1]}{list(e[0])}"
-                 for p, e in expected.items() if p in saved and saved[p] != e]
+    problems += [
+        f"{p}: saved {saved[p][1]}{list(saved[p][0])}, expected {e[1]}{list(e[0])}"
+        for p, e in expected.items()
+        if p in saved and saved[p] != e
+    ]
     if problems:
         shown = "; ".join(problems[:5]) + (f"; ... ({len(problems)} in all)" if len(problems) > 5 else "")
         raise CheckpointError(f"checkpoint {path} does not match the TrainState of its config: {shown}")
 
 
-def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False
-            ) -> Tuple[RCPOConfig, Any]:
+def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False) -> Tuple[RCPOConfig, Any]:
     """Loads checkpoint ``step`` (default: the latest) of ``run_dir``.
 
     Args:
@@ -295,8 +320,9 @@ def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool =
         others = [s for s in steps if s != step]
         if not others:
             raise
-        raise CheckpointError(f"{error}; earlier checkpoints: {others} (move {path} away to resume "
-                              f"from {others[-1]})") from None
+        raise CheckpointError(
+            f"{error}; earlier checkpoints: {others} (move {path} away to resume from {others[-1]})"
+        ) from None
 
 
 def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOConfig, Any]:
@@ -319,15 +345,20 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
     _check_structure(path, meta.get("leaves", []), leaf_specs(target))
     checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
     try:
-        restored = checkpointer.restore(path.absolute(), args=ocp.args.Composite(**{
-            STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))}))[STATE_ITEM]
+        restored = checkpointer.restore(
+            path.absolute(), args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))})
+        )[STATE_ITEM]
         state = _with_empty(target, restored)
     except Exception as error:  # orbax/tensorstore raise many types for damaged files
-        raise CheckpointError(f"checkpoint {path} is damaged or truncated and cannot be restored "
-                              f"({type(error).__name__}: {_first_line(error)})") from None
+        raise CheckpointError(
+            f"checkpoint {path} is damaged or truncated and cannot be restored "
+            f"({type(error).__name__}: {_first_line(error)})"
+        ) from None
     if int(parallel.host_value(state.iteration)) != meta["iteration"]:
-        raise CheckpointError(f"checkpoint {path}: its state is at iteration "
-                              f"{int(state.iteration)}, its metadata says {meta['iteration']}")
+        raise CheckpointError(
+            f"checkpoint {path}: its state is at iteration "
+            f"{int(state.iteration)}, its metadata says {meta['iteration']}"
+        )
     return cfg, state
 
 
@@ -341,8 +372,9 @@ def restore_latest(run_dir, env=None) -> Tuple[RCPOConfig, Any]:
     return restore(run_dir, None, env)
 
 
-def load_policy(run_dir, deterministic: bool = True, env=None, step: Optional[int] = None
-                ) -> Tuple[RCPOConfig, Callable]:
+def load_policy(
+    run_dir, deterministic: bool = True, env=None, step: Optional[int] = None
+) -> Tuple[RCPOConfig, Callable]:
     """The trained policy of a run folder, for evaluation.
 
     Returns:
@@ -354,6 +386,7 @@ def load_policy(run_dir, deterministic: bool = True, env=None, step: Optional[in
 
 
 # ----- resuming -----
+
 
 def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: int) -> RCPOConfig:
     """The config a resumed run continues with: ``saved`` plus ``overrides`` of
@@ -382,17 +415,20 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
     changed = [name for name, value in given.items() if value != getattr(saved, name)]
     refused = [name for name in changed if name not in RESUMABLE_FIELDS]
     if refused:
-        details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {given[n]!r})"
-                            for n in refused)
-        raise ValueError(f"--resume: cannot change {details}: these fields change the training "
-                         f"math, so the resumed run would not continue the saved one; only "
-                         f"{', '.join(RESUMABLE_FIELDS)} (and run options such as --log-every) "
-                         "may change. Start a new run instead.")
+        details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {given[n]!r})" for n in refused)
+        raise ValueError(
+            f"--resume: cannot change {details}: these fields change the training "
+            f"math, so the resumed run would not continue the saved one; only "
+            f"{', '.join(RESUMABLE_FIELDS)} (and run options such as --log-every) "
+            "may change. Start a new run instead."
+        )
     candidate = RCPOConfig.from_dict({**saved.to_dict(), **{n: overrides[n] for n in changed}})
     if candidate.num_iterations < iteration:
-        raise ValueError(f"num_timesteps: {candidate.num_timesteps} gives "
-                         f"{candidate.num_iterations} iterations, but the checkpoint is at "
-                         f"iteration {iteration} already")
+        raise ValueError(
+            f"num_timesteps: {candidate.num_timesteps} gives "
+            f"{candidate.num_iterations} iterations, but the checkpoint is at "
+            f"iteration {iteration} already"
+        )
     return candidate
 
 

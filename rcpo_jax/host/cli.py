@@ -42,30 +42,83 @@ PROG = "rcpo-train"
 RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3}
 """Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
 the run unless they are given again."""
-SIZE_FIELDS = ("num_envs", "num_timesteps", "episode_length", "unroll_length", "batch_size",
-               "num_minibatches", "num_epochs")
+SIZE_FIELDS = (
+    "num_envs",
+    "num_timesteps",
+    "episode_length",
+    "unroll_length",
+    "batch_size",
+    "num_minibatches",
+    "num_epochs",
+)
 """The fields that size a run. An env/cost without a preset trains only if every one of them is
 given as a flag, or with ``--defaults`` (``RCPOConfig``'s, sized for Ant on a GPU): the defaults
 of one task are no size for another (a one-step bandit at 4096 envs x 50M steps)."""
 FIELD_GROUPS = (
-    ("environment and run", ("env", "cost", "env_kwargs", "num_timesteps", "num_envs",
-                             "episode_length", "action_repeat", "stagger_episodes", "physics_impl",
-                             "seed")),
-    ("constraint and multiplier", ("cost_limit", "constraint", "constraint_estimator",
-                                   "lambda_update", "lambda_lr", "lambda_init", "lambda_max",
-                                   "learn_lambda", "multiplier_init", "gap_decay", "pid_kp",
-                                   "pid_kd", "pid_smoothing", "bounded_penalty")),
-    ("PPO learner", ("actor_lr", "critic_lr", "unroll_length", "batch_size", "num_minibatches",
-                     "num_epochs", "discount", "gae_lambda", "clip_epsilon", "entropy_cost",
-                     "reward_scaling", "normalize_observations", "normalize_advantage",
-                     "max_grad_norm", "theta_max", "flat_optimizer_state")),
+    (
+        "environment and run",
+        (
+            "env",
+            "cost",
+            "env_kwargs",
+            "num_timesteps",
+            "num_envs",
+            "episode_length",
+            "action_repeat",
+            "stagger_episodes",
+            "physics_impl",
+            "seed",
+        ),
+    ),
+    (
+        "constraint and multiplier",
+        (
+            "cost_limit",
+            "constraint",
+            "constraint_estimator",
+            "lambda_update",
+            "lambda_lr",
+            "lambda_init",
+            "lambda_max",
+            "learn_lambda",
+            "multiplier_init",
+            "gap_decay",
+            "pid_kp",
+            "pid_kd",
+            "pid_smoothing",
+            "bounded_penalty",
+        ),
+    ),
+    (
+        "PPO learner",
+        (
+            "actor_lr",
+            "critic_lr",
+            "unroll_length",
+            "batch_size",
+            "num_minibatches",
+            "num_epochs",
+            "discount",
+            "gae_lambda",
+            "clip_epsilon",
+            "entropy_cost",
+            "reward_scaling",
+            "normalize_observations",
+            "normalize_advantage",
+            "max_grad_norm",
+            "theta_max",
+            "flat_optimizer_state",
+        ),
+    ),
     ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
     ("devices and processes (docs/multidevice.md)", ("num_devices",)),
 )
 """The help's groups of config flags, in order; every ``RCPOConfig`` field is in exactly one
 (``build_parser`` checks it). The last group also holds the multi-process flags."""
-_FORMAT_NOTES = {"env_kwargs": "a JSON object, merged over the preset's env_kwargs: a name given "
-                               "here replaces the preset's value, its other names stay"}
+_FORMAT_NOTES = {
+    "env_kwargs": "a JSON object, merged over the preset's env_kwargs: a name given "
+    "here replaces the preset's value, its other names stay"
+}
 EXAMPLES = """\
 examples:
   rcpo-train --env ant --cost torque
@@ -85,22 +138,29 @@ examples:
 def preset_rule() -> str:
     """How the command picks its preset, as its help states it."""
     sizes = ", ".join(_flag(f) for f in SIZE_FIELDS)
-    return (f"Without --preset, --env ENV --cost COST starts from configs/ENV_COST.json "
-            f"(ENV_COST_cpu.json when no GPU is present and it exists), and flags override its "
-            f"values. An env/cost with no preset is refused unless every size is given ({sizes}) "
-            f"or --defaults takes RCPOConfig's defaults, sized for Ant on a GPU. The defaults "
-            f"shown with each flag are RCPOConfig's. Presets: {', '.join(list_presets())}.")
+    return (
+        f"Without --preset, --env ENV --cost COST starts from configs/ENV_COST.json "
+        f"(ENV_COST_cpu.json when no GPU is present and it exists), and flags override its "
+        f"values. An env/cost with no preset is refused unless every size is given ({sizes}) "
+        f"or --defaults takes RCPOConfig's defaults, sized for Ant on a GPU. The defaults "
+        f"shown with each flag are RCPOConfig's. Presets: {', '.join(list_presets())}."
+    )
 
 
 def _epilog() -> str:
     """Presets, value formats and examples, after the flags in ``--help``."""
+
     def paragraph(title: str, text: str) -> str:
-        return f"{title}:\n" + textwrap.fill(text, 98, initial_indent="  ", subsequent_indent="  ",
-                                                  break_on_hyphens=False)
-    values = ("RATE is a number or a schedule as JSON, '{\"kind\": \"inverse_power\", \"init\": 3e-4, "
-              "\"tau\": 100, \"power\": 0.6}': init / (1 + k / tau)^power at iteration k. W,W,... are "
-              "layer widths. \"none\" clears an optional value. Every flag also takes underscores "
-              "for its dashes: --num_timesteps is --num-timesteps, --no_plots is --no-plots.")
+        return f"{title}:\n" + textwrap.fill(
+            text, 98, initial_indent="  ", subsequent_indent="  ", break_on_hyphens=False
+        )
+
+    values = (
+        'RATE is a number or a schedule as JSON, \'{"kind": "inverse_power", "init": 3e-4, '
+        '"tau": 100, "power": 0.6}\': init / (1 + k / tau)^power at iteration k. W,W,... are '
+        'layer widths. "none" clears an optional value. Every flag also takes underscores '
+        "for its dashes: --num_timesteps is --num-timesteps, --no_plots is --no-plots."
+    )
     return "\n\n".join([paragraph("presets", preset_rule()), paragraph("values", values), EXAMPLES])
 
 
@@ -110,6 +170,7 @@ class PresetNotFound(ValueError):
 
 # ----- value parsers (errors say what was expected, never "invalid <lambda> value") -----
 
+
 def _parse_rate(text: str):
     """A float, or a schedule as JSON: '{"kind": "inverse_power", "init": 3e-4, "tau": 50, "power": 0.7}'."""
     text = text.strip()
@@ -118,13 +179,15 @@ def _parse_rate(text: str):
             return float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(
-                "must be a number or a schedule as a JSON object, e.g. '{\"kind\": "
-                f"\"inverse_power\", \"init\": 3e-4, \"tau\": 100, \"power\": 0.6}}', got {text!r}") from None
+                'must be a number or a schedule as a JSON object, e.g. \'{"kind": '
+                f'"inverse_power", "init": 3e-4, "tau": 100, "power": 0.6}}\', got {text!r}'
+            ) from None
     try:
         values = json.loads(text)
     except ValueError as error:
-        raise argparse.ArgumentTypeError(f"must be a number or a schedule, not valid JSON ({error}): "
-                                         f"{text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"must be a number or a schedule, not valid JSON ({error}): {text!r}"
+        ) from None
     try:
         return Schedule.from_dict(values)
     except ValueError as error:
@@ -150,13 +213,14 @@ def _parse_env_kwargs(text: str) -> tuple:
         raise argparse.ArgumentTypeError(f"must be a JSON object, not valid JSON ({error}): {text!r}") from None
     if not isinstance(value, dict):
         raise argparse.ArgumentTypeError(
-            f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', "
-            f"got {text!r}")
+            f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', got {text!r}"
+        )
     return tuple(value.items())
 
 
 def _parse_optional(convert: Callable[[str], Any], what: str):
     """``none``/``null``/empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
+
     def parse(text: str):
         if text.strip().lower() in ("none", "null", ""):
             return None
@@ -164,6 +228,7 @@ def _parse_optional(convert: Callable[[str], Any], what: str):
             return convert(text)
         except (ValueError, argparse.ArgumentTypeError):
             raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}") from None
+
     return parse
 
 
@@ -249,21 +314,25 @@ def _add_config_flags(groups: Dict[str, Any]) -> None:
     fields = {f.name: f for f in dataclasses.fields(RCPOConfig)}
     grouped = [name for _, names in FIELD_GROUPS for name in names]
     if sorted(grouped) != sorted(fields):
-        raise AssertionError(f"FIELD_GROUPS must name every RCPOConfig field once: missing "
-                             f"{sorted(set(fields) - set(grouped))}, extra or repeated "
-                             f"{sorted(n for n in grouped if n not in fields or grouped.count(n) > 1)}")
+        raise AssertionError(
+            f"FIELD_GROUPS must name every RCPOConfig field once: missing "
+            f"{sorted(set(fields) - set(grouped))}, extra or repeated "
+            f"{sorted(n for n in grouped if n not in fields or grouped.count(n) > 1)}"
+        )
     hints = typing.get_type_hints(RCPOConfig)
     for title, names in FIELD_GROUPS:
         group = groups[title]
         for name in names:
             field = fields[name]
             if hints[name] is bool:
-                group.add_argument(_flag(name), dest=name, action=argparse.BooleanOptionalAction,
-                                   default=None, help=field_help(field))
+                group.add_argument(
+                    _flag(name), dest=name, action=argparse.BooleanOptionalAction, default=None, help=field_help(field)
+                )
             else:
                 convert, metavar = _value_parser(name, hints[name])
-                group.add_argument(_flag(name), dest=name, type=convert, default=None,
-                                   metavar=metavar, help=field_help(field))
+                group.add_argument(
+                    _flag(name), dest=name, type=convert, default=None, metavar=metavar, help=field_help(field)
+                )
 
 
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
@@ -272,18 +341,24 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog=prog,
         description="Train RCPO (Reward Constrained Policy Optimization; Tessler, Mankowitz & Mannor "
-                    "2019)\non a constrained env. Config flags override the preset's values (see "
-                    "\"presets\" below);\nrun options set where and how it runs.",
+        "2019)\non a constrained env. Config flags override the preset's values (see "
+        '"presets" below);\nrun options set where and how it runs.',
         epilog=_epilog(),
     )
     preset = parser.add_argument_group("preset")
-    preset.add_argument("--preset", metavar="NAME_OR_PATH",
-                        help="a preset name (configs/NAME.json) or a JSON file of config fields; "
-                        "default: ENV_COST of --env and --cost, ENV_COST_cpu when no GPU is present")
-    preset.add_argument("--defaults", action="store_true",
-                        help="start from RCPOConfig's defaults (sized for Ant on a GPU: "
-                        f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps) instead "
-                        "of a preset, e.g. for an env/cost that has none")
+    preset.add_argument(
+        "--preset",
+        metavar="NAME_OR_PATH",
+        help="a preset name (configs/NAME.json) or a JSON file of config fields; "
+        "default: ENV_COST of --env and --cost, ENV_COST_cpu when no GPU is present",
+    )
+    preset.add_argument(
+        "--defaults",
+        action="store_true",
+        help="start from RCPOConfig's defaults (sized for Ant on a GPU: "
+        f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps) instead "
+        "of a preset, e.g. for an env/cost that has none",
+    )
     groups = {title: parser.add_argument_group(title) for title, _ in FIELD_GROUPS}
     _add_config_flags(groups)
     _add_distributed_flags(groups[FIELD_GROUPS[-1][0]])
@@ -296,61 +371,108 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
 def _add_run_flags(parser: argparse.ArgumentParser) -> None:
     """--run-dir, logging and the results hooks (docs/results-tools.md)."""
     group = parser.add_argument_group("run folder and logging (docs/results-tools.md)")
-    group.add_argument("--run-dir", metavar="DIR",
-                       help="output folder (default: runs/ENV_COST_TIMESTAMP)")
-    group.add_argument("--log-every", type=positive_int, metavar="N",
-                       help=f"iterations between progress lines (default: {RUN_OPTIONS['log_every']}; "
-                       "--resume keeps the run's)")
-    group.add_argument("--quiet", action=argparse.BooleanOptionalAction, default=False,
-                       help="print only the final summary (default: off)")
-    group.add_argument("--progress", choices=PROGRESS_MODES, default="auto",
-                       help="auto: a progress bar with ETA on a terminal, plain lines otherwise "
-                       "(CI, nohup); --quiet means none (default: auto)")
-    group.add_argument("--tensorboard", action=argparse.BooleanOptionalAction, default=True,
-                       help="write TensorBoard event files to RUN_DIR/tensorboard (default: on)")
-    group.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
-                       help="write PNG plots to RUN_DIR/plots at the end (default: on)")
+    group.add_argument("--run-dir", metavar="DIR", help="output folder (default: runs/ENV_COST_TIMESTAMP)")
+    group.add_argument(
+        "--log-every",
+        type=positive_int,
+        metavar="N",
+        help=f"iterations between progress lines (default: {RUN_OPTIONS['log_every']}; --resume keeps the run's)",
+    )
+    group.add_argument(
+        "--quiet",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="print only the final summary (default: off)",
+    )
+    group.add_argument(
+        "--progress",
+        choices=PROGRESS_MODES,
+        default="auto",
+        help="auto: a progress bar with ETA on a terminal, plain lines otherwise "
+        "(CI, nohup); --quiet means none (default: auto)",
+    )
+    group.add_argument(
+        "--tensorboard",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write TensorBoard event files to RUN_DIR/tensorboard (default: on)",
+    )
+    group.add_argument(
+        "--plots",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write PNG plots to RUN_DIR/plots at the end (default: on)",
+    )
 
 
 def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
     """--resume, --checkpoint-every, --keep-checkpoints (docs/checkpoints.md)."""
     group = parser.add_argument_group("checkpoints (docs/checkpoints.md)")
-    group.add_argument("--resume", metavar="RUN_DIR",
-                       help="continue RUN_DIR from its latest checkpoint, appending to its "
-                       "metrics.jsonl; config flags may only extend --num-timesteps")
-    group.add_argument("--checkpoint-every", type=int_at_least(0), metavar="N",
-                       help="save the full training state every N updates, at the first log "
-                       "chunk end at or after each multiple of N (0: only at the end; default: "
-                       f"{RUN_OPTIONS['checkpoint_every']}; --resume keeps the run's)")
-    group.add_argument("--keep-checkpoints", type=positive_int, metavar="K",
-                       help=f"keep the last K checkpoints (default: {RUN_OPTIONS['keep_checkpoints']}; "
-                       "--resume keeps the run's)")
+    group.add_argument(
+        "--resume",
+        metavar="RUN_DIR",
+        help="continue RUN_DIR from its latest checkpoint, appending to its "
+        "metrics.jsonl; config flags may only extend --num-timesteps",
+    )
+    group.add_argument(
+        "--checkpoint-every",
+        type=int_at_least(0),
+        metavar="N",
+        help="save the full training state every N updates, at the first log "
+        "chunk end at or after each multiple of N (0: only at the end; default: "
+        f"{RUN_OPTIONS['checkpoint_every']}; --resume keeps the run's)",
+    )
+    group.add_argument(
+        "--keep-checkpoints",
+        type=positive_int,
+        metavar="K",
+        help=f"keep the last K checkpoints (default: {RUN_OPTIONS['keep_checkpoints']}; --resume keeps the run's)",
+    )
 
 
 def _add_distributed_flags(group) -> None:
     """--distributed, its coordinator settings and --cpu-threads into the argument group
     ``group`` (docs/multidevice.md), beside the config field --num-devices."""
-    group.add_argument("--distributed", action=argparse.BooleanOptionalAction, default=False,
-                       help="multi-process (multi-host) run: call jax.distributed.initialize "
-                       "first and train over every process's devices (--num-devices defaults "
-                       "to 0, all of them); only process 0 prints and writes logs (default: off)")
-    group.add_argument("--coordinator-address", metavar="HOST:PORT",
-                       help="process 0's address (default: detected from SLURM, Open MPI, ...)")
-    group.add_argument("--num-processes", type=positive_int, metavar="N",
-                       help="processes in the run (default: detected)")
-    group.add_argument("--process-id", type=int_at_least(0), metavar="I",
-                       help="this process's index, 0 to N-1 (default: detected)")
-    group.add_argument("--cpu-threads", type=positive_int, metavar="N",
-                       help="run on the first N CPUs only, which sizes XLA's CPU thread pool "
-                       "(Linux). 1 avoids jaxlib's CPU LAPACK deadlock that MJX can hit with "
-                       "many envs per call (rcpo_jax/host/cpu.py; the run warns when at risk)")
+    group.add_argument(
+        "--distributed",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="multi-process (multi-host) run: call jax.distributed.initialize "
+        "first and train over every process's devices (--num-devices defaults "
+        "to 0, all of them); only process 0 prints and writes logs (default: off)",
+    )
+    group.add_argument(
+        "--coordinator-address",
+        metavar="HOST:PORT",
+        help="process 0's address (default: detected from SLURM, Open MPI, ...)",
+    )
+    group.add_argument(
+        "--num-processes", type=positive_int, metavar="N", help="processes in the run (default: detected)"
+    )
+    group.add_argument(
+        "--process-id", type=int_at_least(0), metavar="I", help="this process's index, 0 to N-1 (default: detected)"
+    )
+    group.add_argument(
+        "--cpu-threads",
+        type=positive_int,
+        metavar="N",
+        help="run on the first N CPUs only, which sizes XLA's CPU thread pool "
+        "(Linux). 1 avoids jaxlib's CPU LAPACK deadlock that MJX can hit with "
+        "many envs per call (rcpo_jax/host/cpu.py; the run warns when at risk)",
+    )
 
 
 def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
     """``jax.distributed.initialize`` when ``--distributed``: before anything touches a device."""
-    given = [flag for flag, value in (("--coordinator-address", args.coordinator_address),
-                                      ("--num-processes", args.num_processes),
-                                      ("--process-id", args.process_id)) if value is not None]
+    given = [
+        flag
+        for flag, value in (
+            ("--coordinator-address", args.coordinator_address),
+            ("--num-processes", args.num_processes),
+            ("--process-id", args.process_id),
+        )
+        if value is not None
+    ]
     if not args.distributed:
         if given:
             parser.error(f"{', '.join(given)}: only with --distributed")
@@ -390,16 +512,26 @@ def _say(*args, **kwargs) -> None:
 def _add_sweep_flags(parser: argparse.ArgumentParser) -> None:
     """--seeds, --cost-limits, --fixed-lambda (docs/results-tools.md)."""
     sweep = parser.add_argument_group("sweeps: vmap whole runs in one jit (docs/results-tools.md)")
-    sweep.add_argument("--seeds", type=positive_int, metavar="N",
-                       help="train N seeds (--seed, --seed + 1, ...) at once")
-    sweep.add_argument("--cost-limits", type=_float_list("alpha"), metavar="A,B,...",
-                       help="RCPO members at each cost limit alpha, e.g. 0.1,0.2,0.4")
-    sweep.add_argument("--fixed-lambda", type=_float_list("lambda"), metavar="X,Y,...",
-                       help="reward-shaping baselines with lambda held fixed, e.g. 0,0.1,1")
+    sweep.add_argument(
+        "--seeds", type=positive_int, metavar="N", help="train N seeds (--seed, --seed + 1, ...) at once"
+    )
+    sweep.add_argument(
+        "--cost-limits",
+        type=_float_list("alpha"),
+        metavar="A,B,...",
+        help="RCPO members at each cost limit alpha, e.g. 0.1,0.2,0.4",
+    )
+    sweep.add_argument(
+        "--fixed-lambda",
+        type=_float_list("lambda"),
+        metavar="X,Y,...",
+        help="reward-shaping baselines with lambda held fixed, e.g. 0,0.1,1",
+    )
 
 
 def _float_list(what: str):
     """Comma-separated floats, each finite and >= 0 (checked while parsing: before any compile)."""
+
     def parse(text: str):
         try:
             values = parse_float_list(text, what)
@@ -407,11 +539,11 @@ def _float_list(what: str):
             raise argparse.ArgumentTypeError(str(error)) from None
         for value in values:
             if not (math.isfinite(value) and value >= 0):
-                raise argparse.ArgumentTypeError(
-                    f"every {what} must be finite and >= 0, got {value:g}")
+                raise argparse.ArgumentTypeError(f"every {what} must be finite and >= 0, got {value:g}")
         if len(set(values)) != len(values):
             raise argparse.ArgumentTypeError(f"values must be distinct, got {text!r}")
         return values
+
     return parse
 
 
@@ -429,14 +561,19 @@ def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.Argu
     return spec
 
 
-def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path,
-           prog: str = PROG) -> int:
+def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = PROG) -> int:
     """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit; exit
     status 3 if every member went non-finite (the runner's failure policy)."""
     try:
-        run_sweep(cfg, spec, run_dir, log_every=args.log_every,
-                  progress="none" if args.quiet else args.progress,
-                  tensorboard=args.tensorboard, plots=args.plots)
+        run_sweep(
+            cfg,
+            spec,
+            run_dir,
+            log_every=args.log_every,
+            progress="none" if args.quiet else args.progress,
+            tensorboard=args.tensorboard,
+            plots=args.plots,
+        )
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir, prog)
     return 0
@@ -471,16 +608,19 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
     cost = overrides.get("cost", RCPOConfig.cost)
     sizes = f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps"
     if args.defaults:
-        note = (f"--defaults: RCPOConfig's defaults, sized for Ant on a GPU ({sizes}), for every "
-                "field not given as a flag")
+        note = (
+            f"--defaults: RCPOConfig's defaults, sized for Ant on a GPU ({sizes}), for every field not given as a flag"
+        )
         return _with_overrides({}, overrides), None, note
     name, presets = f"{env}_{cost}", list_presets()
     if name in presets:
         if has_gpu is None:
             has_gpu = _has_gpu()
         if not has_gpu and f"{name}_cpu" in presets:
-            note = (f"no GPU found: using the reduced CPU preset '{name}_cpu' (see configs/); "
-                    f"pass --preset {name} for the full run")
+            note = (
+                f"no GPU found: using the reduced CPU preset '{name}_cpu' (see configs/); "
+                f"pass --preset {name} for the full run"
+            )
             return _with_overrides(load_preset(f"{name}_cpu"), overrides), f"{name}_cpu", note
         return _with_overrides(load_preset(name), overrides), name, ""
     missing = [_flag(f) for f in SIZE_FIELDS if f not in overrides]
@@ -489,7 +629,8 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
             f"no preset for env {env!r} and cost {cost!r} (configs/{name}.json); the presets are "
             f"{', '.join(presets)}. Pass --preset NAME, or size the run yourself with every one of "
             f"{', '.join(_flag(f) for f in SIZE_FIELDS)} (missing: {', '.join(missing)}), or pass "
-            f"--defaults for RCPOConfig's defaults, sized for Ant on a GPU ({sizes})")
+            f"--defaults for RCPOConfig's defaults, sized for Ant on a GPU ({sizes})"
+        )
     note = f"no preset for {env}/{cost}: the sizes given, RCPOConfig's defaults for the other fields"
     return _with_overrides({}, overrides), None, note
 
@@ -505,12 +646,20 @@ def _with_overrides(values: Dict[str, Any], overrides: Dict[str, Any]) -> RCPOCo
     return RCPOConfig.from_dict(values)
 
 
-def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["log_every"],
-        quiet: bool = False, preset: Optional[str] = None, state=None,
-        checkpoint_every: int = RUN_OPTIONS["checkpoint_every"],
-        keep_checkpoints: int = RUN_OPTIONS["keep_checkpoints"],
-        progress: str = "auto", tensorboard: bool = True, plots: bool = True,
-        env=None) -> Dict[str, Any]:
+def run(
+    cfg: RCPOConfig,
+    run_dir: pathlib.Path,
+    log_every: int = RUN_OPTIONS["log_every"],
+    quiet: bool = False,
+    preset: Optional[str] = None,
+    state=None,
+    checkpoint_every: int = RUN_OPTIONS["checkpoint_every"],
+    keep_checkpoints: int = RUN_OPTIONS["keep_checkpoints"],
+    progress: str = "auto",
+    tensorboard: bool = True,
+    plots: bool = True,
+    env=None,
+) -> Dict[str, Any]:
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
     ``state`` (a restored ``TrainState``) resumes a run: ``metrics.jsonl`` is appended to, not
@@ -534,11 +683,13 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, log_every: int = RUN_OPTIONS["lo
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
     last = summary["final"]
-    _say(f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
-         f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s); final "
-         f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['constraint_estimate'])} vs alpha "
-         f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
-         flush=True)
+    _say(
+        f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
+        f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s); final "
+        f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['constraint_estimate'])} vs alpha "
+        f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
+        flush=True,
+    )
     return summary
 
 
@@ -560,8 +711,7 @@ def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
         return _train(args, parser, held)
 
 
-def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
-           held: contextlib.ExitStack) -> int:
+def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: contextlib.ExitStack) -> int:
     state = env = None  # a resumed run builds its env from the saved config
     if args.resume:
         resumed = _resume(args, parser, held)  # run options: the run's, unless given
@@ -588,9 +738,20 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser,
         if spec is not None:
             return _sweep(args, cfg, spec, run_dir, parser.prog)
     try:
-        run(cfg, run_dir, log_every=args.log_every, quiet=args.quiet, preset=preset, state=state,
-            checkpoint_every=args.checkpoint_every, keep_checkpoints=args.keep_checkpoints,
-            progress=args.progress, tensorboard=args.tensorboard, plots=args.plots, env=env)
+        run(
+            cfg,
+            run_dir,
+            log_every=args.log_every,
+            quiet=args.quiet,
+            preset=preset,
+            state=state,
+            checkpoint_every=args.checkpoint_every,
+            keep_checkpoints=args.keep_checkpoints,
+            progress=args.progress,
+            tensorboard=args.tensorboard,
+            plots=args.plots,
+            env=env,
+        )
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir, parser.prog)
     return 0
@@ -621,16 +782,15 @@ def _build_env(cfg: RCPOConfig, parser: argparse.ArgumentParser):
         if not cfg.env_kwargs:
             raise
         detail = "".join(str(error).strip().splitlines()[:1])
-        parser.error(f"env_kwargs: env {cfg.env!r} refused {dict(cfg.env_kwargs)}: "
-                     f"{type(error).__name__}: {detail}")
+        parser.error(f"env_kwargs: env {cfg.env!r} refused {dict(cfg.env_kwargs)}: {type(error).__name__}: {detail}")
 
 
 # ----- checkpoints and --resume (docs/checkpoints.md) -----
 
+
 def _explicit_fields(args: argparse.Namespace) -> Dict[str, Any]:
     """The config fields given as flags."""
-    return {f.name: getattr(args, f.name) for f in dataclasses.fields(RCPOConfig)
-            if getattr(args, f.name) is not None}
+    return {f.name: getattr(args, f.name) for f in dataclasses.fields(RCPOConfig) if getattr(args, f.name) is not None}
 
 
 def _fail(parser: argparse.ArgumentParser, message: str):
@@ -638,8 +798,9 @@ def _fail(parser: argparse.ArgumentParser, message: str):
     parser.exit(2, f"{parser.prog}: error: {message}\n")
 
 
-def _claim_run_dir(run_dir: pathlib.Path, parser: argparse.ArgumentParser,
-                   held: contextlib.ExitStack, fresh: bool) -> None:
+def _claim_run_dir(
+    run_dir: pathlib.Path, parser: argparse.ArgumentParser, held: contextlib.ExitStack, fresh: bool
+) -> None:
     """Takes the run folder's lock (process 0; kept in ``held``) so no other run writes there,
     and, for a new run (``fresh``), refuses a folder that holds checkpoints already. Exit status 2
     if another live process holds it; a refused new run writes nothing."""
@@ -668,11 +829,15 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         _fail(parser, str(error))
     if args.preset is not None or args.defaults:
         flag = "--preset" if args.preset is not None else "--defaults"
-        _fail(parser, f"{flag} cannot be combined with --resume: the run continues with the "
-                     "config saved in its checkpoint")
+        _fail(
+            parser,
+            f"{flag} cannot be combined with --resume: the run continues with the config saved in its checkpoint",
+        )
     if args.run_dir is not None and pathlib.Path(args.run_dir).resolve() != run_dir.resolve():
-        _fail(parser, f"--run-dir {args.run_dir} differs from --resume {args.resume}: a resumed "
-                     "run writes to its own folder")
+        _fail(
+            parser,
+            f"--run-dir {args.run_dir} differs from --resume {args.resume}: a resumed run writes to its own folder",
+        )
     try:
         saved, state = checkpoints.restore_latest(run_dir)
     except checkpoints.CheckpointError as error:
@@ -688,27 +853,39 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
     except (ValueError, TypeError) as error:
         _fail(parser, str(error))
     if iteration >= cfg.num_iterations:
-        _say(f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
-             "do (pass a larger --num-timesteps to train on)", flush=True)
+        _say(
+            f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
+            "do (pass a larger --num-timesteps to train on)",
+            flush=True,
+        )
         return None
     _claim_run_dir(run_dir, parser, held, fresh=False)
     if checkpoints.list_checkpoints(run_dir)[-1:] != [iteration]:  # another run saved meanwhile
-        _fail(parser, f"{run_dir}: its checkpoints changed while this resume was reading them "
-                      "(another run wrote there); run --resume again")
+        _fail(
+            parser,
+            f"{run_dir}: its checkpoints changed while this resume was reading them "
+            "(another run wrote there); run --resume again",
+        )
     kept = 0
     if parallel.is_main_process():
         kept = run_folder.truncate_metrics(run_dir / "metrics.jsonl", iteration)
         run_folder.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
-    _say(f"resuming {run_dir} from {checkpoints.checkpoint_dir(run_dir) / str(iteration)}: "
-         f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept", flush=True)
+    _say(
+        f"resuming {run_dir} from {checkpoints.checkpoint_dir(run_dir) / str(iteration)}: "
+        f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept",
+        flush=True,
+    )
     return cfg, None, run_dir, state
 
 
 def _report_nonfinite(error: Exception, run_dir: pathlib.Path, prog: str = PROG) -> int:
     """One clear message on stderr (no traceback) and exit status 3."""
     steps = list_checkpoints(run_dir)
-    where = (f"last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}" if steps
-             else "no checkpoint was saved before the failure")
+    where = (
+        f"last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}"
+        if steps
+        else "no checkpoint was saved before the failure"
+    )
     _say(f"{prog}: error: {error}\n{where}", file=sys.stderr, flush=True)
     return 3
 

@@ -45,14 +45,16 @@ def limit_cpu_threads(num_threads: int) -> None:
 
     cpus = available_cpus()
     if not 1 <= num_threads <= cpus:
-        raise ValueError(f"cpu_threads must be in [1, {cpus}] (the CPUs this process may use), "
-                         f"got {num_threads}")
+        raise ValueError(f"cpu_threads must be in [1, {cpus}] (the CPUs this process may use), got {num_threads}")
     if not hasattr(os, "sched_setaffinity"):
-        raise RuntimeError("cpu_threads: this OS has no CPU affinity (os.sched_setaffinity); run "
-                           "on Linux, or keep the envs per jitted call below the LAPACK split size")
+        raise RuntimeError(
+            "cpu_threads: this OS has no CPU affinity (os.sched_setaffinity); run "
+            "on Linux, or keep the envs per jitted call below the LAPACK split size"
+        )
     if xla_bridge.backends_are_initialized():
-        raise RuntimeError("cpu_threads: a JAX backend has already started; set the limit before "
-                           "JAX's first computation")
+        raise RuntimeError(
+            "cpu_threads: a JAX backend has already started; set the limit before JAX's first computation"
+        )
     os.sched_setaffinity(0, sorted(os.sched_getaffinity(0))[:num_threads])
 
 
@@ -60,13 +62,17 @@ def lapack_split_batch(dofs: int) -> Optional[int]:
     """The smallest batch of ``dofs x dofs`` Cholesky factorizations that jaxlib splits over a
     multi-thread pool (``B * n**3 // 3 >= 200,000``): 219 for Ant (14 dofs), 4,879 for swimmer
     (5); ``None`` for one dof (its cost rounds to 0 FLOP, so it is never split)."""
-    cost = dofs ** 3 // 3
+    cost = dofs**3 // 3
     return -(-LAPACK_MIN_WORK_PER_TASK // cost) if cost > 0 else None
 
 
-def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
-                            num_threads: Optional[int] = None,
-                            remedy: str = "--cpu-threads 1 (one core)") -> Optional[str]:
+def lapack_deadlock_warning(
+    env,
+    envs_per_call: int,
+    platform: str,
+    num_threads: Optional[int] = None,
+    remedy: str = "--cpu-threads 1 (one core)",
+) -> Optional[str]:
     """A warning when one jitted call would hand jaxlib's CPU LAPACK a batch it splits over a
     multi-thread pool (the deadlock in the module docstring), else ``None``.
 
@@ -84,14 +90,15 @@ def lapack_deadlock_warning(env, envs_per_call: int, platform: str,
     split = lapack_split_batch(dofs)
     if split is None or envs_per_call < split:
         return None
-    return (f"warning: on the CPU, {envs_per_call} envs per jitted call of a {dofs}-dof MJX model "
-            f"(split size {split}) makes jaxlib's batched Cholesky wait on XLA's {threads}-thread "
-            f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host/cpu.py). "
-            f"If progress stops, rerun with {remedy} or fewer than {split} envs per call.")
+    return (
+        f"warning: on the CPU, {envs_per_call} envs per jitted call of a {dofs}-dof MJX model "
+        f"(split size {split}) makes jaxlib's batched Cholesky wait on XLA's {threads}-thread "
+        f"pool, which can deadlock (the run stops at 0% CPU with no error; rcpo_jax/host/cpu.py). "
+        f"If progress stops, rerun with {remedy} or fewer than {split} envs per call."
+    )
 
 
-def trainer_deadlock_warning(trainer, members: int = 1,
-                             remedy: str = "--cpu-threads 1 (one core)") -> Optional[str]:
+def trainer_deadlock_warning(trainer, members: int = 1, remedy: str = "--cpu-threads 1 (one core)") -> Optional[str]:
     """``lapack_deadlock_warning`` for a built ``Trainer`` on the current backend: its envs per
     device (``num_envs`` over its mesh), times ``members`` runs vmapped into the same call (a
     sweep's). ``None`` for ``trainer=None`` (nothing built to judge)."""
@@ -100,5 +107,6 @@ def trainer_deadlock_warning(trainer, members: int = 1,
     import jax
 
     devices = trainer.mesh.size if trainer.mesh is not None else 1
-    return lapack_deadlock_warning(trainer.env, trainer.config.num_envs // devices * members,
-                                   jax.default_backend(), remedy=remedy)
+    return lapack_deadlock_warning(
+        trainer.env, trainer.config.num_envs // devices * members, jax.default_backend(), remedy=remedy
+    )

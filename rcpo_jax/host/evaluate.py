@@ -25,11 +25,13 @@ from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_lea
 def format_report(result: Dict[str, Any]) -> str:
     """Three lines: reward, J_C vs alpha, violation rate."""
     verdict = "satisfied" if result["feasible"] else "VIOLATED"
-    return (f"episodes: {result['num_episodes']} (mean length {result['length_mean']:.1f} env steps)\n"
-            f"reward: {result['reward_mean']:.4g} +- {result['reward_std']:.3g}\n"
-            f"J_C ({result['constraint']}): {result['constraint_mean']:.4g} +- "
-            f"{result['constraint_std']:.3g} vs alpha {result['cost_limit']:g}: {verdict}\n"
-            f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}")
+    return (
+        f"episodes: {result['num_episodes']} (mean length {result['length_mean']:.1f} env steps)\n"
+        f"reward: {result['reward_mean']:.4g} +- {result['reward_std']:.3g}\n"
+        f"J_C ({result['constraint']}): {result['constraint_mean']:.4g} +- "
+        f"{result['constraint_std']:.3g} vs alpha {result['cost_limit']:g}: {verdict}\n"
+        f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}"
+    )
 
 
 def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
@@ -37,23 +39,35 @@ def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
     parser = ArgumentParser(
         prog=prog,
         description="Evaluate a run's latest checkpoint on fresh episodes: reward, J_C vs alpha, "
-                    "violation rate;\nwrites RUN_DIR/eval.json.",
+        "violation rate;\nwrites RUN_DIR/eval.json.",
         epilog="examples:\n  rcpo-eval runs/bandit --episodes 100\n"
-               "  rcpo-eval runs/ant --stochastic --cost-limit 0.1 --out ant_eval.json")
-    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path,
-                        help="a run folder written by rcpo-train (its checkpoints/)")
-    parser.add_argument("--episodes", type=positive_int, default=100, metavar="N",
-                        help="episodes, vmapped (default: 100)")
-    parser.add_argument("--seed", type=int_at_least(0), default=0, metavar="N",
-                        help="PRNG seed of the resets (default: 0)")
-    parser.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=False,
-                        help="sample actions instead of taking the policy's mode (default: off)")
-    parser.add_argument("--cost-limit", type=finite_at_least_zero("alpha"), metavar="ALPHA",
-                        help="alpha to judge against (default: the run's)")
-    parser.add_argument("--episode-length", type=positive_int, metavar="N",
-                        help="steps per episode (default: the run's)")
-    parser.add_argument("--out", type=pathlib.Path, metavar="FILE",
-                        help="JSON output (default: RUN_DIR/eval.json)")
+        "  rcpo-eval runs/ant --stochastic --cost-limit 0.1 --out ant_eval.json",
+    )
+    parser.add_argument(
+        "run_dir", metavar="RUN_DIR", type=pathlib.Path, help="a run folder written by rcpo-train (its checkpoints/)"
+    )
+    parser.add_argument(
+        "--episodes", type=positive_int, default=100, metavar="N", help="episodes, vmapped (default: 100)"
+    )
+    parser.add_argument(
+        "--seed", type=int_at_least(0), default=0, metavar="N", help="PRNG seed of the resets (default: 0)"
+    )
+    parser.add_argument(
+        "--stochastic",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="sample actions instead of taking the policy's mode (default: off)",
+    )
+    parser.add_argument(
+        "--cost-limit",
+        type=finite_at_least_zero("alpha"),
+        metavar="ALPHA",
+        help="alpha to judge against (default: the run's)",
+    )
+    parser.add_argument(
+        "--episode-length", type=positive_int, metavar="N", help="steps per episode (default: the run's)"
+    )
+    parser.add_argument("--out", type=pathlib.Path, metavar="FILE", help="JSON output (default: RUN_DIR/eval.json)")
     return parser
 
 
@@ -68,8 +82,14 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
     except (RuntimeError, FileNotFoundError, ValueError) as error:
         print(f"evaluate: {error}", file=sys.stderr)
         return 1
-    result = evaluate_policy(cfg, policy, args.episodes, jax.random.PRNGKey(args.seed),
-                             cost_limit=args.cost_limit, episode_length=args.episode_length)
+    result = evaluate_policy(
+        cfg,
+        policy,
+        args.episodes,
+        jax.random.PRNGKey(args.seed),
+        cost_limit=args.cost_limit,
+        episode_length=args.episode_length,
+    )
     result["policy"] = "stochastic" if args.stochastic else "deterministic"
     result["seed"] = args.seed
     print(f"{args.run_dir}: {cfg.env}/{cfg.cost}, {result['policy']} policy")

@@ -73,15 +73,16 @@ def parse_int(text: str) -> int:
 
 def int_at_least(minimum: int, allowed: Optional[str] = None) -> Callable[[str], int]:
     """``parse_int`` of a value ``>= minimum``; ``allowed`` words the range in the error."""
+
     def parse(text: str) -> int:
         try:
             value = parse_int(text)
         except argparse.ArgumentTypeError:
             value = None
         if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(
-                f"must be {allowed or f'an integer >= {minimum}'}, got {text!r}")
+            raise argparse.ArgumentTypeError(f"must be {allowed or f'an integer >= {minimum}'}, got {text!r}")
         return value
+
     return parse
 
 
@@ -98,9 +99,11 @@ def parse_float(text: str) -> float:
 
 def finite_at_least_zero(what: str) -> Callable[[str], float]:
     """A finite number ``>= 0``; ``what`` names it in the error (e.g. ``alpha``)."""
+
     def parse(text: str) -> float:
         value = parse_float(text)
         if not (math.isfinite(value) and value >= 0):
             raise argparse.ArgumentTypeError(f"must be finite and >= 0 ({what}), got {text!r}")
         return value
+
     return parse

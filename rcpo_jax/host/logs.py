@@ -23,7 +23,7 @@ import shutil
 import sys
 import time
 from types import MappingProxyType
-from typing import Any, Callable, Dict, List, Mapping, Optional, TextIO
+from typing import Any, Callable, List, Mapping, Optional, TextIO
 
 import jax
 import numpy as np
@@ -40,17 +40,28 @@ TENSORBOARD_DIR = "tensorboard"
 
 
 # TensorBoard tag group of each metric (anything unlisted goes to "other/").
-TAG_GROUPS: Mapping[str, str] = MappingProxyType({
-    **{name: "rcpo" for name in (
-        "episode_reward", "constraint_estimate", "cost_limit", "constraint_violation",
-        "lagrange_multiplier", "episodes_completed", "episode_cost", "step_reward",
-        "step_cost")},
-    **{name: "lr" for name in ("lambda_lr", "actor_lr", "critic_lr")},
-    **{name: "loss" for name in ("entropy", "approx_kl", "clip_fraction", "actor_loss", "critic_loss")},
-    **{name: "health" for name in (
-        "actor_param_norm", "update_ok", "nonfinite_env_resets") + GUARDED_NAMES},
-    **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
-})
+TAG_GROUPS: Mapping[str, str] = MappingProxyType(
+    {
+        **{
+            name: "rcpo"
+            for name in (
+                "episode_reward",
+                "constraint_estimate",
+                "cost_limit",
+                "constraint_violation",
+                "lagrange_multiplier",
+                "episodes_completed",
+                "episode_cost",
+                "step_reward",
+                "step_cost",
+            )
+        },
+        **{name: "lr" for name in ("lambda_lr", "actor_lr", "critic_lr")},
+        **{name: "loss" for name in ("entropy", "approx_kl", "clip_fraction", "actor_loss", "critic_loss")},
+        **{name: "health" for name in ("actor_param_norm", "update_ok", "nonfinite_env_resets") + GUARDED_NAMES},
+        **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
+    }
+)
 # The x axis (global step) and its integer twin: not logged as scalars.
 _NOT_SCALARS = ("env_steps", "iteration")
 
@@ -78,27 +89,36 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
         devices = f"devices={jax.devices()}"
     else:
         processes = jax.process_count()
-        devices = (f"data-parallel on {mesh.size} {mesh.devices.flat[0].platform} devices"
-                   f"{f' of {processes} processes' if processes > 1 else ''} "
-                   f"({cfg.num_envs // mesh.size} envs each)")
+        devices = (
+            f"data-parallel on {mesh.size} {mesh.devices.flat[0].platform} devices"
+            f"{f' of {processes} processes' if processes > 1 else ''} "
+            f"({cfg.num_envs // mesh.size} envs each)"
+        )
     # Said up front: a budget whose lambda cannot reach the penalty a task needs cannot end
     # feasible (the commonest surprise with the three-timescale ordering).
-    reach = (f"{describe_reach(cfg.multiplier_rule, cfg.num_iterations)} in this run"
-             if cfg.learn_lambda else f"lambda fixed at {cfg.lambda_init:g}")
+    reach = (
+        f"{describe_reach(cfg.multiplier_rule, cfg.num_iterations)} in this run"
+        if cfg.learn_lambda
+        else f"lambda fixed at {cfg.lambda_init:g}"
+    )
     warning = trainer_deadlock_warning(ctx.trainer)
-    return (f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
-            f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "
-            f"alpha={cfg.resolved_cost_limit:g} ({cfg.resolved_constraint}), "
-            f"{reach}, "
-            f"{devices}{resumed}; compiling ...") + (f"\n{warning}" if warning else "")
+    return (
+        f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
+        f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "
+        f"alpha={cfg.resolved_cost_limit:g} ({cfg.resolved_constraint}), "
+        f"{reach}, "
+        f"{devices}{resumed}; compiling ..."
+    ) + (f"\n{warning}" if warning else "")
 
 
 def run_status(ctx: RunContext, row: Row) -> str:
     """One run's status: env steps, env steps/s, reward, J_C vs alpha, lambda."""
     rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
-    return (f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | "
-            f"reward {format_value(row['episode_reward'])} | J_C {format_value(row['constraint_estimate'])} "
-            f"(alpha {row['cost_limit']:g}) | lambda {format_value(row['lagrange_multiplier'])}")
+    return (
+        f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | "
+        f"reward {format_value(row['episode_reward'])} | J_C {format_value(row['constraint_estimate'])} "
+        f"(alpha {row['cost_limit']:g}) | lambda {format_value(row['lagrange_multiplier'])}"
+    )
 
 
 def stdout_is_terminal(stream: Optional[TextIO] = None) -> bool:
@@ -133,9 +153,13 @@ class Progress(Hook):
       header: ``(ctx, start_iteration) -> str`` printed on start (default ``run_header``).
     """
 
-    def __init__(self, mode: str = "auto", stream: Optional[TextIO] = None,
-                 status: Callable[[RunContext, Row], str] = run_status,
-                 header: Callable[[RunContext, int], str] = run_header):
+    def __init__(
+        self,
+        mode: str = "auto",
+        stream: Optional[TextIO] = None,
+        status: Callable[[RunContext, Row], str] = run_status,
+        header: Callable[[RunContext, int], str] = run_header,
+    ):
         self.stream = stream
         self.mode = resolve_progress_mode(mode, stream)
         if self.mode == "none":
@@ -160,10 +184,18 @@ class Progress(Hook):
             size = shutil.get_terminal_size(fallback=(0, 0))
             sized = size.columns > 0 and size.lines > 0
             # smoothing=0: the rate is the run's average, right for a steady jitted loop.
-            self.bar = tqdm(total=self.total, initial=self.start_iteration, unit="it",
-                            desc="RCPO", file=self._out(), dynamic_ncols=sized,
-                            ncols=None if sized else 160, nrows=None if sized else 24,
-                            smoothing=0.0, mininterval=0.0)
+            self.bar = tqdm(
+                total=self.total,
+                initial=self.start_iteration,
+                unit="it",
+                desc="RCPO",
+                file=self._out(),
+                dynamic_ncols=sized,
+                ncols=None if sized else 160,
+                nrows=None if sized else 24,
+                smoothing=0.0,
+                mininterval=0.0,
+            )
 
     def on_chunk(self, ctx, state, rows):
         last = rows[-1]
@@ -178,9 +210,13 @@ class Progress(Hook):
         done_now = done - self.start_iteration
         left = self.total - done
         eta = ctx.train_seconds / done_now * left if done_now > 0 else None
-        print(f"[{done:>{len(str(self.total))}d}/{self.total} {100.0 * done / self.total:5.1f}%] "
-              f"{self.status(ctx, last)} | elapsed {format_duration(ctx.train_seconds)} "
-              f"ETA {format_duration(eta)}", file=self._out(), flush=True)
+        print(
+            f"[{done:>{len(str(self.total))}d}/{self.total} {100.0 * done / self.total:5.1f}%] "
+            f"{self.status(ctx, last)} | elapsed {format_duration(ctx.train_seconds)} "
+            f"ETA {format_duration(eta)}",
+            file=self._out(),
+            flush=True,
+        )
 
     def _close(self):
         if self.bar is not None:
@@ -261,13 +297,15 @@ def config_markdown(cfg) -> str:
     """The config as a Markdown table (TensorBoard's text tab renders it), with alpha, the
     constraint and the derived sizes the run actually used."""
     values = cfg.to_dict()
-    values.update({
-        "resolved_cost_limit (alpha)": cfg.resolved_cost_limit,
-        "resolved_constraint": cfg.resolved_constraint,
-        "num_iterations": cfg.num_iterations,
-        "env_steps_per_iteration": cfg.env_steps_per_iteration,
-        "sgd_updates_per_iteration": cfg.sgd_updates_per_iteration,
-    })
+    values.update(
+        {
+            "resolved_cost_limit (alpha)": cfg.resolved_cost_limit,
+            "resolved_constraint": cfg.resolved_constraint,
+            "num_iterations": cfg.num_iterations,
+            "env_steps_per_iteration": cfg.env_steps_per_iteration,
+            "sgd_updates_per_iteration": cfg.sgd_updates_per_iteration,
+        }
+    )
     lines = ["| field | value |", "|---|---|"]
     lines += [f"| {k} | `{json.dumps(v)}` |" for k, v in values.items()]
     return "\n".join(lines)

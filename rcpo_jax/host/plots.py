@@ -48,8 +48,9 @@ def _finite(x: np.ndarray, y: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     return x[keep], y[keep]
 
 
-def steps_per_second(env_steps: np.ndarray, wall_time: np.ndarray,
-                     steps_this_run: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+def steps_per_second(
+    env_steps: np.ndarray, wall_time: np.ndarray, steps_this_run: Optional[np.ndarray] = None
+) -> Tuple[np.ndarray, np.ndarray]:
     """Env steps/s of each logged chunk.
 
     Rows of one chunk share their ``wall_time`` (seconds of training since the start of this
@@ -83,8 +84,15 @@ def steps_per_second(env_steps: np.ndarray, wall_time: np.ndarray,
     return np.array(steps), np.array(rates)
 
 
-def draw_panel(ax, panel: str, metrics: Metrics, label: Optional[str] = None,
-               color=None, alpha_line: bool = True, line_alpha: float = 1.0) -> None:
+def draw_panel(
+    ax,
+    panel: str,
+    metrics: Metrics,
+    label: Optional[str] = None,
+    color=None,
+    alpha_line: bool = True,
+    line_alpha: float = 1.0,
+) -> None:
     """Draws one ``PANELS`` entry of one run's ``metrics`` (``{name: [N]}``) on ``ax``."""
     x = np.asarray(metrics["env_steps"], np.float64)
     style = dict(label=label, color=color, alpha=line_alpha, linewidth=1.3)
@@ -92,16 +100,31 @@ def draw_panel(ax, panel: str, metrics: Metrics, label: Optional[str] = None,
         ax.plot(*_finite(x, np.asarray(metrics["episode_reward"])), **style)
         ax.set_ylabel("mean episode reward")
     elif panel == "constraint":
-        ax.plot(*_finite(x, np.asarray(metrics["constraint_estimate"])),
-                **{**style, "label": label or "constraint_estimate (drives lambda)"})
+        ax.plot(
+            *_finite(x, np.asarray(metrics["constraint_estimate"])),
+            **{**style, "label": label or "constraint_estimate (drives lambda)"},
+        )
         if label is None and "episode_cost" in metrics:  # one run: its completed episodes too
-            ax.plot(*_finite(x, np.asarray(metrics["episode_cost"], np.float64)), marker=".", linestyle="none",
-                    markersize=3, color="gray", alpha=0.7, label="episode_cost (completed episodes)")
+            ax.plot(
+                *_finite(x, np.asarray(metrics["episode_cost"], np.float64)),
+                marker=".",
+                linestyle="none",
+                markersize=3,
+                color="gray",
+                alpha=0.7,
+                label="episode_cost (completed episodes)",
+            )
         if alpha_line and "cost_limit" in metrics:
             limit = np.asarray(metrics["cost_limit"], np.float64)
-            ax.plot(x, limit, linestyle="--", color="crimson" if color is None else color,
-                    alpha=0.8 * line_alpha, linewidth=1.0,
-                    label=None if label else f"alpha = {np.nanmax(limit):g}")
+            ax.plot(
+                x,
+                limit,
+                linestyle="--",
+                color="crimson" if color is None else color,
+                alpha=0.8 * line_alpha,
+                linewidth=1.0,
+                label=None if label else f"alpha = {np.nanmax(limit):g}",
+            )
         ax.set_ylabel("J_C")
     elif panel == "lambda":
         ax.plot(*_finite(x, np.asarray(metrics["lagrange_multiplier"])), **style)
@@ -117,8 +140,12 @@ def draw_panel(ax, panel: str, metrics: Metrics, label: Optional[str] = None,
     ax.grid(alpha=0.3)
 
 
-_TITLES = {"reward": "Episode reward", "constraint": "Constraint J_C vs alpha",
-           "lambda": "Lagrange multiplier", "steps_per_second": "Throughput"}
+_TITLES = {
+    "reward": "Episode reward",
+    "constraint": "Constraint J_C vs alpha",
+    "lambda": "Lagrange multiplier",
+    "steps_per_second": "Throughput",
+}
 
 
 def plot_training(metrics: Metrics, title: str = "RCPO"):
@@ -126,8 +153,8 @@ def plot_training(metrics: Metrics, title: str = "RCPO"):
 
     Args:
       metrics: ``{name: [N]}`` with ``env_steps``, ``episode_reward``, ``constraint_estimate``,
-        ``cost_limit``, ``lagrange_multiplier``, optionally ``episode_cost``, and ``wall_time`` (as ``train`` returns them,
-        plus ``wall_time``; without it the throughput panel is left out).
+        ``cost_limit``, ``lagrange_multiplier`` (as ``train`` returns them), optionally
+        ``episode_cost`` and ``wall_time`` (without it the throughput panel is left out).
 
     Returns:
       A ``matplotlib.figure.Figure``.
@@ -137,7 +164,7 @@ def plot_training(metrics: Metrics, title: str = "RCPO"):
     for ax, panel in zip(axes, panels):
         draw_panel(ax, panel, metrics)
         ax.set_title(_TITLES[panel])
-    for ax in axes[len(panels):]:
+    for ax in axes[len(panels) :]:
         ax.set_visible(False)
     axes[1].legend(loc="best", fontsize="small")
     fig.suptitle(title)
@@ -206,8 +233,7 @@ def _group_colors(groups: Sequence[str]) -> Dict[str, tuple]:
     return colors
 
 
-def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str, Metrics],
-                        title: str = "RCPO sweep"):
+def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str, Metrics], title: str = "RCPO sweep"):
     """All members' reward, J_C (with every alpha) and lambda curves in one figure, a colour
     per setting (seeds share it), plus the sweep's throughput from the first member's clock."""
     colors = _group_colors([m["group"] for m in members])
@@ -222,8 +248,15 @@ def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str,
         labelled.add(group)
         for ax, panel in zip(axes[:3], PANELS[:3]):
             # A baseline's alpha is only its reference, drawn once below: no dashed line per member.
-            draw_panel(ax, panel, metrics, label=label, color=colors[group], line_alpha=0.75,
-                       alpha_line=member["kind"] == "rcpo")
+            draw_panel(
+                ax,
+                panel,
+                metrics,
+                label=label,
+                color=colors[group],
+                line_alpha=0.75,
+                alpha_line=member["kind"] == "rcpo",
+            )
     for ax, panel in zip(axes[:3], PANELS[:3]):
         ax.set_title(_TITLES[panel])
     axes[0].legend(loc="best", fontsize="x-small")
@@ -257,8 +290,17 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
     for r, y, x in zip(results, reward, cost):
         group = r["group"]
         marker = "o" if r["kind"] == "rcpo" else "s"
-        ax.scatter([x], [y], color=colors[group], marker=marker, s=40, edgecolor="k", linewidth=0.5,
-                   label=None if group in labelled else r["label"], zorder=3)
+        ax.scatter(
+            [x],
+            [y],
+            color=colors[group],
+            marker=marker,
+            s=40,
+            edgecolor="k",
+            linewidth=0.5,
+            label=None if group in labelled else r["label"],
+            zorder=3,
+        )
         labelled.add(group)
     for alpha in sorted({r["cost_limit"] for r in results if r["kind"] == "rcpo"}):
         group = next(r["group"] for r in results if r["kind"] == "rcpo" and r["cost_limit"] == alpha)
@@ -266,8 +308,15 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
     front = pareto_mask(reward, cost)
     if front.any():
         order = np.argsort(cost[front])
-        ax.plot(cost[front][order], reward[front][order], color="0.4", linewidth=1.0,
-                drawstyle="steps-post", zorder=2, label="non-dominated")
+        ax.plot(
+            cost[front][order],
+            reward[front][order],
+            color="0.4",
+            linewidth=1.0,
+            drawstyle="steps-post",
+            zorder=2,
+            label="non-dominated",
+        )
     ax.set_xlabel("final J_C (dashed: alpha)")
     ax.set_ylabel("final mean episode reward")
     ax.grid(alpha=0.3)
@@ -319,11 +368,17 @@ def build_parser(prog: str = "rcpo-plot") -> argparse.ArgumentParser:
         prog=prog,
         description="Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).",
         epilog="examples:\n  rcpo-plot runs/bandit\n  rcpo-plot runs/sweep_a runs/sweep_b\n"
-               "  rcpo-plot runs/bandit --out figures/bandit")
-    parser.add_argument("run_dirs", nargs="+", metavar="RUN_DIR", type=pathlib.Path,
-                        help="run or sweep folders written by rcpo-train")
-    parser.add_argument("--out", type=pathlib.Path, metavar="DIR",
-                        help="output folder (default: RUN_DIR/plots; only with a single RUN_DIR)")
+        "  rcpo-plot runs/bandit --out figures/bandit",
+    )
+    parser.add_argument(
+        "run_dirs", nargs="+", metavar="RUN_DIR", type=pathlib.Path, help="run or sweep folders written by rcpo-train"
+    )
+    parser.add_argument(
+        "--out",
+        type=pathlib.Path,
+        metavar="DIR",
+        help="output folder (default: RUN_DIR/plots; only with a single RUN_DIR)",
+    )
     return parser
 
 

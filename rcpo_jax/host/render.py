@@ -72,8 +72,7 @@ def renderable(env) -> bool:
         return False
 
 
-def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = None,
-            env=None) -> Rollout:
+def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = None, env=None) -> Rollout:
     """Plays one episode of ``policy`` on the unbatched env until done or ``num_steps``.
 
     Args:
@@ -88,8 +87,10 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
     """
     base_env = build_env(cfg, env, num_worlds=1)
     if not renderable(base_env):
-        raise ValueError(f"env {cfg.env!r} has no physics pipeline to draw; only Brax "
-                         "PipelineEnvs (the MJX locomotion envs) can be rendered")
+        raise ValueError(
+            f"env {cfg.env!r} has no physics pipeline to draw; only Brax "
+            "PipelineEnvs (the MJX locomotion envs) can be rendered"
+        )
     steps = num_steps if num_steps is not None else -(-cfg.episode_length // cfg.action_repeat)
     if not (isinstance(steps, int) and steps >= 1):
         raise ValueError(f"num_steps: must be a positive integer, got {num_steps!r}")
@@ -109,8 +110,7 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
             return (nxt, key), (nxt.pipeline_state, nxt.reward, nxt.info[COST_KEY], nxt.done)
 
         _, (states, rewards, costs, dones) = jax.lax.scan(step, (state, loop_key), None, length=steps)
-        states = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]),
-                              state.pipeline_state, states)
+        states = jax.tree.map(lambda first, rest: jnp.concatenate([first[None], rest]), state.pipeline_state, states)
         return states, rewards, costs, dones
 
     states, rewards, costs, dones = jax.device_get(jax.jit(play)(key))
@@ -118,8 +118,13 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
     # The env keeps stepping after done inside the fixed-length scan; cut at the first done.
     length = int(np.argmax(dones > 0)) + 1 if np.any(dones > 0) else steps
     states = jax.tree.map(lambda x: x[: length + 1], states)
-    return Rollout(states=states, qpos=np.asarray(states.q), reward=np.asarray(rewards[:length]),
-                   cost=np.asarray(costs[:length]), dt=float(base_env.dt) * cfg.action_repeat)
+    return Rollout(
+        states=states,
+        qpos=np.asarray(states.q),
+        reward=np.asarray(rewards[:length]),
+        cost=np.asarray(costs[:length]),
+        dt=float(base_env.dt) * cfg.action_repeat,
+    )
 
 
 def html_states(ro: Rollout) -> List[Any]:
@@ -156,8 +161,7 @@ def _camera(mj_model, camera):
     return cam
 
 
-def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 480,
-                  camera=None) -> np.ndarray:
+def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 480, camera=None) -> np.ndarray:
     """``[T, height, width, 3]`` uint8 frames of a ``[T, nq]`` qpos trajectory.
 
     Raises:
@@ -171,7 +175,8 @@ def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 48
         raise RendererUnavailable(
             f"MuJoCo's renderer has no OpenGL context ({type(error).__name__}: {error}); on a "
             "headless machine start Python with MUJOCO_GL=egl (GPU, or Mesa's libEGL) or "
-            "MUJOCO_GL=osmesa") from None
+            "MUJOCO_GL=osmesa"
+        ) from None
     try:
         data = mujoco.MjData(mj_model)
         cam = _camera(mj_model, camera)
@@ -186,9 +191,16 @@ def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 48
         renderer.close()
 
 
-def save_mp4(path: Union[str, pathlib.Path], mj_model, qpos: np.ndarray, fps: float,
-             width: int = 640, height: int = 480, camera=None,
-             stream: Optional[TextIO] = None) -> Optional[pathlib.Path]:
+def save_mp4(
+    path: Union[str, pathlib.Path],
+    mj_model,
+    qpos: np.ndarray,
+    fps: float,
+    width: int = 640,
+    height: int = 480,
+    camera=None,
+    stream: Optional[TextIO] = None,
+) -> Optional[pathlib.Path]:
     """Renders ``qpos [T, nq]`` and encodes an H.264 MP4 at ``fps``.
 
     Returns:
@@ -211,11 +223,15 @@ def save_mp4(path: Union[str, pathlib.Path], mj_model, qpos: np.ndarray, fps: fl
         gif = path.with_suffix(".gif")
         images = [Image.fromarray(f) for f in frames]
         images[0].save(gif, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
-        print(f"render: imageio-ffmpeg not installed (pip install 'rcpo-jax[render]'): wrote {gif} "
-              "instead of an MP4", file=out, flush=True)
+        print(
+            f"render: imageio-ffmpeg not installed (pip install 'rcpo-jax[render]'): wrote {gif} instead of an MP4",
+            file=out,
+            flush=True,
+        )
         return gif
-    writer = imageio_ffmpeg.write_frames(str(path), (width, height), fps=fps, quality=7,
-                                         macro_block_size=1, ffmpeg_log_level="error")
+    writer = imageio_ffmpeg.write_frames(
+        str(path), (width, height), fps=fps, quality=7, macro_block_size=1, ffmpeg_log_level="error"
+    )
     writer.send(None)  # starts the encoder
     for frame in frames:
         writer.send(np.ascontiguousarray(frame))
@@ -223,10 +239,18 @@ def save_mp4(path: Union[str, pathlib.Path], mj_model, qpos: np.ndarray, fps: fl
     return path
 
 
-def render_policy(cfg: RCPOConfig, policy: Callable, out_dir: Union[str, pathlib.Path], key,
-                  num_steps: Optional[int] = None, mp4: bool = True, env=None,
-                  width: int = 640, height: int = 480,
-                  stream: Optional[TextIO] = None) -> Dict[str, Any]:
+def render_policy(
+    cfg: RCPOConfig,
+    policy: Callable,
+    out_dir: Union[str, pathlib.Path],
+    key,
+    num_steps: Optional[int] = None,
+    mp4: bool = True,
+    env=None,
+    width: int = 640,
+    height: int = 480,
+    stream: Optional[TextIO] = None,
+) -> Dict[str, Any]:
     """One rollout of ``policy`` saved as ``out_dir/rollout.html`` and (if GL) ``rollout.mp4``.
 
     Returns:
@@ -235,18 +259,34 @@ def render_policy(cfg: RCPOConfig, policy: Callable, out_dir: Union[str, pathlib
     base_env = build_env(cfg, env, num_worlds=1)
     ro = rollout(cfg, policy, key, num_steps, env=base_env)
     out_dir = pathlib.Path(out_dir)
-    result = {"html": save_html(out_dir / "rollout.html", base_env, ro), "mp4": None,
-              "steps": ro.num_steps, "reward": float(ro.reward.sum()), "cost": float(ro.cost.sum())}
+    result = {
+        "html": save_html(out_dir / "rollout.html", base_env, ro),
+        "mp4": None,
+        "steps": ro.num_steps,
+        "reward": float(ro.reward.sum()),
+        "cost": float(ro.cost.sum()),
+    }
     if mp4:
-        result["mp4"] = save_mp4(out_dir / "rollout.mp4", base_env.sys.mj_model, ro.qpos,
-                                 fps=1.0 / ro.dt, width=width, height=height, stream=stream)
+        result["mp4"] = save_mp4(
+            out_dir / "rollout.mp4",
+            base_env.sys.mj_model,
+            ro.qpos,
+            fps=1.0 / ro.dt,
+            width=width,
+            height=height,
+            stream=stream,
+        )
     return result
 
 
 def _want_egl() -> bool:
     """Headless, nothing chosen, and libEGL present: MuJoCo should render through EGL."""
-    return (not os.environ.get("MUJOCO_GL") and not os.environ.get("DISPLAY")
-            and not os.environ.get("WAYLAND_DISPLAY") and ctypes.util.find_library("EGL") is not None)
+    return (
+        not os.environ.get("MUJOCO_GL")
+        and not os.environ.get("DISPLAY")
+        and not os.environ.get("WAYLAND_DISPLAY")
+        and ctypes.util.find_library("EGL") is not None
+    )
 
 
 def build_parser(prog: str = "rcpo-render") -> argparse.ArgumentParser:
@@ -255,23 +295,32 @@ def build_parser(prog: str = "rcpo-render") -> argparse.ArgumentParser:
         prog=prog,
         description="Render a rollout of a run's latest checkpoint as Brax's HTML viewer and an MP4.",
         epilog="examples:\n  rcpo-render runs/ant\n  rcpo-render runs/ant --no-mp4 --steps 200\n"
-               "  rcpo-render runs/ant --stochastic --seed 3 --width 1280 --height 720")
-    parser.add_argument("run_dir", metavar="RUN_DIR", type=pathlib.Path,
-                        help="a run folder written by rcpo-train (its checkpoints/)")
-    parser.add_argument("--steps", type=positive_int, metavar="N",
-                        help="agent steps (default: one full episode)")
-    parser.add_argument("--seed", type=int_at_least(0), default=0, metavar="N",
-                        help="PRNG seed of the reset (default: 0)")
-    parser.add_argument("--stochastic", action=argparse.BooleanOptionalAction, default=False,
-                        help="sample actions instead of taking the policy's mode (default: off)")
-    parser.add_argument("--out", type=pathlib.Path, metavar="DIR",
-                        help="output folder (default: RUN_DIR/render)")
-    parser.add_argument("--mp4", action=argparse.BooleanOptionalAction, default=True,
-                        help="write rollout.mp4 beside rollout.html (default: on)")
-    parser.add_argument("--width", type=positive_int, default=640, metavar="PIXELS",
-                        help="video width (default: 640)")
-    parser.add_argument("--height", type=positive_int, default=480, metavar="PIXELS",
-                        help="video height (default: 480)")
+        "  rcpo-render runs/ant --stochastic --seed 3 --width 1280 --height 720",
+    )
+    parser.add_argument(
+        "run_dir", metavar="RUN_DIR", type=pathlib.Path, help="a run folder written by rcpo-train (its checkpoints/)"
+    )
+    parser.add_argument("--steps", type=positive_int, metavar="N", help="agent steps (default: one full episode)")
+    parser.add_argument(
+        "--seed", type=int_at_least(0), default=0, metavar="N", help="PRNG seed of the reset (default: 0)"
+    )
+    parser.add_argument(
+        "--stochastic",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="sample actions instead of taking the policy's mode (default: off)",
+    )
+    parser.add_argument("--out", type=pathlib.Path, metavar="DIR", help="output folder (default: RUN_DIR/render)")
+    parser.add_argument(
+        "--mp4",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="write rollout.mp4 beside rollout.html (default: on)",
+    )
+    parser.add_argument("--width", type=positive_int, default=640, metavar="PIXELS", help="video width (default: 640)")
+    parser.add_argument(
+        "--height", type=positive_int, default=480, metavar="PIXELS", help="video height (default: 480)"
+    )
     return parser
 
 
@@ -287,9 +336,16 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-render") -> int:
         os.execv(sys.executable, [sys.executable, "-m", "rcpo_jax.host.render"] + sys.argv[1:])
     try:
         cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
-        result = render_policy(cfg, policy, args.out or args.run_dir / RENDER_DIR,
-                               jax.random.PRNGKey(args.seed), args.steps, mp4=args.mp4,
-                               width=args.width, height=args.height)
+        result = render_policy(
+            cfg,
+            policy,
+            args.out or args.run_dir / RENDER_DIR,
+            jax.random.PRNGKey(args.seed),
+            args.steps,
+            mp4=args.mp4,
+            width=args.width,
+            height=args.height,
+        )
     except (RuntimeError, FileNotFoundError, ValueError) as error:
         print(f"render: {error}", file=sys.stderr)
         return 1

@@ -24,8 +24,17 @@ from rcpo_jax.host.sweep import MEMBERS_DIR, SweepSpec
 
 # Leading CSV columns, in this order; every other metric follows alphabetically.
 LEADING_COLUMNS = (
-    "iteration", "env_steps", "wall_time", "steps_this_run", "episode_reward", "constraint_estimate",
-    "cost_limit", "constraint_violation", "lagrange_multiplier", "lambda_lr", "actor_lr",
+    "iteration",
+    "env_steps",
+    "wall_time",
+    "steps_this_run",
+    "episode_reward",
+    "constraint_estimate",
+    "cost_limit",
+    "constraint_violation",
+    "lagrange_multiplier",
+    "lambda_lr",
+    "actor_lr",
     "critic_lr",
 )
 
@@ -40,15 +49,17 @@ def read_jsonl(path: pathlib.Path) -> List[Row]:
     """The rows of a ``metrics.jsonl`` file, or of a gzipped one (``.gz``: how ``results/``
     archives them); ``None`` stays ``None``."""
     path = pathlib.Path(path)
-    with (gzip.open(path, "rt") if path.suffix == ".gz" else open(path)) as f:
+    with gzip.open(path, "rt") if path.suffix == ".gz" else open(path) as f:
         return [json.loads(line) for line in f if line.strip()]
 
 
 def rows_to_arrays(rows: Sequence[Row]) -> Dict[str, np.ndarray]:
     """Rows -> ``{metric: [num_rows] float64}``; ``None`` and missing values become NaN."""
     names = ordered_columns({k for row in rows for k in row})
-    return {name: np.array([np.nan if row.get(name) is None else float(row[name]) for row in rows],
-                           np.float64) for name in names}
+    return {
+        name: np.array([np.nan if row.get(name) is None else float(row[name]) for row in rows], np.float64)
+        for name in names
+    }
 
 
 class NoMetricsYet(ValueError):
@@ -74,13 +85,14 @@ def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
         return rows_to_arrays(read_jsonl(archived))
     if table.exists():
         with open(table, newline="") as f:
-            rows = [{k: (None if v == "" else float(v)) for k, v in row.items()}
-                    for row in csv.DictReader(f)]
+            rows = [{k: (None if v == "" else float(v)) for k, v in row.items()} for row in csv.DictReader(f)]
     if rows:
         return rows_to_arrays(rows)
     if jsonl.exists() or table.exists():
-        raise NoMetricsYet(f"{jsonl if jsonl.exists() else table} has no rows yet (the run has not "
-                         "finished its first chunk of updates)")
+        raise NoMetricsYet(
+            f"{jsonl if jsonl.exists() else table} has no rows yet (the run has not "
+            "finished its first chunk of updates)"
+        )
     raise FileNotFoundError(f"{run_dir}: no metrics.jsonl, metrics.jsonl.gz or metrics.csv (not a run folder?)")
 
 
@@ -176,7 +188,9 @@ def sweep_folders(sweep_dirs) -> List[pathlib.Path]:
     return [pathlib.Path(f) for f in parts]
 
 
-def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, object]], Dict[str, Dict[str, np.ndarray]]]:
+def load_pooled_sweep(
+    sweep_dirs,
+) -> Tuple[Dict[str, object], List[Dict[str, object]], Dict[str, Dict[str, np.ndarray]]]:
     """``(config, members, member_metrics)`` of one or more sweep folders of the same settings
     over other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled as
     one sweep; ``load_sweep``'s members and metrics, and the first ``config.json`` among the
@@ -200,8 +214,11 @@ def load_pooled_sweep(sweep_dirs) -> Tuple[Dict[str, object], List[Dict[str, obj
             config, config_folder = json.loads(config_file.read_text()), folder
         else:
             folder_config = json.loads(config_file.read_text())
-            differing = sorted(k for k in set(config) | set(folder_config) if k not in POOLABLE_FIELDS
-                               and config.get(k) != folder_config.get(k))
+            differing = sorted(
+                k
+                for k in set(config) | set(folder_config)
+                if k not in POOLABLE_FIELDS and config.get(k) != folder_config.get(k)
+            )
             if differing:
                 raise ValueError(f"{folder}: cannot pool with {config_folder}: config differs in {differing}")
         seen = {(m["group"], m["seed"]) for m in members}

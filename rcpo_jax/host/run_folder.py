@@ -77,9 +77,11 @@ def check_fresh_run_dir(run_dir) -> None:
     mix with them (pass ``--resume`` to continue it instead)."""
     steps = list_checkpoints(run_dir)
     if steps:
-        raise CheckpointError(f"{checkpoint_dir(run_dir)} already holds checkpoints (iterations "
-                              f"{steps}); continue that run with --resume {run_dir} or pick "
-                              "another --run-dir")
+        raise CheckpointError(
+            f"{checkpoint_dir(run_dir)} already holds checkpoints (iterations "
+            f"{steps}); continue that run with --resume {run_dir} or pick "
+            "another --run-dir"
+        )
 
 
 RUN_LOCK = "run.lock"
@@ -96,8 +98,10 @@ def _lock_holder(fd: int) -> str:
 
 
 def _in_use(run_dir: pathlib.Path, fd: int) -> RunDirInUse:
-    return RunDirInUse(f"{run_dir} is in use by {_lock_holder(fd)} (it holds {run_dir / RUN_LOCK}); "
-                       "wait for it to end or stop it, or pick another --run-dir")
+    return RunDirInUse(
+        f"{run_dir} is in use by {_lock_holder(fd)} (it holds {run_dir / RUN_LOCK}); "
+        "wait for it to end or stop it, or pick another --run-dir"
+    )
 
 
 def check_run_dir_free(run_dir) -> None:

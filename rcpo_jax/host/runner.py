@@ -61,8 +61,7 @@ def chunk_length(num_iterations: int, log_every: int) -> int:
     return max(d for d in range(1, log_every + 1) if num_iterations % d == 0)
 
 
-def rows_of_chunk(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int,
-                  wall_time: float) -> List[Row]:
+def rows_of_chunk(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int, wall_time: float) -> List[Row]:
     """One row per iteration from a chunk's ``{name: [chunk]}`` metrics: Python floats (``None``
     for non-finite) plus ``iteration`` (1-based), ``steps_this_run`` and ``wall_time``."""
     chunk = next(iter(metrics.values())).shape[0]
@@ -80,7 +79,7 @@ def first_nonfinite(rows: Sequence[Row]) -> Optional[Tuple[List[str], Row]]:
     """``(names, row)`` of the first row whose non-finite flags fired (names without the
     ``nonfinite_`` prefix), or ``None`` if every update was finite."""
     for row in rows:
-        bad = [name[len(NONFINITE_PREFIX):] for name in GUARDED_NAMES if row.get(name)]
+        bad = [name[len(NONFINITE_PREFIX) :] for name in GUARDED_NAMES if row.get(name)]
         if bad:
             return bad, row
     return None
@@ -99,8 +98,12 @@ def compile_chunk(train_step, state, chunk: int, trainer: Optional[Trainer] = No
 
     start = time.perf_counter()
     if trainer is not None and trainer.mesh is not None:
-        jitted = jax.jit(train_chunk, donate_argnums=0, in_shardings=(trainer.state_sharding,),
-                         out_shardings=(trainer.state_sharding, parallel.replicated(trainer.mesh)))
+        jitted = jax.jit(
+            train_chunk,
+            donate_argnums=0,
+            in_shardings=(trainer.state_sharding,),
+            out_shardings=(trainer.state_sharding, parallel.replicated(trainer.mesh)),
+        )
     else:
         jitted = jax.jit(train_chunk, donate_argnums=0)
     compiled = jitted.lower(state).compile()
@@ -121,18 +124,26 @@ def _hooks_here(hooks: Sequence[Hook]) -> List[Hook]:
     return [hook for hook in hooks if main or getattr(hook, "all_processes", False)]
 
 
-def _member_rows(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int,
-                 wall_time: float, members: Optional[Sequence[str]]) -> List[List[Row]]:
+def _member_rows(
+    metrics: Dict[str, np.ndarray],
+    cfg: RCPOConfig,
+    first_iteration: int,
+    wall_time: float,
+    members: Optional[Sequence[str]],
+) -> List[List[Row]]:
     """``[members][chunk]`` rows of a chunk's metrics (``[chunk]`` each, or ``[chunk, M]`` over a
     member axis); a single run is one member."""
     if members is None:
         return [rows_of_chunk(metrics, cfg, first_iteration, wall_time)]
-    return [rows_of_chunk({k: v[:, i] for k, v in metrics.items()}, cfg, first_iteration, wall_time)
-            for i in range(len(members))]
+    return [
+        rows_of_chunk({k: v[:, i] for k, v in metrics.items()}, cfg, first_iteration, wall_time)
+        for i in range(len(members))
+    ]
 
 
-def record_failures(member_rows: Sequence[Sequence[Row]], failures: List[Optional[str]],
-                    members: Optional[Sequence[str]] = None) -> None:
+def record_failures(
+    member_rows: Sequence[Sequence[Row]], failures: List[Optional[str]], members: Optional[Sequence[str]] = None
+) -> None:
     """Records each member's first non-finite update in ``failures`` (``"non-finite NAMES at
     update K"``, ``None`` while finite).
 
@@ -154,28 +165,46 @@ def record_failures(member_rows: Sequence[Sequence[Row]], failures: List[Optiona
     raise NonFiniteError(
         f"non-finite {', '.join(bad)} at update {int(row['iteration'])} "
         f"(env step {int(row['env_steps'])}){where}; training stopped, the state and checkpoints "
-        "of the last good update are kept")
+        "of the last good update are kept"
+    )
 
 
-def _summary(cfg: RCPOConfig, ctx: RunContext, last_rows: Sequence[Row], tail: "TailCosts",
-             total_seconds: float, members: Optional[Sequence[str]]) -> Dict[str, Any]:
+def _summary(
+    cfg: RCPOConfig,
+    ctx: RunContext,
+    last_rows: Sequence[Row],
+    tail: "TailCosts",
+    total_seconds: float,
+    members: Optional[Sequence[str]],
+) -> Dict[str, Any]:
     """``summary.json`` of a run (final metrics; feasibility from the last 10% of iterations,
     with its basis stated) or of a sweep (member count, the failed members; each member's
     feasibility is in ``results.csv``)."""
-    timing = {"compile_seconds": ctx.compile_seconds, "train_seconds": ctx.train_seconds,
-              "total_seconds": total_seconds}
+    timing = {
+        "compile_seconds": ctx.compile_seconds,
+        "train_seconds": ctx.train_seconds,
+        "total_seconds": total_seconds,
+    }
     steps = sum(row.get("steps_this_run", 0) for row in last_rows)
     rate = steps / max(ctx.train_seconds, 1e-9)
     if members is None:
         final_cost = tail.mean()
-        return {"final": last_rows[0] if last_rows else {}, **timing, "env_steps_per_second": rate,
-                "final_cost": final_cost, "cost_limit": cfg.resolved_cost_limit,
-                "feasible": None if final_cost is None else bool(final_cost <= cfg.resolved_cost_limit),
-                "feasible_basis": tail.basis()}
-    return {"members": len(members), **timing,
-            "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
+        return {
+            "final": last_rows[0] if last_rows else {},
+            **timing,
             "env_steps_per_second": rate,
-            "failed_members": [name for name, failure in zip(members, ctx.failures) if failure]}
+            "final_cost": final_cost,
+            "cost_limit": cfg.resolved_cost_limit,
+            "feasible": None if final_cost is None else bool(final_cost <= cfg.resolved_cost_limit),
+            "feasible_basis": tail.basis(),
+        }
+    return {
+        "members": len(members),
+        **timing,
+        "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
+        "env_steps_per_second": rate,
+        "failed_members": [name for name, failure in zip(members, ctx.failures) if failure],
+    }
 
 
 @dataclasses.dataclass
@@ -193,15 +222,18 @@ class TailCosts:
         return cls(first=num_iterations - tail_length(num_iterations) + 1)
 
     def add(self, rows: Sequence[Row]) -> None:
-        self.values += [row[self.metric] for row in rows
-                        if row["iteration"] >= self.first and row.get(self.metric) is not None]
+        self.values += [
+            row[self.metric] for row in rows if row["iteration"] >= self.first and row.get(self.metric) is not None
+        ]
 
     def mean(self) -> Optional[float]:
         return float(np.mean(self.values)) if self.values else None
 
     def basis(self) -> str:
-        return (f"mean {self.metric} over iterations {self.first} to the end "
-                f"({len(self.values)} finite values seen by this process)")
+        return (
+            f"mean {self.metric} over iterations {self.first} to the end "
+            f"({len(self.values)} finite values seen by this process)"
+        )
 
 
 def run_training(
@@ -287,8 +319,7 @@ def run_training(
             last_rows = [rows[-1] for rows in member_rows]
             tail.add(member_rows[0])
             for hook in hooks:
-                hook.on_chunk(ctx, None if overlap else state,
-                              member_rows[0] if members is None else member_rows)
+                hook.on_chunk(ctx, None if overlap else state, member_rows[0] if members is None else member_rows)
     except Exception as error:
         for hook in hooks:
             hook.on_failure(ctx, error)
@@ -301,8 +332,13 @@ def run_training(
     return summary
 
 
-def default_hooks(progress: str = "auto", tensorboard: bool = True, csv_log: bool = True,
-                  plots: bool = True, stream: Optional[TextIO] = None) -> List[Hook]:
+def default_hooks(
+    progress: str = "auto",
+    tensorboard: bool = True,
+    csv_log: bool = True,
+    plots: bool = True,
+    stream: Optional[TextIO] = None,
+) -> List[Hook]:
     """The results hooks the CLI adds beside ``JsonlLogger``: the progress display (``progress``
     is one of ``logs.PROGRESS_MODES``; first, so the bar is closed before other hooks print at
     the end), CSV, TensorBoard and PNG plots at the end of the run."""
@@ -359,19 +395,23 @@ def run_sweep(
     lambdas = jnp.asarray([m.lambda_init for m in members], jnp.float32)
     learn = jnp.asarray([m.learn_lambda for m in members], bool)
     state = jax.jit(jax.vmap(trainer.init))(keys, limits, lambdas, learn)
-    progress_hooks = make_progress(progress, stream, status=sweep_status(len(members)),
-                                   header=sweep_header(members))
-    logs = SweepLogs(members, progress_hooks,
-                     lambda: [JsonlLogger(), CsvLogger()] + ([TensorBoardLogger()] if tensorboard else []),
-                     save_checkpoints=(lambda s, ctxs: save_member_checkpoints(s, members, ctxs, out))
-                     if checkpoints else None)
-    summary = run_training(cfg, run_dir, [logs], log_every, state, trainer=trainer,
-                           members=[m.name for m in members])
+    progress_hooks = make_progress(progress, stream, status=sweep_status(len(members)), header=sweep_header(members))
+    logs = SweepLogs(
+        members,
+        progress_hooks,
+        lambda: [JsonlLogger(), CsvLogger()] + ([TensorBoardLogger()] if tensorboard else []),
+        save_checkpoints=(lambda s, ctxs: save_member_checkpoints(s, members, ctxs, out)) if checkpoints else None,
+    )
+    summary = run_training(cfg, run_dir, [logs], log_every, state, trainer=trainer, members=[m.name for m in members])
 
-    print(f"sweep done: {len(members)} members x {summary['env_steps_per_member']} env steps in "
-          f"{summary['train_seconds']:.1f}s ({summary['env_steps_per_second']:.0f} env steps/s "
-          f"in all, compile {summary['compile_seconds']:.1f}s); final values average the last "
-          f"{TAIL_FRACTION:.0%} of iterations", file=out, flush=True)
+    print(
+        f"sweep done: {len(members)} members x {summary['env_steps_per_member']} env steps in "
+        f"{summary['train_seconds']:.1f}s ({summary['env_steps_per_second']:.0f} env steps/s "
+        f"in all, compile {summary['compile_seconds']:.1f}s); final values average the last "
+        f"{TAIL_FRACTION:.0%} of iterations",
+        file=out,
+        flush=True,
+    )
     print(format_table(logs.groups, GROUP_COLUMNS), file=out, flush=True)
     if len(members) <= 32:
         print(format_table(logs.results, MEMBER_COLUMNS), file=out, flush=True)
@@ -381,6 +421,7 @@ def run_sweep(
             print(f"plots: {', '.join(str(p) for p in paths)}", file=out, flush=True)
         except Exception as error:  # noqa: BLE001 - plotting must not fail a finished sweep
             print(f"plots: not written ({type(error).__name__}: {error})", file=out, flush=True)
-    print(f"results: {run_dir / 'results.csv'} (per member), {run_dir / 'groups.csv'} (per setting)",
-          file=out, flush=True)
+    print(
+        f"results: {run_dir / 'results.csv'} (per member), {run_dir / 'groups.csv'} (per setting)", file=out, flush=True
+    )
     return SweepResult(members, logs.state, logs.metrics, logs.results, logs.groups, summary)

@@ -87,8 +87,9 @@ class Member:
 
     def config(self, cfg: RCPOConfig) -> RCPOConfig:
         """The base config with this member's seed, alpha, lambda_0 and ``learn_lambda``."""
-        return cfg.replace(seed=self.seed, cost_limit=self.cost_limit, lambda_init=self.lambda_init,
-                           learn_lambda=self.learn_lambda)
+        return cfg.replace(
+            seed=self.seed, cost_limit=self.cost_limit, lambda_init=self.lambda_init, learn_lambda=self.learn_lambda
+        )
 
 
 @dataclasses.dataclass(frozen=True)
@@ -129,21 +130,29 @@ class SweepSpec:
           ValueError naming the flag and the allowed range.
         """
         if cfg.num_devices != 1:
-            raise ValueError(f"num_devices: a sweep vmaps its runs on one device, so it must be 1, "
-                             f"got {cfg.num_devices} (run data-parallel training without "
-                             "--seeds/--cost-limits/--fixed-lambda)")
+            raise ValueError(
+                f"num_devices: a sweep vmaps its runs on one device, so it must be 1, "
+                f"got {cfg.num_devices} (run data-parallel training without "
+                "--seeds/--cost-limits/--fixed-lambda)"
+            )
         if cfg.physics_impl != "jax":
-            raise ValueError(f"physics_impl: a sweep runs on 'jax' only, got {cfg.physics_impl!r} "
-                             "(it vmaps whole runs, and Warp's contact buffer would have to be "
-                             "sized for the envs of all of them)")
+            raise ValueError(
+                f"physics_impl: a sweep runs on 'jax' only, got {cfg.physics_impl!r} "
+                "(it vmaps whole runs, and Warp's contact buffer would have to be "
+                "sized for the envs of all of them)"
+            )
         if self.cost_limits and not cfg.learn_lambda:
-            raise ValueError("cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
-                             "is false, so the sweep has none (drop --cost-limits, or --no-learn-lambda)")
+            raise ValueError(
+                "cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
+                "is false, so the sweep has none (drop --cost-limits, or --no-learn-lambda)"
+            )
         for value in self.fixed_lambdas:
             if value > cfg.lambda_max:
-                raise ValueError(f"fixed_lambdas (--fixed-lambda): every lambda must be in [0, "
-                                 f"lambda_max={cfg.lambda_max:g}] (raise --lambda-max to allow "
-                                 f"more), got {value:g}")
+                raise ValueError(
+                    f"fixed_lambdas (--fixed-lambda): every lambda must be in [0, "
+                    f"lambda_max={cfg.lambda_max:g}] (raise --lambda-max to allow "
+                    f"more), got {value:g}"
+                )
 
     def members(self, cfg: RCPOConfig) -> List[Member]:
         """Seed-major list of members: for each seed, RCPO at each alpha then each baseline.
@@ -160,11 +169,21 @@ class SweepSpec:
         for offset in range(self.num_seeds):
             seed = cfg.seed + offset
             for alpha in limits:
-                members.append(Member(len(members), f"rcpo_alpha{alpha:g}_seed{seed}", "rcpo",
-                                      seed, alpha, cfg.lambda_init, True))
+                members.append(
+                    Member(len(members), f"rcpo_alpha{alpha:g}_seed{seed}", "rcpo", seed, alpha, cfg.lambda_init, True)
+                )
             for lam in baselines:
-                members.append(Member(len(members), f"fixed_lambda{lam:g}_seed{seed}", "fixed_lambda",
-                                      seed, cfg.resolved_cost_limit, lam, False))
+                members.append(
+                    Member(
+                        len(members),
+                        f"fixed_lambda{lam:g}_seed{seed}",
+                        "fixed_lambda",
+                        seed,
+                        cfg.resolved_cost_limit,
+                        lam,
+                        False,
+                    )
+                )
         return members
 
 
@@ -201,7 +220,7 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> Optional[f
     values = np.asarray(values, np.float64)
     if values.size == 0:
         return None
-    tail = values[-tail_length(values.size, fraction):]
+    tail = values[-tail_length(values.size, fraction) :]
     tail = tail[np.isfinite(tail)]
     return float(tail.mean()) if tail.size else None
 
@@ -212,10 +231,16 @@ def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optio
     cost = tail_mean(metrics[COST_METRIC])
     lam = metrics["lagrange_multiplier"]
     return {
-        "member": member.name, "group": member.group, "label": member.label, "kind": member.kind,
-        "seed": member.seed, "cost_limit": member.cost_limit, "lambda_init": member.lambda_init,
+        "member": member.name,
+        "group": member.group,
+        "label": member.label,
+        "kind": member.kind,
+        "seed": member.seed,
+        "cost_limit": member.cost_limit,
+        "lambda_init": member.lambda_init,
         "learn_lambda": member.learn_lambda,
-        "final_reward": reward, "final_cost": cost,
+        "final_reward": reward,
+        "final_cost": cost,
         "final_lambda": float(lam[-1]) if lam.size and np.isfinite(lam[-1]) else None,
         "feasible": None if cost is None else bool(cost <= member.cost_limit),
         "env_steps": int(metrics["env_steps"][-1]) if metrics["env_steps"].size else 0,
@@ -242,19 +267,30 @@ def group_results(results: Sequence[Row]) -> List[Row]:
         cost, cost_std = _mean_std([r["final_cost"] for r in rows])
         lam, lam_std = _mean_std([r["final_lambda"] for r in rows])
         feasible = [r["feasible"] for r in rows if r["feasible"] is not None]
-        out.append({
-            "group": name, "label": rows[0]["label"], "kind": rows[0]["kind"],
-            "cost_limit": rows[0]["cost_limit"], "lambda_init": rows[0]["lambda_init"],
-            "seeds": len(rows), "reward_mean": reward, "reward_std": reward_std,
-            "cost_mean": cost, "cost_std": cost_std, "lambda_mean": lam, "lambda_std": lam_std,
-            "feasible_fraction": float(np.mean(feasible)) if feasible else None,
-            "failed": sum(r["status"] != "ok" for r in rows),
-        })
+        out.append(
+            {
+                "group": name,
+                "label": rows[0]["label"],
+                "kind": rows[0]["kind"],
+                "cost_limit": rows[0]["cost_limit"],
+                "lambda_init": rows[0]["lambda_init"],
+                "seeds": len(rows),
+                "reward_mean": reward,
+                "reward_std": reward_std,
+                "cost_mean": cost,
+                "cost_std": cost_std,
+                "lambda_mean": lam,
+                "lambda_std": lam_std,
+                "feasible_fraction": float(np.mean(feasible)) if feasible else None,
+                "failed": sum(r["status"] != "ok" for r in rows),
+            }
+        )
     return out
 
 
 def format_table(rows: Sequence[Row], columns: Sequence[str]) -> str:
     """A fixed-width text table of ``rows`` (floats as ``.4g``, ``None`` as ``n/a``)."""
+
     def cell(value):
         if value is None:
             return "n/a"
@@ -266,16 +302,34 @@ def format_table(rows: Sequence[Row], columns: Sequence[str]) -> str:
 
     cells = [[cell(row.get(c)) for c in columns] for row in rows]
     widths = [max([len(c)] + [len(r[i]) for r in cells]) for i, c in enumerate(columns)]
-    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths)),
-             "  ".join("-" * w for w in widths)]
+    lines = ["  ".join(c.ljust(w) for c, w in zip(columns, widths)), "  ".join("-" * w for w in widths)]
     lines += ["  ".join(v.ljust(w) for v, w in zip(r, widths)) for r in cells]
     return "\n".join(lines)
 
 
-MEMBER_COLUMNS = ("member", "seed", "cost_limit", "lambda_init", "learn_lambda", "final_reward",
-                  "final_cost", "final_lambda", "feasible", "status")
-GROUP_COLUMNS = ("label", "seeds", "reward_mean", "reward_std", "cost_mean", "cost_std",
-                 "lambda_mean", "feasible_fraction", "failed")
+MEMBER_COLUMNS = (
+    "member",
+    "seed",
+    "cost_limit",
+    "lambda_init",
+    "learn_lambda",
+    "final_reward",
+    "final_cost",
+    "final_lambda",
+    "feasible",
+    "status",
+)
+GROUP_COLUMNS = (
+    "label",
+    "seeds",
+    "reward_mean",
+    "reward_std",
+    "cost_mean",
+    "cost_std",
+    "lambda_mean",
+    "feasible_fraction",
+    "failed",
+)
 
 
 def _write_csv(path: pathlib.Path, rows: Sequence[Row]) -> None:
@@ -309,16 +363,24 @@ class SweepResult:
     summary: Dict[str, Any]
 
 
-def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member],
-                      run_dir: pathlib.Path) -> None:
+def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member], run_dir: pathlib.Path) -> None:
     """The files a sweep writes before it trains: ``config.json``, ``sweep.json`` and each
     member's folder (``config.json``, ``member.json``, an empty ``metrics.jsonl``)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(cfg.to_json() + "\n")
-    (run_dir / "sweep.json").write_text(json.dumps({
-        "num_seeds": spec.num_seeds, "cost_limits": list(spec.cost_limits),
-        "fixed_lambdas": list(spec.fixed_lambdas), "tail_fraction": TAIL_FRACTION,
-        "members": [m.to_dict() for m in members]}, indent=2) + "\n")
+    (run_dir / "sweep.json").write_text(
+        json.dumps(
+            {
+                "num_seeds": spec.num_seeds,
+                "cost_limits": list(spec.cost_limits),
+                "fixed_lambdas": list(spec.fixed_lambdas),
+                "tail_fraction": TAIL_FRACTION,
+                "members": [m.to_dict() for m in members],
+            },
+            indent=2,
+        )
+        + "\n"
+    )
     for m in members:
         folder = run_dir / MEMBERS_DIR / m.name
         folder.mkdir(parents=True, exist_ok=True)
@@ -329,26 +391,37 @@ def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member
 
 def sweep_header(members: Sequence[Member]):
     """The progress display's header of a sweep: ``(ctx, start_iteration) -> str``."""
+
     def header(ctx, start_iteration):
         cfg = ctx.cfg
-        reach = (f"for an RCPO member, {describe_reach(cfg.multiplier_rule, cfg.num_iterations)}"
-                 if any(m.learn_lambda for m in members) else "every lambda fixed")
+        reach = (
+            f"for an RCPO member, {describe_reach(cfg.multiplier_rule, cfg.num_iterations)}"
+            if any(m.learn_lambda for m in members)
+            else "every lambda fixed"
+        )
         # the members are vmapped: one call steps all of their envs
         warning = trainer_deadlock_warning(ctx.trainer, members=len(members))
-        return (f"RCPO sweep on {cfg.env}/{cfg.cost}: {len(members)} members vmapped in one jit, "
-                f"{cfg.num_iterations} iterations x {cfg.env_steps_per_iteration} env steps each, "
-                f"{cfg.num_envs} envs per member ({cfg.resolved_constraint} constraint), "
-                f"{reach}, devices={jax.devices()}; compiling ...") + (f"\n{warning}" if warning else "")
+        return (
+            f"RCPO sweep on {cfg.env}/{cfg.cost}: {len(members)} members vmapped in one jit, "
+            f"{cfg.num_iterations} iterations x {cfg.env_steps_per_iteration} env steps each, "
+            f"{cfg.num_envs} envs per member ({cfg.resolved_constraint} constraint), "
+            f"{reach}, devices={jax.devices()}; compiling ..."
+        ) + (f"\n{warning}" if warning else "")
+
     return header
 
 
 def sweep_status(num_members: int):
     """The progress display's status of a sweep: ``(ctx, progress_row) -> str``."""
+
     def status(ctx, row):
         rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
-        return (f"steps/member {int(row['env_steps']):>9d} | {rate:9.0f} steps/s (all) | "
-                f"J_C <= alpha {int(row['feasible'])}/{num_members} | "
-                f"lambda {row['lambda_min']:.3g}..{row['lambda_max']:.3g}")
+        return (
+            f"steps/member {int(row['env_steps']):>9d} | {rate:9.0f} steps/s (all) | "
+            f"J_C <= alpha {int(row['feasible'])}/{num_members} | "
+            f"lambda {row['lambda_min']:.3g}..{row['lambda_max']:.3g}"
+        )
+
     return status
 
 
@@ -370,9 +443,13 @@ class SweepLogs(Hook):
     After ``on_end``: ``state``, ``metrics`` (``{name: [M, N]}``), ``results`` and ``groups``.
     """
 
-    def __init__(self, members: Sequence[Member], progress: Sequence[Hook],
-                 member_hooks: Callable[[], List[Hook]],
-                 save_checkpoints: Optional[Callable[[Any, List[RunContext]], None]] = None):
+    def __init__(
+        self,
+        members: Sequence[Member],
+        progress: Sequence[Hook],
+        member_hooks: Callable[[], List[Hook]],
+        save_checkpoints: Optional[Callable[[Any, List[RunContext]], None]] = None,
+    ):
         self.members = list(members)
         self.progress = list(progress)
         self.member_hooks = member_hooks
@@ -386,8 +463,9 @@ class SweepLogs(Hook):
         self.groups: List[Row] = []
 
     def on_start(self, ctx, state):
-        self.ctxs = [RunContext(m.config(ctx.cfg), ctx.run_dir / MEMBERS_DIR / m.name, ctx.trainer)
-                     for m in self.members]
+        self.ctxs = [
+            RunContext(m.config(ctx.cfg), ctx.run_dir / MEMBERS_DIR / m.name, ctx.trainer) for m in self.members
+        ]
         self.hooks = [self.member_hooks() for _ in self.members]
         self.rows = [[] for _ in self.members]
         for hook in self.progress:
@@ -417,10 +495,14 @@ class SweepLogs(Hook):
     def on_end(self, ctx, state, summary):
         self.state = state
         names = [k for k in self.rows[0][0] if k not in _ROW_FIELDS] if self.rows[0] else []
-        self.metrics = {k: np.array([[np.nan if r[k] is None else r[k] for r in rows] for rows in self.rows],
-                                    np.float64) for k in names}  # [M, N]
-        self.results = [member_result(m, {k: v[m.index] for k, v in self.metrics.items()},
-                                      ctx.failures[m.index]) for m in self.members]
+        self.metrics = {
+            k: np.array([[np.nan if r[k] is None else r[k] for r in rows] for rows in self.rows], np.float64)
+            for k in names
+        }  # [M, N]
+        self.results = [
+            member_result(m, {k: v[m.index] for k, v in self.metrics.items()}, ctx.failures[m.index])
+            for m in self.members
+        ]
         self.groups = group_results(self.results)
         run_dir = ctx.run_dir
         (run_dir / "results.json").write_text(json.dumps(self.results, indent=2) + "\n")
@@ -431,8 +513,9 @@ class SweepLogs(Hook):
         if self.save_checkpoints is not None:
             self.save_checkpoints(state, self.ctxs)
         for m, member_ctx, hooks in zip(self.members, self.ctxs, self.hooks):
-            final = {k: (float(v[m.index, -1]) if np.isfinite(v[m.index, -1]) else None)
-                     for k, v in self.metrics.items()}
+            final = {
+                k: (float(v[m.index, -1]) if np.isfinite(v[m.index, -1]) else None) for k, v in self.metrics.items()
+            }
             member_summary = {"final": final, "result": self.results[m.index], **summary}
             (member_ctx.run_dir / "summary.json").write_text(json.dumps(member_summary, indent=2) + "\n")
             for hook in hooks:
@@ -443,10 +526,13 @@ def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
     """The row the sweep's progress display shows: shared counters plus across-member figures."""
     first = last_rows[0]
     lambdas = [r["lagrange_multiplier"] for r in last_rows if r["lagrange_multiplier"] is not None]
-    feasible = sum(r["constraint_estimate"] is not None and r["constraint_estimate"] <= m.cost_limit
-                   for r, m in zip(last_rows, members))
+    feasible = sum(
+        r["constraint_estimate"] is not None and r["constraint_estimate"] <= m.cost_limit
+        for r, m in zip(last_rows, members)
+    )
     return {
-        "iteration": first["iteration"], "env_steps": first["env_steps"],
+        "iteration": first["iteration"],
+        "env_steps": first["env_steps"],
         "steps_this_run": first["steps_this_run"] * len(members),
         "feasible": feasible,
         "lambda_min": min(lambdas) if lambdas else float("nan"),
