@@ -135,7 +135,6 @@ def test_bad_arguments_are_refused():
 
 
 def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
-    pytest.importorskip("rcpo_jax.host.checkpoints")
     run_dir = tmp_path / "run"
     flags = [
         "--env",

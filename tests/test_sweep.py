@@ -167,7 +167,6 @@ def test_member_folders_hold_their_logs_and_the_sweep_its_plots(swept):
 
 
 def test_a_member_folder_can_be_evaluated_from_its_checkpoint(swept, capsys):
-    pytest.importorskip("rcpo_jax.host.checkpoint")
     from rcpo_jax.host import evaluate
 
     run_dir, _, _ = swept

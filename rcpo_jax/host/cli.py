@@ -663,7 +663,7 @@ def run(
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
     ``state`` (a restored ``TrainState``) resumes a run: ``metrics.jsonl`` is appended to, not
-    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.host.checkpoint``). ``env``:
+    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.host.checkpoints``). ``env``:
     the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
