@@ -15,7 +15,7 @@ from rcpo_jax.core.lagrange import (
     lambda_unit,
     multiplier_step,
     normalized_violation,
-    penalty_unit,
+    kappa_from_spreads,
     rollout_spread,
     lagrange_gradient,
     make_lagrange_optimizer,
@@ -178,9 +178,9 @@ def test_normalized_violation_is_scale_free_and_bounded():
 def test_rollout_spread_and_penalty_unit():
     rewards = jnp.array([[1.0, 3.0], [1.0, 3.0]])
     assert float(rollout_spread(rewards)) == pytest.approx(1.0)
-    assert float(penalty_unit(jnp.float32(1.0), jnp.float32(0.25))) == pytest.approx(4.0)
-    assert float(penalty_unit(jnp.float32(0.0), jnp.float32(0.5))) == pytest.approx(2.0)  # constant reward
-    assert np.isnan(float(penalty_unit(jnp.float32(1.0), jnp.float32(0.0))))  # no cost spread yet
+    assert float(kappa_from_spreads(jnp.float32(1.0), jnp.float32(0.25))) == pytest.approx(4.0)
+    assert float(kappa_from_spreads(jnp.float32(0.0), jnp.float32(0.5))) == pytest.approx(2.0)  # constant reward
+    assert np.isnan(float(kappa_from_spreads(jnp.float32(1.0), jnp.float32(0.0))))  # no cost spread yet
 
 
 def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, initial, lambda_max, decay):

@@ -163,7 +163,7 @@ def rollout_spread(values: jax.Array, parallel=None) -> jax.Array:
     return jnp.sqrt(jnp.maximum(square - mean * mean, 0.0))
 
 
-def penalty_unit(reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
+def kappa_from_spreads(reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
     """kappa = reward spread / cost spread (per step): lambda's unit in the normalized update,
     reward per unit of cost. A constant reward counts as spread 1. NaN while the cost has no
     spread (nothing yet says what a unit of cost is worth); ``[]``."""
@@ -316,7 +316,7 @@ def multiplier_step(
         )
         return previous.replace(value=multiplier, integral=multiplier, opt_state=opt_state)
 
-    kappa = jnp.where(jnp.isnan(previous.kappa), penalty_unit(reward_spread, cost_spread), previous.kappa)
+    kappa = jnp.where(jnp.isnan(previous.kappa), kappa_from_spreads(reward_spread, cost_spread), previous.kappa)
     violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale, rule.gap_decay)
     first = jnp.isnan(previous.smoothed)
     last = jnp.where(first, violation, previous.smoothed)
