@@ -2,7 +2,7 @@
 config changes, and the round trip of the full TrainState (bandit and MJX Ant).
 
 The bandit run below is 8 iterations of 16 env steps; every CLI run here uses ``--log-every 2`` so
-that all of them execute the same compiled chunk of 2 iterations (docs/checkpoints.md).
+that all of them execute the same compiled chunk of 2 iterations (docs/runs.md).
 """
 
 import csv

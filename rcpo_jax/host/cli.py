@@ -111,7 +111,7 @@ FIELD_GROUPS = (
         ),
     ),
     ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
-    ("devices and processes (docs/multidevice.md)", ("num_devices",)),
+    ("devices and processes (docs/performance.md)", ("num_devices",)),
 )
 """The help's groups of config flags, in order; every ``RCPOConfig`` field is in exactly one
 (``build_parser`` checks it). The last group also holds the multi-process flags."""
@@ -406,8 +406,8 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
-    """--resume, --checkpoint-every, --keep-checkpoints (docs/checkpoints.md)."""
-    group = parser.add_argument_group("checkpoints (docs/checkpoints.md)")
+    """--resume, --checkpoint-every, --keep-checkpoints (docs/runs.md)."""
+    group = parser.add_argument_group("checkpoints (docs/runs.md)")
     group.add_argument(
         "--resume",
         metavar="RUN_DIR",
@@ -432,7 +432,7 @@ def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
 
 def _add_distributed_flags(group) -> None:
     """--distributed, its coordinator settings and --cpu-threads into the argument group
-    ``group`` (docs/multidevice.md), beside the config field --num-devices."""
+    ``group`` (docs/performance.md), beside the config field --num-devices."""
     group.add_argument(
         "--distributed",
         action=argparse.BooleanOptionalAction,
@@ -785,7 +785,7 @@ def _build_env(cfg: RCPOConfig, parser: argparse.ArgumentParser):
         parser.error(f"env_kwargs: env {cfg.env!r} refused {dict(cfg.env_kwargs)}: {type(error).__name__}: {detail}")
 
 
-# ----- checkpoints and --resume (docs/checkpoints.md) -----
+# ----- checkpoints and --resume (docs/runs.md) -----
 
 
 def _explicit_fields(args: argparse.Namespace) -> Dict[str, Any]:
