@@ -11,6 +11,7 @@ import json
 import os
 import shutil
 import sys
+import tiny_cli
 
 os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
@@ -77,39 +78,16 @@ CHAIN = dict(
     critic_lr=1e-2,
 )
 CLI_BANDIT = [
-    "--env",
-    "bandit",
-    "--cost",
-    "square",
-    "--num-envs",
-    "8",
-    "--unroll-length",
-    "1",
-    "--batch-size",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--num-epochs",
-    "2",
-    "--episode-length",
-    "1",
+    *tiny_cli.BANDIT,
+    *tiny_cli.QUIET,
     "--entropy-cost",
     "0.01",
     "--lambda-update",
     "paper",
-    "--lambda-lr",
-    "0.001",
-    "--policy-hidden-sizes",
-    "8",
-    "--value-hidden-sizes",
-    "8",
     "--log-every",
     "2",
-    "--quiet",
-    "--no-plots",
-    "--no-tensorboard",
 ]
-CLI_STEPS_PER_ITERATION = 16
+CLI_STEPS_PER_ITERATION = tiny_cli.STEPS_PER_ITERATION
 
 
 def max_difference(a, b) -> float:

@@ -22,38 +22,10 @@ import pytest
 import rcpo_jax
 from rcpo_jax.host import checkpoints, run_folder, cli
 from rcpo_jax.host.hooks import NonFiniteError, RunContext
+import tiny_cli
 
-STEPS_PER_ITERATION = 16
-BANDIT = [
-    "--env",
-    "bandit",
-    "--cost",
-    "square",
-    "--num-envs",
-    "8",
-    "--unroll-length",
-    "1",
-    "--batch-size",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--num-epochs",
-    "2",
-    "--episode-length",
-    "1",
-    "--lambda-lr",
-    "0.001",
-    "--policy-hidden-sizes",
-    "8",
-    "--value-hidden-sizes",
-    "8",
-    "--no-normalize-observations",
-    "--quiet",
-    "--log-every",
-    "2",
-    "--no-plots",
-    "--no-tensorboard",  # results hooks: tested elsewhere, cost seconds
-]
+STEPS_PER_ITERATION = tiny_cli.STEPS_PER_ITERATION
+BANDIT = [*tiny_cli.BANDIT, *tiny_cli.QUIET, "--no-normalize-observations", "--log-every", "2"]
 QUIET = ["--quiet", "--no-plots", "--no-tensorboard"]  # run options for resumes
 RUN_ONLY_COLUMNS = ("wall_time", "steps_this_run")  # differ between processes by design
 

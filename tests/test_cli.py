@@ -11,34 +11,9 @@ from rcpo_jax.core.config import FIELD_CHOICES, field_docs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.host import cli
 from rcpo_jax.host.checkpoints import resume_config
+import tiny_cli
 
-BANDIT_FLAGS = [
-    "--env",
-    "bandit",
-    "--cost",
-    "square",
-    "--num-envs",
-    "8",
-    "--unroll-length",
-    "1",
-    "--batch-size",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--num-epochs",
-    "2",
-    "--episode-length",
-    "1",
-    "--num-timesteps",
-    "160",
-    "--lambda-lr",
-    "0.001",
-    "--policy-hidden-sizes",
-    "8",
-    "--value-hidden-sizes",
-    "8",
-    "--no-normalize-observations",
-]
+BANDIT_FLAGS = [*tiny_cli.BANDIT, "--num-timesteps", "160", "--no-normalize-observations"]
 
 
 def test_unknown_flag_is_an_error(capsys):

@@ -15,6 +15,7 @@ import rcpo_jax
 from rcpo_jax.core import evaluate as evaluator
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.host import cli, evaluate
+import tiny_cli
 
 
 def bandit_config(**changes):
@@ -137,36 +138,13 @@ def test_bad_arguments_are_refused():
 def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
     run_dir = tmp_path / "run"
     flags = [
-        "--env",
-        "bandit",
-        "--cost",
-        "square",
-        "--num-envs",
-        "8",
-        "--unroll-length",
-        "1",
-        "--batch-size",
-        "8",
-        "--num-minibatches",
-        "2",
-        "--num-epochs",
-        "2",
-        "--episode-length",
-        "1",
+        *tiny_cli.BANDIT,
+        *tiny_cli.QUIET,
         "--num-timesteps",
         "160",
-        "--lambda-lr",
-        "0.001",
-        "--policy-hidden-sizes",
-        "8",
-        "--value-hidden-sizes",
-        "8",
         "--no-normalize-observations",
         "--run-dir",
         str(run_dir),
-        "--quiet",
-        "--no-tensorboard",
-        "--no-plots",
     ]
     assert cli.main(flags) == 0
     capsys.readouterr()

@@ -13,34 +13,9 @@ import pytest
 
 from rcpo_jax.host import cli, logs, results
 from rcpo_jax.core.config import RCPOConfig
+import tiny_cli
 
-BANDIT_FLAGS = [
-    "--env",
-    "bandit",
-    "--cost",
-    "square",
-    "--num-envs",
-    "8",
-    "--unroll-length",
-    "1",
-    "--batch-size",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--num-epochs",
-    "2",
-    "--episode-length",
-    "1",
-    "--num-timesteps",
-    "160",
-    "--lambda-lr",
-    "0.001",
-    "--policy-hidden-sizes",
-    "8",
-    "--value-hidden-sizes",
-    "8",
-    "--no-normalize-observations",
-]
+BANDIT_FLAGS = [*tiny_cli.BANDIT, "--num-timesteps", "160", "--no-normalize-observations"]
 
 
 @pytest.fixture(scope="module")

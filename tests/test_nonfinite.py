@@ -13,39 +13,19 @@ from rcpo_jax.host import checkpoints, cli
 from rcpo_jax.core import sgd as rcpo_sgd
 from rcpo_jax.core.guard import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
 from rcpo_jax.core.types import replace_state_field, state_field
+import tiny_cli
 
-STEPS_PER_ITERATION = 16  # 8 envs x 2 unrolls of 1 step (the flags below)
+STEPS_PER_ITERATION = tiny_cli.STEPS_PER_ITERATION
 FLAGS = [
-    "--cost",
-    "square",
-    "--num-envs",
-    "8",
-    "--unroll-length",
-    "1",
-    "--batch-size",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--num-epochs",
-    "2",
-    "--episode-length",
-    "1",
-    "--lambda-lr",
-    "0.001",
-    "--policy-hidden-sizes",
-    "8",
-    "--value-hidden-sizes",
-    "8",
+    *tiny_cli.SIZES,
+    *tiny_cli.QUIET,
     "--no-normalize-observations",
-    "--quiet",
     "--log-every",
     "1",
     "--checkpoint-every",
     "1",
     "--keep-checkpoints",
     "10",
-    "--no-plots",
-    "--no-tensorboard",
 ]
 
 

@@ -13,36 +13,16 @@ import pytest
 from rcpo_jax.host import cli, sweep
 from rcpo_jax.host.results import load_metrics, read_jsonl
 from rcpo_jax.core.config import RCPOConfig
+import tiny_cli
 
 FLAGS = [
-    "--env",
-    "bandit",
-    "--cost",
-    "square",
-    "--num-envs",
-    "8",
-    "--unroll-length",
-    "1",
-    "--batch-size",
-    "8",
-    "--num-minibatches",
-    "2",
-    "--num-epochs",
-    "2",
-    "--episode-length",
-    "1",
+    *tiny_cli.BANDIT,
     "--num-timesteps",
     "640",
-    "--lambda-lr",
-    "0.001",
     "--actor-lr",
     "0.003",
     "--critic-lr",
     "0.01",
-    "--policy-hidden-sizes",
-    "8",
-    "--value-hidden-sizes",
-    "8",
     "--no-normalize-observations",
     "--seed",
     "3",
