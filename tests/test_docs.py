@@ -5,6 +5,10 @@ itself on a module of the package (which would hide it when the module moves).""
 import pathlib
 import re
 
+import pytest
+
+from rcpo_jax import RCPOConfig
+
 REPO = pathlib.Path(__file__).resolve().parents[1]
 MODULE_FOLDERS = (REPO / "rcpo_jax" / "core", REPO / "rcpo_jax" / "host", REPO / "envs")
 SCANNED_SUFFIXES = (".py", ".md", ".json", ".sh", ".toml", ".ipynb", ".cff")
@@ -49,3 +53,44 @@ def test_no_test_skips_itself_on_a_module_of_the_package():
         p.name for p in (REPO / "tests").glob("*.py") if re.search(r"importorskip\(\s*[\"']rcpo_jax", p.read_text())
     ]
     assert offenders == []
+
+
+def test_the_readmes_custom_env_snippet_runs_as_written():
+    """The README's "Your own environment" block, run with its budget cut to 2 iterations: the
+    env contract, the config and make_train it shows must work as written."""
+    blocks = re.findall(r"```python\n(.*?)```", (REPO / "README.md").read_text(), re.S)
+    snippet = next(b for b in blocks if "class PushEnv" in b)
+    assert "num_timesteps=100 * 2560" in snippet
+    namespace = {}
+    exec(compile(snippet.replace("num_timesteps=100 * 2560", "num_timesteps=2 * 2560"), "README.md", "exec"), namespace)
+    assert namespace["metrics"]["constraint_estimate"].shape == (2,)
+    assert namespace["cfg"].num_iterations == 2
+
+
+def test_a_timescale_error_suggests_a_lambda_rate():
+    """A config smaller than the defaults' 128 SGD updates per iteration must state lambda_lr;
+    the refusal says which value would do."""
+    with pytest.raises(ValueError, match=r"lambda_lr \(eta1\)=0.0192 is not below .*e\.g\. lambda_lr=0\.0024"):
+        RCPOConfig(
+            env="bandit",
+            cost="square",
+            num_envs=64,
+            batch_size=64,
+            num_minibatches=4,
+            num_epochs=4,
+            episode_length=1,
+            unroll_length=1,
+            num_timesteps=2560,
+        )
+    RCPOConfig(
+        env="bandit",
+        cost="square",
+        num_envs=64,
+        batch_size=64,
+        num_minibatches=4,
+        num_epochs=4,
+        episode_length=1,
+        unroll_length=1,
+        num_timesteps=2560,
+        lambda_lr=0.0024,
+    )

@@ -140,8 +140,14 @@ def check_timescales(
         bad = np.nonzero(~(slow < fast))[0]
         if bad.size:
             first = int(bad[0])
+            hint = ""
+            if slow is eta1:  # the usual case: a config smaller than the defaults' 128 updates
+                hint = (
+                    f"; e.g. lambda_lr={0.5 * fast[0]:.3g}, half the actor's per-iteration rate "
+                    "(on the actor's schedule if it decays)"
+                )
             raise ValueError(
                 "learning rates: the timescales must satisfy eta1(k) < eta2(k) < eta3(k) per "
                 f"iteration, but at iteration k={first} {slow_name}={slow[first]:.6g} is not below "
-                f"{fast_name}={fast[first]:.6g}"
+                f"{fast_name}={fast[first]:.6g}{hint}"
             )
