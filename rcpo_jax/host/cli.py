@@ -13,26 +13,23 @@ import argparse
 import contextlib
 import dataclasses
 import datetime
-import json
 import math
 import pathlib
 import sys
 import textwrap
-import typing
-from typing import Any, Callable, Dict, List, Optional
+from typing import Any, Dict, List, Optional
 
 import jax
 
-from rcpo_jax.envs.registry import list_envs
 from rcpo_jax.core import parallel
-from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, field_docs, merge_env_kwargs
+from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
-from rcpo_jax.core.schedules import Schedule
 from rcpo_jax.core.train import build_env
 from rcpo_jax.host import checkpoints, run_folder
 from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints
 from rcpo_jax.host.cpu import limit_cpu_threads
-from rcpo_jax.host.flags import ArgumentParser, int_at_least, on_off, parse_float, parse_int, positive_int
+from rcpo_jax.host.config_flags import FIELD_GROUPS, add_config_flags, flag
+from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
 from rcpo_jax.host.hooks import NonFiniteError
 from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
 from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
@@ -54,71 +51,6 @@ SIZE_FIELDS = (
 """The fields that size a run. An env/cost without a preset trains only if every one of them is
 given as a flag, or with ``--defaults`` (``RCPOConfig``'s, sized for Ant on a GPU): the defaults
 of one task are no size for another (a one-step bandit at 4096 envs x 50M steps)."""
-FIELD_GROUPS = (
-    (
-        "environment and run",
-        (
-            "env",
-            "cost",
-            "env_kwargs",
-            "num_timesteps",
-            "num_envs",
-            "episode_length",
-            "action_repeat",
-            "stagger_episodes",
-            "physics_impl",
-            "seed",
-        ),
-    ),
-    (
-        "constraint and multiplier",
-        (
-            "cost_limit",
-            "constraint",
-            "constraint_estimator",
-            "lambda_update",
-            "lambda_lr",
-            "lambda_init",
-            "lambda_max",
-            "learn_lambda",
-            "multiplier_init",
-            "gap_decay",
-            "pid_kp",
-            "pid_kd",
-            "pid_smoothing",
-            "bounded_penalty",
-        ),
-    ),
-    (
-        "PPO learner",
-        (
-            "actor_lr",
-            "critic_lr",
-            "unroll_length",
-            "batch_size",
-            "num_minibatches",
-            "num_epochs",
-            "discount",
-            "gae_lambda",
-            "clip_epsilon",
-            "entropy_cost",
-            "reward_scaling",
-            "normalize_observations",
-            "normalize_advantage",
-            "max_grad_norm",
-            "theta_max",
-            "flat_optimizer_state",
-        ),
-    ),
-    ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
-    ("devices and processes (docs/performance.md)", ("num_devices",)),
-)
-"""The help's groups of config flags, in order; every ``RCPOConfig`` field is in exactly one
-(``build_parser`` checks it). The last group also holds the multi-process flags."""
-_FORMAT_NOTES = {
-    "env_kwargs": "a JSON object, merged over the preset's env_kwargs: a name given "
-    "here replaces the preset's value, its other names stay"
-}
 EXAMPLES = """\
 examples:
   rcpo-train --env ant --cost torque
@@ -137,7 +69,7 @@ examples:
 
 def preset_rule() -> str:
     """How the command picks its preset, as its help states it."""
-    sizes = ", ".join(_flag(f) for f in SIZE_FIELDS)
+    sizes = ", ".join(flag(f) for f in SIZE_FIELDS)
     return (
         f"Without --preset, --env ENV --cost COST starts from configs/ENV_COST.json "
         f"(ENV_COST_cpu.json when no GPU is present and it exists), and flags override its "
@@ -168,173 +100,6 @@ class PresetNotFound(ValueError):
     """No preset for the env/cost and not every size given; the message lists the presets."""
 
 
-# ----- value parsers (errors say what was expected, never "invalid <lambda> value") -----
-
-
-def _parse_rate(text: str):
-    """A float, or a schedule as JSON: '{"kind": "inverse_power", "init": 3e-4, "tau": 50, "power": 0.7}'."""
-    text = text.strip()
-    if not text.startswith("{"):
-        try:
-            return float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                'must be a number or a schedule as a JSON object, e.g. \'{"kind": '
-                f'"inverse_power", "init": 3e-4, "tau": 100, "power": 0.6}}\', got {text!r}'
-            ) from None
-    try:
-        values = json.loads(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(
-            f"must be a number or a schedule, not valid JSON ({error}): {text!r}"
-        ) from None
-    try:
-        return Schedule.from_dict(values)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(str(error)) from None
-
-
-def _parse_sizes(text: str) -> tuple:
-    """Layer widths ``64,64`` -> ``(64, 64)``."""
-    try:
-        sizes = tuple(int(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        sizes = ()
-    if not sizes or min(sizes) < 1:
-        raise argparse.ArgumentTypeError(f"must be comma-separated positive integers, got {text!r}")
-    return sizes
-
-
-def _parse_env_kwargs(text: str) -> tuple:
-    """A JSON object of env constructor arguments -> ``((name, value), ...)``."""
-    try:
-        value = json.loads(text)
-    except ValueError as error:
-        raise argparse.ArgumentTypeError(f"must be a JSON object, not valid JSON ({error}): {text!r}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(
-            f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', got {text!r}"
-        )
-    return tuple(value.items())
-
-
-def _parse_optional(convert: Callable[[str], Any], what: str):
-    """``none``/``null``/empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
-
-    def parse(text: str):
-        if text.strip().lower() in ("none", "null", ""):
-            return None
-        try:
-            return convert(text)
-        except (ValueError, argparse.ArgumentTypeError):
-            raise argparse.ArgumentTypeError(f"must be {what} or none, got {text!r}") from None
-
-    return parse
-
-
-_PARSERS: Dict[Any, tuple] = {
-    int: (parse_int, "N"),
-    float: (parse_float, "X"),
-    str: (str, "NAME"),
-    typing.Union[float, Schedule]: (_parse_rate, "RATE"),
-    typing.Tuple[int, ...]: (_parse_sizes, "W,W,..."),
-    typing.Tuple[typing.Tuple[str, Any], ...]: (_parse_env_kwargs, "JSON"),
-}
-"""``annotation -> (value parser, metavar)`` of the config fields' annotations (``bool`` fields
-are ``--x/--no-x`` switches instead; ``Optional[T]`` takes T's parser or ``none``)."""
-_WHAT = {int: "an integer", float: "a number", str: "a name"}
-
-
-def _value_parser(name: str, annotation) -> tuple:
-    """``(parser, metavar)`` of config field ``name`` from its annotation.
-
-    Raises:
-      TypeError naming the field for an annotation without a parser (add it to ``_PARSERS``).
-    """
-    args = typing.get_args(annotation)
-    if typing.get_origin(annotation) is typing.Union and type(None) in args:
-        inner = typing.Union[tuple(a for a in args if a is not type(None))]
-        convert, metavar = _value_parser(name, inner)
-        return _parse_optional(convert, _WHAT.get(inner, "a value")), metavar
-    if annotation not in _PARSERS:
-        raise TypeError(f"{name}: no command-line parser for its annotation {annotation!r}")
-    return _PARSERS[annotation]
-
-
-def _shown(value) -> str:
-    """A default as the help shows it (as it would be typed)."""
-    if value is None:
-        return "none"
-    if isinstance(value, bool):
-        return on_off(value)
-    if isinstance(value, Schedule):
-        return json.dumps(dataclasses.asdict(value))
-    if isinstance(value, tuple):
-        if value and not all(isinstance(v, int) for v in value):
-            return json.dumps(dict(value))
-        return ",".join(str(v) for v in value) if value else "{}"
-    return str(value)
-
-
-def _allowed(name: str) -> Optional[str]:
-    """The allowed names of a name field (the choice tuples and the env registry), else None."""
-    if name in FIELD_CHOICES:
-        return ", ".join(FIELD_CHOICES[name])
-    registry = list_envs()
-    if name == "env":
-        return ", ".join(registry)
-    if name == "cost":
-        by_costs: Dict[tuple, List[str]] = {}
-        for env, costs in registry.items():
-            by_costs.setdefault(tuple(costs), []).append(env)
-        return "; ".join(f"{', '.join(costs)} ({', '.join(envs)})" for costs, envs in by_costs.items())
-    return None
-
-
-def field_help(field: dataclasses.Field) -> str:
-    """A config flag's help: the field's docstring, its default and, for a name, the allowed
-    values (for numbers the docstring gives the range)."""
-    parts = [field_docs()[field.name]]
-    if field.name in _FORMAT_NOTES:
-        parts.append(f"On the command line {_FORMAT_NOTES[field.name]}.")
-    allowed = _allowed(field.name)
-    if allowed:
-        parts.append(f"One of: {allowed}.")
-    parts.append(f"Default: {_shown(field.default)}.")
-    return " ".join(parts).replace("%", "%%")
-
-
-def _flag(name: str) -> str:
-    return "--" + name.replace("_", "-")
-
-
-def _add_config_flags(groups: Dict[str, Any]) -> None:
-    """One flag per ``RCPOConfig`` field, into ``groups`` (``{title: argument group}`` of
-    ``FIELD_GROUPS``); each defaults to ``None``: not given, the preset's value stands."""
-    fields = {f.name: f for f in dataclasses.fields(RCPOConfig)}
-    grouped = [name for _, names in FIELD_GROUPS for name in names]
-    if sorted(grouped) != sorted(fields):
-        raise AssertionError(
-            f"FIELD_GROUPS must name every RCPOConfig field once: missing "
-            f"{sorted(set(fields) - set(grouped))}, extra or repeated "
-            f"{sorted(n for n in grouped if n not in fields or grouped.count(n) > 1)}"
-        )
-    hints = typing.get_type_hints(RCPOConfig)
-    for title, names in FIELD_GROUPS:
-        group = groups[title]
-        for name in names:
-            field = fields[name]
-            if hints[name] is bool:
-                group.add_argument(
-                    _flag(name), dest=name, action=argparse.BooleanOptionalAction, default=None, help=field_help(field)
-                )
-            else:
-                convert, metavar = _value_parser(name, hints[name])
-                group.add_argument(
-                    _flag(name), dest=name, type=convert, default=None, metavar=metavar, help=field_help(field)
-                )
-
-
 def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
     """The flags of ``rcpo-train``: run options in their groups, and one ``--field-name`` per
     ``RCPOConfig`` field in ``FIELD_GROUPS``."""
@@ -360,7 +125,7 @@ def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
         "of a preset, e.g. for an env/cost that has none",
     )
     groups = {title: parser.add_argument_group(title) for title, _ in FIELD_GROUPS}
-    _add_config_flags(groups)
+    add_config_flags(groups)
     _add_distributed_flags(groups[FIELD_GROUPS[-1][0]])
     _add_run_flags(parser)
     _add_checkpoint_flags(parser)
@@ -623,12 +388,12 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
             )
             return _with_overrides(load_preset(f"{name}_cpu"), overrides), f"{name}_cpu", note
         return _with_overrides(load_preset(name), overrides), name, ""
-    missing = [_flag(f) for f in SIZE_FIELDS if f not in overrides]
+    missing = [flag(f) for f in SIZE_FIELDS if f not in overrides]
     if missing:
         raise PresetNotFound(
             f"no preset for env {env!r} and cost {cost!r} (configs/{name}.json); the presets are "
             f"{', '.join(presets)}. Pass --preset NAME, or size the run yourself with every one of "
-            f"{', '.join(_flag(f) for f in SIZE_FIELDS)} (missing: {', '.join(missing)}), or pass "
+            f"{', '.join(flag(f) for f in SIZE_FIELDS)} (missing: {', '.join(missing)}), or pass "
             f"--defaults for RCPOConfig's defaults, sized for Ant on a GPU ({sizes})"
         )
     note = f"no preset for {env}/{cost}: the sizes given, RCPOConfig's defaults for the other fields"
