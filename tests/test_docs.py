@@ -68,29 +68,10 @@ def test_the_readmes_custom_env_snippet_runs_as_written():
 
 
 def test_a_timescale_error_suggests_a_lambda_rate():
-    """A config smaller than the defaults' 128 SGD updates per iteration must state lambda_lr;
-    the refusal says which value would do."""
+    """A config smaller than the defaults' 128 SGD updates per iteration (here 16) must state
+    lambda_lr; the refusal says which value would do, and that value is accepted."""
+    sizes = dict(num_envs=64, batch_size=64, num_minibatches=4, num_epochs=4, episode_length=1, unroll_length=1)
+    small = dict(env="bandit", cost="square", num_timesteps=2560, **sizes)
     with pytest.raises(ValueError, match=r"lambda_lr \(eta1\)=0.0192 is not below .*e\.g\. lambda_lr=0\.0024"):
-        RCPOConfig(
-            env="bandit",
-            cost="square",
-            num_envs=64,
-            batch_size=64,
-            num_minibatches=4,
-            num_epochs=4,
-            episode_length=1,
-            unroll_length=1,
-            num_timesteps=2560,
-        )
-    RCPOConfig(
-        env="bandit",
-        cost="square",
-        num_envs=64,
-        batch_size=64,
-        num_minibatches=4,
-        num_epochs=4,
-        episode_length=1,
-        unroll_length=1,
-        num_timesteps=2560,
-        lambda_lr=0.0024,
-    )
+        RCPOConfig(**small)
+    RCPOConfig(**small, lambda_lr=0.0024)
