@@ -15,18 +15,18 @@ import json
 import math
 import textwrap
 import typing
-from typing import Any, Dict, Optional, Tuple
+from types import MappingProxyType
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
-from rcpo_jax.envs.registry import cost_spec, list_envs
+from rcpo_jax.envs.physics import PHYSICS_IMPLS
+from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, list_envs
 from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales
 
-CONSTRAINTS = ("mean", "sum", "discounted")
 CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
-PHYSICS_IMPLS = ("jax", "warp")
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
 FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
@@ -234,15 +234,17 @@ class RCPOConfig:
 
 
 @functools.lru_cache(maxsize=None)
-def field_docs() -> Dict[str, str]:
+@functools.lru_cache(maxsize=None)
+def field_docs() -> Mapping[str, str]:
     """``{name: docstring}`` of every ``RCPOConfig`` field, whitespace collapsed to single spaces:
     the string literal on the line after the field in the class's source. Python keeps no such
     attribute docstrings at run time, so the source is read (``inspect.getsource``) and parsed
-    (``ast``); a field without one, or a package installed without its sources, gives ``""``."""
+    (``ast``), once per process; a field without one, or a package installed without its sources,
+    gives ``""``. Read-only (it is cached)."""
     try:
         source = textwrap.dedent(inspect.getsource(RCPOConfig))
     except (OSError, TypeError):
-        return {f.name: "" for f in dataclasses.fields(RCPOConfig)}
+        return MappingProxyType({f.name: "" for f in dataclasses.fields(RCPOConfig)})
     body = ast.parse(source).body[0].body
     docs = {}
     for node, after in zip(body, body[1:]):
@@ -254,7 +256,7 @@ def field_docs() -> Dict[str, str]:
             and isinstance(after.value.value, str)
         ):
             docs[node.target.id] = " ".join(after.value.value.split())
-    return {f.name: docs.get(f.name, "") for f in dataclasses.fields(RCPOConfig)}
+    return MappingProxyType({f.name: docs.get(f.name, "") for f in dataclasses.fields(RCPOConfig)})
 
 
 def _env_kwargs_pairs(value) -> Tuple[Tuple[str, Any], ...]:
@@ -469,7 +471,9 @@ def _validate(cfg: RCPOConfig) -> None:
         f"in [0, lambda_max={cfg.lambda_max}]",
         cfg.lambda_init,
     )
-    _require(cfg.lambda_update in LAMBDA_UPDATES, "lambda_update", f"one of {LAMBDA_UPDATES}", cfg.lambda_update)
+    for name, choices in FIELD_CHOICES.items():  # constraint=None takes the env/cost's
+        value = getattr(cfg, name)
+        _require(value in choices or (name == "constraint" and value is None), name, f"one of {choices}", value)
     for name in ("pid_kp", "pid_kd"):
         value = getattr(cfg, name)
         _require(_finite(value) and value >= 0, name, "finite and >= 0", value)
@@ -488,18 +492,10 @@ def _validate(cfg: RCPOConfig) -> None:
         if bool in types:
             _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
     _require(
-        cfg.constraint is None or cfg.constraint in CONSTRAINTS, "constraint", f"one of {CONSTRAINTS}", cfg.constraint
-    )
-    _require(cfg.critic_dtype in CRITIC_DTYPES, "critic_dtype", f"one of {CRITIC_DTYPES}", cfg.critic_dtype)
-    _require(cfg.physics_impl in PHYSICS_IMPLS, "physics_impl", f"one of {PHYSICS_IMPLS}", cfg.physics_impl)
-    _require(
         cfg.physics_impl == "jax" or cfg.num_devices == 1,
         "physics_impl",
         "'jax' when num_devices != 1 (Warp's contact buffer is shared by the envs of one call, not split over devices)",
         cfg.physics_impl,
-    )
-    _require(
-        cfg.constraint_estimator in ESTIMATORS, "constraint_estimator", f"one of {ESTIMATORS}", cfg.constraint_estimator
     )
     if cfg.env == CUSTOM_ENV:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)
