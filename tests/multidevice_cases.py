@@ -11,7 +11,7 @@ import json
 import os
 import shutil
 import sys
-import tiny_cli
+import tiny_bandit
 
 os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
@@ -78,8 +78,8 @@ CHAIN = dict(
     critic_lr=1e-2,
 )
 CLI_BANDIT = [
-    *tiny_cli.BANDIT,
-    *tiny_cli.QUIET,
+    *tiny_bandit.BANDIT,
+    *tiny_bandit.QUIET,
     "--entropy-cost",
     "0.01",
     "--lambda-update",
@@ -87,7 +87,7 @@ CLI_BANDIT = [
     "--log-every",
     "2",
 ]
-CLI_STEPS_PER_ITERATION = tiny_cli.STEPS_PER_ITERATION
+CLI_STEPS_PER_ITERATION = tiny_bandit.STEPS_PER_ITERATION
 
 
 def max_difference(a, b) -> float:

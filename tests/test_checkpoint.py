@@ -22,10 +22,10 @@ import pytest
 import rcpo_jax
 from rcpo_jax.host import checkpoints, run_folder, cli
 from rcpo_jax.host.hooks import NonFiniteError, RunContext
-import tiny_cli
+import tiny_bandit
 
-STEPS_PER_ITERATION = tiny_cli.STEPS_PER_ITERATION
-BANDIT = [*tiny_cli.BANDIT, *tiny_cli.QUIET, "--no-normalize-observations", "--log-every", "2"]
+STEPS_PER_ITERATION = tiny_bandit.STEPS_PER_ITERATION
+BANDIT = [*tiny_bandit.BANDIT, *tiny_bandit.QUIET, "--no-normalize-observations", "--log-every", "2"]
 QUIET = ["--quiet", "--no-plots", "--no-tensorboard"]  # run options for resumes
 RUN_ONLY_COLUMNS = ("wall_time", "steps_this_run")  # differ between processes by design
 

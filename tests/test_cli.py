@@ -11,9 +11,9 @@ from rcpo_jax.core.config import FIELD_CHOICES, field_docs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.host import cli, config_flags
 from rcpo_jax.host.checkpoints import resume_config
-import tiny_cli
+import tiny_bandit
 
-BANDIT_FLAGS = [*tiny_cli.BANDIT, "--num-timesteps", "160", "--no-normalize-observations"]
+BANDIT_FLAGS = [*tiny_bandit.BANDIT, "--num-timesteps", "160", "--no-normalize-observations"]
 
 
 def test_unknown_flag_is_an_error(capsys):

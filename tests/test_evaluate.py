@@ -15,7 +15,7 @@ import rcpo_jax
 from rcpo_jax.core import evaluate as evaluator
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.host import cli, evaluate
-import tiny_cli
+import tiny_bandit
 
 
 def bandit_config(**changes):
@@ -138,8 +138,8 @@ def test_bad_arguments_are_refused():
 def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
     run_dir = tmp_path / "run"
     flags = [
-        *tiny_cli.BANDIT,
-        *tiny_cli.QUIET,
+        *tiny_bandit.BANDIT,
+        *tiny_bandit.QUIET,
         "--num-timesteps",
         "160",
         "--no-normalize-observations",

@@ -13,9 +13,9 @@ import pytest
 
 from rcpo_jax.host import cli, logs, results
 from rcpo_jax.core.config import RCPOConfig
-import tiny_cli
+import tiny_bandit
 
-BANDIT_FLAGS = [*tiny_cli.BANDIT, "--num-timesteps", "160", "--no-normalize-observations"]
+BANDIT_FLAGS = [*tiny_bandit.BANDIT, "--num-timesteps", "160", "--no-normalize-observations"]
 
 
 @pytest.fixture(scope="module")
@@ -105,20 +105,7 @@ class _Terminal(io.StringIO):
 
 
 def _ctx(tmp_path, iterations=10, train_seconds=0.0):
-    cfg = RCPOConfig(
-        env="bandit",
-        cost="square",
-        num_envs=8,
-        unroll_length=1,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=1,
-        num_timesteps=16 * iterations,
-        lambda_lr=1e-3,
-        policy_hidden_sizes=(8,),
-        value_hidden_sizes=(8,),
-    )
+    cfg = tiny_bandit.config(iterations)
     return types.SimpleNamespace(
         cfg=cfg, run_dir=tmp_path, trainer=None, compile_seconds=0.0, train_seconds=train_seconds
     )

@@ -13,12 +13,12 @@ from rcpo_jax.host import checkpoints, cli
 from rcpo_jax.core import sgd as rcpo_sgd
 from rcpo_jax.core.guard import GUARDED_NAMES, GUARDED_STATE_FIELDS, nonfinite_flags
 from rcpo_jax.core.types import replace_state_field, state_field
-import tiny_cli
+import tiny_bandit
 
-STEPS_PER_ITERATION = tiny_cli.STEPS_PER_ITERATION
+STEPS_PER_ITERATION = tiny_bandit.STEPS_PER_ITERATION
 FLAGS = [
-    *tiny_cli.SIZES,
-    *tiny_cli.QUIET,
+    *tiny_bandit.SIZES,
+    *tiny_bandit.QUIET,
     "--no-normalize-observations",
     "--log-every",
     "1",
@@ -245,21 +245,7 @@ def test_a_nonfinite_optimizer_state_stops_the_cli_at_its_first_update(tmp_path,
 
 
 def _tiny_bandit(**changes):
-    return rcpo_jax.RCPOConfig(
-        env="bandit",
-        cost="square",
-        num_envs=8,
-        unroll_length=1,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=1,
-        num_timesteps=4 * STEPS_PER_ITERATION,
-        lambda_lr=1e-3,
-        policy_hidden_sizes=(8,),
-        value_hidden_sizes=(8,),
-        normalize_observations=True,
-    ).replace(**changes)
+    return tiny_bandit.config(4, normalize_observations=True).replace(**changes)
 
 
 def _float_leaves(tree):

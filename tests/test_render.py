@@ -18,6 +18,7 @@ import pytest
 
 from rcpo_jax.host import render
 from rcpo_jax.core.config import RCPOConfig
+import tiny_bandit
 
 STEPS = 5
 
@@ -115,35 +116,13 @@ def test_mp4_through_egl_in_a_fresh_process(ant_rollout, tmp_path):
 
 
 def test_an_env_without_physics_is_refused_before_compiling():
-    cfg = RCPOConfig(
-        env="bandit",
-        cost="square",
-        num_envs=8,
-        unroll_length=1,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=1,
-        num_timesteps=16,
-        lambda_lr=1e-3,
-    )
+    cfg = tiny_bandit.config()
     with pytest.raises(ValueError, match="^env 'bandit' has no physics pipeline"):
         render.rollout(cfg, lambda obs: obs, jax.random.PRNGKey(0))
 
 
 def test_the_command_prefixes_its_errors_once(monkeypatch, tmp_path, capsys):
-    cfg = RCPOConfig(
-        env="bandit",
-        cost="square",
-        num_envs=8,
-        unroll_length=1,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=1,
-        num_timesteps=16,
-        lambda_lr=1e-3,
-    )
+    cfg = tiny_bandit.config()
     monkeypatch.setattr(render, "load_policy", lambda run_dir, deterministic: (cfg, lambda obs: obs))
     assert render.main([str(tmp_path), "--no-mp4"]) == 1
     err = capsys.readouterr().err

@@ -13,10 +13,10 @@ import pytest
 from rcpo_jax.host import cli, sweep
 from rcpo_jax.host.results import load_metrics, read_jsonl
 from rcpo_jax.core.config import RCPOConfig
-import tiny_cli
+import tiny_bandit
 
 FLAGS = [
-    *tiny_cli.BANDIT,
+    *tiny_bandit.BANDIT,
     "--num-timesteps",
     "640",
     "--actor-lr",

@@ -7,7 +7,7 @@ import pathlib
 
 import numpy as np
 import pytest
-import tiny_cli
+import tiny_bandit
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("torque_figure3", REPO / "experiments" / "torque_figure3.py")
@@ -183,7 +183,7 @@ def test_a_single_run_reads_as_a_one_member_sweep_and_pools_with_a_sweep(tmp_pat
     settings: one RCPO group of two seeds, named as a sweep names its members."""
     from rcpo_jax.host import cli
 
-    flags = [*tiny_cli.BANDIT, *tiny_cli.QUIET, "--num-timesteps", "160", "--no-normalize-observations"]
+    flags = [*tiny_bandit.BANDIT, *tiny_bandit.QUIET, "--num-timesteps", "160", "--no-normalize-observations"]
     single, sweep = tmp_path / "single", tmp_path / "sweep"
     assert cli.main(flags + ["--run-dir", str(single)]) == 0
     assert cli.main(flags + ["--seed", "1", "--seeds", "1", "--run-dir", str(sweep)]) == 0
