@@ -26,6 +26,10 @@ from rcpo_jax.core.types import LearnerState, Transition
 
 Metrics = Dict[str, jax.Array]
 
+MIN_ACTOR_STEP_SCALE = 0.01
+"""The KL-adaptive rate's floor, as a fraction of ``actor_lr`` (rsl_rl bounds its rate to a
+hundredth of its usual 1e-3): the actor never stops learning."""
+
 
 class Minibatch(NamedTuple):
     """Flattened transitions for the SGD steps, ``[N, ...]`` (``[M, N / M, ...]`` stacked as
@@ -83,10 +87,32 @@ def shuffled_minibatches(batch: Minibatch, key: jax.Array, num_minibatches: int)
     )
 
 
-def adam_step(optimizer: optax.GradientTransformation, grads, opt_state, params):
-    """``(new params, new optimizer state)`` after one ``optimizer`` step on ``grads``."""
+def adam_step(optimizer: optax.GradientTransformation, grads, opt_state, params, step_scale=None):
+    """``(new params, new optimizer state)`` after one ``optimizer`` step on ``grads``, its update
+    multiplied by ``step_scale`` (``[]``; Adam's update is linear in its rate, so this is the step
+    at ``step_scale`` x the rate) unless that is None."""
     updates, opt_state = optimizer.update(grads, opt_state, params)
+    if step_scale is not None:
+        updates = jax.tree.map(lambda u: (step_scale * u).astype(u.dtype), updates)
     return optax.apply_updates(params, updates), opt_state
+
+
+def adapted_step_scale(step_scale: jax.Array, approx_kl: jax.Array, target_kl: float) -> jax.Array:
+    """The KL-adaptive rate of rsl_rl's PPO, as a factor on the actor's configured rate: divided
+    by 1.5 when the minibatch's approx_kl exceeds 2 x ``target_kl``, multiplied by 1.5 when it is
+    under half of it, and kept in [``MIN_ACTOR_STEP_SCALE``, 1] (never above ``actor_lr``).
+
+    Args:
+      step_scale: ``[]`` the factor before this minibatch step.
+      approx_kl: ``[]`` KL of the current policy from the behaviour policy on the minibatch.
+
+    Returns:
+      ``[]`` the factor of this step.
+    """
+    step_scale = jnp.where(
+        approx_kl > 2.0 * target_kl, step_scale / 1.5, jnp.where(approx_kl < 0.5 * target_kl, step_scale * 1.5, step_scale)
+    )
+    return jnp.clip(step_scale, MIN_ACTOR_STEP_SCALE, 1.0)
 
 
 def make_sgd(
@@ -129,9 +155,17 @@ def make_sgd(
             # Gradients averaged before the update: the global minibatch's gradient, and the
             # same Adam state on every device.
             actor_grads = par.mean(actor_grads)
+        step_scale = learner.actor_step_scale
+        if cfg.target_kl is not None:
+            step_scale = adapted_step_scale(step_scale, par.mean(actor_info["approx_kl"]), cfg.target_kl)
+            actor_info = {**actor_info, "actor_step_scale": step_scale}
         with jax.named_scope("actor_adam"):
             actor_params, actor_opt_state = adam_step(
-                actor_optimizer, actor_grads, learner.actor_opt_state, learner.actor_params
+                actor_optimizer,
+                actor_grads,
+                learner.actor_opt_state,
+                learner.actor_params,
+                None if cfg.target_kl is None else step_scale,
             )
             actor_params = project_actor_params(actor_params, cfg.theta_max)
         with jax.named_scope("critic_gradient"):
@@ -149,6 +183,7 @@ def make_sgd(
             critic_params=critic_params,
             actor_opt_state=actor_opt_state,
             critic_opt_state=critic_opt_state,
+            actor_step_scale=step_scale,
         )
         return carry.replace(learner=learner, key=key), info
 

@@ -215,6 +215,7 @@ def init_learner(
         actor_opt_state=actor_optimizer.init(actor_params),
         critic_opt_state=critic_optimizer.init(critic_params),
         normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
+        actor_step_scale=jnp.ones((), jnp.float32),
     )
 
 

@@ -67,6 +67,8 @@ class LearnerState:
       actor_params, critic_params: network parameters theta and v.
       actor_opt_state, critic_opt_state: their optax (Adam) states.
       normalizer: running observation statistics (brax ``running_statistics``).
+      actor_step_scale: ``[]`` float32 factor on the actor's rate, 1 unless ``target_kl``
+        adapts it (``sgd.adapted_step_scale``).
     """
 
     actor_params: Any
@@ -74,6 +76,7 @@ class LearnerState:
     actor_opt_state: Any
     critic_opt_state: Any
     normalizer: RunningStatisticsState
+    actor_step_scale: jax.Array
 
 
 @struct.dataclass

@@ -43,7 +43,7 @@ from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
 """Version of the checkpoint layout (metadata keys, ``TrainState`` structure, config fields)
 this code writes and reads; a checkpoint of any other version is refused (``read_meta``)."""
 STATE_ITEM, META_ITEM = "state", "meta"

@@ -23,7 +23,7 @@ FIELD_GROUPS = (
                                    "lambda_init", "lambda_max", "learn_lambda", "multiplier_init", "gap_decay",
                                    "pid_kp", "pid_kd", "pid_smoothing", "bounded_penalty")),
     ("PPO learner", ("actor_lr", "critic_lr", "unroll_length", "batch_size", "num_minibatches", "num_epochs",
-                     "discount", "gae_lambda", "clip_epsilon", "entropy_cost", "reward_scaling",
+                     "discount", "gae_lambda", "clip_epsilon", "entropy_cost", "target_kl", "reward_scaling",
                      "normalize_observations", "normalize_advantage", "max_grad_norm", "theta_max",
                      "flat_optimizer_state")),
     ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
