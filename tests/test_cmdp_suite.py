@@ -10,6 +10,7 @@ units), which shows that the check can fail.
 
 import importlib.util
 import pathlib
+import sys
 
 import numpy as np
 import pytest
@@ -19,6 +20,7 @@ from rcpo_jax.envs import finite_cmdp
 REPO = pathlib.Path(__file__).resolve().parents[1]
 spec = importlib.util.spec_from_file_location("cmdp_suite", REPO / "experiments" / "cmdp_suite.py")
 suite = importlib.util.module_from_spec(spec)
+sys.modules["cmdp_suite"] = suite  # its dataclass looks its module up there
 spec.loader.exec_module(suite)
 
 SCALES = np.array([0.01, 1.0, 100.0])
@@ -56,8 +58,65 @@ def test_the_papers_update_depends_on_the_cost_scale():
 def test_the_default_solves_suite_members_at_both_extreme_cost_scales():
     """Two random members of the suite, penalties at scale 0.01 and 100, one seed each, at the
     suite's budget: the final stochastic policy, evaluated exactly, is feasible within 3% of the
-    cost range and within 10% of the optimum's return (the suite's scoring rule)."""
+    cost range and within 10% of the optimum's return (the suite's former rule, ``range_solved``)."""
     instances = [suite.random_instances(16, 0)[i] for i in (9, 5)]  # scale 0.01 and 100
     rows = suite.train_random("normalized", instances, seeds=1, iterations=suite.RANDOM_ITERATIONS)
     for row in rows:
-        assert row["solved"], row
+        assert row["range_solved"], row
+
+
+def test_relative_score_follows_the_stated_thresholds():
+    reference = {"reward": 1.0, "cheapest_reward": 0.8, "binding": True}  # the budget buys 0.2
+    assert suite.relative_score(0.995, 0.5 * 1.05, 0.5, reference)["solved"]
+    assert not suite.relative_score(0.995, 0.5 * 1.06, 0.5, reference)["feasible"]
+    assert not suite.relative_score(0.995, 0.5 * 0.89, 0.5, reference)["on_limit"]
+    assert suite.relative_score(0.995, 0.5 * 0.89, 0.5, {**reference, "binding": False})["on_limit"]
+    # 5% of the smaller scale: of the 0.2 the budget buys, not of |J_R*| = 1
+    assert suite.relative_score(0.991, 0.5, 0.5, reference)["near_optimal"]
+    assert not suite.relative_score(0.989, 0.5, 0.5, reference)["near_optimal"]
+    # a negative optimum: 5% of |J_R*| where that is smaller than what the budget buys
+    lqr = {"reward": -0.2, "cheapest_reward": -2.0, "binding": True}
+    assert suite.relative_score(-0.209, 1.0, 1.0, lqr)["near_optimal"]
+    assert not suite.relative_score(-0.211, 1.0, 1.0, lqr)["near_optimal"]
+
+
+def test_every_closed_form_member_has_a_binding_optimum_at_its_alpha():
+    for member in suite.CLOSED_FORM:
+        optimum = member.optimum()
+        assert optimum["binding"], member
+        np.testing.assert_allclose(optimum["cost"], member.alpha, rtol=1e-9)
+        assert optimum["cheapest_reward"] < optimum["reward"]
+
+
+def test_the_default_method_overrides_nothing_and_added_methods_reach_every_member():
+    assert suite.method_overrides("default", "vector_bandit") == {}
+    assert suite.closed_form_config("lqr", "default", 2).lambda_update == suite.RCPOConfig().lambda_update
+    suite.add_method("no_kd", {"pid_kd": 0.0})
+    try:
+        for group in ("quadratic_n2", "lqr"):
+            assert suite.closed_form_config(group, "no_kd", 2).pid_kd == 0.0
+    finally:
+        del suite.METHODS["no_kd"]
+    with pytest.raises(ValueError, match="pid_kdd"):
+        suite.add_method("typo", {"pid_kdd": 0.0})
+
+
+@pytest.mark.parametrize("group", ["quadratic_n2", "lqr"])
+def test_closed_form_members_train_and_score_end_to_end(group, monkeypatch):
+    """The pipeline on two members x two seeds, a few iterations: every row has finite values of
+    the stochastic policy and of its mode and the scores that follow from them (no claim about
+    learning at this budget)."""
+    monkeypatch.setattr(suite, "EVAL_EPISODES", 512)
+    members = [m for m in suite.CLOSED_FORM if m.group == group]
+    rows = suite.train_closed_form("default", members, seeds=2, iterations=4)
+    assert [(r["member"], r["seed"]) for r in rows] == [(m.name, s) for m in members for s in range(2)]
+    for row in rows:
+        values = [row[k] for k in ("reward", "cost", "mode_reward", "mode_cost", "cost_ratio", "mode_cost_ratio")]
+        assert np.all(np.isfinite(values)), row
+        assert row["iterations"] == 4
+        verdict = suite.relative_score(row["mode_reward"], row["mode_cost"], row["cost_limit"], members[0].optimum())
+        assert row["mode_feasible"] == verdict["feasible"]
+    if group == "lqr":  # the two seeds learn differently, the sample is of the stochastic policy
+        assert rows[0]["stochastic_cost_se"] > 0 and rows[0]["cost"] != rows[1]["cost"]
+    table = suite.member_table(rows)
+    assert all(m.name in table for m in members) and "mode" in table
