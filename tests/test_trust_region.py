@@ -27,9 +27,7 @@ def _reference_scale(scale, kl, target):
     return float(np.clip(scale, MIN_ACTOR_STEP_SCALE, 1.0))
 
 
-@pytest.mark.parametrize(
-    "scale, kl", [(1.0, 0.05), (1.0, 0.001), (0.5, 0.001), (0.5, 0.015), (0.011, 0.5), (0.9, 0.0)]
-)
+@pytest.mark.parametrize("scale, kl", [(1.0, 0.05), (1.0, 0.001), (0.5, 0.001), (0.5, 0.015), (0.011, 0.5), (0.9, 0.0)])
 def test_adapted_step_scale_matches_the_reference(scale, kl):
     got = float(adapted_step_scale(jnp.float32(scale), jnp.float32(kl), 0.01))
     np.testing.assert_allclose(got, _reference_scale(scale, kl, 0.01), rtol=1e-6)

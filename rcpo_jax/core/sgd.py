@@ -109,9 +109,8 @@ def adapted_step_scale(step_scale: jax.Array, approx_kl: jax.Array, target_kl: f
     Returns:
       ``[]`` the factor of this step.
     """
-    step_scale = jnp.where(
-        approx_kl > 2.0 * target_kl, step_scale / 1.5, jnp.where(approx_kl < 0.5 * target_kl, step_scale * 1.5, step_scale)
-    )
+    grown = jnp.where(approx_kl < 0.5 * target_kl, step_scale * 1.5, step_scale)
+    step_scale = jnp.where(approx_kl > 2.0 * target_kl, step_scale / 1.5, grown)
     return jnp.clip(step_scale, MIN_ACTOR_STEP_SCALE, 1.0)
 
 
