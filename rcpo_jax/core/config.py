@@ -120,6 +120,8 @@ class RCPOConfig:
     """PPO's clipping range of the probability ratio, > 0."""
     entropy_cost: float = 1e-2
     """Weight of the entropy bonus in the actor's loss, >= 0."""
+    policy_average_fraction: float = 0.0
+    """Deploy the mean of the actor's parameters over this last fraction of iterations, in [0, 1)."""
     target_kl: Optional[float] = None
     """KL-adaptive actor rate (rsl_rl's): shrunk when approx_kl > 2 x this, regrown below half, > 0."""
     reward_scaling: float = 10.0
@@ -465,6 +467,12 @@ def _validate(cfg: RCPOConfig) -> None:
     _require(_finite(cfg.gae_lambda) and 0 <= cfg.gae_lambda <= 1, "gae_lambda", "in [0, 1]", cfg.gae_lambda)
     _require(_finite(cfg.clip_epsilon) and cfg.clip_epsilon > 0, "clip_epsilon", "> 0", cfg.clip_epsilon)
     _require(_finite(cfg.entropy_cost) and cfg.entropy_cost >= 0, "entropy_cost", ">= 0", cfg.entropy_cost)
+    _require(
+        _finite(cfg.policy_average_fraction) and 0 <= cfg.policy_average_fraction < 1,
+        "policy_average_fraction",
+        "in [0, 1)",
+        cfg.policy_average_fraction,
+    )
     if cfg.target_kl is not None:
         _require(_finite(cfg.target_kl) and cfg.target_kl > 0, "target_kl", "> 0 or None", cfg.target_kl)
     _require(_finite(cfg.reward_scaling) and cfg.reward_scaling > 0, "reward_scaling", "> 0", cfg.reward_scaling)

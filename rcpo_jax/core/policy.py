@@ -17,8 +17,8 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
 
     Args:
       cfg: the run's config (network sizes, normalisation).
-      state: a ``TrainState``, or its ``learner`` (a ``LearnerState``: anything with
-        ``actor_params`` and ``normalizer``).
+      state: a ``TrainState``, or its ``learner`` (a ``LearnerState``); the policy is its
+        ``deployed_actor_params`` (the tail average where ``policy_average_fraction`` > 0).
       env: the unbatched env, if not buildable from ``cfg`` (custom envs).
       deterministic: the distribution's mode (tanh of the Gaussian mean, or the argmax) if true,
         else a sample, which needs ``key``.
@@ -28,7 +28,7 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
     """
     networks = make_networks(cfg, build_env(cfg, env))
     learner = state.learner if isinstance(state, TrainState) else state
-    actor_params, normalizer = learner.actor_params, learner.normalizer
+    actor_params, normalizer = learner.deployed_actor_params, learner.normalizer
 
     def policy(obs: jax.Array, key: Optional[jax.Array] = None) -> jax.Array:
         dist_params = networks.actor.apply(actor_params, normalize(obs, normalizer, cfg.normalize_observations))

@@ -203,9 +203,11 @@ def init_learner(
     actor_key: jax.Array,
     critic_key: jax.Array,
     obs_size: int,
+    average_actor: bool = False,
 ) -> LearnerState:
     """Fresh networks (initialised from their keys on a ``[1, obs_size]`` observation), their
-    optimizer states and an empty observation normaliser."""
+    optimizer states and an empty observation normaliser; with ``average_actor`` the actor
+    average starts as a copy of the initial actor."""
     dummy_obs = jnp.zeros((1, obs_size), jnp.float32)
     actor_params = networks.actor.init(actor_key, dummy_obs)
     critic_params = networks.critic.init(critic_key, dummy_obs)
@@ -216,6 +218,7 @@ def init_learner(
         critic_opt_state=critic_optimizer.init(critic_params),
         normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
         actor_step_scale=jnp.ones((), jnp.float32),
+        average_actor_params=jax.tree.map(jnp.copy, actor_params) if average_actor else None,
     )
 
 
@@ -245,7 +248,15 @@ def make_init(
             jnp.asarray(cfg.learn_lambda if learn_lambda is None else learn_lambda, bool),
         )
         return TrainState(
-            learner=init_learner(networks, actor_optimizer, critic_optimizer, actor_key, critic_key, obs_size),
+            learner=init_learner(
+                networks,
+                actor_optimizer,
+                critic_optimizer,
+                actor_key,
+                critic_key,
+                obs_size,
+                average_actor=cfg.policy_average_fraction > 0,
+            ),
             multiplier=multiplier,
             envs=init_envs(
                 train_env, env_key, cfg.num_envs, cfg.episode_length, cfg.action_repeat, cfg.stagger_episodes
@@ -289,6 +300,25 @@ def penalized_advantages(
     )
     rewards = cfg.reward_scaling * shaped_reward(rule, cfg.bounded_penalty, data.reward, data.cost, multiplier)
     return advantages_and_targets(value_of, data, rewards, max_truncations, cfg.discount, cfg.gae_lambda)
+
+
+def with_actor_average(cfg: RCPOConfig, learner: LearnerState, iteration: jax.Array) -> LearnerState:
+    """``learner`` with ``average_actor_params`` updated after iteration k = ``iteration``
+    (``[]`` int32): the running mean of the actor parameters over the run's last
+    ``cfg.policy_average_fraction`` x ``num_iterations`` iterations (at least one), and the last
+    iterate itself before them. Averaged iterates of a primal-dual method converge where the last
+    one can keep cycling around the saddle point; unchanged (None) when the fraction is 0."""
+    if learner.average_actor_params is None:
+        return learner
+    window = max(1, round(cfg.policy_average_fraction * cfg.num_iterations))
+    count = iteration - (cfg.num_iterations - window) + 1  # iterates averaged, counting this one
+    weight = 1.0 / jnp.maximum(count, 1).astype(jnp.float32)
+    average = jax.tree.map(
+        lambda mean, new: jnp.where(count <= 1, new, mean + weight * (new - mean)),
+        learner.average_actor_params,
+        learner.actor_params,
+    )
+    return learner.replace(average_actor_params=average)
 
 
 def next_state(
@@ -405,6 +435,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
                 cfg, rule, networks, learner, state.multiplier, data, max_truncations
             )
         learner, sgd_info = sgd(learner, data, advantages, targets, sgd_key, epoch_key)
+        learner = with_actor_average(cfg, learner, state.iteration)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
         completed = par.sum(jax.tree.map(jnp.sum, carry.completed))

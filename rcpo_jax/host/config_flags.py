@@ -24,6 +24,7 @@ FIELD_GROUPS = (
                                    "pid_kp", "pid_kd", "pid_smoothing", "bounded_penalty")),
     ("PPO learner", ("actor_lr", "critic_lr", "unroll_length", "batch_size", "num_minibatches", "num_epochs",
                      "discount", "gae_lambda", "clip_epsilon", "entropy_cost", "target_kl", "reward_scaling",
+                     "policy_average_fraction",
                      "normalize_observations", "normalize_advantage", "max_grad_norm", "theta_max",
                      "flat_optimizer_state")),
     ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
