@@ -425,26 +425,25 @@ def test_load_policy_from_a_run_folder(straight_run):
     assert np.all(np.isfinite(sampler(obs, jax.random.PRNGKey(0))))
 
 
-def test_the_lock_file_is_removed_on_release_and_a_lock_on_a_deleted_file_does_not_count(tmp_path):
-    """Released, the lock deletes its file; a process that opened the file just before that
-    deletion and locks it afterwards holds a file no longer in the folder: it must not count
-    that as holding the folder, or two runs could write there at once."""
+def test_the_lock_is_on_the_folder_so_deleting_its_file_does_not_free_it(tmp_path):
+    """Released, the lock deletes its file; while held, deleting (or replacing) run.lock does
+    not free the folder: the flock is on the folder itself, so two runs can never write there
+    at once however the file is handled."""
     run_dir = tmp_path / "run"
     lock = run_folder.RunDirLock(run_dir)
     path = run_dir / run_folder.RUN_LOCK
     assert path.read_text().startswith(f"pid {os.getpid()} on ")
     with pytest.raises(run_folder.RunDirInUse, match="is in use by pid"):
         run_folder.RunDirLock(run_dir)
-    stale = os.open(path, os.O_RDWR)  # opened by a second process just before the release
+    path.unlink()
+    with pytest.raises(run_folder.RunDirInUse, match="is in use by another process"):
+        run_folder.check_run_dir_free(run_dir)
+    with pytest.raises(run_folder.RunDirInUse):
+        run_folder.RunDirLock(run_dir)
     lock.release()
     assert not path.exists()
-    assert not run_folder._is_file_at(stale, path)
-    os.close(stale)
-    with run_folder.RunDirLock(run_dir):  # free again: a new file, locked
+    with run_folder.RunDirLock(run_dir):  # free again
         assert path.exists()
-        replaced = os.open(path, os.O_RDWR)
-        assert run_folder._is_file_at(replaced, path)
-        os.close(replaced)
     assert not path.exists()
 
 
@@ -675,4 +674,10 @@ def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
     )
     assert checkpoints.list_checkpoints(run_dir) == [5, 6, 7, 8, 10]
     meta = checkpoints.read_meta(checkpoints.checkpoint_dir(run_dir) / "10")
-    assert meta["run_options"] == {"log_every": 1, "checkpoint_every": 2, "keep_checkpoints": 5}
+    assert meta["run_options"] == {
+        "log_every": 1,
+        "checkpoint_every": 2,
+        "keep_checkpoints": 5,
+        "tensorboard": False,
+        "plots": False,
+    }

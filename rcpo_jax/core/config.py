@@ -23,7 +23,7 @@ import numpy as np
 from rcpo_jax.envs.physics import PHYSICS_IMPLS
 from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, list_envs
 from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
-from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales
+from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales, iteration_chunks
 
 CRITIC_DTYPES = ("float32", "bfloat16")
 ESTIMATORS = ("rollout", "episodes")
@@ -104,6 +104,8 @@ class RCPOConfig:
     """Environment steps per agent action, a positive integer."""
     stagger_episodes: bool = True
     """Start each env's first episode at a random point of its time limit (envs out of phase)."""
+    max_nonfinite_resets: float = 0.01
+    """Fraction in [0, 1] of an iteration's env steps that may reset for diverged physics; more fails the run."""
     unroll_length: int = 5
     """Agent steps per rollout segment, a positive integer."""
     batch_size: int = 2048
@@ -387,16 +389,16 @@ def _check_float32_values(cfg: RCPOConfig) -> None:
 
 def _check_float32_schedules(cfg: RCPOConfig) -> None:
     """The schedule half of ``check_float32_fields`` (needs valid sizes and rates)."""
-    k = np.arange(cfg.num_iterations)
     for name in ("lambda_lr", "actor_lr", "critic_lr"):
-        rates = as_schedule(getattr(cfg, name)).numpy(k)
-        low = np.nonzero(rates < FLOAT32_TINY)[0]
-        if low.size:
-            raise ValueError(
-                f"{name}: must stay in float32's range ({FLOAT32_RANGE}) over the run's "
-                f"{cfg.num_iterations} iterations, but falls to {rates[low[0]]:.4g}, below float32's "
-                f"smallest normal {FLOAT32_TINY:.4g} (0 on the device), at iteration k={int(low[0])}"
-            )
+        for k in iteration_chunks(cfg.num_iterations):  # O(1) memory however long the run
+            rates = as_schedule(getattr(cfg, name)).numpy(k)
+            low = np.nonzero(rates < FLOAT32_TINY)[0]
+            if low.size:
+                raise ValueError(
+                    f"{name}: must stay in float32's range ({FLOAT32_RANGE}) over the run's "
+                    f"{cfg.num_iterations} iterations, but falls to {rates[low[0]]:.4g}, below float32's "
+                    f"smallest normal {FLOAT32_TINY:.4g} (0 on the device), at iteration k={int(k[low[0]])}"
+                )
 
 
 def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
@@ -436,6 +438,13 @@ def _validate(cfg: RCPOConfig) -> None:
     ):
         value = getattr(cfg, name)
         _require(_is_int(value) and value > 0, name, "a positive integer", value)
+        _require(value < 2**31, name, "below 2**31 (it is counted in int32 on the device)", value)
+    _require(
+        _finite(cfg.max_nonfinite_resets) and 0 <= cfg.max_nonfinite_resets <= 1,
+        "max_nonfinite_resets",
+        "in [0, 1]",
+        cfg.max_nonfinite_resets,
+    )
     # jax.random.PRNGKey folds a seed to 32 bits (2**32 gives seed 0's key) or overflows
     _require(_is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "an integer in [0, 2**32)", cfg.seed)
     _require(

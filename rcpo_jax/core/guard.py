@@ -8,7 +8,7 @@ group them (``host.logs``).
 
 from __future__ import annotations
 
-from typing import Dict, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -36,6 +36,31 @@ GUARDED_NAMES: Tuple[str, ...] = tuple(
     f"{NONFINITE_PREFIX}{part}" for part in GUARDED_LOSSES + tuple(p for p, _ in GUARDED_STATE_FIELDS)
 )
 """The metric names of the guard's flags (``nonfinite_flags``), in the order they are reported."""
+ENV_NONFINITE_METRICS = ("nonfinite_env_resets", "nonfinite_reward_steps", "nonfinite_cost_steps")
+"""Per-iteration counts of env steps reset as non-finite (``rollout.ResetNonfiniteEnvs``): all of
+them, and those whose reward, and whose cost, was the non-finite part (physics finite)."""
+
+
+def env_nonfinite_failure(row: Mapping[str, Any], env: str, steps: int, max_resets: float) -> Optional[str]:
+    """Why the iteration of the metrics ``row`` fails the run for what its env returned, or ``None``.
+
+    A non-finite (NaN, inf or float32-overflowing) reward or cost from an env with finite
+    physics is an error of the env at any count: the reset hides it from the losses, so the run
+    would otherwise report J_C of the episodes that stayed finite (or none) as its result. Resets
+    for non-finite physics (a diverged simulation) are tolerated up to ``max_resets`` x ``steps``
+    (the iteration's env steps; ``RCPOConfig.max_nonfinite_resets``).
+    """
+    resets, rewards, costs = (int(row.get(name) or 0) for name in ENV_NONFINITE_METRICS)
+    where = f"of the {steps} env steps of update {int(row['iteration'])}"
+    bad = [f"{field} in {count}" for field, count in (("reward", rewards), ("cost", costs)) if count]
+    if bad:
+        return f"env {env!r} returned a non-finite (NaN, inf or float32-overflowing) {' and '.join(bad)} {where}"
+    if resets > max_resets * steps:  # no reward or cost: every reset is a diverged simulation
+        return (
+            f"env {env!r}: {resets} {where} were reset for non-finite physics or observations, more "
+            f"than max_nonfinite_resets={max_resets:g} of them"
+        )
+    return None
 
 
 def _any_nonfinite(tree) -> jax.Array:

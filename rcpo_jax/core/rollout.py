@@ -20,7 +20,9 @@ from rcpo_jax.core.types import EnvsState, EpisodeStats, TrainState, Transition
 
 COST_KEY = "cost"
 FINAL_OBS_KEY = "final_obs"
-NONFINITE_KEY = "nonfinite"  # 1.0 where ResetNonfiniteEnvs reset the env in this step
+NONFINITE_KEY = "nonfinite"  # > 0 where ResetNonfiniteEnvs reset the env in this step: NONFINITE_* bits
+NONFINITE_PHYSICS, NONFINITE_REWARD, NONFINITE_COST = 1.0, 2.0, 4.0
+"""What ``info["nonfinite"]`` adds up: physics or observation non-finite; else the reward; the cost."""
 
 
 class RecordFinalObs(Wrapper):
@@ -47,8 +49,11 @@ class ResetNonfiniteEnvs(Wrapper):
     ``where`` over the physics state does the replacement (a second pass after it, a ``where`` and
     a finiteness test per ``mjx.Data`` leaf, would add many fused kernels to every env step:
     ``bench/fusions.py`` counts them). The step is recorded as a termination with reward and
-    cost 0, a finite successor observation (the reset one) and ``info["nonfinite"] = 1``, so
-    neither GAE nor the episode sums see a NaN.
+    cost 0, a finite successor observation (the reset one) and ``info["nonfinite"] > 0``, so
+    neither GAE nor the episode sums see a NaN. ``info["nonfinite"]`` says what was non-finite:
+    ``NONFINITE_PHYSICS``, or (physics and observation finite) the sum of ``NONFINITE_REWARD``
+    and ``NONFINITE_COST`` for the reward and the cost, so the host can tell an env whose
+    reward or cost function returns NaN or inf (an error of the run) from a diverged simulation.
 
     Physics arrays tested: for an MJX state (it has ``qpos`` and ``qvel``) the integrated state
     ``qpos``, ``qvel``, ``act``; every other ``mjx.Data`` field is recomputed from them in the next
@@ -66,27 +71,49 @@ class ResetNonfiniteEnvs(Wrapper):
     def step(self, state: State, action: jax.Array) -> State:
         next_state = self.env.step(state, action)
         num_envs = next_state.done.shape[0]
-        ok = _finite_per_env(
-            (
-                _integrated_physics(next_state.pipeline_state),
-                next_state.obs,
-                next_state.reward,
-                next_state.info[COST_KEY],
-                next_state.info[FINAL_OBS_KEY],
-            ),
-            num_envs,
+        if COST_KEY not in next_state.info:
+            raise ValueError(
+                f"env {type(_unwrapped(self.env)).__name__}: its step() must write the step's cost "
+                f"to info[{COST_KEY!r}] (info has {sorted(next_state.info)})"
+            )
+        physics_ok = _finite_per_env(
+            (_integrated_physics(next_state.pipeline_state), next_state.obs, next_state.info[FINAL_OBS_KEY]), num_envs
+        )
+        reward_ok = _finite_per_env(next_state.reward, num_envs)
+        cost_ok = _finite_per_env(next_state.info[COST_KEY], num_envs)
+        ok = physics_ok & reward_ok & cost_ok
+        code = jnp.where(
+            physics_ok,
+            NONFINITE_REWARD * (~reward_ok) + NONFINITE_COST * (~cost_ok),
+            NONFINITE_PHYSICS,
         )
         mask = ok.reshape((num_envs,) + (1,) * (next_state.obs.ndim - 1))
         info = dict(next_state.info)
         info[COST_KEY] = jnp.where(ok, info[COST_KEY], 0.0)
         info[FINAL_OBS_KEY] = jnp.where(mask, info[FINAL_OBS_KEY], info["first_obs"])
         info["truncation"] = jnp.where(ok, info["truncation"], 0.0)
-        info[NONFINITE_KEY] = 1.0 - ok.astype(next_state.done.dtype)
+        info[NONFINITE_KEY] = code.astype(next_state.done.dtype)
         return next_state.replace(
             reward=jnp.where(ok, next_state.reward, 0.0),
             done=jnp.where(ok, next_state.done, 1.0),
             info=info,
         )
+
+
+def _unwrapped(env):
+    """The innermost env under Brax's wrappers."""
+    while hasattr(env, "env"):
+        env = env.env
+    return env
+
+
+def nonfinite_parts(code: jax.Array) -> Tuple[jax.Array, jax.Array, jax.Array]:
+    """``(reset, reward, cost)`` 0/1 floats of ``info["nonfinite"]`` (any shape): the env was
+    reset as non-finite, for a non-finite reward, for a non-finite cost (physics finite)."""
+    reset = (code > 0).astype(jnp.float32)
+    reward = (jnp.floor(code / NONFINITE_REWARD) % 2 == 1).astype(jnp.float32)
+    cost = (code >= NONFINITE_COST).astype(jnp.float32)
+    return reset, reward, cost
 
 
 def _integrated_physics(pipeline_state):
@@ -140,14 +167,16 @@ def zero_episode_stats(num_envs: int) -> EpisodeStats:
 
 
 class CompletedEpisodes(NamedTuple):
-    """Per-env sums ``[B]`` over the episodes that ended during a rollout, and the count of env
-    steps whose physics went non-finite (those envs were reset); ``train_step`` sums them over
-    the envs."""
+    """Per-env sums ``[B]`` over the episodes that ended during a rollout, the count of env
+    steps reset as non-finite (physics, observation, reward or cost), and of those the steps
+    whose reward, and whose cost, was the non-finite part; ``train_step`` sums them over the envs."""
 
     count: jax.Array
     reward: jax.Array
     constraint: jax.Array
     nonfinite_resets: jax.Array
+    nonfinite_rewards: jax.Array
+    nonfinite_costs: jax.Array
 
 
 def _finite_per_env(tree, num_envs: int) -> jax.Array:
@@ -287,7 +316,7 @@ def make_unroll(
             action, raw_action, log_prob = sample(actor_params, normalizer, state.obs, action_key)
         with jax.named_scope("env_step"):
             next_state = env.step(state, action)
-        reset_bad = next_state.info[NONFINITE_KEY]
+        reset_bad, reward_bad, cost_bad = nonfinite_parts(next_state.info[NONFINITE_KEY])
         cost = next_state.info[COST_KEY]
         truncation = next_state.info["truncation"]
         done = next_state.done
@@ -304,6 +333,8 @@ def make_unroll(
             reward=carry.completed.reward + ended * stats.reward,
             constraint=carry.completed.constraint + ended * finished,
             nonfinite_resets=carry.completed.nonfinite_resets + reset_bad,
+            nonfinite_rewards=carry.completed.nonfinite_rewards + reward_bad,
+            nonfinite_costs=carry.completed.nonfinite_costs + cost_bad,
         )
         keep = 1.0 - done
         stats = EpisodeStats(
@@ -338,7 +369,7 @@ def make_collect(unroll: Callable, unrolls_per_iteration: int) -> Callable:
 
     def collect(state: TrainState, key: jax.Array) -> Tuple[RolloutCarry, Transition]:
         zero = lambda: jnp.zeros_like(state.envs.episode_stats.reward)  # noqa: E731  [B] per env
-        carry = RolloutCarry(state.envs, CompletedEpisodes(zero(), zero(), zero(), zero()), key)
+        carry = RolloutCarry(state.envs, CompletedEpisodes(*(zero() for _ in CompletedEpisodes._fields)), key)
         learner = state.learner
         return jax.lax.scan(
             lambda c, _: unroll(learner.actor_params, learner.normalizer, c), carry, None, length=unrolls_per_iteration

@@ -96,7 +96,8 @@ def lambda_reach(lambda_lr: LearningRate, num_iterations: int) -> float:
     alpha). If fixed-lambda runs show a task needs a larger lambda than reach x gap, RCPO cannot
     become feasible within that budget whatever its other settings (for the "paper" update; the
     "normalized" update's reach is in log mu: ``lagrange.describe_reach``)."""
-    return float(np.sum(as_schedule(lambda_lr).numpy(np.arange(num_iterations))))
+    schedule = as_schedule(lambda_lr)
+    return float(sum(np.sum(schedule.numpy(k)) for k in iteration_chunks(num_iterations)))
 
 
 def per_update_schedule(rate: LearningRate, updates_per_iteration: int) -> Callable:
@@ -124,7 +125,18 @@ def check_timescales(
     Raises:
       ValueError naming the rates and the first iteration k where the ordering fails.
     """
-    k = np.arange(num_iterations)
+    for k in iteration_chunks(num_iterations):  # in chunks: O(1) memory however long the run
+        _check_timescales_at(k, lambda_lr, actor_lr, critic_lr, sgd_updates_per_iteration)
+
+
+def iteration_chunks(num_iterations: int, size: int = 1 << 20):
+    """``np.arange(num_iterations)`` as consecutive ``[<= size]`` int64 pieces (memory O(size))."""
+    for start in range(0, num_iterations, size):
+        yield np.arange(start, min(start + size, num_iterations), dtype=np.int64)
+
+
+def _check_timescales_at(k, lambda_lr, actor_lr, critic_lr, sgd_updates_per_iteration: int) -> None:
+    """``check_timescales`` at the iterations ``k`` ``[N]``."""
     eta1 = as_schedule(lambda_lr).numpy(k)
     eta2 = as_schedule(actor_lr).numpy(k) * sgd_updates_per_iteration
     eta3 = as_schedule(critic_lr).numpy(k) * sgd_updates_per_iteration
@@ -139,15 +151,17 @@ def check_timescales(
     ):
         bad = np.nonzero(~(slow < fast))[0]
         if bad.size:
-            first = int(bad[0])
+            i = int(bad[0])
+            first = int(k[i])
             hint = ""
             if slow is eta1:  # the usual case: a config smaller than the defaults' 128 updates
+                start = as_schedule(actor_lr).init * sgd_updates_per_iteration
                 hint = (
-                    f"; e.g. lambda_lr={0.5 * fast[0]:.3g}, half the actor's per-iteration rate "
+                    f"; e.g. lambda_lr={0.5 * start:.3g}, half the actor's per-iteration rate "
                     "(on the actor's schedule if it decays)"
                 )
             raise ValueError(
                 "learning rates: the timescales must satisfy eta1(k) < eta2(k) < eta3(k) per "
-                f"iteration, but at iteration k={first} {slow_name}={slow[first]:.6g} is not below "
-                f"{fast_name}={fast[first]:.6g}{hint}"
+                f"iteration, but at iteration k={first} {slow_name}={slow[i]:.6g} is not below "
+                f"{fast_name}={fast[i]:.6g}{hint}"
             )

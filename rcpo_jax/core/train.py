@@ -347,6 +347,8 @@ def iteration_metrics(
         "critic_lr": as_schedule(cfg.critic_lr)(k),
         "actor_param_norm": optax.tree.norm(proposed.learner.actor_params),
         "nonfinite_env_resets": completed.nonfinite_resets,
+        "nonfinite_reward_steps": completed.nonfinite_rewards,
+        "nonfinite_cost_steps": completed.nonfinite_costs,
         "update_ok": update_ok,
         **{name: flag.astype(jnp.float32) for name, flag in nonfinite.items()},
         **sgd_info,

@@ -39,7 +39,7 @@ from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
 from rcpo_jax.core.train import make_trainer
 from rcpo_jax.core.types import state_field
-from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext
+from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, stop_requested
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
@@ -330,6 +330,11 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
     import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
 
     meta = read_meta(path)
+    if str(meta.get("iteration")) != path.name:
+        raise CheckpointError(
+            f"checkpoint {path}: its metadata says iteration {meta.get('iteration')!r}, not {path.name} "
+            f"(a renamed or copied folder?); name it {meta.get('iteration')} or move it away"
+        )
     try:
         cfg = RCPOConfig.from_dict(meta["config"])
     except (KeyError, TypeError, ValueError) as error:
@@ -432,10 +437,45 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
     return candidate
 
 
+def check_same_run(run_dir, cfg: RCPOConfig) -> None:
+    """Raises ``CheckpointError`` unless every checkpoint of ``run_dir`` and its ``config.json``
+    hold ``cfg`` (up to ``RESUMABLE_FIELDS``): checkpoints copied from another run, or a folder
+    of two runs, would mix their logs and states."""
+    run_dir = pathlib.Path(run_dir)
+    same = lambda values: {k: v for k, v in values.items() if k not in RESUMABLE_FIELDS}  # noqa: E731
+    mine = same(cfg.to_dict())
+    sources = [(checkpoint_dir(run_dir) / str(step), None) for step in list_checkpoints(run_dir)]
+    sources.append((run_dir / "config.json", run_dir / "config.json"))
+    for where, config_file in sources:
+        if config_file is None:
+            values = read_meta(where).get("config", {})
+        elif not config_file.exists():
+            continue
+        else:
+            try:
+                values = json.loads(config_file.read_text())
+            except (OSError, ValueError) as error:
+                raise CheckpointError(f"{config_file}: unreadable ({error}); it should hold the run's config") from None
+        try:
+            theirs = same(RCPOConfig.from_dict(values).to_dict())
+        except (TypeError, ValueError) as error:
+            raise CheckpointError(f"{where}: invalid config ({error})") from None
+        differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if differ:
+            shown = ", ".join(
+                f"{k} ({theirs.get(k)!r} there, {mine.get(k)!r} in the latest checkpoint)" for k in differ[:4]
+            )
+            raise CheckpointError(
+                f"{run_dir}: {where} belongs to another run ({shown}); a resume would mix the two. "
+                "Move the other run's files away"
+            )
+
+
 class CheckpointHook(Hook):
     """Saves the state at the first chunk end at or after every multiple of ``every`` iterations
-    (0: only at the end) and at the end of the run, keeping the last ``keep``. Each checkpoint
-    records ``every``, ``keep`` and ``log_every`` (if given) as its ``run_options``.
+    (0: only at the end), at the end of the run, and at the chunk end where a signal stopped it
+    (``hooks.stop_on_signals``), keeping the last ``keep``. Each checkpoint records ``every``,
+    ``keep``, ``log_every`` (if given) and the other ``run_options`` given, for ``--resume``.
 
     A chunk whose metrics flag a non-finite update never reaches ``on_chunk`` (the runner raises
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
@@ -443,7 +483,13 @@ class CheckpointHook(Hook):
 
     all_processes = True  # a save of a multi-process state is collective (docs/performance.md)
 
-    def __init__(self, every: int, keep: int = 3, log_every: Optional[int] = None):
+    def __init__(
+        self,
+        every: int,
+        keep: int = 3,
+        log_every: Optional[int] = None,
+        run_options: Optional[Mapping[str, Any]] = None,
+    ):
         if every < 0:
             raise ValueError(f"checkpoint_every: must be >= 0, got {every}")
         if keep < 1:
@@ -452,6 +498,7 @@ class CheckpointHook(Hook):
         self.run_options = {"checkpoint_every": every, "keep_checkpoints": keep}
         if log_every is not None:
             self.run_options["log_every"] = log_every
+        self.run_options.update(run_options or {})
         self.manager = None
         self.last_saved: Optional[int] = None
         self.saved: List[int] = []
@@ -467,7 +514,8 @@ class CheckpointHook(Hook):
 
     def on_chunk(self, ctx: RunContext, state, rows) -> None:
         iteration = int(rows[-1]["iteration"])
-        if self.every and iteration // self.every > self.last_saved // self.every:
+        due = self.every and iteration // self.every > self.last_saved // self.every
+        if due or (stop_requested() is not None and iteration > self.last_saved):  # stopping: lose nothing
             self._save(ctx, state)
 
     def on_end(self, ctx: RunContext, state, summary) -> None:

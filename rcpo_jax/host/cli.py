@@ -14,7 +14,9 @@ import contextlib
 import dataclasses
 import datetime
 import math
+import os
 import pathlib
+import signal
 import sys
 import textwrap
 from typing import Any, Dict, List, Optional
@@ -30,15 +32,16 @@ from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_check
 from rcpo_jax.host.cpu import limit_cpu_threads
 from rcpo_jax.host.config_flags import FIELD_GROUPS, add_config_flags, flag
 from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
-from rcpo_jax.host.hooks import NonFiniteError
+from rcpo_jax.host.hooks import NonFiniteError, RunInterrupted, file_system_error, stop_on_signals
 from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
 from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
 from rcpo_jax.host.sweep import SweepSpec, parse_float_list
 
 PROG = "rcpo-train"
-RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3}
+RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3, "tensorboard": True, "plots": True}
 """Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
-the run unless they are given again."""
+the run unless they are given again. (``--quiet``, ``--progress`` and ``--cpu-threads`` are
+the terminal's and the machine's, given anew to each command.)"""
 SIZE_FIELDS = (
     "num_envs",
     "num_timesteps",
@@ -159,14 +162,12 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
     group.add_argument(
         "--tensorboard",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="write TensorBoard event files to RUN_DIR/tensorboard (default: on)",
+        help="write TensorBoard event files to RUN_DIR/tensorboard (default: on; --resume keeps the run's)",
     )
     group.add_argument(
         "--plots",
         action=argparse.BooleanOptionalAction,
-        default=True,
-        help="write PNG plots to RUN_DIR/plots at the end (default: on)",
+        help="write PNG plots to RUN_DIR/plots at the end (default: on; --resume keeps the run's)",
     )
 
 
@@ -444,7 +445,11 @@ def run(
         if state is None:
             (run_dir / "metrics.jsonl").write_text("")
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
-    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints, log_every))
+    hooks.append(
+        CheckpointHook(
+            checkpoint_every, keep_checkpoints, log_every, run_options={"tensorboard": tensorboard, "plots": plots}
+        )
+    )
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
     last = summary["final"]
@@ -464,7 +469,9 @@ def _fmt(value) -> str:
 
 def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
     """``rcpo-train``: parses ``argv`` (default ``sys.argv[1:]``), trains, returns the exit
-    status (0; 2 for refused input, before anything is built; 3 for a run that went non-finite).
+    status: 0; 1 when the file system stops the run (full, read-only, a size limit, no
+    permission); 2 for refused input, before anything is built; 3 for a run that went
+    non-finite; 130 / 143 when SIGINT / SIGTERM stopped it. Each failure is one line on stderr.
     ``prog`` names the command in its usage and error lines."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
@@ -472,8 +479,39 @@ def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
     _limit_cpu_threads(args, parser)
     _start_processes(args, parser)
-    with contextlib.ExitStack() as held:  # the run folder's lock, released however main ends
-        return _train(args, parser, held)
+    with stop_on_signals():
+        with contextlib.ExitStack() as held:  # the run folder's lock, released however main ends
+            try:
+                return _train(args, parser, held)
+            except RunInterrupted as stop:
+                return _report_stop(stop, args, prog)
+            except KeyboardInterrupt:  # before the handler was in place, or after it
+                return _report_stop(RunInterrupted(signal.SIGINT), args, prog)
+            except Exception as error:
+                line = file_system_error(error)
+                if line is None and isinstance(error, checkpoints.CheckpointError):
+                    line = str(error)
+                if line is None:
+                    raise
+                return _report_failure(line, _run_dir_of(args), prog, status=1)
+
+
+def _run_dir_of(args: argparse.Namespace) -> Optional[pathlib.Path]:
+    folder = args.resume or args.run_dir
+    return None if folder is None else pathlib.Path(folder)
+
+
+def _report_stop(stop: RunInterrupted, args: argparse.Namespace, prog: str) -> int:
+    """One line on stderr for a run a signal stopped: where it stopped and how to go on."""
+    run_dir = _run_dir_of(args)
+    steps = list_checkpoints(run_dir) if run_dir is not None else []
+    where = "" if stop.iteration is None else f" after iteration {stop.iteration}"
+    if steps:
+        go_on = f"checkpoint {checkpoint_dir(run_dir) / str(steps[-1])}; continue with: {prog} --resume {run_dir}"
+    else:
+        go_on = "no checkpoint saved, nothing to resume"
+    _say(f"{prog}: {stop}{where}; {go_on}", file=sys.stderr, flush=True)
+    return stop.exit_status
 
 
 def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: contextlib.ExitStack) -> int:
@@ -530,8 +568,11 @@ def _resolve_run_options(args: argparse.Namespace, saved: Dict[str, Any]) -> Non
 
 
 def _check_folder_path(path: pathlib.Path, flag: str, parser: argparse.ArgumentParser) -> None:
-    """Refuses ``path`` if it, or the nearest of its parents that exists, is not a folder."""
+    """Refuses ``path`` if it, or the nearest of its parents that exists, is not a folder, or
+    is a symbolic link to nothing."""
     for existing in (path, *path.parents):
+        if existing.is_symlink() and not existing.exists():
+            parser.error(f"{flag}: {existing} is a symbolic link to {os.readlink(existing)}, which does not exist")
         if existing.exists():
             if not existing.is_dir():
                 parser.error(f"{flag}: {existing} is a file, not a folder")
@@ -609,7 +650,11 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         _fail(parser, str(error))
     iteration = int(parallel.host_value(state.iteration))
     latest = checkpoints.checkpoint_dir(run_dir) / str(iteration)
-    _resolve_run_options(args, checkpoints.read_meta(latest).get("run_options", {}))
+    try:
+        _resolve_run_options(args, checkpoints.read_meta(latest).get("run_options", {}))
+        checkpoints.check_same_run(run_dir, saved)
+    except checkpoints.CheckpointError as error:
+        _fail(parser, str(error))
     overrides = _explicit_fields(args)
     try:
         if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here
@@ -631,13 +676,16 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
             f"{run_dir}: its checkpoints changed while this resume was reading them "
             "(another run wrote there); run --resume again",
         )
-    kept = 0
+    kept, notes = 0, []
     if parallel.is_main_process():
-        kept = run_folder.truncate_metrics(run_dir / "metrics.jsonl", iteration)
-        run_folder.truncate_csv(run_dir / "metrics.csv", iteration)  # the CsvLogger's twin log
+        try:
+            kept, notes = run_folder.resume_logs(run_dir, iteration)
+        except checkpoints.CheckpointError as error:
+            _fail(parser, str(error))
     _say(
         f"resuming {run_dir} from {checkpoints.checkpoint_dir(run_dir) / str(iteration)}: "
-        f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept",
+        f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept"
+        + "".join(f"; {note}" for note in notes),
         flush=True,
     )
     return cfg, None, run_dir, state
@@ -653,6 +701,14 @@ def _report_nonfinite(error: Exception, run_dir: pathlib.Path, prog: str = PROG)
     )
     _say(f"{prog}: error: {error}\n{where}", file=sys.stderr, flush=True)
     return 3
+
+
+def _report_failure(line: str, run_dir: Optional[pathlib.Path], prog: str, status: int) -> int:
+    """``prog: error: LINE; last good checkpoint ...`` on stderr; returns ``status``."""
+    steps = list_checkpoints(run_dir) if run_dir is not None else []
+    where = f"; last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}" if steps else ""
+    _say(f"{prog}: error: {line}{where}", file=sys.stderr, flush=True)
+    return status
 
 
 if __name__ == "__main__":

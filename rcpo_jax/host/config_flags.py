@@ -18,7 +18,8 @@ from rcpo_jax.host.flags import on_off, parse_float, parse_int
 # fmt: off
 FIELD_GROUPS = (
     ("environment and run", ("env", "cost", "env_kwargs", "num_timesteps", "num_envs", "episode_length",
-                             "action_repeat", "stagger_episodes", "physics_impl", "seed")),
+                             "action_repeat", "stagger_episodes", "physics_impl", "seed",
+                             "max_nonfinite_resets")),
     ("constraint and multiplier", ("cost_limit", "constraint", "constraint_estimator", "lambda_update", "lambda_lr",
                                    "lambda_init", "lambda_max", "learn_lambda", "multiplier_init", "gap_decay",
                                    "pid_kp", "pid_kd", "pid_smoothing", "bounded_penalty")),

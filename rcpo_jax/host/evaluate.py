@@ -10,7 +10,9 @@ prints the numbers and writes ``RUN_DIR/eval.json``.
 from __future__ import annotations
 
 import argparse
+import errno
 import json
+import os
 import pathlib
 import sys
 from typing import Any, Dict, List, Optional
@@ -19,7 +21,13 @@ import jax
 
 from rcpo_jax.core.evaluate import evaluate_policy
 from rcpo_jax.host.checkpoints import load_policy
-from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, positive_int
+from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, int_in_range
+from rcpo_jax.host.hooks import file_system_error
+
+MAX_EPISODES = 1_000_000
+"""Most episodes one evaluation takes: they run at once, vmapped, so each is memory on the device."""
+MAX_EPISODE_LENGTH = 2**31 - 1
+"""Longest ``--episode-length``: the step counter is an int32 on the device."""
 
 
 def format_report(result: Dict[str, Any]) -> str:
@@ -47,7 +55,11 @@ def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
         "run_dir", metavar="RUN_DIR", type=pathlib.Path, help="a run folder written by rcpo-train (its checkpoints/)"
     )
     parser.add_argument(
-        "--episodes", type=positive_int, default=100, metavar="N", help="episodes, vmapped (default: 100)"
+        "--episodes",
+        type=int_in_range(1, MAX_EPISODES, f"an integer in [1, {MAX_EPISODES}]"),
+        default=100,
+        metavar="N",
+        help=f"episodes, vmapped: at most {MAX_EPISODES} (default: 100)",
     )
     parser.add_argument(
         "--seed", type=int_at_least(0), default=0, metavar="N", help="PRNG seed of the resets (default: 0)"
@@ -65,18 +77,41 @@ def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
         help="alpha to judge against (default: the run's)",
     )
     parser.add_argument(
-        "--episode-length", type=positive_int, metavar="N", help="steps per episode (default: the run's)"
+        "--episode-length",
+        type=int_in_range(1, MAX_EPISODE_LENGTH, f"an integer in [1, 2**31 - 1 = {MAX_EPISODE_LENGTH}]"),
+        metavar="N",
+        help="steps per episode (default: the run's)",
     )
     parser.add_argument("--out", type=pathlib.Path, metavar="FILE", help="JSON output (default: RUN_DIR/eval.json)")
     return parser
 
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
-    """``rcpo-eval``: returns the exit status (0; 1 if the run cannot be read; 2 for bad flags)."""
+    """``rcpo-eval``: returns the exit status (0; 1 if the run cannot be read or the result
+    cannot be written; 2 for bad flags; 130 / 143 on SIGINT / SIGTERM). Every failure is one
+    line on stderr."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
+    out = args.out or args.run_dir / "eval.json"
+    try:
+        return _evaluate(args, out)
+    except KeyboardInterrupt:
+        print(f"{prog}: interrupted by SIGINT; nothing written", file=sys.stderr)
+        return 130
+    except Exception as error:
+        line = file_system_error(error)
+        if line is None:
+            raise
+        print(f"{prog}: error: {line}", file=sys.stderr)
+        return 1
+
+
+def _evaluate(args: argparse.Namespace, out: pathlib.Path) -> int:
+    writable = out if out.exists() else out.parent
+    if not os.access(writable, os.W_OK):  # said before the evaluation, not after it
+        raise PermissionError(errno.EACCES, "not writable (a read-only folder or no permission)", str(writable))
     try:
         cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
     except (RuntimeError, FileNotFoundError, ValueError) as error:
@@ -92,10 +127,16 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
     )
     result["policy"] = "stochastic" if args.stochastic else "deterministic"
     result["seed"] = args.seed
+    text = json.dumps(result, indent=2) + "\n"
+    tmp = out.with_name(out.name + ".tmp")
+    try:  # whole or not at all: a full disk leaves no half-written eval.json
+        tmp.write_text(text)
+        os.replace(tmp, out)
+    except OSError:
+        tmp.unlink(missing_ok=True)
+        raise
     print(f"{args.run_dir}: {cfg.env}/{cfg.cost}, {result['policy']} policy")
     print(format_report(result))
-    out = args.out or args.run_dir / "eval.json"
-    out.write_text(json.dumps(result, indent=2) + "\n")
     print(f"written: {out}")
     return 0
 

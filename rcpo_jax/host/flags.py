@@ -89,6 +89,19 @@ def int_at_least(minimum: int, allowed: Optional[str] = None) -> Callable[[str],
 positive_int = int_at_least(1, "a positive integer")
 
 
+def int_in_range(minimum: int, maximum: int, allowed: str) -> Callable[[str], int]:
+    """``parse_int`` of a value in ``[minimum, maximum]``; ``allowed`` words the range in the error."""
+    at_least = int_at_least(minimum, allowed)
+
+    def parse(text: str) -> int:
+        value = at_least(text)
+        if value > maximum:
+            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
+        return value
+
+    return parse
+
+
 def parse_float(text: str) -> float:
     """A number (``3e-4``, ``inf`` too: the range is the config's to check)."""
     try:

@@ -4,8 +4,13 @@ from here, so none of them imports the runner or the trainer."""
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import errno
+import os
 import pathlib
+import signal
+import threading
 from typing import Any, Dict, List, Optional
 
 from rcpo_jax.core.config import RCPOConfig
@@ -15,10 +20,86 @@ Row = Dict[str, Any]
 ``steps_this_run`` and ``wall_time``."""
 
 
+FILE_SYSTEM_ERRNOS = tuple(
+    getattr(errno, name)
+    for name in ("ENOSPC", "EDQUOT", "EROFS", "EFBIG", "EACCES", "EPERM", "EIO")
+    if hasattr(errno, name)
+)
+"""The errors a file system gives a run that cannot write (full, read-only, size-limited,
+forbidden, failing): ``file_system_error`` makes each one line."""
+
+
+def file_system_error(error: BaseException) -> Optional[str]:
+    """One line for ``error`` if a ``FILE_SYSTEM_ERRNOS`` error caused it (it, or one along its
+    chain of causes: orbax and tensorstore wrap them, some only in their message), else
+    ``None``: ``cannot write PATH: REASON (ENAME)``."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        if isinstance(error, OSError) and error.errno in FILE_SYSTEM_ERRNOS:
+            name = errno.errorcode.get(error.errno, "")
+            path = error.filename if error.filename is not None else "the run folder"
+            return f"cannot write {path}: {error.strerror} ({name})"
+        text = str(error)
+        for code in FILE_SYSTEM_ERRNOS:
+            if os.strerror(code) in text:
+                return f"{type(error).__name__}: {' '.join(text.split())[:300]} ({errno.errorcode.get(code, '')})"
+        error = error.__cause__ or error.__context__
+    return None
+
+
 class NonFiniteError(RuntimeError):
     """Training produced a non-finite value in a guarded part of an update (a loss, parameters,
     an optimizer state, lambda, the normaliser, ...: ``core.guard.GUARDED_NAMES``); the message
     names which."""
+
+
+class RunInterrupted(Exception):
+    """SIGINT or SIGTERM stopped the run at a safe point (between chunks, nothing half-written);
+    ``signum`` is the signal, ``iteration`` the last iteration done (None: before the first)."""
+
+    def __init__(self, signum: int, iteration: Optional[int] = None):
+        super().__init__(f"interrupted by {signal.Signals(signum).name}")
+        self.signum, self.iteration = signum, iteration
+
+    @property
+    def exit_status(self) -> int:
+        """128 + the signal number, as a shell reports a process killed by it (130, 143)."""
+        return 128 + self.signum
+
+
+_stop: Dict[str, Optional[int]] = {"signum": None}
+
+
+def stop_requested() -> Optional[int]:
+    """The signal that asked the run to stop (``stop_on_signals``), or ``None``."""
+    return _stop["signum"]
+
+
+@contextlib.contextmanager
+def stop_on_signals(signums=(signal.SIGINT, signal.SIGTERM)):
+    """While active, the first SIGINT or SIGTERM only asks the run to stop (``stop_requested``):
+    the host loop stops at its next safe point, after the chunk's logs and a checkpoint
+    (``runner.run_training``, ``CheckpointHook``), rather than wherever the signal lands (a
+    save, a log line). A second one raises ``RunInterrupted`` at once. Outside the main thread,
+    where Python cannot take signals, it does nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum, frame):
+        if _stop["signum"] is not None:
+            raise RunInterrupted(signum)
+        _stop["signum"] = signum
+
+    previous = {signum: signal.signal(signum, handler) for signum in signums}
+    _stop["signum"] = None
+    try:
+        yield
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
+        _stop["signum"] = None
 
 
 @dataclasses.dataclass

@@ -19,6 +19,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
 import shutil
 import sys
 import time
@@ -30,7 +31,7 @@ import numpy as np
 from tqdm.auto import tqdm
 
 from rcpo_jax.core.lagrange import describe_reach
-from rcpo_jax.core.guard import GUARDED_NAMES
+from rcpo_jax.core.guard import ENV_NONFINITE_METRICS, GUARDED_NAMES
 from rcpo_jax.host.cpu import trainer_deadlock_warning
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 from rcpo_jax.host.results import ordered_columns
@@ -58,7 +59,7 @@ TAG_GROUPS: Mapping[str, str] = MappingProxyType(
         },
         **{name: "lr" for name in ("lambda_lr", "actor_lr", "critic_lr")},
         **{name: "loss" for name in ("entropy", "approx_kl", "clip_fraction", "actor_loss", "critic_loss")},
-        **{name: "health" for name in ("actor_param_norm", "update_ok", "nonfinite_env_resets") + GUARDED_NAMES},
+        **{name: "health" for name in ("actor_param_norm", "update_ok", *ENV_NONFINITE_METRICS) + GUARDED_NAMES},
         **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
     }
 )
@@ -311,6 +312,41 @@ def config_markdown(cfg) -> str:
     return "\n".join(lines)
 
 
+class EventWriter:
+    """A TensorBoard event file in ``logdir``, written in the calling thread: a failed write
+    (a full disk, a file-size limit) raises there and stops the run. tensorboardX's
+    ``SummaryWriter`` writes from a thread of its own, which dies on such an error and leaves
+    the next ``add_scalar`` blocked for ever on its full queue."""
+
+    def __init__(self, logdir):
+        from tensorboardX.event_file_writer import EventsWriter  # optional dependency: tensorboardX
+        from tensorboardX.record_writer import directory_check
+
+        directory_check(str(logdir))
+        self._events = EventsWriter(os.path.join(str(logdir), "events"))
+
+    def _write(self, summary, step: int) -> None:
+        from tensorboardX.proto import event_pb2
+
+        self._events.write_event(event_pb2.Event(summary=summary, wall_time=time.time(), step=int(step)))
+
+    def add_scalar(self, tag: str, value: float, step: int) -> None:
+        from tensorboardX.summary import scalar
+
+        self._write(scalar(tag, value), step)
+
+    def add_text(self, tag: str, text: str, step: int) -> None:
+        from tensorboardX.summary import text as text_summary
+
+        self._write(text_summary(tag, text), step)
+
+    def flush(self) -> None:
+        self._events.flush()
+
+    def close(self) -> None:
+        self._events.close()
+
+
 class TensorBoardLogger(Hook):
     """TensorBoard event files in ``run_dir/tensorboard``: every metric of every iteration
     against env steps (``rcpo/``, ``lr/``, ``loss/``, ``health/``, ``time/`` tags), env steps/s
@@ -326,9 +362,7 @@ class TensorBoardLogger(Hook):
         self._last_steps = 0.0
 
     def on_start(self, ctx, state):
-        from tensorboardX import SummaryWriter  # optional dependency: tensorboardX
-
-        self.writer = SummaryWriter(logdir=str(ctx.run_dir / self.subdir), flush_secs=30)
+        self.writer = EventWriter(ctx.run_dir / self.subdir)
         self._last_wall, self._last_steps = 0.0, 0.0
         self.writer.add_text("config", config_markdown(ctx.cfg), 0)
         config_path = ctx.run_dir / "config.json"
@@ -356,11 +390,11 @@ class TensorBoardLogger(Hook):
         self._close()
 
     def on_failure(self, ctx, error):
-        if self.writer is not None:
+        if self.writer is not None and not isinstance(error, OSError):  # a failed write would fail again
             self.writer.add_text("failure", f"{type(error).__name__}: {error}", 0)
         self._close()
 
     def _close(self):
-        if self.writer is not None:
-            self.writer.close()
-            self.writer = None
+        writer, self.writer = self.writer, None
+        if writer is not None:
+            writer.close()

@@ -47,10 +47,28 @@ def ordered_columns(names: Iterable[str]) -> List[str]:
 
 def read_jsonl(path: pathlib.Path) -> List[Row]:
     """The rows of a ``metrics.jsonl`` file, or of a gzipped one (``.gz``: how ``results/``
-    archives them); ``None`` stays ``None``."""
+    archives them); ``None`` stays ``None``. A torn last line (no newline: being written) is
+    left out; any other line that is not a JSON object raises ``MetricsUnreadable``."""
     path = pathlib.Path(path)
     with gzip.open(path, "rt") if path.suffix == ".gz" else open(path) as f:
-        return [json.loads(line) for line in f if line.strip()]
+        lines = [(number, line) for number, line in enumerate(f, 1) if line.strip()]
+    rows = []
+    for index, (number, line) in enumerate(lines):
+        try:
+            row = json.loads(line)
+            if not isinstance(row, dict):
+                raise ValueError(f"a JSON {type(row).__name__}, not an object")
+        except ValueError as error:
+            if index == len(lines) - 1 and not line.endswith("\n"):
+                break  # the last line of a run writing it now (or killed mid-write): not a row yet
+            raise MetricsUnreadable(f"{path}: line {number} is not a metrics row ({error})") from None
+        rows.append(row)
+    return rows
+
+
+class MetricsUnreadable(ValueError):
+    """A line of a metrics log is not a JSON row (garbled, or not such a log); the message names
+    the file and the line."""
 
 
 def rows_to_arrays(rows: Sequence[Row]) -> Dict[str, np.ndarray]:

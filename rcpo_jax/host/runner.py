@@ -27,10 +27,10 @@ import numpy as np
 
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig
-from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX
+from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX, env_nonfinite_failure
 from rcpo_jax.core.train import Trainer, make_trainer
 from rcpo_jax.host.checkpoints import save_member_checkpoints
-from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext
+from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext, RunInterrupted, stop_requested
 from rcpo_jax.host.logs import CsvLogger, JsonlLogger, TensorBoardLogger, make_progress
 from rcpo_jax.host.plots import PlotOnEnd, plot_sweep
 from rcpo_jax.host.sweep import (
@@ -82,6 +82,21 @@ def first_nonfinite(rows: Sequence[Row]) -> Optional[Tuple[List[str], Row]]:
         bad = [name[len(NONFINITE_PREFIX) :] for name in GUARDED_NAMES if row.get(name)]
         if bad:
             return bad, row
+    return None
+
+
+def first_failure(rows: Sequence[Row], cfg: Optional[RCPOConfig] = None) -> Optional[Tuple[str, Row]]:
+    """``(what failed, row)`` of the first row that fails the run: the guard's flags fired
+    (``first_nonfinite``), or, with ``cfg``, its env returned a non-finite reward or cost or
+    diverged in too many steps (``guard.env_nonfinite_failure``); ``None`` if none does."""
+    for row in rows:
+        found = first_nonfinite([row])
+        if found:
+            return f"non-finite {', '.join(found[0])} at update {int(row['iteration'])}", row
+        if cfg is not None:
+            reason = env_nonfinite_failure(row, cfg.env, cfg.env_steps_per_iteration, cfg.max_nonfinite_resets)
+            if reason:
+                return reason, row
     return None
 
 
@@ -142,10 +157,13 @@ def _member_rows(
 
 
 def record_failures(
-    member_rows: Sequence[Sequence[Row]], failures: List[Optional[str]], members: Optional[Sequence[str]] = None
+    member_rows: Sequence[Sequence[Row]],
+    failures: List[Optional[str]],
+    members: Optional[Sequence[str]] = None,
+    cfg: Optional[RCPOConfig] = None,
 ) -> None:
-    """Records each member's first non-finite update in ``failures`` (``"non-finite NAMES at
-    update K"``, ``None`` while finite).
+    """Records each member's first failing update (``first_failure``; with ``cfg`` the env's
+    non-finite rewards and costs count too) in ``failures`` (``None`` while it trains on).
 
     Raises:
       NonFiniteError once every member has failed (the message names the update, and for a
@@ -153,18 +171,16 @@ def record_failures(
     """
     first = None
     for index, rows in enumerate(member_rows):
-        found = first_nonfinite(rows)
+        found = first_failure(rows, cfg)
         if found and failures[index] is None:
-            bad, row = found
-            failures[index] = f"non-finite {', '.join(bad)} at update {int(row['iteration'])}"
-            first = first or (bad, row)
+            failures[index] = found[0]
+            first = first or found
     if first is None or not all(failures):
         return
-    bad, row = first
+    reason, row = first
     where = "" if members is None else f" (every member has failed: {', '.join(members)})"
     raise NonFiniteError(
-        f"non-finite {', '.join(bad)} at update {int(row['iteration'])} "
-        f"(env step {int(row['env_steps'])}){where}; training stopped, the state and checkpoints "
+        f"{reason} (env step {int(row['env_steps'])}){where}; training stopped, the state and checkpoints "
         "of the last good update are kept"
     )
 
@@ -296,6 +312,8 @@ def run_training(
         chunk = chunk_length(max(remaining, 1), log_every)
     step = trainer.train_step if members is None else jax.vmap(trainer.train_step)
 
+    if stop_requested() is not None:
+        raise RunInterrupted(stop_requested(), first_iteration)
     for hook in hooks:
         hook.on_start(ctx, state)
     compiled, ctx.compile_seconds = compile_chunk(step, state, chunk, trainer)
@@ -305,6 +323,8 @@ def run_training(
     last_rows: List[Row] = []
     tail = TailCosts.of_run(cfg.num_iterations)
     try:
+        if stop_requested() is not None:  # during the compile
+            raise RunInterrupted(stop_requested(), first_iteration)
         pending = None
         for index in range(num_chunks):
             state, metrics = compiled(state) if pending is None else pending
@@ -315,14 +335,19 @@ def run_training(
             metrics = jax.tree.map(parallel.host_value, metrics)
             ctx.train_seconds = time.perf_counter() - timed_start
             member_rows = _member_rows(metrics, cfg, first_iteration, ctx.train_seconds, members)
-            record_failures(member_rows, ctx.failures, members)
+            record_failures(member_rows, ctx.failures, members, cfg)
             last_rows = [rows[-1] for rows in member_rows]
             tail.add(member_rows[0])
             for hook in hooks:
                 hook.on_chunk(ctx, None if overlap else state, member_rows[0] if members is None else member_rows)
-    except Exception as error:
+            if stop_requested() is not None:  # the safe point: this chunk is logged and saved
+                raise RunInterrupted(stop_requested(), int(last_rows[0]["iteration"]))
+    except BaseException as error:  # an interrupt too: every hook closes what it holds
         for hook in hooks:
-            hook.on_failure(ctx, error)
+            try:
+                hook.on_failure(ctx, error)
+            except Exception:  # noqa: BLE001 - e.g. a full disk fails its close too: report the first error
+                pass
         raise
     summary = _summary(cfg, ctx, last_rows, tail, time.perf_counter() - start, members)
     if main:
