@@ -301,7 +301,8 @@ def test_sigint_stops_at_a_safe_point_with_one_line_and_status_130(tmp_path):
         (["--env", "inf_reward_bandit", "--cost", "square", *SIZES], "env 'inf_reward_bandit' returned a non-finite"),
         (
             ["--env", "mars_rover", "--cost", "crater", "--env-kwargs", '{"step_reward": 1e39}', "--num-envs", "8",
-             "--batch-size", "8", "--num-minibatches", "1", "--unroll-length", "4", "--episode-length", "20"],
+             "--batch-size", "8", "--num-minibatches", "1", "--unroll-length", "4", "--episode-length", "20",
+             "--lambda-lr", "0.001"],
             "env 'mars_rover' returned a non-finite (NaN, inf or float32-overflowing) reward",
         ),
     ],
@@ -355,19 +356,19 @@ def test_a_file_size_limit_ends_the_run_with_one_line_not_a_hang(tmp_path, tenso
 
 
 @pytest.mark.slow
-def test_a_full_disk_during_a_metrics_write_is_one_line(finished_run, tmp_path):
+def test_a_full_disk_during_a_write_is_one_line(finished_run, tmp_path):
+    """``summary.json`` on ``/dev/full`` (every write ENOSPC): fails on a traceback or another
+    status; the checkpoints saved before stay restorable."""
     run_dir = tmp_path / "run"
     shutil.copytree(finished_run, run_dir)
     shutil.rmtree(checkpoints.checkpoint_dir(run_dir) / "4")
-    code, out, err = _launch("train", "--resume", str(run_dir), "--quiet", "--num-timesteps", "64")
-    assert code == 0, err
-    shutil.rmtree(checkpoints.checkpoint_dir(run_dir) / "4")
-    (run_dir / "metrics.csv").unlink()
-    os.symlink("/dev/full", run_dir / "metrics.csv")
+    (run_dir / "summary.json").unlink()
+    os.symlink("/dev/full", run_dir / "summary.json")
     code, out, err = _launch("train", "--resume", str(run_dir), "--quiet")
     assert code == 1, (out, err)
     assert "No space left on device (ENOSPC)" in _one_line(err)
-    assert checkpoints.list_checkpoints(run_dir) == [1, 2, 3]
+    assert checkpoints.list_checkpoints(run_dir)[:3] == [1, 2, 3]
+    checkpoints.restore(run_dir, 3)
 
 
 @pytest.mark.slow

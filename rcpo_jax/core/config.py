@@ -105,7 +105,7 @@ class RCPOConfig:
     stagger_episodes: bool = True
     """Start each env's first episode at a random point of its time limit (envs out of phase)."""
     max_nonfinite_resets: float = 0.01
-    """Fraction in [0, 1] of an iteration's env steps that may reset for diverged physics; more fails the run."""
+    """Share in [0, 1] of an iteration's env steps that may reset for diverged physics; more fails."""
     unroll_length: int = 5
     """Agent steps per rollout segment, a positive integer."""
     batch_size: int = 2048

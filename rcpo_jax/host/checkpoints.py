@@ -27,6 +27,8 @@ import json
 import math
 import pathlib
 import shutil
+import sys
+import threading
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import jax
@@ -355,16 +357,33 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
         )[STATE_ITEM]
         state = _with_empty(target, restored)
     except Exception as error:  # orbax/tensorstore raise many types for damaged files
+        _quiet_late_reads()
         raise CheckpointError(
             f"checkpoint {path} is damaged or truncated and cannot be restored "
             f"({type(error).__name__}: {_first_line(error)})"
         ) from None
+    finally:
+        checkpointer.close()
     if int(parallel.host_value(state.iteration)) != meta["iteration"]:
         raise CheckpointError(
             f"checkpoint {path}: its state is at iteration "
             f"{int(state.iteration)}, its metadata says {meta['iteration']}"
         )
     return cfg, state
+
+
+def _quiet_late_reads() -> None:
+    """After a failed restore, tensorstore finishes the reads still pending and hands each
+    result to orbax's event loop, closed by then: each prints "RuntimeError: Event loop is
+    closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) after the one-line
+    error. Those, and only those, are silenced from now on."""
+
+    def closed_loop(exc) -> bool:
+        return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+
+    unraisable, in_thread = sys.unraisablehook, threading.excepthook
+    sys.unraisablehook = lambda args: None if closed_loop(args.exc_value) else unraisable(args)
+    threading.excepthook = lambda args: None if closed_loop(args.exc_value) else in_thread(args)
 
 
 def _first_line(error: Exception) -> str:
