@@ -351,19 +351,23 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
         target = abstract_state(trainer)
     _check_structure(path, meta.get("leaves", []), leaf_specs(target))
     checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    hooks = sys.unraisablehook, threading.excepthook
+    _quiet_late_reads()  # before the reads start: a failing one wakes the others' callbacks at once
     try:
         restored = checkpointer.restore(
             path.absolute(), args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))})
         )[STATE_ITEM]
         state = _with_empty(target, restored)
     except Exception as error:  # orbax/tensorstore raise many types for damaged files
-        _quiet_late_reads()
+        hooks = None  # the late reads go on after this: keep them quiet
         raise CheckpointError(
             f"checkpoint {path} is damaged or truncated and cannot be restored "
             f"({type(error).__name__}: {_first_line(error)})"
         ) from None
     finally:
         checkpointer.close()
+        if hooks is not None:
+            sys.unraisablehook, threading.excepthook = hooks
     if int(parallel.host_value(state.iteration)) != meta["iteration"]:
         raise CheckpointError(
             f"checkpoint {path}: its state is at iteration "
@@ -375,8 +379,8 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
 def _quiet_late_reads() -> None:
     """After a failed restore, tensorstore finishes the reads still pending and hands each
     result to orbax's event loop, closed by then: each prints "RuntimeError: Event loop is
-    closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) after the one-line
-    error. Those, and only those, are silenced from now on."""
+    closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) beside the one-line
+    error. Those, and only those, are silenced (``_restore_from`` keeps it after a failure)."""
 
     def closed_loop(exc) -> bool:
         return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
