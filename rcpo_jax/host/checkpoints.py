@@ -27,6 +27,8 @@ import json
 import math
 import pathlib
 import shutil
+import sys
+import threading
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import jax
@@ -39,7 +41,7 @@ from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
 from rcpo_jax.core.train import make_trainer
 from rcpo_jax.core.types import state_field
-from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext
+from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, stop_requested
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
@@ -330,6 +332,11 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
     import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
 
     meta = read_meta(path)
+    if str(meta.get("iteration")) != path.name:
+        raise CheckpointError(
+            f"checkpoint {path}: its metadata says iteration {meta.get('iteration')!r}, not {path.name} "
+            f"(a renamed or copied folder?); name it {meta.get('iteration')} or move it away"
+        )
     try:
         cfg = RCPOConfig.from_dict(meta["config"])
     except (KeyError, TypeError, ValueError) as error:
@@ -344,22 +351,43 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
         target = abstract_state(trainer)
     _check_structure(path, meta.get("leaves", []), leaf_specs(target))
     checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
+    hooks = sys.unraisablehook, threading.excepthook
+    _quiet_late_reads()  # before the reads start: a failing one wakes the others' callbacks at once
     try:
         restored = checkpointer.restore(
             path.absolute(), args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))})
         )[STATE_ITEM]
         state = _with_empty(target, restored)
     except Exception as error:  # orbax/tensorstore raise many types for damaged files
+        hooks = None  # the late reads go on after this: keep them quiet
         raise CheckpointError(
             f"checkpoint {path} is damaged or truncated and cannot be restored "
             f"({type(error).__name__}: {_first_line(error)})"
         ) from None
+    finally:
+        checkpointer.close()
+        if hooks is not None:
+            sys.unraisablehook, threading.excepthook = hooks
     if int(parallel.host_value(state.iteration)) != meta["iteration"]:
         raise CheckpointError(
             f"checkpoint {path}: its state is at iteration "
             f"{int(state.iteration)}, its metadata says {meta['iteration']}"
         )
     return cfg, state
+
+
+def _quiet_late_reads() -> None:
+    """After a failed restore, tensorstore finishes the reads still pending and hands each
+    result to orbax's event loop, closed by then: each prints "RuntimeError: Event loop is
+    closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) beside the one-line
+    error. Those, and only those, are silenced (``_restore_from`` keeps it after a failure)."""
+
+    def closed_loop(exc) -> bool:
+        return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
+
+    unraisable, in_thread = sys.unraisablehook, threading.excepthook
+    sys.unraisablehook = lambda args: None if closed_loop(args.exc_value) else unraisable(args)
+    threading.excepthook = lambda args: None if closed_loop(args.exc_value) else in_thread(args)
 
 
 def _first_line(error: Exception) -> str:
@@ -432,10 +460,45 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
     return candidate
 
 
+def check_same_run(run_dir, cfg: RCPOConfig) -> None:
+    """Raises ``CheckpointError`` unless every checkpoint of ``run_dir`` and its ``config.json``
+    hold ``cfg`` (up to ``RESUMABLE_FIELDS``): checkpoints copied from another run, or a folder
+    of two runs, would mix their logs and states."""
+    run_dir = pathlib.Path(run_dir)
+    same = lambda values: {k: v for k, v in values.items() if k not in RESUMABLE_FIELDS}  # noqa: E731
+    mine = same(cfg.to_dict())
+    sources = [(checkpoint_dir(run_dir) / str(step), None) for step in list_checkpoints(run_dir)]
+    sources.append((run_dir / "config.json", run_dir / "config.json"))
+    for where, config_file in sources:
+        if config_file is None:
+            values = read_meta(where).get("config", {})
+        elif not config_file.exists():
+            continue
+        else:
+            try:
+                values = json.loads(config_file.read_text())
+            except (OSError, ValueError) as error:
+                raise CheckpointError(f"{config_file}: unreadable ({error}); it should hold the run's config") from None
+        try:
+            theirs = same(RCPOConfig.from_dict(values).to_dict())
+        except (TypeError, ValueError) as error:
+            raise CheckpointError(f"{where}: invalid config ({error})") from None
+        differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
+        if differ:
+            shown = ", ".join(
+                f"{k} ({theirs.get(k)!r} there, {mine.get(k)!r} in the latest checkpoint)" for k in differ[:4]
+            )
+            raise CheckpointError(
+                f"{run_dir}: {where} belongs to another run ({shown}); a resume would mix the two. "
+                "Move the other run's files away"
+            )
+
+
 class CheckpointHook(Hook):
     """Saves the state at the first chunk end at or after every multiple of ``every`` iterations
-    (0: only at the end) and at the end of the run, keeping the last ``keep``. Each checkpoint
-    records ``every``, ``keep`` and ``log_every`` (if given) as its ``run_options``.
+    (0: only at the end), at the end of the run, and at the chunk end where a signal stopped it
+    (``hooks.stop_on_signals``), keeping the last ``keep``. Each checkpoint records ``every``,
+    ``keep``, ``log_every`` (if given) and the other ``run_options`` given, for ``--resume``.
 
     A chunk whose metrics flag a non-finite update never reaches ``on_chunk`` (the runner raises
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
@@ -443,7 +506,13 @@ class CheckpointHook(Hook):
 
     all_processes = True  # a save of a multi-process state is collective (docs/performance.md)
 
-    def __init__(self, every: int, keep: int = 3, log_every: Optional[int] = None):
+    def __init__(
+        self,
+        every: int,
+        keep: int = 3,
+        log_every: Optional[int] = None,
+        run_options: Optional[Mapping[str, Any]] = None,
+    ):
         if every < 0:
             raise ValueError(f"checkpoint_every: must be >= 0, got {every}")
         if keep < 1:
@@ -452,6 +521,7 @@ class CheckpointHook(Hook):
         self.run_options = {"checkpoint_every": every, "keep_checkpoints": keep}
         if log_every is not None:
             self.run_options["log_every"] = log_every
+        self.run_options.update(run_options or {})
         self.manager = None
         self.last_saved: Optional[int] = None
         self.saved: List[int] = []
@@ -467,7 +537,8 @@ class CheckpointHook(Hook):
 
     def on_chunk(self, ctx: RunContext, state, rows) -> None:
         iteration = int(rows[-1]["iteration"])
-        if self.every and iteration // self.every > self.last_saved // self.every:
+        due = self.every and iteration // self.every > self.last_saved // self.every
+        if due or (stop_requested() is not None and iteration > self.last_saved):  # stopping: lose nothing
             self._save(ctx, state)
 
     def on_end(self, ctx: RunContext, state, summary) -> None:
