@@ -119,7 +119,7 @@ def test_every_shipped_preset_builds(name):
 
 
 # Fields whose default None means "off" or "the env/cost's registered default" (documented so).
-_NONE_MEANS_OFF_OR_REGISTERED = {"cost_limit", "constraint", "theta_max", "max_grad_norm"}
+_NONE_MEANS_OFF_OR_REGISTERED = {"cost_limit", "constraint", "theta_max", "max_grad_norm", "target_kl"}
 
 
 def test_every_field_has_a_docstring_and_a_concrete_default():

@@ -125,7 +125,7 @@ class RCPOConfig:
     policy_average_fraction: float = 0.0
     """Deploy the mean of the actor's parameters over this last fraction of iterations, in [0, 1)."""
     target_kl: Optional[float] = None
-    """KL-adaptive actor rate (rsl_rl's): shrunk when approx_kl > 2 x this, regrown below half, > 0."""
+    """KL-adaptive actor rate (rsl_rl's): shrunk while approx_kl > 2 x this, > 0; None: constant."""
     reward_scaling: float = 10.0
     """Factor on the penalized reward that the critic and the actor train on, > 0."""
     normalize_observations: bool = True

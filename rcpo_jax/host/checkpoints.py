@@ -48,6 +48,8 @@ CHECKPOINT_DIR = "checkpoints"
 FORMAT_VERSION = 3
 """Version of the checkpoint layout (metadata keys, ``TrainState`` structure, config fields)
 this code writes and reads; a checkpoint of any other version is refused (``read_meta``)."""
+WRITTEN_BY = {1: "< 1.0", 2: "1.0"}
+"""The releases that wrote each older format, for the refusal's remedy."""
 STATE_ITEM, META_ITEM = "state", "meta"
 _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)
@@ -261,7 +263,7 @@ def read_meta(path) -> Dict[str, Any]:
     if found != FORMAT_VERSION:
         older = not isinstance(found, int) or found < FORMAT_VERSION
         remedy = (
-            "retrain with this version, or resume and evaluate it with rcpo-jax < 1.0"
+            f"retrain with this version, or resume and evaluate it with rcpo-jax {WRITTEN_BY.get(found, '< 1.0')}"
             if older
             else "use the newer rcpo-jax that wrote it"
         )
