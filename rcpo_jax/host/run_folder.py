@@ -17,6 +17,7 @@ import socket
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 from rcpo_jax.host.checkpoints import CHECKPOINT_DIR, CheckpointError, checkpoint_dir, list_checkpoints
+from rcpo_jax.host.results import ordered_columns  # the CsvLogger's column order
 
 
 def truncate_metrics(path, iteration: int) -> int:
@@ -151,8 +152,6 @@ def resume_logs(run_dir, iteration: int) -> Tuple[int, List[str]]:
     if table.exists() or from_csv:
         short = [k for k in wanted if k not in from_csv]
         if short:
-            from rcpo_jax.host.results import ordered_columns  # the CsvLogger's column order
-
             header = _csv_header(table) or ordered_columns(rows[1])
             _write_csv_rows(table, header, [rows[k] for k in wanted])
             notes.append(f"{table.name}: rebuilt iterations {_spans(short)} from {jsonl.name}")
