@@ -371,6 +371,42 @@ def test_a_full_disk_during_a_write_is_one_line(finished_run, tmp_path):
     checkpoints.restore(run_dir, 3)
 
 
+def _mount_tmpfs(path: pathlib.Path, size_bytes: int) -> bool:
+    """A tmpfs of ``size_bytes`` at ``path`` (needs root and a kernel that allows it)."""
+    if os.geteuid() != 0 or shutil.which("mount") is None:
+        return False
+    done = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size_bytes}", "tmpfs", str(path)], capture_output=True)
+    return done.returncode == 0
+
+
+@pytest.mark.slow
+def test_a_full_disk_during_a_checkpoint_save_is_one_line_and_keeps_the_saved_ones(finished_run, tmp_path):
+    """The run folder on a small tmpfs with less room left than one checkpoint: the resumed run's
+    next orbax save hits ENOSPC. Fails on a traceback, another status or a damaged checkpoint 3."""
+    small = tmp_path / "small"
+    small.mkdir()
+    folder_bytes = sum(p.stat().st_size for p in finished_run.rglob("*") if p.is_file())
+    if not _mount_tmpfs(small, folder_bytes + (4 << 20)):
+        pytest.skip("needs root and a tmpfs mount")
+    try:
+        run_dir = small / "run"
+        shutil.copytree(finished_run, run_dir)
+        shutil.rmtree(checkpoints.checkpoint_dir(run_dir) / "4")
+        step_bytes = sum(p.stat().st_size for p in (checkpoints.checkpoint_dir(run_dir) / "3").rglob("*"))
+        stats = os.statvfs(small)
+        free = stats.f_bavail * stats.f_frsize
+        # leave a third of a checkpoint free: the metrics rows fit, the next save does not
+        (small / "filler").write_bytes(b"\0" * max(0, free - step_bytes // 3))
+        code, out, err = _launch("train", "--resume", str(run_dir), "--quiet")
+        assert code == 1, (out, err)
+        line = _one_line(err)
+        assert "(ENOSPC)" in line and "last good checkpoint" in line, line
+        assert checkpoints.list_checkpoints(run_dir)[:3] == [1, 2, 3]
+        checkpoints.restore(run_dir, 3)
+    finally:
+        subprocess.run(["umount", str(small)], check=False)
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes to read-only folders")
 def test_a_read_only_run_folder_is_one_line_for_each_command(finished_run, tmp_path):

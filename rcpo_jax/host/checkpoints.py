@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import importlib.metadata as md
 import json
+import logging
 import math
 import pathlib
 import shutil
@@ -41,7 +42,7 @@ from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
 from rcpo_jax.core.train import make_trainer
 from rcpo_jax.core.types import state_field
-from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, stop_requested
+from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, file_system_error, stop_requested
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
@@ -213,21 +214,38 @@ def save_checkpoint(manager, state, cfg: RCPOConfig, run_options: Optional[Mappi
         "run_options": dict(run_options or {}),
     }
     directory = pathlib.Path(manager.directory)
-    saved = manager.save(
-        iteration,
-        args=ocp.args.Composite(
-            **{
-                STATE_ITEM: ocp.args.StandardSave(_without_empty(state)),
-                META_ITEM: ocp.args.JsonSave(meta),
-            }
-        ),
-    )
+    hooks = sys.unraisablehook, threading.excepthook
+    _quiet_late_reads()  # a write that fails (a full disk) leaves tensorstore callbacks pending too
+    # orbax's writer threads log through absl, futures left unread through asyncio
+    write_logs = [logging.getLogger(name) for name in ("absl", "asyncio")]
+    for log in write_logs:
+        log.addFilter(_WRITE_ERROR_LOGS)
+    try:
+        saved = manager.save(
+            iteration,
+            args=ocp.args.Composite(
+                **{
+                    STATE_ITEM: ocp.args.StandardSave(_without_empty(state)),
+                    META_ITEM: ocp.args.JsonSave(meta),
+                }
+            ),
+        )
+        if saved:
+            manager.wait_until_finished()
+    except BaseException:
+        hooks = None  # the pending callbacks run after this: keep them quiet
+        _WRITE_ERROR_LOGS.after_failure = True
+        raise
+    finally:
+        if hooks is not None:
+            sys.unraisablehook, threading.excepthook = hooks
+            for log in write_logs:
+                log.removeFilter(_WRITE_ERROR_LOGS)
     if not saved:
         raise CheckpointError(
             f"checkpoint {directory / str(iteration)}: orbax skipped the save "
             f"(a checkpoint at or after iteration {iteration} exists already)"
         )
-    manager.wait_until_finished()
     if parallel.is_main_process():
         shutil.rmtree(directory / _TRASH, ignore_errors=True)  # pruned steps, already renamed away
     return directory / str(iteration)
@@ -378,11 +396,29 @@ def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOCon
     return cfg, state
 
 
+class _WriteErrorLogFilter(logging.Filter):
+    """Drops the tracebacks orbax's writer threads and their futures log when a write fails for a
+    file-system reason (``hooks.file_system_error``, however orbax wraps it): the save re-raises
+    it and the run reports it in one line naming the path."""
+
+    after_failure = False
+    """Set once a save failed: the run is ending with its one line, and orbax's threads, still
+    running at the interpreter's exit, log whatever fails next; every traceback is dropped then."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if not record.exc_info:
+            return True
+        return not (self.after_failure or file_system_error(record.exc_info[1]) is not None)
+
+
+_WRITE_ERROR_LOGS = _WriteErrorLogFilter()
+
+
 def _quiet_late_reads() -> None:
-    """After a failed restore, tensorstore finishes the reads still pending and hands each
-    result to orbax's event loop, closed by then: each prints "RuntimeError: Event loop is
-    closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) beside the one-line
-    error. Those, and only those, are silenced (``_restore_from`` keeps it after a failure)."""
+    """After a failed restore or save, tensorstore finishes the reads or writes still pending
+    and hands each result to orbax's event loop, closed by then: each prints "RuntimeError:
+    Event loop is closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) beside
+    the one-line error. Those, and only those, are silenced from then on."""
 
     def closed_loop(exc) -> bool:
         return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
