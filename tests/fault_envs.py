@@ -3,9 +3,14 @@ take them like built-in ones, and the launcher the suite runs as a real process:
 
     python tests/fault_envs.py train|eval|plot ARGS...
 
-registers the envs, then runs ``rcpo-train`` / ``rcpo-eval`` / ``rcpo-plot`` with ARGS.
+registers the envs, then runs ``rcpo-train`` / ``rcpo-eval`` / ``rcpo-plot`` with ARGS. With
+``FAULT_SIGNAL=SIGTERM`` (or another signal's name) in the environment, eval and plot send that
+signal to themselves as their work starts (``evaluate_policy``, ``plot_any``): a real signal at a
+known moment.
 """
 
+import os
+import signal
 import sys
 
 import jax.numpy as jnp
@@ -43,10 +48,30 @@ def main(argv) -> int:
     if command == "train":
         from rcpo_jax.host.cli import main as run
     elif command == "eval":
-        from rcpo_jax.host.evaluate import main as run
+        from rcpo_jax.host import evaluate as module
+
+        run = module.main
+        _signal_on_call(module, "evaluate_policy")
     else:
-        from rcpo_jax.host.plots import main as run
+        from rcpo_jax.host import plots as module
+
+        run = module.main
+        _signal_on_call(module, "plot_any")
     return run(args, prog=f"rcpo-{command}")
+
+
+def _signal_on_call(module, name: str) -> None:
+    """``module.name`` sends ``FAULT_SIGNAL`` to this process before it runs (when that is set)."""
+    signum = os.environ.get("FAULT_SIGNAL")
+    if not signum:
+        return
+    work = getattr(module, name)
+
+    def signalled(*args, **kwargs):
+        os.kill(os.getpid(), signal.Signals[signum])
+        return work(*args, **kwargs)
+
+    setattr(module, name, signalled)
 
 
 if __name__ == "__main__":

@@ -426,6 +426,38 @@ def test_load_policy_from_a_run_folder(straight_run):
     assert np.all(np.isfinite(sampler(obs, jax.random.PRNGKey(0))))
 
 
+def test_a_failed_save_quiets_only_checkpoint_io_tracebacks_afterwards(straight_run, tmp_path, monkeypatch):
+    """After a save fails (a full disk), the tracebacks orbax's threads log later are dropped, but a
+    library or notebook process keeps every other logged traceback."""
+    import errno
+    import logging
+
+    _, cfg, state = straight_run
+    manager = checkpoints.open_manager(tmp_path / "run", keep=2)
+
+    def full_disk(*args, **kwargs):
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "run"))
+
+    monkeypatch.setattr(manager, "save", full_disk)
+    monkeypatch.setattr(checkpoints._WRITE_ERROR_LOGS, "after_failure", False)
+    with pytest.raises(OSError):
+        checkpoints.save_checkpoint(manager, state, cfg)
+    log = logging.getLogger("absl")
+    try:
+        assert checkpoints._WRITE_ERROR_LOGS.after_failure
+
+        def record(error, pathname):
+            return logging.LogRecord("absl", logging.ERROR, pathname, 1, "failed", None, (type(error), error, None))
+
+        users = record(ValueError("a user's own error"), "/home/user/notebook.py")
+        assert all(f.filter(users) for f in log.filters)
+        orbax_thread = record(RuntimeError("late write"), "/site-packages/orbax/checkpoint/async_utils.py")
+        assert not all(f.filter(orbax_thread) for f in log.filters)
+    finally:
+        log.removeFilter(checkpoints._WRITE_ERROR_LOGS)
+        logging.getLogger("asyncio").removeFilter(checkpoints._WRITE_ERROR_LOGS)
+
+
 def test_the_lock_is_on_the_folder_so_deleting_its_file_does_not_free_it(tmp_path):
     """Released, the lock deletes its file; while held, deleting (or replacing) run.lock does
     not free the folder: the flock is on the folder itself, so two runs can never write there

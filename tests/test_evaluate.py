@@ -129,7 +129,7 @@ def test_trained_bandit_policy_evaluates_to_its_greedy_action():
 
 
 def test_bad_arguments_are_refused():
-    with pytest.raises(ValueError, match="num_episodes: must be a positive integer"):
+    with pytest.raises(ValueError, match=r"num_episodes: must be an integer in \[1, "):
         evaluator.make_evaluator(bandit_config(), constant(0.1), 0)
     with pytest.raises(SystemExit):
         evaluate.main(["/nonexistent-run", "--episodes", "0"])
@@ -156,7 +156,7 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
     assert result["constraint_mean"] == pytest.approx(result["reward_mean"] ** 2, rel=1e-5)
     assert result["violation_rate"] == (1.0 if result["constraint_mean"] > 0 else 0.0)
     assert evaluate.main([str(tmp_path), "--episodes", "4"]) == 1  # a folder without checkpoints
-    assert "evaluate:" in capsys.readouterr().err
+    assert "rcpo-eval: error: no checkpoint in " in capsys.readouterr().err
 
 
 def test_module_runs_as_a_command_without_the_double_import_warning():

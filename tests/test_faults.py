@@ -13,9 +13,11 @@ import subprocess
 import sys
 import tracemalloc
 
+import jax
 import pytest
 
 import tiny_bandit
+from rcpo_jax.core.evaluate import evaluate_policy
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.host import checkpoints, cli, run_folder
 from rcpo_jax.host.hooks import file_system_error
@@ -233,6 +235,11 @@ def test_evaluate_bounds_its_counts(capsys):
             evaluate.build_parser().parse_args(["run", flag, value])
         assert stop.value.code == 2
         assert "must be an integer in [1, " in capsys.readouterr().err
+    cfg = RCPOConfig(env="bandit", cost="square")
+    for field, kwargs in (("num_episodes", {"num_episodes": 10**11}), ("episode_length", {"episode_length": 2**31})):
+        arguments = {"num_episodes": 4, **kwargs}
+        with pytest.raises(ValueError, match=rf"{field}: must be an integer in \[1, "):
+            evaluate_policy(cfg, lambda obs: obs[..., :1], key=jax.random.PRNGKey(0), **arguments)
 
 
 def test_plot_of_a_garbled_log_is_one_line(finished_run, tmp_path, capsys):
@@ -291,6 +298,30 @@ def test_sigint_stops_at_a_safe_point_with_one_line_and_status_130(tmp_path):
     assert len((run_dir / "metrics.jsonl").read_text().splitlines()) == stopped
 
 
+@pytest.mark.parametrize(
+    "command, signum",
+    [
+        ("eval", "SIGTERM"),
+        ("plot", "SIGINT"),
+        pytest.param("eval", "SIGINT", marks=pytest.mark.slow),
+        pytest.param("plot", "SIGTERM", marks=pytest.mark.slow),
+    ],
+)
+def test_eval_and_plot_stop_on_a_signal_with_one_line_and_write_nothing(finished_run, tmp_path, command, signum):
+    """Fails if SIGINT or SIGTERM during rcpo-eval or rcpo-plot prints a traceback, exits otherwise
+    than 128 + the signal, or leaves a file written."""
+    run_dir = tmp_path / "run"
+    shutil.copytree(finished_run, run_dir, ignore=shutil.ignore_patterns("plots"))
+    before = sorted(p.relative_to(run_dir) for p in run_dir.rglob("*"))
+    done = subprocess.run(
+        [*LAUNCHER, command, str(run_dir)], cwd=REPO, capture_output=True, text=True, timeout=300,
+        env={**os.environ, "FAULT_SIGNAL": signum},
+    )  # fmt: skip
+    assert done.returncode == 128 + signal.Signals[signum], done.stderr
+    assert _one_line(done.stderr).startswith(f"rcpo-{command}: interrupted by {signum}")
+    assert sorted(p.relative_to(run_dir) for p in run_dir.rglob("*")) == before
+
+
 # ----- the slow rounds: more cases of each class, each a real process -----
 
 
@@ -331,6 +362,30 @@ def test_sigterm_stops_with_status_143(tmp_path):
     assert process.returncode == 143, err
     assert _one_line(err).startswith("rcpo-train: interrupted by SIGTERM after iteration ")
     assert len(checkpoints.list_checkpoints(run_dir)) == 1
+
+
+@pytest.mark.slow
+def test_a_second_sigint_stops_at_once_with_one_line_and_keeps_the_checkpoints(tmp_path):
+    """The first Ctrl-C asks for a stop at the next safe point, a second one stops wherever the run
+    is (a save included): one line, status 130, and a resume from what is on disk goes on."""
+    run_dir = tmp_path / "run"
+    process = subprocess.Popen(
+        [*LAUNCHER, "train", *tiny_bandit.BANDIT, "--no-plots", "--no-tensorboard", "--progress", "lines",
+         "--log-every", "1", "--checkpoint-every", "1", "--num-timesteps", str(16 * 10000),
+         "--run-dir", str(run_dir)],
+        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    for line in process.stdout:
+        if line.startswith("[") and "steps" in line:
+            break
+    process.send_signal(signal.SIGINT)
+    process.send_signal(signal.SIGINT)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 130, err
+    assert _one_line(err).startswith("rcpo-train: interrupted by SIGINT")
+    assert checkpoints.list_checkpoints(run_dir)
+    code, _, err = _launch("train", "--resume", str(run_dir), "--quiet", "--num-timesteps", str(16 * 40))
+    assert code == 0, err
 
 
 def _file_size_limit(limit_bytes):

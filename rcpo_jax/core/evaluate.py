@@ -54,6 +54,12 @@ class EvalCarry(NamedTuple):
     key: jax.Array
 
 
+MAX_EPISODES = 1_000_000
+"""Most episodes one evaluation takes: they run at once, vmapped, so each is memory on the device."""
+MAX_EPISODE_LENGTH = 2**31 - 1
+"""Longest episode: the step counter is an int32 on the device."""
+
+
 def make_evaluator(
     cfg: RCPOConfig, policy: Callable, num_episodes: int, env=None, episode_length: Optional[int] = None
 ) -> Callable:
@@ -75,11 +81,11 @@ def make_evaluator(
       ``run(key)`` -> dict of ``[B]`` arrays: ``reward`` (undiscounted return), ``cost_sum``,
       ``discounted_cost``, ``length`` (env steps), ``constraint`` (J_C of the episode).
     """
-    if not (isinstance(num_episodes, int) and num_episodes >= 1):
-        raise ValueError(f"num_episodes: must be a positive integer, got {num_episodes!r}")
+    if not (isinstance(num_episodes, int) and 1 <= num_episodes <= MAX_EPISODES):
+        raise ValueError(f"num_episodes: must be an integer in [1, {MAX_EPISODES}], got {num_episodes!r}")
     length = cfg.episode_length if episode_length is None else int(episode_length)
-    if length < 1:
-        raise ValueError(f"episode_length: must be a positive integer, got {episode_length!r}")
+    if not 1 <= length <= MAX_EPISODE_LENGTH:
+        raise ValueError(f"episode_length: must be an integer in [1, 2**31 - 1], got {episode_length!r}")
     constraint = cfg.resolved_constraint
     discount = cfg.discount
     base_env = build_env(cfg, env, num_worlds=num_episodes)

@@ -402,13 +402,35 @@ class _WriteErrorLogFilter(logging.Filter):
     it and the run reports it in one line naming the path."""
 
     after_failure = False
-    """Set once a save failed: the run is ending with its one line, and orbax's threads, still
-    running at the interpreter's exit, log whatever fails next; every traceback is dropped then."""
+    """Set once a save failed: orbax's threads, still running while the run ends with its one
+    line, log whatever fails next; from then on every traceback raised in checkpoint I/O (orbax or
+    tensorstore code) is dropped, and any other still reaches the process's handlers."""
 
     def filter(self, record: logging.LogRecord) -> bool:
         if not record.exc_info:
             return True
-        return not (self.after_failure or file_system_error(record.exc_info[1]) is not None)
+        if self.after_failure and (_is_checkpoint_io(record.pathname) or _raised_in_checkpoint_io(record.exc_info[1])):
+            return False
+        return file_system_error(record.exc_info[1]) is None
+
+
+def _is_checkpoint_io(filename: str) -> bool:
+    parts = pathlib.PurePath(filename).parts
+    return "orbax" in parts or "tensorstore" in parts
+
+
+def _raised_in_checkpoint_io(error: Optional[BaseException]) -> bool:
+    """Whether ``error``, or an exception it was raised from, passed through orbax or tensorstore."""
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        frame = error.__traceback__
+        while frame is not None:
+            if _is_checkpoint_io(frame.tb_frame.f_code.co_filename):
+                return True
+            frame = frame.tb_next
+        error = error.__cause__ or error.__context__
+    return False
 
 
 _WRITE_ERROR_LOGS = _WriteErrorLogFilter()

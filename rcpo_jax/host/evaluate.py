@@ -19,15 +19,10 @@ from typing import Any, Dict, List, Optional
 
 import jax
 
-from rcpo_jax.core.evaluate import evaluate_policy
+from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES, evaluate_policy
 from rcpo_jax.host.checkpoints import load_policy
 from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, int_in_range
-from rcpo_jax.host.hooks import file_system_error
-
-MAX_EPISODES = 1_000_000
-"""Most episodes one evaluation takes: they run at once, vmapped, so each is memory on the device."""
-MAX_EPISODE_LENGTH = 2**31 - 1
-"""Longest ``--episode-length``: the step counter is an int32 on the device."""
+from rcpo_jax.host.hooks import run_command
 
 
 def format_report(result: Dict[str, Any]) -> str:
@@ -95,27 +90,17 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
     out = args.out or args.run_dir / "eval.json"
-    try:
-        return _evaluate(args, out)
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted by SIGINT; nothing written", file=sys.stderr)
-        return 130
-    except Exception as error:
-        line = file_system_error(error)
-        if line is None:
-            raise
-        print(f"{prog}: error: {line}", file=sys.stderr)
-        return 1
+    return run_command(prog, lambda: _evaluate(args, out, prog), interrupted="nothing written")
 
 
-def _evaluate(args: argparse.Namespace, out: pathlib.Path) -> int:
+def _evaluate(args: argparse.Namespace, out: pathlib.Path, prog: str) -> int:
     writable = out if out.exists() else out.parent
     if not os.access(writable, os.W_OK):  # said before the evaluation, not after it
         raise PermissionError(errno.EACCES, "not writable (a read-only folder or no permission)", str(writable))
     try:
         cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
     except (RuntimeError, FileNotFoundError, ValueError) as error:
-        print(f"evaluate: {error}", file=sys.stderr)
+        print(f"{prog}: error: {error}", file=sys.stderr)
         return 1
     result = evaluate_policy(
         cfg,

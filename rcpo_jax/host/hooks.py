@@ -10,8 +10,9 @@ import errno
 import os
 import pathlib
 import signal
+import sys
 import threading
-from typing import Any, Dict, List, Optional
+from typing import Any, Callable, Dict, List, Optional
 
 from rcpo_jax.core.config import RCPOConfig
 
@@ -46,6 +47,35 @@ def file_system_error(error: BaseException) -> Optional[str]:
                 return f"{type(error).__name__}: {' '.join(text.split())[:300]} ({errno.errorcode.get(code, '')})"
         error = error.__cause__ or error.__context__
     return None
+
+
+def run_command(prog: str, body: Callable[[], int], interrupted: str = "") -> int:
+    """Runs a short command's ``body`` (``rcpo-eval``, ``rcpo-plot``: no safe point to wait for)
+    and returns its exit status, each failure one line on stderr: SIGINT or SIGTERM stops it at
+    once, "PROG: interrupted by SIGNAME; INTERRUPTED", 128 + the signal; a file-system error
+    (``file_system_error``), "PROG: error: LINE", 1. Anything else propagates."""
+    previous = {}
+    if threading.current_thread() is threading.main_thread():
+
+        def interrupt(signum, frame):
+            raise RunInterrupted(signum)
+
+        previous = {signum: signal.signal(signum, interrupt) for signum in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return body()
+    except (RunInterrupted, KeyboardInterrupt) as stop:
+        stop = stop if isinstance(stop, RunInterrupted) else RunInterrupted(signal.SIGINT)
+        print(f"{prog}: {stop}{'; ' + interrupted if interrupted else ''}", file=sys.stderr)
+        return stop.exit_status
+    except Exception as error:
+        line = file_system_error(error)
+        if line is None:
+            raise
+        print(f"{prog}: error: {line}", file=sys.stderr)
+        return 1
+    finally:
+        for signum, old in previous.items():
+            signal.signal(signum, old)
 
 
 class NonFiniteError(RuntimeError):

@@ -27,7 +27,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 import numpy as np
 
 from rcpo_jax.host.flags import ArgumentParser
-from rcpo_jax.host.hooks import Hook, file_system_error
+from rcpo_jax.host.hooks import Hook, run_command
 from rcpo_jax.host.results import MetricsUnreadable, NoMetricsYet, is_sweep, load_metrics, load_sweep
 
 PLOTS_DIR = "plots"
@@ -384,12 +384,16 @@ def build_parser(prog: str = "rcpo-plot") -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-plot") -> int:
     """``rcpo-plot``: returns the exit status (0; 1 for an unreadable metrics log or a folder it
-    cannot write; 2 for bad flags or a folder without metrics; 130 on SIGINT), each failure one
+    cannot write; 2 for bad flags or a folder without metrics; 130 / 143 on SIGINT / SIGTERM), each failure one
     line on stderr."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
     if args.out and len(args.run_dirs) > 1:
         parser.error("--out: allowed with one RUN_DIR only")
+    return run_command(parser.prog, lambda: _plot_each(args, parser))
+
+
+def _plot_each(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     for run_dir in args.run_dirs:
         try:
             paths = plot_any(run_dir, args.out)
@@ -397,15 +401,6 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-plot") -> int:
             parser.error(str(error))
         except MetricsUnreadable as error:
             print(f"{parser.prog}: error: {error}", file=sys.stderr)
-            return 1
-        except KeyboardInterrupt:
-            print(f"{parser.prog}: interrupted by SIGINT", file=sys.stderr)
-            return 130
-        except Exception as error:
-            line = file_system_error(error)
-            if line is None:
-                raise
-            print(f"{parser.prog}: error: {line}", file=sys.stderr)
             return 1
         for path in paths:
             print(path)
