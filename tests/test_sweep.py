@@ -182,7 +182,10 @@ def test_a_sweep_with_learn_lambda_false_has_only_fixed_lambda_members():
         (["--cost-limits", "0.1,0.1"], "argument --cost-limits: values must be distinct"),
         (["--fixed-lambda", "nan"], "argument --fixed-lambda: every lambda must be finite and >= 0"),
         (["--fixed-lambda", "200"], "fixed_lambdas (--fixed-lambda): every lambda must be in [0, lambda_max=100]"),
-        (["--seeds", "0"], "argument --seeds: must be a positive integer, got '0'"),
+        (["--seeds", "0"], "argument --seeds: must be an integer in [1, 10000], got '0'"),
+        (["--seeds", "1000000000"], "argument --seeds: must be an integer in [1, 10000], got '1000000000'"),
+        (["--seeds", "5000", "--fixed-lambda", "0,1"], "= 15000 runs; at most 10000 run in one sweep"),
+        (["--seed", str(2**32 - 2), "--seeds", "3"], "pass 2**32 - 1, the largest seed"),
         (["--no-learn-lambda", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
         (["--seeds", "2", "--resume", "runs/x"], "--resume: not available for sweeps"),
     ],
@@ -199,8 +202,9 @@ def test_spec_validation_and_parsing():
     assert sweep.parse_float_list(" 0.1, 0.2 ,", "x") == (0.1, 0.2)
     with pytest.raises(ValueError, match="cost_limits: every alpha must be finite and >= 0"):
         sweep.SweepSpec(cost_limits=(-1.0,))
-    with pytest.raises(ValueError, match="seeds: must be a positive integer"):
-        sweep.SweepSpec(num_seeds=0)
+    for seeds in (0, 10**9):
+        with pytest.raises(ValueError, match=r"num_seeds \(--seeds\): must be an integer in \[1, 10000\]"):
+            sweep.SweepSpec(num_seeds=seeds)
     assert sweep.tail_mean(np.array([np.nan] * 9 + [2.0])) == 2.0
     assert sweep.tail_mean(np.array([np.nan, np.nan])) is None
 

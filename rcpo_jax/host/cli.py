@@ -31,11 +31,11 @@ from rcpo_jax.host import checkpoints, run_folder
 from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints
 from rcpo_jax.host.cpu import limit_cpu_threads
 from rcpo_jax.host.config_flags import FIELD_GROUPS, add_config_flags, flag
-from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
+from rcpo_jax.host.flags import ArgumentParser, int_at_least, int_in_range, positive_int
 from rcpo_jax.host.hooks import NonFiniteError, RunInterrupted, file_system_error, stop_on_signals
 from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
 from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
-from rcpo_jax.host.sweep import SweepSpec, parse_float_list
+from rcpo_jax.host.sweep import MAX_MEMBERS, SweepSpec, parse_float_list
 
 PROG = "rcpo-train"
 RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3, "tensorboard": True, "plots": True}
@@ -279,7 +279,10 @@ def _add_sweep_flags(parser: argparse.ArgumentParser) -> None:
     """--seeds, --cost-limits, --fixed-lambda (docs/results-tools.md)."""
     sweep = parser.add_argument_group("sweeps: vmap whole runs in one jit (docs/results-tools.md)")
     sweep.add_argument(
-        "--seeds", type=positive_int, metavar="N", help="train N seeds (--seed, --seed + 1, ...) at once"
+        "--seeds",
+        type=int_in_range(1, MAX_MEMBERS, f"an integer in [1, {MAX_MEMBERS}]"),
+        metavar="N",
+        help=f"train N seeds (--seed, --seed + 1, ...) at once, at most {MAX_MEMBERS}",
     )
     sweep.add_argument(
         "--cost-limits",

@@ -92,6 +92,10 @@ class Member:
         )
 
 
+MAX_MEMBERS = 10_000
+"""Most runs one sweep vmaps: each holds its own envs, networks and optimizer states on the device."""
+
+
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """What to sweep over.
@@ -110,8 +114,14 @@ class SweepSpec:
         object.__setattr__(self, "cost_limits", tuple(float(x) for x in self.cost_limits))
         object.__setattr__(self, "fixed_lambdas", tuple(float(x) for x in self.fixed_lambdas))
         n = self.num_seeds
-        if not (isinstance(n, int) and not isinstance(n, bool) and n >= 1):
-            raise ValueError(f"num_seeds: must be a positive integer, got {n!r}")
+        if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_MEMBERS):
+            raise ValueError(f"num_seeds (--seeds): must be an integer in [1, {MAX_MEMBERS}], got {n!r}")
+        runs = n * (max(1, len(self.cost_limits)) + len(self.fixed_lambdas))
+        if runs > MAX_MEMBERS:
+            raise ValueError(
+                f"a sweep of {n} seeds x ({max(1, len(self.cost_limits))} alphas + {len(self.fixed_lambdas)} "
+                f"fixed lambdas) = {runs} runs; at most {MAX_MEMBERS} run in one sweep"
+            )
         for value in self.cost_limits:
             if not (math.isfinite(value) and value >= 0):
                 raise ValueError(f"cost_limits: every alpha must be finite and >= 0, got {value!r}")
@@ -140,6 +150,11 @@ class SweepSpec:
                 f"physics_impl: a sweep runs on 'jax' only, got {cfg.physics_impl!r} "
                 "(it vmaps whole runs, and Warp's contact buffer would have to be "
                 "sized for the envs of all of them)"
+            )
+        if cfg.seed + self.num_seeds > 2**32:
+            raise ValueError(
+                f"num_seeds (--seeds): seeds {cfg.seed} to {cfg.seed + self.num_seeds - 1} pass 2**32 - 1, "
+                "the largest seed; lower --seed or --seeds"
             )
         if self.cost_limits and not cfg.learn_lambda:
             raise ValueError(
