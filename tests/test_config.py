@@ -50,6 +50,8 @@ def test_defaults_are_brax_ant_settings_and_valid():
         ("env", "pong"),
         ("cost", "noise"),
         ("policy_hidden_sizes", ()),
+        ("policy_hidden_sizes", (100_000_000, 100_000_000)),
+        ("value_hidden_sizes", (8,) * 65),
         ("actor_lr", 0.0),
         ("lambda_lr", -1.0),
         ("seed", 1.5),

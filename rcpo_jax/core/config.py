@@ -318,10 +318,20 @@ def _finite(x) -> bool:
         return False
 
 
+MAX_LAYER_WIDTH = 2**16
+"""Widest hidden layer: a layer of n units after one of m holds n x m parameters (2**32 at this width)."""
+MAX_HIDDEN_LAYERS = 64
+
+
 def _int_tuple(name: str, value) -> Tuple[int, ...]:
-    """A list or tuple of positive ints as a tuple; anything else raises ``ValueError``."""
-    ok = isinstance(value, (list, tuple)) and len(value) > 0 and all(_is_int(v) and v > 0 for v in value)
-    _require(ok, name, "a non-empty tuple of positive ints", value)
+    """A list or tuple of 1 to ``MAX_HIDDEN_LAYERS`` ints in [1, ``MAX_LAYER_WIDTH``] as a tuple;
+    anything else raises ``ValueError``."""
+    ok = (
+        isinstance(value, (list, tuple))
+        and 0 < len(value) <= MAX_HIDDEN_LAYERS
+        and all(_is_int(v) and 0 < v <= MAX_LAYER_WIDTH for v in value)
+    )
+    _require(ok, name, f"1 to {MAX_HIDDEN_LAYERS} layer widths, each an int in [1, {MAX_LAYER_WIDTH}]", value)
     return tuple(value)
 
 
