@@ -347,7 +347,8 @@ def test_overflowing_rewards_fail_the_run(tmp_path, flags, expected):
 
 
 @pytest.mark.slow
-def test_sigterm_stops_with_status_143(tmp_path):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_stop_with_one_line_and_128_plus_the_signal(tmp_path, signum):
     run_dir = tmp_path / "run"
     process = subprocess.Popen(
         [*LAUNCHER, "train", *tiny_bandit.BANDIT, "--no-plots", "--progress", "lines", "--log-every", "1",
@@ -357,10 +358,10 @@ def test_sigterm_stops_with_status_143(tmp_path):
     for line in process.stdout:
         if line.startswith("["):
             break
-    process.send_signal(signal.SIGTERM)
+    process.send_signal(signum)
     _, err = process.communicate(timeout=120)
-    assert process.returncode == 143, err
-    assert _one_line(err).startswith("rcpo-train: interrupted by SIGTERM after iteration ")
+    assert process.returncode == 128 + signum, err
+    assert _one_line(err).startswith(f"rcpo-train: interrupted by {signal.Signals(signum).name} after iteration ")
     assert len(checkpoints.list_checkpoints(run_dir)) == 1
 
 

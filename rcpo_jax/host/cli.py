@@ -474,7 +474,7 @@ def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
     """``rcpo-train``: parses ``argv`` (default ``sys.argv[1:]``), trains, returns the exit
     status: 0; 1 when the file system stops the run (full, read-only, a size limit, no
     permission); 2 for refused input, before anything is built; 3 for a run that went
-    non-finite; 130 / 143 when SIGINT / SIGTERM stopped it. Each failure is one line on stderr.
+    non-finite; 130 / 143 / 129 when SIGINT / SIGTERM / SIGHUP stopped it. Each failure is one line on stderr.
     ``prog`` names the command in its usage and error lines."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)

@@ -83,7 +83,7 @@ def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
     """``rcpo-eval``: returns the exit status (0; 1 if the run cannot be read or the result
-    cannot be written; 2 for bad flags; 130 / 143 on SIGINT / SIGTERM). Every failure is one
+    cannot be written; 2 for bad flags; 130 / 143 / 129 on SIGINT / SIGTERM / SIGHUP). Every failure is one
     line on stderr."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)

@@ -21,6 +21,10 @@ Row = Dict[str, Any]
 ``steps_this_run`` and ``wall_time``."""
 
 
+STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
+"""The signals that stop a command with one line: Ctrl-C, ``kill``, and a closed terminal."""
+
+
 FILE_SYSTEM_ERRNOS = tuple(
     getattr(errno, name)
     for name in ("ENOSPC", "EDQUOT", "EROFS", "EFBIG", "EACCES", "EPERM", "EIO")
@@ -51,7 +55,7 @@ def file_system_error(error: BaseException) -> Optional[str]:
 
 def run_command(prog: str, body: Callable[[], int], interrupted: str = "") -> int:
     """Runs a short command's ``body`` (``rcpo-eval``, ``rcpo-plot``: no safe point to wait for)
-    and returns its exit status, each failure one line on stderr: SIGINT or SIGTERM stops it at
+    and returns its exit status, each failure one line on stderr: a ``STOP_SIGNALS`` signal stops it at
     once, "PROG: interrupted by SIGNAME; INTERRUPTED", 128 + the signal; a file-system error
     (``file_system_error``), "PROG: error: LINE", 1. Anything else propagates."""
     previous = {}
@@ -60,7 +64,7 @@ def run_command(prog: str, body: Callable[[], int], interrupted: str = "") -> in
         def interrupt(signum, frame):
             raise RunInterrupted(signum)
 
-        previous = {signum: signal.signal(signum, interrupt) for signum in (signal.SIGINT, signal.SIGTERM)}
+        previous = {signum: signal.signal(signum, interrupt) for signum in STOP_SIGNALS}
     try:
         return body()
     except (RunInterrupted, KeyboardInterrupt) as stop:
@@ -85,7 +89,7 @@ class NonFiniteError(RuntimeError):
 
 
 class RunInterrupted(Exception):
-    """SIGINT or SIGTERM stopped the run at a safe point (between chunks, nothing half-written);
+    """SIGINT, SIGTERM or SIGHUP stopped the run at a safe point (between chunks, nothing half-written);
     ``signum`` is the signal, ``iteration`` the last iteration done (None: before the first)."""
 
     def __init__(self, signum: int, iteration: Optional[int] = None):
@@ -107,8 +111,8 @@ def stop_requested() -> Optional[int]:
 
 
 @contextlib.contextmanager
-def stop_on_signals(signums=(signal.SIGINT, signal.SIGTERM)):
-    """While active, the first SIGINT or SIGTERM only asks the run to stop (``stop_requested``):
+def stop_on_signals(signums=STOP_SIGNALS):
+    """While active, the first SIGINT, SIGTERM or SIGHUP only asks the run to stop (``stop_requested``):
     the host loop stops at its next safe point, after the chunk's logs and a checkpoint
     (``runner.run_training``, ``CheckpointHook``), rather than wherever the signal lands (a
     save, a log line). A second one raises ``RunInterrupted`` at once. Outside the main thread,

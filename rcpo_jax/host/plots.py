@@ -384,8 +384,8 @@ def build_parser(prog: str = "rcpo-plot") -> argparse.ArgumentParser:
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-plot") -> int:
     """``rcpo-plot``: returns the exit status (0; 1 for an unreadable metrics log or a folder it
-    cannot write; 2 for bad flags or a folder without metrics; 130 / 143 on SIGINT / SIGTERM), each failure one
-    line on stderr."""
+    cannot write; 2 for bad flags or a folder without metrics; 130 / 143 / 129 on SIGINT /
+    SIGTERM / SIGHUP), each failure one line on stderr."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
     if args.out and len(args.run_dirs) > 1:
