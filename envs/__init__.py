@@ -11,6 +11,9 @@ Custom-env contract (see docs/envs.md):
 * costs are jittable ``cost_fn(state, action, next_state) -> []``;
 * discrete actions: the env has an int property ``num_discrete_actions`` (> 0), its ``step``
   takes an int32 scalar action index and ``action_size`` is 1.
+
+MuJoCo Playground's DM Control tasks are registered as ``playground:TASK``; ``from_playground``
+makes any Playground env instance a constrained env.
 """
 
 import importlib
@@ -44,6 +47,9 @@ from .registry import (
 
 _LAZY = {
     "CostWrapper": "rcpo_jax.envs.wrappers",
+    "PlaygroundEnv": "rcpo_jax.envs.wrappers",
+    "from_playground": "rcpo_jax.envs.wrappers",
+    "is_playground_env": "rcpo_jax.envs.wrappers",
     "MarsRover": "rcpo_jax.envs.mars_rover",
     "ConstrainedBandit": "rcpo_jax.envs.tiny",
     "RiskyChain": "rcpo_jax.envs.tiny",
@@ -66,11 +72,14 @@ __all__ = [
     "EnvSpec",
     "MarsRover",
     "PHYSICS_IMPLS",
+    "PlaygroundEnv",
     "RiskyChain",
     "center_of_mass_xy",
     "crater_cost",
     "cost_spec",
     "env_spec",
+    "from_playground",
+    "is_playground_env",
     "list_envs",
     "make",
     "make_velocity_cost",

@@ -8,13 +8,16 @@ are in the one table ``DEFAULT_LIMITS`` below; docs/envs.md says how each was ch
 from __future__ import annotations
 
 import dataclasses
+import functools
 from typing import Callable, Dict, Mapping, Optional
 
-from .costs import CostFn, crater_cost, make_velocity_cost, torque_cost
+from .costs import CostFn, center_of_mass_xy, crater_cost, make_velocity_cost, torque_cost
 from .locomotion import LOCOMOTION, locomotion_factory
 from .physics import check_physics_impl
+from .playground import DM_CONTROL_TASKS, PREFIX, SPEEDS, menagerie_message, task_costs
 
 CONSTRAINTS = ("mean", "sum", "discounted")
+_PLAYGROUND_LIMITS = {"torque": 0.25, "velocity": 25.0}
 
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     # torque: J_C = episode mean of mean_i |a_i|; alpha about half the torque of the unconstrained
@@ -32,6 +35,9 @@ DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     "bandit": {"square": 0.25},
     # P(crater) <= 0.1 = half the shortcut's risk: the optimum jumps with probability 0.5.
     "risky_chain": {"crater": 0.1},
+    # MuJoCo Playground's DM Control tasks, one rule: torque 0.25 (as the Brax tasks but ant);
+    # velocity (tasks whose reward has a target speed) 25 steps per 1000 over half that speed.
+    **{PREFIX + task: {c: _PLAYGROUND_LIMITS[c] for c in task_costs(task)} for task in DM_CONTROL_TASKS},
 }
 
 
@@ -90,6 +96,40 @@ def _locomotion_spec(name: str) -> EnvSpec:
     )
 
 
+def _playground_spec(task: str) -> EnvSpec:
+    name = PREFIX + task
+    costs = {
+        "torque": CostSpec(
+            fn=torque_cost,
+            default_limit=_limit(name, "torque"),
+            constraint="mean",
+            description="mean |a| over actuators per step; J_C = its episode average",
+        )
+    }
+    if task in SPEEDS:
+        speed = SPEEDS[task]
+        costs["velocity"] = CostSpec(
+            fn=make_velocity_cost(speed.threshold, center_of_mass_xy, speed.planar),
+            default_limit=_limit(name, "velocity"),
+            constraint="sum",
+            description=(
+                f"1 per step with {'planar' if speed.planar else 'forward'} whole-body COM speed > "
+                f"{speed.threshold} m/s (half the reward's target speed); J_C = per-episode count"
+            ),
+        )
+    return EnvSpec(
+        factory=functools.partial(_playground_task, task),
+        costs=costs,
+        description=f"MuJoCo Playground's DM Control {task} on MJX",
+    )
+
+
+def _playground_task(task: str, **overrides):
+    from .wrappers import load_playground_task  # imports Brax: deferred so that listing stays light
+
+    return load_playground_task(task, **overrides)
+
+
 def _mars_rover(**overrides):
     from .mars_rover import MarsRover  # imports Brax: deferred so that listing stays light
 
@@ -116,6 +156,7 @@ def _risky_chain(**overrides):
 
 _REGISTRY: Dict[str, EnvSpec] = {
     **{name: _locomotion_spec(name) for name in LOCOMOTION},
+    **{PREFIX + task: _playground_spec(task) for task in DM_CONTROL_TASKS},
     "mars_rover": EnvSpec(
         factory=_mars_rover,
         costs={
@@ -164,7 +205,10 @@ def list_envs() -> Dict[str, tuple]:
 
 
 def env_spec(name: str) -> EnvSpec:
-    """Returns the spec of ``name``; raises ``ValueError`` listing valid names if unknown."""
+    """Returns the spec of ``name``; raises ``ValueError`` listing valid names if unknown (for an
+    unlisted ``playground:`` name: why it cannot be made, e.g. robot models not downloaded)."""
+    if name not in _REGISTRY and isinstance(name, str) and name.startswith(PREFIX):
+        raise ValueError(menagerie_message(name))
     if name not in _REGISTRY:
         raise ValueError(f"env: unknown environment {name!r}; valid: {sorted(_REGISTRY)}")
     return _REGISTRY[name]
@@ -256,8 +300,10 @@ def make(
       physics_impl: the MJX implementation of the MJX envs (``mjx_envs()``): ``"jax"`` or
         ``"warp"`` (see ``envs.physics``); the other envs have no MJX physics and take only
         ``"jax"``, the default.
-      num_worlds: with ``"warp"``: how many envs one vmapped call steps (required there).
-      **overrides: keyword arguments for the underlying env constructor.
+      num_worlds: with ``"warp"``: how many envs one vmapped call steps (required there but for
+        the Playground tasks, which size Warp's buffers from their Playground config).
+      **overrides: keyword arguments for the underlying env constructor (for ``playground:``
+        tasks: values of the task's Playground config, e.g. ``ctrl_dt``).
 
     Returns:
       An unbatched ``brax.envs.Env`` whose ``step`` sets ``state.info["cost"]`` (float32 scalar).
@@ -269,6 +315,9 @@ def make(
     check_physics_impl(physics_impl)
     if name in LOCOMOTION:
         overrides = {**overrides, "physics_impl": physics_impl, "num_worlds": num_worlds}
+    elif name.startswith(PREFIX):
+        # num_worlds unused: Playground sizes Warp's buffers from its own config (naconmax, njmax).
+        overrides = {**overrides, "physics_impl": physics_impl}
     elif physics_impl != "jax" or num_worlds is not None:
         raise ValueError(
             f"physics_impl: {name!r} has no MJX physics; physics_impl={physics_impl!r} "
@@ -280,4 +329,4 @@ def make(
 
 def mjx_envs() -> tuple:
     """Names of the registered envs that run on MJX (and so take ``physics_impl``)."""
-    return tuple(LOCOMOTION)
+    return tuple(LOCOMOTION) + tuple(PREFIX + task for task in DM_CONTROL_TASKS)

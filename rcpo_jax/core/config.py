@@ -21,7 +21,8 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 import numpy as np
 
 from rcpo_jax.envs.physics import PHYSICS_IMPLS
-from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, list_envs
+from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
+from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, env_spec, list_envs
 from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales, iteration_chunks
 
@@ -523,6 +524,8 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(cfg.constraint is not None, "constraint", f"set explicitly when env={CUSTOM_ENV!r}", None)
     else:
         valid = list_envs()
+        if cfg.env not in valid and isinstance(cfg.env, str) and cfg.env.startswith(PLAYGROUND_PREFIX):
+            env_spec(cfg.env)  # raises why: robot models not downloaded, Playground missing, no such task
         _require(cfg.env in valid, "env", f"one of {sorted(valid) + [CUSTOM_ENV]}", cfg.env)
         _require(cfg.cost in valid[cfg.env], "cost", f"one of {list(valid[cfg.env])} for env {cfg.env!r}", cfg.cost)
     limit = cfg.cost_limit

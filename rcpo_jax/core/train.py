@@ -51,6 +51,7 @@ from rcpo_jax.core.rollout import (
 from rcpo_jax.core.schedules import as_schedule, per_update_schedule
 from rcpo_jax.core.sgd import make_sgd
 from rcpo_jax.core.types import LearnerState, MultiplierState, TrainState, Transition
+from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
 from rcpo_jax.host.cpu import trainer_deadlock_warning
 
 Metrics = Dict[str, jax.Array]
@@ -100,19 +101,47 @@ def build_env(cfg: RCPOConfig, env=None, num_worlds: Optional[int] = None):
     """The unbatched constrained env: ``env`` if given, else ``envs.make(cfg.env, cfg.cost)``.
 
     ``num_worlds`` (``physics_impl="warp"`` only): how many envs one vmapped call steps, which
-    sizes Warp's contact buffer; default ``cfg.num_envs``.
+    sizes Warp's contact buffer; default ``cfg.num_envs``. A Playground task by name gets the
+    config's ``episode_length`` and ``action_repeat`` in its Playground config (``env_kwargs``
+    that set them must agree).
     """
     if env is not None:
+        _check_given_env(cfg, env)
         return env
+    kwargs = dict(cfg.env_kwargs)
+    if cfg.env.startswith(PLAYGROUND_PREFIX):
+        kwargs = {"episode_length": cfg.episode_length, "action_repeat": cfg.action_repeat, **kwargs}
     if cfg.physics_impl == "jax":
-        return envs.make(cfg.env, cost=cfg.cost, **dict(cfg.env_kwargs))
-    return envs.make(
-        cfg.env,
-        cost=cfg.cost,
-        physics_impl=cfg.physics_impl,
-        num_worlds=cfg.num_envs if num_worlds is None else num_worlds,
-        **dict(cfg.env_kwargs),
-    )
+        built = envs.make(cfg.env, cost=cfg.cost, **kwargs)
+    else:
+        built = envs.make(
+            cfg.env,
+            cost=cfg.cost,
+            physics_impl=cfg.physics_impl,
+            num_worlds=cfg.num_envs if num_worlds is None else num_worlds,
+            **kwargs,
+        )
+    _check_given_env(cfg, built)
+    return built
+
+
+def _check_given_env(cfg: RCPOConfig, env) -> None:
+    """A given MuJoCo Playground env must be adapted (``envs.from_playground``), and its config's
+    episode length and action repeat must be the run's, which are the ones applied."""
+    if envs.is_playground_env(env):
+        raise ValueError(
+            f"env: {type(env).__name__} is a MuJoCo Playground env, which writes no cost: pass "
+            "envs.from_playground(env, cost='torque') ('velocity' with velocity_threshold=, or a cost_fn)"
+        )
+    if getattr(env, "playground_env", None) is None:
+        return
+    for field in ("episode_length", "action_repeat"):
+        theirs, ours = getattr(env, field), getattr(cfg, field)
+        if theirs is not None and theirs != ours:
+            raise ValueError(
+                f"{field}: the config's {ours} differs from the Playground env's config ({theirs}); rcpo-jax "
+                f"applies the config's: set {field}={theirs} in RCPOConfig, or the env's config to {ours}"
+            )
 
 
 def observation_size(env) -> int:

@@ -27,6 +27,7 @@ from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.core.train import build_env
+from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
 from rcpo_jax.host import checkpoints, run_folder
 from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints
 from rcpo_jax.host.cpu import limit_cpu_threads
@@ -379,6 +380,8 @@ def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> 
         )
         return _with_overrides({}, overrides), None, note
     name, presets = f"{env}_{cost}", list_presets()
+    if name not in presets and isinstance(env, str) and env.startswith(PLAYGROUND_PREFIX):
+        name = f"playground_{cost}"  # one preset per cost for every Playground task
     if name in presets:
         if has_gpu is None:
             has_gpu = _has_gpu()
@@ -533,7 +536,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
         if note:
             _say(note, flush=True)
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
+        # "playground:TASK" -> "playground-TASK": no ':' in a folder name (Windows refuses it)
+        run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env.replace(':', '-')}_{cfg.cost}_{stamp}")
         _check_folder_path(run_dir, "--run-dir", parser)
         env = _build_env(cfg, parser)
         spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
