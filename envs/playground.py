@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import dataclasses
 import importlib.util
-from typing import Optional
 
 PREFIX = "playground:"
 """Registry names of Playground tasks: ``PREFIX + task`` (``playground:CheetahRun``)."""
@@ -96,28 +95,34 @@ def require_installed(name: str) -> None:
         )
 
 
-def menagerie_message(name: str) -> Optional[str]:
-    """Why Playground task ``name`` (a registry name, with ``PREFIX``) cannot be made by name, in
-    one line: it needs robot models that are not downloaded, it is not a DM Control task, or it
-    does not exist; ``None`` for a DM Control task. Imports Playground for the non-DM names only."""
+class ModelsNotDownloaded(ValueError):
+    """A Playground task needs robot models (the MuJoCo Menagerie) that are not downloaded; the
+    command line reports it in one line without its usage text."""
+
+
+def unlisted_task_error(name: str) -> ValueError:
+    """Why Playground name ``name`` (with ``PREFIX``) that is not a DM Control task cannot be made,
+    as a one-line error: ``ModelsNotDownloaded`` for a task whose robot models Playground would
+    fetch with git at first use, else a ``ValueError`` (not registered by name, or no such task).
+    Imports Playground."""
     task = name[len(PREFIX) :]
-    if task in DM_CONTROL_TASKS:
-        return None
     require_installed(name)
     from mujoco_playground._src import locomotion, manipulation, mjx_env
 
     dm_names = [PREFIX + t for t in DM_CONTROL_TASKS]
     if task not in tuple(locomotion.ALL_ENVS) + tuple(manipulation.ALL_ENVS):
-        return f"env: unknown Playground task {name!r}; valid: {dm_names}"
+        return ValueError(f"env: unknown Playground task {name!r}; valid: {dm_names}")
     how = (
         f"pass the env itself: envs.from_playground(mujoco_playground.registry.load({task!r}), cost='torque') "
         "with make_train(cfg, env=...) and RCPOConfig(env='custom', ...)"
     )
     if not mjx_env.MENAGERIE_PATH.exists():
-        return (
+        return ModelsNotDownloaded(
             f"env: Playground task {task!r} needs the MuJoCo Menagerie robot models, which Playground "
             f"downloads with git at first use and which are not at {mjx_env.MENAGERIE_PATH}: download "
             "them once (git and network needed) with python -c 'from mujoco_playground._src import "
             f"mjx_env; mjx_env.ensure_menagerie_exists()', then {how}"
         )
-    return f"env: Playground task {task!r} is not registered by name (only the DM Control suite: {dm_names}); {how}"
+    return ValueError(
+        f"env: Playground task {task!r} is not registered by name (only the DM Control suite: {dm_names}); {how}"
+    )

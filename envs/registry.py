@@ -14,7 +14,7 @@ from typing import Callable, Dict, Mapping, Optional
 from .costs import CostFn, center_of_mass_xy, crater_cost, make_velocity_cost, torque_cost
 from .locomotion import LOCOMOTION, locomotion_factory
 from .physics import check_physics_impl
-from .playground import DM_CONTROL_TASKS, PREFIX, SPEEDS, menagerie_message, task_costs
+from .playground import DM_CONTROL_TASKS, PREFIX, SPEEDS, task_costs, unlisted_task_error
 
 CONSTRAINTS = ("mean", "sum", "discounted")
 _PLAYGROUND_LIMITS = {"torque": 0.25, "velocity": 25.0}
@@ -208,7 +208,7 @@ def env_spec(name: str) -> EnvSpec:
     """Returns the spec of ``name``; raises ``ValueError`` listing valid names if unknown (for an
     unlisted ``playground:`` name: why it cannot be made, e.g. robot models not downloaded)."""
     if name not in _REGISTRY and isinstance(name, str) and name.startswith(PREFIX):
-        raise ValueError(menagerie_message(name))
+        raise unlisted_task_error(name)
     if name not in _REGISTRY:
         raise ValueError(f"env: unknown environment {name!r}; valid: {sorted(_REGISTRY)}")
     return _REGISTRY[name]

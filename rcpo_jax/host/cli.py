@@ -27,7 +27,7 @@ from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.core.train import build_env
-from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
+from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX, ModelsNotDownloaded
 from rcpo_jax.host import checkpoints, run_folder
 from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints
 from rcpo_jax.host.cpu import limit_cpu_threads
@@ -528,7 +528,7 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
         _resolve_run_options(args, {})
         try:
             cfg, preset, note = resolve_config(args)
-        except PresetNotFound as error:
+        except (PresetNotFound, ModelsNotDownloaded) as error:
             _fail(parser, str(error))
         except (ValueError, TypeError) as error:
             parser.error(str(error))
