@@ -35,6 +35,7 @@ from rcpo_jax.core.policy import make_policy  # noqa: E402
 from rcpo_jax.core.schedules import Schedule, check_timescales  # noqa: E402
 from rcpo_jax.core.train import Trainer, make_train, make_trainer  # noqa: E402
 from rcpo_jax.core.types import TrainState, Transition  # noqa: E402
+from rcpo_jax.host.brax_train import train  # noqa: E402
 from rcpo_jax.host.checkpoints import load_policy, restore_latest  # noqa: E402
 
 __all__ = [
@@ -50,5 +51,6 @@ __all__ = [
     "make_train",
     "make_trainer",
     "restore_latest",
+    "train",
 ]
 __version__ = "1.0.0"

@@ -254,7 +254,7 @@ class TailCosts:
 
 def run_training(
     cfg: RCPOConfig,
-    run_dir: pathlib.Path,
+    run_dir: Optional[pathlib.Path],
     hooks: Sequence[Hook] = (),
     log_every: int = 10,
     state=None,
@@ -272,7 +272,8 @@ def run_training(
 
     Args:
       cfg: the run's config.
-      run_dir: the run folder.
+      run_dir: the run folder; ``None`` writes no file (``summary.json`` neither), for hooks
+        that keep what they need in memory (``rcpo_jax.train``).
       hooks: called in order on start, after each chunk, at the end or on a failure.
       log_every: iterations per jitted chunk (rounded down to a divisor of the run).
       state: the ``TrainState`` to start from (a restored one resumes the run); with ``members``
@@ -292,7 +293,7 @@ def run_training(
     cfg = with_resolved_devices(cfg)
     main = parallel.is_main_process()
     hooks = _hooks_here(hooks)
-    if main:
+    if main and run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer(cfg, env) if trainer is None else trainer
     ctx = RunContext(cfg, run_dir, trainer, failures=[None] * (1 if members is None else len(members)))
@@ -350,7 +351,7 @@ def run_training(
                 pass
         raise
     summary = _summary(cfg, ctx, last_rows, tail, time.perf_counter() - start, members)
-    if main:
+    if main and run_dir is not None:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for hook in hooks:
         hook.on_end(ctx, state, summary)
