@@ -19,7 +19,7 @@ import pathlib
 import signal
 import sys
 import textwrap
-from typing import Any, Dict, List, Optional
+from typing import Any, Dict, List, Optional, Sequence
 
 import jax
 
@@ -36,9 +36,17 @@ from rcpo_jax.host.hooks import NonFiniteError, RunInterrupted, file_system_erro
 from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
 from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
 from rcpo_jax.host.sweep import SweepSpec, parse_float_list
+from rcpo_jax.host.trackers import TRACKERS, TrackerUnavailable, make_tracker
 
 PROG = "rcpo-train"
-RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3, "tensorboard": True, "plots": True}
+RUN_OPTIONS = {
+    "log_every": 10,
+    "checkpoint_every": 50,
+    "keep_checkpoints": 3,
+    "tensorboard": True,
+    "plots": True,
+    "track": [],
+}
 """Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
 the run unless they are given again. (``--quiet``, ``--progress`` and ``--cpu-threads`` are
 the terminal's and the machine's, given anew to each command.)"""
@@ -168,6 +176,13 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
         "--plots",
         action=argparse.BooleanOptionalAction,
         help="write PNG plots to RUN_DIR/plots at the end (default: on; --resume keeps the run's)",
+    )
+    group.add_argument(
+        "--track",
+        action="append",
+        choices=TRACKERS,
+        help="also log metrics, config and plots to Weights & Biases or MLflow (repeatable; extras "
+        "[wandb], [mlflow]; their own environment variables say where; --resume keeps the run's)",
     )
 
 
@@ -425,6 +440,7 @@ def run(
     tensorboard: bool = True,
     plots: bool = True,
     env=None,
+    track: Sequence[str] = (),
 ) -> Dict[str, Any]:
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
@@ -433,7 +449,8 @@ def run(
     the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
-    ``plots`` choose the results hooks (``runner.default_hooks``): metrics.csv always.
+    ``plots`` choose the results hooks (``runner.default_hooks``): metrics.csv always. ``track``:
+    the ``trackers.TRACKERS`` to log to as well, after the checkpoints.
 
     Returns:
       The summary dict (final metrics, wall time, throughput).
@@ -445,11 +462,9 @@ def run(
         if state is None:
             (run_dir / "metrics.jsonl").write_text("")
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
-    hooks.append(
-        CheckpointHook(
-            checkpoint_every, keep_checkpoints, log_every, run_options={"tensorboard": tensorboard, "plots": plots}
-        )
-    )
+    options = {"tensorboard": tensorboard, "plots": plots, "track": list(track)}
+    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints, log_every, run_options=options))
+    hooks += [make_tracker(name) for name in dict.fromkeys(track)]
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
     last = summary["final"]
@@ -521,8 +536,10 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
         if resumed is None:
             return 0
         cfg, preset, run_dir, state = resumed
+        _check_trackers(args.track, parser)
     else:
         _resolve_run_options(args, {})
+        _check_trackers(args.track, parser)
         try:
             cfg, preset, note = resolve_config(args)
         except PresetNotFound as error:
@@ -537,6 +554,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
         _check_folder_path(run_dir, "--run-dir", parser)
         env = _build_env(cfg, parser)
         spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
+        if spec is not None and args.track:
+            parser.error("--track: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
         _claim_run_dir(run_dir, parser, held, fresh=True)
         if spec is not None:
             return _sweep(args, cfg, spec, run_dir, parser.prog)
@@ -554,10 +573,21 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
             tensorboard=args.tensorboard,
             plots=args.plots,
             env=env,
+            track=args.track,
         )
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir, parser.prog)
     return 0
+
+
+def _check_trackers(track: Sequence[str], parser: argparse.ArgumentParser) -> None:
+    """Exit status 2 with one line naming the extra when a ``--track`` package is missing
+    (before anything is built or compiled)."""
+    for name in dict.fromkeys(track):
+        try:
+            make_tracker(name)
+        except TrackerUnavailable as error:
+            _fail(parser, str(error))
 
 
 def _resolve_run_options(args: argparse.Namespace, saved: Dict[str, Any]) -> None:
