@@ -681,4 +681,5 @@ def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
         "keep_checkpoints": 5,
         "tensorboard": False,
         "plots": False,
+        "video": False,
     }

@@ -57,9 +57,16 @@ def test_booleans_are_switches_with_a_no_form():
         assert getattr(parse(f"--{flag}"), name) is True
         assert getattr(parse(f"--no-{flag}"), name) is False
         assert getattr(parse(), name) is None
-    # tensorboard and plots are run options: None until resolved (RUN_OPTIONS, or the run's on --resume)
+    # tensorboard, plots and video are run options: None until resolved (RUN_OPTIONS, or the run's on --resume)
     assert cli.RUN_OPTIONS["tensorboard"] is True and cli.RUN_OPTIONS["plots"] is True
-    for name, default in (("tensorboard", None), ("plots", None), ("quiet", False), ("distributed", False)):
+    assert cli.RUN_OPTIONS["video"] is False
+    for name, default in (
+        ("tensorboard", None),
+        ("plots", None),
+        ("video", None),
+        ("quiet", False),
+        ("distributed", False),
+    ):
         assert getattr(parse(), name) is default
         assert getattr(parse(f"--{name}"), name) is True and getattr(parse(f"--no-{name}"), name) is False
     cfg, _, _ = cli.resolve_config(parse("--preset", "bandit_square", "--bounded-penalty", "--no-normalize-advantage"))

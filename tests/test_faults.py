@@ -174,6 +174,7 @@ def test_resume_keeps_every_run_option(run_copy):
         "log_every": 1,
         "tensorboard": False,
         "plots": False,
+        "video": False,
     }
     assert set(meta["run_options"]) == set(cli.RUN_OPTIONS)
     assert _resume(run_copy) == 0

@@ -1,5 +1,7 @@
 """notebooks/quickstart.ipynb must keep working: its code cells are executed in order, in one
-namespace, with ``RCPO_QUICKSTART_TINY=1`` (a tiny bandit config, seconds on a CPU).
+namespace, with the parameters ``TINY = True`` (a tiny bandit config, seconds on a CPU) and
+``OUT_DIR`` set after its ``parameters`` cell, as papermill does. Its saved outputs are checked
+for what a reader on the web needs (a plot, a run of every cell), never compared.
 
 No Jupyter is needed: the .ipynb JSON is parsed and each code cell ``exec``'d, skipping IPython
 shell/magic lines (``!cmd``, ``%magic``); ``IPython.display`` is stubbed when IPython is absent.
@@ -9,25 +11,30 @@ import contextlib
 import io
 import json
 import pathlib
+import re
+import subprocess
 import sys
 import types
 
 import pytest
 
 NOTEBOOK = pathlib.Path(__file__).resolve().parent.parent / "notebooks" / "quickstart.ipynb"
+MAX_BYTES = 300_000
+"""The notebook with its saved outputs stays small enough to read and diff."""
 
 
 def code_cells(path: pathlib.Path):
-    """The code cells' sources, shell/magic lines removed."""
+    """``(source, tags)`` of each code cell, shell/magic lines removed."""
     notebook = json.loads(path.read_text())
     assert notebook["nbformat"] == 4
-    sources = []
+    cells = []
     for cell in notebook["cells"]:
         if cell["cell_type"] != "code":
             continue
         lines = "".join(cell["source"]).splitlines()
-        sources.append("\n".join(line for line in lines if not line.lstrip().startswith(("!", "%"))))
-    return sources
+        source = "\n".join(line for line in lines if not line.lstrip().startswith(("!", "%")))
+        cells.append((source, cell["metadata"].get("tags", [])))
+    return cells
 
 
 def _display_stub(shown):
@@ -44,17 +51,41 @@ def _display_stub(shown):
     return module
 
 
-def test_notebook_is_clean_json_without_stored_outputs():
+def test_notebook_opens_with_a_colab_badge_of_its_repository_and_a_parameters_cell():
     notebook = json.loads(NOTEBOOK.read_text())
-    code = [c for c in notebook["cells"] if c["cell_type"] == "code"]
-    assert code and all(c["outputs"] == [] and c["execution_count"] is None for c in code)
-    text = "".join("".join(c["source"]) for c in code)
+    cells = code_cells(NOTEBOOK)
+    text = "\n".join(source for source, _ in cells)
     assert "rcpo_jax.make_train(cfg)" in text and "IN_COLAB" in text
+    (repository,) = re.findall(r'^REPOSITORY = "([\w.-]+/[\w.-]+)"', text, re.MULTILINE)
+    first = "".join(notebook["cells"][0]["source"])
+    badge = f"https://colab.research.google.com/github/{repository}/blob/main/notebooks/quickstart.ipynb"
+    assert first.startswith("[![Open In Colab](https://colab.research.google.com/assets/colab-badge.svg)]")
+    assert f"]({badge})" in first.splitlines()[0]
+    assert "git+https://github.com/{REPOSITORY}.git" in text  # the install cell's source
+    parameters = [source for source, tags in cells if "parameters" in tags]
+    assert len(parameters) == 1 and re.search(r"^TINY = ", parameters[0], re.MULTILINE)
+    assert "RCPO_QUICKSTART" not in NOTEBOOK.read_text()  # the switch is a parameter, not an env var
+
+
+def test_saved_outputs_are_one_whole_run_with_the_curves_and_small():
+    assert NOTEBOOK.stat().st_size < MAX_BYTES
+    code = [c for c in json.loads(NOTEBOOK.read_text())["cells"] if c["cell_type"] == "code"]
+    assert [c["execution_count"] for c in code] == list(range(1, len(code) + 1))  # in order, none skipped
+    outputs = [o for c in code for o in c["outputs"]]
+    assert not [o for o in outputs if o["output_type"] == "error"]
+    assert sum("image/png" in o.get("data", {}) for o in outputs) == 1  # the learning curves
+    printed = json.dumps(outputs)
+    assert "violation rate" in printed and "alpha 0.35" in printed
+    assert not re.search(r"/(work|home|tmp|root|Users)/", printed)  # no paths of the machine that ran it
 
 
 def test_quickstart_runs_end_to_end_with_tiny_sizes(tmp_path, monkeypatch):
-    monkeypatch.setenv("RCPO_QUICKSTART_TINY", "1")
-    monkeypatch.setenv("RCPO_QUICKSTART_OUT", str(tmp_path))
+    monkeypatch.setattr(sys, "path", list(sys.path))  # the install cell puts the checkout first
+
+    def no_install(*args, **kwargs):
+        raise AssertionError(f"the install cell ran {args} in a checkout with rcpo-jax importable")
+
+    monkeypatch.setattr(subprocess, "run", no_install)
     shown = []
     try:
         import IPython.display as display_module
@@ -69,7 +100,9 @@ def test_quickstart_runs_end_to_end_with_tiny_sizes(tmp_path, monkeypatch):
     namespace = {"__name__": "__quickstart__"}
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        for index, source in enumerate(code_cells(NOTEBOOK)):
+        for index, (source, tags) in enumerate(code_cells(NOTEBOOK)):
+            if "parameters" in tags:  # papermill's injected cell comes right after this one
+                source += f"\nTINY = True\nOUT_DIR = {str(tmp_path)!r}"
             try:
                 exec(compile(source, f"{NOTEBOOK.name}[code cell {index}]", "exec"), namespace)
             except Exception as error:

@@ -128,3 +128,44 @@ def test_the_command_prefixes_its_errors_once(monkeypatch, tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("render: env 'bandit' has no physics pipeline"), err
     assert err.count("render:") == 1
+
+
+def test_train_video_without_a_renderer_says_what_is_missing_in_one_line(ant_rollout, tmp_path, monkeypatch):
+    """``rcpo-train --video``'s writer where MuJoCo gets no GL context (MUJOCO_GL=osmesa, no
+    libOSMesa): one line naming the library and how to install it; the HTML viewer still written."""
+    import mujoco
+
+    from rcpo_jax.host import cli
+
+    cfg, env, ro = ant_rollout
+
+    def no_context(*args, **kwargs):
+        raise mujoco.FatalError("an OpenGL platform library has not been loaded into this process\nsecond line")
+
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
+    monkeypatch.setattr(mujoco, "Renderer", no_context)
+    monkeypatch.setattr(render, "rollout", lambda *args, **kwargs: ro)  # the fixture's: no second compile
+    monkeypatch.setattr(cli, "load_policy", lambda run_dir, deterministic, env: (cfg, None))
+    out = io.StringIO()
+    assert cli.write_video(tmp_path, env, prefix="rcpo-train: --video", stream=out) is None
+    (line,) = out.getvalue().splitlines()
+    assert line.startswith("rcpo-train: --video: MP4 skipped: MuJoCo's renderer has no OpenGL context (FatalError: ")
+    assert line.endswith("libOSMesa is missing: apt-get install libosmesa6 (Debian/Ubuntu), or use MUJOCO_GL=egl")
+    assert (tmp_path / "render" / "rollout.html").is_file()
+    assert not (tmp_path / "render" / "rollout.mp4").exists()
+
+
+@pytest.mark.parametrize(
+    "backend, found, expected",
+    [
+        ("egl", None, "libEGL is missing: install a GPU driver or Mesa's (Debian/Ubuntu: apt-get install libegl1"),
+        ("osmesa", None, "libOSMesa is missing: apt-get install libosmesa6"),
+        ("egl", "libEGL.so.1", "MUJOCO_GL=egl is set and its library found, but it made no context"),
+        ("", "libEGL.so.1", "on a headless machine start Python with MUJOCO_GL=egl"),
+    ],
+)
+def test_the_gl_hint_names_what_is_missing(monkeypatch, backend, found, expected):
+    monkeypatch.setenv("MUJOCO_GL", backend)
+    monkeypatch.setattr(ctypes.util, "find_library", lambda name: found)
+    assert render.gl_hint().startswith(expected)

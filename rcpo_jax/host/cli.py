@@ -27,8 +27,9 @@ from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.core.train import build_env
-from rcpo_jax.host import checkpoints, run_folder
-from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints
+from rcpo_jax.envs.locomotion import LOCOMOTION
+from rcpo_jax.host import checkpoints, render, run_folder
+from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints, load_policy
 from rcpo_jax.host.cpu import limit_cpu_threads
 from rcpo_jax.host.config_flags import FIELD_GROUPS, add_config_flags, flag
 from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
@@ -38,7 +39,14 @@ from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_re
 from rcpo_jax.host.sweep import SweepSpec, parse_float_list
 
 PROG = "rcpo-train"
-RUN_OPTIONS = {"log_every": 10, "checkpoint_every": 50, "keep_checkpoints": 3, "tensorboard": True, "plots": True}
+RUN_OPTIONS = {
+    "log_every": 10,
+    "checkpoint_every": 50,
+    "keep_checkpoints": 3,
+    "tensorboard": True,
+    "plots": True,
+    "video": False,
+}
 """Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
 the run unless they are given again. (``--quiet``, ``--progress`` and ``--cpu-threads`` are
 the terminal's and the machine's, given anew to each command.)"""
@@ -168,6 +176,13 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
         "--plots",
         action=argparse.BooleanOptionalAction,
         help="write PNG plots to RUN_DIR/plots at the end (default: on; --resume keeps the run's)",
+    )
+    group.add_argument(
+        "--video",
+        action=argparse.BooleanOptionalAction,
+        help="at the end, write RUN_DIR/render/rollout.mp4: one episode of the final deterministic "
+        "policy, as rcpo-render writes it. MJX envs only; needs the [render] extra and OpenGL "
+        "(MUJOCO_GL=egl is set where libEGL is found) (default: off; --resume keeps the run's)",
     )
 
 
@@ -425,6 +440,8 @@ def run(
     tensorboard: bool = True,
     plots: bool = True,
     env=None,
+    video: bool = False,
+    prog: str = PROG,
 ) -> Dict[str, Any]:
     """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
 
@@ -433,7 +450,8 @@ def run(
     the unbatched env if built already (default: built from ``cfg``).
 
     ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
-    ``plots`` choose the results hooks (``runner.default_hooks``): metrics.csv always.
+    ``plots`` choose the results hooks (``runner.default_hooks``): metrics.csv always. ``video``:
+    then ``write_video`` (its messages start ``prog: --video:``).
 
     Returns:
       The summary dict (final metrics, wall time, throughput).
@@ -447,7 +465,10 @@ def run(
     hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
     hooks.append(
         CheckpointHook(
-            checkpoint_every, keep_checkpoints, log_every, run_options={"tensorboard": tensorboard, "plots": plots}
+            checkpoint_every,
+            keep_checkpoints,
+            log_every,
+            run_options={"tensorboard": tensorboard, "plots": plots, "video": video},
         )
     )
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
@@ -460,7 +481,51 @@ def run(
         f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
         flush=True,
     )
+    if video and parallel.is_main_process():
+        write_video(run_dir, env, prefix=f"{prog}: --video")
     return summary
+
+
+def write_video(
+    run_dir: pathlib.Path, env=None, prefix: str = f"{PROG}: --video", stream=None
+) -> Optional[pathlib.Path]:
+    """``--video``: one episode of the final checkpoint's deterministic policy (the one deployed),
+    rendered into ``RUN_DIR/render/rollout.mp4`` and ``rollout.html`` as ``rcpo-render RUN_DIR``
+    renders them (``render.render_policy``, seed 0). ``env``: the run's unbatched env, if built.
+
+    Returns:
+      The video's path (a ``.gif`` without imageio-ffmpeg), printed as ``video: PATH``; ``None``
+      where MuJoCo cannot render here, after one line on ``stream`` (default stderr) saying what
+      is missing. The run and its checkpoints stand either way.
+    """
+    cfg, policy = load_policy(run_dir, deterministic=True, env=env)
+    result = render.render_policy(
+        cfg,
+        policy,
+        run_dir / render.RENDER_DIR,
+        jax.random.PRNGKey(0),
+        env=env,
+        stream=sys.stderr if stream is None else stream,
+        prefix=prefix,
+    )
+    if result["mp4"] is not None:
+        print(f"video: {result['mp4']}", flush=True)
+    return result["mp4"]
+
+
+def _check_video(args: argparse.Namespace, cfg: RCPOConfig, env, parser: argparse.ArgumentParser):
+    """Refuses ``--video`` (exit 2, before anything compiles or is written) for an env with no
+    physics pipeline to draw. Returns ``env``, built from ``cfg`` if ``None`` and needed."""
+    if not args.video:
+        return env
+    env = _build_env(cfg, parser) if env is None else env
+    if not render.renderable(env):
+        _fail(
+            parser,
+            f"--video: env {cfg.env!r} has no physics pipeline to film; only the MJX envs "
+            f"({', '.join(LOCOMOTION)}) and other Brax PipelineEnvs can be rendered",
+        )
+    return env
 
 
 def _fmt(value) -> str:
@@ -477,6 +542,10 @@ def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
     args = parser.parse_args(argv)
     if args.resume and _sweep_requested(args):
         parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
+    if args.video and _sweep_requested(args):
+        parser.error("--video: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
+    if argv is None and args.video:
+        render.restart_with_egl()  # MuJoCo reads MUJOCO_GL when first imported
     _limit_cpu_threads(args, parser)
     _start_processes(args, parser)
     with stop_on_signals():
@@ -535,7 +604,7 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
         stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
         run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env}_{cfg.cost}_{stamp}")
         _check_folder_path(run_dir, "--run-dir", parser)
-        env = _build_env(cfg, parser)
+        env = _check_video(args, cfg, _build_env(cfg, parser), parser)
         spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
         _claim_run_dir(run_dir, parser, held, fresh=True)
         if spec is not None:
@@ -554,6 +623,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
             tensorboard=args.tensorboard,
             plots=args.plots,
             env=env,
+            video=args.video,
+            prog=parser.prog,
         )
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir, parser.prog)
@@ -662,6 +733,7 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         cfg = checkpoints.resume_config(saved, overrides, iteration)
     except (ValueError, TypeError) as error:
         _fail(parser, str(error))
+    _check_video(args, cfg, None, parser)
     if iteration >= cfg.num_iterations:
         _say(
             f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "

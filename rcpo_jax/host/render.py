@@ -7,9 +7,10 @@
   the viewer's JavaScript loads from a CDN when the page is opened). Works without a GPU.
 * ``save_mp4`` renders the qpos trajectory with ``mujoco.Renderer`` and encodes it with
   imageio-ffmpeg (``pip install "rcpo-jax[render]"``). It needs an OpenGL context: on a headless
-  machine set ``MUJOCO_GL=egl`` before Python starts (the command does it for you when libEGL is
-  found and no display is set). Without GL it returns ``None`` and says why; without
-  imageio-ffmpeg it writes an animated GIF instead.
+  machine set ``MUJOCO_GL=egl`` before Python starts (``restart_with_egl``: the command, and
+  ``rcpo-train --video``, do it for you when libEGL is found and no display is set). Without GL
+  it returns ``None`` and says in one line what is missing; without imageio-ffmpeg it writes an
+  animated GIF instead.
 
 Command: ``python -m rcpo_jax.host.render RUN_DIR`` (or ``python render.py RUN_DIR``) renders the run's
 latest checkpoint into ``RUN_DIR/render/rollout.html`` and ``rollout.mp4``.
@@ -24,6 +25,7 @@ import os
 import pathlib
 import sys
 import types
+import warnings
 from typing import Any, Callable, Dict, List, Optional, TextIO, Union
 
 import jax
@@ -161,6 +163,23 @@ def _camera(mj_model, camera):
     return cam
 
 
+def gl_hint() -> str:
+    """How to get an OpenGL context for MuJoCo here, given ``MUJOCO_GL`` and the libraries found."""
+    backend = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if backend == "egl" and ctypes.util.find_library("EGL") is None:
+        return (
+            "libEGL is missing: install a GPU driver or Mesa's (Debian/Ubuntu: apt-get install libegl1 libgl1-mesa-dri)"
+        )
+    if backend == "osmesa" and ctypes.util.find_library("OSMesa") is None:
+        return "libOSMesa is missing: apt-get install libosmesa6 (Debian/Ubuntu), or use MUJOCO_GL=egl"
+    if backend in ("egl", "osmesa"):
+        return f"MUJOCO_GL={backend} is set and its library found, but it made no context (a driver problem?)"
+    return (
+        "on a headless machine start Python with MUJOCO_GL=egl (a GPU driver, or Mesa: apt-get install "
+        "libegl1 libgl1-mesa-dri) or MUJOCO_GL=osmesa (apt-get install libosmesa6)"
+    )
+
+
 def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 480, camera=None) -> np.ndarray:
     """``[T, height, width, 3]`` uint8 frames of a ``[T, nq]`` qpos trajectory.
 
@@ -172,11 +191,8 @@ def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 48
     try:
         renderer = mujoco.Renderer(mj_model, height, width)
     except Exception as error:  # noqa: BLE001 - mujoco raises FatalError, RuntimeError, ...
-        raise RendererUnavailable(
-            f"MuJoCo's renderer has no OpenGL context ({type(error).__name__}: {error}); on a "
-            "headless machine start Python with MUJOCO_GL=egl (GPU, or Mesa's libEGL) or "
-            "MUJOCO_GL=osmesa"
-        ) from None
+        detail = " ".join(f"{type(error).__name__}: {error}".split())[:300]
+        raise RendererUnavailable(f"MuJoCo's renderer has no OpenGL context ({detail}); {gl_hint()}") from None
     try:
         data = mujoco.MjData(mj_model)
         cam = _camera(mj_model, camera)
@@ -200,19 +216,21 @@ def save_mp4(
     height: int = 480,
     camera=None,
     stream: Optional[TextIO] = None,
+    prefix: str = "render",
 ) -> Optional[pathlib.Path]:
     """Renders ``qpos [T, nq]`` and encodes an H.264 MP4 at ``fps``.
 
     Returns:
       The written path; a ``.gif`` beside ``path`` when imageio-ffmpeg is missing; ``None``
-      (with a message on ``stream``, default stdout) when MuJoCo cannot render here.
+      (with a one-line message on ``stream``, default stdout, starting ``prefix:``) when MuJoCo
+      cannot render here.
     """
     out = sys.stdout if stream is None else stream
     path = pathlib.Path(path)
     try:
         frames = render_frames(mj_model, qpos, width, height, camera)
     except RendererUnavailable as error:
-        print(f"render: MP4 skipped: {error}", file=out, flush=True)
+        print(f"{prefix}: MP4 skipped: {error}", file=out, flush=True)
         return None
     path.parent.mkdir(parents=True, exist_ok=True)
     try:
@@ -224,7 +242,7 @@ def save_mp4(
         images = [Image.fromarray(f) for f in frames]
         images[0].save(gif, save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0)
         print(
-            f"render: imageio-ffmpeg not installed (pip install 'rcpo-jax[render]'): wrote {gif} instead of an MP4",
+            f"{prefix}: imageio-ffmpeg not installed (pip install 'rcpo-jax[render]'): wrote {gif} instead of an MP4",
             file=out,
             flush=True,
         )
@@ -232,7 +250,10 @@ def save_mp4(
     writer = imageio_ffmpeg.write_frames(
         str(path), (width, height), fps=fps, quality=7, macro_block_size=1, ffmpeg_log_level="error"
     )
-    writer.send(None)  # starts the encoder
+    with warnings.catch_warnings():
+        # JAX warns at every fork; the child here execs ffmpeg at once and runs no JAX.
+        warnings.filterwarnings("ignore", message=r"os\.fork\(\) was called", category=RuntimeWarning)
+        writer.send(None)  # starts the encoder
     for frame in frames:
         writer.send(np.ascontiguousarray(frame))
     writer.close()
@@ -250,8 +271,10 @@ def render_policy(
     width: int = 640,
     height: int = 480,
     stream: Optional[TextIO] = None,
+    prefix: str = "render",
 ) -> Dict[str, Any]:
-    """One rollout of ``policy`` saved as ``out_dir/rollout.html`` and (if GL) ``rollout.mp4``.
+    """One rollout of ``policy`` saved as ``out_dir/rollout.html`` and (if GL) ``rollout.mp4``;
+    ``stream`` and ``prefix`` are ``save_mp4``'s, for its one-line messages.
 
     Returns:
       ``{"html": path, "mp4": path or None, "steps": T, "reward": sum, "cost": sum}``.
@@ -275,6 +298,7 @@ def render_policy(
             width=width,
             height=height,
             stream=stream,
+            prefix=prefix,
         )
     return result
 
@@ -287,6 +311,17 @@ def _want_egl() -> bool:
         and not os.environ.get("WAYLAND_DISPLAY")
         and ctypes.util.find_library("EGL") is not None
     )
+
+
+def restart_with_egl() -> None:
+    """Starts this Python command again, same arguments, with ``MUJOCO_GL=egl`` where
+    ``_want_egl()``: MuJoCo picks its GL backend when first imported, before any flag is read.
+    Returns (doing nothing) where EGL is not wanted; call it before anything is written."""
+    if _want_egl():
+        os.environ["MUJOCO_GL"] = "egl"
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
 
 
 def build_parser(prog: str = "rcpo-render") -> argparse.ArgumentParser:
@@ -330,10 +365,8 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-render") -> int:
     args = parser.parse_args(argv)
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
-    if argv is None and args.mp4 and _want_egl():
-        # MuJoCo picks its GL backend when first imported: start again with EGL selected.
-        os.environ["MUJOCO_GL"] = "egl"
-        os.execv(sys.executable, [sys.executable, "-m", "rcpo_jax.host.render"] + sys.argv[1:])
+    if argv is None and args.mp4:
+        restart_with_egl()
     try:
         cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
         result = render_policy(
