@@ -714,4 +714,5 @@ def test_resume_keeps_the_run_options_of_the_run_unless_given_again(tmp_path):
         "tensorboard": False,
         "plots": False,
         "track": [],
+        "video": False,
     }

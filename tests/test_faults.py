@@ -177,6 +177,7 @@ def test_resume_keeps_every_run_option(run_copy):
         "tensorboard": False,
         "plots": False,
         "track": [],
+        "video": False,
     }
     assert set(meta["run_options"]) == set(cli.RUN_OPTIONS)
     assert _resume(run_copy) == 0
