@@ -1,7 +1,5 @@
 """The lambda update, its projection, the J_C estimators and Gamma_theta, by hand-computed values."""
 
-import dataclasses
-
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -185,11 +183,8 @@ def test_rollout_spread_and_penalty_unit():
     assert np.isnan(float(kappa_from_spreads(jnp.float32(1.0), jnp.float32(0.0))))  # no cost spread yet
 
 
-def reference_normalized(
-    estimates, alpha, spreads, rate, kp, kd, smoothing, initial, lambda_max, decay, optimistic=False
-):
-    """NumPy transcription of the normalized update's docstring, float64 (``optimistic``: the
-    OPG-PD step log mu += eta1 (2 v_k - v_{k-1}) in place of PI(D))."""
+def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, initial, lambda_max, decay):
+    """NumPy transcription of the normalized update's docstring, float64."""
     scale, integral, smoothed, gap_scale = np.nan, np.log(initial), np.nan, 0.0
     lambdas = []
     for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
@@ -201,14 +196,10 @@ def reference_normalized(
         gap_scale = max(decay * gap_scale, abs(estimate - alpha))
         v = (estimate - alpha) / gap_scale if gap_scale > 0 else 0.0
         last = v if np.isnan(smoothed) else smoothed
+        smoothed = smoothing * last + (1 - smoothing) * v
         low, high = np.log(MIN_RELATIVE_MULTIPLIER * initial), np.log(lambda_max)
-        if optimistic:
-            smoothed = v
-            integral = log_mu = np.clip(integral + rate(k) * (2 * v - last), low, high)
-        else:
-            smoothed = smoothing * last + (1 - smoothing) * v
-            integral = np.clip(integral + rate(k) * v, low, high)
-            log_mu = np.clip(integral + kp * smoothed + kd * max(0.0, smoothed - last), low, high)
+        integral = np.clip(integral + rate(k) * v, low, high)
+        log_mu = np.clip(integral + kp * smoothed + kd * max(0.0, smoothed - last), low, high)
         lambdas.append(scale * np.exp(log_mu))
     return np.array(lambdas)
 
@@ -245,18 +236,6 @@ def test_normalized_update_matches_numpy_reference():
         np.testing.assert_allclose(got, want, rtol=2e-5)
     assert got[0] == got[1] == 0.0 and got[2] > 0  # nothing moves until kappa is known
     assert float(state.kappa) == pytest.approx(2.5)  # the first spreads, not the later ones
-
-
-def test_optimistic_dual_step_matches_numpy_reference():
-    rng = np.random.default_rng(1)
-    estimates = np.concatenate([rng.uniform(0.3, 0.9, 15), rng.uniform(0.0, 0.2, 15)])
-    spreads = [(0.0, 0.0)] + [(3.0, 2.0)] * 29
-    rule = dataclasses.replace(make_rule("normalized", rate=0.3, kp=1.5, kd=2.0, smoothing=0.7), dual_step="optimistic")
-    got, _ = run_rule(rule, estimates, 0.25, spreads)
-    want = reference_normalized(estimates, 0.25, spreads, lambda k: 0.3, 0, 0, 0, 1.0, 100.0, 1.0, optimistic=True)
-    np.testing.assert_allclose(got, want, rtol=2e-5)
-    pid, _ = run_rule(make_rule("normalized", rate=0.3), estimates, 0.25, spreads)
-    assert not np.allclose(got, pid)  # the step differs from the integral term alone
 
 
 def test_normalized_update_floor_ceiling_and_frozen_steps():

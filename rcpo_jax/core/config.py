@@ -23,7 +23,7 @@ import numpy as np
 from rcpo_jax.envs.physics import PHYSICS_IMPLS
 from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
 from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, env_spec, list_envs
-from rcpo_jax.core.lagrange import DUAL_STEPS, LAMBDA_UPDATES, MultiplierRule
+from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales, iteration_chunks
 
 CRITIC_DTYPES = ("float32", "bfloat16")
@@ -34,7 +34,6 @@ FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
     "constraint": CONSTRAINTS,
     "constraint_estimator": ESTIMATORS,
     "lambda_update": LAMBDA_UPDATES,
-    "dual_step": DUAL_STEPS,
     "critic_dtype": CRITIC_DTYPES,
     "physics_impl": PHYSICS_IMPLS,
 }
@@ -78,8 +77,6 @@ class RCPOConfig:
     """Derivative gain of the "normalized" update (log mu per unit of violation), >= 0."""
     pid_smoothing: float = 0.5
     """Moving-average factor of the violation the "normalized" P and D terms read, in [0, 1)."""
-    dual_step: str = "pid"
-    """The "normalized" update's step: PI(D) control, or OPG-PD's optimistic step (no P or D term)."""
     bounded_penalty: bool = False
     """Train on (r - lambda c) / (1 + lambda / u) instead of r - lambda c (u: kappa, or 1 for "paper")."""
     lambda_lr: LearningRate = 0.0192
@@ -195,7 +192,6 @@ class RCPOConfig:
             smoothing=float(self.pid_smoothing),
             initial=float(self.multiplier_init),
             gap_decay=float(self.gap_decay),
-            dual_step=self.dual_step,
         )
 
     @property

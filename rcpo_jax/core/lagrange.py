@@ -33,9 +33,6 @@ from rcpo_jax.core.schedules import LearningRate, as_schedule, lambda_reach
 from rcpo_jax.core.types import MultiplierState
 
 LAMBDA_UPDATES = ("paper", "normalized")
-DUAL_STEPS = ("pid", "optimistic")
-"""The "normalized" update's step on log mu: PI(D) control, or the optimistic (extra-gradient)
-step of OPG-PD (Ding, Wei, Zhang & Ribeiro 2023), log mu_I += eta1 (2 v_k - v_{k-1}), no P or D term."""
 MIN_RELATIVE_MULTIPLIER = 1e-3
 """The normalized update's floor on mu = lambda / kappa: log mu cannot run off to -inf while the
 constraint is slack, so lambda can rise again within a few iterations once it binds."""
@@ -188,7 +185,6 @@ class MultiplierRule:
         unit of v) and the moving-average factor of v; "paper" does not read them.
       initial: mu_0 of the normalized update (lambda_0 = mu_0 x kappa once kappa is known).
       gap_decay: per-iteration decay of the normalized update's gap scale (1: the running max).
-      dual_step: the normalized update's step on log mu, one of ``DUAL_STEPS``.
     """
 
     update: str
@@ -199,7 +195,6 @@ class MultiplierRule:
     smoothing: float
     initial: float
     gap_decay: float
-    dual_step: str = "pid"
 
     def optimizer(self) -> optax.GradientTransformation:
         """The paper update's SGD on lambda."""
@@ -325,19 +320,13 @@ def multiplier_step(
     violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale, rule.gap_decay)
     first = jnp.isnan(previous.smoothed)
     last = jnp.where(first, violation, previous.smoothed)
+    smoothed = rule.smoothing * last + (1.0 - rule.smoothing) * violation
     log_floor = jnp.log(MIN_RELATIVE_MULTIPLIER * rule.initial)
     log_ceiling = jnp.log(rule.lambda_max)
-    rate = as_schedule(rule.rate)(iteration)
-    if rule.dual_step == "optimistic":  # ``smoothed`` holds the previous v
-        smoothed = violation
-        integral = jnp.clip(previous.integral + rate * (2.0 * violation - last), log_floor, log_ceiling)
-        log_mu = integral
-    else:
-        smoothed = rule.smoothing * last + (1.0 - rule.smoothing) * violation
-        integral = jnp.clip(previous.integral + rate * violation, log_floor, log_ceiling)
-        log_mu = jnp.clip(
-            integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
-        )
+    integral = jnp.clip(previous.integral + as_schedule(rule.rate)(iteration) * violation, log_floor, log_ceiling)
+    log_mu = jnp.clip(
+        integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
+    )
     multiplier = jnp.where(jnp.isnan(kappa), 0.0, kappa * jnp.exp(log_mu))
     # until kappa is known lambda stays 0 and the integral does not wind up
     move = learning & ~jnp.isnan(kappa)

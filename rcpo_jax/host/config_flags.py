@@ -22,7 +22,7 @@ FIELD_GROUPS = (
                              "max_nonfinite_resets")),
     ("constraint and multiplier", ("cost_limit", "constraint", "constraint_estimator", "lambda_update", "lambda_lr",
                                    "lambda_init", "lambda_max", "learn_lambda", "multiplier_init", "gap_decay",
-                                   "pid_kp", "pid_kd", "pid_smoothing", "dual_step", "bounded_penalty")),
+                                   "pid_kp", "pid_kd", "pid_smoothing", "bounded_penalty")),
     ("PPO learner", ("actor_lr", "critic_lr", "unroll_length", "batch_size", "num_minibatches", "num_epochs",
                      "discount", "gae_lambda", "clip_epsilon", "entropy_cost", "target_kl", "reward_scaling",
                      "policy_average_fraction",
