@@ -86,6 +86,56 @@ def test_a_brax_style_script_runs_with_only_the_import_changed():
     inspect.signature(brax_ppo.train).bind(environment=None, progress_fn=None, **keywords)
 
 
+PLAYGROUND_SCRIPT = """
+import functools
+import jax
+from brax.training.agents.ppo import networks as ppo_networks
+from mujoco_playground import registry, wrapper
+
+env = registry.load("CartpoleBalance", config_overrides={"episode_length": 8})
+steps = []
+train_fn = functools.partial(
+    ppo.train,
+    num_timesteps=64,
+    num_evals=2,
+    episode_length=8,
+    action_repeat=1,
+    unroll_length=4,
+    num_minibatches=2,
+    num_updates_per_batch=1,
+    num_envs=4,
+    batch_size=4,
+    num_eval_envs=4,
+    network_factory=functools.partial(
+        ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=(8,), value_hidden_layer_sizes=(8,)
+    ),
+    cost_limit=0.25,
+    cost="torque",
+)
+make_inference_fn, params, metrics = train_fn(
+    environment=env, wrap_env_fn=wrapper.wrap_for_brax_training, progress_fn=lambda n, m: steps.append((n, m))
+)
+state = jax.jit(env.reset)(jax.random.PRNGKey(0))
+act, _ = jax.jit(make_inference_fn(params, deterministic=True))(state.obs, jax.random.PRNGKey(1))
+state = jax.jit(env.step)(state, act)
+"""
+"""MuJoCo Playground's training recipe (``registry.load``, ``wrap_for_brax_training``) on
+rcpo_jax.train; ``cost_limit`` and ``cost`` are the keywords Brax lacks."""
+
+
+def test_a_playground_style_script_runs_with_only_the_import_changed():
+    namespace = {}
+    exec(RCPO_IMPORTS + PLAYGROUND_SCRIPT, namespace)
+    steps = namespace["steps"]
+    assert [n for n, _ in steps] == [0, 64]
+    assert all(math.isfinite(m["eval/J_C"]) and m["cost_limit"] == 0.25 for _, m in steps)
+    assert namespace["act"].shape == (1,) and math.isfinite(float(namespace["state"].reward))
+    with pytest.raises(TypeError, match="wrap_env_fn=.*only None or Playground's"):
+        rcpo_jax.train(namespace["env"], 64, wrap_env_fn=lambda env, **kw: env, cost="torque", cost_limit=0.25)
+    with pytest.raises(TypeError, match="writes no info\\['cost'\\]; pass cost='torque'"):
+        rcpo_jax.train(namespace["env"], 64, cost_limit=0.25, episode_length=8)
+
+
 def test_inference_fn_returns_actions_and_extras_as_brax_and_progress_has_the_constraint():
     seen = []
     make_inference_fn, params, metrics = rcpo_jax.train(

@@ -78,7 +78,10 @@ BRAX_KEYWORDS: Mapping[str, BraxKeyword] = MappingProxyType(
         "num_envs": _field("num_envs"),
         "episode_length": _field("episode_length"),
         "action_repeat": _field("action_repeat"),
-        "wrap_env_fn": _refused((None,), "the training wrappers are rcpo-jax's (they carry the episode costs)"),
+        "wrap_env_fn": _handled(
+            "None, or Playground's wrapper.wrap_for_brax_training: the vmap, episode and auto-reset "
+            "wrappers, which rcpo-jax applies itself (with the episode costs); any other is refused"
+        ),
         "randomization_fn": _refused((None,), "no domain randomization"),
         "learning_rate": _handled("actor_lr; critic_lr = 10/3 x it (RCPOConfig's ratio, eta2 < eta3)"),
         "entropy_cost": _field("entropy_cost"),
@@ -186,6 +189,17 @@ def _has_cost(env) -> bool:
     return envs.COST_KEY in getattr(state, "info", {})
 
 
+def _is_playground_training_wrapper(fn) -> bool:
+    """Whether ``fn`` is MuJoCo Playground's ``wrapper.wrap_for_brax_training``."""
+    from rcpo_jax.envs import wrappers
+
+    if not wrappers.installed():
+        return False
+    from mujoco_playground import wrapper
+
+    return fn is wrapper.wrap_for_brax_training
+
+
 def constrained_env(environment, cost: Optional[str], cost_fn: Optional[Callable]):
     """``(env name for RCPOConfig, cost name, unbatched constrained env or None, default
     constraint or None)`` of ``rcpo_jax.train``'s ``environment``.
@@ -193,14 +207,29 @@ def constrained_env(environment, cost: Optional[str], cost_fn: Optional[Callable
     A name is a registered env (``cost`` one of its costs, default its first); an env instance
     whose reset writes ``info["cost"]`` trains as it is (the custom-env contract, docs/envs.md);
     any other Brax env is wrapped by ``envs.CostWrapper`` with ``cost_fn``, or with the torque
-    cost for ``cost="torque"``. An instance's constraint defaults to "mean" (J_C: the episode
-    mean of the per-step cost, as the torque cost's is registered).
+    cost for ``cost="torque"``; a MuJoCo Playground env likewise, through
+    ``envs.from_playground``. An instance's constraint defaults to "mean" (J_C: the episode mean
+    of the per-step cost, as the torque cost's is registered).
 
     Raises:
       TypeError / ValueError naming ``environment``, ``cost`` or ``cost_fn``.
     """
     from brax.envs.base import Env
 
+    from rcpo_jax.envs import wrappers
+
+    if wrappers.is_playground_env(environment):
+        if cost_fn is not None and cost is not None:
+            raise TypeError("cost, cost_fn: give one of them")
+        if cost_fn is None and cost != "torque":
+            raise TypeError(
+                f"environment: a Playground {type(environment).__name__} writes no info['cost']; pass "
+                "cost='torque' or cost_fn=fn(state, action, next_state) -> [], or adapt it first with "
+                "envs.from_playground(env, cost='velocity', velocity_threshold=...)"
+                + ("" if cost is None else f", not cost={cost!r}")
+            )
+        adapted = wrappers.from_playground(environment, cost=cost_fn if cost_fn is not None else "torque")
+        return CUSTOM_ENV, "torque" if cost_fn is None else RCPOConfig.cost, adapted, "mean"
     if isinstance(environment, str):
         if cost_fn is not None:
             raise TypeError("cost_fn: only for an env instance; for a named env register it with envs.register_cost")
@@ -272,6 +301,13 @@ def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
             put("actor_lr", value, keyword)
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 put("critic_lr", CRITIC_TO_ACTOR_LR * value, keyword)
+        elif keyword == "wrap_env_fn":
+            if value is not None and not _is_playground_training_wrapper(value):
+                raise TypeError(
+                    f"wrap_env_fn={value!r}: not supported by rcpo_jax.train (the training wrappers are "
+                    "rcpo-jax's, they carry the episode costs); only None or Playground's "
+                    "wrapper.wrap_for_brax_training is accepted"
+                )
         elif keyword == "max_devices_per_host":
             if value is not None:
                 put("num_devices", value, keyword)
