@@ -48,7 +48,9 @@ def test_make_checks_physics_impl():
         envs.make("mars_rover", physics_impl="warp", num_worlds=4)
     with pytest.raises(ValueError, match="^num_worlds: only for physics_impl='warp'"):
         envs.make("ant", num_worlds=4)
-    assert envs.mjx_envs() == TASKS
+    from rcpo_jax.envs.playground import DM_CONTROL_TASKS, PREFIX
+
+    assert envs.mjx_envs() == TASKS + tuple(PREFIX + task for task in DM_CONTROL_TASKS)
 
 
 @pytest.mark.parametrize("name", ["ant", "humanoid"])
