@@ -10,6 +10,8 @@ import socket
 import subprocess
 import sys
 
+import pytest
+
 import multidevice_cases as cases
 from rcpo_jax.host import checkpoints
 
@@ -49,6 +51,7 @@ def _train(run_dir, extra):
     return done
 
 
+@pytest.mark.slow
 def test_one_distributed_process_matches_the_same_run_without_distributed(tmp_path):
     distributed = _train(
         tmp_path / "distributed",

@@ -100,6 +100,7 @@ def _rollout(env, steps, action):
     return jax.jit(run)(jax.random.split(jax.random.PRNGKey(0), 2))
 
 
+@pytest.mark.slow
 def test_cheetah_run_torque_and_velocity_costs_on_the_device():
     env = envs.make("playground:CheetahRun", cost="velocity")
     assert (env.observation_size, env.action_size, env.episode_length, env.action_repeat) == (17, 6, 1000, 1)
@@ -119,6 +120,7 @@ def test_cheetah_run_torque_and_velocity_costs_on_the_device():
     np.testing.assert_allclose(torque, np.mean(np.abs(np.clip(action, -1, 1))), rtol=1e-6)
 
 
+@pytest.mark.slow
 def test_cartpole_balance_writes_reward_and_torque_cost():
     env = envs.make("playground:CartpoleBalance", cost="torque")
     _, after = _rollout(env, 2, jnp.array([-0.5]))
@@ -142,6 +144,7 @@ def test_trains_a_task_by_name():
     assert np.all(metrics["cost_limit"] == np.float32(0.25))
 
 
+@pytest.mark.slow
 def test_trains_a_playground_instance_through_from_playground():
     instance = dm_control_suite.load("PendulumSwingup", config_overrides={"impl": "jax", "episode_length": 10})
     cfg = RCPOConfig(env="custom", cost="torque", cost_limit=0.3, constraint="mean", **TINY)

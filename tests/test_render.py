@@ -84,6 +84,7 @@ def test_mp4_is_written_where_mujoco_can_render_else_skipped_with_a_message(ant_
         assert path.stat().st_size > 0
 
 
+@pytest.mark.slow
 def test_mp4_through_egl_in_a_fresh_process(ant_rollout, tmp_path):
     """MuJoCo picks its GL backend at import, so EGL is tried in a process that starts with it."""
     pytest.importorskip("imageio_ffmpeg")

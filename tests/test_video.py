@@ -49,6 +49,7 @@ def test_video_of_an_env_without_physics_is_one_line_and_writes_nothing(tmp_path
     assert not run_dir.exists()
 
 
+@pytest.mark.slow
 def test_video_on_resume_of_an_env_without_physics_is_refused_before_the_logs_are_touched(tmp_path, capsys):
     run_dir = tmp_path / "run"
     assert cli.main([*tiny_bandit.BANDIT, "--num-timesteps", "32", *tiny_bandit.QUIET, "--run-dir", str(run_dir)]) == 0

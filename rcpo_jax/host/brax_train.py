@@ -29,6 +29,7 @@ import jax
 import jax.numpy as jnp
 
 from rcpo_jax import envs
+from rcpo_jax.envs import wrappers as env_wrappers
 from rcpo_jax.core.config import CUSTOM_ENV, RCPOConfig
 from rcpo_jax.core.evaluate import make_evaluator
 from rcpo_jax.core.policy import inference_params, make_inference_fn
@@ -191,9 +192,7 @@ def _has_cost(env) -> bool:
 
 def _is_playground_training_wrapper(fn) -> bool:
     """Whether ``fn`` is MuJoCo Playground's ``wrapper.wrap_for_brax_training``."""
-    from rcpo_jax.envs import wrappers
-
-    if not wrappers.installed():
+    if not env_wrappers.installed():
         return False
     from mujoco_playground import wrapper
 
@@ -216,9 +215,7 @@ def constrained_env(environment, cost: Optional[str], cost_fn: Optional[Callable
     """
     from brax.envs.base import Env
 
-    from rcpo_jax.envs import wrappers
-
-    if wrappers.is_playground_env(environment):
+    if env_wrappers.is_playground_env(environment):
         if cost_fn is not None and cost is not None:
             raise TypeError("cost, cost_fn: give one of them")
         if cost_fn is None and cost != "torque":
@@ -228,7 +225,7 @@ def constrained_env(environment, cost: Optional[str], cost_fn: Optional[Callable
                 "envs.from_playground(env, cost='velocity', velocity_threshold=...)"
                 + ("" if cost is None else f", not cost={cost!r}")
             )
-        adapted = wrappers.from_playground(environment, cost=cost_fn if cost_fn is not None else "torque")
+        adapted = env_wrappers.from_playground(environment, cost=cost_fn if cost_fn is not None else "torque")
         return CUSTOM_ENV, "torque" if cost_fn is None else RCPOConfig.cost, adapted, "mean"
     if isinstance(environment, str):
         if cost_fn is not None:
