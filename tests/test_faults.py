@@ -276,19 +276,25 @@ def test_file_system_errors_are_named_along_the_chain():
     assert file_system_error(ValueError("bad value")) is None
 
 
-def test_sigint_stops_at_a_safe_point_with_one_line_and_status_130(tmp_path):
-    """Fails if Ctrl-C prints a KeyboardInterrupt traceback, exits otherwise than 130, or
-    loses the iterations done (a checkpoint is saved where it stopped, and --resume goes on)."""
-    run_dir = tmp_path / "run"
+def _start_long_run(run_dir, *flags):
+    """A tiny bandit run of 10,000 iterations as a process, returned once it has logged its first
+    progress line (the signal handlers are in place by then)."""
     process = subprocess.Popen(
-        [*LAUNCHER, "train", *tiny_bandit.BANDIT, "--no-plots", "--no-tensorboard", "--progress", "lines",
-         "--log-every", "1", "--checkpoint-every", "1000", "--num-timesteps", str(16 * 10000),
-         "--run-dir", str(run_dir)],
+        [*LAUNCHER, "train", *tiny_bandit.BANDIT, "--no-plots", "--progress", "lines", "--log-every", "1",
+         "--num-timesteps", str(16 * 10000), "--run-dir", str(run_dir), *flags],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )  # fmt: skip
     for line in process.stdout:
         if line.startswith("[") and "steps" in line:
             break
+    return process
+
+
+def test_sigint_stops_at_a_safe_point_with_one_line_and_status_130(tmp_path):
+    """Fails if Ctrl-C prints a KeyboardInterrupt traceback, exits otherwise than 130, or
+    loses the iterations done (a checkpoint is saved where it stopped, and --resume goes on)."""
+    run_dir = tmp_path / "run"
+    process = _start_long_run(run_dir, "--no-tensorboard", "--checkpoint-every", "1000")
     process.send_signal(signal.SIGINT)
     out, err = process.communicate(timeout=120)
     assert process.returncode == 130, err
@@ -352,14 +358,7 @@ def test_overflowing_rewards_fail_the_run(tmp_path, flags, expected):
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_stop_with_one_line_and_128_plus_the_signal(tmp_path, signum):
     run_dir = tmp_path / "run"
-    process = subprocess.Popen(
-        [*LAUNCHER, "train", *tiny_bandit.BANDIT, "--no-plots", "--progress", "lines", "--log-every", "1",
-         "--num-timesteps", str(16 * 10000), "--run-dir", str(run_dir)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    for line in process.stdout:
-        if line.startswith("["):
-            break
+    process = _start_long_run(run_dir)
     process.send_signal(signum)
     _, err = process.communicate(timeout=120)
     assert process.returncode == 128 + signum, err
@@ -372,15 +371,7 @@ def test_a_second_sigint_stops_at_once_with_one_line_and_keeps_the_checkpoints(t
     """The first Ctrl-C asks for a stop at the next safe point, a second one stops wherever the run
     is (a save included): one line, status 130, and a resume from what is on disk goes on."""
     run_dir = tmp_path / "run"
-    process = subprocess.Popen(
-        [*LAUNCHER, "train", *tiny_bandit.BANDIT, "--no-plots", "--no-tensorboard", "--progress", "lines",
-         "--log-every", "1", "--checkpoint-every", "1", "--num-timesteps", str(16 * 10000),
-         "--run-dir", str(run_dir)],
-        cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )  # fmt: skip
-    for line in process.stdout:
-        if line.startswith("[") and "steps" in line:
-            break
+    process = _start_long_run(run_dir, "--no-tensorboard", "--checkpoint-every", "1")
     process.send_signal(signal.SIGINT)
     process.send_signal(signal.SIGINT)
     _, err = process.communicate(timeout=120)
