@@ -139,6 +139,12 @@ class RCPOConfig:
     """Widths of the critic MLP's hidden layers, one or more positive integers."""
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()
     """Env constructor arguments (name -> value), as the env accepts them."""
+    num_evals: int = 10
+    """Evaluations of the deterministic policy on fresh full-length episodes during the run (evenly
+    spaced, the last at the end; Brax's num_evals), an integer in [0, 10000]; 0: none; at most one
+    per iteration."""
+    num_eval_envs: int = 128
+    """Episodes of each evaluation, run at once (Brax's num_eval_envs), an integer in [1, 1000000]."""
     seed: int = 0
     """Seed of the run's PRNG key, an integer in [0, 2**32)."""
     num_devices: int = 1
@@ -178,6 +184,13 @@ class RCPOConfig:
     def sgd_updates_per_iteration(self) -> int:
         """Optimizer updates the actor (and the critic) take in one iteration."""
         return self.num_epochs * self.num_minibatches
+
+    @property
+    def eval_iterations(self) -> Tuple[int, ...]:
+        """The iterations (1-based counts of completed iterations) after which the policy is
+        evaluated: ``min(num_evals, num_iterations)`` evenly spaced, the last the run's end."""
+        count = min(self.num_evals, self.num_iterations)
+        return tuple(sorted({math.ceil(i * self.num_iterations / count) for i in range(1, count + 1)})) if count else ()
 
     @property
     def multiplier_rule(self) -> MultiplierRule:
@@ -315,6 +328,10 @@ def _finite(x) -> bool:
         return False
 
 
+MAX_EVAL_EPISODES = 1_000_000
+"""Most episodes of one evaluation (they run at once, vmapped: each is memory on the device)."""
+MAX_EVALS = 10_000
+"""Most evaluations of one run."""
 MAX_LAYER_WIDTH = 2**16
 """Widest hidden layer: a layer of n units after one of m holds n x m parameters (2**32 at this width)."""
 MAX_HIDDEN_LAYERS = 64
@@ -482,6 +499,18 @@ def _validate(cfg: RCPOConfig) -> None:
         "num_timesteps",
         f">= one iteration's env steps ({cfg.env_steps_per_iteration})",
         cfg.num_timesteps,
+    )
+    _require(
+        _is_int(cfg.num_evals) and 0 <= cfg.num_evals <= MAX_EVALS,
+        "num_evals",
+        f"an integer in [0, {MAX_EVALS}]",
+        cfg.num_evals,
+    )
+    _require(
+        _is_int(cfg.num_eval_envs) and 1 <= cfg.num_eval_envs <= MAX_EVAL_EPISODES,
+        "num_eval_envs",
+        f"an integer in [1, {MAX_EVAL_EPISODES}]",
+        cfg.num_eval_envs,
     )
     _require(_finite(cfg.discount) and 0 <= cfg.discount < 1, "discount", "in [0, 1)", cfg.discount)
     _require(_finite(cfg.gae_lambda) and 0 <= cfg.gae_lambda <= 1, "gae_lambda", "in [0, 1]", cfg.gae_lambda)

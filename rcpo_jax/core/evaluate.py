@@ -18,8 +18,8 @@ from brax.envs.wrappers import training as brax_training
 
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.lagrange import episode_constraint_value
-from rcpo_jax.core.rollout import COST_KEY, add_step
-from rcpo_jax.core.train import build_env
+from rcpo_jax.core.rollout import COST_KEY, add_step, normalize
+from rcpo_jax.core.train import build_env, make_networks
 from rcpo_jax.core.types import EpisodeStats
 
 
@@ -60,10 +60,12 @@ MAX_EPISODE_LENGTH = 2**31 - 1
 """Longest episode: the step counter is an int32 on the device."""
 
 
-def make_evaluator(
-    cfg: RCPOConfig, policy: Callable, num_episodes: int, env=None, episode_length: Optional[int] = None
+def make_episode_runner(
+    cfg: RCPOConfig, policy_fn: Callable, num_episodes: int, env=None, episode_length: Optional[int] = None
 ) -> Callable:
-    """Returns the jittable ``run(key) -> per-episode arrays`` behind ``evaluate_policy``.
+    """Returns the jittable ``run(params, key) -> per-episode arrays``: ``make_evaluator`` for a
+    policy whose parameters are an argument, so ``jax.vmap(run)`` evaluates several members of a
+    sweep at once.
 
     The env is wrapped as in training (vmap, Brax's episode limit with ``action_repeat``) but
     without auto-reset: each of the ``num_episodes`` envs plays one episode from its own reset;
@@ -72,14 +74,14 @@ def make_evaluator(
 
     Args:
       cfg: the run's config (env, constraint, discount, episode_length, action_repeat).
-      policy: jittable ``policy(obs [B, obs], key) -> action [B, ...]`` (or ``policy(obs)``).
+      policy_fn: jittable ``policy_fn(params, obs [B, obs], key) -> action [B, ...]``.
       num_episodes: B, the number of parallel episodes.
       env: the unbatched constrained env if not buildable from ``cfg``.
       episode_length: override of ``cfg.episode_length`` (agent steps = length / action_repeat).
 
     Returns:
-      ``run(key)`` -> dict of ``[B]`` arrays: ``reward`` (undiscounted return), ``cost_sum``,
-      ``discounted_cost``, ``length`` (env steps), ``constraint`` (J_C of the episode).
+      ``run(params, key)`` -> dict of ``[B]`` arrays: ``reward`` (undiscounted return),
+      ``cost_sum``, ``discounted_cost``, ``length`` (env steps), ``constraint`` (J_C of the episode).
     """
     if not (isinstance(num_episodes, int) and 1 <= num_episodes <= MAX_EPISODES):
         raise ValueError(f"num_episodes: must be an integer in [1, {MAX_EPISODES}], got {num_episodes!r}")
@@ -91,9 +93,8 @@ def make_evaluator(
     base_env = build_env(cfg, env, num_worlds=num_episodes)
     batched = brax_training.EpisodeWrapper(brax_training.VmapWrapper(base_env), length, cfg.action_repeat)
     max_steps = -(-length // cfg.action_repeat)  # agent steps until the episode limit
-    with_key = accepts_key(policy)
 
-    def run(key: jax.Array) -> Dict[str, jax.Array]:
+    def run(params, key: jax.Array) -> Dict[str, jax.Array]:
         reset_key, loop_key = jax.random.split(key)
         state = batched.reset(jax.random.split(reset_key, num_episodes))
         zeros = jnp.zeros((num_episodes,), jnp.float32)
@@ -111,8 +112,7 @@ def make_evaluator(
 
         def body(c: EvalCarry) -> EvalCarry:
             key, action_key = jax.random.split(c.key)
-            action = policy(c.state.obs, action_key) if with_key else policy(c.state.obs)
-            nxt = batched.step(c.state, action)
+            nxt = batched.step(c.state, policy_fn(params, c.state.obs, action_key))
             episode = add_step(c.episode, nxt.reward, nxt.info[COST_KEY], discount, alive=c.alive)
             return EvalCarry(state=nxt, alive=c.alive * (1.0 - nxt.done), episode=episode, t=c.t + 1, key=key)
 
@@ -126,6 +126,75 @@ def make_evaluator(
         }
 
     return run
+
+
+def make_evaluator(
+    cfg: RCPOConfig, policy: Callable, num_episodes: int, env=None, episode_length: Optional[int] = None
+) -> Callable:
+    """Returns the jittable ``run(key) -> per-episode arrays`` behind ``evaluate_policy``: the
+    episodes of ``make_episode_runner`` with a fixed ``policy``.
+
+    Args:
+      cfg, num_episodes, env, episode_length: as for ``make_episode_runner``.
+      policy: jittable ``policy(obs [B, obs], key) -> action [B, ...]`` (or ``policy(obs)``).
+
+    Returns:
+      ``run(key)`` -> ``make_episode_runner``'s dict of ``[B]`` arrays.
+    """
+    with_key = accepts_key(policy)
+    run = make_episode_runner(
+        cfg,
+        lambda _, obs, key: policy(obs, key) if with_key else policy(obs),
+        num_episodes,
+        env,
+        episode_length,
+    )
+    return lambda key: run(None, key)
+
+
+def make_learner_evaluator(cfg: RCPOConfig, num_episodes: int, env=None, deterministic: bool = True) -> Callable:
+    """Returns the jittable ``evaluate(learner, key) -> per-episode arrays`` of the policy a
+    ``LearnerState`` deploys (``deployed_actor_params`` through its normaliser): the evaluation
+    of a training state, vmappable over a sweep's members (``jax.vmap(evaluate)``).
+
+    Args:
+      cfg, num_episodes, env: as for ``make_episode_runner``.
+      deterministic: the policy's mode (tanh of the Gaussian mean, or the argmax), as Brax's
+        ``deterministic_eval``; else samples.
+
+    Returns:
+      ``evaluate(learner, key)`` -> ``make_episode_runner``'s dict of ``[B]`` arrays.
+    """
+    networks = make_networks(cfg, build_env(cfg, env))
+
+    def policy_fn(learner, obs, key):
+        normalized = normalize(obs, learner.normalizer, cfg.normalize_observations)
+        dist_params = networks.actor.apply(learner.deployed_actor_params, normalized)
+        if deterministic:
+            return networks.distribution.mode(dist_params)
+        return networks.distribution.postprocess(networks.distribution.sample_no_postprocessing(dist_params, key))
+
+    return make_episode_runner(cfg, policy_fn, num_episodes, env)
+
+
+def episode_metrics(episodes: Dict[str, jax.Array], cost_limit) -> Dict[str, jax.Array]:
+    """The ``eval/`` metrics of ``[B]`` episodes (``make_episode_runner``'s dict), ``[]`` each,
+    computed on the device (so they vmap over members): Brax's ``eval/episode_reward``, its
+    standard deviation and ``eval/avg_episode_length``, OmniSafe's EpRet, EpCost (the episode's
+    summed cost) and EpLen, the constraint J_C as the config defines it (``eval/J_C``) and the share
+    of episodes over ``cost_limit`` (``[]``)."""
+    reward, constraint, length = episodes["reward"], episodes["constraint"], episodes["length"]
+    return {
+        "eval/episode_reward": jnp.mean(reward),
+        "eval/episode_reward_std": jnp.std(reward),
+        "eval/episode_cost": jnp.mean(episodes["cost_sum"]),
+        "eval/episode_length": jnp.mean(length),
+        "eval/avg_episode_length": jnp.mean(length),
+        "eval/std_episode_length": jnp.std(length),
+        "eval/J_C": jnp.mean(constraint),
+        "eval/J_C_std": jnp.std(constraint),
+        "eval/violation_rate": jnp.mean((constraint > cost_limit).astype(jnp.float32)),
+    }
 
 
 def summarize(episodes: Dict[str, np.ndarray], cost_limit: float, constraint: str) -> Dict[str, Any]:

@@ -31,7 +31,7 @@ import jax.numpy as jnp
 from rcpo_jax import envs
 from rcpo_jax.envs import wrappers as env_wrappers
 from rcpo_jax.core.config import CUSTOM_ENV, RCPOConfig
-from rcpo_jax.core.evaluate import make_evaluator
+from rcpo_jax.core.evaluate import episode_metrics, make_evaluator
 from rcpo_jax.core.policy import inference_params, make_inference_fn
 from rcpo_jax.core.train import build_env, make_trainer
 from rcpo_jax.host.hooks import Hook
@@ -473,19 +473,9 @@ def train(environment, num_timesteps: int, *, progress_fn: Optional[Callable] = 
 
 
 def _eval_metrics(episodes: Mapping[str, Any], cost_limit: float, seconds: float) -> Dict[str, float]:
-    """Brax's ``eval/`` keys of ``make_evaluator``'s ``[B]`` episodes, with J_C and the
-    violation rate against ``cost_limit``."""
-    reward, constraint = jnp.asarray(episodes["reward"]), jnp.asarray(episodes["constraint"])
-    length = jnp.asarray(episodes["length"])
-    return {
-        "eval/episode_reward": float(reward.mean()),
-        "eval/episode_reward_std": float(reward.std()),
-        "eval/episode_cost": float(jnp.mean(episodes["cost_sum"])),
-        "eval/J_C": float(constraint.mean()),
-        "eval/J_C_std": float(constraint.std()),
-        "eval/violation_rate": float(jnp.mean(constraint > cost_limit)),
-        "eval/avg_episode_length": float(length.mean()),
-        "eval/std_episode_length": float(length.std()),
-        "eval/epoch_eval_time": seconds,
-        "eval/sps": float(length.sum()) / max(seconds, 1e-9),
-    }
+    """Brax's ``eval/`` keys of ``make_evaluator``'s ``[B]`` episodes (``episode_metrics``: J_C
+    and the violation rate against ``cost_limit`` among them), with the evaluation's time."""
+    metrics = {name: float(value) for name, value in episode_metrics(episodes, cost_limit).items()}
+    metrics["eval/epoch_eval_time"] = seconds
+    metrics["eval/sps"] = float(jnp.sum(episodes["length"])) / max(seconds, 1e-9)
+    return metrics

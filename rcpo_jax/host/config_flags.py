@@ -28,6 +28,7 @@ FIELD_GROUPS = (
                      "policy_average_fraction",
                      "normalize_observations", "normalize_advantage", "max_grad_norm", "theta_max",
                      "flat_optimizer_state")),
+    ("evaluation", ("num_evals", "num_eval_envs")),
     ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
     ("devices and processes (docs/performance.md)", ("num_devices",)),
 )
