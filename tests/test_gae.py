@@ -4,7 +4,7 @@ import jax
 import numpy as np
 import pytest
 
-from rcpo_jax.core.gae import compute_gae, max_truncations_per_env, successor_values
+from rcpo_jax.core.gae import compute_gae, critic_gae, max_truncations_per_env, successor_values
 
 
 def reference_gae(rewards, values, next_values, terminations, truncations, discount, lam):
@@ -130,3 +130,50 @@ def test_max_truncations_per_env_counts_whole_and_started_episodes():
     assert max_truncations_per_env(13, 3) == 5
     assert max_truncations_per_env(10, 1000, action_repeat=4) == 1
     assert max_truncations_per_env(10, 8, action_repeat=4) == 5  # 2 env steps per episode
+
+
+def test_critic_gae_matches_the_reference_per_critic_with_a_terminal_bootstrap():
+    """``critic_gae``: the reward critic as ``compute_gae``; the cost critic of a "mean" constraint
+    treats a termination as a cut that bootstraps from its terminal value (the cost of going on)."""
+    rewards, values, next_values, terminations, truncations = random_batch(7)
+    costs, cost_values, cost_next = (x + 1.0 for x in random_batch(8)[:3])
+    terminal = np.array([0.0, 3.5])
+    stack = lambda a, b: np.float32(np.stack([a, b], axis=-1))  # noqa: E731
+    advantages, targets = critic_gae(
+        stack(rewards, costs),
+        stack(values, cost_values),
+        stack(next_values, cost_next),
+        np.float32(terminations),
+        np.float32(truncations),
+        np.float32(terminal),
+        (False, True),
+        0.9,
+        0.95,
+    )
+    reward_want = reference_gae(rewards, values, next_values, terminations, truncations, 0.9, 0.95)
+    cost_next_boot = np.where(terminations > 0, terminal[1], cost_next)
+    cost_want = reference_gae(
+        costs,
+        cost_values,
+        cost_next_boot,
+        np.zeros_like(terminations),
+        np.maximum(truncations, terminations),
+        0.9,
+        0.95,
+    )
+    np.testing.assert_allclose(np.asarray(advantages[..., 0]), reward_want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(advantages[..., 1]), cost_want, rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.asarray(targets), np.asarray(advantages) + stack(values, cost_values), atol=1e-5)
+
+
+def test_a_terminal_bootstrap_removes_the_cost_advantage_of_quitting():
+    """One step at the average cost rate c, V_C = c / (1 - gamma) everywhere: ending the episode
+    there gives the cost critic's advantage 0 with the bootstrap, -gamma c / (1 - gamma) without."""
+    c, gamma = 0.3, 0.9
+    v = np.full((1, 1, 1), c / (1 - gamma), np.float32)
+    ones, zeros = np.ones((1, 1), np.float32), np.zeros((1, 1), np.float32)
+    cost = np.full((1, 1, 1), c, np.float32)
+    with_boot, _ = critic_gae(cost, v, v, ones, zeros, np.float32([c / (1 - gamma)]), (True,), gamma, 0.95)
+    without, _ = critic_gae(cost, v, v, ones, zeros, np.float32([0.0]), (False,), gamma, 0.95)
+    assert float(with_boot[0, 0, 0]) == pytest.approx(0.0, abs=1e-6)
+    assert float(without[0, 0, 0]) == pytest.approx(-gamma * c / (1 - gamma), rel=1e-5)

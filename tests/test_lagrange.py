@@ -8,8 +8,12 @@ import pytest
 
 from rcpo_jax.core.lagrange import (
     MIN_RELATIVE_MULTIPLIER,
-    MultiplierRule,
+    RULES,
+    NormalizedRule,
+    PaperRule,
+    PIDRule,
     bounded_penalized_reward,
+    lagrangian_advantage,
     episode_constraint_value,
     init_multiplier,
     lambda_unit,
@@ -27,17 +31,16 @@ from rcpo_jax.core.lagrange import (
 from rcpo_jax.core.schedules import Schedule
 
 
-def make_rule(update, rate=0.02, lambda_max=100.0, kp=0.0, kd=0.0, smoothing=0.0, initial=1.0, gap_decay=1.0):
-    """A ``MultiplierRule`` (every field required) with the tests' usual settings."""
-    return MultiplierRule(
-        update=update,
-        rate=rate,
-        lambda_max=lambda_max,
-        kp=kp,
-        kd=kd,
-        smoothing=smoothing,
-        initial=initial,
-        gap_decay=gap_decay,
+def make_rule(
+    update, rate=0.02, lambda_max=100.0, kp=0.0, kd=0.0, smoothing=0.0, initial=1.0, gap_decay=1.0, scale=0.1
+):
+    """The ``update`` rule (a ``MultiplierRule`` subclass) with the tests' usual settings."""
+    if update == "paper":
+        return PaperRule(rate=rate, lambda_max=lambda_max)
+    if update == "pid":
+        return PIDRule(rate=rate, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing, scale=scale)
+    return NormalizedRule(
+        rate=rate, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing, initial=initial, gap_decay=gap_decay
     )
 
 
@@ -109,11 +112,28 @@ def test_bounded_penalized_reward_matches_numpy_and_stays_between_r_and_minus_u_
     )
 
 
-def test_lambda_unit_is_kappa_for_normalized_and_one_for_paper():
-    normalized, paper = make_rule("normalized"), make_rule("paper")
-    assert float(lambda_unit(normalized, jnp.float32(2.5))) == 2.5
-    assert float(lambda_unit(normalized, jnp.float32(np.nan))) == 1.0  # kappa not known yet
-    assert float(lambda_unit(paper, jnp.float32(2.5))) == 1.0
+def test_lambda_unit_is_kappa_for_the_scale_free_rules_and_one_for_paper():
+    for rule in (make_rule("normalized"), make_rule("pid")):
+        assert float(lambda_unit(rule, jnp.float32(2.5))) == 2.5
+        assert float(lambda_unit(rule, jnp.float32(np.nan))) == 1.0  # kappa not known yet
+    assert float(lambda_unit(make_rule("paper"), jnp.float32(2.5))) == 1.0
+
+
+def test_lagrangian_advantage_matches_numpy_and_stays_between_a_r_and_minus_u_a_c():
+    rng = np.random.default_rng(2)
+    reward_adv, cost_adv = rng.normal(size=40).astype(np.float32), rng.normal(size=40).astype(np.float32)
+    rule = make_rule("pid")
+    for lam, kappa in [(0.0, 2.0), (0.5, 2.0), (30.0, 0.1)]:
+        state = rule.init(jnp.float32(lam), jnp.float32(0.2), jnp.asarray(True)).replace(kappa=jnp.float32(kappa))
+        got = np.asarray(lagrangian_advantage(rule, jnp.asarray(reward_adv), jnp.asarray(cost_adv), state))
+        want = (reward_adv.astype(np.float64) - lam * cost_adv) / (1.0 + lam / kappa)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        low, high = np.minimum(reward_adv, -kappa * cost_adv), np.maximum(reward_adv, -kappa * cost_adv)
+        assert np.all(got >= low - 1e-5) and np.all(got <= high + 1e-5)
+
+
+def test_every_rule_is_registered_by_its_name():
+    assert set(RULES) == {"pid", "paper", "normalized"} and all(RULES[n].name == n for n in RULES)
 
 
 def test_rollout_estimates():
@@ -269,11 +289,103 @@ def test_paper_rule_is_the_plain_update_bit_for_bit():
     assert float(state.integral) == want[-1] and np.isnan(float(state.smoothed))
 
 
-def test_a_fixed_lambda_state_does_not_move_under_either_rule():
-    for rule in (make_rule("paper", rate=0.1), make_rule("normalized", rate=0.5)):
+def test_a_fixed_lambda_state_does_not_move_under_any_rule():
+    for rule in (make_rule("paper", rate=0.1), make_rule("normalized", rate=0.5), make_rule("pid", rate=0.5, kp=1.0)):
         state = init_multiplier(rule, jnp.float32(0.7), jnp.float32(0.25), jnp.asarray(False))
         for k in range(3):
             state = multiplier_step(
                 rule, state, jnp.float32(0.9), jnp.asarray(True), jnp.int32(k), jnp.float32(1.0), jnp.float32(0.5)
             )
-        assert float(state.value) == pytest.approx(0.7), rule.update
+        assert float(state.value) == pytest.approx(0.7), rule.name
+
+
+# ----- the PID Lagrangian from lambda_init (the default), against a NumPy reference --------------
+
+
+def reference_pid(estimates, alpha, spreads, rate, kp, kd, smoothing, scale, lambda_max, lambda_init=0.0):
+    """NumPy transcription of ``PIDRule``'s docstring, float64."""
+    kappa, integral, smoothed, relative_to = np.nan, None, np.nan, 0.0
+    u_max = np.log1p(lambda_max / scale)
+    lambdas = []
+    for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
+        if np.isnan(kappa) and cost_spread > 0:
+            kappa = (reward_spread if reward_spread > 0 else 1.0) / cost_spread
+            integral = np.log1p(lambda_init / (kappa * scale))
+        if np.isnan(kappa):
+            lambdas.append(lambda_init)
+            continue
+        if relative_to == 0.0:
+            relative_to = alpha if alpha > 0 else estimate
+        v = float(np.clip((estimate - alpha) / relative_to, -1, 1)) if relative_to > 0 else 0.0
+        last = v if np.isnan(smoothed) else smoothed
+        smoothed = smoothing * last + (1 - smoothing) * v
+        integral = np.clip(integral + rate(k) * v, 0.0, u_max)
+        u = np.clip(integral + kp * smoothed + kd * max(0.0, smoothed - last), 0.0, u_max)
+        lambdas.append(kappa * scale * np.expm1(u))
+    return np.array(lambdas)
+
+
+def run_rule_from(rule, lambda_init, estimates, alpha, spreads):
+    state = init_multiplier(rule, jnp.float32(lambda_init), jnp.float32(alpha), jnp.asarray(True))
+    step = jax.jit(lambda *args: multiplier_step(rule, *args))
+    lambdas = []
+    for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
+        state = step(
+            state,
+            jnp.float32(estimate),
+            jnp.asarray(True),
+            jnp.int32(k),
+            *map(jnp.float32, (reward_spread, cost_spread)),
+        )
+        lambdas.append(float(state.value))
+    return np.array(lambdas), state
+
+
+def test_pid_update_matches_numpy_reference():
+    rng = np.random.default_rng(3)
+    estimates = np.concatenate([rng.uniform(0.3, 0.9, 20), rng.uniform(0.0, 0.2, 20), [0.25] * 5])
+    spreads = [(0.0, 0.0), (0.4, 0.0)] + [(0.5, 0.2)] + [(7.0, 9.0)] * 42  # kappa set at k = 2
+    schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
+    for alpha, lambda_init in ((0.25, 0.0), (0.25, 0.8), (0.0, 0.0)):
+        rule = make_rule("pid", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, scale=0.2)
+        got, state = run_rule_from(rule, lambda_init, estimates, alpha, spreads)
+        want = reference_pid(estimates, alpha, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.2, 20.0, lambda_init)
+        np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-7)
+        assert got[0] == got[1] == np.float32(lambda_init)  # held until kappa is known
+    assert float(state.kappa) == pytest.approx(2.5)  # the first spreads, not the later ones
+
+
+def test_pid_starts_at_zero_and_moves_up_and_down_at_the_same_relative_speed():
+    """From lambda_init 0 the integral alone (no P, D) rises at twice the limit exactly as fast as
+    it falls at no cost, once above the scale m; its log follows eta1 x v."""
+    rule = make_rule("pid", rate=0.5, lambda_max=1e4, scale=0.1)
+    spreads = [(1.0, 1.0)] * 12
+    up, _ = run_rule_from(rule, 0.0, [0.5] * 12, 0.25, spreads)  # J_C = 2 alpha: v = +1
+    assert up[0] == pytest.approx(0.1 * np.expm1(0.5), rel=1e-5)  # from 0, not from a multiple of kappa
+    top = float(up[-1])
+    state = rule.init(jnp.float32(top), jnp.float32(0.25), jnp.asarray(True))
+    down = []
+    for k in range(12):  # no cost: v = -1
+        state = multiplier_step(
+            rule, state, jnp.float32(0.0), jnp.asarray(True), jnp.int32(k), jnp.float32(1.0), jnp.float32(1.0)
+        )
+        down.append(float(state.value))
+    np.testing.assert_allclose(np.log1p(np.array(up) / 0.1), 0.5 * np.arange(1, 13), rtol=1e-5)
+    np.testing.assert_allclose(
+        np.log1p(np.array(down) / 0.1), np.log1p(top / 0.1) - 0.5 * np.arange(1, 13), rtol=1e-4, atol=1e-5
+    )
+    assert down[-1] == 0.0  # back to 0, not to a floor
+
+
+def test_pid_violation_is_relative_to_alpha_and_scale_free():
+    """Multiplying the cost and alpha by s leaves mu (lambda / kappa) unchanged: lambda x s
+    follows one trajectory."""
+    rule = make_rule("pid", rate=0.3, kp=1.0, kd=1.0, smoothing=0.5)
+    rng = np.random.default_rng(4)
+    estimates = rng.uniform(0.0, 0.8, 30)
+    trajectories = []
+    for s in (0.01, 1.0, 100.0):
+        got, _ = run_rule_from(rule, 0.0, estimates * s, 0.25 * s, [(2.0, 0.5 * s)] * 30)
+        trajectories.append(got * s)
+    np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=1e-4)
+    np.testing.assert_allclose(trajectories[2], trajectories[1], rtol=1e-4)

@@ -2,12 +2,13 @@
 
 import types
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from rcpo_jax.core.losses import actor_loss, critic_loss
-from rcpo_jax.core.networks import CategoricalDistribution
+from rcpo_jax.core.losses import actor_loss, critic_loss, value_loss
+from rcpo_jax.core.networks import CategoricalDistribution, make_actor_critic
 
 
 class Identity:
@@ -24,7 +25,6 @@ def stub_networks():
         actor=Identity,
         critic=Identity,
         distribution=CategoricalDistribution(2),
-        value=lambda params, obs: Identity.apply(params, obs)[..., 0],
     )
 
 
@@ -70,9 +70,26 @@ def test_advantage_normalisation():
     assert abs(float(loss)) < 1e-6  # normalised advantages have mean 0
 
 
-def test_critic_loss_is_half_mean_squared_error():
-    values = jnp.array([[1.0], [2.0], [0.0]])
-    targets = jnp.array([0.0, 4.0, 0.0])
-    loss, info = critic_loss(values, stub_networks(), None, targets)
-    assert float(loss) == pytest.approx(0.5 * (1 + 4 + 0) / 3)
-    assert info == {}  # the loss itself is the critic's one diagnostic (critic_loss)
+def test_value_loss_is_half_mean_squared_error_per_critic_summed():
+    values = jnp.array([[1.0, 0.5], [2.0, 0.0], [0.0, 1.0]])  # [N, K]: a reward and a cost critic
+    targets = jnp.array([[0.0, 0.0], [4.0, 1.0], [0.0, 1.0]])
+    loss, info = value_loss(values, targets)
+    reward_term, cost_term = 0.5 * (1 + 4 + 0) / 3, 0.5 * (0.25 + 1 + 0) / 3
+    assert float(loss) == pytest.approx(reward_term + cost_term)
+    assert float(info["critic_loss"]) == pytest.approx(reward_term)
+    assert float(info["cost_critic_loss"]) == pytest.approx(cost_term)
+    one_loss, one_info = value_loss(values[:, :1], targets[:, :1])  # one (penalized) critic
+    assert float(one_loss) == pytest.approx(reward_term) and set(one_info) == {"critic_loss"}
+
+
+def test_each_critic_gets_only_its_own_term_gradient():
+    """The critics' parameters are separate: the cost critic's error moves only the cost critic."""
+    networks = make_actor_critic(2, None, (8,), (8,), num_critics=2)
+    params = networks.init_critics(jax.random.PRNGKey(0), jnp.zeros((1, 3)))
+    obs = jax.random.normal(jax.random.PRNGKey(1), (16, 3))
+    values = networks.values(params, obs)
+    targets = values.at[:, 1].add(1.0)  # only the cost critic is off
+    grads = jax.grad(lambda p: critic_loss(p, networks, obs, targets)[0])(params)
+    reward_norm = sum(float(jnp.sum(jnp.abs(g[0]))) for g in jax.tree.leaves(grads))
+    cost_norm = sum(float(jnp.sum(jnp.abs(g[1]))) for g in jax.tree.leaves(grads))
+    assert reward_norm == 0.0 and cost_norm > 0.0

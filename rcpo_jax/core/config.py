@@ -23,10 +23,12 @@ import numpy as np
 from rcpo_jax.envs.physics import PHYSICS_IMPLS
 from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
 from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, env_spec, list_envs
-from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule
+from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule, NormalizedRule, PaperRule, PIDRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales, iteration_chunks
 
 CRITIC_DTYPES = ("float32", "bfloat16")
+CRITICS = ("separate", "penalized")
+ADVANTAGE_REFRESHES = ("minibatch", "iteration")
 ESTIMATORS = ("rollout", "episodes")
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
@@ -34,6 +36,8 @@ FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
     "constraint": CONSTRAINTS,
     "constraint_estimator": ESTIMATORS,
     "lambda_update": LAMBDA_UPDATES,
+    "critic": CRITICS,
+    "advantage_refresh": ADVANTAGE_REFRESHES,
     "critic_dtype": CRITIC_DTYPES,
     "physics_impl": PHYSICS_IMPLS,
 }
@@ -59,26 +63,36 @@ class RCPOConfig:
     """How J_C aggregates an episode's penalties; None: the env/cost's registered default."""
     constraint_estimator: str = "rollout"
     """The J_C estimate that drives lambda: every rollout transition, or the episodes that ended."""
-    lambda_update: str = "normalized"
-    """How lambda moves: Algorithm 1 ("paper") or the scale-free update in log space ("normalized")."""
+    lambda_update: str = "pid"
+    """How lambda moves: the scale-free PID Lagrangian from 0 ("pid"), Algorithm 1 ("paper"), or the
+    former log-space update from mu_0 ("normalized")."""
+    critic: str = "separate"
+    """Critics: a reward and a cost critic, actor advantage (A_R - lambda A_C) / (1 + lambda / u)
+    ("separate"), or the paper's one critic of r - lambda c ("penalized")."""
+    advantage_refresh: str = "minibatch"
+    """When GAE is computed: in every minibatch step with the current critics (Brax's PPO,
+    "minibatch") or once per iteration before the SGD epochs ("iteration")."""
     lambda_init: float = 0.0
     """lambda_0, in [0, lambda_max] ("normalized": lambda in iteration 0, and while not learned)."""
     lambda_max: float = 100.0
     """Upper end of lambda's projection onto [0, lambda_max], > 0 ("normalized": the bound on mu)."""
     multiplier_init: float = 1.0
     """mu_0 of the "normalized" update (lambda = kappa x mu), in (0, lambda_max]."""
+    multiplier_scale: float = 0.1
+    """m of the "pid" update, mu = m (exp(u) - 1): below m mu moves by about m x eta1 per iteration,
+    above it by a factor exp(eta1); in (0, lambda_max]."""
     gap_decay: float = 0.999
     """Decay of the "normalized" update's gap scale G_k, in (0, 1]; 1 keeps the run's largest gap."""
     learn_lambda: bool = True
     """Learn lambda; off holds it at lambda_init (the fixed-penalty reward-shaping baseline)."""
     pid_kp: float = 1.0
-    """Proportional gain of the "normalized" update (log mu per unit of violation), >= 0."""
+    """Proportional gain of the "pid" and "normalized" updates (u or log mu per unit of violation), >= 0."""
     pid_kd: float = 1.0
-    """Derivative gain of the "normalized" update (log mu per unit of violation), >= 0."""
+    """Derivative gain of the "pid" and "normalized" updates (u or log mu per unit of violation), >= 0."""
     pid_smoothing: float = 0.5
-    """Moving-average factor of the violation the "normalized" P and D terms read, in [0, 1)."""
+    """Moving-average factor of the violation the P and D terms read, in [0, 1)."""
     bounded_penalty: bool = False
-    """Train on (r - lambda c) / (1 + lambda / u) instead of r - lambda c (u: kappa, or 1 for "paper")."""
+    """critic "penalized": train on (r - lambda c) / (1 + lambda / u) instead of r - lambda c."""
     lambda_lr: LearningRate = 0.0192
     """eta1, lambda's step per iteration in its update's units, > 0: a number or a schedule."""
     actor_lr: LearningRate = 3e-4
@@ -194,18 +208,22 @@ class RCPOConfig:
 
     @property
     def multiplier_rule(self) -> MultiplierRule:
-        """The static settings of lambda's update (the "paper" update, Algorithm 1, reads no PID
-        gains)."""
-        return MultiplierRule(
-            update=self.lambda_update,
-            rate=self.lambda_lr,
-            lambda_max=float(self.lambda_max),
-            kp=float(self.pid_kp),
-            kd=float(self.pid_kd),
-            smoothing=float(self.pid_smoothing),
-            initial=float(self.multiplier_init),
-            gap_decay=float(self.gap_decay),
-        )
+        """The static settings of lambda's update, a ``lagrange.MultiplierRule`` of the
+        ``lambda_update`` named (the "paper" update, Algorithm 1, reads no PID gains)."""
+        common = dict(rate=self.lambda_lr, lambda_max=float(self.lambda_max))
+        pid = dict(kp=float(self.pid_kp), kd=float(self.pid_kd), smoothing=float(self.pid_smoothing))
+        if self.lambda_update == "pid":
+            return PIDRule(**common, **pid, scale=float(self.multiplier_scale))
+        if self.lambda_update == "normalized":
+            return NormalizedRule(
+                **common, **pid, initial=float(self.multiplier_init), gap_decay=float(self.gap_decay)
+            )
+        return PaperRule(**common)
+
+    @property
+    def num_critics(self) -> int:
+        """Critics trained: 2 (reward and cost) for critic "separate", else 1."""
+        return 2 if self.critic == "separate" else 1
 
     @property
     def resolved_cost_limit(self) -> float:
@@ -444,6 +462,14 @@ def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
         f"a multiple of num_devices={num_devices} (each device steps num_envs / num_devices envs)",
         cfg.num_envs,
     )
+    if cfg.advantage_refresh == "minibatch":
+        _require(
+            cfg.batch_size % num_devices == 0,
+            "batch_size",
+            f"a multiple of num_devices={num_devices} with advantage_refresh='minibatch' (each device "
+            "takes batch_size / num_devices whole segments of each minibatch)",
+            cfg.batch_size,
+        )
     minibatch = cfg.batch_size * cfg.unroll_length
     _require(
         minibatch % num_devices == 0,
@@ -539,6 +565,18 @@ def _validate(cfg: RCPOConfig) -> None:
         value = getattr(cfg, name)
         _require(_finite(value) and value >= 0, name, "finite and >= 0", value)
     _require(_finite(cfg.pid_smoothing) and 0 <= cfg.pid_smoothing < 1, "pid_smoothing", "in [0, 1)", cfg.pid_smoothing)
+    _require(
+        _finite(cfg.multiplier_scale) and 0 < cfg.multiplier_scale <= cfg.lambda_max,
+        "multiplier_scale",
+        f"in (0, lambda_max={cfg.lambda_max}]",
+        cfg.multiplier_scale,
+    )
+    _require(
+        not cfg.bounded_penalty or cfg.critic == "penalized",
+        "bounded_penalty",
+        "false unless critic='penalized' (the separate critics' advantage is bounded by construction)",
+        cfg.bounded_penalty,
+    )
     _require(
         _finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max,
         "multiplier_init",

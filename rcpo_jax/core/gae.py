@@ -85,15 +85,15 @@ def successor_values(
     is ``V`` of the reset observation, which ``compute_gae`` multiplies by 0.
 
     Args:
-      value_of: ``[N, obs] -> [N]`` values (any leading shape).
+      value_of: ``[N, obs] -> [N]`` values, or ``[N, K]`` of K critics (any leading shape).
       obs, next_obs: ``[S, B, obs]``: ``S`` consecutive steps of ``B`` envs, time-major.
       truncations: ``[S, B]``, 1 where the step hit the time limit.
       max_truncations: static bound on truncations per env in the ``S`` steps; too small a
         bound gives wrong values at the truncations past it.
 
     Returns:
-      ``values``, ``next_values``: ``[S, B]``; ``next_values`` equals ``value_of(next_obs)`` at
-      every step that was not a termination.
+      ``values``, ``next_values``: ``[S, B]`` (``[S, B, K]``); ``next_values`` equals
+      ``value_of(next_obs)`` at every step that was not a termination.
     """
     num_steps = obs.shape[0]
     values = value_of(obs)
@@ -107,40 +107,105 @@ def successor_values(
         # the first ``num_truncations`` truncated steps of this env (padding: step 0, kept only
         # if it was truncated itself)
         (steps,) = jnp.nonzero(truncated[:-1] > 0, size=num_truncations, fill_value=0)
-        keep = truncated[steps] > 0
-        fixed = jnp.where(keep, value_of(env_next_obs[steps]), env_next_values[steps])
+        fresh = value_of(env_next_obs[steps])  # [n] or [n, K]
+        keep = (truncated[steps] > 0).reshape((-1,) + (1,) * (fresh.ndim - 1))
+        fixed = jnp.where(keep, fresh, env_next_values[steps])
         return env_next_values.at[steps].set(fixed)
 
     next_values = jax.vmap(per_env, in_axes=(1, 1, 1), out_axes=1)(truncations, next_obs, next_values)
     return values, next_values
 
 
-def advantages_and_targets(
-    value_of: Callable, data: Transition, rewards: jax.Array, max_truncations: int, discount: float, gae_lambda: float
+def critic_gae(
+    rewards: jax.Array,
+    values: jax.Array,
+    next_values: jax.Array,
+    terminations: jax.Array,
+    truncations: jax.Array,
+    terminal_values: jax.Array,
+    bootstrap_terminations: Tuple[bool, ...],
+    discount: float,
+    gae_lambda: float,
 ) -> Tuple[jax.Array, jax.Array]:
-    """GAE for each unroll of an iteration's ``U`` consecutive unrolls of the same envs.
+    """``compute_gae`` for each of K critics, each with its own signal.
 
-    One value pass over all ``U T`` steps' observations (``successor_values``), plus the final
-    observations of the (few) truncated steps, then ``compute_gae`` per unroll.
+    A critic whose ``bootstrap_terminations`` entry is true treats a termination as the end of
+    the data, not of its signal: it bootstraps there from its ``terminal_values`` entry instead
+    of 0, and the advantage recursion is cut as at a truncation. The cost critic of a "mean"
+    constraint does so with the cost of continuing at the policy's average rate, so that ending
+    an episode early does not lower the cost the actor sees (an average over a shorter episode
+    is no smaller).
 
     Args:
-      value_of: ``[N, obs_size]`` raw observations -> ``[N]`` values (any leading shape).
+      rewards, values, next_values: ``[T, B, K]``, time-major; ``next_values`` as for
+        ``compute_gae``.
+      terminations, truncations: ``[T, B]``, shared by the critics.
+      terminal_values: ``[K]`` value after a termination, for the critics that bootstrap there.
+      bootstrap_terminations: static, K bools.
+      discount, gae_lambda: GAE's gamma and lambda.
+
+    Returns:
+      ``(advantages, value_targets)``, ``[T, B, K]`` each.
+    """
+    boot = jnp.asarray(bootstrap_terminations, jnp.float32)  # [K]
+    term = terminations[..., None]  # [T, B, 1]
+    next_values = jnp.where(term * boot > 0, terminal_values, next_values)
+    per_critic = jax.vmap(compute_gae, in_axes=(-1, -1, -1, -1, -1, None, None), out_axes=-1)
+    return per_critic(
+        rewards,
+        values,
+        next_values,
+        term * (1.0 - boot) + jnp.zeros_like(rewards),
+        jnp.maximum(truncations[..., None], term * boot) + jnp.zeros_like(rewards),
+        discount,
+        gae_lambda,
+    )
+
+
+def advantages_and_targets(
+    value_of: Callable,
+    data: Transition,
+    rewards: jax.Array,
+    terminal_values: jax.Array,
+    bootstrap_terminations: Tuple[bool, ...],
+    max_truncations: int,
+    discount: float,
+    gae_lambda: float,
+) -> Tuple[jax.Array, jax.Array]:
+    """GAE of each of K critics for each unroll of an iteration's ``U`` consecutive unrolls of
+    the same envs, with the critics' values before the SGD epochs (``advantage_refresh``
+    "iteration").
+
+    One value pass over all ``U T`` steps' observations (``successor_values``), plus the final
+    observations of the (few) truncated steps, then ``critic_gae`` per unroll.
+
+    Args:
+      value_of: ``[N, obs_size]`` raw observations -> ``[N, K]`` values (any leading shape).
       data: the ``Transition`` ``[U, T, B, ...]``.
-      rewards: ``[U, T, B]`` the rewards to estimate advantages of (the penalized reward, scaled).
+      rewards: ``[U, T, B, K]`` each critic's signal (scaled).
+      terminal_values, bootstrap_terminations: as for ``critic_gae``.
       max_truncations: static bound on one env's truncations in the ``U T`` steps
         (``max_truncations_per_env``).
       discount, gae_lambda: GAE's gamma and lambda.
 
     Returns:
-      ``(advantages, value_targets)``, ``[U, T, B]`` each.
+      ``(advantages, value_targets)``, ``[U, T, B, K]`` each.
     """
     num_steps = data.reward.shape[0] * data.reward.shape[1]
     as_steps = lambda x: x.reshape((num_steps,) + x.shape[2:])  # noqa: E731
     values, next_values = successor_values(
         value_of, as_steps(data.obs), as_steps(data.next_obs), as_steps(data.truncation), max_truncations
     )
-    as_unrolls = lambda x: x.reshape(data.reward.shape)  # noqa: E731
-    gae = jax.vmap(compute_gae, in_axes=(0, 0, 0, 0, 0, None, None))
+    as_unrolls = lambda x: x.reshape(rewards.shape)  # noqa: E731
+    gae = jax.vmap(critic_gae, in_axes=(0, 0, 0, 0, 0, None, None, None, None))
     return gae(
-        rewards, as_unrolls(values), as_unrolls(next_values), data.termination, data.truncation, discount, gae_lambda
+        rewards,
+        as_unrolls(values),
+        as_unrolls(next_values),
+        data.termination,
+        data.truncation,
+        terminal_values,
+        bootstrap_terminations,
+        discount,
+        gae_lambda,
     )

@@ -22,7 +22,7 @@ The update's state is a ``types.MultiplierState``: ``init_multiplier`` makes a f
 from __future__ import annotations
 
 import dataclasses
-from typing import Optional, Tuple
+from typing import ClassVar, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -32,7 +32,6 @@ import optax
 from rcpo_jax.core.schedules import LearningRate, as_schedule, lambda_reach
 from rcpo_jax.core.types import MultiplierState
 
-LAMBDA_UPDATES = ("paper", "normalized")
 MIN_RELATIVE_MULTIPLIER = 1e-3
 """The normalized update's floor on mu = lambda / kappa: log mu cannot run off to -inf while the
 constraint is slack, so lambda can rise again within a few iterations once it binds."""
@@ -173,60 +172,255 @@ def kappa_from_spreads(reward_spread: jax.Array, cost_spread: jax.Array) -> jax.
 
 @dataclasses.dataclass(frozen=True)
 class MultiplierRule:
-    """How lambda moves each iteration (static: fixed for a compiled trainer). Every field is
-    required: the one place that builds it is ``RCPOConfig.multiplier_rule``.
+    """One multiplier update behind one interface: ``init`` makes a fresh ``MultiplierState``,
+    ``step`` takes one and returns the next (static: fixed for a compiled trainer). A new rule is
+    one new subclass registered in ``RULES``; ``RCPOConfig.multiplier_rule`` builds the configured one.
 
     Attributes:
-      update: "paper" or "normalized" (see the module docstring).
-      rate: eta1(k), a float or ``Schedule`` over iterations; "paper": lambda per unit of
-        J_C - alpha, "normalized": log mu per unit of v.
-      lambda_max: Gamma_lambda's bound; "normalized" bounds mu (lambda <= lambda_max x kappa).
-      kp, kd, smoothing: the "normalized" update's proportional and derivative gains (log mu per
-        unit of v) and the moving-average factor of v; "paper" does not read them.
-      initial: mu_0 of the normalized update (lambda_0 = mu_0 x kappa once kappa is known).
-      gap_decay: per-iteration decay of the normalized update's gap scale (1: the running max).
+      rate: eta1(k), a float or ``Schedule`` over iterations, in the rule's units.
+      lambda_max: Gamma_lambda's bound (in the rule's units: lambda, or mu = lambda / kappa).
     """
 
-    update: str
     rate: LearningRate
     lambda_max: float
-    kp: float
-    kd: float
-    smoothing: float
-    initial: float
-    gap_decay: float
 
-    def optimizer(self) -> optax.GradientTransformation:
-        """The paper update's SGD on lambda."""
-        return make_lagrange_optimizer(as_schedule(self.rate))
+    name: ClassVar[str] = ""
+    reads_spreads: ClassVar[bool] = False
+    """Whether ``step`` reads the rollout's reward and cost spreads (to set kappa)."""
+
+    def init(self, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array) -> MultiplierState:
+        """A fresh state: lambda = ``lambda_init`` (``[]`` float32), alpha = ``cost_limit``
+        (``[]``), ``learn_lambda`` (``[]`` bool; false holds lambda at ``lambda_init``)."""
+        return MultiplierState(
+            value=lambda_init,
+            integral=self.initial_integral(lambda_init),
+            smoothed=jnp.full((), jnp.nan, jnp.float32),
+            kappa=jnp.full((), jnp.nan, jnp.float32),
+            gap_scale=jnp.zeros((), jnp.float32),
+            opt_state=make_lagrange_optimizer(as_schedule(self.rate)).init(lambda_init),
+            cost_limit=cost_limit,
+            learn_lambda=learn_lambda,
+        )
+
+    def initial_integral(self, lambda_init: jax.Array) -> jax.Array:
+        """The integral term of a fresh state (``[]``)."""
+        raise NotImplementedError
+
+    def step(
+        self,
+        previous: MultiplierState,
+        constraint_estimate: jax.Array,
+        has_estimate: jax.Array,
+        iteration: jax.Array,
+        reward_spread: jax.Array,
+        cost_spread: jax.Array,
+    ) -> MultiplierState:
+        """The state after iteration k = ``iteration`` (``[]`` int32, the index of eta1(k)),
+        from the iteration's ``[]`` J_C estimate; where ``has_estimate`` or
+        ``previous.learn_lambda`` is false lambda does not move. ``reward_spread`` and
+        ``cost_spread`` (``[]``) are the rollout's per-step spreads (read where
+        ``reads_spreads``)."""
+        raise NotImplementedError
+
+    def unit(self, kappa: jax.Array) -> jax.Array:
+        """lambda's unit u (``[]``): reward per unit of cost that lambda = u weighs as equal."""
+        return jnp.ones_like(kappa)
+
+    def describe_reach(self, num_iterations: int) -> str:
+        """How far lambda can move in ``num_iterations``, for a run's header."""
+        raise NotImplementedError
+
+
+@dataclasses.dataclass(frozen=True)
+class PaperRule(MultiplierRule):
+    """Algorithm 1 line 10 of the paper exactly: lambda <- Gamma_lambda[lambda + eta1(k) (J_C -
+    alpha)], plain SGD on lambda, Gamma_lambda = clip to [0, lambda_max]; ``rate`` is lambda per
+    unit of J_C - alpha."""
+
+    name: ClassVar[str] = "paper"
+
+    def initial_integral(self, lambda_init):
+        return lambda_init + 0.0  # its own buffer, so the state can be donated
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        multiplier, opt_state = update_lagrange_multiplier(
+            previous.integral,
+            previous.opt_state,
+            make_lagrange_optimizer(as_schedule(self.rate)),
+            constraint_estimate,
+            previous.cost_limit,
+            self.lambda_max,
+            has_estimate & previous.learn_lambda,
+        )
+        return previous.replace(value=multiplier, integral=multiplier, opt_state=opt_state)
+
+    def describe_reach(self, num_iterations):
+        return f"lambda can rise by at most {lambda_reach(self.rate, num_iterations):.3g} x (J_C - alpha)"
+
+
+def _known_kappa(previous: MultiplierState, reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
+    """kappa once set, else the one of this rollout's spreads (NaN while the cost has none)."""
+    return jnp.where(jnp.isnan(previous.kappa), kappa_from_spreads(reward_spread, cost_spread), previous.kappa)
+
+
+def _smoothed_violation(previous: MultiplierState, violation: jax.Array, smoothing: float):
+    """``(this iteration's moving average v~_k, the previous one v~_{k-1})`` of the violation
+    (``[]`` each; the first estimate starts the average)."""
+    last = jnp.where(jnp.isnan(previous.smoothed), violation, previous.smoothed)
+    return smoothing * last + (1.0 - smoothing) * violation, last
+
+
+@dataclasses.dataclass(frozen=True)
+class PIDRule(MultiplierRule):
+    """The default: a PID Lagrangian (Stooke, Achiam & Abbeel 2020) in units that do not depend
+    on the cost's or the reward's scale, whose integral starts at lambda_init (0 by default, as
+    Algorithm 1 of the paper) and moves up and down at the same relative speed.
+
+    * kappa, lambda's unit: reward spread / cost spread of the first rollout with a cost spread;
+      lambda = kappa x mu.
+    * The violation relative to the limit, v = clip((J_C - alpha) / alpha, -1, 1) (alpha = 0:
+      relative to the first estimate): -1 for a policy with no cost, +1 at twice the limit or
+      more, so an over-safe run is pulled back as fast as an infeasible one is pushed.
+    * mu = m (exp(u) - 1), u >= 0: near 0 (mu < m) mu moves by about m x eta1 per unit of v, above m
+      by a factor of exp(eta1); u's integral u_I <- clip(u_I + eta1(k) v, 0, u_max), and
+      u = u_I + kp v~ + kd max(0, v~_k - v~_{k-1}) with v~ a moving average of v (factor
+      ``smoothing``), u_max = log(1 + lambda_max / m).
+
+    Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v and mu unchanged.
+
+    Attributes:
+      kp, kd: proportional and derivative gains (u per unit of v).
+      smoothing: the moving-average factor of v, in [0, 1).
+      scale: m, in mu units: where mu's steps turn from additive to multiplicative.
+    """
+
+    kp: float = 1.0
+    kd: float = 1.0
+    smoothing: float = 0.5
+    scale: float = 0.1
+
+    name: ClassVar[str] = "pid"
+    reads_spreads: ClassVar[bool] = True
+
+    def initial_integral(self, lambda_init):
+        # u_I is set from lambda_init once kappa is known (``step``); 0 until then
+        return jnp.zeros_like(lambda_init)
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        learning = has_estimate & previous.learn_lambda
+        alpha = previous.cost_limit
+        kappa = _known_kappa(previous, reward_spread, cost_spread)
+        scale = jnp.where(previous.gap_scale > 0, previous.gap_scale, jnp.where(alpha > 0, alpha, constraint_estimate))
+        violation = jnp.where(
+            scale > 0, jnp.clip((constraint_estimate - alpha) / jnp.where(scale > 0, scale, 1.0), -1.0, 1.0), 0.0
+        )
+        smoothed, last = _smoothed_violation(previous, violation, self.smoothing)
+        u_max = float(np.log1p(self.lambda_max / self.scale))
+        # lambda_init (held until kappa is known) is where the integral starts
+        start = jnp.where(
+            jnp.isnan(previous.kappa), jnp.log1p(previous.value / (kappa * self.scale)), previous.integral
+        )
+        integral = jnp.clip(start + as_schedule(self.rate)(iteration) * violation, 0.0, u_max)
+        u = jnp.clip(integral + self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last), 0.0, u_max)
+        move = learning & ~jnp.isnan(kappa)
+        keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
+        return previous.replace(
+            value=keep(kappa * self.scale * jnp.expm1(u), previous.value),
+            integral=keep(integral, previous.integral),
+            smoothed=keep(smoothed, previous.smoothed),
+            kappa=jnp.where(learning, kappa, previous.kappa),
+            gap_scale=keep(scale, previous.gap_scale),
+        )
+
+    def unit(self, kappa):
+        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
+
+    def describe_reach(self, num_iterations):
+        reach = lambda_reach(self.rate, num_iterations)
+        mu = self.scale * float(np.expm1(min(reach, 700.0)))
+        return (
+            f"lambda = kappa x mu, mu = {self.scale:g} (exp(u) - 1); the integral alone takes mu from 0 to at "
+            f"most {mu:.3g} (u by sum eta1 = {reach:.3g})"
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class NormalizedRule(MultiplierRule):
+    """The former default: lambda = kappa x mu with mu in log space from mu_0 = ``initial``,
+    log mu_I <- log mu_I + eta1(k) v, v = (J_C - alpha) / G, G_k = max(|J_C,k - alpha|, decay x
+    G_{k-1}), and mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})), floored at
+    ``MIN_RELATIVE_MULTIPLIER`` x mu_0."""
+
+    kp: float = 1.0
+    kd: float = 1.0
+    smoothing: float = 0.5
+    initial: float = 1.0
+    gap_decay: float = 0.999
+
+    name: ClassVar[str] = "normalized"
+    reads_spreads: ClassVar[bool] = True
+
+    def initial_integral(self, lambda_init):
+        return jnp.log(jnp.asarray(self.initial, jnp.float32)) + 0.0 * lambda_init
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        learning = has_estimate & previous.learn_lambda
+        kappa = _known_kappa(previous, reward_spread, cost_spread)
+        violation, gap_scale = normalized_violation(
+            constraint_estimate, previous.cost_limit, previous.gap_scale, self.gap_decay
+        )
+        smoothed, last = _smoothed_violation(previous, violation, self.smoothing)
+        log_floor = jnp.log(MIN_RELATIVE_MULTIPLIER * self.initial)
+        log_ceiling = jnp.log(self.lambda_max)
+        integral = jnp.clip(previous.integral + as_schedule(self.rate)(iteration) * violation, log_floor, log_ceiling)
+        log_mu = jnp.clip(
+            integral + self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
+        )
+        multiplier = jnp.where(jnp.isnan(kappa), 0.0, kappa * jnp.exp(log_mu))
+        # until kappa is known lambda stays 0 and the integral does not wind up
+        move = learning & ~jnp.isnan(kappa)
+        keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
+        return previous.replace(
+            value=keep(multiplier, previous.value),
+            integral=keep(integral, previous.integral),
+            smoothed=keep(smoothed, previous.smoothed),
+            kappa=jnp.where(learning, kappa, previous.kappa),
+            gap_scale=keep(gap_scale, previous.gap_scale),
+        )
+
+    def unit(self, kappa):
+        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
+
+    def describe_reach(self, num_iterations):
+        reach = lambda_reach(self.rate, num_iterations)
+        factor = float(np.exp(min(reach, 700.0)))
+        return (
+            f"lambda = kappa x mu, mu from {self.initial:g} can grow by a factor of at most "
+            f"{factor:.3g} (exp of sum eta1 = {reach:.3g})"
+        )
+
+
+RULES = {rule.name: rule for rule in (PIDRule, PaperRule, NormalizedRule)}
+"""The multiplier updates by ``RCPOConfig.lambda_update`` name."""
+LAMBDA_UPDATES = tuple(RULES)
 
 
 def describe_reach(rule: MultiplierRule, num_iterations: int) -> str:
-    """How far lambda can move in ``num_iterations``, for a run's header: "paper": by at most
-    ``sum_k eta1(k)`` x (J_C - alpha); "normalized": by a factor of at most exp(sum_k eta1(k))
-    (the violation v is at most 1), on top of the PID terms."""
-    reach = lambda_reach(rule.rate, num_iterations)
-    if rule.update == "normalized":
-        factor = float(np.exp(min(reach, 700.0)))
-        return (
-            f"lambda = kappa x mu, mu from {rule.initial:g} can grow by a factor of at most "
-            f"{factor:.3g} (exp of sum eta1 = {reach:.3g})"
-        )
-    return f"lambda can rise by at most {reach:.3g} x (J_C - alpha)"
+    """``rule.describe_reach``: how far lambda can move in ``num_iterations``."""
+    return rule.describe_reach(num_iterations)
 
 
 def lambda_unit(rule: MultiplierRule, kappa: jax.Array) -> jax.Array:
-    """lambda's unit u: ``kappa`` (``[]``) for "normalized" once known, else 1; ``[]``."""
-    if rule.update == "normalized":
-        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
-    return jnp.ones_like(kappa)
+    """``rule.unit``: lambda's unit u, ``kappa`` (``[]``) once known for the scale-free rules,
+    else 1; ``[]``."""
+    return rule.unit(kappa)
 
 
 def shaped_reward(
     rule: MultiplierRule, bounded: bool, reward: jax.Array, cost: jax.Array, multiplier: MultiplierState
 ) -> jax.Array:
-    """The reward the learner maximises at the current lambda: ``penalized_reward`` r - lambda c,
-    or with ``bounded`` (``RCPOConfig.bounded_penalty``) ``bounded_penalized_reward``.
+    """The reward the penalized critic learns at the current lambda: ``penalized_reward``
+    r - lambda c, or with ``bounded`` (``RCPOConfig.bounded_penalty``) ``bounded_penalized_reward``.
 
     Args:
       reward, cost: any shape (``[U, T, B]`` in training).
@@ -235,44 +429,35 @@ def shaped_reward(
       The shaped reward, the shape of ``reward``.
     """
     if bounded:
-        return bounded_penalized_reward(reward, cost, multiplier.value, lambda_unit(rule, multiplier.kappa))
+        return bounded_penalized_reward(reward, cost, multiplier.value, rule.unit(multiplier.kappa))
     return penalized_reward(reward, cost, multiplier.value)
+
+
+def lagrangian_advantage(
+    rule: MultiplierRule, reward_advantage: jax.Array, cost_advantage: jax.Array, multiplier: MultiplierState
+) -> jax.Array:
+    """(A_R - lambda A_C) / (1 + lambda / u): the actor's advantage from a reward and a cost
+    critic (Lagrangian PPO: Stooke, Achiam & Abbeel 2020; OmniSafe's PPO-Lag), u = ``rule.unit``.
+    The Lagrangian's advantage at lambda, divided by a positive factor so that it stays a convex
+    combination of A_R and -u A_C, as large as those whatever lambda grows to. Any shape."""
+    lam = multiplier.value
+    return (reward_advantage - lam * cost_advantage) / (1.0 + lam / rule.unit(multiplier.kappa))
 
 
 def init_multiplier(
     rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array
 ) -> MultiplierState:
-    """A fresh ``MultiplierState``: lambda = ``lambda_init`` (``[]`` float32), the integral term
-    at lambda_0 ("paper") or log mu_0 ("normalized"), no moving average, kappa or gap yet.
-
-    Args:
-      lambda_init: ``[]`` float32 lambda_0.
-      cost_limit: ``[]`` float32 alpha.
-      learn_lambda: ``[]`` bool; false holds lambda at ``lambda_init``.
-    """
-    if rule.update == "normalized":
-        integral = jnp.log(jnp.asarray(rule.initial, jnp.float32)) + 0.0 * lambda_init
-    else:
-        integral = lambda_init + 0.0  # its own buffer, so the state can be donated
-    return MultiplierState(
-        value=lambda_init,
-        integral=integral,
-        smoothed=jnp.full((), jnp.nan, jnp.float32),
-        kappa=jnp.full((), jnp.nan, jnp.float32),
-        gap_scale=jnp.zeros((), jnp.float32),
-        opt_state=rule.optimizer().init(lambda_init),
-        cost_limit=cost_limit,
-        learn_lambda=learn_lambda,
-    )
+    """``rule.init``: a fresh ``MultiplierState``."""
+    return rule.init(lambda_init, cost_limit, learn_lambda)
 
 
 def multiplier_spreads(
     rule: MultiplierRule, reward: jax.Array, cost: jax.Array, parallel=None
 ) -> Tuple[jax.Array, jax.Array]:
     """``(reward spread [], cost spread [])`` of the rollout's ``[U, T, B]`` rewards and costs
-    for the "normalized" update (zeros for "paper", which does not read them); over the global
-    batch when ``parallel`` (a ``DataParallel``) is sharded."""
-    if rule.update == "normalized":
+    for a rule that ``reads_spreads`` (zeros otherwise); over the global batch when ``parallel``
+    (a ``DataParallel``) is sharded."""
+    if rule.reads_spreads:
         return rollout_spread(reward, parallel), rollout_spread(cost, parallel)
     return jnp.zeros(()), jnp.zeros(())
 
@@ -286,58 +471,9 @@ def multiplier_step(
     reward_spread: jax.Array,
     cost_spread: jax.Array,
 ) -> MultiplierState:
-    """lambda_{k+1} from lambda_k and the iteration's Monte-Carlo J_C estimate.
-
-    Args:
-      rule: the update and its settings.
-      previous: the multiplier state after the previous iteration (its ``cost_limit`` is alpha).
-      constraint_estimate: ``[]`` J_C estimate.
-      has_estimate: ``[]`` bool, false in an iteration without an estimate. Where it or
-        ``previous.learn_lambda`` (a fixed-lambda baseline) is false lambda does not move:
-        everything is returned as it was but the "paper" SGD step count.
-      iteration: ``[]`` int32 k, the index of eta1(k).
-      reward_spread, cost_spread: ``[]`` per-step spreads of this rollout (``multiplier_spreads``),
-        read by "normalized" until kappa is set.
-
-    Returns:
-      The ``MultiplierState`` after iteration k.
-    """
-    learning = has_estimate & previous.learn_lambda
-    cost_limit = previous.cost_limit
-    if rule.update == "paper":
-        multiplier, opt_state = update_lagrange_multiplier(
-            previous.integral,
-            previous.opt_state,
-            rule.optimizer(),
-            constraint_estimate,
-            cost_limit,
-            rule.lambda_max,
-            learning,
-        )
-        return previous.replace(value=multiplier, integral=multiplier, opt_state=opt_state)
-
-    kappa = jnp.where(jnp.isnan(previous.kappa), kappa_from_spreads(reward_spread, cost_spread), previous.kappa)
-    violation, gap_scale = normalized_violation(constraint_estimate, cost_limit, previous.gap_scale, rule.gap_decay)
-    first = jnp.isnan(previous.smoothed)
-    last = jnp.where(first, violation, previous.smoothed)
-    smoothed = rule.smoothing * last + (1.0 - rule.smoothing) * violation
-    log_floor = jnp.log(MIN_RELATIVE_MULTIPLIER * rule.initial)
-    log_ceiling = jnp.log(rule.lambda_max)
-    integral = jnp.clip(previous.integral + as_schedule(rule.rate)(iteration) * violation, log_floor, log_ceiling)
-    log_mu = jnp.clip(
-        integral + rule.kp * smoothed + rule.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
-    )
-    multiplier = jnp.where(jnp.isnan(kappa), 0.0, kappa * jnp.exp(log_mu))
-    # until kappa is known lambda stays 0 and the integral does not wind up
-    move = learning & ~jnp.isnan(kappa)
-    keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
-    return previous.replace(
-        value=keep(multiplier, previous.value),
-        integral=keep(integral, previous.integral),
-        smoothed=keep(smoothed, previous.smoothed),
-        kappa=jnp.where(learning, kappa, previous.kappa),
-        gap_scale=keep(gap_scale, previous.gap_scale),
-    )
+    """``rule.step``: lambda_{k+1} from lambda_k and the iteration's Monte-Carlo J_C estimate
+    (``[]`` each; see ``MultiplierRule.step``)."""
+    return rule.step(previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread)
 
 
 def project_actor_params(actor_params, theta_max: Optional[float]):

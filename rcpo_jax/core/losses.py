@@ -57,21 +57,37 @@ def actor_loss(
     return loss, diagnostics
 
 
+def value_loss(values: jax.Array, value_targets: jax.Array) -> Tuple[jax.Array, Dict[str, jax.Array]]:
+    """Value regression of K critics, sum_k 0.5 * mean((V_k(s) - R_k)^2) (Algorithm 1 line 7 for
+    the penalized critic). The critics' parameters are separate, so each one's gradient is its
+    own term's.
+
+    Args:
+      values: ``[N, K]`` the critics' values; value_targets: ``[N, K]`` (constants).
+
+    Returns:
+      ``(loss [], diagnostics)``: ``critic_loss`` of the first critic (the reward's, or the
+      penalized reward's) and, with two, ``cost_critic_loss`` of the cost critic.
+    """
+    per_critic = 0.5 * jnp.mean(jnp.square(values - value_targets), axis=0)  # [K]
+    info = {"critic_loss": per_critic[0]}
+    if per_critic.shape[0] > 1:
+        info["cost_critic_loss"] = per_critic[1]
+    return jnp.sum(per_critic), info
+
+
 def critic_loss(
     critic_params,
     networks: ActorCritic,
     normalized_obs: jax.Array,
     value_targets: jax.Array,
 ) -> Tuple[jax.Array, Dict[str, jax.Array]]:
-    """Value regression 0.5 * mean((V(s) - R_hat)^2) onto GAE targets of r - lambda c
-    (Algorithm 1 line 7).
+    """``value_loss`` of the critics at ``critic_params`` on fixed targets.
 
     Args:
-      normalized_obs: ``[N, obs]``; value_targets: ``[N]``.
+      normalized_obs: ``[N, obs]``; value_targets: ``[N, K]``.
 
     Returns:
-      ``(loss [], {})``: the loss is the only diagnostic (logged as ``critic_loss``).
+      ``value_loss``'s ``(loss [], diagnostics)``.
     """
-    values = networks.value(critic_params, normalized_obs)
-    loss = 0.5 * jnp.mean(jnp.square(values - value_targets))
-    return loss, {}
+    return value_loss(networks.values(critic_params, normalized_obs), value_targets)

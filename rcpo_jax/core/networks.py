@@ -68,24 +68,36 @@ class CategoricalDistribution:
 
 @dataclasses.dataclass(frozen=True)
 class ActorCritic:
-    """The two networks and the action distribution the actor parameterises.
+    """The actor, the critics and the action distribution the actor parameterises.
+
+    The critics are ``num_critics`` copies of one MLP whose parameters are stacked along a
+    leading axis (``[K, ...]`` leaves) and applied with ``jax.vmap``: one critic of the penalized
+    reward r - lambda c (the paper's Algorithm 1), or a reward critic and a cost critic
+    (Lagrangian PPO: Stooke, Achiam & Abbeel 2020). Stacked, the two run as batched matrix
+    products rather than two networks' worth of kernels.
 
     Attributes:
       actor: module mapping normalised obs ``[..., obs]`` to distribution parameters.
-      critic: module mapping normalised obs ``[..., obs]`` to ``[..., 1]`` values of the
-        penalized reward r - lambda c.
+      critic: the module of one critic, ``[..., obs] -> [..., 1]``.
       distribution: ``NormalTanhDistribution`` (continuous) or ``CategoricalDistribution``.
       discrete: whether actions are integer indices.
+      num_critics: K, 1 or 2.
     """
 
     actor: MLP
     critic: MLP
     distribution: object
     discrete: bool
+    num_critics: int = 1
 
-    def value(self, critic_params, normalized_obs: jax.Array) -> jax.Array:
-        """``[..., obs] -> [...]`` critic values."""
-        return self.critic.apply(critic_params, normalized_obs)[..., 0]
+    def init_critics(self, key: jax.Array, dummy_obs: jax.Array):
+        """The K critics' parameters, each from its own key, stacked: ``[K, ...]`` leaves."""
+        return jax.vmap(self.critic.init, in_axes=(0, None))(jax.random.split(key, self.num_critics), dummy_obs)
+
+    def values(self, critic_params, normalized_obs: jax.Array) -> jax.Array:
+        """``[..., obs] -> [..., K]`` the K critics' values."""
+        out = jax.vmap(self.critic.apply, in_axes=(0, None))(critic_params, normalized_obs)  # [K, ..., 1]
+        return jnp.moveaxis(out[..., 0], 0, -1)
 
 
 def make_actor_critic(
@@ -94,10 +106,12 @@ def make_actor_critic(
     policy_hidden_sizes: Sequence[int],
     value_hidden_sizes: Sequence[int],
     critic_dtype: Any = jnp.float32,
+    num_critics: int = 1,
 ) -> ActorCritic:
-    """Builds the actor (tanh-Gaussian, or categorical when ``num_discrete_actions``) and critic.
+    """Builds the actor (tanh-Gaussian, or categorical when ``num_discrete_actions``) and the
+    ``num_critics`` critics.
 
-    ``critic_dtype`` is the critic's compute dtype (bfloat16: mixed precision, float32
+    ``critic_dtype`` is the critics' compute dtype (bfloat16: mixed precision, float32
     parameters); the actor always computes in float32, as PPO's probability ratios need it.
     """
     if num_discrete_actions:
@@ -107,4 +121,4 @@ def make_actor_critic(
     # A small last layer starts the policy near its prior (mean 0, softplus std ~ 0.7).
     actor = MLP(tuple(policy_hidden_sizes), distribution.param_size, output_scale=0.01)
     critic = MLP(tuple(value_hidden_sizes), 1, dtype=critic_dtype)
-    return ActorCritic(actor, critic, distribution, bool(num_discrete_actions))
+    return ActorCritic(actor, critic, distribution, bool(num_discrete_actions), num_critics)

@@ -32,6 +32,7 @@ from rcpo_jax.core.guard import guard_update
 from rcpo_jax.core.lagrange import (
     MultiplierRule,
     init_multiplier,
+    lagrangian_advantage,
     multiplier_spreads,
     multiplier_step,
     rollout_constraint_estimate,
@@ -49,7 +50,7 @@ from rcpo_jax.core.rollout import (
     wrap_for_training,
 )
 from rcpo_jax.core.schedules import as_schedule, per_update_schedule
-from rcpo_jax.core.sgd import make_sgd
+from rcpo_jax.core.sgd import CriticSignals, make_sgd
 from rcpo_jax.core.types import LearnerState, MultiplierState, TrainState, Transition
 from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
 from rcpo_jax.host.cpu import trainer_deadlock_warning
@@ -158,6 +159,7 @@ def make_networks(cfg: RCPOConfig, env) -> ActorCritic:
         cfg.policy_hidden_sizes,
         cfg.value_hidden_sizes,
         critic_dtype=jnp.dtype(cfg.critic_dtype),
+        num_critics=cfg.num_critics,
     )
 
 
@@ -234,12 +236,12 @@ def init_learner(
     obs_size: int,
     average_actor: bool = False,
 ) -> LearnerState:
-    """Fresh networks (initialised from their keys on a ``[1, obs_size]`` observation), their
-    optimizer states and an empty observation normaliser; with ``average_actor`` the actor
-    average starts as a copy of the initial actor."""
+    """Fresh networks (initialised from their keys on a ``[1, obs_size]`` observation; the K
+    critics stacked, ``[K, ...]`` leaves), their optimizer states and an empty observation
+    normaliser; with ``average_actor`` the actor average starts as a copy of the initial actor."""
     dummy_obs = jnp.zeros((1, obs_size), jnp.float32)
     actor_params = networks.actor.init(actor_key, dummy_obs)
-    critic_params = networks.critic.init(critic_key, dummy_obs)
+    critic_params = networks.init_critics(critic_key, dummy_obs)
     return LearnerState(
         actor_params=actor_params,
         critic_params=critic_params,
@@ -312,23 +314,71 @@ def update_normalizer(
         )
 
 
-def penalized_advantages(
+def critic_signals(
     cfg: RCPOConfig,
     rule: MultiplierRule,
+    data: Transition,
+    multiplier: MultiplierState,
+    par: parallel.DataParallel,
+) -> CriticSignals:
+    """What the critics learn from the iteration's ``[U, T, B]`` rollout, scaled by
+    ``reward_scaling``.
+
+    critic "penalized" (the paper's Algorithm 1): one critic of r - lambda c at the current
+    lambda (or its bounded form). critic "separate": a reward critic of r and a cost critic of c;
+    under a "mean" constraint the cost critic bootstraps at a termination from the discounted cost
+    of continuing at the rollout's mean cost per step (over the global batch), since the average
+    cost of an episode that ends early is no smaller: quitting does not lower the cost the actor
+    sees. A "sum" or "discounted" constraint is lowered by an early end, and counts it so.
+    """
+    scale = cfg.reward_scaling
+    if cfg.critic == "penalized":
+        shaped = shaped_reward(rule, cfg.bounded_penalty, data.reward, data.cost, multiplier)
+        return CriticSignals((scale * shaped)[..., None], jnp.zeros((1,), jnp.float32), (False,))
+    mean_constraint = cfg.resolved_constraint == "mean"
+    continuing_cost = scale * par.mean(jnp.mean(data.cost)) / (1.0 - cfg.discount)
+    return CriticSignals(
+        scale * jnp.stack([data.reward, data.cost], axis=-1),
+        jnp.stack([jnp.zeros((), jnp.float32), continuing_cost.astype(jnp.float32)]),
+        (False, mean_constraint),
+    )
+
+
+def policy_advantage(cfg: RCPOConfig, rule: MultiplierRule, multiplier: MultiplierState) -> Callable:
+    """Returns ``combine(advantages [..., K]) -> [...]``, the actor's advantage from the critics'
+    at this iteration's lambda: the penalized critic's own, or the separate critics'
+    ``lagrange.lagrangian_advantage``."""
+    if cfg.critic == "penalized":
+        return lambda advantages: advantages[..., 0]
+    return lambda advantages: lagrangian_advantage(rule, advantages[..., 0], advantages[..., 1], multiplier)
+
+
+def iteration_targets(
+    cfg: RCPOConfig,
     networks: ActorCritic,
     learner: LearnerState,
-    multiplier: MultiplierState,
     data: Transition,
+    signals: CriticSignals,
+    combine: Callable,
     max_truncations: int,
 ) -> Tuple[jax.Array, jax.Array]:
-    """``(advantages, value_targets)``, ``[U, T, B]`` each: GAE of ``reward_scaling`` x the
-    penalized reward at the current lambda, with the critic of ``learner`` through its
-    normaliser."""
-    value_of = lambda obs: networks.value(  # noqa: E731
+    """``(advantages [U, T, B], value_targets [U, T, B, K])`` for ``advantage_refresh``
+    "iteration": GAE of every critic once, with the critics of ``learner`` through its
+    normaliser, before the SGD epochs."""
+    value_of = lambda obs: networks.values(  # noqa: E731
         learner.critic_params, normalize(obs, learner.normalizer, cfg.normalize_observations)
     )
-    rewards = cfg.reward_scaling * shaped_reward(rule, cfg.bounded_penalty, data.reward, data.cost, multiplier)
-    return advantages_and_targets(value_of, data, rewards, max_truncations, cfg.discount, cfg.gae_lambda)
+    advantages, targets = advantages_and_targets(
+        value_of,
+        data,
+        signals.rewards,
+        signals.terminal_values,
+        signals.bootstrap_terminations,
+        max_truncations,
+        cfg.discount,
+        cfg.gae_lambda,
+    )
+    return combine(advantages), targets
 
 
 def with_actor_average(cfg: RCPOConfig, learner: LearnerState, iteration: jax.Array) -> LearnerState:
@@ -461,11 +511,13 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         with jax.named_scope("rollout"):
             carry, data = collect(state, rollout_key)
         learner = update_normalizer(cfg, state.learner, data, par)
-        with jax.named_scope("gae"):
-            advantages, targets = penalized_advantages(
-                cfg, rule, networks, learner, state.multiplier, data, max_truncations
-            )
-        learner, sgd_info = sgd(learner, data, advantages, targets, sgd_key, epoch_key)
+        signals = critic_signals(cfg, rule, data, state.multiplier, par)
+        combine = policy_advantage(cfg, rule, state.multiplier)
+        targets = None
+        if cfg.advantage_refresh == "iteration":
+            with jax.named_scope("gae"):
+                targets = iteration_targets(cfg, networks, learner, data, signals, combine, max_truncations)
+        learner, sgd_info = sgd(learner, data, signals, combine, sgd_key, epoch_key, targets)
         learner = with_actor_average(cfg, learner, state.iteration)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
