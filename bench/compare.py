@@ -112,6 +112,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--fixed-lambda", default="0", help="comma-separated lambdas of the reward-shaping baselines ('' for none)"
     )
+    p.add_argument(
+        "--fixed-seeds",
+        type=int,
+        default=None,
+        help="seeds of the main sweep's fixed-lambda members (default: --seeds)",
+    )
     p.add_argument("--no-rcpo", action="store_true", help="the main sweep without its RCPO members")
     p.add_argument("--brax-ppo", action="store_true", help="also train Brax's own PPO at our settings")
     p.add_argument("--brax-seeds", type=int, default=1, help="Brax PPO runs (seeds seed, seed + 1, ...)")
@@ -337,11 +343,15 @@ def make_plan(args: argparse.Namespace, argv: Sequence[str]) -> Plan:
         )
     parts: List[Part] = []
     lambdas = parse_lambdas(args.fixed_lambda, "--fixed-lambda")
+    fixed_seeds = args.seeds if args.fixed_seeds is None else args.fixed_seeds
+    _positive(fixed_seeds, "--fixed-seeds", 0)
     if args.seeds:
         if args.no_rcpo and not lambdas:
             raise ValueError("--no-rcpo: the main sweep then needs --fixed-lambda values")
-        spec = SweepSpec(args.seeds, (), lambdas)
-        members = spec.members(cfg.replace(learn_lambda=False) if args.no_rcpo else cfg)
+        members = [] if args.no_rcpo else SweepSpec(args.seeds).members(cfg)
+        if lambdas and fixed_seeds:
+            members += SweepSpec(fixed_seeds, (), lambdas).members(cfg.replace(learn_lambda=False))
+        members = [dataclasses.replace(m, index=i) for i, m in enumerate(members)]  # the vmapped axis
         parts.append(Part("sweep", "sweep", cfg, tuple(members)))
     brax = None
     if args.brax_ppo:

@@ -215,9 +215,7 @@ class RCPOConfig:
         if self.lambda_update == "pid":
             return PIDRule(**common, **pid, scale=float(self.multiplier_scale))
         if self.lambda_update == "normalized":
-            return NormalizedRule(
-                **common, **pid, initial=float(self.multiplier_init), gap_decay=float(self.gap_decay)
-            )
+            return NormalizedRule(**common, **pid, initial=float(self.multiplier_init), gap_decay=float(self.gap_decay))
         return PaperRule(**common)
 
     @property

@@ -138,9 +138,7 @@ def segment_batch(
         data.truncation,
     )
     num_unrolls, steps, num_envs = data.reward.shape
-    return jax.tree.map(
-        lambda x: jnp.swapaxes(x, 1, 2).reshape((num_unrolls * num_envs, steps) + x.shape[3:]), batch
-    )
+    return jax.tree.map(lambda x: jnp.swapaxes(x, 1, 2).reshape((num_unrolls * num_envs, steps) + x.shape[3:]), batch)
 
 
 def shuffled_minibatches(batch, key: jax.Array, num_minibatches: int):
@@ -257,7 +255,13 @@ def make_sgd(
             they are before this step's update)."""
             if isinstance(minibatch, Minibatch):
                 loss, info = critic_loss(critic_params, networks, minibatch.normalized_obs, minibatch.value_target)
-                return loss, (minibatch.advantage, minibatch.normalized_obs, minibatch.raw_action, minibatch.log_prob, info)
+                return loss, (
+                    minibatch.advantage,
+                    minibatch.normalized_obs,
+                    minibatch.raw_action,
+                    minibatch.log_prob,
+                    info,
+                )
             values, advantages, targets = segment_targets(
                 lambda obs: networks.values(critic_params, obs),
                 minibatch,
