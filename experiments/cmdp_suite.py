@@ -86,10 +86,13 @@ PAPER_RATES: Dict[str, object] = {
 METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
     # the config's defaults, whatever they are: no overrides
     "default": {"*": {}},
-    # the paper's update at each member's former preset rate
+    # the paper's Algorithm 1 (its update, one penalized critic) at each member's former preset rate
     "paper": {
-        "*": {"lambda_update": "paper"},
-        **{name: {"lambda_update": "paper", "lambda_lr": rate} for name, rate in PAPER_RATES.items()},
+        "*": {"lambda_update": "paper", "critic": "penalized"},
+        **{
+            name: {"lambda_update": "paper", "critic": "penalized", "lambda_lr": rate}
+            for name, rate in PAPER_RATES.items()
+        },
     },
     # the scale-free update with its defaults, the same for every member
     "normalized": {"*": {"lambda_update": "normalized"}},
@@ -98,10 +101,8 @@ METHODS: Dict[str, Dict[str, Dict[str, object]]] = {
     "normalized_previous": {
         "*": {"lambda_update": "normalized", "pid_kp": 1.0, "pid_kd": 0.0, "pid_smoothing": 0.8, "gap_decay": 1.0}
     },
-    # the variants measured beside it: G following the recent gaps; the penalized reward
-    # divided by 1 + lambda / kappa
+    # the variant measured beside it: G following the recent gaps
     "normalized_decay": {"*": {"lambda_update": "normalized", "gap_decay": 0.99}},
-    "normalized_bounded": {"*": {"lambda_update": "normalized", "bounded_penalty": True}},
 }
 
 

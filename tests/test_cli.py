@@ -51,7 +51,7 @@ def test_booleans_are_switches_with_a_no_form():
     given stays ``None`` (the preset's value stands)."""
     parse = lambda *flags: cli.build_parser().parse_args(list(flags))  # noqa: E731
     bools = [f.name for f in dataclasses.fields(RCPOConfig) if f.type == "bool"]
-    assert set(bools) >= {"learn_lambda", "bounded_penalty", "normalize_observations"}
+    assert set(bools) >= {"learn_lambda", "stagger_episodes", "normalize_observations"}
     for name in bools:
         flag = name.replace("_", "-")
         assert getattr(parse(f"--{flag}"), name) is True
@@ -69,10 +69,12 @@ def test_booleans_are_switches_with_a_no_form():
     ):
         assert getattr(parse(), name) is default
         assert getattr(parse(f"--{name}"), name) is True and getattr(parse(f"--no-{name}"), name) is False
-    cfg, _, _ = cli.resolve_config(parse("--preset", "bandit_square", "--bounded-penalty", "--no-normalize-advantage"))
-    assert cfg.bounded_penalty is True and cfg.normalize_advantage is False
+    cfg, _, _ = cli.resolve_config(
+        parse("--preset", "bandit_square", "--no-stagger-episodes", "--no-normalize-advantage")
+    )
+    assert cfg.stagger_episodes is False and cfg.normalize_advantage is False
     with pytest.raises(SystemExit):
-        parse("--bounded-penalty", "true")  # no value: a switch
+        parse("--stagger-episodes", "true")  # no value: a switch
 
 
 def _sample_value(field):
@@ -409,7 +411,7 @@ def _preset_file(tmp_path, text):
         (["--seed", "1.5e0"], "argument --seed: must be an integer, got '1.5e0'"),
         (["--discount", "abc"], "argument --discount: must be a number, got 'abc'"),
         (["--cost-limit", "abc"], "argument --cost-limit: must be a number or none, got 'abc'"),
-        (["--bounded-penalty", "abc"], "unrecognized arguments: abc"),
+        (["--stagger-episodes", "abc"], "unrecognized arguments: abc"),
         (
             ["--policy-hidden-sizes", "8,x"],
             "argument --policy-hidden-sizes: must be comma-separated positive integers, got '8,x'",

@@ -12,7 +12,6 @@ from rcpo_jax.core.lagrange import (
     NormalizedRule,
     PaperRule,
     PIDRule,
-    bounded_penalized_reward,
     lagrangian_advantage,
     episode_constraint_value,
     init_multiplier,
@@ -90,25 +89,6 @@ def test_gradient_is_seed_equation_7():
 def test_penalized_reward():
     np.testing.assert_allclose(
         penalized_reward(jnp.array([1.0, 2.0]), jnp.array([0.5, 1.0]), jnp.float32(2.0)), [0.0, 0.0]
-    )
-
-
-def test_bounded_penalized_reward_matches_numpy_and_stays_between_r_and_minus_u_c():
-    rng = np.random.default_rng(1)
-    reward, cost = rng.normal(size=50).astype(np.float32), rng.uniform(0, 3, 50).astype(np.float32)
-    for multiplier, unit in [(0.0, 1.0), (0.5, 1.0), (40.0, 2.5), (1e6, 0.01)]:
-        got = np.asarray(
-            bounded_penalized_reward(jnp.asarray(reward), jnp.asarray(cost), jnp.float32(multiplier), jnp.float32(unit))
-        )
-        mu = multiplier / unit
-        want = (reward.astype(np.float64) - multiplier * cost) / (1.0 + mu)
-        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
-        # a convex combination of r and -u c: bounded by them whatever lambda is
-        low, high = np.minimum(reward, -unit * cost), np.maximum(reward, -unit * cost)
-        assert np.all(got >= low - 1e-5) and np.all(got <= high + 1e-5)
-    assert np.array_equal(  # lambda = 0: the reward itself
-        np.asarray(bounded_penalized_reward(jnp.asarray(reward), jnp.asarray(cost), jnp.float32(0), jnp.float32(3))),
-        reward,
     )
 
 

@@ -9,7 +9,6 @@ import pytest
 import rcpo_jax
 from rcpo_jax.envs import finite_cmdp
 from rcpo_jax import RCPOConfig
-from rcpo_jax.core.lagrange import MIN_RELATIVE_MULTIPLIER
 from rcpo_jax.core.presets import load_preset
 
 ALPHA = 0.25
@@ -26,11 +25,15 @@ def greedy_action(cfg, state):
     return float(rcpo_jax.make_policy(cfg, state)(jnp.ones((1, 1)))[0, 0])
 
 
+SEEDS = 16
+
+
 @pytest.fixture(scope="module")
-def two_seed_run():
+def seeds_run():
+    """The ``bandit_square`` preset on ``SEEDS`` seeds in one jit."""
     cfg = bandit_config()
     train = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))
-    states, metrics = train(jax.random.split(jax.random.PRNGKey(0), 2))
+    states, metrics = train(jax.random.split(jax.random.PRNGKey(0), SEEDS))
     return cfg, states, metrics
 
 
@@ -43,31 +46,34 @@ def exact_bandit_cost(cfg, state) -> float:
     return float(finite_cmdp.tanh_gaussian_expectation(np.square, float(dist.loc[0, 0]), float(dist.scale[0, 0])))
 
 
-def test_rcpo_converges_to_the_constrained_optimum(two_seed_run):
-    cfg, states, metrics = two_seed_run
-    for seed in range(2):
+def test_rcpo_converges_to_the_constrained_optimum_over_seeds(seeds_run):
+    """Judged over 16 seeds, not on one trajectory (whose last lambda moves with float
+    reassociation from machine to machine). The bounds are several standard errors of the
+    spread measured over these seeds (docs/results.md): lambda's tail mean 0.98 with a spread of
+    0.10 across seeds; the final policy's exact J_C within 15% of alpha on 14 of 16 seeds."""
+    cfg, states, metrics = seeds_run
+    tail = max(1, cfg.num_iterations // 10)
+    lambda_tails = np.mean(np.asarray(metrics["lagrange_multiplier"])[:, -tail:], axis=1)
+    relative_costs, actions = [], []
+    for seed in range(SEEDS):
         state = jax.tree.map(lambda x: x[seed], states)
-        lam = float(metrics["lagrange_multiplier"][seed, -1])
-        # the final stochastic policy, evaluated exactly, within the suite's tolerance (3% of the
-        # cost range [0, 1]): the last iterations' sampled estimates still swing around alpha
-        constraint = exact_bandit_cost(cfg, state)
-        action = greedy_action(cfg, state)
-        # lambda* = 1 is the multiplier of the deterministic optimum; the tanh-Gaussian policy at
-        # the same greedy action spends less than alpha (its own multiplier is lower), and the
-        # normalized update's late rate moves lambda only slowly from there, hence the lower
-        # bound below lambda* - 0.2.
-        assert 0.75 < lam < 1.25, f"seed {seed}: lambda {lam}, expected about lambda* = 1"
-        assert constraint <= ALPHA + 0.03, f"seed {seed}: J_C {constraint} > alpha {ALPHA} + 0.03"
-        assert abs(action - np.sqrt(ALPHA)) < 0.15, f"seed {seed}: greedy a = {action}, a* = 0.5"
+        relative_costs.append(exact_bandit_cost(cfg, state) / ALPHA)
+        actions.append(greedy_action(cfg, state))
+    relative_costs = np.array(relative_costs)
+    assert abs(np.mean(lambda_tails) - 1.0) < 0.15, f"lambda tails {lambda_tails}, expected about lambda* = 1"
+    assert 0.85 <= np.median(relative_costs) <= 1.15, f"J_C / alpha {relative_costs}"
+    on_limit = np.sum(np.abs(relative_costs - 1.0) <= 0.15)
+    assert on_limit >= 12, f"{on_limit} of {SEEDS} seeds within 15% of alpha: {relative_costs}"
+    assert abs(np.median(actions) - np.sqrt(ALPHA)) < 0.05, f"greedy actions {actions}, a* = 0.5"
 
 
 def test_without_the_constraint_the_policy_goes_past_the_feasible_optimum():
+    """A limit the policy never reaches: lambda returns to 0 (the PID integral from 0 has no
+    floor above it) and the policy takes the unconstrained optimum."""
     cfg = bandit_config(cost_limit=10.0, iterations=600)
     state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
     assert greedy_action(cfg, state) > 0.9
-    # the normalized update's floor: mu at MIN_RELATIVE_MULTIPLIER x mu_0, lambda = kappa x mu
-    floor = MIN_RELATIVE_MULTIPLIER * cfg.multiplier_init * float(state.multiplier.kappa)
-    assert float(metrics["lagrange_multiplier"][-1]) == pytest.approx(floor, rel=1e-4)
+    assert float(metrics["lagrange_multiplier"][-1]) == 0.0
     assert float(metrics["constraint_estimate"][-1]) > ALPHA
 
 
@@ -80,8 +86,7 @@ def test_zero_cost_limit_stays_finite():
     assert 0 < float(metrics["lagrange_multiplier"][-1]) <= 5.0
 
 
-def test_same_seed_gives_identical_metrics_and_vmap_member_matches_single_run(two_seed_run):
-    cfg, states, metrics = two_seed_run
+def test_same_seed_gives_identical_metrics_and_vmap_member_matches_single_run():
     short = bandit_config(iterations=40)
     train = jax.jit(rcpo_jax.make_train(short))
     first_state, first = train(jax.random.PRNGKey(3))
@@ -183,10 +188,10 @@ def test_flat_optimizer_state_gives_the_same_training():
     np.testing.assert_allclose(flat_metrics["actor_loss"], per_array_metrics["actor_loss"], rtol=1e-4, atol=1e-6)
 
 
-def test_metrics_have_one_row_per_iteration(two_seed_run):
-    cfg, _, metrics = two_seed_run
+def test_metrics_have_one_row_per_iteration(seeds_run):
+    cfg, _, metrics = seeds_run
     for name in ("episode_reward", "constraint_estimate", "lagrange_multiplier", "env_steps"):
-        assert metrics[name].shape == (2, cfg.num_iterations), name
+        assert metrics[name].shape == (SEEDS, cfg.num_iterations), name
     np.testing.assert_array_equal(
         metrics["env_steps"][0], cfg.env_steps_per_iteration * np.arange(1, cfg.num_iterations + 1)
     )
@@ -198,24 +203,23 @@ def test_theta_projection_bounds_the_actor_norm():
     assert np.all(metrics["actor_param_norm"] <= 2.0 + 1e-4)
 
 
-def test_lambda_stays_within_its_reach(two_seed_run):
-    """The bound the run header prints (``lagrange.describe_reach``) for the normalized update:
-    log mu_I rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), and the P term adds at
-    most kp, so lambda <= kappa mu_0 exp(sum_k eta1(k) max(0, v_k) + kp)."""
+def test_lambda_stays_within_its_reach(seeds_run):
+    """The bound the run header prints (``lagrange.describe_reach``) for the PID update from 0:
+    u's integral rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), the P term adds
+    at most kp and the D term at most 2 kd, so lambda <= kappa m (exp(sum_k eta1(k) + kp + 2 kd) - 1)."""
     from rcpo_jax.core.schedules import lambda_reach
 
-    cfg, states, metrics = two_seed_run
+    cfg, states, metrics = seeds_run
     rule = cfg.multiplier_rule
     rates = np.asarray(metrics["lambda_lr"][0])
     reach = lambda_reach(rule.rate, cfg.num_iterations)
     np.testing.assert_allclose(np.sum(rates), reach, rtol=1e-4)
-    for seed in range(2):
+    for seed in range(SEEDS):
         kappa = float(states.multiplier.kappa[seed])
         lam = np.asarray(metrics["lagrange_multiplier"][seed])
-        # the violation v_k <= 1, so the integral's rise up to k is at most sum_{j<=k} eta1(j)
-        bound = kappa * rule.initial * np.exp(np.cumsum(rates) + rule.kp + 2 * rule.kd)
+        bound = kappa * rule.scale * np.expm1(np.cumsum(rates) + rule.kp + 2 * rule.kd)
         assert np.all(lam <= bound * (1 + 1e-5))
-        assert lam.max() <= kappa * rule.initial * np.exp(reach + rule.kp + 2 * rule.kd) * (1 + 1e-5)
+        assert lam.max() <= kappa * rule.scale * np.expm1(reach + rule.kp + 2 * rule.kd) * (1 + 1e-5)
 
 
 @pytest.mark.slow
@@ -232,25 +236,3 @@ def test_bfloat16_critic_converges_to_the_same_optimum():
     assert constraint <= ALPHA + 0.03, f"mean J_C {constraint} > alpha {ALPHA} + 0.03"
     actions = [greedy_action(cfg, jax.tree.map(lambda x: x[seed], states)) for seed in range(4)]
     assert abs(np.mean(actions) - np.sqrt(ALPHA)) < 0.15, f"greedy actions {actions}, a* = 0.5"
-
-
-def test_bounded_penalty_keeps_the_maximiser_and_bounds_the_critic_targets():
-    """At a fixed lambda = 50 the bounded penalized reward (r - lambda c) / (1 + lambda) is the
-    paper's divided by 51: the same maximiser (a = 1 / (2 lambda) = 0.01 for reward a, penalty a^2),
-    but value targets 51 times smaller, so the critic's squared error is about 51^2 times smaller
-    (the paper's form, whose critic lags, is still far from the maximiser after these iterations)."""
-    runs = {}
-    for bounded in (False, True):
-        cfg = bandit_config(
-            iterations=300, lambda_update="paper", lambda_init=50.0, learn_lambda=False, bounded_penalty=bounded
-        )
-        state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
-        runs[bounded] = greedy_action(cfg, state), float(np.mean(metrics["critic_loss"][:50]))
-    action = runs[True][0]
-    assert abs(action - 0.01) < 0.05, f"bounded: greedy a = {action}, maximiser 0.01"
-    assert runs[False][1] > 100 * runs[True][1], runs
-
-
-def test_bounded_penalty_is_off_by_default_for_either_update():
-    for update in ("paper", "normalized"):
-        assert RCPOConfig(lambda_update=update).bounded_penalty is False

@@ -91,8 +91,6 @@ class RCPOConfig:
     """Derivative gain of the "pid" and "normalized" updates (u or log mu per unit of violation), >= 0."""
     pid_smoothing: float = 0.5
     """Moving-average factor of the violation the P and D terms read, in [0, 1)."""
-    bounded_penalty: bool = False
-    """critic "penalized": train on (r - lambda c) / (1 + lambda / u) instead of r - lambda c."""
     lambda_lr: LearningRate = 0.0192
     """eta1, lambda's step per iteration in its update's units, > 0: a number or a schedule."""
     actor_lr: LearningRate = 3e-4
@@ -568,12 +566,6 @@ def _validate(cfg: RCPOConfig) -> None:
         "multiplier_scale",
         f"in (0, lambda_max={cfg.lambda_max}]",
         cfg.multiplier_scale,
-    )
-    _require(
-        not cfg.bounded_penalty or cfg.critic == "penalized",
-        "bounded_penalty",
-        "false unless critic='penalized' (the separate critics' advantage is bounded by construction)",
-        cfg.bounded_penalty,
     )
     _require(
         _finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max,

@@ -42,28 +42,6 @@ def penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: ja
     return reward - lagrange_multiplier * cost
 
 
-def bounded_penalized_reward(
-    reward: jax.Array, cost: jax.Array, lagrange_multiplier: jax.Array, unit: jax.Array
-) -> jax.Array:
-    """(r - lambda c) / (1 + lambda / u): the penalized reward divided by a positive factor of
-    lambda, so it stays a convex combination of r and -u c, as large as those whatever lambda
-    grows to (``u`` is lambda's unit: kappa for "normalized", 1 for "paper").
-
-    At a fixed lambda this rescales the Lagrangian, so its maximiser over policies is the
-    same; what it changes is that the critic's targets and the GAE advantages do not grow with
-    lambda (a critic fitting r - lambda c with lambda in the hundreds falls behind whenever lambda
-    moves). The convex form is the one of Lagrangian PPO in OmniSafe (Ji et al., JMLR), which
-    divides the advantage A_R - lambda A_C by 1 + lambda.
-
-    Args:
-      reward, cost: any shape; lagrange_multiplier, unit: ``[]`` (``unit > 0``).
-
-    Returns:
-      The bounded penalized reward, the shape of ``reward``.
-    """
-    return penalized_reward(reward, cost, lagrange_multiplier) / (1.0 + lagrange_multiplier / unit)
-
-
 def rollout_constraint_estimate(costs: jax.Array, constraint: str, episode_length: int, discount: float) -> jax.Array:
     """Monte-Carlo J_C from every transition of a rollout (estimator "rollout").
 
@@ -414,23 +392,6 @@ def lambda_unit(rule: MultiplierRule, kappa: jax.Array) -> jax.Array:
     """``rule.unit``: lambda's unit u, ``kappa`` (``[]``) once known for the scale-free rules,
     else 1; ``[]``."""
     return rule.unit(kappa)
-
-
-def shaped_reward(
-    rule: MultiplierRule, bounded: bool, reward: jax.Array, cost: jax.Array, multiplier: MultiplierState
-) -> jax.Array:
-    """The reward the penalized critic learns at the current lambda: ``penalized_reward``
-    r - lambda c, or with ``bounded`` (``RCPOConfig.bounded_penalty``) ``bounded_penalized_reward``.
-
-    Args:
-      reward, cost: any shape (``[U, T, B]`` in training).
-
-    Returns:
-      The shaped reward, the shape of ``reward``.
-    """
-    if bounded:
-        return bounded_penalized_reward(reward, cost, multiplier.value, rule.unit(multiplier.kappa))
-    return penalized_reward(reward, cost, multiplier.value)
 
 
 def lagrangian_advantage(

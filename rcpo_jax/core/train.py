@@ -1,10 +1,11 @@
 """``make_trainer`` / ``make_train``: the pure-functional RCPO trainer.
 
 One iteration (``train_step``), all on the device:
-  rollout (``rollout.make_collect``: lax.scan of env steps) -> normaliser update -> penalized
-  reward r - lambda c and GAE (``lagrange.shaped_reward``, ``gae.advantages_and_targets``) ->
-  actor and critic SGD (``sgd.make_sgd``: lax.scan over epochs x minibatches) -> J_C estimate ->
-  lambda step (``lagrange.multiplier_step``) -> the non-finite guard (``guard.guard_update``).
+  rollout (``rollout.make_collect``: lax.scan of env steps) -> normaliser update -> what the
+  critics learn (``critic_signals``: r and c for a reward and a cost critic, or the paper's
+  penalized reward r - lambda c) -> critic and actor SGD with GAE (``sgd.make_sgd``: lax.scan over
+  epochs x minibatches; the actor's advantage ``policy_advantage``) -> J_C estimate -> lambda step
+  (``lagrange.multiplier_step``) -> the non-finite guard (``guard.guard_update``).
 ``train(key)`` is ``init`` followed by a ``lax.scan`` of ``train_step``, so it can be jitted and
 vmapped over seeds.
 
@@ -36,7 +37,7 @@ from rcpo_jax.core.lagrange import (
     multiplier_spreads,
     multiplier_step,
     rollout_constraint_estimate,
-    shaped_reward,
+    penalized_reward,
 )
 from rcpo_jax.core.networks import ActorCritic, make_actor_critic
 from rcpo_jax.core.rollout import (
@@ -325,7 +326,7 @@ def critic_signals(
     ``reward_scaling``.
 
     critic "penalized" (the paper's Algorithm 1): one critic of r - lambda c at the current
-    lambda (or its bounded form). critic "separate": a reward critic of r and a cost critic of c;
+    lambda. critic "separate": a reward critic of r and a cost critic of c;
     under a "mean" constraint the cost critic bootstraps at a termination from the discounted cost
     of continuing at the rollout's mean cost per step (over the global batch), since the average
     cost of an episode that ends early is no smaller: quitting does not lower the cost the actor
@@ -333,7 +334,7 @@ def critic_signals(
     """
     scale = cfg.reward_scaling
     if cfg.critic == "penalized":
-        shaped = shaped_reward(rule, cfg.bounded_penalty, data.reward, data.cost, multiplier)
+        shaped = penalized_reward(data.reward, data.cost, multiplier.value)
         return CriticSignals((scale * shaped)[..., None], jnp.zeros((1,), jnp.float32), (False,))
     mean_constraint = cfg.resolved_constraint == "mean"
     continuing_cost = scale * par.mean(jnp.mean(data.cost)) / (1.0 - cfg.discount)
