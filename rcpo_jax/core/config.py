@@ -140,9 +140,7 @@ class RCPOConfig:
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()
     """Env constructor arguments (name -> value), as the env accepts them."""
     num_evals: int = 10
-    """Evaluations of the deterministic policy on fresh full-length episodes during the run (evenly
-    spaced, the last at the end; Brax's num_evals), an integer in [0, 10000]; 0: none; at most one
-    per iteration."""
+    """Evaluations of the deterministic policy, evenly spaced, the last at the end, in [0, 10000]; 0: none."""
     num_eval_envs: int = 128
     """Episodes of each evaluation, run at once (Brax's num_eval_envs), an integer in [1, 1000000]."""
     seed: int = 0
