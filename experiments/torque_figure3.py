@@ -46,6 +46,14 @@ sys.path.insert(0, str(REPO))
 from rcpo_jax.host.results import load_pooled_sweep, sweep_folders  # noqa: E402
 from rcpo_jax.host.sweep import Member, group_results, member_result  # noqa: E402
 
+# The training figures of ``group_results`` (the last 10% of iterations) under this figure's names.
+TRAINING_NAMES = {
+    "train_episode_reward_mean": "reward_mean",
+    "train_episode_reward_std": "reward_std",
+    "train_J_C_mean": "cost_mean",
+    "train_J_C_std": "cost_std",
+    "train_feasible_fraction": "feasible_fraction",
+}
 # The curves ``member_result`` and the plot read; a member that logged nothing gets them empty.
 NO_ROWS = {name: np.zeros(0) for name in ("episode_reward", "constraint_estimate", "lagrange_multiplier", "env_steps")}
 
@@ -64,10 +72,10 @@ def load_sweep(folder) -> Dict[str, object]:
     members = [Member(**{k: v for k, v in entry.items() if k in fields}) for entry in entries]
     curves = {m.name: logged.get(m.name, NO_ROWS) for m in members}
     rows = [member_result(m, curves[m.name], None if m.name in logged else "no iterations logged") for m in members]
-    groups = group_results(rows)
+    groups = [{**g, **{ours: g[name] for name, ours in TRAINING_NAMES.items()}} for g in group_results(rows)]
     for group in groups:
         of_group = [r for r in rows if r["group"] == group["group"]]
-        n = sum(r["final_cost"] is not None for r in of_group)
+        n = sum(r["train_J_C"] is not None for r in of_group)
         sem = group["cost_std"] / math.sqrt(n) if n and group["cost_std"] is not None else 0.0
         group["cost_sem"] = sem
         group["reward_sem"] = group["reward_std"] / math.sqrt(n) if n and group["reward_std"] is not None else None

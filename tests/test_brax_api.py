@@ -156,6 +156,8 @@ def test_inference_fn_returns_actions_and_extras_as_brax_and_progress_has_the_co
     )
     assert [steps for steps, _ in seen] == [64]  # num_evals=1 (Brax's default): one call, at the end
     assert {"eval/episode_reward", "eval/J_C", "eval/violation_rate", "J_C", "lambda", "training/sps"} <= set(metrics)
+    assert {"eval/epoch_eval_time", "eval/sps", "eval/avg_episode_length"} <= set(metrics)
+    assert not [name for name in metrics if name.startswith("training/eval")]  # no evaluation twice
     assert metrics["J_C"] == seen[-1][1]["training/constraint_estimate"] and metrics["cost_limit"] == 0.25
     assert len(params) == 3  # (normalizer, policy, value), Brax's layout
     obs, key = jnp.ones((5, 1)), jax.random.PRNGKey(0)
@@ -232,6 +234,13 @@ def test_mapped_values_land_in_the_config():
     assert cfg.lambda_lr == pytest.approx(0.5 * 6e-4 * 6)
     cfg, env, _ = config_of(ConstrainedBandit(), 96, _sizes(cost="torque"))
     assert cfg.env == "custom" and cfg.resolved_constraint == "mean" and env is not None
+    # Brax's num_evals counts the evaluation at step 0; RCPOConfig's those after iterations
+    assert (cfg.num_evals, cfg.num_eval_envs) == (1, 128)
+    cfg, _, _ = config_of("bandit", 96, _sizes(cost="square", num_evals=3, num_eval_envs=16))
+    assert (cfg.num_evals, cfg.num_eval_envs, cfg.eval_iterations) == (2, 16, (3, 6))
+    assert config_of("bandit", 96, _sizes(cost="square", num_evals=3, run_evals=False))[0].num_evals == 0
+    with pytest.raises(ValueError, match=r"num_eval_envs: must be an integer in \[1, 1000000\], got 0"):
+        config_of("bandit", 96, _sizes(cost="square", num_eval_envs=0))
 
 
 def test_a_brax_env_without_a_cost_needs_one():

@@ -1,8 +1,9 @@
 """Checkpoints through the CLI: exact resume, kill -9 during a save, damaged checkpoints, refused
 config changes, and the round trip of the full TrainState (bandit and MJX Ant).
 
-The bandit run below is 8 iterations of 16 env steps; every CLI run here uses ``--log-every 2`` so
-that all of them execute the same compiled chunk of 2 iterations (docs/runs.md).
+The bandit run below is 8 iterations of 16 env steps, evaluated after each (the default 10
+evaluations, at most one per iteration), so every CLI run here executes the same compiled chunk of
+one iteration (docs/runs.md) and the metric rows compared hold the evaluations too.
 """
 
 import csv
@@ -90,6 +91,7 @@ def test_resume_with_extended_timesteps_is_bit_identical(straight_run, tmp_path)
     assert cfg.num_iterations == 8
     assert_same_tree(straight_state, state)
     assert metric_rows(half) == metric_rows(run_dir)
+    assert all("eval/J_C" in row for row in metric_rows(half))  # evaluated alike, bit for bit
 
 
 def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(straight_run, tmp_path, capsys):

@@ -306,8 +306,27 @@ def test_tiny_run_writes_the_run_folder(tmp_path, capsys):
         assert rows[-1][key] is not None
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["final"]["env_steps"] == 160
+    # 10 evaluations by default, one per iteration here: the last is the run's final_eval
+    assert [r["iteration"] for r in rows if "eval/J_C" in r] == list(range(1, 11))
+    final = summary["final_eval"]
+    assert final["iteration"] == 10 and final["num_episodes"] == 128 and final["J_C"] == rows[-1]["eval/J_C"]
+    assert summary["feasible"] == final["feasible"] == (final["J_C"] <= 0.25)
+    assert summary["feasible_basis"].startswith("final_eval: mean J_C of 128 deterministic episodes")
     out = capsys.readouterr().out
-    assert "steps/s" in out and "lambda" in out and "done:" in out
+    assert "steps/s" in out and "lambda" in out
+    (done,) = [line for line in out.splitlines() if line.startswith("done:")]
+    assert f"final eval of 128 episodes: return {final['return_mean']:.4g} +- " in done
+    assert f"J_C {final['J_C']:.4g} vs alpha 0.25 (" in done
+
+
+def test_a_run_without_evaluations_says_its_figures_are_the_training_episodes(tmp_path, capsys):
+    run_dir = tmp_path / "run"
+    flags = BANDIT_FLAGS + ["--run-dir", str(run_dir), "--num-evals", "0", "--quiet", "--no-plots"]
+    assert cli.main(flags + ["--no-tensorboard"]) == 0
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["final_eval"] is None and summary["feasible"] == summary["train_feasible"]
+    (done,) = [line for line in capsys.readouterr().out.splitlines() if line.startswith("done:")]
+    assert "final eval" not in done and "; final train reward " in done and ", train J_C " in done
 
 
 ROVER = ["--preset", "mars_rover_crater", "--num-timesteps", "8192", "--quiet"]

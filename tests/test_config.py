@@ -1,6 +1,7 @@
 """Config validation: every bad field is refused, naming the field and its allowed range."""
 
 import dataclasses
+import re
 
 import pytest
 
@@ -226,3 +227,23 @@ def test_every_field_refuses_every_bad_value_naming_itself(field, value):
     part), raised by the config itself, before anything is built."""
     with pytest.raises(ValueError, match=rf"^{field}\b"):
         RCPOConfig().replace(**{field: value})
+
+
+def test_evaluations_are_evenly_spaced_the_last_at_the_end_and_bounded():
+    steps = RCPOConfig().env_steps_per_iteration
+
+    def iterations(num_iterations, num_evals):
+        return RCPOConfig(num_timesteps=num_iterations * steps, num_evals=num_evals).eval_iterations
+
+    assert iterations(100, 10) == tuple(range(10, 101, 10))
+    assert iterations(152, 10) == (16, 31, 46, 61, 76, 92, 107, 122, 137, 152)
+    assert iterations(4, 10) == (1, 2, 3, 4)  # at most one per iteration
+    assert iterations(7, 1) == (7,) and iterations(7, 0) == ()
+    for field, value, allowed in (
+        ("num_evals", -1, "an integer in [0, 10000]"),
+        ("num_evals", 10_001, "an integer in [0, 10000]"),
+        ("num_eval_envs", 0, "an integer in [1, 1000000]"),
+        ("num_eval_envs", 2.0, "an integer in [1, 1000000]"),
+    ):
+        with pytest.raises(ValueError, match=rf"^{field}: must be {re.escape(allowed)}, got {value!r}"):
+            RCPOConfig(**{field: value})

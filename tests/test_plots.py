@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from rcpo_jax.host import plots
+from rcpo_jax.host import evals, plots
 from rcpo_jax.host.results import is_sweep, load_sweep
 
 PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
@@ -25,8 +25,9 @@ def assert_valid_png(path: pathlib.Path):
     assert pixels.std() > 1.0, f"{path} is blank"
 
 
-def write_run(run_dir: pathlib.Path, iterations=30, chunk=5, alpha=0.25, seed=0, cost_limit=None):
-    """A run folder like the CLI writes: config.json and metrics.jsonl."""
+def write_run(run_dir: pathlib.Path, iterations=30, chunk=5, alpha=0.25, seed=0, cost_limit=None, evaluated=()):
+    """A run folder like the CLI writes: config.json and metrics.jsonl (the ``evaluated``
+    iterations' rows with the ``eval/`` values)."""
     rng = np.random.default_rng(seed)
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(json.dumps({"env": "bandit", "cost": "square"}))
@@ -45,6 +46,9 @@ def write_run(run_dir: pathlib.Path, iterations=30, chunk=5, alpha=0.25, seed=0,
                 "lagrange_multiplier": float(0.02 * k),
             }
         )
+        if k in evaluated:
+            rows[-1].update({name: 1.0 for name in evals.EVAL_METRICS})
+            rows[-1].update({evals.EVAL_RETURN: float(np.tanh(k / 8)), evals.EVAL_J_C: float(0.4 * np.exp(-k / 10))})
     (run_dir / "metrics.jsonl").write_text("".join(json.dumps(r) + "\n" for r in rows))
     return rows
 
@@ -56,6 +60,14 @@ def test_plot_run_writes_the_four_panels_and_the_combined_figure(tmp_path):
     assert names == ["training.png", "reward.png", "constraint.png", "lambda.png", "steps_per_second.png"]
     for path in paths:
         assert path.parent == tmp_path / "run" / "plots"
+        assert_valid_png(path)
+
+
+def test_an_evaluated_run_gets_its_evaluations_plotted_too(tmp_path):
+    write_run(tmp_path / "run", evaluated=(10, 20, 30))
+    paths = plots.plot_run(tmp_path / "run")
+    assert [p.name for p in paths][-1] == "eval.png" and len(paths) == 6
+    for path in paths:
         assert_valid_png(path)
 
 
@@ -87,7 +99,9 @@ def test_pareto_mask_keeps_only_the_non_dominated_members():
     np.testing.assert_array_equal(plots.pareto_mask(reward, cost), [False, True, False, False, False, True])
 
 
-def write_sweep(sweep_dir: pathlib.Path):
+def write_sweep(sweep_dir: pathlib.Path, evaluated=(), legacy=False):
+    """A sweep folder like the CLI writes (``legacy``: its results named as before the
+    evaluations, ``final_reward`` and ``final_cost``)."""
     members, results = [], []
     settings = [("rcpo", 0.1, 0.0), ("rcpo", 0.4, 0.0), ("fixed_lambda", 0.25, 1.0)]
     for seed in range(2):
@@ -95,8 +109,9 @@ def write_sweep(sweep_dir: pathlib.Path):
             group = f"rcpo_alpha{alpha:g}" if kind == "rcpo" else f"fixed_lambda{lam:g}"
             label = f"RCPO alpha={alpha:g}" if kind == "rcpo" else f"fixed lambda={lam:g}"
             name = f"{group}_seed{seed}"
-            rows = write_run(sweep_dir / "members" / name, seed=seed + 10 * i, cost_limit=alpha)
+            rows = write_run(sweep_dir / "members" / name, seed=seed + 10 * i, cost_limit=alpha, evaluated=evaluated)
             members.append({"name": name, "group": group, "label": label, "kind": kind, "cost_limit": alpha})
+            reward, cost = rows[-1]["episode_reward"], rows[-1]["constraint_estimate"] + 0.1 * i
             results.append(
                 {
                     "member": name,
@@ -104,8 +119,10 @@ def write_sweep(sweep_dir: pathlib.Path):
                     "label": label,
                     "kind": kind,
                     "cost_limit": alpha,
-                    "final_reward": rows[-1]["episode_reward"],
-                    "final_cost": rows[-1]["constraint_estimate"] + 0.1 * i,
+                    **({"final_reward": reward, "final_cost": cost} if legacy else {}),
+                    **({} if legacy else {"train_episode_reward": reward, "train_J_C": cost}),
+                    "eval_return": rows[-1].get(evals.EVAL_RETURN),
+                    "eval_J_C": rows[-1].get(evals.EVAL_J_C),
                 }
             )
     (sweep_dir / "sweep.json").write_text(json.dumps({"members": members}))
@@ -121,6 +138,19 @@ def test_sweep_folder_gets_one_figure_of_all_members_and_a_pareto_plot(tmp_path,
     assert printed == [str(tmp_path / "sweep" / "plots" / n) for n in ("sweep.png", "pareto.png")]
     for name in printed:
         assert_valid_png(pathlib.Path(name))
+
+
+@pytest.mark.parametrize("legacy", [False, True], ids=["now", "written_before_the_evaluations"])
+def test_an_evaluated_sweep_gets_the_members_evaluations_and_a_pareto_plot_of_them(tmp_path, legacy):
+    write_sweep(tmp_path / "sweep", evaluated=() if legacy else (15, 30), legacy=legacy)
+    paths = plots.plot_sweep(tmp_path / "sweep")
+    assert [p.name for p in paths] == ["sweep.png", "pareto.png"] + ([] if legacy else ["eval.png"])
+    for path in paths:
+        assert_valid_png(path)
+    _, results, _ = load_sweep(tmp_path / "sweep")
+    figure = plots.plot_pareto(results)
+    expected = "final training J_C (dashed: alpha)" if legacy else "final eval J_C (dashed: alpha)"
+    assert figure.axes[0].get_xlabel() == expected
 
 
 def test_a_sweep_cut_short_is_plotted_from_what_its_members_logged(tmp_path):

@@ -1,5 +1,6 @@
 """Sweeps: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit through the CLI;
-each member must be the single run with the same seed and settings."""
+each member must be the single run with the same seed and settings, its evaluations those of
+its own state."""
 
 import contextlib
 import csv
@@ -10,7 +11,8 @@ import jax
 import numpy as np
 import pytest
 
-from rcpo_jax.host import cli, sweep
+import rcpo_jax
+from rcpo_jax.host import cli, evals, sweep
 from rcpo_jax.host.results import load_metrics, read_jsonl
 from rcpo_jax.core.config import RCPOConfig
 import tiny_bandit
@@ -26,7 +28,10 @@ FLAGS = [
     "--no-normalize-observations",
     "--seed",
     "3",
+    "--num-evals",
+    "2",
 ]
+EVALUATED = (20, 40)  # the iterations of the evaluations, 40 iterations in all
 SWEEP_FLAGS = ["--seeds", "2", "--cost-limits", "0.1,0.4", "--fixed-lambda", "0,1"]
 
 
@@ -94,8 +99,32 @@ def test_an_rcpo_member_matches_the_cli_single_run_of_its_config(swept, tmp_path
     run_training(member_cfg, tmp_path / "single", [JsonlLogger()], log_every=20)
     single = load_metrics(tmp_path / "single")
     member = load_metrics(run_dir / "members" / name)
-    for metric in ("lagrange_multiplier", "constraint_estimate"):
+    for metric in ("lagrange_multiplier", "constraint_estimate", *evals.EVAL_METRICS):
         np.testing.assert_allclose(member[metric], single[metric], rtol=2e-3, atol=1e-5, err_msg=metric)
+
+
+def test_each_members_evaluations_are_those_of_its_own_state(swept):
+    """Every member is evaluated after 20 and 40 iterations, with its own seed's keys and alpha:
+    the last evaluation equals evaluate_policy of the member's final checkpoint."""
+    from rcpo_jax.host import checkpoints
+
+    run_dir, _, _ = swept
+    for member in member_list(run_dir):
+        folder = run_dir / "members" / member["name"]
+        rows = read_jsonl(folder / "metrics.jsonl")
+        assert [r["iteration"] for r in rows if evals.is_evaluated(r)] == list(EVALUATED)
+        cfg, policy = checkpoints.load_policy(folder)
+        assert (cfg.seed, cfg.cost_limit) == (member["seed"], member["cost_limit"])
+        key = evals.eval_key(member["seed"], EVALUATED[-1])
+        apart = rcpo_jax.evaluate_policy(cfg, policy, cfg.num_eval_envs, key, cost_limit=member["cost_limit"])
+        last = rows[-1]
+        assert last[evals.EVAL_RETURN] == pytest.approx(apart["reward_mean"], rel=1e-5), member["name"]
+        assert last[evals.EVAL_J_C] == pytest.approx(apart["constraint_mean"], rel=1e-5), member["name"]
+        assert last["eval/violation_rate"] == apart["violation_rate"]
+        final = json.loads((folder / "summary.json").read_text())["final_eval"]
+        assert final["J_C"] == last[evals.EVAL_J_C] and final["cost_limit"] == member["cost_limit"]
+        assert final["feasible"] == (last[evals.EVAL_J_C] <= member["cost_limit"])
+        assert final["num_episodes"] == cfg.num_eval_envs == 128
 
 
 def test_results_table_is_printed_and_saved(swept):
@@ -105,31 +134,43 @@ def test_results_table_is_printed_and_saved(swept):
     with open(run_dir / "results.csv", newline="") as f:
         table = list(csv.DictReader(f))
     assert [r["member"] for r in table] == [r["member"] for r in results]
-    for column in (
-        "seed",
-        "cost_limit",
-        "lambda_init",
-        "learn_lambda",
-        "final_reward",
-        "final_cost",
-        "final_lambda",
-        "feasible",
-        "status",
-    ):
-        assert column in table[0], column
+    columns = list(table[0])
+    # the final evaluation's columns first, then the training figures under train_ names
+    evaluation = ["eval_return", "eval_return_std", "eval_J_C", "eval_J_C_over_alpha", "eval_episode_length"]
+    evaluation += ["eval_violation_rate", "eval_feasible"]
+    training = ["train_episode_reward", "train_J_C", "train_feasible", "final_lambda", "env_steps", "status"]
+    assert columns == ["member", "group", "label", "kind", "seed", "cost_limit", "lambda_init", "learn_lambda"] + (
+        evaluation + training
+    )
     for row in results:
         metrics = load_metrics(run_dir / "members" / row["member"])
         tail = max(1, int(np.ceil(sweep.TAIL_FRACTION * cfg.num_iterations)))
-        assert row["final_cost"] == pytest.approx(np.mean(metrics["constraint_estimate"][-tail:]))
-        assert row["feasible"] == (row["final_cost"] <= row["cost_limit"])
+        assert row["train_J_C"] == pytest.approx(np.mean(metrics["constraint_estimate"][-tail:]))
+        assert row["train_episode_reward"] == pytest.approx(np.mean(metrics["episode_reward"][-tail:]))
+        assert row["train_feasible"] == (row["train_J_C"] <= row["cost_limit"])
+        assert row["eval_return"] == pytest.approx(metrics[evals.EVAL_RETURN][-1])
+        assert row["eval_J_C"] == pytest.approx(metrics[evals.EVAL_J_C][-1])
+        assert row["eval_J_C_over_alpha"] == pytest.approx(row["eval_J_C"] / row["cost_limit"])
+        assert row["eval_episode_length"] == 1.0
+        assert row["eval_feasible"] == (row["eval_J_C"] <= row["cost_limit"])
         assert row["status"] == "ok"
     with open(run_dir / "groups.csv", newline="") as f:
         groups = list(csv.DictReader(f))
     assert [g["label"] for g in groups] == ["RCPO alpha=0.1", "RCPO alpha=0.4", "fixed lambda=0", "fixed lambda=1"]
     assert all(g["seeds"] == "2" for g in groups)
+    assert list(groups[0])[6:9] == ["eval_return_mean", "eval_return_std", "eval_J_C_mean"]
+    of_first = [r for r in results if r["group"] == "rcpo_alpha0.1"]
+    assert float(groups[0]["eval_J_C_mean"]) == pytest.approx(np.mean([r["eval_J_C"] for r in of_first]))
+    fraction = np.mean([r["eval_feasible"] for r in of_first])
+    assert float(groups[0]["eval_feasible_fraction"]) == pytest.approx(fraction)
     assert "RCPO alpha=0.1" in out and "rcpo_alpha0.4_seed4" in out and "sweep done" in out
+    header = next(line for line in out.splitlines() if line.startswith("label"))
+    assert header.split()[:4] == ["label", "seeds", "eval_return_mean", "eval_return_std"]
+    assert "eval_ columns: the final evaluation, 128 deterministic episodes per member" in out
     progress = [line for line in out.splitlines() if line.startswith("[")]
-    assert len(progress) == 2 and "ETA" in progress[0] and "J_C <= alpha" in progress[0]
+    assert len(progress) == 2 and "ETA" in progress[0]
+    for line in progress:  # each after an evaluation: it leads, the training estimate follows
+        assert line.index("eval J_C <= alpha") < line.index("eval return") < line.index("train J_C <= alpha")
 
 
 def test_member_folders_hold_their_logs_and_the_sweep_its_plots(swept):
@@ -140,7 +181,7 @@ def test_member_folders_hold_their_logs_and_the_sweep_its_plots(swept):
         assert (folder / "metrics.csv").exists() and (folder / "summary.json").exists()
         assert list((folder / "tensorboard").glob("events.out.tfevents.*"))
         assert json.loads((folder / "member.json").read_text())["name"] == member["name"]
-    for name in ("sweep.png", "pareto.png"):
+    for name in ("sweep.png", "pareto.png", "eval.png"):
         assert (run_dir / "plots" / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     summary = json.loads((run_dir / "summary.json").read_text())
     assert summary["members"] == 8 and summary["env_steps_per_second"] > 0

@@ -83,7 +83,8 @@ def test_mlflow_file_store_holds_the_metrics_config_and_plots(offline):
     (run,) = client.search_runs([experiment.experiment_id])
     assert run.info.status == "FINISHED" and run.info.run_name == "run"
     assert run.data.params["num_envs"] == "8" and run.data.params["env"] == "bandit"
-    for name, tag in (("lagrange_multiplier", "rcpo/lagrange_multiplier"), ("approx_kl", "loss/approx_kl")):
+    pairs = (("lagrange_multiplier", "rcpo/lagrange_multiplier"), ("approx_kl", "loss/approx_kl"))
+    for name, tag in pairs + (("eval/J_C", "eval/J_C"),):  # evaluated after every one of its 4 iterations
         logged = {m.step: m.value for m in client.get_metric_history(run.info.run_id, tag)}
         assert logged == pytest.approx({int(r["env_steps"]): r[name] for r in _rows(run_dir)})
     plots = {f.path for f in client.list_artifacts(run.info.run_id, "plots")}
@@ -133,7 +134,7 @@ def test_a_tracker_failing_mid_run_stops_tracking_not_the_run(offline, monkeypat
     err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
     assert len(err) == 1 and err[0].startswith("mlflow: tracking stopped (log: ConnectionError"), err
     assert [r["iteration"] for r in _rows(run_dir)] == list(range(1, ITERATIONS + 1))
-    assert checkpoints.list_checkpoints(run_dir) == [2, 4]
+    assert checkpoints.list_checkpoints(run_dir) == [2, 3, 4]  # chunks of one evaluated iteration, 3 kept
     _, state = checkpoints.restore_latest(run_dir)
     assert int(state.iteration) == ITERATIONS
     assert calls["n"] > 0

@@ -31,9 +31,9 @@ import jax.numpy as jnp
 from rcpo_jax import envs
 from rcpo_jax.envs import wrappers as env_wrappers
 from rcpo_jax.core.config import CUSTOM_ENV, RCPOConfig
-from rcpo_jax.core.evaluate import episode_metrics, make_evaluator
 from rcpo_jax.core.policy import inference_params, make_inference_fn
 from rcpo_jax.core.train import build_env, make_trainer
+from rcpo_jax.host.evals import EVAL_LENGTH, EVAL_METRICS, EVAL_PREFIX, make_state_evaluator
 from rcpo_jax.host.hooks import Hook
 from rcpo_jax.host.runner import run_training
 
@@ -112,9 +112,12 @@ BRAX_KEYWORDS: Mapping[str, BraxKeyword] = MappingProxyType(
         "network_factory": _handled("ppo_networks.make_ppo_networks (or a partial of it): its hidden layer sizes"),
         "seed": _field("seed"),
         "use_pmap_on_reset": _refused((True,), "envs are reset inside the jitted trainer"),
-        "num_evals": _handled("progress_fn calls: at step 0 (if > 1), then num_evals - 1 times over the run"),
+        "num_evals": _handled(
+            "progress_fn calls: at step 0 (if > 1), then num_evals - 1 times over the run, each with an "
+            "evaluation (RCPOConfig's num_evals = num_evals - 1, at least 1; 0 with run_evals=False)"
+        ),
         "eval_env": _handled("the env of the evaluations (converted as environment)"),
-        "num_eval_envs": _handled("episodes of each evaluation"),
+        "num_eval_envs": _handled("episodes of each evaluation (RCPOConfig's num_eval_envs)"),
         "deterministic_eval": _handled("evaluate the policy's mode"),
         "log_training_metrics": _handled("any value: progress_fn always gets the training metrics"),
         "training_metrics_steps": _refused((None,), "training metrics come at each progress_fn call"),
@@ -331,10 +334,13 @@ def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
     fields.setdefault("lambda_lr", _lambda_lr(fields))
     if options["eval_env"] is not None:
         options["eval_env"] = _eval_env(options["eval_env"], kwargs.get("cost") if env is not None else None, kwargs)
-    for name in ("num_evals", "num_eval_envs"):
-        value = options[name]
-        if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
-            raise ValueError(f"{name}: must be a positive integer, got {value!r}")
+    value = options["num_evals"]
+    if not (isinstance(value, int) and not isinstance(value, bool) and value >= 1):
+        raise ValueError(f"num_evals: must be a positive integer, got {value!r}")
+    # Brax counts the evaluation at step 0 (made here, before training) among its num_evals;
+    # RCPOConfig's num_evals counts those after iterations, the last at the end.
+    put("num_evals", max(value - 1, 1) if options["run_evals"] else 0, "num_evals")
+    put("num_eval_envs", options["num_eval_envs"], "num_eval_envs")
     return RCPOConfig(**fields), env, options
 
 
@@ -365,9 +371,9 @@ def _lambda_lr(fields: Dict[str, Any]):
 
 
 class _ProgressCalls(Hook):
-    """Calls ``progress_fn`` (and ``policy_params_fn``) at the chunk ends at or after each of
-    ``targets`` (iterations), evaluating the policy there; keeps the last metrics and the
-    final state."""
+    """Calls ``report(state, row, ctx)`` at the chunk ends at or after each of ``targets``
+    (iterations; with evaluations they end chunks, and their rows hold the ``eval/`` values);
+    keeps the final state."""
 
     def __init__(self, targets: List[int], report: Callable):
         self.targets, self.report = list(targets), report
@@ -378,7 +384,7 @@ class _ProgressCalls(Hook):
         if self.targets and done >= self.targets[0]:
             while self.targets and done >= self.targets[0]:
                 self.targets.pop(0)
-            self.report(state, rows[-1], ctx.train_seconds)
+            self.report(state, rows[-1], ctx)
 
     def on_end(self, ctx, state, summary):
         self.state = state
@@ -387,12 +393,25 @@ class _ProgressCalls(Hook):
 def _training_metrics(row: Mapping[str, Any], seconds: float) -> Dict[str, float]:
     """Brax's ``training/`` keys of one row, and rcpo-jax's ``J_C``, ``lambda``, ``cost_limit``."""
     value = lambda x: math.nan if x is None else float(x)  # noqa: E731
-    metrics = {f"training/{name}": value(x) for name, x in row.items() if name not in ("iteration",)}
+    metrics = {
+        f"training/{name}": value(x)
+        for name, x in row.items()
+        if name != "iteration" and not name.startswith(EVAL_PREFIX)
+    }
     metrics["training/sps"] = value(row["steps_this_run"]) / max(seconds, 1e-9)
     metrics["training/walltime"] = float(seconds)
     metrics["J_C"] = value(row["constraint_estimate"])
     metrics["lambda"] = value(row["lagrange_multiplier"])
     metrics["cost_limit"] = value(row["cost_limit"])
+    return metrics
+
+
+def _eval_metrics(values: Mapping[str, Any], num_episodes: int, seconds: float) -> Dict[str, float]:
+    """Brax's ``eval/`` keys of an evaluation's values (``evals.EVAL_METRICS``, NaN for
+    non-finite), with its time and env steps per second."""
+    metrics = {name: math.nan if values.get(name) is None else float(values[name]) for name in EVAL_METRICS}
+    metrics["eval/epoch_eval_time"] = seconds
+    metrics["eval/sps"] = metrics[EVAL_LENGTH] * num_episodes / max(seconds, 1e-9)
     return metrics
 
 
@@ -426,31 +445,27 @@ def train(environment, num_timesteps: int, *, progress_fn: Optional[Callable] = 
     env = build_env(cfg, env)  # once, for the trainer, the policy and the evaluations
     trainer = make_trainer(cfg, env)
     make_inference = make_inference_fn(cfg, env)
-    eval_env = options["eval_env"] if options["eval_env"] is not None else env
-    evaluate = None
-    if options["run_evals"]:
-
-        def run_eval(params, key):
-            inference = make_inference(params, options["deterministic_eval"])
-            policy = lambda obs, key: inference(obs, key)[0]  # noqa: E731 - the action without extras
-            return make_evaluator(cfg, policy, options["num_eval_envs"], eval_env)(key)
-
-        evaluate = jax.jit(run_eval)
-    eval_key = jax.random.fold_in(jax.random.PRNGKey(cfg.seed), 1)
+    evaluator = None
+    if cfg.num_evals:  # run_training's evaluations, of the policy Brax's deterministic_eval names
+        eval_env = options["eval_env"] if options["eval_env"] is not None else env
+        evaluator = make_state_evaluator(cfg, eval_env, deterministic=options["deterministic_eval"], mesh=trainer.mesh)
     last: Dict[str, Any] = {}
+    eval_seconds = [0.0]  # the run's evaluation seconds at the last report
 
-    def report(state, row: Optional[Mapping[str, Any]], seconds: float) -> None:
-        nonlocal eval_key
+    def report(state, row: Optional[Mapping[str, Any]], ctx) -> None:
         params = jax.tree.map(jnp.copy, inference_params(state))  # the state's buffers are donated next
-        metrics: Dict[str, float] = {} if row is None else _training_metrics(row, seconds)
-        if row is None:
-            metrics["lambda"] = float(jax.device_get(state.multiplier.value))
+        if row is None:  # step 0: evaluated here, before training
+            metrics: Dict[str, Any] = {"lambda": float(jax.device_get(state.multiplier.value))}
             metrics["cost_limit"] = cfg.resolved_cost_limit
-        if evaluate is not None:
-            eval_key, key = jax.random.split(eval_key)
-            start = time.perf_counter()
-            episodes = jax.device_get(evaluate(params, key))
-            metrics.update(_eval_metrics(episodes, cfg.resolved_cost_limit, time.perf_counter() - start))
+            if evaluator is not None:
+                start = time.perf_counter()
+                (values,) = evaluator.fetch(evaluator.dispatch(state, 0))
+                metrics.update(_eval_metrics(values, cfg.num_eval_envs, time.perf_counter() - start))
+        else:
+            metrics = _training_metrics(row, ctx.train_seconds)
+            if evaluator is not None:
+                metrics.update(_eval_metrics(row, cfg.num_eval_envs, ctx.eval_seconds - eval_seconds[0]))
+                eval_seconds[0] = ctx.eval_seconds
         steps = 0 if row is None else int(row["env_steps"])
         last.clear()
         last.update(metrics)
@@ -462,20 +477,11 @@ def train(environment, num_timesteps: int, *, progress_fn: Optional[Callable] = 
     num_iterations = cfg.num_iterations
     calls = max(options["num_evals"] - 1, 1)
     targets = sorted({max(1, math.ceil(i * num_iterations / calls)) for i in range(1, calls + 1)})
-    hook = _ProgressCalls(targets, report)
+    hook = _ProgressCalls(list(cfg.eval_iterations) or targets, report)
     init = trainer.init if trainer.mesh is not None else jax.jit(trainer.init)
     state = init(jax.random.PRNGKey(cfg.seed))
     if options["num_evals"] > 1:
-        report(state, None, 0.0)
+        report(state, None, None)
     log_every = max(1, math.ceil(num_iterations / calls))
-    run_training(cfg, None, [hook], log_every=log_every, state=state, trainer=trainer)
+    run_training(cfg, None, [hook], log_every=log_every, state=state, env=env, trainer=trainer, evaluator=evaluator)
     return make_inference, inference_params(hook.state), dict(last)
-
-
-def _eval_metrics(episodes: Mapping[str, Any], cost_limit: float, seconds: float) -> Dict[str, float]:
-    """Brax's ``eval/`` keys of ``make_evaluator``'s ``[B]`` episodes (``episode_metrics``: J_C
-    and the violation rate against ``cost_limit`` among them), with the evaluation's time."""
-    metrics = {name: float(value) for name, value in episode_metrics(episodes, cost_limit).items()}
-    metrics["eval/epoch_eval_time"] = seconds
-    metrics["eval/sps"] = float(jnp.sum(episodes["length"])) / max(seconds, 1e-9)
-    return metrics

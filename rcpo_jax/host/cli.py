@@ -155,7 +155,8 @@ def _add_run_flags(parser: argparse.ArgumentParser) -> None:
         "--log-every",
         type=positive_int,
         metavar="N",
-        help=f"iterations between progress lines (default: {RUN_OPTIONS['log_every']}; --resume keeps the run's)",
+        help=f"most iterations between progress lines, fewer where an evaluation ends a chunk (default: "
+        f"{RUN_OPTIONS['log_every']}; --resume keeps the run's)",
     )
     group.add_argument(
         "--quiet",
@@ -485,17 +486,33 @@ def run(
     hooks += [make_tracker(name) for name in dict.fromkeys(track)]
     summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
     summary["preset"] = preset
-    last = summary["final"]
-    _say(
-        f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
-        f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s); final "
-        f"reward {_fmt(last['episode_reward'])}, J_C {_fmt(last['constraint_estimate'])} vs alpha "
-        f"{last['cost_limit']:g}, lambda {_fmt(last['lagrange_multiplier'])}; run folder {run_dir}",
-        flush=True,
-    )
+    _say(done_line(summary, run_dir), flush=True)
     if video and parallel.is_main_process():
         write_video(run_dir, env, prefix=f"{prog}: --video")
     return summary
+
+
+def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
+    """The line a finished run prints: its time, then the final evaluation's return and J_C vs
+    alpha (feasible or not), episode length and episode count, then the training figures."""
+    last = summary["final"]
+    timing = (
+        f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
+        f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s, "
+        f"evaluations {summary['eval_seconds']:.1f}s)"
+    )
+    train = f"train reward {_fmt(last['episode_reward'])}, train J_C {_fmt(last['constraint_estimate'])}"
+    lam = f"lambda {_fmt(last['lagrange_multiplier'])}"
+    evaluation = summary.get("final_eval")
+    if evaluation is None:
+        return f"{timing}; final {train} vs alpha {last['cost_limit']:g}, {lam}; run folder {run_dir}"
+    verdict = {True: "feasible", False: "VIOLATED", None: "unknown"}[evaluation["feasible"]]
+    return (
+        f"{timing}; final eval of {evaluation['num_episodes']} episodes: return "
+        f"{_fmt(evaluation['return_mean']).strip()} +- {_fmt(evaluation['return_std']).strip()}, J_C "
+        f"{_fmt(evaluation['J_C']).strip()} vs alpha {evaluation['cost_limit']:g} ({verdict}), length "
+        f"{_fmt(evaluation['episode_length']).strip()}; {train}, {lam}; run folder {run_dir}"
+    )
 
 
 def write_video(

@@ -18,7 +18,7 @@ from rcpo_jax.core.config import RCPOConfig
 
 Row = Dict[str, Any]
 """One iteration's metrics: Python floats (``None`` for non-finite) plus ``iteration``,
-``steps_this_run`` and ``wall_time``."""
+``steps_this_run`` and ``wall_time``; an evaluated iteration's also ``evals.EVAL_METRICS``."""
 
 
 STOP_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, name))
@@ -140,7 +140,8 @@ def stop_on_signals(signums=STOP_SIGNALS):
 class RunContext:
     """What hooks see: the config, the run folder, the trainer, timing so far and each member's
     failure (``"non-finite NAMES at update K"``, ``None`` while its updates are finite; one entry
-    for a single run)."""
+    for a single run). ``train_seconds`` counts training since the compile, without the
+    evaluations, which ``eval_seconds`` counts."""
 
     cfg: RCPOConfig
     run_dir: pathlib.Path
@@ -148,6 +149,12 @@ class RunContext:
     compile_seconds: float = 0.0
     train_seconds: float = 0.0
     failures: List[Optional[str]] = dataclasses.field(default_factory=list)
+    eval_seconds: float = 0.0
+
+    @property
+    def elapsed_seconds(self) -> float:
+        """Seconds since the compile ended: training and evaluations."""
+        return self.train_seconds + self.eval_seconds
 
 
 class Hook:

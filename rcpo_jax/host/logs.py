@@ -4,14 +4,16 @@
   a redirected stdout), or nothing.
 * ``CsvLogger``: ``metrics.csv``, one row per RCPO iteration.
 * ``TensorBoardLogger``: TensorBoard event files (tensorboardX) under ``tensorboard/``: every
-  metric against env steps, the config as text, the final summary as text.
+  metric against env steps (the evaluations under Brax's ``eval/`` tags), the config as text,
+  the final summary as text.
 * ``JsonlLogger``: ``metrics.jsonl``, one JSON object per RCPO iteration.
 
 The readers of these files are in ``rcpo_jax.host.results``; ``runner.default_hooks`` is the set
 the CLI installs.
 
 Every hook sees the per-iteration rows of ``runner.run_training`` (dicts of Python floats, ``None``
-for non-finite values, e.g. ``episode_reward`` before the first finished episode).
+for non-finite values, e.g. ``episode_reward`` before the first finished episode); only the rows
+of evaluated iterations hold the ``eval/`` values (``evals.EVAL_METRICS``).
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ from tqdm.auto import tqdm
 from rcpo_jax.core.lagrange import describe_reach
 from rcpo_jax.core.guard import ENV_NONFINITE_METRICS, GUARDED_NAMES
 from rcpo_jax.host.cpu import trainer_deadlock_warning
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_PREFIX, EVAL_RETURN, eval_values, is_evaluated
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 from rcpo_jax.host.results import ordered_columns
 
@@ -113,12 +116,21 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
 
 
 def run_status(ctx: RunContext, row: Row) -> str:
-    """One run's status: env steps, env steps/s, reward, J_C vs alpha, lambda."""
+    """One run's status: env steps, env steps/s, the latest evaluation's return, J_C vs alpha and
+    episode length once there is one, the training episodes' reward and J_C estimate, lambda."""
     rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
+    alpha = f"(alpha {row['cost_limit']:g})"
+    train = f"train reward {format_value(row['episode_reward'])} | train J_C {format_value(row['constraint_estimate'])}"
+    if is_evaluated(row):
+        shown = (
+            f"eval return {format_value(row[EVAL_RETURN])} | eval J_C {format_value(row[EVAL_J_C])} {alpha} | "
+            f"eval length {format_value(row[EVAL_LENGTH])} | {train}"
+        )
+    else:
+        shown = f"{train} {alpha}"
     return (
-        f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | "
-        f"reward {format_value(row['episode_reward'])} | J_C {format_value(row['constraint_estimate'])} "
-        f"(alpha {row['cost_limit']:g}) | lambda {format_value(row['lagrange_multiplier'])}"
+        f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | {shown} | "
+        f"lambda {format_value(row['lagrange_multiplier'])}"
     )
 
 
@@ -170,6 +182,7 @@ class Progress(Hook):
         self.bar = None
         self.start_iteration = 0
         self.total = 0
+        self.latest_eval: Row = {}
 
     def _out(self) -> TextIO:
         return sys.stdout if self.stream is None else self.stream
@@ -178,6 +191,7 @@ class Progress(Hook):
         # A sweep's state has one iteration count per member, all equal.
         self.start_iteration = int(np.max(jax.device_get(state.iteration)))
         self.total = ctx.cfg.num_iterations
+        self.latest_eval = {}
         print(self.header(ctx, self.start_iteration), file=self._out(), flush=True)
         if self.mode == "bar":
             # A pseudo-terminal may report a 0 x 0 size (``script``, ``docker -t``): tqdm would
@@ -199,21 +213,24 @@ class Progress(Hook):
             )
 
     def on_chunk(self, ctx, state, rows):
-        last = rows[-1]
+        for row in rows:
+            if any(name.startswith(EVAL_PREFIX) for name in row):
+                self.latest_eval = eval_values(row)
+        last = {**rows[-1], **self.latest_eval}  # the latest evaluation stays shown until the next
         done = int(last["iteration"])
         if self.bar is not None:
             if self.bar.n == self.start_iteration:
-                # Time the bar from the end of compilation, so the ETA counts only training.
-                self.bar.start_t = time.time() - ctx.train_seconds
+                # Time the bar from the end of compilation, so the ETA leaves the compile out.
+                self.bar.start_t = time.time() - ctx.elapsed_seconds
             self.bar.set_postfix_str(self.status(ctx, last), refresh=False)
             self.bar.update(done - self.bar.n)
             return
         done_now = done - self.start_iteration
         left = self.total - done
-        eta = ctx.train_seconds / done_now * left if done_now > 0 else None
+        eta = ctx.elapsed_seconds / done_now * left if done_now > 0 else None
         print(
             f"[{done:>{len(str(self.total))}d}/{self.total} {100.0 * done / self.total:5.1f}%] "
-            f"{self.status(ctx, last)} | elapsed {format_duration(ctx.train_seconds)} "
+            f"{self.status(ctx, last)} | elapsed {format_duration(ctx.elapsed_seconds)} "
             f"ETA {format_duration(eta)}",
             file=self._out(),
             flush=True,
@@ -255,11 +272,13 @@ def _csv_cell(value) -> Any:
 
 
 class CsvLogger(Hook):
-    """Writes every iteration's metrics to ``run_dir/filename`` (header from the first row).
+    """Writes every iteration's metrics to ``run_dir/filename`` (header from the first row, with
+    the ``eval/`` columns when the run evaluates).
 
     A fresh run (state at iteration 0) starts the file anew; a resumed one appends under the
     existing header, so a run folder keeps one table across restarts. Empty cells are ``None``
-    (non-finite or not yet available) values.
+    (non-finite or not yet available) values, and the ``eval/`` cells of iterations that were
+    not evaluated.
     """
 
     def __init__(self, filename: str = "metrics.csv"):
@@ -280,7 +299,8 @@ class CsvLogger(Hook):
         path = ctx.run_dir / self.filename
         new_file = self.columns is None
         if new_file:
-            self.columns = ordered_columns(rows[0])
+            # Evaluated rows carry more columns than the others: the header has them from the start.
+            self.columns = ordered_columns([*rows[0], *(EVAL_METRICS if ctx.cfg.eval_iterations else ())])
         with open(path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore", restval="")
             if new_file:
@@ -290,7 +310,10 @@ class CsvLogger(Hook):
 
 # ----------------------------------------------------------------------------- TensorBoard
 def tensorboard_tag(name: str) -> str:
-    """``group/name`` TensorBoard tag of metric ``name`` (see ``TAG_GROUPS``)."""
+    """``group/name`` TensorBoard tag of metric ``name`` (see ``TAG_GROUPS``); a name with its
+    group already (``eval/episode_reward``, Brax's tag) is its own tag."""
+    if "/" in name:
+        return name
     return f"{TAG_GROUPS.get(name, 'other')}/{name}"
 
 

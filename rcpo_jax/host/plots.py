@@ -3,11 +3,12 @@
 Single run (``plot_run``), into ``RUN_DIR/plots/``:
   ``training.png`` (the four panels below in one figure), ``reward.png`` (mean episode reward),
   ``constraint.png`` (the J_C estimate with the alpha line), ``lambda.png`` (the Lagrange
-  multiplier), ``steps_per_second.png`` (env steps/s per logged chunk), against env steps.
+  multiplier), ``steps_per_second.png`` (env steps/s per logged chunk), against env steps; and
+  ``eval.png`` (the evaluations' return and J_C with the alpha line) when the run evaluated.
 Sweep (``plot_sweep``, a folder written by ``rcpo_jax.host.sweep``):
-  ``sweep.png`` (every member's reward, J_C with each alpha, lambda; one colour per setting) and
-  ``pareto.png`` (final reward vs final J_C, one point per member, the alphas as vertical lines,
-  the non-dominated members joined).
+  ``sweep.png`` (every member's reward, J_C with each alpha, lambda; one colour per setting),
+  ``pareto.png`` (final return vs final J_C, one point per member, the alphas as vertical lines,
+  the non-dominated members joined) and ``eval.png`` (every member's evaluations).
 
 Command: ``python -m rcpo_jax.host.plots RUN_DIR [RUN_DIR ...]`` (or ``python plot.py ...``) detects
 which kind each folder is.
@@ -26,6 +27,7 @@ from typing import Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
 import numpy as np
 
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_RETURN
 from rcpo_jax.host.flags import ArgumentParser
 from rcpo_jax.host.hooks import Hook, run_command
 from rcpo_jax.host.results import MetricsUnreadable, NoMetricsYet, is_sweep, load_metrics, load_sweep
@@ -33,6 +35,8 @@ from rcpo_jax.host.results import MetricsUnreadable, NoMetricsYet, is_sweep, loa
 PLOTS_DIR = "plots"
 Metrics = Mapping[str, np.ndarray]
 PANELS = ("reward", "constraint", "lambda", "steps_per_second")
+EVAL_PANELS = ("eval_reward", "eval_constraint")
+"""The evaluations' panels (``eval.png``): their mean return, their J_C with the alpha line."""
 
 
 def _figure(rows: int = 1, cols: int = 1, size: Tuple[float, float] = (6.0, 4.0)):
@@ -93,7 +97,8 @@ def draw_panel(
     alpha_line: bool = True,
     line_alpha: float = 1.0,
 ) -> None:
-    """Draws one ``PANELS`` entry of one run's ``metrics`` (``{name: [N]}``) on ``ax``."""
+    """Draws one ``PANELS`` or ``EVAL_PANELS`` entry of one run's ``metrics`` (``{name: [N]}``)
+    on ``ax``; the evaluation panels mark the evaluated iterations only."""
     x = np.asarray(metrics["env_steps"], np.float64)
     style = dict(label=label, color=color, alpha=line_alpha, linewidth=1.3)
     if panel == "reward":
@@ -129,13 +134,30 @@ def draw_panel(
     elif panel == "lambda":
         ax.plot(*_finite(x, np.asarray(metrics["lagrange_multiplier"])), **style)
         ax.set_ylabel("lambda (Lagrange multiplier)")
+    elif panel in EVAL_PANELS:
+        name, ylabel = (EVAL_RETURN, "eval return") if panel == "eval_reward" else (EVAL_J_C, "eval J_C")
+        evaluated = np.isfinite(np.asarray(metrics.get(EVAL_LENGTH, np.full(x.shape, np.nan)), np.float64))
+        y = np.asarray(metrics.get(name, np.full(x.shape, np.nan)), np.float64)
+        ax.plot(*_finite(x[evaluated], y[evaluated]), marker="o", markersize=3, **style)
+        if panel == "eval_constraint" and alpha_line and "cost_limit" in metrics:
+            limit = np.asarray(metrics["cost_limit"], np.float64)
+            ax.plot(
+                x,
+                limit,
+                linestyle="--",
+                color="crimson" if color is None else color,
+                alpha=0.8 * line_alpha,
+                linewidth=1.0,
+                label=None if label else f"alpha = {np.nanmax(limit):g}",
+            )
+        ax.set_ylabel(f"{ylabel} (deterministic policy)")
     elif panel == "steps_per_second":
         steps, rate = steps_per_second(x, metrics["wall_time"], metrics.get("steps_this_run"))
         ax.plot(steps, rate, marker=".", **style)
         ax.set_ylabel("env steps / s")
         ax.set_ylim(bottom=0)
     else:
-        raise ValueError(f"panel: must be one of {PANELS}, got {panel!r}")
+        raise ValueError(f"panel: must be one of {PANELS + EVAL_PANELS}, got {panel!r}")
     ax.set_xlabel("env steps")
     ax.grid(alpha=0.3)
 
@@ -145,7 +167,28 @@ _TITLES = {
     "constraint": "Constraint J_C vs alpha",
     "lambda": "Lagrange multiplier",
     "steps_per_second": "Throughput",
+    "eval_reward": "Evaluation: return",
+    "eval_constraint": "Evaluation: J_C vs alpha",
 }
+
+
+def has_evaluations(metrics: Metrics) -> bool:
+    """Whether ``metrics`` hold an evaluation (``eval/`` values at some iteration)."""
+    return EVAL_LENGTH in metrics and bool(np.isfinite(np.asarray(metrics[EVAL_LENGTH], np.float64)).any())
+
+
+def plot_evaluations(member_metrics: Sequence[Tuple[Metrics, Optional[str], object, bool]], title: str):
+    """The evaluations' two panels (``EVAL_PANELS``) of one run or of a sweep's members:
+    ``(metrics, label, colour, alpha line)`` each. Returns a ``matplotlib.figure.Figure``."""
+    fig, axes = _figure(1, 2)
+    for metrics, label, color, alpha_line in member_metrics:
+        for ax, panel in zip(axes, EVAL_PANELS):
+            draw_panel(ax, panel, metrics, label=label, color=color, alpha_line=alpha_line, line_alpha=0.8)
+    for ax, panel in zip(axes, EVAL_PANELS):
+        ax.set_title(_TITLES[panel])
+    axes[0 if any(label for _, label, _, _ in member_metrics) else 1].legend(loc="best", fontsize="x-small")
+    fig.suptitle(title)
+    return fig
 
 
 def plot_training(metrics: Metrics, title: str = "RCPO"):
@@ -202,6 +245,9 @@ def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> L
         path = out_dir / f"{panel}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)
+    if has_evaluations(metrics):
+        paths.append(out_dir / "eval.png")
+        plot_evaluations([(metrics, None, None, True)], title).savefig(paths[-1], dpi=110)
     return paths
 
 
@@ -276,16 +322,28 @@ def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str,
     return fig
 
 
+def _result_column(results: Sequence[Mapping], name: str) -> np.ndarray:
+    """``[M]`` floats of a results column (NaN for ``None``); a sweep folder written before the
+    evaluations were added names the training figures ``final_reward``, ``final_cost``."""
+    old = {"train_episode_reward": "final_reward", "train_J_C": "final_cost"}.get(name)
+    values = [r.get(name, r.get(old)) for r in results]
+    return np.array([np.nan if v is None else v for v in values], float)
+
+
 def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constraint"):
-    """Final reward vs final J_C, one point per member (``results`` rows of ``rcpo_jax.host.sweep``).
+    """Final return vs final J_C, one point per member (``results`` rows of
+    ``rcpo_jax.host.sweep``): the final evaluation's where every member has one, else the
+    training figures (the last 10% of iterations); the axes say which.
 
     RCPO members are circles coloured by alpha with alpha drawn as a dashed vertical line in the
     same colour; fixed-lambda baselines are squares; the non-dominated members are joined.
     """
     fig, (ax,) = _figure(size=(7.0, 5.0))
     colors = _group_colors([r["group"] for r in results])
-    reward = np.array([np.nan if r["final_reward"] is None else r["final_reward"] for r in results], float)
-    cost = np.array([np.nan if r["final_cost"] is None else r["final_cost"] for r in results], float)
+    evaluated = bool(results) and all(r.get("eval_J_C") is not None for r in results)
+    basis = "eval" if evaluated else "training"
+    reward = _result_column(results, "eval_return" if evaluated else "train_episode_reward")
+    cost = _result_column(results, "eval_J_C" if evaluated else "train_J_C")
     labelled = set()
     for r, y, x in zip(results, reward, cost):
         group = r["group"]
@@ -317,8 +375,8 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
             zorder=2,
             label="non-dominated",
         )
-    ax.set_xlabel("final J_C (dashed: alpha)")
-    ax.set_ylabel("final mean episode reward")
+    ax.set_xlabel(f"final {basis} J_C (dashed: alpha)")
+    ax.set_ylabel("final eval return (deterministic policy)" if evaluated else "final training episode reward")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize="x-small")
     ax.set_title(title)
@@ -326,7 +384,8 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
 
 
 def plot_sweep(sweep_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> List[pathlib.Path]:
-    """Writes ``sweep.png`` and ``pareto.png`` for a sweep folder; returns their paths."""
+    """Writes ``sweep.png``, ``pareto.png`` and, where the members were evaluated, ``eval.png``
+    for a sweep folder; returns their paths."""
     sweep_dir = pathlib.Path(sweep_dir)
     members, results, member_metrics = load_sweep(sweep_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else sweep_dir / PLOTS_DIR
@@ -337,6 +396,22 @@ def plot_sweep(sweep_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) 
     if results:
         paths.append(out_dir / "pareto.png")
         plot_pareto(results, f"Final reward vs constraint: {title}").savefig(paths[1], dpi=110)
+    evaluated = [m for m in members if has_evaluations(member_metrics.get(m["name"], {}))]
+    if evaluated:
+        colors = _group_colors([m["group"] for m in members])
+        curves, labelled = [], set()
+        for m in evaluated:
+            curves.append(
+                (
+                    member_metrics[m["name"]],
+                    None if m["group"] in labelled else m["label"],
+                    colors[m["group"]],
+                    m["kind"] == "rcpo",
+                )
+            )
+            labelled.add(m["group"])
+        paths.append(out_dir / "eval.png")
+        plot_evaluations(curves, f"Evaluations: {title}").savefig(paths[-1], dpi=110)
     return paths
 
 

@@ -1,5 +1,7 @@
 """The host loop: runs the jitted ``train_step`` in chunks and hands each chunk's metrics to
 hooks (``rcpo_jax.host.hooks``): one run, or a sweep of runs vmapped over a ``[members]`` axis.
+After each iteration of ``cfg.eval_iterations``, where a chunk ends (``chunk_plan``), the state's
+deterministic policy is evaluated on fresh episodes (``evals``) and the figures join that row.
 
 ``run_training`` is the one loop. ``run_sweep`` builds a sweep's vmapped state and its fan-out
 hook (``sweep.SweepLogs``) and runs it through ``run_training``; ``default_hooks`` is the set of
@@ -30,6 +32,7 @@ from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX, env_nonfinite_failure
 from rcpo_jax.core.train import Trainer, make_trainer
 from rcpo_jax.host.checkpoints import save_member_checkpoints
+from rcpo_jax.host.evals import StateEvaluator, final_eval, make_state_evaluator
 from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext, RunInterrupted, stop_requested
 from rcpo_jax.host.logs import CsvLogger, JsonlLogger, TensorBoardLogger, make_progress
 from rcpo_jax.host.plots import PlotOnEnd, plot_sweep
@@ -42,6 +45,7 @@ from rcpo_jax.host.sweep import (
     SweepResult,
     SweepSpec,
     format_table,
+    shown_columns,
     sweep_header,
     sweep_status,
     tail_length,
@@ -59,6 +63,55 @@ def chunk_length(num_iterations: int, log_every: int) -> int:
     many iterations, so one compiled program covers the run and the host syncs only per chunk."""
     log_every = max(1, min(log_every, num_iterations))
     return max(d for d in range(1, log_every + 1) if num_iterations % d == 0)
+
+
+def _even_split(lengths: Sequence[int], log_every: int) -> List[int]:
+    """Each of ``lengths`` cut into as many near-equal chunks as the longest needs to stay within
+    ``log_every``: segments that differ by one iteration (evenly spaced evaluations) get chunks
+    of two lengths at most."""
+    parts = -(-max(lengths) // max(1, log_every))
+    plan: List[int] = []
+    for length in lengths:
+        count = min(parts, length)
+        size, longer = divmod(length, count)
+        plan += [size + 1] * longer + [size] * (count - longer)
+    return plan
+
+
+def _plan_from(first: int, num_iterations: int, log_every: int, stops: Sequence[int]) -> Tuple[int, ...]:
+    """``chunk_plan`` of the iterations after ``first``, measured from there."""
+    remaining = num_iterations - first
+    ends = sorted({s for s in stops if first < s < num_iterations} | {num_iterations})
+    if len(ends) == 1:  # nothing to stop at: one program, as ever
+        chunk = chunk_length(remaining, log_every)
+        return (chunk,) * (remaining // chunk)
+    lengths = [int(length) for length in np.diff([first, *ends])]
+    common = chunk_length(math.gcd(*lengths), log_every)
+    split = _even_split(lengths, log_every)
+    # One program (one compile) unless its chunks are under half the split's average length.
+    if remaining // common <= 2 * len(split):
+        return (common,) * (remaining // common)
+    return tuple(split)
+
+
+def chunk_plan(num_iterations: int, log_every: int, stops: Sequence[int] = (), start: int = 0) -> Tuple[int, ...]:
+    """The lengths of the jitted chunks that run iterations ``start + 1`` to ``num_iterations``:
+    none longer than ``log_every``, and each of ``stops`` (the evaluated iterations) the end of
+    one, since an evaluation reads the state between chunks.
+
+    Without stops, ``chunk_length``'s one chunk. With them, one length common to every stretch
+    between stops unless that makes the chunks much shorter, else each stretch split evenly (two
+    lengths, two compiled programs, for evenly spaced stops). A resumed run (``start``)
+    continues the uninterrupted run's plan when ``start`` ends one of its chunks (checkpoints are
+    saved at chunk ends), so it replays the same compiled programs (docs/runs.md).
+    """
+    full = _plan_from(0, num_iterations, log_every, stops)
+    ends = [int(end) for end in np.cumsum(full)]
+    if start == 0:
+        return full
+    if start in ends:
+        return full[ends.index(start) + 1 :]
+    return _plan_from(start, num_iterations, log_every, stops)
 
 
 def rows_of_chunk(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int, wall_time: float) -> List[Row]:
@@ -123,6 +176,15 @@ def compile_chunk(train_step, state, chunk: int, trainer: Optional[Trainer] = No
         jitted = jax.jit(train_chunk, donate_argnums=0)
     compiled = jitted.lower(state).compile()
     return compiled, time.perf_counter() - start
+
+
+def compile_plan(train_step, state, plan: Sequence[int], trainer: Optional[Trainer] = None):
+    """``compile_chunk`` of each length in ``plan``: ``({length: compiled}, compile seconds)``."""
+    programs, seconds = {}, 0.0
+    for length in dict.fromkeys(plan):
+        programs[length], took = compile_chunk(train_step, state, length, trainer)
+        seconds += took
+    return programs, seconds
 
 
 def with_resolved_devices(cfg: RCPOConfig) -> RCPOConfig:
@@ -192,34 +254,54 @@ def _summary(
     tail: "TailCosts",
     total_seconds: float,
     members: Optional[Sequence[str]],
+    last_evals: Sequence[Optional[Row]] = (),
+    num_eval_episodes: int = 0,
 ) -> Dict[str, Any]:
-    """``summary.json`` of a run (final metrics; feasibility from the last 10% of iterations,
-    with its basis stated) or of a sweep (member count, the failed members; each member's
-    feasibility is in ``results.csv``)."""
+    """``summary.json`` of a run or of a sweep (member count, the failed members; each member's
+    figures are in ``results.csv`` and its own ``summary.json``).
+
+    A run's ``final_eval`` is its last evaluation (``evals.final_eval``), and ``feasible`` is
+    judged on it: eval J_C <= alpha; without one (``num_evals`` 0) on the training estimate,
+    the mean J_C estimate of the last 10% of iterations, which the ``train_`` fields hold either
+    way. ``feasible_basis`` states which."""
     timing = {
         "compile_seconds": ctx.compile_seconds,
         "train_seconds": ctx.train_seconds,
+        "eval_seconds": ctx.eval_seconds,
         "total_seconds": total_seconds,
     }
     steps = sum(row.get("steps_this_run", 0) for row in last_rows)
     rate = steps / max(ctx.train_seconds, 1e-9)
-    if members is None:
-        final_cost = tail.mean()
+    if members is not None:
         return {
-            "final": last_rows[0] if last_rows else {},
+            "members": len(members),
             **timing,
+            "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
             "env_steps_per_second": rate,
-            "final_cost": final_cost,
-            "cost_limit": cfg.resolved_cost_limit,
-            "feasible": None if final_cost is None else bool(final_cost <= cfg.resolved_cost_limit),
-            "feasible_basis": tail.basis(),
+            "failed_members": [name for name, failure in zip(members, ctx.failures) if failure],
         }
+    alpha = cfg.resolved_cost_limit
+    train_cost = tail.mean()
+    train_feasible = None if train_cost is None else bool(train_cost <= alpha)
+    last_eval = final_eval(last_evals[0], alpha, num_eval_episodes) if last_evals and last_evals[0] else None
+    feasible, basis = train_feasible, f"train_feasible_basis (no evaluation): {tail.basis()}"
+    if last_eval is not None:
+        feasible = last_eval["feasible"]
+        basis = (
+            f"final_eval: mean J_C of {num_eval_episodes} deterministic episodes after iteration "
+            f"{last_eval['iteration']} <= alpha"
+        )
     return {
-        "members": len(members),
+        "final": last_rows[0] if last_rows else {},
+        "final_eval": last_eval,
         **timing,
-        "env_steps_per_member": cfg.num_iterations * cfg.env_steps_per_iteration,
         "env_steps_per_second": rate,
-        "failed_members": [name for name, failure in zip(members, ctx.failures) if failure],
+        "cost_limit": alpha,
+        "feasible": feasible,
+        "feasible_basis": basis,
+        "train_final_cost": train_cost,
+        "train_feasible": train_feasible,
+        "train_feasible_basis": tail.basis(),
     }
 
 
@@ -262,9 +344,16 @@ def run_training(
     *,
     trainer: Optional[Trainer] = None,
     members: Optional[Sequence[str]] = None,
+    eval_seeds: Optional[Sequence[int]] = None,
+    evaluator: Optional[StateEvaluator] = None,
 ) -> Dict[str, Any]:
     """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
     the run, calling ``hooks`` after each chunk of iterations and writing ``summary.json``.
+
+    After each iteration of ``cfg.eval_iterations`` (a chunk ends there: ``chunk_plan``) the
+    state's deployed policy is evaluated on ``cfg.num_eval_envs`` fresh episodes
+    (``evals.StateEvaluator``, deterministic), before the next chunk takes the state; the
+    ``evals.EVAL_METRICS`` join that iteration's row, which the hooks see.
 
     With ``cfg.num_devices != 1`` it trains data-parallel (docs/performance.md); in a
     multi-process run every process calls this, and only process 0 runs the hooks that are not
@@ -275,14 +364,18 @@ def run_training(
       run_dir: the run folder; ``None`` writes no file (``summary.json`` neither), for hooks
         that keep what they need in memory (``rcpo_jax.train``).
       hooks: called in order on start, after each chunk, at the end or on a failure.
-      log_every: iterations per jitted chunk (rounded down to a divisor of the run).
+      log_every: most iterations per jitted chunk (``chunk_plan``).
       state: the ``TrainState`` to start from (a restored one resumes the run); with ``members``
         the vmapped state, leaves ``[M, ...]`` (required then).
-      env: the unbatched env, if built already (default: built from ``cfg``).
+      env: the unbatched env, if built already (default: built from ``cfg``); the evaluations
+        run on it too.
       trainer: the trainer, if built already (default: ``make_trainer(cfg, env)``).
       members: names of the runs on the leading axis of a vmapped ``state`` (a sweep): each
         chunk runs ``vmap(train_step)``, the next chunk is dispatched before the hooks see this
         one (their ``state`` is ``None`` in ``on_chunk``) and they get ``[M][chunk]`` rows.
+      eval_seeds: each member's seed, whose evaluation keys it takes (default: ``cfg.seed``
+        for each).
+      evaluator: the evaluations, if built already (default: ``make_state_evaluator``).
 
     Returns:
       The summary dict (see ``_summary``).
@@ -296,7 +389,8 @@ def run_training(
     if main and run_dir is not None:
         run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer(cfg, env) if trainer is None else trainer
-    ctx = RunContext(cfg, run_dir, trainer, failures=[None] * (1 if members is None else len(members)))
+    count = 1 if members is None else len(members)
+    ctx = RunContext(cfg, run_dir, trainer, failures=[None] * count)
     start = time.perf_counter()
     if state is None:
         if members is not None:
@@ -304,39 +398,56 @@ def run_training(
         init = trainer.init if trainer.mesh is not None else jax.jit(trainer.init)  # placed already
         state = init(jax.random.PRNGKey(cfg.seed))
     first_iteration = int(np.max(parallel.host_value(state.iteration)))
-    remaining = cfg.num_iterations - first_iteration
-    # A resumed run keeps the uninterrupted run's chunk when it fits (checkpoints fall on its
-    # boundaries), so it replays the same compiled program: bit-identity cannot hinge on how
-    # XLA treats scans of different lengths (docs/runs.md).
-    chunk = chunk_length(cfg.num_iterations, log_every)
-    if remaining % chunk:
-        chunk = chunk_length(max(remaining, 1), log_every)
+    # A resumed run continues the uninterrupted run's plan where its start ends a chunk (checkpoints
+    # fall on chunk ends), so it replays the same compiled programs: bit-identity cannot hinge on
+    # how XLA treats scans of different lengths (docs/runs.md).
+    plan = chunk_plan(cfg.num_iterations, log_every, cfg.eval_iterations, first_iteration)
+    evaluated = set(cfg.eval_iterations)
+    if evaluated and evaluator is None:
+        seeds = [cfg.seed] * count if eval_seeds is None else list(eval_seeds)
+        if len(seeds) != count:
+            raise ValueError(f"eval_seeds: one seed per member ({count}), got {len(seeds)}")
+        evaluator = make_state_evaluator(cfg, _eval_env(cfg, env), seeds, members is not None, mesh=trainer.mesh)
     step = trainer.train_step if members is None else jax.vmap(trainer.train_step)
 
     if stop_requested() is not None:
         raise RunInterrupted(stop_requested(), first_iteration)
     for hook in hooks:
         hook.on_start(ctx, state)
-    compiled, ctx.compile_seconds = compile_chunk(step, state, chunk, trainer)
+    programs, ctx.compile_seconds = compile_plan(step, state, plan, trainer)
+    if evaluated:
+        ctx.compile_seconds += evaluator.compile(state)
     timed_start = time.perf_counter()
     overlap = members is not None
-    num_chunks = remaining // chunk
     last_rows: List[Row] = []
+    last_evals: List[Optional[Row]] = [None] * count
     tail = TailCosts.of_run(cfg.num_iterations)
     try:
         if stop_requested() is not None:  # during the compile
             raise RunInterrupted(stop_requested(), first_iteration)
         pending = None
-        for index in range(num_chunks):
-            state, metrics = compiled(state) if pending is None else pending
-            if overlap and index + 1 < num_chunks:
+        done = first_iteration
+        for index, length in enumerate(plan):
+            state, metrics = programs[length](state) if pending is None else pending
+            done += length
+            # Dispatched before the next chunk, which takes the state's buffers (donated).
+            evaluation = evaluator.dispatch(state, done) if done in evaluated else None
+            pending = None
+            if overlap and index + 1 < len(plan):
                 # Dispatched asynchronously: the device runs the next chunk while the host logs
                 # this one (M members' rows can take a while to write).
-                pending = compiled(state)
+                pending = programs[plan[index + 1]](state)
             metrics = jax.tree.map(parallel.host_value, metrics)
-            ctx.train_seconds = time.perf_counter() - timed_start
+            if evaluation is not None:
+                waited = time.perf_counter()
+                evaluation = evaluator.fetch(evaluation)
+                ctx.eval_seconds += time.perf_counter() - waited
+            ctx.train_seconds = time.perf_counter() - timed_start - ctx.eval_seconds
             member_rows = _member_rows(metrics, cfg, first_iteration, ctx.train_seconds, members)
             record_failures(member_rows, ctx.failures, members, cfg)
+            for i, values in enumerate(evaluation or ()):
+                member_rows[i][-1].update(values)
+                last_evals[i] = member_rows[i][-1]
             last_rows = [rows[-1] for rows in member_rows]
             tail.add(member_rows[0])
             for hook in hooks:
@@ -350,12 +461,19 @@ def run_training(
             except Exception:  # noqa: BLE001 - e.g. a full disk fails its close too: report the first error
                 pass
         raise
-    summary = _summary(cfg, ctx, last_rows, tail, time.perf_counter() - start, members)
+    episodes = evaluator.num_episodes if evaluator is not None else 0
+    summary = _summary(cfg, ctx, last_rows, tail, time.perf_counter() - start, members, last_evals, episodes)
     if main and run_dir is not None:
         (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     for hook in hooks:
         hook.on_end(ctx, state, summary)
     return summary
+
+
+def _eval_env(cfg: RCPOConfig, env):
+    """The unbatched env the evaluations run on: the run's, except under Warp physics, whose
+    env is sized for the training batch (its contact buffer), so the evaluator builds its own."""
+    return env if cfg.physics_impl == "jax" else None
 
 
 def default_hooks(
@@ -428,19 +546,33 @@ def run_sweep(
         lambda: [JsonlLogger(), CsvLogger()] + ([TensorBoardLogger()] if tensorboard else []),
         save_checkpoints=(lambda s, ctxs: save_member_checkpoints(s, members, ctxs, out)) if checkpoints else None,
     )
-    summary = run_training(cfg, run_dir, [logs], log_every, state, trainer=trainer, members=[m.name for m in members])
-
+    summary = run_training(
+        cfg,
+        run_dir,
+        [logs],
+        log_every,
+        state,
+        env,
+        trainer=trainer,
+        members=[m.name for m in members],
+        eval_seeds=[m.seed for m in members],
+    )
+    evaluated = (
+        f"eval_ columns: the final evaluation, {cfg.num_eval_envs} deterministic episodes per member; "
+        if cfg.eval_iterations
+        else ""
+    )
     print(
         f"sweep done: {len(members)} members x {summary['env_steps_per_member']} env steps in "
         f"{summary['train_seconds']:.1f}s ({summary['env_steps_per_second']:.0f} env steps/s "
-        f"in all, compile {summary['compile_seconds']:.1f}s); final values average the last "
-        f"{TAIL_FRACTION:.0%} of iterations",
+        f"in all, compile {summary['compile_seconds']:.1f}s, evaluations {summary['eval_seconds']:.1f}s); "
+        f"{evaluated}train_ columns average the last {TAIL_FRACTION:.0%} of iterations",
         file=out,
         flush=True,
     )
-    print(format_table(logs.groups, GROUP_COLUMNS), file=out, flush=True)
+    print(format_table(logs.groups, shown_columns(GROUP_COLUMNS, logs.groups)), file=out, flush=True)
     if len(members) <= 32:
-        print(format_table(logs.results, MEMBER_COLUMNS), file=out, flush=True)
+        print(format_table(logs.results, shown_columns(MEMBER_COLUMNS, logs.results)), file=out, flush=True)
     if plots:
         try:
             paths = plot_sweep(run_dir)

@@ -17,10 +17,11 @@ Folder written by ``runner.run_sweep`` (``RUN_DIR``):
   sweep.json                  the sweep's seeds, limits, fixed lambdas and member list
   members/NAME/               per member: config.json (RCPOConfig of that member alone),
                               member.json, metrics.jsonl, metrics.csv, tensorboard/
-  results.csv, results.json   the table: one row per member (final reward, J_C, lambda, ...)
+  results.csv, results.json   the table: one row per member (the final evaluation's return,
+                              J_C and length, then the training figures, lambda, status)
   groups.csv                  the same aggregated over seeds (mean, std)
   summary.json                timing and throughput
-  plots/sweep.png, plots/pareto.png
+  plots/sweep.png, plots/pareto.png, plots/eval.png
 """
 
 from __future__ import annotations
@@ -38,14 +39,21 @@ import numpy as np
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.lagrange import describe_reach
 from rcpo_jax.host.cpu import trainer_deadlock_warning
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_RETURN, final_eval, is_evaluated
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 
 MEMBERS_DIR = "members"
 TAIL_FRACTION = 0.1
-"""``final_*`` columns, and a run's feasibility, average the last ``TAIL_FRACTION`` of the
-iterations (at least one)."""
+"""The ``train_*`` columns, and a run's training-estimate feasibility, average the last
+``TAIL_FRACTION`` of the iterations (at least one)."""
 COST_METRIC = "constraint_estimate"
-"""The metric final costs and feasibility are judged on: each iteration's J_C estimate."""
+"""The metric the training figures' J_C and feasibility are judged on: each iteration's J_C
+estimate."""
+# The sweep's progress row: across-member figures of the latest evaluation (``eval/`` names, so
+# the progress display keeps them until the next one).
+EVAL_FEASIBLE = "eval/feasible_members"
+EVAL_RETURN_MIN = "eval/return_min"
+EVAL_RETURN_MAX = "eval/return_max"
 
 
 @dataclasses.dataclass(frozen=True)
@@ -240,8 +248,30 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> Optional[f
     return float(tail.mean()) if tail.size else None
 
 
+def last_evaluation(metrics: Dict[str, np.ndarray]) -> Optional[Row]:
+    """The last evaluated row of a member's ``{name: [N]}`` metrics (``evals.EVAL_METRICS``,
+    ``iteration``, ``env_steps``; ``None`` where non-finite), or ``None`` if it has none."""
+    lengths = metrics.get(EVAL_LENGTH)
+    done = np.flatnonzero(np.isfinite(lengths)) if lengths is not None else []
+    if not len(done):
+        return None
+    i = int(done[-1])
+    row = {name: _finite(metrics[name][i]) for name in EVAL_METRICS if name in metrics}
+    row["iteration"] = int(metrics["iteration"][i]) if "iteration" in metrics else i + 1  # a sweep starts at 1
+    row["env_steps"] = int(metrics["env_steps"][i])
+    return row
+
+
+def _finite(value) -> Optional[float]:
+    return float(value) if np.isfinite(value) else None
+
+
 def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optional[str]) -> Row:
-    """One row of the results table from a member's ``{name: [N]}`` metrics."""
+    """One row of the results table from a member's ``{name: [N]}`` metrics: its final
+    evaluation first (``eval_``; ``None`` without one), then the training figures (``train_``,
+    means of the last ``TAIL_FRACTION`` of iterations), the final lambda and its status."""
+    last = last_evaluation(metrics)
+    evaluation = final_eval(last, member.cost_limit, 0) if last is not None else {}
     reward = tail_mean(metrics["episode_reward"])
     cost = tail_mean(metrics[COST_METRIC])
     lam = metrics["lagrange_multiplier"]
@@ -254,10 +284,17 @@ def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optio
         "cost_limit": member.cost_limit,
         "lambda_init": member.lambda_init,
         "learn_lambda": member.learn_lambda,
-        "final_reward": reward,
-        "final_cost": cost,
+        "eval_return": evaluation.get("return_mean"),
+        "eval_return_std": evaluation.get("return_std"),
+        "eval_J_C": evaluation.get("J_C"),
+        "eval_J_C_over_alpha": evaluation.get("J_C_over_alpha"),
+        "eval_episode_length": evaluation.get("episode_length"),
+        "eval_violation_rate": evaluation.get("violation_rate"),
+        "eval_feasible": evaluation.get("feasible"),
+        "train_episode_reward": reward,
+        "train_J_C": cost,
+        "train_feasible": None if cost is None else bool(cost <= member.cost_limit),
         "final_lambda": float(lam[-1]) if lam.size and np.isfinite(lam[-1]) else None,
-        "feasible": None if cost is None else bool(cost <= member.cost_limit),
         "env_steps": int(metrics["env_steps"][-1]) if metrics["env_steps"].size else 0,
         "status": failure or "ok",
     }
@@ -270,18 +307,25 @@ def _mean_std(values: Sequence[Optional[float]]) -> Tuple[Optional[float], Optio
     return float(np.mean(finite)), float(np.std(finite))
 
 
+def _fraction(values: Sequence[Optional[bool]]) -> Optional[float]:
+    known = [v for v in values if v is not None]
+    return float(np.mean(known)) if known else None
+
+
 def group_results(results: Sequence[Row]) -> List[Row]:
     """Results aggregated over seeds per setting: means and standard deviations (population,
-    over the members with a value), and the fraction of seeds that ended feasible."""
+    over the members with a value), and the fraction of seeds that ended feasible (by their
+    final evaluation, and by the training estimate)."""
     groups: Dict[str, List[Row]] = {}
     for row in results:
         groups.setdefault(row["group"], []).append(row)
     out = []
     for name, rows in groups.items():
-        reward, reward_std = _mean_std([r["final_reward"] for r in rows])
-        cost, cost_std = _mean_std([r["final_cost"] for r in rows])
-        lam, lam_std = _mean_std([r["final_lambda"] for r in rows])
-        feasible = [r["feasible"] for r in rows if r["feasible"] is not None]
+        stats = {
+            column: _mean_std([r[column] for r in rows])
+            for column in ("eval_return", "eval_J_C", "eval_J_C_over_alpha", "eval_episode_length")
+            + ("train_episode_reward", "train_J_C", "final_lambda")
+        }
         out.append(
             {
                 "group": name,
@@ -290,13 +334,20 @@ def group_results(results: Sequence[Row]) -> List[Row]:
                 "cost_limit": rows[0]["cost_limit"],
                 "lambda_init": rows[0]["lambda_init"],
                 "seeds": len(rows),
-                "reward_mean": reward,
-                "reward_std": reward_std,
-                "cost_mean": cost,
-                "cost_std": cost_std,
-                "lambda_mean": lam,
-                "lambda_std": lam_std,
-                "feasible_fraction": float(np.mean(feasible)) if feasible else None,
+                "eval_return_mean": stats["eval_return"][0],
+                "eval_return_std": stats["eval_return"][1],
+                "eval_J_C_mean": stats["eval_J_C"][0],
+                "eval_J_C_std": stats["eval_J_C"][1],
+                "eval_J_C_over_alpha_mean": stats["eval_J_C_over_alpha"][0],
+                "eval_episode_length_mean": stats["eval_episode_length"][0],
+                "eval_feasible_fraction": _fraction([r["eval_feasible"] for r in rows]),
+                "train_episode_reward_mean": stats["train_episode_reward"][0],
+                "train_episode_reward_std": stats["train_episode_reward"][1],
+                "train_J_C_mean": stats["train_J_C"][0],
+                "train_J_C_std": stats["train_J_C"][1],
+                "lambda_mean": stats["final_lambda"][0],
+                "lambda_std": stats["final_lambda"][1],
+                "train_feasible_fraction": _fraction([r["train_feasible"] for r in rows]),
                 "failed": sum(r["status"] != "ok" for r in rows),
             }
         )
@@ -327,24 +378,39 @@ MEMBER_COLUMNS = (
     "seed",
     "cost_limit",
     "lambda_init",
-    "learn_lambda",
-    "final_reward",
-    "final_cost",
+    "eval_return",
+    "eval_J_C",
+    "eval_J_C_over_alpha",
+    "eval_episode_length",
+    "eval_feasible",
+    "train_episode_reward",
+    "train_J_C",
+    "train_feasible",
     "final_lambda",
-    "feasible",
     "status",
 )
+"""The columns of the printed table of members: the final evaluation first."""
 GROUP_COLUMNS = (
     "label",
     "seeds",
-    "reward_mean",
-    "reward_std",
-    "cost_mean",
-    "cost_std",
+    "eval_return_mean",
+    "eval_return_std",
+    "eval_J_C_mean",
+    "eval_J_C_over_alpha_mean",
+    "eval_episode_length_mean",
+    "eval_feasible_fraction",
+    "train_episode_reward_mean",
+    "train_J_C_mean",
     "lambda_mean",
-    "feasible_fraction",
+    "train_feasible_fraction",
     "failed",
 )
+"""The columns of the printed table of settings."""
+
+
+def shown_columns(columns: Sequence[str], rows: Sequence[Row]) -> List[str]:
+    """``columns`` less the ``eval_`` ones no row has a value in (a sweep without evaluations)."""
+    return [c for c in columns if not c.startswith("eval_") or any(r.get(c) is not None for r in rows)]
 
 
 def _write_csv(path: pathlib.Path, rows: Sequence[Row]) -> None:
@@ -431,9 +497,15 @@ def sweep_status(num_members: int):
 
     def status(ctx, row):
         rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
+        evaluated = (
+            f"eval J_C <= alpha {int(row[EVAL_FEASIBLE])}/{num_members} | "
+            f"eval return {row[EVAL_RETURN_MIN]:.4g}..{row[EVAL_RETURN_MAX]:.4g} | "
+            if EVAL_FEASIBLE in row
+            else ""
+        )
         return (
-            f"steps/member {int(row['env_steps']):>9d} | {rate:9.0f} steps/s (all) | "
-            f"J_C <= alpha {int(row['feasible'])}/{num_members} | "
+            f"steps/member {int(row['env_steps']):>9d} | {rate:9.0f} steps/s (all) | {evaluated}"
+            f"train J_C <= alpha {int(row['feasible'])}/{num_members} | "
             f"lambda {row['lambda_min']:.3g}..{row['lambda_max']:.3g}"
         )
 
@@ -493,6 +565,7 @@ class SweepLogs(Hook):
         last_rows = []
         for m, member_ctx, hooks, member_rows in zip(self.members, self.ctxs, self.hooks, rows):
             member_ctx.compile_seconds, member_ctx.train_seconds = ctx.compile_seconds, ctx.train_seconds
+            member_ctx.eval_seconds = ctx.eval_seconds
             self.rows[m.index].extend(member_rows)
             for hook in hooks:
                 hook.on_chunk(member_ctx, None, member_rows)
@@ -509,9 +582,10 @@ class SweepLogs(Hook):
 
     def on_end(self, ctx, state, summary):
         self.state = state
-        names = [k for k in self.rows[0][0] if k not in _ROW_FIELDS] if self.rows[0] else []
+        # Every name any row holds: evaluated rows carry more than the others.
+        names = [k for k in dict.fromkeys(k for rows in self.rows for row in rows for k in row) if k not in _ROW_FIELDS]
         self.metrics = {
-            k: np.array([[np.nan if r[k] is None else r[k] for r in rows] for rows in self.rows], np.float64)
+            k: np.array([[np.nan if r.get(k) is None else r[k] for r in rows] for rows in self.rows], np.float64)
             for k in names
         }  # [M, N]
         self.results = [
@@ -531,7 +605,14 @@ class SweepLogs(Hook):
             final = {
                 k: (float(v[m.index, -1]) if np.isfinite(v[m.index, -1]) else None) for k, v in self.metrics.items()
             }
-            member_summary = {"final": final, "result": self.results[m.index], **summary}
+            last = last_evaluation({k: v[m.index] for k, v in self.metrics.items()})
+            episodes = member_ctx.cfg.num_eval_envs
+            member_summary = {
+                "final": final,
+                "final_eval": None if last is None else final_eval(last, m.cost_limit, episodes),
+                "result": self.results[m.index],
+                **summary,
+            }
             (member_ctx.run_dir / "summary.json").write_text(json.dumps(member_summary, indent=2) + "\n")
             for hook in hooks:
                 hook.on_end(member_ctx, None, member_summary)
@@ -545,7 +626,7 @@ def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
         r["constraint_estimate"] is not None and r["constraint_estimate"] <= m.cost_limit
         for r, m in zip(last_rows, members)
     )
-    return {
+    row = {
         "iteration": first["iteration"],
         "env_steps": first["env_steps"],
         "steps_this_run": first["steps_this_run"] * len(members),
@@ -553,3 +634,11 @@ def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
         "lambda_min": min(lambdas) if lambdas else float("nan"),
         "lambda_max": max(lambdas) if lambdas else float("nan"),
     }
+    if is_evaluated(first):  # the members are evaluated together
+        returns = [r[EVAL_RETURN] for r in last_rows if r.get(EVAL_RETURN) is not None]
+        row[EVAL_FEASIBLE] = sum(
+            r.get(EVAL_J_C) is not None and r[EVAL_J_C] <= m.cost_limit for r, m in zip(last_rows, members)
+        )
+        row[EVAL_RETURN_MIN] = min(returns) if returns else float("nan")
+        row[EVAL_RETURN_MAX] = max(returns) if returns else float("nan")
+    return row

@@ -2,7 +2,7 @@
 (``MlflowTracker``), ``rcpo-train --track wandb|mlflow`` or ``run_training(hooks=[...])``.
 
 Each logs what ``TensorBoardLogger`` does, under the same names (``rcpo/episode_reward``,
-``loss/approx_kl``, ... against env steps), the config (W&B config, MLflow params, with the
+``eval/episode_reward``, ``loss/approx_kl``, ... against env steps), the config (W&B config, MLflow params, with the
 resolved alpha and sizes) and at the end the run's PNGs from ``RUN_DIR/plots`` (W&B images,
 MLflow artifacts) and the summary.
 
@@ -35,6 +35,18 @@ TRACKERS = ("wandb", "mlflow")
 DEFAULT_PROJECT = "rcpo-jax"
 """W&B project and MLflow experiment unless ``WANDB_PROJECT`` / ``MLFLOW_EXPERIMENT_NAME`` say."""
 _NOT_LOGGED = ("env_steps", "iteration")  # the x axis, as in TensorBoard
+SUMMARY_KEYS = (
+    "final_eval",
+    "feasible",
+    "feasible_basis",
+    "cost_limit",
+    "train_final_cost",
+    "train_feasible",
+    "env_steps_per_second",
+    "train_seconds",
+    "eval_seconds",
+)
+"""The ``summary.json`` entries a W&B run's summary gets (the final evaluation first)."""
 
 
 class TrackerUnavailable(ImportError):
@@ -188,7 +200,7 @@ class WandbTracker(Tracker):
         if paths:
             step = int(summary.get("final", {}).get("env_steps") or 0)
             self.run.log({f"plots/{p.stem}": self.wandb.Image(str(p)) for p in paths} | {"env_steps": step})
-        for key in ("final_cost", "cost_limit", "feasible", "env_steps_per_second", "train_seconds"):
+        for key in SUMMARY_KEYS:
             if key in summary:
                 self.run.summary[key] = summary[key]
 

@@ -1,0 +1,181 @@
+"""Evaluation in the host loop: the deterministic policy of the training state on fresh
+full-length episodes after each iteration of ``cfg.eval_iterations`` (``runner.run_training``),
+the figures Brax (``eval/episode_reward``) and OmniSafe (EpRet, EpCost, EpLen) report a run by.
+
+* ``StateEvaluator`` (``make_state_evaluator``): the jitted evaluation of a state's deployed
+  policy, one run or a sweep's members (vmapped), on a key stream fixed by the seed and the
+  iteration (``eval_key``), so a resumed run evaluates as the uninterrupted one did.
+* ``EVAL_METRICS``: the ``eval/`` values an evaluated iteration's row gains; other rows lack them.
+* ``final_eval``: ``summary.json``'s ``final_eval`` of an evaluated row.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence
+
+import jax
+import numpy as np
+
+from rcpo_jax.core import parallel
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.evaluate import episode_metrics, make_learner_evaluator
+from rcpo_jax.host.hooks import Row
+
+EVAL_PREFIX = "eval/"
+EVAL_RETURN = "eval/episode_reward"
+EVAL_J_C = "eval/J_C"
+EVAL_LENGTH = "eval/episode_length"
+EVAL_METRICS = (
+    EVAL_RETURN,
+    "eval/episode_reward_std",
+    "eval/episode_cost",
+    EVAL_LENGTH,
+    "eval/avg_episode_length",
+    "eval/std_episode_length",
+    EVAL_J_C,
+    "eval/J_C_std",
+    "eval/violation_rate",
+)
+"""What an evaluation adds to its iteration's row: ``core.evaluate.episode_metrics``'s keys."""
+EVAL_STREAM = 0x6576616C
+"""``fold_in`` tag that keeps the evaluation keys apart from the training keys of the same seed."""
+
+
+def is_evaluated(row: Mapping[str, Any]) -> bool:
+    """Whether ``row`` holds an evaluation (its episode length: never ``None`` when it does)."""
+    return row.get(EVAL_LENGTH) is not None
+
+
+def eval_values(row: Mapping[str, Any]) -> Dict[str, Any]:
+    """The ``eval/`` entries of ``row``."""
+    return {name: value for name, value in row.items() if name.startswith(EVAL_PREFIX)}
+
+
+def eval_key(seed: int, iteration: int) -> np.ndarray:
+    """The PRNG key (``[2]`` uint32) of the evaluation after ``iteration`` of the run ``seed``:
+    the same in a resumed run, and apart from the training keys."""
+    key = jax.random.fold_in(jax.random.fold_in(jax.random.PRNGKey(seed), EVAL_STREAM), iteration)
+    return np.asarray(key)
+
+
+def _to_python(value) -> Optional[float]:
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+class StateEvaluator:
+    """The jitted evaluation of a ``TrainState``'s deployed policy on ``num_episodes`` episodes.
+
+    Args:
+      program: jitted ``(learner, cost_limit [], key [2]) -> {EVAL_METRICS name: []}``, over a
+        leading ``[M]`` axis of all three when ``members``.
+      seeds: the run's seed, or each member's: whose ``eval_key`` stream each evaluation takes.
+      num_episodes: episodes of one evaluation.
+      members: whether the state carries a member axis (a sweep).
+
+    ``dispatch`` starts an evaluation without waiting for it (the state may be donated to the
+    next chunk right after), ``fetch`` waits for its values.
+    """
+
+    def __init__(self, program: Callable, seeds: Sequence[int], num_episodes: int, members: bool = False):
+        if not seeds or (not members and len(seeds) != 1):
+            raise ValueError(f"seeds: one per member (or the run's one), got {list(seeds)!r}")
+        self.program, self.seeds, self.num_episodes, self.members = program, tuple(seeds), num_episodes, members
+        self.compiled = None
+
+    def _args(self, state, iteration: int):
+        keys = [eval_key(seed, iteration) for seed in self.seeds]
+        return state.learner, state.multiplier.cost_limit, np.stack(keys) if self.members else keys[0]
+
+    def compile(self, state) -> float:
+        """Compiles the program for ``state``'s shapes (once); returns the seconds it took."""
+        if self.compiled is not None:
+            return 0.0
+        start = time.perf_counter()
+        self.compiled = self.program.lower(*self._args(state, 0)).compile()
+        return time.perf_counter() - start
+
+    def dispatch(self, state, iteration: int) -> Dict[str, jax.Array]:
+        """Starts the evaluation of ``state`` after ``iteration``; ``fetch`` reads it."""
+        self.compile(state)
+        return self.compiled(*self._args(state, iteration))
+
+    def fetch(self, pending: Mapping[str, jax.Array]) -> List[Row]:
+        """The values of a dispatched evaluation, one ``{name: float or None}`` per member (one
+        for a single run)."""
+        values = {name: parallel.host_value(value) for name, value in pending.items()}
+        count = len(self.seeds)
+        return [{name: _to_python(np.reshape(v, (count,))[i]) for name, v in values.items()} for i in range(count)]
+
+
+def make_state_evaluator(
+    cfg: RCPOConfig,
+    env=None,
+    seeds: Optional[Sequence[int]] = None,
+    members: bool = False,
+    deterministic: bool = True,
+    mesh=None,
+) -> StateEvaluator:
+    """The ``StateEvaluator`` of ``cfg``: ``cfg.num_eval_envs`` episodes of the policy's mode
+    (``deterministic``; else samples), each from its own reset until done or
+    ``cfg.episode_length`` (``core.evaluate.make_learner_evaluator``).
+
+    Args:
+      cfg: the run's config.
+      env: the unbatched constrained env (default: built from ``cfg``).
+      seeds: each member's seed with ``members``; default ``(cfg.seed,)``.
+      members: evaluate a sweep's ``[M]`` members at once (vmapped).
+      deterministic: the policy's mode, as Brax's ``deterministic_eval``.
+      mesh: a data-parallel trainer's mesh: the values come back replicated on it.
+
+    Raises:
+      ValueError for a custom env (``cfg.env == "custom"``) without ``env``.
+    """
+    if env is None and cfg.env == "custom":
+        raise ValueError("env: evaluations of a custom env need the env (pass env=..., or num_evals=0)")
+    run = make_learner_evaluator(cfg, cfg.num_eval_envs, env, deterministic)
+
+    def evaluate(learner, cost_limit, key):
+        return episode_metrics(run(learner, key), cost_limit)
+
+    program = jax.vmap(evaluate) if members else evaluate
+    jitted = jax.jit(program) if mesh is None else jax.jit(program, out_shardings=parallel.replicated(mesh))
+    return StateEvaluator(jitted, (cfg.seed,) if seeds is None else seeds, cfg.num_eval_envs, members)
+
+
+def _ratio(value: Optional[float], limit: float) -> Optional[float]:
+    return None if value is None or limit <= 0 else value / limit
+
+
+def final_eval(
+    row: Mapping[str, Any], cost_limit: float, num_episodes: int, policy: str = "deterministic"
+) -> Optional[Dict[str, Any]]:
+    """``summary.json``'s ``final_eval`` of an evaluated ``row`` (``None`` if it holds none): the
+    return's mean and standard deviation, the summed cost per episode (EpCost), J_C against
+    alpha and its ratio, feasibility (eval J_C <= alpha), the episode length, the violation rate
+    (episodes whose own J_C exceeds alpha), with OmniSafe's EpRet, EpCost, EpLen beside."""
+    if not is_evaluated(row):
+        return None
+    j_c = row.get(EVAL_J_C)
+    return {
+        "iteration": int(row["iteration"]),
+        "env_steps": int(row["env_steps"]),
+        "num_episodes": num_episodes,
+        "policy": policy,
+        "return_mean": row.get(EVAL_RETURN),
+        "return_std": row.get("eval/episode_reward_std"),
+        "episode_cost": row.get("eval/episode_cost"),
+        "J_C": j_c,
+        "J_C_std": row.get("eval/J_C_std"),
+        "cost_limit": cost_limit,
+        "J_C_over_alpha": _ratio(j_c, cost_limit),
+        "feasible": None if j_c is None else bool(j_c <= cost_limit),
+        "episode_length": row.get(EVAL_LENGTH),
+        "episode_length_std": row.get("eval/std_episode_length"),
+        "violation_rate": row.get("eval/violation_rate"),
+        "EpRet": row.get(EVAL_RETURN),
+        "EpCost": row.get("eval/episode_cost"),
+        "EpLen": row.get(EVAL_LENGTH),
+    }
