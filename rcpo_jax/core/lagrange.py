@@ -256,9 +256,10 @@ class PIDRule(MultiplierRule):
 
     * kappa, lambda's unit: reward spread / cost spread of the first rollout with a cost spread;
       lambda = kappa x mu.
-    * The violation relative to the limit, v = clip((J_C - alpha) / alpha, -1, 1) (alpha = 0:
-      relative to the first estimate): -1 for a policy with no cost, +1 at twice the limit or
-      more, so an over-safe run is pulled back as fast as an infeasible one is pushed.
+    * The violation v = clip((J_C - alpha) / G, -1, 1) with G the largest |J_C - alpha| so far but
+      at most alpha: a gap as large as the largest seen moves lambda at full speed, and since
+      G <= alpha a policy with no cost (v = -1) is pulled back as fast as one at twice the limit
+      (v = +1) is pushed: an over-safe run recovers as fast as an infeasible one is corrected.
     * mu = m (exp(u) - 1), u >= 0: near 0 (mu < m) mu moves by about m x eta1 per unit of v, above m
       by a factor of exp(eta1); u's integral u_I <- clip(u_I + eta1(k) v, 0, u_max), and
       u = u_I + kp v~ + kd max(0, v~_k - v~_{k-1}) with v~ a moving average of v (factor
@@ -288,10 +289,11 @@ class PIDRule(MultiplierRule):
         learning = has_estimate & previous.learn_lambda
         alpha = previous.cost_limit
         kappa = _known_kappa(previous, reward_spread, cost_spread)
-        scale = jnp.where(previous.gap_scale > 0, previous.gap_scale, jnp.where(alpha > 0, alpha, constraint_estimate))
-        violation = jnp.where(
-            scale > 0, jnp.clip((constraint_estimate - alpha) / jnp.where(scale > 0, scale, 1.0), -1.0, 1.0), 0.0
-        )
+        gap = constraint_estimate - alpha
+        # G: the largest gap so far, at most alpha (so that neither direction outpaces the other)
+        scale = jnp.maximum(previous.gap_scale, jnp.abs(gap))
+        scale = jnp.where(alpha > 0, jnp.minimum(scale, alpha), scale)
+        violation = jnp.where(scale > 0, jnp.clip(gap / jnp.where(scale > 0, scale, 1.0), -1.0, 1.0), 0.0)
         smoothed, last = _smoothed_violation(previous, violation, self.smoothing)
         u_max = float(np.log1p(self.lambda_max / self.scale))
         # lambda_init (held until kappa is known) is where the integral starts
