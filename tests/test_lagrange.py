@@ -301,8 +301,8 @@ def reference_pid(estimates, alpha, spreads, rate, kp, kd, smoothing, scale, lam
         last = v if np.isnan(smoothed) else smoothed
         smoothed = smoothing * last + (1 - smoothing) * v
         integral = np.clip(integral + rate(k) * v, 0.0, u_max)
-        u = np.clip(integral + kp * smoothed + kd * max(0.0, smoothed - last), 0.0, u_max)
-        lambdas.append(kappa * scale * np.expm1(u))
+        mu = min(scale * np.expm1(integral) * np.exp(kp * smoothed + kd * max(0.0, smoothed - last)), lambda_max)
+        lambdas.append(kappa * mu)
     return np.array(lambdas)
 
 

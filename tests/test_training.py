@@ -205,8 +205,8 @@ def test_theta_projection_bounds_the_actor_norm():
 
 def test_lambda_stays_within_its_reach(seeds_run):
     """The bound the run header prints (``lagrange.describe_reach``) for the PID update from 0:
-    u's integral rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), the P term adds
-    at most kp and the D term at most 2 kd, so lambda <= kappa m (exp(sum_k eta1(k) + kp + 2 kd) - 1)."""
+    the integral u rises by at most sum_k eta1(k) v_k^+ <= sum_k eta1(k) (v <= 1), and the P and D
+    terms scale mu by at most exp(kp + 2 kd), so lambda <= kappa m (exp(sum_k eta1(k)) - 1) exp(kp + 2 kd)."""
     from rcpo_jax.core.schedules import lambda_reach
 
     cfg, states, metrics = seeds_run
@@ -217,9 +217,10 @@ def test_lambda_stays_within_its_reach(seeds_run):
     for seed in range(SEEDS):
         kappa = float(states.multiplier.kappa[seed])
         lam = np.asarray(metrics["lagrange_multiplier"][seed])
-        bound = kappa * rule.scale * np.expm1(np.cumsum(rates) + rule.kp + 2 * rule.kd)
+        gain = np.exp(rule.kp + 2 * rule.kd)
+        bound = kappa * rule.scale * np.expm1(np.cumsum(rates)) * gain
         assert np.all(lam <= bound * (1 + 1e-5))
-        assert lam.max() <= kappa * rule.scale * np.expm1(reach + rule.kp + 2 * rule.kd) * (1 + 1e-5)
+        assert lam.max() <= kappa * rule.scale * np.expm1(reach) * gain * (1 + 1e-5)
 
 
 @pytest.mark.slow

@@ -78,7 +78,7 @@ class RCPOConfig:
     """Upper end of lambda's projection onto [0, lambda_max], > 0 ("normalized": the bound on mu)."""
     multiplier_init: float = 1.0
     """mu_0 of the "normalized" update (lambda = kappa x mu), in (0, lambda_max]."""
-    multiplier_scale: float = 0.1
+    multiplier_scale: float = 1.0
     """m of the "pid" update, mu = m (exp(u) - 1): below m mu moves by about m x eta1 per iteration,
     above it by a factor exp(eta1); in (0, lambda_max]."""
     gap_decay: float = 0.999

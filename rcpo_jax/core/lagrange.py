@@ -260,10 +260,12 @@ class PIDRule(MultiplierRule):
       at most alpha: a gap as large as the largest seen moves lambda at full speed, and since
       G <= alpha a policy with no cost (v = -1) is pulled back as fast as one at twice the limit
       (v = +1) is pushed: an over-safe run recovers as fast as an infeasible one is corrected.
-    * mu = m (exp(u) - 1), u >= 0: near 0 (mu < m) mu moves by about m x eta1 per unit of v, above m
-      by a factor of exp(eta1); u's integral u_I <- clip(u_I + eta1(k) v, 0, u_max), and
-      u = u_I + kp v~ + kd max(0, v~_k - v~_{k-1}) with v~ a moving average of v (factor
-      ``smoothing``), u_max = log(1 + lambda_max / m).
+    * The integral u_I <- clip(u_I + eta1(k) v, 0, u_max), mu_I = m (exp(u_I) - 1): near 0
+      (mu_I < m) it moves by about m x eta1 per unit of v, above m by a factor exp(eta1);
+      u_max = log(1 + lambda_max / m).
+    * mu = min(mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})), lambda_max), v~ a moving average of v
+      (factor ``smoothing``): the P and D terms scale the integral's multiplier (as in log space),
+      so they damp its cycle without kicking lambda up from 0.
 
     Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v and mu unchanged.
 
@@ -276,7 +278,7 @@ class PIDRule(MultiplierRule):
     kp: float = 1.0
     kd: float = 1.0
     smoothing: float = 0.5
-    scale: float = 0.1
+    scale: float = 1.0
 
     name: ClassVar[str] = "pid"
     reads_spreads: ClassVar[bool] = True
@@ -301,11 +303,13 @@ class PIDRule(MultiplierRule):
             jnp.isnan(previous.kappa), jnp.log1p(previous.value / (kappa * self.scale)), previous.integral
         )
         integral = jnp.clip(start + as_schedule(self.rate)(iteration) * violation, 0.0, u_max)
-        u = jnp.clip(integral + self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last), 0.0, u_max)
+        # the P and D terms scale the integral's mu by a factor: from lambda 0 they cannot kick it
+        factor = jnp.exp(self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last))
+        mu = jnp.minimum(self.scale * jnp.expm1(integral) * factor, self.lambda_max)
         move = learning & ~jnp.isnan(kappa)
         keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
         return previous.replace(
-            value=keep(kappa * self.scale * jnp.expm1(u), previous.value),
+            value=keep(kappa * mu, previous.value),
             integral=keep(integral, previous.integral),
             smoothed=keep(smoothed, previous.smoothed),
             kappa=jnp.where(learning, kappa, previous.kappa),
@@ -319,8 +323,8 @@ class PIDRule(MultiplierRule):
         reach = lambda_reach(self.rate, num_iterations)
         mu = self.scale * float(np.expm1(min(reach, 700.0)))
         return (
-            f"lambda = kappa x mu, mu = {self.scale:g} (exp(u) - 1); the integral alone takes mu from 0 to at "
-            f"most {mu:.3g} (u by sum eta1 = {reach:.3g})"
+            f"lambda = kappa x mu from 0; the integral mu_I = {self.scale:g} (exp(u) - 1) reaches at most {mu:.3g} "
+            f"(u by sum eta1 = {reach:.3g}), times exp(kp + 2 kd) = {np.exp(self.kp + 2 * self.kd):.3g} at most"
         )
 
 
