@@ -32,6 +32,10 @@ import optax
 from rcpo_jax.core.schedules import LearningRate, as_schedule, lambda_reach
 from rcpo_jax.core.types import MultiplierState
 
+GAP_FLOOR = 0.25
+"""The PID rule's gap scale G is at least this fraction of alpha: a violation of a quarter of the
+limit counts in full, a smaller one less, so noise around the limit is not amplified to full
+steps when no large gap was ever seen."""
 MIN_RELATIVE_MULTIPLIER = 1e-3
 """The normalized update's floor on mu = lambda / kappa: log mu cannot run off to -inf while the
 constraint is slack, so lambda can rise again within a few iterations once it binds."""
@@ -294,7 +298,7 @@ class PIDRule(MultiplierRule):
         gap = constraint_estimate - alpha
         # G: the largest gap so far, at most alpha (so that neither direction outpaces the other)
         scale = jnp.maximum(previous.gap_scale, jnp.abs(gap))
-        scale = jnp.where(alpha > 0, jnp.minimum(scale, alpha), scale)
+        scale = jnp.where(alpha > 0, jnp.clip(scale, GAP_FLOOR * alpha, alpha), scale)
         violation = jnp.where(scale > 0, jnp.clip(gap / jnp.where(scale > 0, scale, 1.0), -1.0, 1.0), 0.0)
         smoothed, last = _smoothed_violation(previous, violation, self.smoothing)
         u_max = float(np.log1p(self.lambda_max / self.scale))
