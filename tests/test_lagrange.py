@@ -296,7 +296,7 @@ def reference_pid(estimates, alpha, spreads, rate, kp, kd, smoothing, scale, lam
             continue
         relative_to = max(relative_to, abs(estimate - alpha))
         if alpha > 0:
-            relative_to = min(relative_to, alpha)
+            relative_to = min(max(relative_to, 0.25 * alpha), alpha)
         v = float(np.clip((estimate - alpha) / relative_to, -1, 1)) if relative_to > 0 else 0.0
         last = v if np.isnan(smoothed) else smoothed
         smoothed = smoothing * last + (1 - smoothing) * v
@@ -358,14 +358,17 @@ def test_pid_starts_at_zero_and_moves_up_and_down_at_the_same_relative_speed():
     assert down[-1] == 0.0  # back to 0, not to a floor
 
 
-def test_pid_violation_is_relative_to_the_largest_gap_capped_at_alpha():
-    """v = clip(gap / G, -1, 1), G = min(alpha, max |gap| so far): a mild violation (the largest
-    gap 0.2 alpha) moves lambda at full speed, and after a large one (3 alpha) no cost still counts
-    as v = -1, as fast down as up."""
+def test_pid_violation_is_relative_to_the_largest_gap_within_a_quarter_of_alpha_and_alpha():
+    """v = clip(gap / G, -1, 1), G = the largest |gap| so far clipped to [alpha / 4, alpha]: a
+    mild violation (the largest gap 0.3 alpha) moves lambda at full speed, a tiny one (0.05 alpha,
+    under the floor) at a fifth of it, and after a large one (3 alpha) no cost still counts as
+    v = -1, as fast down as up."""
     rule = make_rule("pid", rate=1.0, scale=0.1)
     spreads = [(1.0, 1.0)] * 3
-    mild, _ = run_rule_from(rule, 0.0, [0.24, 0.24, 0.24], 0.2, spreads)  # gap 0.04 = G
+    mild, _ = run_rule_from(rule, 0.0, [0.26, 0.26, 0.26], 0.2, spreads)  # gap 0.06 = G
     np.testing.assert_allclose(np.log1p(mild / 0.1), [1.0, 2.0, 3.0], rtol=1e-5)
+    tiny, _ = run_rule_from(rule, 0.0, [0.21, 0.21], 0.2, spreads)  # gap 0.01, G = 0.05
+    np.testing.assert_allclose(np.log1p(tiny / 0.1), [0.2, 0.4], rtol=1e-4)
     state = rule.init(jnp.float32(0.0), jnp.float32(0.2), jnp.asarray(True))
     for k, estimate in enumerate([0.8, 0.8, 0.0]):  # gap 3 alpha (v = 1, G = alpha), then no cost
         state = multiplier_step(
