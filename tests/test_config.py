@@ -147,7 +147,7 @@ def test_the_default_multiplier_rate_is_half_the_actors_per_iteration_rate_at_th
     cfg = RCPOConfig()
     assert cfg.lambda_lr == pytest.approx(0.5 * cfg.actor_lr * cfg.sgd_updates_per_iteration)
     rule = cfg.multiplier_rule
-    assert (rule.update, rule.kp, rule.kd, rule.smoothing) == ("normalized", 1.0, 1.0, 0.5)
+    assert (rule.name, rule.kp, rule.kd, rule.smoothing, rule.scale) == ("pid", 1.0, 1.0, 0.5, 1.0)
 
 
 @pytest.mark.parametrize(

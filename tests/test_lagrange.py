@@ -102,13 +102,16 @@ def test_lambda_unit_is_kappa_for_the_scale_free_rules_and_one_for_paper():
 def test_lagrangian_advantage_matches_numpy_and_stays_between_a_r_and_minus_u_a_c():
     rng = np.random.default_rng(2)
     reward_adv, cost_adv = rng.normal(size=40).astype(np.float32), rng.normal(size=40).astype(np.float32)
-    rule = make_rule("pid")
-    for lam, kappa in [(0.0, 2.0), (0.5, 2.0), (30.0, 0.1)]:
-        state = rule.init(jnp.float32(lam), jnp.float32(0.2), jnp.asarray(True)).replace(kappa=jnp.float32(kappa))
-        got = np.asarray(lagrangian_advantage(rule, jnp.asarray(reward_adv), jnp.asarray(cost_adv), state))
-        want = (reward_adv.astype(np.float64) - lam * cost_adv) / (1.0 + lam / kappa)
+    for lam, unit in [(0.0, 2.0), (0.5, 2.0), (30.0, 0.1)]:
+        # the cost critic learns u c: its advantage is u A_C
+        got = np.asarray(
+            lagrangian_advantage(
+                jnp.asarray(reward_adv), jnp.asarray(unit * cost_adv), jnp.float32(lam), jnp.float32(unit)
+            )
+        )
+        want = (reward_adv.astype(np.float64) - lam * cost_adv) / (1.0 + lam / unit)
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
-        low, high = np.minimum(reward_adv, -kappa * cost_adv), np.maximum(reward_adv, -kappa * cost_adv)
+        low, high = np.minimum(reward_adv, -unit * cost_adv), np.maximum(reward_adv, -unit * cost_adv)
         assert np.all(got >= low - 1e-5) and np.all(got <= high + 1e-5)
 
 

@@ -64,14 +64,11 @@ class RCPOConfig:
     constraint_estimator: str = "rollout"
     """The J_C estimate that drives lambda: every rollout transition, or the episodes that ended."""
     lambda_update: str = "pid"
-    """How lambda moves: the scale-free PID Lagrangian from 0 ("pid"), Algorithm 1 ("paper"), or the
-    former log-space update from mu_0 ("normalized")."""
+    """How lambda moves: a scale-free PID Lagrangian from 0, Algorithm 1, or the former log-space update."""
     critic: str = "separate"
-    """Critics: a reward and a cost critic, actor advantage (A_R - lambda A_C) / (1 + lambda / u)
-    ("separate"), or the paper's one critic of r - lambda c ("penalized")."""
+    """A reward and a cost critic (Lagrangian PPO), or the paper's one critic of r - lambda c."""
     advantage_refresh: str = "minibatch"
-    """When GAE is computed: in every minibatch step with the current critics (Brax's PPO,
-    "minibatch") or once per iteration before the SGD epochs ("iteration")."""
+    """When GAE is computed: each minibatch step, with its critics (Brax's PPO), or once per iteration."""
     lambda_init: float = 0.0
     """lambda_0, in [0, lambda_max] ("normalized": lambda in iteration 0, and while not learned)."""
     lambda_max: float = 100.0
@@ -79,8 +76,7 @@ class RCPOConfig:
     multiplier_init: float = 1.0
     """mu_0 of the "normalized" update (lambda = kappa x mu), in (0, lambda_max]."""
     multiplier_scale: float = 1.0
-    """m of the "pid" update, mu = m (exp(u) - 1): below m mu moves by about m x eta1 per iteration,
-    above it by a factor exp(eta1); in (0, lambda_max]."""
+    """m of the "pid" update's integral mu = m (exp(u) - 1): additive below m, relative above; > 0."""
     gap_decay: float = 0.999
     """Decay of the "normalized" update's gap scale G_k, in (0, 1]; 1 keeps the run's largest gap."""
     learn_lambda: bool = True

@@ -240,7 +240,7 @@ class PaperRule(MultiplierRule):
         return f"lambda can rise by at most {lambda_reach(self.rate, num_iterations):.3g} x (J_C - alpha)"
 
 
-def _known_kappa(previous: MultiplierState, reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
+def known_kappa(previous: MultiplierState, reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
     """kappa once set, else the one of this rollout's spreads (NaN while the cost has none)."""
     return jnp.where(jnp.isnan(previous.kappa), kappa_from_spreads(reward_spread, cost_spread), previous.kappa)
 
@@ -294,7 +294,7 @@ class PIDRule(MultiplierRule):
     def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
         learning = has_estimate & previous.learn_lambda
         alpha = previous.cost_limit
-        kappa = _known_kappa(previous, reward_spread, cost_spread)
+        kappa = known_kappa(previous, reward_spread, cost_spread)
         gap = constraint_estimate - alpha
         # G: the largest gap so far, at most alpha (so that neither direction outpaces the other)
         scale = jnp.maximum(previous.gap_scale, jnp.abs(gap))
@@ -316,7 +316,7 @@ class PIDRule(MultiplierRule):
             value=keep(kappa * mu, previous.value),
             integral=keep(integral, previous.integral),
             smoothed=keep(smoothed, previous.smoothed),
-            kappa=jnp.where(learning, kappa, previous.kappa),
+            kappa=kappa,  # set once for every member: the cost critic learns in its units
             gap_scale=keep(scale, previous.gap_scale),
         )
 
@@ -353,7 +353,7 @@ class NormalizedRule(MultiplierRule):
 
     def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
         learning = has_estimate & previous.learn_lambda
-        kappa = _known_kappa(previous, reward_spread, cost_spread)
+        kappa = known_kappa(previous, reward_spread, cost_spread)
         violation, gap_scale = normalized_violation(
             constraint_estimate, previous.cost_limit, previous.gap_scale, self.gap_decay
         )
@@ -372,7 +372,7 @@ class NormalizedRule(MultiplierRule):
             value=keep(multiplier, previous.value),
             integral=keep(integral, previous.integral),
             smoothed=keep(smoothed, previous.smoothed),
-            kappa=jnp.where(learning, kappa, previous.kappa),
+            kappa=kappa,  # set once for every member: the cost critic learns in its units
             gap_scale=keep(gap_scale, previous.gap_scale),
         )
 
@@ -405,14 +405,20 @@ def lambda_unit(rule: MultiplierRule, kappa: jax.Array) -> jax.Array:
 
 
 def lagrangian_advantage(
-    rule: MultiplierRule, reward_advantage: jax.Array, cost_advantage: jax.Array, multiplier: MultiplierState
+    reward_advantage: jax.Array, unit_cost_advantage: jax.Array, lagrange_multiplier: jax.Array, unit: jax.Array
 ) -> jax.Array:
     """(A_R - lambda A_C) / (1 + lambda / u): the actor's advantage from a reward and a cost
-    critic (Lagrangian PPO: Stooke, Achiam & Abbeel 2020; OmniSafe's PPO-Lag), u = ``rule.unit``.
-    The Lagrangian's advantage at lambda, divided by a positive factor so that it stays a convex
-    combination of A_R and -u A_C, as large as those whatever lambda grows to. Any shape."""
-    lam = multiplier.value
-    return (reward_advantage - lam * cost_advantage) / (1.0 + lam / rule.unit(multiplier.kappa))
+    critic (Lagrangian PPO: Stooke, Achiam & Abbeel 2020; OmniSafe's PPO-Lag), u lambda's unit
+    (``MultiplierRule.unit``). The cost critic learns u c, in reward units, so its advantage is
+    u A_C. The Lagrangian's advantage at lambda, divided by a positive factor so that it stays a
+    convex combination of A_R and -u A_C, as large as those whatever lambda grows to.
+
+    Args:
+      reward_advantage, unit_cost_advantage: A_R and u A_C, any shape.
+      lagrange_multiplier, unit: ``[]`` lambda and u (> 0).
+    """
+    mu = lagrange_multiplier / unit
+    return (reward_advantage - mu * unit_cost_advantage) / (1.0 + mu)
 
 
 def init_multiplier(

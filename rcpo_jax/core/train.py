@@ -31,8 +31,8 @@ from rcpo_jax.core.config import RCPOConfig, check_divisible_by_devices
 from rcpo_jax.core.gae import advantages_and_targets, max_truncations_per_env, steps_per_episode
 from rcpo_jax.core.guard import guard_update
 from rcpo_jax.core.lagrange import (
-    MultiplierRule,
     init_multiplier,
+    known_kappa,
     lagrangian_advantage,
     multiplier_spreads,
     multiplier_step,
@@ -317,13 +317,15 @@ def update_normalizer(
 
 def critic_signals(
     cfg: RCPOConfig,
-    rule: MultiplierRule,
     data: Transition,
     multiplier: MultiplierState,
+    unit: jax.Array,
     par: parallel.DataParallel,
 ) -> CriticSignals:
     """What the critics learn from the iteration's ``[U, T, B]`` rollout, scaled by
-    ``reward_scaling``.
+    ``reward_scaling``; the cost critic's in reward units, u c (``unit`` u: ``[]``, lambda's unit
+    of this iteration), so that both critics' targets are alike in size and a cost scaled by s
+    (kappa by 1 / s) leaves the cost critic's training unchanged.
 
     critic "penalized" (the paper's Algorithm 1): one critic of r - lambda c at the current
     lambda. critic "separate": a reward critic of r and a cost critic of c;
@@ -337,21 +339,21 @@ def critic_signals(
         shaped = penalized_reward(data.reward, data.cost, multiplier.value)
         return CriticSignals((scale * shaped)[..., None], jnp.zeros((1,), jnp.float32), (False,))
     mean_constraint = cfg.resolved_constraint == "mean"
-    continuing_cost = scale * par.mean(jnp.mean(data.cost)) / (1.0 - cfg.discount)
+    continuing_cost = scale * unit * par.mean(jnp.mean(data.cost)) / (1.0 - cfg.discount)
     return CriticSignals(
-        scale * jnp.stack([data.reward, data.cost], axis=-1),
+        scale * jnp.stack([data.reward, unit * data.cost], axis=-1),
         jnp.stack([jnp.zeros((), jnp.float32), continuing_cost.astype(jnp.float32)]),
         (False, mean_constraint),
     )
 
 
-def policy_advantage(cfg: RCPOConfig, rule: MultiplierRule, multiplier: MultiplierState) -> Callable:
+def policy_advantage(cfg: RCPOConfig, multiplier: MultiplierState, unit: jax.Array) -> Callable:
     """Returns ``combine(advantages [..., K]) -> [...]``, the actor's advantage from the critics'
     at this iteration's lambda: the penalized critic's own, or the separate critics'
-    ``lagrange.lagrangian_advantage``."""
+    ``lagrange.lagrangian_advantage`` (the cost critic's in units of ``unit``, ``[]``)."""
     if cfg.critic == "penalized":
         return lambda advantages: advantages[..., 0]
-    return lambda advantages: lagrangian_advantage(rule, advantages[..., 0], advantages[..., 1], multiplier)
+    return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1], multiplier.value, unit)
 
 
 def iteration_targets(
@@ -512,8 +514,11 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
         with jax.named_scope("rollout"):
             carry, data = collect(state, rollout_key)
         learner = update_normalizer(cfg, state.learner, data, par)
-        signals = critic_signals(cfg, rule, data, state.multiplier, par)
-        combine = policy_advantage(cfg, rule, state.multiplier)
+        spreads = multiplier_spreads(rule, data.reward, data.cost, par)
+        # lambda's unit of this iteration: kappa as the multiplier step sets it from these spreads
+        unit = rule.unit(known_kappa(state.multiplier, *spreads))
+        signals = critic_signals(cfg, data, state.multiplier, unit, par)
+        combine = policy_advantage(cfg, state.multiplier, unit)
         targets = None
         if cfg.advantage_refresh == "iteration":
             with jax.named_scope("gae"):
@@ -530,7 +535,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
             estimate,
             has_estimate,
             state.iteration,
-            *multiplier_spreads(rule, data.reward, data.cost, par),
+            *spreads,
         )
         proposed = next_state(state, learner, multiplier, carry, estimate, completed, rng)
         new_state, nonfinite, update_ok = guard_update(state, proposed, sgd_info, par)
