@@ -122,8 +122,9 @@ def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(s
     err = capsys.readouterr().err.strip().splitlines()
     assert err == [f"rcpo-train: error: {expected}"]
     assert snapshot(old) == before
-    # the learner's actor step factor and average (rcpo-jax after 1.0) made format 3
-    assert checkpoints.FORMAT_VERSION == 3 and checkpoints.WRITTEN_BY[2] == "1.0"
+    # the learner's actor step factor and average (rcpo-jax after 1.0) made format 3, the
+    # stacked reward and cost critics format 4
+    assert checkpoints.FORMAT_VERSION == 4 and checkpoints.WRITTEN_BY[2] == "1.0" and 3 in checkpoints.WRITTEN_BY
 
 
 _PAUSING_CLI = textwrap.dedent("""

@@ -46,10 +46,10 @@ from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, file_system_er
 
 CHECKPOINT_DIR = "checkpoints"
 """Sub-folder of the run folder holding one folder per saved iteration."""
-FORMAT_VERSION = 3
+FORMAT_VERSION = 4
 """Version of the checkpoint layout (metadata keys, ``TrainState`` structure, config fields)
 this code writes and reads; a checkpoint of any other version is refused (``read_meta``)."""
-WRITTEN_BY = {1: "< 1.0", 2: "1.0"}
+WRITTEN_BY = {1: "< 1.0", 2: "1.0", 3: "1.0 + issue 39 to 42"}
 """The releases that wrote each older format, for the refusal's remedy."""
 STATE_ITEM, META_ITEM = "state", "meta"
 _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
