@@ -2,11 +2,7 @@
 # Device-call driver: runs the named parts in order, each under its own time limit so a slow part
 # cannot starve the rest, and copies what they wrote into OUTDIR (the device tool returns at most
 # 8 files). Parts:
-#   ant_default  the Ant torque preset with the default (normalized) multiplier beside the paper's
-#            update at the preset's former rate (lambda_lr 0.03), 3 seeds each in one jit each,
-#            each under ANT_S (280 s): does the default end feasible where the paper's did not
-#   ant_normalized  the first half of ant_default alone (ANT_ARGS: flags added to the default's run)
-#   ant_bounded  the same preset and seeds with bounded_penalty (r - lambda c) / (1 + lambda / kappa)
+#   (RCPO beside the fixed-lambda grid and Brax's PPO, every policy evaluated alike: bench/compare.py)
 #   preset   the Ant torque preset (RCPO, 50M steps) beside the same run with lambda fixed at 0:
 #            does J_C reach alpha; the unconstrained policy's torque
 #   bench    bench/throughput.py: env limit, Brax PPO and rcpo-jax at 1024/4096/16384 envs
@@ -43,27 +39,10 @@ train_part() {
   timeout "$limit" python3 train.py --run-dir "$work/$name" "${flags[@]}" "$@" 2>&1 | quiet | tee -a "$log"
   (cd "$work/$name" && tar czf "$out/$name.tgz" --exclude tensorboard --exclude checkpoints .) 2>/dev/null
 }
-# ant_default_run: the Ant torque preset with the default multiplier, 3 seeds (ANT_ARGS adds flags,
-# e.g. multiplier settings being measured).
-ant_default_run() {
-  local ant_args
-  read -r -a ant_args <<< "${ANT_ARGS:-}"
-  train_part ant_normalized "${ANT_S:-280}" --preset ant_torque --seeds 3 --log-every 4 "${ant_args[@]}"
-}
 small=(--num-envs "${SWEEP_ENVS:-1024}" --num-timesteps "${SWEEP_STEPS:-20000000}" --log-every 4)
 for part in "$@"; do
   echo "=== $part $(date +%T)" | tee -a "$log"
   case $part in
-    ant_default)
-      ant_default_run
-      train_part ant_paper "${ANT_S:-280}" --preset ant_torque --seeds 3 --lambda-update paper \
-        --lambda-lr 0.03 --log-every 4 ;;
-    ant_normalized)
-      ant_default_run ;;  # the default alone, when device time is short
-    ant_bounded)
-      # the same with the penalized reward divided by 1 + lambda / kappa (bounded_penalty)
-      train_part ant_bounded "${ANT_S:-280}" --preset ant_torque --seeds 3 --bounded-penalty \
-        --log-every 4 ;;
     preset)
       # The preset (RCPO, alpha 0.25) and the same run unconstrained (fixed lambda 0), one jit.
       train_part preset "${PRESET_S:-270}" --preset ant_torque --fixed-lambda 0 --log-every 8 ;;

@@ -1,9 +1,9 @@
 #!/usr/bin/env python
-"""Lambda dynamics: the paper's multiplier update (Algorithm 1) against the normalized one.
+"""Lambda dynamics: the paper's Algorithm 1 (its update, one penalized critic) against the default.
 
 For each task, trains ``--seeds`` seeds with each of the two multiplier updates
-(``lambda_update`` "paper", at the rate the task's preset carried for it, and "normalized", the
-default), each group one vmapped sweep (``rcpo_jax.host.runner.run_sweep``), and reports per
+(``lambda_update`` "paper" with ``critic`` "penalized", at the rate the task's preset carried
+for it, and the defaults), each group one vmapped sweep (``rcpo_jax.host.runner.run_sweep``), and reports per
 group, averaged over seeds:
 
   violation_area   sum over iterations of max(0, J_C,k - alpha) x (env steps per iteration) / 1e6:
@@ -55,11 +55,15 @@ from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
 TASKS = {
     "bandit": (
         "bandit_square",
-        dict(lambda_update="paper", lambda_lr={"init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0}),
+        dict(
+            lambda_update="paper",
+            critic="penalized",
+            lambda_lr={"init": 0.02, "kind": "inverse_power", "tau": 300.0, "power": 1.0},
+        ),
     ),
-    "mars_rover": ("mars_rover_crater", dict(lambda_update="paper", lambda_lr=0.09)),
+    "mars_rover": ("mars_rover_crater", dict(lambda_update="paper", critic="penalized", lambda_lr=0.09)),
 }
-GROUPS = ("paper", "normalized")
+GROUPS = ("paper", "default")
 
 
 def summarize(cfg: RCPOConfig, metrics: Dict[str, np.ndarray]) -> Dict[str, object]:

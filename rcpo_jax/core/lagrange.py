@@ -1,22 +1,20 @@
-"""The Lagrangian side of RCPO (Tessler, Mankowitz & Mannor 2019): penalized reward, the J_C
-estimate, lambda's update and the projections Gamma_lambda and Gamma_theta.
+"""The Lagrangian side of RCPO (Tessler, Mankowitz & Mannor 2019): the penalized reward, the
+Lagrangian advantage of separate reward and cost critics, the J_C estimate, lambda's update and
+the projections Gamma_lambda and Gamma_theta.
 
-Two multiplier updates (``RCPOConfig.lambda_update``), both ``multiplier_step``:
+The multiplier updates (``RCPOConfig.lambda_update``) are one ``MultiplierRule`` subclass each,
+behind ``init`` (a fresh ``types.MultiplierState``) and ``step`` (the next one), listed in ``RULES``:
 
-* "paper": Algorithm 1 line 10 exactly, lambda <- Gamma_lambda[lambda + eta1(k) (J_C - alpha)]
-  (SGD on lambda; Gamma_lambda clips to [0, lambda_max]).
-* "normalized": the same integral control in units that do not depend on the cost's (or the
-  reward's) scale. lambda = kappa * mu: kappa, the penalty unit, is the ratio of the per-step
-  reward and cost spreads of the first rollout that has a cost spread; mu is dimensionless and
-  moves in log space on the normalized violation v = (J_C - alpha) / G, G the largest
-  |J_C - alpha| so far: log mu_I <- log mu_I + eta1(k) v, and
-  mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})) with v~ an exponential moving average of v
-  (proportional and derivative terms after the PID Lagrangian of Stooke, Achiam & Abbeel 2020).
-  Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v, hence mu,
-  unchanged: lambda x s follows the same trajectory (docs/algorithm.md).
+* "pid" (``PIDRule``, the default): a PID Lagrangian (Stooke, Achiam & Abbeel 2020) in
+  scale-free units, lambda = kappa x mu, from lambda_init (0), moving up and down at the same
+  relative speed.
+* "paper" (``PaperRule``): Algorithm 1 line 10 exactly, lambda <- Gamma_lambda[lambda + eta1(k)
+  (J_C - alpha)] (SGD on lambda; Gamma_lambda clips to [0, lambda_max]).
+* "normalized" (``NormalizedRule``): the former default, mu in log space from mu_0.
 
-The update's state is a ``types.MultiplierState``: ``init_multiplier`` makes a fresh one and
-``multiplier_step`` takes one and returns the next.
+kappa, lambda's unit, is the ratio of the per-step reward and cost spreads of the first rollout
+that has a cost spread: multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves
+mu's trajectory unchanged (docs/algorithm.md).
 """
 
 from __future__ import annotations
