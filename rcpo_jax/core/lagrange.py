@@ -251,7 +251,32 @@ def _smoothed_violation(previous: MultiplierState, violation: jax.Array, smoothi
 
 
 @dataclasses.dataclass(frozen=True)
-class PIDRule(MultiplierRule):
+class KappaRule(MultiplierRule):
+    """A scale-free rule: lambda = kappa x mu, lambda's unit kappa set once, from the first
+    rollout with a cost spread, for every member (the cost critic learns in its units)."""
+
+    reads_spreads: ClassVar[bool] = True
+
+    def unit(self, kappa):
+        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
+
+    @staticmethod
+    def next_state(previous: MultiplierState, learning, kappa, value, integral, smoothed, gap_scale) -> MultiplierState:
+        """``previous`` with this step's values where it ``learning`` and kappa is known, else as
+        it was (a fixed-lambda member, or no cost spread yet); kappa once known in either case."""
+        move = learning & ~jnp.isnan(kappa)
+        keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
+        return previous.replace(
+            value=keep(value, previous.value),
+            integral=keep(integral, previous.integral),
+            smoothed=keep(smoothed, previous.smoothed),
+            kappa=kappa,
+            gap_scale=keep(gap_scale, previous.gap_scale),
+        )
+
+
+@dataclasses.dataclass(frozen=True)
+class PIDRule(KappaRule):
     """The default: a PID Lagrangian (Stooke, Achiam & Abbeel 2020) in units that do not depend
     on the cost's or the reward's scale, whose integral starts at lambda_init (0 by default, as
     Algorithm 1 of the paper) and moves up and down at the same relative speed.
@@ -283,7 +308,6 @@ class PIDRule(MultiplierRule):
     scale: float = 1.0
 
     name: ClassVar[str] = "pid"
-    reads_spreads: ClassVar[bool] = True
 
     def initial_integral(self, lambda_init):
         # u_I is set from lambda_init once kappa is known (``step``); 0 until then
@@ -308,18 +332,7 @@ class PIDRule(MultiplierRule):
         # the P and D terms scale the integral's mu by a factor: from lambda 0 they cannot kick it
         factor = jnp.exp(self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last))
         mu = jnp.minimum(self.scale * jnp.expm1(integral) * factor, self.lambda_max)
-        move = learning & ~jnp.isnan(kappa)
-        keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
-        return previous.replace(
-            value=keep(kappa * mu, previous.value),
-            integral=keep(integral, previous.integral),
-            smoothed=keep(smoothed, previous.smoothed),
-            kappa=kappa,  # set once for every member: the cost critic learns in its units
-            gap_scale=keep(scale, previous.gap_scale),
-        )
-
-    def unit(self, kappa):
-        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
+        return self.next_state(previous, learning, kappa, kappa * mu, integral, smoothed, scale)
 
     def describe_reach(self, num_iterations):
         reach = lambda_reach(self.rate, num_iterations)
@@ -331,7 +344,7 @@ class PIDRule(MultiplierRule):
 
 
 @dataclasses.dataclass(frozen=True)
-class NormalizedRule(MultiplierRule):
+class NormalizedRule(KappaRule):
     """The former default: lambda = kappa x mu with mu in log space from mu_0 = ``initial``,
     log mu_I <- log mu_I + eta1(k) v, v = (J_C - alpha) / G, G_k = max(|J_C,k - alpha|, decay x
     G_{k-1}), and mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})), floored at
@@ -344,7 +357,6 @@ class NormalizedRule(MultiplierRule):
     gap_decay: float = 0.999
 
     name: ClassVar[str] = "normalized"
-    reads_spreads: ClassVar[bool] = True
 
     def initial_integral(self, lambda_init):
         return jnp.log(jnp.asarray(self.initial, jnp.float32)) + 0.0 * lambda_init
@@ -362,20 +374,8 @@ class NormalizedRule(MultiplierRule):
         log_mu = jnp.clip(
             integral + self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
         )
-        multiplier = jnp.where(jnp.isnan(kappa), 0.0, kappa * jnp.exp(log_mu))
-        # until kappa is known lambda stays 0 and the integral does not wind up
-        move = learning & ~jnp.isnan(kappa)
-        keep = lambda new, old: jnp.where(move, new, old)  # noqa: E731
-        return previous.replace(
-            value=keep(multiplier, previous.value),
-            integral=keep(integral, previous.integral),
-            smoothed=keep(smoothed, previous.smoothed),
-            kappa=kappa,  # set once for every member: the cost critic learns in its units
-            gap_scale=keep(gap_scale, previous.gap_scale),
-        )
-
-    def unit(self, kappa):
-        return jnp.where(jnp.isnan(kappa) | (kappa <= 0), 1.0, kappa)
+        # until kappa is known lambda stays at lambda_init and the integral does not wind up
+        return self.next_state(previous, learning, kappa, kappa * jnp.exp(log_mu), integral, smoothed, gap_scale)
 
     def describe_reach(self, num_iterations):
         reach = lambda_reach(self.rate, num_iterations)

@@ -47,6 +47,21 @@ def _figure(rows: int = 1, cols: int = 1, size: Tuple[float, float] = (6.0, 4.0)
     return fig, list(axes.ravel())
 
 
+def _plot_alpha(ax, x: np.ndarray, metrics, color, line_alpha: float, label) -> None:
+    """The dashed alpha line of a J_C panel (``metrics["cost_limit"]`` against ``x``), labelled
+    with alpha unless the panel's curve has a label of its own."""
+    limit = np.asarray(metrics["cost_limit"], np.float64)
+    ax.plot(
+        x,
+        limit,
+        linestyle="--",
+        color="crimson" if color is None else color,
+        alpha=0.8 * line_alpha,
+        linewidth=1.0,
+        label=None if label else f"alpha = {np.nanmax(limit):g}",
+    )
+
+
 def _finite(x: np.ndarray, y: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
     keep = np.isfinite(x) & np.isfinite(y)
     return x[keep], y[keep]
@@ -120,16 +135,7 @@ def draw_panel(
                 label="episode_cost (completed episodes)",
             )
         if alpha_line and "cost_limit" in metrics:
-            limit = np.asarray(metrics["cost_limit"], np.float64)
-            ax.plot(
-                x,
-                limit,
-                linestyle="--",
-                color="crimson" if color is None else color,
-                alpha=0.8 * line_alpha,
-                linewidth=1.0,
-                label=None if label else f"alpha = {np.nanmax(limit):g}",
-            )
+            _plot_alpha(ax, x, metrics, color, line_alpha, label)
         ax.set_ylabel("J_C")
     elif panel == "lambda":
         ax.plot(*_finite(x, np.asarray(metrics["lagrange_multiplier"])), **style)
@@ -140,16 +146,7 @@ def draw_panel(
         y = np.asarray(metrics.get(name, np.full(x.shape, np.nan)), np.float64)
         ax.plot(*_finite(x[evaluated], y[evaluated]), marker="o", markersize=3, **style)
         if panel == "eval_constraint" and alpha_line and "cost_limit" in metrics:
-            limit = np.asarray(metrics["cost_limit"], np.float64)
-            ax.plot(
-                x,
-                limit,
-                linestyle="--",
-                color="crimson" if color is None else color,
-                alpha=0.8 * line_alpha,
-                linewidth=1.0,
-                label=None if label else f"alpha = {np.nanmax(limit):g}",
-            )
+            _plot_alpha(ax, x, metrics, color, line_alpha, label)
         ax.set_ylabel(f"{ylabel} (deterministic policy)")
     elif panel == "steps_per_second":
         steps, rate = steps_per_second(x, metrics["wall_time"], metrics.get("steps_this_run"))
