@@ -262,9 +262,11 @@ def _poison(tree, value=np.nan):
 
 @pytest.fixture(scope="module")
 def bandit_step():
-    """``(trainer, jitted train_step, fresh state)`` of a tiny bandit run with the normaliser on."""
+    """``(trainer, jitted train_step, state)`` of a tiny bandit run with the normaliser on, the
+    state one update in (kappa known, so every part of the multiplier's state is read)."""
     trainer = rcpo_jax.make_trainer(_tiny_bandit())
-    return trainer, jax.jit(trainer.train_step), jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    step = jax.jit(trainer.train_step)
+    return trainer, step, step(jax.jit(trainer.init)(jax.random.PRNGKey(0)))[0]
 
 
 def test_every_guarded_name_is_a_metric_and_the_guard_covers_what_a_checkpoint_refuses(bandit_step):
@@ -343,7 +345,9 @@ def _with_nan_gradient(loss_fn):
 @pytest.mark.parametrize("network", ["actor", "critic"])
 def test_a_nonfinite_gradient_with_a_finite_loss_is_caught(monkeypatch, network):
     """One SGD step per update (so the loss is the one of the step whose gradient is NaN)."""
-    monkeypatch.setattr(rcpo_sgd, f"{network}_loss", _with_nan_gradient(getattr(rcpo_sgd, f"{network}_loss")))
+    # the critics' loss of the default advantage_refresh ("minibatch") is value_loss on their values
+    loss_name = {"actor": "actor_loss", "critic": "value_loss"}[network]
+    monkeypatch.setattr(rcpo_sgd, loss_name, _with_nan_gradient(getattr(rcpo_sgd, loss_name)))
     trainer = rcpo_jax.make_trainer(_tiny_bandit(num_minibatches=1, num_epochs=1, lambda_lr=1e-4))
     state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     after, metrics = jax.device_get(jax.jit(trainer.train_step)(state))
