@@ -207,8 +207,10 @@ def reference_normalized(estimates, alpha, spreads, rate, kp, kd, smoothing, ini
     return np.array(lambdas)
 
 
-def run_rule(rule, estimates, alpha, spreads, learning=None):
-    state = init_multiplier(rule, jnp.float32(0.0), jnp.float32(alpha), jnp.asarray(True))
+def run_rule(rule, estimates, alpha, spreads, learning=None, lambda_init=0.0):
+    """``[K]`` lambdas and the last state of ``rule`` stepped from ``lambda_init`` over the
+    estimates (learning where ``learning[k]``, default always)."""
+    state = init_multiplier(rule, jnp.float32(lambda_init), jnp.float32(alpha), jnp.asarray(True))
     step = jax.jit(lambda *args: multiplier_step(rule, *args))
     lambdas = []
     for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
@@ -309,22 +311,6 @@ def reference_pid(estimates, alpha, spreads, rate, kp, kd, smoothing, scale, lam
     return np.array(lambdas)
 
 
-def run_rule_from(rule, lambda_init, estimates, alpha, spreads):
-    state = init_multiplier(rule, jnp.float32(lambda_init), jnp.float32(alpha), jnp.asarray(True))
-    step = jax.jit(lambda *args: multiplier_step(rule, *args))
-    lambdas = []
-    for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(estimates, spreads)):
-        state = step(
-            state,
-            jnp.float32(estimate),
-            jnp.asarray(True),
-            jnp.int32(k),
-            *map(jnp.float32, (reward_spread, cost_spread)),
-        )
-        lambdas.append(float(state.value))
-    return np.array(lambdas), state
-
-
 def test_pid_update_matches_numpy_reference():
     rng = np.random.default_rng(3)
     estimates = np.concatenate([rng.uniform(0.3, 0.9, 20), rng.uniform(0.0, 0.2, 20), [0.25] * 5])
@@ -332,7 +318,7 @@ def test_pid_update_matches_numpy_reference():
     schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
     for alpha, lambda_init in ((0.25, 0.0), (0.25, 0.8), (0.0, 0.0)):
         rule = make_rule("pid", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, scale=0.2)
-        got, state = run_rule_from(rule, lambda_init, estimates, alpha, spreads)
+        got, state = run_rule(rule, estimates, alpha, spreads, lambda_init=lambda_init)
         want = reference_pid(estimates, alpha, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.2, 20.0, lambda_init)
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-7)
         assert got[0] == got[1] == np.float32(lambda_init)  # held until kappa is known
@@ -344,7 +330,7 @@ def test_pid_starts_at_zero_and_moves_up_and_down_at_the_same_relative_speed():
     it falls at no cost, once above the scale m; its log follows eta1 x v."""
     rule = make_rule("pid", rate=0.5, lambda_max=1e4, scale=0.1)
     spreads = [(1.0, 1.0)] * 12
-    up, _ = run_rule_from(rule, 0.0, [0.5] * 12, 0.25, spreads)  # J_C = 2 alpha: v = +1
+    up, _ = run_rule(rule, [0.5] * 12, 0.25, spreads)  # J_C = 2 alpha: v = +1
     assert up[0] == pytest.approx(0.1 * np.expm1(0.5), rel=1e-5)  # from 0, not from a multiple of kappa
     top = float(up[-1])
     state = rule.init(jnp.float32(top), jnp.float32(0.25), jnp.asarray(True))
@@ -368,9 +354,9 @@ def test_pid_violation_is_relative_to_the_largest_gap_within_a_quarter_of_alpha_
     v = -1, as fast down as up."""
     rule = make_rule("pid", rate=1.0, scale=0.1)
     spreads = [(1.0, 1.0)] * 3
-    mild, _ = run_rule_from(rule, 0.0, [0.26, 0.26, 0.26], 0.2, spreads)  # gap 0.06 = G
+    mild, _ = run_rule(rule, [0.26, 0.26, 0.26], 0.2, spreads)  # gap 0.06 = G
     np.testing.assert_allclose(np.log1p(mild / 0.1), [1.0, 2.0, 3.0], rtol=1e-5)
-    tiny, _ = run_rule_from(rule, 0.0, [0.21, 0.21], 0.2, spreads)  # gap 0.01, G = 0.05
+    tiny, _ = run_rule(rule, [0.21, 0.21], 0.2, spreads)  # gap 0.01, G = 0.05
     np.testing.assert_allclose(np.log1p(tiny / 0.1), [0.2, 0.4], rtol=1e-4)
     state = rule.init(jnp.float32(0.0), jnp.float32(0.2), jnp.asarray(True))
     for k, estimate in enumerate([0.8, 0.8, 0.0]):  # gap 3 alpha (v = 1, G = alpha), then no cost
@@ -389,7 +375,7 @@ def test_pid_violation_is_scale_free():
     estimates = rng.uniform(0.0, 0.8, 30)
     trajectories = []
     for s in (0.01, 1.0, 100.0):
-        got, _ = run_rule_from(rule, 0.0, estimates * s, 0.25 * s, [(2.0, 0.5 * s)] * 30)
+        got, _ = run_rule(rule, estimates * s, 0.25 * s, [(2.0, 0.5 * s)] * 30)
         trajectories.append(got * s)
     np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=1e-4)
     np.testing.assert_allclose(trajectories[2], trajectories[1], rtol=1e-4)

@@ -253,7 +253,17 @@ def _smoothed_violation(previous: MultiplierState, violation: jax.Array, smoothi
 @dataclasses.dataclass(frozen=True)
 class KappaRule(MultiplierRule):
     """A scale-free rule: lambda = kappa x mu, lambda's unit kappa set once, from the first
-    rollout with a cost spread, for every member (the cost critic learns in its units)."""
+    rollout with a cost spread, for every member (the cost critic learns in its units), with
+    P and D terms on a moving average of the violation.
+
+    Attributes:
+      kp, kd: proportional and derivative gains (per unit of violation).
+      smoothing: the moving-average factor of the violation, in [0, 1).
+    """
+
+    kp: float = 1.0
+    kd: float = 1.0
+    smoothing: float = 0.5
 
     reads_spreads: ClassVar[bool] = True
 
@@ -297,14 +307,9 @@ class PIDRule(KappaRule):
     Multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves v and mu unchanged.
 
     Attributes:
-      kp, kd: proportional and derivative gains (u per unit of v).
-      smoothing: the moving-average factor of v, in [0, 1).
       scale: m, in mu units: where mu's steps turn from additive to multiplicative.
     """
 
-    kp: float = 1.0
-    kd: float = 1.0
-    smoothing: float = 0.5
     scale: float = 1.0
 
     name: ClassVar[str] = "pid"
@@ -350,9 +355,6 @@ class NormalizedRule(KappaRule):
     G_{k-1}), and mu = mu_I exp(kp v~ + kd max(0, v~_k - v~_{k-1})), floored at
     ``MIN_RELATIVE_MULTIPLIER`` x mu_0."""
 
-    kp: float = 1.0
-    kd: float = 1.0
-    smoothing: float = 0.5
     initial: float = 1.0
     gap_decay: float = 0.999
 
