@@ -16,7 +16,7 @@ import math
 import textwrap
 import typing
 from types import MappingProxyType
-from typing import Any, Dict, Mapping, Optional, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple, Union
 
 import numpy as np
 
@@ -44,21 +44,81 @@ FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
 """The names a ``str`` field may take (``env`` and ``cost``: the registry's, ``envs.registry``)."""
 
 
+MAX_EVAL_EPISODES = 1_000_000
+"""Most episodes of one evaluation (they run at once, vmapped: each is memory on the device)."""
+MAX_EVALS = 10_000
+"""Most evaluations of one run."""
+
+
+@dataclasses.dataclass(frozen=True)
+class Range:
+    """The numbers a field may take, stated once: ``_validate`` checks it, and the command line's
+    help and ``allowed_values`` show it. ``low`` / ``high`` bound the value (``None``: no bound; a
+    string names the field that is the bound, e.g. ``"lambda_max"``), ``ends`` says which ends are
+    closed (``"[]"``, ``"[)"``, ``"(]"``); ``integer`` admits ints only, ``optional`` also None,
+    ``schedule`` also a ``Schedule`` (validated on its own); ``words`` state it instead of the
+    interval."""
+
+    low: Union[float, str, None] = None
+    high: Union[float, str, None] = None
+    ends: str = "[]"
+    integer: bool = False
+    optional: bool = False
+    schedule: bool = False
+    words: str = ""
+
+    def describe(self, cfg: Optional["RCPOConfig"] = None) -> str:
+        """The range as a refusal states it (``in [0, lambda_max=100.0]`` with ``cfg``, else
+        ``in [0, lambda_max]``)."""
+        if self.words:
+            return self.words
+        low, high = (b if not isinstance(b, str) or cfg is None else f"{b}={getattr(cfg, b)}" for b in self.bounds)
+        if high is None:
+            text = f"{'>=' if self.ends[0] == '[' else '>'} {low}"
+        else:
+            text = f"in {self.ends[0]}{low}, {high}{self.ends[1]}"
+        return "an integer " * self.integer + text + " or a Schedule" * self.schedule + " or None" * self.optional
+
+    @property
+    def bounds(self) -> Tuple[Any, Any]:
+        return self.low, self.high
+
+    def admits(self, value: Any, cfg: "RCPOConfig") -> bool:
+        """Whether ``value`` is in the range, its field bounds read from ``cfg``."""
+        if value is None or isinstance(value, Schedule):
+            return self.optional if value is None else self.schedule
+        if not (_is_int(value) if self.integer else _finite(value)):
+            return False
+        low, high = (getattr(cfg, b) if isinstance(b, str) else b for b in self.bounds)
+        above = low is None or (value >= low if self.ends[0] == "[" else value > low)
+        return above and (high is None or (value <= high if self.ends[1] == "]" else value < high))
+
+
+def _ranged(default: Any, **spec) -> Any:
+    """A field with ``default`` whose allowed values are ``Range(**spec)`` (in its metadata)."""
+    return dataclasses.field(default=default, metadata={"range": Range(**spec)})
+
+
+_COUNT = dict(low=1, integer=True, words="a positive integer")
+"""The range of a size or count: each is also counted in int32 on the device (``INT32_FIELDS``)."""
+
+
 @dataclasses.dataclass(frozen=True)
 class RCPOConfig:
     """Configuration of one RCPO run (Tessler, Mankowitz & Mannor 2019).
 
     The defaults are Brax's published Ant PPO settings under the paper's torque constraint, with
-    the "normalized" multiplier update. The docstring under each field is its ``--help``; the
-    longer explanations are in docs/algorithm.md.
+    the "normalized" multiplier update. The docstring under each field is its ``--help``, with
+    the allowed values its ``Range`` (the field's metadata) or ``FIELD_CHOICES`` state once
+    (``allowed_values``); the longer explanations are in docs/algorithm.md.
     """
 
     env: str = "ant"
     """Registered environment name, or "custom" for an env passed to make_train(cfg, env=...)."""
     cost: str = "torque"
     """Registered cost of the env: the per-step penalty c_t whose aggregate J_C is constrained."""
-    cost_limit: Optional[float] = None
-    """alpha, the bound on J_C, finite and >= 0; None: the env/cost's registered default."""
+    cost_limit: Optional[float] = _ranged(None, low=0, optional=True)
+    """alpha, the bound on J_C; None: the env/cost's registered default."""
     constraint: Optional[str] = None
     """How J_C aggregates an episode's penalties; None: the env/cost's registered default."""
     constraint_estimator: str = "rollout"
@@ -69,74 +129,74 @@ class RCPOConfig:
     """A reward and a cost critic (Lagrangian PPO), or the paper's one critic of r - lambda c."""
     advantage_refresh: str = "minibatch"
     """When GAE is computed: each minibatch step, with its critics (Brax's PPO), or once per iteration."""
-    lambda_init: float = 0.0
-    """lambda_0, in [0, lambda_max] ("normalized": lambda in iteration 0, and while not learned)."""
-    lambda_max: float = 100.0
-    """Upper end of lambda's projection onto [0, lambda_max], > 0 ("normalized": the bound on mu)."""
-    multiplier_init: float = 1.0
-    """mu_0 of the "normalized" update (lambda = kappa x mu), in (0, lambda_max]."""
-    multiplier_scale: float = 1.0
-    """m of the "pid" update's integral mu = m (exp(u) - 1): additive below m, relative above; > 0."""
-    gap_decay: float = 0.999
-    """Decay of the "normalized" update's gap scale G_k, in (0, 1]; 1 keeps the run's largest gap."""
+    lambda_init: float = _ranged(0.0, low=0, high="lambda_max")
+    """lambda_0 ("normalized": lambda in iteration 0, and while not learned)."""
+    lambda_max: float = _ranged(100.0, low=0, ends="(]")
+    """Upper end of lambda's projection onto [0, lambda_max] ("normalized": the bound on mu)."""
+    multiplier_init: float = _ranged(1.0, low=0, high="lambda_max", ends="(]")
+    """mu_0 of the "normalized" update (lambda = kappa x mu)."""
+    multiplier_scale: float = _ranged(1.0, low=0, high="lambda_max", ends="(]")
+    """m of the "pid" update's integral mu = m (exp(u) - 1): additive below m, relative above."""
+    gap_decay: float = _ranged(0.999, low=0, high=1, ends="(]")
+    """Decay of the "normalized" update's gap scale G_k; 1 keeps the run's largest gap."""
     learn_lambda: bool = True
     """Learn lambda; off holds it at lambda_init (the fixed-penalty reward-shaping baseline)."""
-    pid_kp: float = 1.0
-    """Proportional gain of the "pid" and "normalized" updates (u or log mu per unit of violation), >= 0."""
-    pid_kd: float = 1.0
-    """Derivative gain of the "pid" and "normalized" updates (u or log mu per unit of violation), >= 0."""
-    pid_smoothing: float = 0.5
-    """Moving-average factor of the violation the P and D terms read, in [0, 1)."""
-    lambda_lr: LearningRate = 0.0192
-    """eta1, lambda's step per iteration in its update's units, > 0: a number or a schedule."""
-    actor_lr: LearningRate = 3e-4
-    """eta2, the actor's Adam step size per SGD update, > 0: a number or a schedule."""
-    critic_lr: LearningRate = 1e-3
-    """eta3, the critic's Adam step size per SGD update, > 0; eta1 < eta2 < eta3 per iteration."""
-    theta_max: Optional[float] = None
-    """Radius of the L2 ball the actor parameters are projected onto, > 0; None: no projection."""
-    max_grad_norm: Optional[float] = None
-    """Global-norm clipping of the actor's and the critic's gradients, > 0; None: no clipping."""
+    pid_kp: float = _ranged(1.0, low=0)
+    """Proportional gain of the "pid" and "normalized" updates (u or log mu per unit of violation)."""
+    pid_kd: float = _ranged(1.0, low=0)
+    """Derivative gain of the "pid" and "normalized" updates (u or log mu per unit of violation)."""
+    pid_smoothing: float = _ranged(0.5, low=0, high=1, ends="[)")
+    """Moving-average factor of the violation the P and D terms read."""
+    lambda_lr: LearningRate = _ranged(0.0192, low=0, ends="(]", schedule=True)
+    """eta1, lambda's step per iteration in its update's units: a number or a schedule."""
+    actor_lr: LearningRate = _ranged(3e-4, low=0, ends="(]", schedule=True)
+    """eta2, the actor's Adam step size per SGD update: a number or a schedule."""
+    critic_lr: LearningRate = _ranged(1e-3, low=0, ends="(]", schedule=True)
+    """eta3, the critic's Adam step size per SGD update; eta1 < eta2 < eta3 per iteration."""
+    theta_max: Optional[float] = _ranged(None, low=0, ends="(]", optional=True)
+    """Radius of the L2 ball the actor parameters are projected onto; None: no projection."""
+    max_grad_norm: Optional[float] = _ranged(None, low=0, ends="(]", optional=True)
+    """Global-norm clipping of the actor's and the critic's gradients; None: no clipping."""
     flat_optimizer_state: bool = True
     """Keep each network's Adam moments as one flat vector: the same updates in fewer kernels."""
     critic_dtype: str = "float32"
     """Compute dtype of the critic's hidden layers ("bfloat16": mixed precision, float32 output)."""
     physics_impl: str = "jax"
     """MJX implementation of the MJX envs ("warp": needs the [warp] extra and num_devices 1)."""
-    num_envs: int = 4096
-    """Environments stepped at once, a positive integer; batch_size x num_minibatches its multiple."""
-    num_timesteps: int = 50_000_000
+    num_envs: int = _ranged(4096, **_COUNT)
+    """Environments stepped at once; batch_size x num_minibatches its multiple."""
+    num_timesteps: int = _ranged(50_000_000, **_COUNT)
     """Environment steps of the whole run (counting repeated actions), at least one iteration's."""
-    episode_length: int = 1000
-    """Time limit of an episode in environment steps, a positive integer."""
-    action_repeat: int = 1
-    """Environment steps per agent action, a positive integer."""
+    episode_length: int = _ranged(1000, **_COUNT)
+    """Time limit of an episode in environment steps."""
+    action_repeat: int = _ranged(1, **_COUNT)
+    """Environment steps per agent action."""
     stagger_episodes: bool = True
     """Start each env's first episode at a random point of its time limit (envs out of phase)."""
-    max_nonfinite_resets: float = 0.01
-    """Share in [0, 1] of an iteration's env steps that may reset for diverged physics; more fails."""
-    unroll_length: int = 5
-    """Agent steps per rollout segment, a positive integer."""
-    batch_size: int = 2048
-    """Segments per minibatch, a positive integer."""
-    num_minibatches: int = 32
-    """Minibatches per epoch, a positive integer; an iteration collects batch_size x this many segments."""
-    num_epochs: int = 4
-    """Passes of SGD over each iteration's segments, a positive integer."""
-    discount: float = 0.97
-    """gamma, the discount of the rewards (and of a "discounted" J_C), in [0, 1)."""
-    gae_lambda: float = 0.95
-    """lambda of GAE, in [0, 1]; 1 is the pure Monte-Carlo advantage."""
-    clip_epsilon: float = 0.3
-    """PPO's clipping range of the probability ratio, > 0."""
-    entropy_cost: float = 1e-2
-    """Weight of the entropy bonus in the actor's loss, >= 0."""
-    policy_average_fraction: float = 0.0
-    """Deploy the mean of the actor's parameters over this last fraction of iterations, in [0, 1)."""
-    target_kl: Optional[float] = None
-    """KL-adaptive actor rate (rsl_rl's): shrunk while approx_kl > 2 x this, > 0; None: constant."""
-    reward_scaling: float = 10.0
-    """Factor on the penalized reward that the critic and the actor train on, > 0."""
+    max_nonfinite_resets: float = _ranged(0.01, low=0, high=1)
+    """Share of an iteration's env steps that may reset for diverged physics; more fails."""
+    unroll_length: int = _ranged(5, **_COUNT)
+    """Agent steps per rollout segment."""
+    batch_size: int = _ranged(2048, **_COUNT)
+    """Segments per minibatch."""
+    num_minibatches: int = _ranged(32, **_COUNT)
+    """Minibatches per epoch; an iteration collects batch_size x this many segments."""
+    num_epochs: int = _ranged(4, **_COUNT)
+    """Passes of SGD over each iteration's segments."""
+    discount: float = _ranged(0.97, low=0, high=1, ends="[)")
+    """gamma, the discount of the rewards (and of a "discounted" J_C)."""
+    gae_lambda: float = _ranged(0.95, low=0, high=1)
+    """lambda of GAE; 1 is the pure Monte-Carlo advantage."""
+    clip_epsilon: float = _ranged(0.3, low=0, ends="(]")
+    """PPO's clipping range of the probability ratio."""
+    entropy_cost: float = _ranged(1e-2, low=0)
+    """Weight of the entropy bonus in the actor's loss."""
+    policy_average_fraction: float = _ranged(0.0, low=0, high=1, ends="[)")
+    """Deploy the mean of the actor's parameters over this last fraction of iterations."""
+    target_kl: Optional[float] = _ranged(None, low=0, ends="(]", optional=True)
+    """KL-adaptive actor rate (rsl_rl's): shrunk while approx_kl > 2 x this; None: constant."""
+    reward_scaling: float = _ranged(10.0, low=0, ends="(]")
+    """Factor on the penalized reward that the critic and the actor train on."""
     normalize_observations: bool = True
     """Normalise observations by their running mean and standard deviation."""
     normalize_advantage: bool = True
@@ -147,13 +207,13 @@ class RCPOConfig:
     """Widths of the critic MLP's hidden layers, one or more positive integers."""
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()
     """Env constructor arguments (name -> value), as the env accepts them."""
-    num_evals: int = 10
-    """Evaluations of the deterministic policy, evenly spaced, the last at the end, in [0, 10000]; 0: none."""
-    num_eval_envs: int = 128
-    """Episodes of each evaluation, run at once (Brax's num_eval_envs), an integer in [1, 1000000]."""
-    seed: int = 0
-    """Seed of the run's PRNG key, an integer in [0, 2**32)."""
-    num_devices: int = 1
+    num_evals: int = _ranged(10, low=0, high=MAX_EVALS, integer=True)
+    """Evaluations of the deterministic policy, evenly spaced, the last at the end; 0: none."""
+    num_eval_envs: int = _ranged(128, low=1, high=MAX_EVAL_EPISODES, integer=True)
+    """Episodes of each evaluation, run at once (Brax's num_eval_envs)."""
+    seed: int = _ranged(0, low=0, high=2**32, ends="[)", integer=True, words="an integer in [0, 2**32)")
+    """Seed of the run's PRNG key."""
+    num_devices: int = _ranged(1, low=0, integer=True, words="0 (all devices), 1 (one device) or a device count N > 1")
     """Data-parallel devices: 1 (one device), N > 1 (the first N) or 0 (all); N divides num_envs."""
 
     def __post_init__(self):
@@ -262,7 +322,6 @@ class RCPOConfig:
 
 
 @functools.lru_cache(maxsize=None)
-@functools.lru_cache(maxsize=None)
 def field_docs() -> Mapping[str, str]:
     """``{name: docstring}`` of every ``RCPOConfig`` field, whitespace collapsed to single spaces:
     the string literal on the line after the field in the class's source. Python keeps no such
@@ -336,10 +395,6 @@ def _finite(x) -> bool:
         return False
 
 
-MAX_EVAL_EPISODES = 1_000_000
-"""Most episodes of one evaluation (they run at once, vmapped: each is memory on the device)."""
-MAX_EVALS = 10_000
-"""Most evaluations of one run."""
 MAX_LAYER_WIDTH = 2**16
 """Widest hidden layer: a layer of n units after one of m holds n x m parameters (2**32 at this width)."""
 MAX_HIDDEN_LAYERS = 64
@@ -470,37 +525,34 @@ def check_divisible_by_devices(cfg: RCPOConfig, num_devices: int) -> None:
     )
 
 
+INT32_FIELDS = tuple(f.name for f in dataclasses.fields(RCPOConfig) if f.metadata.get("range") == Range(**_COUNT))
+"""The sizes and counts, each also below 2**31: the device counts them in int32."""
+
+
+def ranges() -> Mapping[str, Range]:
+    """``{name: Range}`` of every field with a declared range, in field order."""
+    fields = dataclasses.fields(RCPOConfig)
+    return MappingProxyType({f.name: f.metadata["range"] for f in fields if "range" in f.metadata})
+
+
+def allowed_values() -> Mapping[str, str]:
+    """``{name: allowed values in words}`` of every field with a range or a table of names (the
+    help of each flag, and docs, show these; ``env`` and ``cost`` are the registry's)."""
+    allowed = {name: spec.describe() for name, spec in ranges().items()}
+    allowed.update({name: "one of " + ", ".join(choices) for name, choices in FIELD_CHOICES.items()})
+    return MappingProxyType({f.name: allowed[f.name] for f in dataclasses.fields(RCPOConfig) if f.name in allowed})
+
+
 def _validate(cfg: RCPOConfig) -> None:
     """All field checks, in one place; see ``RCPOConfig``."""
     _check_names(cfg)
     _check_float32_values(cfg)
-    for name in (
-        "num_envs",
-        "num_timesteps",
-        "episode_length",
-        "action_repeat",
-        "unroll_length",
-        "batch_size",
-        "num_minibatches",
-        "num_epochs",
-    ):
+    # each field against its own range first, then those bounded by another field (lambda_max)
+    for name, spec in sorted(ranges().items(), key=lambda item: any(isinstance(b, str) for b in item[1].bounds)):
+        _require(spec.admits(getattr(cfg, name), cfg), name, spec.describe(cfg), getattr(cfg, name))
+    for name in INT32_FIELDS:
         value = getattr(cfg, name)
-        _require(_is_int(value) and value > 0, name, "a positive integer", value)
         _require(value < 2**31, name, "below 2**31 (it is counted in int32 on the device)", value)
-    _require(
-        _finite(cfg.max_nonfinite_resets) and 0 <= cfg.max_nonfinite_resets <= 1,
-        "max_nonfinite_resets",
-        "in [0, 1]",
-        cfg.max_nonfinite_resets,
-    )
-    # jax.random.PRNGKey folds a seed to 32 bits (2**32 gives seed 0's key) or overflows
-    _require(_is_int(cfg.seed) and 0 <= cfg.seed < 2**32, "seed", "an integer in [0, 2**32)", cfg.seed)
-    _require(
-        _is_int(cfg.num_devices) and cfg.num_devices >= 0,
-        "num_devices",
-        "0 (all devices), 1 (one device) or a device count N > 1",
-        cfg.num_devices,
-    )
     total_segments = cfg.batch_size * cfg.num_minibatches
     _require(
         total_segments % cfg.num_envs == 0 and total_segments >= cfg.num_envs,
@@ -516,61 +568,9 @@ def _validate(cfg: RCPOConfig) -> None:
         f">= one iteration's env steps ({cfg.env_steps_per_iteration})",
         cfg.num_timesteps,
     )
-    _require(
-        _is_int(cfg.num_evals) and 0 <= cfg.num_evals <= MAX_EVALS,
-        "num_evals",
-        f"an integer in [0, {MAX_EVALS}]",
-        cfg.num_evals,
-    )
-    _require(
-        _is_int(cfg.num_eval_envs) and 1 <= cfg.num_eval_envs <= MAX_EVAL_EPISODES,
-        "num_eval_envs",
-        f"an integer in [1, {MAX_EVAL_EPISODES}]",
-        cfg.num_eval_envs,
-    )
-    _require(_finite(cfg.discount) and 0 <= cfg.discount < 1, "discount", "in [0, 1)", cfg.discount)
-    _require(_finite(cfg.gae_lambda) and 0 <= cfg.gae_lambda <= 1, "gae_lambda", "in [0, 1]", cfg.gae_lambda)
-    _require(_finite(cfg.clip_epsilon) and cfg.clip_epsilon > 0, "clip_epsilon", "> 0", cfg.clip_epsilon)
-    _require(_finite(cfg.entropy_cost) and cfg.entropy_cost >= 0, "entropy_cost", ">= 0", cfg.entropy_cost)
-    _require(
-        _finite(cfg.policy_average_fraction) and 0 <= cfg.policy_average_fraction < 1,
-        "policy_average_fraction",
-        "in [0, 1)",
-        cfg.policy_average_fraction,
-    )
-    if cfg.target_kl is not None:
-        _require(_finite(cfg.target_kl) and cfg.target_kl > 0, "target_kl", "> 0 or None", cfg.target_kl)
-    _require(_finite(cfg.reward_scaling) and cfg.reward_scaling > 0, "reward_scaling", "> 0", cfg.reward_scaling)
-    _require(_finite(cfg.lambda_max) and cfg.lambda_max > 0, "lambda_max", "finite and > 0", cfg.lambda_max)
-    _require(
-        _finite(cfg.lambda_init) and 0 <= cfg.lambda_init <= cfg.lambda_max,
-        "lambda_init",
-        f"in [0, lambda_max={cfg.lambda_max}]",
-        cfg.lambda_init,
-    )
     for name, choices in FIELD_CHOICES.items():  # constraint=None takes the env/cost's
         value = getattr(cfg, name)
         _require(value in choices or (name == "constraint" and value is None), name, f"one of {choices}", value)
-    for name in ("pid_kp", "pid_kd"):
-        value = getattr(cfg, name)
-        _require(_finite(value) and value >= 0, name, "finite and >= 0", value)
-    _require(_finite(cfg.pid_smoothing) and 0 <= cfg.pid_smoothing < 1, "pid_smoothing", "in [0, 1)", cfg.pid_smoothing)
-    _require(
-        _finite(cfg.multiplier_scale) and 0 < cfg.multiplier_scale <= cfg.lambda_max,
-        "multiplier_scale",
-        f"in (0, lambda_max={cfg.lambda_max}]",
-        cfg.multiplier_scale,
-    )
-    _require(
-        _finite(cfg.multiplier_init) and 0 < cfg.multiplier_init <= cfg.lambda_max,
-        "multiplier_init",
-        f"in (0, lambda_max={cfg.lambda_max}]",
-        cfg.multiplier_init,
-    )
-    _require(_finite(cfg.gap_decay) and 0 < cfg.gap_decay <= 1, "gap_decay", "in (0, 1]", cfg.gap_decay)
-    for name in ("theta_max", "max_grad_norm"):
-        value = getattr(cfg, name)
-        _require(value is None or (_finite(value) and value > 0), name, "None or finite and > 0", value)
     for name, types in _field_types():
         if bool in types:
             _require(isinstance(getattr(cfg, name), bool), name, "a bool", getattr(cfg, name))
@@ -589,16 +589,7 @@ def _validate(cfg: RCPOConfig) -> None:
             env_spec(cfg.env)  # raises why: robot models not downloaded, Playground missing, no such task
         _require(cfg.env in valid, "env", f"one of {sorted(valid) + [CUSTOM_ENV]}", cfg.env)
         _require(cfg.cost in valid[cfg.env], "cost", f"one of {list(valid[cfg.env])} for env {cfg.env!r}", cfg.cost)
-    limit = cfg.cost_limit
-    _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
     for name in ("actor_lr", "critic_lr", "lambda_lr"):
-        value = getattr(cfg, name)
-        _require(
-            isinstance(value, Schedule) or (_finite(value) and value > 0),
-            name,
-            "a finite number > 0 or a Schedule",
-            value,
-        )
-        as_schedule(value).validate(name)
+        as_schedule(getattr(cfg, name)).validate(name)
     _check_float32_schedules(cfg)
     check_timescales(cfg.lambda_lr, cfg.actor_lr, cfg.critic_lr, cfg.num_iterations, cfg.sgd_updates_per_iteration)
