@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 
 import pytest
 
@@ -9,7 +10,7 @@ from rcpo_jax.envs.registry import list_envs
 from rcpo_jax import RCPOConfig, Schedule
 from rcpo_jax.core.config import FIELD_CHOICES, field_docs
 from rcpo_jax.core.presets import list_presets, load_preset
-from rcpo_jax.host import cli, config_flags
+from rcpo_jax.host import cli
 from rcpo_jax.host.checkpoints import resume_config
 import tiny_bandit
 
@@ -79,7 +80,7 @@ def test_booleans_are_switches_with_a_no_form():
 
 def _sample_value(field):
     """A value the flag of ``field`` parses: its default as typed on the command line."""
-    return config_flags._shown(field.default) if field.default is not None else "none"
+    return cli._shown(field.default) if field.default is not None else "none"
 
 
 def test_every_flag_also_takes_underscores():
@@ -113,39 +114,39 @@ def test_help_shows_every_fields_docstring_default_and_allowed_values(capsys):
     with pytest.raises(SystemExit) as exit_info:
         cli.main(["--help"])
     assert exit_info.value.code == 0
-    text = " ".join(capsys.readouterr().out.split())  # argparse wraps the lines
+    text = " ".join(re.sub("[│╭╮╰╯─]", " ", capsys.readouterr().out).split())  # the help's boxes wrap the lines
     docs = field_docs()
     for field in dataclasses.fields(RCPOConfig):
         flag = "--" + field.name.replace("_", "-")
-        help_text = config_flags.field_help(field)
+        help_text = cli.field_help(field.name)
         assert docs[field.name] and docs[field.name] in help_text, field.name
-        assert f"Default: {config_flags._shown(field.default)}." in help_text, field.name
+        assert f"Default: {cli._shown(field.default)}." in help_text, field.name
         assert flag in text and " ".join(help_text.replace("%%", "%").split()) in text, field.name
     for name, allowed in FIELD_CHOICES.items():
-        assert f"One of: {', '.join(allowed)}." in config_flags.field_help(RCPOConfig.__dataclass_fields__[name])
-    env_help = config_flags.field_help(RCPOConfig.__dataclass_fields__["env"])
+        assert f"One of: {', '.join(allowed)}." in cli.field_help(name)
+    env_help = cli.field_help("env")
     assert all(env in env_help for env in list_envs())
     assert "Default: 0.0192." in text and "Default: 32,32,32,32." in text and "Default: none." in text
     # grouped, with the run options in their own groups, and the examples
     for title in (
-        "environment and run:",
-        "constraint and multiplier:",
-        "PPO learner:",
-        "networks:",
+        "environment and run options",
+        "constraint and multiplier options",
+        "PPO learner options",
+        "networks options",
         "devices and processes",
         "run folder and logging",
         "checkpoints",
         "sweeps",
     ):
         assert title in text, title
-    group = text.index("constraint and multiplier:")
-    assert group < text.index("--lambda-lr RATE", group) < text.index("PPO learner:")
+    group = text.index("constraint and multiplier options")
+    assert group < text.index("--lambda-lr RATE", group) < text.index("PPO learner options")
     assert "examples:" in text and "rcpo-train --resume" in text and "rcpo-eval" in text
     assert "--num_timesteps" in text  # the underscore spelling is explained
 
 
 def test_every_field_is_in_one_help_group_and_its_parser_follows_the_annotation():
-    grouped = [name for _, names in config_flags.FIELD_GROUPS for name in names]
+    grouped = [name for _, names in cli.FIELD_GROUPS for name in names]
     assert sorted(grouped) == sorted(f.name for f in dataclasses.fields(RCPOConfig))
     parser = cli.build_parser()
     args = parser.parse_args(
@@ -168,7 +169,7 @@ def test_every_field_is_in_one_help_group_and_its_parser_follows_the_annotation(
     assert (args.cost_limit, args.constraint, args.theta_max) == (None, None, 2.0)
     assert args.policy_hidden_sizes == (8, 4) and args.num_envs == 1000
     with pytest.raises(TypeError, match="new_field: no command-line parser"):
-        config_flags._value_parser("new_field", complex)
+        cli._config_flag("new_field", complex)
 
 
 def test_env_and_cost_pick_their_preset():

@@ -1,70 +1,60 @@
-"""The training command, ``rcpo-train`` (also ``python train.py``): parse flags into a config, run
-the jitted ``train_step`` from a host loop, print progress and write the run folder (the config,
-per-update metrics as JSON lines, checkpoints).
+"""The training command, ``rcpo-train`` (also ``python train.py``): its flags, parsed by tyro
+(``flags.Command``), then ``launch.train`` runs what they say (the config, the run folder,
+checkpoints, sweeps).
 
-Each ``RCPOConfig`` field is a flag whose help is the docstring under the field
-(``config.field_docs``), with its default and, for a name, the allowed values; its value parser
-follows the field's annotation (``_value_parser``), so a new field needs no change here.
+Each ``RCPOConfig`` field is a flag: its help is the docstring under the field, its allowed values
+(``config.allowed_values``, the field's ``Range`` or names) and its default; its value parser
+follows the field's annotation (``_PARSERS``), so a new field needs no change here. A config flag
+not given is ``None`` in the namespace ``parse_args`` returns: the preset's value stands.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
 import dataclasses
-import datetime
-import math
-import os
-import pathlib
-import signal
+import json
 import sys
 import textwrap
-from typing import Any, Dict, List, Optional, Sequence
+import types
+import typing
+from typing import Any, List, Literal, Optional, Tuple
 
-import jax
+import tyro
+from typing_extensions import Annotated
 
-from rcpo_jax.core import parallel
-from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
-from rcpo_jax.core.presets import list_presets, load_preset
-from rcpo_jax.core.train import build_env
-from rcpo_jax.envs.locomotion import LOCOMOTION
-from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX, ModelsNotDownloaded
-from rcpo_jax.host import checkpoints, render, run_folder
-from rcpo_jax.host.checkpoints import CheckpointHook, checkpoint_dir, list_checkpoints, load_policy
-from rcpo_jax.host.cpu import limit_cpu_threads
-from rcpo_jax.host.config_flags import FIELD_GROUPS, add_config_flags, flag
-from rcpo_jax.host.flags import ArgumentParser, int_at_least, int_in_range, positive_int
-from rcpo_jax.host.hooks import NonFiniteError, RunInterrupted, file_system_error, stop_on_signals
-from rcpo_jax.host.logs import PROGRESS_MODES, JsonlLogger
-from rcpo_jax.host.runner import default_hooks, run_sweep, run_training, with_resolved_devices
-from rcpo_jax.host.sweep import MAX_MEMBERS, SweepSpec, parse_float_list
-from rcpo_jax.host.trackers import TRACKERS, TrackerUnavailable, make_tracker
+from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, allowed_values, field_docs
+from rcpo_jax.core.presets import list_presets
+from rcpo_jax.core.schedules import LearningRate, Schedule
+from rcpo_jax.envs.registry import list_envs
+from rcpo_jax.host import launch
+from rcpo_jax.host.flags import Command, flag, float_list, given, integer, optional, parse_float, parse_int, value
+from rcpo_jax.host.launch import PROG, RUN_OPTIONS, SIZE_FIELDS, done_line, resolve_config, run, write_video
+from rcpo_jax.host.logs import PROGRESS_MODES
+from rcpo_jax.host.sweep import MAX_MEMBERS, parse_float_list
+from rcpo_jax.host.trackers import TRACKERS
 
-PROG = "rcpo-train"
-RUN_OPTIONS = {
-    "log_every": 10,
-    "checkpoint_every": 50,
-    "keep_checkpoints": 3,
-    "tensorboard": True,
-    "plots": True,
-    "track": [],
-    "video": False,
-}
-"""Run options and their defaults: each checkpoint records them, and ``--resume`` keeps those of
-the run unless they are given again. (``--quiet``, ``--progress`` and ``--cpu-threads`` are
-the terminal's and the machine's, given anew to each command.)"""
-SIZE_FIELDS = (
-    "num_envs",
-    "num_timesteps",
-    "episode_length",
-    "unroll_length",
-    "batch_size",
-    "num_minibatches",
-    "num_epochs",
+__all__ = ["PROG", "RUN_OPTIONS", "SIZE_FIELDS", "build_parser", "done_line", "main", "resolve_config", "run"]
+__all__ += ["write_video"]
+
+# fmt: off
+FIELD_GROUPS = (
+    ("environment and run", ("env", "cost", "env_kwargs", "num_timesteps", "num_envs", "episode_length",
+                             "action_repeat", "stagger_episodes", "physics_impl", "seed",
+                             "max_nonfinite_resets")),
+    ("constraint and multiplier", ("cost_limit", "constraint", "constraint_estimator", "lambda_update", "lambda_lr",
+                                   "lambda_init", "lambda_max", "learn_lambda", "multiplier_scale", "multiplier_init",
+                                   "gap_decay", "pid_kp", "pid_kd", "pid_smoothing")),
+    ("PPO learner", ("critic", "advantage_refresh", "actor_lr", "critic_lr", "unroll_length", "batch_size",
+                     "num_minibatches", "num_epochs", "discount", "gae_lambda", "clip_epsilon", "entropy_cost",
+                     "target_kl", "reward_scaling", "policy_average_fraction",
+                     "normalize_observations", "normalize_advantage", "max_grad_norm", "theta_max",
+                     "flat_optimizer_state")),
+    ("evaluation", ("num_evals", "num_eval_envs")),
+    ("networks", ("policy_hidden_sizes", "value_hidden_sizes", "critic_dtype")),
+    ("devices and processes (docs/performance.md)", ("num_devices",)),
 )
-"""The fields that size a run. An env/cost without a preset trains only if every one of them is
-given as a flag, or with ``--defaults`` (``RCPOConfig``'s, sized for Ant on a GPU): the defaults
-of one task are no size for another (a one-step bandit at 4096 envs x 50M steps)."""
+# fmt: on
+"""The help's groups of config flags, in order; every ``RCPOConfig`` field is in exactly one
+(checked when the flags are built). The last group also holds the multi-process flags."""
 EXAMPLES = """\
 examples:
   rcpo-train --env ant --cost torque
@@ -76,756 +66,260 @@ examples:
   rcpo-train --resume runs/bandit --num-timesteps 768000
       continue runs/bandit from its latest checkpoint, to twice its budget
   rcpo-eval runs/bandit --episodes 100
-      its policy on 100 fresh episodes: reward, J_C against alpha, the violation rate
-"""
+      its policy on 100 fresh episodes: reward, J_C against alpha, the violation rate"""
 """The help's example commands (``python train.py`` takes the same flags as ``rcpo-train``)."""
+
+
+def _parse_rate(text: str):
+    """A float, or a schedule as JSON: '{"kind": "inverse_power", "init": 3e-4, "tau": 50, "power": 0.7}'."""
+    if not text.strip().startswith("{"):
+        try:
+            return float(text)
+        except ValueError:
+            raise ValueError(
+                'must be a number or a schedule as a JSON object, e.g. \'{"kind": "inverse_power", '
+                f'"init": 3e-4, "tau": 100, "power": 0.6}}\', got {text!r}'
+            ) from None
+    try:
+        return Schedule.from_dict(json.loads(text))
+    except json.JSONDecodeError as error:
+        raise ValueError(f"must be a number or a schedule, not valid JSON ({error}): {text!r}") from None
+
+
+def _parse_sizes(text: str) -> tuple:
+    """Layer widths ``64,64`` -> ``(64, 64)``."""
+    try:
+        sizes = tuple(int(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        sizes = ()
+    if not sizes or min(sizes) < 1:
+        raise ValueError(f"must be comma-separated positive integers, got {text!r}")
+    return sizes
+
+
+def _parse_env_kwargs(text: str) -> tuple:
+    """A JSON object of env constructor arguments -> ``((name, value), ...)``."""
+    try:
+        kwargs = json.loads(text)
+    except ValueError as error:
+        raise ValueError(f"must be a JSON object, not valid JSON ({error}): {text!r}") from None
+    if not isinstance(kwargs, dict):
+        raise ValueError(
+            f"must be a JSON object of env constructor arguments, e.g. '{{\"slip_prob\": 0.1}}', got {text!r}"
+        )
+    return tuple(kwargs.items())
+
+
+_PARSERS = {
+    int: (parse_int, "N"),
+    float: (parse_float, "X"),
+    str: (str, "NAME"),
+    Optional[float]: (optional(parse_float, "a number"), "X"),
+    Optional[str]: (optional(str, "a name"), "NAME"),
+    LearningRate: (_parse_rate, "RATE"),
+    Tuple[int, ...]: (_parse_sizes, "W,W,..."),
+    Tuple[Tuple[str, Any], ...]: (_parse_env_kwargs, "JSON"),
+}
+"""``annotation -> (value parser, metavar)`` of the config fields (``bool`` fields are ``--x/--no-x``)."""
+
+
+def _shown(default) -> str:
+    """A default as the help shows it (as it would be typed)."""
+    if default is None or isinstance(default, bool):
+        return {None: "none", True: "on", False: "off"}[default]
+    if isinstance(default, tuple):
+        return ",".join(str(v) for v in default) if default else "{}"
+    return str(default)
+
+
+def _names(name: str) -> Optional[str]:
+    """The allowed names of a name field (the choice tuples and the env registry), else None."""
+    if name in FIELD_CHOICES:
+        return ", ".join(FIELD_CHOICES[name])
+    if name == "env":
+        return ", ".join(list_envs())
+    if name == "cost":
+        by_costs = {}
+        for env, costs in list_envs().items():
+            by_costs.setdefault(tuple(costs), []).append(env)
+        return "; ".join(f"{', '.join(costs)} ({', '.join(envs)})" for costs, envs in by_costs.items())
+    return None
+
+
+def field_help(name: str) -> str:
+    """A config flag's help: the field's docstring, its allowed values and its default."""
+    parts = [field_docs()[name]]
+    if name == "env_kwargs":
+        parts.append(
+            "On the command line a JSON object, merged over the preset's env_kwargs: a name given here replaces"
+        )
+        parts.append("the preset's value, its other names stay.")
+    names = _names(name)
+    if names or name in allowed_values():
+        parts.append(f"One of: {names}." if names else f"Must be {allowed_values()[name]}.")
+    parts.append(f"Default: {_shown(RCPOConfig.__dataclass_fields__[name].default)}.")
+    return " ".join(parts)
+
+
+def _config_flag(name: str, annotation) -> tuple:
+    """``(name, annotation, field)`` of config field ``name``'s flag for ``make_dataclass``."""
+    if annotation is not bool and annotation not in _PARSERS:
+        raise TypeError(f"{name}: no command-line parser for its annotation {annotation!r}")
+    parser = () if annotation is bool else (value(*_PARSERS[annotation]),)
+    about = tyro.conf.arg(help=field_help(name), help_behavior_hint="")
+    default = RCPOConfig.__dataclass_fields__[name].default
+    return name, Annotated[(annotation, *parser, about)], dataclasses.field(default=default)
+
+
+PositiveInt = Annotated[int, value(integer(1, allowed="a positive integer"), "N")]
+
+
+@dataclasses.dataclass(frozen=True)
+class PresetFlags:
+    preset: Annotated[Optional[str], value(str, "NAME_OR_PATH")] = None
+    """a preset name (configs/NAME.json) or a JSON file of config fields; none: ENV_COST of --env, --cost"""
+    defaults: bool = False
+    """start from RCPOConfig's defaults (sized for Ant on a GPU) instead of a preset, e.g. for a new env/cost"""
+
+
+@dataclasses.dataclass(frozen=True)
+class ProcessFlags:
+    distributed: bool = False
+    """multi-process run: jax.distributed.initialize, then all processes' devices; process 0 logs"""
+    coordinator_address: Annotated[Optional[str], value(str, "HOST:PORT")] = None
+    """process 0's address; none: detected (SLURM, Open MPI, ...)"""
+    num_processes: Annotated[Optional[int], value(integer(1, allowed="a positive integer"), "N")] = None
+    """processes in the run, a positive integer; none: detected"""
+    process_id: Annotated[Optional[int], value(integer(0), "I")] = None
+    """this process's index, 0 to N-1; none: detected"""
+    cpu_threads: Annotated[Optional[int], value(integer(1, allowed="a positive integer"), "N")] = None
+    """run on the first N CPUs only (XLA's CPU pool, Linux); 1 avoids MJX's LAPACK deadlock (host/cpu.py)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class RunFlags:
+    run_dir: Annotated[Optional[str], value(str, "DIR")] = None
+    """output folder; none: runs/ENV_COST_TIMESTAMP"""
+    log_every: PositiveInt = RUN_OPTIONS["log_every"]
+    """most iterations between progress lines, a positive integer (--resume keeps the run's)"""
+    quiet: bool = False
+    """print only the final summary"""
+    progress: Literal[PROGRESS_MODES] = "auto"
+    """auto: a progress bar on a terminal, plain lines otherwise (CI, nohup); --quiet means none"""
+    tensorboard: bool = RUN_OPTIONS["tensorboard"]
+    """write TensorBoard event files to RUN_DIR/tensorboard (--resume keeps the run's)"""
+    plots: bool = RUN_OPTIONS["plots"]
+    """write PNG plots to RUN_DIR/plots at the end (--resume keeps the run's)"""
+    track: Annotated[Tuple[Literal[TRACKERS], ...], tyro.conf.UseAppendAction] = ()
+    """also log to Weights & Biases or MLflow (extras [wandb], [mlflow]; --resume keeps the run's)"""
+    video: bool = RUN_OPTIONS["video"]
+    """write RUN_DIR/render/rollout.mp4 of the final policy (MJX envs, [render], OpenGL; --resume keeps it)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class CheckpointFlags:
+    resume: Annotated[Optional[str], value(str, "RUN_DIR")] = None
+    """continue RUN_DIR from its latest checkpoint; config flags may only extend --num-timesteps"""
+    checkpoint_every: Annotated[int, value(integer(0), "N")] = RUN_OPTIONS["checkpoint_every"]
+    """save the training state every N updates, N >= 0 (0: at the end only; --resume keeps the run's)"""
+    keep_checkpoints: Annotated[int, value(integer(1, allowed="a positive integer"), "K")] = RUN_OPTIONS[
+        "keep_checkpoints"
+    ]
+    """keep the last K checkpoints, a positive integer (--resume keeps the run's)"""
+
+
+@dataclasses.dataclass(frozen=True)
+class SweepFlags:
+    seeds: Annotated[Optional[int], value(integer(1, MAX_MEMBERS), "N")] = None
+    """train N seeds (--seed, --seed + 1, ...) at once, N in [1, 10000] (at most 10000 runs in all)"""
+    cost_limits: Annotated[Optional[tuple], value(float_list("alpha", parse_float_list), "A,B,...")] = None
+    """RCPO members at each cost limit alpha (distinct, finite and >= 0), e.g. 0.1,0.2,0.4"""
+    fixed_lambda: Annotated[Optional[tuple], value(float_list("lambda", parse_float_list), "X,Y,...")] = None
+    """reward-shaping baselines with lambda held fixed (distinct, finite and >= 0), e.g. 0,0.1,1"""
+
+
+def _train_flags() -> type:
+    """The dataclass of every flag: run options and config fields, in their help groups."""
+    hints = typing.get_type_hints(RCPOConfig)
+    grouped = [name for _, names in FIELD_GROUPS for name in names]
+    if sorted(grouped) != sorted(hints):
+        raise AssertionError(f"FIELD_GROUPS must name every RCPOConfig field once: {sorted(set(hints) ^ set(grouped))}")
+    groups = [("preset", PresetFlags)]
+    for i, (title, names) in enumerate(FIELD_GROUPS):
+        base = (ProcessFlags,) if i == len(FIELD_GROUPS) - 1 else ()
+        group = dataclasses.make_dataclass(
+            f"Group{i}", [_config_flag(n, hints[n]) for n in names], bases=base, frozen=True
+        )
+        groups.append((title, group))
+    groups += [
+        ("run folder and logging (docs/results-tools.md)", RunFlags),
+        ("checkpoints (docs/runs.md)", CheckpointFlags),
+    ]
+    groups.append(("sweeps: vmap whole runs in one jit (docs/results-tools.md)", SweepFlags))
+    fields = [
+        (f"group{i}", Annotated[group, tyro.conf.arg(name=title, help="")], dataclasses.field(default=group()))
+        for i, (title, group) in enumerate(groups)
+    ]
+    return dataclasses.make_dataclass("TrainFlags", fields, frozen=True)
 
 
 def preset_rule() -> str:
     """How the command picks its preset, as its help states it."""
-    sizes = ", ".join(flag(f) for f in SIZE_FIELDS)
     return (
-        f"Without --preset, --env ENV --cost COST starts from configs/ENV_COST.json "
-        f"(ENV_COST_cpu.json when no GPU is present and it exists), and flags override its "
-        f"values. An env/cost with no preset is refused unless every size is given ({sizes}) "
-        f"or --defaults takes RCPOConfig's defaults, sized for Ant on a GPU. The defaults "
-        f"shown with each flag are RCPOConfig's. Presets: {', '.join(list_presets())}."
+        f"Without --preset, --env ENV --cost COST starts from configs/ENV_COST.json (ENV_COST_cpu.json when "
+        f"no GPU is present and it exists), and flags override its values. An env/cost with no preset is "
+        f"refused unless every size is given ({', '.join(flag(f) for f in SIZE_FIELDS)}) or --defaults takes "
+        f"RCPOConfig's defaults, sized for Ant on a GPU. The defaults shown with each flag are RCPOConfig's. "
+        f"Presets: {', '.join(list_presets())}."
     )
 
 
 def _epilog() -> str:
     """Presets, value formats and examples, after the flags in ``--help``."""
-
-    def paragraph(title: str, text: str) -> str:
-        return f"{title}:\n" + textwrap.fill(
-            text, 98, initial_indent="  ", subsequent_indent="  ", break_on_hyphens=False
-        )
-
     values = (
-        'RATE is a number or a schedule as JSON, \'{"kind": "inverse_power", "init": 3e-4, '
-        '"tau": 100, "power": 0.6}\': init / (1 + k / tau)^power at iteration k. W,W,... are '
-        'layer widths. "none" clears an optional value. Every flag also takes underscores '
-        "for its dashes: --num_timesteps is --num-timesteps, --no_plots is --no-plots."
+        'RATE is a number or a schedule as JSON, \'{"kind": "inverse_power", "init": 3e-4, "tau": 100, '
+        '"power": 0.6}\': init / (1 + k / tau)^power at iteration k. W,W,... are layer widths. "none" '
+        "clears an optional value. Every flag also takes underscores for its dashes: --num_timesteps is "
+        "--num-timesteps, --no_plots is --no-plots."
     )
-    return "\n\n".join([paragraph("presets", preset_rule()), paragraph("values", values), EXAMPLES])
+    fill = lambda text: textwrap.fill(text, 98, initial_indent="  ", subsequent_indent="  ", break_on_hyphens=False)  # noqa: E731
+    return f"presets:\n{fill(preset_rule())}\n\nvalues:\n{fill(values)}\n\n{EXAMPLES}"
 
 
-class PresetNotFound(ValueError):
-    """No preset for the env/cost and not every size given; the message lists the presets."""
+class TrainCommand(Command):
+    """``rcpo-train``'s flags; ``parse_args`` returns one flat namespace of every flag."""
+
+    def parse_args(self, argv: Optional[List[str]] = None) -> types.SimpleNamespace:
+        """``argv`` parsed: a config field or a ``RUN_OPTIONS`` name not given is ``None``."""
+        argv = list(sys.argv[1:] if argv is None else argv)
+        parsed = super().parse_args(argv)
+        values = {}
+        for group in dataclasses.fields(parsed):
+            flags = getattr(parsed, group.name)
+            values.update({f.name: getattr(flags, f.name) for f in dataclasses.fields(flags)})
+        named = given(argv, values)
+        for name in [f.name for f in dataclasses.fields(RCPOConfig)] + list(RUN_OPTIONS):
+            values[name] = values[name] if name in named else None
+        values["track"] = None if values["track"] is None else list(values["track"])
+        return types.SimpleNamespace(**values)
 
 
-def build_parser(prog: str = PROG) -> argparse.ArgumentParser:
+def build_parser(prog: str = PROG) -> TrainCommand:
     """The flags of ``rcpo-train``: run options in their groups, and one ``--field-name`` per
     ``RCPOConfig`` field in ``FIELD_GROUPS``."""
-    parser = ArgumentParser(
-        prog=prog,
-        description="Train RCPO (Reward Constrained Policy Optimization; Tessler, Mankowitz & Mannor "
-        "2019)\non a constrained env. Config flags override the preset's values (see "
-        '"presets" below);\nrun options set where and how it runs.',
-        epilog=_epilog(),
+    description = (
+        "Train RCPO (Reward Constrained Policy Optimization; Tessler, Mankowitz & Mannor 2019) on a "
+        'constrained env. Config flags override the preset\'s values (see "presets" below); run '
+        "options set where and how it runs."
     )
-    preset = parser.add_argument_group("preset")
-    preset.add_argument(
-        "--preset",
-        metavar="NAME_OR_PATH",
-        help="a preset name (configs/NAME.json) or a JSON file of config fields; "
-        "default: ENV_COST of --env and --cost, ENV_COST_cpu when no GPU is present",
-    )
-    preset.add_argument(
-        "--defaults",
-        action="store_true",
-        help="start from RCPOConfig's defaults (sized for Ant on a GPU: "
-        f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps) instead "
-        "of a preset, e.g. for an env/cost that has none",
-    )
-    groups = {title: parser.add_argument_group(title) for title, _ in FIELD_GROUPS}
-    add_config_flags(groups)
-    _add_distributed_flags(groups[FIELD_GROUPS[-1][0]])
-    _add_run_flags(parser)
-    _add_checkpoint_flags(parser)
-    _add_sweep_flags(parser)
-    return parser
-
-
-def _add_run_flags(parser: argparse.ArgumentParser) -> None:
-    """--run-dir, logging and the results hooks (docs/results-tools.md)."""
-    group = parser.add_argument_group("run folder and logging (docs/results-tools.md)")
-    group.add_argument("--run-dir", metavar="DIR", help="output folder (default: runs/ENV_COST_TIMESTAMP)")
-    group.add_argument(
-        "--log-every",
-        type=positive_int,
-        metavar="N",
-        help=f"most iterations between progress lines, fewer where an evaluation ends a chunk (default: "
-        f"{RUN_OPTIONS['log_every']}; --resume keeps the run's)",
-    )
-    group.add_argument(
-        "--quiet",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="print only the final summary (default: off)",
-    )
-    group.add_argument(
-        "--progress",
-        choices=PROGRESS_MODES,
-        default="auto",
-        help="auto: a progress bar with ETA on a terminal, plain lines otherwise "
-        "(CI, nohup); --quiet means none (default: auto)",
-    )
-    group.add_argument(
-        "--tensorboard",
-        action=argparse.BooleanOptionalAction,
-        help="write TensorBoard event files to RUN_DIR/tensorboard (default: on; --resume keeps the run's)",
-    )
-    group.add_argument(
-        "--plots",
-        action=argparse.BooleanOptionalAction,
-        help="write PNG plots to RUN_DIR/plots at the end (default: on; --resume keeps the run's)",
-    )
-    group.add_argument(
-        "--track",
-        action="append",
-        choices=TRACKERS,
-        help="also log metrics, config and plots to Weights & Biases or MLflow (repeatable; extras "
-        "[wandb], [mlflow]; their own environment variables say where; --resume keeps the run's)",
-    )
-    group.add_argument(
-        "--video",
-        action=argparse.BooleanOptionalAction,
-        help="at the end, write RUN_DIR/render/rollout.mp4: one episode of the final deterministic "
-        "policy, as rcpo-render writes it. MJX envs only; needs the [render] extra and OpenGL "
-        "(MUJOCO_GL=egl is set where libEGL is found) (default: off; --resume keeps the run's)",
-    )
-
-
-def _add_checkpoint_flags(parser: argparse.ArgumentParser) -> None:
-    """--resume, --checkpoint-every, --keep-checkpoints (docs/runs.md)."""
-    group = parser.add_argument_group("checkpoints (docs/runs.md)")
-    group.add_argument(
-        "--resume",
-        metavar="RUN_DIR",
-        help="continue RUN_DIR from its latest checkpoint, appending to its "
-        "metrics.jsonl; config flags may only extend --num-timesteps",
-    )
-    group.add_argument(
-        "--checkpoint-every",
-        type=int_at_least(0),
-        metavar="N",
-        help="save the full training state every N updates, at the first log "
-        "chunk end at or after each multiple of N (0: only at the end; default: "
-        f"{RUN_OPTIONS['checkpoint_every']}; --resume keeps the run's)",
-    )
-    group.add_argument(
-        "--keep-checkpoints",
-        type=positive_int,
-        metavar="K",
-        help=f"keep the last K checkpoints (default: {RUN_OPTIONS['keep_checkpoints']}; --resume keeps the run's)",
-    )
-
-
-def _add_distributed_flags(group) -> None:
-    """--distributed, its coordinator settings and --cpu-threads into the argument group
-    ``group`` (docs/performance.md), beside the config field --num-devices."""
-    group.add_argument(
-        "--distributed",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="multi-process (multi-host) run: call jax.distributed.initialize "
-        "first and train over every process's devices (--num-devices defaults "
-        "to 0, all of them); only process 0 prints and writes logs (default: off)",
-    )
-    group.add_argument(
-        "--coordinator-address",
-        metavar="HOST:PORT",
-        help="process 0's address (default: detected from SLURM, Open MPI, ...)",
-    )
-    group.add_argument(
-        "--num-processes", type=positive_int, metavar="N", help="processes in the run (default: detected)"
-    )
-    group.add_argument(
-        "--process-id", type=int_at_least(0), metavar="I", help="this process's index, 0 to N-1 (default: detected)"
-    )
-    group.add_argument(
-        "--cpu-threads",
-        type=positive_int,
-        metavar="N",
-        help="run on the first N CPUs only, which sizes XLA's CPU thread pool "
-        "(Linux). 1 avoids jaxlib's CPU LAPACK deadlock that MJX can hit with "
-        "many envs per call (rcpo_jax/host/cpu.py; the run warns when at risk)",
-    )
-
-
-def _start_processes(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
-    """``jax.distributed.initialize`` when ``--distributed``: before anything touches a device."""
-    given = [
-        flag
-        for flag, value in (
-            ("--coordinator-address", args.coordinator_address),
-            ("--num-processes", args.num_processes),
-            ("--process-id", args.process_id),
-        )
-        if value is not None
-    ]
-    if not args.distributed:
-        if given:
-            parser.error(f"{', '.join(given)}: only with --distributed")
-        return
-    parallel.initialize_distributed(args.coordinator_address, args.num_processes, args.process_id)
-
-
-def _limit_cpu_threads(args: argparse.Namespace, parser: argparse.ArgumentParser) -> None:
-    """``--cpu-threads``: before anything starts a JAX backend (its pool size is fixed then)."""
-    if args.cpu_threads is None:
-        return
-    try:
-        limit_cpu_threads(args.cpu_threads)
-    except (ValueError, RuntimeError) as error:
-        parser.error(str(error))
-
-
-def _with_devices(cfg: RCPOConfig, args: argparse.Namespace, parser: argparse.ArgumentParser) -> RCPOConfig:
-    """``cfg`` with ``num_devices`` resolved to a device count (``--distributed`` defaults it to
-    0, all devices), checked against the devices present before anything compiles."""
-    if args.distributed and args.num_devices is None:
-        cfg = cfg.replace(num_devices=0)
-    if cfg.num_devices == 1:
-        return cfg
-    try:  # replace() validates the split of num_envs and the minibatches over the devices
-        return cfg.replace(num_devices=parallel.resolve_num_devices(cfg.num_devices))
-    except ValueError as error:
-        parser.error(str(error))
-
-
-def _say(*args, **kwargs) -> None:
-    """``print`` on process 0 only (every process runs the CLI in a multi-process run)."""
-    if parallel.is_main_process():
-        print(*args, **kwargs)
-
-
-def _add_sweep_flags(parser: argparse.ArgumentParser) -> None:
-    """--seeds, --cost-limits, --fixed-lambda (docs/results-tools.md)."""
-    sweep = parser.add_argument_group("sweeps: vmap whole runs in one jit (docs/results-tools.md)")
-    sweep.add_argument(
-        "--seeds",
-        type=int_in_range(1, MAX_MEMBERS, f"an integer in [1, {MAX_MEMBERS}]"),
-        metavar="N",
-        help=f"train N seeds (--seed, --seed + 1, ...) at once, at most {MAX_MEMBERS}",
-    )
-    sweep.add_argument(
-        "--cost-limits",
-        type=_float_list("alpha"),
-        metavar="A,B,...",
-        help="RCPO members at each cost limit alpha, e.g. 0.1,0.2,0.4",
-    )
-    sweep.add_argument(
-        "--fixed-lambda",
-        type=_float_list("lambda"),
-        metavar="X,Y,...",
-        help="reward-shaping baselines with lambda held fixed, e.g. 0,0.1,1",
-    )
-
-
-def _float_list(what: str):
-    """Comma-separated floats, each finite and >= 0 (checked while parsing: before any compile)."""
-
-    def parse(text: str):
-        try:
-            values = parse_float_list(text, what)
-        except ValueError as error:
-            raise argparse.ArgumentTypeError(str(error)) from None
-        for value in values:
-            if not (math.isfinite(value) and value >= 0):
-                raise argparse.ArgumentTypeError(f"every {what} must be finite and >= 0, got {value:g}")
-        if len(set(values)) != len(values):
-            raise argparse.ArgumentTypeError(f"values must be distinct, got {text!r}")
-        return values
-
-    return parse
-
-
-def _sweep_requested(args: argparse.Namespace) -> bool:
-    return bool(args.seeds or args.cost_limits or args.fixed_lambda)
-
-
-def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.ArgumentParser):
-    """The validated ``SweepSpec`` of the sweep flags (usage error if it does not fit ``cfg``)."""
-    try:
-        spec = SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or ())
-        spec.validate(cfg)
-    except ValueError as error:
-        parser.error(str(error))
-    return spec
-
-
-def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = PROG) -> int:
-    """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit; exit
-    status 3 if every member went non-finite (the runner's failure policy)."""
-    try:
-        run_sweep(
-            cfg,
-            spec,
-            run_dir,
-            log_every=args.log_every,
-            progress="none" if args.quiet else args.progress,
-            tensorboard=args.tensorboard,
-            plots=args.plots,
-        )
-    except NonFiniteError as error:
-        return _report_nonfinite(error, run_dir, prog)
-    return 0
-
-
-def _has_gpu() -> bool:
-    return any(d.platform == "gpu" for d in jax.devices())
-
-
-def resolve_config(args: argparse.Namespace, has_gpu: Optional[bool] = None) -> tuple:
-    """The run's config: a preset's values overridden by the config flags given.
-
-    The preset is ``--preset``; else ``ENV_COST`` of ``--env`` and ``--cost`` (``ENV_COST_cpu``
-    where ``has_gpu`` is false, default: no GPU present, and that preset exists); else, with
-    every ``SIZE_FIELDS`` flag given or ``--defaults``, none (``RCPOConfig``'s defaults).
-    ``--defaults`` also takes the place of an existing ENV_COST preset.
-
-    Returns:
-      ``(cfg, preset name or None, note)``: the note says where the values came from when that
-      is not the preset asked for (printed before the run's header), else ``""``.
-
-    Raises:
-      PresetNotFound listing the presets and the ways on, for an env/cost with no preset;
-      ValueError for ``--defaults`` with ``--preset`` and for invalid values.
-    """
-    overrides = _explicit_fields(args)
-    if args.preset is not None:
-        if args.defaults:
-            raise ValueError("--defaults: not with --preset (it replaces the preset)")
-        return _with_overrides(load_preset(args.preset), overrides), args.preset, ""
-    env = overrides.get("env", RCPOConfig.env)
-    cost = overrides.get("cost", RCPOConfig.cost)
-    sizes = f"{RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps"
-    if args.defaults:
-        note = (
-            f"--defaults: RCPOConfig's defaults, sized for Ant on a GPU ({sizes}), for every field not given as a flag"
-        )
-        return _with_overrides({}, overrides), None, note
-    name, presets = f"{env}_{cost}", list_presets()
-    if name not in presets and isinstance(env, str) and env.startswith(PLAYGROUND_PREFIX):
-        name = f"playground_{cost}"  # one preset per cost for every Playground task
-    if name in presets:
-        if has_gpu is None:
-            has_gpu = _has_gpu()
-        if not has_gpu and f"{name}_cpu" in presets:
-            note = (
-                f"no GPU found: using the reduced CPU preset '{name}_cpu' (see configs/); "
-                f"pass --preset {name} for the full run"
-            )
-            return _with_overrides(load_preset(f"{name}_cpu"), overrides), f"{name}_cpu", note
-        return _with_overrides(load_preset(name), overrides), name, ""
-    missing = [flag(f) for f in SIZE_FIELDS if f not in overrides]
-    if missing:
-        raise PresetNotFound(
-            f"no preset for env {env!r} and cost {cost!r} (configs/{name}.json); the presets are "
-            f"{', '.join(presets)}. Pass --preset NAME, or size the run yourself with every one of "
-            f"{', '.join(flag(f) for f in SIZE_FIELDS)} (missing: {', '.join(missing)}), or pass "
-            f"--defaults for RCPOConfig's defaults, sized for Ant on a GPU ({sizes})"
-        )
-    note = f"no preset for {env}/{cost}: the sizes given, RCPOConfig's defaults for the other fields"
-    return _with_overrides({}, overrides), None, note
-
-
-def _with_overrides(values: Dict[str, Any], overrides: Dict[str, Any]) -> RCPOConfig:
-    """``RCPOConfig`` of a preset's ``values`` with the flags' ``overrides`` over them
-    (``env_kwargs`` merged over the preset's, not replacing them)."""
-    values = dict(values)
-    overrides = dict(overrides)
-    if "env_kwargs" in overrides:
-        overrides["env_kwargs"] = merge_env_kwargs(values.get("env_kwargs", ()), overrides["env_kwargs"])
-    values.update(overrides)
-    return RCPOConfig.from_dict(values)
-
-
-def run(
-    cfg: RCPOConfig,
-    run_dir: pathlib.Path,
-    log_every: int = RUN_OPTIONS["log_every"],
-    quiet: bool = False,
-    preset: Optional[str] = None,
-    state=None,
-    checkpoint_every: int = RUN_OPTIONS["checkpoint_every"],
-    keep_checkpoints: int = RUN_OPTIONS["keep_checkpoints"],
-    progress: str = "auto",
-    tensorboard: bool = True,
-    plots: bool = True,
-    env=None,
-    track: Sequence[str] = (),
-    video: bool = False,
-    prog: str = PROG,
-) -> Dict[str, Any]:
-    """Trains ``cfg``, writing ``config.json``, ``metrics.jsonl`` and ``summary.json`` to ``run_dir``.
-
-    ``state`` (a restored ``TrainState``) resumes a run: ``metrics.jsonl`` is appended to, not
-    cleared. Checkpoints go to ``run_dir/checkpoints`` (see ``rcpo_jax.host.checkpoints``). ``env``:
-    the unbatched env if built already (default: built from ``cfg``).
-
-    ``progress`` (``logs.PROGRESS_MODES``; ``quiet`` means ``"none"``), ``tensorboard`` and
-    ``plots`` choose the results hooks (``runner.default_hooks``): metrics.csv always. ``track``:
-    the ``trackers.TRACKERS`` to log to as well, after the checkpoints. ``video``: then
-    ``write_video`` (its messages start ``prog: --video:``).
-
-    Returns:
-      The summary dict (final metrics, wall time, throughput).
-    """
-    cfg = with_resolved_devices(cfg)
-    if parallel.is_main_process():
-        run_dir.mkdir(parents=True, exist_ok=True)
-        (run_dir / "config.json").write_text(cfg.to_json() + "\n")
-        if state is None:
-            (run_dir / "metrics.jsonl").write_text("")
-    hooks = [JsonlLogger()] + default_hooks("none" if quiet else progress, tensorboard, plots=plots)
-    options = {"tensorboard": tensorboard, "plots": plots, "track": list(track), "video": video}
-    hooks.append(CheckpointHook(checkpoint_every, keep_checkpoints, log_every, run_options=options))
-    hooks += [make_tracker(name) for name in dict.fromkeys(track)]
-    summary = run_training(cfg, run_dir, hooks, log_every=log_every, state=state, env=env)
-    summary["preset"] = preset
-    _say(done_line(summary, run_dir), flush=True)
-    if video and parallel.is_main_process():
-        write_video(run_dir, env, prefix=f"{prog}: --video")
-    return summary
-
-
-def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
-    """The line a finished run prints: its time, then the final evaluation's return and J_C vs
-    alpha (feasible or not), episode length and episode count, then the training figures."""
-    last = summary["final"]
-    timing = (
-        f"done: {int(last['env_steps'])} env steps in {summary['train_seconds']:.1f}s "
-        f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s, "
-        f"evaluations {summary['eval_seconds']:.1f}s)"
-    )
-    train = f"train reward {_fmt(last['episode_reward'])}, train J_C {_fmt(last['constraint_estimate'])}"
-    lam = f"lambda {_fmt(last['lagrange_multiplier'])}"
-    evaluation = summary.get("final_eval")
-    if evaluation is None:
-        return f"{timing}; final {train} vs alpha {last['cost_limit']:g}, {lam}; run folder {run_dir}"
-    verdict = {True: "feasible", False: "VIOLATED", None: "unknown"}[evaluation["feasible"]]
-    return (
-        f"{timing}; final eval of {evaluation['num_episodes']} episodes: return "
-        f"{_fmt(evaluation['return_mean']).strip()} +- {_fmt(evaluation['return_std']).strip()}, J_C "
-        f"{_fmt(evaluation['J_C']).strip()} vs alpha {evaluation['cost_limit']:g} ({verdict}), length "
-        f"{_fmt(evaluation['episode_length']).strip()}; {train}, {lam}; run folder {run_dir}"
-    )
-
-
-def write_video(
-    run_dir: pathlib.Path, env=None, prefix: str = f"{PROG}: --video", stream=None
-) -> Optional[pathlib.Path]:
-    """``--video``: one episode of the final checkpoint's deterministic policy (the one deployed),
-    rendered into ``RUN_DIR/render/rollout.mp4`` and ``rollout.html`` as ``rcpo-render RUN_DIR``
-    renders them (``render.render_policy``, seed 0). ``env``: the run's unbatched env, if built.
-
-    Returns:
-      The video's path (a ``.gif`` without imageio-ffmpeg), printed as ``video: PATH``; ``None``
-      where MuJoCo cannot render here, after one line on ``stream`` (default stderr) saying what
-      is missing. The run and its checkpoints stand either way.
-    """
-    cfg, policy = load_policy(run_dir, deterministic=True, env=env)
-    result = render.render_policy(
-        cfg,
-        policy,
-        run_dir / render.RENDER_DIR,
-        jax.random.PRNGKey(0),
-        env=env,
-        stream=sys.stderr if stream is None else stream,
-        prefix=prefix,
-    )
-    if result["mp4"] is not None:
-        print(f"video: {result['mp4']}", flush=True)
-    return result["mp4"]
-
-
-def _check_video(args: argparse.Namespace, cfg: RCPOConfig, env, parser: argparse.ArgumentParser):
-    """Refuses ``--video`` (exit 2, before anything compiles or is written) for an env with no
-    physics pipeline to draw. Returns ``env``, built from ``cfg`` if ``None`` and needed."""
-    if not args.video:
-        return env
-    env = _build_env(cfg, parser) if env is None else env
-    if not render.renderable(env):
-        _fail(
-            parser,
-            f"--video: env {cfg.env!r} has no physics pipeline to film; only the MJX envs "
-            f"({', '.join(LOCOMOTION)}) and other Brax PipelineEnvs can be rendered",
-        )
-    return env
-
-
-def _fmt(value) -> str:
-    return "   n/a" if value is None else f"{value:8.4g}"
+    return TrainCommand(_train_flags(), prog, description, _epilog())
 
 
 def main(argv: Optional[List[str]] = None, prog: str = PROG) -> int:
     """``rcpo-train``: parses ``argv`` (default ``sys.argv[1:]``), trains, returns the exit
-    status: 0; 1 when the file system stops the run (full, read-only, a size limit, no
-    permission); 2 for refused input, before anything is built; 3 for a run that went
-    non-finite; 130 / 143 / 129 when SIGINT / SIGTERM / SIGHUP stopped it. Each failure is one line on stderr.
-    ``prog`` names the command in its usage and error lines."""
+    status (``launch.train``). ``prog`` names the command in its usage and error lines."""
     parser = build_parser(prog)
-    args = parser.parse_args(argv)
-    if args.resume and _sweep_requested(args):
-        parser.error("--resume: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
-    if args.video and _sweep_requested(args):
-        parser.error("--video: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
-    if argv is None and args.video:
-        render.restart_with_egl()  # MuJoCo reads MUJOCO_GL when first imported
-    _limit_cpu_threads(args, parser)
-    _start_processes(args, parser)
-    with stop_on_signals():
-        with contextlib.ExitStack() as held:  # the run folder's lock, released however main ends
-            try:
-                return _train(args, parser, held)
-            except RunInterrupted as stop:
-                return _report_stop(stop, args, prog)
-            except KeyboardInterrupt:  # before the handler was in place, or after it
-                return _report_stop(RunInterrupted(signal.SIGINT), args, prog)
-            except Exception as error:
-                line = file_system_error(error)
-                if line is None and isinstance(error, checkpoints.CheckpointError):
-                    line = str(error)
-                if line is None:
-                    raise
-                return _report_failure(line, _run_dir_of(args), prog, status=1)
-
-
-def _run_dir_of(args: argparse.Namespace) -> Optional[pathlib.Path]:
-    folder = args.resume or args.run_dir
-    return None if folder is None else pathlib.Path(folder)
-
-
-def _report_stop(stop: RunInterrupted, args: argparse.Namespace, prog: str) -> int:
-    """One line on stderr for a run a signal stopped: where it stopped and how to go on."""
-    run_dir = _run_dir_of(args)
-    steps = list_checkpoints(run_dir) if run_dir is not None else []
-    where = "" if stop.iteration is None else f" after iteration {stop.iteration}"
-    if steps:
-        go_on = f"checkpoint {checkpoint_dir(run_dir) / str(steps[-1])}; continue with: {prog} --resume {run_dir}"
-    else:
-        go_on = "no checkpoint saved, nothing to resume"
-    _say(f"{prog}: {stop}{where}; {go_on}", file=sys.stderr, flush=True)
-    return stop.exit_status
-
-
-def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: contextlib.ExitStack) -> int:
-    state = env = None  # a resumed run builds its env from the saved config
-    if args.resume:
-        resumed = _resume(args, parser, held)  # run options: the run's, unless given
-        if resumed is None:
-            return 0
-        cfg, preset, run_dir, state = resumed
-        _check_trackers(args.track, parser)
-    else:
-        _resolve_run_options(args, {})
-        _check_trackers(args.track, parser)
-        try:
-            cfg, preset, note = resolve_config(args)
-        except (PresetNotFound, ModelsNotDownloaded) as error:
-            _fail(parser, str(error))
-        except (ValueError, TypeError) as error:
-            parser.error(str(error))
-        cfg = _with_devices(cfg, args, parser)
-        if note:
-            _say(note, flush=True)
-        stamp = datetime.datetime.now().strftime("%Y%m%d-%H%M%S")
-        # "playground:TASK" -> "playground-TASK": no ':' in a folder name (Windows refuses it)
-        run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env.replace(':', '-')}_{cfg.cost}_{stamp}")
-        _check_folder_path(run_dir, "--run-dir", parser)
-        env = _check_video(args, cfg, _build_env(cfg, parser), parser)
-        spec = _sweep_spec(args, cfg, parser) if _sweep_requested(args) else None
-        if spec is not None and args.track:
-            parser.error("--track: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
-        _claim_run_dir(run_dir, parser, held, fresh=True)
-        if spec is not None:
-            return _sweep(args, cfg, spec, run_dir, parser.prog)
-    try:
-        run(
-            cfg,
-            run_dir,
-            log_every=args.log_every,
-            quiet=args.quiet,
-            preset=preset,
-            state=state,
-            checkpoint_every=args.checkpoint_every,
-            keep_checkpoints=args.keep_checkpoints,
-            progress=args.progress,
-            tensorboard=args.tensorboard,
-            plots=args.plots,
-            env=env,
-            track=args.track,
-            video=args.video,
-            prog=parser.prog,
-        )
-    except NonFiniteError as error:
-        return _report_nonfinite(error, run_dir, parser.prog)
-    return 0
-
-
-def _check_trackers(track: Sequence[str], parser: argparse.ArgumentParser) -> None:
-    """Exit status 2 with one line naming the extra when a ``--track`` package is missing
-    (before anything is built or compiled)."""
-    for name in dict.fromkeys(track):
-        try:
-            make_tracker(name)
-        except TrackerUnavailable as error:
-            _fail(parser, str(error))
-
-
-def _resolve_run_options(args: argparse.Namespace, saved: Dict[str, Any]) -> None:
-    """Sets each run option not given as a flag to its ``saved`` value, else its default."""
-    for name, default in RUN_OPTIONS.items():
-        if getattr(args, name) is None:
-            setattr(args, name, saved.get(name, default))
-
-
-def _check_folder_path(path: pathlib.Path, flag: str, parser: argparse.ArgumentParser) -> None:
-    """Refuses ``path`` if it, or the nearest of its parents that exists, is not a folder, or
-    is a symbolic link to nothing."""
-    for existing in (path, *path.parents):
-        if existing.is_symlink() and not existing.exists():
-            parser.error(f"{flag}: {existing} is a symbolic link to {os.readlink(existing)}, which does not exist")
-        if existing.exists():
-            if not existing.is_dir():
-                parser.error(f"{flag}: {existing} is a file, not a folder")
-            return
-
-
-def _build_env(cfg: RCPOConfig, parser: argparse.ArgumentParser):
-    """The run's unbatched env, built before the run folder is made: constructor arguments
-    (``--env-kwargs``, merged over the preset's) that the env refuses are a one-line error."""
-    try:
-        return build_env(cfg)
-    except Exception as error:  # the env's own checks raise what they like
-        if not cfg.env_kwargs:
-            raise
-        detail = "".join(str(error).strip().splitlines()[:1])
-        parser.error(f"env_kwargs: env {cfg.env!r} refused {dict(cfg.env_kwargs)}: {type(error).__name__}: {detail}")
-
-
-# ----- checkpoints and --resume (docs/runs.md) -----
-
-
-def _explicit_fields(args: argparse.Namespace) -> Dict[str, Any]:
-    """The config fields given as flags."""
-    return {f.name: getattr(args, f.name) for f in dataclasses.fields(RCPOConfig) if getattr(args, f.name) is not None}
-
-
-def _fail(parser: argparse.ArgumentParser, message: str):
-    """Exit status 2 with one line on stderr (no usage dump: the flags parsed fine)."""
-    parser.exit(2, f"{parser.prog}: error: {message}\n")
-
-
-def _claim_run_dir(
-    run_dir: pathlib.Path, parser: argparse.ArgumentParser, held: contextlib.ExitStack, fresh: bool
-) -> None:
-    """Takes the run folder's lock (process 0; kept in ``held``) so no other run writes there,
-    and, for a new run (``fresh``), refuses a folder that holds checkpoints already. Exit status 2
-    if another live process holds it; a refused new run writes nothing."""
-    try:
-        if fresh:
-            run_folder.check_run_dir_free(run_dir)  # "in use" first: it is the reason
-            run_folder.check_fresh_run_dir(run_dir)
-        if parallel.is_main_process():
-            held.enter_context(run_folder.RunDirLock(run_dir))
-        if fresh:  # again under the lock: a run that ended meanwhile may have saved some
-            run_folder.check_fresh_run_dir(run_dir)
-    except checkpoints.CheckpointError as error:
-        _fail(parser, str(error))
-
-
-def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: contextlib.ExitStack):
-    """Restores ``--resume RUN_DIR`` -> ``(cfg, None, run_dir, state)``, or ``None`` if the run is
-    complete already. Refused (exit 2, nothing written) if another process holds the folder, the
-    checkpoint cannot be read or the flags change the math; otherwise the folder is locked (in
-    ``held``) and the metrics rows after the checkpoint are dropped."""
-    run_dir = pathlib.Path(args.resume)
-    _check_folder_path(run_dir, "--resume", parser)
-    try:
-        run_folder.check_run_dir_free(run_dir)
-    except checkpoints.CheckpointError as error:
-        _fail(parser, str(error))
-    if args.preset is not None or args.defaults:
-        flag = "--preset" if args.preset is not None else "--defaults"
-        _fail(
-            parser,
-            f"{flag} cannot be combined with --resume: the run continues with the config saved in its checkpoint",
-        )
-    if args.run_dir is not None and pathlib.Path(args.run_dir).resolve() != run_dir.resolve():
-        _fail(
-            parser,
-            f"--run-dir {args.run_dir} differs from --resume {args.resume}: a resumed run writes to its own folder",
-        )
-    try:
-        saved, state = checkpoints.restore_latest(run_dir)
-    except checkpoints.CheckpointError as error:
-        _fail(parser, str(error))
-    iteration = int(parallel.host_value(state.iteration))
-    latest = checkpoints.checkpoint_dir(run_dir) / str(iteration)
-    try:
-        _resolve_run_options(args, checkpoints.read_meta(latest).get("run_options", {}))
-        checkpoints.check_same_run(run_dir, saved)
-    except checkpoints.CheckpointError as error:
-        _fail(parser, str(error))
-    overrides = _explicit_fields(args)
-    try:
-        if overrides.get("num_devices") == 0:  # "all devices": compare the count it means here
-            overrides["num_devices"] = parallel.resolve_num_devices(0)
-        cfg = checkpoints.resume_config(saved, overrides, iteration)
-    except (ValueError, TypeError) as error:
-        _fail(parser, str(error))
-    _check_video(args, cfg, None, parser)
-    if iteration >= cfg.num_iterations:
-        _say(
-            f"{run_dir}: complete at iteration {iteration} of {cfg.num_iterations}; nothing to "
-            "do (pass a larger --num-timesteps to train on)",
-            flush=True,
-        )
-        return None
-    _claim_run_dir(run_dir, parser, held, fresh=False)
-    if checkpoints.list_checkpoints(run_dir)[-1:] != [iteration]:  # another run saved meanwhile
-        _fail(
-            parser,
-            f"{run_dir}: its checkpoints changed while this resume was reading them "
-            "(another run wrote there); run --resume again",
-        )
-    kept, notes = 0, []
-    if parallel.is_main_process():
-        try:
-            kept, notes = run_folder.resume_logs(run_dir, iteration)
-        except checkpoints.CheckpointError as error:
-            _fail(parser, str(error))
-    _say(
-        f"resuming {run_dir} from {checkpoints.checkpoint_dir(run_dir) / str(iteration)}: "
-        f"iteration {iteration} of {cfg.num_iterations}, {kept} metric rows kept"
-        + "".join(f"; {note}" for note in notes),
-        flush=True,
-    )
-    return cfg, None, run_dir, state
-
-
-def _report_nonfinite(error: Exception, run_dir: pathlib.Path, prog: str = PROG) -> int:
-    """One clear message on stderr (no traceback) and exit status 3."""
-    steps = list_checkpoints(run_dir)
-    where = (
-        f"last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}"
-        if steps
-        else "no checkpoint was saved before the failure"
-    )
-    _say(f"{prog}: error: {error}\n{where}", file=sys.stderr, flush=True)
-    return 3
-
-
-def _report_failure(line: str, run_dir: Optional[pathlib.Path], prog: str, status: int) -> int:
-    """``prog: error: LINE; last good checkpoint ...`` on stderr; returns ``status``."""
-    steps = list_checkpoints(run_dir) if run_dir is not None else []
-    where = f"; last good checkpoint: {checkpoint_dir(run_dir) / str(steps[-1])}" if steps else ""
-    _say(f"{prog}: error: {line}{where}", file=sys.stderr, flush=True)
-    return status
+    return launch.train(parser.parse_args(argv), parser, from_shell=argv is None)
 
 
 if __name__ == "__main__":

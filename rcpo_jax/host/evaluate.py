@@ -2,14 +2,14 @@
 constraint J_C vs alpha, the violation rate), through ``rcpo_jax.core.evaluate.evaluate_policy``
 (which needs only a policy, e.g. ``rcpo_jax.make_policy(cfg, state)``):
 
-    rcpo-eval RUN_DIR --episodes 100      (or: python evaluate.py RUN_DIR)
+    rcpo-eval RUN_DIR --episodes 100      (or: python -m rcpo_jax.host.evaluate RUN_DIR)
 
 prints the numbers and writes ``RUN_DIR/eval.json``.
 """
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import errno
 import json
 import os
@@ -18,10 +18,12 @@ import sys
 from typing import Any, Dict, List, Optional
 
 import jax
+import tyro
+from typing_extensions import Annotated
 
 from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES, evaluate_policy
 from rcpo_jax.host.checkpoints import load_policy
-from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, int_in_range
+from rcpo_jax.host.flags import Command, finite_at_least_zero, integer, value
 from rcpo_jax.host.hooks import run_command
 
 
@@ -37,48 +39,34 @@ def format_report(result: Dict[str, Any]) -> str:
     )
 
 
-def build_parser(prog: str = "rcpo-eval") -> argparse.ArgumentParser:
-    """The flags of ``rcpo-eval`` (also ``python evaluate.py``)."""
-    parser = ArgumentParser(
-        prog=prog,
-        description="Evaluate a run's latest checkpoint on fresh episodes: reward, J_C vs alpha, "
-        "violation rate;\nwrites RUN_DIR/eval.json.",
-        epilog="examples:\n  rcpo-eval runs/bandit --episodes 100\n"
+@dataclasses.dataclass(frozen=True)
+class EvalFlags:
+    run_dir: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
+    """a run folder written by rcpo-train (its checkpoints/)"""
+    episodes: Annotated[int, value(integer(1, MAX_EPISODES), "N")] = 100
+    """episodes, vmapped: an integer in [1, MAX_EPISODES]"""
+    seed: Annotated[int, value(integer(0), "N")] = 0
+    """PRNG seed of the resets, an integer >= 0"""
+    stochastic: bool = False
+    """sample actions instead of taking the policy's mode"""
+    cost_limit: Annotated[Optional[float], value(finite_at_least_zero, "ALPHA")] = None
+    """alpha to judge against, finite and >= 0 (default: the run's)"""
+    episode_length: Annotated[Optional[int], value(integer(1, MAX_EPISODE_LENGTH), "N")] = None
+    """steps per episode, an integer in [1, 2**31 - 1] (default: the run's)"""
+    out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "FILE")] = None
+    """JSON output (default: RUN_DIR/eval.json)"""
+
+
+def build_parser(prog: str = "rcpo-eval") -> Command:
+    """The flags of ``rcpo-eval`` (also ``python -m rcpo_jax.host.evaluate``)."""
+    return Command(
+        EvalFlags,
+        prog,
+        "Evaluate a run's latest checkpoint on fresh episodes: reward, J_C vs alpha, violation rate; "
+        "writes RUN_DIR/eval.json.",
+        "examples:\n  rcpo-eval runs/bandit --episodes 100\n"
         "  rcpo-eval runs/ant --stochastic --cost-limit 0.1 --out ant_eval.json",
     )
-    parser.add_argument(
-        "run_dir", metavar="RUN_DIR", type=pathlib.Path, help="a run folder written by rcpo-train (its checkpoints/)"
-    )
-    parser.add_argument(
-        "--episodes",
-        type=int_in_range(1, MAX_EPISODES, f"an integer in [1, {MAX_EPISODES}]"),
-        default=100,
-        metavar="N",
-        help=f"episodes, vmapped: at most {MAX_EPISODES} (default: 100)",
-    )
-    parser.add_argument(
-        "--seed", type=int_at_least(0), default=0, metavar="N", help="PRNG seed of the resets (default: 0)"
-    )
-    parser.add_argument(
-        "--stochastic",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="sample actions instead of taking the policy's mode (default: off)",
-    )
-    parser.add_argument(
-        "--cost-limit",
-        type=finite_at_least_zero("alpha"),
-        metavar="ALPHA",
-        help="alpha to judge against (default: the run's)",
-    )
-    parser.add_argument(
-        "--episode-length",
-        type=int_in_range(1, MAX_EPISODE_LENGTH, f"an integer in [1, 2**31 - 1 = {MAX_EPISODE_LENGTH}]"),
-        metavar="N",
-        help="steps per episode (default: the run's)",
-    )
-    parser.add_argument("--out", type=pathlib.Path, metavar="FILE", help="JSON output (default: RUN_DIR/eval.json)")
-    return parser
 
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
@@ -93,7 +81,7 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
     return run_command(prog, lambda: _evaluate(args, out, prog), interrupted="nothing written")
 
 
-def _evaluate(args: argparse.Namespace, out: pathlib.Path, prog: str) -> int:
+def _evaluate(args: EvalFlags, out: pathlib.Path, prog: str) -> int:
     writable = out if out.exists() else out.parent
     if not os.access(writable, os.W_OK):  # said before the evaluation, not after it
         raise PermissionError(errno.EACCES, "not writable (a read-only folder or no permission)", str(writable))

@@ -1,58 +1,114 @@
-"""Argument parsing shared by the commands (rcpo-train, rcpo-eval, rcpo-plot, rcpo-render): a
-parser that takes ``--num_timesteps`` for ``--num-timesteps``, a help layout that keeps example
-epilogs as written, and value parsers whose errors say what was expected."""
+"""Command lines parsed by tyro, shared by rcpo-train, rcpo-eval, rcpo-plot and rcpo-render: a
+command is a frozen dataclass of flags (``Command``), a flag's value is read by a parser whose
+error says what was expected (``value``), and every refusal is one line on stderr, ``PROG: error:
+...``, exit status 2: a log of a refused run says why in the line it ends with."""
 
 from __future__ import annotations
 
-import argparse
+import contextlib
+import dataclasses
 import math
 import sys
-import textwrap
-from typing import Callable, List, Optional, Sequence
+from typing import Any, Callable, Collection, Generic, List, NoReturn, Optional, Sequence, Set, Type, TypeVar
+
+import tyro
+from tyro.constructors import PrimitiveConstructorSpec
+
+T = TypeVar("T")
 
 
-def dashed(token: str) -> str:
-    """``--num_timesteps=5`` -> ``--num-timesteps=5``: underscores of a long flag's name become
-    dashes (its value, after ``=``, is kept as given); any other token is returned unchanged."""
-    if not token.startswith("--") or token == "--":
-        return token
-    name, sep, value = token.partition("=")
-    return name.replace("_", "-") + sep + value
+def flag(name: str) -> str:
+    """The flag of field ``name``: ``--num-envs`` for ``num_envs``."""
+    return "--" + name.replace("_", "-")
 
 
-class HelpFormatter(argparse.RawDescriptionHelpFormatter):
-    """Wide enough for the flag names, and the description and epilog kept as written (the
-    epilog holds example commands, one a line)."""
-
-    def __init__(self, prog: str):
-        super().__init__(prog, max_help_position=34, width=100)
-
-    def _split_lines(self, text: str, width: int) -> List[str]:
-        # never break inside a flag or a hyphenated word (--num-timesteps, Monte-Carlo)
-        return textwrap.wrap(" ".join(text.split()), width, break_on_hyphens=False)
-
-
-class ArgumentParser(argparse.ArgumentParser):
-    """``argparse.ArgumentParser`` that accepts every long flag with underscores for its dashes
-    (``--num_timesteps``, ``--no_plots``), does not guess abbreviated flags, and lays help out
-    with ``HelpFormatter``. Only option names are rewritten (``dashed``), never values, and
-    nothing after a bare ``--``."""
-
-    def __init__(self, *args, **kwargs):
-        kwargs.setdefault("allow_abbrev", False)
-        kwargs.setdefault("formatter_class", HelpFormatter)
-        super().__init__(*args, **kwargs)
-
-    def parse_known_args(self, args: Optional[Sequence[str]] = None, namespace=None):
-        tokens: List[str] = list(sys.argv[1:] if args is None else args)
-        end = tokens.index("--") if "--" in tokens else len(tokens)
-        tokens = [dashed(t) for t in tokens[:end]] + tokens[end:]
-        return super().parse_known_args(tokens, namespace)
+def given(argv: Sequence[str], names: Collection[str]) -> Set[str]:
+    """The fields of ``names`` that ``argv`` gives as flags (``--num_envs=8``, ``--no-plots``
+    too): the others keep the preset's value, or on ``--resume`` the run's."""
+    found = set()
+    for token in argv:
+        if token == "--":
+            break
+        if token.startswith("--"):
+            name = token[2:].partition("=")[0].replace("-", "_")
+            found.add(name[3:] if name.startswith("no_") and name[3:] in names else name)
+    return found & set(names)
 
 
-def on_off(value: bool) -> str:
-    """How help texts show a boolean default: ``on`` / ``off``."""
-    return "on" if value else "off"
+class Refused(Exception):
+    """A command line refused, in one line (raised from tyro's parse-error hook)."""
+
+
+def _one_line(event) -> None:
+    """tyro's parse-error hook: the refusals a user can make, as one line each; any other
+    event falls through to tyro's own message."""
+    errors = tyro._errors
+    argument = getattr(event, "argument", None)
+    where = f"argument {argument.lowered.name_or_flags[0]}: " if argument is not None else ""
+    if isinstance(event, errors.UnrecognizedArgs):
+        raise Refused("unrecognized arguments: " + " ".join(event.tokens))
+    if isinstance(event, errors.InstantiationFailure):
+        raise Refused(where + event.message)
+    if isinstance(event, errors.InvalidChoice):
+        raise Refused(f"{where}must be one of {', '.join(event.choices)}, got {event.value!r}")
+    if isinstance(event, errors.BadValue):
+        raise Refused(f"{where}expected a value" if event.offending_value is None else f"{where}takes no value")
+    if isinstance(event, errors.MissingArgs):
+        names = [a.arg.lowered.metavar or a.arg.lowered.name_or_flags[0] for a in event.missing_arguments]
+        raise Refused("the following arguments are required: " + ", ".join(names))
+
+
+@dataclasses.dataclass(frozen=True)
+class Command(Generic[T]):
+    """A command line: ``parse_args`` reads ``flags`` (a frozen dataclass, each field a flag and
+    its docstring the help; a nested dataclass is a group of the help). ``epilog`` (example
+    commands) follows the help."""
+
+    flags: Type[T]
+    prog: str
+    description: str
+    epilog: str = ""
+
+    def parse_args(self, argv: Optional[Sequence[str]] = None) -> T:
+        """``argv`` (default ``sys.argv[1:]``) parsed; refused in one line, exit status 2."""
+        argv = list(sys.argv[1:] if argv is None else argv)
+        hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)  # tyro's hook is private
+        try:
+            with hook(_one_line) if hook is not None else contextlib.nullcontext():
+                return tyro.cli(
+                    self.flags,
+                    args=argv,
+                    prog=self.prog,
+                    description=self.description,
+                    config=(tyro.conf.OmitArgPrefixes,),
+                )
+        except Refused as refused:
+            self.error(str(refused))
+        except SystemExit as stop:
+            if stop.code == 0 and self.epilog:  # after --help
+                print(self.epilog)
+            raise
+
+    def error(self, message: str) -> NoReturn:
+        """``PROG: error: MESSAGE`` on stderr, exit status 2."""
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+    def exit(self, status: int = 0, message: Optional[str] = None) -> NoReturn:
+        if message:
+            sys.stderr.write(message)
+        sys.exit(status)
+
+
+def value(parse: Callable[[str], Any], metavar: str) -> PrimitiveConstructorSpec:
+    """A flag of one value, read by ``parse`` (for ``Annotated[type, value(...)]``): the
+    ``ValueError`` it raises is the refusal's text."""
+    return PrimitiveConstructorSpec(
+        nargs=1,
+        metavar=metavar,
+        instance_from_str=lambda args: parse(args[0]),
+        is_instance=lambda _: True,
+        str_from_instance=lambda v: [str(v)],
+    )
 
 
 def parse_int(text: str) -> int:
@@ -63,41 +119,26 @@ def parse_int(text: str) -> int:
     except ValueError:
         pass
     try:
-        value = float(text)
+        number = float(text)
     except ValueError:
-        value = math.nan
-    if not (math.isfinite(value) and value == int(value)):
-        raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}")
-    return int(value)
+        number = math.nan
+    if not (math.isfinite(number) and number == int(number)):
+        raise ValueError(f"must be an integer, got {text!r}")
+    return int(number)
 
 
-def int_at_least(minimum: int, allowed: Optional[str] = None) -> Callable[[str], int]:
-    """``parse_int`` of a value ``>= minimum``; ``allowed`` words the range in the error."""
+def integer(low: int, high: Optional[int] = None, allowed: Optional[str] = None) -> Callable[[str], int]:
+    """``parse_int`` of a value in ``[low, high]``; ``allowed`` words the range in the error."""
+    allowed = allowed or (f"an integer in [{low}, {high}]" if high is not None else f"an integer >= {low}")
 
     def parse(text: str) -> int:
         try:
-            value = parse_int(text)
-        except argparse.ArgumentTypeError:
-            value = None
-        if value is None or value < minimum:
-            raise argparse.ArgumentTypeError(f"must be {allowed or f'an integer >= {minimum}'}, got {text!r}")
-        return value
-
-    return parse
-
-
-positive_int = int_at_least(1, "a positive integer")
-
-
-def int_in_range(minimum: int, maximum: int, allowed: str) -> Callable[[str], int]:
-    """``parse_int`` of a value in ``[minimum, maximum]``; ``allowed`` words the range in the error."""
-    at_least = int_at_least(minimum, allowed)
-
-    def parse(text: str) -> int:
-        value = at_least(text)
-        if value > maximum:
-            raise argparse.ArgumentTypeError(f"must be {allowed}, got {text!r}")
-        return value
+            number = parse_int(text)
+        except ValueError:
+            number = None
+        if number is None or number < low or (high is not None and number > high):
+            raise ValueError(f"must be {allowed}, got {text!r}")
+        return number
 
     return parse
 
@@ -107,16 +148,41 @@ def parse_float(text: str) -> float:
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+        raise ValueError(f"must be a number, got {text!r}") from None
 
 
-def finite_at_least_zero(what: str) -> Callable[[str], float]:
-    """A finite number ``>= 0``; ``what`` names it in the error (e.g. ``alpha``)."""
+def finite_at_least_zero(text: str) -> float:
+    """A finite number ``>= 0``."""
+    number = parse_float(text)
+    if not (math.isfinite(number) and number >= 0):
+        raise ValueError(f"must be finite and >= 0, got {text!r}")
+    return number
 
-    def parse(text: str) -> float:
-        value = parse_float(text)
-        if not (math.isfinite(value) and value >= 0):
-            raise argparse.ArgumentTypeError(f"must be finite and >= 0 ({what}), got {text!r}")
-        return value
+
+def optional(parse: Callable[[str], Any], what: str) -> Callable[[str], Any]:
+    """``none`` / ``null`` / empty -> ``None``, else ``parse(text)``; ``what`` words the error."""
+
+    def parse_optional(text: str):
+        if text.strip().lower() in ("none", "null", ""):
+            return None
+        try:
+            return parse(text)
+        except ValueError:
+            raise ValueError(f"must be {what} or none, got {text!r}") from None
+
+    return parse_optional
+
+
+def float_list(what: str, parse_list: Callable[[str, str], List[float]]) -> Callable[[str], tuple]:
+    """Comma-separated, distinct, finite floats ``>= 0`` (``parse_list(text, what)`` splits)."""
+
+    def parse(text: str) -> tuple:
+        values = parse_list(text, what)
+        for number in values:
+            if not (math.isfinite(number) and number >= 0):
+                raise ValueError(f"every {what} must be finite and >= 0, got {number:g}")
+        if len(set(values)) != len(values):
+            raise ValueError(f"values must be distinct, got {text!r}")
+        return tuple(values)
 
     return parse

@@ -10,7 +10,7 @@ Sweep (``plot_sweep``, a folder written by ``rcpo_jax.host.sweep``):
   ``pareto.png`` (final return vs final J_C, one point per member, the alphas as vertical lines,
   the non-dominated members joined) and ``eval.png`` (every member's evaluations).
 
-Command: ``python -m rcpo_jax.host.plots RUN_DIR [RUN_DIR ...]`` (or ``python plot.py ...``) detects
+Command: ``rcpo-plot RUN_DIR [RUN_DIR ...]`` (or ``python -m rcpo_jax.host.plots ...``) detects
 which kind each folder is.
 
 Figures are built with ``matplotlib.figure.Figure`` (never pyplot), so importing this module
@@ -19,16 +19,18 @@ changes no global matplotlib state and works in notebooks and headless CI alike.
 
 from __future__ import annotations
 
-import argparse
+import dataclasses
 import json
 import pathlib
 import sys
 from typing import Dict, List, Mapping, Optional, Sequence, TextIO, Tuple
 
 import numpy as np
+import tyro
+from typing_extensions import Annotated
 
 from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_RETURN
-from rcpo_jax.host.flags import ArgumentParser
+from rcpo_jax.host.flags import Command, value
 from rcpo_jax.host.hooks import Hook, run_command
 from rcpo_jax.host.results import MetricsUnreadable, NoMetricsYet, is_sweep, load_metrics, load_sweep
 
@@ -434,24 +436,23 @@ class PlotOnEnd(Hook):
         print(f"plots: {paths[0].parent}/ ({', '.join(p.name for p in paths)})", file=out, flush=True)
 
 
-def build_parser(prog: str = "rcpo-plot") -> argparse.ArgumentParser:
-    """The flags of ``rcpo-plot`` (also ``python plot.py``)."""
-    parser = ArgumentParser(
-        prog=prog,
-        description="Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).",
-        epilog="examples:\n  rcpo-plot runs/bandit\n  rcpo-plot runs/sweep_a runs/sweep_b\n"
+@dataclasses.dataclass(frozen=True)
+class PlotFlags:
+    run_dirs: Annotated[Tuple[pathlib.Path, ...], tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
+    """run or sweep folders written by rcpo-train"""
+    out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "DIR")] = None
+    """output folder (default: RUN_DIR/plots; only with a single RUN_DIR)"""
+
+
+def build_parser(prog: str = "rcpo-plot") -> Command:
+    """The flags of ``rcpo-plot`` (also ``python -m rcpo_jax.host.plots``)."""
+    return Command(
+        PlotFlags,
+        prog,
+        "Write PNG plots of RCPO run or sweep folders (into RUN_DIR/plots/).",
+        "examples:\n  rcpo-plot runs/bandit\n  rcpo-plot runs/sweep_a runs/sweep_b\n"
         "  rcpo-plot runs/bandit --out figures/bandit",
     )
-    parser.add_argument(
-        "run_dirs", nargs="+", metavar="RUN_DIR", type=pathlib.Path, help="run or sweep folders written by rcpo-train"
-    )
-    parser.add_argument(
-        "--out",
-        type=pathlib.Path,
-        metavar="DIR",
-        help="output folder (default: RUN_DIR/plots; only with a single RUN_DIR)",
-    )
-    return parser
 
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-plot") -> int:
@@ -460,12 +461,14 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-plot") -> int:
     SIGTERM / SIGHUP), each failure one line on stderr."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    if not args.run_dirs:
+        parser.error("the following arguments are required: RUN_DIR")
     if args.out and len(args.run_dirs) > 1:
         parser.error("--out: allowed with one RUN_DIR only")
     return run_command(parser.prog, lambda: _plot_each(args, parser))
 
 
-def _plot_each(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+def _plot_each(args: PlotFlags, parser: Command) -> int:
     for run_dir in args.run_dirs:
         try:
             paths = plot_any(run_dir, args.out)

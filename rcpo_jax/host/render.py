@@ -18,7 +18,6 @@ latest checkpoint into ``RUN_DIR/render/rollout.html`` and ``rollout.mp4``.
 
 from __future__ import annotations
 
-import argparse
 import ctypes.util
 import dataclasses
 import os
@@ -31,15 +30,17 @@ from typing import Any, Callable, Dict, List, Optional, TextIO, Union
 import jax
 import jax.numpy as jnp
 import numpy as np
+import tyro
 from brax.envs.wrappers import training as brax_training
 from brax.io import html
+from typing_extensions import Annotated
 
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.evaluate import accepts_key
 from rcpo_jax.core.rollout import COST_KEY
 from rcpo_jax.core.train import build_env
 from rcpo_jax.host.checkpoints import load_policy
-from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
+from rcpo_jax.host.flags import Command, integer, value
 
 RENDER_DIR = "render"
 
@@ -324,39 +325,38 @@ def restart_with_egl() -> None:
         os.execv(sys.executable, [sys.executable, *sys.orig_argv[1:]])
 
 
-def build_parser(prog: str = "rcpo-render") -> argparse.ArgumentParser:
-    """The flags of ``rcpo-render`` (also ``python render.py``)."""
-    parser = ArgumentParser(
-        prog=prog,
-        description="Render a rollout of a run's latest checkpoint as Brax's HTML viewer and an MP4.",
-        epilog="examples:\n  rcpo-render runs/ant\n  rcpo-render runs/ant --no-mp4 --steps 200\n"
+PositiveInt = Annotated[int, value(integer(1, allowed="a positive integer"), "N")]
+
+
+@dataclasses.dataclass(frozen=True)
+class RenderFlags:
+    run_dir: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
+    """a run folder written by rcpo-train (its checkpoints/)"""
+    steps: Annotated[Optional[int], value(integer(1, allowed="a positive integer"), "N")] = None
+    """agent steps, a positive integer (default: one full episode)"""
+    seed: Annotated[int, value(integer(0), "N")] = 0
+    """PRNG seed of the reset, an integer >= 0"""
+    stochastic: bool = False
+    """sample actions instead of taking the policy's mode"""
+    out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "DIR")] = None
+    """output folder (default: RUN_DIR/render)"""
+    mp4: bool = True
+    """write rollout.mp4 beside rollout.html"""
+    width: Annotated[PositiveInt, tyro.conf.arg(metavar="PIXELS")] = 640
+    """video width, a positive integer"""
+    height: Annotated[PositiveInt, tyro.conf.arg(metavar="PIXELS")] = 480
+    """video height, a positive integer"""
+
+
+def build_parser(prog: str = "rcpo-render") -> Command:
+    """The flags of ``rcpo-render`` (also ``python -m rcpo_jax.host.render``)."""
+    return Command(
+        RenderFlags,
+        prog,
+        "Render a rollout of a run's latest checkpoint as Brax's HTML viewer and an MP4.",
+        "examples:\n  rcpo-render runs/ant\n  rcpo-render runs/ant --no-mp4 --steps 200\n"
         "  rcpo-render runs/ant --stochastic --seed 3 --width 1280 --height 720",
     )
-    parser.add_argument(
-        "run_dir", metavar="RUN_DIR", type=pathlib.Path, help="a run folder written by rcpo-train (its checkpoints/)"
-    )
-    parser.add_argument("--steps", type=positive_int, metavar="N", help="agent steps (default: one full episode)")
-    parser.add_argument(
-        "--seed", type=int_at_least(0), default=0, metavar="N", help="PRNG seed of the reset (default: 0)"
-    )
-    parser.add_argument(
-        "--stochastic",
-        action=argparse.BooleanOptionalAction,
-        default=False,
-        help="sample actions instead of taking the policy's mode (default: off)",
-    )
-    parser.add_argument("--out", type=pathlib.Path, metavar="DIR", help="output folder (default: RUN_DIR/render)")
-    parser.add_argument(
-        "--mp4",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="write rollout.mp4 beside rollout.html (default: on)",
-    )
-    parser.add_argument("--width", type=positive_int, default=640, metavar="PIXELS", help="video width (default: 640)")
-    parser.add_argument(
-        "--height", type=positive_int, default=480, metavar="PIXELS", help="video height (default: 480)"
-    )
-    return parser
 
 
 def main(argv: Optional[List[str]] = None, prog: str = "rcpo-render") -> int:
