@@ -1,11 +1,8 @@
 """The training command, ``rcpo-train`` (also ``python train.py``): its flags, parsed by tyro
-(``flags.Command``), then ``launch.train`` runs what they say (the config, the run folder,
-checkpoints, sweeps).
-
-Each ``RCPOConfig`` field is a flag: its help is the docstring under the field, its allowed values
-(``config.allowed_values``, the field's ``Range`` or names) and its default; its value parser
-follows the field's annotation (``_PARSERS``), so a new field needs no change here. A config flag
-not given is ``None`` in the namespace ``parse_args`` returns: the preset's value stands.
+(``flags.Command``); ``launch.train`` does what they say. Each ``RCPOConfig`` field is a flag, its
+help the field's docstring, allowed values (``config.allowed_values``) and default, its parser the
+annotation's (``_PARSERS``): a new field needs no change here. Not given, it is ``None`` in the
+namespace ``parse_args`` returns: the preset's value stands.
 """
 
 from __future__ import annotations
@@ -26,14 +23,11 @@ from rcpo_jax.core.presets import list_presets
 from rcpo_jax.core.schedules import LearningRate, Schedule
 from rcpo_jax.envs.registry import list_envs
 from rcpo_jax.host import launch
-from rcpo_jax.host.flags import Command, flag, float_list, given, integer, optional, parse_float, parse_int, value
-from rcpo_jax.host.launch import PROG, RUN_OPTIONS, SIZE_FIELDS, done_line, resolve_config, run, write_video
+from rcpo_jax.host.flags import Command, flag, float_list, given, integer, optional, parse_float, value
+from rcpo_jax.host.launch import PROG, RUN_OPTIONS, SIZE_FIELDS, done_line, resolve_config, run, write_video  # noqa: F401
 from rcpo_jax.host.logs import PROGRESS_MODES
 from rcpo_jax.host.sweep import MAX_MEMBERS, parse_float_list
 from rcpo_jax.host.trackers import TRACKERS
-
-__all__ = ["PROG", "RUN_OPTIONS", "SIZE_FIELDS", "build_parser", "done_line", "main", "resolve_config", "run"]
-__all__ += ["write_video"]
 
 # fmt: off
 FIELD_GROUPS = (
@@ -111,7 +105,7 @@ def _parse_env_kwargs(text: str) -> tuple:
 
 
 _PARSERS = {
-    int: (parse_int, "N"),
+    int: (integer(), "N"),
     float: (parse_float, "X"),
     str: (str, "NAME"),
     Optional[float]: (optional(parse_float, "a number"), "X"),
@@ -172,6 +166,7 @@ def _config_flag(name: str, annotation) -> tuple:
 
 
 PositiveInt = Annotated[int, value(integer(1, allowed="a positive integer"), "N")]
+Count = Annotated[int, value(integer(0), "N")]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -188,11 +183,11 @@ class ProcessFlags:
     """multi-process run: jax.distributed.initialize, then all processes' devices; process 0 logs"""
     coordinator_address: Annotated[Optional[str], value(str, "HOST:PORT")] = None
     """process 0's address; none: detected (SLURM, Open MPI, ...)"""
-    num_processes: Annotated[Optional[int], value(integer(1, allowed="a positive integer"), "N")] = None
+    num_processes: Optional[PositiveInt] = None
     """processes in the run, a positive integer; none: detected"""
-    process_id: Annotated[Optional[int], value(integer(0), "I")] = None
+    process_id: Optional[Count] = None
     """this process's index, 0 to N-1; none: detected"""
-    cpu_threads: Annotated[Optional[int], value(integer(1, allowed="a positive integer"), "N")] = None
+    cpu_threads: Optional[PositiveInt] = None
     """run on the first N CPUs only (XLA's CPU pool, Linux); 1 avoids MJX's LAPACK deadlock (host/cpu.py)"""
 
 
@@ -220,11 +215,9 @@ class RunFlags:
 class CheckpointFlags:
     resume: Annotated[Optional[str], value(str, "RUN_DIR")] = None
     """continue RUN_DIR from its latest checkpoint; config flags may only extend --num-timesteps"""
-    checkpoint_every: Annotated[int, value(integer(0), "N")] = RUN_OPTIONS["checkpoint_every"]
+    checkpoint_every: Count = RUN_OPTIONS["checkpoint_every"]
     """save the training state every N updates, N >= 0 (0: at the end only; --resume keeps the run's)"""
-    keep_checkpoints: Annotated[int, value(integer(1, allowed="a positive integer"), "K")] = RUN_OPTIONS[
-        "keep_checkpoints"
-    ]
+    keep_checkpoints: PositiveInt = RUN_OPTIONS["keep_checkpoints"]
     """keep the last K checkpoints, a positive integer (--resume keeps the run's)"""
 
 
@@ -255,7 +248,7 @@ def _train_flags() -> type:
         ("run folder and logging (docs/results-tools.md)", RunFlags),
         ("checkpoints (docs/runs.md)", CheckpointFlags),
     ]
-    groups.append(("sweeps: vmap whole runs in one jit (docs/results-tools.md)", SweepFlags))
+    groups += [("sweeps: vmap whole runs in one jit (docs/results-tools.md)", SweepFlags)]
     fields = [
         (f"group{i}", Annotated[group, tyro.conf.arg(name=title, help="")], dataclasses.field(default=group()))
         for i, (title, group) in enumerate(groups)

@@ -9,7 +9,7 @@ import contextlib
 import dataclasses
 import math
 import sys
-from typing import Any, Callable, Collection, Generic, List, NoReturn, Optional, Sequence, Set, Type, TypeVar
+from typing import Any, Callable, Collection, Generic, NoReturn, Optional, Sequence, Set, Type, TypeVar
 
 import tyro
 from tyro.constructors import PrimitiveConstructorSpec
@@ -23,15 +23,11 @@ def flag(name: str) -> str:
 
 
 def given(argv: Sequence[str], names: Collection[str]) -> Set[str]:
-    """The fields of ``names`` that ``argv`` gives as flags (``--num_envs=8``, ``--no-plots``
-    too): the others keep the preset's value, or on ``--resume`` the run's."""
+    """The fields of ``names`` that ``argv`` gives as flags (``--num_envs=8``, ``--no-plots`` too)."""
     found = set()
-    for token in argv:
-        if token == "--":
-            break
-        if token.startswith("--"):
-            name = token[2:].partition("=")[0].replace("-", "_")
-            found.add(name[3:] if name.startswith("no_") and name[3:] in names else name)
+    for token in argv[: list(argv).index("--")] if "--" in argv else argv:
+        name = token[2:].partition("=")[0].replace("-", "_") if token.startswith("--") else ""
+        found.add(name[3:] if name.startswith("no_") and name[3:] in names else name)
     return found & set(names)
 
 
@@ -40,10 +36,9 @@ class Refused(Exception):
 
 
 def _one_line(event) -> None:
-    """tyro's parse-error hook: the refusals a user can make, as one line each; any other
-    event falls through to tyro's own message."""
-    errors = tyro._errors
-    argument = getattr(event, "argument", None)
+    """tyro's parse-error hook: each refusal a user can make as one line; any other event falls
+    through to tyro's own message."""
+    errors, argument = tyro._errors, getattr(event, "argument", None)
     where = f"argument {argument.lowered.name_or_flags[0]}: " if argument is not None else ""
     if isinstance(event, errors.UnrecognizedArgs):
         raise Refused("unrecognized arguments: " + " ".join(event.tokens))
@@ -52,7 +47,7 @@ def _one_line(event) -> None:
     if isinstance(event, errors.InvalidChoice):
         raise Refused(f"{where}must be one of {', '.join(event.choices)}, got {event.value!r}")
     if isinstance(event, errors.BadValue):
-        raise Refused(f"{where}expected a value" if event.offending_value is None else f"{where}takes no value")
+        raise Refused(where + ("expected a value" if event.offending_value is None else "takes no value"))
     if isinstance(event, errors.MissingArgs):
         names = [a.arg.lowered.metavar or a.arg.lowered.name_or_flags[0] for a in event.missing_arguments]
         raise Refused("the following arguments are required: " + ", ".join(names))
@@ -72,16 +67,11 @@ class Command(Generic[T]):
     def parse_args(self, argv: Optional[Sequence[str]] = None) -> T:
         """``argv`` (default ``sys.argv[1:]``) parsed; refused in one line, exit status 2."""
         argv = list(sys.argv[1:] if argv is None else argv)
-        hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)  # tyro's hook is private
+        hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)  # private in tyro: may go
         try:
             with hook(_one_line) if hook is not None else contextlib.nullcontext():
-                return tyro.cli(
-                    self.flags,
-                    args=argv,
-                    prog=self.prog,
-                    description=self.description,
-                    config=(tyro.conf.OmitArgPrefixes,),
-                )
+                config = (tyro.conf.OmitArgPrefixes,)
+                return tyro.cli(self.flags, args=argv, prog=self.prog, description=self.description, config=config)
         except Refused as refused:
             self.error(str(refused))
         except SystemExit as stop:
@@ -91,16 +81,12 @@ class Command(Generic[T]):
 
     def error(self, message: str) -> NoReturn:
         """``PROG: error: MESSAGE`` on stderr, exit status 2."""
-        self.exit(2, f"{self.prog}: error: {message}\n")
-
-    def exit(self, status: int = 0, message: Optional[str] = None) -> NoReturn:
-        if message:
-            sys.stderr.write(message)
-        sys.exit(status)
+        print(f"{self.prog}: error: {message}", file=sys.stderr, flush=True)
+        sys.exit(2)
 
 
 def value(parse: Callable[[str], Any], metavar: str) -> PrimitiveConstructorSpec:
-    """A flag of one value, read by ``parse`` (for ``Annotated[type, value(...)]``): the
+    """A flag of one value read by ``parse`` (``Annotated[type, value(...)]``); the
     ``ValueError`` it raises is the refusal's text."""
     return PrimitiveConstructorSpec(
         nargs=1,
@@ -111,32 +97,24 @@ def value(parse: Callable[[str], Any], metavar: str) -> PrimitiveConstructorSpec
     )
 
 
-def parse_int(text: str) -> int:
-    """An integer, also written as a float with no fraction (``1e6``); anything else (``1.5``,
-    ``1e400``, ``abc``) is refused rather than truncated."""
-    try:
-        return int(text)
-    except ValueError:
-        pass
-    try:
-        number = float(text)
-    except ValueError:
-        number = math.nan
-    if not (math.isfinite(number) and number == int(number)):
-        raise ValueError(f"must be an integer, got {text!r}")
-    return int(number)
-
-
-def integer(low: int, high: Optional[int] = None, allowed: Optional[str] = None) -> Callable[[str], int]:
-    """``parse_int`` of a value in ``[low, high]``; ``allowed`` words the range in the error."""
-    allowed = allowed or (f"an integer in [{low}, {high}]" if high is not None else f"an integer >= {low}")
+def integer(low: Optional[int] = None, high: Optional[int] = None, allowed: str = "") -> Callable[[str], int]:
+    """An integer in ``[low, high]`` (no bound where ``None``), also written as a float with no
+    fraction (``1e6``); anything else (``1.5``, ``1e400``, ``abc``) is refused, not truncated.
+    ``allowed`` words the range in the error."""
+    if not allowed:
+        allowed = f"an integer in [{low}, {high}]" if high is not None else "an integer"
+        allowed += f" >= {low}" if high is None and low is not None else ""
 
     def parse(text: str) -> int:
         try:
-            number = parse_int(text)
+            number = int(text)
         except ValueError:
-            number = None
-        if number is None or number < low or (high is not None and number > high):
+            try:
+                number = float(text)
+            except ValueError:
+                number = math.nan
+            number = int(number) if math.isfinite(number) and number == int(number) else None
+        if number is None or (low is not None and number < low) or (high is not None and number > high):
             raise ValueError(f"must be {allowed}, got {text!r}")
         return number
 
@@ -153,10 +131,9 @@ def parse_float(text: str) -> float:
 
 def finite_at_least_zero(text: str) -> float:
     """A finite number ``>= 0``."""
-    number = parse_float(text)
-    if not (math.isfinite(number) and number >= 0):
+    if not (math.isfinite(parse_float(text)) and float(text) >= 0):
         raise ValueError(f"must be finite and >= 0, got {text!r}")
-    return number
+    return float(text)
 
 
 def optional(parse: Callable[[str], Any], what: str) -> Callable[[str], Any]:
@@ -173,16 +150,16 @@ def optional(parse: Callable[[str], Any], what: str) -> Callable[[str], Any]:
     return parse_optional
 
 
-def float_list(what: str, parse_list: Callable[[str, str], List[float]]) -> Callable[[str], tuple]:
+def float_list(what: str, parse_list: Callable[[str, str], Sequence[float]]) -> Callable[[str], tuple]:
     """Comma-separated, distinct, finite floats ``>= 0`` (``parse_list(text, what)`` splits)."""
 
     def parse(text: str) -> tuple:
-        values = parse_list(text, what)
+        values = tuple(parse_list(text, what))
         for number in values:
             if not (math.isfinite(number) and number >= 0):
                 raise ValueError(f"every {what} must be finite and >= 0, got {number:g}")
         if len(set(values)) != len(values):
             raise ValueError(f"values must be distinct, got {text!r}")
-        return tuple(values)
+        return values
 
     return parse
