@@ -43,18 +43,21 @@ def format_report(result: Dict[str, Any]) -> str:
 class EvalFlags:
     run_dir: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """a run folder written by rcpo-train (its checkpoints/)"""
-    episodes: Annotated[int, value(integer(1, MAX_EPISODES), "N")] = 100
-    """episodes, vmapped: an integer in [1, MAX_EPISODES]"""
+    episodes: Annotated[
+        int,
+        value(integer(1, MAX_EPISODES), "N"),
+        tyro.conf.arg(help=f"episodes, vmapped: an integer in [1, {MAX_EPISODES}]"),
+    ] = 100
     seed: Annotated[int, value(integer(0), "N")] = 0
     """PRNG seed of the resets, an integer >= 0"""
     stochastic: bool = False
     """sample actions instead of taking the policy's mode"""
     cost_limit: Annotated[Optional[float], value(finite_at_least_zero, "ALPHA")] = None
-    """alpha to judge against, finite and >= 0 (default: the run's)"""
+    """alpha to judge against, finite and >= 0; none: the run's"""
     episode_length: Annotated[Optional[int], value(integer(1, MAX_EPISODE_LENGTH), "N")] = None
-    """steps per episode, an integer in [1, 2**31 - 1] (default: the run's)"""
+    """steps per episode, an integer in [1, 2**31 - 1]; none: the run's"""
     out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "FILE")] = None
-    """JSON output (default: RUN_DIR/eval.json)"""
+    """JSON output; none: RUN_DIR/eval.json"""
 
 
 def build_parser(prog: str = "rcpo-eval") -> Command:

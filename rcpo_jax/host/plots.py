@@ -441,7 +441,7 @@ class PlotFlags:
     run_dirs: Annotated[Tuple[pathlib.Path, ...], tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """run or sweep folders written by rcpo-train"""
     out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "DIR")] = None
-    """output folder (default: RUN_DIR/plots; only with a single RUN_DIR)"""
+    """output folder, only with a single RUN_DIR; none: RUN_DIR/plots"""
 
 
 def build_parser(prog: str = "rcpo-plot") -> Command:

@@ -333,13 +333,13 @@ class RenderFlags:
     run_dir: Annotated[pathlib.Path, tyro.conf.Positional, tyro.conf.arg(metavar="RUN_DIR")]
     """a run folder written by rcpo-train (its checkpoints/)"""
     steps: Annotated[Optional[int], value(integer(1, allowed="a positive integer"), "N")] = None
-    """agent steps, a positive integer (default: one full episode)"""
+    """agent steps, a positive integer; none: one full episode"""
     seed: Annotated[int, value(integer(0), "N")] = 0
     """PRNG seed of the reset, an integer >= 0"""
     stochastic: bool = False
     """sample actions instead of taking the policy's mode"""
     out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "DIR")] = None
-    """output folder (default: RUN_DIR/render)"""
+    """output folder; none: RUN_DIR/render"""
     mp4: bool = True
     """write rollout.mp4 beside rollout.html"""
     width: Annotated[PositiveInt, tyro.conf.arg(metavar="PIXELS")] = 640
