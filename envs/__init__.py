@@ -14,6 +14,9 @@ Custom-env contract (see docs/envs.md):
 
 MuJoCo Playground's DM Control tasks are registered as ``playground:TASK``; ``from_playground``
 makes any Playground env instance a constrained env.
+
+``build_env(cfg)`` builds an ``RCPOConfig``'s env by name (``envs.resolve``, for the core, which
+takes a built env); ``envs.names`` checks a config's env and cost names for the core's config.
 """
 
 import importlib
@@ -46,6 +49,8 @@ from .registry import (
 )
 
 _LAZY = {
+    # resolve imports the core and Brax: a run's env by name, and the core's entry points with it
+    "build_env": "rcpo_jax.envs.resolve",
     "CostWrapper": "rcpo_jax.envs.wrappers",
     "PlaygroundEnv": "rcpo_jax.envs.wrappers",
     "from_playground": "rcpo_jax.envs.wrappers",
@@ -74,6 +79,7 @@ __all__ = [
     "PHYSICS_IMPLS",
     "PlaygroundEnv",
     "RiskyChain",
+    "build_env",
     "center_of_mass_xy",
     "crater_cost",
     "cost_spec",

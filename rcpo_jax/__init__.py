@@ -1,42 +1,73 @@
 """rcpo-jax: Reward Constrained Policy Optimization on the accelerator (JAX, Brax, MuJoCo MJX).
 
-The device-side algorithm is in ``rcpo_jax.core``, the host side (the host loop, hooks, logs,
-checkpoints, sweeps, commands) in ``rcpo_jax.host``, the constrained environments in
-``rcpo_jax.envs``; docs/architecture.md draws the layout.
+The device-side algorithm is in ``rcpo_jax.core``, the constrained environments in
+``rcpo_jax.envs``, the host side (the host loop, hooks, logs, checkpoints, sweeps, commands) in
+``rcpo_jax.host``; each imports only from the layers before it, and docs/architecture.md draws
+the layout. This face is the top: its names load on first use (``_LAZY``), so ``import rcpo_jax``
+imports none of JAX, Brax, MJX or the host side.
+
+``rcpo_jax.envs`` is the repository's top-level ``envs/`` folder. pyproject.toml maps it to
+``rcpo_jax/envs`` in a wheel and an editable install; in a checkout the package holds a relative
+symlink ``rcpo_jax/envs -> ../envs``, so a checkout on ``PYTHONPATH`` (no install) imports it by
+the ordinary import system under that one name, and a user's own top-level ``envs`` package
+never stands in for it. (A symlink rather than a loader by file path or a ``__path__`` entry
+for the repository root, which would make every top-level script an ``rcpo_jax`` submodule;
+setuptools' wheel copies the mapped folder and not the link.)
 """
 
-import importlib.util as _importlib_util
-import pathlib as _pathlib
-import sys as _sys
+import importlib as _importlib
+
+from rcpo_jax.core import catalogue as _catalogue
+
+_LAZY = {
+    "RCPOConfig": "rcpo_jax.core.config",
+    "Schedule": "rcpo_jax.core.schedules",
+    "check_timescales": "rcpo_jax.core.schedules",
+    "Trainer": "rcpo_jax.core.train",
+    "TrainState": "rcpo_jax.core.types",
+    "Transition": "rcpo_jax.core.types",
+    # the core's entry points with the config's env built by name where none is given
+    "evaluate_policy": "rcpo_jax.envs.resolve",
+    "make_policy": "rcpo_jax.envs.resolve",
+    "make_trainer": "rcpo_jax.envs.resolve",
+    "train": "rcpo_jax.host.brax_train",
+    "load_policy": "rcpo_jax.host.checkpoints",
+    "restore_latest": "rcpo_jax.host.checkpoints",
+}
+_SUBPACKAGES = ("core", "envs", "host")
+# The config checks env and cost names against the registry, which is the envs layer's: the core
+# imports no env module, so the names reach it from here (core/catalogue.py), loaded on first use.
+_catalogue.install(lambda: _importlib.import_module("rcpo_jax.envs.names"))
 
 
-def _load_checkout_envs() -> None:
-    """``rcpo_jax.envs`` from a source checkout: there the envs are the repository's top-level
-    ``envs/`` folder, which an installed wheel holds as ``rcpo_jax/envs``. Loaded under that one
-    name, so a checkout on ``PYTHONPATH`` imports like an install, and a user's own ``envs``
-    package can never stand in for it."""
-    here = _pathlib.Path(__file__).resolve().parent
-    folder = here.parent / "envs"
-    if (here / "envs").is_dir() or __name__ + ".envs" in _sys.modules or not (folder / "__init__.py").is_file():
-        return
-    spec = _importlib_util.spec_from_file_location(
-        __name__ + ".envs", folder / "__init__.py", submodule_search_locations=[str(folder)]
-    )
-    module = _importlib_util.module_from_spec(spec)
-    _sys.modules[spec.name] = module
-    spec.loader.exec_module(module)
+def __getattr__(name):
+    if name in _LAZY:
+        value = getattr(_importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value  # later lookups skip __getattr__
+        return value
+    if name in _SUBPACKAGES:
+        return _importlib.import_module(f"{__name__}.{name}")
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
-_load_checkout_envs()  # before the imports below: the core reads the env registry
+def __dir__():
+    return sorted(set(globals()) | set(__all__) | set(_SUBPACKAGES))
 
-from rcpo_jax.core.config import RCPOConfig  # noqa: E402
-from rcpo_jax.core.evaluate import evaluate_policy  # noqa: E402
-from rcpo_jax.core.policy import make_policy  # noqa: E402
-from rcpo_jax.core.schedules import Schedule, check_timescales  # noqa: E402
-from rcpo_jax.core.train import Trainer, make_train, make_trainer  # noqa: E402
-from rcpo_jax.core.types import TrainState, Transition  # noqa: E402
-from rcpo_jax.host.brax_train import train  # noqa: E402
-from rcpo_jax.host.checkpoints import load_policy, restore_latest  # noqa: E402
+
+def make_train(cfg, env=None):
+    """Returns the pure ``train(key) -> (TrainState, metrics)`` for ``cfg`` (PureJaxRL style).
+
+    ``env``: the unbatched constrained env, default ``cfg.env`` with ``cfg.cost`` by name.
+    ``jax.jit(train)(key)`` runs the whole training as one compiled program;
+    ``jax.vmap(train)(keys)`` trains several seeds at once. Metrics are ``[num_iterations]`` arrays.
+    On a multi-core CPU, warns (``RuntimeWarning``) when an MJX env's envs per device reach the
+    batch at which jaxlib's LAPACK can deadlock (``rcpo_jax.host.cpu``; the CLI says it in its header).
+    """
+    trainer = __getattr__("make_trainer")(cfg, env)
+    # the host's warning, said where the host side is not running the trainer
+    _importlib.import_module("rcpo_jax.host.cpu").warn_library_user(trainer, stacklevel=2)
+    return trainer.train
+
 
 __all__ = [
     "RCPOConfig",

@@ -20,9 +20,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple
 
 import numpy as np
 
-from rcpo_jax.envs.physics import PHYSICS_IMPLS
-from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
-from rcpo_jax.envs.registry import CONSTRAINTS, cost_spec, env_spec, list_envs
+from rcpo_jax.core import catalogue
 from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule, NormalizedRule, PaperRule, PIDRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales, iteration_chunks
 
@@ -30,6 +28,10 @@ CRITIC_DTYPES = ("float32", "bfloat16")
 CRITICS = ("separate", "penalized")
 ADVANTAGE_REFRESHES = ("minibatch", "iteration")
 ESTIMATORS = ("rollout", "episodes")
+CONSTRAINTS = ("mean", "sum", "discounted")
+"""How J_C aggregates an episode's penalties (``lagrange.episode_constraint_value``)."""
+PHYSICS_IMPLS = ("jax", "warp")
+"""MJX implementations an MJX env can be built on (``envs.physics`` builds them)."""
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
 FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
@@ -315,7 +317,10 @@ def merge_env_kwargs(base, override) -> Tuple[Tuple[str, Any], ...]:
 
 
 def _registered_cost(cfg: RCPOConfig):
-    return cost_spec(cfg.env, cfg.cost)
+    names = catalogue.catalogue()
+    if names is None:
+        raise ValueError(f"cost_limit, constraint: set them; no env registry to read {cfg.env!r}'s defaults from")
+    return names.cost_spec(cfg.env, cfg.cost)
 
 
 def _require(ok: bool, field: str, allowed: str, value: Any) -> None:
@@ -583,12 +588,8 @@ def _validate(cfg: RCPOConfig) -> None:
     if cfg.env == CUSTOM_ENV:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)
         _require(cfg.constraint is not None, "constraint", f"set explicitly when env={CUSTOM_ENV!r}", None)
-    else:
-        valid = list_envs()
-        if cfg.env not in valid and isinstance(cfg.env, str) and cfg.env.startswith(PLAYGROUND_PREFIX):
-            env_spec(cfg.env)  # raises why: robot models not downloaded, Playground missing, no such task
-        _require(cfg.env in valid, "env", f"one of {sorted(valid) + [CUSTOM_ENV]}", cfg.env)
-        _require(cfg.cost in valid[cfg.env], "cost", f"one of {list(valid[cfg.env])} for env {cfg.env!r}", cfg.cost)
+    elif catalogue.catalogue() is not None:  # the names are the envs layer's (core.catalogue)
+        catalogue.catalogue().check_env_and_cost(cfg.env, cfg.cost)
     limit = cfg.cost_limit
     _require(limit is None or (_finite(limit) and limit >= 0), "cost_limit", "finite and >= 0 (alpha)", limit)
     for name in ("actor_lr", "critic_lr", "lambda_lr"):

@@ -19,7 +19,7 @@ from brax.envs.wrappers import training as brax_training
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.lagrange import episode_constraint_value
 from rcpo_jax.core.rollout import COST_KEY, add_step, normalize
-from rcpo_jax.core.train import build_env, make_networks
+from rcpo_jax.core.train import make_networks, require_env
 from rcpo_jax.core.types import EpisodeStats
 
 
@@ -76,7 +76,7 @@ def make_episode_runner(
       cfg: the run's config (env, constraint, discount, episode_length, action_repeat).
       policy_fn: jittable ``policy_fn(params, obs [B, obs], key) -> action [B, ...]``.
       num_episodes: B, the number of parallel episodes.
-      env: the unbatched constrained env if not buildable from ``cfg``.
+      env: the unbatched constrained env (``rcpo_jax.envs.build_env(cfg, num_worlds=B)`` by name).
       episode_length: override of ``cfg.episode_length`` (agent steps = length / action_repeat).
 
     Returns:
@@ -90,7 +90,7 @@ def make_episode_runner(
         raise ValueError(f"episode_length: must be an integer in [1, 2**31 - 1], got {episode_length!r}")
     constraint = cfg.resolved_constraint
     discount = cfg.discount
-    base_env = build_env(cfg, env, num_worlds=num_episodes)
+    base_env = require_env(env)
     batched = brax_training.EpisodeWrapper(brax_training.VmapWrapper(base_env), length, cfg.action_repeat)
     max_steps = -(-length // cfg.action_repeat)  # agent steps until the episode limit
 
@@ -165,7 +165,7 @@ def make_learner_evaluator(cfg: RCPOConfig, num_episodes: int, env=None, determi
     Returns:
       ``evaluate(learner, key)`` -> ``make_episode_runner``'s dict of ``[B]`` arrays.
     """
-    networks = make_networks(cfg, build_env(cfg, env))
+    networks = make_networks(cfg, require_env(env))
 
     def policy_fn(learner, obs, key):
         normalized = normalize(obs, learner.normalizer, cfg.normalize_observations)
@@ -249,7 +249,7 @@ def evaluate_policy(
         e.g. ``rcpo_jax.make_policy(cfg, state)``, or ``policy(obs)``.
       num_episodes: number of episodes B.
       key: PRNG key for the resets (and a stochastic policy's samples).
-      env: unbatched env when not buildable from ``cfg`` (custom envs).
+      env: the unbatched env (``rcpo_jax.envs.build_env(cfg, num_worlds=num_episodes)`` by name).
       cost_limit: alpha to judge violations against (default the config's).
 
     Returns:

@@ -9,7 +9,7 @@ import jax
 
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.rollout import normalize
-from rcpo_jax.core.train import build_env, make_networks
+from rcpo_jax.core.train import make_networks, require_env
 from rcpo_jax.core.types import TrainState
 
 
@@ -25,7 +25,7 @@ def make_inference_fn(cfg: RCPOConfig, env=None) -> Callable:
 
     Args:
       cfg: the run's config (network sizes, normalisation).
-      env: the unbatched env, if not buildable from ``cfg`` (custom envs).
+      env: the unbatched env (``rcpo_jax.envs.build_env(cfg)`` builds it by name).
 
     Returns:
       ``make_inference(params, deterministic=False)`` -> jittable
@@ -34,7 +34,7 @@ def make_inference_fn(cfg: RCPOConfig, env=None) -> Callable:
       Gaussian mean, or the argmax; ``key`` unused, ``extras`` empty), else a sample with
       ``extras`` ``{"log_prob": [...], "raw_action": [..., action_size]}`` as Brax's.
     """
-    networks = make_networks(cfg, build_env(cfg, env))
+    networks = make_networks(cfg, require_env(env))
 
     def make_inference(params, deterministic: bool = False) -> Callable:
         normalizer, actor_params = params[0], params[1]
@@ -59,7 +59,7 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
       cfg: the run's config (network sizes, normalisation).
       state: a ``TrainState``, or its ``learner`` (a ``LearnerState``); the policy is its
         ``deployed_actor_params`` (the tail average where ``policy_average_fraction`` > 0).
-      env: the unbatched env, if not buildable from ``cfg`` (custom envs).
+      env: the unbatched env (``rcpo_jax.envs.build_env(cfg)`` builds it by name).
       deterministic: the distribution's mode (tanh of the Gaussian mean, or the argmax) if true,
         else a sample, which needs ``key``.
 

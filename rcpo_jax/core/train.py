@@ -16,7 +16,6 @@ With ``num_devices != 1`` (or an explicit ``mesh``) the same ``train_step`` runs
 from __future__ import annotations
 
 import dataclasses
-import warnings
 from typing import Any, Callable, Dict, Optional, Tuple
 
 import jax
@@ -25,7 +24,6 @@ import optax
 from brax.training.acme import running_statistics, specs
 from jax.sharding import Mesh
 
-from rcpo_jax import envs
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, check_divisible_by_devices
 from rcpo_jax.core.gae import advantages_and_targets, max_truncations_per_env, steps_per_episode
@@ -53,8 +51,6 @@ from rcpo_jax.core.rollout import (
 from rcpo_jax.core.schedules import as_schedule, per_update_schedule
 from rcpo_jax.core.sgd import CriticSignals, make_sgd
 from rcpo_jax.core.types import LearnerState, MultiplierState, TrainState, Transition
-from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
-from rcpo_jax.host.cpu import trainer_deadlock_warning
 
 Metrics = Dict[str, jax.Array]
 
@@ -99,51 +95,19 @@ class Trainer:
         return 1 if self.mesh is None else self.mesh.size
 
 
-def build_env(cfg: RCPOConfig, env=None, num_worlds: Optional[int] = None):
-    """The unbatched constrained env: ``env`` if given, else ``envs.make(cfg.env, cfg.cost)``.
+def require_env(env):
+    """``env``, the unbatched constrained env the caller built: the core builds no env by name
+    (``rcpo_jax.envs.build_env(cfg)`` does, and ``rcpo_jax.make_trainer(cfg)`` calls it).
 
-    ``num_worlds`` (``physics_impl="warp"`` only): how many envs one vmapped call steps, which
-    sizes Warp's contact buffer; default ``cfg.num_envs``. A Playground task by name gets the
-    config's ``episode_length`` and ``action_repeat`` in its Playground config (``env_kwargs``
-    that set them must agree).
+    Raises:
+      ValueError naming ``env`` for ``None``.
     """
-    if env is not None:
-        _check_given_env(cfg, env)
-        return env
-    kwargs = dict(cfg.env_kwargs)
-    if cfg.env.startswith(PLAYGROUND_PREFIX):
-        kwargs = {"episode_length": cfg.episode_length, "action_repeat": cfg.action_repeat, **kwargs}
-    if cfg.physics_impl == "jax":
-        built = envs.make(cfg.env, cost=cfg.cost, **kwargs)
-    else:
-        built = envs.make(
-            cfg.env,
-            cost=cfg.cost,
-            physics_impl=cfg.physics_impl,
-            num_worlds=cfg.num_envs if num_worlds is None else num_worlds,
-            **kwargs,
-        )
-    _check_given_env(cfg, built)
-    return built
-
-
-def _check_given_env(cfg: RCPOConfig, env) -> None:
-    """A given MuJoCo Playground env must be adapted (``envs.from_playground``), and its config's
-    episode length and action repeat must be the run's, which are the ones applied."""
-    if envs.is_playground_env(env):
+    if env is None:
         raise ValueError(
-            f"env: {type(env).__name__} is a MuJoCo Playground env, which writes no cost: pass "
-            "envs.from_playground(env, cost='torque') ('velocity' with velocity_threshold=, or a cost_fn)"
+            "env: the device core takes a built env; build cfg.env by name with rcpo_jax.envs.build_env(cfg), "
+            "or call rcpo_jax.make_trainer(cfg) / rcpo_jax.make_train(cfg), which do"
         )
-    if getattr(env, "playground_env", None) is None:
-        return
-    for field in ("episode_length", "action_repeat"):
-        theirs, ours = getattr(env, field), getattr(cfg, field)
-        if theirs is not None and theirs != ours:
-            raise ValueError(
-                f"{field}: the config's {ours} differs from the Playground env's config ({theirs}); rcpo-jax "
-                f"applies the config's: set {field}={theirs} in RCPOConfig, or the env's config to {ours}"
-            )
+    return env
 
 
 def observation_size(env) -> int:
@@ -468,13 +432,14 @@ def iteration_metrics(
     }
 
 
-def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trainer:
+def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None) -> Trainer:
     """Builds ``init``, ``train_step`` and ``train`` for ``cfg``.
 
     Args:
       cfg: the run configuration.
-      env: optional unbatched ``brax.envs.Env`` whose ``step`` writes ``info["cost"]``; if it has a
-        ``num_discrete_actions`` attribute the policy is categorical over that many actions.
+      env: the unbatched ``brax.envs.Env`` whose ``step`` writes ``info["cost"]`` (for a config's
+        env by name: ``rcpo_jax.envs.build_env(cfg)``, or ``rcpo_jax.make_trainer(cfg)``); if it
+        has a ``num_discrete_actions`` attribute the policy is categorical over that many actions.
       mesh: optional 1-D mesh named ``parallel.AXIS`` to run data-parallel on (a mesh of one
         device runs the sharded code on one device); default: see ``trainer_mesh``.
 
@@ -487,7 +452,7 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> Trai
     """
     mesh = trainer_mesh(cfg, mesh)
     par = parallel.DataParallel(None if mesh is None else parallel.AXIS, 1 if mesh is None else mesh.size)
-    base_env = build_env(cfg, env)
+    base_env = require_env(env)
     train_env = wrap_for_training(base_env, cfg.episode_length, cfg.action_repeat)
     networks = make_networks(cfg, base_env)
     rule = cfg.multiplier_rule
@@ -575,18 +540,11 @@ def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: i
     return sharded_init, train_step, shardings
 
 
-def make_train(cfg: RCPOConfig, env=None) -> Callable:
-    """Returns the pure ``train(key) -> (TrainState, metrics)`` for ``cfg`` (PureJaxRL style).
+def make_train(cfg: RCPOConfig, env) -> Callable:
+    """Returns the pure ``train(key) -> (TrainState, metrics)`` for ``cfg`` and the built ``env``
+    (PureJaxRL style; ``rcpo_jax.make_train(cfg)`` builds the config's env by name).
 
     ``jax.jit(train)(key)`` runs the whole training as one compiled program;
     ``jax.vmap(train)(keys)`` trains several seeds at once. Metrics are ``[num_iterations]`` arrays.
-    On a multi-core CPU, warns (``RuntimeWarning``) when an MJX env's envs per device reach the
-    batch at which jaxlib's LAPACK can deadlock (``rcpo_jax.host.cpu``; the CLI says it in its header).
     """
-    trainer = make_trainer(cfg, env)
-    warning = trainer_deadlock_warning(
-        trainer, remedy="rcpo_jax.host.cpu.limit_cpu_threads(1) before JAX's first computation (one core)"
-    )
-    if warning:
-        warnings.warn(warning + " Seeds vmapped together count together.", RuntimeWarning, stacklevel=2)
-    return trainer.train
+    return make_trainer(cfg, env).train

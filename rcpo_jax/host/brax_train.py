@@ -32,7 +32,8 @@ from rcpo_jax import envs
 from rcpo_jax.envs import wrappers as env_wrappers
 from rcpo_jax.core.config import CUSTOM_ENV, RCPOConfig
 from rcpo_jax.core.policy import inference_params, make_inference_fn
-from rcpo_jax.core.train import build_env, make_trainer
+from rcpo_jax.core.train import make_trainer
+from rcpo_jax.envs.resolve import build_env
 from rcpo_jax.host.evals import EVAL_LENGTH, EVAL_METRICS, EVAL_PREFIX, make_state_evaluator
 from rcpo_jax.host.hooks import Hook
 from rcpo_jax.host.runner import run_training

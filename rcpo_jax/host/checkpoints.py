@@ -38,9 +38,8 @@ import numpy as np
 
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
-from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
-from rcpo_jax.core.train import make_trainer
+from rcpo_jax.envs.resolve import make_policy, make_trainer  # the config's env built by name where none is given
 from rcpo_jax.core.types import state_field
 from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, file_system_error, stop_requested
 

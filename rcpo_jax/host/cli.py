@@ -26,7 +26,7 @@ import jax
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
-from rcpo_jax.core.train import build_env
+from rcpo_jax.envs.resolve import build_env
 from rcpo_jax.envs.locomotion import LOCOMOTION
 from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX, ModelsNotDownloaded
 from rcpo_jax.host import checkpoints, render, run_folder

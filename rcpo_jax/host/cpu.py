@@ -19,6 +19,7 @@ must be set before JAX's first computation.
 from __future__ import annotations
 
 import os
+import warnings
 from typing import Optional
 
 # jaxlib's kMinWorkPerTask: a LAPACK batch below this many FLOP runs on the calling thread.
@@ -110,3 +111,16 @@ def trainer_deadlock_warning(trainer, members: int = 1, remedy: str = "--cpu-thr
     return lapack_deadlock_warning(
         trainer.env, trainer.config.num_envs // devices * members, jax.default_backend(), remedy=remedy
     )
+
+
+LIBRARY_REMEDY = "rcpo_jax.host.cpu.limit_cpu_threads(1) before JAX's first computation (one core)"
+"""The one-thread pool as a library user gets it (the CLI's users pass ``--cpu-threads 1``)."""
+
+
+def warn_library_user(trainer, stacklevel: int = 2) -> None:
+    """Warns (``RuntimeWarning``) where ``trainer_deadlock_warning`` finds the trainer's envs per
+    device at jaxlib's LAPACK deadlock batch, naming the library's remedy: what
+    ``rcpo_jax.make_train`` says to a user who trains without the CLI (whose header says it)."""
+    warning = trainer_deadlock_warning(trainer, remedy=LIBRARY_REMEDY)
+    if warning:
+        warnings.warn(warning + " Seeds vmapped together count together.", RuntimeWarning, stacklevel=stacklevel + 1)

@@ -20,7 +20,8 @@ import numpy as np
 
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig
-from rcpo_jax.core.evaluate import episode_metrics, make_learner_evaluator
+from rcpo_jax.core.evaluate import episode_metrics
+from rcpo_jax.envs.resolve import make_learner_evaluator  # the config's env built by name where none is given
 from rcpo_jax.host.hooks import Row
 
 EVAL_PREFIX = "eval/"

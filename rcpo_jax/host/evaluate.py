@@ -19,7 +19,8 @@ from typing import Any, Dict, List, Optional
 
 import jax
 
-from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES, evaluate_policy
+from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES
+from rcpo_jax.envs.resolve import evaluate_policy  # the run's env built by name
 from rcpo_jax.host.checkpoints import load_policy
 from rcpo_jax.host.flags import ArgumentParser, finite_at_least_zero, int_at_least, int_in_range
 from rcpo_jax.host.hooks import run_command

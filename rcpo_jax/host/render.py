@@ -37,7 +37,7 @@ from brax.io import html
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.evaluate import accepts_key
 from rcpo_jax.core.rollout import COST_KEY
-from rcpo_jax.core.train import build_env
+from rcpo_jax.envs.resolve import build_env
 from rcpo_jax.host.checkpoints import load_policy
 from rcpo_jax.host.flags import ArgumentParser, int_at_least, positive_int
 

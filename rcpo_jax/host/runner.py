@@ -30,7 +30,8 @@ import numpy as np
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX, env_nonfinite_failure
-from rcpo_jax.core.train import Trainer, make_trainer
+from rcpo_jax.core.train import Trainer
+from rcpo_jax.envs.resolve import make_trainer  # the config's env built by name where none is given
 from rcpo_jax.host.checkpoints import save_member_checkpoints
 from rcpo_jax.host.evals import StateEvaluator, final_eval, make_state_evaluator
 from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext, RunInterrupted, stop_requested
