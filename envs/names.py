@@ -23,4 +23,3 @@ def check_env_and_cost(env: str, cost: str) -> None:
         raise ValueError(f"env: must be one of {sorted(valid) + [CUSTOM_ENV]}, got {env!r}")
     if cost not in valid[env]:
         raise ValueError(f"cost: must be one of {list(valid[env])} for env {env!r}, got {cost!r}")
-

@@ -1,6 +1,9 @@
-"""The import graph of rcpo_jax and its envs (read with ``ast``, nothing imported): every import
-of the package's own modules is at the top of its file, and no module imports itself back; and
-importing them prints nothing. The repository's envs/ folder is the package ``rcpo_jax.envs``."""
+"""The import graph of rcpo_jax and its envs (read with ``ast``, nothing imported). The layers,
+lowest first: ``rcpo_jax.core`` (the device-side algorithm) < ``rcpo_jax.envs`` (the repository's
+envs/ folder) < ``rcpo_jax.host`` < the package face ``rcpo_jax``; a module imports only from its
+own layer or those below, every import of the package's own modules is at the top of its file
+(but the lazy tables of names, ``_LAZY``, which count as imports here), and no module imports
+itself back. Importing the face loads no host module; importing the packages prints nothing."""
 
 import ast
 import os
@@ -42,15 +45,21 @@ def _imported(node: ast.AST, modules, importer: str = "", is_package: bool = Fal
     return set()
 
 
+def _lazy(tree: ast.AST, modules) -> set:
+    """The package modules a module names in a string (its ``_LAZY`` table of names, an
+    ``importlib.import_module`` argument): imported on first use, so edges of the graph too."""
+    return {n.value for n in ast.walk(tree) if isinstance(n, ast.Constant) and n.value in modules}
+
+
 def _graph():
-    """``({module: the package modules it imports anywhere}, [(module, line, imported)] of the
-    imports inside functions)``, less ``ALLOWED_LOCAL``."""
+    """``({module: the package modules it imports anywhere, lazily too}, [(module, line, imported)]
+    of the import statements inside functions)``, less ``ALLOWED_LOCAL``."""
     modules = _modules()
     edges, local = {}, []
     for name, path in modules.items():
         tree = ast.parse(path.read_text(), str(path))
         package = path.name == "__init__.py"
-        edges[name] = set()
+        edges[name] = _lazy(tree, modules)
         for node in ast.walk(tree):
             if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef)):
                 for inner in ast.walk(node):
@@ -97,14 +106,73 @@ def test_the_packages_modules_import_each_other_without_a_cycle():
     assert cycles == [], "import cycles: " + "; ".join(" -> ".join(c) for c in cycles)
 
 
-def test_the_device_core_imports_nothing_of_the_host_side_but_its_cpu_helpers():
+LAYERS = ("rcpo_jax.core", "rcpo_jax.envs", "rcpo_jax.host", "rcpo_jax")
+"""Lowest first; the face ``rcpo_jax`` is the package's own ``__init__``."""
+
+
+def _layer(module: str) -> int:
+    return next(i for i, layer in enumerate(LAYERS) if module == layer or module.startswith(layer + "."))
+
+
+def test_every_layer_imports_only_its_own_and_those_below():
+    """core imports only core; envs the core and envs; the host no name of the face (a submodule
+    such as ``from rcpo_jax import envs`` is its layer's module, not the face)."""
     edges, _ = _graph()
-    core = {name: targets for name, targets in edges.items() if name.startswith("rcpo_jax.core")}
-    wrong = {
-        name: sorted(t for t in targets if t.startswith("rcpo_jax.host") and t != "rcpo_jax.host.cpu")
-        for name, targets in core.items()
-    }
-    assert not any(wrong.values()), wrong
+    assert {_layer(name) for name in edges} == set(range(len(LAYERS)))
+    upward = sorted(
+        f"{name} -> {target}" for name, targets in edges.items() for target in targets if _layer(target) > _layer(name)
+    )
+    assert upward == [], "imports from a lower layer up: " + ", ".join(upward)
+
+
+def test_the_names_the_core_and_the_envs_both_hold_agree():
+    """The config's choices of ``constraint`` and ``physics_impl`` are the core's (it imports no
+    env module); the registry and ``envs.physics`` check the same names."""
+    from rcpo_jax.core import config
+    from rcpo_jax.envs import physics, registry
+
+    assert config.CONSTRAINTS == registry.CONSTRAINTS
+    assert config.PHYSICS_IMPLS == physics.PHYSICS_IMPLS
+
+
+def _python(code: str, *flags: str, cwd=REPO) -> str:
+    """The stdout of ``python FLAGS -c CODE`` with the checkout on ``PYTHONPATH``."""
+    done = subprocess.run(
+        [sys.executable, *flags, "-c", code],
+        capture_output=True,
+        text=True,
+        timeout=300,
+        cwd=cwd,
+        env={**os.environ, "JAX_PLATFORMS": "cpu", "PYTHONPATH": str(REPO)},
+    )
+    assert done.returncode == 0, done.stderr[-2000:]
+    return done.stdout
+
+
+def test_importing_the_face_loads_no_host_module_and_no_jax():
+    code = (
+        "import sys\nimport rcpo_jax\n"
+        "print(sorted(m for m in sys.modules if m.startswith(('rcpo_jax.host', 'rcpo_jax.envs', 'jax', 'brax'))))\n"
+    )
+    assert _python(code).split() == ["[]"]
+    # a name of the face loads its layer then, and one of the host loads the host
+    code = (
+        "import sys\nimport rcpo_jax\nrcpo_jax.RCPOConfig\n"
+        "print(any(m.startswith('rcpo_jax.host') for m in sys.modules))\n"
+        "rcpo_jax.load_policy\nprint('rcpo_jax.host.checkpoints' in sys.modules)\n"
+    )
+    assert _python(code).split() == ["False", "True"]
+
+
+def test_a_checkout_with_no_install_finds_rcpo_jax_envs_through_its_symlink():
+    """``rcpo_jax/envs`` is a relative symlink to the repository's envs/ (pyproject maps the same
+    folder there in an install): the import system finds it with nothing installed (``-S``: no
+    site-packages, so no editable install's finder either)."""
+    link = REPO / "rcpo_jax" / "envs"
+    assert link.is_symlink() and os.readlink(link) == "../envs"
+    code = "import importlib.util\nprint(importlib.util.find_spec('rcpo_jax.envs').origin)\n"
+    origin = pathlib.Path(_python(code, "-S").strip())
+    assert origin == REPO / "rcpo_jax" / "envs" / "__init__.py" and origin.resolve() == REPO / "envs" / "__init__.py"
 
 
 def test_importing_the_packages_and_making_an_mjx_env_prints_no_warp_probe_lines():
