@@ -57,7 +57,7 @@ import numpy as np  # noqa: E402
 from brax_ppo import _cost_metric_wrapper, install_device_put_replicated_shim  # noqa: E402
 from harness import device_memory, gpu_info, median, versions, write_json  # noqa: E402
 from rcpo_jax import RCPOConfig, Schedule, envs, make_trainer  # noqa: E402
-from rcpo_jax.core.evaluate import make_evaluator, make_learner_evaluator  # noqa: E402
+from rcpo_jax.envs.resolve import make_evaluator, make_learner_evaluator  # noqa: E402
 from rcpo_jax.core.guard import GUARDED_NAMES  # noqa: E402
 from rcpo_jax.core.presets import load_preset  # noqa: E402
 from rcpo_jax.host.brax_train import BRAX_KEYWORDS  # noqa: E402

@@ -124,7 +124,7 @@ def worker(args) -> Dict[str, Any]:
 
     from rcpo_jax.core import parallel
     from rcpo_jax.host.runner import compile_chunk
-    from rcpo_jax.core.train import make_trainer
+    from rcpo_jax import make_trainer
 
     mesh_of_one = args.worker == "1m"
     count = 1 if mesh_of_one else int(args.worker)

@@ -58,7 +58,7 @@ from rcpo_jax.core.config import RCPOConfig  # noqa: E402
 from rcpo_jax.core.presets import load_preset  # noqa: E402
 from rcpo_jax.core.rollout import normalize  # noqa: E402
 from rcpo_jax.core.schedules import Schedule  # noqa: E402
-from rcpo_jax.core.train import make_trainer  # noqa: E402
+from rcpo_jax import make_trainer  # noqa: E402
 
 SEEDS = 3
 DISCOUNT = 0.9

@@ -161,7 +161,7 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
 
 def test_module_runs_as_a_command_without_the_double_import_warning():
     # `python -m rcpo_jax.host.evaluate` would warn (RuntimeWarning from runpy) if the package
-    # imported the command's module; it imports evaluate_policy from rcpo_jax.core.evaluate.
+    # imported the command's module; it loads its names lazily, none of them from the host's commands.
     result = subprocess.run(
         [sys.executable, "-W", "error::RuntimeWarning", "-m", "rcpo_jax.host.evaluate", "--help"],
         capture_output=True,
@@ -171,4 +171,4 @@ def test_module_runs_as_a_command_without_the_double_import_warning():
     )
     assert result.returncode == 0, result.stderr
     assert "found in sys.modules" not in result.stderr
-    assert rcpo_jax.evaluate_policy is evaluate.evaluate_policy is evaluator.evaluate_policy
+    assert rcpo_jax.evaluate_policy is evaluate.evaluate_policy  # envs.resolve's: the env by name, then the core's

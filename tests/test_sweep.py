@@ -71,7 +71,7 @@ def test_members_are_seeds_times_limits_and_baselines(swept):
 
 def test_each_member_matches_the_single_run_with_its_seed_and_settings(swept):
     run_dir, cfg, _ = swept
-    from rcpo_jax.core.train import make_trainer
+    from rcpo_jax import make_trainer
 
     train = jax.jit(make_trainer(cfg).train)
     for member in member_list(run_dir):
