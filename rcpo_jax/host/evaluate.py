@@ -21,7 +21,8 @@ import jax
 import tyro
 from typing_extensions import Annotated
 
-from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES, evaluate_policy
+from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES
+from rcpo_jax.envs.resolve import evaluate_policy  # the run's env built by name
 from rcpo_jax.host.checkpoints import load_policy
 from rcpo_jax.host.flags import Command, finite_at_least_zero, integer, value
 from rcpo_jax.host.hooks import run_command
