@@ -19,7 +19,7 @@ from __future__ import annotations
 import math
 from typing import Any, Dict, Optional
 
-from harness import CompileMonitor, Turn, device_memory, log, median, now, strip_weak
+from .harness import CompileMonitor, Turn, device_memory, log, median, now, strip_weak
 
 # Brax's published Ant PPO settings (brax/training/agents/ppo README / learning notebook).
 BRAX_ANT = dict(

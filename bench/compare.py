@@ -24,7 +24,7 @@ that would end past the part's deadline less the time its evaluation is expected
 row then shows the env steps it reached.
 
 Usage (see bench/README.md):
-  python bench/compare.py --preset ant_torque --seeds 3 --fixed-lambda 0,0.3,1,3,10 --brax-ppo \\
+  python -m bench.compare --preset ant_torque --seeds 3 --fixed-lambda 0,0.3,1,3,10 --brax-ppo \\
       --eval-episodes 128 --num-timesteps 5000000 --budget-s 540
 """
 
@@ -46,23 +46,20 @@ import time
 import traceback
 from typing import Any, Callable, Dict, List, Optional, Sequence, TextIO, Tuple
 
-BENCH = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(BENCH)
-for _path in (REPO, BENCH):  # `rcpo_jax` from this checkout; bench's sibling modules
-    if _path not in sys.path:
-        sys.path.insert(0, _path)
+import numpy as np
 
-import numpy as np  # noqa: E402
+from rcpo_jax import RCPOConfig, Schedule, envs, make_trainer
+from rcpo_jax.core.evaluate import make_evaluator, make_learner_evaluator
+from rcpo_jax.core.guard import GUARDED_NAMES
+from rcpo_jax.core.presets import load_preset
+from rcpo_jax.host.brax_train import BRAX_KEYWORDS
+from rcpo_jax.host.runner import chunk_length
+from rcpo_jax.host.sweep import Member, SweepSpec, parse_float_list
 
-from brax_ppo import _cost_metric_wrapper, install_device_put_replicated_shim  # noqa: E402
-from harness import device_memory, gpu_info, median, versions, write_json  # noqa: E402
-from rcpo_jax import RCPOConfig, Schedule, envs, make_trainer  # noqa: E402
-from rcpo_jax.core.evaluate import make_evaluator, make_learner_evaluator  # noqa: E402
-from rcpo_jax.core.guard import GUARDED_NAMES  # noqa: E402
-from rcpo_jax.core.presets import load_preset  # noqa: E402
-from rcpo_jax.host.brax_train import BRAX_KEYWORDS  # noqa: E402
-from rcpo_jax.host.runner import chunk_length  # noqa: E402
-from rcpo_jax.host.sweep import Member, SweepSpec, parse_float_list  # noqa: E402
+from .brax_ppo import _cost_metric_wrapper, install_device_put_replicated_shim
+from .harness import device_memory, gpu_info, median, versions, write_json
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 BAND_LOW = 0.85
 """An RCPO seed is on target when its eval J_C lies in ``[BAND_LOW * alpha, alpha]``."""
@@ -387,7 +384,7 @@ def make_plan(args: argparse.Namespace, argv: Sequence[str]) -> Plan:
     if not parts:
         raise ValueError("nothing to train: --seeds 0 and no --brax-ppo or --variant")
     out_dir = args.out or os.environ.get("OUT") or os.path.join(REPO, "runs", "compare")
-    command = "python bench/compare.py " + shlex.join(list(argv))
+    command = "python -m bench.compare " + shlex.join(list(argv))
     return Plan(
         cfg,
         args.preset,

@@ -9,7 +9,7 @@ among them). Counts depend on the backend (default: this machine's; XLA:GPU also
 independent small kernels horizontally, which XLA:CPU does not, so CPU counts are an upper bound
 on GPU launches), so compare them only within one run.
 
-Usage: ``python bench/fusions.py [--num-envs 64]``
+Usage: ``python -m bench.fusions [--num-envs 64]``
 """
 
 from __future__ import annotations
@@ -50,7 +50,8 @@ def main(argv=None) -> int:
     from rcpo_jax import envs
     import rcpo_jax
     from rcpo_jax.core.rollout import wrap_for_training
-    from throughput import random_action_scan  # bench/ is sys.path[0] when run as a script
+
+    from .throughput import random_action_scan
 
     num_envs = args.num_envs
     print(f"backend {jax.default_backend()}, jax {jax.__version__}, MJX Ant torque, {num_envs} envs")

@@ -52,11 +52,11 @@ for part in "$@"; do
       read -r -a bench_args <<< "${BENCH_ARGS:---ppo-steps 5242880 --ppo-epochs 4 --limit-steps 500 --breakdown --triton-variant}"
       # Straight into OUTDIR: throughput.py rewrites throughput.json after every variant, so a
       # call cut by the device budget still returns the variants that finished.
-      OUT="$out" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" \
+      OUT="$out" timeout "$budget" python3 -m bench.throughput "${bench_args[@]}" \
         --budget-s $((budget - 15)) 2>&1 | quiet | tee "$out/bench_log.txt" ;;
     profile)
       read -r -a profile_args <<< "${PROFILE_ARGS:-}"
-      OUT="$out" timeout "${PROFILE_S:-150}" python3 bench/profile_step.py "${profile_args[@]}" 2>&1 \
+      OUT="$out" timeout "${PROFILE_S:-150}" python3 -m bench.profile_step "${profile_args[@]}" 2>&1 \
         | quiet | tee "$out/profile_log.txt" ;;
     dtype)
       for dtype in float32 bfloat16; do

@@ -13,7 +13,7 @@ Also printed: kernels per ``train_step``, their summed time against the step's w
 difference is time the device sat idle between kernels: launch latency, loop-condition copies to
 the host), and the 25 costliest kernels.
 
-Usage (a GPU machine): ``python bench/profile_step.py [--num-envs 4096] [--override k=v ...]``;
+Usage (a GPU machine): ``python -m bench.profile_step [--num-envs 4096] [--override k=v ...]``;
 writes ``$OUT/profile_step.json`` (``runs/profile/`` when ``OUT`` is unset). ``--cpu-test`` runs it
 end to end on a CPU with tiny sizes (the kernels are then XLA:CPU's thunks on host threads).
 """
@@ -141,12 +141,11 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     if args.cpu_test:
         os.environ["JAX_PLATFORMS"] = "cpu"
-    sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
     import jax
     from jax.profiler import ProfileData
 
-    from harness import strip_weak
-    from throughput import rcpo_trainer
+    from .harness import strip_weak
+    from .throughput import rcpo_trainer
 
     overrides = {}
     for item in args.override:

@@ -1,6 +1,6 @@
 """Turn bench/throughput.py's throughput.json files into docs/performance.md's table and plot.
 
-    python bench/report.py RUN/throughput.json [MORE.json ...] [--png throughput.png]
+    python -m bench.report RUN/throughput.json [MORE.json ...] [--png throughput.png]
 
 Prints a Markdown table (one row per variant that ran: card, date, num_envs, env steps/s, compile
 s, peak GPU memory), then per num_envs the two target ratios (rcpo-jax / Brax PPO, rcpo-jax /

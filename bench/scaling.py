@@ -14,9 +14,9 @@ warm-up call, then ``--iters`` timed calls (``block_until_ready``); steps/s from
 device, whose gap to ``1`` is the cost of the data-parallel machinery itself.
 
 Usage (bench/README.md):
-  python bench/scaling.py                          # 1,1m,2,4,8 devices (those present), 4096 envs each
-  python bench/scaling.py --devices 1,2,4 --envs-per-device 2048 --iters 10
-  python bench/scaling.py --cpu-test               # 4 forced CPU devices, tiny sizes: checks the script
+  python -m bench.scaling                          # 1,1m,2,4,8 devices (those present), 4096 envs each
+  python -m bench.scaling --devices 1,2,4 --envs-per-device 2048 --iters 10
+  python -m bench.scaling --cpu-test               # 4 forced CPU devices, tiny sizes: checks the script
 
 Results: a table on stdout and JSON in $OUT/scaling.json (runs/bench/ if OUT is unset).
 """
@@ -33,8 +33,6 @@ import time
 from typing import Any, Dict, List
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-if REPO not in sys.path:
-    sys.path.insert(0, REPO)
 
 CPU_TEST = dict(
     envs_per_device=4,
@@ -173,9 +171,9 @@ def worker(args) -> Dict[str, Any]:
 
 
 def run_worker(args, devices: str, env: Dict[str, str]) -> Dict[str, Any]:
-    command = [sys.executable, os.path.abspath(__file__), *args.argv, "--worker", devices]
+    command = [sys.executable, "-m", "bench.scaling", *args.argv, "--worker", devices]
     try:
-        done = subprocess.run(command, env=env, capture_output=True, text=True, timeout=args.timeout_s)
+        done = subprocess.run(command, env=env, cwd=REPO, capture_output=True, text=True, timeout=args.timeout_s)
     except subprocess.TimeoutExpired:
         return {"devices": devices, "error": f"timed out after {args.timeout_s}s"}
     lines = [line for line in done.stdout.splitlines() if line.startswith("RESULT ")]

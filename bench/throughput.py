@@ -28,9 +28,9 @@ This file holds the command line, the limit and rcpo-jax benchmarks, the worker 
 table.
 
 Usage (see bench/README.md):
-  python bench/throughput.py                           # everything, default sizes
-  python bench/throughput.py --parts limit,ppo --sizes 1024,4096 --iters 3 --budget-s 330
-  python bench/throughput.py --cpu-test                # tiny sizes, to check the script on a CPU
+  python -m bench.throughput                           # everything, default sizes
+  python -m bench.throughput --parts limit,ppo --sizes 1024,4096 --iters 3 --budget-s 330
+  python -m bench.throughput --cpu-test                # tiny sizes, to check the script on a CPU
 
 Results: a table on stdout (last), and full JSON in $OUT/throughput.json (or runs/bench/ if OUT
 is unset).
@@ -48,15 +48,9 @@ import sys
 import traceback
 from typing import Any, Dict, Optional
 
-BENCH = os.path.dirname(os.path.abspath(__file__))
-REPO = os.path.dirname(BENCH)
-for _path in (REPO, BENCH):  # `envs` and `rcpo_jax` from the checkout, uninstalled; bench's modules
-    if _path not in sys.path:
-        sys.path.insert(0, _path)
-
-import variants  # noqa: E402  (after bench/ is on sys.path: the tests import this file by path)
-from brax_ppo import BRAX_ANT, SHIM_NOTE, ant_env, bench_ppo  # noqa: E402
-from harness import (  # noqa: E402
+from . import variants
+from .brax_ppo import BRAX_ANT, SHIM_NOTE, ant_env, bench_ppo
+from .harness import (
     CompileMonitor,
     Turn,
     clear_dir,
@@ -64,7 +58,7 @@ from harness import (  # noqa: E402
     gib,
     gpu_info,
     log,
-    median,  # noqa: E402
+    median,
     now,
     run_workers,
     time_calls,
@@ -72,6 +66,8 @@ from harness import (  # noqa: E402
     write_json,
     write_worker_result,
 )
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 # ---------------------------------------------------------------------------------------------
 # part 1: the limit
@@ -493,7 +489,7 @@ def orchestrate(args) -> int:
         base_env["JAX_PLATFORMS"] = "cpu"
 
     def worker_command(spec):
-        return [sys.executable, os.path.abspath(__file__), "--_worker", json.dumps(spec)]
+        return [sys.executable, "-m", "bench.throughput", "--_worker", json.dumps(spec)]
 
     results = run_workers(
         plan,

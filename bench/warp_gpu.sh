@@ -57,7 +57,7 @@ case $cmd in
     python3 -c "import jax, warp, mujoco; print('jax', jax.__version__, jax.devices(), 'warp', warp.__version__, 'mujoco', mujoco.__version__)" 2>&1 | tail -1 | tee -a "$out/log.txt"
     budget=${BENCH_S:-480}
     read -r -a bench_args <<< "${BENCH_ARGS:---parts limit,rcpo --sizes 4096,1024,16384 --train-envs 4096 --limit-steps 500}"
-    OUT="$out" timeout "$budget" python3 bench/throughput.py "${bench_args[@]}" --physics-impls jax,warp \
+    OUT="$out" timeout "$budget" python3 -m bench.throughput "${bench_args[@]}" --physics-impls jax,warp \
       --budget-s $((budget - 15)) 2>&1 | grep --line-buffered -v "^Module \|^Warp \|Kernel cache\|CUDA Toolkit\|Devices:\|^   *\"" \
       | tee "$out/bench_log.txt" ;;
   *)

@@ -28,12 +28,13 @@ from typing import Callable, Dict, Tuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 
 from .costs import COST_KEY
+from .tiny import JaxEnv
 
 
-class VectorBandit(Env):
+class VectorBandit(JaxEnv):
     """One-step bandit: action ``[n]`` in ``[-1, 1]^n``, reward ``w . a``, penalty
     ``sum_i s_i a_i^2`` (``linear=False``) or ``sum_i s_i |a_i|`` (``linear=True``).
 
@@ -71,10 +72,6 @@ class VectorBandit(Env):
     @property
     def action_size(self) -> int:
         return int(self.weights.shape[-1])
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
 
 def bandit_values(weights, cost_weights, linear: bool, action) -> Tuple[np.ndarray, np.ndarray]:
@@ -191,7 +188,7 @@ def linear_bandit_optimum(weights, cost_weights, alpha: float) -> Dict[str, obje
     return _reference(a, reward, cost, lam, binding, 0.0, float(u @ (w != 0)))
 
 
-class ScalarLQR(Env):
+class ScalarLQR(JaxEnv):
     """``x' = a x + b u`` with ``u`` the action in ``[-1, 1]`` (clipped), reward ``-x'^2``,
     penalty ``u^2`` (to ``info["cost"]``); the episode starts at ``x_0 = +-start`` (sign from the
     reset key) and never terminates (its length is the trainer's time limit).
@@ -226,14 +223,6 @@ class ScalarLQR(Env):
     @property
     def observation_size(self) -> int:
         return 1
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
 
 def lqr_gain(a: float, b: float, discount: float, multiplier: float) -> float:

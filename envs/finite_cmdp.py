@@ -35,12 +35,12 @@ from typing import Callable, Dict, Optional, Tuple
 import jax
 import jax.numpy as jnp
 import numpy as np
-from brax.envs.base import Env, State
+from brax.envs.base import State
 from flax import struct
 from scipy.optimize import linprog
 
 from .costs import COST_KEY
-from .tiny import RNG_KEY, discrete_action
+from .tiny import RNG_KEY, JaxEnv, discrete_action
 
 
 @struct.dataclass
@@ -73,7 +73,7 @@ def as_device_tables(tables: CMDPTables) -> CMDPTables:
     return jax.tree.map(lambda x: jnp.asarray(x, jnp.float32), tables)
 
 
-class FiniteCMDP(Env):
+class FiniteCMDP(JaxEnv):
     """A finite CMDP with categorical actions; ``step`` writes c(s, a) to ``info["cost"]``.
 
     ``tables`` may hold traced arrays, so a batch of CMDPs of one size can be trained in one
@@ -123,14 +123,6 @@ class FiniteCMDP(Env):
     @property
     def observation_size(self) -> int:
         return self.tables.num_states
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
 
 class MixtureActionCMDP(FiniteCMDP):

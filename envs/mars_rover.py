@@ -36,7 +36,7 @@ import numpy as np
 from brax.envs.base import Env, State
 
 from .costs import crater_cost  # noqa: F401  the rover's cost, shared with RiskyChain
-from .tiny import RNG_KEY, discrete_action
+from .tiny import RNG_KEY, JaxEnv, discrete_action
 
 DEFAULT_MAP = """
 . . . . . . . . . .
@@ -123,7 +123,7 @@ def _move_table(rows: int, cols: int, rock: np.ndarray, terminal: np.ndarray) ->
     return target.astype(np.int32)
 
 
-class MarsRover(Env):
+class MarsRover(JaxEnv):
     """The Mars-rover grid world (an unbatched ``brax.envs.Env`` with discrete actions).
 
     Observation: ``[rows * cols]`` float32 one-hot of the rover's cell. Action: int32 scalar
@@ -184,14 +184,6 @@ class MarsRover(Env):
     @property
     def observation_size(self) -> int:
         return self.layout.num_cells
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
 
 # ---------------------------------------------------------------------------------------------

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import importlib
 from typing import Callable, Dict, Mapping, Optional
 
 from .costs import CostFn, center_of_mass_xy, crater_cost, make_velocity_cost, torque_cost
@@ -67,56 +68,43 @@ class EnvSpec:
     description: str
 
 
-def _limit(env_name: str, cost: str) -> float:
-    return float(DEFAULT_LIMITS[env_name][cost])
+def _cost(env_name: str, cost: str, fn: CostFn, constraint: str, description: str) -> CostSpec:
+    """The built-in cost ``cost`` of ``env_name``, its alpha from ``DEFAULT_LIMITS``."""
+    return CostSpec(fn, float(DEFAULT_LIMITS[env_name][cost]), constraint, description)
+
+
+_TORQUE_DESCRIPTION = "mean |a| over actuators per step; J_C = its episode average"
 
 
 def _locomotion_spec(name: str) -> EnvSpec:
     task = LOCOMOTION[name]
     speed = "planar speed" if task.planar else "forward speed vx"
-    torque = CostSpec(
-        fn=torque_cost,
-        default_limit=_limit(name, "torque"),
-        constraint="mean",
-        description="mean |a| over actuators per step; J_C = its episode average",
+    velocity = (
+        f"1 per step with {speed} of the {task.position_name} > "
+        f"{task.velocity_threshold} m/s (Safety-Gymnasium v1); J_C = per-episode count"
     )
-    velocity = CostSpec(
-        fn=make_velocity_cost(task.velocity_threshold, task.position_fn, task.planar),
-        default_limit=_limit(name, "velocity"),
-        constraint="sum",
-        description=(
-            f"1 per step with {speed} of the {task.position_name} > "
-            f"{task.velocity_threshold} m/s (Safety-Gymnasium v1); J_C = per-episode count"
-        ),
-    )
+    velocity_fn = make_velocity_cost(task.velocity_threshold, task.position_fn, task.planar)
     return EnvSpec(
         factory=locomotion_factory(name),
-        costs={"torque": torque, "velocity": velocity},
+        costs={
+            "torque": _cost(name, "torque", torque_cost, "mean", _TORQUE_DESCRIPTION),
+            "velocity": _cost(name, "velocity", velocity_fn, "sum", velocity),
+        },
         description=f"Brax {task.brax_name} on the MJX backend",
     )
 
 
 def _playground_spec(task: str) -> EnvSpec:
     name = PREFIX + task
-    costs = {
-        "torque": CostSpec(
-            fn=torque_cost,
-            default_limit=_limit(name, "torque"),
-            constraint="mean",
-            description="mean |a| over actuators per step; J_C = its episode average",
-        )
-    }
+    costs = {"torque": _cost(name, "torque", torque_cost, "mean", _TORQUE_DESCRIPTION)}
     if task in SPEEDS:
         speed = SPEEDS[task]
-        costs["velocity"] = CostSpec(
-            fn=make_velocity_cost(speed.threshold, center_of_mass_xy, speed.planar),
-            default_limit=_limit(name, "velocity"),
-            constraint="sum",
-            description=(
-                f"1 per step with {'planar' if speed.planar else 'forward'} whole-body COM speed > "
-                f"{speed.threshold} m/s (half the reward's target speed); J_C = per-episode count"
-            ),
+        velocity = (
+            f"1 per step with {'planar' if speed.planar else 'forward'} whole-body COM speed > "
+            f"{speed.threshold} m/s (half the reward's target speed); J_C = per-episode count"
         )
+        velocity_fn = make_velocity_cost(speed.threshold, center_of_mass_xy, speed.planar)
+        costs["velocity"] = _cost(name, "velocity", velocity_fn, "sum", velocity)
     return EnvSpec(
         factory=functools.partial(_playground_task, task),
         costs=costs,
@@ -130,69 +118,51 @@ def _playground_task(task: str, **overrides):
     return load_playground_task(task, **overrides)
 
 
-def _mars_rover(**overrides):
-    from .mars_rover import MarsRover  # imports Brax: deferred so that listing stays light
+def _deferred(module: str, name: str) -> Callable:
+    """``envs.MODULE.NAME``, imported on the first call (it imports Brax: listing stays light)."""
 
-    return MarsRover(**overrides)
+    def call(*args, **kwargs):
+        return getattr(importlib.import_module("." + module, __package__), name)(*args, **kwargs)
 
-
-def _bandit(**overrides):
-    from .tiny import ConstrainedBandit  # imports Brax: deferred so that listing stays light
-
-    return ConstrainedBandit(**overrides)
+    call.__name__ = call.__qualname__ = name
+    return call
 
 
-def _squared_action(state, action, next_state):
-    from .tiny import squared_action_cost  # imports Brax: deferred so that listing stays light
+_PURE_JAX = {
+    # name: (module.Class of envs/, the env's description, its one cost: name, fn, constraint, description)
+    "mars_rover": (
+        "mars_rover.MarsRover",
+        "the RCPO paper's Mars-rover grid world, 4 discrete moves with slip",
+        ("crater", crater_cost, "sum", "1 on driving into a crater (ends the episode); J_C = P(crater)"),
+    ),
+    "bandit": (
+        "tiny.ConstrainedBandit",
+        "one-step bandit, reward a (tests)",
+        (
+            "square",
+            _deferred("tiny", "squared_action_cost"),
+            "mean",
+            "a^2 of the scalar action; best feasible a = sqrt(alpha)",
+        ),
+    ),
+    "risky_chain": (
+        "tiny.RiskyChain",
+        "chain MDP with a risky shortcut, 2 discrete actions (tests)",
+        ("crater", crater_cost, "sum", "1 when the shortcut drops into the crater; J_C = P(crater)"),
+    ),
+}
 
-    return squared_action_cost(state, action, next_state)
 
-
-def _risky_chain(**overrides):
-    from .tiny import RiskyChain  # imports Brax: deferred so that listing stays light
-
-    return RiskyChain(**overrides)
+def _pure_jax_spec(name: str) -> EnvSpec:
+    env_class, description, (cost, *cost_spec) = _PURE_JAX[name]
+    factory = _deferred(*env_class.split("."))
+    return EnvSpec(factory=factory, costs={cost: _cost(name, cost, *cost_spec)}, description=description)
 
 
 _REGISTRY: Dict[str, EnvSpec] = {
     **{name: _locomotion_spec(name) for name in LOCOMOTION},
     **{PREFIX + task: _playground_spec(task) for task in DM_CONTROL_TASKS},
-    "mars_rover": EnvSpec(
-        factory=_mars_rover,
-        costs={
-            "crater": CostSpec(
-                fn=crater_cost,
-                default_limit=_limit("mars_rover", "crater"),
-                constraint="sum",
-                description="1 on driving into a crater (ends the episode); J_C = P(crater)",
-            )
-        },
-        description="the RCPO paper's Mars-rover grid world, 4 discrete moves with slip",
-    ),
-    "bandit": EnvSpec(
-        factory=_bandit,
-        costs={
-            "square": CostSpec(
-                fn=_squared_action,
-                default_limit=_limit("bandit", "square"),
-                constraint="mean",
-                description="a^2 of the scalar action; best feasible a = sqrt(alpha)",
-            )
-        },
-        description="one-step bandit, reward a (tests)",
-    ),
-    "risky_chain": EnvSpec(
-        factory=_risky_chain,
-        costs={
-            "crater": CostSpec(
-                fn=crater_cost,
-                default_limit=_limit("risky_chain", "crater"),
-                constraint="sum",
-                description="1 when the shortcut drops into the crater; J_C = P(crater)",
-            )
-        },
-        description="chain MDP with a risky shortcut, 2 discrete actions (tests)",
-    ),
+    **{name: _pure_jax_spec(name) for name in _PURE_JAX},
 }
 
 

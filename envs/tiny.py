@@ -5,6 +5,9 @@ They follow the ``brax.envs.Env`` interface so the trainer runs on them exactly 
 * ``ConstrainedBandit``: continuous one-step bandit, ``pipeline_state`` is ``None``.
 * ``RiskyChain``: discrete-action chain with a risky shortcut (``num_discrete_actions = 2``); its
   ``pipeline_state`` is the int32 cell index and its PRNG key lives in ``info["rng"]``.
+
+``JaxEnv`` is the base of these and of the other pure-JAX envs (``finite_cmdp``, ``mars_rover``,
+``closed_form``): the ``Env`` properties they share.
 """
 
 from __future__ import annotations
@@ -23,7 +26,20 @@ first ``pipeline_state`` on reset but carries ``info`` over, so episodes stay in
 """
 
 
-class ConstrainedBandit(Env):
+class JaxEnv(Env):
+    """A pure-JAX ``brax.envs.Env``: backend ``"jax"`` and, unless a subclass says otherwise, one
+    action dimension; a subclass gives ``reset``, ``step`` and ``observation_size``."""
+
+    @property
+    def action_size(self) -> int:
+        return 1
+
+    @property
+    def backend(self) -> str:
+        return "jax"
+
+
+class ConstrainedBandit(JaxEnv):
     """One-step continuous bandit: reward r = a, penalty c = a^2, action a in [-1, 1].
 
     With the constraint E[c] <= alpha the best feasible deterministic action is a* = sqrt(alpha);
@@ -51,14 +67,6 @@ class ConstrainedBandit(Env):
     def observation_size(self) -> int:
         return 1
 
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "jax"
-
 
 def squared_action_cost(state, action: jax.Array, next_state) -> jax.Array:
     """``[]`` penalty ``a^2`` of the bandit's (clipped) scalar action."""
@@ -75,7 +83,7 @@ def discrete_action(action: jax.Array) -> jax.Array:
 WALK, JUMP = 0, 1
 
 
-class RiskyChain(Env):
+class RiskyChain(JaxEnv):
     """A chain whose safe route takes ``chain_length`` steps, with a risky one-step shortcut.
 
     Cells ``0 .. chain_length-1`` are the safe route (the episode starts at 0); cell
@@ -144,14 +152,6 @@ class RiskyChain(Env):
     @property
     def observation_size(self) -> int:
         return self.chain_length + 2
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
 
 def risky_chain_optimum(

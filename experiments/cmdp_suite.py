@@ -29,7 +29,7 @@ min(|J_R*|, J_R* - J_R of the cheapest policy); *solved* all three. The former r
 within 3% of the cost range, within 10% of the optimum's return: ``envs.finite_cmdp.score``) is
 kept in each row as ``range_solved``.
 
-Usage: ``python experiments/cmdp_suite.py --out runs/cmdp_suite`` (all members, all methods,
+Usage: ``python -m experiments.cmdp_suite --out runs/cmdp_suite`` (all members, all methods,
 3 seeds; ``--methods``, ``--members``, ``--seeds``, ``--iterations-scale`` to run less;
 ``--method NAME=JSON`` adds a method of overrides), which writes ``suite.json`` and prints the
 markdown tables of docs/results.md.
@@ -49,16 +49,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # run as a script from anywhere
-    sys.path.insert(0, str(REPO))
-
-from rcpo_jax.envs import closed_form, finite_cmdp, mars_rover, tiny  # noqa: E402
-from rcpo_jax.core.config import RCPOConfig  # noqa: E402
-from rcpo_jax.core.presets import load_preset  # noqa: E402
-from rcpo_jax.core.rollout import normalize  # noqa: E402
-from rcpo_jax.core.schedules import Schedule  # noqa: E402
-from rcpo_jax.core.train import make_trainer  # noqa: E402
+from rcpo_jax.envs import closed_form, finite_cmdp, mars_rover, tiny
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.presets import load_preset
+from rcpo_jax.core.rollout import normalize
+from rcpo_jax.core.schedules import Schedule
+from rcpo_jax.core.train import make_trainer
 
 SEEDS = 3
 DISCOUNT = 0.9

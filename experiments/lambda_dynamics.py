@@ -19,8 +19,8 @@ Tasks (all run on a CPU in minutes):
   bandit       reward a, cost a^2, alpha 0.25: a* = 0.5, lambda* = 1 (the test suite's setting).
   mars_rover   the ``mars_rover_crater`` preset (P(crater) <= 0.05; lambda* = 0.63).
 
-Usage: python experiments/lambda_dynamics.py [--tasks bandit,mars_rover] [--seeds 3]
-       python experiments/lambda_dynamics.py --folders float32=DIR bfloat16=DIR2:rcpo_alpha0.12
+Usage: python -m experiments.lambda_dynamics [--tasks bandit,mars_rover] [--seeds 3]
+       python -m experiments.lambda_dynamics --folders float32=DIR bfloat16=DIR2:rcpo_alpha0.12
        (the same figures for the RCPO members of sweep folders, e.g. the Ant `sweep` or `dtype`
        parts of bench/gpu_session.sh; J_C x the env steps of each logged iteration;
        LABEL=DIR1+DIR2 pools the members of several sweeps of one setting, e.g. seeds 0-2 and 3-5)
@@ -33,21 +33,20 @@ import argparse
 import io
 import json
 import pathlib
-import sys
 import tempfile
 import time
 from typing import Dict, Optional
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from rcpo_jax.core.config import RCPOConfig  # noqa: E402
-from rcpo_jax.core.presets import load_preset  # noqa: E402
-from rcpo_jax.host.results import load_pooled_sweep, sweep_folders  # noqa: E402
-from rcpo_jax.host.runner import run_sweep  # noqa: E402
-from rcpo_jax.host.sweep import SweepSpec, tail_mean  # noqa: E402
+from rcpo_jax.core.config import RCPOConfig
+from rcpo_jax.core.presets import load_preset
+from rcpo_jax.host.results import load_pooled_sweep, sweep_folders
+from rcpo_jax.host.runner import run_sweep
+from rcpo_jax.host.sweep import SweepSpec, tail_mean
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
 # Task -> (preset, the paper update's settings: the lambda_lr its preset carried for it, as

@@ -22,7 +22,7 @@ them, plus:
                 seeds and one diverged seed the allowances are wide, so read ``seeds_feasible``
                 beside it. "fails" otherwise.
 
-Usage: python experiments/torque_figure3.py DIR [DIR...] [--out docs/figures] [--name torque_figure3]
+Usage: python -m experiments.torque_figure3 DIR [DIR...] [--out docs/figures] [--name torque_figure3]
 (``DIR+DIR`` for one task pools sweeps of the same settings over other seeds, ``load_sweep``;
 a single run's folder counts as a one-member sweep, so resumable runs pool too.)
 Writes NAME.json (every group and member row) and NAME.png (rows: reward, J_C with the alpha
@@ -40,11 +40,11 @@ from typing import Dict, List, Optional
 
 import numpy as np
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from rcpo_jax.host.results import load_pooled_sweep, sweep_folders  # noqa: E402
-from rcpo_jax.host.sweep import Member, group_results, member_result  # noqa: E402
+from rcpo_jax.host.results import load_pooled_sweep, sweep_folders
+from rcpo_jax.host.sweep import Member, group_results, member_result
+
+REPO = pathlib.Path(__file__).resolve().parents[1]
 
 # The training figures of ``group_results`` (the last 10% of iterations) under this figure's names.
 TRAINING_NAMES = {

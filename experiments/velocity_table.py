@@ -25,22 +25,19 @@ MuJoCo proper, CPU envs; ``../shared/reference/anchors.md``). Brax/MJX models di
 Gymnasium's (rewards, masses, reset noise), so they are a reference point, not a like-for-like
 target.
 
-Usage: python experiments/velocity_table.py DIR [DIR...] [--out docs/results] [--name velocity]
+Usage: python -m experiments.velocity_table DIR [DIR...] [--out docs/results] [--name velocity]
 Prints a Markdown table and writes NAME.json.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import pathlib
 import sys
 from typing import Dict, List, Optional
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("torque_figure3", REPO / "experiments" / "torque_figure3.py")
-figure3 = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(figure3)
+from . import torque_figure3 as figure3
+
 
 # OmniSafe benchmark, 1e7 steps, cost limit 25: (reward, cost) per algorithm (anchors.md).
 PUBLISHED = {

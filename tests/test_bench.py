@@ -8,22 +8,12 @@ import sys
 
 import pytest
 
-from conftest import load_bench_module
+from bench import fusions, throughput, variants
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
 
-@pytest.fixture(scope="module")
-def throughput():
-    return load_bench_module("throughput.py")
-
-
-@pytest.fixture(scope="module")
-def variants():
-    return load_bench_module("variants.py")
-
-
-def test_time_breakdown_splits_a_step_into_rollout_and_sgd(variants):
+def test_time_breakdown_splits_a_step_into_rollout_and_sgd():
     # 4 epochs take 1.0 s, 1 epoch 0.4 s: an epoch is 0.2 s, so SGD 0.8 s and rollout + GAE 0.2 s;
     # 327,680 steps at a raw 1.6384M steps/s is 0.2 s of physics.
     results = [
@@ -35,7 +25,7 @@ def test_time_breakdown_splits_a_step_into_rollout_and_sgd(variants):
     assert split == pytest.approx(dict(step_s=1.0, sgd_s=0.8, rollout_and_gae_s=0.2, env_physics_s=0.2))
 
 
-def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(variants):
+def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants():
     # rollout + GAE 0.2 s of which the policy rollout alone is 0.15 s (GAE and the rest 0.05 s);
     # random actions through our wrappers 0.12 s against 0.1 s of raw physics (Brax's wrappers):
     # our wrappers 0.02 s, policy and bookkeeping 0.03 s.
@@ -65,7 +55,7 @@ def test_time_breakdown_splits_the_rollout_with_the_rollout_alone_variants(varia
     )
 
 
-def test_time_breakdown_needs_both_rcpo_variants(variants):
+def test_time_breakdown_needs_both_rcpo_variants():
     results = [
         dict(name="rcpo-4096", status="ok", median_step_s=1.0, env_steps_per_call=1),
         dict(name="rcpo-4096-epochs1", status="skipped"),
@@ -73,7 +63,7 @@ def test_time_breakdown_needs_both_rcpo_variants(variants):
     assert variants.time_breakdown(results, 4096) is None
 
 
-def test_breakdown_variant_passes_the_config_checks(throughput, variants):
+def test_breakdown_variant_passes_the_config_checks():
     # The one-epoch variant has 32 actor updates per iteration, so its lambda_lr must be below
     # 3e-4 x 32 for RCPOConfig's timescale check (the first GPU run failed there).
     from rcpo_jax import RCPOConfig
@@ -93,7 +83,7 @@ def test_breakdown_variant_passes_the_config_checks(throughput, variants):
         assert cfg.num_epochs in (1, 4)
 
 
-def test_plan_runs_the_training_size_triple_first(throughput, variants):
+def test_plan_runs_the_training_size_triple_first():
     # A budget cut drops the tail of the plan, so limit, Brax PPO and rcpo-jax at 4096 envs (the
     # two target ratios) and the time breakdown come first, then the other sizes, then Triton.
     args = throughput.build_parser().parse_args(
@@ -127,7 +117,7 @@ def test_plan_runs_the_training_size_triple_first(throughput, variants):
     assert ppo["ppo-1024"]["num_timesteps"] == 1 and not ppo["ppo-1024"]["measure_policies"]
 
 
-def test_plan_with_one_size_puts_the_breakdown_after_it(throughput, variants):
+def test_plan_with_one_size_puts_the_breakdown_after_it():
     args = throughput.build_parser().parse_args(["--sizes", "4096", "--parts", "limit,rcpo", "--breakdown"])
     assert [spec["name"] for spec in variants.plan(args)] == [
         "limit-4096",
@@ -140,7 +130,7 @@ def test_plan_with_one_size_puts_the_breakdown_after_it(throughput, variants):
     ]
 
 
-def test_option_variants_alone_follow_the_training_size(throughput, variants):
+def test_option_variants_alone_follow_the_training_size():
     args = throughput.build_parser().parse_args(["--sizes", "4096,1024", "--parts", "rcpo", "--option-variants"])
     assert [spec["name"] for spec in variants.plan(args)] == [
         "rcpo-4096",
@@ -152,7 +142,7 @@ def test_option_variants_alone_follow_the_training_size(throughput, variants):
     assert overrides["rcpo-4096-perarray"] == dict(flat_optimizer_state=False)
 
 
-def test_plan_without_the_training_size_still_runs_the_breakdown(throughput, variants):
+def test_plan_without_the_training_size_still_runs_the_breakdown():
     args = throughput.build_parser().parse_args(["--sizes", "1024", "--parts", "rcpo", "--breakdown"])
     assert [spec["name"] for spec in variants.plan(args)] == [
         "rcpo-1024",
@@ -165,7 +155,6 @@ def test_plan_without_the_training_size_still_runs_the_breakdown(throughput, var
 
 
 def test_fusion_counter_counts_fusion_calls_per_computation():
-    fusions = load_bench_module("fusions.py")
     hlo = "\n".join(
         [
             "%fused_computation.1 (p: f32[4]) -> f32[4] {",
@@ -186,13 +175,13 @@ def test_fusion_counter_counts_fusion_calls_per_computation():
 
 
 @pytest.mark.slow
-def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path, throughput):
+def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path):
     """The rcpo-jax worker end to end on MJX Ant (8 envs, CPU): init is compiled before the
     worker's turn, so inside the turn it only runs (an eager 4096-env MJX init took ~66 s of each
     turn on an H100), and the timed train_steps compile nothing."""
     env = dict(os.environ, OUT=str(tmp_path), JAX_PLATFORMS="cpu")
     done = subprocess.run(
-        [sys.executable, str(REPO / "bench" / "throughput.py"), "--cpu-test", "--parts", "rcpo", "--sizes", "8"],
+        [sys.executable, "-m", "bench.throughput", "--cpu-test", "--parts", "rcpo", "--sizes", "8"],
         cwd=REPO,
         env=env,
         capture_output=True,
@@ -208,7 +197,7 @@ def test_rcpo_worker_runs_init_compiled_outside_its_timed_turn(tmp_path, through
 
 
 @pytest.mark.slow
-def test_rollout_alone_variants_time_one_train_steps_collection(throughput):
+def test_rollout_alone_variants_time_one_train_steps_collection():
     """The breakdown's rollout-alone workers on MJX Ant (8 envs, CPU): each times one iteration's
     env steps (U unrolls x T steps x B envs), compiled ahead, so nothing compiles in its turn."""
     overrides = dict(batch_size=8, num_minibatches=2, lambda_lr=1e-4)

@@ -13,17 +13,12 @@ import jax
 import pytest
 
 import tiny_bandit
-from conftest import load_bench_module
+from bench import compare
 from rcpo_jax import evaluate_policy, make_policy
 
 ITERATIONS = 4
 EPISODES = 16
 STEPS = ITERATIONS * tiny_bandit.STEPS_PER_ITERATION
-
-
-@pytest.fixture(scope="module")
-def compare():
-    return load_bench_module("compare.py")
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +46,7 @@ def _argv(preset, out, *extra):
 
 
 @pytest.fixture(scope="module")
-def run(compare, preset, tmp_path_factory):
+def run(preset, tmp_path_factory):
     """The whole command once: 2 seeds x (RCPO + lambda 0, 1), Brax PPO, a variant."""
     out = tmp_path_factory.mktemp("compare")
     argv = _argv(preset, out, "--brax-ppo", "--brax-num-evals", "3", "--variant", "fast=actor_lr=0.0009")
@@ -116,7 +111,7 @@ def test_the_files_and_the_markdown_printed_last(run):
     doc = json.loads((out / "compare.json").read_text())
     assert doc["meta"]["card"] == "cpu" and doc["meta"]["date_utc"]
     assert {"jax", "brax", "mujoco"} <= set(doc["meta"]["versions"])
-    assert doc["meta"]["command"].startswith("python bench/compare.py --preset ")
+    assert doc["meta"]["command"].startswith("python -m bench.compare --preset ")
     assert len(doc["rows"]) == 8 and [p["status"] for p in doc["parts"]] == ["ok", "ok", "ok"]
     assert doc["brax"]["mapping"]["num_updates_per_batch"] == "2 (num_epochs)"
     assert set(doc["parts"][0]["info"]["episodes"]["fixed_lambda0_seed0"]) >= {"reward", "constraint", "length"}
@@ -162,7 +157,7 @@ def _rows(alpha=1.0):
     ]
 
 
-def test_the_summary_rules_on_hand_made_rows(compare):
+def test_the_summary_rules_on_hand_made_rows():
     summary = compare.summarize(_rows(), alpha=1.0)
     assert [s["in_band"] for s in summary["rcpo"]] == [True, False, False]
     assert summary["rcpo_in_band"] == "1/3"
@@ -180,7 +175,7 @@ def test_the_summary_rules_on_hand_made_rows(compare):
     assert any("NOT in" in line for line in compare.summary_lines(summary))
 
 
-def test_the_summary_without_a_feasible_fixed_lambda_or_brax(compare):
+def test_the_summary_without_a_feasible_fixed_lambda_or_brax():
     rows = [r for r in _rows() if r["kind"] != "brax_ppo"]
     summary = compare.summarize(rows, alpha=0.1)
     assert summary["best_fixed_lambda"] is None and summary["best_fixed_lambda_setting"] is None
@@ -204,7 +199,7 @@ def test_the_summary_without_a_feasible_fixed_lambda_or_brax(compare):
         (["--seeds", "0"], "nothing to train"),
     ],
 )
-def test_bad_input_is_one_clear_error_before_anything_compiles(compare, monkeypatch, capsys, tmp_path, argv, message):
+def test_bad_input_is_one_clear_error_before_anything_compiles(monkeypatch, capsys, tmp_path, argv, message):
     def compiled(*args, **kwargs):
         raise AssertionError("trained before the input was checked")
 
@@ -218,7 +213,7 @@ def test_bad_input_is_one_clear_error_before_anything_compiles(compare, monkeypa
     assert not (tmp_path / "out").exists()
 
 
-def test_variants_in_both_forms(compare):
+def test_variants_in_both_forms():
     assert compare.parse_variant('a={"critic_lr": 3e-4}') == ("a", {"critic_lr": 3e-4})
     name, overrides = compare.parse_variant('b-2=critic_lr=3e-4,policy_hidden_sizes=[64, 64],critic_dtype="bfloat16"')
     assert name == "b-2" and overrides == dict(critic_lr=3e-4, policy_hidden_sizes=[64, 64], critic_dtype="bfloat16")
@@ -227,7 +222,7 @@ def test_variants_in_both_forms(compare):
             compare.parse_variant(bad)
 
 
-def test_deadlines_share_what_is_left_of_the_budget(compare):
+def test_deadlines_share_what_is_left_of_the_budget():
     assert compare.part_deadline(10.0, 0.0, 0.0, 0.0, 3) == math.inf
     assert compare.part_deadline(10.0, 0.0, 0.0, 100.0, 3) == 110.0
     assert compare.part_deadline(0.0, 0.0, 300.0, 0.0, 3) == 100.0  # an even share
@@ -237,7 +232,7 @@ def test_deadlines_share_what_is_left_of_the_budget(compare):
     assert compare.keep_training(0.0, 10.0, 6.0, 4.0) and not compare.keep_training(0.0, 10.0, 6.0, 4.5)
 
 
-def test_a_part_past_its_deadline_stops_after_one_chunk_or_epoch(compare, preset, tmp_path):
+def test_a_part_past_its_deadline_stops_after_one_chunk_or_epoch(preset, tmp_path):
     argv = _argv(preset, tmp_path, "--seeds", "1", "--fixed-lambda", "", "--log-every", "1", "--brax-ppo")
     argv += ["--brax-num-evals", "3"]
     plan = compare.make_plan(compare.build_parser().parse_args(argv), argv)
@@ -250,7 +245,7 @@ def test_a_part_past_its_deadline_stops_after_one_chunk_or_epoch(compare, preset
     assert theirs.rows[0]["env_steps"] == 32 and math.isfinite(theirs.rows[0]["return_mean"])
 
 
-def test_brax_settings_are_our_configs(compare):
+def test_brax_settings_are_our_configs():
     cfg = tiny_bandit.config(ITERATIONS, discount=0.9, clip_epsilon=0.2, target_kl=0.02)
     brax = compare.brax_settings(cfg, num_evals=3, eval_episodes=EPISODES)
     kw = brax["keywords"]
@@ -269,7 +264,7 @@ def test_brax_settings_are_our_configs(compare):
     assert any("actor_lr is the schedule" in note for note in scheduled["notes"])
 
 
-def test_an_averaged_actor_is_evaluated_with_its_last_iterate_too(compare, tmp_path):
+def test_an_averaged_actor_is_evaluated_with_its_last_iterate_too(tmp_path):
     """With ``policy_average_fraction`` each member gets a second row, ``NAME_last``: the last
     iterate on the same episodes, beside the deployed tail average."""
     preset = tmp_path / "averaged.json"

@@ -2,12 +2,7 @@
 
 import pytest
 
-from conftest import load_bench_module
-
-
-@pytest.fixture(scope="module")
-def profile_step():
-    return load_bench_module("profile_step.py")
+from bench import profile_step
 
 
 HLO = """
@@ -19,7 +14,7 @@ ENTRY %main {
 """
 
 
-def test_op_names_reads_each_instructions_metadata(profile_step):
+def test_op_names_reads_each_instructions_metadata():
     names = profile_step.op_names(HLO)
     assert names["fusion.7"].endswith("policy/MLP/Dense_0/dot_general")
     assert "critic_gradient" in names["gemm.2"]
@@ -39,11 +34,11 @@ def test_op_names_reads_each_instructions_metadata(profile_step):
         ("", "other"),
     ],
 )
-def test_scope_of_takes_the_most_specific_named_scope(profile_step, op_name, scope):
+def test_scope_of_takes_the_most_specific_named_scope(op_name, scope):
     assert profile_step.scope_of(op_name) == scope
 
 
-def test_summarise_sums_kernel_time_per_scope_and_per_step(profile_step):
+def test_summarise_sums_kernel_time_per_scope_and_per_step():
     names = profile_step.op_names(HLO)
     # two traced steps: the policy fusion 3 ms + 1 ms, the critic gemm 4 ms twice, a copy 2 ms
     kernels = [

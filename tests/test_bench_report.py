@@ -4,12 +4,7 @@ import json
 
 import pytest
 
-from conftest import load_bench_module
-
-
-@pytest.fixture(scope="module")
-def report():
-    return load_bench_module("report.py")
+from bench import report
 
 
 def _doc(tmp_path, results, name="throughput.json"):
@@ -37,7 +32,7 @@ def _ok(kind, n, steps_per_s, compile_s=10.0, name=None):
     )
 
 
-def test_ratios_come_from_the_same_file_and_size(report, tmp_path):
+def test_ratios_come_from_the_same_file_and_size(tmp_path):
     path = _doc(
         tmp_path,
         [
@@ -56,7 +51,7 @@ def test_ratios_come_from_the_same_file_and_size(report, tmp_path):
     assert (rows[1]["rcpo_compile_s"], rows[1]["ppo_compile_s"]) == (20.0, 40.0)
 
 
-def test_markdown_marks_the_4096_targets_and_lists_what_did_not_run(report, tmp_path):
+def test_markdown_marks_the_4096_targets_and_lists_what_did_not_run(tmp_path):
     path = _doc(
         tmp_path,
         [
@@ -73,14 +68,14 @@ def test_markdown_marks_the_4096_targets_and_lists_what_did_not_run(report, tmp_
     assert "train_step split at 4096 envs: step 200.0 ms, sgd 150.0 ms, rollout and gae 50.0 ms" in text
 
 
-def test_plot_writes_a_png(report, tmp_path):
+def test_plot_writes_a_png(tmp_path):
     path = _doc(tmp_path, [_ok("limit", 1024, 4e5), _ok("limit", 4096, 1.4e6), _ok("rcpo", 4096, 1.2e6)])
     png = tmp_path / "plot.png"
     assert report.main([path, "--png", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_a_file_without_results_is_refused(report, tmp_path):
+def test_a_file_without_results_is_refused(tmp_path):
     bad = tmp_path / "x.json"
     bad.write_text("{}")
     with pytest.raises(ValueError, match="no 'results' list"):

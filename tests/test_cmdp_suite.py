@@ -8,20 +8,12 @@ The paper's update fails the same check (its lambda moves by eta1 x (J_C - alpha
 units), which shows that the check can fail.
 """
 
-import importlib.util
-import pathlib
-import sys
-
 import numpy as np
 import pytest
 
+from experiments import cmdp_suite as suite
 from rcpo_jax.envs import finite_cmdp
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("cmdp_suite", REPO / "experiments" / "cmdp_suite.py")
-suite = importlib.util.module_from_spec(spec)
-sys.modules["cmdp_suite"] = suite  # its dataclass looks its module up there
-spec.loader.exec_module(suite)
 
 SCALES = np.array([0.01, 1.0, 100.0])
 ITERATIONS = 40

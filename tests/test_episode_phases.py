@@ -6,17 +6,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from brax.envs.base import Env, State
+from brax.envs.base import State
 
 import rcpo_jax
 from rcpo_jax import RCPOConfig
 from rcpo_jax.core.gae import steps_per_episode
 from rcpo_jax.core.rollout import COST_KEY
+from rcpo_jax.envs.tiny import JaxEnv
 
 EPISODE_LENGTH = 10
 
 
-class PhaseClock(Env):
+class PhaseClock(JaxEnv):
     """Never terminates; reward 1 every step and cost 1 on an episode's first step only, so a full
     episode has J_C ("sum") = 1 and reward = its length, and a per-step cost rate depends on which
     part of the episode a rollout sees. ``pipeline_state`` is the int32 step within the episode
@@ -41,14 +42,6 @@ class PhaseClock(Env):
     @property
     def observation_size(self) -> int:
         return 1
-
-    @property
-    def action_size(self) -> int:
-        return 1
-
-    @property
-    def backend(self) -> str:
-        return "jax"
 
 
 def clock_config(stagger: bool, iterations: int = 12, **changes) -> RCPOConfig:

@@ -1,16 +1,11 @@
 """experiments/lambda_dynamics.py's figures from sweep folders (the MJX plain-vs-PID comparison),
 on a hand-made folder whose violation area is known."""
 
-import importlib.util
 import json
-import pathlib
 
 import pytest
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("lambda_dynamics", REPO / "experiments" / "lambda_dynamics.py")
-lambda_dynamics = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(lambda_dynamics)
+from experiments import lambda_dynamics
 
 
 def _member(folder, name, group, kind, alpha, rows, seed=0):

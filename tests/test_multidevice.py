@@ -160,12 +160,13 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
 
 @pytest.mark.slow
 def test_scaling_bench_runs_mjx_ant_sharded_on_cpu(tmp_path):
-    """bench/scaling.py --cpu-test on 1 and 4 forced host devices: MJX Ant trains sharded."""
+    """python -m bench.scaling --cpu-test on 1 and 4 forced host devices: MJX Ant trains sharded."""
     out = tmp_path / "scaling.json"
     done = subprocess.run(
         [
             sys.executable,
-            os.path.join(REPO, "bench", "scaling.py"),
+            "-m",
+            "bench.scaling",
             "--cpu-test",
             "--devices",
             "1,4",

@@ -1,18 +1,13 @@
 """experiments/torque_figure3.py: the Figure 3 table and issue 7's success test, on hand-made
 sweep folders whose answers are known."""
 
-import importlib.util
 import json
 import pathlib
 
 import numpy as np
 import pytest
 import tiny_bandit
-
-REPO = pathlib.Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("torque_figure3", REPO / "experiments" / "torque_figure3.py")
-figure3 = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(figure3)
+from experiments import torque_figure3 as figure3
 
 
 def _write_sweep(

@@ -1,17 +1,13 @@
 """experiments/velocity_table.py: the velocity table on a hand-made sweep folder whose answers are
 known."""
 
-import importlib.util
 import json
 import pathlib
 
 import numpy as np
 import pytest
 
-REPO = pathlib.Path(__file__).resolve().parents[1]
-spec = importlib.util.spec_from_file_location("velocity_table", REPO / "experiments" / "velocity_table.py")
-velocity_table = importlib.util.module_from_spec(spec)
-spec.loader.exec_module(velocity_table)
+from experiments import velocity_table
 
 
 def _write_velocity_sweep(folder: pathlib.Path, finals, task="hopper", cost="velocity", iterations=20, stagger=True):
