@@ -43,9 +43,22 @@ SHIM_NOTE = (
 )
 
 
-def ant_env(num_envs: Optional[int] = None, episode_length: int = 1000, physics_impl: str = "jax"):
-    """The benchmarked env: MJX Ant with the torque cost, wrapped as Brax's trainers wrap it
-    (``physics_impl="warp"``: MJX's Warp implementation, its contact buffer for ``num_envs``)."""
+def ant_config_values(num_envs: int) -> Dict[str, Any]:
+    """``BRAX_ANT`` as ``RCPOConfig`` keywords (Ant, torque cost, ``num_envs`` envs), Brax's
+    ``discounting`` and ``learning_rate`` kept beside the config's ``discount`` and ``actor_lr``:
+    the caller keeps the keywords the config has and reports the others."""
+    values = dict(BRAX_ANT, env="ant", cost="torque", num_envs=num_envs, num_timesteps=10**9, seed=0)
+    values.update(
+        num_epochs=values.pop("num_updates_per_batch"), discount=values["discounting"], actor_lr=values["learning_rate"]
+    )
+    return values
+
+
+def ant_env(num_envs: Optional[int] = None, episode_length: int = 1000, physics_impl: str = "jax", wrap=None):
+    """``(base, wrapped)``: the benchmarked env, MJX Ant with the torque cost, wrapped as Brax's
+    trainers wrap it (``wrap``: another ``wrap(env, episode_length, action_repeat)``, e.g.
+    rcpo-jax's ``wrap_for_training``; ``physics_impl="warp"``: MJX's Warp implementation, its
+    contact buffer for ``num_envs``)."""
     from rcpo_jax import envs as rcpo_envs
     from brax.envs.wrappers import training as brax_training
 
@@ -53,7 +66,7 @@ def ant_env(num_envs: Optional[int] = None, episode_length: int = 1000, physics_
         base = rcpo_envs.make("ant", cost="torque")  # brax get_environment("ant", backend="mjx")
     else:
         base = rcpo_envs.make("ant", cost="torque", physics_impl=physics_impl, num_worlds=num_envs)
-    return base, brax_training.wrap(base, episode_length=episode_length, action_repeat=1)
+    return base, (wrap or brax_training.wrap)(base, episode_length=episode_length, action_repeat=1)
 
 
 def install_device_put_replicated_shim() -> bool:

@@ -45,19 +45,18 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
 
     import jax
-    from brax.envs.wrappers import training as brax_training
 
-    from rcpo_jax import envs
     import rcpo_jax
     from rcpo_jax.core.rollout import wrap_for_training
 
+    from .brax_ppo import ant_env
     from .throughput import random_action_scan
 
     num_envs = args.num_envs
     print(f"backend {jax.default_backend()}, jax {jax.__version__}, MJX Ant torque, {num_envs} envs")
     wrapped = {
-        "brax wrap (the limit)": brax_training.wrap(envs.make("ant", cost="torque"), 1000, 1),
-        "rcpo wrap_for_training": wrap_for_training(envs.make("ant", cost="torque"), 1000, 1),
+        "brax wrap (the limit)": ant_env()[1],
+        "rcpo wrap_for_training": ant_env(wrap=wrap_for_training)[1],
     }
     for label, env in wrapped.items():
         state = jax.eval_shape(lambda k, env=env: env.reset(jax.random.split(k, num_envs)), jax.random.PRNGKey(0))

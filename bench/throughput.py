@@ -49,7 +49,7 @@ import traceback
 from typing import Any, Dict, Optional
 
 from . import variants
-from .brax_ppo import BRAX_ANT, SHIM_NOTE, ant_env, bench_ppo
+from .brax_ppo import BRAX_ANT, SHIM_NOTE, ant_config_values, ant_env, bench_ppo
 from .harness import (
     CompileMonitor,
     Turn,
@@ -171,26 +171,7 @@ def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
     import rcpo_jax  # noqa: F401  (ImportError -> skip)
 
     RCPOConfig = rcpo_jax.RCPOConfig
-    wanted = dict(
-        env="ant",
-        cost="torque",
-        num_envs=num_envs,
-        batch_size=2048,
-        unroll_length=5,
-        num_minibatches=32,
-        num_epochs=4,
-        episode_length=1000,
-        discount=0.97,
-        discounting=0.97,
-        actor_lr=3e-4,
-        learning_rate=3e-4,
-        entropy_cost=1e-2,
-        reward_scaling=10.0,
-        normalize_observations=True,
-        num_timesteps=10**9,
-        seed=0,
-    )
-    wanted.update(overrides or {})
+    wanted = dict(ant_config_values(num_envs), **(overrides or {}))
     try:
         fields = {f.name for f in dc.fields(RCPOConfig)}
     except TypeError:

@@ -4,3 +4,44 @@ import os
 
 os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+TINY_ANT = dict(
+    env="ant",
+    cost="torque",
+    num_envs=4,
+    unroll_length=4,
+    batch_size=4,
+    num_minibatches=2,
+    num_epochs=2,
+    episode_length=6,
+    num_timesteps=4 * 4 * 2 * 2,
+    lambda_lr=1e-3,
+    policy_hidden_sizes=(16,),
+    value_hidden_sizes=(16,),
+)
+"""The tiny MJX Ant run of the tests: torque cost, 4 envs, 4-step unrolls, 2 minibatches of 4
+segments, 2 epochs, 6-step episodes, 2 iterations, 16-unit networks."""
+
+
+def tiny_ant_config(**changes):
+    """``TINY_ANT`` as an ``RCPOConfig``, with ``changes``."""
+    from rcpo_jax import RCPOConfig
+
+    return RCPOConfig(**{**TINY_ANT, **changes})
+
+
+def train_iterations(cfg):
+    """``(trainer, state, rows, step)``: ``cfg``'s trainer run for its ``num_iterations`` jitted
+    ``train_step`` calls from ``init`` at key 0, ``rows`` the metrics of each (on the host)."""
+    import jax
+
+    import rcpo_jax
+
+    trainer = rcpo_jax.make_trainer(cfg)
+    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
+    step = jax.jit(trainer.train_step)
+    rows = []
+    for _ in range(cfg.num_iterations):
+        state, metrics = step(state)
+        rows.append(jax.device_get(metrics))
+    return trainer, state, rows, step

@@ -2,9 +2,10 @@
 
 JAX reads ``XLA_FLAGS`` once, at import, and the suite's conftest pins one CPU device, so the
 test launches this script with ``--xla_force_host_platform_device_count=4``; it prints one JSON
-object with what the test asserts on:
+object with what the test asserts on (``rcpo_jax`` from an install or the repository root on
+``PYTHONPATH``, as the test runs it):
 
-  python tests/multidevice_cases.py RUN_DIR
+  PYTHONPATH=. python tests/multidevice_cases.py RUN_DIR
 """
 
 import json
@@ -15,7 +16,6 @@ import tiny_bandit
 
 os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=4")
-sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
 import jax  # noqa: E402
 import numpy as np  # noqa: E402
@@ -32,51 +32,13 @@ ITERATIONS = 3
 # gradients is the global batch's gradient; the entropy estimate's noise is per device, hence 0.
 # The paper's multiplier update: the normalized one reads the rollout's reward and cost spreads,
 # reduced across devices in another order than on one device (equal only to float rounding).
-BANDIT = dict(
-    env="bandit",
-    cost="square",
-    cost_limit=0.25,
-    num_envs=8,
-    unroll_length=1,
-    batch_size=8,
-    num_minibatches=1,
-    num_epochs=2,
-    episode_length=1,
-    num_timesteps=8 * ITERATIONS,
-    discount=0.9,
-    reward_scaling=1.0,
-    entropy_cost=0.0,
-    normalize_observations=True,
-    policy_hidden_sizes=(8,),
-    value_hidden_sizes=(8,),
-    lambda_update="paper",
-    lambda_lr=0.005,
-    actor_lr=3e-3,
-    critic_lr=1e-2,
-)
-CHAIN = dict(
-    env="risky_chain",
-    cost="crater",
-    cost_limit=0.1,
-    constraint_estimator="episodes",
-    num_envs=8,
-    unroll_length=4,
-    batch_size=8,
-    num_minibatches=1,
-    num_epochs=2,
-    episode_length=8,
-    num_timesteps=32 * ITERATIONS,
-    discount=0.97,
-    reward_scaling=1.0,
-    entropy_cost=0.0,
-    normalize_observations=True,
-    policy_hidden_sizes=(8,),
-    value_hidden_sizes=(8,),
-    lambda_update="paper",
-    lambda_lr=0.005,
-    actor_lr=3e-3,
-    critic_lr=1e-2,
-)
+SHARED = dict(num_envs=8, batch_size=8, num_minibatches=1, num_epochs=2, normalize_observations=True)
+SHARED.update(policy_hidden_sizes=(8,), value_hidden_sizes=(8,), reward_scaling=1.0, entropy_cost=0.0)
+SHARED.update(lambda_update="paper", lambda_lr=0.005, actor_lr=3e-3, critic_lr=1e-2)
+BANDIT = dict(SHARED, env="bandit", cost="square", cost_limit=0.25, unroll_length=1, episode_length=1, discount=0.9)
+BANDIT.update(num_timesteps=8 * ITERATIONS)
+CHAIN = dict(SHARED, env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes")
+CHAIN.update(unroll_length=4, episode_length=8, num_timesteps=32 * ITERATIONS, discount=0.97)
 CLI_BANDIT = [
     *tiny_bandit.BANDIT,
     *tiny_bandit.QUIET,

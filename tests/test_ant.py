@@ -4,6 +4,7 @@ import jax
 import numpy as np
 import pytest
 
+from conftest import tiny_ant_config, train_iterations
 import rcpo_jax
 
 # MJX Ant compiles for about a minute on 2 CPU cores; CI keeps one MJX task unmarked (swimmer,
@@ -13,28 +14,8 @@ pytestmark = pytest.mark.slow
 
 @pytest.fixture(scope="module")
 def ant_run():
-    cfg = rcpo_jax.RCPOConfig(
-        env="ant",
-        cost="torque",
-        num_envs=4,
-        unroll_length=4,
-        batch_size=4,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=6,
-        num_timesteps=4 * 4 * 2 * 2,
-        lambda_lr=1e-3,
-        policy_hidden_sizes=(16,),
-        value_hidden_sizes=(16,),
-    )
-    trainer = rcpo_jax.make_trainer(cfg)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    step = jax.jit(trainer.train_step)
-    rows = []
-    for _ in range(cfg.num_iterations):
-        state, metrics = step(state)
-        rows.append(jax.device_get(metrics))
-    return cfg, trainer, state, rows, step
+    cfg = tiny_ant_config()
+    return (cfg, *train_iterations(cfg))
 
 
 def test_ant_train_steps_give_finite_metrics(ant_run):

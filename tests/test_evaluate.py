@@ -19,25 +19,9 @@ import tiny_bandit
 
 
 def bandit_config(**changes):
-    values = dict(
-        env="bandit",
-        cost="square",
-        num_envs=8,
-        unroll_length=1,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=1,
-        num_timesteps=16 * 100,
-        lambda_lr=1e-3,
-        actor_lr=3e-3,
-        critic_lr=1e-2,
-        policy_hidden_sizes=(8,),
-        value_hidden_sizes=(8,),
-        normalize_observations=False,
-    )
-    values.update(changes)
-    return RCPOConfig(**values)
+    """The tiny bandit of 100 iterations, faster actor and critic rates, raw observations."""
+    rates = dict(actor_lr=3e-3, critic_lr=1e-2, normalize_observations=False)
+    return tiny_bandit.config(100, **{**rates, **changes})
 
 
 def constant(a):

@@ -82,23 +82,7 @@ class BlowUpBandit(_CountingBandit):
 
 def test_nonfinite_physics_is_reset_counted_and_training_stays_finite():
     env = PoisonedBandit()
-    cfg = rcpo_jax.RCPOConfig(
-        env="custom",
-        cost="square",
-        cost_limit=0.25,
-        constraint="mean",
-        num_envs=8,
-        unroll_length=1,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=1,
-        num_timesteps=6 * STEPS_PER_ITERATION,
-        lambda_lr=1e-3,
-        policy_hidden_sizes=(8,),
-        value_hidden_sizes=(8,),
-        normalize_observations=True,
-    )
+    cfg = tiny_bandit.config(6, env="custom", cost_limit=0.25, constraint="mean", normalize_observations=True)
     trainer = rcpo_jax.make_trainer(cfg, env=env)
     init_state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
     poisoned = int(np.sum(init_state.envs.env_state.info["poisoned"]))

@@ -9,6 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from conftest import tiny_ant_config, train_iterations
 from rcpo_jax import envs
 import rcpo_jax
 from rcpo_jax.envs import physics
@@ -260,26 +261,8 @@ def test_warp_steps_like_jax_without_warm_start(name):
 def test_warp_trains_ant_on_cpu():
     """A tiny RCPO run on Warp Ant: finite metrics, lambda moves, one compile of train_step.
     Slow: on a fresh Warp kernel cache (CI) compiling Warp's kernels alone takes over a minute."""
-    cfg = rcpo_jax.RCPOConfig(
-        env="ant",
-        cost="torque",
-        physics_impl="warp",
-        num_envs=4,
-        unroll_length=4,
-        batch_size=4,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=6,
-        num_timesteps=4 * 4 * 2 * 2,
-        lambda_lr=1e-3,
-        policy_hidden_sizes=(16,),
-        value_hidden_sizes=(16,),
-    )
-    trainer = rcpo_jax.make_trainer(cfg)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    step = jax.jit(trainer.train_step)
-    for _ in range(cfg.num_iterations):
-        state, metrics = step(state)
+    _, state, rows, step = train_iterations(tiny_ant_config(physics_impl="warp"))
+    for metrics in rows:
         for name in ("constraint_estimate", "lagrange_multiplier", "actor_loss", "critic_loss"):
             assert np.isfinite(metrics[name]), name
     assert 0.0 < float(metrics["constraint_estimate"]) <= 1.0

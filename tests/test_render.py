@@ -16,8 +16,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from conftest import tiny_ant_config
 from rcpo_jax.host import render
-from rcpo_jax.core.config import RCPOConfig
 import tiny_bandit
 
 STEPS = 5
@@ -30,20 +30,7 @@ def ant_rollout():
 
     from rcpo_jax.core.train import make_networks, observation_size
 
-    cfg = RCPOConfig(
-        env="ant",
-        cost="torque",
-        num_envs=4,
-        unroll_length=4,
-        batch_size=4,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=50,
-        num_timesteps=64,
-        lambda_lr=1e-3,
-        policy_hidden_sizes=(16,),
-        value_hidden_sizes=(16,),
-    )
+    cfg = tiny_ant_config(episode_length=50, num_timesteps=64)
     env = envs.make("ant", cost="torque")
     networks = make_networks(cfg, env)
     params = networks.actor.init(jax.random.PRNGKey(0), jnp.zeros((1, observation_size(env))))
