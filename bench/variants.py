@@ -55,6 +55,35 @@ def plan(args) -> List[Dict[str, Any]]:
     if args.ppo_minibatches:
         rcpo_over["num_minibatches"] = args.ppo_minibatches
     ordered_sizes = sorted(sizes, key=lambda n: (n != train_envs, -n))
+
+    def name(kind: str, n: int, suffix: str) -> str:
+        return f"{kind}-{n}-{suffix}" if suffix else f"{kind}-{n}"
+
+    def limit(n: int, suffix: str = "", **extra) -> Dict[str, Any]:
+        steps = dict(limit_steps=args.limit_steps, iters=args.iters)
+        return dict(kind="limit", name=name("limit", n, suffix), num_envs=n, **steps, **extra)
+
+    def ppo(n: int, long: bool, suffix: str = "", **extra) -> Dict[str, Any]:
+        """Brax's PPO; ``long``: the long run at the training size, with the policy statistics."""
+        return dict(
+            kind="ppo",
+            name=name("ppo", n, suffix),
+            num_envs=n,
+            num_timesteps=args.ppo_steps if long else args.ppo_short_steps,
+            epochs=args.ppo_epochs if long else args.ppo_short_epochs,
+            eval_envs=args.eval_envs,
+            eval_steps=args.eval_steps,
+            measure_policies=long and not args.no_policy_stats,
+            overrides=ppo_over,
+            **extra,
+        )
+
+    def rcpo(n: int, suffix: str = "", overrides: Optional[Dict[str, Any]] = None, **extra) -> Dict[str, Any]:
+        over = rcpo_over if overrides is None else overrides
+        return dict(
+            kind="rcpo", name=name("rcpo", n, suffix), num_envs=n, iters=args.rcpo_iters, overrides=over, **extra
+        )
+
     # Where the time goes: the same train_step with one SGD epoch instead of num_epochs, so
     # (t(4 epochs) - t(1 epoch)) / 3 is one epoch of SGD and the rest is rollout + GAE. One epoch
     # is 32 actor updates, so lambda_lr goes below 3e-4 x 32 for the timescale check (its value
@@ -62,15 +91,7 @@ def plan(args) -> List[Dict[str, Any]]:
     breakdown = []
     if args.breakdown and "rcpo" in parts:
         one_epoch = dict(rcpo_over, num_epochs=1, lambda_lr=min(rcpo_over.get("lambda_lr", 0.02), 0.005))
-        breakdown = [
-            dict(
-                kind="rcpo",
-                name=f"rcpo-{train_envs}-epochs1",
-                num_envs=train_envs,
-                iters=args.rcpo_iters,
-                overrides=one_epoch,
-            )
-        ]
+        breakdown = [rcpo(train_envs, "epochs1", one_epoch)]
         # The rollout alone, with the policy and with random actions through the same wrappers:
         # splits rollout + GAE into physics, our wrappers, policy + bookkeeping, and GAE + rest.
         breakdown += [
@@ -87,14 +108,7 @@ def plan(args) -> List[Dict[str, Any]]:
     # The same train_step with each speed option (OPTION_VARIANTS) on or off.
     if (args.breakdown or args.option_variants) and "rcpo" in parts:
         breakdown += [
-            dict(
-                kind="rcpo",
-                name=f"rcpo-{train_envs}-{suffix}",
-                num_envs=train_envs,
-                iters=args.rcpo_iters,
-                overrides=dict(rcpo_over, **option),
-            )
-            for suffix, (option, _, _) in OPTION_VARIANTS.items()
+            rcpo(train_envs, suffix, dict(rcpo_over, **option)) for suffix, (option, _, _) in OPTION_VARIANTS.items()
         ]
     # Size by size (the training size first), each size's limit, Brax PPO and rcpo-jax together,
     # the breakdown right after the training size: a budget cut then still leaves the 4096-env
@@ -103,25 +117,11 @@ def plan(args) -> List[Dict[str, Any]]:
     for n in ordered_sizes:
         main = n == train_envs
         if "limit" in parts:
-            specs.append(
-                dict(kind="limit", name=f"limit-{n}", num_envs=n, limit_steps=args.limit_steps, iters=args.iters)
-            )
+            specs.append(limit(n))
         if "ppo" in parts:
-            specs.append(
-                dict(
-                    kind="ppo",
-                    name=f"ppo-{n}",
-                    num_envs=n,
-                    num_timesteps=args.ppo_steps if main else args.ppo_short_steps,
-                    epochs=args.ppo_epochs if main else args.ppo_short_epochs,
-                    eval_envs=args.eval_envs,
-                    eval_steps=args.eval_steps,
-                    measure_policies=main and not args.no_policy_stats,
-                    overrides=ppo_over,
-                )
-            )
+            specs.append(ppo(n, long=main))
         if "rcpo" in parts:
-            specs.append(dict(kind="rcpo", name=f"rcpo-{n}", num_envs=n, iters=args.rcpo_iters, overrides=rcpo_over))
+            specs.append(rcpo(n))
         if main:
             specs += breakdown
     if train_envs not in sizes:
@@ -136,51 +136,11 @@ def plan(args) -> List[Dict[str, Any]]:
             continue
         tv = dict(XLA_FLAGS=(os.environ.get("XLA_FLAGS", "") + " " + flag).strip())
         if "rcpo" in parts:
-            flagged.append(
-                (
-                    0,
-                    dict(
-                        kind="rcpo",
-                        name=f"rcpo-{train_envs}-{suffix}",
-                        num_envs=train_envs,
-                        iters=args.rcpo_iters,
-                        overrides=rcpo_over,
-                        env=tv,
-                    ),
-                )
-            )
+            flagged.append((0, rcpo(train_envs, suffix, env=tv)))
         if "limit" in parts:
-            flagged.append(
-                (
-                    1,
-                    dict(
-                        kind="limit",
-                        name=f"limit-{train_envs}-{suffix}",
-                        num_envs=train_envs,
-                        limit_steps=args.limit_steps,
-                        iters=args.iters,
-                        env=tv,
-                    ),
-                )
-            )
+            flagged.append((1, limit(train_envs, suffix, env=tv)))
         if "ppo" in parts:
-            flagged.append(
-                (
-                    2,
-                    dict(
-                        kind="ppo",
-                        name=f"ppo-{train_envs}-{suffix}",
-                        num_envs=train_envs,
-                        num_timesteps=args.ppo_short_steps,
-                        epochs=args.ppo_short_epochs,
-                        eval_envs=args.eval_envs,
-                        eval_steps=args.eval_steps,
-                        measure_policies=False,
-                        overrides=ppo_over,
-                        env=tv,
-                    ),
-                )
-            )
+            flagged.append((2, ppo(train_envs, False, suffix, env=tv)))
     specs += [spec for _, spec in sorted(flagged, key=lambda item: item[0])]
     return _with_physics_impls(specs, args.physics_impls)
 

@@ -5,20 +5,9 @@ import os
 os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 
-TINY_ANT = dict(
-    env="ant",
-    cost="torque",
-    num_envs=4,
-    unroll_length=4,
-    batch_size=4,
-    num_minibatches=2,
-    num_epochs=2,
-    episode_length=6,
-    num_timesteps=4 * 4 * 2 * 2,
-    lambda_lr=1e-3,
-    policy_hidden_sizes=(16,),
-    value_hidden_sizes=(16,),
-)
+TINY_ANT = dict(env="ant", cost="torque", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2)
+TINY_ANT.update(num_epochs=2, episode_length=6, num_timesteps=4 * 4 * 2 * 2, lambda_lr=1e-3)
+TINY_ANT.update(policy_hidden_sizes=(16,), value_hidden_sizes=(16,))
 """The tiny MJX Ant run of the tests: torque cost, 4 envs, 4-step unrolls, 2 minibatches of 4
 segments, 2 epochs, 6-step episodes, 2 iterations, 16-unit networks."""
 
@@ -30,9 +19,10 @@ def tiny_ant_config(**changes):
     return RCPOConfig(**{**TINY_ANT, **changes})
 
 
-def train_iterations(cfg):
+def train_iterations(cfg, after_step=None):
     """``(trainer, state, rows, step)``: ``cfg``'s trainer run for its ``num_iterations`` jitted
-    ``train_step`` calls from ``init`` at key 0, ``rows`` the metrics of each (on the host)."""
+    ``train_step`` calls from ``init`` at key 0, ``rows`` the metrics of each (on the host);
+    ``after_step(state)`` runs after each call."""
     import jax
 
     import rcpo_jax
@@ -44,4 +34,6 @@ def train_iterations(cfg):
     for _ in range(cfg.num_iterations):
         state, metrics = step(state)
         rows.append(jax.device_get(metrics))
+        if after_step is not None:
+            after_step(state)
     return trainer, state, rows, step

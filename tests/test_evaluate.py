@@ -58,25 +58,11 @@ def test_stochastic_policy_violation_rate_is_the_fraction_of_violating_episodes(
 
 
 def chain_config(**changes):
-    values = dict(
-        env="risky_chain",
-        cost="crater",
-        num_envs=8,
-        unroll_length=4,
-        batch_size=8,
-        num_minibatches=2,
-        num_epochs=2,
-        episode_length=20,
-        num_timesteps=16 * 4 * 10,
-        lambda_lr=1e-3,
-        actor_lr=3e-3,
-        critic_lr=1e-2,
-        policy_hidden_sizes=(8,),
-        value_hidden_sizes=(8,),
-        env_kwargs={"chain_length": 5, "jump_risk": 0.2, "goal_reward": 10.0},
-    )
-    values.update(changes)
-    return RCPOConfig(**values)
+    """``bandit_config``'s sizes and rates on a 5-cell risky chain (normalized observations):
+    4-step unrolls, 20-step episodes, 10 iterations."""
+    chain = dict(env="risky_chain", cost="crater", unroll_length=4, episode_length=20, num_timesteps=16 * 4 * 10)
+    chain.update(normalize_observations=True, env_kwargs={"chain_length": 5, "jump_risk": 0.2, "goal_reward": 10.0})
+    return bandit_config(**{**chain, **changes})
 
 
 def test_multi_step_episodes_stop_at_done_or_at_the_episode_length():

@@ -5,21 +5,21 @@ import numpy as np
 import pytest
 
 import rcpo_jax
+from conftest import train_iterations
 from tiny_bandit import config
 
 
 def test_the_average_is_the_mean_of_the_last_iterates_and_the_deployed_policy_uses_it():
     cfg = config(8, policy_average_fraction=0.25)  # the last 2 of 8 iterations
-    trainer = rcpo_jax.make_trainer(cfg)
-    state = jax.jit(trainer.init)(jax.random.PRNGKey(0))
-    step = jax.jit(trainer.train_step)
     iterates = []
-    for _ in range(cfg.num_iterations):
-        state, _ = step(state)
+
+    def check(state):
         iterates.append(jax.device_get(state.learner.actor_params))
         if len(iterates) < cfg.num_iterations - 2:  # before the window the average is the last iterate
             for a, b in zip(jax.tree.leaves(state.learner.average_actor_params), jax.tree.leaves(iterates[-1])):
                 np.testing.assert_array_equal(a, b)
+
+    trainer, state, _, _ = train_iterations(cfg, check)
     expected = jax.tree.map(lambda *xs: np.mean(np.stack(xs), axis=0), *iterates[-2:])
     for a, b in zip(jax.tree.leaves(state.learner.average_actor_params), jax.tree.leaves(expected)):
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-7)
