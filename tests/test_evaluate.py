@@ -13,7 +13,6 @@ import pytest
 
 import rcpo_jax
 from rcpo_jax.core import evaluate as evaluator
-from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.host import cli, evaluate
 import tiny_bandit
 

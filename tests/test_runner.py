@@ -28,7 +28,8 @@ def _ctx():
 
 def _config():
     """The tiny bandit with 4 envs in one minibatch: 20 iterations of 4 env steps."""
-    cfg = tiny_bandit.config(cost_limit=0.25, num_envs=4, batch_size=4, num_minibatches=1, num_timesteps=80)
+    sizes = dict(num_envs=4, batch_size=4, num_minibatches=1, num_timesteps=80)
+    cfg = tiny_bandit.config(cost_limit=0.25, lambda_lr=1e-4, **sizes)
     assert cfg.num_iterations == 20
     return cfg
 
