@@ -51,7 +51,7 @@ class PlaygroundEnv(Env):
     auto-reset wrapper, so it builds Brax's.
 
     ``playground_env`` is the wrapped env; ``episode_length`` and ``action_repeat`` are its
-    config's, which rcpo-jax's config must match (``core.train.build_env`` checks them).
+    config's, which rcpo-jax's config must match (``envs.resolve.build_env`` checks them).
     """
 
     def __init__(self, env):
