@@ -1,27 +1,20 @@
-"""Checkpoints of the complete training state (orbax-checkpoint), resuming, and policy loading.
+"""Checkpoints of the training state: a thin adapter over orbax's ``CheckpointManager``.
 
-A checkpoint is one committed folder ``RUN_DIR/checkpoints/<k>`` per saved iteration k holding
-
-* ``state/``: every array of the ``TrainState`` (actor and critic parameters, the three optax
-  states, lambda, the observation normaliser, the batched env state with its ``info`` dict and
-  MJX ``Data``, episode sums, cost limit, RNG key, iteration count), written by orbax;
-* ``meta/``: JSON with the config, the iteration and the path, shape and dtype of every leaf.
-
-Saves are synchronous and atomic: orbax writes ``<k>.orbax-checkpoint-tmp`` and renames it to
-``<k>`` only once everything (including ``commit_success.txt``) is on disk, so only integer-named
-folders count as checkpoints; a process killed mid-save leaves at most a tmp folder, which is
-ignored and cleaned up by the next writer. Old checkpoints are first renamed out of the way
-(``todelete_subdir``) and then deleted, so a kill during pruning cannot leave a half-deleted
-folder that still looks committed. docs/runs.md has the full story.
-
-A data-parallel run (``num_devices > 1``) saves the same global ``TrainState`` (the sharded env
-state as one ``[num_envs, ...]`` array) and ``restore`` places it back on the run's mesh. In a
-multi-process run every process takes part in a save and a restore (orbax writes each process's
-shards; process 0 writes the metadata and commits); our own file operations run on process 0.
+Each checkpoint is orbax's step folder ``RUN_DIR/checkpoints/<k>`` of iteration k with two items:
+``state``, every array of the ``TrainState`` (a sweep's: its stacked ``[M, ...]`` state), and
+``meta``, JSON with ``FORMAT_VERSION``, the config, the run options and the path, shape and dtype
+of every leaf. orbax writes a step under a tmp name and renames it once complete, and its step
+index counts committed steps only, so a kill mid-save leaves nothing that looks saved (the next
+writer removes the tmp folder; pruned steps are renamed into ``_deleted`` before removal).
+``restore`` rebuilds a run's state (``--resume``); ``load_policy`` restores the actor parameters
+and the normaliser alone, without a trainer. A data-parallel state goes back onto the run's
+mesh; in a multi-process run every process takes part in saves and restores. docs/runs.md has
+the promises.
 """
 
 from __future__ import annotations
 
+import contextlib
 import importlib.metadata as md
 import json
 import logging
@@ -38,10 +31,10 @@ import numpy as np
 
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
-from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.guard import GUARDED_STATE_FIELDS
+from rcpo_jax.core.policy import make_policy
 from rcpo_jax.core.train import make_trainer
-from rcpo_jax.core.types import state_field
+from rcpo_jax.core.types import LearnerState, state_field
 from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, file_system_error, stop_requested
 
 CHECKPOINT_DIR = "checkpoints"
@@ -56,11 +49,10 @@ _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)
 """Config fields a resume may change: they do not enter the math of any iteration (schedules
 are indexed by the iteration k, not by the run's length), only how many iterations run."""
-# TrainState fields (dotted paths) that must be finite to be saved: those the per-update guard
-# checks, and the constant cost limit. envs.env_state is guarded by the env reset;
-# last_episode_reward, multiplier.smoothed and multiplier.kappa are NaN by design until the first
-# episode or estimate.
+# Fields that must be finite to be saved: those the per-update guard checks, and the constant
+# cost limit (the others are NaN by design until the first episode or estimate).
 _MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields) + ("multiplier.cost_limit",)
+_POLICY_FIELDS = ("normalizer", "actor_params", "average_actor_params")  # of the learner: all a policy reads
 
 
 class CheckpointError(RuntimeError):
@@ -76,12 +68,34 @@ def checkpoint_dir(run_dir) -> pathlib.Path:
     return pathlib.Path(run_dir) / CHECKPOINT_DIR
 
 
+def _steps(directory: pathlib.Path) -> List[int]:
+    import orbax.checkpoint as ocp  # heavy: loaded on first use
+
+    return (
+        sorted(m.step for m in ocp.path.step.standard_name_format().find_all(directory)) if directory.is_dir() else []
+    )
+
+
 def list_checkpoints(run_dir) -> List[int]:
-    """Sorted iterations of the committed checkpoints of ``run_dir`` (tmp folders excluded)."""
-    directory = checkpoint_dir(run_dir)
-    if not directory.is_dir():
-        return []
-    return sorted(int(p.name) for p in directory.iterdir() if p.is_dir() and p.name.isdigit())
+    """Sorted iterations of the committed checkpoints of ``run_dir`` (orbax's step index)."""
+    return _steps(checkpoint_dir(run_dir))
+
+
+def iteration_of(state) -> int:
+    """The iteration of a ``TrainState``; of a sweep's stacked one, its members' furthest."""
+    return int(np.max(parallel.host_value(state.iteration)))
+
+
+def _locate(path) -> Tuple[pathlib.Path, Optional[int]]:
+    """``(checkpoints folder, step or None)`` of a run folder, a checkpoints folder or one step's."""
+    path = pathlib.Path(path)
+    if (path / STATE_ITEM).is_dir() or (path / META_ITEM).is_dir():
+        if not path.name.isdigit():
+            raise CheckpointError(f"{path}: not a committed checkpoint (its folder is named by its iteration)")
+        return path.parent, int(path.name)
+    if path.is_dir() and not (path / CHECKPOINT_DIR).is_dir() and _steps(path):
+        return path, None
+    return checkpoint_dir(path), None
 
 
 # ----- the pytree as orbax sees it -----
@@ -92,23 +106,17 @@ def _is_empty(leaf) -> bool:
 
 
 def _without_empty(tree):
-    """``tree`` with zero-size leaves replaced by ``None``: orbax refuses to save zero-size
-    arrays (MJX ``Data`` has some, e.g. ``act`` for a model without activation states), and such
-    an array holds no data, so it is rebuilt from its shape on restore."""
+    """Zero-size leaves (MJX ``Data`` has some) as ``None``: orbax refuses them, and they hold no
+    data, so ``_with_empty`` rebuilds them from their shapes."""
     return jax.tree.map(lambda x: None if _is_empty(x) else x, tree)
 
 
 def _with_empty(abstract, restored):
-    """Re-inserts the zero-size leaves of ``abstract`` into ``restored`` (``_without_empty``'s
-    inverse): ``restored`` holds the other leaves, in order."""
     leaves, treedef = jax.tree.flatten(abstract)
     stored = iter(jax.tree.leaves(restored))
     # from a callback: works for a sharding spanning other processes' devices too
-    empty = lambda a: jax.make_array_from_callback(  # noqa: E731
-        a.shape, a.sharding, lambda index: np.zeros(a.shape, a.dtype)[index]
-    )
-    full = [empty(a) if _is_empty(a) else next(stored) for a in leaves]
-    return jax.tree.unflatten(treedef, full)
+    empty = lambda a: jax.make_array_from_callback(a.shape, a.sharding, lambda i: np.zeros(a.shape, a.dtype)[i])  # noqa: E731
+    return jax.tree.unflatten(treedef, [empty(a) if _is_empty(a) else next(stored) for a in leaves])
 
 
 def leaf_specs(tree) -> List[List[Any]]:
@@ -119,19 +127,20 @@ def leaf_specs(tree) -> List[List[Any]]:
     ]
 
 
-def abstract_state(trainer, device: Optional[jax.Device] = None):
-    """The ``TrainState`` structure of ``trainer`` as ``ShapeDtypeStruct`` leaves, the target
-    orbax restores into: on ``device`` (default: the first local device), or, for a
-    data-parallel trainer and no ``device``, on its mesh (``trainer.state_sharding``).
-
-    The placement is explicit so a checkpoint written on a GPU restores on a CPU-only machine.
-    """
-    shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+def abstract_state(trainer, device: Optional[jax.Device] = None, members: Optional[int] = None):
+    """The ``TrainState`` of ``trainer`` (with ``members``: a sweep's, ``[members, ...]``) as
+    ``ShapeDtypeStruct`` leaves placed explicitly, so a GPU's checkpoint restores on a CPU: on
+    ``device`` (default: the first local one) or, for a data-parallel trainer, on its mesh."""
+    if members is None:
+        shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
+    else:  # init vmapped over the members' keys, alphas, lambdas and learn flags
+        one = lambda dtype, *shape: jax.ShapeDtypeStruct((members, *shape), dtype)  # noqa: E731
+        shapes = jax.eval_shape(
+            jax.vmap(trainer.init), one(jnp.uint32, 2), one(jnp.float32), one(jnp.float32), one(bool)
+        )
     if device is None and getattr(trainer, "state_sharding", None) is not None:
         return jax.tree.map(
-            lambda s, sharding: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding),
-            shapes,
-            trainer.state_sharding,
+            lambda s, sh: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sh), shapes, trainer.state_sharding
         )
     sharding = jax.sharding.SingleDeviceSharding(device or jax.local_devices()[0])
     return jax.tree.map(lambda s: jax.ShapeDtypeStruct(s.shape, s.dtype, sharding=sharding), shapes)
@@ -139,25 +148,86 @@ def abstract_state(trainer, device: Optional[jax.Device] = None):
 
 def nonfinite_fields(state) -> List[str]:
     """Paths of the ``TrainState`` fields (of ``_MUST_BE_FINITE``) holding a NaN or inf."""
-    bad = []
-    for name in _MUST_BE_FINITE:
-        leaves = [
-            x
-            for x in jax.tree.leaves(state_field(state, name))
-            if np.issubdtype(getattr(x, "dtype", None) or np.asarray(x).dtype, np.floating)
-        ]
-        if not all(_all_finite(x) for x in leaves):
-            bad.append(name)
-    return bad
+
+    def finite(x) -> bool:  # one answer on every process, also for an array spanning other processes
+        if isinstance(x, jax.Array) and not x.is_fully_addressable:
+            everywhere = parallel.replicated(x.sharding.mesh)
+            return bool(parallel.host_value(jax.jit(lambda a: jnp.all(jnp.isfinite(a)), out_shardings=everywhere)(x)))
+        return bool(np.all(np.isfinite(jax.device_get(x))))
+
+    floats = lambda name: [
+        x for x in jax.tree.leaves(state_field(state, name)) if jnp.issubdtype(jnp.result_type(x), jnp.floating)
+    ]  # noqa: E731
+    return [name for name in _MUST_BE_FINITE if not all(finite(x) for x in floats(name))]
 
 
-def _all_finite(x) -> bool:
-    """Whether every element of ``x`` is finite; one answer on every process, also for an
-    array sharded over other processes' devices (reduced on the devices)."""
-    if isinstance(x, jax.Array) and not x.is_fully_addressable:
-        everywhere = parallel.replicated(x.sharding.mesh)
-        return bool(parallel.host_value(jax.jit(lambda a: jnp.all(jnp.isfinite(a)), out_shardings=everywhere)(x)))
-    return bool(np.all(np.isfinite(jax.device_get(x))))
+# ----- orbax's stray output -----
+
+
+class _WriteErrorLogFilter(logging.Filter):
+    """Drops the tracebacks orbax's writer threads log for a write that failed for a file-system
+    reason: the save re-raises it and the run reports it in one line. Once a save failed
+    (``after_failure``) also any traceback raised in orbax or tensorstore code, which their
+    threads log while the run ends; every other record still reaches the process's handlers."""
+
+    after_failure = False
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        error = record.exc_info[1] if record.exc_info else None
+        if error is None:
+            return True
+        if self.after_failure and (_in_checkpoint_io(record.pathname) or _raised_in_checkpoint_io(error)):
+            return False
+        return file_system_error(error) is None
+
+
+def _in_checkpoint_io(filename: str) -> bool:
+    parts = pathlib.PurePath(filename).parts
+    return "orbax" in parts or "tensorstore" in parts
+
+
+def _raised_in_checkpoint_io(error: Optional[BaseException]) -> bool:
+    seen = set()
+    while error is not None and id(error) not in seen:
+        seen.add(id(error))
+        frame = error.__traceback__
+        while frame is not None:
+            if _in_checkpoint_io(frame.tb_frame.f_code.co_filename):
+                return True
+            frame = frame.tb_next
+        error = error.__cause__ or error.__context__
+    return False
+
+
+_WRITE_ERROR_LOGS = _WriteErrorLogFilter()
+
+
+@contextlib.contextmanager
+def _quiet_io(write: bool):
+    """Around an orbax save or restore. One that fails leaves tensorstore I/O pending, whose
+    results later reach orbax's closed event loop ("RuntimeError: Event loop is closed", through
+    ``sys.unraisablehook`` or ``threading.excepthook``) beside the run's one-line error: those are
+    silenced, for good after a failure, as are the writer threads' logged tracebacks of a save."""
+    hooks = sys.unraisablehook, threading.excepthook
+    closed = lambda exc: isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"  # noqa: E731
+    sys.unraisablehook = lambda args: None if closed(args.exc_value) else hooks[0](args)
+    threading.excepthook = lambda args: None if closed(args.exc_value) else hooks[1](args)
+    logs = [logging.getLogger(name) for name in ("absl", "asyncio")] if write else []
+    for log in logs:
+        log.addFilter(_WRITE_ERROR_LOGS)
+    try:
+        yield
+    except BaseException:
+        _WRITE_ERROR_LOGS.after_failure = _WRITE_ERROR_LOGS.after_failure or write
+        raise  # the pending I/O finishes after this: everything stays quiet
+    sys.unraisablehook, threading.excepthook = hooks
+    for log in logs:
+        log.removeFilter(_WRITE_ERROR_LOGS)
+
+
+def _first_line(error: Exception) -> str:
+    text = str(error).strip()
+    return text.splitlines()[0][:300] if text else ""
 
 
 # ----- writing -----
@@ -166,7 +236,7 @@ def _all_finite(x) -> bool:
 def open_manager(run_dir, keep: int):
     """A synchronous orbax ``CheckpointManager`` on ``RUN_DIR/checkpoints`` keeping the last
     ``keep`` checkpoints; it removes tmp folders left by killed saves."""
-    import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
+    import orbax.checkpoint as ocp  # heavy: loaded on first use
 
     if keep < 1:
         raise ValueError(f"keep_checkpoints: must be >= 1, got {keep}")
@@ -187,78 +257,51 @@ def open_manager(run_dir, keep: int):
     return ocp.CheckpointManager(directory, options=options)
 
 
-def save_checkpoint(manager, state, cfg: RCPOConfig, run_options: Optional[Mapping[str, Any]] = None) -> pathlib.Path:
-    """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``state.iteration``;
-    ``run_options`` (e.g. the CLI's ``log_every``, ``checkpoint_every``, ``keep_checkpoints``, which
-    ``--resume`` keeps) go into its metadata.
+def save_checkpoint(
+    manager, state, cfg: RCPOConfig, run_options: Optional[Mapping[str, Any]] = None, extra: Optional[Mapping] = None
+) -> pathlib.Path:
+    """Atomically writes ``state`` (a ``TrainState``) and ``cfg`` as checkpoint ``iteration_of(state)``;
+    ``run_options`` (what ``--resume`` keeps) and ``extra`` go into its metadata.
 
     Raises:
       NonFiniteError if a learned quantity of ``state`` is NaN or inf (nothing is written).
     """
-    import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
+    import orbax.checkpoint as ocp
 
-    iteration = int(parallel.host_value(state.iteration))
+    iteration = iteration_of(state)
     bad = nonfinite_fields(state)
     if bad:
         raise NonFiniteError(
-            f"non-finite {', '.join(bad)} in the state of update {iteration}; "
-            "not checkpointed, the previous checkpoints are kept"
+            f"non-finite {', '.join(bad)} in the state of update {iteration}; not checkpointed, the previous "
+            "checkpoints are kept"
         )
+    versions = {}
+    for package in ("jax", "jaxlib", "brax", "mujoco-mjx", "flax", "optax", "orbax-checkpoint"):
+        with contextlib.suppress(md.PackageNotFoundError):
+            versions[package] = md.version(package)
     meta = {
         "format": FORMAT_VERSION,
         "iteration": iteration,
         "env_steps": iteration * cfg.env_steps_per_iteration,
         "config": cfg.to_dict(),
         "leaves": leaf_specs(state),
-        "versions": _versions(),
+        "versions": versions,
         "run_options": dict(run_options or {}),
+        **dict(extra or {}),
     }
-    directory = pathlib.Path(manager.directory)
-    hooks = sys.unraisablehook, threading.excepthook
-    _quiet_late_reads()  # a write that fails (a full disk) leaves tensorstore callbacks pending too
-    # orbax's writer threads log through absl, futures left unread through asyncio
-    write_logs = [logging.getLogger(name) for name in ("absl", "asyncio")]
-    for log in write_logs:
-        log.addFilter(_WRITE_ERROR_LOGS)
-    try:
-        saved = manager.save(
-            iteration,
-            args=ocp.args.Composite(
-                **{
-                    STATE_ITEM: ocp.args.StandardSave(_without_empty(state)),
-                    META_ITEM: ocp.args.JsonSave(meta),
-                }
-            ),
-        )
+    items = {STATE_ITEM: ocp.args.StandardSave(_without_empty(state)), META_ITEM: ocp.args.JsonSave(meta)}
+    with _quiet_io(write=True):
+        saved = manager.save(iteration, args=ocp.args.Composite(**items))
         if saved:
             manager.wait_until_finished()
-    except BaseException:
-        hooks = None  # the pending callbacks run after this: keep them quiet
-        _WRITE_ERROR_LOGS.after_failure = True
-        raise
-    finally:
-        if hooks is not None:
-            sys.unraisablehook, threading.excepthook = hooks
-            for log in write_logs:
-                log.removeFilter(_WRITE_ERROR_LOGS)
+    directory = pathlib.Path(manager.directory)
     if not saved:
         raise CheckpointError(
-            f"checkpoint {directory / str(iteration)}: orbax skipped the save "
-            f"(a checkpoint at or after iteration {iteration} exists already)"
+            f"checkpoint {directory / str(iteration)}: orbax skipped the save (one at or after it exists)"
         )
     if parallel.is_main_process():
         shutil.rmtree(directory / _TRASH, ignore_errors=True)  # pruned steps, already renamed away
     return directory / str(iteration)
-
-
-def _versions() -> Dict[str, str]:
-    out = {}
-    for package in ("jax", "jaxlib", "brax", "mujoco-mjx", "flax", "optax", "orbax-checkpoint"):
-        try:
-            out[package] = md.version(package)
-        except md.PackageNotFoundError:
-            pass
-    return out
 
 
 # ----- reading -----
@@ -275,26 +318,114 @@ def read_meta(path) -> Dict[str, Any]:
     meta_file = path / META_ITEM / "metadata"
     try:
         meta = json.loads(meta_file.read_text())
-    except (OSError, ValueError) as error:
+        found = meta.get("format")
+    except (OSError, ValueError, AttributeError) as error:
         raise CheckpointError(f"checkpoint {path}: cannot read its metadata {meta_file}: {error}") from None
-    found = meta.get("format")
     if found != FORMAT_VERSION:
-        older = not isinstance(found, int) or found < FORMAT_VERSION
-        remedy = (
-            f"retrain with this version, or resume and evaluate it with rcpo-jax {WRITTEN_BY.get(found, '< 1.0')}"
-            if older
-            else "use the newer rcpo-jax that wrote it"
-        )
+        if not isinstance(found, int) or found < FORMAT_VERSION:
+            remedy = (
+                f"retrain with this version, or resume and evaluate it with rcpo-jax {WRITTEN_BY.get(found, '< 1.0')}"
+            )
+        else:
+            remedy = "use the newer rcpo-jax that wrote it"
         raise CheckpointVersionError(
             f"checkpoint {path}: format version {found!r}, this rcpo-jax reads version {FORMAT_VERSION}; {remedy}"
         )
     return meta
 
 
-def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
-    """Raises ``CheckpointError`` naming the first leaves whose path, shape or dtype differ."""
-    saved = {p: (tuple(s), d) for p, s, d in saved}
-    expected = {p: (tuple(s), d) for p, s, d in expected}
+def _resolve(path, step: Optional[int]) -> Tuple[pathlib.Path, List[int]]:
+    """``(folder, the other steps)`` of checkpoint ``step`` (default: the one ``path`` names, else
+    the latest) of ``path``: a run folder, its checkpoints folder or one checkpoint's folder."""
+    directory, named = _locate(path)
+    steps = _steps(directory)
+    if not steps:
+        raise CheckpointError(f"no checkpoint in {directory}")
+    step = steps[-1] if step is None and named is None else named if step is None else step
+    if step not in steps:
+        raise CheckpointError(f"checkpoint {directory / str(step)} does not exist; available iterations: {steps}")
+    return directory / str(step), [s for s in steps if s != step]
+
+
+def _falling_back(path, step: Optional[int], read: Callable[[pathlib.Path, Dict[str, Any], RCPOConfig], Any]):
+    """``read(folder, metadata, config)`` of the checkpoint ``_resolve`` finds, its error naming
+    the earlier checkpoints to fall back on."""
+    folder, others = _resolve(path, step)
+    try:
+        meta = read_meta(folder)
+        if meta.get("iteration") != int(folder.name):
+            raise CheckpointError(
+                f"checkpoint {folder}: its metadata says iteration {meta.get('iteration')!r}, not {folder.name} "
+                f"(a renamed or copied folder?); name it {meta.get('iteration')} or move it away"
+            )
+        try:
+            cfg = RCPOConfig.from_dict(meta["config"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise CheckpointError(f"checkpoint {folder}: invalid config in its metadata: {error}") from None
+        return read(folder, meta, cfg)
+    except CheckpointVersionError:
+        raise  # the run's other checkpoints are of the same version
+    except CheckpointError as error:
+        if not others:
+            raise
+        raise CheckpointError(
+            f"{error}; earlier checkpoints: {others} (move {folder} away to resume from {others[-1]})"
+        ) from None
+
+
+def _read_state(folder: pathlib.Path, state_args: Callable) -> Any:
+    """orbax's restore of ``folder``'s state item as ``state_args`` (or ``state_args(its metadata)``)
+    say; ``CheckpointError`` if its files are damaged."""
+    import orbax.checkpoint as ocp
+
+    handlers = {STATE_ITEM: ocp.PyTreeCheckpointHandler(), META_ITEM: ocp.JsonCheckpointHandler()}
+    options = ocp.CheckpointManagerOptions(create=False, lightweight_initialize=True, enable_async_checkpointing=False)
+    with _quiet_io(write=False):
+        manager = ocp.CheckpointManager(folder.parent.absolute(), item_handlers=handlers, options=options)
+        try:
+            args = (
+                state_args(manager.item_metadata(int(folder.name))[STATE_ITEM]) if callable(state_args) else state_args
+            )
+            return manager.restore(int(folder.name), args=ocp.args.Composite(**{STATE_ITEM: args}))[STATE_ITEM]
+        except Exception as error:  # orbax/tensorstore raise many types for damaged files
+            raise CheckpointError(
+                f"checkpoint {folder} is damaged or truncated and cannot be restored "
+                f"({type(error).__name__}: {_first_line(error)})"
+            ) from None
+        finally:
+            manager.close()
+
+
+def restore(path, step: Optional[int] = None, env=None, single_device: bool = False) -> Tuple[RCPOConfig, Any]:
+    """``(cfg, state)`` of checkpoint ``step`` (default: the latest) of ``path`` (a run folder,
+    its checkpoints folder or one checkpoint's folder), bit-identical to the state saved.
+
+    ``env``: the unbatched env if it is not buildable from the saved config (custom envs).
+    ``single_device``: place a data-parallel run's state on the default device (to evaluate it
+    on a smaller machine), rather than on a mesh like its own (to resume it). A sweep's
+    checkpoint gives its stacked ``[M, ...]`` state.
+
+    Raises:
+      CheckpointError naming the folder if there is no checkpoint, or it is truncated, damaged,
+      foreign or of another layout (with the other checkpoints to fall back on). Nothing on disk
+      is modified.
+    """
+    return _falling_back(
+        path, step, lambda folder, meta, cfg: (cfg, _restore_state(folder, meta, cfg, env, single_device))
+    )
+
+
+def _restore_state(folder: pathlib.Path, meta: Dict[str, Any], cfg: RCPOConfig, env, single_device: bool):
+    import orbax.checkpoint as ocp
+
+    try:
+        trainer = make_trainer(cfg.replace(num_devices=1) if single_device else cfg, env)
+    except ValueError as error:  # e.g. fewer devices here than the run used
+        raise CheckpointError(f"checkpoint {folder}: cannot place its state here: {error}") from None
+    target = abstract_state(trainer, members=len(meta["members"]) if meta.get("members") else None)
+    saved, expected = (
+        {p: (tuple(s), d) for p, s, d in leaves} for leaves in (meta.get("leaves", []), leaf_specs(target))
+    )
     problems = [f"{p}: missing from the checkpoint" for p in expected if p not in saved]
     problems += [f"{p}: in the checkpoint but not in this code's TrainState" for p in saved if p not in expected]
     problems += [
@@ -304,155 +435,16 @@ def _check_structure(path, saved: Sequence, expected: Sequence) -> None:
     ]
     if problems:
         shown = "; ".join(problems[:5]) + (f"; ... ({len(problems)} in all)" if len(problems) > 5 else "")
-        raise CheckpointError(f"checkpoint {path} does not match the TrainState of its config: {shown}")
-
-
-def restore(run_dir, step: Optional[int] = None, env=None, single_device: bool = False) -> Tuple[RCPOConfig, Any]:
-    """Loads checkpoint ``step`` (default: the latest) of ``run_dir``.
-
-    Args:
-      run_dir: a run folder written by the CLI (or anything with a ``checkpoints/`` folder).
-      step: the iteration of the checkpoint; ``None`` takes the latest committed one.
-      env: the unbatched env if it is not buildable from the saved config (custom envs).
-      single_device: place the state on the default device even if the run was data-parallel
-        (to evaluate its policy on a machine with fewer devices); otherwise a
-        ``num_devices > 1`` run's state goes back onto a mesh like its own, to resume it.
-
-    Returns:
-      ``(cfg, state)``: the saved ``RCPOConfig`` and the ``TrainState`` on the default device
-      (or the run's mesh), bit-identical to the one saved.
-
-    Raises:
-      CheckpointError naming the folder if there is no checkpoint, or it is truncated, corrupted
-      or of another TrainState layout (with the other checkpoints to fall back on). Nothing on
-      disk is modified.
-    """
-    steps = list_checkpoints(run_dir)
-    if not steps:
-        raise CheckpointError(f"no checkpoint in {checkpoint_dir(run_dir)}")
-    step = steps[-1] if step is None else step
-    path = checkpoint_dir(run_dir) / str(step)
-    if step not in steps:
-        raise CheckpointError(f"checkpoint {path} does not exist; available iterations: {steps}")
-    try:
-        return _restore_from(path, env, single_device)
-    except CheckpointVersionError:
-        raise  # the run's other checkpoints are of the same version
-    except CheckpointError as error:
-        others = [s for s in steps if s != step]
-        if not others:
-            raise
+        raise CheckpointError(f"checkpoint {folder} does not match the TrainState of its config: {shown}")
+    item = _without_empty(target)
+    args = ocp.args.PyTreeRestore(item, restore_args=ocp.checkpoint_utils.construct_restore_args(item))
+    state = _with_empty(target, _read_state(folder, args))
+    if iteration_of(state) != meta["iteration"]:
         raise CheckpointError(
-            f"{error}; earlier checkpoints: {others} (move {path} away to resume from {others[-1]})"
-        ) from None
-
-
-def _restore_from(path: pathlib.Path, env, single_device: bool) -> Tuple[RCPOConfig, Any]:
-    """``restore`` of the committed checkpoint folder ``path``; ``CheckpointError`` naming it."""
-    import orbax.checkpoint as ocp  # heavy: orbax loads on the first save or restore
-
-    meta = read_meta(path)
-    if str(meta.get("iteration")) != path.name:
-        raise CheckpointError(
-            f"checkpoint {path}: its metadata says iteration {meta.get('iteration')!r}, not {path.name} "
-            f"(a renamed or copied folder?); name it {meta.get('iteration')} or move it away"
+            f"checkpoint {folder}: its state is at iteration {iteration_of(state)}, its metadata says "
+            f"{meta['iteration']}"
         )
-    try:
-        cfg = RCPOConfig.from_dict(meta["config"])
-    except (KeyError, TypeError, ValueError) as error:
-        raise CheckpointError(f"checkpoint {path}: invalid config in its metadata: {error}") from None
-    if single_device:
-        target = abstract_state(make_trainer(cfg.replace(num_devices=1), env))
-    else:
-        try:
-            trainer = make_trainer(cfg, env)
-        except ValueError as error:  # e.g. fewer devices here than the run used
-            raise CheckpointError(f"checkpoint {path}: cannot place its state here: {error}") from None
-        target = abstract_state(trainer)
-    _check_structure(path, meta.get("leaves", []), leaf_specs(target))
-    checkpointer = ocp.Checkpointer(ocp.CompositeCheckpointHandler())
-    hooks = sys.unraisablehook, threading.excepthook
-    _quiet_late_reads()  # before the reads start: a failing one wakes the others' callbacks at once
-    try:
-        restored = checkpointer.restore(
-            path.absolute(), args=ocp.args.Composite(**{STATE_ITEM: ocp.args.StandardRestore(_without_empty(target))})
-        )[STATE_ITEM]
-        state = _with_empty(target, restored)
-    except Exception as error:  # orbax/tensorstore raise many types for damaged files
-        hooks = None  # the late reads go on after this: keep them quiet
-        raise CheckpointError(
-            f"checkpoint {path} is damaged or truncated and cannot be restored "
-            f"({type(error).__name__}: {_first_line(error)})"
-        ) from None
-    finally:
-        checkpointer.close()
-        if hooks is not None:
-            sys.unraisablehook, threading.excepthook = hooks
-    if int(parallel.host_value(state.iteration)) != meta["iteration"]:
-        raise CheckpointError(
-            f"checkpoint {path}: its state is at iteration "
-            f"{int(state.iteration)}, its metadata says {meta['iteration']}"
-        )
-    return cfg, state
-
-
-class _WriteErrorLogFilter(logging.Filter):
-    """Drops the tracebacks orbax's writer threads and their futures log when a write fails for a
-    file-system reason (``hooks.file_system_error``, however orbax wraps it): the save re-raises
-    it and the run reports it in one line naming the path."""
-
-    after_failure = False
-    """Set once a save failed: orbax's threads, still running while the run ends with its one
-    line, log whatever fails next; from then on every traceback raised in checkpoint I/O (orbax or
-    tensorstore code) is dropped, and any other still reaches the process's handlers."""
-
-    def filter(self, record: logging.LogRecord) -> bool:
-        if not record.exc_info:
-            return True
-        if self.after_failure and (_is_checkpoint_io(record.pathname) or _raised_in_checkpoint_io(record.exc_info[1])):
-            return False
-        return file_system_error(record.exc_info[1]) is None
-
-
-def _is_checkpoint_io(filename: str) -> bool:
-    parts = pathlib.PurePath(filename).parts
-    return "orbax" in parts or "tensorstore" in parts
-
-
-def _raised_in_checkpoint_io(error: Optional[BaseException]) -> bool:
-    """Whether ``error``, or an exception it was raised from, passed through orbax or tensorstore."""
-    seen = set()
-    while error is not None and id(error) not in seen:
-        seen.add(id(error))
-        frame = error.__traceback__
-        while frame is not None:
-            if _is_checkpoint_io(frame.tb_frame.f_code.co_filename):
-                return True
-            frame = frame.tb_next
-        error = error.__cause__ or error.__context__
-    return False
-
-
-_WRITE_ERROR_LOGS = _WriteErrorLogFilter()
-
-
-def _quiet_late_reads() -> None:
-    """After a failed restore or save, tensorstore finishes the reads or writes still pending
-    and hands each result to orbax's event loop, closed by then: each prints "RuntimeError:
-    Event loop is closed" (through ``sys.unraisablehook`` or ``threading.excepthook``) beside
-    the one-line error. Those, and only those, are silenced from then on."""
-
-    def closed_loop(exc) -> bool:
-        return isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
-
-    unraisable, in_thread = sys.unraisablehook, threading.excepthook
-    sys.unraisablehook = lambda args: None if closed_loop(args.exc_value) else unraisable(args)
-    threading.excepthook = lambda args: None if closed_loop(args.exc_value) else in_thread(args)
-
-
-def _first_line(error: Exception) -> str:
-    text = str(error).strip()
-    return text.splitlines()[0][:300] if text else ""
+    return state
 
 
 def restore_latest(run_dir, env=None) -> Tuple[RCPOConfig, Any]:
@@ -460,34 +452,58 @@ def restore_latest(run_dir, env=None) -> Tuple[RCPOConfig, Any]:
     return restore(run_dir, None, env)
 
 
-def load_policy(
-    run_dir, deterministic: bool = True, env=None, step: Optional[int] = None
-) -> Tuple[RCPOConfig, Callable]:
-    """The trained policy of a run folder, for evaluation.
+def load_policy(path, deterministic: bool = True, env=None, step: Optional[int] = None) -> Tuple[RCPOConfig, Callable]:
+    """The trained policy of checkpoint ``step`` (default: the latest) of ``path`` (as ``restore``
+    takes it), from its actor parameters and observation normaliser alone: no trainer is built
+    and nothing is placed on a device, so any run's checkpoint loads on any machine.
 
     Returns:
       ``(cfg, policy)`` with ``policy(obs [..., obs_size], key=None) -> action`` (jittable,
       normaliser applied; ``deterministic=False`` samples and needs ``key``), see ``make_policy``.
     """
-    cfg, state = restore(run_dir, step, env, single_device=True)
-    return cfg, make_policy(cfg, state, env=env, deterministic=deterministic)
+    import flax.serialization
+    import orbax.checkpoint as ocp
+    from brax.training.acme import running_statistics, specs
+
+    def read(folder, meta, cfg):
+        if meta.get("members"):
+            raise CheckpointError(
+                f"checkpoint {folder}: a sweep's, of {len(meta['members'])} members; "
+                "load a member's policy from its folder members/NAME"
+            )
+
+        def partial(metadata):  # the policy's part of the learner, as numpy arrays
+            wanted = {"learner": {name: metadata.tree["learner"][name] for name in _POLICY_FIELDS}}
+            numpy = jax.tree.map(lambda _: ocp.RestoreArgs(restore_type=np.ndarray), wanted)
+            return ocp.args.PyTreeRestore(wanted, restore_args=numpy, partial_restore=True)
+
+        try:
+            learner = _read_state(folder, partial)["learner"]
+            mean = learner["normalizer"]["mean"]
+            template = running_statistics.init_state(specs.Array(mean.shape, mean.dtype))
+            normalizer = flax.serialization.from_state_dict(template, learner["normalizer"])
+        except (KeyError, TypeError, ValueError) as error:
+            raise CheckpointError(
+                f"checkpoint {folder}: no policy in its state ({type(error).__name__}: {error})"
+            ) from None
+        policy_only = LearnerState(
+            learner["actor_params"], None, None, None, normalizer, None, learner["average_actor_params"]
+        )
+        return cfg, make_policy(cfg, policy_only, env=env, deterministic=deterministic)
+
+    return _falling_back(path, step, read)
 
 
 # ----- resuming -----
 
 
 def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: int) -> RCPOConfig:
-    """The config a resumed run continues with: ``saved`` plus ``overrides`` of
-    ``RESUMABLE_FIELDS`` only.
-
-    Args:
-      saved: the checkpoint's config.
-      overrides: config fields given explicitly (e.g. CLI flags); equal values are ignored.
-      iteration: the checkpoint's iteration k.
+    """The config a resumed run continues with: ``saved`` (the checkpoint's, at ``iteration``)
+    plus the ``overrides`` (e.g. CLI flags; equal values ignored) of ``RESUMABLE_FIELDS`` only.
 
     Raises:
       ValueError naming every field that would change the math (with saved and given values),
-      or if the new ``num_timesteps`` ends the run before iteration k.
+      or if the new ``num_timesteps`` ends the run before ``iteration``.
     """
     overrides = dict(overrides)
     if "env_kwargs" in overrides:  # merged over the saved ones, as over a preset's
@@ -505,17 +521,15 @@ def resume_config(saved: RCPOConfig, overrides: Mapping[str, Any], iteration: in
     if refused:
         details = ", ".join(f"{n} (checkpoint {getattr(saved, n)!r}, given {given[n]!r})" for n in refused)
         raise ValueError(
-            f"--resume: cannot change {details}: these fields change the training "
-            f"math, so the resumed run would not continue the saved one; only "
-            f"{', '.join(RESUMABLE_FIELDS)} (and run options such as --log-every) "
-            "may change. Start a new run instead."
+            f"--resume: cannot change {details}: these fields change the training math, so the resumed run "
+            f"would not continue the saved one; only {', '.join(RESUMABLE_FIELDS)} (and run options such as "
+            "--log-every) may change. Start a new run instead."
         )
     candidate = RCPOConfig.from_dict({**saved.to_dict(), **{n: overrides[n] for n in changed}})
     if candidate.num_iterations < iteration:
         raise ValueError(
-            f"num_timesteps: {candidate.num_timesteps} gives "
-            f"{candidate.num_iterations} iterations, but the checkpoint is at "
-            f"iteration {iteration} already"
+            f"num_timesteps: {candidate.num_timesteps} gives {candidate.num_iterations} iterations, but the "
+            f"checkpoint is at iteration {iteration} already"
         )
     return candidate
 
@@ -528,17 +542,12 @@ def check_same_run(run_dir, cfg: RCPOConfig) -> None:
     same = lambda values: {k: v for k, v in values.items() if k not in RESUMABLE_FIELDS}  # noqa: E731
     mine = same(cfg.to_dict())
     sources = [(checkpoint_dir(run_dir) / str(step), None) for step in list_checkpoints(run_dir)]
-    sources.append((run_dir / "config.json", run_dir / "config.json"))
+    sources += [(run_dir / "config.json", run_dir / "config.json")] if (run_dir / "config.json").exists() else []
     for where, config_file in sources:
-        if config_file is None:
-            values = read_meta(where).get("config", {})
-        elif not config_file.exists():
-            continue
-        else:
-            try:
-                values = json.loads(config_file.read_text())
-            except (OSError, ValueError) as error:
-                raise CheckpointError(f"{config_file}: unreadable ({error}); it should hold the run's config") from None
+        try:
+            values = read_meta(where).get("config", {}) if config_file is None else json.loads(config_file.read_text())
+        except (OSError, ValueError) as error:
+            raise CheckpointError(f"{config_file}: unreadable ({error}); it should hold the run's config") from None
         try:
             theirs = same(RCPOConfig.from_dict(values).to_dict())
         except (TypeError, ValueError) as error:
@@ -558,7 +567,8 @@ class CheckpointHook(Hook):
     """Saves the state at the first chunk end at or after every multiple of ``every`` iterations
     (0: only at the end), at the end of the run, and at the chunk end where a signal stopped it
     (``hooks.stop_on_signals``), keeping the last ``keep``. Each checkpoint records ``every``,
-    ``keep``, ``log_every`` (if given) and the other ``run_options`` given, for ``--resume``.
+    ``keep``, ``log_every`` (if given) and the other ``run_options``, for ``--resume``; a sweep's
+    (``members``: their names) its stacked state, the member names and their failures.
 
     A chunk whose metrics flag a non-finite update never reaches ``on_chunk`` (the runner raises
     first), so a failing run saves nothing more and its earlier checkpoints stay as they were.
@@ -566,68 +576,56 @@ class CheckpointHook(Hook):
 
     all_processes = True  # a save of a multi-process state is collective (docs/performance.md)
 
-    def __init__(
-        self,
-        every: int,
-        keep: int = 3,
-        log_every: Optional[int] = None,
-        run_options: Optional[Mapping[str, Any]] = None,
-    ):
+    def __init__(self, every: int, keep: int = 3, log_every: Optional[int] = None, run_options=None, members=None):
         if every < 0:
             raise ValueError(f"checkpoint_every: must be >= 0, got {every}")
         if keep < 1:
             raise ValueError(f"keep_checkpoints: must be >= 1, got {keep}")
-        self.every, self.keep = every, keep
+        self.every, self.keep, self.members = every, keep, members
         self.run_options = {"checkpoint_every": every, "keep_checkpoints": keep}
-        if log_every is not None:
-            self.run_options["log_every"] = log_every
-        self.run_options.update(run_options or {})
-        self.manager = None
-        self.last_saved: Optional[int] = None
-        self.saved: List[int] = []
+        self.run_options.update({} if log_every is None else {"log_every": log_every}, **dict(run_options or {}))
+        self.manager, self.last_saved, self.saved = None, 0, []
 
     def on_start(self, ctx: RunContext, state) -> None:
         self.manager = open_manager(ctx.run_dir, self.keep)
-        self.last_saved = int(parallel.host_value(state.iteration))
+        self.last_saved = iteration_of(state)
+
+    def wants_state(self, iteration: int) -> bool:
+        """Whether the state after ``iteration`` is saved: a sweep's runner then hands it over."""
+        due = self.every and iteration // self.every > self.last_saved // self.every
+        return bool(due or (stop_requested() is not None and iteration > self.last_saved))  # stopping: lose nothing
 
     def _save(self, ctx: RunContext, state) -> None:
-        save_checkpoint(self.manager, state, ctx.cfg, self.run_options)
-        self.last_saved = int(parallel.host_value(state.iteration))
+        extra = None if self.members is None else {"members": list(self.members), "failures": list(ctx.failures)}
+        save_checkpoint(self.manager, state, ctx.cfg, self.run_options, extra)
+        self.last_saved = iteration_of(state)
         self.saved.append(self.last_saved)
 
     def on_chunk(self, ctx: RunContext, state, rows) -> None:
-        iteration = int(rows[-1]["iteration"])
-        due = self.every and iteration // self.every > self.last_saved // self.every
-        if due or (stop_requested() is not None and iteration > self.last_saved):  # stopping: lose nothing
+        if state is not None and self.wants_state(iteration_of(state)):
             self._save(ctx, state)
 
     def on_end(self, ctx: RunContext, state, summary) -> None:
-        if int(parallel.host_value(state.iteration)) > self.last_saved:
+        if iteration_of(state) > self.last_saved:
             self._save(ctx, state)
-        self._close()
+        self.on_failure(ctx, None)
 
-    def on_failure(self, ctx: RunContext, error: Exception) -> None:
-        self._close()
-
-    def _close(self) -> None:
+    def on_failure(self, ctx: RunContext, error: Optional[Exception]) -> None:
         if self.manager is not None:
-            self.manager.close()
-            self.manager = None
+            self.manager, manager = None, self.manager
+            manager.close()
 
 
 def save_member_checkpoints(state, members: Sequence[Any], ctxs: Sequence[RunContext], out) -> None:
-    """Each sweep member's final state as a checkpoint of its own folder.
-
-    Args:
-      state: the sweep's vmapped ``TrainState`` (leaves ``[M, ...]``).
-      members: the members (``.index`` on the vmapped axis, ``.name``), as ``sweep.Member``.
-      ctxs: the members' contexts (their config and folder), in the same order.
-      out: the stream a member that cannot be saved is reported to.
-    """
+    """Each sweep member's state as a checkpoint of its own folder (``sweep.Member`` s: ``.index``
+    on the vmapped axis of ``state`` and ``.name``; ``ctxs`` their contexts, in the same order),
+    for ``load_policy`` of a member folder; one that cannot be saved is reported to ``out``."""
     for m, ctx in zip(members, ctxs):
         manager = open_manager(ctx.run_dir, 1)
         try:
-            save_checkpoint(manager, jax.tree.map(lambda x: x[m.index], state), ctx.cfg)
+            member = jax.tree.map(lambda x: x[m.index], state)
+            if iteration_of(member) not in manager.all_steps():  # else saved before a kill, resumed since
+                save_checkpoint(manager, member, ctx.cfg)
         except Exception as error:  # noqa: BLE001 - e.g. a non-finite member: the others still save
             print(f"checkpoints: {m.name} not saved ({error})", file=out, flush=True)
         finally:

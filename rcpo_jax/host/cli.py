@@ -356,7 +356,7 @@ def _sweep_spec(args: argparse.Namespace, cfg: RCPOConfig, parser: argparse.Argu
     return spec
 
 
-def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = PROG) -> int:
+def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = PROG, state=None) -> int:
     """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit; exit
     status 3 if every member went non-finite (the runner's failure policy)."""
     try:
@@ -368,6 +368,9 @@ def _sweep(args: argparse.Namespace, cfg: RCPOConfig, spec, run_dir: pathlib.Pat
             progress="none" if args.quiet else args.progress,
             tensorboard=args.tensorboard,
             plots=args.plots,
+            checkpoint_every=args.checkpoint_every,
+            keep_checkpoints=args.keep_checkpoints,
+            state=state,  # a resumed sweep's
         )
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir, prog)
@@ -619,6 +622,8 @@ def _train(args: argparse.Namespace, parser: argparse.ArgumentParser, held: cont
         if resumed is None:
             return 0
         cfg, preset, run_dir, state = resumed
+        if (run_dir / "sweep.json").exists():  # a sweep folder: its members go on together
+            return _sweep(args, cfg, None, run_dir, parser.prog, state)
         _check_trackers(args.track, parser)
     else:
         _resolve_run_options(args, {})
@@ -764,7 +769,7 @@ def _resume(args: argparse.Namespace, parser: argparse.ArgumentParser, held: con
         saved, state = checkpoints.restore_latest(run_dir)
     except checkpoints.CheckpointError as error:
         _fail(parser, str(error))
-    iteration = int(parallel.host_value(state.iteration))
+    iteration = checkpoints.iteration_of(state)
     latest = checkpoints.checkpoint_dir(run_dir) / str(iteration)
     try:
         _resolve_run_options(args, checkpoints.read_meta(latest).get("run_options", {}))

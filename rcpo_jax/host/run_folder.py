@@ -102,6 +102,20 @@ def _csv_rows(path: pathlib.Path) -> Dict[int, Dict[str, Any]]:
 
 
 def resume_logs(run_dir, iteration: int) -> Tuple[int, List[str]]:
+    """``resume_run_logs`` of a run folder, or of each member of a sweep folder (``sweep.json``),
+    whose notes name the member."""
+    run_dir = pathlib.Path(run_dir)
+    if not (run_dir / "sweep.json").exists():
+        return resume_run_logs(run_dir, iteration)
+    notes = []
+    for member in json.loads((run_dir / "sweep.json").read_text())["members"]:
+        notes += [
+            f"{member['name']}: {note}" for note in resume_run_logs(run_dir / "members" / member["name"], iteration)[1]
+        ]
+    return iteration, notes
+
+
+def resume_run_logs(run_dir, iteration: int) -> Tuple[int, List[str]]:
     """Makes ``metrics.jsonl`` hold exactly one row for each iteration 1 to ``iteration`` (the
     checkpoint a run resumes from), and ``metrics.csv`` too if the run has one, so the resumed
     run appends to a whole log.

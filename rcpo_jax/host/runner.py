@@ -31,7 +31,14 @@ from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX, env_nonfinite_failure
 from rcpo_jax.core.train import Trainer, make_trainer
-from rcpo_jax.host.checkpoints import save_member_checkpoints
+from rcpo_jax.host.checkpoints import (
+    CheckpointError,
+    CheckpointHook,
+    checkpoint_dir,
+    iteration_of,
+    read_meta,
+    save_member_checkpoints,
+)
 from rcpo_jax.host.evals import StateEvaluator, final_eval, make_state_evaluator
 from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext, RunInterrupted, stop_requested
 from rcpo_jax.host.logs import CsvLogger, JsonlLogger, TensorBoardLogger, make_progress
@@ -42,6 +49,7 @@ from rcpo_jax.host.sweep import (
     COST_METRIC,
     TAIL_FRACTION,
     SweepLogs,
+    read_sweep_spec,
     SweepResult,
     SweepSpec,
     format_table,
@@ -346,6 +354,7 @@ def run_training(
     members: Optional[Sequence[str]] = None,
     eval_seeds: Optional[Sequence[int]] = None,
     evaluator: Optional[StateEvaluator] = None,
+    failures: Optional[Sequence[Optional[str]]] = None,
 ) -> Dict[str, Any]:
     """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
     the run, calling ``hooks`` after each chunk of iterations and writing ``summary.json``.
@@ -372,10 +381,12 @@ def run_training(
       trainer: the trainer, if built already (default: ``make_trainer(cfg, env)``).
       members: names of the runs on the leading axis of a vmapped ``state`` (a sweep): each
         chunk runs ``vmap(train_step)``, the next chunk is dispatched before the hooks see this
-        one (their ``state`` is ``None`` in ``on_chunk``) and they get ``[M][chunk]`` rows.
+        one (their ``state`` is ``None`` in ``on_chunk``) unless a hook's ``wants_state(k)`` or
+        a stop asks for it, and they get ``[M][chunk]`` rows.
       eval_seeds: each member's seed, whose evaluation keys it takes (default: ``cfg.seed``
         for each).
       evaluator: the evaluations, if built already (default: ``make_state_evaluator``).
+      failures: each member's failure so far (``RunContext.failures``), for a resumed sweep.
 
     Returns:
       The summary dict (see ``_summary``).
@@ -390,7 +401,7 @@ def run_training(
         run_dir.mkdir(parents=True, exist_ok=True)
     trainer = make_trainer(cfg, env) if trainer is None else trainer
     count = 1 if members is None else len(members)
-    ctx = RunContext(cfg, run_dir, trainer, failures=[None] * count)
+    ctx = RunContext(cfg, run_dir, trainer, failures=list(failures or [None] * count))
     start = time.perf_counter()
     if state is None:
         if members is not None:
@@ -433,9 +444,12 @@ def run_training(
             # Dispatched before the next chunk, which takes the state's buffers (donated).
             evaluation = evaluator.dispatch(state, done) if done in evaluated else None
             pending = None
-            if overlap and index + 1 < len(plan):
-                # Dispatched asynchronously: the device runs the next chunk while the host logs
-                # this one (M members' rows can take a while to write).
+            # The state is handed to the hooks unless the next chunk is dispatched first, which a
+            # sweep does (the device runs it while the host logs M members' rows) when no hook
+            # reads the state here: none saves a checkpoint, no signal asked to stop.
+            handed = not overlap or index + 1 == len(plan) or stop_requested() is not None
+            handed = handed or any(getattr(hook, "wants_state", lambda k: False)(done) for hook in hooks)
+            if not handed:
                 pending = programs[plan[index + 1]](state)
             metrics = jax.tree.map(parallel.host_value, metrics)
             if evaluation is not None:
@@ -451,8 +465,8 @@ def run_training(
             last_rows = [rows[-1] for rows in member_rows]
             tail.add(member_rows[0])
             for hook in hooks:
-                hook.on_chunk(ctx, None if overlap else state, member_rows[0] if members is None else member_rows)
-            if stop_requested() is not None:  # the safe point: this chunk is logged and saved
+                hook.on_chunk(ctx, state if handed else None, member_rows[0] if members is None else member_rows)
+            if stop_requested() is not None and handed:  # the safe point: this chunk is logged and saved
                 raise RunInterrupted(stop_requested(), int(last_rows[0]["iteration"]))
     except BaseException as error:  # an interrupt too: every hook closes what it holds
         for hook in hooks:
@@ -507,6 +521,10 @@ def run_sweep(
     checkpoints: bool = True,
     env=None,
     stream: Optional[TextIO] = None,
+    *,
+    checkpoint_every: int = 0,
+    keep_checkpoints: int = 3,
+    state=None,
 ) -> SweepResult:
     """Trains every member of ``spec`` at once and writes the sweep folder (``rcpo_jax.host.sweep``'s
     docstring): ``run_training`` over the members' vmapped state, with ``sweep.SweepLogs``
@@ -522,23 +540,37 @@ def run_sweep(
       log_every: iterations per jitted chunk (rounded down to a divisor of the run).
       progress: one of ``logs.PROGRESS_MODES``.
       tensorboard, plots: write per-member event files; write the PNGs at the end.
-      checkpoints: save each member's final state to ``members/NAME/checkpoints`` (so that
-        ``python -m rcpo_jax.host.evaluate`` and ``rcpo_jax.host.render`` work on a member folder).
+      checkpoints: save the sweep's stacked state to ``RUN_DIR/checkpoints`` every
+        ``checkpoint_every`` iterations (0: at the end), at the end and where a signal stops
+        it, keeping ``keep_checkpoints`` (``checkpoints.CheckpointHook``); and each member's
+        final state to ``members/NAME/checkpoints`` (so that ``python -m rcpo_jax.host.evaluate``
+        and ``rcpo_jax.host.render`` work on a member folder).
       env: optional custom unbatched env, as for ``make_trainer``.
       stream: where progress and the table are printed (default stdout).
+      state: a restored stacked state (``checkpoints.restore`` of ``run_dir``) resumes the sweep
+        of ``run_dir``: its members are those of its ``sweep.json`` (``spec`` is ignored), its
+        members' logs must end at the checkpoint (``run_folder.resume_logs``), and it ends as
+        the uninterrupted sweep would, bit for bit.
     """
     out = sys.stdout if stream is None else stream
-    if cfg.physics_impl != "jax":
-        spec.validate(cfg)  # raises: sweeps run on the JAX implementation only
-    members = spec.members(cfg)
     run_dir = pathlib.Path(run_dir)
-    write_sweep_files(cfg, spec, members, run_dir)
-    trainer = make_trainer(cfg, env)
-    keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
-    limits = jnp.asarray([m.cost_limit for m in members], jnp.float32)
-    lambdas = jnp.asarray([m.lambda_init for m in members], jnp.float32)
-    learn = jnp.asarray([m.learn_lambda for m in members], bool)
-    state = jax.jit(jax.vmap(trainer.init))(keys, limits, lambdas, learn)
+    failures = None
+    if state is None:
+        members = spec.members(cfg)
+        write_sweep_files(cfg, spec, members, run_dir)
+        trainer = make_trainer(cfg, env)
+        keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
+        limits = jnp.asarray([m.cost_limit for m in members], jnp.float32)
+        lambdas = jnp.asarray([m.lambda_init for m in members], jnp.float32)
+        learn = jnp.asarray([m.learn_lambda for m in members], bool)
+        state = jax.jit(jax.vmap(trainer.init))(keys, limits, lambdas, learn)
+    else:  # resumed: the members and their failures as the checkpoint recorded them
+        members = read_sweep_spec(run_dir).members(cfg)
+        meta = read_meta(checkpoint_dir(run_dir) / str(iteration_of(state)))
+        if meta.get("members") != [m.name for m in members]:
+            raise CheckpointError(f"{run_dir}: the members of its checkpoint differ from those of its sweep.json")
+        failures = meta["failures"]
+        trainer = make_trainer(cfg, env)
     progress_hooks = make_progress(progress, stream, status=sweep_status(len(members)), header=sweep_header(members))
     logs = SweepLogs(
         members,
@@ -546,16 +578,20 @@ def run_sweep(
         lambda: [JsonlLogger(), CsvLogger()] + ([TensorBoardLogger()] if tensorboard else []),
         save_checkpoints=(lambda s, ctxs: save_member_checkpoints(s, members, ctxs, out)) if checkpoints else None,
     )
+    options = {"tensorboard": tensorboard, "plots": plots}
+    names = [m.name for m in members]
+    saving = [CheckpointHook(checkpoint_every, keep_checkpoints, log_every, options, names)] if checkpoints else []
     summary = run_training(
         cfg,
         run_dir,
-        [logs],
+        [logs, *saving],  # the logs first: a checkpoint's rows are logged before it is saved
         log_every,
         state,
         env,
         trainer=trainer,
-        members=[m.name for m in members],
+        members=names,
         eval_seeds=[m.seed for m in members],
+        failures=failures,
     )
     evaluated = (
         f"eval_ columns: the final evaluation, {cfg.num_eval_envs} deterministic episodes per member; "

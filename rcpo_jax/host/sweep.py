@@ -470,6 +470,12 @@ def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member
         (folder / "metrics.jsonl").write_text("")
 
 
+def read_sweep_spec(run_dir: pathlib.Path) -> SweepSpec:
+    """The ``SweepSpec`` a sweep folder's ``sweep.json`` records (to resume it)."""
+    saved = json.loads((pathlib.Path(run_dir) / "sweep.json").read_text())
+    return SweepSpec(saved["num_seeds"], tuple(saved["cost_limits"]), tuple(saved["fixed_lambdas"]))
+
+
 def sweep_header(members: Sequence[Member]):
     """The progress display's header of a sweep: ``(ctx, start_iteration) -> str``."""
 
@@ -554,7 +560,9 @@ class SweepLogs(Hook):
             RunContext(m.config(ctx.cfg), ctx.run_dir / MEMBERS_DIR / m.name, ctx.trainer) for m in self.members
         ]
         self.hooks = [self.member_hooks() for _ in self.members]
-        self.rows = [[] for _ in self.members]
+        # A resumed sweep's results cover every iteration: the rows logged before its checkpoint too.
+        resumed = int(np.max(np.asarray(state.iteration))) > 0
+        self.rows = [_logged_rows(c.run_dir / "metrics.jsonl") if resumed else [] for c in self.ctxs]
         for hook in self.progress:
             hook.on_start(ctx, state)
         for member_ctx, hooks in zip(self.ctxs, self.hooks):
@@ -616,6 +624,10 @@ class SweepLogs(Hook):
             (member_ctx.run_dir / "summary.json").write_text(json.dumps(member_summary, indent=2) + "\n")
             for hook in hooks:
                 hook.on_end(member_ctx, None, member_summary)
+
+
+def _logged_rows(path: pathlib.Path) -> List[Row]:
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
 def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
