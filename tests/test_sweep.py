@@ -6,6 +6,12 @@ import contextlib
 import csv
 import io
 import json
+import pathlib
+import shutil
+import signal
+import subprocess
+import sys
+import time
 
 import jax
 import numpy as np
@@ -265,3 +271,148 @@ def test_the_failure_policy_records_each_member_and_stops_once_all_have_failed()
     single = [None]
     with pytest.raises(NonFiniteError, match=r"^non-finite actor_loss at update 3 \(env step 48\); training stopped"):
         record_failures([[bad]], single)
+
+
+# ----- checkpoints and --resume of a sweep (docs/runs.md) -----
+
+RESUMABLE = [
+    *tiny_bandit.BANDIT,
+    "--no-plots",
+    "--no-tensorboard",
+    "--seeds",
+    "2",
+    "--fixed-lambda",
+    "0",
+    "--log-every",
+    "2",
+]
+RUN_ONLY_COLUMNS = ("wall_time", "steps_this_run")  # differ between processes by design
+
+
+def _sweep_flags(iterations, run_dir, *extra):
+    return RESUMABLE + ["--num-timesteps", str(16 * iterations), "--run-dir", str(run_dir), *extra]
+
+
+def _member_rows(run_dir):
+    """{member: its metric rows without the run-only columns}."""
+    return {
+        m["name"]: [{k: v for k, v in r.items() if k not in RUN_ONLY_COLUMNS} for r in read_jsonl(folder)]
+        for m in member_list(run_dir)
+        for folder in [run_dir / "members" / m["name"] / "metrics.jsonl"]
+    }
+
+
+def _assert_same_sweep(a, b):
+    """Two sweep folders ended alike: stacked state, each member's final checkpoint, rows, results."""
+    from rcpo_jax.host import checkpoints
+
+    for folder in [""] + [f"members/{m['name']}" for m in member_list(a)]:
+        (_, x), (_, y) = checkpoints.restore_latest(a / folder), checkpoints.restore_latest(b / folder)
+        assert jax.tree.structure(x) == jax.tree.structure(y)
+        for p, q in zip(jax.tree.leaves(x), jax.tree.leaves(y)):
+            np.testing.assert_array_equal(np.asarray(p), np.asarray(q), err_msg=folder)
+    assert _member_rows(a) == _member_rows(b)
+    assert json.loads((a / "results.json").read_text()) == json.loads((b / "results.json").read_text())
+
+
+@pytest.fixture(scope="module")
+def straight_sweep(tmp_path_factory):
+    """A sweep of 2 seeds x (RCPO + lambda 0) for 8 iterations, a checkpoint every 2 (all kept)."""
+    run_dir = tmp_path_factory.mktemp("straight_sweep") / "sweep"
+    assert cli.main(_sweep_flags(8, run_dir, "--quiet", "--checkpoint-every", "2", "--keep-checkpoints", "10")) == 0
+    return run_dir
+
+
+def test_a_sweep_checkpoints_its_stacked_state_at_the_run_cadence(straight_sweep):
+    from rcpo_jax.host import checkpoints
+
+    assert checkpoints.list_checkpoints(straight_sweep) == [2, 4, 6, 8]
+    meta = checkpoints.read_meta(checkpoints.checkpoint_dir(straight_sweep) / "4")
+    assert meta["members"] == [m["name"] for m in member_list(straight_sweep)] and meta["failures"] == [None] * 4
+    assert meta["run_options"]["checkpoint_every"] == 2 and meta["run_options"]["log_every"] == 2
+    _, state = checkpoints.restore(straight_sweep, step=4)
+    assert state.iteration.tolist() == [4] * 4
+    with pytest.raises(checkpoints.CheckpointError, match="a sweep's, of 4 members"):
+        checkpoints.load_policy(straight_sweep)
+
+
+def test_a_resumed_sweep_ends_bit_identical_to_the_uninterrupted_one(straight_sweep, tmp_path, capsys):
+    """Stopped at iteration 4, twice: a sweep run to 4 and --resume'd to 8 (another --log-every),
+    and a copy of the straight sweep with its checkpoints after 4 and its members' final ones
+    removed (rows 5 to 8 logged already, dropped on resume): both end as the straight one."""
+    from rcpo_jax.host import checkpoints
+
+    half = tmp_path / "half"
+    assert cli.main(_sweep_flags(4, half, "--quiet", "--checkpoint-every", "2", "--keep-checkpoints", "10")) == 0
+    assert checkpoints.list_checkpoints(half) == [2, 4]
+    assert cli.main(["--resume", str(half), "--num-timesteps", str(16 * 8), "--log-every", "4", "--quiet"]) == 0
+    assert "resuming" in capsys.readouterr().out
+    _assert_same_sweep(straight_sweep, half)
+    copy = tmp_path / "copy"
+    shutil.copytree(straight_sweep, copy)
+    for step in (6, 8):
+        shutil.rmtree(checkpoints.checkpoint_dir(copy) / str(step))
+    for m in member_list(copy):
+        shutil.rmtree(copy / "members" / m["name"] / "checkpoints")
+    assert cli.main(["--resume", str(copy), "--quiet"]) == 0
+    _assert_same_sweep(straight_sweep, copy)
+    assert [r["iteration"] for r in read_jsonl(copy / "members" / "fixed_lambda0_seed0" / "metrics.jsonl")] == list(
+        range(1, 9)
+    )
+
+
+LAUNCHER = [sys.executable, str(pathlib.Path(__file__).resolve().parent / "fault_envs.py"), "train"]
+
+
+def _start_long_sweep(run_dir, *flags):
+    """A sweep of 10,000 iterations as a process (``fault_envs.py train``)."""
+    argv = [*LAUNCHER, *_sweep_flags(10000, run_dir, "--log-every", "1", "--num-evals", "0", *flags)]
+    return subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+
+def _resume_to_the_end(run_dir, more=3):
+    """--resume of ``run_dir`` for ``more`` iterations past its checkpoint: it finishes, one row per
+    iteration in every member's log, its results and a checkpoint at the end."""
+    from rcpo_jax.host import checkpoints
+
+    last = checkpoints.list_checkpoints(run_dir)[-1]
+    assert cli.main(["--resume", str(run_dir), "--num-timesteps", str(16 * (last + more)), "--quiet"]) == 0
+    for rows in _member_rows(run_dir).values():
+        assert [r["iteration"] for r in rows] == list(range(1, last + more + 1))
+    assert checkpoints.list_checkpoints(run_dir)[-1] == last + more
+    assert len(json.loads((run_dir / "results.json").read_text())) == 4
+
+
+def test_a_sweep_stopped_by_sigterm_checkpoints_then_resumes_and_finishes(tmp_path):
+    from rcpo_jax.host import checkpoints
+
+    run_dir = tmp_path / "sweep"
+    process = _start_long_sweep(run_dir, "--progress", "lines", "--checkpoint-every", "1000")
+    for line in process.stdout:
+        if line.startswith("[") and "steps" in line:
+            break
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=120)
+    assert process.returncode == 128 + signal.SIGTERM, err
+    line = err.strip()
+    assert line.startswith("rcpo-train: interrupted by SIGTERM after iteration ") and "\n" not in line, err
+    assert f"continue with: rcpo-train --resume {run_dir}" in line
+    stopped = int(line.split("after iteration ")[1].split(";")[0])
+    assert checkpoints.list_checkpoints(run_dir) == [stopped]
+    _resume_to_the_end(run_dir)
+
+
+def test_a_sweep_killed_with_kill_9_resumes_and_finishes(tmp_path):
+    run_dir = tmp_path / "sweep"
+    process = _start_long_sweep(run_dir, "--quiet", "--checkpoint-every", "2")
+    log = run_dir / "members" / "fixed_lambda0_seed0" / "metrics.jsonl"
+    try:
+        deadline = time.monotonic() + 240
+        while (not log.exists() or len(log.read_text().splitlines()) < 5) and process.poll() is None:
+            assert time.monotonic() < deadline, "the sweep never started training"
+            time.sleep(0.01)
+    finally:
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+    assert process.returncode == -signal.SIGKILL
+    _resume_to_the_end(run_dir)
