@@ -429,6 +429,28 @@ def test_load_policy_from_a_run_folder(straight_run):
     assert np.all(np.isfinite(sampler(obs, jax.random.PRNGKey(0))))
 
 
+def test_restore_and_load_policy_take_a_run_its_checkpoints_or_one_checkpoints_folder(straight_run, tmp_path):
+    """The policy is built from the actor and the normaliser alone; a foreign folder named like a
+    checkpoint and an uncommitted (tmp) one are refused naming them."""
+    run_dir, cfg, state = straight_run
+    obs = np.ones((3, 1), np.float32)
+    expected = np.asarray(rcpo_jax.make_policy(cfg, state)(obs))
+    for path in (run_dir, run_dir / "checkpoints", run_dir / "checkpoints" / "8"):
+        loaded_cfg, policy = rcpo_jax.load_policy(path)
+        assert loaded_cfg == cfg
+        np.testing.assert_array_equal(np.asarray(jax.jit(policy)(obs)), expected)
+    assert int(checkpoints.restore(run_dir / "checkpoints" / "6")[1].iteration) == 6
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    (copy / "checkpoints" / "7" / "stuff").mkdir(parents=True)  # not ours
+    with pytest.raises(checkpoints.CheckpointError, match=f"checkpoint {copy / 'checkpoints' / '7'}: cannot read"):
+        checkpoints.restore(copy, step=7)
+    shutil.copytree(copy / "checkpoints" / "8", copy / "checkpoints" / "9.orbax-checkpoint-tmp")
+    assert checkpoints.list_checkpoints(copy) == [6, 7, 8]
+    with pytest.raises(checkpoints.CheckpointError, match="not a committed checkpoint"):
+        checkpoints.load_policy(copy / "checkpoints" / "9.orbax-checkpoint-tmp")
+
+
 def test_a_failed_save_quiets_only_checkpoint_io_tracebacks_afterwards(straight_run, tmp_path, monkeypatch):
     """After a save fails (a full disk), the tracebacks orbax's threads log later are dropped, but a
     library or notebook process keeps every other logged traceback."""

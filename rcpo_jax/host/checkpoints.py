@@ -23,11 +23,14 @@ import pathlib
 import shutil
 import sys
 import threading
+import traceback
 from typing import Any, Callable, Dict, List, Mapping, Optional, Sequence, Tuple
 
+import flax.serialization
 import jax
 import jax.numpy as jnp
 import numpy as np
+from brax.training.acme import running_statistics, specs
 
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
@@ -69,11 +72,11 @@ def checkpoint_dir(run_dir) -> pathlib.Path:
 
 
 def _steps(directory: pathlib.Path) -> List[int]:
+    if not directory.is_dir():
+        return []
     import orbax.checkpoint as ocp  # heavy: loaded on first use
 
-    return (
-        sorted(m.step for m in ocp.path.step.standard_name_format().find_all(directory)) if directory.is_dir() else []
-    )
+    return sorted(m.step for m in ocp.path.step.standard_name_format().find_all(directory))
 
 
 def list_checkpoints(run_dir) -> List[int]:
@@ -115,7 +118,7 @@ def _with_empty(abstract, restored):
     leaves, treedef = jax.tree.flatten(abstract)
     stored = iter(jax.tree.leaves(restored))
     # from a callback: works for a sharding spanning other processes' devices too
-    empty = lambda a: jax.make_array_from_callback(a.shape, a.sharding, lambda i: np.zeros(a.shape, a.dtype)[i])  # noqa: E731
+    empty = lambda a: jax.make_array_from_callback(a.shape, a.sharding, lambda i: np.zeros(a.shape, a.dtype)[i])
     return jax.tree.unflatten(treedef, [empty(a) if _is_empty(a) else next(stored) for a in leaves])
 
 
@@ -134,7 +137,7 @@ def abstract_state(trainer, device: Optional[jax.Device] = None, members: Option
     if members is None:
         shapes = jax.eval_shape(trainer.init, jax.random.PRNGKey(0))
     else:  # init vmapped over the members' keys, alphas, lambdas and learn flags
-        one = lambda dtype, *shape: jax.ShapeDtypeStruct((members, *shape), dtype)  # noqa: E731
+        one = lambda dtype, *shape: jax.ShapeDtypeStruct((members, *shape), dtype)
         shapes = jax.eval_shape(
             jax.vmap(trainer.init), one(jnp.uint32, 2), one(jnp.float32), one(jnp.float32), one(bool)
         )
@@ -155,9 +158,9 @@ def nonfinite_fields(state) -> List[str]:
             return bool(parallel.host_value(jax.jit(lambda a: jnp.all(jnp.isfinite(a)), out_shardings=everywhere)(x)))
         return bool(np.all(np.isfinite(jax.device_get(x))))
 
-    floats = lambda name: [
+    floats = lambda name: (
         x for x in jax.tree.leaves(state_field(state, name)) if jnp.issubdtype(jnp.result_type(x), jnp.floating)
-    ]  # noqa: E731
+    )
     return [name for name in _MUST_BE_FINITE if not all(finite(x) for x in floats(name))]
 
 
@@ -176,27 +179,13 @@ class _WriteErrorLogFilter(logging.Filter):
         error = record.exc_info[1] if record.exc_info else None
         if error is None:
             return True
-        if self.after_failure and (_in_checkpoint_io(record.pathname) or _raised_in_checkpoint_io(error)):
-            return False
-        return file_system_error(error) is None
-
-
-def _in_checkpoint_io(filename: str) -> bool:
-    parts = pathlib.PurePath(filename).parts
-    return "orbax" in parts or "tensorstore" in parts
-
-
-def _raised_in_checkpoint_io(error: Optional[BaseException]) -> bool:
-    seen = set()
-    while error is not None and id(error) not in seen:
-        seen.add(id(error))
-        frame = error.__traceback__
-        while frame is not None:
-            if _in_checkpoint_io(frame.tb_frame.f_code.co_filename):
-                return True
-            frame = frame.tb_next
-        error = error.__cause__ or error.__context__
-    return False
+        files, seen = [record.pathname], set()  # where it was logged, and raised along its chain
+        while error is not None and id(error) not in seen:
+            seen.add(id(error))
+            files += [frame.f_code.co_filename for frame, _ in traceback.walk_tb(error.__traceback__)]
+            error = error.__cause__ or error.__context__
+        io = any({"orbax", "tensorstore"} & set(pathlib.PurePath(f).parts) for f in files)
+        return not (self.after_failure and io) and file_system_error(record.exc_info[1]) is None
 
 
 _WRITE_ERROR_LOGS = _WriteErrorLogFilter()
@@ -209,7 +198,7 @@ def _quiet_io(write: bool):
     ``sys.unraisablehook`` or ``threading.excepthook``) beside the run's one-line error: those are
     silenced, for good after a failure, as are the writer threads' logged tracebacks of a save."""
     hooks = sys.unraisablehook, threading.excepthook
-    closed = lambda exc: isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"  # noqa: E731
+    closed = lambda exc: isinstance(exc, RuntimeError) and str(exc) == "Event loop is closed"
     sys.unraisablehook = lambda args: None if closed(args.exc_value) else hooks[0](args)
     threading.excepthook = lambda args: None if closed(args.exc_value) else hooks[1](args)
     logs = [logging.getLogger(name) for name in ("absl", "asyncio")] if write else []
@@ -223,11 +212,6 @@ def _quiet_io(write: bool):
     sys.unraisablehook, threading.excepthook = hooks
     for log in logs:
         log.removeFilter(_WRITE_ERROR_LOGS)
-
-
-def _first_line(error: Exception) -> str:
-    text = str(error).strip()
-    return text.splitlines()[0][:300] if text else ""
 
 
 # ----- writing -----
@@ -322,11 +306,8 @@ def read_meta(path) -> Dict[str, Any]:
     except (OSError, ValueError, AttributeError) as error:
         raise CheckpointError(f"checkpoint {path}: cannot read its metadata {meta_file}: {error}") from None
     if found != FORMAT_VERSION:
-        if not isinstance(found, int) or found < FORMAT_VERSION:
-            remedy = (
-                f"retrain with this version, or resume and evaluate it with rcpo-jax {WRITTEN_BY.get(found, '< 1.0')}"
-            )
-        else:
+        remedy = f"retrain with this version, or resume and evaluate it with rcpo-jax {WRITTEN_BY.get(found, '< 1.0')}"
+        if isinstance(found, int) and found > FORMAT_VERSION:
             remedy = "use the newer rcpo-jax that wrote it"
         raise CheckpointVersionError(
             f"checkpoint {path}: format version {found!r}, this rcpo-jax reads version {FORMAT_VERSION}; {remedy}"
@@ -390,7 +371,7 @@ def _read_state(folder: pathlib.Path, state_args: Callable) -> Any:
         except Exception as error:  # orbax/tensorstore raise many types for damaged files
             raise CheckpointError(
                 f"checkpoint {folder} is damaged or truncated and cannot be restored "
-                f"({type(error).__name__}: {_first_line(error)})"
+                f"({type(error).__name__}: {(str(error).strip().splitlines() or [''])[0][:300]})"
             ) from None
         finally:
             manager.close()
@@ -461,9 +442,7 @@ def load_policy(path, deterministic: bool = True, env=None, step: Optional[int] 
       ``(cfg, policy)`` with ``policy(obs [..., obs_size], key=None) -> action`` (jittable,
       normaliser applied; ``deterministic=False`` samples and needs ``key``), see ``make_policy``.
     """
-    import flax.serialization
     import orbax.checkpoint as ocp
-    from brax.training.acme import running_statistics, specs
 
     def read(folder, meta, cfg):
         if meta.get("members"):
@@ -539,7 +518,7 @@ def check_same_run(run_dir, cfg: RCPOConfig) -> None:
     hold ``cfg`` (up to ``RESUMABLE_FIELDS``): checkpoints copied from another run, or a folder
     of two runs, would mix their logs and states."""
     run_dir = pathlib.Path(run_dir)
-    same = lambda values: {k: v for k, v in values.items() if k not in RESUMABLE_FIELDS}  # noqa: E731
+    same = lambda values: {k: v for k, v in values.items() if k not in RESUMABLE_FIELDS}
     mine = same(cfg.to_dict())
     sources = [(checkpoint_dir(run_dir) / str(step), None) for step in list_checkpoints(run_dir)]
     sources += [(run_dir / "config.json", run_dir / "config.json")] if (run_dir / "config.json").exists() else []

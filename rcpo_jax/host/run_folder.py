@@ -233,6 +233,8 @@ def check_fresh_run_dir(run_dir) -> None:
     if checkpoint_dir(run_dir).is_dir() and any(checkpoint_dir(run_dir).iterdir()):
         found.append(f"{CHECKPOINT_DIR}/ (no committed checkpoint)")
     if found:
+        if run_dir.absolute() not in _HELD:  # a run that started meanwhile: it is in use, the reason
+            check_run_dir_free(run_dir)
         raise CheckpointError(
             f"{run_dir} holds another run's files ({', '.join(found)}); a new run there would mix "
             "with them: pick another --run-dir (or move them away)"
@@ -241,6 +243,7 @@ def check_fresh_run_dir(run_dir) -> None:
 
 RUN_LOCK = "run.lock"
 """File of the run folder that a run, resume or sweep locks while it writes there."""
+_HELD = set()  # the folders whose lock this process holds
 
 
 class RunDirInUse(CheckpointError):
@@ -307,6 +310,7 @@ class RunDirLock:
             os.close(fd)
             raise _in_use(self.run_dir) from None
         self._fd: Optional[int] = fd
+        _HELD.add(self.run_dir.absolute())
         try:
             self.path.write_text(f"pid {os.getpid()} on {socket.gethostname()}\n")
         except BaseException:
@@ -317,6 +321,7 @@ class RunDirLock:
         """Deletes the lock file and drops the lock (in that order: a process that finds the
         folder free finds no stale holder named in it)."""
         if self._fd is not None:
+            _HELD.discard(self.run_dir.absolute())
             try:
                 self.path.unlink(missing_ok=True)
             except OSError:

@@ -15,8 +15,11 @@ Folder written by ``runner.run_sweep`` (``RUN_DIR``):
 
   config.json                 the base config
   sweep.json                  the sweep's seeds, limits, fixed lambdas and member list
+  checkpoints/                the stacked state of all members (``checkpoints.CheckpointHook``),
+                              which ``--resume RUN_DIR`` continues
   members/NAME/               per member: config.json (RCPOConfig of that member alone),
-                              member.json, metrics.jsonl, metrics.csv, tensorboard/
+                              member.json, metrics.jsonl, metrics.csv, tensorboard/,
+                              checkpoints/ (its final state: what rcpo-eval reads)
   results.csv, results.json   the table: one row per member (the final evaluation's return,
                               J_C and length, then the training figures, lambda, status)
   groups.csv                  the same aggregated over seeds (mean, std)
