@@ -127,7 +127,7 @@ def _sweep_spec(args: Any, cfg: RCPOConfig, parser):
     return spec
 
 
-def _sweep(args: Any, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = PROG) -> int:
+def _sweep(args: Any, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = PROG, state=None) -> int:
     """Sweep mode: seeds x (cost limits + fixed-lambda baselines) vmapped in one jit; exit
     status 3 if every member went non-finite (the runner's failure policy)."""
     try:
@@ -139,6 +139,9 @@ def _sweep(args: Any, cfg: RCPOConfig, spec, run_dir: pathlib.Path, prog: str = 
             progress="none" if args.quiet else args.progress,
             tensorboard=args.tensorboard,
             plots=args.plots,
+            checkpoint_every=args.checkpoint_every,
+            keep_checkpoints=args.keep_checkpoints,
+            state=state,  # a resumed sweep's
         )
     except NonFiniteError as error:
         return _report_nonfinite(error, run_dir, prog)
@@ -389,6 +392,8 @@ def _train(args: Any, parser, held: contextlib.ExitStack) -> int:
         if resumed is None:
             return 0
         cfg, preset, run_dir, state = resumed
+        if (run_dir / "sweep.json").exists():  # a sweep folder: its members go on together
+            return _sweep(args, cfg, None, run_dir, parser.prog, state)
         _check_trackers(args.track, parser)
     else:
         _resolve_run_options(args, {})
@@ -532,7 +537,7 @@ def _resume(args: Any, parser, held: contextlib.ExitStack):
         saved, state = checkpoints.restore_latest(run_dir)
     except checkpoints.CheckpointError as error:
         _fail(parser, str(error))
-    iteration = int(parallel.host_value(state.iteration))
+    iteration = checkpoints.iteration_of(state)
     latest = checkpoints.checkpoint_dir(run_dir) / str(iteration)
     try:
         _resolve_run_options(args, checkpoints.read_meta(latest).get("run_options", {}))

@@ -102,6 +102,20 @@ def _csv_rows(path: pathlib.Path) -> Dict[int, Dict[str, Any]]:
 
 
 def resume_logs(run_dir, iteration: int) -> Tuple[int, List[str]]:
+    """``resume_run_logs`` of a run folder, or of each member of a sweep folder (``sweep.json``),
+    whose notes name the member."""
+    run_dir = pathlib.Path(run_dir)
+    if not (run_dir / "sweep.json").exists():
+        return resume_run_logs(run_dir, iteration)
+    notes = []
+    for member in json.loads((run_dir / "sweep.json").read_text())["members"]:
+        notes += [
+            f"{member['name']}: {note}" for note in resume_run_logs(run_dir / "members" / member["name"], iteration)[1]
+        ]
+    return iteration, notes
+
+
+def resume_run_logs(run_dir, iteration: int) -> Tuple[int, List[str]]:
     """Makes ``metrics.jsonl`` hold exactly one row for each iteration 1 to ``iteration`` (the
     checkpoint a run resumes from), and ``metrics.csv`` too if the run has one, so the resumed
     run appends to a whole log.
@@ -219,6 +233,8 @@ def check_fresh_run_dir(run_dir) -> None:
     if checkpoint_dir(run_dir).is_dir() and any(checkpoint_dir(run_dir).iterdir()):
         found.append(f"{CHECKPOINT_DIR}/ (no committed checkpoint)")
     if found:
+        if run_dir.absolute() not in _HELD:  # a run that started meanwhile: it is in use, the reason
+            check_run_dir_free(run_dir)
         raise CheckpointError(
             f"{run_dir} holds another run's files ({', '.join(found)}); a new run there would mix "
             "with them: pick another --run-dir (or move them away)"
@@ -227,6 +243,7 @@ def check_fresh_run_dir(run_dir) -> None:
 
 RUN_LOCK = "run.lock"
 """File of the run folder that a run, resume or sweep locks while it writes there."""
+_HELD = set()  # the folders whose lock this process holds
 
 
 class RunDirInUse(CheckpointError):
@@ -293,6 +310,7 @@ class RunDirLock:
             os.close(fd)
             raise _in_use(self.run_dir) from None
         self._fd: Optional[int] = fd
+        _HELD.add(self.run_dir.absolute())
         try:
             self.path.write_text(f"pid {os.getpid()} on {socket.gethostname()}\n")
         except BaseException:
@@ -303,6 +321,7 @@ class RunDirLock:
         """Deletes the lock file and drops the lock (in that order: a process that finds the
         folder free finds no stale holder named in it)."""
         if self._fd is not None:
+            _HELD.discard(self.run_dir.absolute())
             try:
                 self.path.unlink(missing_ok=True)
             except OSError:
