@@ -1,5 +1,6 @@
 """The lambda update, its projection, the J_C estimators and Gamma_theta, by hand-computed values."""
 
+import dataclasses
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -31,15 +32,21 @@ from rcpo_jax.core.schedules import Schedule
 
 
 def make_rule(
-    update, rate=0.02, lambda_max=100.0, kp=0.0, kd=0.0, smoothing=0.0, initial=1.0, gap_decay=1.0, scale=0.1
+    update, lambda_lr=0.02, lambda_max=100.0, kp=0.0, kd=0.0, smoothing=0.0, initial=1.0, gap_decay=1.0, scale=0.1
 ):
     """The ``update`` rule (a ``MultiplierRule`` subclass) with the tests' usual settings."""
     if update == "paper":
-        return PaperRule(rate=rate, lambda_max=lambda_max)
+        return PaperRule(lambda_lr=lambda_lr, lambda_max=lambda_max)
     if update == "pid":
-        return PIDRule(rate=rate, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing, scale=scale)
+        return PIDRule(lambda_lr=lambda_lr, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing, scale=scale)
     return NormalizedRule(
-        rate=rate, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing, initial=initial, gap_decay=gap_decay
+        lambda_lr=lambda_lr,
+        lambda_max=lambda_max,
+        kp=kp,
+        kd=kd,
+        smoothing=smoothing,
+        initial=initial,
+        gap_decay=gap_decay,
     )
 
 
@@ -234,7 +241,14 @@ def test_normalized_update_matches_numpy_reference():
     schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
     for decay in (1.0, 0.9):
         rule = make_rule(
-            "normalized", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, initial=0.5, gap_decay=decay
+            "normalized",
+            lambda_lr=schedule,
+            lambda_max=20.0,
+            kp=1.5,
+            kd=2.0,
+            smoothing=0.7,
+            initial=0.5,
+            gap_decay=decay,
         )
         got, state = run_rule(rule, estimates, 0.25, spreads)
         want = reference_normalized(estimates, 0.25, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.5, 20.0, decay)
@@ -244,7 +258,7 @@ def test_normalized_update_matches_numpy_reference():
 
 
 def test_normalized_update_floor_ceiling_and_frozen_steps():
-    rule = make_rule("normalized", rate=5.0, lambda_max=8.0, initial=1.0)
+    rule = make_rule("normalized", lambda_lr=5.0, lambda_max=8.0, initial=1.0)
     spreads = [(1.0, 0.5)] * 6
     high, _ = run_rule(rule, [10.0] * 6, 0.25, spreads)  # v = 1: 5 per step in log mu
     assert high[-1] == pytest.approx(2.0 * 8.0, rel=1e-5)  # kappa x lambda_max
@@ -258,7 +272,7 @@ def test_normalized_update_floor_ceiling_and_frozen_steps():
 def test_paper_rule_is_the_plain_update_bit_for_bit():
     """The "paper" rule is Algorithm 1 line 10 exactly: the PID gains, which only the
     normalized update reads, change nothing."""
-    rule = make_rule("paper", rate=0.1, lambda_max=10.0, kp=0.5, kd=0.3, smoothing=0.9)
+    rule = make_rule("paper", lambda_lr=0.1, lambda_max=10.0, kp=0.5, kd=0.3, smoothing=0.9)
     estimates = [0.5, 0.7, 0.2, 0.1, 0.9]
     got, state = run_rule(rule, estimates, 0.25, [(1.0, 1.0)] * 5, learning=[True, True, False, True, True])
     optimizer = make_lagrange_optimizer(0.1)
@@ -275,7 +289,11 @@ def test_paper_rule_is_the_plain_update_bit_for_bit():
 
 
 def test_a_fixed_lambda_state_does_not_move_under_any_rule():
-    for rule in (make_rule("paper", rate=0.1), make_rule("normalized", rate=0.5), make_rule("pid", rate=0.5, kp=1.0)):
+    for rule in (
+        make_rule("paper", lambda_lr=0.1),
+        make_rule("normalized", lambda_lr=0.5),
+        make_rule("pid", lambda_lr=0.5, kp=1.0),
+    ):
         state = init_multiplier(rule, jnp.float32(0.7), jnp.float32(0.25), jnp.asarray(False))
         for k in range(3):
             state = multiplier_step(
@@ -317,7 +335,7 @@ def test_pid_update_matches_numpy_reference():
     spreads = [(0.0, 0.0), (0.4, 0.0)] + [(0.5, 0.2)] + [(7.0, 9.0)] * 42  # kappa set at k = 2
     schedule = Schedule(init=0.3, kind="inverse_power", tau=10.0, power=1.0)
     for alpha, lambda_init in ((0.25, 0.0), (0.25, 0.8), (0.0, 0.0)):
-        rule = make_rule("pid", rate=schedule, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, scale=0.2)
+        rule = make_rule("pid", lambda_lr=schedule, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, scale=0.2)
         got, state = run_rule(rule, estimates, alpha, spreads, lambda_init=lambda_init)
         want = reference_pid(estimates, alpha, spreads, schedule.numpy, 1.5, 2.0, 0.7, 0.2, 20.0, lambda_init)
         np.testing.assert_allclose(got, want, rtol=2e-5, atol=1e-7)
@@ -328,7 +346,7 @@ def test_pid_update_matches_numpy_reference():
 def test_pid_starts_at_zero_and_moves_up_and_down_at_the_same_relative_speed():
     """From lambda_init 0 the integral alone (no P, D) rises at twice the limit exactly as fast as
     it falls at no cost, once above the scale m; its log follows eta1 x v."""
-    rule = make_rule("pid", rate=0.5, lambda_max=1e4, scale=0.1)
+    rule = make_rule("pid", lambda_lr=0.5, lambda_max=1e4, scale=0.1)
     spreads = [(1.0, 1.0)] * 12
     up, _ = run_rule(rule, [0.5] * 12, 0.25, spreads)  # J_C = 2 alpha: v = +1
     assert up[0] == pytest.approx(0.1 * np.expm1(0.5), rel=1e-5)  # from 0, not from a multiple of kappa
@@ -352,7 +370,7 @@ def test_pid_violation_is_relative_to_the_largest_gap_within_a_quarter_of_alpha_
     mild violation (the largest gap 0.3 alpha) moves lambda at full speed, a tiny one (0.05 alpha,
     under the floor) at a fifth of it, and after a large one (3 alpha) no cost still counts as
     v = -1, as fast down as up."""
-    rule = make_rule("pid", rate=1.0, scale=0.1)
+    rule = make_rule("pid", lambda_lr=1.0, scale=0.1)
     spreads = [(1.0, 1.0)] * 3
     mild, _ = run_rule(rule, [0.26, 0.26, 0.26], 0.2, spreads)  # gap 0.06 = G
     np.testing.assert_allclose(np.log1p(mild / 0.1), [1.0, 2.0, 3.0], rtol=1e-5)
@@ -370,7 +388,7 @@ def test_pid_violation_is_relative_to_the_largest_gap_within_a_quarter_of_alpha_
 def test_pid_violation_is_scale_free():
     """Multiplying the cost and alpha by s leaves mu (lambda / kappa) unchanged: lambda x s
     follows one trajectory."""
-    rule = make_rule("pid", rate=0.3, kp=1.0, kd=1.0, smoothing=0.5)
+    rule = make_rule("pid", lambda_lr=0.3, kp=1.0, kd=1.0, smoothing=0.5)
     rng = np.random.default_rng(4)
     estimates = rng.uniform(0.0, 0.8, 30)
     trajectories = []
@@ -379,3 +397,19 @@ def test_pid_violation_is_scale_free():
         trajectories.append(got * s)
     np.testing.assert_allclose(trajectories[0], trajectories[1], rtol=1e-4)
     np.testing.assert_allclose(trajectories[2], trajectories[1], rtol=1e-4)
+
+
+@pytest.mark.parametrize("update", sorted(RULES))
+def test_each_rule_is_built_from_its_own_config_fields(update):
+    """``RCPOConfig.multiplier_rule`` is the named rule with lambda_lr, lambda_max and exactly the
+    settings the rule declares in ``config_fields`` (a new rule is one new unit)."""
+    from rcpo_jax.core.config import RCPOConfig
+
+    rule_class = RULES[update]
+    fields = {field.name for field in dataclasses.fields(RCPOConfig)}
+    assert set(rule_class.config_fields.values()) <= fields
+    cfg = RCPOConfig(env="bandit", cost="square", lambda_update=update, lambda_lr=0.01, lambda_max=7.0, pid_kp=0.3)
+    rule = cfg.multiplier_rule
+    assert type(rule) is rule_class and rule.lambda_lr == 0.01 and rule.lambda_max == 7.0
+    for attribute, name in rule_class.config_fields.items():
+        assert getattr(rule, attribute) == float(getattr(cfg, name))

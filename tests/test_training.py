@@ -216,7 +216,7 @@ def test_lambda_stays_within_its_reach(seeds_run):
     cfg, states, metrics = seeds_run
     rule = cfg.multiplier_rule
     rates = np.asarray(metrics["lambda_lr"][0])
-    reach = lambda_reach(rule.rate, cfg.num_iterations)
+    reach = lambda_reach(rule.lambda_lr, cfg.num_iterations)
     np.testing.assert_allclose(np.sum(rates), reach, rtol=1e-4)
     for seed in range(SEEDS):
         kappa = float(states.multiplier.kappa[seed])

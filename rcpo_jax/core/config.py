@@ -21,7 +21,7 @@ from typing import Any, Dict, Mapping, Optional, Tuple, Union
 import numpy as np
 
 from rcpo_jax.core import catalogue
-from rcpo_jax.core.lagrange import LAMBDA_UPDATES, MultiplierRule, NormalizedRule, PaperRule, PIDRule
+from rcpo_jax.core.lagrange import LAMBDA_UPDATES, RULES, MultiplierRule
 from rcpo_jax.core.schedules import LearningRate, Schedule, as_schedule, check_timescales, iteration_chunks
 
 CRITIC_DTYPES = ("float32", "bfloat16")
@@ -264,13 +264,9 @@ class RCPOConfig:
     def multiplier_rule(self) -> MultiplierRule:
         """The static settings of lambda's update, a ``lagrange.MultiplierRule`` of the
         ``lambda_update`` named (the "paper" update, Algorithm 1, reads no PID gains)."""
-        common = dict(rate=self.lambda_lr, lambda_max=float(self.lambda_max))
-        pid = dict(kp=float(self.pid_kp), kd=float(self.pid_kd), smoothing=float(self.pid_smoothing))
-        if self.lambda_update == "pid":
-            return PIDRule(**common, **pid, scale=float(self.multiplier_scale))
-        if self.lambda_update == "normalized":
-            return NormalizedRule(**common, **pid, initial=float(self.multiplier_init), gap_decay=float(self.gap_decay))
-        return PaperRule(**common)
+        rule = RULES[self.lambda_update]
+        settings = {attribute: float(getattr(self, name)) for attribute, name in rule.config_fields.items()}
+        return rule(lambda_lr=self.lambda_lr, lambda_max=float(self.lambda_max), **settings)
 
     @property
     def num_critics(self) -> int:

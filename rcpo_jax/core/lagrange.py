@@ -20,7 +20,8 @@ mu's trajectory unchanged (docs/algorithm.md).
 from __future__ import annotations
 
 import dataclasses
-from typing import ClassVar, Optional, Tuple
+from types import MappingProxyType
+from typing import ClassVar, Mapping, Optional, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -81,10 +82,10 @@ def lagrange_gradient(constraint_estimate: jax.Array, cost_limit: float) -> jax.
     return -(constraint_estimate - cost_limit)
 
 
-def make_lagrange_optimizer(learning_rate) -> optax.GradientTransformation:
+def make_lagrange_optimizer(lambda_lr) -> optax.GradientTransformation:
     """Plain SGD on lambda, so eta1 keeps its meaning (Adam would move lambda by ~lr whatever the
-    violation). ``learning_rate`` is a float or an optax schedule over lambda steps (= iterations)."""
-    return optax.sgd(learning_rate)
+    violation). ``lambda_lr`` is a float or an optax schedule over lambda steps (= iterations)."""
+    return optax.sgd(lambda_lr)
 
 
 def update_lagrange_multiplier(
@@ -157,14 +158,16 @@ class MultiplierRule:
     one new subclass registered in ``RULES``; ``RCPOConfig.multiplier_rule`` builds the configured one.
 
     Attributes:
-      rate: eta1(k), a float or ``Schedule`` over iterations, in the rule's units.
+      lambda_lr: eta1(k), a float or ``Schedule`` over iterations, in the rule's units.
       lambda_max: Gamma_lambda's bound (in the rule's units: lambda, or mu = lambda / kappa).
     """
 
-    rate: LearningRate
+    lambda_lr: LearningRate
     lambda_max: float
 
     name: ClassVar[str] = ""
+    config_fields: ClassVar[Mapping[str, str]] = MappingProxyType({})
+    """The rule's own settings: attribute -> the ``RCPOConfig`` field it is read from."""
     reads_spreads: ClassVar[bool] = False
     """Whether ``step`` reads the rollout's reward and cost spreads (to set kappa)."""
 
@@ -177,7 +180,7 @@ class MultiplierRule:
             smoothed=jnp.full((), jnp.nan, jnp.float32),
             kappa=jnp.full((), jnp.nan, jnp.float32),
             gap_scale=jnp.zeros((), jnp.float32),
-            opt_state=make_lagrange_optimizer(as_schedule(self.rate)).init(lambda_init),
+            opt_state=make_lagrange_optimizer(as_schedule(self.lambda_lr)).init(lambda_init),
             cost_limit=cost_limit,
             learn_lambda=learn_lambda,
         )
@@ -214,7 +217,7 @@ class MultiplierRule:
 @dataclasses.dataclass(frozen=True)
 class PaperRule(MultiplierRule):
     """Algorithm 1 line 10 of the paper exactly: lambda <- Gamma_lambda[lambda + eta1(k) (J_C -
-    alpha)], plain SGD on lambda, Gamma_lambda = clip to [0, lambda_max]; ``rate`` is lambda per
+    alpha)], plain SGD on lambda, Gamma_lambda = clip to [0, lambda_max]; ``lambda_lr`` is lambda per
     unit of J_C - alpha."""
 
     name: ClassVar[str] = "paper"
@@ -226,7 +229,7 @@ class PaperRule(MultiplierRule):
         multiplier, opt_state = update_lagrange_multiplier(
             previous.integral,
             previous.opt_state,
-            make_lagrange_optimizer(as_schedule(self.rate)),
+            make_lagrange_optimizer(as_schedule(self.lambda_lr)),
             constraint_estimate,
             previous.cost_limit,
             self.lambda_max,
@@ -235,7 +238,7 @@ class PaperRule(MultiplierRule):
         return previous.replace(value=multiplier, integral=multiplier, opt_state=opt_state)
 
     def describe_reach(self, num_iterations):
-        return f"lambda can rise by at most {lambda_reach(self.rate, num_iterations):.3g} x (J_C - alpha)"
+        return f"lambda can rise by at most {lambda_reach(self.lambda_lr, num_iterations):.3g} x (J_C - alpha)"
 
 
 def known_kappa(previous: MultiplierState, reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
@@ -265,6 +268,9 @@ class KappaRule(MultiplierRule):
     kd: float = 1.0
     smoothing: float = 0.5
 
+    config_fields: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {"kp": "pid_kp", "kd": "pid_kd", "smoothing": "pid_smoothing"}
+    )
     reads_spreads: ClassVar[bool] = True
 
     def unit(self, kappa):
@@ -313,6 +319,9 @@ class PIDRule(KappaRule):
     scale: float = 1.0
 
     name: ClassVar[str] = "pid"
+    config_fields: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {**KappaRule.config_fields, "scale": "multiplier_scale"}
+    )
 
     def initial_integral(self, lambda_init):
         # u_I is set from lambda_init once kappa is known (``step``); 0 until then
@@ -333,14 +342,14 @@ class PIDRule(KappaRule):
         start = jnp.where(
             jnp.isnan(previous.kappa), jnp.log1p(previous.value / (kappa * self.scale)), previous.integral
         )
-        integral = jnp.clip(start + as_schedule(self.rate)(iteration) * violation, 0.0, u_max)
+        integral = jnp.clip(start + as_schedule(self.lambda_lr)(iteration) * violation, 0.0, u_max)
         # the P and D terms scale the integral's mu by a factor: from lambda 0 they cannot kick it
         factor = jnp.exp(self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last))
         mu = jnp.minimum(self.scale * jnp.expm1(integral) * factor, self.lambda_max)
         return self.next_state(previous, learning, kappa, kappa * mu, integral, smoothed, scale)
 
     def describe_reach(self, num_iterations):
-        reach = lambda_reach(self.rate, num_iterations)
+        reach = lambda_reach(self.lambda_lr, num_iterations)
         mu = self.scale * float(np.expm1(min(reach, 700.0)))
         return (
             f"lambda = kappa x mu from 0; the integral mu_I = {self.scale:g} (exp(u) - 1) reaches at most {mu:.3g} "
@@ -359,6 +368,9 @@ class NormalizedRule(KappaRule):
     gap_decay: float = 0.999
 
     name: ClassVar[str] = "normalized"
+    config_fields: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {**KappaRule.config_fields, "initial": "multiplier_init", "gap_decay": "gap_decay"}
+    )
 
     def initial_integral(self, lambda_init):
         return jnp.log(jnp.asarray(self.initial, jnp.float32)) + 0.0 * lambda_init
@@ -372,7 +384,9 @@ class NormalizedRule(KappaRule):
         smoothed, last = _smoothed_violation(previous, violation, self.smoothing)
         log_floor = jnp.log(MIN_RELATIVE_MULTIPLIER * self.initial)
         log_ceiling = jnp.log(self.lambda_max)
-        integral = jnp.clip(previous.integral + as_schedule(self.rate)(iteration) * violation, log_floor, log_ceiling)
+        integral = jnp.clip(
+            previous.integral + as_schedule(self.lambda_lr)(iteration) * violation, log_floor, log_ceiling
+        )
         log_mu = jnp.clip(
             integral + self.kp * smoothed + self.kd * jnp.maximum(0.0, smoothed - last), log_floor, log_ceiling
         )
@@ -380,7 +394,7 @@ class NormalizedRule(KappaRule):
         return self.next_state(previous, learning, kappa, kappa * jnp.exp(log_mu), integral, smoothed, gap_scale)
 
     def describe_reach(self, num_iterations):
-        reach = lambda_reach(self.rate, num_iterations)
+        reach = lambda_reach(self.lambda_lr, num_iterations)
         factor = float(np.exp(min(reach, 700.0)))
         return (
             f"lambda = kappa x mu, mu from {self.initial:g} can grow by a factor of at most "
