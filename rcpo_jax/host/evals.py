@@ -49,11 +49,6 @@ def is_evaluated(row: Mapping[str, Any]) -> bool:
     return row.get(EVAL_LENGTH) is not None
 
 
-def eval_values(row: Mapping[str, Any]) -> Dict[str, Any]:
-    """The ``eval/`` entries of ``row``."""
-    return {name: value for name, value in row.items() if name.startswith(EVAL_PREFIX)}
-
-
 def eval_key(seed: int, iteration: int) -> np.ndarray:
     """The PRNG key (``[2]`` uint32) of the evaluation after ``iteration`` of the run ``seed``:
     the same in a resumed run, and apart from the training keys."""
@@ -61,7 +56,8 @@ def eval_key(seed: int, iteration: int) -> np.ndarray:
     return np.asarray(key)
 
 
-def _to_python(value) -> Optional[float]:
+def to_python(value) -> Optional[float]:
+    """``value`` as a Python float, ``None`` where it is not finite (how rows hold metrics)."""
     value = float(value)
     return value if math.isfinite(value) else None
 
@@ -69,15 +65,11 @@ def _to_python(value) -> Optional[float]:
 class StateEvaluator:
     """The jitted evaluation of a ``TrainState``'s deployed policy on ``num_episodes`` episodes.
 
-    Args:
-      program: jitted ``(learner, cost_limit [], key [2]) -> {EVAL_METRICS name: []}``, over a
-        leading ``[M]`` axis of all three when ``members``.
-      seeds: the run's seed, or each member's: whose ``eval_key`` stream each evaluation takes.
-      num_episodes: episodes of one evaluation.
-      members: whether the state carries a member axis (a sweep).
-
-    ``dispatch`` starts an evaluation without waiting for it (the state may be donated to the
-    next chunk right after), ``fetch`` waits for its values.
+    ``program``: jitted ``(learner, cost_limit [], key [2]) -> {EVAL_METRICS name: []}``, over a
+    leading ``[M]`` axis of all three when ``members`` (a sweep's state); ``seeds``: the run's
+    seed, or each member's, whose ``eval_key`` stream each evaluation takes. ``dispatch`` starts
+    an evaluation without waiting for it (the state may be donated to the next chunk right
+    after), ``fetch`` waits for its values.
     """
 
     def __init__(self, program: Callable, seeds: Sequence[int], num_episodes: int, members: bool = False):
@@ -99,16 +91,14 @@ class StateEvaluator:
         return time.perf_counter() - start
 
     def dispatch(self, state, iteration: int) -> Dict[str, jax.Array]:
-        """Starts the evaluation of ``state`` after ``iteration``; ``fetch`` reads it."""
         self.compile(state)
         return self.compiled(*self._args(state, iteration))
 
     def fetch(self, pending: Mapping[str, jax.Array]) -> List[Row]:
-        """The values of a dispatched evaluation, one ``{name: float or None}`` per member (one
-        for a single run)."""
+        """One ``{name: float or None}`` per member (one for a single run)."""
         values = {name: parallel.host_value(value) for name, value in pending.items()}
         count = len(self.seeds)
-        return [{name: _to_python(np.reshape(v, (count,))[i]) for name, v in values.items()} for i in range(count)]
+        return [{name: to_python(np.reshape(v, (count,))[i]) for name, v in values.items()} for i in range(count)]
 
 
 def make_state_evaluator(
@@ -120,16 +110,10 @@ def make_state_evaluator(
     mesh=None,
 ) -> StateEvaluator:
     """The ``StateEvaluator`` of ``cfg``: ``cfg.num_eval_envs`` episodes of the policy's mode
-    (``deterministic``; else samples), each from its own reset until done or
-    ``cfg.episode_length`` (``core.evaluate.make_learner_evaluator``).
-
-    Args:
-      cfg: the run's config.
-      env: the unbatched constrained env (default: built from ``cfg``).
-      seeds: each member's seed with ``members``; default ``(cfg.seed,)``.
-      members: evaluate a sweep's ``[M]`` members at once (vmapped).
-      deterministic: the policy's mode, as Brax's ``deterministic_eval``.
-      mesh: a data-parallel trainer's mesh: the values come back replicated on it.
+    (``deterministic``, as Brax's ``deterministic_eval``; else samples), each from its own reset
+    until done or ``cfg.episode_length``, on ``env`` (default: built from ``cfg``); with
+    ``members``, a sweep's ``[M]`` members at once (vmapped), ``seeds`` each one's (default
+    ``(cfg.seed,)``); on a data-parallel ``mesh`` the values come back replicated on it.
 
     Raises:
       ValueError for a custom env (``cfg.env == "custom"``) without ``env``.
@@ -144,10 +128,6 @@ def make_state_evaluator(
     program = jax.vmap(evaluate) if members else evaluate
     jitted = jax.jit(program) if mesh is None else jax.jit(program, out_shardings=parallel.replicated(mesh))
     return StateEvaluator(jitted, (cfg.seed,) if seeds is None else seeds, cfg.num_eval_envs, members)
-
-
-def _ratio(value: Optional[float], limit: float) -> Optional[float]:
-    return None if value is None or limit <= 0 else value / limit
 
 
 def final_eval(
@@ -171,7 +151,7 @@ def final_eval(
         "J_C": j_c,
         "J_C_std": row.get("eval/J_C_std"),
         "cost_limit": cost_limit,
-        "J_C_over_alpha": _ratio(j_c, cost_limit),
+        "J_C_over_alpha": None if j_c is None or cost_limit <= 0 else j_c / cost_limit,
         "feasible": None if j_c is None else bool(j_c <= cost_limit),
         "episode_length": row.get(EVAL_LENGTH),
         "episode_length_std": row.get("eval/std_episode_length"),

@@ -9,11 +9,7 @@
 * ``JsonlLogger``: ``metrics.jsonl``, one JSON object per RCPO iteration.
 
 The readers of these files are in ``rcpo_jax.host.results``; ``runner.default_hooks`` is the set
-the CLI installs.
-
-Every hook sees the per-iteration rows of ``runner.run_training`` (dicts of Python floats, ``None``
-for non-finite values, e.g. ``episode_reward`` before the first finished episode); only the rows
-of evaluated iterations hold the ``eval/`` values (``evals.EVAL_METRICS``).
+the CLI installs. Only the rows of evaluated iterations hold the ``eval/`` values.
 """
 
 from __future__ import annotations
@@ -26,7 +22,7 @@ import shutil
 import sys
 import time
 from types import MappingProxyType
-from typing import Any, Callable, List, Mapping, Optional, TextIO
+from typing import Any, Callable, Dict, List, Mapping, Optional, TextIO, Tuple
 
 import jax
 import numpy as np
@@ -35,39 +31,24 @@ from tqdm.auto import tqdm
 from rcpo_jax.core.lagrange import describe_reach
 from rcpo_jax.core.guard import ENV_NONFINITE_METRICS, GUARDED_NAMES
 from rcpo_jax.host.cpu import trainer_deadlock_warning
-from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_PREFIX, EVAL_RETURN, eval_values, is_evaluated
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_PREFIX, EVAL_RETURN, is_evaluated
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 from rcpo_jax.host.results import ordered_columns
 
 PROGRESS_MODES = ("auto", "bar", "lines", "none")
-TENSORBOARD_DIR = "tensorboard"
 
 
-# TensorBoard tag group of each metric (anything unlisted goes to "other/").
-TAG_GROUPS: Mapping[str, str] = MappingProxyType(
-    {
-        **{
-            name: "rcpo"
-            for name in (
-                "episode_reward",
-                "constraint_estimate",
-                "cost_limit",
-                "constraint_violation",
-                "lagrange_multiplier",
-                "episodes_completed",
-                "episode_cost",
-                "step_reward",
-                "step_cost",
-            )
-        },
-        **{name: "lr" for name in ("lambda_lr", "actor_lr", "critic_lr")},
-        **{name: "loss" for name in ("entropy", "approx_kl", "clip_fraction", "actor_loss", "critic_loss")},
-        **{name: "health" for name in ("actor_param_norm", "update_ok", *ENV_NONFINITE_METRICS) + GUARDED_NAMES},
-        **{name: "time" for name in ("wall_time", "steps_this_run", "env_steps_per_second")},
-    }
-)
-# The x axis (global step) and its integer twin: not logged as scalars.
-_NOT_SCALARS = ("env_steps", "iteration")
+_GROUPED = {
+    "rcpo": "episode_reward constraint_estimate cost_limit constraint_violation lagrange_multiplier "
+    "episodes_completed episode_cost step_reward step_cost".split(),
+    "lr": "lambda_lr actor_lr critic_lr".split(),
+    "loss": "entropy approx_kl clip_fraction actor_loss critic_loss".split(),
+    "health": ["actor_param_norm", "update_ok", *ENV_NONFINITE_METRICS, *GUARDED_NAMES],
+    "time": "wall_time steps_this_run env_steps_per_second".split(),
+}
+TAG_GROUPS: Mapping[str, str] = MappingProxyType({name: g for g, names in _GROUPED.items() for name in names})
+"""TensorBoard (and tracker) tag group of each metric; anything unlisted goes to ``other/``."""
+NOT_SCALARS = ("env_steps", "iteration")  # the x axis (global step) and its integer twin
 
 
 # ----------------------------------------------------------------------------- formatting
@@ -134,23 +115,14 @@ def run_status(ctx: RunContext, row: Row) -> str:
     )
 
 
-def stdout_is_terminal(stream: Optional[TextIO] = None) -> bool:
-    """Whether ``stream`` (default stdout) is an interactive terminal."""
-    stream = sys.stdout if stream is None else stream
-    isatty = getattr(stream, "isatty", None)
-    return bool(isatty and isatty())
-
-
 def resolve_progress_mode(mode: str, stream: Optional[TextIO] = None) -> str:
-    """``auto`` -> ``bar`` on a terminal, ``lines`` otherwise; other modes pass through.
-
-    Raises:
-      ValueError naming the allowed modes.
-    """
+    """``auto`` -> ``bar`` when ``stream`` (default stdout) is a terminal, ``lines`` otherwise;
+    other modes pass through. Raises ValueError naming the allowed modes."""
     if mode not in PROGRESS_MODES:
         raise ValueError(f"progress: must be one of {PROGRESS_MODES}, got {mode!r}")
     if mode == "auto":
-        return "bar" if stdout_is_terminal(stream) else "lines"
+        isatty = getattr(sys.stdout if stream is None else stream, "isatty", None)
+        return "bar" if isatty and isatty() else "lines"
     return mode
 
 
@@ -173,15 +145,11 @@ class Progress(Hook):
         status: Callable[[RunContext, Row], str] = run_status,
         header: Callable[[RunContext, int], str] = run_header,
     ):
-        self.stream = stream
-        self.mode = resolve_progress_mode(mode, stream)
+        self.stream, self.mode = stream, resolve_progress_mode(mode, stream)
         if self.mode == "none":
             raise ValueError("progress: use make_progress('none') for no progress display")
-        self.status = status
-        self.header = header
-        self.bar = None
-        self.start_iteration = 0
-        self.total = 0
+        self.status, self.header = status, header
+        self.bar, self.start_iteration, self.total = None, 0, 0
         self.latest_eval: Row = {}
 
     def _out(self) -> TextIO:
@@ -215,7 +183,7 @@ class Progress(Hook):
     def on_chunk(self, ctx, state, rows):
         for row in rows:
             if any(name.startswith(EVAL_PREFIX) for name in row):
-                self.latest_eval = eval_values(row)
+                self.latest_eval = {name: value for name, value in row.items() if name.startswith(EVAL_PREFIX)}
         last = {**rows[-1], **self.latest_eval}  # the latest evaluation stays shown until the next
         done = int(last["iteration"])
         if self.bar is not None:
@@ -236,16 +204,13 @@ class Progress(Hook):
             flush=True,
         )
 
-    def _close(self):
-        if self.bar is not None:
-            self.bar.close()
-            self.bar = None
-
     def on_end(self, ctx, state, summary):
-        self._close()
+        bar, self.bar = self.bar, None
+        if bar is not None:
+            bar.close()
 
     def on_failure(self, ctx, error):
-        self._close()
+        self.on_end(ctx, None, {})
 
 
 def make_progress(mode: str = "auto", stream: Optional[TextIO] = None, **kwargs) -> List[Hook]:
@@ -267,19 +232,11 @@ class JsonlLogger(Hook):
                 log.write(json.dumps(row) + "\n")
 
 
-def _csv_cell(value) -> Any:
-    return "" if value is None else value
-
-
 class CsvLogger(Hook):
     """Writes every iteration's metrics to ``run_dir/filename`` (header from the first row, with
-    the ``eval/`` columns when the run evaluates).
-
-    A fresh run (state at iteration 0) starts the file anew; a resumed one appends under the
-    existing header, so a run folder keeps one table across restarts. Empty cells are ``None``
-    (non-finite or not yet available) values, and the ``eval/`` cells of iterations that were
-    not evaluated.
-    """
+    the ``eval/`` columns when the run evaluates; empty cells: ``None`` values, and the ``eval/``
+    cells of iterations not evaluated). A fresh run (state at iteration 0) starts the file anew;
+    a resumed one appends under the existing header, so a run folder keeps one table."""
 
     def __init__(self, filename: str = "metrics.csv"):
         self.filename = filename
@@ -305,7 +262,7 @@ class CsvLogger(Hook):
             writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore", restval="")
             if new_file:
                 writer.writeheader()
-            writer.writerows({k: _csv_cell(v) for k, v in row.items()} for row in rows)
+            writer.writerows({k: "" if v is None else v for k, v in row.items()} for row in rows)
 
 
 # ----------------------------------------------------------------------------- TensorBoard
@@ -317,22 +274,36 @@ def tensorboard_tag(name: str) -> str:
     return f"{TAG_GROUPS.get(name, 'other')}/{name}"
 
 
-def config_markdown(cfg) -> str:
-    """The config as a Markdown table (TensorBoard's text tab renders it), with alpha, the
-    constraint and the derived sizes the run actually used."""
+def tracked_config(cfg, alpha: str = "resolved_cost_limit") -> Dict[str, Any]:
+    """The config as TensorBoard and the trackers record it: every field (JSON values) plus
+    alpha (under the name ``alpha``), the constraint and the derived sizes the run used."""
     values = cfg.to_dict()
-    values.update(
-        {
-            "resolved_cost_limit (alpha)": cfg.resolved_cost_limit,
-            "resolved_constraint": cfg.resolved_constraint,
-            "num_iterations": cfg.num_iterations,
-            "env_steps_per_iteration": cfg.env_steps_per_iteration,
-            "sgd_updates_per_iteration": cfg.sgd_updates_per_iteration,
-        }
-    )
-    lines = ["| field | value |", "|---|---|"]
-    lines += [f"| {k} | `{json.dumps(v)}` |" for k, v in values.items()]
-    return "\n".join(lines)
+    values[alpha] = cfg.resolved_cost_limit
+    for name in ("resolved_constraint", "num_iterations", "env_steps_per_iteration", "sgd_updates_per_iteration"):
+        values[name] = getattr(cfg, name)
+    return values
+
+
+class ScalarHook(Hook):
+    """What TensorBoard and the trackers log: each row's ``{tag: value}`` at its env step and,
+    after them, the chunk's own env steps/s (compile excluded: ``train_seconds`` starts after it)."""
+
+    _last: Tuple[float, float] = (0.0, 0.0)  # train seconds, steps_this_run at the last chunk's end
+
+    def scalars(self, ctx: RunContext, rows: List[Row]) -> List[Tuple[Dict[str, float], int]]:
+        out = [
+            (
+                {tensorboard_tag(k): v for k, v in row.items() if v is not None and k not in NOT_SCALARS},
+                row["env_steps"],
+            )
+            for row in rows
+        ]
+        last, (wall, steps) = rows[-1], self._last
+        if ctx.train_seconds > wall:
+            rate = (last["steps_this_run"] - steps) / (ctx.train_seconds - wall)
+            out.append(({tensorboard_tag("env_steps_per_second"): rate}, last["env_steps"]))
+        self._last = (ctx.train_seconds, last["steps_this_run"])
+        return [(values, int(step)) for values, step in out]
 
 
 class EventWriter:
@@ -347,6 +318,7 @@ class EventWriter:
 
         directory_check(str(logdir))
         self._events = EventsWriter(os.path.join(str(logdir), "events"))
+        self.flush, self.close = self._events.flush, self._events.close
 
     def _write(self, summary, step: int) -> None:
         from tensorboardX.proto import event_pb2
@@ -359,65 +331,44 @@ class EventWriter:
         self._write(scalar(tag, value), step)
 
     def add_text(self, tag: str, text: str, step: int) -> None:
-        from tensorboardX.summary import text as text_summary
+        from tensorboardX.summary import text
 
-        self._write(text_summary(tag, text), step)
-
-    def flush(self) -> None:
-        self._events.flush()
-
-    def close(self) -> None:
-        self._events.close()
+        self._write(text(tag, text), step)
 
 
-class TensorBoardLogger(Hook):
+class TensorBoardLogger(ScalarHook):
     """TensorBoard event files in ``run_dir/tensorboard``: every metric of every iteration
-    against env steps (``rcpo/``, ``lr/``, ``loss/``, ``health/``, ``time/`` tags), env steps/s
-    per chunk, the config (text ``config``, and ``config.json`` beside) and the summary.
+    against env steps (``TAG_GROUPS``), env steps/s per chunk, the config (text ``config``, and
+    ``config.json`` beside) and the summary. View with ``tensorboard --logdir RUN_DIR`` (or a
+    sweep's ``RUN_DIR/members``)."""
 
-    View with ``tensorboard --logdir RUN_DIR`` (or a sweep's ``RUN_DIR/members``).
-    """
-
-    def __init__(self, subdir: str = TENSORBOARD_DIR):
-        self.subdir = subdir
-        self.writer = None
-        self._last_wall = 0.0
-        self._last_steps = 0.0
+    def __init__(self, subdir: str = "tensorboard"):
+        self.subdir, self.writer = subdir, None
 
     def on_start(self, ctx, state):
-        self.writer = EventWriter(ctx.run_dir / self.subdir)
-        self._last_wall, self._last_steps = 0.0, 0.0
-        self.writer.add_text("config", config_markdown(ctx.cfg), 0)
+        self.writer, self._last = EventWriter(ctx.run_dir / self.subdir), (0.0, 0.0)
+        table = [
+            f"| {k} | `{json.dumps(v)}` |" for k, v in tracked_config(ctx.cfg, "resolved_cost_limit (alpha)").items()
+        ]
+        self.writer.add_text("config", "\n".join(["| field | value |", "|---|---|", *table]), 0)
         config_path = ctx.run_dir / "config.json"
         if not config_path.exists():
             config_path.write_text(ctx.cfg.to_json() + "\n")
 
     def on_chunk(self, ctx, state, rows):
-        for row in rows:
-            step = int(row["env_steps"])
-            for name, value in row.items():
-                if value is not None and name not in _NOT_SCALARS:
-                    self.writer.add_scalar(tensorboard_tag(name), value, step)
-        last = rows[-1]
-        # Throughput of this chunk alone (compile excluded: train_seconds starts after it).
-        seconds = ctx.train_seconds - self._last_wall
-        if seconds > 0:
-            rate = (last["steps_this_run"] - self._last_steps) / seconds
-            self.writer.add_scalar(tensorboard_tag("env_steps_per_second"), rate, int(last["env_steps"]))
-        self._last_wall, self._last_steps = ctx.train_seconds, last["steps_this_run"]
+        for values, step in self.scalars(ctx, rows):
+            for tag, value in values.items():
+                self.writer.add_scalar(tag, value, step)
         self.writer.flush()
 
     def on_end(self, ctx, state, summary):
         text = "```\n" + json.dumps(summary, indent=2) + "\n```"
         self.writer.add_text("summary", text, int(summary.get("final", {}).get("env_steps") or 0))
-        self._close()
+        self.on_failure(ctx, None)
 
     def on_failure(self, ctx, error):
-        if self.writer is not None and not isinstance(error, OSError):  # a failed write would fail again
-            self.writer.add_text("failure", f"{type(error).__name__}: {error}", 0)
-        self._close()
-
-    def _close(self):
         writer, self.writer = self.writer, None
+        if writer is not None and error is not None and not isinstance(error, OSError):  # a failed write fails again
+            writer.add_text("failure", f"{type(error).__name__}: {error}", 0)
         if writer is not None:
             writer.close()

@@ -42,7 +42,7 @@ import numpy as np
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.lagrange import describe_reach
 from rcpo_jax.host.cpu import trainer_deadlock_warning
-from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_RETURN, final_eval, is_evaluated
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_RETURN, final_eval, is_evaluated, to_python
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 
 MEMBERS_DIR = "members"
@@ -61,17 +61,10 @@ EVAL_RETURN_MAX = "eval/return_max"
 
 @dataclasses.dataclass(frozen=True)
 class Member:
-    """One run of a sweep.
-
-    Attributes:
-      index: position in the batched state (the vmapped axis).
-      name: folder name under ``members/``, e.g. ``rcpo_alpha0.2_seed1``.
-      kind: ``"rcpo"`` (lambda learned) or ``"fixed_lambda"`` (reward shaping, lambda held).
-      seed: ``PRNGKey(seed)`` is the member's key.
-      cost_limit: alpha; for a baseline only the reference its violations are counted against.
-      lambda_init: lambda_0 (for a baseline: the fixed lambda).
-      learn_lambda: whether lambda follows the RCPO update.
-    """
+    """One run of a sweep: ``index`` on the vmapped axis, ``name`` of its folder under
+    ``members/`` (``rcpo_alpha0.2_seed1``), ``kind`` ``"rcpo"`` (lambda learned) or
+    ``"fixed_lambda"`` (reward shaping, lambda held at ``lambda_init``), ``PRNGKey(seed)`` its
+    key, ``cost_limit`` alpha (for a baseline only the reference its violations count against)."""
 
     index: int
     name: str
@@ -88,10 +81,7 @@ class Member:
 
     @property
     def label(self) -> str:
-        """Legend text of the group."""
-        if self.kind == "rcpo":
-            return f"RCPO alpha={self.cost_limit:g}"
-        return f"fixed lambda={self.lambda_init:g}"
+        return f"RCPO alpha={self.cost_limit:g}" if self.kind == "rcpo" else f"fixed lambda={self.lambda_init:g}"
 
     def to_dict(self) -> Dict[str, Any]:
         return {**dataclasses.asdict(self), "group": self.group, "label": self.label}
@@ -109,13 +99,9 @@ MAX_MEMBERS = 10_000
 
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
-    """What to sweep over.
-
-    Attributes:
-      num_seeds: seeds ``cfg.seed, cfg.seed + 1, ...``.
-      cost_limits: alphas of the RCPO members; empty: the config's alpha only.
-      fixed_lambdas: lambdas of the reward-shaping baselines (``learn_lambda=False``); empty: none.
-    """
+    """What to sweep over: ``num_seeds`` seeds ``cfg.seed, cfg.seed + 1, ...``; ``cost_limits``,
+    the alphas of the RCPO members (empty: the config's alpha only); ``fixed_lambdas``, the
+    lambdas of the reward-shaping baselines (``learn_lambda=False``; empty: none)."""
 
     num_seeds: int = 1
     cost_limits: Tuple[float, ...] = ()
@@ -133,23 +119,17 @@ class SweepSpec:
                 f"a sweep of {n} seeds x ({max(1, len(self.cost_limits))} alphas + {len(self.fixed_lambdas)} "
                 f"fixed lambdas) = {runs} runs; at most {MAX_MEMBERS} run in one sweep"
             )
-        for value in self.cost_limits:
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"cost_limits: every alpha must be finite and >= 0, got {value!r}")
-        for value in self.fixed_lambdas:
-            if not (math.isfinite(value) and value >= 0):
-                raise ValueError(f"fixed_lambdas: every lambda must be finite and >= 0, got {value!r}")
-        if len(set(self.cost_limits)) != len(self.cost_limits):
-            raise ValueError(f"cost_limits: values must be distinct, got {list(self.cost_limits)}")
-        if len(set(self.fixed_lambdas)) != len(self.fixed_lambdas):
-            raise ValueError(f"fixed_lambdas: values must be distinct, got {list(self.fixed_lambdas)}")
+        for name, what in (("cost_limits", "alpha"), ("fixed_lambdas", "lambda")):
+            values = getattr(self, name)
+            for value in values:
+                if not (math.isfinite(value) and value >= 0):
+                    raise ValueError(f"{name}: every {what} must be finite and >= 0, got {value!r}")
+            if len(set(values)) != len(values):
+                raise ValueError(f"{name}: values must be distinct, got {list(values)}")
 
     def validate(self, cfg: RCPOConfig) -> None:
-        """Checks that depend on the config (lambda's range), before anything compiles.
-
-        Raises:
-          ValueError naming the flag and the allowed range.
-        """
+        """Checks that depend on the config, before anything compiles: a ValueError naming the
+        flag and the allowed range."""
         if cfg.num_devices != 1:
             raise ValueError(
                 f"num_devices: a sweep vmaps its runs on one device, so it must be 1, "
@@ -182,48 +162,28 @@ class SweepSpec:
 
     def members(self, cfg: RCPOConfig) -> List[Member]:
         """Seed-major list of members: for each seed, RCPO at each alpha then each baseline.
-
-        With ``cfg.learn_lambda`` false there is no RCPO member: each seed runs the baselines,
-        ``fixed_lambdas`` or else ``(cfg.lambda_init,)``.
-        """
+        With ``cfg.learn_lambda`` false (a fixed-penalty run) there is no RCPO member: each seed
+        runs the baselines, ``fixed_lambdas`` or else ``(cfg.lambda_init,)``."""
         self.validate(cfg)
-        # learn_lambda false (a fixed-penalty run) makes no RCPO member: its seeds are baselines
-        # at lambda_init, unless --fixed-lambda names the lambdas.
         limits = (self.cost_limits or (cfg.resolved_cost_limit,)) if cfg.learn_lambda else ()
         baselines = self.fixed_lambdas or (() if cfg.learn_lambda else (cfg.lambda_init,))
         members: List[Member] = []
-        for offset in range(self.num_seeds):
-            seed = cfg.seed + offset
+        for seed in range(cfg.seed, cfg.seed + self.num_seeds):
             for alpha in limits:
                 members.append(
                     Member(len(members), f"rcpo_alpha{alpha:g}_seed{seed}", "rcpo", seed, alpha, cfg.lambda_init, True)
                 )
             for lam in baselines:
-                members.append(
-                    Member(
-                        len(members),
-                        f"fixed_lambda{lam:g}_seed{seed}",
-                        "fixed_lambda",
-                        seed,
-                        cfg.resolved_cost_limit,
-                        lam,
-                        False,
-                    )
-                )
+                name, alpha = f"fixed_lambda{lam:g}_seed{seed}", cfg.resolved_cost_limit
+                members.append(Member(len(members), name, "fixed_lambda", seed, alpha, lam, False))
         return members
 
 
 def parse_float_list(text: str, name: str) -> Tuple[float, ...]:
-    """``"0.1,0.2,0.4"`` -> ``(0.1, 0.2, 0.4)``.
-
-    Raises:
-      ValueError naming ``name`` for an empty list or a value that is not a number.
-    """
+    """``"0.1,0.2,0.4"`` -> ``(0.1, 0.2, 0.4)``; ValueError naming ``name`` for an empty list or
+    a value that is not a number."""
     values = []
-    for part in text.split(","):
-        part = part.strip()
-        if not part:
-            continue
+    for part in filter(None, (p.strip() for p in text.split(","))):
         try:
             values.append(float(part))
         except ValueError:
@@ -259,14 +219,10 @@ def last_evaluation(metrics: Dict[str, np.ndarray]) -> Optional[Row]:
     if not len(done):
         return None
     i = int(done[-1])
-    row = {name: _finite(metrics[name][i]) for name in EVAL_METRICS if name in metrics}
+    row = {name: to_python(metrics[name][i]) for name in EVAL_METRICS if name in metrics}
     row["iteration"] = int(metrics["iteration"][i]) if "iteration" in metrics else i + 1  # a sweep starts at 1
     row["env_steps"] = int(metrics["env_steps"][i])
     return row
-
-
-def _finite(value) -> Optional[float]:
-    return float(value) if np.isfinite(value) else None
 
 
 def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optional[str]) -> Row:
@@ -303,16 +259,19 @@ def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optio
     }
 
 
-def _mean_std(values: Sequence[Optional[float]]) -> Tuple[Optional[float], Optional[float]]:
-    finite = [v for v in values if v is not None]
-    if not finite:
-        return None, None
-    return float(np.mean(finite)), float(np.std(finite))
-
-
-def _fraction(values: Sequence[Optional[bool]]) -> Optional[float]:
-    known = [v for v in values if v is not None]
-    return float(np.mean(known)) if known else None
+# groups.csv's aggregates of a results column over the seeds with a value, in order: a "_std"
+# name is the population standard deviation, any other the mean (of booleans: the fraction true).
+_GROUP_STATS = (
+    ("eval_return", ("eval_return_mean", "eval_return_std")),
+    ("eval_J_C", ("eval_J_C_mean", "eval_J_C_std")),
+    ("eval_J_C_over_alpha", ("eval_J_C_over_alpha_mean",)),
+    ("eval_episode_length", ("eval_episode_length_mean",)),
+    ("eval_feasible", ("eval_feasible_fraction",)),
+    ("train_episode_reward", ("train_episode_reward_mean", "train_episode_reward_std")),
+    ("train_J_C", ("train_J_C_mean", "train_J_C_std")),
+    ("final_lambda", ("lambda_mean", "lambda_std")),
+    ("train_feasible", ("train_feasible_fraction",)),
+)
 
 
 def group_results(results: Sequence[Row]) -> List[Row]:
@@ -324,36 +283,16 @@ def group_results(results: Sequence[Row]) -> List[Row]:
         groups.setdefault(row["group"], []).append(row)
     out = []
     for name, rows in groups.items():
-        stats = {
-            column: _mean_std([r[column] for r in rows])
-            for column in ("eval_return", "eval_J_C", "eval_J_C_over_alpha", "eval_episode_length")
-            + ("train_episode_reward", "train_J_C", "final_lambda")
-        }
-        out.append(
-            {
-                "group": name,
-                "label": rows[0]["label"],
-                "kind": rows[0]["kind"],
-                "cost_limit": rows[0]["cost_limit"],
-                "lambda_init": rows[0]["lambda_init"],
-                "seeds": len(rows),
-                "eval_return_mean": stats["eval_return"][0],
-                "eval_return_std": stats["eval_return"][1],
-                "eval_J_C_mean": stats["eval_J_C"][0],
-                "eval_J_C_std": stats["eval_J_C"][1],
-                "eval_J_C_over_alpha_mean": stats["eval_J_C_over_alpha"][0],
-                "eval_episode_length_mean": stats["eval_episode_length"][0],
-                "eval_feasible_fraction": _fraction([r["eval_feasible"] for r in rows]),
-                "train_episode_reward_mean": stats["train_episode_reward"][0],
-                "train_episode_reward_std": stats["train_episode_reward"][1],
-                "train_J_C_mean": stats["train_J_C"][0],
-                "train_J_C_std": stats["train_J_C"][1],
-                "lambda_mean": stats["final_lambda"][0],
-                "lambda_std": stats["final_lambda"][1],
-                "train_feasible_fraction": _fraction([r["train_feasible"] for r in rows]),
-                "failed": sum(r["status"] != "ok" for r in rows),
-            }
-        )
+        first = rows[0]
+        row = {"group": name, **{k: first[k] for k in ("label", "kind", "cost_limit", "lambda_init")}}
+        row["seeds"] = len(rows)
+        for column, names in _GROUP_STATS:
+            known = [r[column] for r in rows if r[column] is not None]
+            for stat in names:
+                how = np.std if stat.endswith("_std") else np.mean
+                row[stat] = float(how(known)) if known else None
+        row["failed"] = sum(r["status"] != "ok" for r in rows)
+        out.append(row)
     return out
 
 
@@ -376,37 +315,15 @@ def format_table(rows: Sequence[Row], columns: Sequence[str]) -> str:
     return "\n".join(lines)
 
 
-MEMBER_COLUMNS = (
-    "member",
-    "seed",
-    "cost_limit",
-    "lambda_init",
-    "eval_return",
-    "eval_J_C",
-    "eval_J_C_over_alpha",
-    "eval_episode_length",
-    "eval_feasible",
-    "train_episode_reward",
-    "train_J_C",
-    "train_feasible",
-    "final_lambda",
-    "status",
+MEMBER_COLUMNS = tuple(
+    "member seed cost_limit lambda_init eval_return eval_J_C eval_J_C_over_alpha eval_episode_length "
+    "eval_feasible train_episode_reward train_J_C train_feasible final_lambda status".split()
 )
 """The columns of the printed table of members: the final evaluation first."""
-GROUP_COLUMNS = (
-    "label",
-    "seeds",
-    "eval_return_mean",
-    "eval_return_std",
-    "eval_J_C_mean",
-    "eval_J_C_over_alpha_mean",
-    "eval_episode_length_mean",
-    "eval_feasible_fraction",
-    "train_episode_reward_mean",
-    "train_J_C_mean",
-    "lambda_mean",
-    "train_feasible_fraction",
-    "failed",
+GROUP_COLUMNS = tuple(
+    "label seeds eval_return_mean eval_return_std eval_J_C_mean eval_J_C_over_alpha_mean "
+    "eval_episode_length_mean eval_feasible_fraction train_episode_reward_mean train_J_C_mean "
+    "lambda_mean train_feasible_fraction failed".split()
 )
 """The columns of the printed table of settings."""
 
@@ -429,15 +346,9 @@ def _write_csv(path: pathlib.Path, rows: Sequence[Row]) -> None:
 # ----------------------------------------------------------------------------- the fan-out
 @dataclasses.dataclass
 class SweepResult:
-    """What ``runner.run_sweep`` returns.
-
-    Attributes:
-      members: the ``Member`` list (index = position on the vmapped axis).
-      state: the batched final ``TrainState`` (leaves ``[M, ...]``).
-      metrics: ``{name: [M, num_iterations]}`` numpy arrays (NaN where not available).
-      results, groups: the tables (also in ``results.json`` and ``groups.csv``).
-      summary: timing and throughput (also in ``summary.json``).
-    """
+    """What ``runner.run_sweep`` returns: the members, the batched final ``TrainState`` (leaves
+    ``[M, ...]``), ``{name: [M, num_iterations]}`` metrics (NaN where not available), the tables
+    of ``results.json`` and ``groups.csv``, and ``summary.json``."""
 
     members: List[Member]
     state: Any
@@ -526,18 +437,11 @@ _ROW_FIELDS = ("iteration", "steps_this_run", "wall_time")  # added to the metri
 
 class SweepLogs(Hook):
     """The hook that makes a run over a ``[members]`` axis a sweep: it fans each chunk's
-    ``[M][chunk]`` rows out to every member's own hooks (in ``members/NAME/``), shows one
-    progress row across the members, and at the end writes the results tables, each member's
-    ``summary.json`` and (with ``save_checkpoints``) its final state.
-
-    Args:
-      members: the sweep's members, in the order of the vmapped axis.
-      progress: the progress hooks of the sweep (``logs.make_progress`` with ``sweep_status``).
-      member_hooks: builds one member's hooks (called once per member).
-      save_checkpoints: ``(state [M, ...], member contexts) -> None``, or ``None`` for none.
-
-    After ``on_end``: ``state``, ``metrics`` (``{name: [M, N]}``), ``results`` and ``groups``.
-    """
+    ``[M][chunk]`` rows out to every member's own hooks (``member_hooks()``, in
+    ``members/NAME/``), shows one progress row across the members on the ``progress`` hooks, and
+    at the end writes the results tables, each member's ``summary.json`` and (with
+    ``save_checkpoints(state [M, ...], member contexts)``) its final state. After ``on_end``:
+    ``state``, ``metrics`` (``{name: [M, N]}``), ``results`` and ``groups``."""
 
     def __init__(
         self,
@@ -546,15 +450,12 @@ class SweepLogs(Hook):
         member_hooks: Callable[[], List[Hook]],
         save_checkpoints: Optional[Callable[[Any, List[RunContext]], None]] = None,
     ):
-        self.members = list(members)
-        self.progress = list(progress)
-        self.member_hooks = member_hooks
-        self.save_checkpoints = save_checkpoints
+        self.members, self.progress = list(members), list(progress)
+        self.member_hooks, self.save_checkpoints = member_hooks, save_checkpoints
         self.ctxs: List[RunContext] = []
         self.hooks: List[List[Hook]] = []
         self.rows: List[List[Row]] = []
-        self.state = None
-        self.metrics: Dict[str, np.ndarray] = {}
+        self.state, self.metrics = None, {}
         self.results: List[Row] = []
         self.groups: List[Row] = []
 
@@ -566,11 +467,15 @@ class SweepLogs(Hook):
         # A resumed sweep's results cover every iteration: the rows logged before its checkpoint too.
         resumed = int(np.max(np.asarray(state.iteration))) > 0
         self.rows = [_logged_rows(c.run_dir / "metrics.jsonl") if resumed else [] for c in self.ctxs]
+        self._each("on_start", ctx, state)
+
+    def _each(self, method: str, ctx, arg) -> None:
+        """``method(ctx, arg)`` of the progress hooks, then of every member's hooks in its own context."""
         for hook in self.progress:
-            hook.on_start(ctx, state)
+            getattr(hook, method)(ctx, arg)
         for member_ctx, hooks in zip(self.ctxs, self.hooks):
             for hook in hooks:
-                hook.on_start(member_ctx, state)
+                getattr(hook, method)(member_ctx, arg)
 
     def on_chunk(self, ctx, state, rows):
         last_rows = []
@@ -585,11 +490,7 @@ class SweepLogs(Hook):
             hook.on_chunk(ctx, None, [_progress_row(last_rows, self.members)])
 
     def on_failure(self, ctx, error):
-        for hook in self.progress:
-            hook.on_failure(ctx, error)
-        for member_ctx, hooks in zip(self.ctxs, self.hooks):
-            for hook in hooks:
-                hook.on_failure(member_ctx, error)
+        self._each("on_failure", ctx, error)
 
     def on_end(self, ctx, state, summary):
         self.state = state
@@ -613,13 +514,10 @@ class SweepLogs(Hook):
         if self.save_checkpoints is not None:
             self.save_checkpoints(state, self.ctxs)
         for m, member_ctx, hooks in zip(self.members, self.ctxs, self.hooks):
-            final = {
-                k: (float(v[m.index, -1]) if np.isfinite(v[m.index, -1]) else None) for k, v in self.metrics.items()
-            }
             last = last_evaluation({k: v[m.index] for k, v in self.metrics.items()})
             episodes = member_ctx.cfg.num_eval_envs
             member_summary = {
-                "final": final,
+                "final": {k: to_python(v[m.index, -1]) for k, v in self.metrics.items()},
                 "final_eval": None if last is None else final_eval(last, m.cost_limit, episodes),
                 "result": self.results[m.index],
                 **summary,

@@ -24,27 +24,18 @@ import os
 import pathlib
 import sys
 import time
-from typing import Any, Dict, List, Mapping, Optional, TextIO
+from typing import Optional, TextIO
 
-from rcpo_jax.host.hooks import Hook, RunContext
-from rcpo_jax.host.logs import tensorboard_tag
+from rcpo_jax.host.logs import ScalarHook, tracked_config
 from rcpo_jax.host.plots import PLOTS_DIR
 
 TRACKERS = ("wandb", "mlflow")
 """``--track`` values."""
 DEFAULT_PROJECT = "rcpo-jax"
 """W&B project and MLflow experiment unless ``WANDB_PROJECT`` / ``MLFLOW_EXPERIMENT_NAME`` say."""
-_NOT_LOGGED = ("env_steps", "iteration")  # the x axis, as in TensorBoard
-SUMMARY_KEYS = (
-    "final_eval",
-    "feasible",
-    "feasible_basis",
-    "cost_limit",
-    "train_final_cost",
-    "train_feasible",
-    "env_steps_per_second",
-    "train_seconds",
-    "eval_seconds",
+SUMMARY_KEYS = tuple(
+    "final_eval feasible feasible_basis cost_limit train_final_cost train_feasible env_steps_per_second "
+    "train_seconds eval_seconds".split()
 )
 """The ``summary.json`` entries a W&B run's summary gets (the final evaluation first)."""
 
@@ -53,56 +44,25 @@ class TrackerUnavailable(ImportError):
     """The tracker's package is not installed; the message names the extra to install."""
 
 
-def _import(module: str, tracker: str):
-    """``module``, or ``TrackerUnavailable`` naming the extra of ``tracker``."""
-    try:
-        return importlib.import_module(module)
-    except ImportError as error:
-        raise TrackerUnavailable(
-            f"--track {tracker}: the {tracker} package is not installed ({error}); pip install 'rcpo-jax[{tracker}]'"
-        ) from None
+class Tracker(ScalarHook):
+    """What the two trackers share: TensorBoard's scalars (``logs.ScalarHook``), the plots at
+    the end, and the failure policy (module docstring). Subclasses write through ``_start(ctx)``,
+    ``_log(values, step)``, ``_files(ctx, paths, summary)`` and ``_finish(ok)``.
 
+    Raises TrackerUnavailable naming the extra to install when ``module`` is missing."""
 
-def tracked_config(cfg) -> Dict[str, Any]:
-    """The config as the trackers record it: every field (JSON values) plus the resolved alpha,
-    constraint and derived sizes, as TensorBoard's config table has them."""
-    values = cfg.to_dict()
-    values.update(
-        resolved_cost_limit=cfg.resolved_cost_limit,
-        resolved_constraint=cfg.resolved_constraint,
-        num_iterations=cfg.num_iterations,
-        env_steps_per_iteration=cfg.env_steps_per_iteration,
-        sgd_updates_per_iteration=cfg.sgd_updates_per_iteration,
-    )
-    return values
-
-
-class Tracker(Hook):
-    """What the two trackers share: rows to ``{tag: value}`` at each env step, env steps/s per
-    chunk, the plots at the end, and the failure policy (module docstring). Subclasses write
-    through ``_start``, ``_log``, ``_files``, ``_finish``."""
-
-    name = ""
+    name = module = ""
 
     def __init__(self, stream: Optional[TextIO] = None):
-        self.stream = stream
-        self.active = False
-        self._last_wall = self._last_steps = 0.0
+        self.stream, self.active = stream, False
+        try:
+            self.package = importlib.import_module(self.module)
+        except ImportError as error:
+            raise TrackerUnavailable(
+                f"--track {self.name}: the {self.name} package is not installed ({error}); "
+                f"pip install 'rcpo-jax[{self.name}]'"
+            ) from None
 
-    # ----- the backend's part
-    def _start(self, ctx: RunContext) -> None:
-        raise NotImplementedError
-
-    def _log(self, values: Mapping[str, float], step: int) -> None:
-        raise NotImplementedError
-
-    def _files(self, ctx: RunContext, paths: List[pathlib.Path], summary: Mapping[str, Any]) -> None:
-        raise NotImplementedError
-
-    def _finish(self, ok: bool) -> None:
-        raise NotImplementedError
-
-    # ----- the hook
     def _guarded(self, what: str, call, *args) -> None:
         """``call(*args)``; a failure prints one line and ends tracking (never the run)."""
         if not self.active:
@@ -125,23 +85,15 @@ class Tracker(Hook):
                 pass
 
     def on_start(self, ctx, state):
-        self.active = True
-        self._last_wall = self._last_steps = 0.0
+        self.active, self._last = True, (0.0, 0.0)
         self._guarded("start", self._start, ctx)
 
     def on_chunk(self, ctx, state, rows):
         self._guarded("log", self._log_rows, ctx, rows)
 
     def _log_rows(self, ctx, rows) -> None:
-        for row in rows:
-            values = {tensorboard_tag(k): v for k, v in row.items() if v is not None and k not in _NOT_LOGGED}
-            self._log(values, int(row["env_steps"]))
-        last = rows[-1]
-        seconds = ctx.train_seconds - self._last_wall
-        if seconds > 0:
-            rate = (last["steps_this_run"] - self._last_steps) / seconds
-            self._log({tensorboard_tag("env_steps_per_second"): rate}, int(last["env_steps"]))
-        self._last_wall, self._last_steps = ctx.train_seconds, last["steps_this_run"]
+        for values, step in self.scalars(ctx, rows):
+            self._log(values, step)
 
     def on_end(self, ctx, state, summary):
         plots = sorted((ctx.run_dir / PLOTS_DIR).glob("*.png")) if ctx.run_dir is not None else []
@@ -172,11 +124,11 @@ class WandbTracker(Tracker):
       TrackerUnavailable: wandb is not installed.
     """
 
-    name = "wandb"
+    name = module = "wandb"
 
     def __init__(self, project: Optional[str] = None, name: Optional[str] = None, stream=None, **init_kwargs):
         super().__init__(stream)
-        self.wandb = _import("wandb", "wandb")
+        self.wandb = self.package
         self.project, self.run_name, self.init_kwargs = project, name, init_kwargs
         self.run = None
 
@@ -227,7 +179,7 @@ class MlflowTracker(Tracker):
       TrackerUnavailable: mlflow is not installed.
     """
 
-    name = "mlflow"
+    name = module = "mlflow"
 
     def __init__(
         self,
@@ -237,7 +189,7 @@ class MlflowTracker(Tracker):
         stream: Optional[TextIO] = None,
     ):
         super().__init__(stream)
-        self.mlflow = _import("mlflow", "mlflow")
+        self.mlflow = self.package
         self.tracking_uri, self.experiment, self.run_name = tracking_uri, experiment, run_name
         self.client = self.run_id = None
 
@@ -279,12 +231,7 @@ class MlflowTracker(Tracker):
 
 def make_tracker(name: str, stream: Optional[TextIO] = None) -> Tracker:
     """The tracker hook ``name`` (one of ``TRACKERS``), with its settings from the environment.
-
-    Raises:
-      ValueError for an unknown name; TrackerUnavailable when its package is missing.
-    """
-    if name == "wandb":
-        return WandbTracker(stream=stream)
-    if name == "mlflow":
-        return MlflowTracker(stream=stream)
-    raise ValueError(f"track: must be one of {TRACKERS}, got {name!r}")
+    Raises ValueError for an unknown name, TrackerUnavailable when its package is missing."""
+    if name not in TRACKERS:
+        raise ValueError(f"track: must be one of {TRACKERS}, got {name!r}")
+    return {"wandb": WandbTracker, "mlflow": MlflowTracker}[name](stream=stream)
