@@ -41,15 +41,10 @@ from rcpo_jax.host.runner import run_training
 
 @dataclasses.dataclass(frozen=True)
 class BraxKeyword:
-    """How ``rcpo_jax.train`` takes one keyword of Brax's ``ppo.train``.
-
-    Attributes:
-      field: the ``RCPOConfig`` field it sets unchanged, or ``None``.
-      handled: what ``train`` does with it when it is no plain field ("" if refused).
-      accepted: for a refused keyword, the values (Brax's defaults) that mean what rcpo-jax does
-        anyway; any other value raises ``TypeError`` naming the keyword and ``why``.
-      why: why other values are refused.
-    """
+    """How ``rcpo_jax.train`` takes one keyword of Brax's ``ppo.train``: the ``RCPOConfig``
+    ``field`` it sets unchanged; or what ``train`` does with it (``handled``); or refused, but
+    for the ``accepted`` values (Brax's defaults) that mean what rcpo-jax does anyway: any other
+    raises ``TypeError`` naming the keyword and ``why``."""
 
     field: Optional[str] = None
     handled: str = ""
@@ -146,10 +141,8 @@ CRITIC_TO_ACTOR_LR = RCPOConfig.critic_lr / RCPOConfig.actor_lr
 
 def _same(value, accepted) -> bool:
     """``value`` is ``accepted`` (``True`` is not ``1``, ``0`` is ``0.0``)."""
-    if value is accepted:
-        return True
-    if isinstance(value, bool) or isinstance(accepted, bool) or value is None or accepted is None:
-        return False
+    if value is accepted or {type(value), type(accepted)} & {bool, type(None)}:
+        return value is accepted
     try:
         return bool(value == accepted)
     except Exception:  # noqa: BLE001 - an array or an odd type: not the default
@@ -190,33 +183,20 @@ def _network_sizes(factory) -> Dict[str, Tuple[int, ...]]:
 
 def _has_cost(env) -> bool:
     """Whether ``env``'s reset writes ``info["cost"]`` (traced, not run)."""
-    state = jax.eval_shape(env.reset, jax.random.PRNGKey(0))
-    return envs.COST_KEY in getattr(state, "info", {})
-
-
-def _is_playground_training_wrapper(fn) -> bool:
-    """Whether ``fn`` is MuJoCo Playground's ``wrapper.wrap_for_brax_training``."""
-    if not env_wrappers.installed():
-        return False
-    from mujoco_playground import wrapper
-
-    return fn is wrapper.wrap_for_brax_training
+    return envs.COST_KEY in getattr(jax.eval_shape(env.reset, jax.random.PRNGKey(0)), "info", {})
 
 
 def constrained_env(environment, cost: Optional[str], cost_fn: Optional[Callable]):
     """``(env name for RCPOConfig, cost name, unbatched constrained env or None, default
-    constraint or None)`` of ``rcpo_jax.train``'s ``environment``.
+    constraint or None)`` of ``rcpo_jax.train``'s ``environment``; TypeError / ValueError
+    naming ``environment``, ``cost`` or ``cost_fn``.
 
     A name is a registered env (``cost`` one of its costs, default its first); an env instance
     whose reset writes ``info["cost"]`` trains as it is (the custom-env contract, docs/envs.md);
     any other Brax env is wrapped by ``envs.CostWrapper`` with ``cost_fn``, or with the torque
     cost for ``cost="torque"``; a MuJoCo Playground env likewise, through
     ``envs.from_playground``. An instance's constraint defaults to "mean" (J_C: the episode mean
-    of the per-step cost, as the torque cost's is registered).
-
-    Raises:
-      TypeError / ValueError naming ``environment``, ``cost`` or ``cost_fn``.
-    """
+    of the per-step cost, as the torque cost's is registered)."""
     from brax.envs.base import Env
 
     if env_wrappers.is_playground_env(environment):
@@ -262,13 +242,9 @@ def constrained_env(environment, cost: Optional[str], cost_fn: Optional[Callable
 def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
     """``(RCPOConfig, env or None, options)`` of ``rcpo_jax.train``'s keywords, every one
     checked against ``BRAX_KEYWORDS``, ``RCPOConfig``'s fields and ``EXTRA_KEYWORDS`` before
-    anything is built. ``env``: the unbatched constrained env of an env instance (``None`` for
-    a name). ``options``: the handled keywords ``train`` reads itself.
-
-    Raises:
-      TypeError naming an unknown or refused keyword, or one given twice (a Brax name and its
-      field); ValueError naming the field for a value ``RCPOConfig`` refuses.
-    """
+    anything is built: ``env`` the unbatched constrained env of an env instance, ``options`` the
+    handled keywords ``train`` reads itself. TypeError names an unknown or refused keyword, or
+    one given twice (a Brax name and its field); ValueError the field of a value refused."""
     field_names = {f.name for f in dataclasses.fields(RCPOConfig)}
     fields: Dict[str, Any] = {}
     source: Dict[str, str] = {}
@@ -303,7 +279,7 @@ def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 put("critic_lr", CRITIC_TO_ACTOR_LR * value, keyword)
         elif keyword == "wrap_env_fn":
-            if value is not None and not _is_playground_training_wrapper(value):
+            if value is not None and not (env_wrappers.installed() and _is_playground_wrapper(value)):
                 raise TypeError(
                     f"wrap_env_fn={value!r}: not supported by rcpo_jax.train (the training wrappers are "
                     "rcpo-jax's, they carry the episode costs); only None or Playground's "
@@ -345,6 +321,12 @@ def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
     return RCPOConfig(**fields), env, options
 
 
+def _is_playground_wrapper(fn) -> bool:
+    from mujoco_playground import wrapper
+
+    return fn is wrapper.wrap_for_brax_training
+
+
 def _eval_env(eval_env, torque: Optional[str], kwargs: Dict[str, Any]):
     """``eval_env`` as a constrained env: as it is if it writes ``info["cost"]``, else wrapped
     as ``environment`` was (``cost_fn``, or the torque cost)."""
@@ -362,10 +344,8 @@ def _lambda_lr(fields: Dict[str, Any]):
     """``RCPOConfig``'s lambda_lr, or half the actor's per-iteration rate where that is smaller:
     Brax-sized runs take fewer SGD steps per iteration than rcpo-jax's defaults, and lambda
     must stay the slowest of the three timescales (``schedules.check_timescales``)."""
-    actor_lr = fields.get("actor_lr", RCPOConfig.actor_lr)
-    epochs = fields.get("num_epochs", RCPOConfig.num_epochs)
-    minibatches = fields.get("num_minibatches", RCPOConfig.num_minibatches)
-    numbers = [actor_lr, epochs, minibatches]
+    numbers = [fields.get(name, getattr(RCPOConfig, name)) for name in ("actor_lr", "num_epochs", "num_minibatches")]
+    actor_lr, epochs, minibatches = numbers
     if not all(isinstance(x, (int, float)) and not isinstance(x, bool) and x > 0 for x in numbers):
         return RCPOConfig.lambda_lr  # a schedule, or a bad size that RCPOConfig names
     return min(RCPOConfig.lambda_lr, 0.5 * actor_lr * epochs * minibatches)
@@ -382,9 +362,9 @@ class _ProgressCalls(Hook):
 
     def on_chunk(self, ctx, state, rows):
         done = int(rows[-1]["iteration"])
-        if self.targets and done >= self.targets[0]:
-            while self.targets and done >= self.targets[0]:
-                self.targets.pop(0)
+        reached = [t for t in self.targets if done >= t]
+        if reached:
+            self.targets = self.targets[len(reached) :]
             self.report(state, rows[-1], ctx)
 
     def on_end(self, ctx, state, summary):
@@ -394,16 +374,11 @@ class _ProgressCalls(Hook):
 def _training_metrics(row: Mapping[str, Any], seconds: float) -> Dict[str, float]:
     """Brax's ``training/`` keys of one row, and rcpo-jax's ``J_C``, ``lambda``, ``cost_limit``."""
     value = lambda x: math.nan if x is None else float(x)  # noqa: E731
-    metrics = {
-        f"training/{name}": value(x)
-        for name, x in row.items()
-        if name != "iteration" and not name.startswith(EVAL_PREFIX)
-    }
+    metrics = {f"training/{k}": value(x) for k, x in row.items() if k != "iteration" and not k.startswith(EVAL_PREFIX)}
     metrics["training/sps"] = value(row["steps_this_run"]) / max(seconds, 1e-9)
     metrics["training/walltime"] = float(seconds)
-    metrics["J_C"] = value(row["constraint_estimate"])
-    metrics["lambda"] = value(row["lagrange_multiplier"])
-    metrics["cost_limit"] = value(row["cost_limit"])
+    for name, key in (("J_C", "constraint_estimate"), ("lambda", "lagrange_multiplier"), ("cost_limit", "cost_limit")):
+        metrics[name] = value(row[key])
     return metrics
 
 
@@ -419,28 +394,21 @@ def _eval_metrics(values: Mapping[str, Any], num_episodes: int, seconds: float) 
 def train(environment, num_timesteps: int, *, progress_fn: Optional[Callable] = None, **kwargs):
     """RCPO with Brax PPO's ``train`` signature (module docstring).
 
-    Args:
-      environment: a registered env name (``envs.list_envs()``), an unbatched env whose step
-        writes ``info["cost"]`` (docs/envs.md), or a ``brax.envs.Env`` with ``cost_fn`` or
-        ``cost="torque"``.
-      num_timesteps: env steps of the run.
-      progress_fn: ``progress_fn(env_steps, metrics)`` with ``eval/episode_reward``,
-        ``eval/episode_reward_std``, ``eval/J_C``, ``eval/violation_rate``, ... (``num_eval_envs``
-        fresh episodes), ``training/NAME`` of each per-iteration metric, ``J_C``, ``lambda`` and
-        ``cost_limit``; at step 0 when ``num_evals`` > 1, then ``num_evals - 1`` times.
-      **kwargs: ``BRAX_KEYWORDS``, ``RCPOConfig`` fields (``cost_limit``, required for an env
-        instance; ``constraint``, default "mean" there), ``EXTRA_KEYWORDS``.
+    ``environment``: a registered env name (``envs.list_envs()``), an unbatched env whose step
+    writes ``info["cost"]`` (docs/envs.md), or a ``brax.envs.Env`` with ``cost_fn`` or
+    ``cost="torque"``; ``num_timesteps``: env steps of the run; ``progress_fn(env_steps,
+    metrics)`` gets ``eval/episode_reward``, ``eval/J_C``, ``eval/violation_rate``, ...
+    (``num_eval_envs`` fresh episodes), ``training/NAME`` of each per-iteration metric, ``J_C``,
+    ``lambda`` and ``cost_limit``, at step 0 when ``num_evals`` > 1, then ``num_evals - 1``
+    times; ``kwargs``: ``BRAX_KEYWORDS``, ``RCPOConfig`` fields (``cost_limit``, required for an
+    env instance; ``constraint``, default "mean" there), ``EXTRA_KEYWORDS``.
 
-    Returns:
-      ``(make_inference_fn, params, metrics)``: ``make_inference_fn(params, deterministic=False)``
-      -> ``inference(obs [..., obs], key) -> (action [..., action_size], extras)``; ``params``
-      the final ``(normalizer, actor params, critic params)``; ``metrics`` the last dict
-      ``progress_fn`` got.
-
-    Raises:
-      TypeError naming a keyword that is unknown or refused, ValueError naming a config field;
-      both before anything compiles. ``NonFiniteError`` if training goes non-finite.
-    """
+    Returns ``(make_inference_fn, params, metrics)``: ``make_inference_fn(params,
+    deterministic=False)`` -> ``inference(obs [..., obs], key) -> (action [..., action_size],
+    extras)``; ``params`` the final ``(normalizer, actor params, critic params)``; ``metrics``
+    the last dict ``progress_fn`` got. TypeError (an unknown or refused keyword) and ValueError
+    (a config field) come before anything compiles; ``NonFiniteError`` if training goes
+    non-finite."""
     policy_params_fn = kwargs.get("policy_params_fn")
     cfg, env, options = config_of(environment, num_timesteps, kwargs)
     env = build_env(cfg, env)  # once, for the trainer, the policy and the evaluations

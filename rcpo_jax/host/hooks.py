@@ -97,8 +97,7 @@ class RunInterrupted(Exception):
         self.signum, self.iteration = signum, iteration
 
     @property
-    def exit_status(self) -> int:
-        """128 + the signal number, as a shell reports a process killed by it (130, 143)."""
+    def exit_status(self) -> int:  # as a shell reports a process killed by the signal (130, 143)
         return 128 + self.signum
 
 
@@ -170,14 +169,10 @@ class Hook:
 
     all_processes = False
 
-    def on_start(self, ctx: RunContext, state) -> None:
-        pass
+    def on_start(self, ctx: RunContext, state) -> None: ...
 
-    def on_chunk(self, ctx: RunContext, state, rows: List[Row]) -> None:
-        pass
+    def on_chunk(self, ctx: RunContext, state, rows: List[Row]) -> None: ...
 
-    def on_end(self, ctx: RunContext, state, summary: Dict[str, Any]) -> None:
-        pass
+    def on_end(self, ctx: RunContext, state, summary: Dict[str, Any]) -> None: ...
 
-    def on_failure(self, ctx: RunContext, error: Exception) -> None:
-        pass
+    def on_failure(self, ctx: RunContext, error: Exception) -> None: ...

@@ -331,9 +331,9 @@ class EventWriter:
         self._write(scalar(tag, value), step)
 
     def add_text(self, tag: str, text: str, step: int) -> None:
-        from tensorboardX.summary import text
+        from tensorboardX.summary import text as text_summary
 
-        self._write(text(tag, text), step)
+        self._write(text_summary(tag, text), step)
 
 
 class TensorBoardLogger(ScalarHook):

@@ -39,6 +39,15 @@ Metrics = Mapping[str, np.ndarray]
 PANELS = ("reward", "constraint", "lambda", "steps_per_second")
 EVAL_PANELS = ("eval_reward", "eval_constraint")
 """The evaluations' panels (``eval.png``): their mean return, their J_C with the alpha line."""
+# Each panel's title, y label and (for a plain curve) the metric it draws.
+_PANEL = {
+    "reward": ("Episode reward", "mean episode reward", "episode_reward"),
+    "constraint": ("Constraint J_C vs alpha", "J_C", "constraint_estimate"),
+    "lambda": ("Lagrange multiplier", "lambda (Lagrange multiplier)", "lagrange_multiplier"),
+    "steps_per_second": ("Throughput", "env steps / s", None),
+    "eval_reward": ("Evaluation: return", "eval return (deterministic policy)", EVAL_RETURN),
+    "eval_constraint": ("Evaluation: J_C vs alpha", "eval J_C (deterministic policy)", EVAL_J_C),
+}
 
 
 def _figure(rows: int = 1, cols: int = 1, size: Tuple[float, float] = (6.0, 4.0)):
@@ -49,22 +58,8 @@ def _figure(rows: int = 1, cols: int = 1, size: Tuple[float, float] = (6.0, 4.0)
     return fig, list(axes.ravel())
 
 
-def _plot_alpha(ax, x: np.ndarray, metrics, color, line_alpha: float, label) -> None:
-    """The dashed alpha line of a J_C panel (``metrics["cost_limit"]`` against ``x``), labelled
-    with alpha unless the panel's curve has a label of its own."""
-    limit = np.asarray(metrics["cost_limit"], np.float64)
-    ax.plot(
-        x,
-        limit,
-        linestyle="--",
-        color="crimson" if color is None else color,
-        alpha=0.8 * line_alpha,
-        linewidth=1.0,
-        label=None if label else f"alpha = {np.nanmax(limit):g}",
-    )
-
-
-def _finite(x: np.ndarray, y: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
+def _finite(x: np.ndarray, y) -> Tuple[np.ndarray, np.ndarray]:
+    y = np.asarray(y, np.float64)
     keep = np.isfinite(x) & np.isfinite(y)
     return x[keep], y[keep]
 
@@ -72,20 +67,13 @@ def _finite(x: np.ndarray, y: np.ndarray) -> Tuple[np.ndarray, np.ndarray]:
 def steps_per_second(
     env_steps: np.ndarray, wall_time: np.ndarray, steps_this_run: Optional[np.ndarray] = None
 ) -> Tuple[np.ndarray, np.ndarray]:
-    """Env steps/s of each logged chunk.
+    """``(env_steps [K], rate [K])``: env steps/s at the K chunk ends of ``[N]`` per-iteration
+    ``env_steps``, ``wall_time`` and ``steps_this_run`` (default ``env_steps``).
 
     Rows of one chunk share their ``wall_time`` (seconds of training since the start of this
     process's run, compile excluded), so the rate is taken between chunk ends. ``wall_time``
     restarts at 0 when a run is resumed; the first chunk of each segment uses the steps of that
-    segment over its own time.
-
-    Args:
-      env_steps, wall_time: ``[N]`` per-iteration values; ``steps_this_run``: ``[N]`` (defaults
-        to ``env_steps``).
-
-    Returns:
-      ``(env_steps [K], rate [K])`` at the K chunk ends.
-    """
+    segment over its own time."""
     env_steps = np.asarray(env_steps, np.float64)
     wall_time = np.asarray(wall_time, np.float64)
     run_steps = env_steps if steps_this_run is None else np.asarray(steps_this_run, np.float64)
@@ -116,59 +104,41 @@ def draw_panel(
 ) -> None:
     """Draws one ``PANELS`` or ``EVAL_PANELS`` entry of one run's ``metrics`` (``{name: [N]}``)
     on ``ax``; the evaluation panels mark the evaluated iterations only."""
+    if panel not in _PANEL:
+        raise ValueError(f"panel: must be one of {PANELS + EVAL_PANELS}, got {panel!r}")
     x = np.asarray(metrics["env_steps"], np.float64)
     style = dict(label=label, color=color, alpha=line_alpha, linewidth=1.3)
-    if panel == "reward":
-        ax.plot(*_finite(x, np.asarray(metrics["episode_reward"])), **style)
-        ax.set_ylabel("mean episode reward")
-    elif panel == "constraint":
-        ax.plot(
-            *_finite(x, np.asarray(metrics["constraint_estimate"])),
-            **{**style, "label": label or "constraint_estimate (drives lambda)"},
-        )
-        if label is None and "episode_cost" in metrics:  # one run: its completed episodes too
-            ax.plot(
-                *_finite(x, np.asarray(metrics["episode_cost"], np.float64)),
-                marker=".",
-                linestyle="none",
-                markersize=3,
-                color="gray",
-                alpha=0.7,
-                label="episode_cost (completed episodes)",
-            )
-        if alpha_line and "cost_limit" in metrics:
-            _plot_alpha(ax, x, metrics, color, line_alpha, label)
-        ax.set_ylabel("J_C")
-    elif panel == "lambda":
-        ax.plot(*_finite(x, np.asarray(metrics["lagrange_multiplier"])), **style)
-        ax.set_ylabel("lambda (Lagrange multiplier)")
-    elif panel in EVAL_PANELS:
-        name, ylabel = (EVAL_RETURN, "eval return") if panel == "eval_reward" else (EVAL_J_C, "eval J_C")
+    _, ylabel, name = _PANEL[panel]
+    if panel == "steps_per_second":
+        ax.plot(*steps_per_second(x, metrics["wall_time"], metrics.get("steps_this_run")), marker=".", **style)
+        ax.set_ylim(bottom=0)
+    elif panel in EVAL_PANELS:  # the evaluated iterations only
         evaluated = np.isfinite(np.asarray(metrics.get(EVAL_LENGTH, np.full(x.shape, np.nan)), np.float64))
         y = np.asarray(metrics.get(name, np.full(x.shape, np.nan)), np.float64)
         ax.plot(*_finite(x[evaluated], y[evaluated]), marker="o", markersize=3, **style)
-        if panel == "eval_constraint" and alpha_line and "cost_limit" in metrics:
-            _plot_alpha(ax, x, metrics, color, line_alpha, label)
-        ax.set_ylabel(f"{ylabel} (deterministic policy)")
-    elif panel == "steps_per_second":
-        steps, rate = steps_per_second(x, metrics["wall_time"], metrics.get("steps_this_run"))
-        ax.plot(steps, rate, marker=".", **style)
-        ax.set_ylabel("env steps / s")
-        ax.set_ylim(bottom=0)
+    elif panel == "constraint":
+        ax.plot(*_finite(x, metrics[name]), **{**style, "label": label or "constraint_estimate (drives lambda)"})
+        if label is None and "episode_cost" in metrics:  # one run: its completed episodes too
+            ax.plot(
+                *_finite(x, metrics["episode_cost"]),
+                **dict(marker=".", linestyle="none", markersize=3, color="gray", alpha=0.7),
+                label="episode_cost (completed episodes)",
+            )
     else:
-        raise ValueError(f"panel: must be one of {PANELS + EVAL_PANELS}, got {panel!r}")
+        ax.plot(*_finite(x, metrics[name]), **style)
+    if panel in ("constraint", "eval_constraint") and alpha_line and "cost_limit" in metrics:
+        # the dashed alpha line, labelled with alpha unless the curve has a label of its own
+        limit = np.asarray(metrics["cost_limit"], np.float64)
+        ax.plot(
+            x,
+            limit,
+            **dict(linestyle="--", color="crimson" if color is None else color, linewidth=1.0),
+            alpha=0.8 * line_alpha,
+            label=None if label else f"alpha = {np.nanmax(limit):g}",
+        )
+    ax.set_ylabel(ylabel)
     ax.set_xlabel("env steps")
     ax.grid(alpha=0.3)
-
-
-_TITLES = {
-    "reward": "Episode reward",
-    "constraint": "Constraint J_C vs alpha",
-    "lambda": "Lagrange multiplier",
-    "steps_per_second": "Throughput",
-    "eval_reward": "Evaluation: return",
-    "eval_constraint": "Evaluation: J_C vs alpha",
-}
 
 
 def has_evaluations(metrics: Metrics) -> bool:
@@ -184,28 +154,22 @@ def plot_evaluations(member_metrics: Sequence[Tuple[Metrics, Optional[str], obje
         for ax, panel in zip(axes, EVAL_PANELS):
             draw_panel(ax, panel, metrics, label=label, color=color, alpha_line=alpha_line, line_alpha=0.8)
     for ax, panel in zip(axes, EVAL_PANELS):
-        ax.set_title(_TITLES[panel])
+        ax.set_title(_PANEL[panel][0])
     axes[0 if any(label for _, label, _, _ in member_metrics) else 1].legend(loc="best", fontsize="x-small")
     fig.suptitle(title)
     return fig
 
 
 def plot_training(metrics: Metrics, title: str = "RCPO"):
-    """The four panels of one run in one 2 x 2 figure.
-
-    Args:
-      metrics: ``{name: [N]}`` with ``env_steps``, ``episode_reward``, ``constraint_estimate``,
-        ``cost_limit``, ``lagrange_multiplier`` (as ``train`` returns them), optionally
-        ``episode_cost`` and ``wall_time`` (without it the throughput panel is left out).
-
-    Returns:
-      A ``matplotlib.figure.Figure``.
-    """
+    """The four panels of one run in one 2 x 2 ``matplotlib.figure.Figure``, of ``{name: [N]}``
+    metrics with ``env_steps``, ``episode_reward``, ``constraint_estimate``, ``cost_limit``,
+    ``lagrange_multiplier`` (as ``train`` returns them), optionally ``episode_cost`` and
+    ``wall_time`` (without it the throughput panel is left out)."""
     panels = [p for p in PANELS if p != "steps_per_second" or "wall_time" in metrics]
     fig, axes = _figure(2, 2)
     for ax, panel in zip(axes, panels):
         draw_panel(ax, panel, metrics)
-        ax.set_title(_TITLES[panel])
+        ax.set_title(_PANEL[panel][0])
     for ax in axes[len(panels) :]:
         ax.set_visible(False)
     axes[1].legend(loc="best", fontsize="small")
@@ -222,12 +186,8 @@ def _run_title(run_dir: pathlib.Path) -> str:
 
 
 def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> List[pathlib.Path]:
-    """Writes a run folder's PNGs (see the module docstring) and returns their paths.
-
-    Args:
-      run_dir: a folder with ``metrics.jsonl`` (or ``metrics.csv``).
-      out_dir: where to write (default ``run_dir/plots``).
-    """
+    """Writes the PNGs (module docstring) of a folder with ``metrics.jsonl`` (or ``metrics.csv``)
+    into ``out_dir`` (default ``run_dir/plots``) and returns their paths."""
     run_dir = pathlib.Path(run_dir)
     metrics = load_metrics(run_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else run_dir / PLOTS_DIR
@@ -238,7 +198,7 @@ def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> L
     for panel in PANELS:
         fig, (ax,) = _figure()
         draw_panel(ax, panel, metrics)
-        ax.set_title(f"{_TITLES[panel]}: {title}", fontsize="medium")
+        ax.set_title(f"{_PANEL[panel][0]}: {title}", fontsize="medium")
         if panel == "constraint":
             ax.legend(loc="best", fontsize="small")
         path = out_dir / f"{panel}.png"
@@ -252,10 +212,8 @@ def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> L
 
 # ----------------------------------------------------------------------------- sweeps
 def pareto_mask(reward: np.ndarray, cost: np.ndarray) -> np.ndarray:
-    """``[M]`` bool: members no other member dominates (reward >= and J_C <= theirs, one strictly).
-
-    Members with a non-finite reward or cost are never on the front.
-    """
+    """``[M]`` bool: members no other member dominates (reward >= and J_C <= theirs, one
+    strictly); members with a non-finite reward or cost are never on the front."""
     reward, cost = np.asarray(reward, np.float64), np.asarray(cost, np.float64)
     ok = np.isfinite(reward) & np.isfinite(cost)
     mask = ok.copy()
@@ -263,6 +221,20 @@ def pareto_mask(reward: np.ndarray, cost: np.ndarray) -> np.ndarray:
         better = ok & (reward >= reward[i]) & (cost <= cost[i]) & ((reward > reward[i]) | (cost < cost[i]))
         mask[i] = not better.any()
     return mask
+
+
+def _curves(members: Sequence[Mapping], member_metrics: Mapping[str, Metrics], evaluated: bool = False):
+    """``(metrics, label, colour, alpha line)`` of each member with metrics (``evaluated``: with
+    evaluations): a colour per setting, its label on its first member only, an alpha line for
+    RCPO members only (a baseline's alpha is only its reference)."""
+    colors = _group_colors([m["group"] for m in members])
+    curves, labelled = [], set()
+    for m in members:
+        if m["name"] in member_metrics and (not evaluated or has_evaluations(member_metrics[m["name"]])):
+            label = None if m["group"] in labelled else m["label"]
+            curves.append((member_metrics[m["name"]], label, colors[m["group"]], m["kind"] == "rcpo"))
+            labelled.add(m["group"])
+    return curves
 
 
 def _group_colors(groups: Sequence[str]) -> Dict[str, tuple]:
@@ -281,29 +253,12 @@ def _group_colors(groups: Sequence[str]) -> Dict[str, tuple]:
 def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str, Metrics], title: str = "RCPO sweep"):
     """All members' reward, J_C (with every alpha) and lambda curves in one figure, a colour
     per setting (seeds share it), plus the sweep's throughput from the first member's clock."""
-    colors = _group_colors([m["group"] for m in members])
     fig, axes = _figure(2, 2)
-    labelled = set()
-    for member in members:
-        metrics = member_metrics.get(member["name"])
-        if metrics is None:
-            continue
-        group = member["group"]
-        label = None if group in labelled else member["label"]
-        labelled.add(group)
+    for metrics, label, color, alpha_line in _curves(members, member_metrics):
         for ax, panel in zip(axes[:3], PANELS[:3]):
-            # A baseline's alpha is only its reference, drawn once below: no dashed line per member.
-            draw_panel(
-                ax,
-                panel,
-                metrics,
-                label=label,
-                color=colors[group],
-                line_alpha=0.75,
-                alpha_line=member["kind"] == "rcpo",
-            )
+            draw_panel(ax, panel, metrics, label=label, color=color, line_alpha=0.75, alpha_line=alpha_line)
     for ax, panel in zip(axes[:3], PANELS[:3]):
-        ax.set_title(_TITLES[panel])
+        ax.set_title(_PANEL[panel][0])
     axes[0].legend(loc="best", fontsize="x-small")
     first = next(iter(member_metrics.values()), None)
     if first is not None and "wall_time" in first:
@@ -314,7 +269,7 @@ def plot_sweep_training(members: Sequence[Mapping], member_metrics: Mapping[str,
         axes[3].set_xlabel("env steps per member")
         axes[3].set_ylim(bottom=0)
         axes[3].grid(alpha=0.3)
-        axes[3].set_title(_TITLES["steps_per_second"])
+        axes[3].set_title(_PANEL["steps_per_second"][0])
     else:
         axes[3].set_visible(False)
     fig.suptitle(title)
@@ -347,17 +302,8 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
     for r, y, x in zip(results, reward, cost):
         group = r["group"]
         marker = "o" if r["kind"] == "rcpo" else "s"
-        ax.scatter(
-            [x],
-            [y],
-            color=colors[group],
-            marker=marker,
-            s=40,
-            edgecolor="k",
-            linewidth=0.5,
-            label=None if group in labelled else r["label"],
-            zorder=3,
-        )
+        style = dict(color=colors[group], marker=marker, s=40, edgecolor="k", linewidth=0.5, zorder=3)
+        ax.scatter([x], [y], label=None if group in labelled else r["label"], **style)
         labelled.add(group)
     for alpha in sorted({r["cost_limit"] for r in results if r["kind"] == "rcpo"}):
         group = next(r["group"] for r in results if r["kind"] == "rcpo" and r["cost_limit"] == alpha)
@@ -365,15 +311,8 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
     front = pareto_mask(reward, cost)
     if front.any():
         order = np.argsort(cost[front])
-        ax.plot(
-            cost[front][order],
-            reward[front][order],
-            color="0.4",
-            linewidth=1.0,
-            drawstyle="steps-post",
-            zorder=2,
-            label="non-dominated",
-        )
+        style = dict(color="0.4", linewidth=1.0, drawstyle="steps-post", zorder=2, label="non-dominated")
+        ax.plot(cost[front][order], reward[front][order], **style)
     ax.set_xlabel(f"final {basis} J_C (dashed: alpha)")
     ax.set_ylabel("final eval return (deterministic policy)" if evaluated else "final training episode reward")
     ax.grid(alpha=0.3)
@@ -395,20 +334,8 @@ def plot_sweep(sweep_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) 
     if results:
         paths.append(out_dir / "pareto.png")
         plot_pareto(results, f"Final reward vs constraint: {title}").savefig(paths[1], dpi=110)
-    evaluated = [m for m in members if has_evaluations(member_metrics.get(m["name"], {}))]
-    if evaluated:
-        colors = _group_colors([m["group"] for m in members])
-        curves, labelled = [], set()
-        for m in evaluated:
-            curves.append(
-                (
-                    member_metrics[m["name"]],
-                    None if m["group"] in labelled else m["label"],
-                    colors[m["group"]],
-                    m["kind"] == "rcpo",
-                )
-            )
-            labelled.add(m["group"])
+    curves = _curves(members, member_metrics, evaluated=True)
+    if curves:
         paths.append(out_dir / "eval.png")
         plot_evaluations(curves, f"Evaluations: {title}").savefig(paths[-1], dpi=110)
     return paths

@@ -22,24 +22,11 @@ from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.host.hooks import Row
 from rcpo_jax.host.sweep import MEMBERS_DIR, SweepSpec
 
-# Leading CSV columns, in this order; every other metric follows alphabetically.
-LEADING_COLUMNS = (
-    "iteration",
-    "env_steps",
-    "wall_time",
-    "steps_this_run",
-    "eval/episode_reward",
-    "eval/J_C",
-    "eval/episode_length",
-    "episode_reward",
-    "constraint_estimate",
-    "cost_limit",
-    "constraint_violation",
-    "lagrange_multiplier",
-    "lambda_lr",
-    "actor_lr",
-    "critic_lr",
+LEADING_COLUMNS = tuple(
+    "iteration env_steps wall_time steps_this_run eval/episode_reward eval/J_C eval/episode_length episode_reward "
+    "constraint_estimate cost_limit constraint_violation lagrange_multiplier lambda_lr actor_lr critic_lr".split()
 )
+"""Leading CSV columns, in this order; every other metric follows alphabetically."""
 
 
 def ordered_columns(names: Iterable[str]) -> List[str]:
@@ -92,19 +79,15 @@ def load_metrics(run_dir: pathlib.Path) -> Dict[str, np.ndarray]:
     archived ``metrics.jsonl.gz``, or ``metrics.csv``); NaN where a value was not available.
 
     Raises:
-      FileNotFoundError naming the run folder when it has none of these files;
-      ``NoMetricsYet`` naming the log when they hold no rows yet (a run before its first chunk
-      of updates ended).
+      FileNotFoundError naming the run folder when it has none of these files; ``NoMetricsYet``
+      naming the log when they hold no rows yet (before the run's first chunk of updates ended).
     """
     run_dir = pathlib.Path(run_dir)
-    jsonl, table = run_dir / "metrics.jsonl", run_dir / "metrics.csv"
-    archived = run_dir / "metrics.jsonl.gz"
+    jsonl, table, archived = (run_dir / name for name in ("metrics.jsonl", "metrics.csv", "metrics.jsonl.gz"))
     rows = read_jsonl(jsonl) if jsonl.exists() else []
-    if rows:
-        return rows_to_arrays(rows)
-    if archived.exists():
+    if not rows and archived.exists():
         return rows_to_arrays(read_jsonl(archived))
-    if table.exists():
+    if not rows and table.exists():
         with open(table, newline="") as f:
             rows = [{k: (None if v == "" else float(v)) for k, v in row.items()} for row in csv.DictReader(f)]
     if rows:
@@ -149,10 +132,8 @@ def read_tensorboard_scalars(logdir: pathlib.Path) -> Dict[str, Tuple[np.ndarray
                     scalars.setdefault("text/" + value.tag.split("/")[0], []).append((event.step, text))
     out = {}
     for tag, pairs in scalars.items():
-        pairs.sort(key=lambda p: p[0])
-        steps = np.array([p[0] for p in pairs], np.int64)
-        values = [p[1] for p in pairs]
-        out[tag] = (steps, np.array(values, object if tag.startswith("text/") else np.float64))
+        steps, values = zip(*sorted(pairs, key=lambda p: p[0]))
+        out[tag] = (np.array(steps, np.int64), np.array(values, object if tag.startswith("text/") else np.float64))
     return out
 
 
@@ -182,10 +163,8 @@ def load_sweep(sweep_dir: pathlib.Path):
 
 
 def _load_single_run(run_dir: pathlib.Path):
-    """``load_sweep`` of a single run's folder: its one member, no results rows.
-
-    Raises ValueError naming ``config.json`` if this version's ``RCPOConfig`` refuses it.
-    """
+    """``load_sweep`` of a single run's folder: its one member, no results rows; ValueError
+    naming ``config.json`` if this version's ``RCPOConfig`` refuses it."""
     config_file = run_dir / "config.json"
     try:
         cfg = RCPOConfig.from_dict(json.loads(config_file.read_text()))
@@ -212,21 +191,18 @@ def sweep_folders(sweep_dirs) -> List[pathlib.Path]:
 def load_pooled_sweep(
     sweep_dirs,
 ) -> Tuple[Dict[str, object], List[Dict[str, object]], Dict[str, Dict[str, np.ndarray]]]:
-    """``(config, members, member_metrics)`` of one or more sweep folders of the same settings
-    over other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0 --seeds 3``), pooled as
-    one sweep; ``load_sweep``'s members and metrics, and the first ``config.json`` among the
-    folders (``{}`` if none has one).
+    """``(config, members, member_metrics)`` of one or more sweep folders (``sweep_folders``) of
+    the same settings over other seeds (``train.py --seed 3 --seeds 3`` beside ``--seed 0
+    --seeds 3``), pooled as one sweep: ``load_sweep``'s members and metrics, and the first
+    ``config.json`` among the folders (``{}`` if none has one).
 
-    ``sweep_dirs`` is what ``sweep_folders`` reads. The folders' configs must agree except in
-    ``POOLABLE_FIELDS`` (a folder without ``config.json`` is not compared), and no (group,
-    seed) may appear twice: a seed rerun is not another sample. Member names stay as the sweeps
+    The folders' configs must agree except in ``POOLABLE_FIELDS`` (a folder without
+    ``config.json`` is not compared), and no (group, seed) may appear twice: a seed rerun is not
+    another sample; otherwise ValueError naming the folder. Member names stay as the sweeps
     wrote them (they hold the group and the seed, so they are unique after that check).
-
-    Raises ValueError naming the folder for a differing setting or a repeated (group, seed).
     """
-    folders = sweep_folders(sweep_dirs)
     members, metrics, config = [], {}, None
-    for folder in folders:
+    for folder in sweep_folders(sweep_dirs):
         folder_members, _, folder_metrics = load_sweep(folder)
         config_file = folder / "config.json"
         if not config_file.exists():
