@@ -36,12 +36,8 @@ def available_cpus() -> int:
 
 def limit_cpu_threads(num_threads: int) -> None:
     """Restricts this process (and so XLA's CPU thread pool) to its first ``num_threads`` CPUs.
-
-    Raises:
-      ValueError: ``num_threads`` is outside ``[1, available_cpus()]``.
-      RuntimeError: a JAX backend has already started (its pool is sized; the limit would not
-        reach it), or the OS has no CPU affinity (macOS, Windows).
-    """
+    ValueError outside ``[1, available_cpus()]``; RuntimeError once a JAX backend has started
+    (its pool is sized already) or where the OS has no CPU affinity (macOS, Windows)."""
     from jax._src import xla_bridge
 
     cpus = available_cpus()
@@ -75,15 +71,11 @@ def lapack_deadlock_warning(
     remedy: str = "--cpu-threads 1 (one core)",
 ) -> Optional[str]:
     """A warning when one jitted call would hand jaxlib's CPU LAPACK a batch it splits over a
-    multi-thread pool (the deadlock in the module docstring), else ``None``.
-
-    Args:
-      env: the training env; only MJX/Brax envs (with ``sys.nv``) can be at risk.
-      envs_per_call: envs one device steps in one call (``num_envs / num_devices`` x sweep members).
-      platform: the backend's platform (``jax.default_backend()``); only ``"cpu"`` is at risk.
-      num_threads: XLA's CPU pool size (default ``available_cpus()``).
-      remedy: how the reader gets a one-thread pool (the CLI's flag by default).
-    """
+    multi-thread pool (the deadlock in the module docstring), else ``None``: only an MJX/Brax
+    ``env`` (with ``sys.nv``) on the ``"cpu"`` ``platform`` is at risk. ``envs_per_call``: envs
+    one device steps in one call (``num_envs / num_devices`` x sweep members); ``num_threads``:
+    XLA's CPU pool size (default ``available_cpus()``); ``remedy``: how the reader gets a
+    one-thread pool (the CLI's flag by default)."""
     dofs = getattr(getattr(env, "sys", None), "nv", None)
     threads = available_cpus() if num_threads is None else num_threads
     if platform != "cpu" or threads <= 1 or not isinstance(dofs, int) or dofs < 1:

@@ -47,14 +47,10 @@ RENDER_DIR = "render"
 
 @dataclasses.dataclass(frozen=True)
 class Rollout:
-    """One rendered episode, ``T`` agent steps.
-
-    Attributes:
-      states: pipeline states stacked on a leading ``[T + 1]`` axis (the reset state first).
-      qpos: ``[T + 1, nq]`` numpy joint positions, for MuJoCo's renderer.
-      reward, cost: ``[T]`` numpy per-step reward and penalty c_t.
-      dt: simulated seconds per agent step (env ``dt`` x ``action_repeat``).
-    """
+    """One rendered episode of ``T`` agent steps: pipeline ``states`` stacked on a leading
+    ``[T + 1]`` axis (the reset state first), their ``[T + 1, nq]`` joint positions ``qpos`` (for
+    MuJoCo's renderer), ``[T]`` per-step ``reward`` and penalty ``cost`` c_t, and ``dt``, the
+    simulated seconds per agent step (env ``dt`` x ``action_repeat``)."""
 
     states: Any
     qpos: np.ndarray
@@ -76,18 +72,10 @@ def renderable(env) -> bool:
 
 
 def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = None, env=None) -> Rollout:
-    """Plays one episode of ``policy`` on the unbatched env until done or ``num_steps``.
-
-    Args:
-      cfg: the run's config (env, episode length, action repeat).
-      policy: jittable ``policy(obs [B, obs], key) -> action [B, ...]`` (e.g. ``make_policy``'s).
-      key: PRNG key of the reset and of a stochastic policy.
-      num_steps: agent steps (default ``episode_length / action_repeat``).
-      env: the unbatched env if not buildable from ``cfg``.
-
-    Raises:
-      ValueError if the env has no physics pipeline (e.g. the tiny bandit), before compiling.
-    """
+    """Plays one episode of jittable ``policy(obs [B, obs], key) -> action [B, ...]`` (e.g.
+    ``make_policy``'s) on ``cfg``'s unbatched env (or ``env``) until done or ``num_steps``
+    (default ``episode_length / action_repeat``), ``key`` for the reset and a stochastic
+    policy. ValueError, before compiling, if the env has no physics pipeline (the bandit)."""
     base_env = build_env(cfg, env, num_worlds=1)
     if not renderable(base_env):
         raise ValueError(
@@ -130,17 +118,13 @@ def rollout(cfg: RCPOConfig, policy: Callable, key, num_steps: Optional[int] = N
     )
 
 
-def html_states(ro: Rollout) -> List[Any]:
-    """The per-step objects ``brax.io.html.render`` reads (only their ``x``: body transforms)."""
-    x = ro.states.x
-    return [types.SimpleNamespace(x=jax.tree.map(lambda a, i=i: a[i], x)) for i in range(len(ro.qpos))]
-
-
 def save_html(path: Union[str, pathlib.Path], env, ro: Rollout, height: int = 480) -> pathlib.Path:
-    """Writes Brax's HTML viewer of the rollout (``env.sys`` and each step's transforms)."""
+    """Writes Brax's HTML viewer of the rollout (``env.sys`` and each step's body transforms,
+    ``x``: all that ``brax.io.html.render`` reads of a state)."""
     path = pathlib.Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(html.render(env.sys, html_states(ro), height=height))
+    steps = [types.SimpleNamespace(x=jax.tree.map(lambda a, i=i: a[i], ro.states.x)) for i in range(len(ro.qpos))]
+    path.write_text(html.render(env.sys, steps, height=height))
     return path
 
 
@@ -182,11 +166,8 @@ def gl_hint() -> str:
 
 
 def render_frames(mj_model, qpos: np.ndarray, width: int = 640, height: int = 480, camera=None) -> np.ndarray:
-    """``[T, height, width, 3]`` uint8 frames of a ``[T, nq]`` qpos trajectory.
-
-    Raises:
-      RendererUnavailable when no OpenGL context can be made (headless without ``MUJOCO_GL``).
-    """
+    """``[T, height, width, 3]`` uint8 frames of a ``[T, nq]`` qpos trajectory;
+    RendererUnavailable when no OpenGL context can be made (headless without ``MUJOCO_GL``)."""
     import mujoco  # only an MP4 needs MuJoCo's renderer
 
     try:
@@ -219,13 +200,9 @@ def save_mp4(
     stream: Optional[TextIO] = None,
     prefix: str = "render",
 ) -> Optional[pathlib.Path]:
-    """Renders ``qpos [T, nq]`` and encodes an H.264 MP4 at ``fps``.
-
-    Returns:
-      The written path; a ``.gif`` beside ``path`` when imageio-ffmpeg is missing; ``None``
-      (with a one-line message on ``stream``, default stdout, starting ``prefix:``) when MuJoCo
-      cannot render here.
-    """
+    """Renders ``qpos [T, nq]`` and encodes an H.264 MP4 at ``fps``; returns its path, or a
+    ``.gif`` beside it when imageio-ffmpeg is missing, or ``None`` when MuJoCo cannot render
+    here (each with a one-line message on ``stream``, default stdout, starting ``prefix:``)."""
     out = sys.stdout if stream is None else stream
     path = pathlib.Path(path)
     try:
@@ -274,12 +251,9 @@ def render_policy(
     stream: Optional[TextIO] = None,
     prefix: str = "render",
 ) -> Dict[str, Any]:
-    """One rollout of ``policy`` saved as ``out_dir/rollout.html`` and (if GL) ``rollout.mp4``;
-    ``stream`` and ``prefix`` are ``save_mp4``'s, for its one-line messages.
-
-    Returns:
-      ``{"html": path, "mp4": path or None, "steps": T, "reward": sum, "cost": sum}``.
-    """
+    """One rollout of ``policy`` saved as ``out_dir/rollout.html`` and (if GL) ``rollout.mp4``
+    (``stream``, ``prefix``: ``save_mp4``'s); returns ``{"html": path, "mp4": path or None,
+    "steps": T, "reward": sum, "cost": sum}``."""
     base_env = build_env(cfg, env, num_worlds=1)
     ro = rollout(cfg, policy, key, num_steps, env=base_env)
     out_dir = pathlib.Path(out_dir)
@@ -291,34 +265,17 @@ def render_policy(
         "cost": float(ro.cost.sum()),
     }
     if mp4:
-        result["mp4"] = save_mp4(
-            out_dir / "rollout.mp4",
-            base_env.sys.mj_model,
-            ro.qpos,
-            fps=1.0 / ro.dt,
-            width=width,
-            height=height,
-            stream=stream,
-            prefix=prefix,
-        )
+        size = dict(width=width, height=height, stream=stream, prefix=prefix)
+        result["mp4"] = save_mp4(out_dir / "rollout.mp4", base_env.sys.mj_model, ro.qpos, fps=1.0 / ro.dt, **size)
     return result
 
 
-def _want_egl() -> bool:
-    """Headless, nothing chosen, and libEGL present: MuJoCo should render through EGL."""
-    return (
-        not os.environ.get("MUJOCO_GL")
-        and not os.environ.get("DISPLAY")
-        and not os.environ.get("WAYLAND_DISPLAY")
-        and ctypes.util.find_library("EGL") is not None
-    )
-
-
 def restart_with_egl() -> None:
-    """Starts this Python command again, same arguments, with ``MUJOCO_GL=egl`` where
-    ``_want_egl()``: MuJoCo picks its GL backend when first imported, before any flag is read.
-    Returns (doing nothing) where EGL is not wanted; call it before anything is written."""
-    if _want_egl():
+    """Starts this Python command again, same arguments, with ``MUJOCO_GL=egl`` when headless,
+    with no backend chosen and libEGL present: MuJoCo picks its GL backend when first imported,
+    before any flag is read. Else returns; call it before anything is written."""
+    chosen = any(os.environ.get(name) for name in ("MUJOCO_GL", "DISPLAY", "WAYLAND_DISPLAY"))
+    if not chosen and ctypes.util.find_library("EGL") is not None:
         os.environ["MUJOCO_GL"] = "egl"
         sys.stdout.flush()
         sys.stderr.flush()
