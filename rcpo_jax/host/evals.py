@@ -2,11 +2,8 @@
 full-length episodes after each iteration of ``cfg.eval_iterations`` (``runner.run_training``),
 the figures Brax (``eval/episode_reward``) and OmniSafe (EpRet, EpCost, EpLen) report a run by.
 
-* ``StateEvaluator`` (``make_state_evaluator``): the jitted evaluation of a state's deployed
-  policy, one run or a sweep's members (vmapped), on a key stream fixed by the seed and the
-  iteration (``eval_key``), so a resumed run evaluates as the uninterrupted one did.
-* ``EVAL_METRICS``: the ``eval/`` values an evaluated iteration's row gains; other rows lack them.
-* ``final_eval``: ``summary.json``'s ``final_eval`` of an evaluated row.
+The evaluations of one run or a sweep's members (vmapped) take a key stream fixed by the seed
+and the iteration (``eval_key``), so a resumed run evaluates as the uninterrupted one did.
 """
 
 from __future__ import annotations

@@ -128,15 +128,10 @@ def resolve_progress_mode(mode: str, stream: Optional[TextIO] = None) -> str:
 
 # ----------------------------------------------------------------------------- progress
 class Progress(Hook):
-    """Training progress with an ETA that excludes compilation.
-
-    Args:
-      mode: ``"bar"`` (tqdm), ``"lines"`` (one plain line per chunk, for logs) or ``"auto"``
-        (bar on a terminal, else lines). ``"none"`` is handled by ``make_progress``.
-      stream: where to write (default ``sys.stdout``, so the bar and the run's prints interleave).
-      status: ``(ctx, last_row) -> str``, the text after the counter (default ``run_status``).
-      header: ``(ctx, start_iteration) -> str`` printed on start (default ``run_header``).
-    """
+    """Training progress with an ETA that excludes compilation, on ``stream`` (default stdout,
+    so the bar and the run's prints interleave): ``mode`` ``"bar"`` (tqdm), ``"lines"`` (one
+    plain line per chunk, for logs) or ``"auto"`` (bar on a terminal, else lines); ``status(ctx,
+    last_row)`` the text after the counter, ``header(ctx, start_iteration)`` printed on start."""
 
     def __init__(
         self,

@@ -266,8 +266,11 @@ def run_training(
     evaluator: Optional[StateEvaluator] = None,
     failures: Optional[Sequence[Optional[str]]] = None,
 ) -> Dict[str, Any]:
-    """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``) to the end of
-    the run, calling ``hooks`` after each chunk of iterations and writing ``summary.json``.
+    """Trains ``cfg`` from ``state`` (default: a fresh ``init(PRNGKey(cfg.seed))``; a restored
+    one resumes the run) to the end of the run, calling ``hooks`` in order on start, after each
+    chunk of at most ``log_every`` iterations (``chunk_plan``), at the end or on a failure, and
+    returns the summary it writes to ``run_dir/summary.json`` (``run_dir`` ``None``: no file).
+    ``env``, ``trainer`` and ``evaluator`` are built from ``cfg`` unless given.
 
     After each iteration of ``cfg.eval_iterations`` (a chunk ends there) the state's deployed
     policy is evaluated on ``cfg.num_eval_envs`` fresh episodes (``evals.StateEvaluator``)
@@ -276,28 +279,14 @@ def run_training(
     multi-process run every process calls this, and only process 0 runs the hooks that are not
     ``all_processes`` and writes ``summary.json``.
 
-    Args:
-      cfg: the run's config.
-      run_dir: the run folder; ``None`` writes no file (``rcpo_jax.train``'s in-memory hooks).
-      hooks: called in order on start, after each chunk, at the end or on a failure.
-      log_every: most iterations per jitted chunk (``chunk_plan``).
-      state: the ``TrainState`` to start from (a restored one resumes the run); with ``members``
-        the vmapped state, leaves ``[M, ...]`` (required then).
-      env: the unbatched env, if built already (default: built from ``cfg``).
-      trainer: the trainer, if built already (default: ``make_trainer(cfg, env)``).
-      members: names of the runs on the leading axis of a vmapped ``state`` (a sweep): each
-        chunk runs ``vmap(train_step)``, the next chunk is dispatched before the hooks see this
-        one (their ``state`` is ``None`` in ``on_chunk``) unless a hook's ``wants_state(k)`` or
-        a stop asks for it, and they get ``[M][chunk]`` rows.
-      eval_seeds: each member's seed, whose evaluation keys it takes (default ``cfg.seed``).
-      evaluator: the evaluations, if built already (default: ``make_state_evaluator``).
-      failures: each member's failure so far (``RunContext.failures``), for a resumed sweep.
+    ``members`` names the runs on the leading axis of a vmapped ``state`` (leaves ``[M, ...]``,
+    required then; a sweep): each chunk runs ``vmap(train_step)``, the next chunk is dispatched
+    before the hooks see this one (their ``state`` is ``None`` in ``on_chunk``) unless a hook's
+    ``wants_state(k)`` or a stop asks for it, and they get ``[M][chunk]`` rows; ``eval_seeds``
+    are the members' seeds, whose evaluation keys each takes (default ``cfg.seed``), and
+    ``failures`` their failures so far (``RunContext.failures``, for a resumed sweep).
 
-    Returns:
-      The summary dict (``_summary``).
-
-    Raises:
-      NonFiniteError once every member's update went non-finite (module docstring).
+    Raises NonFiniteError once every member's update went non-finite (module docstring).
     """
     cfg = with_resolved_devices(cfg)
     main = parallel.is_main_process()
@@ -427,28 +416,21 @@ def run_sweep(
     keep_checkpoints: int = 3,
     state=None,
 ) -> SweepResult:
-    """Trains every member of ``spec`` at once and writes the sweep folder (``rcpo_jax.host.sweep``'s
-    docstring): ``run_training`` over the members' vmapped state, with ``sweep.SweepLogs``
-    fanning each chunk's rows out to the members' logs. A member whose update goes non-finite
-    keeps its last good state and is marked in the ``status`` column; the others go on.
+    """Trains every member of ``spec`` (seeds, alphas, fixed lambdas of the base ``cfg``) at once
+    and writes the sweep folder ``run_dir`` (``rcpo_jax.host.sweep``'s docstring):
+    ``run_training`` over the members' vmapped state, with ``sweep.SweepLogs`` fanning each
+    chunk's rows out to the members' logs (``tensorboard``: their event files too), progress
+    (``logs.PROGRESS_MODES``) and the tables on ``stream`` (default stdout), and the PNGs at the
+    end (``plots``). A member whose update goes non-finite keeps its last good state and is
+    marked in the ``status`` column; the others go on.
 
-    Args:
-      cfg: the base config (seed: the first seed; cost_limit: the baselines' reference alpha).
-      spec: seeds, alphas and fixed lambdas.
-      run_dir: the sweep folder.
-      log_every: iterations per jitted chunk (rounded down to a divisor of the run).
-      progress: one of ``logs.PROGRESS_MODES``.
-      tensorboard, plots: write per-member event files; write the PNGs at the end.
-      checkpoints: save the sweep's stacked state to ``RUN_DIR/checkpoints`` every
-        ``checkpoint_every`` iterations (0: at the end), at the end and where a signal stops
-        it, keeping ``keep_checkpoints`` (``checkpoints.CheckpointHook``); and each member's
-        final state to ``members/NAME/checkpoints`` (for ``rcpo-eval`` and ``rcpo-render``).
-      env: optional custom unbatched env, as for ``make_trainer``.
-      stream: where progress and the table are printed (default stdout).
-      state: a restored stacked state (``checkpoints.restore`` of ``run_dir``) resumes the sweep
-        of ``run_dir``: its members are those of its ``sweep.json`` (``spec`` is ignored), its
-        members' logs must end at the checkpoint (``run_folder.resume_logs``), and it ends as
-        the uninterrupted sweep would, bit for bit.
+    ``checkpoints``: save the stacked state to ``RUN_DIR/checkpoints`` every
+    ``checkpoint_every`` iterations (0: at the end), at the end and where a signal stops it,
+    keeping ``keep_checkpoints`` (``checkpoints.CheckpointHook``); and each member's final state
+    to ``members/NAME/checkpoints`` (for ``rcpo-eval`` and ``rcpo-render``). A restored stacked
+    ``state`` (``checkpoints.restore`` of ``run_dir``) resumes the sweep: its members are those
+    of its ``sweep.json`` (``spec`` is ignored), their logs must end at the checkpoint
+    (``run_folder.resume_logs``), and it ends as the uninterrupted sweep would, bit for bit.
     """
     out = sys.stdout if stream is None else stream
     run_dir = pathlib.Path(run_dir)

@@ -533,25 +533,20 @@ def _logged_rows(path: pathlib.Path) -> List[Row]:
 
 def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
     """The row the sweep's progress display shows: shared counters plus across-member figures."""
+
+    def feasible(name: str) -> int:
+        return sum(r.get(name) is not None and r[name] <= m.cost_limit for r, m in zip(last_rows, members))
+
+    def span(name: str):
+        values = [r[name] for r in last_rows if r.get(name) is not None]
+        return (min(values), max(values)) if values else (float("nan"), float("nan"))
+
     first = last_rows[0]
-    lambdas = [r["lagrange_multiplier"] for r in last_rows if r["lagrange_multiplier"] is not None]
-    feasible = sum(
-        r["constraint_estimate"] is not None and r["constraint_estimate"] <= m.cost_limit
-        for r, m in zip(last_rows, members)
-    )
-    row = {
-        "iteration": first["iteration"],
-        "env_steps": first["env_steps"],
-        "steps_this_run": first["steps_this_run"] * len(members),
-        "feasible": feasible,
-        "lambda_min": min(lambdas) if lambdas else float("nan"),
-        "lambda_max": max(lambdas) if lambdas else float("nan"),
-    }
+    row = {k: first[k] for k in ("iteration", "env_steps")}
+    row["steps_this_run"] = first["steps_this_run"] * len(members)
+    row["feasible"] = feasible("constraint_estimate")
+    row["lambda_min"], row["lambda_max"] = span("lagrange_multiplier")
     if is_evaluated(first):  # the members are evaluated together
-        returns = [r[EVAL_RETURN] for r in last_rows if r.get(EVAL_RETURN) is not None]
-        row[EVAL_FEASIBLE] = sum(
-            r.get(EVAL_J_C) is not None and r[EVAL_J_C] <= m.cost_limit for r, m in zip(last_rows, members)
-        )
-        row[EVAL_RETURN_MIN] = min(returns) if returns else float("nan")
-        row[EVAL_RETURN_MAX] = max(returns) if returns else float("nan")
+        row[EVAL_FEASIBLE] = feasible(EVAL_J_C)
+        row[EVAL_RETURN_MIN], row[EVAL_RETURN_MAX] = span(EVAL_RETURN)
     return row

@@ -112,17 +112,9 @@ class WandbTracker(Tracker):
     """Weights & Biases: one W&B run per training process (a ``--resume`` starts another, named
     alike), metrics against ``env_steps`` (their x axis, so rows a resume logs again after its
     checkpoint plot in place), ``wandb.config`` = ``tracked_config``, the plots as images.
-
-    Args:
-      project: the W&B project (default ``WANDB_PROJECT``, else ``DEFAULT_PROJECT``).
-      name: the run's name (default the run folder's name).
-      stream: where the failure line goes (default stderr).
-      **init_kwargs: more ``wandb.init`` arguments (``entity``, ``tags``, ``mode``, ...); its
-        ``dir`` defaults to the run folder (``RUN_DIR/wandb``) unless ``WANDB_DIR`` is set.
-
-    Raises:
-      TrackerUnavailable: wandb is not installed.
-    """
+    ``project`` defaults to ``WANDB_PROJECT``, else ``DEFAULT_PROJECT``; ``name`` to the run
+    folder's; ``init_kwargs`` go to ``wandb.init`` (``entity``, ``tags``, ``mode``, ...), whose
+    ``dir`` defaults to the run folder (``RUN_DIR/wandb``) unless ``WANDB_DIR`` is set."""
 
     name = module = "wandb"
 
@@ -165,19 +157,10 @@ class WandbTracker(Tracker):
 class MlflowTracker(Tracker):
     """MLflow: one MLflow run per training process, metrics at step = env steps, the config as
     params (``tracked_config``, JSON values), ``config.json``, ``summary.json`` and the plots as
-    artifacts.
-
-    Args:
-      tracking_uri: default ``MLFLOW_TRACKING_URI``, else ``file:./mlruns`` (MLflow's file
-        store, which MLflow 3 keeps in maintenance mode: ``MLFLOW_ALLOW_FILE_STORE`` is set
-        for it).
-      experiment: default ``MLFLOW_EXPERIMENT_NAME``, else ``DEFAULT_PROJECT``.
-      run_name: default the run folder's name.
-      stream: where the failure line goes (default stderr).
-
-    Raises:
-      TrackerUnavailable: mlflow is not installed.
-    """
+    artifacts. ``tracking_uri`` defaults to ``MLFLOW_TRACKING_URI``, else ``file:./mlruns``
+    (MLflow's file store, which MLflow 3 keeps in maintenance mode: ``MLFLOW_ALLOW_FILE_STORE``
+    is set for it); ``experiment`` to ``MLFLOW_EXPERIMENT_NAME``, else ``DEFAULT_PROJECT``;
+    ``run_name`` to the run folder's name."""
 
     name = module = "mlflow"
 
