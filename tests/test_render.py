@@ -123,7 +123,7 @@ def test_train_video_without_a_renderer_says_what_is_missing_in_one_line(ant_rol
     libOSMesa): one line naming the library and how to install it; the HTML viewer still written."""
     import mujoco
 
-    from rcpo_jax.host import cli
+    from rcpo_jax.host import launch  # where rcpo-train's --video is written
 
     cfg, env, ro = ant_rollout
 
@@ -134,9 +134,9 @@ def test_train_video_without_a_renderer_says_what_is_missing_in_one_line(ant_rol
     monkeypatch.setattr(ctypes.util, "find_library", lambda name: None)
     monkeypatch.setattr(mujoco, "Renderer", no_context)
     monkeypatch.setattr(render, "rollout", lambda *args, **kwargs: ro)  # the fixture's: no second compile
-    monkeypatch.setattr(cli, "load_policy", lambda run_dir, deterministic, env: (cfg, None))
+    monkeypatch.setattr(launch, "load_policy", lambda run_dir, deterministic, env: (cfg, None))
     out = io.StringIO()
-    assert cli.write_video(tmp_path, env, prefix="rcpo-train: --video", stream=out) is None
+    assert launch.write_video(tmp_path, env, prefix="rcpo-train: --video", stream=out) is None
     (line,) = out.getvalue().splitlines()
     assert line.startswith("rcpo-train: --video: MP4 skipped: MuJoCo's renderer has no OpenGL context (FatalError: ")
     assert line.endswith("libOSMesa is missing: apt-get install libosmesa6 (Debian/Ubuntu), or use MUJOCO_GL=egl")
