@@ -1,7 +1,8 @@
 """Command lines parsed by tyro, shared by rcpo-train, rcpo-eval, rcpo-plot and rcpo-render: a
-command is a frozen dataclass of flags (``Command``), a flag's value is read by a parser whose
-error says what was expected (``value``), and every refusal is one line on stderr, ``PROG: error:
-...``, exit status 2: a log of a refused run says why in the line it ends with."""
+command is a frozen dataclass of flags (``Command``; a field's docstring is its help, a nested
+dataclass a group of it), a flag's value is read by a parser whose error says what was expected
+(``value``, ``checked``), and every refusal is one line on stderr, ``PROG: error: ...``, exit
+status 2: a log of a refused run says why in the line it ends with."""
 
 from __future__ import annotations
 
@@ -15,6 +16,8 @@ import tyro
 from tyro.constructors import PrimitiveConstructorSpec
 
 T = TypeVar("T")
+NONE = ("none", "null", "")
+"""What clears an optional value (``optional``)."""
 
 
 def flag(name: str) -> str:
@@ -32,12 +35,12 @@ def given(argv: Sequence[str], names: Collection[str]) -> Set[str]:
 
 
 class Refused(Exception):
-    """A command line refused, in one line (raised from tyro's parse-error hook)."""
+    """Input refused, in one line: ``Command.parse_args`` (and ``launch.train``) print it and exit 2."""
 
 
 def _one_line(event) -> None:
-    """tyro's parse-error hook: each refusal a user can make as one line; any other event falls
-    through to tyro's own message."""
+    """tyro's parse-error hook (``tyro._errors``: private, so ``Command`` goes on without it where it
+    is gone): each refusal a user can make as one line; other events get tyro's own message."""
     errors, argument = tyro._errors, getattr(event, "argument", None)
     where = f"argument {argument.lowered.name_or_flags[0]}: " if argument is not None else ""
     if isinstance(event, errors.UnrecognizedArgs):
@@ -55,8 +58,7 @@ def _one_line(event) -> None:
 
 @dataclasses.dataclass(frozen=True)
 class Command(Generic[T]):
-    """A command line: ``parse_args`` reads ``flags`` (a frozen dataclass, each field a flag and
-    its docstring the help; a nested dataclass is a group of the help). ``epilog`` (example
+    """A command line: ``parse_args`` reads ``flags`` (a frozen dataclass); ``epilog`` (example
     commands) follows the help."""
 
     flags: Type[T]
@@ -66,12 +68,16 @@ class Command(Generic[T]):
 
     def parse_args(self, argv: Optional[Sequence[str]] = None) -> T:
         """``argv`` (default ``sys.argv[1:]``) parsed; refused in one line, exit status 2."""
-        argv = list(sys.argv[1:] if argv is None else argv)
-        hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)  # private in tyro: may go
+        hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)
         try:
             with hook(_one_line) if hook is not None else contextlib.nullcontext():
-                config = (tyro.conf.OmitArgPrefixes,)
-                return tyro.cli(self.flags, args=argv, prog=self.prog, description=self.description, config=config)
+                return tyro.cli(
+                    self.flags,
+                    args=list(sys.argv[1:] if argv is None else argv),
+                    prog=self.prog,
+                    description=self.description,
+                    config=(tyro.conf.OmitArgPrefixes,),
+                )
         except Refused as refused:
             self.error(str(refused))
         except SystemExit as stop:
@@ -97,69 +103,46 @@ def value(parse: Callable[[str], Any], metavar: str) -> PrimitiveConstructorSpec
     )
 
 
-def integer(low: Optional[int] = None, high: Optional[int] = None, allowed: str = "") -> Callable[[str], int]:
-    """An integer in ``[low, high]`` (no bound where ``None``), also written as a float with no
-    fraction (``1e6``); anything else (``1.5``, ``1e400``, ``abc``) is refused, not truncated.
-    ``allowed`` words the range in the error."""
-    if not allowed:
-        allowed = f"an integer in [{low}, {high}]" if high is not None else "an integer"
-        allowed += f" >= {low}" if high is None and low is not None else ""
+def checked(convert: Callable[[str], Any], allowed: str, ok: Callable[[Any], Any] = lambda _: True) -> Callable:
+    """A value parser: ``convert(text)`` where that succeeds and ``ok`` holds of it, else
+    ``ValueError("must be ALLOWED, got 'TEXT'")``."""
 
-    def parse(text: str) -> int:
+    def parse(text: str) -> Any:
         try:
-            number = int(text)
-        except ValueError:
-            try:
-                number = float(text)
-            except ValueError:
-                number = math.nan
-            number = int(number) if math.isfinite(number) and number == int(number) else None
-        if number is None or (low is not None and number < low) or (high is not None and number > high):
-            raise ValueError(f"must be {allowed}, got {text!r}")
-        return number
+            result = convert(text)
+            if ok(result):
+                return result
+        except (ValueError, TypeError, OverflowError):
+            pass
+        raise ValueError(f"must be {allowed}, got {text!r}")
 
     return parse
 
 
-def parse_float(text: str) -> float:
-    """A number (``3e-4``, ``inf`` too: the range is the config's to check)."""
+def _whole(text: str) -> int:
+    """An integer, also written as a float with no fraction (``1e6``; not ``1.5``, ``1e400``)."""
     try:
-        return float(text)
+        return int(text)
     except ValueError:
-        raise ValueError(f"must be a number, got {text!r}") from None
+        if not float(text).is_integer():
+            raise
+        return int(float(text))
 
 
-def finite_at_least_zero(text: str) -> float:
-    """A finite number ``>= 0``."""
-    if not (math.isfinite(parse_float(text)) and float(text) >= 0):
-        raise ValueError(f"must be finite and >= 0, got {text!r}")
-    return float(text)
+def integer(low: Optional[int] = None, high: Optional[int] = None, allowed: str = "") -> Callable[[str], int]:
+    """An integer in ``[low, high]`` (no bound where ``None``); ``allowed`` words the range."""
+    bounds = f" in [{low}, {high}]" if high is not None else f" >= {low}" if low is not None else ""
+    return checked(
+        _whole, allowed or "an integer" + bounds, lambda n: (low is None or n >= low) and (high is None or n <= high)
+    )
 
 
-def optional(parse: Callable[[str], Any], what: str) -> Callable[[str], Any]:
-    """``none`` / ``null`` / empty -> ``None``, else ``parse(text)``; ``what`` words the error."""
-
-    def parse_optional(text: str):
-        if text.strip().lower() in ("none", "null", ""):
-            return None
-        try:
-            return parse(text)
-        except ValueError:
-            raise ValueError(f"must be {what} or none, got {text!r}") from None
-
-    return parse_optional
+def optional(convert: Callable[[str], Any], what: str) -> Callable[[str], Any]:
+    """``none`` / ``null`` / empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
+    return checked(lambda text: None if text.strip().lower() in NONE else convert(text), f"{what} or none")
 
 
-def float_list(what: str, parse_list: Callable[[str, str], Sequence[float]]) -> Callable[[str], tuple]:
-    """Comma-separated, distinct, finite floats ``>= 0`` (``parse_list(text, what)`` splits)."""
-
-    def parse(text: str) -> tuple:
-        values = tuple(parse_list(text, what))
-        for number in values:
-            if not (math.isfinite(number) and number >= 0):
-                raise ValueError(f"every {what} must be finite and >= 0, got {number:g}")
-        if len(set(values)) != len(values):
-            raise ValueError(f"values must be distinct, got {text!r}")
-        return values
-
-    return parse
+parse_float = checked(float, "a number")
+"""A number (``3e-4``, ``inf`` too: the range is the config's to check)."""
+finite_at_least_zero = checked(float, "finite and >= 0", lambda x: math.isfinite(x) and x >= 0)
+"""A finite number ``>= 0``."""
