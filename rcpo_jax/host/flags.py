@@ -1,8 +1,6 @@
-"""Command lines parsed by tyro, shared by rcpo-train, rcpo-eval, rcpo-plot and rcpo-render: a
-command is a frozen dataclass of flags (``Command``; a field's docstring is its help, a nested
-dataclass a group of it), a flag's value is read by a parser whose error says what was expected
-(``value``, ``checked``), and every refusal is one line on stderr, ``PROG: error: ...``, exit
-status 2: a log of a refused run says why in the line it ends with."""
+"""Command lines parsed by tyro (rcpo-train, -eval, -plot, -render): a frozen dataclass of flags (``Command``),
+values read by parsers whose errors say what was expected (``value``, ``checked``), and every refusal one line
+on stderr, ``PROG: error: ...``, exit status 2: a log of a refused run says why in the line it ends with."""
 
 from __future__ import annotations
 
@@ -10,14 +8,12 @@ import contextlib
 import dataclasses
 import math
 import sys
-from typing import Any, Callable, Collection, Generic, NoReturn, Optional, Sequence, Set, Type, TypeVar
+from typing import Any, Callable, Generic, NoReturn, Optional, Sequence, Type, TypeVar
 
 import tyro
 from tyro.constructors import PrimitiveConstructorSpec
 
 T = TypeVar("T")
-NONE = ("none", "null", "")
-"""What clears an optional value (``optional``)."""
 
 
 def flag(name: str) -> str:
@@ -25,22 +21,12 @@ def flag(name: str) -> str:
     return "--" + name.replace("_", "-")
 
 
-def given(argv: Sequence[str], names: Collection[str]) -> Set[str]:
-    """The fields of ``names`` that ``argv`` gives as flags (``--num_envs=8``, ``--no-plots`` too)."""
-    found = set()
-    for token in argv[: list(argv).index("--")] if "--" in argv else argv:
-        name = token[2:].partition("=")[0].replace("-", "_") if token.startswith("--") else ""
-        found.add(name[3:] if name.startswith("no_") and name[3:] in names else name)
-    return found & set(names)
-
-
 class Refused(Exception):
     """Input refused, in one line: ``Command.parse_args`` (and ``launch.train``) print it and exit 2."""
 
 
 def _one_line(event) -> None:
-    """tyro's parse-error hook (``tyro._errors``: private, so ``Command`` goes on without it where it
-    is gone): each refusal a user can make as one line; other events get tyro's own message."""
+    """The parse-error hook: each refusal a user can make as one line; other events get tyro's message."""
     errors, argument = tyro._errors, getattr(event, "argument", None)
     where = f"argument {argument.lowered.name_or_flags[0]}: " if argument is not None else ""
     if isinstance(event, errors.UnrecognizedArgs):
@@ -56,10 +42,14 @@ def _one_line(event) -> None:
         raise Refused("the following arguments are required: " + ", ".join(names))
 
 
+OMIT = (tyro.conf.OmitArgPrefixes,)
+HOOK = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)  # private in tyro: may go (then tyro's)
+
+
 @dataclasses.dataclass(frozen=True)
 class Command(Generic[T]):
-    """A command line: ``parse_args`` reads ``flags`` (a frozen dataclass); ``epilog`` (example
-    commands) follows the help."""
+    """A command line: ``parse_args`` reads ``flags`` (a field's docstring is its help, a nested dataclass a
+    group of it); ``epilog`` (example commands) follows the help."""
 
     flags: Type[T]
     prog: str
@@ -68,16 +58,10 @@ class Command(Generic[T]):
 
     def parse_args(self, argv: Optional[Sequence[str]] = None) -> T:
         """``argv`` (default ``sys.argv[1:]``) parsed; refused in one line, exit status 2."""
-        hook = getattr(getattr(tyro, "_errors", None), "on_parse_error", None)
+        argv = list(sys.argv[1:] if argv is None else argv)
         try:
-            with hook(_one_line) if hook is not None else contextlib.nullcontext():
-                return tyro.cli(
-                    self.flags,
-                    args=list(sys.argv[1:] if argv is None else argv),
-                    prog=self.prog,
-                    description=self.description,
-                    config=(tyro.conf.OmitArgPrefixes,),
-                )
+            with HOOK(_one_line) if HOOK is not None else contextlib.nullcontext():
+                return tyro.cli(self.flags, args=argv, prog=self.prog, description=self.description, config=OMIT)
         except Refused as refused:
             self.error(str(refused))
         except SystemExit as stop:
@@ -94,13 +78,7 @@ class Command(Generic[T]):
 def value(parse: Callable[[str], Any], metavar: str) -> PrimitiveConstructorSpec:
     """A flag of one value read by ``parse`` (``Annotated[type, value(...)]``); the
     ``ValueError`` it raises is the refusal's text."""
-    return PrimitiveConstructorSpec(
-        nargs=1,
-        metavar=metavar,
-        instance_from_str=lambda args: parse(args[0]),
-        is_instance=lambda _: True,
-        str_from_instance=lambda v: [str(v)],
-    )
+    return PrimitiveConstructorSpec(1, metavar, lambda args: parse(args[0]), lambda _: True, lambda v: [str(v)])
 
 
 def checked(convert: Callable[[str], Any], allowed: str, ok: Callable[[Any], Any] = lambda _: True) -> Callable:
@@ -112,34 +90,29 @@ def checked(convert: Callable[[str], Any], allowed: str, ok: Callable[[Any], Any
             result = convert(text)
             if ok(result):
                 return result
-        except (ValueError, TypeError, OverflowError):
+        except (ValueError, TypeError, OverflowError, AttributeError):
             pass
         raise ValueError(f"must be {allowed}, got {text!r}")
 
     return parse
 
 
-def _whole(text: str) -> int:
-    """An integer, also written as a float with no fraction (``1e6``; not ``1.5``, ``1e400``)."""
-    try:
-        return int(text)
-    except ValueError:
-        if not float(text).is_integer():
-            raise
-        return int(float(text))
-
-
 def integer(low: Optional[int] = None, high: Optional[int] = None, allowed: str = "") -> Callable[[str], int]:
-    """An integer in ``[low, high]`` (no bound where ``None``); ``allowed`` words the range."""
-    bounds = f" in [{low}, {high}]" if high is not None else f" >= {low}" if low is not None else ""
-    return checked(
-        _whole, allowed or "an integer" + bounds, lambda n: (low is None or n >= low) and (high is None or n <= high)
+    """An integer in ``[low, high]`` (no bound where ``None``; ``allowed`` words it), also written as a
+    float with no fraction (``1e6``; ``1.5``, ``1e400`` are refused, not truncated)."""
+    whole = lambda text: (
+        int(text) if text.strip().lstrip("+-").isdigit() else int(float(text)) if float(text).is_integer() else None
     )
+    bounds = f" in [{low}, {high}]" if high is not None else f" >= {low}" if low is not None else ""
+    ok = lambda n: n is not None and (low is None or n >= low) and (high is None or n <= high)
+    return checked(whole, allowed or "an integer" + bounds, ok)
 
 
 def optional(convert: Callable[[str], Any], what: str) -> Callable[[str], Any]:
     """``none`` / ``null`` / empty -> ``None``, else ``convert(text)``; ``what`` words the error."""
-    return checked(lambda text: None if text.strip().lower() in NONE else convert(text), f"{what} or none")
+    return checked(
+        lambda text: None if text.strip().lower() in ("none", "null", "") else convert(text), f"{what} or none"
+    )
 
 
 parse_float = checked(float, "a number")
