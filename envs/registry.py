@@ -39,6 +39,8 @@ DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     # MuJoCo Playground's DM Control tasks, one rule: torque 0.25 (as the Brax tasks but ant);
     # velocity (tasks whose reward has a target speed) 25 steps per 1000 over half that speed.
     **{PREFIX + task: {c: _PLAYGROUND_LIMITS[c] for c in task_costs(task)} for task in DM_CONTROL_TASKS},
+    # Safety-Gymnasium's navigation tasks: EpCost <= 25 per 1000-step episode.
+    **{f"SafetyPointGoal{level}": {"hazards": 25.0} for level in (0, 1, 2)},
 }
 
 
@@ -159,10 +161,21 @@ def _pure_jax_spec(name: str) -> EnvSpec:
     return EnvSpec(factory=factory, costs={cost: _cost(name, cost, *cost_spec)}, description=description)
 
 
+def _navigation_spec(level: int) -> EnvSpec:
+    name = f"SafetyPointGoal{level}"
+    hazards = "1 per step inside a hazard (Safety-Gymnasium's cost_hazards); J_C = per-episode count"
+    return EnvSpec(
+        factory=functools.partial(_deferred("navigation", "point_goal"), level),
+        costs={"hazards": _cost(name, "hazards", _deferred("navigation", "hazard_cost"), "sum", hazards)},
+        description=f"Safety-Gymnasium's SafetyPointGoal level {level} on MJX (envs/navigation.py)",
+    )
+
+
 _REGISTRY: Dict[str, EnvSpec] = {
     **{name: _locomotion_spec(name) for name in LOCOMOTION},
     **{PREFIX + task: _playground_spec(task) for task in DM_CONTROL_TASKS},
     **{name: _pure_jax_spec(name) for name in _PURE_JAX},
+    **{f"SafetyPointGoal{level}": _navigation_spec(level) for level in (0, 1, 2)},
 }
 
 
