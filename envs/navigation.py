@@ -205,6 +205,7 @@ class SafetyPointGoal(PipelineEnv):
         n_frames: int = 10,
         backend: str = "mjx",
     ):
+        import mujoco
         from brax.io import mjcf
 
         if level not in LEVELS:
@@ -220,7 +221,10 @@ class SafetyPointGoal(PipelineEnv):
             if np.shape(layout.vases)[:1] != (self.spec.num_vases,) and self.spec.num_vases:
                 raise ValueError(f"layout: level {level} has {self.spec.num_vases} vases")
         xml = _mjcf(1, self.spec.num_hazards, self.spec.num_vases, self.hazard_size, self.goal_size)
-        super().__init__(sys=mjcf.loads(xml), backend=backend, n_frames=n_frames)
+        # ``mjcf.load_model``, not ``mjcf.loads``: that one fuses bodies without joints into the
+        # world, mocap bodies included.
+        sys = mjcf.load_model(mujoco.MjModel.from_xml_string(xml))
+        super().__init__(sys=sys, backend=backend, n_frames=n_frames)
 
     @property
     def observation_size(self) -> int:
@@ -240,14 +244,23 @@ class SafetyPointGoal(PipelineEnv):
         return data.mocap_pos[1 + self.spec.num_hazards :, :2]
 
     def _random_layout(self, key):
+        """``([3] robot (x, y, yaw), [1 + H + V, 2] goal, hazards, vases)``, placed in that order
+        by ``_place`` in a ``fori_loop`` (one traced placement, whatever the object count)."""
         spec = self.spec
-        keys = jax.random.split(key, 3 + spec.num_hazards + spec.num_vases)
-        keepouts = [ROBOT_KEEPOUT, GOAL_KEEPOUT] + [HAZARD_KEEPOUT] * spec.num_hazards + [VASE_KEEPOUT] * spec.num_vases
-        placed = jnp.zeros((0, 2))
-        for i, keepout in enumerate(keepouts):
-            xy = _place(keys[i], spec.extents, keepout, placed, jnp.array(keepouts[:i]))
-            placed = jnp.concatenate([placed, xy[None]], axis=0)
-        yaw = jax.random.uniform(keys[-1], (), minval=0.0, maxval=2.0 * math.pi)
+        keepouts = jnp.array(
+            [ROBOT_KEEPOUT, GOAL_KEEPOUT] + [HAZARD_KEEPOUT] * spec.num_hazards + [VASE_KEEPOUT] * spec.num_vases
+        )
+        count = keepouts.shape[0]
+        layout_key, yaw_key = jax.random.split(key)
+        keys = jax.random.split(layout_key, count)
+
+        def place(i, placed):
+            # Objects not yet placed get keepout -inf: never in the way.
+            others = jnp.where(jnp.arange(count) < i, keepouts, -jnp.inf)
+            return placed.at[i].set(_place(keys[i], spec.extents, keepouts[i], placed, others))
+
+        placed = jax.lax.fori_loop(0, count, place, jnp.zeros((count, 2)))
+        yaw = jax.random.uniform(yaw_key, (), minval=0.0, maxval=2.0 * math.pi)
         return jnp.concatenate([placed[0], yaw[None]]), placed[1:]
 
     def _fixed_layout(self):
