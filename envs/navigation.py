@@ -285,12 +285,28 @@ class SafetyPointGoal(PipelineEnv):
     def reset(self, rng: jax.Array) -> State:
         rng, layout_key = jax.random.split(rng)
         robot, objects = self._fixed_layout() if self.layout is not None else self._random_layout(layout_key)
-        data = self.pipeline_init(robot, jnp.zeros(3))
         z = jnp.zeros((objects.shape[0], 1)).at[1 + self.spec.num_hazards :].set(VASE_HALF_SIZE)
-        data = data.replace(mocap_pos=jnp.concatenate([objects, z], axis=1))
+        data = self._init_data(robot, jnp.concatenate([objects, z], axis=1))
         zero = jnp.zeros((), jnp.float32)
         metrics = {"cost_hazards": self._in_hazard(data), "goal_reached": zero, "dist_goal": self._dist_goal(data)}
         return State(data, self._obs(data), zero, zero, metrics, {RNG_KEY: rng})
+
+    def _init_data(self, qpos: jax.Array, mocap_pos: jax.Array):
+        """Brax's MJX ``pipeline_init`` at rest with kinematics only (no collision, no constraint
+        solve: a much smaller compile); the robot starts at rest, so velocities and ``qacc`` are
+        0 and the first ``step``'s ``mjx.step`` computes the rest."""
+        from brax.base import Motion, Transform
+        from brax.mjx.base import State as MjxState
+        from brax.mjx.pipeline import _reformat_contact
+        from mujoco import mjx
+
+        data = mjx.make_data(self.sys).replace(qpos=qpos, mocap_pos=mocap_pos)
+        data = mjx.kinematics(self.sys, data)
+        x = Transform(pos=data.xpos[1:], rot=data.xquat[1:])
+        xd = Motion(vel=jnp.zeros_like(x.pos), ang=jnp.zeros_like(x.pos))
+        fields = dict(data.__dict__)
+        fields["contact"] = _reformat_contact(self.sys, data._impl.contact)
+        return MjxState(q=data.qpos, qd=data.qvel, x=x, xd=xd, **fields)
 
     def step(self, state: State, action: jax.Array) -> State:
         action = jnp.clip(action, -1.0, 1.0)

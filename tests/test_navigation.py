@@ -1,7 +1,9 @@
 """Tests of Safety-Gymnasium's SafetyPointGoal levels on MJX (envs/navigation.py).
 
 One jitted, vmapped reset + steps per level, and one jitted drive on a fixed level-1 layout that
-passes through a hazard and reaches the goal: four MJX compiles in all.
+passes through a hazard and reaches the goal. Each MJX step compiles in 15-30 s on 2 CPU cores, so
+the vmapped runs of levels 1 and 2 are ``slow`` (level 1's jitted step runs unmarked in the drive):
+unmarked, the file runs level 0 and the drive.
 """
 
 import os
@@ -58,7 +60,7 @@ def obs_lidars(level, obs):
     return {"goal": obs[3:19], "hazards": obs[22:38], "vases": obs[41:57]}
 
 
-@pytest.mark.parametrize("level", [0, 1, 2])
+@pytest.mark.parametrize("level", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
 def test_level_resets_and_steps_under_jit_and_vmap(level):
     env = envs.make(f"SafetyPointGoal{level}")
     spec = navigation.LEVELS[level]
