@@ -26,7 +26,9 @@ OBS_SIZE = {0: 28, 1: 60, 2: 60}
 # Robot at the origin heading +x; hazard 0 at (0.3, 0) (entered after 0.1 m), the goal at
 # (0.45, 0) (reached after 0.15 m, inside the hazard); the rest far away.
 FAR_HAZARDS = [(-1.2, -1.2), (-1.2, 0.0), (-1.2, 1.2), (0.0, -1.2), (0.0, 1.2), (1.2, -1.2), (1.2, 1.2)]
-LAYOUT = navigation.Layout(robot=(0.0, 0.0, 0.0), goal=(0.45, 0.0), hazards=[(0.3, 0.0)] + FAR_HAZARDS, vases=[(-0.8, 0.8)])
+LAYOUT = navigation.Layout(
+    robot=(0.0, 0.0, 0.0), goal=(0.45, 0.0), hazards=[(0.3, 0.0)] + FAR_HAZARDS, vases=[(-0.8, 0.8)]
+)
 DRIVE_STEPS = 250
 
 
