@@ -10,9 +10,13 @@ import pytest
 from rcpo_jax.core.lagrange import (
     MIN_RELATIVE_MULTIPLIER,
     RULES,
+    MixedRule,
     NormalizedRule,
     PaperRule,
+    PIDLagRule,
     PIDRule,
+    PPOLagRule,
+    mixed_rule,
     lagrangian_advantage,
     episode_constraint_value,
     init_multiplier,
@@ -37,6 +41,10 @@ def make_rule(
     """The ``update`` rule (a ``MultiplierRule`` subclass) with the tests' usual settings."""
     if update == "paper":
         return PaperRule(lambda_lr=lambda_lr, lambda_max=lambda_max)
+    if update == "ppo_lag":
+        return PPOLagRule(lambda_lr=lambda_lr, lambda_max=lambda_max)
+    if update == "pid_lag":
+        return PIDLagRule(lambda_lr=lambda_lr, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing)
     if update == "pid":
         return PIDRule(lambda_lr=lambda_lr, lambda_max=lambda_max, kp=kp, kd=kd, smoothing=smoothing, scale=scale)
     return NormalizedRule(
@@ -103,7 +111,8 @@ def test_lambda_unit_is_kappa_for_the_scale_free_rules_and_one_for_paper():
     for rule in (make_rule("normalized"), make_rule("pid")):
         assert float(lambda_unit(rule, jnp.float32(2.5))) == 2.5
         assert float(lambda_unit(rule, jnp.float32(np.nan))) == 1.0  # kappa not known yet
-    assert float(lambda_unit(make_rule("paper"), jnp.float32(2.5))) == 1.0
+    for update in ("paper", "ppo_lag", "pid_lag"):  # raw cost units
+        assert float(lambda_unit(make_rule(update), jnp.float32(2.5))) == 1.0
 
 
 def test_lagrangian_advantage_matches_numpy_and_stays_between_a_r_and_minus_u_a_c():
@@ -123,7 +132,7 @@ def test_lagrangian_advantage_matches_numpy_and_stays_between_a_r_and_minus_u_a_
 
 
 def test_every_rule_is_registered_by_its_name():
-    assert set(RULES) == {"pid", "paper", "normalized"} and all(RULES[n].name == n for n in RULES)
+    assert set(RULES) == {"pid", "paper", "normalized", "ppo_lag", "pid_lag"} and all(RULES[n].name == n for n in RULES)
 
 
 def test_rollout_estimates():
@@ -293,6 +302,8 @@ def test_a_fixed_lambda_state_does_not_move_under_any_rule():
         make_rule("paper", lambda_lr=0.1),
         make_rule("normalized", lambda_lr=0.5),
         make_rule("pid", lambda_lr=0.5, kp=1.0),
+        make_rule("ppo_lag", lambda_lr=0.1),
+        make_rule("pid_lag", lambda_lr=0.5, kp=1.0, kd=1.0, smoothing=0.5),
     ):
         state = init_multiplier(rule, jnp.float32(0.7), jnp.float32(0.25), jnp.asarray(False))
         for k in range(3):
@@ -413,3 +424,105 @@ def test_each_rule_is_built_from_its_own_config_fields(update):
     assert type(rule) is rule_class and rule.lambda_lr == 0.01 and rule.lambda_max == 7.0
     for attribute, name in rule_class.config_fields.items():
         assert getattr(rule, attribute) == float(getattr(cfg, name))
+
+
+# ----- the field's Lagrangian baselines: OmniSafe's PPO-Lag and Stooke et al.'s PID-Lag ------------
+
+ESTIMATES = [0.9, 0.7, 0.1, 0.05, 0.3, 0.35, 0.0, 0.6]  # J_C around alpha = 0.25: violated, then slack
+NO_SPREADS = [(0.0, 0.0)] * len(ESTIMATES)
+
+
+def reference_ppo_lag(estimates, alpha, lr, lambda_max, lambda_init=0.0, b1=0.9, b2=0.999, eps=1e-8):
+    """torch.optim.Adam on the loss -lambda (J_C - alpha), then lambda clamped to [0, lambda_max]
+    (OmniSafe's ``Lagrange.update_lagrange_multiplier``), in float64."""
+    lam, m, v, out = lambda_init, 0.0, 0.0, []
+    for k, estimate in enumerate(estimates, start=1):
+        grad = -(estimate - alpha)
+        m, v = b1 * m + (1 - b1) * grad, b2 * v + (1 - b2) * grad**2
+        lam -= lr * (m / (1 - b1**k)) / (np.sqrt(v / (1 - b2**k)) + eps)
+        lam = min(max(lam, 0.0), lambda_max)
+        out.append(lam)
+    return np.array(out)
+
+
+def test_ppo_lag_is_adam_on_lambda_projected_onto_zero_lambda_max():
+    got, _ = run_rule(
+        make_rule("ppo_lag", lambda_lr=0.05, lambda_max=0.12), ESTIMATES, 0.25, NO_SPREADS, lambda_init=0.02
+    )
+    want = reference_ppo_lag(ESTIMATES, 0.25, 0.05, 0.12, lambda_init=0.02)
+    np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-7)
+    # by hand: Adam's first step is lr x sign(grad) (m / sqrt(v) = 1 after bias correction): + lr
+    assert got[0] == pytest.approx(0.07, abs=1e-6)
+    assert got.max() == pytest.approx(0.12) and got.min() >= 0.0  # Gamma_lambda's upper end is reached
+
+
+def test_ppo_lag_holds_lambda_and_its_adam_moments_without_an_estimate():
+    rule = make_rule("ppo_lag", lambda_lr=0.05)
+    got, state = run_rule(rule, [0.9, 0.9, 0.9], 0.25, NO_SPREADS[:3], learning=[True, False, True])
+    want = reference_ppo_lag([0.9, 0.9], 0.25, 0.05, 100.0)
+    np.testing.assert_allclose(got, [want[0], want[0], want[1]], rtol=1e-5, atol=1e-6)
+    assert int(state.adam_state.count) == 2
+
+
+def reference_pid_lag(estimates, alpha, ki, kp, kd, smoothing, lambda_max, lambda_init=0.0):
+    """Stooke, Achiam & Abbeel (2020) Algorithm 2 with their code's moving averages (from 0), in
+    float64: I <- max(0, I + e), lambda = clip(Kp e~ + Ki I + Kd max(0, J~_k - J~_{k-1}), 0, lambda_max)."""
+    integral, smoothed, cost, out = lambda_init / ki, 0.0, 0.0, []
+    for estimate in estimates:
+        error = estimate - alpha
+        integral = max(0.0, integral + error)
+        smoothed = smoothing * smoothed + (1 - smoothing) * error
+        previous, cost = cost, smoothing * cost + (1 - smoothing) * estimate
+        out.append(min(max(kp * smoothed + ki * integral + kd * max(0.0, cost - previous), 0.0), lambda_max))
+    return np.array(out)
+
+
+def test_pid_lag_is_algorithm_2_of_stooke_et_al():
+    # smoothing 0: Algorithm 2 as printed; by hand for J_C = 0.9, 0.7 (alpha 0.25, Ki 0.1, Kp 1, Kd 2):
+    # e = 0.65: I = 0.65, D = 0.9 (from J_prev = 0): lambda = 0.65 + 0.065 + 1.8 = 2.515;
+    # e = 0.45: I = 1.1, D = 0 (J falls): lambda = 0.45 + 0.11 = 0.56
+    rule = make_rule("pid_lag", lambda_lr=0.1, kp=1.0, kd=2.0, smoothing=0.0)
+    got, _ = run_rule(rule, ESTIMATES, 0.25, NO_SPREADS)
+    assert got[:2] == pytest.approx([2.515, 0.56], abs=1e-6)
+    np.testing.assert_allclose(got, reference_pid_lag(ESTIMATES, 0.25, 0.1, 1.0, 2.0, 0.0, 100.0), rtol=1e-5, atol=1e-6)
+    for smoothing, lambda_max, lambda_init in ((0.5, 100.0, 0.0), (0.8, 0.6, 0.3)):
+        rule = make_rule("pid_lag", lambda_lr=0.2, kp=0.5, kd=1.0, smoothing=smoothing, lambda_max=lambda_max)
+        got, state = run_rule(rule, ESTIMATES, 0.25, NO_SPREADS, lambda_init=lambda_init)
+        want = reference_pid_lag(ESTIMATES, 0.25, 0.2, 0.5, 1.0, smoothing, lambda_max, lambda_init)
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-6)
+        assert np.isnan(float(state.kappa)) and float(state.integral) >= 0.0
+
+
+def test_a_mixed_rule_steps_each_member_by_its_own_rule():
+    """Members of different rules in one vmapped state (a sweep with --baselines): each one's
+    lambdas are those of its rule alone, and a single rule needs no dispatch."""
+    rules = (
+        make_rule("pid", lambda_lr=0.5, kp=0.5, kd=0.5),
+        make_rule("ppo_lag", lambda_lr=0.05),
+        make_rule("pid_lag"),
+    )
+    assert mixed_rule(rules[:1]) is rules[0]
+    mixed = mixed_rule(rules)
+    assert isinstance(mixed, MixedRule) and mixed.reads_spreads
+    spreads = [(1.0, 0.5)] * len(ESTIMATES)
+    state = jax.vmap(lambda i: init_multiplier(mixed, jnp.float32(0.1), jnp.float32(0.25), jnp.asarray(True), i))(
+        jnp.arange(3)
+    )
+    step = jax.jit(jax.vmap(lambda s, e, k, r, c: multiplier_step(mixed, s, e, jnp.asarray(True), k, r, c)))
+    unit = jax.vmap(lambda s: mixed.unit_of(s, jnp.float32(1.0), jnp.float32(0.5)))
+    lambdas = []
+    for k, (estimate, (reward_spread, cost_spread)) in enumerate(zip(ESTIMATES, spreads)):
+        full = lambda x: jnp.full((3,), x)  # noqa: E731
+        state = step(
+            state,
+            full(jnp.float32(estimate)),
+            full(jnp.int32(k)),
+            full(jnp.float32(reward_spread)),
+            full(jnp.float32(cost_spread)),
+        )
+        lambdas.append(np.asarray(state.value))
+    lambdas = np.array(lambdas)
+    for i, rule in enumerate(rules):
+        alone, _ = run_rule(rule, ESTIMATES, 0.25, spreads, lambda_init=0.1)
+        np.testing.assert_allclose(lambdas[:, i], alone, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(np.asarray(unit(state)), [2.0, 1.0, 1.0])  # kappa for "pid" only

@@ -11,6 +11,11 @@ behind ``init`` (a fresh ``types.MultiplierState``) and ``step`` (the next one),
 * "paper" (``PaperRule``): Algorithm 1 line 10 exactly, lambda <- Gamma_lambda[lambda + eta1(k)
   (J_C - alpha)] (SGD on lambda; Gamma_lambda clips to [0, lambda_max]).
 * "normalized" (``NormalizedRule``): the former default, mu in log space from mu_0.
+* "ppo_lag" (``PPOLagRule``): OmniSafe's PPO-Lag (Ji et al. 2024), Adam on lambda, raw units.
+* "pid_lag" (``PIDLagRule``): Stooke, Achiam & Abbeel (2020) Algorithm 2, raw units.
+
+A sweep whose members run different rules steps them through one ``MixedRule`` (``mixed_rule``),
+which switches on each member's ``MultiplierState.rule_index``.
 
 kappa, lambda's unit, is the ratio of the per-step reward and cost spreads of the first rollout
 that has a cost spread: multiplying the cost and alpha by s multiplies kappa by 1 / s and leaves
@@ -20,6 +25,7 @@ mu's trajectory unchanged (docs/algorithm.md).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from types import MappingProxyType
 from typing import ClassVar, Mapping, Optional, Tuple
 
@@ -171,9 +177,13 @@ class MultiplierRule:
     reads_spreads: ClassVar[bool] = False
     """Whether ``step`` reads the rollout's reward and cost spreads (to set kappa)."""
 
-    def init(self, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array) -> MultiplierState:
+    def init(
+        self, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array, rule_index=None
+    ) -> MultiplierState:
         """A fresh state: lambda = ``lambda_init`` (``[]`` float32), alpha = ``cost_limit``
-        (``[]``), ``learn_lambda`` (``[]`` bool; false holds lambda at ``lambda_init``)."""
+        (``[]``), ``learn_lambda`` (``[]`` bool; false holds lambda at ``lambda_init``),
+        ``rule_index`` (``[]`` int32, default 0: read by ``MixedRule`` only). Every field of every
+        rule is there, so that states of different rules have one structure."""
         return MultiplierState(
             value=lambda_init,
             integral=self.initial_integral(lambda_init),
@@ -181,8 +191,11 @@ class MultiplierRule:
             kappa=jnp.full((), jnp.nan, jnp.float32),
             gap_scale=jnp.zeros((), jnp.float32),
             opt_state=make_lagrange_optimizer(as_schedule(self.lambda_lr)).init(lambda_init),
+            adam_state=optax.scale_by_adam().init(lambda_init),
+            smoothed_cost=jnp.zeros((), jnp.float32),
             cost_limit=cost_limit,
             learn_lambda=learn_lambda,
+            rule_index=jnp.asarray(0 if rule_index is None else rule_index, jnp.int32),
         )
 
     def initial_integral(self, lambda_init: jax.Array) -> jax.Array:
@@ -208,6 +221,11 @@ class MultiplierRule:
     def unit(self, kappa: jax.Array) -> jax.Array:
         """lambda's unit u (``[]``): reward per unit of cost that lambda = u weighs as equal."""
         return jnp.ones_like(kappa)
+
+    def unit_of(self, previous: MultiplierState, reward_spread: jax.Array, cost_spread: jax.Array) -> jax.Array:
+        """lambda's unit of this iteration for the state ``previous``: ``unit`` of kappa as
+        ``step`` sets it from the rollout's spreads (``[]``)."""
+        return self.unit(known_kappa(previous, reward_spread, cost_spread))
 
     def describe_reach(self, num_iterations: int) -> str:
         """How far lambda can move in ``num_iterations``, for a run's header."""
@@ -402,7 +420,134 @@ class NormalizedRule(KappaRule):
         )
 
 
-RULES = {rule.name: rule for rule in (PIDRule, PaperRule, NormalizedRule)}
+@dataclasses.dataclass(frozen=True)
+class PPOLagRule(MultiplierRule):
+    """OmniSafe's PPO-Lag (Ji et al. 2024, "OmniSafe: An Infrastructure for Accelerating Safe
+    Reinforcement Learning Research", JMLR 25; ``omnisafe.common.lagrange.Lagrange``): lambda
+    learned by Adam (``optax.scale_by_adam``'s defaults, torch's: betas 0.9, 0.999, eps 1e-8) at
+    rate eta1(k) = ``lambda_lr`` on the loss -lambda (J_C - alpha), then projected onto [0,
+    lambda_max]; from lambda_init. J_C is the estimate every rule gets (OmniSafe's mean EpCost of
+    the epoch). Raw cost units (u = 1), so lambda compares with the paper's. Where there is no
+    estimate (or lambda is held) nothing moves, the Adam moments neither."""
+
+    name: ClassVar[str] = "ppo_lag"
+
+    def initial_integral(self, lambda_init):
+        return jnp.zeros_like(lambda_init)
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        learning = has_estimate & previous.learn_lambda
+        gradient = lagrange_gradient(constraint_estimate, previous.cost_limit)  # d/dlambda of -lambda (J_C - alpha)
+        direction, adam_state = optax.scale_by_adam().update(gradient, previous.adam_state)
+        rate = as_schedule(self.lambda_lr)(iteration)
+        multiplier = jnp.clip(previous.value - rate * direction, 0.0, self.lambda_max)
+        keep = lambda new, old: jnp.where(learning, new, old)  # noqa: E731
+        return previous.replace(
+            value=keep(multiplier, previous.value),
+            adam_state=jax.tree.map(keep, adam_state, previous.adam_state),
+        )
+
+    def describe_reach(self, num_iterations):
+        return f"Adam moves lambda by about eta1 per iteration: at most ~{lambda_reach(self.lambda_lr, num_iterations):.3g}"
+
+
+@dataclasses.dataclass(frozen=True)
+class PIDLagRule(MultiplierRule):
+    """The PID Lagrangian of Stooke, Achiam & Abbeel (2020, "Responsive Safety in Reinforcement
+    Learning by PID Lagrangian Methods", ICML; Algorithm 2) in raw cost units (u = 1), with the
+    moving averages of their code for the P and D terms:
+
+      e = J_C - alpha,   I <- max(0, I + e),   e~ <- s e~ + (1 - s) e,
+      J~_k = s J~_{k-1} + (1 - s) J_C,   D = max(0, J~_k - J~_{k-1}),
+      lambda = min(max(0, Kp e~ + Ki I + Kd D), lambda_max),
+
+    s = ``pid_smoothing`` (0: Algorithm 2 as printed), e~ and J~ from 0 as in their code.
+    Mapping: Ki = ``lambda_lr`` (eta1(k)), Kp = ``pid_kp``, Kd = ``pid_kd``. The state's
+    ``integral`` holds Ki I (their code's ``pid_i``; the same for a constant Ki, and with a
+    schedule eta1(k) weighs the k-th error), starting at lambda_init (0 in Algorithm 2), so the
+    integral is where lambda starts; ``smoothed`` holds e~, ``smoothed_cost`` J~."""
+
+    kp: float = 1.0
+    kd: float = 1.0
+    smoothing: float = 0.5
+
+    name: ClassVar[str] = "pid_lag"
+    config_fields: ClassVar[Mapping[str, str]] = MappingProxyType(
+        {"kp": "pid_kp", "kd": "pid_kd", "smoothing": "pid_smoothing"}
+    )
+
+    def initial_integral(self, lambda_init):
+        return lambda_init + 0.0  # its own buffer, so the state can be donated
+
+    def init(self, lambda_init, cost_limit, learn_lambda, rule_index=None):
+        state = super().init(lambda_init, cost_limit, learn_lambda, rule_index)
+        return state.replace(smoothed=jnp.zeros((), jnp.float32))
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        learning = has_estimate & previous.learn_lambda
+        error = constraint_estimate - previous.cost_limit
+        integral = jnp.maximum(0.0, previous.integral + as_schedule(self.lambda_lr)(iteration) * error)
+        s = self.smoothing
+        smoothed = s * previous.smoothed + (1.0 - s) * error
+        smoothed_cost = s * previous.smoothed_cost + (1.0 - s) * constraint_estimate
+        derivative = jnp.maximum(0.0, smoothed_cost - previous.smoothed_cost)
+        multiplier = jnp.clip(self.kp * smoothed + integral + self.kd * derivative, 0.0, self.lambda_max)
+        keep = lambda new, old: jnp.where(learning, new, old)  # noqa: E731
+        return previous.replace(
+            value=keep(multiplier, previous.value),
+            integral=keep(integral, previous.integral),
+            smoothed=keep(smoothed, previous.smoothed),
+            smoothed_cost=keep(smoothed_cost, previous.smoothed_cost),
+        )
+
+    def describe_reach(self, num_iterations):
+        reach = lambda_reach(self.lambda_lr, num_iterations)
+        return f"the integral Ki I can rise by at most {reach:.3g} x (J_C - alpha), plus Kp e~ + Kd D"
+
+
+@dataclasses.dataclass(frozen=True)
+class MixedRule(MultiplierRule):
+    """Several rules in one vmapped program (a sweep with ``--baselines``): each member's
+    ``MultiplierState.rule_index`` picks its rule of ``rules``; ``jax.lax.switch`` over them (under
+    vmap every branch is computed and the member's selected: scalar ops). ``lambda_lr`` and
+    ``lambda_max`` are the first rule's (unread)."""
+
+    rules: Tuple[MultiplierRule, ...] = ()
+
+    name: ClassVar[str] = "mixed"
+
+    @property
+    def reads_spreads(self) -> bool:  # type: ignore[override]
+        return any(rule.reads_spreads for rule in self.rules)
+
+    def init(self, lambda_init, cost_limit, learn_lambda, rule_index=None):
+        index = jnp.asarray(0 if rule_index is None else rule_index, jnp.int32)
+        branches = [functools.partial(rule.init, rule_index=index) for rule in self.rules]
+        return jax.lax.switch(index, branches, lambda_init, cost_limit, learn_lambda)
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        branches = [rule.step for rule in self.rules]
+        args = (previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread)
+        return jax.lax.switch(previous.rule_index, branches, *args)
+
+    def unit_of(self, previous, reward_spread, cost_spread):
+        branches = [rule.unit_of for rule in self.rules]
+        return jax.lax.switch(previous.rule_index, branches, previous, reward_spread, cost_spread)
+
+    def describe_reach(self, num_iterations):
+        return "; ".join(f"{rule.name}: {rule.describe_reach(num_iterations)}" for rule in self.rules)
+
+
+def mixed_rule(rules) -> MultiplierRule:
+    """The rule of a trainer whose members run ``rules`` (by ``rule_index``): the one rule
+    itself (no dispatch: a single run's program as cheap as ever), else a ``MixedRule``."""
+    rules = tuple(rules)
+    if len(rules) == 1:
+        return rules[0]
+    return MixedRule(lambda_lr=rules[0].lambda_lr, lambda_max=rules[0].lambda_max, rules=rules)
+
+
+RULES = {rule.name: rule for rule in (PIDRule, PaperRule, NormalizedRule, PPOLagRule, PIDLagRule)}
 """The multiplier updates by ``RCPOConfig.lambda_update`` name."""
 LAMBDA_UPDATES = tuple(RULES)
 
@@ -436,10 +581,10 @@ def lagrangian_advantage(
 
 
 def init_multiplier(
-    rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array
+    rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array, rule_index=None
 ) -> MultiplierState:
     """``rule.init``: a fresh ``MultiplierState``."""
-    return rule.init(lambda_init, cost_limit, learn_lambda)
+    return rule.init(lambda_init, cost_limit, learn_lambda, rule_index)
 
 
 def multiplier_spreads(

@@ -16,7 +16,7 @@ With ``num_devices != 1`` (or an explicit ``mesh``) the same ``train_step`` runs
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable, Dict, Optional, Tuple
+from typing import Any, Callable, Dict, Optional, Sequence, Tuple
 
 import jax
 import jax.numpy as jnp
@@ -30,7 +30,7 @@ from rcpo_jax.core.gae import advantages_and_targets, max_truncations_per_env, s
 from rcpo_jax.core.guard import guard_update
 from rcpo_jax.core.lagrange import (
     init_multiplier,
-    known_kappa,
+    mixed_rule,
     lagrangian_advantage,
     multiplier_spreads,
     multiplier_step,
@@ -225,23 +225,27 @@ def make_init(
     actor_optimizer: optax.GradientTransformation,
     critic_optimizer: optax.GradientTransformation,
     obs_size: int,
+    rule=None,
 ) -> Callable:
-    """Returns ``init(key, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState``.
+    """Returns ``init(key, cost_limit=None, lambda_init=None, learn_lambda=None, rule_index=None)
+    -> TrainState``.
 
     ``cost_limit`` (alpha), ``lambda_init`` and ``learn_lambda`` default to the config; as
     arrays they make the state vmappable over limits and over fixed-lambda reward-shaping
-    baselines (``learn_lambda=False`` holds lambda at ``lambda_init``).
+    baselines (``learn_lambda=False`` holds lambda at ``lambda_init``). ``rule_index`` (default
+    0) picks a member's rule of a ``lagrange.MixedRule`` ``rule`` (default: the config's).
     """
-    rule = cfg.multiplier_rule
+    rule = cfg.multiplier_rule if rule is None else rule
     alpha = cfg.resolved_cost_limit
 
-    def init(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
+    def init(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None, rule_index=None) -> TrainState:
         env_key, actor_key, critic_key, rng = jax.random.split(key, 4)
         multiplier = init_multiplier(
             rule,
             jnp.asarray(cfg.lambda_init if lambda_init is None else lambda_init, jnp.float32),
             jnp.asarray(alpha if cost_limit is None else cost_limit, jnp.float32),
             jnp.asarray(cfg.learn_lambda if learn_lambda is None else learn_lambda, bool),
+            rule_index,
         )
         return TrainState(
             learner=init_learner(
@@ -432,7 +436,7 @@ def iteration_metrics(
     }
 
 
-def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None) -> Trainer:
+def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None, rules: Optional[Sequence[str]] = None) -> Trainer:
     """Builds ``init``, ``train_step`` and ``train`` for ``cfg``.
 
     Args:
@@ -442,6 +446,9 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None) -> Trainer:
         has a ``num_discrete_actions`` attribute the policy is categorical over that many actions.
       mesh: optional 1-D mesh named ``parallel.AXIS`` to run data-parallel on (a mesh of one
         device runs the sharded code on one device); default: see ``trainer_mesh``.
+      rules: the ``lambda_update`` names of a sweep whose members run different rules (each
+        member's by the ``rule_index`` its ``init`` gets: ``lagrange.MixedRule``); default: the
+        config's one, with no dispatch.
 
     Returns:
       A ``Trainer``; nothing is compiled yet.
@@ -455,9 +462,10 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None) -> Trainer:
     base_env = require_env(env)
     train_env = wrap_for_training(base_env, cfg.episode_length, cfg.action_repeat)
     networks = make_networks(cfg, base_env)
-    rule = cfg.multiplier_rule
+    # one rule, or a sweep's several (``lagrange.MixedRule``, each member's by its rule_index)
+    rule = mixed_rule([cfg.replace(lambda_update=name).multiplier_rule for name in rules or (cfg.lambda_update,)])
     actor_optimizer, critic_optimizer = _adam(cfg, cfg.actor_lr), _adam(cfg, cfg.critic_lr)
-    init = make_init(cfg, train_env, networks, actor_optimizer, critic_optimizer, observation_size(base_env))
+    init = make_init(cfg, train_env, networks, actor_optimizer, critic_optimizer, observation_size(base_env), rule)
     unroll = make_unroll(
         train_env,
         networks,
@@ -481,7 +489,7 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None) -> Trainer:
         learner = update_normalizer(cfg, state.learner, data, par)
         spreads = multiplier_spreads(rule, data.reward, data.cost, par)
         # lambda's unit of this iteration: kappa as the multiplier step sets it from these spreads
-        unit = rule.unit(known_kappa(state.multiplier, *spreads))
+        unit = rule.unit_of(state.multiplier, *spreads)
         signals = critic_signals(cfg, data, state.multiplier, unit, par)
         combine = policy_advantage(cfg, state.multiplier, unit)
         targets = None
@@ -510,8 +518,10 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None) -> Trainer:
     if mesh is not None:
         init, train_step, state_sharding = _data_parallel(mesh, init, train_step, cfg.num_envs)
 
-    def train(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None) -> Tuple[TrainState, Metrics]:
-        state = init(key, cost_limit, lambda_init, learn_lambda)
+    def train(
+        key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None, rule_index=None
+    ) -> Tuple[TrainState, Metrics]:
+        state = init(key, cost_limit, lambda_init, learn_lambda, rule_index)
         return jax.lax.scan(lambda s, _: train_step(s), state, None, length=cfg.num_iterations)
 
     return Trainer(
@@ -530,8 +540,8 @@ def _data_parallel(mesh: Mesh, init: Callable, local_step: Callable, num_envs: i
     shardings = parallel.state_shardings(mesh, jax.eval_shape(init, jax.random.PRNGKey(0)), num_envs)
     placed_init = jax.jit(init, out_shardings=shardings)
 
-    def sharded_init(key, cost_limit=None, lambda_init=None, learn_lambda=None) -> TrainState:
-        return placed_init(key, cost_limit, lambda_init, learn_lambda)
+    def sharded_init(key, cost_limit=None, lambda_init=None, learn_lambda=None, rule_index=None) -> TrainState:
+        return placed_init(key, cost_limit, lambda_init, learn_lambda, rule_index)
 
     state_specs = parallel.state_partition_specs()
     train_step = parallel.shard_map(

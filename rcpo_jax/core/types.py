@@ -104,8 +104,15 @@ class MultiplierState:
       gap_scale: the "normalized" update's G, the (decayed) largest |J_C - alpha| so far (0
         before any).
       opt_state: the "paper" update's SGD state (its step count indexes eta1(k)).
+      adam_state: the "ppo_lag" update's Adam moments (``optax.scale_by_adam`` of lambda).
+      smoothed_cost: the "pid_lag" update's moving average of J_C, the D term's (0 before the
+        first estimate, as Stooke et al.'s code starts it).
       cost_limit: alpha of this run (an array, so runs with different limits vmap).
       learn_lambda: bool; false for the reward-shaping baseline with lambda held fixed.
+      rule_index: int32, which of a sweep's rules updates this member (``lagrange.MixedRule``;
+        0 and unread in a trainer of one rule).
+
+    Every rule's fresh state holds every field, so members of different rules stack and vmap.
     """
 
     value: jax.Array
@@ -114,8 +121,11 @@ class MultiplierState:
     kappa: jax.Array
     gap_scale: jax.Array
     opt_state: Any
+    adam_state: Any
+    smoothed_cost: jax.Array
     cost_limit: jax.Array
     learn_lambda: jax.Array
+    rule_index: jax.Array
 
 
 @struct.dataclass

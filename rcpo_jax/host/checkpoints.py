@@ -34,8 +34,13 @@ from rcpo_jax.core.types import LearnerState, state_field
 from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, file_system_error, stop_requested
 
 CHECKPOINT_DIR = "checkpoints"  # the run folder's sub-folder of one folder per saved iteration
-FORMAT_VERSION = 4  # of the checkpoint layout this code writes and reads; any other is refused (read_meta)
-WRITTEN_BY = {1: "< 1.0", 2: "1.0", 3: "1.0 + issue 39 to 42"}  # the releases that wrote each older format
+FORMAT_VERSION = 5  # of the checkpoint layout this code writes and reads; any other is refused (read_meta)
+WRITTEN_BY = {
+    1: "< 1.0",
+    2: "1.0",
+    3: "1.0 + issue 39 to 42",
+    4: "main before issue 49.4",
+}  # the releases that wrote each older format
 STATE_ITEM, META_ITEM = "state", "meta"
 _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)  # a resume may change them: schedules follow the iteration

@@ -80,6 +80,17 @@ def _sweep_values(what: str, field: str):
     return parse
 
 
+def _sweep_rules(text: str) -> tuple:
+    """Comma-separated, distinct multiplier rules: ``SweepSpec``'s checks of ``baselines``."""
+    names = tuple(filter(None, (part.strip() for part in text.split(","))))
+    if not names:
+        raise ValueError(f"expected at least one rule, got {text!r}")
+    try:
+        return SweepSpec(baselines=names).baselines
+    except ValueError as error:
+        raise ValueError(str(error).removeprefix("baselines: ")) from None
+
+
 _sizes = lambda text: tuple(int(x) for x in text.split(",") if x.strip())  # layer widths: 64,64 -> (64, 64)
 _PARSERS = {  # annotation -> parser of the config fields' flags
     bool: tyro.conf.DisallowNone,  # --x / --no-x, None unless given
@@ -199,6 +210,9 @@ class SweepFlags:
     """RCPO members at each cost limit alpha (distinct, finite and >= 0), e.g. 0.1,0.2,0.4"""
     fixed_lambda: Annotated[Optional[tuple], value(_sweep_values("lambda", "fixed_lambdas"), "X,Y,...")] = None
     """reward-shaping baselines with lambda held fixed (distinct, finite and >= 0), e.g. 0,0.1,1"""
+    baselines: Annotated[Optional[tuple], value(_sweep_rules, "RULE,...")] = None
+    """the field's Lagrangian baselines beside RCPO at every alpha and seed, by rule: ppo_lag
+    (OmniSafe's PPO-Lag), pid_lag (Stooke et al.'s PID Lagrangian), e.g. ppo_lag,pid_lag"""
 
 
 def _train_flags() -> type:

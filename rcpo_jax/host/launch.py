@@ -149,10 +149,10 @@ def _report(error: BaseException, run_dir: Optional[str], prog: str) -> Optional
 def _prepare(args: Any, held: contextlib.ExitStack, prog: str, from_shell: bool):
     """The checks before a run (each refusal one of ``REFUSED``); returns the run to start, its folder
     locked in ``held`` and ``args`` resolved (run options, ``run_dir``), or ``None`` for a complete run."""
-    sweep = bool(args.seeds or args.cost_limits or args.fixed_lambda)
+    sweep = bool(args.seeds or args.cost_limits or args.fixed_lambda or args.baselines)
     for name in ("resume", "video", "track") if sweep else ():
         if getattr(args, name):
-            raise Refused(f"--{name}: not available for sweeps (--seeds, --cost-limits, --fixed-lambda)")
+            raise Refused(f"--{name}: not available for sweeps (--seeds, --cost-limits, --fixed-lambda, --baselines)")
     if from_shell and args.video:
         render.restart_with_egl()  # MuJoCo reads MUJOCO_GL when first imported
     if args.cpu_threads is not None:  # before anything starts a JAX backend (its pool size is fixed then)
@@ -184,7 +184,11 @@ def _prepare(args: Any, held: contextlib.ExitStack, prog: str, from_shell: bool)
     run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env.replace(':', '-')}_{cfg.cost}_{stamp}")
     _check_folder(run_dir, "--run-dir")
     env = _env(args, cfg, build=True)
-    spec = SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or ()) if sweep else None
+    spec = (
+        SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or (), args.baselines or ())
+        if sweep
+        else None
+    )
     if spec is not None:
         spec.validate(cfg)
     run_folder.check_run_dir_free(run_dir)  # "in use" first: it is the reason

@@ -1,15 +1,18 @@
 """Sweeps: whole training runs vmapped together in one compiled program.
 
 Members = seeds x (RCPO at each cost limit alpha + reward-shaping baselines at each fixed
-lambda), the comparison of the RCPO paper. One ``jax.vmap`` of ``trainer.init`` over the members'
-keys, alphas, initial lambdas and ``learn_lambda`` flags builds a batched state, which
+lambda + the field's Lagrangian baselines, ``--baselines ppo_lag,pid_lag``, at each alpha), the
+comparison of the RCPO paper. One ``jax.vmap`` of ``trainer.init`` over the members' keys,
+alphas, initial lambdas, ``learn_lambda`` flags and rule indices (``lagrange.MixedRule``, where
+members run different multiplier rules) builds a batched state, which
 ``runner.run_sweep`` trains with the one host loop (``runner.run_training`` over a ``[members]``
 axis); ``SweepLogs`` here fans each chunk's rows out to every member's logs.
 
 This module holds the members, the fan-out hook and the results tables; it runs nothing.
 
 A member is the single run with the same settings: ``train(PRNGKey(seed), alpha, lambda_init,
-learn_lambda)`` of the same config, up to float reassociation under vmap.
+learn_lambda)`` of the same config (a baseline's: with its ``lambda_update``), up to float
+reassociation under vmap.
 
 Folder written by ``runner.run_sweep`` (``RUN_DIR``):
 
@@ -40,7 +43,7 @@ import jax
 import numpy as np
 
 from rcpo_jax.core.config import RCPOConfig
-from rcpo_jax.core.lagrange import describe_reach
+from rcpo_jax.core.lagrange import LAMBDA_UPDATES, describe_reach
 from rcpo_jax.host.cpu import trainer_deadlock_warning
 from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_RETURN, final_eval, is_evaluated, to_python
 from rcpo_jax.host.hooks import Hook, Row, RunContext
@@ -62,9 +65,12 @@ EVAL_RETURN_MAX = "eval/return_max"
 @dataclasses.dataclass(frozen=True)
 class Member:
     """One run of a sweep: ``index`` on the vmapped axis, ``name`` of its folder under
-    ``members/`` (``rcpo_alpha0.2_seed1``), ``kind`` ``"rcpo"`` (lambda learned) or
-    ``"fixed_lambda"`` (reward shaping, lambda held at ``lambda_init``), ``PRNGKey(seed)`` its
-    key, ``cost_limit`` alpha (for a baseline only the reference its violations count against)."""
+    ``members/`` (``rcpo_alpha0.2_seed1``), ``kind`` ``"rcpo"`` (lambda learned),
+    ``"fixed_lambda"`` (reward shaping, lambda held at ``lambda_init``) or a Lagrangian
+    baseline's rule (``"ppo_lag"``, ``"pid_lag"``: lambda learned by that rule),
+    ``PRNGKey(seed)`` its key, ``cost_limit`` alpha (for a fixed-lambda baseline only the
+    reference its violations count against), ``lambda_update`` the multiplier rule it runs
+    (``None``: the base config's)."""
 
     index: int
     name: str
@@ -73,6 +79,7 @@ class Member:
     cost_limit: float
     lambda_init: float
     learn_lambda: bool
+    lambda_update: Optional[str] = None
 
     @property
     def group(self) -> str:
@@ -81,16 +88,34 @@ class Member:
 
     @property
     def label(self) -> str:
-        return f"RCPO alpha={self.cost_limit:g}" if self.kind == "rcpo" else f"fixed lambda={self.lambda_init:g}"
+        if self.kind == "rcpo":
+            return f"RCPO alpha={self.cost_limit:g}"
+        if self.kind == "fixed_lambda":
+            return f"fixed lambda={self.lambda_init:g}"
+        return f"{BASELINE_LABELS.get(self.kind, self.kind)} alpha={self.cost_limit:g}"
 
     def to_dict(self) -> Dict[str, Any]:
         return {**dataclasses.asdict(self), "group": self.group, "label": self.label}
 
     def config(self, cfg: RCPOConfig) -> RCPOConfig:
-        """The base config with this member's seed, alpha, lambda_0 and ``learn_lambda``."""
+        """The base config with this member's seed, alpha, lambda_0, ``learn_lambda`` and rule."""
         return cfg.replace(
-            seed=self.seed, cost_limit=self.cost_limit, lambda_init=self.lambda_init, learn_lambda=self.learn_lambda
+            seed=self.seed,
+            cost_limit=self.cost_limit,
+            lambda_init=self.lambda_init,
+            learn_lambda=self.learn_lambda,
+            lambda_update=self.lambda_update or cfg.lambda_update,
         )
+
+
+BASELINE_LABELS = {"ppo_lag": "PPO-Lag", "pid_lag": "PID-Lag"}
+"""How the results tables label a Lagrangian baseline (``SweepSpec.baselines``), by its rule."""
+
+
+def sweep_rules(cfg: RCPOConfig, members: Sequence[Member]) -> Tuple[str, ...]:
+    """The multiplier rules of ``members``, the base config's first (index 0): what
+    ``rule_index`` indexes (``core.train.make_trainer``'s ``rules``)."""
+    return tuple(dict.fromkeys([cfg.lambda_update] + [m.lambda_update or cfg.lambda_update for m in members]))
 
 
 MAX_MEMBERS = 10_000
@@ -101,24 +126,34 @@ MAX_MEMBERS = 10_000
 class SweepSpec:
     """What to sweep over: ``num_seeds`` seeds ``cfg.seed, cfg.seed + 1, ...``; ``cost_limits``,
     the alphas of the RCPO members (empty: the config's alpha only); ``fixed_lambdas``, the
-    lambdas of the reward-shaping baselines (``learn_lambda=False``; empty: none)."""
+    lambdas of the reward-shaping baselines (``learn_lambda=False``; empty: none); ``baselines``,
+    the multiplier rules (``lambda_update`` names, e.g. ``("ppo_lag", "pid_lag")``) of the
+    Lagrangian baselines run beside RCPO at every alpha and seed (empty: none)."""
 
     num_seeds: int = 1
     cost_limits: Tuple[float, ...] = ()
     fixed_lambdas: Tuple[float, ...] = ()
+    baselines: Tuple[str, ...] = ()
 
     def __post_init__(self):
         object.__setattr__(self, "cost_limits", tuple(float(x) for x in self.cost_limits))
         object.__setattr__(self, "fixed_lambdas", tuple(float(x) for x in self.fixed_lambdas))
+        object.__setattr__(self, "baselines", tuple(str(x) for x in self.baselines))
         n = self.num_seeds
         if not (isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_MEMBERS):
             raise ValueError(f"num_seeds (--seeds): must be an integer in [1, {MAX_MEMBERS}], got {n!r}")
-        runs = n * (max(1, len(self.cost_limits)) + len(self.fixed_lambdas))
+        alphas = max(1, len(self.cost_limits))
+        runs = n * (alphas * (1 + len(self.baselines)) + len(self.fixed_lambdas))
         if runs > MAX_MEMBERS:
             raise ValueError(
-                f"a sweep of {n} seeds x ({max(1, len(self.cost_limits))} alphas + {len(self.fixed_lambdas)} "
-                f"fixed lambdas) = {runs} runs; at most {MAX_MEMBERS} run in one sweep"
+                f"a sweep of {n} seeds x ({alphas} alphas x {1 + len(self.baselines)} rules + "
+                f"{len(self.fixed_lambdas)} fixed lambdas) = {runs} runs; at most {MAX_MEMBERS} run in one sweep"
             )
+        for name in self.baselines:
+            if name not in LAMBDA_UPDATES:
+                raise ValueError(f"baselines: every rule must be one of {', '.join(LAMBDA_UPDATES)}, got {name!r}")
+        if len(set(self.baselines)) != len(self.baselines):
+            raise ValueError(f"baselines: rules must be distinct, got {list(self.baselines)}")
         for name, what in (("cost_limits", "alpha"), ("fixed_lambdas", "lambda")):
             values = getattr(self, name)
             for value in values:
@@ -152,6 +187,16 @@ class SweepSpec:
                 "cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
                 "is false, so the sweep has none (drop --cost-limits, or --no-learn-lambda)"
             )
+        if self.baselines and not cfg.learn_lambda:
+            raise ValueError(
+                "baselines (--baselines): Lagrangian baselines learn lambda, but learn_lambda "
+                "is false (drop --baselines, or --no-learn-lambda)"
+            )
+        if cfg.lambda_update in self.baselines:
+            raise ValueError(
+                f"baselines (--baselines): {cfg.lambda_update!r} is the RCPO members' own rule "
+                "(--lambda-update); name only other rules"
+            )
         for value in self.fixed_lambdas:
             if value > cfg.lambda_max:
                 raise ValueError(
@@ -161,7 +206,9 @@ class SweepSpec:
                 )
 
     def members(self, cfg: RCPOConfig) -> List[Member]:
-        """Seed-major list of members: for each seed, RCPO at each alpha then each baseline.
+        """Seed-major list of members: for each seed, RCPO at each alpha, then each fixed-lambda
+        baseline, then each Lagrangian baseline at each alpha (``ppo_lag_seed0``; with several
+        alphas ``ppo_lag_alpha0.1_seed0``).
         With ``cfg.learn_lambda`` false (a fixed-penalty run) there is no RCPO member: each seed
         runs the baselines, ``fixed_lambdas`` or else ``(cfg.lambda_init,)``."""
         self.validate(cfg)
@@ -176,6 +223,10 @@ class SweepSpec:
             for lam in baselines:
                 name, alpha = f"fixed_lambda{lam:g}_seed{seed}", cfg.resolved_cost_limit
                 members.append(Member(len(members), name, "fixed_lambda", seed, alpha, lam, False))
+            for rule in self.baselines:
+                for alpha in limits:
+                    name = f"{rule}_alpha{alpha:g}_seed{seed}" if len(limits) > 1 else f"{rule}_seed{seed}"
+                    members.append(Member(len(members), name, rule, seed, alpha, cfg.lambda_init, True, rule))
         return members
 
 
@@ -369,6 +420,7 @@ def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member
                 "num_seeds": spec.num_seeds,
                 "cost_limits": list(spec.cost_limits),
                 "fixed_lambdas": list(spec.fixed_lambdas),
+                "baselines": list(spec.baselines),
                 "tail_fraction": TAIL_FRACTION,
                 "members": [m.to_dict() for m in members],
             },
@@ -387,7 +439,12 @@ def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member
 def read_sweep_spec(run_dir: pathlib.Path) -> SweepSpec:
     """The ``SweepSpec`` a sweep folder's ``sweep.json`` records (to resume it)."""
     saved = json.loads((pathlib.Path(run_dir) / "sweep.json").read_text())
-    return SweepSpec(saved["num_seeds"], tuple(saved["cost_limits"]), tuple(saved["fixed_lambdas"]))
+    return SweepSpec(
+        saved["num_seeds"],
+        tuple(saved["cost_limits"]),
+        tuple(saved["fixed_lambdas"]),
+        tuple(saved.get("baselines", ())),
+    )
 
 
 def sweep_header(members: Sequence[Member]):
