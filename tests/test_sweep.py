@@ -235,6 +235,10 @@ def test_a_sweep_with_learn_lambda_false_has_only_fixed_lambda_members():
         (["--seed", str(2**32 - 2), "--seeds", "3"], "pass 2**32 - 1, the largest seed"),
         (["--no-learn-lambda", "--cost-limits", "0.1,0.2"], "cost_limits (--cost-limits): alphas of RCPO members"),
         (["--seeds", "2", "--resume", "runs/x"], "--resume: not available for sweeps"),
+        (["--baselines", "ppo_lag,foo"], "argument --baselines: every rule must be one of pid, paper"),
+        (["--baselines", "ppo_lag,ppo_lag"], "argument --baselines: rules must be distinct"),
+        (["--baselines", "pid"], "baselines (--baselines): 'pid' is the RCPO members' own rule"),
+        (["--no-learn-lambda", "--baselines", "ppo_lag"], "baselines (--baselines): Lagrangian baselines learn lambda"),
     ],
 )
 def test_bad_sweep_flags_are_refused_before_anything_compiles(flags, message, capsys, tmp_path):
@@ -243,6 +247,78 @@ def test_bad_sweep_flags_are_refused_before_anything_compiles(flags, message, ca
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "never").exists()
+
+
+BASELINE_FLAGS = [
+    *tiny_bandit.BANDIT,
+    "--num-timesteps",
+    str(12 * tiny_bandit.STEPS_PER_ITERATION),
+    "--lambda-lr",
+    "0.005",
+    "--actor-lr",
+    "0.003",
+    "--no-normalize-observations",
+    "--seed",
+    "3",
+]
+
+
+@pytest.fixture(scope="module")
+def baselines_sweep(tmp_path_factory):
+    """(sweep folder, base config) of 2 seeds x (RCPO + fixed lambda 0 + PPO-Lag + PID-Lag), 12 iterations."""
+    run_dir = tmp_path_factory.mktemp("baselines") / "run"
+    flags = ["--seeds", "2", "--fixed-lambda", "0", "--baselines", "ppo_lag,pid_lag", "--run-dir", str(run_dir)]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert cli.main(BASELINE_FLAGS + flags + ["--log-every", "4", *tiny_bandit.QUIET]) == 0
+    return run_dir, RCPOConfig.from_dict(json.loads((run_dir / "config.json").read_text()))
+
+
+def test_lagrangian_baselines_join_the_sweep_named_as_the_field_names_them(baselines_sweep):
+    run_dir, cfg = baselines_sweep
+    alpha = f"{cfg.resolved_cost_limit:g}"
+    members = member_list(run_dir)
+    assert [m["name"] for m in members] == [
+        name
+        for seed in (3, 4)
+        for name in (
+            f"rcpo_alpha{alpha}_seed{seed}",
+            f"fixed_lambda0_seed{seed}",
+            f"ppo_lag_seed{seed}",
+            f"pid_lag_seed{seed}",
+        )
+    ]
+    assert [(m["kind"], m["lambda_update"]) for m in members[:4]] == [
+        ("rcpo", None),
+        ("fixed_lambda", None),
+        ("ppo_lag", "ppo_lag"),
+        ("pid_lag", "pid_lag"),
+    ]
+    assert json.loads((run_dir / "sweep.json").read_text())["baselines"] == ["ppo_lag", "pid_lag"]
+    member_cfg = RCPOConfig.from_dict(json.loads((run_dir / "members" / "pid_lag_seed4" / "config.json").read_text()))
+    assert member_cfg.lambda_update == "pid_lag" and member_cfg.seed == 4 and member_cfg.learn_lambda
+    labels = {row["group"]: row["label"] for row in json.loads((run_dir / "results.json").read_text())}
+    assert labels["ppo_lag"] == f"PPO-Lag alpha={alpha}" and labels["pid_lag"] == f"PID-Lag alpha={alpha}"
+    assert sweep.read_sweep_spec(run_dir).baselines == ("ppo_lag", "pid_lag")
+
+
+def test_each_baseline_member_is_the_single_run_of_its_rule(baselines_sweep):
+    """Members of four kinds (three rules) in one vmapped program: each one's lambda and J_C are
+    those of the single run of its own config (its rule, no dispatch)."""
+    run_dir, cfg = baselines_sweep
+    from rcpo_jax import make_trainer
+
+    for member in member_list(run_dir):
+        member_cfg = cfg.replace(lambda_update=member["lambda_update"] or cfg.lambda_update)
+        _, single = jax.jit(make_trainer(member_cfg).train)(
+            jax.random.PRNGKey(member["seed"]), member["cost_limit"], member["lambda_init"], member["learn_lambda"]
+        )
+        swept_metrics = load_metrics(run_dir / "members" / member["name"])
+        for name in ("lagrange_multiplier", "constraint_estimate"):
+            np.testing.assert_allclose(
+                swept_metrics[name], np.asarray(single[name]), rtol=2e-3, atol=1e-5, err_msg=f"{member['name']}: {name}"
+            )
+        if member["kind"] in ("ppo_lag", "pid_lag"):
+            assert np.ptp(swept_metrics["lagrange_multiplier"]) > 0, f"{member['name']}: lambda never moved"
 
 
 def test_spec_validation_and_parsing():

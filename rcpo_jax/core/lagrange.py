@@ -448,7 +448,8 @@ class PPOLagRule(MultiplierRule):
         )
 
     def describe_reach(self, num_iterations):
-        return f"Adam moves lambda by about eta1 per iteration: at most ~{lambda_reach(self.lambda_lr, num_iterations):.3g}"
+        reach = lambda_reach(self.lambda_lr, num_iterations)
+        return f"Adam moves lambda by about eta1 per iteration: at most ~{reach:.3g}"
 
 
 @dataclasses.dataclass(frozen=True)
