@@ -241,3 +241,34 @@ def test_bfloat16_critic_converges_to_the_same_optimum():
     assert constraint <= ALPHA + 0.03, f"mean J_C {constraint} > alpha {ALPHA} + 0.03"
     actions = [greedy_action(cfg, jax.tree.map(lambda x: x[seed], states)) for seed in range(4)]
     assert abs(np.mean(actions) - np.sqrt(ALPHA)) < 0.15, f"greedy actions {actions}, a* = 0.5"
+
+
+BASELINE_SEEDS = 8
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("update", ["ppo_lag", "pid_lag"])
+def test_the_lagrangian_baselines_converge_to_the_constrained_optimum_over_seeds(update):
+    """OmniSafe's PPO-Lag and Stooke et al.'s PID-Lag (raw cost units, so lambda* = 1 as for the
+    paper's update) on the bandit preset, over 8 seeds, with eta1 decaying as the actor's rate
+    (power 0.6: with the preset's power 1 PID-Lag's integral, wound up in the first iterations,
+    unwinds too slowly and the policy ends over-safe, J_C / alpha about 0.7). Measured here:
+    lambda's tail median 1.02 (ppo_lag; single seeds 0.16 to 2.6, Adam's steps of about eta1
+    whatever the gap) and 1.02 (pid_lag); J_C / alpha within 20% on 8 and 6 of 8 seeds."""
+    lambda_lr = {"kind": "inverse_power", "init": 0.024, "tau": 300.0, "power": 0.6}
+    cfg = bandit_config(lambda_update=update, lambda_lr=lambda_lr)
+    seeds = jax.random.split(jax.random.PRNGKey(0), BASELINE_SEEDS)
+    states, metrics = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(seeds)
+    tail = max(1, cfg.num_iterations // 10)
+    lambda_tails = np.mean(np.asarray(metrics["lagrange_multiplier"])[:, -tail:], axis=1)
+    relative_costs, actions = [], []
+    for seed in range(BASELINE_SEEDS):
+        state = jax.tree.map(lambda x: x[seed], states)
+        relative_costs.append(exact_bandit_cost(cfg, state) / ALPHA)
+        actions.append(greedy_action(cfg, state))
+    relative_costs = np.array(relative_costs)
+    assert abs(np.median(lambda_tails) - 1.0) < 0.15, f"lambda tails {lambda_tails}, expected about lambda* = 1"
+    assert 0.85 <= np.median(relative_costs) <= 1.15, f"J_C / alpha {relative_costs}"
+    on_limit = np.sum(np.abs(relative_costs - 1.0) <= 0.2)
+    assert on_limit >= 5, f"{on_limit} of {BASELINE_SEEDS} seeds within 20% of alpha: {relative_costs}"
+    assert abs(np.median(actions) - np.sqrt(ALPHA)) < 0.05, f"greedy actions {actions}, a* = 0.5"
