@@ -437,6 +437,22 @@ def test_a_resumed_sweep_ends_bit_identical_to_the_uninterrupted_one(straight_sw
     )
 
 
+def test_a_sweep_with_lagrangian_baselines_resumes_bit_identical(tmp_path, capsys):
+    """The members of several rules checkpoint as one stacked state (each member's rule_index in
+    it) and a --resume'd sweep goes on with each member's own rule."""
+    from rcpo_jax.host import checkpoints
+
+    extra = ("--quiet", "--checkpoint-every", "2", "--baselines", "ppo_lag,pid_lag")
+    straight, half = tmp_path / "straight", tmp_path / "half"
+    assert cli.main(_sweep_flags(6, straight, *extra)) == 0
+    assert cli.main(_sweep_flags(2, half, *extra)) == 0
+    _, state = checkpoints.restore(half)
+    assert state.multiplier.rule_index.tolist() == [0, 0, 1, 2] * 2
+    assert cli.main(["--resume", str(half), "--num-timesteps", str(16 * 6), "--quiet"]) == 0
+    assert "resuming" in capsys.readouterr().out
+    _assert_same_sweep(straight, half)
+
+
 LAUNCHER = [sys.executable, str(pathlib.Path(__file__).resolve().parent / "fault_envs.py"), "train"]
 
 
