@@ -126,8 +126,7 @@ class RCPOConfig:
     constraint_estimator: str = "rollout"
     """The J_C estimate that drives lambda: every rollout transition, or the episodes that ended."""
     lambda_update: str = "pid"
-    """How lambda moves: a scale-free PID Lagrangian from 0, Algorithm 1, the former log-space update,
-    OmniSafe's PPO-Lag (Adam on lambda) or Stooke et al.'s PID Lagrangian (Algorithm 2, raw units)."""
+    """How lambda moves: scale-free PID from 0, Algorithm 1, log-space, PPO-Lag or PID-Lag (raw units)."""
     critic: str = "separate"
     """A reward and a cost critic (Lagrangian PPO), or the paper's one critic of r - lambda c."""
     advantage_refresh: str = "minibatch"
@@ -145,16 +144,13 @@ class RCPOConfig:
     learn_lambda: bool = True
     """Learn lambda; off holds it at lambda_init (the fixed-penalty reward-shaping baseline)."""
     pid_kp: float = _ranged(1.0, low=0)
-    """Proportional gain of the "pid" and "normalized" updates (u or log mu per unit of violation),
-    Kp of "pid_lag" (lambda per unit of J_C - alpha)."""
+    """Proportional gain Kp: of "pid", "normalized" per unit of violation, "pid_lag" per unit of cost."""
     pid_kd: float = _ranged(1.0, low=0)
-    """Derivative gain of the "pid" and "normalized" updates (u or log mu per unit of violation),
-    Kd of "pid_lag" (lambda per unit of rise of J_C)."""
+    """Derivative gain Kd: of "pid", "normalized" per unit of violation, "pid_lag" per unit of cost."""
     pid_smoothing: float = _ranged(0.5, low=0, high=1, ends="[)")
-    """Moving-average factor of the violation the P and D terms read ("pid_lag": of J_C - alpha and J_C)."""
+    """Moving-average factor of the violation the P and D terms read ("pid_lag": of J_C, J_C - alpha)."""
     lambda_lr: LearningRate = _ranged(0.0192, low=0, ends="(]", schedule=True)
-    """eta1, lambda's step per iteration in its update's units ("ppo_lag": Adam's rate, "pid_lag":
-    Ki): a number or a schedule."""
+    """eta1, lambda's step per iteration in its update's units (pid_lag: Ki): a number or a schedule."""
     actor_lr: LearningRate = _ranged(3e-4, low=0, ends="(]", schedule=True)
     """eta2, the actor's Adam step size per SGD update: a number or a schedule."""
     critic_lr: LearningRate = _ranged(1e-3, low=0, ends="(]", schedule=True)
