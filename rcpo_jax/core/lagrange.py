@@ -11,7 +11,7 @@ behind ``init`` (a fresh ``types.MultiplierState``) and ``step`` (the next one),
 * "paper" (``PaperRule``): Algorithm 1 line 10 exactly, lambda <- Gamma_lambda[lambda + eta1(k)
   (J_C - alpha)] (SGD on lambda; Gamma_lambda clips to [0, lambda_max]).
 * "normalized" (``NormalizedRule``): the former default, mu in log space from mu_0.
-* "ppo_lag" (``PPOLagRule``): OmniSafe's PPO-Lag (Ji et al. 2024), Adam on lambda, raw units.
+* "ppo_lag" (``PPOLagRule``): OmniSafe's PPO-Lag (Ji et al., OmniSafe, JMLR 2024), Adam on lambda.
 * "pid_lag" (``PIDLagRule``): Stooke, Achiam & Abbeel (2020) Algorithm 2, raw units.
 
 A sweep whose members run different rules steps them through one ``MixedRule`` (``mixed_rule``),
@@ -422,8 +422,8 @@ class NormalizedRule(KappaRule):
 
 @dataclasses.dataclass(frozen=True)
 class PPOLagRule(MultiplierRule):
-    """OmniSafe's PPO-Lag (Ji et al. 2024, "OmniSafe: An Infrastructure for Accelerating Safe
-    Reinforcement Learning Research", JMLR 25; ``omnisafe.common.lagrange.Lagrange``): lambda
+    """OmniSafe's PPO-Lag ("OmniSafe: An Infrastructure for Accelerating Safe Reinforcement
+    Learning Research", Ji et al., OmniSafe, JMLR 2024; ``omnisafe.common.lagrange.Lagrange``): lambda
     learned by Adam (``optax.scale_by_adam``'s defaults, torch's: betas 0.9, 0.999, eps 1e-8) at
     rate eta1(k) = ``lambda_lr`` on the loss -lambda (J_C - alpha), then projected onto [0,
     lambda_max]; from lambda_init. J_C is the estimate every rule gets (OmniSafe's mean EpCost of
