@@ -22,7 +22,7 @@ GUARDED_STATE_FIELDS: Tuple[Tuple[str, Tuple[str, ...]], ...] = (
     ("critic_params", ("learner.critic_params",)),
     ("actor_opt_state", ("learner.actor_opt_state",)),
     ("critic_opt_state", ("learner.critic_opt_state",)),
-    ("lambda_opt_state", ("multiplier.opt_state",)),
+    ("lambda_opt_state", ("multiplier.opt_state", "multiplier.adam_state")),
     ("lambda", ("multiplier.value", "multiplier.integral", "multiplier.gap_scale")),
     ("normalizer", ("learner.normalizer",)),
     ("episode_stats", ("envs.episode_stats",)),
