@@ -1,9 +1,9 @@
 """Safety-Gymnasium's SafetyPointGoal levels 0, 1 and 2 on MuJoCo MJX (a Brax ``PipelineEnv``).
 
 Written from the task's specification as published in Safety Gym (Ray, Achiam & Amodei 2019,
-"Benchmarking Safe Exploration in Deep Reinforcement Learning") and Safety-Gymnasium (Ji et al.
-2023, "Safety-Gymnasium: A Unified Safe Reinforcement Learning Benchmark"); no code is taken from
-either. Numbers below are those of the specification as known to the author; the dynamics have
+"Benchmarking Safe Exploration in Deep Reinforcement Learning") and Safety-Gymnasium (Ji et al.,
+"Safety-Gymnasium: A Unified Safe Reinforcement Learning Benchmark", NeurIPS 2023); no code is
+taken from either. Numbers below are those of the specification as known to the author; the dynamics have
 not been compared against Safety-Gymnasium's MuJoCo model yet (see docs/envs.md).
 
 **Robot (Point).** A sphere (radius 0.1, default density) with a small box marking its heading,
