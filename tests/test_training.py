@@ -46,20 +46,25 @@ def exact_bandit_cost(cfg, state) -> float:
     return float(finite_cmdp.tanh_gaussian_expectation(np.square, float(dist.loc[0, 0]), float(dist.scale[0, 0])))
 
 
+def seed_outcomes(cfg, states, metrics):
+    """Per seed of a vmapped run (``states`` and ``metrics`` with a leading ``[S]`` axis): lambda's
+    mean over the last 10% of iterations, the final policy's exact J_C / alpha and its greedy
+    action, each an ``[S]`` array."""
+    tail = max(1, cfg.num_iterations // 10)
+    lambda_tails = np.mean(np.asarray(metrics["lagrange_multiplier"])[:, -tail:], axis=1)
+    seeds = range(len(lambda_tails))
+    finals = [jax.tree.map(lambda x: x[seed], states) for seed in seeds]
+    relative_costs = np.array([exact_bandit_cost(cfg, state) / ALPHA for state in finals])
+    return lambda_tails, relative_costs, np.array([greedy_action(cfg, state) for state in finals])
+
+
 def test_rcpo_converges_to_the_constrained_optimum_over_seeds(seeds_run):
     """Judged over 16 seeds, not on one trajectory (whose last lambda moves with float
     reassociation from machine to machine). The bounds are several standard errors of the
     spread measured over these seeds (docs/results.md): lambda's tail mean 0.98 with a spread of
     0.10 across seeds; the final policy's exact J_C within 15% of alpha on 14 of 16 seeds."""
     cfg, states, metrics = seeds_run
-    tail = max(1, cfg.num_iterations // 10)
-    lambda_tails = np.mean(np.asarray(metrics["lagrange_multiplier"])[:, -tail:], axis=1)
-    relative_costs, actions = [], []
-    for seed in range(SEEDS):
-        state = jax.tree.map(lambda x: x[seed], states)
-        relative_costs.append(exact_bandit_cost(cfg, state) / ALPHA)
-        actions.append(greedy_action(cfg, state))
-    relative_costs = np.array(relative_costs)
+    lambda_tails, relative_costs, actions = seed_outcomes(cfg, states, metrics)
     assert abs(np.mean(lambda_tails) - 1.0) < 0.15, f"lambda tails {lambda_tails}, expected about lambda* = 1"
     assert 0.85 <= np.median(relative_costs) <= 1.15, f"J_C / alpha {relative_costs}"
     on_limit = np.sum(np.abs(relative_costs - 1.0) <= 0.15)
@@ -252,21 +257,13 @@ def test_the_lagrangian_baselines_converge_to_the_constrained_optimum_over_seeds
     """OmniSafe's PPO-Lag and Stooke et al.'s PID-Lag (raw cost units, so lambda* = 1 as for the
     paper's update) on the bandit preset, over 8 seeds, with eta1 decaying as the actor's rate
     (power 0.6: with the preset's power 1 PID-Lag's integral, wound up in the first iterations,
-    unwinds too slowly and the policy ends over-safe, J_C / alpha about 0.7). Measured here:
-    lambda's tail median 1.02 (ppo_lag; single seeds 0.16 to 2.6, Adam's steps of about eta1
-    whatever the gap) and 1.02 (pid_lag); J_C / alpha within 20% on 8 and 6 of 8 seeds."""
+    unwinds too slowly and the policy ends over-safe). The bounds follow the spread measured over
+    these seeds (docs/results.md)."""
     lambda_lr = {"kind": "inverse_power", "init": 0.024, "tau": 300.0, "power": 0.6}
     cfg = bandit_config(lambda_update=update, lambda_lr=lambda_lr)
     seeds = jax.random.split(jax.random.PRNGKey(0), BASELINE_SEEDS)
     states, metrics = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(seeds)
-    tail = max(1, cfg.num_iterations // 10)
-    lambda_tails = np.mean(np.asarray(metrics["lagrange_multiplier"])[:, -tail:], axis=1)
-    relative_costs, actions = [], []
-    for seed in range(BASELINE_SEEDS):
-        state = jax.tree.map(lambda x: x[seed], states)
-        relative_costs.append(exact_bandit_cost(cfg, state) / ALPHA)
-        actions.append(greedy_action(cfg, state))
-    relative_costs = np.array(relative_costs)
+    lambda_tails, relative_costs, actions = seed_outcomes(cfg, states, metrics)
     assert abs(np.median(lambda_tails) - 1.0) < 0.15, f"lambda tails {lambda_tails}, expected about lambda* = 1"
     assert 0.85 <= np.median(relative_costs) <= 1.15, f"J_C / alpha {relative_costs}"
     on_limit = np.sum(np.abs(relative_costs - 1.0) <= 0.2)
