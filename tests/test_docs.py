@@ -15,7 +15,7 @@ SCANNED_SUFFIXES = (".py", ".md", ".json", ".sh", ".toml", ".ipynb", ".cff")
 
 
 def _tree_files():
-    skip = {".git", ".venv", ".venv-ci", "build", ".whl"}
+    skip = {".git", ".venv", ".venv-ci", ".venv-safety-gym", "build", ".whl"}
     return [
         p
         for p in REPO.rglob("*")
