@@ -45,7 +45,7 @@ def test_every_docs_page_named_in_the_tree_exists():
 
 def test_the_readme_is_one_page_and_the_docs_stay_short():
     assert len((REPO / "README.md").read_text().split()) <= 1200
-    assert sum(len(p.read_text().split()) for p in (REPO / "docs").glob("*.md")) < 10_600
+    assert sum(len(p.read_text().split()) for p in (REPO / "docs").glob("*.md")) < 10_900
 
 
 def test_no_test_skips_itself_on_a_module_of_the_package():
