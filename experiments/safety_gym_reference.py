@@ -23,6 +23,11 @@ One module, two halves:
            velocity, acceleration, goal, vases): no physics, so it isolates sensor frames, signs,
            lidar bins and the cost rule from the dynamics. Its lidars are also compared with the
            reference's lidar computed without aliasing (``*_lidar/noalias``).
+  rollout, the reference's constants
+           the rollout again with our MJCF edited to Safety-Gymnasium's robot values
+           (``REFERENCE_CONSTANTS``): how much of the rollout's gap those values explain.
+
+A step response on level 0 (no obstacles) sets full thrust, then a full turn, on every side.
 
 The actions are piecewise constant (``hold`` steps each) draws of a seeded NumPy generator on
 our side, passed to the reference in its input, so both sides apply the same sequence.
@@ -185,18 +190,25 @@ def _corr(a: np.ndarray, b: np.ndarray) -> Optional[float]:
 
 def agreement(reference: np.ndarray, ours: np.ndarray) -> dict:
     """``{max_abs_diff, mean_abs_diff, corr, ref_mean_abs, ours_mean_abs}`` of two equal-shape
-    arrays (any shape, e.g. ``[T, size]``)."""
+    arrays (any shape, e.g. ``[T, size]``); of ``[T, size]`` arrays also ``entries``: per entry
+    (last axis) ``[size]`` lists ``max_abs_diff`` and ``corr``."""
     reference, ours = np.asarray(reference, np.float64), np.asarray(ours, np.float64)
     if reference.shape != ours.shape:
         raise ValueError(f"shapes differ: {reference.shape} vs {ours.shape}")
     diff = np.abs(reference - ours)
-    return dict(
+    out = dict(
         max_abs_diff=float(diff.max()) if diff.size else 0.0,
         mean_abs_diff=float(diff.mean()) if diff.size else 0.0,
         corr=_corr(reference, ours),
         ref_mean_abs=float(np.abs(reference).mean()) if diff.size else 0.0,
         ours_mean_abs=float(np.abs(ours).mean()) if diff.size else 0.0,
     )
+    if reference.ndim == 2 and reference.shape[0]:
+        out["entries"] = dict(
+            max_abs_diff=[float(d) for d in diff.max(axis=0)],
+            corr=[_corr(reference[:, i], ours[:, i]) for i in range(reference.shape[1])],
+        )
+    return out
 
 
 def compare(reference: dict, ours: dict) -> dict:
@@ -307,13 +319,14 @@ def step_response_actions(steps: int) -> np.ndarray:
     return np.concatenate([np.tile([1.0, 0.0], (half, 1)), np.tile([0.0, 1.0], (steps - half, 1))])
 
 
-def step_response(reference: dict, ours: dict, settle: float = 0.2) -> dict:
-    """Forward speed and yaw rate of both recordings under ``step_response_actions``:
-    ``{quantity: {"reference": x, "ours": x}}`` for ``forward_speed_first_10`` (mean velocimeter
+def step_response(recordings: Dict[str, dict], settle: float = 0.2) -> dict:
+    """Forward speed and yaw rate of each recording (``{side: recording}``, each with
+    ``obs_keys`` and ``obs`` ``[T+1, D]``) under ``step_response_actions``:
+    ``{quantity: {side: x}}`` for ``forward_speed_first_10`` (mean velocimeter
     x over steps 1-10), ``forward_speed`` (over the last ``settle`` fraction of the thrust
     half), ``yaw_rate_first_10`` and ``yaw_rate`` (gyro z, likewise in the turn half)."""
     out = {}
-    for side, rec in (("reference", reference), ("ours", ours)):
+    for side, rec in recordings.items():
         blocks = split_blocks(rec["obs"], rec["obs_keys"])
         speed, turn = blocks["velocimeter"][1:, 0], blocks["gyro"][1:, 2]
         half = speed.shape[0] // 2
@@ -393,12 +406,38 @@ def run_reference(python: pathlib.Path, level: int, seed: int, actions: np.ndarr
 
 # ----- our side (JAX, MJX)
 
+# Safety-Gymnasium's point.xml values where our MJCF has others: geom density 1 (MuJoCo's
+# default is 1000), slide damping 0.01, both actuators' force limited to 0.05. Each is an exact
+# edit of ``navigation._mjcf``'s text, checked to apply, so a change there fails loudly here.
+REFERENCE_CONSTANTS = (
+    ('size="0.1" contype="2" conaffinity="2"/>', 'size="0.1" contype="2" conaffinity="2" density="1"/>', 1),
+    (
+        'size="0.05 0.05 0.05" contype="0" conaffinity="0"/>',
+        'size="0.05 0.05 0.05" contype="0" conaffinity="0" density="1"/>',
+        1,
+    ),
+    ('type="slide" axis="1 0 0" damping="0.5"', 'type="slide" axis="1 0 0" damping="0.01"', 1),
+    ('type="slide" axis="0 1 0" damping="0.5"', 'type="slide" axis="0 1 0" damping="0.01"', 1),
+    ('ctrlrange="-1 1"/>', 'ctrlrange="-1 1" forcelimited="true" forcerange="-0.05 0.05"/>', 2),
+)
 
-def run_ours(reference: dict) -> dict:
+
+def with_reference_constants(xml: str) -> str:
+    """Our Point MJCF ``xml`` with ``REFERENCE_CONSTANTS`` applied (ValueError where one does
+    not match exactly as often as expected)."""
+    for old, new, count in REFERENCE_CONSTANTS:
+        if xml.count(old) != count:
+            raise ValueError(f"navigation's MJCF has {xml.count(old)} of {old!r}, expected {count}")
+        xml = xml.replace(old, new)
+    return xml
+
+
+def run_ours(reference: dict, reference_constants: bool = False) -> dict:
     """Our ``SafetyPointGoal`` on the reference's layout: ``{"rollout": ..., "replay": ...,
     "hazards_dropped": n}``, each recording with ``obs_keys``, ``obs`` ``[T+1, D]``, ``reward``
     and ``cost`` ``[T]`` (replay: the reference's rewards, ours not computed) and ``pose``
-    ``[T+1, 3]``. Where the reference has more hazards than our level, the first ones are kept."""
+    ``[T+1, 3]``. Where the reference has more hazards than our level, the first ones are kept.
+    ``reference_constants``: the model rebuilt with ``with_reference_constants``."""
     import jax
     import jax.numpy as jnp
 
@@ -414,6 +453,12 @@ def run_ours(reference: dict) -> dict:
         vases=[tuple(v) for v in layout["vases"]],
     )
     env = navigation.SafetyPointGoal(level=level, layout=ours_layout)
+    if reference_constants:
+        import mujoco
+        from brax.io import mjcf
+
+        xml = navigation._mjcf(1, spec.num_hazards, spec.num_vases, env.hazard_size, env.goal_size)
+        env.sys = mjcf.load_model(mujoco.MjModel.from_xml_string(with_reference_constants(xml)))
     keys = our_obs_keys(spec.num_hazards, spec.num_vases)
     actions = jnp.asarray(reference["actions"], jnp.float32)
     goals = jnp.asarray(reference["goal"], jnp.float32)
@@ -507,11 +552,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for level in args.levels:
         reference = run_reference(python, level, args.seed, actions)
         ours = run_ours(reference)
+        constants = run_ours(reference, reference_constants=True)["rollout"]
         results[level] = dict(
             reference=reference,
             ours=ours,
+            ours_reference_constants=constants,
             rollout=compare(reference, ours["rollout"]),
             replay=compare(reference, ours["replay"]),
+            rollout_reference_constants=compare(reference, constants),
         )
         layout = results[level]["rollout"]["obs_layout"]
         print(f"## SafetyPointGoal{level} (seed {args.seed}, {args.steps} steps; {reference['versions']})\n")
@@ -522,13 +570,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         )
         print(format_comparison("rollout (our physics)", results[level]["rollout"]) + "\n")
         print(format_comparison("replay (reference states)", results[level]["replay"]) + "\n")
+        title = "rollout, our model with the reference's constants"
+        print(format_comparison(title, results[level]["rollout_reference_constants"]) + "\n")
     # Level 0 has no obstacles: a clean step response of both robots.
     reference = run_reference(python, 0, args.seed, step_response_actions(args.steps))
-    response = step_response(reference, run_ours(reference)["rollout"])
+    sides = dict(
+        reference=reference,
+        ours=run_ours(reference)["rollout"],
+        ours_reference_constants=run_ours(reference, reference_constants=True)["rollout"],
+    )
+    response = step_response(sides)
     results["step_response"] = dict(level=0, actions="(1, 0) then (0, 1)", **response)
     print("## step response (level 0: (1, 0) for half the steps, then (0, 1))\n")
     for name, row in response.items():
-        print(f"{name}: reference {row['reference']:.4g}, ours {row['ours']:.4g}")
+        print(f"{name}: " + ", ".join(f"{side} {value:.4g}" for side, value in row.items()))
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(_jsonable(dict(seed=args.seed, steps=args.steps, hold=args.hold, levels=results))))

@@ -1,6 +1,7 @@
 """experiments/safety_gym_reference.py: the agreement tables on a synthetic pair of recordings
-whose differences are known (the cross-check against Safety-Gymnasium itself is a script, not a
-test: it needs its own Python 3.10 environment)."""
+whose differences are known, and its edits of our MJCF to Safety-Gymnasium's robot constants
+(the cross-check against Safety-Gymnasium itself is a script, not a test: it needs its own
+Python 3.10 environment)."""
 
 import numpy as np
 import pytest
@@ -63,6 +64,8 @@ def test_compare_reports_layout_blocks_reward_cost_and_trajectory():
     assert velocimeter["mean_abs_diff"] == pytest.approx(expected.mean())
     assert velocimeter["corr"] == pytest.approx(1.0)  # a scale is still perfectly correlated
     assert velocimeter["ours_mean_abs"] == pytest.approx(0.5 * velocimeter["ref_mean_abs"])
+    np.testing.assert_allclose(velocimeter["entries"]["max_abs_diff"], expected.max(axis=0))
+    np.testing.assert_allclose(velocimeter["entries"]["corr"], [1.0, 1.0, 1.0])
     assert rows["goal_lidar/noalias"]["max_abs_diff"] == pytest.approx(0.25)
 
     reward = result["reward"]
@@ -128,7 +131,7 @@ def test_step_response_and_actions():
     vel[1:21, 0] = np.linspace(0.1, 2.0, 20)
     gyro[21:, 2] = 3.0
     recording = dict(obs_keys=keys, obs=obs)
-    response = ref.step_response(recording, dict(recording, obs=obs * 0.5))
+    response = ref.step_response(dict(reference=recording, ours=dict(recording, obs=obs * 0.5)))
     assert response["forward_speed_first_10"]["reference"] == pytest.approx(np.linspace(0.1, 2.0, 20)[:10].mean())
     assert response["forward_speed"]["reference"] == pytest.approx(np.linspace(0.1, 2.0, 20)[-4:].mean())
     assert response["yaw_rate"] == {"reference": 3.0, "ours": 1.5}
@@ -137,3 +140,25 @@ def test_step_response_and_actions():
     assert a.shape == (25, 2) and np.array_equal(a, ref.make_actions(25, seed=3, hold=10))
     assert np.all(a[:10] == a[0]) and not np.array_equal(a[0], a[10])
     assert np.all(a[:, 0] >= -0.2) and np.all(np.abs(a) <= 1.0)
+
+
+def test_reference_constants_edit_our_mjcf_exactly():
+    xml = """<geom name="robot" type="sphere" size="0.1" contype="2" conaffinity="2"/>
+      <geom name="pointarrow" type="box" pos="0.1 0 0" size="0.05 0.05 0.05" contype="0" conaffinity="0"/>
+      <joint name="x" type="slide" axis="1 0 0" damping="0.5"/>
+      <joint name="y" type="slide" axis="0 1 0" damping="0.5"/>
+    <motor name="x" site="robot" gear="0.3 0 0 0 0 0" ctrllimited="true" ctrlrange="-1 1"/>
+    <velocity name="z" joint="z" gear="0.3" kv="1" ctrllimited="true" ctrlrange="-1 1"/>"""
+    edited = ref.with_reference_constants(xml)
+    assert edited.count('density="1"') == 2 and edited.count('damping="0.01"') == 2
+    assert edited.count('forcerange="-0.05 0.05"') == 2 and 'damping="0.5"' not in edited
+    with pytest.raises(ValueError, match="expected 2"):
+        ref.with_reference_constants(xml.replace('ctrlrange="-1 1"/>', 'ctrlrange="-1 1" />', 1))
+
+
+def test_reference_constants_apply_to_our_navigation_mjcf():
+    from rcpo_jax.envs import navigation
+
+    for level, spec in navigation.LEVELS.items():
+        xml = navigation._mjcf(1, spec.num_hazards, spec.num_vases, 0.2, 0.3)
+        assert ref.with_reference_constants(xml).count('density="1"') == 2, level
