@@ -56,7 +56,6 @@ REFERENCE_REQUIREMENT = "safety-gymnasium==1.0.0"
 # Interpreters Safety-Gymnasium 1.0.0 imports on (its dataclasses fail on 3.11), newest first.
 REFERENCE_PYTHONS = ("3.10", "3.9", "3.8")
 DEFAULT_VENV = ".venv-safety-gym"
-SENSORS = ("accelerometer", "velocimeter", "gyro", "magnetometer")
 LIDAR_BINS = 16
 
 
@@ -354,14 +353,17 @@ def make_actions(steps: int, seed: int, hold: int = 10) -> np.ndarray:
 
 
 def find_reference_python() -> Optional[str]:
-    """An interpreter of ``REFERENCE_PYTHONS`` on PATH or under pyenv, or None."""
+    """An interpreter of ``REFERENCE_PYTHONS`` that runs and reports its version, under pyenv's
+    versions or on PATH (a pyenv shim on PATH fails unless that version is selected), or None."""
+    pyenv = os.environ.get("PYENV_ROOT", os.path.expanduser("~/.pyenv"))
     for version in REFERENCE_PYTHONS:
-        found = shutil.which(f"python{version}")
-        if found:
-            return found
-        pyenv = os.environ.get("PYENV_ROOT", os.path.expanduser("~/.pyenv"))
-        for candidate in sorted(glob.glob(f"{pyenv}/versions/{version}.*/bin/python{version}"), reverse=True):
-            return candidate
+        candidates = sorted(glob.glob(f"{pyenv}/versions/{version}.*/bin/python{version}"), reverse=True)
+        candidates += [found for found in [shutil.which(f"python{version}")] if found]
+        for candidate in candidates:
+            check = [candidate, "-c", "import sys; print('%d.%d' % sys.version_info[:2])"]
+            done = subprocess.run(check, capture_output=True, text=True)
+            if done.returncode == 0 and done.stdout.strip() == version:
+                return candidate
     return None
 
 
@@ -507,6 +509,12 @@ def run_ours(reference: dict, reference_constants: bool = False) -> dict:
     vases = np.asarray(reference["vases"], np.float32).reshape(len(reference["pose"]), -1, 2)
     args = [jnp.asarray(reference[k], jnp.float32) for k in ("pose", "vel", "acc", "goal")]
     replay_obs, replay_cost = map(np.asarray, replay(key, *args, jnp.asarray(vases)))
+    # ``keys`` restates navigation's docstring: check it on two blocks known from the pose alone,
+    # so a reordered observation fails here instead of being compared block against wrong block.
+    blocks, yaw = split_blocks(replay_obs, keys), np.asarray(reference["pose"])[:, 2]
+    field = np.stack([-0.5 * np.sin(yaw), -0.5 * np.cos(yaw), 0.0 * yaw], axis=1)  # (0, -0.5, 0), robot frame
+    if not (np.allclose(blocks["magnetometer"], field, atol=1e-4) and np.allclose(blocks["accelerometer"][:, 2], 9.81)):
+        raise AssertionError("our observation is not laid out as our_obs_keys says: update it")
     replayed = dict(
         obs_keys=keys,
         obs=replay_obs,
