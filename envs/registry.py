@@ -18,6 +18,8 @@ from .physics import check_physics_impl
 from .playground import DM_CONTROL_TASKS, PREFIX, SPEEDS, task_costs, unlisted_task_error
 
 CONSTRAINTS = ("mean", "sum", "discounted")
+NAVIGATION_PREFIX = "Safety"
+"""Safety-Gymnasium's task names (``SafetyPointGoal1``): the navigation tasks of envs/navigation.py."""
 _PLAYGROUND_LIMITS = {"torque": 0.25, "velocity": 25.0}
 
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {

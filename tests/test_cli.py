@@ -179,6 +179,17 @@ def test_env_and_cost_pick_their_preset():
     assert cfg == RCPOConfig.from_dict({**load_preset("bandit_square"), "seed": 3})
 
 
+def test_a_navigation_task_takes_its_own_cost_and_the_family_preset():
+    for gpu, preset in ((True, "navigation_hazards"), (False, "navigation_hazards_cpu")):
+        args = cli.build_parser().parse_args(["--env", "SafetyPointGoal2"])
+        cfg, chosen, _ = cli.resolve_config(args, has_gpu=gpu)
+        assert chosen == preset and (cfg.env, cfg.cost) == ("SafetyPointGoal2", "hazards")
+        assert cfg == RCPOConfig.from_dict({**load_preset(preset), "env": "SafetyPointGoal2"})
+    # a cost that the task lacks is still refused by name
+    with pytest.raises(ValueError, match="cost: must be one of"):
+        cli.resolve_config(cli.build_parser().parse_args(["--env", "SafetyPointGoal1", "--cost", "torque"]), has_gpu=True)
+
+
 def test_an_env_and_cost_without_a_preset_are_refused_listing_the_presets(tmp_path, capsys):
     run_dir = tmp_path / "run"
     with pytest.raises(SystemExit) as exit_info:

@@ -22,6 +22,8 @@ from rcpo_jax.core.config import RCPOConfig, merge_env_kwargs
 from rcpo_jax.core.presets import list_presets, load_preset
 from rcpo_jax.envs.locomotion import LOCOMOTION
 from rcpo_jax.envs.playground import PREFIX as PLAYGROUND_PREFIX
+from rcpo_jax.envs.names import check_env_and_cost
+from rcpo_jax.envs.registry import NAVIGATION_PREFIX, list_envs
 from rcpo_jax.envs.resolve import build_env
 from rcpo_jax.host import checkpoints, render, run_folder
 from rcpo_jax.host.checkpoints import CheckpointError, CheckpointHook, checkpoint_dir, list_checkpoints, load_policy
@@ -50,6 +52,9 @@ SIZE_FIELDS = (
 )
 """The fields that size a run: an env/cost without a preset trains only with every one given, or with
 ``--defaults`` (the defaults of one task are no size for another: a bandit at 4096 envs x 50M steps)."""
+FAMILY_PRESETS = ((PLAYGROUND_PREFIX, "playground"), (NAVIGATION_PREFIX, "navigation"))
+"""``(env name prefix, preset family)``: an env of the family without an ``ENV_COST`` preset takes
+``FAMILY_COST`` (``configs/playground_torque.json``, ``configs/navigation_hazards.json``)."""
 REFUSED = (Refused, ValueError, TypeError, CheckpointError, TrackerUnavailable)
 """What the checks before a run raise: one line, exit status 2."""
 
@@ -58,11 +63,17 @@ def resolve_config(args: Any, has_gpu: Optional[bool] = None) -> tuple:
     """``(cfg, preset or None, note)``: the preset's values overridden by the config flags given (the
     note, printed before the run, says where the values came from when that is not the preset asked
     for). The preset is ``--preset``; else ``ENV_COST`` of ``--env``, ``--cost`` (``ENV_COST_cpu`` where
-    ``has_gpu`` is false, default: no GPU here, and it exists; ``playground_COST`` for a Playground
-    task); else none, with every ``SIZE_FIELDS`` flag or ``--defaults`` (which also replaces an
-    ENV_COST preset), else a ``ValueError`` listing the presets and the ways on."""
+    ``has_gpu`` is false, default: no GPU here, and it exists; ``FAMILY_COST`` for a family of
+    ``FAMILY_PRESETS``); else none, with every ``SIZE_FIELDS`` flag or ``--defaults`` (which also
+    replaces an ENV_COST preset), else a ``ValueError`` listing the presets and the ways on. An env
+    without RCPOConfig's default cost takes its first registered one when ``--cost`` is not given."""
     given = {name: v for name in RCPOConfig.__dataclass_fields__ if (v := getattr(args, name)) is not None}
-    env, cost = given.get("env", RCPOConfig.env), given.get("cost", RCPOConfig.cost)
+    env = given.get("env", RCPOConfig.env)
+    if "cost" not in given and RCPOConfig.cost not in (costs := list_envs().get(env, (RCPOConfig.cost,))):
+        given["cost"] = costs[0]  # a task with costs of its own (Safety-Gymnasium's): its first one
+    cost = given.get("cost", RCPOConfig.cost)
+    if env in list_envs():  # a cost the env lacks is named as such, not as a missing preset
+        check_env_and_cost(env, cost)
     sizes = f"sized for Ant on a GPU ({RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps)"
     preset, presets, note = args.preset, list_presets(), ""
     if preset is not None and args.defaults:
@@ -71,8 +82,9 @@ def resolve_config(args: Any, has_gpu: Optional[bool] = None) -> tuple:
         note = f"--defaults: RCPOConfig's defaults, {sizes}, for every field not given as a flag"
     elif preset is None:
         preset = f"{env}_{cost}"
-        if preset not in presets and isinstance(env, str) and env.startswith(PLAYGROUND_PREFIX):
-            preset = f"playground_{cost}"  # one preset per cost for every Playground task
+        family = next((name for prefix, name in FAMILY_PRESETS if str(env).startswith(prefix)), None)
+        if preset not in presets and family is not None:
+            preset = f"{family}_{cost}"  # one preset per cost for every task of the family
         gpu = has_gpu if has_gpu is not None else any(d.platform == "gpu" for d in jax.devices())
         if preset in presets and f"{preset}_cpu" in presets and not gpu:
             note = f"no GPU found: using the reduced CPU preset '{preset}_cpu' (see configs/); pass --preset {preset} "
