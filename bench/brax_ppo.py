@@ -1,9 +1,12 @@
 """The Brax side of the throughput benchmark: the benchmarked env and Brax's own PPO trainer.
 
-``ant_env`` is MJX Ant with the torque cost wrapped as Brax's trainers wrap it (the env every
-benchmark steps). ``bench_ppo`` times ``brax.training.agents.ppo.train`` at Brax's published Ant
-settings (``BRAX_ANT``) and, after the long run at the training size, measures the torque and
-episode reward of the trained policy and of untrained ones (``make_policy_rollout``).
+Each task (``--env``, ``bench_tasks``) runs at its shipped torque preset, ``configs/TASK_torque.json``,
+the one source of its PPO settings: ``brax_settings`` reads them under Brax's PPO keywords,
+``task_config_values`` as ``RCPOConfig`` keywords. ``task_env`` is the task's MJX env with the
+torque cost wrapped as Brax's trainers wrap it (the env every benchmark steps). ``bench_ppo``
+times ``brax.training.agents.ppo.train`` at those settings and, after the long run at the
+training size, measures the torque and episode reward of the trained policy and of untrained
+ones (``make_policy_rollout``).
 
 Compatibility shim: Brax 0.14.2's PPO trainer calls ``jax.device_put_replicated``, which JAX
 removed in 0.10. ``install_device_put_replicated_shim`` restores it, in the PPO worker's process
@@ -11,30 +14,64 @@ only, with a single-process equivalent (stack copies along a new leading device 
 ``jax.device_put`` onto the local devices). Nothing else of Brax is changed.
 
 jax, Brax and the envs are imported inside the functions, in the worker: the orchestrator imports
-this module and must not load them.
+this module and must not load them (the presets are plain JSON, read without them).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Dict, Optional
+from typing import Any, Dict, Optional, Tuple
 
 from .harness import CompileMonitor, Turn, device_memory, log, median, now, strip_weak
 
-# Brax's published Ant PPO settings (brax/training/agents/ppo README / learning notebook).
-BRAX_ANT = dict(
-    num_envs=4096,
-    batch_size=2048,
-    unroll_length=5,
-    num_minibatches=32,
-    num_updates_per_batch=4,
-    discounting=0.97,
-    learning_rate=3e-4,
-    entropy_cost=1e-2,
-    reward_scaling=10.0,
-    normalize_observations=True,
-    episode_length=1000,
+DEFAULT_TASK = "ant"
+
+# Brax's PPO keyword -> the preset's (RCPOConfig's) field, in the order the results list them.
+BRAX_PPO_FIELDS = (
+    ("num_envs", "num_envs"),
+    ("batch_size", "batch_size"),
+    ("unroll_length", "unroll_length"),
+    ("num_minibatches", "num_minibatches"),
+    ("num_updates_per_batch", "num_epochs"),
+    ("discounting", "discount"),
+    ("learning_rate", "actor_lr"),
+    ("entropy_cost", "entropy_cost"),
+    ("reward_scaling", "reward_scaling"),
+    ("normalize_observations", "normalize_observations"),
+    ("episode_length", "episode_length"),
 )
+
+
+def _torque_preset(task: str) -> Dict[str, Any]:
+    """The field values of ``configs/TASK_torque.json``."""
+    from rcpo_jax.core.presets import load_preset  # plain JSON: no jax, Brax or env import
+
+    return load_preset(f"{task}_torque")
+
+
+def bench_tasks() -> Tuple[str, ...]:
+    """The tasks the benchmark runs: each ``TASK`` whose ``configs/TASK_torque.json`` trains the
+    env ``TASK`` itself (the MJX locomotion tasks; Playground's preset names a ``playground:``
+    env, which Brax's PPO does not step as it is)."""
+    from rcpo_jax.core.presets import list_presets
+
+    names = [name[: -len("_torque")] for name in list_presets() if name.endswith("_torque")]
+    return tuple(task for task in names if _torque_preset(task).get("env") == task)
+
+
+def check_task(task: str) -> None:
+    """Raises ``ValueError`` naming the allowed tasks unless ``task`` is one of ``bench_tasks()``."""
+    tasks = bench_tasks()
+    if task not in tasks:
+        raise ValueError(f"--env: must be one of {list(tasks)}, got {task!r}")
+
+
+def brax_settings(task: str) -> Dict[str, Any]:
+    """The task preset's PPO settings under Brax's PPO keywords (``BRAX_PPO_FIELDS``)."""
+    check_task(task)
+    preset = _torque_preset(task)
+    return {brax: preset[field] for brax, field in BRAX_PPO_FIELDS}
+
 
 SHIM_NOTE = (
     "jax.device_put_replicated (removed in JAX 0.10, still called by Brax 0.14.2's PPO trainer) "
@@ -43,29 +80,44 @@ SHIM_NOTE = (
 )
 
 
-def ant_config_values(num_envs: int) -> Dict[str, Any]:
-    """``BRAX_ANT`` as ``RCPOConfig`` keywords (Ant, torque cost, ``num_envs`` envs), Brax's
-    ``discounting`` and ``learning_rate`` kept beside the config's ``discount`` and ``actor_lr``:
-    the caller keeps the keywords the config has and reports the others."""
-    values = dict(BRAX_ANT, env="ant", cost="torque", num_envs=num_envs, num_timesteps=10**9, seed=0)
+def task_config_values(task: str, num_envs: int) -> Dict[str, Any]:
+    """``brax_settings(task)`` as ``RCPOConfig`` keywords (the task's env and preset cost,
+    ``num_envs`` envs), Brax's ``discounting`` and ``learning_rate`` kept beside the config's
+    ``discount`` and ``actor_lr``: the caller keeps the keywords the config has and reports the
+    others. Only the PPO settings, those Brax's PPO runs at too: the preset's RCPO fields
+    (lambda's rate, the cost limit) do not change a step's work."""
+    settings = brax_settings(task)  # checks the task before its preset is read
+    cost = _torque_preset(task)["cost"]
+    values = dict(settings, env=task, cost=cost, num_envs=num_envs, num_timesteps=10**9, seed=0)
     values.update(
         num_epochs=values.pop("num_updates_per_batch"), discount=values["discounting"], actor_lr=values["learning_rate"]
     )
     return values
 
 
-def ant_env(num_envs: Optional[int] = None, episode_length: int = 1000, physics_impl: str = "jax", wrap=None):
-    """``(base, wrapped)``: the benchmarked env, MJX Ant with the torque cost, wrapped as Brax's
-    trainers wrap it (``wrap``: another ``wrap(env, episode_length, action_repeat)``, e.g.
-    rcpo-jax's ``wrap_for_training``; ``physics_impl="warp"``: MJX's Warp implementation, its
-    contact buffer for ``num_envs``)."""
+def task_env(
+    task: str,
+    num_envs: Optional[int] = None,
+    episode_length: Optional[int] = None,
+    physics_impl: str = "jax",
+    wrap=None,
+):
+    """``(base, wrapped)``: the benchmarked env, the task's MJX env with its preset's cost,
+    wrapped as Brax's trainers wrap it, episodes of ``episode_length`` steps (``None``: the
+    preset's). ``wrap``: another ``wrap(env, episode_length, action_repeat)``, e.g. rcpo-jax's
+    ``wrap_for_training``; ``physics_impl="warp"``: MJX's Warp implementation, its contact
+    buffer for ``num_envs``."""
     from rcpo_jax import envs as rcpo_envs
     from brax.envs.wrappers import training as brax_training
 
+    check_task(task)
+    preset = _torque_preset(task)
+    if episode_length is None:
+        episode_length = preset["episode_length"]
     if physics_impl == "jax":
-        base = rcpo_envs.make("ant", cost="torque")  # brax get_environment("ant", backend="mjx")
+        base = rcpo_envs.make(task, cost=preset["cost"])  # brax get_environment(task, backend="mjx")
     else:
-        base = rcpo_envs.make("ant", cost="torque", physics_impl=physics_impl, num_worlds=num_envs)
+        base = rcpo_envs.make(task, cost=preset["cost"], physics_impl=physics_impl, num_worlds=num_envs)
     return base, (wrap or brax_training.wrap)(base, episode_length=episode_length, action_repeat=1)
 
 
@@ -187,8 +239,10 @@ def bench_ppo(
     eval_steps: int,
     measure_policies: bool,
     overrides: Dict[str, Any],
+    task: str = DEFAULT_TASK,
 ) -> Dict[str, Any]:
-    """Brax PPO at Brax's Ant settings; training steps/s between progress callbacks, no evals."""
+    """Brax PPO at ``task``'s preset settings (``brax_settings``, ``overrides`` on top) on
+    ``task_env``: training steps/s between progress callbacks, no evals."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -199,7 +253,7 @@ def bench_ppo(
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as ppo_train
 
-    cfg = dict(BRAX_ANT)
+    cfg = brax_settings(task)
     cfg.update(overrides)
     cfg["num_envs"] = num_envs
     steps_per_train_step = cfg["batch_size"] * cfg["unroll_length"] * cfg["num_minibatches"]
@@ -207,7 +261,7 @@ def bench_ppo(
     steps_per_epoch = int(math.ceil(num_timesteps / (epochs * steps_per_train_step))) * steps_per_train_step
 
     t0 = now()
-    base, wrapped = ant_env(episode_length=cfg["episode_length"])
+    base, wrapped = task_env(task, episode_length=cfg["episode_length"])
     environment = _cost_metric_wrapper(base)
 
     # The policy-statistics rollout is compiled before our device turn (it needs no device work).

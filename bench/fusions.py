@@ -49,14 +49,14 @@ def main(argv=None) -> int:
     import rcpo_jax
     from rcpo_jax.core.rollout import wrap_for_training
 
-    from .brax_ppo import ant_env
+    from .brax_ppo import task_env
     from .throughput import random_action_scan
 
     num_envs = args.num_envs
     print(f"backend {jax.default_backend()}, jax {jax.__version__}, MJX Ant torque, {num_envs} envs")
     wrapped = {
-        "brax wrap (the limit)": ant_env()[1],
-        "rcpo wrap_for_training": ant_env(wrap=wrap_for_training)[1],
+        "brax wrap (the limit)": task_env("ant")[1],
+        "rcpo wrap_for_training": task_env("ant", wrap=wrap_for_training)[1],
     }
     for label, env in wrapped.items():
         state = jax.eval_shape(lambda k, env=env: env.reset(jax.random.split(k, num_envs)), jax.random.PRNGKey(0))

@@ -1,12 +1,14 @@
 #!/usr/bin/env python
-"""Throughput benchmark: MJX Ant with the torque cost, on one accelerator.
+"""Throughput benchmark: an MJX locomotion task with the torque cost, on one accelerator.
 
-Measures, for each ``num_envs``:
+The task is ``--env`` (default ant; the allowed values are ``brax_ppo.bench_tasks()``: each
+task with a ``configs/TASK_torque.json`` preset for its own env), and every part runs at that
+preset's PPO settings on the same env instance and cost. Measures, for each ``num_envs``:
 
   1. ``limit``: the raw environment, random actions, Brax's training wrappers, a jitted
      ``lax.scan`` of steps: the ceiling any trainer on this env can reach (env steps/s).
-  2. ``ppo``: Brax's own PPO trainer (``brax.training.agents.ppo.train``) at Brax's published Ant
-     settings: training env steps/s excluding evaluation, and its compile time. At the training
+  2. ``ppo``: Brax's own PPO trainer (``brax.training.agents.ppo.train``) at the task preset's
+     PPO settings: training env steps/s excluding evaluation, and its compile time. At the training
      size (``--train-envs``, default 4096) it trains longer and then measures the trained policy's
      torque (mean |a| over actuators per step) and episode reward, and those of untrained policies.
   3. ``rcpo``: this repo's trainer (``rcpo_jax.make_trainer``) at the same settings (see
@@ -28,7 +30,8 @@ This file holds the command line, the limit and rcpo-jax benchmarks, the worker 
 table.
 
 Usage (see bench/README.md):
-  python -m bench.throughput                           # everything, default sizes
+  python -m bench.throughput                           # everything, default sizes, Ant
+  python -m bench.throughput --env halfcheetah --budget-s 540
   python -m bench.throughput --parts limit,ppo --sizes 1024,4096 --iters 3 --budget-s 330
   python -m bench.throughput --cpu-test                # tiny sizes, to check the script on a CPU
 
@@ -46,10 +49,10 @@ import os
 import platform
 import sys
 import traceback
-from typing import Any, Dict, Optional
+from typing import Any, Dict, List, Optional
 
 from . import variants
-from .brax_ppo import BRAX_ANT, SHIM_NOTE, ant_config_values, ant_env, bench_ppo
+from .brax_ppo import DEFAULT_TASK, SHIM_NOTE, bench_ppo, bench_tasks, brax_settings, task_config_values, task_env
 from .harness import (
     CompileMonitor,
     Turn,
@@ -93,15 +96,22 @@ def random_action_scan(env, num_envs: int, steps: int):
 
 
 def bench_limit(
-    num_envs: int, steps: int, iters: int, turn: Turn, name: str, physics_impl: str = "jax"
+    num_envs: int,
+    steps: int,
+    iters: int,
+    turn: Turn,
+    name: str,
+    physics_impl: str = "jax",
+    task: str = DEFAULT_TASK,
 ) -> Dict[str, Any]:
-    """Raw env throughput: random uniform actions in [-1, 1], a jitted scan of ``steps`` steps."""
+    """Raw env throughput of ``task_env(task)``: random uniform actions in [-1, 1], a jitted
+    scan of ``steps`` steps."""
     import jax
     import jax.numpy as jnp
 
     mon = CompileMonitor()
     t0 = now()
-    base, env = ant_env(num_envs, physics_impl=physics_impl)
+    base, env = task_env(task, num_envs, physics_impl=physics_impl)
     act = env.action_size
 
     scan = random_action_scan(env, num_envs, steps)
@@ -160,9 +170,10 @@ def bench_limit(
 # ---------------------------------------------------------------------------------------------
 
 
-def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
-    """``(cfg, trainer, kwargs, dropped)``: rcpo-jax's trainer at Brax's Ant settings (torque cost,
-    ``num_envs`` envs, ``overrides`` on top); ``dropped`` lists settings ``RCPOConfig`` lacks.
+def rcpo_config(num_envs: int, overrides: Optional[Dict[str, Any]] = None, task: str = DEFAULT_TASK):
+    """``(cfg, kwargs, dropped)``: the ``RCPOConfig`` at ``task``'s preset PPO settings
+    (``task_config_values``: its env and cost, ``num_envs`` envs, ``overrides`` on top) and the
+    keywords it was built from; ``dropped`` lists settings ``RCPOConfig`` lacks. Builds no env.
 
     Raises ImportError/AttributeError if the API is missing (the caller reports a skip).
     """
@@ -171,7 +182,7 @@ def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
     import rcpo_jax  # noqa: F401  (ImportError -> skip)
 
     RCPOConfig = rcpo_jax.RCPOConfig
-    wanted = dict(ant_config_values(num_envs), **(overrides or {}))
+    wanted = dict(task_config_values(task, num_envs), **(overrides or {}))
     try:
         fields = {f.name for f in dc.fields(RCPOConfig)}
     except TypeError:
@@ -180,7 +191,17 @@ def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None):
         fields = set(inspect.signature(RCPOConfig).parameters)
     kwargs = {k: v for k, v in wanted.items() if k in fields}
     dropped = sorted(set(wanted) - set(kwargs))
-    cfg = RCPOConfig(**kwargs)
+    return RCPOConfig(**kwargs), kwargs, dropped
+
+
+def rcpo_trainer(num_envs: int, overrides: Optional[Dict[str, Any]] = None, task: str = DEFAULT_TASK):
+    """``(cfg, trainer, kwargs, dropped)``: ``rcpo_config``'s config and rcpo-jax's trainer for it.
+
+    Raises ImportError/AttributeError if the API is missing (the caller reports a skip).
+    """
+    import rcpo_jax
+
+    cfg, kwargs, dropped = rcpo_config(num_envs, overrides, task)
     return cfg, rcpo_jax.make_trainer(cfg), kwargs, dropped
 
 
@@ -191,11 +212,13 @@ def bench_rcpo(
     turn: Optional[Turn] = None,
     name: str = "rcpo",
     overrides: Optional[Dict[str, Any]] = None,
+    task: str = DEFAULT_TASK,
 ) -> Dict[str, Any]:
-    """rcpo-jax's trainer at Brax's Ant settings: env steps/s of ``train_step``, compile time.
+    """rcpo-jax's trainer at ``task``'s preset PPO settings: env steps/s of ``train_step``,
+    compile time.
 
-    Uses ``rcpo_jax.RCPOConfig(env="ant", cost="torque", num_envs=..., batch_size=2048,
-    unroll_length=5, num_minibatches=32, num_epochs=4, ...)`` and ``rcpo_jax.make_trainer(cfg)``,
+    Uses ``rcpo_config``'s ``rcpo_jax.RCPOConfig(env=task, cost=..., num_envs=..., batch_size=...,
+    unroll_length=..., num_minibatches=..., num_epochs=..., ...)`` and ``rcpo_jax.make_trainer(cfg)``,
     whose ``.init(key) -> state`` and ``.train_step(state) -> (state, metrics)`` (metrics hold a
     cumulative "env_steps"). ``train_step`` is wrapped in ``jax.jit`` (a no-op if it is jitted
     already) with the state donated. Compile time = first call - median steady call.
@@ -208,7 +231,7 @@ def bench_rcpo(
     turn = turn or Turn(name, None)
     mon = CompileMonitor()
     t0 = now()
-    cfg, trainer, kwargs, dropped = rcpo_trainer(num_envs, overrides)
+    cfg, trainer, kwargs, dropped = rcpo_trainer(num_envs, overrides, task)
     step = jax.jit(trainer.train_step, donate_argnums=(0,))
     build_s = now() - t0
     # init compiled ahead, off the device's turn (as train.py jits it): run eagerly, the MJX
@@ -303,6 +326,7 @@ def bench_rollout(
     turn: Optional[Turn] = None,
     name: str = "rollout",
     overrides: Optional[Dict[str, Any]] = None,
+    task: str = DEFAULT_TASK,
 ) -> Dict[str, Any]:
     """One ``train_step``'s data collection alone, at the trainer's settings: where the
     rollout's time goes.
@@ -322,7 +346,7 @@ def bench_rollout(
     turn = turn or Turn(name, None)
     mon = CompileMonitor()
     t0 = now()
-    cfg, trainer, kwargs, _ = rcpo_trainer(num_envs, overrides)
+    cfg, trainer, kwargs, _ = rcpo_trainer(num_envs, overrides, task)
     if trainer.collect is None:
         raise ValueError("trainer.collect is None (a data-parallel trainer): run on one device")
     steps = cfg.unrolls_per_iteration * cfg.unroll_length
@@ -380,6 +404,7 @@ def bench_rollout(
 
 def worker_main(spec: Dict[str, Any]) -> int:
     name, kind = spec["name"], spec["kind"]
+    task = spec.get("task", DEFAULT_TASK)
     turn = Turn(name, spec.get("turn_dir"))
     t0 = now()
     result: Dict[str, Any] = dict(name=name, kind=kind, spec=spec)
@@ -387,7 +412,13 @@ def worker_main(spec: Dict[str, Any]) -> int:
         if kind == "limit":
             result.update(
                 bench_limit(
-                    spec["num_envs"], spec["limit_steps"], spec["iters"], turn, name, spec.get("physics_impl", "jax")
+                    spec["num_envs"],
+                    spec["limit_steps"],
+                    spec["iters"],
+                    turn,
+                    name,
+                    spec.get("physics_impl", "jax"),
+                    task,
                 )
             )
         elif kind == "ppo":
@@ -402,6 +433,7 @@ def worker_main(spec: Dict[str, Any]) -> int:
                     spec["eval_steps"],
                     spec["measure_policies"],
                     spec.get("overrides", {}),
+                    task,
                 )
             )
         elif kind == "rcpo":
@@ -415,10 +447,12 @@ def worker_main(spec: Dict[str, Any]) -> int:
                 log(name, result["note"])
                 turn.done()
                 return write_worker_result(spec, result, t0)
-            result.update(bench_rcpo(spec["num_envs"], spec["iters"], 1, turn, name, spec.get("overrides", {})))
+            result.update(bench_rcpo(spec["num_envs"], spec["iters"], 1, turn, name, spec.get("overrides", {}), task))
         elif kind == "rollout":
             result.update(
-                bench_rollout(spec["num_envs"], spec["mode"], spec["iters"], turn, name, spec.get("overrides", {}))
+                bench_rollout(
+                    spec["num_envs"], spec["mode"], spec["iters"], turn, name, spec.get("overrides", {}), task
+                )
             )
         else:
             raise ValueError(kind)
@@ -451,7 +485,8 @@ def orchestrate(args) -> int:
         gpu=gpu,
         versions=versions(),
         argv=sys.argv,
-        brax_ant_settings=BRAX_ANT,
+        env=args.env,
+        **{f"brax_{args.env}_settings": brax_settings(args.env)},  # per task: Ant's keeps its key
         shim_note=SHIM_NOTE,
         xla_flags=os.environ.get("XLA_FLAGS"),
         mode="serial" if args.serial else "overlapped-compile",
@@ -461,7 +496,7 @@ def orchestrate(args) -> int:
     if "ppo" in args.parts:
         print(f"NOTE: {SHIM_NOTE}", flush=True)
 
-    plan = variants.plan(args)
+    plan = worker_plan(args)
     base_env = dict(os.environ)
     base_env.setdefault("XLA_PYTHON_CLIENT_PREALLOCATE", "false")
     base_env["PYTHONUNBUFFERED"] = "1"
@@ -490,6 +525,11 @@ def orchestrate(args) -> int:
     return 0
 
 
+def worker_plan(args) -> List[Dict[str, Any]]:
+    """``variants.plan(args)``'s worker specs, each with ``task``: the ``--env`` it runs."""
+    return [dict(spec, task=args.env) for spec in variants.plan(args)]
+
+
 def _write_results(out_dir, header, results, t_begin):
     write_json(os.path.join(out_dir, "throughput.json"), dict(header, wall_s=now() - t_begin, results=results))
 
@@ -503,6 +543,7 @@ def _fmt(x, spec="{:,.0f}"):
 def _print_table(header, results):
     print("\n" + "=" * 96)
     print(f"card: {header['gpu'].get('name') or '(no nvidia-smi)'}  date: {header['date_utc']}")
+    print(f"env: {header['env']} (configs/{header['env']}_torque.json's PPO settings, torque cost)")
     v = header["versions"]
     print(
         f"jax {v.get('jax')}  jaxlib {v.get('jaxlib')}  brax {v.get('brax')}  mujoco {v.get('mujoco')}"
@@ -574,6 +615,12 @@ def build_parser() -> argparse.ArgumentParser:
     """The command line (``main``'s; the tests build plans from it)."""
     p = argparse.ArgumentParser(
         description=__doc__.split("\n\n")[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
+    )
+    p.add_argument(
+        "--env",
+        default=DEFAULT_TASK,
+        choices=bench_tasks(),
+        help="the task: every part runs at its configs/ENV_torque.json preset's PPO settings",
     )
     p.add_argument("--parts", default="limit,ppo,rcpo", help="comma list of limit, ppo, rcpo")
     p.add_argument("--sizes", default="1024,4096,16384", help="comma list of num_envs")

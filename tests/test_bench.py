@@ -8,7 +8,8 @@ import sys
 
 import pytest
 
-from bench import fusions, throughput, variants
+from bench import brax_ppo, fusions, throughput, variants
+from rcpo_jax.core.presets import load_preset
 
 REPO = pathlib.Path(__file__).resolve().parents[1]
 
@@ -81,6 +82,61 @@ def test_breakdown_variant_passes_the_config_checks():
             **spec["overrides"],
         )
         assert cfg.num_epochs in (1, 4)
+
+
+@pytest.mark.parametrize("task", brax_ppo.bench_tasks())
+def test_each_env_runs_at_its_own_presets_ppo_settings(task):
+    # --env TASK: every worker carries the task, and Brax's PPO and rcpo-jax both take
+    # configs/TASK_torque.json's PPO settings; the configs pass RCPOConfig's checks at every size.
+    preset = load_preset(f"{task}_torque")
+    args = throughput.build_parser().parse_args(["--env", task, "--breakdown", "--option-variants"])
+    specs = throughput.worker_plan(args)
+    assert [dict(spec, task=task) for spec in variants.plan(args)] == specs
+    assert {spec["task"] for spec in specs} == {task}
+    settings = brax_ppo.brax_settings(task)
+    assert {field: settings[brax] for brax, field in brax_ppo.BRAX_PPO_FIELDS} == {
+        field: preset[field] for _, field in brax_ppo.BRAX_PPO_FIELDS
+    }
+    for spec in specs:
+        if spec["kind"] not in ("rcpo", "rollout"):
+            continue
+        cfg, kwargs, _ = throughput.rcpo_config(spec["num_envs"], spec["overrides"], spec["task"])
+        assert (cfg.env, cfg.cost, cfg.num_envs) == (task, preset["cost"], spec["num_envs"])
+        for _, field in brax_ppo.BRAX_PPO_FIELDS:
+            if field not in ("num_envs", *spec["overrides"]):
+                assert getattr(cfg, field) == preset[field], (spec["name"], field)
+
+
+def test_halfcheetah_workers_take_the_halfcheetah_preset():
+    args = throughput.build_parser().parse_args(["--env", "halfcheetah", "--parts", "ppo,rcpo", "--sizes", "1024"])
+    ppo, rcpo = throughput.worker_plan(args)
+    assert ppo["task"] == rcpo["task"] == "halfcheetah"
+    cfg, _, dropped = throughput.rcpo_config(rcpo["num_envs"], rcpo["overrides"], rcpo["task"])
+    preset = load_preset("halfcheetah_torque")
+    assert (cfg.unroll_length, cfg.batch_size, cfg.num_epochs, cfg.discount) == (
+        preset["unroll_length"],
+        preset["batch_size"],
+        preset["num_epochs"],
+        preset["discount"],
+    )
+    assert dropped == ["discounting", "learning_rate"]
+    assert brax_ppo.brax_settings("halfcheetah")["num_updates_per_batch"] == preset["num_epochs"]
+
+
+def test_an_unknown_env_is_refused_naming_the_allowed_ones_before_any_worker(monkeypatch, capsys):
+    def no_run(args):
+        raise AssertionError("orchestrate reached with an unknown --env")
+
+    monkeypatch.setattr(throughput, "orchestrate", no_run)
+    with pytest.raises(SystemExit):
+        throughput.main(["--env", "pong", "--cpu-test"])
+    err = capsys.readouterr().err
+    assert "--env" in err and "pong" in err
+    assert all(task in err for task in brax_ppo.bench_tasks())
+    assert {"ant", "halfcheetah", "humanoid"} <= set(brax_ppo.bench_tasks())
+    assert "playground" not in brax_ppo.bench_tasks()  # its preset's env is a playground: task
+    with pytest.raises(ValueError, match=r"--env: must be one of \[.*'halfcheetah'.*got 'pong'"):
+        brax_ppo.task_config_values("pong", 8)
 
 
 def test_plan_runs_the_training_size_triple_first():
