@@ -158,7 +158,8 @@ def plot(docs: List[Dict[str, Any]], path: str) -> None:
     ax.set_xscale("log", base=2)
     ax.set_xlabel("num_envs")
     ax.set_ylabel("env steps/s (millions)")
-    ax.set_title("MJX Ant, torque cost: throughput")
+    tasks = sorted({doc.get("env", "ant") for doc in docs})  # JSONs from before --env are Ant's
+    ax.set_title(f"MJX {', '.join(tasks)}, torque cost: throughput")
     ax.grid(True, alpha=0.3)
     if ax.lines:
         ax.legend(fontsize=8)
