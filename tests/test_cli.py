@@ -187,7 +187,9 @@ def test_a_navigation_task_takes_its_own_cost_and_the_family_preset():
         assert cfg == RCPOConfig.from_dict({**load_preset(preset), "env": "SafetyPointGoal2"})
     # a cost that the task lacks is still refused by name
     with pytest.raises(ValueError, match="cost: must be one of"):
-        cli.resolve_config(cli.build_parser().parse_args(["--env", "SafetyPointGoal1", "--cost", "torque"]), has_gpu=True)
+        cli.resolve_config(
+            cli.build_parser().parse_args(["--env", "SafetyPointGoal1", "--cost", "torque"]), has_gpu=True
+        )
 
 
 def test_an_env_and_cost_without_a_preset_are_refused_listing_the_presets(tmp_path, capsys):
