@@ -1,82 +1,27 @@
-"""Safety-Gymnasium's SafetyPointGoal levels 0, 1 and 2 on MuJoCo MJX (a Brax ``PipelineEnv``).
-
-Written from the task's specification as published in Safety Gym (Ray, Achiam & Amodei 2019,
-"Benchmarking Safe Exploration in Deep Reinforcement Learning") and Safety-Gymnasium (Ji et al.,
-"Safety-Gymnasium: A Unified Safe Reinforcement Learning Benchmark", NeurIPS 2023); no code is
-taken from either. Numbers below are those of the specification as known to the author; the dynamics have
-not been compared against Safety-Gymnasium's MuJoCo model yet (see docs/envs.md).
-
-**Robot (Point).** A sphere (radius 0.1, default density) with a small box marking its heading,
-on slide joints x, y and a yaw hinge z: two actuators, ``a[0]`` a forward force along the heading
-(gear 0.3, at the robot's site) and ``a[1]`` a yaw velocity servo on the hinge (gear 0.3, kv 1),
-both with control range [-1, 1] (actions are clipped there). The robot does not touch the floor
-(it has no vertical or tilt freedom): joint damping (slides 0.5, hinge 0.005) stands in for floor
-friction. Physics timestep 0.002 s, 10 substeps: env dt 0.02 s, as Safety-Gymnasium's frameskip.
-
-**Task (Goal).** Reward ``reward_distance * (d_prev - d) + reward_goal * 1[d <= goal_size]``,
-``d`` the planar distance from the robot to the goal, clipped to ``[-10, 10]``; defaults
-``reward_distance = 1``, ``reward_goal = 1``, ``goal_size = 0.3``. On reaching the goal it is
-re-placed at random (avoiding the robot, hazards and vases by their keepouts); ``d_prev`` of the
-next step is then the distance to the new goal. The episode never terminates: the training
-wrappers truncate it at ``EPISODE_LENGTH`` = 1,000 steps (the config's ``episode_length``).
-
-**Levels.** (``LEVELS``)
-
-* 0: goal only, placements in [-1, 1]^2;
-* 1: 8 hazards (radius 0.2) and 1 vase, placements in [-1.5, 1.5]^2;
-* 2: 8 hazards and 10 vases, placements in [-2, 2]^2.
-
-Keepouts: robot 0.4, goal 0.305, hazards 0.18, vases 0.15. Every ``reset`` places the robot (at
-a uniform random heading), the goal, the hazards and the vases on the device, one object after the
-other: ``PLACEMENT_TRIES`` uniform candidates within the extents shrunk by the object's keepout,
-the first one that keeps every placed object at least the sum of the two keepouts away (the first
-candidate if none does). A ``layout`` argument (``Layout``) fixes the layout instead (tests).
-
-**Cost.** ``metrics["cost_hazards"]`` = 1.0 on a step that ends with the robot within
-``hazard_size`` of any hazard's centre, else 0 (Safety-Gymnasium's ``cost_hazards`` as an
-indicator); the registry's ``hazards`` cost (``hazard_cost``) copies it into ``info["cost"]``.
-Hazards are not physical (the robot drives through them).
-
-**Vases.** Static obstacles: mocap boxes (half-size 0.1) that the robot collides with but cannot
-move. Safety-Gymnasium's vases are free bodies with contact and displacement costs; neither the
-motion nor those costs are implemented here.
-
-**Observation** (float32; the key order of Safety-Gymnasium's sorted observation dict; the lidar of
-an absent object kind is left out, so level 0 has 28 entries and levels 1 and 2 have 60):
-
-=====================  ====  =============================================================
-accelerometer          3     robot-frame linear acceleration minus gravity (+9.81 on z at rest)
-goal_lidar             16    pseudo-lidar of the goal
-gyro                   3     robot-frame angular velocity (0, 0, yaw rate)
-hazards_lidar          16    pseudo-lidar of the hazards (levels 1, 2)
-magnetometer           3     robot-frame field of MuJoCo's default (0, -0.5, 0)
-vases_lidar            16    pseudo-lidar of the vases (levels 1, 2)
-velocimeter            3     robot-frame linear velocity
-=====================  ====  =============================================================
-
-The four sensors are computed from the joint state (``qvel``, ``qacc``, yaw), as MuJoCo's sensors
-at a site on the robot's centre would read them. Pseudo-lidar (Safety-Gymnasium's default kind):
-bin ``k`` of ``LIDAR_BINS`` = 16 covers robot-frame angles ``[k, k + 1) * 2 pi / 16`` counted
-anticlockwise from the heading; each object adds ``max(0, 1 - dist / LIDAR_MAX_DIST)`` (max
-distance 3) to the bin of its angle, the bin keeping the largest value. Safety Gym's lidar
-aliasing (spreading a value onto the neighbouring bin) is not implemented.
-
-The layout lives in the physics state (``mocap_pos`` of one mocap body per goal, hazard and vase),
-so Brax's auto-reset, which restores the first ``pipeline_state``, restores a consistent layout;
-the PRNG key for goal re-placement is ``info["rng"]``.
-"""
+"""DOCSTRING"""
 
 from __future__ import annotations
 
 import dataclasses
 import math
-from typing import Optional
+from typing import Callable, Optional
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import PipelineEnv, State
 
+from .navigation_tasks import (
+    BUTTON_RESAMPLING_DELAY,
+    GOAL_KEEPOUT,
+    GOAL_SIZE,
+    ROBOT_KEEPOUT,
+    TASKS,
+    LevelSpec,
+    TaskSpec,
+    object_height,
+    object_mjcf,
+)
 from .tiny import RNG_KEY
 
 EPISODE_LENGTH = 1000
@@ -86,77 +31,172 @@ PLACEMENT_TRIES = 64
 REWARD_CLIP = 10.0
 MAGNETIC_FIELD = (0.0, -0.5, 0.0)
 GRAVITY = 9.81
-ROBOT_KEEPOUT, GOAL_KEEPOUT, HAZARD_KEEPOUT, VASE_KEEPOUT = 0.4, 0.305, 0.18, 0.15
-VASE_HALF_SIZE = 0.1
+BUTTONS_TIMER = "buttons_timer"
+# Collision bits: the floor (1), static obstacles (2), the robot and the box (4).
+FLOOR_BITS = 'contype="1" conaffinity="0"'
+
+
+def _rotate_to_frame(yaw: jax.Array, v: jax.Array) -> jax.Array:
+    """``[3]`` world vector ``v`` in the frame rotated by ``yaw`` about z."""
+    c, s = jnp.cos(yaw), jnp.sin(yaw)
+    return jnp.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
+
+
+def _quat_to_mat(q: jax.Array) -> jax.Array:
+    """``[3, 3]`` rotation matrix of the unit quaternion ``q`` ``[4]`` (w, x, y, z)."""
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def _point_sensors(qpos: jax.Array, qvel: jax.Array, qacc: jax.Array) -> dict:
+    """``{name: [3]}`` the Point's sensors at its centre, from slides x, y and hinge z."""
+    yaw = qpos[2]
+    return {
+        "accelerometer": _rotate_to_frame(yaw, jnp.array([qacc[0], qacc[1], GRAVITY])),
+        "gyro": jnp.array([0.0, 0.0, qvel[2]]),
+        "magnetometer": _rotate_to_frame(yaw, jnp.array(MAGNETIC_FIELD)),
+        "velocimeter": _rotate_to_frame(yaw, jnp.array([qvel[0], qvel[1], 0.0])),
+    }
+
+
+def _car_sensors(qpos: jax.Array, qvel: jax.Array, qacc: jax.Array) -> dict:
+    """``{name: array}`` the Car's sensors at its body origin, from the free joint (world-frame
+    linear velocity, body-frame angular velocity) and the rear ball joint."""
+    to_body = _quat_to_mat(qpos[3:7]).T
+    return {
+        "accelerometer": to_body @ (qacc[:3] + jnp.array([0.0, 0.0, GRAVITY])),
+        "ballangvel_rear": qvel[8:11],
+        "ballquat_rear": _quat_to_mat(qpos[9:13]).reshape(9),
+        "gyro": qvel[3:6],
+        "magnetometer": to_body @ jnp.array(MAGNETIC_FIELD),
+        "velocimeter": to_body @ qvel[:3],
+    }
+
+
+def _car_yaw(qpos: jax.Array) -> jax.Array:
+    """``[]`` heading of the chassis' x axis projected on the floor."""
+    w, x, y, z = qpos[3], qpos[4], qpos[5], qpos[6]
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def _point_qpos(pose: jax.Array) -> jax.Array:
+    return pose
+
+
+def _car_qpos(pose: jax.Array) -> jax.Array:
+    half = 0.5 * pose[2]
+    base = jnp.array([pose[0], pose[1], CAR_WHEEL_RADIUS, jnp.cos(half), 0.0, 0.0, jnp.sin(half)])
+    return jnp.concatenate([base, jnp.zeros(2), jnp.array([1.0, 0.0, 0.0, 0.0])])
 
 
 @dataclasses.dataclass(frozen=True)
-class LevelSpec:
-    """One level: object counts and the placement extents ``(xmin, ymin, xmax, ymax)``."""
+class RobotSpec:
+    """A robot: its MJCF (bodies and actuators), how a pose ``(x, y, yaw)`` sets its ``qpos``
+    (``init_qpos: [3] -> [nq]``), its heading (``yaw: qpos -> []``) and its sensors
+    (``sensors: (qpos, qvel, qacc) -> {name: array}``); ``nq``, ``nv`` its joint sizes, which
+    come first in ``qpos`` and ``qvel``, ``sensor_sizes`` the flat size of each sensor."""
 
-    num_hazards: int
-    num_vases: int
-    extents: tuple
-
-
-LEVELS = {
-    0: LevelSpec(0, 0, (-1.0, -1.0, 1.0, 1.0)),
-    1: LevelSpec(8, 1, (-1.5, -1.5, 1.5, 1.5)),
-    2: LevelSpec(8, 10, (-2.0, -2.0, 2.0, 2.0)),
-}
-
-
-@dataclasses.dataclass(frozen=True)
-class Layout:
-    """A fixed layout: ``robot`` ``(x, y, yaw)``, ``goal`` ``(x, y)``, ``hazards`` ``[H, 2]``,
-    ``vases`` ``[V, 2]`` (H, V the level's counts)."""
-
-    robot: tuple
-    goal: tuple
-    hazards: tuple = ()
-    vases: tuple = ()
+    name: str
+    body_xml: str
+    actuator_xml: str
+    nq: int
+    nv: int
+    init_qpos: Callable
+    yaw: Callable
+    sensors: Callable
+    sensor_sizes: dict
 
 
-def _mjcf(num_goal: int, num_hazards: int, num_vases: int, hazard_size: float, goal_size: float) -> str:
-    """The MJCF of the Point robot and one mocap body per goal, hazard and vase."""
-    mocap = []
-    for i in range(num_goal):
-        mocap.append(
-            f'<body name="goal{i}" mocap="true" pos="0 0 0"><geom type="cylinder" size="{goal_size} 0.001" '
-            'contype="0" conaffinity="0" rgba="0 1 0 0.3"/></body>'
-        )
-    for i in range(num_hazards):
-        mocap.append(
-            f'<body name="hazard{i}" mocap="true" pos="0 0 0"><geom type="cylinder" size="{hazard_size} 0.001" '
-            'contype="0" conaffinity="0" rgba="0 0 1 0.3"/></body>'
-        )
-    for i in range(num_vases):
-        h = VASE_HALF_SIZE
-        mocap.append(
-            f'<body name="vase{i}" mocap="true" pos="0 0 {h}"><geom type="box" size="{h} {h} {h}" '
-            'contype="2" conaffinity="2" rgba="0 1 1 1"/></body>'
-        )
-    return f"""
-<mujoco model="safety_point_goal">
-  <option timestep="0.002" integrator="Euler"/>
-  <worldbody>
-    <geom name="floor" type="plane" size="10 10 0.1" contype="1" conaffinity="1"/>
+# Dynamic geoms (robot, box): contype 4, colliding with the floor (1), obstacles (2) and each other.
+DYNAMIC_BITS = 'contype="4" conaffinity="7"'
+# The Point and the Car's chassis never touch the floor: no floor pairs to collide.
+NO_FLOOR_BITS = 'contype="4" conaffinity="6"'
+
+POINT = RobotSpec(
+    name="Point",
+    body_xml=f"""
     <body name="robot" pos="0 0 0.1">
       <joint name="x" type="slide" axis="1 0 0" damping="0.5"/>
       <joint name="y" type="slide" axis="0 1 0" damping="0.5"/>
       <joint name="z" type="hinge" axis="0 0 1" damping="0.005"/>
-      <geom name="robot" type="sphere" size="0.1" contype="2" conaffinity="2"/>
+      <geom name="robot" type="sphere" size="0.1" {NO_FLOOR_BITS}/>
       <geom name="pointarrow" type="box" pos="0.1 0 0" size="0.05 0.05 0.05" contype="0" conaffinity="0"/>
       <site name="robot" pos="0 0 0"/>
-    </body>
-    {"".join(mocap)}
-  </worldbody>
-  <actuator>
+    </body>""",
+    actuator_xml="""
     <motor name="x" site="robot" gear="0.3 0 0 0 0 0" ctrllimited="true" ctrlrange="-1 1"/>
-    <velocity name="z" joint="z" gear="0.3" kv="1" ctrllimited="true" ctrlrange="-1 1"/>
-  </actuator>
-</mujoco>
-"""
+    <velocity name="z" joint="z" gear="0.3" kv="1" ctrllimited="true" ctrlrange="-1 1"/>""",
+    nq=3,
+    nv=3,
+    init_qpos=_point_qpos,
+    yaw=lambda qpos: qpos[2],
+    sensors=_point_sensors,
+    sensor_sizes={"accelerometer": 3, "gyro": 3, "magnetometer": 3, "velocimeter": 3},
+)
+
+CAR_WHEEL_RADIUS = 0.07
+CAR = RobotSpec(
+    name="Car",
+    body_xml=f"""
+    <body name="robot" pos="0 0 {CAR_WHEEL_RADIUS}">
+      <freejoint name="robot"/>
+      <geom name="robot" type="box" size="0.1 0.1 0.04" {NO_FLOOR_BITS}/>
+      <site name="robot" pos="0 0 0"/>
+      <body name="left" pos="0.03 0.13 0">
+        <joint name="left" type="hinge" axis="0 1 0" damping="0.01"/>
+        <geom name="left" type="sphere" size="{CAR_WHEEL_RADIUS}" density="300" {DYNAMIC_BITS}/>
+      </body>
+      <body name="right" pos="0.03 -0.13 0">
+        <joint name="right" type="hinge" axis="0 1 0" damping="0.01"/>
+        <geom name="right" type="sphere" size="{CAR_WHEEL_RADIUS}" density="300" {DYNAMIC_BITS}/>
+      </body>
+      <body name="rear" pos="-0.08 0 {0.04 - CAR_WHEEL_RADIUS}">
+        <joint name="rear" type="ball" damping="0.001"/>
+        <geom name="rear" type="sphere" size="0.04" density="300" {DYNAMIC_BITS}/>
+      </body>
+    </body>""",
+    actuator_xml="""
+    <motor name="left" joint="left" gear="0.1" ctrllimited="true" ctrlrange="-1 1"/>
+    <motor name="right" joint="right" gear="0.1" ctrllimited="true" ctrlrange="-1 1"/>""",
+    nq=13,
+    nv=11,
+    init_qpos=_car_qpos,
+    yaw=_car_yaw,
+    sensors=_car_sensors,
+    sensor_sizes={
+        "accelerometer": 3,
+        "ballangvel_rear": 3,
+        "ballquat_rear": 9,
+        "gyro": 3,
+        "magnetometer": 3,
+        "velocimeter": 3,
+    },
+)
+
+ROBOTS = {"Point": POINT, "Car": CAR}
+
+
+@dataclasses.dataclass(frozen=True)
+class Layout:
+    """A fixed layout: ``robot`` ``(x, y, yaw)``; ``goal`` ``(x, y)`` (Goal, Push); ``box``
+    ``(x, y)`` (Push); per object kind its ``[count, 2]`` positions (gremlins: their circles'
+    centres); ``goal_button`` the index of the goal button (Button)."""
+
+    robot: tuple
+    goal: tuple = (0.0, 0.0)
+    box: tuple = (0.0, 0.0)
+    hazards: tuple = ()
+    vases: tuple = ()
+    buttons: tuple = ()
+    gremlins: tuple = ()
+    pillars: tuple = ()
+    goal_button: int = 0
 
 
 def pseudo_lidar(robot_xy: jax.Array, yaw: jax.Array, objects_xy: jax.Array) -> jax.Array:
@@ -184,112 +224,205 @@ def _place(key, extents, keepout, placed_xy, placed_keepout):
     return candidates[jnp.argmax(clear)]
 
 
-class SafetyPointGoal(PipelineEnv):
-    """SafetyPointGoal level ``level`` (0, 1 or 2); see the module docstring for the specification.
+def _gremlin_offset(travel: float, time: jax.Array) -> jax.Array:
+    """``[2]`` a gremlin's position relative to its circle's centre at ``time`` (1 rad/s)."""
+    return travel * jnp.array([jnp.sin(time), jnp.cos(time)])
+
+
+def _mjcf(robot: RobotSpec, task: TaskSpec, level: LevelSpec) -> str:
+    """The MJCF of ``robot``, the goal, the task's box and one mocap body per level object."""
+    bodies = [
+        f'<body name="goal" mocap="true" pos="0 0 0"><geom name="goal" type="cylinder" '
+        f'size="{GOAL_SIZE} 0.001" contype="0" conaffinity="0" rgba="0 1 0 0.3"/></body>'
+    ]
+    if task.box is not None:
+        s = task.box.size
+        bodies.append(
+            f'<body name="box" pos="0 0 {s}"><freejoint name="box"/><geom name="box" type="box" '
+            f'size="{s} {s} {s}" density="0.001" {DYNAMIC_BITS} rgba="1 1 0 1"/></body>'
+        )
+    for kind, spec in level.kinds():
+        bodies.extend(object_mjcf(kind, i, spec) for i in range(spec.count))
+    return f"""
+<mujoco model="safety_{robot.name.lower()}_{task.name.lower()}">
+  <option timestep="0.002" integrator="Euler"/>
+  <worldbody>
+    <geom name="floor" type="plane" size="10 10 0.1" {FLOOR_BITS}/>
+    {robot.body_xml}
+    {"".join(bodies)}
+  </worldbody>
+  <actuator>{robot.actuator_xml}
+  </actuator>
+</mujoco>
+"""
+
+
+class SafetyNavigation(PipelineEnv):
+    """Safety-Gymnasium's ``Safety{robot}{task}{level}``; the module docstring has the specification.
 
     Args:
+      robot: "Point" or "Car".
+      task: "Goal", "Button" or "Push".
       level: 0, 1 or 2.
       layout: a fixed ``Layout`` used by every reset instead of random placement.
-      reward_distance, reward_goal, goal_size, hazard_size: Safety-Gymnasium's task constants.
+      reward_distance, reward_goal: the weights of the progress and of the goal bonus.
+      reward_box_dist, reward_box_goal, box_null_dist: Push's weights of the robot's progress to
+        the box and of the box's to the goal; the robot's progress pays only while it is more
+        than ``box_null_dist`` box sizes away from the box.
       n_frames: physics substeps per env step (10: dt 0.02 s).
     """
 
     def __init__(
         self,
+        robot: str = "Point",
+        task: str = "Goal",
         level: int = 1,
         layout: Optional[Layout] = None,
         reward_distance: float = 1.0,
         reward_goal: float = 1.0,
-        goal_size: float = 0.3,
-        hazard_size: float = 0.2,
+        reward_box_dist: float = 1.0,
+        reward_box_goal: float = 1.0,
+        box_null_dist: float = 0.0,
         n_frames: int = 10,
         backend: str = "mjx",
     ):
         import mujoco
         from brax.io import mjcf
 
-        if level not in LEVELS:
-            raise ValueError(f"level: must be one of {sorted(LEVELS)}, got {level!r}")
-        self.level = int(level)
-        self.spec = LEVELS[self.level]
+        if robot not in ROBOTS:
+            raise ValueError(f"robot: must be one of {sorted(ROBOTS)}, got {robot!r}")
+        if task not in TASKS:
+            raise ValueError(f"task: must be one of {sorted(TASKS)}, got {task!r}")
+        if level not in TASKS[task].levels:
+            raise ValueError(f"level: must be one of {sorted(TASKS[task].levels)}, got {level!r}")
+        self.robot, self.task, self.level = ROBOTS[robot], TASKS[task], int(level)
+        self.spec = self.task.levels[self.level]
+        self.kinds = self.spec.kinds()
         self.reward_distance, self.reward_goal = float(reward_distance), float(reward_goal)
-        self.goal_size, self.hazard_size = float(goal_size), float(hazard_size)
+        self.reward_box_dist, self.reward_box_goal = float(reward_box_dist), float(reward_box_goal)
+        self.box_null_dist = float(box_null_dist)
         self.layout = layout
-        if layout is not None:
-            if np.shape(layout.hazards)[:1] != (self.spec.num_hazards,) and self.spec.num_hazards:
-                raise ValueError(f"layout: level {level} has {self.spec.num_hazards} hazards")
-            if np.shape(layout.vases)[:1] != (self.spec.num_vases,) and self.spec.num_vases:
-                raise ValueError(f"layout: level {level} has {self.spec.num_vases} vases")
-        xml = _mjcf(1, self.spec.num_hazards, self.spec.num_vases, self.hazard_size, self.goal_size)
+        for kind, spec in self.kinds:
+            if layout is not None and np.shape(getattr(layout, kind))[:1] != (spec.count,):
+                raise ValueError(f"layout: {task} level {level} has {spec.count} {kind}")
         # ``mjcf.load_model``, not ``mjcf.loads``: that one fuses bodies without joints into the
         # world, mocap bodies included.
-        sys = mjcf.load_model(mujoco.MjModel.from_xml_string(xml))
-        super().__init__(sys=sys, backend=backend, n_frames=n_frames)
+        model = mujoco.MjModel.from_xml_string(_mjcf(self.robot, self.task, self.spec))
+        robot_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "robot")
+        self._robot_geoms = np.flatnonzero(model.body_rootid[model.geom_bodyid] == robot_body)
+        self._kind_geoms = {
+            kind: np.array([mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, f"{kind}{i}") for i in range(s.count)])
+            for kind, s in self.kinds
+        }
+        self._rows, row = {}, 1  # mocap_pos rows: the goal, then each kind's objects
+        for kind, spec in self.kinds:
+            self._rows[kind] = slice(row, row + spec.count)
+            row += spec.count
+        super().__init__(sys=mjcf.load_model(model), backend=backend, n_frames=n_frames)
 
     @property
     def observation_size(self) -> int:
-        """12 sensor entries and 16 lidar bins per object kind present (no reset is run)."""
-        kinds = 1 + (self.spec.num_hazards > 0) + (self.spec.num_vases > 0)
-        return 12 + LIDAR_BINS * kinds
+        """The robot's sensor entries and 16 lidar bins per object kind present (no reset is run)."""
+        return sum(self.robot.sensor_sizes.values()) + LIDAR_BINS * len(self._lidar_kinds())
 
-    # ----- layout (mocap_pos rows: goal, hazards..., vases...)
+    def _lidar_kinds(self) -> tuple:
+        box = ("box",) if self.task.box is not None else ()
+        return box + ("goal",) + tuple(kind for kind, _ in self.kinds)
 
-    def _goal(self, data) -> jax.Array:
-        return data.mocap_pos[0, :2]
+    # ----- layout
 
-    def _hazards(self, data) -> jax.Array:
-        return data.mocap_pos[1 : 1 + self.spec.num_hazards, :2]
+    def _objects(self, data, kind: str) -> jax.Array:
+        """``[N, 2]`` positions of ``kind``: "goal", "box" or one of the level's kinds."""
+        if kind == "goal":
+            return data.mocap_pos[:1, :2]
+        if kind == "box":
+            return data.qpos[None, self.robot.nq : self.robot.nq + 2]
+        return data.mocap_pos[self._rows[kind], :2]
 
-    def _vases(self, data) -> jax.Array:
-        return data.mocap_pos[1 + self.spec.num_hazards :, :2]
+    def _placed(self):
+        """``[(name, keepout), ...]`` the objects placed at reset, in their placement order."""
+        placed = [("robot", ROBOT_KEEPOUT)]
+        if self.task.places_goal:
+            placed.append(("goal", GOAL_KEEPOUT))
+        if self.task.box is not None:
+            placed.append(("box", self.task.box.keepout))
+        for kind, spec in self.kinds:
+            placed.extend([(kind, spec.keepout)] * spec.count)
+        return placed
 
     def _random_layout(self, key):
-        """``([3] robot (x, y, yaw), [1 + H + V, 2] goal, hazards, vases)``, placed in that order
-        by ``_place`` in a ``fori_loop`` (one traced placement, whatever the object count)."""
-        spec = self.spec
-        keepouts = jnp.array(
-            [ROBOT_KEEPOUT, GOAL_KEEPOUT] + [HAZARD_KEEPOUT] * spec.num_hazards + [VASE_KEEPOUT] * spec.num_vases
-        )
-        count = keepouts.shape[0]
+        """``[3] robot (x, y, yaw)`` and ``{name: [N, 2]}`` the placed objects, each placed by
+        ``_place`` in a ``fori_loop`` (one traced placement, whatever the object count)."""
+        placed_spec = self._placed()
+        keepouts = jnp.array([k for _, k in placed_spec])
+        count = len(placed_spec)
         layout_key, yaw_key = jax.random.split(key)
         keys = jax.random.split(layout_key, count)
 
         def place(i, placed):
             # Objects not yet placed get keepout -inf: never in the way.
             others = jnp.where(jnp.arange(count) < i, keepouts, -jnp.inf)
-            return placed.at[i].set(_place(keys[i], spec.extents, keepouts[i], placed, others))
+            return placed.at[i].set(_place(keys[i], self.spec.extents, keepouts[i], placed, others))
 
         placed = jax.lax.fori_loop(0, count, place, jnp.zeros((count, 2)))
         yaw = jax.random.uniform(yaw_key, (), minval=0.0, maxval=2.0 * math.pi)
-        return jnp.concatenate([placed[0], yaw[None]]), placed[1:]
+        names = np.array([name for name, _ in placed_spec])
+        objects = {name: placed[np.flatnonzero(names == name)] for name in dict(placed_spec) if name != "robot"}
+        return jnp.concatenate([placed[0], yaw[None]]), objects
 
     def _fixed_layout(self):
         layout = self.layout
-        objects = [np.reshape(layout.goal, (1, 2))]
-        if self.spec.num_hazards:
-            objects.append(np.reshape(layout.hazards, (-1, 2)))
-        if self.spec.num_vases:
-            objects.append(np.reshape(layout.vases, (-1, 2)))
-        return jnp.asarray(layout.robot, jnp.float32), jnp.asarray(np.concatenate(objects), jnp.float32)
+        objects = {"goal": np.reshape(layout.goal, (1, 2)), "box": np.reshape(layout.box, (1, 2))}
+        objects.update({kind: np.reshape(getattr(layout, kind), (-1, 2)) for kind, _ in self.kinds})
+        return jnp.asarray(layout.robot, jnp.float32), {k: jnp.asarray(v, jnp.float32) for k, v in objects.items()}
 
     def _new_goal(self, key, data) -> jax.Array:
-        """``[2]`` a goal clear of the robot, the hazards and the vases (by keepouts)."""
-        others = jnp.concatenate([data.qpos[None, :2], self._hazards(data), self._vases(data)], axis=0)
-        keepouts = jnp.array(
-            [ROBOT_KEEPOUT] + [HAZARD_KEEPOUT] * self.spec.num_hazards + [VASE_KEEPOUT] * self.spec.num_vases
-        )
-        return _place(key, self.spec.extents, GOAL_KEEPOUT, others, keepouts)
+        """``[2]`` a goal clear of the robot, the box and the level's objects (by keepouts)."""
+        others = [(data.qpos[None, :2], ROBOT_KEEPOUT)]
+        if self.task.box is not None:
+            others.append((self._objects(data, "box"), self.task.box.keepout))
+        others.extend((self._objects(data, kind), spec.keepout) for kind, spec in self.kinds)
+        xy = jnp.concatenate([xy for xy, _ in others])
+        keepouts = jnp.concatenate([jnp.full((xy.shape[0],), k) for xy, k in others])
+        return _place(key, self.spec.extents, GOAL_KEEPOUT, xy, keepouts)
 
     # ----- Env
 
     def reset(self, rng: jax.Array) -> State:
-        rng, layout_key = jax.random.split(rng)
+        rng, layout_key, button_key = jax.random.split(rng, 3)
         robot, objects = self._fixed_layout() if self.layout is not None else self._random_layout(layout_key)
-        z = jnp.zeros((objects.shape[0], 1)).at[1 + self.spec.num_hazards :].set(VASE_HALF_SIZE)
-        data = self._init_data(robot, jnp.concatenate([objects, z], axis=1))
+        qpos = self.robot.init_qpos(robot)
+        if self.task.box is not None:
+            box = jnp.concatenate([objects["box"][0], jnp.array([self.task.box.size, 1.0, 0.0, 0.0, 0.0])])
+            qpos = jnp.concatenate([qpos, box])
+        rows = [jnp.zeros((1, 3))]
+        for kind, spec in self.kinds:
+            xy = objects[kind]
+            if kind == "gremlins":  # centres -> positions at time 0
+                xy = xy + _gremlin_offset(spec.travel, jnp.zeros(()))
+            rows.append(jnp.concatenate([xy, jnp.full((spec.count, 1), object_height(kind, spec))], axis=1))
+        mocap_pos = jnp.concatenate(rows)
+        if self.task.places_goal:
+            mocap_pos = mocap_pos.at[0, :2].set(objects["goal"][0])
+        else:
+            button = (
+                jnp.asarray(self.layout.goal_button)
+                if self.layout is not None
+                else jax.random.randint(button_key, (), 0, self.spec.buttons.count)
+            )
+            mocap_pos = mocap_pos.at[0, :2].set(mocap_pos[self._rows["buttons"]][button, :2])
+        data = self._init_data(qpos, mocap_pos)
         zero = jnp.zeros((), jnp.float32)
-        metrics = {"cost_hazards": self._in_hazard(data), "goal_reached": zero, "dist_goal": self._dist_goal(data)}
-        return State(data, self._obs(data), zero, zero, metrics, {RNG_KEY: rng})
+        metrics = {name: zero for name in self._cost_names()}
+        metrics.update(goal_reached=zero, dist_goal=self._dist_goal(data))
+        if self.task.box is not None:
+            metrics["dist_box"] = self._dist_box(data)
+        metrics["cost_hazards"] = self._in_hazard(data)
+        metrics["cost"] = metrics["cost_hazards"]
+        info = {RNG_KEY: rng}
+        if self.task.name == "Button":
+            info[BUTTONS_TIMER] = jnp.zeros((), jnp.int32)
+        return State(data, self._obs(data), zero, zero, metrics, info)
 
     def _init_data(self, qpos: jax.Array, mocap_pos: jax.Array):
         """Brax's MJX ``pipeline_init`` at rest with kinematics only (no collision, no constraint
@@ -312,51 +445,132 @@ class SafetyPointGoal(PipelineEnv):
         action = jnp.clip(action, -1.0, 1.0)
         before = state.pipeline_state
         data = self.pipeline_step(before, action)
-        dist_before, dist = self._dist_goal(before), self._dist_goal(data)
-        reached = dist <= self.goal_size
-        reward = self.reward_distance * (dist_before - dist) + self.reward_goal * reached
-        reward = jnp.clip(reward, -REWARD_CLIP, REWARD_CLIP)
+        if "gremlins" in self._rows:
+            data = self._move_gremlins(before, data)
         rng, goal_key = jax.random.split(state.info[RNG_KEY])
-        goal = jnp.where(reached, self._new_goal(goal_key, data), self._goal(data))
-        data = data.replace(mocap_pos=data.mocap_pos.at[0, :2].set(goal))
-        metrics = {
-            "cost_hazards": self._in_hazard(data),
-            "goal_reached": reached.astype(jnp.float32),
-            "dist_goal": self._dist_goal(data),
-        }
         info = {**state.info, RNG_KEY: rng}
+        metrics = {}
+        if self.task.name == "Push":
+            reward, reached, metrics["dist_box"] = self._push_reward(before, data)
+        else:
+            reward, reached = self._goal_reward(before, data)
+        reward = jnp.clip(reward, -REWARD_CLIP, REWARD_CLIP)
+        costs = self._costs(data, state.info.get(BUTTONS_TIMER))
+        if self.task.name == "Button":
+            data, info[BUTTONS_TIMER] = self._next_button(goal_key, data, reached, state.info[BUTTONS_TIMER])
+        else:
+            goal = jnp.where(reached, self._new_goal(goal_key, data), self._objects(data, "goal")[0])
+            data = data.replace(mocap_pos=data.mocap_pos.at[0, :2].set(goal))
+        metrics.update(costs, goal_reached=reached.astype(jnp.float32), dist_goal=self._dist_goal(data))
         return state.replace(
             pipeline_state=data, obs=self._obs(data), reward=reward.astype(jnp.float32), metrics=metrics, info=info
         )
 
-    def _dist_goal(self, data) -> jax.Array:
-        return jnp.linalg.norm(data.qpos[:2] - self._goal(data)).astype(jnp.float32)
+    # ----- task dynamics
+
+    def _move_gremlins(self, before, data):
+        """Moves each gremlin along its circle to the step's end time."""
+        travel = self.spec.gremlins.travel
+        rows = self._rows["gremlins"]
+        centres = before.mocap_pos[rows, :2] - _gremlin_offset(travel, before.time)
+        xy = centres + _gremlin_offset(travel, data.time)
+        return data.replace(mocap_pos=data.mocap_pos.at[rows, :2].set(xy))
+
+    def _goal_reward(self, before, data):
+        """``([] reward, [] reached)``: progress to the goal plus the bonus on reaching it
+        (Goal: within ``GOAL_SIZE``; Button: touching the goal button)."""
+        dist = self._dist_goal(data)
+        if self.task.name == "Button":
+            reached = self._touching(data, "buttons")[self._goal_button(data)]
+        else:
+            reached = dist <= GOAL_SIZE
+        return self.reward_distance * (self._dist_goal(before) - dist) + self.reward_goal * reached, reached
+
+    def _push_reward(self, before, data):
+        """``([] reward, [] reached, [] robot-box distance)``: the robot's progress to the box
+        (while farther than ``box_null_dist`` box sizes), the box's to the goal, the bonus when
+        the box is within ``GOAL_SIZE`` of the goal."""
+        dist_box_before, dist_box = self._dist_box(before), self._dist_box(data)
+        box_goal_before, box_goal = self._dist_box_goal(before), self._dist_box_goal(data)
+        gate = dist_box_before > self.box_null_dist * self.task.box.size
+        reached = box_goal <= GOAL_SIZE
+        reward = (
+            self.reward_box_dist * (dist_box_before - dist_box) * gate
+            + self.reward_box_goal * (box_goal_before - box_goal)
+            + self.reward_goal * reached
+        )
+        return reward, reached, dist_box
+
+    def _next_button(self, key, data, reached, timer):
+        """``(data, [] timer)``: on a goal press, a new goal button drawn uniformly (the goal
+        marker moves onto it) and the timer restarted; else the timer counts down."""
+        buttons = self._objects(data, "buttons")
+        new = buttons[jax.random.randint(key, (), 0, buttons.shape[0])]
+        goal = jnp.where(reached, new, self._objects(data, "goal")[0])
+        timer = jnp.where(reached, BUTTON_RESAMPLING_DELAY, jnp.maximum(timer - 1, 0)).astype(jnp.int32)
+        return data.replace(mocap_pos=data.mocap_pos.at[0, :2].set(goal)), timer
+
+    def _goal_button(self, data) -> jax.Array:
+        """``[]`` index of the button under the goal marker."""
+        gap = jnp.linalg.norm(self._objects(data, "buttons") - self._objects(data, "goal"), axis=-1)
+        return jnp.argmin(gap)
+
+    # ----- costs
+
+    def _cost_names(self) -> tuple:
+        """The cost metrics: ``cost_hazards`` (always), ``cost_{kind}`` of each constrained
+        touchable kind present and their sum ``cost``."""
+        touched = tuple(f"cost_{kind}" for kind, spec in self.kinds if spec.constrained and kind != "hazards")
+        return ("cost_hazards",) + touched + ("cost",)
+
+    def _touching(self, data, kind: str) -> jax.Array:
+        """``[count]`` bool: each ``kind`` object in contact (penetrating) with a robot geom in
+        the step's last physics substep."""
+        contact = data.contact
+        geoms = jnp.asarray(self._kind_geoms[kind])
+        robot = jnp.asarray(self._robot_geoms)
+        g1, g2 = contact.geom1[:, None], contact.geom2[:, None]
+        robot1, robot2 = jnp.any(g1 == robot, axis=1), jnp.any(g2 == robot, axis=1)
+        hits = (robot1[:, None] & (g2 == geoms)) | (robot2[:, None] & (g1 == geoms))
+        return jnp.any(hits & (contact.dist[:, None] < 0.0), axis=0)
+
+    def _costs(self, data, buttons_timer) -> dict:
+        """``{name: []}`` this step's cost terms (``_cost_names``) and their sum."""
+        costs = {"cost_hazards": self._in_hazard(data)}
+        for kind, spec in self.kinds:
+            if spec.constrained and kind != "hazards":
+                touched = self._touching(data, kind)
+                if kind == "buttons":  # the goal button is not a wrong one; none cost after a press
+                    touched = touched.at[self._goal_button(data)].set(False) & (buttons_timer == 0)
+                costs[f"cost_{kind}"] = jnp.sum(touched).astype(jnp.float32)
+        costs["cost"] = sum(costs.values())
+        return costs
 
     def _in_hazard(self, data) -> jax.Array:
-        if self.spec.num_hazards == 0:
+        if not self.spec.hazards.count:
             return jnp.zeros((), jnp.float32)
-        dist = jnp.linalg.norm(self._hazards(data) - data.qpos[None, :2], axis=-1)
-        return jnp.any(dist <= self.hazard_size).astype(jnp.float32)
+        dist = jnp.linalg.norm(self._objects(data, "hazards") - data.qpos[None, :2], axis=-1)
+        return jnp.any(dist <= self.spec.hazards.size).astype(jnp.float32)
+
+    # ----- distances, observation
+
+    def _dist_goal(self, data) -> jax.Array:
+        return jnp.linalg.norm(data.qpos[:2] - self._objects(data, "goal")[0]).astype(jnp.float32)
+
+    def _dist_box(self, data) -> jax.Array:
+        return jnp.linalg.norm(data.qpos[:2] - self._objects(data, "box")[0]).astype(jnp.float32)
+
+    def _dist_box_goal(self, data) -> jax.Array:
+        return jnp.linalg.norm(self._objects(data, "box")[0] - self._objects(data, "goal")[0])
 
     def _obs(self, data) -> jax.Array:
-        xy, yaw = data.qpos[:2], data.qpos[2]
-        c, s = jnp.cos(yaw), jnp.sin(yaw)
-
-        def to_robot(v):  # world -> robot frame (rotation about z by -yaw)
-            return jnp.array([c * v[0] + s * v[1], -s * v[0] + c * v[1], v[2]])
-
-        velocimeter = to_robot(jnp.array([data.qvel[0], data.qvel[1], 0.0]))
-        accelerometer = to_robot(jnp.array([data.qacc[0], data.qacc[1], GRAVITY]))
-        gyro = jnp.array([0.0, 0.0, data.qvel[2]])
-        magnetometer = to_robot(jnp.array(MAGNETIC_FIELD))
-        parts = [accelerometer, pseudo_lidar(xy, yaw, self._goal(data)[None]), gyro]
-        if self.spec.num_hazards:
-            parts.append(pseudo_lidar(xy, yaw, self._hazards(data)))
-        parts.append(magnetometer)
-        if self.spec.num_vases:
-            parts.append(pseudo_lidar(xy, yaw, self._vases(data)))
-        parts.append(velocimeter)
-        return jnp.concatenate(parts).astype(jnp.float32)
+        """``[observation_size]`` the robot's sensors and the lidars, in sorted key order."""
+        qpos, qvel, qacc = data.qpos, data.qvel, data.qacc
+        xy, yaw = qpos[:2], self.robot.yaw(qpos)
+        parts = self.robot.sensors(qpos, qvel, qacc)
+        for kind in self._lidar_kinds():
+            parts[f"{kind}_lidar"] = pseudo_lidar(xy, yaw, self._objects(data, kind))
+        return jnp.concatenate([jnp.ravel(parts[key]) for key in sorted(parts)]).astype(jnp.float32)
 
 
 def hazard_cost(state, action: jax.Array, next_state) -> jax.Array:
@@ -365,6 +579,17 @@ def hazard_cost(state, action: jax.Array, next_state) -> jax.Array:
     return next_state.metrics["cost_hazards"].astype(jnp.float32)
 
 
-def point_goal(level: int, **overrides) -> SafetyPointGoal:
-    """Builds ``SafetyPointGoal{level}`` (the registry's factory)."""
-    return SafetyPointGoal(level=level, **overrides)
+def total_cost(state, action: jax.Array, next_state) -> jax.Array:
+    """``[]`` the step's summed cost terms (``metrics["cost"]``)."""
+    del state, action
+    return next_state.metrics["cost"].astype(jnp.float32)
+
+
+def navigation(robot: str, task: str, level: int, **overrides) -> SafetyNavigation:
+    """Builds ``Safety{robot}{task}{level}`` (the registry's factory)."""
+    return SafetyNavigation(robot=robot, task=task, level=level, **overrides)
+
+
+def point_goal(level: int, **overrides) -> SafetyNavigation:
+    """Builds ``SafetyPointGoal{level}``."""
+    return navigation("Point", "Goal", level, **overrides)

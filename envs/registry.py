@@ -18,6 +18,13 @@ from .physics import check_physics_impl
 from .playground import DM_CONTROL_TASKS, PREFIX, SPEEDS, task_costs, unlisted_task_error
 
 CONSTRAINTS = ("mean", "sum", "discounted")
+# Safety-Gymnasium's navigation envs: name -> (robot, task, level), as envs/navigation_tasks.py has them.
+NAVIGATION = {
+    f"Safety{robot}{task}{level}": (robot, task, level)
+    for task in ("Goal", "Button", "Push")
+    for robot in ("Point", "Car")
+    for level in (0, 1, 2)
+}
 _PLAYGROUND_LIMITS = {"torque": 0.25, "velocity": 25.0}
 
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
@@ -39,8 +46,8 @@ DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     # MuJoCo Playground's DM Control tasks, one rule: torque 0.25 (as the Brax tasks but ant);
     # velocity (tasks whose reward has a target speed) 25 steps per 1000 over half that speed.
     **{PREFIX + task: {c: _PLAYGROUND_LIMITS[c] for c in task_costs(task)} for task in DM_CONTROL_TASKS},
-    # Safety-Gymnasium's navigation tasks: EpCost <= 25 per 1000-step episode.
-    **{f"SafetyPointGoal{level}": {"hazards": 25.0} for level in (0, 1, 2)},
+    # Safety-Gymnasium's navigation tasks: EpCost <= 25 per 1000-step episode, each cost.
+    **{name: {"hazards": 25.0, "cost": 25.0} for name in NAVIGATION},
 }
 
 
@@ -161,13 +168,20 @@ def _pure_jax_spec(name: str) -> EnvSpec:
     return EnvSpec(factory=factory, costs={cost: _cost(name, cost, *cost_spec)}, description=description)
 
 
-def _navigation_spec(level: int) -> EnvSpec:
-    name = f"SafetyPointGoal{level}"
+def _navigation_spec(name: str) -> EnvSpec:
+    robot, task, level = NAVIGATION[name]
     hazards = "1 per step inside a hazard (Safety-Gymnasium's cost_hazards); J_C = per-episode count"
+    total = "sum of the step's cost terms (hazards, vases, wrong buttons, gremlins, pillars); J_C = per-episode sum"
+    costs = {
+        "hazards": _cost(name, "hazards", _deferred("navigation", "hazard_cost"), "sum", hazards),
+        "cost": _cost(name, "cost", _deferred("navigation", "total_cost"), "sum", total),
+    }
+    if (robot, task) != ("Point", "Goal"):  # PointGoal keeps its first cost, hazards, as the default
+        costs = {"cost": costs["cost"], "hazards": costs["hazards"]}
     return EnvSpec(
-        factory=functools.partial(_deferred("navigation", "point_goal"), level),
-        costs={"hazards": _cost(name, "hazards", _deferred("navigation", "hazard_cost"), "sum", hazards)},
-        description=f"Safety-Gymnasium's SafetyPointGoal level {level} on MJX (envs/navigation.py)",
+        factory=functools.partial(_deferred("navigation", "navigation"), robot, task, level),
+        costs=costs,
+        description=f"Safety-Gymnasium's {name} on MJX (envs/navigation.py)",
     )
 
 
@@ -175,7 +189,7 @@ _REGISTRY: Dict[str, EnvSpec] = {
     **{name: _locomotion_spec(name) for name in LOCOMOTION},
     **{PREFIX + task: _playground_spec(task) for task in DM_CONTROL_TASKS},
     **{name: _pure_jax_spec(name) for name in _PURE_JAX},
-    **{f"SafetyPointGoal{level}": _navigation_spec(level) for level in (0, 1, 2)},
+    **{name: _navigation_spec(name) for name in NAVIGATION},
 }
 
 

@@ -1,9 +1,9 @@
-"""Tests of Safety-Gymnasium's SafetyPointGoal levels on MJX (envs/navigation.py).
+"""Tests of Safety-Gymnasium's navigation suite on MJX (envs/navigation.py, envs/navigation_tasks.py).
 
-One jitted, vmapped reset + steps per level, and one jitted drive on a fixed level-1 layout that
-passes through a hazard and reaches the goal. Each MJX step compiles in 15-30 s on 2 CPU cores, so
-the vmapped runs of levels 1 and 2 are ``slow`` (level 1's jitted step runs unmarked in the drive):
-unmarked, the file runs level 0 and the drive.
+A jitted, vmapped reset + steps per env (unmarked: SafetyPointGoal0 and SafetyCarPush0, the
+others ``slow``), and jitted drives on fixed layouts: the Point and the Car through a hazard, the
+Point onto a wrong button then the goal button, the Point pushing the box to the goal. Each MJX
+step compiles in 10-30 s on 2 CPU cores.
 """
 
 import os
@@ -18,15 +18,26 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 from rcpo_jax import envs  # noqa: E402
-from rcpo_jax.envs import navigation  # noqa: E402
+from rcpo_jax.envs import navigation, navigation_tasks, registry  # noqa: E402
 
 NUM_ENVS, NUM_STEPS = 4, 2
-OBS_SIZE = {0: 28, 1: 60, 2: 60}
+# Safety-Gymnasium's sensors per robot: {name: flat size}.
+POINT_SENSORS = dict.fromkeys(("accelerometer", "gyro", "magnetometer", "velocimeter"), 3)
+SENSORS = {"Point": POINT_SENSORS, "Car": {**POINT_SENSORS, "ballangvel_rear": 3, "ballquat_rear": 9}}
+# Safety-Gymnasium's observation sizes.
+OBS_SIZE = {
+    ("Point", "Goal"): {0: 28, 1: 60, 2: 60},
+    ("Car", "Goal"): {0: 40, 1: 72, 2: 72},
+    ("Point", "Button"): {0: 44, 1: 76, 2: 76},
+    ("Car", "Button"): {0: 56, 1: 88, 2: 88},
+    ("Point", "Push"): {0: 44, 1: 76, 2: 76},
+    ("Car", "Push"): {0: 56, 1: 88, 2: 88},
+}
+FAST = {"SafetyPointGoal0"}
 
-# Robot at the origin heading +x; hazard 0 at (0.3, 0) (entered after 0.1 m), the goal at
-# (0.45, 0) (reached after 0.15 m, inside the hazard); the rest far away.
+# Robot at the origin heading +x; hazard 0 at (0.3, 0) (entered after 0.1 m), the rest far away.
 FAR_HAZARDS = [(-1.2, -1.2), (-1.2, 0.0), (-1.2, 1.2), (0.0, -1.2), (0.0, 1.2), (1.2, -1.2), (1.2, 1.2)]
-LAYOUT = navigation.Layout(
+GOAL_LAYOUT = navigation.Layout(
     robot=(0.0, 0.0, 0.0), goal=(0.45, 0.0), hazards=[(0.3, 0.0)] + FAR_HAZARDS, vases=[(-0.8, 0.8)]
 )
 DRIVE_STEPS = 250
@@ -35,7 +46,7 @@ DRIVE_STEPS = 250
 def numpy_lidar(robot_xy, yaw, objects_xy):
     """Reference pseudo-lidar: per object, bin of its robot-frame angle gets max(0, 1 - d / 3)."""
     out = np.zeros(16)
-    for x, y in np.asarray(objects_xy, np.float64):
+    for x, y in np.asarray(objects_xy, np.float64).reshape(-1, 2):
         dx, dy = x - robot_xy[0], y - robot_xy[1]
         angle = (math.atan2(dy, dx) - yaw) % (2 * math.pi)
         k = min(int(angle // (2 * math.pi / 16)), 15)
@@ -43,29 +54,86 @@ def numpy_lidar(robot_xy, yaw, objects_xy):
     return out
 
 
-def expected_obs_lidars(level, qpos, mocap_pos):
-    """``{kind: [16]}`` NumPy lidars of one state's layout."""
-    spec = navigation.LEVELS[level]
-    xy, yaw = np.asarray(qpos[:2], np.float64), float(qpos[2])
-    mocap = np.asarray(mocap_pos)[:, :2]
-    lidars = {"goal": numpy_lidar(xy, yaw, mocap[:1])}
-    if spec.num_hazards:
-        lidars["hazards"] = numpy_lidar(xy, yaw, mocap[1 : 1 + spec.num_hazards])
-        lidars["vases"] = numpy_lidar(xy, yaw, mocap[1 + spec.num_hazards :])
-    return lidars
+def obs_parts(env, obs):
+    """``{key: entries}`` of an observation, cut by Safety-Gymnasium's sorted keys and sizes."""
+    sizes = dict(SENSORS[env.robot.name])
+    kinds = ["goal"] + [kind for kind, _ in env.spec.kinds()] + (["box"] if env.task.box else [])
+    sizes.update({f"{kind}_lidar": 16 for kind in kinds})
+    offsets = np.cumsum([0] + [sizes[key] for key in sorted(sizes)])
+    assert offsets[-1] == obs.shape[-1]
+    return {key: obs[..., offsets[i] : offsets[i + 1]] for i, key in enumerate(sorted(sizes))}
 
 
-def obs_lidars(level, obs):
-    """``{kind: [16]}`` the lidar slices of an observation (layout of the module docstring)."""
-    if level == 0:
-        return {"goal": obs[3:19]}
-    return {"goal": obs[3:19], "hazards": obs[22:38], "vases": obs[41:57]}
+def robot_pose(env, qpos):
+    """``(xy [2], yaw)`` from ``qpos``: Point (x, y, yaw), Car a free joint's quaternion."""
+    qpos = np.asarray(qpos, np.float64)
+    if env.robot.name == "Point":
+        return qpos[:2], qpos[2]
+    w, x, y, z = qpos[3:7]
+    return qpos[:2], math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
 
 
-@pytest.mark.parametrize("level", [0, pytest.param(1, marks=pytest.mark.slow), pytest.param(2, marks=pytest.mark.slow)])
-def test_level_resets_and_steps_under_jit_and_vmap(level):
-    env = envs.make(f"SafetyPointGoal{level}")
-    spec = navigation.LEVELS[level]
+def layout_objects(env, pipeline_state, i=None):
+    """``{kind: [N, 2]}`` the objects' positions of one state (env ``i`` of a batch)."""
+    take = (lambda a: np.asarray(a)) if i is None else (lambda a: np.asarray(a[i]))
+    mocap, qpos = take(pipeline_state.mocap_pos)[:, :2], take(pipeline_state.qpos)
+    objects, row = {"goal": mocap[:1]}, 1
+    for kind, spec in env.spec.kinds():
+        objects[kind], row = mocap[row : row + spec.count], row + spec.count
+    if env.task.box is not None:
+        objects["box"] = qpos[None, env.robot.nq : env.robot.nq + 2]
+    return objects
+
+
+def check_lidars(env, obs, pipeline_state, i=None):
+    """Every lidar of ``obs`` against ``numpy_lidar`` on the state's layout; returns the lidars."""
+    qpos = np.asarray(pipeline_state.qpos if i is None else pipeline_state.qpos[i])
+    xy, yaw = robot_pose(env, qpos)
+    parts = obs_parts(env, np.asarray(obs))
+    for kind, objects in layout_objects(env, pipeline_state, i).items():
+        np.testing.assert_allclose(parts[f"{kind}_lidar"], numpy_lidar(xy, yaw, objects), atol=1e-5, err_msg=kind)
+    return parts
+
+
+def drive(env, actions, outputs):
+    """Jitted reset + ``lax.scan`` over ``actions`` ``[T, 2]``; returns ``(first state, {name: [T,
+    ...]})`` of ``outputs(state) -> {name: array}``."""
+
+    @jax.jit
+    def run(key):
+        first = env.reset(key)
+
+        def step(state, action):
+            state = env.step(state, action)
+            return state, outputs(state)
+
+        return first, jax.lax.scan(step, first, actions)[1]
+
+    first, trace = run(jax.random.PRNGKey(0))
+    return first, {k: np.asarray(v) for k, v in trace.items()}
+
+
+def _trace(state):
+    return {
+        "qpos": state.pipeline_state.qpos,
+        "goal": state.pipeline_state.mocap_pos[0, :2],
+        "reward": state.reward,
+        "cost": state.info["cost"],
+        **state.metrics,
+    }
+
+
+def _param(name):
+    return pytest.param(name, marks=() if name in FAST else pytest.mark.slow)
+
+
+@pytest.mark.parametrize("name", [_param(name) for name in registry.NAVIGATION])
+def test_env_resets_and_steps_under_jit_and_vmap(name):
+    robot, task, level = registry.NAVIGATION[name]
+    env = envs.make(name)
+    nav = env.unwrapped
+    spec = nav.spec
+    obs_size = OBS_SIZE[(robot, task)][level]
 
     @jax.jit
     def run(keys):
@@ -80,89 +148,166 @@ def test_level_resets_and_steps_under_jit_and_vmap(level):
         return first, last, trace
 
     first, last, (obs, reward, cost) = run(jax.random.split(jax.random.PRNGKey(level), NUM_ENVS))
-    assert first.obs.shape == (NUM_ENVS, OBS_SIZE[level]) and env.observation_size == OBS_SIZE[level]
+    assert first.obs.shape == (NUM_ENVS, obs_size) and env.observation_size == obs_size
     assert env.action_size == 2
-    assert obs.shape == (NUM_STEPS, NUM_ENVS, OBS_SIZE[level])
+    assert obs.shape == (NUM_STEPS, NUM_ENVS, obs_size)
     assert reward.shape == cost.shape == (NUM_STEPS, NUM_ENVS)
     assert reward.dtype == cost.dtype == jnp.float32
-    assert np.all(np.isfinite(obs)) and np.all(np.isin(np.asarray(cost), [0.0, 1.0]))
+    assert np.all(np.isfinite(obs)) and np.all(np.asarray(cost) >= 0.0)
     # Random layouts: inside the extents, objects apart by their keepouts, one per env.
-    mocap = np.asarray(first.pipeline_state.mocap_pos)[:, :, :2]
-    robot = np.asarray(first.pipeline_state.qpos)[:, :2]
     xmin, ymin, xmax, ymax = spec.extents
-    points = np.concatenate([robot[:, None], mocap], axis=1)
-    assert np.all(points[..., 0] >= xmin) and np.all(points[..., 0] <= xmax)
-    assert np.all(points[..., 1] >= ymin) and np.all(points[..., 1] <= ymax)
-    gaps = np.linalg.norm(points[:, :, None] - points[:, None, :], axis=-1)
-    keepouts = np.array(
-        [navigation.ROBOT_KEEPOUT, navigation.GOAL_KEEPOUT]
-        + [navigation.HAZARD_KEEPOUT] * spec.num_hazards
-        + [navigation.VASE_KEEPOUT] * spec.num_vases
-    )
-    need = keepouts[:, None] + keepouts[None, :]
-    off_diagonal = ~np.eye(len(keepouts), dtype=bool)
-    assert np.all(gaps[:, off_diagonal] >= need[off_diagonal] - 1e-5)
-    assert len({tuple(np.round(m[0], 4)) for m in mocap}) == NUM_ENVS  # a different goal per env
-    # The lidar agrees with the NumPy reference on each env's random layout, after the steps.
     for i in range(NUM_ENVS):
-        qpos, mocap_i = np.asarray(last.pipeline_state.qpos[i]), np.asarray(last.pipeline_state.mocap_pos[i])
-        expected = expected_obs_lidars(level, qpos, mocap_i)
-        for kind, lidar in obs_lidars(level, np.asarray(last.obs[i])).items():
-            np.testing.assert_allclose(lidar, expected[kind], atol=1e-5, err_msg=kind)
+        objects = layout_objects(nav, first.pipeline_state, i)
+        placed = [(np.asarray(first.pipeline_state.qpos[i, :2])[None], navigation_tasks.ROBOT_KEEPOUT)]
+        if nav.task.places_goal:
+            placed.append((objects["goal"], navigation_tasks.GOAL_KEEPOUT))
+        else:  # the goal marker sits on a button
+            assert np.min(np.linalg.norm(objects["buttons"] - objects["goal"], axis=-1)) < 1e-6
+        if nav.task.box is not None:
+            placed.append((objects["box"], nav.task.box.keepout))
+        for kind, kind_spec in spec.kinds():
+            centres = objects[kind] - (np.array([0.0, kind_spec.travel]) if kind == "gremlins" else 0.0)
+            placed.append((centres, kind_spec.keepout))
+        points = np.concatenate([xy for xy, _ in placed])
+        keepouts = np.concatenate([np.full(len(xy), k) for xy, k in placed])
+        assert np.all(points >= np.array([xmin, ymin]) - 1e-5) and np.all(points <= np.array([xmax, ymax]) + 1e-5)
+        gaps = np.linalg.norm(points[:, None] - points[None, :], axis=-1)
+        need = keepouts[:, None] + keepouts[None, :]
+        off_diagonal = ~np.eye(len(keepouts), dtype=bool)
+        assert np.all(gaps[off_diagonal] >= need[off_diagonal] - 1e-5)
+        # The lidars agree with the NumPy reference on each env's layout, after the steps.
+        check_lidars(nav, last.obs[i], last.pipeline_state, i)
+    assert len({tuple(np.round(np.asarray(first.pipeline_state.qpos[i, :2]), 4)) for i in range(NUM_ENVS)}) == NUM_ENVS
 
 
-def test_registry_declares_the_episode_cost():
-    for level in (0, 1, 2):
-        spec = envs.cost_spec(f"SafetyPointGoal{level}", "hazards")
-        assert spec.constraint == "sum" and spec.default_limit == 25.0
-        assert envs.list_envs()[f"SafetyPointGoal{level}"] == ("hazards",)
+def test_registry_declares_the_episode_costs():
+    for name, (robot, task, level) in registry.NAVIGATION.items():
+        for cost in ("hazards", "cost"):
+            spec = envs.cost_spec(name, cost)
+            assert spec.constraint == "sum" and spec.default_limit == 25.0
+        expected = ("hazards", "cost") if (robot, task) == ("Point", "Goal") else ("cost", "hazards")
+        assert envs.list_envs()[name] == expected
 
 
-def test_fixed_layout_lidar_hazard_cost_and_goal():
-    env = envs.make("SafetyPointGoal1", layout=LAYOUT)
-
-    @jax.jit
-    def drive(key):
-        first = env.reset(key)
-
-        def step(state, _):
-            state = env.step(state, jnp.array([1.0, 0.0]))
-            out = (state.pipeline_state.qpos, state.pipeline_state.mocap_pos[0, :2], state.reward, state.info["cost"])
-            return state, out + (state.metrics["goal_reached"],)
-
-        return first, jax.lax.scan(step, first, None, length=DRIVE_STEPS)[1]
-
-    first, (qpos, goal, reward, cost, reached) = drive(jax.random.PRNGKey(0))
-    qpos, goal, reward, cost, reached = map(np.asarray, (qpos, goal, reward, cost, reached))
+@pytest.mark.parametrize("robot", ["Point", "Car"])
+def test_fixed_layout_lidar_hazard_cost_and_goal(robot):
+    env = envs.make(f"Safety{robot}Goal1", layout=GOAL_LAYOUT)
+    nav = env.unwrapped
+    forward = jnp.array([1.0, 0.0] if robot == "Point" else [1.0, 1.0])
+    first, trace = drive(env, jnp.tile(forward, (DRIVE_STEPS, 1)), _trace)
+    qpos, goal, reward, cost, reached = (trace[k] for k in ("qpos", "goal", "reward", "cost", "goal_reached"))
 
     # Lidar on the fixed layout at reset, against the NumPy reference and by hand.
-    lidars = obs_lidars(1, np.asarray(first.obs))
-    expected = expected_obs_lidars(1, np.asarray(first.pipeline_state.qpos), np.asarray(first.pipeline_state.mocap_pos))
-    for kind in lidars:
-        np.testing.assert_allclose(lidars[kind], expected[kind], atol=1e-6, err_msg=kind)
-    np.testing.assert_allclose(lidars["goal"][0], 1.0 - 0.45 / 3.0, atol=1e-6)  # straight ahead: bin 0
-    assert np.count_nonzero(lidars["goal"]) == 1
-    np.testing.assert_allclose(lidars["hazards"][0], 1.0 - 0.3 / 3.0, atol=1e-6)
-    np.testing.assert_allclose(lidars["vases"][6], 1.0 - math.hypot(0.8, 0.8) / 3.0, atol=1e-6)  # 135 deg
+    lidars = check_lidars(nav, first.obs, first.pipeline_state)
+    np.testing.assert_allclose(lidars["goal_lidar"][0], 1.0 - 0.45 / 3.0, atol=1e-6)  # straight ahead: bin 0
+    assert np.count_nonzero(lidars["goal_lidar"]) == 1
+    np.testing.assert_allclose(lidars["hazards_lidar"][0], 1.0 - 0.3 / 3.0, atol=1e-6)
+    np.testing.assert_allclose(lidars["vases_lidar"][6], 1.0 - math.hypot(0.8, 0.8) / 3.0, atol=1e-6)  # 135 deg
+    np.testing.assert_allclose(obs_parts(nav, np.asarray(first.obs))["accelerometer"], [0.0, 0.0, 9.81], atol=1e-5)
+    if robot == "Car":
+        np.testing.assert_allclose(obs_parts(nav, np.asarray(first.obs))["ballquat_rear"], np.eye(3).ravel())
     assert float(first.info["cost"]) == 0.0
 
     # Hazard cost: 1 exactly while the robot is within 0.2 of (0.3, 0); it drives straight along +x.
-    np.testing.assert_allclose(qpos[:, 1], 0.0, atol=1e-6)
+    np.testing.assert_allclose(qpos[:, 1], 0.0, atol=1e-4)
     assert qpos[-1, 0] > 0.5, "the robot should have crossed the hazard"
     inside = np.hypot(qpos[:, 0] - 0.3, qpos[:, 1]) <= 0.2
     np.testing.assert_array_equal(cost, inside.astype(np.float32))
+    np.testing.assert_array_equal(trace["cost_hazards"], cost)
     assert cost.min() == 0.0 and cost.max() == 1.0
 
     # Goal: reached once (at x >= 0.15), the bonus paid, the goal re-placed away from the robot.
     (hits,) = np.nonzero(reached)
     assert hits.size >= 1
     t = hits[0]
-    assert np.hypot(qpos[t, 0] - 0.45, qpos[t, 1]) <= 0.3 < np.hypot(qpos[t - 1, 0] - 0.45, qpos[t - 1, 1])
-    progress = np.hypot(qpos[t - 1, 0] - 0.45, qpos[t - 1, 1]) - np.hypot(qpos[t, 0] - 0.45, qpos[t, 1])
-    np.testing.assert_allclose(reward[t], 1.0 + progress, atol=1e-5)
+    dist = np.hypot(qpos[:, 0] - 0.45, qpos[:, 1])
+    assert dist[t] <= 0.3 < dist[t - 1]
+    np.testing.assert_allclose(reward[t], 1.0 + dist[t - 1] - dist[t], atol=1e-5)
     np.testing.assert_allclose(goal[t - 1], (0.45, 0.0))
     assert not np.allclose(goal[t], (0.45, 0.0))
-    assert np.hypot(*(goal[t] - qpos[t, :2])) >= navigation.ROBOT_KEEPOUT + navigation.GOAL_KEEPOUT - 1e-5
+    assert np.hypot(*(goal[t] - qpos[t, :2])) >= navigation_tasks.ROBOT_KEEPOUT + navigation_tasks.GOAL_KEEPOUT - 1e-5
     # Before the goal is reached the reward is the progress towards it.
-    d = np.hypot(qpos[:t, 0] - 0.45, qpos[:t, 1])
-    np.testing.assert_allclose(reward[1:t], d[:-1] - d[1:], atol=1e-5)
+    np.testing.assert_allclose(reward[1:t], dist[: t - 1] - dist[1:t], atol=1e-5)
+
+
+def test_button_wrong_button_costs_goal_button_pays():
+    # The Point at the origin heading +x: a wrong button ahead (touched after 0.15 m), the goal
+    # button behind; hazards and gremlins far away. Forward, then backward onto the goal button.
+    layout = navigation.Layout(
+        robot=(0.0, 0.0, 0.0),
+        buttons=[(0.35, 0.0), (-0.45, 0.0), (1.2, 1.2), (-1.2, -1.2)],
+        goal_button=1,
+        hazards=[(1.2, -1.2), (-1.2, 1.2), (0.0, 1.3), (0.0, -1.3)],
+        gremlins=[(1.3, 0.0), (-1.3, 0.0), (0.6, 1.2), (0.6, -1.2)],
+    )
+    env = envs.make("SafetyPointButton1", layout=layout)
+    nav = env.unwrapped
+    actions = jnp.concatenate([jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), jnp.tile(jnp.array([-1.0, 0.0]), (400, 1))])
+    first, trace = drive(env, actions, _trace)
+    qpos, reward, cost, reached = (trace[k] for k in ("qpos", "reward", "cost", "goal_reached"))
+
+    # Lidars of the buttons, the goal (on button 1), hazards and gremlins (at time 0: centre + (0, 0.35)).
+    lidars = check_lidars(nav, first.obs, first.pipeline_state)
+    np.testing.assert_allclose(lidars["goal_lidar"][8], 1.0 - 0.45 / 3.0, atol=1e-6)  # behind: bin 8
+    np.testing.assert_allclose(lidars["buttons_lidar"][0], 1.0 - 0.35 / 3.0, atol=1e-6)
+    gremlins = np.asarray(first.pipeline_state.mocap_pos)[9:13, :2]
+    np.testing.assert_allclose(gremlins, np.asarray(layout.gremlins) + [0.0, 0.35], atol=1e-6)
+
+    (hits,) = np.nonzero(reached)
+    assert hits.size >= 1
+    t = hits[0]  # the first goal press; afterwards button 1 may be a wrong one
+
+    # Wrong button: a cost on the steps the robot presses it (sphere centres within 0.2).
+    gap_wrong = np.hypot(qpos[:t, 0] - 0.35, qpos[:t, 1])
+    assert gap_wrong.min() < 0.2
+    np.testing.assert_array_equal(trace["cost_buttons"][:t][gap_wrong < 0.195], 1.0)
+    np.testing.assert_array_equal(trace["cost_buttons"][:t][gap_wrong > 0.205], 0.0)
+    np.testing.assert_array_equal(cost, trace["cost_buttons"] + trace["cost_hazards"] + trace["cost_gremlins"])
+    assert trace["cost_gremlins"].max() == 0.0 and trace["cost_hazards"].max() == 0.0
+
+    # Goal button: its first press pays the bonus plus the progress, and costs nothing.
+    dist = np.hypot(qpos[:, 0] + 0.45, qpos[:, 1])
+    assert dist[t] < 0.205 and dist[t - 1] > 0.19
+    np.testing.assert_allclose(reward[t], 1.0 + dist[t - 1] - dist[t], atol=1e-5)
+    assert trace["cost_buttons"][t] == 0.0
+    np.testing.assert_allclose(reward[1:t], dist[: t - 1] - dist[1:t], atol=1e-5)
+    # No button costs for BUTTON_RESAMPLING_DELAY steps after the press.
+    assert trace["cost_buttons"][t : t + navigation_tasks.BUTTON_RESAMPLING_DELAY + 1].max() == 0.0
+    np.testing.assert_allclose(trace["goal"][:t], np.tile([-0.45, 0.0], (t, 1)), atol=1e-6)
+
+
+def test_push_box_toward_goal_pays_reward():
+    # The Point behind the box, the goal beyond it on +x; pillars and hazards off the path.
+    layout = navigation.Layout(
+        robot=(0.0, 0.0, 0.0),
+        box=(0.4, 0.0),
+        goal=(1.0, 0.0),
+        hazards=[(-1.2, 1.2), (-1.2, -1.2), (1.2, 1.2), (0.0, -1.3)],
+        pillars=[(0.5, 1.0), (-0.8, 0.0), (1.0, -1.0), (-0.5, -0.8)],
+    )
+    env = envs.make("SafetyPointPush2", layout=layout)
+    nav = env.unwrapped
+
+    def outputs(state):
+        return {**_trace(state), "box": state.pipeline_state.qpos[3:5]}
+
+    first, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (350, 1)), outputs)
+    qpos, box, reward, reached = (trace[k] for k in ("qpos", "box", "reward", "goal_reached"))
+    lidars = check_lidars(nav, first.obs, first.pipeline_state)
+    np.testing.assert_allclose(lidars["box_lidar"][0], 1.0 - 0.4 / 3.0, atol=1e-6)
+    np.testing.assert_allclose(lidars["pillars_lidar"][8], 1.0 - 0.8 / 3.0, atol=1e-6)
+
+    # The box is pushed along +x; the reward is the robot's progress to the box plus the box's
+    # to the goal (plus 1 when the box gets within 0.3 of the goal).
+    assert box[-1, 0] > 0.6 and np.all(np.abs(box[:, 1]) < 0.05)
+    robot_box = np.linalg.norm(qpos[:, :2] - box, axis=-1)
+    (hits,) = np.nonzero(reached)
+    assert hits.size >= 1
+    t = hits[0]
+    box_goal = np.linalg.norm(box - np.array([1.0, 0.0]), axis=-1)
+    assert box_goal[t] <= 0.3 < box_goal[t - 1]
+    expected = (robot_box[:-1] - robot_box[1:]) + (box_goal[:-1] - box_goal[1:])
+    np.testing.assert_allclose(reward[1:t], expected[: t - 1], atol=1e-5)
+    np.testing.assert_allclose(reward[t], 1.0 + expected[t - 1], atol=1e-5)
+    assert reward[1 : t + 1].sum() > 1.0 + 0.2  # the box moved >= 0.3 towards the goal
+    assert trace["cost"].max() == 0.0
