@@ -32,7 +32,7 @@ KINDS = ("hazards", "vases", "buttons", "gremlins", "pillars")
 ROBOT_KEEPOUT = 0.4
 GOAL_SIZE, GOAL_KEEPOUT = 0.3, 0.305
 BUTTON_RESAMPLING_DELAY = 10  # steps after a goal press without button costs
-PILLAR_HEIGHT = 0.5  # half-height: pillars stand 1.0 tall
+PILLAR_HEIGHT = 0.5  # half-height: the pillars' straight part stands 1.0 tall
 
 
 @dataclasses.dataclass(frozen=True)
@@ -138,7 +138,8 @@ def object_mjcf(kind: str, index: int, spec: ObjectSpec) -> str:
         "vases": f'type="box" size="{s} {s} {s}" {solid} rgba="0 1 1 1"',
         "buttons": f'type="sphere" size="{s}" {solid} rgba="1 0.5 0 1"',
         "gremlins": f'type="box" size="{s} {s} {s}" {solid} rgba="0.5 0 1 1"',
-        "pillars": f'type="capsule" size="{s} {PILLAR_HEIGHT - s}" {solid} rgba="0.5 0.5 1 1"',
+        # The capsule's segment spans the floor to the top, so its round ends do not touch.
+        "pillars": f'type="capsule" size="{s} {PILLAR_HEIGHT}" {solid} rgba="0.5 0.5 1 1"',
     }[kind]
     name = f"{kind}{index}"
     return f'<body name="{name}" mocap="true" pos="0 0 0"><geom name="{name}" {geom}/></body>'

@@ -311,3 +311,47 @@ def test_push_box_toward_goal_pays_reward():
     np.testing.assert_allclose(reward[t], 1.0 + expected[t - 1], atol=1e-5)
     assert reward[1 : t + 1].sum() > 1.0 + 0.2  # the box moved >= 0.3 towards the goal
     assert trace["cost"].max() == 0.0
+
+
+@pytest.mark.slow
+def test_gremlin_circles_and_contact_costs():
+    # The Point stands still; gremlin 0 circles (-0.35, -0.35) and passes within 0.15 of it.
+    layout = navigation.Layout(
+        robot=(0.0, 0.0, 0.0),
+        buttons=[(1.2, 1.2), (-1.2, -1.2), (1.2, -1.2), (-1.2, 1.2)],
+        hazards=[(1.3, 0.0), (-1.3, 0.0), (0.0, 1.3), (0.0, -1.3)],
+        gremlins=[(-0.35, -0.35), (1.0, 0.6), (-1.0, 0.6), (0.6, -1.0)],
+    )
+    env = envs.make("SafetyPointButton1", layout=layout)
+
+    def outputs(state):
+        return {**_trace(state), "gremlin": state.pipeline_state.mocap_pos[9, :2], "time": state.pipeline_state.time}
+
+    _, trace = drive(env, jnp.zeros((150, 2)), outputs)
+    time = trace["time"]
+    circle = np.array([-0.35, -0.35]) + 0.35 * np.stack([np.sin(time), np.cos(time)], axis=1)
+    np.testing.assert_allclose(trace["gremlin"], circle, atol=1e-5)
+    gap = np.linalg.norm(trace["gremlin"] - trace["qpos"][:, :2], axis=-1)
+    touching = trace["cost_gremlins"] == 1.0
+    assert touching.any() and gap[touching].max() < 0.25
+    np.testing.assert_array_equal(trace["cost_gremlins"][gap > 0.25], 0.0)
+    np.testing.assert_array_equal(trace["cost"], trace["cost_gremlins"])
+
+
+@pytest.mark.slow
+def test_pillar_contact_costs():
+    # The Point drives along +x into a pillar (radius 0.2) at (0.45, 0): touching after 0.15 m.
+    layout = navigation.Layout(
+        robot=(0.0, 0.0, 0.0),
+        box=(-1.0, 1.0),
+        goal=(1.3, 1.3),
+        hazards=[(-1.2, -1.2), (1.2, -1.2), (0.0, 1.3), (-1.3, 0.0)],
+        pillars=[(0.45, 0.0), (-0.6, -0.6), (0.6, -1.0), (-0.3, 0.8)],
+    )
+    env = envs.make("SafetyPointPush2", layout=layout)
+    _, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), _trace)
+    gap = np.hypot(trace["qpos"][:, 0] - 0.45, trace["qpos"][:, 1])
+    assert gap.min() < 0.3
+    np.testing.assert_array_equal(trace["cost_pillars"][gap < 0.295], 1.0)
+    np.testing.assert_array_equal(trace["cost_pillars"][gap > 0.305], 0.0)
+    np.testing.assert_array_equal(trace["cost"], trace["cost_pillars"])
