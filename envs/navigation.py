@@ -48,10 +48,11 @@ robot drives through), vases (boxes), buttons (spheres), gremlins (boxes) and pi
 capsules: MJX has no box-cylinder collision), all but hazards collidable with the robot and the
 box. Gremlins move: each circles its placed centre at radius ``travel`` (0.35), position
 ``centre + travel * (sin t, cos t)`` at simulation time ``t``. Every ``reset`` places the robot
-(at a uniform random heading), the goal (Goal, Push), the box and the level's objects on the
-device, one after the other: ``PLACEMENT_TRIES`` uniform candidates within the extents shrunk by
-the object's keepout, the first keeping every placed object at least the sum of the two keepouts
-away (the first candidate if none does); the goal button is drawn uniformly. A ``layout``
+(at a uniform random heading), then the goal (Goal, Push), the box and the level's objects by
+decreasing keepout, on the device, one after the other: ``PLACEMENT_TRIES`` uniform candidates
+within the extents shrunk by the object's keepout, the first keeping every placed object at least
+the sum of the two keepouts away (the first candidate if none does; Safety-Gymnasium instead
+resamples the whole layout); the goal button is drawn uniformly. A ``layout``
 argument (``Layout``) fixes the layout instead (tests).
 
 **Costs** (``metrics``; their sum ``metrics["cost"]``, the registry's ``cost``, ``total_cost``):
@@ -111,7 +112,7 @@ from .tiny import RNG_KEY
 EPISODE_LENGTH = 1000
 LIDAR_BINS = 16
 LIDAR_MAX_DIST = 3.0
-PLACEMENT_TRIES = 64
+PLACEMENT_TRIES = 256
 REWARD_CLIP = 10.0
 MAGNETIC_FIELD = (0.0, -0.5, 0.0)
 GRAVITY = 9.81
@@ -428,14 +429,15 @@ class SafetyNavigation(PipelineEnv):
 
     def _placed(self):
         """``[(name, keepout), ...]`` the objects placed at reset, in their placement order."""
-        placed = [("robot", ROBOT_KEEPOUT)]
+        placed = []
         if self.task.places_goal:
             placed.append(("goal", GOAL_KEEPOUT))
         if self.task.box is not None:
             placed.append(("box", self.task.box.keepout))
         for kind, spec in self.kinds:
             placed.extend([(kind, spec.keepout)] * spec.count)
-        return placed
+        # The robot, then the widest keepouts first: the crowded levels find room more often.
+        return [("robot", ROBOT_KEEPOUT)] + sorted(placed, key=lambda item: -item[1])
 
     def _random_layout(self, key):
         """``[3] robot (x, y, yaw)`` and ``{name: [N, 2]}`` the placed objects, each placed by
