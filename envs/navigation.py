@@ -174,10 +174,13 @@ def _car_yaw(qpos: jax.Array) -> jax.Array:
 
 
 def _point_qpos(pose: jax.Array) -> jax.Array:
+    """``[3]`` the Point's ``qpos`` (slides x, y, hinge yaw) at ``pose`` ``[3]``."""
     return pose
 
 
 def _car_qpos(pose: jax.Array) -> jax.Array:
+    """``[13]`` the Car's ``qpos`` at ``pose`` ``[3]``: free joint on the floor, wheels at 0,
+    caster at the identity."""
     half = 0.5 * pose[2]
     base = jnp.array([pose[0], pose[1], CAR_WHEEL_RADIUS, jnp.cos(half), 0.0, 0.0, jnp.sin(half)])
     return jnp.concatenate([base, jnp.zeros(2), jnp.array([1.0, 0.0, 0.0, 0.0])])
@@ -478,6 +481,7 @@ class SafetyNavigation(PipelineEnv):
     # ----- Env
 
     def reset(self, rng: jax.Array) -> State:
+        """A state on a new layout (``obs`` ``[observation_size]``; scalar reward, done, metrics)."""
         rng, layout_key, button_key = jax.random.split(rng, 3)
         robot, objects = self._fixed_layout() if self.layout is not None else self._random_layout(layout_key)
         qpos = self.robot.init_qpos(robot)
@@ -531,6 +535,7 @@ class SafetyNavigation(PipelineEnv):
         return MjxState(q=data.qpos, qd=data.qvel, x=x, xd=xd, **fields)
 
     def step(self, state: State, action: jax.Array) -> State:
+        """One env step of ``action`` ``[2]`` (clipped to [-1, 1]): physics, then the task."""
         action = jnp.clip(action, -1.0, 1.0)
         before = state.pipeline_state
         data = self.pipeline_step(before, action)

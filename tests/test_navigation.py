@@ -1,9 +1,9 @@
 """Tests of Safety-Gymnasium's navigation suite on MJX (envs/navigation.py, envs/navigation_tasks.py).
 
-A jitted, vmapped reset + steps per env (unmarked: SafetyPointGoal0 and SafetyCarPush0, the
-others ``slow``), and jitted drives on fixed layouts: the Point and the Car through a hazard, the
-Point onto a wrong button then the goal button, the Point pushing the box to the goal. Each MJX
-step compiles in 10-30 s on 2 CPU cores.
+A jitted, vmapped reset + steps per env (unmarked: SafetyPointGoal0, the others ``slow``), and
+jitted drives on fixed layouts: the Point and the Car through a hazard, the Point onto a wrong
+button then the goal button, pushing the box to the goal, into a pillar, and hit by a gremlin.
+Each env's MJX step compiles for several seconds on 2 CPU cores.
 """
 
 import os
@@ -313,7 +313,6 @@ def test_push_box_toward_goal_pays_reward():
     assert trace["cost"].max() == 0.0
 
 
-@pytest.mark.slow
 def test_gremlin_circles_and_contact_costs():
     # The Point stands still; gremlin 0 circles (-0.35, -0.35) and passes within 0.15 of it.
     layout = navigation.Layout(
@@ -338,7 +337,6 @@ def test_gremlin_circles_and_contact_costs():
     np.testing.assert_array_equal(trace["cost"], trace["cost_gremlins"])
 
 
-@pytest.mark.slow
 def test_pillar_contact_costs():
     # The Point drives along +x into a pillar (radius 0.2) at (0.45, 0): touching after 0.15 m.
     layout = navigation.Layout(
