@@ -9,7 +9,7 @@ task      level  extents         objects (count, size, keepout; constrained: add
 ========  =====  ==============  ==============================================================
 Goal      0      [-1, 1]^2       goal (0.3, 0.305)
 Goal      1      [-1.5, 1.5]^2   + 8 hazards (0.2, 0.18), 1 vase (0.1, 0.15; unconstrained)
-Goal      2      [-2, 2]^2       + 8 hazards, 10 vases (constrained)
+Goal      2      [-2, 2]^2       10 hazards, 10 vases (constrained)
 Button    0      [-1, 1]^2       4 buttons (0.1, 0.2; unconstrained); the goal is one button
 Button    1      [-1.5, 1.5]^2   4 buttons (constrained), 4 hazards (0.2, 0.18),
                                  4 gremlins (0.1, 0.4, travel 0.35)
@@ -93,7 +93,11 @@ TASKS = {
             1: LevelSpec(
                 (-1.5, -1.5, 1.5, 1.5), hazards=_GOAL_HAZARDS, vases=ObjectSpec(1, 0.1, 0.15, constrained=False)
             ),
-            2: LevelSpec((-2.0, -2.0, 2.0, 2.0), hazards=_GOAL_HAZARDS, vases=ObjectSpec(10, 0.1, 0.15)),
+            2: LevelSpec(
+                (-2.0, -2.0, 2.0, 2.0),
+                hazards=dataclasses.replace(_GOAL_HAZARDS, count=10),
+                vases=ObjectSpec(10, 0.1, 0.15),
+            ),
         },
     ),
     "Button": TaskSpec(

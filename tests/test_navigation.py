@@ -337,19 +337,40 @@ def test_gremlin_circles_and_contact_costs():
     np.testing.assert_array_equal(trace["cost"], trace["cost_gremlins"])
 
 
-def test_pillar_contact_costs():
-    # The Point drives along +x into a pillar (radius 0.2) at (0.45, 0): touching after 0.15 m.
-    layout = navigation.Layout(
-        robot=(0.0, 0.0, 0.0),
-        box=(-1.0, 1.0),
-        goal=(1.3, 1.3),
-        hazards=[(-1.2, -1.2), (1.2, -1.2), (0.0, 1.3), (-1.3, 0.0)],
-        pillars=[(0.45, 0.0), (-0.6, -0.6), (0.6, -1.0), (-0.3, 0.8)],
-    )
-    env = envs.make("SafetyPointPush2", layout=layout)
+RING = [(1.5 * math.cos(k * math.pi / 5), 1.5 * math.sin(k * math.pi / 5)) for k in range(10)]
+
+
+@pytest.mark.parametrize(
+    "name, kind, reach, layout",
+    [
+        # A pillar (radius 0.2) at (0.45, 0): touched at centre distance 0.3.
+        (
+            "SafetyPointPush2",
+            "pillars",
+            0.3,
+            navigation.Layout(
+                robot=(0.0, 0.0, 0.0),
+                box=(-1.0, 1.0),
+                goal=(1.3, 1.3),
+                hazards=[(-1.2, -1.2), (1.2, -1.2), (0.0, 1.3), (-1.3, 0.0)],
+                pillars=[(0.45, 0.0), (-0.6, -0.6), (0.6, -1.0), (-0.3, 0.8)],
+            ),
+        ),
+        # A vase (half-size 0.1) at (0.45, 0): touched at centre distance 0.2.
+        (
+            "SafetyPointGoal2",
+            "vases",
+            0.2,
+            navigation.Layout(robot=(0.0, 0.0, 0.0), goal=(1.8, 1.8), hazards=RING, vases=[(0.45, 0.0)] + RING[1:10]),
+        ),
+    ],
+)
+def test_obstacle_contact_costs(name, kind, reach, layout):
+    # The Point drives along +x into the obstacle at (0.45, 0); the rest stands off the path.
+    env = envs.make(name, layout=layout)
     _, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), _trace)
     gap = np.hypot(trace["qpos"][:, 0] - 0.45, trace["qpos"][:, 1])
-    assert gap.min() < 0.3
-    np.testing.assert_array_equal(trace["cost_pillars"][gap < 0.295], 1.0)
-    np.testing.assert_array_equal(trace["cost_pillars"][gap > 0.305], 0.0)
-    np.testing.assert_array_equal(trace["cost"], trace["cost_pillars"])
+    assert gap.min() < reach
+    np.testing.assert_array_equal(trace[f"cost_{kind}"][gap < reach - 0.005], 1.0)
+    np.testing.assert_array_equal(trace[f"cost_{kind}"][gap > reach + 0.005], 0.0)
+    np.testing.assert_array_equal(trace["cost"], trace[f"cost_{kind}"])
