@@ -67,8 +67,8 @@ argument (``Layout``) fixes the layout instead (tests).
 
 **Observation** (float32): the observation dict flattened in sorted key order (Safety-Gymnasium
 1.0.0 flattens it unsorted, the sensors first): the robot's sensors and a 16-bin pseudo-lidar
-``{kind}_lidar`` per object kind present (``box``,
-``goal``, and the level's kinds). Point: accelerometer, gyro, magnetometer, velocimeter (3 each);
+``{kind}_lidar`` per object kind present (``box``, ``goal``, and the level's kinds). Point:
+accelerometer, gyro, magnetometer, velocimeter (3 each);
 Car adds ``ballangvel_rear`` (3) and ``ballquat_rear`` (9: the caster's rotation matrix, row-major).
 Sensors are computed from the joint state (``qpos``, ``qvel``, ``qacc``) as MuJoCo's sensors at a
 site on the robot's body origin read them: the accelerometer is the robot-frame linear
