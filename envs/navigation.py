@@ -123,6 +123,10 @@ BUTTONS_TIMER = "buttons_timer"
 TOUCH_DISTANCE = 1e-3
 # Collision bits: the floor (1), static obstacles (2), the robot and the box (4).
 FLOOR_BITS = 'contype="1" conaffinity="0"'
+# Dynamic geoms (robot, box) collide with the floor, the obstacles and each other.
+DYNAMIC_BITS = 'contype="4" conaffinity="7"'
+# The Point and the Car's chassis never touch the floor: no floor pairs to collide.
+NO_FLOOR_BITS = 'contype="4" conaffinity="6"'
 
 
 def _rotate_to_frame(yaw: jax.Array, v: jax.Array) -> jax.Array:
@@ -204,11 +208,6 @@ class RobotSpec:
     sensors: Callable
     sensor_sizes: dict
 
-
-# Dynamic geoms (robot, box): contype 4, colliding with the floor (1), obstacles (2) and each other.
-DYNAMIC_BITS = 'contype="4" conaffinity="7"'
-# The Point and the Car's chassis never touch the floor: no floor pairs to collide.
-NO_FLOOR_BITS = 'contype="4" conaffinity="6"'
 
 POINT = RobotSpec(
     name="Point",
