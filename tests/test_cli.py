@@ -180,11 +180,15 @@ def test_env_and_cost_pick_their_preset():
 
 
 def test_a_navigation_task_takes_its_own_cost_and_the_family_preset():
-    for gpu, preset in ((True, "navigation_hazards"), (False, "navigation_hazards_cpu")):
-        args = cli.build_parser().parse_args(["--env", "SafetyPointGoal2"])
+    for env, cost, gpu, preset in (
+        ("SafetyPointGoal2", None, True, "navigation"),
+        ("SafetyCarButton1", None, False, "navigation_cpu"),
+        ("SafetyPointPush1", "hazards", True, "navigation"),
+    ):
+        args = cli.build_parser().parse_args(["--env", env] + (["--cost", cost] if cost else []))
         cfg, chosen, _ = cli.resolve_config(args, has_gpu=gpu)
-        assert chosen == preset and (cfg.env, cfg.cost) == ("SafetyPointGoal2", "hazards")
-        assert cfg == RCPOConfig.from_dict({**load_preset(preset), "env": "SafetyPointGoal2"})
+        assert chosen == preset and (cfg.env, cfg.cost) == (env, cost or "cost")
+        assert cfg == RCPOConfig.from_dict({**load_preset(preset), "env": env, "cost": cost or "cost"})
     # a cost that the task lacks is still refused by name
     with pytest.raises(ValueError, match="cost: must be one of"):
         cli.resolve_config(

@@ -54,7 +54,8 @@ SIZE_FIELDS = (
 ``--defaults`` (the defaults of one task are no size for another: a bandit at 4096 envs x 50M steps)."""
 FAMILY_PRESETS = ((PLAYGROUND_PREFIX, "playground"), (NAVIGATION_PREFIX, "navigation"))
 """``(env name prefix, preset family)``: an env of the family without an ``ENV_COST`` preset takes
-``FAMILY_COST`` (``configs/playground_torque.json``, ``configs/navigation_hazards.json``)."""
+``FAMILY_COST`` (``configs/playground_torque.json``), else ``FAMILY`` (``configs/navigation.json``,
+for every cost of the navigation tasks)."""
 REFUSED = (Refused, ValueError, TypeError, CheckpointError, TrackerUnavailable)
 """What the checks before a run raise: one line, exit status 2."""
 
@@ -63,8 +64,8 @@ def resolve_config(args: Any, has_gpu: Optional[bool] = None) -> tuple:
     """``(cfg, preset or None, note)``: the preset's values overridden by the config flags given (the
     note, printed before the run, says where the values came from when that is not the preset asked
     for). The preset is ``--preset``; else ``ENV_COST`` of ``--env``, ``--cost`` (``ENV_COST_cpu`` where
-    ``has_gpu`` is false, default: no GPU here, and it exists; ``FAMILY_COST`` for a family of
-    ``FAMILY_PRESETS``); else none, with every ``SIZE_FIELDS`` flag or ``--defaults`` (which also
+    ``has_gpu`` is false, default: no GPU here, and it exists; ``FAMILY_COST`` or ``FAMILY`` for a family
+    of ``FAMILY_PRESETS``); else none, with every ``SIZE_FIELDS`` flag or ``--defaults`` (which also
     replaces an ENV_COST preset), else a ``ValueError`` listing the presets and the ways on. An env
     without RCPOConfig's default cost takes its first registered one when ``--cost`` is not given."""
     given = {name: v for name in RCPOConfig.__dataclass_fields__ if (v := getattr(args, name)) is not None}
@@ -83,8 +84,8 @@ def resolve_config(args: Any, has_gpu: Optional[bool] = None) -> tuple:
     elif preset is None:
         preset = f"{env}_{cost}"
         family = next((name for prefix, name in FAMILY_PRESETS if str(env).startswith(prefix)), None)
-        if preset not in presets and family is not None:
-            preset = f"{family}_{cost}"  # one preset per cost for every task of the family
+        if preset not in presets and family is not None:  # one preset for every task of the family
+            preset = f"{family}_{cost}" if f"{family}_{cost}" in presets or family not in presets else family
         gpu = has_gpu if has_gpu is not None else any(d.platform == "gpu" for d in jax.devices())
         if preset in presets and f"{preset}_cpu" in presets and not gpu:
             note = f"no GPU found: using the reduced CPU preset '{preset}_cpu' (see configs/); pass --preset {preset} "
