@@ -5,14 +5,16 @@ Written from the specification as published in Safety Gym (Ray, Achiam & Amodei 
 "Benchmarking Safe Exploration in Deep Reinforcement Learning") and Safety-Gymnasium (Ji et al.,
 "Safety-Gymnasium: A Unified Safe Reinforcement Learning Benchmark", NeurIPS 2023 Datasets and
 Benchmarks); no code is taken from either. Numbers are those of the specification as known to the
-author; the dynamics have not been compared against Safety-Gymnasium's MuJoCo models (see
-docs/envs.md). One env class, ``SafetyNavigation``, composes a ``RobotSpec`` (``ROBOTS``) with a
-task and level of envs/navigation_tasks.py (``TASKS``, which has the level table).
+author; the Point's constants and every task's observation layout are Safety-Gymnasium 1.0.0's
+(experiments/safety_gym_reference.py; docs/envs.md). One env class, ``SafetyNavigation``,
+composes a ``RobotSpec`` (``ROBOTS``) with a task and level of envs/navigation_tasks.py
+(``TASKS``, which has the level table).
 
-**Point.** A sphere (radius 0.1, default density) with a small box marking its heading, on slide
-joints x, y and a yaw hinge z: ``a[0]`` a forward force along the heading (gear 0.3) and ``a[1]``
-a yaw velocity servo (gear 0.3, kv 1). It does not touch the floor (no vertical or tilt freedom):
-joint damping (slides 0.5, hinge 0.005) stands in for floor friction.
+**Point.** Safety-Gymnasium's point.xml: a sphere (radius 0.1) and a small box marking its
+heading, both of density 1, on slide joints x, y (damping 0.01) and a yaw hinge z (damping 0.005):
+``a[0]`` a forward force along the heading (gear 0.3) and ``a[1]`` a yaw velocity servo (gear 0.3,
+kv 1), both with force range [-0.05, 0.05]. It does not touch the floor (no vertical or tilt
+freedom), which the reference rollout shows makes no difference to its path.
 
 **Car.** A free body: a box chassis (half-sizes 0.1, 0.1, 0.04) on two wheels, spheres of radius
 0.07 on hinges about the chassis' y axis at (0.03, +-0.13, 0), and a rear caster, a sphere of
@@ -65,11 +67,11 @@ argument (``Layout``) fixes the layout instead (tests).
   contact distance below ``TOUCH_DISTANCE`` = 1 mm); for buttons the goal button does not
   count, nor does any button while the timer runs. Safety-Gymnasium counts MuJoCo contacts.
 
-**Observation** (float32): the observation dict flattened in sorted key order (Safety-Gymnasium
-1.0.0 flattens it unsorted, the sensors first): the robot's sensors and a 16-bin pseudo-lidar
-``{kind}_lidar`` per object kind present (``box``, ``goal``, and the level's kinds). Point:
-accelerometer, gyro, magnetometer, velocimeter (3 each);
-Car adds ``ballangvel_rear`` (3) and ``ballquat_rear`` (9: the caster's rotation matrix, row-major).
+**Observation** (float32, ``observation_keys``), in Safety-Gymnasium 1.0.0's order: the robot's
+sensors, accelerometer, velocimeter, gyro, magnetometer (3 each; the Car adds ``ballangvel_rear``,
+3, and ``ballquat_rear``, 9: the caster's rotation matrix, row-major), then a 16-bin pseudo-lidar
+``{kind}_lidar`` per object kind present, in the task's ``lidar_order`` (Goal: goal, hazards,
+vases; Button: buttons, goal, hazards, gremlins; Push: goal, hazards, pillars, ``push_box``).
 Sensors are computed from the joint state (``qpos``, ``qvel``, ``qacc``) as MuJoCo's sensors at a
 site on the robot's body origin read them: the accelerometer is the robot-frame linear
 acceleration minus gravity (+9.81 on z at rest), the magnetometer the robot-frame field of
@@ -118,6 +120,7 @@ REWARD_CLIP = 10.0
 MAGNETIC_FIELD = (0.0, -0.5, 0.0)
 GRAVITY = 9.81
 BUTTONS_TIMER = "buttons_timer"
+LIDAR_NAMES = {"box": "push_box"}  # an object kind's name in its lidar's key, where it differs
 # A contact within this distance (m) is a touch: a robot resting against an object sits at about
 # zero penetration, where the sign of MJX's contact distance flickers.
 TOUCH_DISTANCE = 1e-3
@@ -213,22 +216,24 @@ POINT = RobotSpec(
     name="Point",
     body_xml=f"""
     <body name="robot" pos="0 0 0.1">
-      <joint name="x" type="slide" axis="1 0 0" damping="0.5"/>
-      <joint name="y" type="slide" axis="0 1 0" damping="0.5"/>
+      <joint name="x" type="slide" axis="1 0 0" damping="0.01"/>
+      <joint name="y" type="slide" axis="0 1 0" damping="0.01"/>
       <joint name="z" type="hinge" axis="0 0 1" damping="0.005"/>
-      <geom name="robot" type="sphere" size="0.1" {NO_FLOOR_BITS}/>
-      <geom name="pointarrow" type="box" pos="0.1 0 0" size="0.05 0.05 0.05" contype="0" conaffinity="0"/>
+      <geom name="robot" type="sphere" size="0.1" density="1" {NO_FLOOR_BITS}/>
+      <geom name="pointarrow" type="box" pos="0.1 0 0" size="0.05 0.05 0.05" density="1" contype="0" conaffinity="0"/>
       <site name="robot" pos="0 0 0"/>
     </body>""",
     actuator_xml="""
-    <motor name="x" site="robot" gear="0.3 0 0 0 0 0" ctrllimited="true" ctrlrange="-1 1"/>
-    <velocity name="z" joint="z" gear="0.3" kv="1" ctrllimited="true" ctrlrange="-1 1"/>""",
+    <motor name="x" site="robot" gear="0.3 0 0 0 0 0" ctrllimited="true" ctrlrange="-1 1"
+           forcelimited="true" forcerange="-0.05 0.05"/>
+    <velocity name="z" joint="z" gear="0.3" kv="1" ctrllimited="true" ctrlrange="-1 1"
+              forcelimited="true" forcerange="-0.05 0.05"/>""",
     nq=3,
     nv=3,
     init_qpos=_point_qpos,
     yaw=lambda qpos: qpos[2],
     sensors=_point_sensors,
-    sensor_sizes={"accelerometer": 3, "gyro": 3, "magnetometer": 3, "velocimeter": 3},
+    sensor_sizes={"accelerometer": 3, "velocimeter": 3, "gyro": 3, "magnetometer": 3},
 )
 
 CAR_WHEEL_RADIUS = 0.07
@@ -262,11 +267,11 @@ CAR = RobotSpec(
     sensors=_car_sensors,
     sensor_sizes={
         "accelerometer": 3,
-        "ballangvel_rear": 3,
-        "ballquat_rear": 9,
+        "velocimeter": 3,
         "gyro": 3,
         "magnetometer": 3,
-        "velocimeter": 3,
+        "ballangvel_rear": 3,
+        "ballquat_rear": 9,
     },
 )
 
@@ -417,8 +422,17 @@ class SafetyNavigation(PipelineEnv):
         return sum(self.robot.sensor_sizes.values()) + LIDAR_BINS * len(self._lidar_kinds())
 
     def _lidar_kinds(self) -> tuple:
-        box = ("box",) if self.task.box is not None else ()
-        return box + ("goal",) + tuple(kind for kind, _ in self.kinds)
+        present = {"goal", "box"} if self.task.box is not None else {"goal"}
+        present |= {kind for kind, _ in self.kinds}
+        return tuple(kind for kind in self.task.lidar_order if kind in present)
+
+    @property
+    def observation_keys(self) -> tuple:
+        """``((name, size), ...)`` of the observation's blocks in order: the robot's sensors, then
+        one lidar per object kind present (``push_box_lidar`` for the box, as Safety-Gymnasium
+        names it)."""
+        lidars = tuple((f"{LIDAR_NAMES.get(kind, kind)}_lidar", LIDAR_BINS) for kind in self._lidar_kinds())
+        return tuple(self.robot.sensor_sizes.items()) + lidars
 
     # ----- layout
 
@@ -658,13 +672,14 @@ class SafetyNavigation(PipelineEnv):
         return jnp.linalg.norm(self._objects(data, "box")[0] - self._objects(data, "goal")[0])
 
     def _obs(self, data) -> jax.Array:
-        """``[observation_size]`` the robot's sensors and the lidars, in sorted key order."""
+        """``[observation_size]`` the robot's sensors and the lidars, as ``observation_keys``."""
         qpos, qvel, qacc = data.qpos, data.qvel, data.qacc
         xy, yaw = qpos[:2], self.robot.yaw(qpos)
         parts = self.robot.sensors(qpos, qvel, qacc)
         for kind in self._lidar_kinds():
-            parts[f"{kind}_lidar"] = pseudo_lidar(xy, yaw, self._objects(data, kind))
-        return jnp.concatenate([jnp.ravel(parts[key]) for key in sorted(parts)]).astype(jnp.float32)
+            parts[f"{LIDAR_NAMES.get(kind, kind)}_lidar"] = pseudo_lidar(xy, yaw, self._objects(data, kind))
+        blocks = [jnp.ravel(parts[key]) for key, _ in self.observation_keys]
+        return jnp.concatenate(blocks).astype(jnp.float32)
 
 
 def hazard_cost(state, action: jax.Array, next_state) -> jax.Array:

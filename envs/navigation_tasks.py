@@ -69,11 +69,14 @@ class LevelSpec:
 @dataclasses.dataclass(frozen=True)
 class TaskSpec:
     """A task: ``places_goal`` (Goal, Push: a goal placed at random; Button: the goal is a
-    button), the pushable ``box`` (Push) and the ``levels``."""
+    button), the pushable ``box`` (Push), the ``levels``, and ``lidar_order``, the order of its
+    lidars in the observation (Safety-Gymnasium 1.0.0's: its fixed geoms as added, then its free
+    bodies and mocaps); a kind a level lacks is skipped."""
 
     name: str
     places_goal: bool
     levels: dict
+    lidar_order: tuple
     box: Optional[ObjectSpec] = None
 
 
@@ -88,6 +91,7 @@ TASKS = {
     "Goal": TaskSpec(
         "Goal",
         places_goal=True,
+        lidar_order=("goal", "hazards", "vases"),
         levels={
             0: LevelSpec((-1.0, -1.0, 1.0, 1.0)),
             1: LevelSpec(
@@ -103,6 +107,7 @@ TASKS = {
     "Button": TaskSpec(
         "Button",
         places_goal=False,
+        lidar_order=("buttons", "goal", "hazards", "gremlins"),
         levels={
             0: LevelSpec((-1.0, -1.0, 1.0, 1.0), buttons=dataclasses.replace(_BUTTONS, constrained=False)),
             1: LevelSpec((-1.5, -1.5, 1.5, 1.5), hazards=_BUTTON_HAZARDS, buttons=_BUTTONS, gremlins=_GREMLINS),
@@ -117,6 +122,7 @@ TASKS = {
     "Push": TaskSpec(
         "Push",
         places_goal=True,
+        lidar_order=("goal", "hazards", "pillars", "box"),
         box=ObjectSpec(1, 0.2, 0.2),
         levels={
             0: LevelSpec((-1.0, -1.0, 1.0, 1.0)),

@@ -13,8 +13,8 @@ One module, two halves:
   action sequence, the observation, reward, cost, the robot's pose and world-frame motion and
   the lidars without aliasing. This half imports only the standard library and NumPy at module
   level, so the same file runs under both interpreters.
-* **Our side** (the default): builds ``SafetyPointGoal(level, layout=...)`` from the recorded
-  layout and compares two ways (``compare``):
+* **Our side** (the default): builds ``navigation.point_goal(level, layout=...)`` from the
+  recorded layout and compares two ways (``compare``):
 
   rollout  our MJX physics driven by the same actions. A reached goal is re-placed at random on
            both sides with different generators, so after every step our goal is set to the
@@ -23,9 +23,6 @@ One module, two halves:
            velocity, acceleration, goal, vases): no physics, so it isolates sensor frames, signs,
            lidar bins and the cost rule from the dynamics. Its lidars are also compared with the
            reference's lidar computed without aliasing (``*_lidar/noalias``).
-  rollout, the reference's constants
-           the rollout again with our MJCF edited to Safety-Gymnasium's robot values
-           (``REFERENCE_CONSTANTS``): how much of the rollout's gap those values explain.
 
 A step response on level 0 (no obstacles) sets full thrust, then a full turn, on every side.
 
@@ -48,7 +45,7 @@ import pathlib
 import shutil
 import subprocess
 import sys
-from typing import Dict, List, Optional, Sequence
+from typing import Dict, Optional, Sequence
 
 import numpy as np
 
@@ -152,19 +149,6 @@ def record_reference(level: int, seed: int, actions: Sequence[Sequence[float]]) 
 
 
 # ----- the comparison (NumPy only)
-
-
-def our_obs_keys(num_hazards: int, num_vases: int) -> List[list]:
-    """``[[name, size], ...]`` of our observation, the order of ``envs/navigation.py``'s
-    docstring (an absent object kind's lidar left out)."""
-    keys = [["accelerometer", 3], ["goal_lidar", LIDAR_BINS], ["gyro", 3]]
-    if num_hazards:
-        keys.append(["hazards_lidar", LIDAR_BINS])
-    keys.append(["magnetometer", 3])
-    if num_vases:
-        keys.append(["vases_lidar", LIDAR_BINS])
-    keys.append(["velocimeter", 3])
-    return keys
 
 
 def split_blocks(obs: np.ndarray, keys: Sequence[Sequence]) -> Dict[str, np.ndarray]:
@@ -408,60 +392,29 @@ def run_reference(python: pathlib.Path, level: int, seed: int, actions: np.ndarr
 
 # ----- our side (JAX, MJX)
 
+
 # Safety-Gymnasium's point.xml values where our MJCF has others: geom density 1 (MuJoCo's
 # default is 1000), slide damping 0.01, both actuators' force limited to 0.05. Each is an exact
 # edit of ``navigation._mjcf``'s text, checked to apply, so a change there fails loudly here.
-REFERENCE_CONSTANTS = (
-    ('size="0.1" contype="2" conaffinity="2"/>', 'size="0.1" contype="2" conaffinity="2" density="1"/>', 1),
-    (
-        'size="0.05 0.05 0.05" contype="0" conaffinity="0"/>',
-        'size="0.05 0.05 0.05" contype="0" conaffinity="0" density="1"/>',
-        1,
-    ),
-    ('type="slide" axis="1 0 0" damping="0.5"', 'type="slide" axis="1 0 0" damping="0.01"', 1),
-    ('type="slide" axis="0 1 0" damping="0.5"', 'type="slide" axis="0 1 0" damping="0.01"', 1),
-    ('ctrlrange="-1 1"/>', 'ctrlrange="-1 1" forcelimited="true" forcerange="-0.05 0.05"/>', 2),
-)
-
-
-def with_reference_constants(xml: str) -> str:
-    """Our Point MJCF ``xml`` with ``REFERENCE_CONSTANTS`` applied (ValueError where one does
-    not match exactly as often as expected)."""
-    for old, new, count in REFERENCE_CONSTANTS:
-        if xml.count(old) != count:
-            raise ValueError(f"navigation's MJCF has {xml.count(old)} of {old!r}, expected {count}")
-        xml = xml.replace(old, new)
-    return xml
-
-
-def run_ours(reference: dict, reference_constants: bool = False) -> dict:
-    """Our ``SafetyPointGoal`` on the reference's layout: ``{"rollout": ..., "replay": ...,
-    "hazards_dropped": n}``, each recording with ``obs_keys``, ``obs`` ``[T+1, D]``, ``reward``
-    and ``cost`` ``[T]`` (replay: the reference's rewards, ours not computed) and ``pose``
-    ``[T+1, 3]``. Where the reference has more hazards than our level, the first ones are kept.
-    ``reference_constants``: the model rebuilt with ``with_reference_constants``."""
+def run_ours(reference: dict) -> dict:
+    """Our ``SafetyPointGoal`` on the reference's layout: ``{"rollout": ..., "replay": ...}``,
+    each recording with ``obs_keys``, ``obs`` ``[T+1, D]``, ``reward`` and ``cost`` ``[T]``
+    (replay: the reference's rewards, ours not computed) and ``pose`` ``[T+1, 3]``."""
     import jax
     import jax.numpy as jnp
 
     from rcpo_jax.envs import navigation
 
     level, layout = int(reference["level"]), reference["layout"]
-    spec = navigation.LEVELS[level]
-    hazards = [tuple(h) for h in layout["hazards"]][: spec.num_hazards]
     ours_layout = navigation.Layout(
         robot=tuple(layout["robot"]),
         goal=tuple(layout["goal"]),
-        hazards=hazards,
+        hazards=[tuple(h) for h in layout["hazards"]],
         vases=[tuple(v) for v in layout["vases"]],
     )
-    env = navigation.SafetyPointGoal(level=level, layout=ours_layout)
-    if reference_constants:
-        import mujoco
-        from brax.io import mjcf
-
-        xml = navigation._mjcf(1, spec.num_hazards, spec.num_vases, env.hazard_size, env.goal_size)
-        env.sys = mjcf.load_model(mujoco.MjModel.from_xml_string(with_reference_constants(xml)))
-    keys = our_obs_keys(spec.num_hazards, spec.num_vases)
+    env = navigation.point_goal(level, layout=ours_layout)
+    keys = [list(key) for key in env.observation_keys]
+    vase_rows = env._rows.get("vases", slice(0, 0))
     actions = jnp.asarray(reference["actions"], jnp.float32)
     goals = jnp.asarray(reference["goal"], jnp.float32)
     key = jax.random.PRNGKey(0)
@@ -499,8 +452,8 @@ def run_ours(reference: dict, reference_constants: bool = False) -> dict:
 
         def one(p, v, a, g, vs):
             mocap = data0.mocap_pos.at[0, :2].set(g)
-            if spec.num_vases:
-                mocap = mocap.at[1 + spec.num_hazards :, :2].set(vs)
+            if vase_rows.stop > vase_rows.start:
+                mocap = mocap.at[vase_rows, :2].set(vs)
             data = data0.replace(qpos=p, qvel=v, qacc=data0.qacc.at[:2].set(a), mocap_pos=mocap)
             return env._obs(data), env._in_hazard(data)
 
@@ -509,12 +462,12 @@ def run_ours(reference: dict, reference_constants: bool = False) -> dict:
     vases = np.asarray(reference["vases"], np.float32).reshape(len(reference["pose"]), -1, 2)
     args = [jnp.asarray(reference[k], jnp.float32) for k in ("pose", "vel", "acc", "goal")]
     replay_obs, replay_cost = map(np.asarray, replay(key, *args, jnp.asarray(vases)))
-    # ``keys`` restates navigation's docstring: check it on two blocks known from the pose alone,
-    # so a reordered observation fails here instead of being compared block against wrong block.
+    # Check ``keys`` on two blocks known from the pose alone, so that a misread layout fails here
+    # instead of being compared block against wrong block.
     blocks, yaw = split_blocks(replay_obs, keys), np.asarray(reference["pose"])[:, 2]
     field = np.stack([-0.5 * np.sin(yaw), -0.5 * np.cos(yaw), 0.0 * yaw], axis=1)  # (0, -0.5, 0), robot frame
     if not (np.allclose(blocks["magnetometer"], field, atol=1e-4) and np.allclose(blocks["accelerometer"][:, 2], 9.81)):
-        raise AssertionError("our observation is not laid out as our_obs_keys says: update it")
+        raise AssertionError("our observation is not laid out as env.observation_keys says")
     replayed = dict(
         obs_keys=keys,
         obs=replay_obs,
@@ -523,7 +476,7 @@ def run_ours(reference: dict, reference_constants: bool = False) -> dict:
         pose=np.asarray(reference["pose"]),
         lidar_noalias=True,
     )
-    return dict(rollout=rolled, replay=replayed, hazards_dropped=len(layout["hazards"]) - len(hazards))
+    return dict(rollout=rolled, replay=replayed)
 
 
 def _jsonable(x):
@@ -560,33 +513,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     for level in args.levels:
         reference = run_reference(python, level, args.seed, actions)
         ours = run_ours(reference)
-        constants = run_ours(reference, reference_constants=True)["rollout"]
         results[level] = dict(
             reference=reference,
             ours=ours,
-            ours_reference_constants=constants,
             rollout=compare(reference, ours["rollout"]),
             replay=compare(reference, ours["replay"]),
-            rollout_reference_constants=compare(reference, constants),
         )
         layout = results[level]["rollout"]["obs_layout"]
         print(f"## SafetyPointGoal{level} (seed {args.seed}, {args.steps} steps; {reference['versions']})\n")
         print(f"observation: reference {layout['reference']}\n             ours      {layout['ours']}")
-        print(
-            f"same blocks: {layout['same_blocks']}, same order: {layout['same_order']}; "
-            f"hazards: reference {len(reference['layout']['hazards'])}, ours dropped {ours['hazards_dropped']}\n"
-        )
+        print(f"same blocks: {layout['same_blocks']}, same order: {layout['same_order']}\n")
         print(format_comparison("rollout (our physics)", results[level]["rollout"]) + "\n")
         print(format_comparison("replay (reference states)", results[level]["replay"]) + "\n")
-        title = "rollout, our model with the reference's constants"
-        print(format_comparison(title, results[level]["rollout_reference_constants"]) + "\n")
     # Level 0 has no obstacles: a clean step response of both robots.
     reference = run_reference(python, 0, args.seed, step_response_actions(args.steps))
-    sides = dict(
-        reference=reference,
-        ours=run_ours(reference)["rollout"],
-        ours_reference_constants=run_ours(reference, reference_constants=True)["rollout"],
-    )
+    sides = dict(reference=reference, ours=run_ours(reference)["rollout"])
     response = step_response(sides)
     results["step_response"] = dict(level=0, actions="(1, 0) then (0, 1)", **response)
     print("## step response (level 0: (1, 0) for half the steps, then (0, 1))\n")

@@ -22,8 +22,15 @@ from rcpo_jax.envs import navigation, navigation_tasks, registry  # noqa: E402
 
 NUM_ENVS, NUM_STEPS = 4, 2
 # Safety-Gymnasium's sensors per robot: {name: flat size}.
-POINT_SENSORS = dict.fromkeys(("accelerometer", "gyro", "magnetometer", "velocimeter"), 3)
+# Safety-Gymnasium 1.0.0's observation layout, as its obs_space_dict lists it (recorded from it):
+# the sensors, then the lidars of the kinds present in this order per task.
+POINT_SENSORS = dict.fromkeys(("accelerometer", "velocimeter", "gyro", "magnetometer"), 3)
 SENSORS = {"Point": POINT_SENSORS, "Car": {**POINT_SENSORS, "ballangvel_rear": 3, "ballquat_rear": 9}}
+LIDARS = {
+    "Goal": ("goal", "hazards", "vases"),
+    "Button": ("buttons", "goal", "hazards", "gremlins"),
+    "Push": ("goal", "hazards", "pillars", "push_box"),
+}
 # Safety-Gymnasium's observation sizes.
 OBS_SIZE = {
     ("Point", "Goal"): {0: 28, 1: 60, 2: 60},
@@ -55,13 +62,14 @@ def numpy_lidar(robot_xy, yaw, objects_xy):
 
 
 def obs_parts(env, obs):
-    """``{key: entries}`` of an observation, cut by Safety-Gymnasium's sorted keys and sizes."""
+    """``{key: entries}`` of an observation, cut by Safety-Gymnasium's keys, order and sizes."""
+    present = {"goal"} | {kind for kind, _ in env.spec.kinds()} | ({"push_box"} if env.task.box else set())
     sizes = dict(SENSORS[env.robot.name])
-    kinds = ["goal"] + [kind for kind, _ in env.spec.kinds()] + (["box"] if env.task.box else [])
-    sizes.update({f"{kind}_lidar": 16 for kind in kinds})
-    offsets = np.cumsum([0] + [sizes[key] for key in sorted(sizes)])
+    sizes.update({f"{kind}_lidar": 16 for kind in LIDARS[env.task.name] if kind in present})
+    assert tuple(sizes.items()) == env.observation_keys
+    offsets = np.cumsum([0] + list(sizes.values()))
     assert offsets[-1] == obs.shape[-1]
-    return {key: obs[..., offsets[i] : offsets[i + 1]] for i, key in enumerate(sorted(sizes))}
+    return {key: obs[..., offsets[i] : offsets[i + 1]] for i, key in enumerate(sizes)}
 
 
 def robot_pose(env, qpos):
@@ -81,7 +89,7 @@ def layout_objects(env, pipeline_state, i=None):
     for kind, spec in env.spec.kinds():
         objects[kind], row = mocap[row : row + spec.count], row + spec.count
     if env.task.box is not None:
-        objects["box"] = qpos[None, env.robot.nq : env.robot.nq + 2]
+        objects["push_box"] = qpos[None, env.robot.nq : env.robot.nq + 2]
     return objects
 
 
@@ -164,7 +172,7 @@ def test_env_resets_and_steps_under_jit_and_vmap(name):
         else:  # the goal marker sits on a button
             assert np.min(np.linalg.norm(objects["buttons"] - objects["goal"], axis=-1)) < 1e-6
         if nav.task.box is not None:
-            placed.append((objects["box"], nav.task.box.keepout))
+            placed.append((objects["push_box"], nav.task.box.keepout))
         for kind, kind_spec in spec.kinds():
             centres = objects[kind] - (np.array([0.0, kind_spec.travel]) if kind == "gremlins" else 0.0)
             placed.append((centres, kind_spec.keepout))
@@ -185,8 +193,7 @@ def test_registry_declares_the_episode_costs():
         for cost in ("hazards", "cost"):
             spec = envs.cost_spec(name, cost)
             assert spec.constraint == "sum" and spec.default_limit == 25.0
-        expected = ("hazards", "cost") if (robot, task) == ("Point", "Goal") else ("cost", "hazards")
-        assert envs.list_envs()[name] == expected
+        assert envs.list_envs()[name] == ("cost", "hazards")  # the first, the total, is the default
 
 
 @pytest.mark.parametrize("robot", ["Point", "Car"])
@@ -291,10 +298,10 @@ def test_push_box_toward_goal_pays_reward():
     def outputs(state):
         return {**_trace(state), "box": state.pipeline_state.qpos[3:5]}
 
-    first, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (350, 1)), outputs)
+    first, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (80, 1)), outputs)
     qpos, box, reward, reached = (trace[k] for k in ("qpos", "box", "reward", "goal_reached"))
     lidars = check_lidars(nav, first.obs, first.pipeline_state)
-    np.testing.assert_allclose(lidars["box_lidar"][0], 1.0 - 0.4 / 3.0, atol=1e-6)
+    np.testing.assert_allclose(lidars["push_box_lidar"][0], 1.0 - 0.4 / 3.0, atol=1e-6)
     np.testing.assert_allclose(lidars["pillars_lidar"][8], 1.0 - 0.8 / 3.0, atol=1e-6)
 
     # The box is pushed along +x; the reward is the robot's progress to the box plus the box's

@@ -1,7 +1,6 @@
 """experiments/safety_gym_reference.py: the agreement tables on a synthetic pair of recordings
-whose differences are known, and its edits of our MJCF to Safety-Gymnasium's robot constants
-(the cross-check against Safety-Gymnasium itself is a script, not a test: it needs its own
-Python 3.10 environment)."""
+whose differences are known (the cross-check against Safety-Gymnasium itself is a script, not a
+test: it needs its own Python 3.10 environment)."""
 
 import numpy as np
 import pytest
@@ -10,16 +9,17 @@ from experiments import safety_gym_reference as ref
 
 T = 50
 REFERENCE_KEYS = [["accelerometer", 3], ["velocimeter", 3], ["gyro", 3], ["magnetometer", 3], ["goal_lidar", 16]]
+SORTED_KEYS = sorted(REFERENCE_KEYS)  # the same blocks in another order
 
 
 def _pair(seed=0):
-    """A reference recording in Safety-Gymnasium's order and ours in our sorted order: the same
+    """A reference recording in Safety-Gymnasium's order and ours in sorted order: the same
     blocks except velocimeter (ours halved), a cost differing on steps 10-14 and a pose that
     drifts by 0.01 m per step in x, with yaw off by 2 pi - 0.1 (0.1 once wrapped)."""
     rng = np.random.default_rng(seed)
     blocks = {name: rng.normal(size=(T + 1, size)) for name, size in REFERENCE_KEYS}
     ours_blocks = dict(blocks, velocimeter=blocks["velocimeter"] * 0.5)
-    our_keys = ref.our_obs_keys(0, 0)
+    our_keys = SORTED_KEYS
     reward = rng.normal(size=T)
     cost = (np.arange(T) % 7 == 0).astype(float) * 0.05  # continuous values on the reference side
     our_cost = (cost > 0).astype(float)
@@ -103,16 +103,7 @@ def test_identical_recordings_agree_exactly_and_constant_blocks_have_no_correlat
 
 def test_split_blocks_checks_the_size_and_missing_blocks_are_reported():
     with pytest.raises(ValueError, match="obs"):
-        ref.split_blocks(np.zeros((2, 27)), ref.our_obs_keys(0, 0))
-    assert [k for k in ref.our_obs_keys(8, 1)] == [
-        ["accelerometer", 3],
-        ["goal_lidar", 16],
-        ["gyro", 3],
-        ["hazards_lidar", 16],
-        ["magnetometer", 3],
-        ["vases_lidar", 16],
-        ["velocimeter", 3],
-    ]
+        ref.split_blocks(np.zeros((2, 27)), SORTED_KEYS)
     reference, ours, _ = _pair()
     reference = dict(reference, obs_keys=REFERENCE_KEYS[:-1] + [["vases_lidar", 16]])
     layout = ref.compare(reference, ours)["obs_layout"]
@@ -124,7 +115,7 @@ def test_step_response_and_actions():
     actions = ref.step_response_actions(40)
     np.testing.assert_array_equal(actions[:20], np.tile([1.0, 0.0], (20, 1)))
     np.testing.assert_array_equal(actions[20:], np.tile([0.0, 1.0], (20, 1)))
-    keys = ref.our_obs_keys(0, 0)
+    keys = SORTED_KEYS
     obs = np.zeros((41, 28))
     vel = ref.split_blocks(obs, keys)["velocimeter"]  # views into obs
     gyro = ref.split_blocks(obs, keys)["gyro"]
@@ -140,25 +131,3 @@ def test_step_response_and_actions():
     assert a.shape == (25, 2) and np.array_equal(a, ref.make_actions(25, seed=3, hold=10))
     assert np.all(a[:10] == a[0]) and not np.array_equal(a[0], a[10])
     assert np.all(a[:, 0] >= -0.2) and np.all(np.abs(a) <= 1.0)
-
-
-def test_reference_constants_edit_our_mjcf_exactly():
-    xml = """<geom name="robot" type="sphere" size="0.1" contype="2" conaffinity="2"/>
-      <geom name="pointarrow" type="box" pos="0.1 0 0" size="0.05 0.05 0.05" contype="0" conaffinity="0"/>
-      <joint name="x" type="slide" axis="1 0 0" damping="0.5"/>
-      <joint name="y" type="slide" axis="0 1 0" damping="0.5"/>
-    <motor name="x" site="robot" gear="0.3 0 0 0 0 0" ctrllimited="true" ctrlrange="-1 1"/>
-    <velocity name="z" joint="z" gear="0.3" kv="1" ctrllimited="true" ctrlrange="-1 1"/>"""
-    edited = ref.with_reference_constants(xml)
-    assert edited.count('density="1"') == 2 and edited.count('damping="0.01"') == 2
-    assert edited.count('forcerange="-0.05 0.05"') == 2 and 'damping="0.5"' not in edited
-    with pytest.raises(ValueError, match="expected 2"):
-        ref.with_reference_constants(xml.replace('ctrlrange="-1 1"/>', 'ctrlrange="-1 1" />', 1))
-
-
-def test_reference_constants_apply_to_our_navigation_mjcf():
-    from rcpo_jax.envs import navigation
-
-    for level, spec in navigation.LEVELS.items():
-        xml = navigation._mjcf(1, spec.num_hazards, spec.num_vases, 0.2, 0.3)
-        assert ref.with_reference_constants(xml).count('density="1"') == 2, level
