@@ -34,6 +34,8 @@ DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     "mars_rover": {"crater": 0.05},
     # E[a^2] <= 0.25, so the best feasible action is a* = 0.5.
     "bandit": {"square": 0.25},
+    # two constraints at once: a* = (0.5, 0.3), lambda* = (1, 5/3)
+    "bandit_pair": {"square0": 0.25, "square1": 0.09},
     # P(crater) <= 0.1 = half the shortcut's risk: the optimum jumps with probability 0.5.
     "risky_chain": {"crater": 0.1},
     # MuJoCo Playground's DM Control tasks, one rule: torque 0.25 (as the Brax tasks but ant);
@@ -131,7 +133,7 @@ def _deferred(module: str, name: str) -> Callable:
 
 
 _PURE_JAX = {
-    # name: (module.Class of envs/, the env's description, its one cost: name, fn, constraint, description)
+    # name: (module.Class of envs/, the env's description, its costs: (name, fn, constraint, description) each)
     "mars_rover": (
         "mars_rover.MarsRover",
         "the RCPO paper's Mars-rover grid world, 4 discrete moves with slip",
@@ -147,6 +149,19 @@ _PURE_JAX = {
             "a^2 of the scalar action; best feasible a = sqrt(alpha)",
         ),
     ),
+    "bandit_pair": (
+        "tiny.PairBandit",
+        "one-step bandit of two actions and two costs, reward a_0 + a_1 (tests)",
+        *(
+            (
+                f"square{i}",
+                functools.partial(_deferred("tiny", "square_cost"), index=i),
+                "mean",
+                f"a_{i}^2 (a*_{i} = sqrt(alpha_{i}))",
+            )
+            for i in (0, 1)
+        ),
+    ),
     "risky_chain": (
         "tiny.RiskyChain",
         "chain MDP with a risky shortcut, 2 discrete actions (tests)",
@@ -156,9 +171,9 @@ _PURE_JAX = {
 
 
 def _pure_jax_spec(name: str) -> EnvSpec:
-    env_class, description, (cost, *cost_spec) = _PURE_JAX[name]
+    env_class, description, *costs = _PURE_JAX[name]
     factory = _deferred(*env_class.split("."))
-    return EnvSpec(factory=factory, costs={cost: _cost(name, cost, *cost_spec)}, description=description)
+    return EnvSpec(factory=factory, costs={cost[0]: _cost(name, *cost) for cost in costs}, description=description)
 
 
 def _navigation_spec(level: int) -> EnvSpec:
@@ -279,7 +294,8 @@ def make(
 
     Args:
       name: a registered env name (see ``list_envs``).
-      cost: one of the env's cost names; ``None`` takes the first registered.
+      cost: one of the env's cost names, or several comma-separated (``"torque,velocity"``: a
+        ``[K]`` cost vector); ``None`` takes the first registered.
       physics_impl: the MJX implementation of the MJX envs (``mjx_envs()``): ``"jax"`` or
         ``"warp"`` (see ``envs.physics``); the other envs have no MJX physics and take only
         ``"jax"``, the default.
@@ -307,7 +323,10 @@ def make(
             f"and num_worlds apply only to {list(mjx_envs())}"
         )
     cost = cost if cost is not None else next(iter(spec.costs))
-    return CostWrapper(spec.factory(**overrides), cost_spec(name, cost).fn)
+    names = [part.strip() for part in cost.split(",")]
+    fns = [cost_spec(name, part).fn for part in names]
+    # several comma-separated costs: info["cost"] is their [K] vector, one constraint each
+    return CostWrapper(spec.factory(**overrides), fns[0] if len(fns) == 1 else fns)
 
 
 def mjx_envs() -> tuple:

@@ -3,6 +3,7 @@
 They follow the ``brax.envs.Env`` interface so the trainer runs on them exactly as on MJX envs:
 
 * ``ConstrainedBandit``: continuous one-step bandit, ``pipeline_state`` is ``None``.
+* ``PairBandit``: its two-action version with two costs (two constraints at once).
 * ``RiskyChain``: discrete-action chain with a risky shortcut (``num_discrete_actions = 2``); its
   ``pipeline_state`` is the int32 cell index and its PRNG key lives in ``info["rng"]``.
 
@@ -16,6 +17,7 @@ from typing import Dict
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
 
 RNG_KEY = "rng"
@@ -73,6 +75,41 @@ def squared_action_cost(state, action: jax.Array, next_state) -> jax.Array:
     del state, next_state
     a = jnp.clip(action[0], -1.0, 1.0)
     return (a * a).astype(jnp.float32)
+
+
+class PairBandit(ConstrainedBandit):
+    """One-step bandit of two constraints: action ``[2]`` in [-1, 1]^2, reward a_0 + a_1,
+    penalties c_0 = a_0^2 and c_1 = a_1^2 (``square_cost``, index 0 and 1).
+
+    Under E[c_i] <= alpha_i (both binding) the best feasible deterministic action is
+    a*_i = sqrt(alpha_i), with KKT multipliers lambda*_i = 1 / (2 sqrt(alpha_i))
+    (``pair_bandit_optimum``). Every step ends the episode.
+    """
+
+    @property
+    def action_size(self) -> int:
+        return 2
+
+    def step(self, state: State, action: jax.Array) -> State:
+        """Pays ``a_0 + a_1`` for action ``[2]``; the episode ends (done = 1)."""
+        a = jnp.clip(action, -1.0, 1.0)
+        return state.replace(reward=jnp.sum(a).astype(jnp.float32), done=jnp.ones((), jnp.float32))
+
+
+def square_cost(state, action: jax.Array, next_state, *, index: int) -> jax.Array:
+    """``[]`` penalty ``a_index^2`` of the (clipped) action ``[n]``; ``index`` bound with
+    ``functools.partial``."""
+    del state, next_state
+    a = jnp.clip(action[index], -1.0, 1.0)
+    return (a * a).astype(jnp.float32)
+
+
+def pair_bandit_optimum(alphas) -> Dict[str, np.ndarray]:
+    """``PairBandit``'s constrained optimum under E[a_i^2] <= alpha_i (alpha_i < 1, both
+    binding): ``action`` a*_i = sqrt(alpha_i), ``multiplier`` lambda*_i = 1 / (2 sqrt(alpha_i))
+    (d(a_0 + a_1)/da_i = lambda_i d(a_i^2)/da_i), ``reward`` sum_i a*_i; ``[2]`` arrays."""
+    action = np.sqrt(np.asarray(alphas, np.float64))
+    return {"action": action, "multiplier": 1.0 / (2.0 * action), "reward": np.sum(action)}
 
 
 def discrete_action(action: jax.Array) -> jax.Array:

@@ -3,7 +3,7 @@ writes ``info["cost"]``)."""
 
 from __future__ import annotations
 
-from typing import Optional, Union
+from typing import Optional, Sequence, Union
 
 import jax
 import jax.numpy as jnp
@@ -14,24 +14,31 @@ from .playground import PREFIX, installed, require_installed
 
 
 class CostWrapper(Wrapper):
-    """Writes ``cost_fn(state, action, next_state)`` into ``next_state.info["cost"]``.
+    """Writes ``cost_fn(state, action, next_state)`` into ``next_state.info["cost"]``: a ``[]``
+    float32 for one cost function, a ``[K]`` vector for a sequence of K (several constraints).
 
     Works on unbatched envs (apply before vmapping). ``reset`` writes a cost of 0 so the state
     pytree has the same structure before and after a step. Other attributes of the wrapped env
     (e.g. ``num_discrete_actions``) are forwarded by Brax's ``Wrapper``.
     """
 
-    def __init__(self, env: Env, cost_fn: CostFn):
+    def __init__(self, env: Env, cost_fn: Union[CostFn, Sequence[CostFn]]):
         super().__init__(env)
-        self.cost_fn = cost_fn
+        self.cost_fn = cost_fn if callable(cost_fn) else tuple(cost_fn)
+
+    def _costs(self, state: State, action: jax.Array, next_state: State) -> jax.Array:
+        if callable(self.cost_fn):
+            return jnp.asarray(self.cost_fn(state, action, next_state), jnp.float32)
+        return jnp.stack([jnp.asarray(fn(state, action, next_state), jnp.float32) for fn in self.cost_fn])
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
-        return state.replace(info={**state.info, COST_KEY: jnp.zeros((), jnp.float32)})
+        shape = () if callable(self.cost_fn) else (len(self.cost_fn),)
+        return state.replace(info={**state.info, COST_KEY: jnp.zeros(shape, jnp.float32)})
 
     def step(self, state: State, action: jax.Array) -> State:
         next_state = self.env.step(state, action)
-        cost = jnp.asarray(self.cost_fn(state, action, next_state), jnp.float32)
+        cost = self._costs(state, action, next_state)
         # A new info dict: Brax envs pass the input state's dict through, and writing into it
         # would also change ``state.info``.
         return next_state.replace(info={**next_state.info, COST_KEY: cost})

@@ -200,6 +200,11 @@ _BAD_RATES = (
 _BAD_BY_TYPE = {
     "float": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False, None],
     "Optional[float]": _NON_FINITE + _OUTSIDE_FLOAT32 + ["0.5", [0.5], True, False],
+    # one alpha per cost: a 1-sequence is its one number, so [0.5] is no bad value here
+    "Optional[CostLimit]": _NON_FINITE
+    + _OUTSIDE_FLOAT32
+    + ["0.5", True, False]
+    + [(0.1, 0.2), (0.1, _NAN), [0.1, -1.0], (0.1, "0.2"), (0.1, True), ()],
     "LearningRate": _BAD_RATES + [None],
     "int": [True, False, 2.5, 4.0, "4", None, _NAN, _INF],
     "bool": [1, 0, "yes", "false", None, 1.0],

@@ -526,3 +526,114 @@ def test_a_mixed_rule_steps_each_member_by_its_own_rule():
         alone, _ = run_rule(rule, ESTIMATES, 0.25, spreads, lambda_init=0.1)
         np.testing.assert_allclose(lambdas[:, i], alone, rtol=1e-6, atol=1e-7)
     np.testing.assert_allclose(np.asarray(unit(state)), [2.0, 1.0, 1.0])  # kappa for "pid" only
+
+
+def reference_paper(estimates, alpha, lr, lambda_max, lambda_init=0.0):
+    """Algorithm 1 line 10 in float64: lambda <- clip(lambda + lr (J_C - alpha), 0, lambda_max)."""
+    lam, out = lambda_init, []
+    for estimate in estimates:
+        lam = min(max(lam + lr * (estimate - alpha), 0.0), lambda_max)
+        out.append(lam)
+    return np.array(out)
+
+
+PER_CONSTRAINT_REFERENCES = {
+    "paper": lambda e, a, s: reference_paper(e, a, 0.02, 100.0),
+    "pid": lambda e, a, s: reference_pid(e, a, s, lambda k: 0.3, 1.5, 2.0, 0.7, 0.2, 20.0),
+    "normalized": lambda e, a, s: reference_normalized(e, a, s, lambda k: 0.3, 1.5, 2.0, 0.7, 0.5, 20.0, 0.9),
+    "ppo_lag": lambda e, a, s: reference_ppo_lag(e, a, 0.05, 100.0),
+    "pid_lag": lambda e, a, s: reference_pid_lag(e, a, 0.2, 0.5, 1.0, 0.5, 100.0),
+}
+PER_CONSTRAINT_SETTINGS = {
+    "paper": {},
+    "pid": dict(lambda_lr=0.3, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, scale=0.2),
+    "normalized": dict(lambda_lr=0.3, lambda_max=20.0, kp=1.5, kd=2.0, smoothing=0.7, initial=0.5, gap_decay=0.9),
+    "ppo_lag": dict(lambda_lr=0.05),
+    "pid_lag": dict(lambda_lr=0.2, kp=0.5, kd=1.0, smoothing=0.5),
+}
+
+
+@pytest.mark.parametrize("update", sorted(PER_CONSTRAINT_REFERENCES))
+def test_per_constraint_rule_steps_each_constraint_as_its_numpy_reference(update):
+    """K = 2 constraints, each with its own alpha, J_C estimates and cost spread (so its own
+    kappa): lambda_i follows the rule's NumPy reference of constraint i alone."""
+    from rcpo_jax.core.lagrange import PerConstraint, per_constraint
+
+    rng = np.random.default_rng(5)
+    alphas = np.array([0.25, 4.0])
+    estimates = np.stack([rng.uniform(0.0, 0.6, 30), rng.uniform(1.0, 8.0, 30)], axis=1)  # [k, K]
+    reward_spread, cost_spreads = 0.5, np.array([0.2, 2.0])
+    rule = make_rule(update, **PER_CONSTRAINT_SETTINGS[update])
+    assert per_constraint(rule, 1) is rule
+    vector = per_constraint(rule, 2)
+    assert isinstance(vector, PerConstraint) and vector.reads_spreads == rule.reads_spreads
+    state = init_multiplier(vector, jnp.float32(0.0), jnp.asarray(alphas, jnp.float32), jnp.asarray(True))
+    assert state.value.shape == (2,) and state.learn_lambda.shape == state.rule_index.shape == ()
+    step = jax.jit(lambda *args: multiplier_step(vector, *args))
+    lambdas = []
+    for k, estimate in enumerate(estimates):
+        state = step(
+            state,
+            jnp.asarray(estimate, jnp.float32),
+            jnp.asarray(True),
+            jnp.int32(k),
+            jnp.float32(reward_spread),
+            jnp.asarray(cost_spreads, jnp.float32),
+        )
+        lambdas.append(np.asarray(state.value))
+    lambdas = np.array(lambdas)
+    for i in range(2):
+        spreads = [(reward_spread, cost_spreads[i])] * len(estimates)
+        want = PER_CONSTRAINT_REFERENCES[update](estimates[:, i], alphas[i], spreads)
+        np.testing.assert_allclose(lambdas[:, i], want, rtol=2e-5, atol=1e-6, err_msg=f"constraint {i}")
+    units = np.asarray(vector.unit_of(state, jnp.float32(reward_spread), jnp.asarray(cost_spreads, jnp.float32)))
+    np.testing.assert_allclose(units, reward_spread / cost_spreads if rule.reads_spreads else [1.0, 1.0], rtol=1e-6)
+
+
+def test_per_constraint_mixed_rule_and_held_lambdas():
+    """A sweep's ``MixedRule`` under ``PerConstraint``: each member's K lambdas by its rule;
+    a member with learn_lambda off holds all K."""
+    from rcpo_jax.core.lagrange import per_constraint
+
+    rules = (make_rule("paper"), make_rule("ppo_lag", lambda_lr=0.05))
+    vector = per_constraint(mixed_rule(rules), 2)
+    alphas = jnp.asarray([0.25, 0.5], jnp.float32)
+    init = lambda i, learn: init_multiplier(vector, jnp.float32(0.1), alphas, jnp.asarray(learn), i)  # noqa: E731
+    state = jax.vmap(init)(jnp.arange(3) % 2, jnp.asarray([True, True, False]))
+    step = jax.jit(
+        jax.vmap(lambda s: multiplier_step(vector, s, jnp.asarray([0.9, 0.1]), jnp.asarray(True), 0, 1.0, jnp.ones(2)))
+    )
+    values = np.asarray(step(state).value)
+    np.testing.assert_allclose(values[0], [0.1 + 0.02 * 0.65, 0.1 - 0.02 * 0.4], rtol=1e-6)
+    np.testing.assert_allclose(values[1], [0.15, 0.05], rtol=1e-5)  # Adam's first step: lr x sign
+    np.testing.assert_allclose(values[2], [0.1, 0.1])
+
+
+def test_lagrangian_advantage_sum_matches_numpy_and_is_the_single_one_for_one_cost():
+    from rcpo_jax.core.lagrange import lagrangian_advantage_sum
+
+    rng = np.random.default_rng(2)
+    a_r, a_c = rng.normal(size=(5,)), rng.normal(size=(5, 2))
+    lam, unit = np.array([0.5, 3.0]), np.array([2.0, 0.5])
+    got = lagrangian_advantage_sum(jnp.asarray(a_r), jnp.asarray(a_c), jnp.asarray(lam), jnp.asarray(unit))
+    mu = lam / unit
+    np.testing.assert_allclose(np.asarray(got), (a_r - a_c @ mu) / (1 + mu.sum()), rtol=1e-5)
+    one = lagrangian_advantage_sum(
+        jnp.asarray(a_r), jnp.asarray(a_c[:, :1]), jnp.asarray(lam[:1]), jnp.asarray(unit[:1])
+    )
+    np.testing.assert_allclose(one, lagrangian_advantage(a_r, a_c[:, 0], lam[0], unit[0]), rtol=1e-6)
+
+
+def test_constraint_estimates_of_several_kinds():
+    """Each of K costs by its own kind: the rollout estimate and the finished episodes' J_C."""
+    from rcpo_jax.core.lagrange import episode_constraint_values, rollout_constraint_estimates
+
+    costs = jnp.asarray(np.random.default_rng(1).uniform(size=(3, 4, 2)), jnp.float32)
+    kinds = ("mean", "sum")
+    got = rollout_constraint_estimates(costs, kinds, 10, 0.9)
+    want = [rollout_constraint_estimate(costs[..., i], kind, 10, 0.9) for i, kind in enumerate(kinds)]
+    np.testing.assert_allclose(np.asarray(got), np.asarray(want), rtol=1e-6)
+    sums, discounted, length = jnp.asarray([[3.0, 6.0]]), jnp.asarray([[2.5, 1.0]]), jnp.asarray([6.0])
+    np.testing.assert_allclose(
+        episode_constraint_values(sums, discounted, length, ("mean", "discounted")), [[0.5, 1.0]]
+    )

@@ -32,6 +32,12 @@ CONSTRAINTS = ("mean", "sum", "discounted")
 """How J_C aggregates an episode's penalties (``lagrange.episode_constraint_value``)."""
 PHYSICS_IMPLS = ("jax", "warp")
 """MJX implementations an MJX env can be built on (``envs.physics`` builds them)."""
+COST_SEPARATOR = ","
+"""Separates the names of several costs (constraints) in ``cost`` and of their kinds in ``constraint``."""
+MAX_CONSTRAINTS = 16
+"""Most costs constrained at once: each is a critic, a multiplier and a column of every log."""
+CostLimit = Union[float, Tuple[float, ...]]
+"""alpha: one number per cost (a number for one cost, a tuple of K for K costs)."""
 CUSTOM_ENV = "custom"
 """``env`` value for an environment passed to ``make_train(cfg, env=...)`` instead of by name."""
 FIELD_CHOICES: Dict[str, Tuple[str, ...]] = {
@@ -118,11 +124,11 @@ class RCPOConfig:
     env: str = "ant"
     """Registered environment name, or "custom" for an env passed to make_train(cfg, env=...)."""
     cost: str = "torque"
-    """Registered cost of the env: the per-step penalty c_t whose aggregate J_C is constrained."""
-    cost_limit: Optional[float] = _ranged(None, low=0, optional=True)
-    """alpha, the bound on J_C; None: the env/cost's registered default."""
+    """Registered cost of the env: the per-step penalty c_t whose J_C is constrained (several: a,b,...)."""
+    cost_limit: Optional[CostLimit] = _ranged(None, low=0, optional=True)
+    """alpha, the bound on J_C (one per cost); None: the env/cost's registered default."""
     constraint: Optional[str] = None
-    """How J_C aggregates an episode's penalties; None: the env/cost's registered default."""
+    """How J_C aggregates an episode's penalties (one kind, or one per cost); None: each cost's default."""
     constraint_estimator: str = "rollout"
     """The J_C estimate that drives lambda: every rollout transition, or the episodes that ended."""
     lambda_update: str = "pid"
@@ -220,6 +226,10 @@ class RCPOConfig:
 
     def __post_init__(self):
         # Normalise container fields so configs compare equal whatever their source (JSON, CLI).
+        if isinstance(self.cost_limit, (list, tuple)):
+            # one alpha per cost; one cost's alone is the number itself (as a single run holds it)
+            limits = tuple(self.cost_limit)
+            object.__setattr__(self, "cost_limit", limits[0] if len(limits) == 1 else limits)
         for name in ("policy_hidden_sizes", "value_hidden_sizes"):
             object.__setattr__(self, name, _int_tuple(name, getattr(self, name)))
         object.__setattr__(self, "env_kwargs", _env_kwargs_pairs(self.env_kwargs))
@@ -270,22 +280,54 @@ class RCPOConfig:
 
     @property
     def num_critics(self) -> int:
-        """Critics trained: 2 (reward and cost) for critic "separate", else 1."""
-        return 2 if self.critic == "separate" else 1
+        """Critics trained: 1 + K (reward and one per cost) for critic "separate", else 1."""
+        return 1 + self.num_constraints if self.critic == "separate" else 1
 
     @property
-    def resolved_cost_limit(self) -> float:
-        """alpha: ``cost_limit`` or the env/cost default."""
-        if self.cost_limit is not None:
-            return float(self.cost_limit)
-        return _registered_cost(self).default_limit
+    def costs(self) -> Tuple[str, ...]:
+        """The K cost names of ``cost`` (one for a single cost)."""
+        return tuple(part.strip() for part in self.cost.split(COST_SEPARATOR))
+
+    @property
+    def num_constraints(self) -> int:
+        """K, the costs constrained at once; with K > 1 the costs, alphas, lambdas and J_C
+        estimates are ``[K]`` vectors on the device."""
+        return len(self.costs)
+
+    @property
+    def resolved_cost_limits(self) -> Tuple[float, ...]:
+        """alpha_i of each cost: ``cost_limit`` or each env/cost default (``[K]``)."""
+        if self.cost_limit is None:
+            return tuple(_registered_cost(self, name).default_limit for name in self.costs)
+        limits = self.cost_limit if isinstance(self.cost_limit, tuple) else (self.cost_limit,)
+        return tuple(float(limit) for limit in limits)
+
+    @property
+    def resolved_constraints(self) -> Tuple[str, ...]:
+        """Each cost's constraint kind: ``constraint`` (one for all, or one per cost) or each
+        env/cost default (``[K]``)."""
+        if self.constraint is None:
+            return tuple(_registered_cost(self, name).constraint for name in self.costs)
+        kinds = tuple(part.strip() for part in self.constraint.split(COST_SEPARATOR))
+        return kinds * self.num_constraints if len(kinds) == 1 else kinds
+
+    @property
+    def constraint_kinds(self) -> Union[str, Tuple[str, ...]]:
+        """The constraint as the device functions take it: the kind for one cost, the K kinds
+        (a tuple, ``[K]`` costs) for several."""
+        kinds = self.resolved_constraints
+        return kinds[0] if len(kinds) == 1 else kinds
+
+    @property
+    def resolved_cost_limit(self) -> CostLimit:
+        """alpha: ``cost_limit`` or the env/cost default (a tuple of K for K > 1 costs)."""
+        limits = self.resolved_cost_limits
+        return limits[0] if self.num_constraints == 1 else limits
 
     @property
     def resolved_constraint(self) -> str:
-        """``constraint`` or the env/cost default."""
-        if self.constraint is not None:
-            return self.constraint
-        return _registered_cost(self).constraint
+        """``constraint`` or the env/cost default (K > 1: the K kinds, comma-separated)."""
+        return COST_SEPARATOR.join(self.resolved_constraints)
 
     # ----- conversions -----
     def replace(self, **changes) -> "RCPOConfig":
@@ -371,11 +413,11 @@ def merge_env_kwargs(base, override) -> Tuple[Tuple[str, Any], ...]:
     return _env_kwargs_pairs({**dict(_env_kwargs_pairs(base)), **dict(_env_kwargs_pairs(override))})
 
 
-def _registered_cost(cfg: RCPOConfig):
+def _registered_cost(cfg: RCPOConfig, cost: str):
     names = catalogue.catalogue()
     if names is None:
         raise ValueError(f"cost_limit, constraint: set them; no env registry to read {cfg.env!r}'s defaults from")
-    return names.cost_spec(cfg.env, cfg.cost)
+    return names.cost_spec(cfg.env, cost)
 
 
 def _require(ok: bool, field: str, allowed: str, value: Any) -> None:
@@ -479,6 +521,9 @@ def _check_float32_values(cfg: RCPOConfig) -> None:
         if isinstance(value, Schedule) and Schedule in types:
             for part in ("init", "tau", "power"):
                 _check_float32(f"{name}.{part}", getattr(value, part))
+        elif isinstance(value, tuple):  # one value per cost (cost_limit)
+            for i, part in enumerate(value):
+                _check_float32(f"{name}[{i}]", part)
         else:
             _check_float32(name, value)
 
@@ -544,13 +589,40 @@ def allowed_values() -> Mapping[str, str]:
     return MappingProxyType({f.name: allowed[f.name] for f in dataclasses.fields(RCPOConfig) if f.name in allowed})
 
 
+def _check_constraints(cfg: RCPOConfig) -> None:
+    """``cost`` names K distinct costs, and ``cost_limit`` and ``constraint`` give one value
+    (K = 1) or K (``cost_limit`` a tuple of K; ``constraint`` one kind for all or K)."""
+    costs = cfg.costs
+    _require(
+        all(costs) and len(set(costs)) == len(costs) and len(costs) <= MAX_CONSTRAINTS,
+        "cost",
+        f"a cost name, or 2 to {MAX_CONSTRAINTS} distinct ones comma-separated (e.g. 'torque,velocity')",
+        cfg.cost,
+    )
+    if isinstance(cfg.cost_limit, tuple) or (cfg.cost_limit is not None and len(costs) > 1):
+        count = len(cfg.cost_limit) if isinstance(cfg.cost_limit, tuple) else 1
+        _require(
+            count == len(costs), "cost_limit", f"{len(costs)} values, one per cost of cost={cfg.cost!r}", cfg.cost_limit
+        )
+    if cfg.constraint is not None:
+        count = len(cfg.constraint.split(COST_SEPARATOR))
+        _require(
+            count in (1, len(costs)),
+            "constraint",
+            f"one kind for every cost or {len(costs)}, one per cost of cost={cfg.cost!r}",
+            cfg.constraint,
+        )
+
+
 def _validate(cfg: RCPOConfig) -> None:
     """All field checks, in one place; see ``RCPOConfig``."""
     _check_names(cfg)
     _check_float32_values(cfg)
     # each field against its own range first, then those bounded by another field (lambda_max)
     for name, spec in sorted(ranges().items(), key=lambda item: any(isinstance(b, str) for b in item[1].bounds)):
-        _require(spec.admits(getattr(cfg, name), cfg), name, spec.describe(cfg), getattr(cfg, name))
+        value = getattr(cfg, name)
+        for i, part in enumerate(value) if isinstance(value, tuple) else ((None, value),):
+            _require(spec.admits(part, cfg), name if i is None else f"{name}[{i}]", spec.describe(cfg), part)
     for name in INT32_FIELDS:
         value = getattr(cfg, name)
         _require(value < 2**31, name, "below 2**31 (it is counted in int32 on the device)", value)
@@ -569,8 +641,13 @@ def _validate(cfg: RCPOConfig) -> None:
         f">= one iteration's env steps ({cfg.env_steps_per_iteration})",
         cfg.num_timesteps,
     )
+    _check_constraints(cfg)
     for name, choices in FIELD_CHOICES.items():  # constraint=None takes the env/cost's
         value = getattr(cfg, name)
+        if name == "constraint" and value is not None:  # one kind, or one per cost
+            for part in value.split(COST_SEPARATOR):
+                _require(part.strip() in choices, name, f"one of {choices} (or one per cost, comma-separated)", value)
+            continue
         _require(value in choices or (name == "constraint" and value is None), name, f"one of {choices}", value)
     for name, types in _field_types():
         if bool in types:
@@ -585,7 +662,8 @@ def _validate(cfg: RCPOConfig) -> None:
         _require(cfg.cost_limit is not None, "cost_limit", f"set explicitly when env={CUSTOM_ENV!r}", None)
         _require(cfg.constraint is not None, "constraint", f"set explicitly when env={CUSTOM_ENV!r}", None)
     elif catalogue.catalogue() is not None:  # the names are the envs layer's (core.catalogue)
-        catalogue.catalogue().check_env_and_cost(cfg.env, cfg.cost)
+        for cost in cfg.costs:
+            catalogue.catalogue().check_env_and_cost(cfg.env, cost)
     for name in ("actor_lr", "critic_lr", "lambda_lr"):
         as_schedule(getattr(cfg, name)).validate(name)
     _check_float32_schedules(cfg)

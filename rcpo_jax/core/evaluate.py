@@ -17,7 +17,7 @@ import numpy as np
 from brax.envs.wrappers import training as brax_training
 
 from rcpo_jax.core.config import RCPOConfig
-from rcpo_jax.core.lagrange import episode_constraint_value
+from rcpo_jax.core.lagrange import episode_constraint_values
 from rcpo_jax.core.rollout import COST_KEY, add_step, normalize
 from rcpo_jax.core.train import make_networks, require_env
 from rcpo_jax.core.types import EpisodeStats
@@ -88,7 +88,7 @@ def make_episode_runner(
     length = cfg.episode_length if episode_length is None else int(episode_length)
     if not 1 <= length <= MAX_EPISODE_LENGTH:
         raise ValueError(f"episode_length: must be an integer in [1, 2**31 - 1], got {episode_length!r}")
-    constraint = cfg.resolved_constraint
+    constraint = cfg.constraint_kinds
     discount = cfg.discount
     base_env = require_env(env)
     batched = brax_training.EpisodeWrapper(brax_training.VmapWrapper(base_env), length, cfg.action_repeat)
@@ -99,10 +99,11 @@ def make_episode_runner(
         state = batched.reset(jax.random.split(reset_key, num_episodes))
         zeros = jnp.zeros((num_episodes,), jnp.float32)
         ones = jnp.ones((num_episodes,), jnp.float32)
+        costs = jnp.zeros_like(state.info[COST_KEY], jnp.float32)  # [B], or [B, K] for K costs
         carry = EvalCarry(
             state=state,
             alive=ones,
-            episode=EpisodeStats(zeros, zeros, zeros, ones, zeros),
+            episode=EpisodeStats(zeros, costs, costs, ones, zeros),
             t=jnp.zeros((), jnp.int32),
             key=loop_key,
         )
@@ -122,7 +123,7 @@ def make_episode_runner(
             "cost_sum": episode.cost,
             "discounted_cost": episode.discounted_cost,
             "length": episode.length * cfg.action_repeat,
-            "constraint": episode_constraint_value(episode.cost, episode.discounted_cost, episode.length, constraint),
+            "constraint": episode_constraint_values(episode.cost, episode.discounted_cost, episode.length, constraint),
         }
 
     return run
@@ -182,18 +183,19 @@ def episode_metrics(episodes: Dict[str, jax.Array], cost_limit) -> Dict[str, jax
     computed on the device (so they vmap over members): Brax's ``eval/episode_reward``, its
     standard deviation and ``eval/avg_episode_length``, OmniSafe's EpRet, EpCost (the episode's
     summed cost) and EpLen, the constraint J_C as the config defines it (``eval/J_C``) and the share
-    of episodes over ``cost_limit`` (``[]``)."""
+    of episodes over ``cost_limit`` (``[]``). K costs (``[B, K]`` costs, ``[K]`` alphas): the cost,
+    J_C and violation metrics are ``[K]``, one per constraint."""
     reward, constraint, length = episodes["reward"], episodes["constraint"], episodes["length"]
     return {
         "eval/episode_reward": jnp.mean(reward),
         "eval/episode_reward_std": jnp.std(reward),
-        "eval/episode_cost": jnp.mean(episodes["cost_sum"]),
+        "eval/episode_cost": jnp.mean(episodes["cost_sum"], axis=0),
         "eval/episode_length": jnp.mean(length),
         "eval/avg_episode_length": jnp.mean(length),
         "eval/std_episode_length": jnp.std(length),
-        "eval/J_C": jnp.mean(constraint),
-        "eval/J_C_std": jnp.std(constraint),
-        "eval/violation_rate": jnp.mean((constraint > cost_limit).astype(jnp.float32)),
+        "eval/J_C": jnp.mean(constraint, axis=0),
+        "eval/J_C_std": jnp.std(constraint, axis=0),
+        "eval/violation_rate": jnp.mean((constraint > cost_limit).astype(jnp.float32), axis=0),
     }
 
 
@@ -213,16 +215,31 @@ def summarize(episodes: Dict[str, np.ndarray], cost_limit: float, constraint: st
     """
     values = {k: np.asarray(v, np.float64) for k, v in episodes.items()}
     constraint_values = values["constraint"]
+    if constraint_values.ndim > 1:  # K constraints: their [K] figures as lists, feasible if all are
+        alpha = np.asarray(cost_limit, np.float64)
+        means = constraint_values.mean(axis=0)
+        per_constraint = {
+            "constraint_mean": means.tolist(),
+            "constraint_std": constraint_values.std(axis=0).tolist(),
+            "cost_limit": alpha.tolist(),
+            "feasible": bool(np.all(means <= alpha)),
+            "feasible_per_constraint": (means <= alpha).tolist(),
+            "violation_rate": np.mean(constraint_values > alpha, axis=0).tolist(),
+        }
+    else:
+        per_constraint = {
+            "constraint_mean": float(constraint_values.mean()),
+            "constraint_std": float(constraint_values.std()),
+            "cost_limit": float(cost_limit),
+            "feasible": bool(constraint_values.mean() <= cost_limit),
+            "violation_rate": float(np.mean(constraint_values > cost_limit)),
+        }
     return {
-        "num_episodes": int(constraint_values.size),
+        "num_episodes": int(values["reward"].size),
         "reward_mean": float(values["reward"].mean()),
         "reward_std": float(values["reward"].std()),
         "constraint": constraint,
-        "constraint_mean": float(constraint_values.mean()),
-        "constraint_std": float(constraint_values.std()),
-        "cost_limit": float(cost_limit),
-        "feasible": bool(constraint_values.mean() <= cost_limit),
-        "violation_rate": float(np.mean(constraint_values > cost_limit)),
+        **per_constraint,
         "length_mean": float(values["length"].mean()),
         "episodes": {k: v.tolist() for k, v in values.items()},
     }
@@ -257,5 +274,5 @@ def evaluate_policy(
     """
     run = jax.jit(make_evaluator(cfg, policy, num_episodes, env, episode_length))
     episodes = jax.device_get(run(key))
-    alpha = cfg.resolved_cost_limit if cost_limit is None else float(cost_limit)
+    alpha = cfg.resolved_cost_limit if cost_limit is None else cost_limit
     return summarize(episodes, alpha, cfg.resolved_constraint)

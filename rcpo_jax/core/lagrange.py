@@ -83,6 +83,35 @@ def episode_constraint_value(
     return discounted_cost_sum
 
 
+def episode_constraint_values(
+    cost_sum: jax.Array, discounted_cost_sum: jax.Array, length: jax.Array, constraints
+) -> jax.Array:
+    """``episode_constraint_value`` of one kind (a str: ``[B]`` sums -> ``[B]``) or of K kinds (a
+    tuple: ``[B, K]`` sums, ``[B]`` lengths -> ``[B, K]``, each cost's J_C by its own kind)."""
+    if isinstance(constraints, str):
+        return episode_constraint_value(cost_sum, discounted_cost_sum, length, constraints)
+    return jnp.stack(
+        [
+            episode_constraint_value(cost_sum[..., i], discounted_cost_sum[..., i], length, kind)
+            for i, kind in enumerate(constraints)
+        ],
+        axis=-1,
+    )
+
+
+def rollout_constraint_estimates(costs: jax.Array, constraints, episode_length: int, discount: float) -> jax.Array:
+    """``rollout_constraint_estimate`` of one kind (a str: ``[]``) or of K kinds (a tuple: costs
+    ``[..., K]`` -> ``[K]``, each by its own kind)."""
+    if isinstance(constraints, str):
+        return rollout_constraint_estimate(costs, constraints, episode_length, discount)
+    return jnp.stack(
+        [
+            rollout_constraint_estimate(costs[..., i], kind, episode_length, discount)
+            for i, kind in enumerate(constraints)
+        ]
+    )
+
+
 def lagrange_gradient(constraint_estimate: jax.Array, cost_limit: float) -> jax.Array:
     """grad_lambda L(lambda, theta) = -(J_C - alpha) (the paper's eq. 7); ``[]``."""
     return -(constraint_estimate - cost_limit)
@@ -539,6 +568,62 @@ class MixedRule(MultiplierRule):
         return "; ".join(f"{rule.name}: {rule.describe_reach(num_iterations)}" for rule in self.rules)
 
 
+def constraint_axes(axis=0) -> MultiplierState:
+    """The ``vmap`` axes of a ``MultiplierState`` of K constraints: ``axis`` for every field but
+    ``learn_lambda`` and ``rule_index``, which the K multipliers of a member share (``None``)."""
+    shared = {"learn_lambda", "rule_index"}
+    return MultiplierState(**{f.name: None if f.name in shared else axis for f in dataclasses.fields(MultiplierState)})
+
+
+@dataclasses.dataclass(frozen=True)
+class PerConstraint(MultiplierRule):
+    """K constraints at once, one multiplier each: ``rule`` (any rule, a ``MixedRule`` too)
+    vmapped over a leading ``[K]`` axis of the state, of the J_C estimates and of the cost
+    spreads; each constraint's alpha_i, lambda_i and the rule's own terms (integral, kappa_i,
+    gap scale, Adam moments) are its own, ``learn_lambda`` and ``rule_index`` are shared.
+    ``lambda_lr`` and ``lambda_max`` are ``rule``'s (unread)."""
+
+    rule: Optional[MultiplierRule] = None
+
+    name: ClassVar[str] = "per_constraint"
+
+    @property
+    def reads_spreads(self) -> bool:  # type: ignore[override]
+        return self.rule.reads_spreads
+
+    def init(self, lambda_init, cost_limit, learn_lambda, rule_index=None):
+        """``lambda_init`` ``[]`` or ``[K]``, ``cost_limit`` ``[K]``: a state of ``[K]`` fields."""
+        lambda_init = jnp.broadcast_to(lambda_init, cost_limit.shape)
+        one = lambda lam, alpha: self.rule.init(lam, alpha, learn_lambda, rule_index)  # noqa: E731
+        return jax.vmap(one, out_axes=constraint_axes())(lambda_init, cost_limit)
+
+    def step(self, previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread):
+        """``constraint_estimate`` and ``cost_spread`` ``[K]``; ``has_estimate``, ``iteration``,
+        ``reward_spread`` ``[]``."""
+        axes = constraint_axes()
+        return jax.vmap(self.rule.step, in_axes=(axes, 0, None, None, None, 0), out_axes=axes)(
+            previous, constraint_estimate, has_estimate, iteration, reward_spread, cost_spread
+        )
+
+    def unit(self, kappa):
+        return jax.vmap(self.rule.unit)(kappa)
+
+    def unit_of(self, previous, reward_spread, cost_spread):
+        """``[K]`` each constraint's lambda unit."""
+        return jax.vmap(self.rule.unit_of, in_axes=(constraint_axes(), None, 0))(previous, reward_spread, cost_spread)
+
+    def describe_reach(self, num_iterations):
+        return f"each constraint's {self.rule.describe_reach(num_iterations)}"
+
+
+def per_constraint(rule: MultiplierRule, num_constraints: int) -> MultiplierRule:
+    """The rule of K = ``num_constraints`` constraints: ``rule`` itself for one (``[]`` state, the
+    single-constraint program unchanged), else ``PerConstraint`` (``[K]`` state)."""
+    if num_constraints == 1:
+        return rule
+    return PerConstraint(lambda_lr=rule.lambda_lr, lambda_max=rule.lambda_max, rule=rule)
+
+
 def mixed_rule(rules) -> MultiplierRule:
     """The rule of a trainer whose members run ``rules`` (by ``rule_index``): the one rule
     itself (no dispatch: a single run's program as cheap as ever), else a ``MixedRule``."""
@@ -581,6 +666,20 @@ def lagrangian_advantage(
     return (reward_advantage - mu * unit_cost_advantage) / (1.0 + mu)
 
 
+def lagrangian_advantage_sum(
+    reward_advantage: jax.Array, unit_cost_advantages: jax.Array, lagrange_multipliers: jax.Array, units: jax.Array
+) -> jax.Array:
+    """(A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i): ``lagrangian_advantage`` of K
+    cost critics, a convex combination of A_R and the -u_i A_Ci.
+
+    Args:
+      reward_advantage: A_R, ``[...]``; unit_cost_advantages: u_i A_Ci, ``[..., K]``.
+      lagrange_multipliers, units: ``[K]`` lambda_i and u_i (> 0).
+    """
+    mu = lagrange_multipliers / units
+    return (reward_advantage - jnp.sum(mu * unit_cost_advantages, axis=-1)) / (1.0 + jnp.sum(mu))
+
+
 def init_multiplier(
     rule: MultiplierRule, lambda_init: jax.Array, cost_limit: jax.Array, learn_lambda: jax.Array, rule_index=None
 ) -> MultiplierState:
@@ -593,10 +692,14 @@ def multiplier_spreads(
 ) -> Tuple[jax.Array, jax.Array]:
     """``(reward spread [], cost spread [])`` of the rollout's ``[U, T, B]`` rewards and costs
     for a rule that ``reads_spreads`` (zeros otherwise); over the global batch when ``parallel``
-    (a ``DataParallel``) is sharded."""
-    if rule.reads_spreads:
-        return rollout_spread(reward, parallel), rollout_spread(cost, parallel)
-    return jnp.zeros(()), jnp.zeros(())
+    (a ``DataParallel``) is sharded. K costs (``[U, T, B, K]``, a ``PerConstraint`` rule): the
+    cost spread is each one's, ``[K]``."""
+    vector = isinstance(rule, PerConstraint)
+    if not rule.reads_spreads:
+        return jnp.zeros(()), jnp.zeros(cost.shape[-1:] if vector else ())
+    if vector:
+        return rollout_spread(reward, parallel), jax.vmap(lambda c: rollout_spread(c, parallel), in_axes=-1)(cost)
+    return rollout_spread(reward, parallel), rollout_spread(cost, parallel)
 
 
 def multiplier_step(

@@ -67,12 +67,14 @@ def value_loss(values: jax.Array, value_targets: jax.Array) -> Tuple[jax.Array, 
 
     Returns:
       ``(loss [], diagnostics)``: ``critic_loss`` of the first critic (the reward's, or the
-      penalized reward's) and, with two, ``cost_critic_loss`` of the cost critic.
+      penalized reward's) and, with two or more, ``cost_critic_loss`` of the cost critics (summed).
     """
     per_critic = 0.5 * jnp.mean(jnp.square(values - value_targets), axis=0)  # [K]
     info = {"critic_loss": per_critic[0]}
-    if per_critic.shape[0] > 1:
+    if per_critic.shape[0] == 2:
         info["cost_critic_loss"] = per_critic[1]
+    elif per_critic.shape[0] > 2:  # K cost critics: their losses summed
+        info["cost_critic_loss"] = jnp.sum(per_critic[1:])
     return jnp.sum(per_critic), info
 
 

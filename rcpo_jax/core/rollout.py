@@ -4,7 +4,7 @@
 
 from __future__ import annotations
 
-from typing import Callable, NamedTuple, Optional, Tuple
+from typing import Callable, NamedTuple, Optional, Tuple, Union
 
 import jax
 import jax.numpy as jnp
@@ -13,7 +13,7 @@ from brax.envs.wrappers import training as brax_training
 from brax.training.acme import running_statistics
 
 from rcpo_jax.core.gae import steps_per_episode
-from rcpo_jax.core.lagrange import episode_constraint_value
+from rcpo_jax.core.lagrange import episode_constraint_values
 from rcpo_jax.core.networks import ActorCritic
 from rcpo_jax.core.parallel import DataParallel, sample_shard_rows
 from rcpo_jax.core.types import EnvsState, EpisodeStats, TrainState, Transition
@@ -89,7 +89,7 @@ class ResetNonfiniteEnvs(Wrapper):
         )
         mask = ok.reshape((num_envs,) + (1,) * (next_state.obs.ndim - 1))
         info = dict(next_state.info)
-        info[COST_KEY] = jnp.where(ok, info[COST_KEY], 0.0)
+        info[COST_KEY] = jnp.where(per_env(ok, info[COST_KEY]), info[COST_KEY], 0.0)
         info[FINAL_OBS_KEY] = jnp.where(mask, info[FINAL_OBS_KEY], info["first_obs"])
         info["truncation"] = jnp.where(ok, info["truncation"], 0.0)
         info[NONFINITE_KEY] = code.astype(next_state.done.dtype)
@@ -160,10 +160,17 @@ def stagger_episodes(env_state: State, key: jax.Array, episode_length: int, acti
     return env_state.replace(info={**env_state.info, STEPS_KEY: (agent_steps * action_repeat).astype(steps.dtype)})
 
 
-def zero_episode_stats(num_envs: int) -> EpisodeStats:
-    """Fresh per-env sums, ``[B]`` each; every field its own buffer so the state can be donated."""
-    zeros = lambda: jnp.zeros((num_envs,), jnp.float32)  # noqa: E731
-    return EpisodeStats(zeros(), zeros(), zeros(), jnp.ones((num_envs,), jnp.float32), zeros())
+def per_env(values: jax.Array, like: jax.Array) -> jax.Array:
+    """``[B]`` per-env ``values`` shaped to broadcast against ``like`` (``[B]``, or ``[B, K]`` for
+    K costs: the env's value for each of its costs)."""
+    return values.reshape(values.shape + (1,) * (like.ndim - values.ndim))
+
+
+def zero_episode_stats(num_envs: int, cost_shape: Tuple[int, ...] = ()) -> EpisodeStats:
+    """Fresh per-env sums, ``[B]`` each (the costs' ``[B, *cost_shape]``: ``[B, K]`` for K
+    costs); every field its own buffer so the state can be donated."""
+    zeros = lambda shape=(): jnp.zeros((num_envs,) + shape, jnp.float32)  # noqa: E731
+    return EpisodeStats(zeros(), zeros(cost_shape), zeros(cost_shape), jnp.ones((num_envs,), jnp.float32), zeros())
 
 
 class CompletedEpisodes(NamedTuple):
@@ -228,7 +235,10 @@ def init_envs(
         # fold_in, not another split: the run's other streams stay those of an unstaggered run
         env_state = stagger_episodes(env_state, jax.random.fold_in(key, 1), episode_length, action_repeat)
     step_dtypes = jax.tree.map(lambda t: t.dtype, jax.eval_shape(env.step, env_state, zero_actions(env, num_envs)))
-    return EnvsState(env_state=strongly_typed(env_state, step_dtypes), episode_stats=zero_episode_stats(num_envs))
+    cost_shape = env_state.info[COST_KEY].shape[1:]  # () for one cost, (K,) for K
+    return EnvsState(
+        env_state=strongly_typed(env_state, step_dtypes), episode_stats=zero_episode_stats(num_envs, cost_shape)
+    )
 
 
 def make_policy_sampler(
@@ -269,19 +279,22 @@ def add_step(
       discount: gamma.
       alive: ``[B]`` 1.0 for an episode still running, 0.0 for one that ended (its sums stay as
         they are: evaluation); ``None``: every env is running (training, which resets them).
+
+    K costs: ``cost`` and the cost sums are ``[B, K]``.
     """
+    power = per_env(stats.discount_power, cost)
     if alive is None:
         return EpisodeStats(
             reward=stats.reward + reward,
             cost=stats.cost + cost,
-            discounted_cost=stats.discounted_cost + stats.discount_power * cost,
+            discounted_cost=stats.discounted_cost + power * cost,
             discount_power=stats.discount_power * discount,
             length=stats.length + 1.0,
         )
     return EpisodeStats(
         reward=stats.reward + alive * reward,
-        cost=stats.cost + alive * cost,
-        discounted_cost=stats.discounted_cost + alive * stats.discount_power * cost,
+        cost=stats.cost + per_env(alive, cost) * cost,
+        discounted_cost=stats.discounted_cost + per_env(alive, cost) * power * cost,
         discount_power=jnp.where(alive > 0, stats.discount_power * discount, stats.discount_power),
         length=stats.length + alive,
     )
@@ -292,7 +305,7 @@ def make_unroll(
     networks: ActorCritic,
     unroll_length: int,
     discount: float,
-    constraint: str,
+    constraint: Union[str, Tuple[str, ...]],
     normalize_observations: bool,
     parallel: DataParallel = DataParallel(),
     full_episode_steps: int = 1,
@@ -304,7 +317,9 @@ def make_unroll(
     per-env sums; ``B`` is the per-device env count when sharded). An episode counts there if it
     terminated, or was truncated after ``full_episode_steps`` agent steps (``steps_per_episode``):
     one truncated sooner started part-way through its time limit (``stagger_episodes``) and is
-    not a sample of J_C; nor is one ended by a non-finite reset.
+    not a sample of J_C; nor is one ended by a non-finite reset. ``constraint``: the kind, or
+    K kinds of an env that writes ``[K]`` costs (the cost sums, ``carry.completed.constraint``
+    and the transitions' costs are then ``[B, K]``).
     """
     sample = make_policy_sampler(networks, normalize_observations, parallel)
 
@@ -321,7 +336,7 @@ def make_unroll(
         truncation = next_state.info["truncation"]
         done = next_state.done
         stats = add_step(carry.envs.episode_stats, next_state.reward, cost, discount)
-        finished = episode_constraint_value(stats.cost, stats.discounted_cost, stats.length, constraint)
+        finished = episode_constraint_values(stats.cost, stats.discounted_cost, stats.length, constraint)
         # an episode cut short by a non-finite reset, or by a time limit it started part-way
         # through (stagger_episodes), is not a sample of J_C
         cut_short = truncation * (stats.length < full_episode_steps)
@@ -331,7 +346,7 @@ def make_unroll(
         completed = CompletedEpisodes(
             count=carry.completed.count + ended,
             reward=carry.completed.reward + ended * stats.reward,
-            constraint=carry.completed.constraint + ended * finished,
+            constraint=carry.completed.constraint + per_env(ended, finished) * finished,
             nonfinite_resets=carry.completed.nonfinite_resets + reset_bad,
             nonfinite_rewards=carry.completed.nonfinite_rewards + reward_bad,
             nonfinite_costs=carry.completed.nonfinite_costs + cost_bad,
@@ -339,8 +354,8 @@ def make_unroll(
         keep = 1.0 - done
         stats = EpisodeStats(
             reward=stats.reward * keep,
-            cost=stats.cost * keep,
-            discounted_cost=stats.discounted_cost * keep,
+            cost=stats.cost * per_env(keep, stats.cost),
+            discounted_cost=stats.discounted_cost * per_env(keep, stats.cost),
             discount_power=jnp.where(done > 0, 1.0, stats.discount_power),
             length=stats.length * keep,
         )
@@ -368,8 +383,10 @@ def make_collect(unroll: Callable, unrolls_per_iteration: int) -> Callable:
     from ``state.envs``, with no episode completed yet (``unroll`` from ``make_unroll``)."""
 
     def collect(state: TrainState, key: jax.Array) -> Tuple[RolloutCarry, Transition]:
-        zero = lambda: jnp.zeros_like(state.envs.episode_stats.reward)  # noqa: E731  [B] per env
-        carry = RolloutCarry(state.envs, CompletedEpisodes(*(zero() for _ in CompletedEpisodes._fields)), key)
+        zero = lambda like: jnp.zeros_like(like)  # noqa: E731  [B] per env ([B, K] J_C of K costs)
+        stats = state.envs.episode_stats
+        fields = {name: stats.cost if name == "constraint" else stats.reward for name in CompletedEpisodes._fields}
+        carry = RolloutCarry(state.envs, CompletedEpisodes(**{n: zero(like) for n, like in fields.items()}), key)
         learner = state.learner
         return jax.lax.scan(
             lambda c, _: unroll(learner.actor_params, learner.normalizer, c), carry, None, length=unrolls_per_iteration

@@ -32,9 +32,11 @@ from rcpo_jax.core.lagrange import (
     init_multiplier,
     mixed_rule,
     lagrangian_advantage,
+    lagrangian_advantage_sum,
     multiplier_spreads,
     multiplier_step,
-    rollout_constraint_estimate,
+    per_constraint,
+    rollout_constraint_estimates,
     penalized_reward,
 )
 from rcpo_jax.core.networks import ActorCritic, make_actor_critic
@@ -182,11 +184,12 @@ def constraint_estimate(
       par: the data-parallel axis ("rollout" averages over it).
 
     Returns:
-      ``(estimate [], has_estimate bool [])``.
+      ``(estimate [], has_estimate bool [])``; with K costs the estimate is ``[K]``, each by its
+      own constraint kind.
     """
     if cfg.constraint_estimator == "rollout":
         estimate = par.mean(
-            rollout_constraint_estimate(data.cost, cfg.resolved_constraint, cfg.episode_length, cfg.discount)
+            rollout_constraint_estimates(data.cost, cfg.constraint_kinds, cfg.episode_length, cfg.discount)
         )
         return estimate, jnp.asarray(True)
     return completed_mean(completed.constraint, completed, last_estimate), completed.count > 0
@@ -236,7 +239,8 @@ def make_init(
     0) picks a member's rule of a ``lagrange.MixedRule`` ``rule`` (default: the config's).
     """
     rule = cfg.multiplier_rule if rule is None else rule
-    alpha = cfg.resolved_cost_limit
+    alpha = cfg.resolved_cost_limit  # [] or, for K costs, [K]
+    estimate_shape = () if cfg.num_constraints == 1 else (cfg.num_constraints,)
 
     def init(key: jax.Array, cost_limit=None, lambda_init=None, learn_lambda=None, rule_index=None) -> TrainState:
         env_key, actor_key, critic_key, rng = jax.random.split(key, 4)
@@ -261,7 +265,7 @@ def make_init(
             envs=init_envs(
                 train_env, env_key, cfg.num_envs, cfg.episode_length, cfg.action_repeat, cfg.stagger_episodes
             ),
-            last_constraint_estimate=jnp.zeros((), jnp.float32),
+            last_constraint_estimate=jnp.zeros(estimate_shape, jnp.float32),
             last_episode_reward=jnp.full((), jnp.nan, jnp.float32),
             rng=rng,
             iteration=jnp.zeros((), jnp.int32),
@@ -304,8 +308,19 @@ def critic_signals(
     """
     scale = cfg.reward_scaling
     if cfg.critic == "penalized":
-        shaped = penalized_reward(data.reward, data.cost, multiplier.value)
+        if cfg.num_constraints > 1:  # r - sum_i lambda_i c_i
+            shaped = data.reward - jnp.sum(multiplier.value * data.cost, axis=-1)
+        else:
+            shaped = penalized_reward(data.reward, data.cost, multiplier.value)
         return CriticSignals((scale * shaped)[..., None], jnp.zeros((1,), jnp.float32), (False,))
+    if cfg.num_constraints > 1:  # K cost critics, each of u_i c_i, each bootstrapped by its own kind
+        mean_cost = par.mean(jnp.mean(data.cost, axis=tuple(range(data.cost.ndim - 1))))
+        continuing = scale * unit * mean_cost / (1.0 - cfg.discount)
+        return CriticSignals(
+            scale * jnp.concatenate([data.reward[..., None], unit * data.cost], axis=-1),
+            jnp.concatenate([jnp.zeros((1,), jnp.float32), continuing.astype(jnp.float32)]),
+            (False,) + tuple(kind == "mean" for kind in cfg.resolved_constraints),
+        )
     mean_constraint = cfg.resolved_constraint == "mean"
     continuing_cost = scale * unit * par.mean(jnp.mean(data.cost)) / (1.0 - cfg.discount)
     return CriticSignals(
@@ -321,6 +336,10 @@ def policy_advantage(cfg: RCPOConfig, multiplier: MultiplierState, unit: jax.Arr
     ``lagrange.lagrangian_advantage`` (the cost critic's in units of ``unit``, ``[]``)."""
     if cfg.critic == "penalized":
         return lambda advantages: advantages[..., 0]
+    if cfg.num_constraints > 1:  # (A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i)
+        return lambda advantages: lagrangian_advantage_sum(
+            advantages[..., 0], advantages[..., 1:], multiplier.value, unit
+        )
     return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1], multiplier.value, unit)
 
 
@@ -394,6 +413,17 @@ def next_state(
     )
 
 
+PER_CONSTRAINT_METRICS = (
+    "constraint_estimate",
+    "cost_limit",
+    "constraint_violation",
+    "lagrange_multiplier",
+    "episode_cost",
+    "step_cost",
+)
+"""The metrics that are ``[K]``, one value per constraint, in a run of K > 1 costs."""
+
+
 def iteration_metrics(
     cfg: RCPOConfig,
     state: TrainState,
@@ -407,8 +437,9 @@ def iteration_metrics(
 ) -> Metrics:
     """The ``{name: []}`` metrics of iteration k = ``state.iteration``: env steps, the episode
     reward and the J_C estimate vs alpha, lambda, the three learning rates, the guard's flags and
-    the losses' diagnostics. Values of the update come from ``proposed`` (before the guard), so
-    a dropped update still shows what went wrong."""
+    the losses' diagnostics; with K costs the constraint's (``PER_CONSTRAINT_METRICS``) are
+    ``[K]``. Values of the update come from ``proposed`` (before the guard), so a dropped update
+    still shows what went wrong."""
     k = state.iteration
     estimate = proposed.last_constraint_estimate
     cost_limit = state.multiplier.cost_limit
@@ -422,7 +453,7 @@ def iteration_metrics(
         "episodes_completed": completed.count,
         "episode_cost": completed_mean(completed.constraint, completed, jnp.nan),
         "step_reward": par.mean(jnp.mean(data.reward)),
-        "step_cost": par.mean(jnp.mean(data.cost)),
+        "step_cost": par.mean(jnp.mean(data.cost, axis=tuple(range(data.reward.ndim)))),
         "lambda_lr": as_schedule(cfg.lambda_lr)(k),
         "actor_lr": as_schedule(cfg.actor_lr)(k),
         "critic_lr": as_schedule(cfg.critic_lr)(k),
@@ -464,6 +495,8 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None, rules: Optio
     networks = make_networks(cfg, base_env)
     # one rule, or a sweep's several (``lagrange.MixedRule``, each member's by its rule_index)
     rule = mixed_rule([cfg.replace(lambda_update=name).multiplier_rule for name in rules or (cfg.lambda_update,)])
+    # K costs: each constraint its own multiplier, the rule vmapped over them
+    rule = per_constraint(rule, cfg.num_constraints)
     actor_optimizer, critic_optimizer = _adam(cfg, cfg.actor_lr), _adam(cfg, cfg.critic_lr)
     init = make_init(cfg, train_env, networks, actor_optimizer, critic_optimizer, observation_size(base_env), rule)
     unroll = make_unroll(
@@ -471,7 +504,7 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None, rules: Optio
         networks,
         cfg.unroll_length,
         cfg.discount,
-        cfg.resolved_constraint,
+        cfg.constraint_kinds,
         cfg.normalize_observations,
         par,
         full_episode_steps=steps_per_episode(cfg.episode_length, cfg.action_repeat),
@@ -500,7 +533,7 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None, rules: Optio
         learner = with_actor_average(cfg, learner, state.iteration)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
-        completed = par.sum(jax.tree.map(jnp.sum, carry.completed))
+        completed = par.sum(jax.tree.map(lambda x: jnp.sum(x, axis=0), carry.completed))  # over envs: [] or [K]
         estimate, has_estimate = constraint_estimate(cfg, data, completed, state.last_constraint_estimate, par)
         multiplier = multiplier_step(
             rule,

@@ -14,7 +14,7 @@ from typing import Annotated, Any, List, Literal, Optional, Tuple, get_type_hint
 
 import tyro
 
-from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, allowed_values, field_docs
+from rcpo_jax.core.config import FIELD_CHOICES, CostLimit, RCPOConfig, allowed_values, field_docs
 from rcpo_jax.core.presets import list_presets
 from rcpo_jax.core.schedules import LearningRate, Schedule
 from rcpo_jax.envs.registry import list_envs
@@ -92,12 +92,15 @@ def _sweep_rules(text: str) -> tuple:
 
 
 _sizes = lambda text: tuple(int(x) for x in text.split(",") if x.strip())  # layer widths: 64,64 -> (64, 64)
+# alpha, or one per cost: 0.12 -> 0.12, 0.12,0.5 -> (0.12, 0.5)
+_limits = lambda text: (lambda v: v[0] if len(v) == 1 else v)(tuple(float(x) for x in text.split(",")))
 _PARSERS = {  # annotation -> parser of the config fields' flags
     bool: tyro.conf.DisallowNone,  # --x / --no-x, None unless given
     int: value(integer(), "N"),
     float: value(parse_float, "X"),
     str: value(str, "NAME"),
     Optional[float]: value(optional(float, "a number"), "X"),
+    Optional[CostLimit]: value(optional(_limits, "a number, or one per cost comma-separated"), "X[,X...]"),
     Optional[str]: value(optional(str, "a name"), "NAME"),
     LearningRate: value(_parse_rate, "RATE"),
     Tuple[int, ...]: value(checked(_sizes, "comma-separated positive integers", lambda s: s and min(s) > 0), "W,W,..."),

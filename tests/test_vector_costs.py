@@ -1,0 +1,125 @@
+"""Several constraints at once (K costs, one lambda each) on ``PairBandit``: reward a_0 + a_1,
+costs a_0^2 and a_1^2, whose constrained optimum is known: a*_i = sqrt(alpha_i) and the KKT
+multipliers lambda*_i = 1 / (2 sqrt(alpha_i)) (``envs.tiny.pair_bandit_optimum``)."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import rcpo_jax
+from rcpo_jax import RCPOConfig
+from rcpo_jax.core.presets import load_preset
+from rcpo_jax.core.train import PER_CONSTRAINT_METRICS
+from rcpo_jax.envs import finite_cmdp, make
+from rcpo_jax.envs.tiny import pair_bandit_optimum
+
+ALPHAS = (0.25, 0.09)
+COSTS = "square0,square1"
+
+
+def pair_config(iterations=1500, **changes):
+    """The ``bandit_square`` preset's sizes and rates on the pair bandit with both costs."""
+    values = dict(
+        load_preset("bandit_square"), env="bandit_pair", cost=COSTS, cost_limit=ALPHAS, num_timesteps=256 * iterations
+    )
+    return RCPOConfig(**{**values, **changes})
+
+
+def test_the_env_writes_a_cost_vector_and_one_cost_stays_a_scalar():
+    env = make("bandit_pair", cost=COSTS)
+    state = env.reset(jax.random.PRNGKey(0))
+    assert state.info["cost"].shape == (2,)
+    after = env.step(state, jnp.asarray([0.5, -0.2]))
+    np.testing.assert_allclose(np.asarray(after.info["cost"]), [0.25, 0.04], rtol=1e-6)
+    assert float(after.reward) == pytest.approx(0.3)
+    assert make("bandit_pair", cost="square1").step(state, jnp.asarray([0.5, -0.2])).info["cost"].shape == ()
+
+
+def test_the_config_takes_one_limit_and_kind_per_cost_from_the_registry():
+    cfg = RCPOConfig(env="bandit_pair", cost=COSTS)
+    assert cfg.costs == ("square0", "square1") and cfg.num_constraints == 2 and cfg.num_critics == 3
+    assert cfg.resolved_cost_limit == ALPHAS and cfg.resolved_constraints == ("mean", "mean")
+    assert RCPOConfig(env="ant", cost="torque,velocity").resolved_constraint == "mean,sum"
+    assert RCPOConfig(env="bandit_pair", cost="square0", cost_limit=[0.3]).cost_limit == 0.3
+    assert RCPOConfig.from_dict(cfg.replace(cost_limit=[0.2, 0.1]).to_dict()).cost_limit == (0.2, 0.1)
+
+
+@pytest.mark.parametrize(
+    "changes,message",
+    [
+        (dict(cost_limit=0.25), r"^cost_limit: must be 2 values, one per cost"),
+        (dict(cost_limit=(0.25, 0.1, 0.1)), r"^cost_limit: must be 2 values"),
+        (dict(cost_limit=(0.25, -0.1)), r"^cost_limit\[1\]: must be >= 0"),
+        (dict(cost="square0,square0"), r"^cost: must be a cost name, or 2 to 16 distinct"),
+        (dict(cost="square0,"), r"^cost: must be a cost name"),
+        (dict(cost="square0,nope", cost_limit=None), r"^cost: must be one of"),
+        (dict(constraint="mean,sum,sum"), r"^constraint: must be one kind for every cost or 2"),
+        (dict(constraint="mean,often"), r"^constraint: must be one of"),
+    ],
+)
+def test_bad_constraints_are_refused_naming_the_field(changes, message):
+    with pytest.raises(ValueError, match=message):
+        pair_config(**changes)
+
+
+@pytest.mark.parametrize("update", ["pid", "paper", "normalized", "ppo_lag", "pid_lag"])
+def test_a_few_iterations_give_one_lambda_and_one_estimate_per_constraint(update):
+    """Every rule runs K = 2 constraints: ``[K]`` lambdas and alphas in the state, the
+    per-constraint metrics ``[iterations, K]``, the others ``[iterations]``."""
+    cfg = pair_config(iterations=3, lambda_update=update)
+    state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
+    assert state.multiplier.value.shape == (2,) and state.multiplier.learn_lambda.shape == ()
+    np.testing.assert_allclose(np.asarray(state.multiplier.cost_limit), ALPHAS, rtol=1e-6)
+    for name in PER_CONSTRAINT_METRICS:
+        assert metrics[name].shape == (3, 2), name
+    assert metrics["episode_reward"].shape == (3,) and metrics["critic_loss"].shape == (3,)
+    assert np.all(np.isfinite(np.asarray(metrics["lagrange_multiplier"])))
+    assert bool(np.all(np.asarray(metrics["update_ok"]) > 0))
+
+
+@pytest.mark.parametrize(
+    "changes",
+    [dict(critic="penalized"), dict(constraint_estimator="episodes"), dict(advantage_refresh="iteration")],
+    ids=["penalized", "episodes", "iteration"],
+)
+def test_the_penalized_critic_episode_estimates_and_iteration_gae_take_several_costs(changes):
+    """r - sum_i lambda_i c_i for the one penalized critic; J_C_i of the completed episodes."""
+    cfg = pair_config(iterations=3, **changes)
+    state, metrics = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(1))
+    assert metrics["constraint_estimate"].shape == (3, 2)
+    assert np.all(np.isfinite(np.asarray(metrics["constraint_estimate"])))
+    assert bool(np.all(np.asarray(metrics["update_ok"]) > 0))
+
+
+SEEDS = 8
+
+
+@pytest.mark.slow
+def test_two_constraints_converge_to_the_closed_form_optimum_over_seeds():
+    """RCPO (the default "pid" update) with two lambdas, over 8 seeds in one jit: each lambda's
+    tail mean near its KKT multiplier (1 and 5/3), each exact J_C_i near alpha_i, each greedy
+    action near sqrt(alpha_i). The bounds follow the spread measured over 16 seeds: lambda
+    medians 1.03 and 1.70 (spread 0.24 and 0.64), J_C / alpha medians 1.00 and 0.96, 15 and 13
+    of 16 seeds within 20% of alpha, greedy medians 0.500 and 0.294."""
+    cfg = pair_config()
+    states, metrics = jax.jit(jax.vmap(rcpo_jax.make_train(cfg)))(jax.random.split(jax.random.PRNGKey(0), SEEDS))
+    optimum = pair_bandit_optimum(ALPHAS)
+    tail = cfg.num_iterations // 10
+    lambda_tails = np.mean(np.asarray(metrics["lagrange_multiplier"])[:, -tail:], axis=1)  # [S, K]
+    trainer = rcpo_jax.make_trainer(cfg)
+    costs, actions = [], []
+    for seed in range(SEEDS):
+        params = jax.tree.map(lambda x: x[seed], states.learner.actor_params)
+        dist = trainer.networks.distribution.create_dist(trainer.networks.actor.apply(params, jnp.ones((1, 1))))
+        loc, scale = np.asarray(dist.loc[0], np.float64), np.asarray(dist.scale[0], np.float64)
+        costs.append([finite_cmdp.tanh_gaussian_expectation(np.square, loc[i], scale[i]) for i in range(2)])
+        actions.append(np.tanh(loc))
+    relative_costs, actions = np.array(costs) / np.array(ALPHAS), np.array(actions)
+    for i in range(2):
+        lam = np.median(lambda_tails[:, i])
+        assert abs(lam / optimum["multiplier"][i] - 1.0) < 0.2, f"lambda_{i} tails {lambda_tails[:, i]}"
+        assert 0.85 <= np.median(relative_costs[:, i]) <= 1.15, f"J_C_{i} / alpha_{i} {relative_costs[:, i]}"
+        on_limit = np.sum(np.abs(relative_costs[:, i] - 1.0) <= 0.2)
+        assert on_limit >= 5, f"{on_limit} of {SEEDS} seeds within 20% of alpha_{i}: {relative_costs[:, i]}"
+        assert abs(np.median(actions[:, i]) - optimum["action"][i]) < 0.05, f"greedy a_{i} {actions[:, i]}"
