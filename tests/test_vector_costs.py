@@ -2,6 +2,8 @@
 costs a_0^2 and a_1^2, whose constrained optimum is known: a*_i = sqrt(alpha_i) and the KKT
 multipliers lambda*_i = 1 / (2 sqrt(alpha_i)) (``envs.tiny.pair_bandit_optimum``)."""
 
+import json
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -13,6 +15,7 @@ from rcpo_jax.core.presets import load_preset
 from rcpo_jax.core.train import PER_CONSTRAINT_METRICS
 from rcpo_jax.envs import finite_cmdp, make
 from rcpo_jax.envs.tiny import pair_bandit_optimum
+import tiny_bandit
 
 ALPHAS = (0.25, 0.09)
 COSTS = "square0,square1"
@@ -123,3 +126,65 @@ def test_two_constraints_converge_to_the_closed_form_optimum_over_seeds():
         on_limit = np.sum(np.abs(relative_costs[:, i] - 1.0) <= 0.2)
         assert on_limit >= 5, f"{on_limit} of {SEEDS} seeds within 20% of alpha_{i}: {relative_costs[:, i]}"
         assert abs(np.median(actions[:, i]) - optimum["action"][i]) < 0.05, f"greedy a_{i} {actions[:, i]}"
+
+
+PAIR_FLAGS = [
+    "--env",
+    "bandit_pair",
+    "--cost",
+    COSTS,
+    "--cost-limit",
+    "0.25,0.09",
+    *tiny_bandit.SIZES[2:],  # the tiny bandit's sizes, without its --cost
+    "--num-timesteps",
+    "64",
+]
+
+
+def test_the_command_logs_reports_and_plots_each_constraint(tmp_path, capsys):
+    """rcpo-train with two costs: J_C_i and lambda_i of each constraint in the progress line,
+    metrics.csv and summary.json (the final evaluation's J_C_i against alpha_i), a plot each."""
+    from rcpo_jax.host import cli
+
+    run_dir = tmp_path / "run"
+    flags = [*PAIR_FLAGS, "--num-evals", "1", "--run-dir", str(run_dir), "--progress", "lines", "--no-tensorboard"]
+    assert cli.main(flags + ["--checkpoint-every", "0"]) == 0
+    out = capsys.readouterr().out
+    assert "alpha=(0.25, 0.09) (mean,mean)" in out
+    assert "square0: J_C" in out and "square1: J_C" in out and "square1 J_C" in out.splitlines()[-1]
+    header = (run_dir / "metrics.csv").read_text().splitlines()[0].split(",")
+    for column in ("constraint_estimate", "lagrange_multiplier", "cost_limit", "eval/J_C", "eval/violation_rate"):
+        assert {f"{column}_square0", f"{column}_square1"} <= set(header), column
+    summary = json.loads((run_dir / "summary.json").read_text())
+    assert summary["cost_limit"] == list(ALPHAS) and summary["costs"] == ["square0", "square1"]
+    per = summary["final_eval"]["constraints"]
+    assert [per[c]["cost_limit"] for c in ("square0", "square1")] == list(ALPHAS)
+    assert summary["feasible"] == all(per[c]["feasible"] for c in per)
+    assert len(summary["train_final_cost"]) == 2
+    assert {"constraint_square0.png", "lambda_square1.png", "eval_square1.png"} <= {
+        p.name for p in (run_dir / "plots").iterdir()
+    }
+
+
+def test_the_command_refuses_a_limit_count_and_sweeps_of_several_costs(tmp_path, capsys):
+    from rcpo_jax.host import cli
+
+    for extra, message in (
+        (["--cost-limit", "0.25"], "cost_limit: must be 2 values, one per cost"),
+        (["--cost-limit", "0.25,x"], "--cost-limit: must be numbers, one per cost (comma-separated), got '0.25,x'"),
+        (["--seeds", "2"], "cost: a sweep (--seeds, --cost-limits, --fixed-lambda, --baselines) trains one constraint"),
+    ):
+        with pytest.raises(SystemExit) as exit_info:
+            cli.main([*PAIR_FLAGS, "--run-dir", str(tmp_path / "run"), *extra])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
+
+
+def test_several_costs_take_the_first_costs_preset_and_each_registered_limit():
+    from rcpo_jax.host import cli
+
+    args = cli.build_parser().parse_args(["--env", "ant", "--cost", "torque,velocity"])
+    cfg, preset, note = cli.resolve_config(args, has_gpu=True)
+    assert preset == "ant_torque" and "several costs" in note
+    assert cfg.resolved_cost_limit == (0.12, 25.0) and cfg.resolved_constraints == ("mean", "sum")
+    assert cfg.num_envs == load_preset("ant_torque")["num_envs"]

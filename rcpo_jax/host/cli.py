@@ -92,15 +92,16 @@ def _sweep_rules(text: str) -> tuple:
 
 
 _sizes = lambda text: tuple(int(x) for x in text.split(",") if x.strip())  # layer widths: 64,64 -> (64, 64)
-# alpha, or one per cost: 0.12 -> 0.12, 0.12,0.5 -> (0.12, 0.5)
-_limits = lambda text: (lambda v: v[0] if len(v) == 1 else v)(tuple(float(x) for x in text.split(",")))
+_one_limit = optional(float, "a number")
+_per_cost = checked(lambda text: tuple(float(x) for x in text.split(",")), "numbers, one per cost (comma-separated)")
+_limits = lambda text: _per_cost(text) if "," in text else _one_limit(text)  # alpha, or one per cost: 0.12,0.5
 _PARSERS = {  # annotation -> parser of the config fields' flags
     bool: tyro.conf.DisallowNone,  # --x / --no-x, None unless given
     int: value(integer(), "N"),
     float: value(parse_float, "X"),
     str: value(str, "NAME"),
     Optional[float]: value(optional(float, "a number"), "X"),
-    Optional[CostLimit]: value(optional(_limits, "a number, or one per cost comma-separated"), "X[,X...]"),
+    Optional[CostLimit]: value(_limits, "X[,X...]"),
     Optional[str]: value(optional(str, "a name"), "NAME"),
     LearningRate: value(_parse_rate, "RATE"),
     Tuple[int, ...]: value(checked(_sizes, "comma-separated positive integers", lambda s: s and min(s) > 0), "W,W,..."),

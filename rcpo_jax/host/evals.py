@@ -37,6 +37,8 @@ EVAL_METRICS = (
     "eval/violation_rate",
 )
 """What an evaluation adds to its iteration's row: ``core.evaluate.episode_metrics``'s keys."""
+PER_CONSTRAINT_EVAL_METRICS = ("eval/episode_cost", EVAL_J_C, "eval/J_C_std", "eval/violation_rate")
+"""The evaluation metrics that are ``[K]``, one per constraint, in a run of K > 1 costs."""
 EVAL_STREAM = 0x6576616C
 """``fold_in`` tag that keeps the evaluation keys apart from the training keys of the same seed."""
 
@@ -59,6 +61,41 @@ def to_python(value) -> Optional[float]:
     return value if math.isfinite(value) else None
 
 
+def constraint_column(name: str, cost: str) -> str:
+    """The row column of metric ``name``'s value for constraint ``cost`` in a run of K > 1 costs
+    (``constraint_estimate_torque``, ``eval/J_C_velocity``)."""
+    return f"{name}_{cost}"
+
+
+def row_values(values: Mapping[str, Any], costs: Sequence[str]) -> Row:
+    """``{name: float or None}`` of one row's values: a ``[]`` value as it is, a ``[K]`` one
+    (one per constraint, K = ``len(costs)`` > 1) as K columns ``constraint_column(name, cost)``."""
+    row = {}
+    for name, value in values.items():
+        value = np.asarray(value)
+        if value.ndim:
+            row.update({constraint_column(name, cost): to_python(v) for cost, v in zip(costs, value)})
+        else:
+            row[name] = to_python(value)
+    return row
+
+
+def constraint_values(row: Mapping[str, Any], name: str, costs: Sequence[str]) -> List[Any]:
+    """``[K]`` metric ``name``'s values in ``row``, one per cost (``[row[name]]`` for one cost)."""
+    if len(costs) == 1:
+        return [row.get(name)]
+    return [row.get(constraint_column(name, cost)) for cost in costs]
+
+
+def eval_metric_names(costs: Sequence[str]) -> tuple:
+    """The columns an evaluation adds to a row of a run of ``costs``: ``EVAL_METRICS``, the
+    per-constraint ones once per cost when there are several."""
+    if len(costs) == 1:
+        return EVAL_METRICS
+    split = lambda name: [constraint_column(name, c) for c in costs] if name in PER_CONSTRAINT_EVAL_METRICS else [name]  # noqa: E731
+    return tuple(column for name in EVAL_METRICS for column in split(name))
+
+
 class StateEvaluator:
     """The jitted evaluation of a ``TrainState``'s deployed policy on ``num_episodes`` episodes.
 
@@ -69,10 +106,13 @@ class StateEvaluator:
     after), ``fetch`` waits for its values.
     """
 
-    def __init__(self, program: Callable, seeds: Sequence[int], num_episodes: int, members: bool = False):
+    def __init__(
+        self, program: Callable, seeds: Sequence[int], num_episodes: int, members: bool = False, costs=("cost",)
+    ):
         if not seeds or (not members and len(seeds) != 1):
             raise ValueError(f"seeds: one per member (or the run's one), got {list(seeds)!r}")
         self.program, self.seeds, self.num_episodes, self.members = program, tuple(seeds), num_episodes, members
+        self.costs = tuple(costs)  # K > 1: the per-constraint metrics are [K], a column each
         self.compiled = None
 
     def _args(self, state, iteration: int):
@@ -93,8 +133,11 @@ class StateEvaluator:
 
     def fetch(self, pending: Mapping[str, jax.Array]) -> List[Row]:
         """One ``{name: float or None}`` per member (one for a single run)."""
-        values = {name: parallel.host_value(value) for name, value in pending.items()}
+        values = {name: np.asarray(parallel.host_value(value)) for name, value in pending.items()}
         count = len(self.seeds)
+        if len(self.costs) > 1:  # [M, K] or [K] per-constraint values
+            per_member = {name: v if self.members else v[None] for name, v in values.items()}
+            return [row_values({name: v[i] for name, v in per_member.items()}, self.costs) for i in range(count)]
         return [{name: to_python(np.reshape(v, (count,))[i]) for name, v in values.items()} for i in range(count)]
 
 
@@ -124,18 +167,22 @@ def make_state_evaluator(
 
     program = jax.vmap(evaluate) if members else evaluate
     jitted = jax.jit(program) if mesh is None else jax.jit(program, out_shardings=parallel.replicated(mesh))
-    return StateEvaluator(jitted, (cfg.seed,) if seeds is None else seeds, cfg.num_eval_envs, members)
+    return StateEvaluator(jitted, (cfg.seed,) if seeds is None else seeds, cfg.num_eval_envs, members, cfg.costs)
 
 
 def final_eval(
-    row: Mapping[str, Any], cost_limit: float, num_episodes: int, policy: str = "deterministic"
+    row: Mapping[str, Any], cost_limit, num_episodes: int, policy: str = "deterministic", costs: Sequence[str] = ()
 ) -> Optional[Dict[str, Any]]:
     """``summary.json``'s ``final_eval`` of an evaluated ``row`` (``None`` if it holds none): the
     return's mean and standard deviation, the summed cost per episode (EpCost), J_C against
     alpha and its ratio, feasibility (eval J_C <= alpha), the episode length, the violation rate
-    (episodes whose own J_C exceeds alpha), with OmniSafe's EpRet, EpCost, EpLen beside."""
+    (episodes whose own J_C exceeds alpha), with OmniSafe's EpRet, EpCost, EpLen beside. With
+    K > 1 ``costs`` (``cost_limit`` their K alphas): those of each constraint under
+    ``constraints`` (by cost name), feasible where every one is."""
     if not is_evaluated(row):
         return None
+    if len(costs) > 1:
+        return _final_eval_per_constraint(row, cost_limit, num_episodes, policy, costs)
     j_c = row.get(EVAL_J_C)
     return {
         "iteration": int(row["iteration"]),
@@ -156,4 +203,26 @@ def final_eval(
         "EpRet": row.get(EVAL_RETURN),
         "EpCost": row.get("eval/episode_cost"),
         "EpLen": row.get(EVAL_LENGTH),
+    }
+
+
+def _final_eval_per_constraint(row, cost_limits, num_episodes, policy, costs) -> Dict[str, Any]:
+    """``final_eval`` of a run of K > 1 ``costs``: each constraint's from its columns."""
+    per = {
+        cost: final_eval(
+            {**row, **{name: row.get(constraint_column(name, cost)) for name in PER_CONSTRAINT_EVAL_METRICS}},
+            alpha,
+            num_episodes,
+            policy,
+        )
+        for cost, alpha in zip(costs, cost_limits)
+    }
+    shared = next(iter(per.values()))
+    own = ("episode_cost", "J_C", "J_C_std", "cost_limit", "J_C_over_alpha", "feasible", "violation_rate", "EpCost")
+    feasible = [one["feasible"] for one in per.values()]
+    return {
+        **{k: v for k, v in shared.items() if k not in own},
+        "cost_limit": list(cost_limits),
+        "feasible": None if None in feasible else all(feasible),
+        "constraints": {cost: {k: one[k] for k in own} for cost, one in per.items()},
     }

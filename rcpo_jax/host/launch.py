@@ -65,12 +65,14 @@ def resolve_config(args: Any, has_gpu: Optional[bool] = None) -> tuple:
     env, cost = given.get("env", RCPOConfig.env), given.get("cost", RCPOConfig.cost)
     sizes = f"sized for Ant on a GPU ({RCPOConfig.num_envs} envs, {RCPOConfig.num_timesteps} env steps)"
     preset, presets, note = args.preset, list_presets(), ""
+    several = isinstance(cost, str) and "," in cost
     if preset is not None and args.defaults:
         raise ValueError("--defaults: not with --preset (it replaces the preset)")
     if args.defaults:
         note = f"--defaults: RCPOConfig's defaults, {sizes}, for every field not given as a flag"
     elif preset is None:
-        preset = f"{env}_{cost}"
+        # several costs: the first cost's preset sizes the run (its own limit and kind dropped below)
+        preset = f"{env}_{cost.split(',')[0].strip() if several else cost}"
         if preset not in presets and isinstance(env, str) and env.startswith(PLAYGROUND_PREFIX):
             preset = f"playground_{cost}"  # one preset per cost for every Playground task
         gpu = has_gpu if has_gpu is not None else any(d.platform == "gpu" for d in jax.devices())
@@ -90,6 +92,12 @@ def resolve_config(args: Any, has_gpu: Optional[bool] = None) -> tuple:
                 f"no preset for {env}/{cost}: the sizes given, RCPOConfig's defaults for the other fields",
             )
     values = load_preset(preset) if preset is not None else {}
+    if several and preset is not None and args.preset is None:
+        values = {k: v for k, v in values.items() if k not in ("cost", "cost_limit", "constraint")}
+        note = (note + "; " if note else "") + (
+            f"several costs: preset '{preset}' (of the first) sizes the run; each cost's registered alpha and "
+            "kind unless --cost-limit, --constraint say"
+        )
     if "env_kwargs" in given:  # merged over the preset's, not replacing them
         given["env_kwargs"] = merge_env_kwargs(values.get("env_kwargs", ()), given["env_kwargs"])
     return RCPOConfig.from_dict({**values, **given}), preset, note
@@ -330,6 +338,8 @@ def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
         f"({summary['env_steps_per_second']:.0f}/s, compile {summary['compile_seconds']:.1f}s, "
         f"evaluations {summary['eval_seconds']:.1f}s); final "
     )
+    if "constraint_estimate" not in last:  # K costs: each constraint's own line
+        return done + constraints_done_line(summary, run_dir)
     train = f"train reward {fmt(last['episode_reward'])}, train J_C {fmt(last['constraint_estimate'])}"
     lam = f"lambda {fmt(last['lagrange_multiplier'])}; run folder {run_dir}"
     if evaluation is None:
@@ -341,6 +351,28 @@ def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
         f"J_C {shown['J_C']} vs alpha {evaluation['cost_limit']:g} ({verdict}), length {shown['episode_length']}; "
         f"{train}, {lam}"
     )
+
+
+def constraints_done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
+    """``done_line``'s figures of a run of K > 1 costs: the final evaluation's return, then per
+    constraint J_C (the evaluation's, else the training tail's) vs alpha, feasible or not, and lambda."""
+    last, evaluation = summary["final"], summary.get("final_eval")
+    verdict = {True: "feasible", False: "VIOLATED", None: "unknown"}
+    alphas, shown = summary["cost_limit"], []
+    j_cs = summary["train_final_cost"] or [None] * len(alphas)
+    costs = summary["costs"]
+    for i, (cost, alpha) in enumerate(zip(costs, alphas)):
+        j_c = evaluation["constraints"][cost]["J_C"] if evaluation else j_cs[i]
+        ok = None if j_c is None else j_c <= alpha
+        lam = last.get(f"lagrange_multiplier_{cost}")
+        shown.append(
+            f"{cost} J_C {'n/a' if j_c is None else f'{j_c:.4g}'} vs alpha {alpha:g} ({verdict[ok]}), "
+            f"lambda {'n/a' if lam is None else f'{lam:.4g}'}"
+        )
+    head = (
+        f"eval of {evaluation['num_episodes']} episodes: return {evaluation['return_mean']:.4g}; " if evaluation else ""
+    )
+    return f"{head}{'; '.join(shown)}; overall {verdict[summary['feasible']]}; run folder {run_dir}"
 
 
 def write_video(

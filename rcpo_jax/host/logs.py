@@ -31,7 +31,16 @@ from tqdm.auto import tqdm
 from rcpo_jax.core.lagrange import describe_reach
 from rcpo_jax.core.guard import ENV_NONFINITE_METRICS, GUARDED_NAMES
 from rcpo_jax.host.cpu import trainer_deadlock_warning
-from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_PREFIX, EVAL_RETURN, is_evaluated
+from rcpo_jax.core.train import PER_CONSTRAINT_METRICS
+from rcpo_jax.host.evals import (
+    EVAL_J_C,
+    EVAL_LENGTH,
+    EVAL_PREFIX,
+    EVAL_RETURN,
+    constraint_values,
+    eval_metric_names,
+    is_evaluated,
+)
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 from rcpo_jax.host.results import ordered_columns
 
@@ -90,7 +99,7 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
     return (
         f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
         f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "
-        f"alpha={cfg.resolved_cost_limit:g} ({cfg.resolved_constraint}), "
+        f"alpha={format_limits(cfg.resolved_cost_limits)} ({cfg.resolved_constraint}), "
         f"{reach}, "
         f"{devices}{resumed}; compiling ..."
     ) + (f"\n{warning}" if warning else "")
@@ -100,6 +109,8 @@ def run_status(ctx: RunContext, row: Row) -> str:
     """One run's status: env steps, env steps/s, the latest evaluation's return, J_C vs alpha and
     episode length once there is one, the training episodes' reward and J_C estimate, lambda."""
     rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
+    if ctx.cfg.num_constraints > 1:
+        return _constraints_status(ctx, row, rate)
     alpha = f"(alpha {row['cost_limit']:g})"
     train = f"train reward {format_value(row['episode_reward'])} | train J_C {format_value(row['constraint_estimate'])}"
     if is_evaluated(row):
@@ -112,6 +123,29 @@ def run_status(ctx: RunContext, row: Row) -> str:
     return (
         f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | {shown} | "
         f"lambda {format_value(row['lagrange_multiplier'])}"
+    )
+
+
+def format_limits(limits) -> str:
+    """alpha as a header shows it: ``0.12``, or ``(0.12, 25)`` for several constraints."""
+    return f"{limits[0]:g}" if len(limits) == 1 else "(" + ", ".join(f"{a:g}" for a in limits) + ")"
+
+
+def _constraints_status(ctx: RunContext, row: Row, rate: float) -> str:
+    """``run_status`` of a run of K > 1 costs: each constraint's J_C (eval's once evaluated, else
+    the training estimate) against its alpha, feasible or not, and its lambda."""
+    costs, evaluated = ctx.cfg.costs, is_evaluated(row)
+    j_c = constraint_values(row, EVAL_J_C if evaluated else "constraint_estimate", costs)
+    parts = []
+    for cost, value, alpha, lam in zip(
+        costs, j_c, constraint_values(row, "cost_limit", costs), constraint_values(row, "lagrange_multiplier", costs)
+    ):
+        verdict = "" if value is None or alpha is None else (" ok" if value <= alpha else " OVER")
+        parts.append(f"{cost}: J_C {format_value(value)} / {alpha:g}{verdict}, lambda {format_value(lam)}")
+    shown = f"eval return {format_value(row[EVAL_RETURN])}" if evaluated else "train"
+    return (
+        f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | {shown} | train reward "
+        f"{format_value(row['episode_reward'])} | " + " | ".join(parts)
     )
 
 
@@ -252,7 +286,8 @@ class CsvLogger(Hook):
         new_file = self.columns is None
         if new_file:
             # Evaluated rows carry more columns than the others: the header has them from the start.
-            self.columns = ordered_columns([*rows[0], *(EVAL_METRICS if ctx.cfg.eval_iterations else ())])
+            evals = eval_metric_names(ctx.cfg.costs) if ctx.cfg.eval_iterations else ()
+            self.columns = ordered_columns([*rows[0], *evals])
         with open(path, "a", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=self.columns, extrasaction="ignore", restval="")
             if new_file:
@@ -266,7 +301,9 @@ def tensorboard_tag(name: str) -> str:
     group already (``eval/episode_reward``, Brax's tag) is its own tag."""
     if "/" in name:
         return name
-    return f"{TAG_GROUPS.get(name, 'other')}/{name}"
+    # a constraint's column of a run of K costs (constraint_estimate_torque): its metric's group
+    base = next((m for m in PER_CONSTRAINT_METRICS if name.startswith(m + "_")), name)
+    return f"{TAG_GROUPS.get(name, TAG_GROUPS.get(base, 'other'))}/{name}"
 
 
 def tracked_config(cfg, alpha: str = "resolved_cost_limit") -> Dict[str, Any]:

@@ -29,7 +29,8 @@ import numpy as np
 import tyro
 from typing_extensions import Annotated
 
-from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_RETURN
+from rcpo_jax.core.train import PER_CONSTRAINT_METRICS
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_RETURN, PER_CONSTRAINT_EVAL_METRICS, constraint_column
 from rcpo_jax.host.flags import Command, value
 from rcpo_jax.host.hooks import Hook, run_command
 from rcpo_jax.host.results import MetricsUnreadable, NoMetricsYet, is_sweep, load_metrics, load_sweep
@@ -185,15 +186,54 @@ def _run_title(run_dir: pathlib.Path) -> str:
     return f"RCPO ({run_dir.name})"
 
 
+_CONSTRAINT_COLUMNS = (*PER_CONSTRAINT_METRICS, *PER_CONSTRAINT_EVAL_METRICS)
+"""The metrics of a run of K > 1 costs that are one column per constraint (``evals.constraint_column``)."""
+
+
+def constraint_view(metrics: Metrics, cost: str) -> Metrics:
+    """``metrics`` of a run of several costs as if ``cost`` were its one constraint: each
+    per-constraint column ``name_<cost>`` under its metric's own ``name``."""
+    view = dict(metrics)
+    view.update(
+        {
+            name: metrics[constraint_column(name, cost)]
+            for name in _CONSTRAINT_COLUMNS
+            if constraint_column(name, cost) in metrics
+        }
+    )
+    return view
+
+
+def _run_costs(run_dir: pathlib.Path) -> List[str]:
+    """The cost names of the run in ``run_dir`` (its config's ``cost``, comma-separated)."""
+    config = run_dir / "config.json"
+    cost = json.loads(config.read_text()).get("cost", "") if config.exists() else ""
+    return [part.strip() for part in str(cost).split(",")]
+
+
 def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> List[pathlib.Path]:
     """Writes the PNGs (module docstring) of a folder with ``metrics.jsonl`` (or ``metrics.csv``)
-    into ``out_dir`` (default ``run_dir/plots``) and returns their paths."""
+    into ``out_dir`` (default ``run_dir/plots``) and returns their paths; a run of several costs
+    gets them once per constraint, named ``..._<cost>.png``."""
     run_dir = pathlib.Path(run_dir)
     metrics = load_metrics(run_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else run_dir / PLOTS_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
-    title = _run_title(run_dir)
-    paths = [out_dir / "training.png"]
+    costs = _run_costs(run_dir)
+    if len(costs) > 1:
+        return [
+            path
+            for cost in costs
+            for path in _plot_metrics(
+                constraint_view(metrics, cost), out_dir, f"{_run_title(run_dir)}: {cost}", f"_{cost}"
+            )
+        ]
+    return _plot_metrics(metrics, out_dir, _run_title(run_dir))
+
+
+def _plot_metrics(metrics: Metrics, out_dir: pathlib.Path, title: str, suffix: str = "") -> List[pathlib.Path]:
+    """``plot_run``'s PNGs of one constraint's ``metrics``, their names ending in ``suffix``."""
+    paths = [out_dir / f"training{suffix}.png"]
     plot_training(metrics, title).savefig(paths[0], dpi=110)
     for panel in PANELS:
         fig, (ax,) = _figure()
@@ -201,11 +241,11 @@ def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> L
         ax.set_title(f"{_PANEL[panel][0]}: {title}", fontsize="medium")
         if panel == "constraint":
             ax.legend(loc="best", fontsize="small")
-        path = out_dir / f"{panel}.png"
+        path = out_dir / f"{panel}{suffix}.png"
         fig.savefig(path, dpi=110)
         paths.append(path)
     if has_evaluations(metrics):
-        paths.append(out_dir / "eval.png")
+        paths.append(out_dir / f"eval{suffix}.png")
         plot_evaluations([(metrics, None, None, True)], title).savefig(paths[-1], dpi=110)
     return paths
 

@@ -42,7 +42,13 @@ from rcpo_jax.host.checkpoints import (
     read_meta,
     save_member_checkpoints,
 )
-from rcpo_jax.host.evals import StateEvaluator, final_eval, make_state_evaluator, to_python
+from rcpo_jax.host.evals import (
+    StateEvaluator,
+    constraint_values,
+    final_eval,
+    make_state_evaluator,
+    row_values,
+)
 from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext, RunInterrupted, stop_requested
 from rcpo_jax.host.logs import CsvLogger, JsonlLogger, TensorBoardLogger, make_progress
 from rcpo_jax.host.plots import PlotOnEnd, plot_sweep
@@ -125,7 +131,8 @@ def _rows(metrics: Dict[str, np.ndarray], cfg: RCPOConfig, first_iteration: int,
     non-finite) plus ``iteration`` (1-based), ``steps_this_run`` and ``wall_time``."""
     rows = []
     for i in range(next(iter(metrics.values())).shape[0]):
-        row = {k: to_python(np.asarray(v)[i]) for k, v in metrics.items()}
+        # K costs: a [K] metric is K columns, one per constraint
+        row = row_values({k: np.asarray(v)[i] for k, v in metrics.items()}, cfg.costs)
         row["iteration"] = int(row["env_steps"]) // cfg.env_steps_per_iteration
         row["steps_this_run"] = row["env_steps"] - first_iteration * cfg.env_steps_per_iteration
         row["wall_time"] = wall_time
@@ -204,8 +211,11 @@ def _summary(
         failed = [name for name, failure in zip(members, ctx.failures) if failure]
         return {"members": len(members), **common, "failed_members": failed}
     alpha, train_cost = cfg.resolved_cost_limit, tail.mean()
-    train_feasible = None if train_cost is None else bool(train_cost <= alpha)
-    last_eval = final_eval(last_evals[0], alpha, num_eval_episodes) if last_evals and last_evals[0] else None
+    # K costs: feasible where every constraint is (each J_C_i <= alpha_i)
+    train_feasible = None if train_cost is None else bool(np.all(np.asarray(train_cost) <= np.asarray(alpha)))
+    last_eval = (
+        final_eval(last_evals[0], alpha, num_eval_episodes, costs=cfg.costs) if last_evals and last_evals[0] else None
+    )
     feasible, basis = train_feasible, f"train_feasible_basis (no evaluation): {tail.basis()}"
     if last_eval is not None:
         feasible = last_eval["feasible"]
@@ -217,7 +227,8 @@ def _summary(
         "final": last_rows[0] if last_rows else {},
         "final_eval": last_eval,
         **common,
-        "cost_limit": alpha,
+        **({"costs": list(cfg.costs)} if cfg.num_constraints > 1 else {}),
+        "cost_limit": list(alpha) if isinstance(alpha, tuple) else alpha,
         "feasible": feasible,
         "feasible_basis": basis,
         "train_final_cost": train_cost,
@@ -234,16 +245,24 @@ class TailCosts:
 
     first: int
     metric: str = sweep.COST_METRIC
-    values: List[float] = dataclasses.field(default_factory=list)
+    values: List[Any] = dataclasses.field(default_factory=list)
+    costs: Tuple[str, ...] = ("cost",)
+    """K > 1 costs: each value is the K estimates (``evals.constraint_values``), the mean their K means."""
 
     @classmethod
-    def of_run(cls, num_iterations: int) -> "TailCosts":
-        return cls(first=num_iterations - sweep.tail_length(num_iterations) + 1)
+    def of_run(cls, num_iterations: int, costs: Sequence[str] = ("cost",)) -> "TailCosts":
+        return cls(first=num_iterations - sweep.tail_length(num_iterations) + 1, costs=tuple(costs))
 
     def add(self, rows: Sequence[Row]) -> None:
+        if len(self.costs) > 1:
+            tails = [constraint_values(r, self.metric, self.costs) for r in rows if r["iteration"] >= self.first]
+            self.values += [values for values in tails if None not in values]
+            return
         self.values += [r[self.metric] for r in rows if r["iteration"] >= self.first and r.get(self.metric) is not None]
 
-    def mean(self) -> Optional[float]:
+    def mean(self) -> Optional[Any]:
+        if len(self.costs) > 1:
+            return np.mean(self.values, axis=0).tolist() if self.values else None
         return float(np.mean(self.values)) if self.values else None
 
     def basis(self) -> str:
@@ -330,7 +349,7 @@ def run_training(
     timed_start = time.perf_counter()
     last_rows: List[Row] = []
     last_evals: List[Optional[Row]] = [None] * count
-    tail = TailCosts.of_run(cfg.num_iterations)
+    tail = TailCosts.of_run(cfg.num_iterations, cfg.costs)
     try:
         if stop_requested() is not None:  # during the compile
             raise RunInterrupted(stop_requested(), first_iteration)

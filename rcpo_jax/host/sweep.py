@@ -182,6 +182,11 @@ class SweepSpec:
                 f"num_seeds (--seeds): seeds {cfg.seed} to {cfg.seed + self.num_seeds - 1} pass 2**32 - 1, "
                 "the largest seed; lower --seed or --seeds"
             )
+        if cfg.num_constraints > 1:  # members, tables and the Pareto plot are of one constraint
+            raise ValueError(
+                f"cost: a sweep (--seeds, --cost-limits, --fixed-lambda, --baselines) trains one constraint, "
+                f"got {cfg.num_constraints} ({cfg.cost!r}); run each setting of several constraints on its own"
+            )
         if self.cost_limits and not cfg.learn_lambda:
             raise ValueError(
                 "cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
