@@ -6,8 +6,9 @@ classes below that need Brax load on first attribute access.
 
 Custom-env contract (see docs/envs.md):
 
-* an unbatched ``brax.envs.Env``; ``step`` writes a float32 scalar to ``info["cost"]`` and
-  ``reset`` writes 0.0 there, so the state pytree keeps one structure;
+* an unbatched ``brax.envs.Env``; ``step`` writes a float32 scalar to ``info["cost"]`` (a
+  ``[K]`` vector for K constraints at once) and ``reset`` writes zeros there, so the state
+  pytree keeps one structure;
 * costs are jittable ``cost_fn(state, action, next_state) -> []``;
 * discrete actions: the env has an int property ``num_discrete_actions`` (> 0), its ``step``
   takes an int32 scalar action index and ``action_size`` is 1.

@@ -305,7 +305,8 @@ def make(
         tasks: values of the task's Playground config, e.g. ``ctrl_dt``).
 
     Returns:
-      An unbatched ``brax.envs.Env`` whose ``step`` sets ``state.info["cost"]`` (float32 scalar).
+      An unbatched ``brax.envs.Env`` whose ``step`` sets ``state.info["cost"]`` (float32 scalar;
+      ``[K]`` for K comma-separated costs).
       Discrete-action envs also expose ``num_discrete_actions`` (through the wrapper).
     """
     from .wrappers import CostWrapper  # imports Brax: deferred so that listing stays light

@@ -31,7 +31,7 @@ class Transition(NamedTuple):
         index (discrete); what ``log_prob`` is evaluated on.
       log_prob: ``[B]`` log pi(raw_action | s_t) under the behaviour policy.
       reward: ``[B]`` r_t as the env returned it (unscaled).
-      cost: ``[B]`` penalty c_t from ``info["cost"]``.
+      cost: ``[B]`` penalty c_t from ``info["cost"]`` (``[B, K]`` for K costs).
       termination: ``[B]`` 1.0 where the episode ended for a reason other than the time limit.
       truncation: ``[B]`` 1.0 where the episode hit ``episode_length``.
       next_obs: ``[B, obs_size]`` successor observation, the pre-reset final one at episode ends.
@@ -49,7 +49,7 @@ class Transition(NamedTuple):
 
 @struct.dataclass
 class EpisodeStats:
-    """Per-env running sums of the current episode, ``[B]`` each."""
+    """Per-env running sums of the current episode, ``[B]`` each (the costs' ``[B, K]`` for K costs)."""
 
     reward: jax.Array
     cost: jax.Array
@@ -92,7 +92,8 @@ class LearnerState:
 class MultiplierState:
     """Lambda and everything its update (``lagrange.multiplier_step``) reads and writes.
 
-    Attributes (``[]`` each, but ``opt_state``):
+    Attributes (``[]`` each, but ``opt_state``; with K costs ``[K]`` each, one per constraint,
+    but ``learn_lambda`` and ``rule_index``, which the K share: ``lagrange.PerConstraint``):
       value: lambda, always in [0, lambda_max] ("paper") or [0, lambda_max x kappa]
         ("normalized"); the next iteration's penalized reward reads it.
       integral: the integral term: lambda itself for "paper" (Algorithm 1 has no other term),
@@ -149,7 +150,7 @@ class TrainState:
       learner: parameters, optimizer states and normaliser (``LearnerState``).
       multiplier: lambda and its update's state (``MultiplierState``).
       envs: the training envs and their running episode sums (``EnvsState``).
-      last_constraint_estimate: ``[]`` latest J_C estimate (reused if none is available).
+      last_constraint_estimate: ``[]`` (``[K]``) latest J_C estimate (reused if none is available).
       last_episode_reward: ``[]`` mean reward of the latest completed episodes (NaN before any).
       rng: PRNG key for the next iteration.
       iteration: ``[]`` int32 count k of completed iterations.
