@@ -166,13 +166,33 @@ def test_the_command_logs_reports_and_plots_each_constraint(tmp_path, capsys):
     }
 
 
-def test_the_command_refuses_a_limit_count_and_sweeps_of_several_costs(tmp_path, capsys):
+def test_a_sweep_of_several_costs_takes_one_alpha_per_cost_for_each_member(tmp_path, capsys):
+    """--cost-limits a:b,c:d: each item one member's alphas; results, groups and the Pareto
+    plots per constraint; the sweep resumes."""
+    from rcpo_jax.host import cli
+
+    run_dir = tmp_path / "sweep"
+    flags = [*PAIR_FLAGS[:4], *PAIR_FLAGS[6:], "--run-dir", str(run_dir), "--quiet", "--no-tensorboard"]
+    assert cli.main(flags + ["--seeds", "2", "--cost-limits", "0.25:0.09,0.2:0.05", "--num-evals", "1"]) == 0
+    results = json.loads((run_dir / "results.json").read_text())
+    assert [r["member"] for r in results[:2]] == ["rcpo_alpha0.25_0.09_seed0", "rcpo_alpha0.2_0.05_seed0"]
+    assert results[1]["cost_limit"] == [0.2, 0.05] and results[1]["label"] == "RCPO alpha=(0.2, 0.05)"
+    for column in ("eval_J_C", "train_J_C", "final_lambda", "eval_feasible"):
+        assert results[0][f"{column}_square0"] is not None and f"{column}_square1" in results[0], column
+    assert "eval_J_C_mean_square1" in (run_dir / "groups.csv").read_text().splitlines()[0]
+    assert {"pareto_square0.png", "pareto_square1.png"} <= {p.name for p in (run_dir / "plots").iterdir()}
+    member = json.loads((run_dir / "members" / "rcpo_alpha0.2_0.05_seed0" / "summary.json").read_text())
+    assert member["final_eval"]["constraints"]["square1"]["cost_limit"] == 0.05
+    assert cli.main(["--resume", str(run_dir), "--num-timesteps", "128", "--quiet", "--no-tensorboard"]) == 0
+
+
+def test_the_command_refuses_a_limit_count_naming_the_field(tmp_path, capsys):
     from rcpo_jax.host import cli
 
     for extra, message in (
         (["--cost-limit", "0.25"], "cost_limit: must be 2 values, one per cost"),
         (["--cost-limit", "0.25,x"], "--cost-limit: must be numbers, one per cost (comma-separated), got '0.25,x'"),
-        (["--seeds", "2"], "cost: a sweep (--seeds, --cost-limits, --fixed-lambda, --baselines) trains one constraint"),
+        (["--seeds", "2", "--cost-limits", "0.25,0.2"], "cost_limits (--cost-limits): with 2 costs"),
     ):
         with pytest.raises(SystemExit) as exit_info:
             cli.main([*PAIR_FLAGS, "--run-dir", str(tmp_path / "run"), *extra])

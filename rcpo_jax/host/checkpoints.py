@@ -95,7 +95,14 @@ def abstract_state(trainer, device: Optional[jax.Device] = None, members: Option
     ``ShapeDtypeStruct`` leaves: on ``device`` (default: the first local one) or, for a
     data-parallel trainer, on its mesh."""
     one = lambda dtype, *shape: jax.ShapeDtypeStruct((members, *shape), dtype)  # vmapped init's inputs
-    vmapped = lambda: (jax.vmap(trainer.init), one(jnp.uint32, 2), one(jnp.float32), one(jnp.float32), one(bool))
+    alpha = () if trainer.config.num_constraints == 1 else (trainer.config.num_constraints,)  # one per cost
+    vmapped = lambda: (
+        jax.vmap(trainer.init),
+        one(jnp.uint32, 2),
+        one(jnp.float32, *alpha),
+        one(jnp.float32),
+        one(bool),
+    )
     shapes = jax.eval_shape(*((trainer.init, jax.random.PRNGKey(0)) if members is None else vmapped()))
     sharding = None if device is not None else getattr(trainer, "state_sharding", None)
     single = jax.sharding.SingleDeviceSharding(device or jax.local_devices()[0])

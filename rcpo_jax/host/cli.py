@@ -73,7 +73,8 @@ def _sweep_values(what: str, field: str):
 
     def parse(text: str) -> tuple:
         try:
-            return getattr(SweepSpec(**{field: parse_float_list(text, what)}), field)
+            values = parse_float_list(text, what, tuples=field == "cost_limits")  # a:b: one alpha per cost
+            return getattr(SweepSpec(**{field: values}), field)
         except ValueError as error:  # "cost_limits: every alpha must be ...": the flag names the field
             raise ValueError(str(error).removeprefix(f"{field}: ")) from None
 
@@ -211,7 +212,7 @@ class SweepFlags:
     seeds: Annotated[Optional[int], value(integer(1, MAX_MEMBERS), "N")] = None
     """train N seeds (--seed, --seed + 1, ...) at once, N in [1, 10000] (at most 10000 runs in all)"""
     cost_limits: Annotated[Optional[tuple], value(_sweep_values("alpha", "cost_limits"), "A,B,...")] = None
-    """RCPO members at each cost limit alpha (distinct, finite and >= 0), e.g. 0.1,0.2,0.4"""
+    """RCPO members at each cost limit alpha (distinct, finite and >= 0), e.g. 0.1,0.2,0.4; several costs: a:b,c:d"""
     fixed_lambda: Annotated[Optional[tuple], value(_sweep_values("lambda", "fixed_lambdas"), "X,Y,...")] = None
     """reward-shaping baselines with lambda held fixed (distinct, finite and >= 0), e.g. 0,0.1,1"""
     baselines: Annotated[Optional[tuple], value(_sweep_rules, "RULE,...")] = None

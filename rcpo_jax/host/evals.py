@@ -18,6 +18,7 @@ import numpy as np
 from rcpo_jax.core import parallel
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.evaluate import episode_metrics
+from rcpo_jax.core.train import PER_CONSTRAINT_METRICS
 from rcpo_jax.envs.resolve import make_learner_evaluator  # the config's env built by name where none is given
 from rcpo_jax.host.hooks import Row
 
@@ -85,6 +86,24 @@ def constraint_values(row: Mapping[str, Any], name: str, costs: Sequence[str]) -
     if len(costs) == 1:
         return [row.get(name)]
     return [row.get(constraint_column(name, cost)) for cost in costs]
+
+
+_CONSTRAINT_COLUMNS = (*PER_CONSTRAINT_METRICS, *PER_CONSTRAINT_EVAL_METRICS)
+"""The metrics of a run of K > 1 costs that are one column per constraint (``evals.constraint_column``)."""
+
+
+def constraint_view(metrics: Mapping[str, Any], cost: str) -> Mapping[str, Any]:
+    """``metrics`` of a run of several costs as if ``cost`` were its one constraint: each
+    per-constraint column ``name_<cost>`` under its metric's own ``name``."""
+    view = dict(metrics)
+    view.update(
+        {
+            name: metrics[constraint_column(name, cost)]
+            for name in _CONSTRAINT_COLUMNS
+            if constraint_column(name, cost) in metrics
+        }
+    )
+    return view
 
 
 def eval_metric_names(costs: Sequence[str]) -> tuple:

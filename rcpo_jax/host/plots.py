@@ -29,10 +29,10 @@ import numpy as np
 import tyro
 from typing_extensions import Annotated
 
-from rcpo_jax.core.train import PER_CONSTRAINT_METRICS
-from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_RETURN, PER_CONSTRAINT_EVAL_METRICS, constraint_column
+from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_RETURN, constraint_column, constraint_view
 from rcpo_jax.host.flags import Command, value
 from rcpo_jax.host.hooks import Hook, run_command
+from rcpo_jax.host.sweep import PER_CONSTRAINT_RESULTS
 from rcpo_jax.host.results import MetricsUnreadable, NoMetricsYet, is_sweep, load_metrics, load_sweep
 
 PLOTS_DIR = "plots"
@@ -184,24 +184,6 @@ def _run_title(run_dir: pathlib.Path) -> str:
         cfg = json.loads(config.read_text())
         return f"RCPO {cfg.get('env')}/{cfg.get('cost')} ({run_dir.name})"
     return f"RCPO ({run_dir.name})"
-
-
-_CONSTRAINT_COLUMNS = (*PER_CONSTRAINT_METRICS, *PER_CONSTRAINT_EVAL_METRICS)
-"""The metrics of a run of K > 1 costs that are one column per constraint (``evals.constraint_column``)."""
-
-
-def constraint_view(metrics: Metrics, cost: str) -> Metrics:
-    """``metrics`` of a run of several costs as if ``cost`` were its one constraint: each
-    per-constraint column ``name_<cost>`` under its metric's own ``name``."""
-    view = dict(metrics)
-    view.update(
-        {
-            name: metrics[constraint_column(name, cost)]
-            for name in _CONSTRAINT_COLUMNS
-            if constraint_column(name, cost) in metrics
-        }
-    )
-    return view
 
 
 def _run_costs(run_dir: pathlib.Path) -> List[str]:
@@ -368,15 +350,36 @@ def plot_sweep(sweep_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) 
     members, results, member_metrics = load_sweep(sweep_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else sweep_dir / PLOTS_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
-    title = _run_title(sweep_dir)
-    paths = [out_dir / "sweep.png"]
+    costs = _run_costs(sweep_dir)
+    if len(costs) == 1:
+        return _plot_sweep(members, results, member_metrics, out_dir, _run_title(sweep_dir))
+    paths = []
+    for i, cost in enumerate(costs):  # one constraint's view each: its J_C, lambda and alpha
+        view = {name: constraint_view(metrics, cost) for name, metrics in member_metrics.items()}
+        rows = [_constraint_result(r, cost, i) for r in results]
+        paths += _plot_sweep(members, rows, view, out_dir, f"{_run_title(sweep_dir)}: {cost}", f"_{cost}")
+    return paths
+
+
+def _constraint_result(row: Mapping, cost: str, index: int) -> Dict:
+    """A results row of a sweep of several costs as if ``cost`` (the ``index``-th) were its one
+    constraint: its columns ``name_<cost>`` under ``name``, its alpha as ``cost_limit``."""
+    view = dict(constraint_view(row, cost))
+    view.update({name: row.get(constraint_column(name, cost)) for name in PER_CONSTRAINT_RESULTS})
+    view["cost_limit"] = row["cost_limit"][index]
+    return view
+
+
+def _plot_sweep(members, results, member_metrics, out_dir: pathlib.Path, title: str, suffix: str = ""):
+    """``plot_sweep``'s PNGs of one constraint, their names ending in ``suffix``."""
+    paths = [out_dir / f"sweep{suffix}.png"]
     plot_sweep_training(members, member_metrics, title).savefig(paths[0], dpi=110)
     if results:
-        paths.append(out_dir / "pareto.png")
+        paths.append(out_dir / f"pareto{suffix}.png")
         plot_pareto(results, f"Final reward vs constraint: {title}").savefig(paths[1], dpi=110)
     curves = _curves(members, member_metrics, evaluated=True)
     if curves:
-        paths.append(out_dir / "eval.png")
+        paths.append(out_dir / f"eval{suffix}.png")
         plot_evaluations(curves, f"Evaluations: {title}").savefig(paths[-1], dpi=110)
     return paths
 

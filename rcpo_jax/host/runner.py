@@ -514,9 +514,9 @@ def run_sweep(
         f"in all, compile {summary['compile_seconds']:.1f}s, evaluations {summary['eval_seconds']:.1f}s); "
         f"{evaluated}train_ columns average the last {sweep.TAIL_FRACTION:.0%} of iterations"
     )
-    say(sweep.format_table(logs.groups, sweep.shown_columns(sweep.GROUP_COLUMNS, logs.groups)))
+    say(sweep.format_table(logs.groups, sweep.shown_columns(sweep.GROUP_COLUMNS, logs.groups, cfg.costs)))
     if len(members) <= 32:
-        say(sweep.format_table(logs.results, sweep.shown_columns(sweep.MEMBER_COLUMNS, logs.results)))
+        say(sweep.format_table(logs.results, sweep.shown_columns(sweep.MEMBER_COLUMNS, logs.results, cfg.costs)))
     if plots:
         try:
             say(f"plots: {', '.join(str(p) for p in plot_sweep(run_dir))}")

@@ -45,7 +45,18 @@ import numpy as np
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.lagrange import LAMBDA_UPDATES, describe_reach
 from rcpo_jax.host.cpu import trainer_deadlock_warning
-from rcpo_jax.host.evals import EVAL_J_C, EVAL_LENGTH, EVAL_METRICS, EVAL_RETURN, final_eval, is_evaluated, to_python
+from rcpo_jax.host.evals import (
+    EVAL_J_C,
+    EVAL_LENGTH,
+    EVAL_RETURN,
+    constraint_column,
+    constraint_values,
+    constraint_view,
+    eval_metric_names,
+    final_eval,
+    is_evaluated,
+    to_python,
+)
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 
 MEMBERS_DIR = "members"
@@ -88,11 +99,12 @@ class Member:
 
     @property
     def label(self) -> str:
+        alpha = alpha_text(self.cost_limit, ", ")
         if self.kind == "rcpo":
-            return f"RCPO alpha={self.cost_limit:g}"
+            return f"RCPO alpha={alpha}"
         if self.kind == "fixed_lambda":
             return f"fixed lambda={self.lambda_init:g}"
-        return f"{BASELINE_LABELS.get(self.kind, self.kind)} alpha={self.cost_limit:g}"
+        return f"{BASELINE_LABELS.get(self.kind, self.kind)} alpha={alpha}"
 
     def to_dict(self) -> Dict[str, Any]:
         return {**dataclasses.asdict(self), "group": self.group, "label": self.label}
@@ -106,6 +118,15 @@ class Member:
             learn_lambda=self.learn_lambda,
             lambda_update=self.lambda_update or cfg.lambda_update,
         )
+
+
+def alpha_text(alpha, separator: str = "_") -> str:
+    """alpha as names and labels show it: ``0.1``, or one per cost, ``0.1_0.05`` (a label's
+    ``(0.1, 0.05)`` with ``separator`` ", ")."""
+    if not isinstance(alpha, tuple):
+        return f"{alpha:g}"
+    text = separator.join(f"{a:g}" for a in alpha)
+    return f"({text})" if separator == ", " else text
 
 
 BASELINE_LABELS = {"ppo_lag": "PPO-Lag", "pid_lag": "PID-Lag"}
@@ -125,7 +146,8 @@ MAX_MEMBERS = 10_000
 @dataclasses.dataclass(frozen=True)
 class SweepSpec:
     """What to sweep over: ``num_seeds`` seeds ``cfg.seed, cfg.seed + 1, ...``; ``cost_limits``,
-    the alphas of the RCPO members (empty: the config's alpha only); ``fixed_lambdas``, the
+    the alphas of the RCPO members (several costs: a tuple of one per cost each; empty: the
+    config's alpha only); ``fixed_lambdas``, the
     lambdas of the reward-shaping baselines (``learn_lambda=False``; empty: none); ``baselines``,
     the multiplier rules (``lambda_update`` names, e.g. ``("ppo_lag", "pid_lag")``) of the
     Lagrangian baselines run beside RCPO at every alpha and seed (empty: none)."""
@@ -136,7 +158,11 @@ class SweepSpec:
     baselines: Tuple[str, ...] = ()
 
     def __post_init__(self):
-        object.__setattr__(self, "cost_limits", tuple(float(x) for x in self.cost_limits))
+        # an alpha per member: a number, or (several costs) one per cost
+        limits = tuple(
+            tuple(float(v) for v in x) if isinstance(x, (tuple, list)) else float(x) for x in self.cost_limits
+        )
+        object.__setattr__(self, "cost_limits", limits)
         object.__setattr__(self, "fixed_lambdas", tuple(float(x) for x in self.fixed_lambdas))
         object.__setattr__(self, "baselines", tuple(str(x) for x in self.baselines))
         n = self.num_seeds
@@ -157,7 +183,8 @@ class SweepSpec:
         for name, what in (("cost_limits", "alpha"), ("fixed_lambdas", "lambda")):
             values = getattr(self, name)
             for value in values:
-                if not (math.isfinite(value) and value >= 0):
+                parts = value if isinstance(value, tuple) else (value,)
+                if not (parts and all(math.isfinite(v) and v >= 0 for v in parts)):
                     raise ValueError(f"{name}: every {what} must be finite and >= 0, got {value!r}")
             if len(set(values)) != len(values):
                 raise ValueError(f"{name}: values must be distinct, got {list(values)}")
@@ -182,11 +209,13 @@ class SweepSpec:
                 f"num_seeds (--seeds): seeds {cfg.seed} to {cfg.seed + self.num_seeds - 1} pass 2**32 - 1, "
                 "the largest seed; lower --seed or --seeds"
             )
-        if cfg.num_constraints > 1:  # members, tables and the Pareto plot are of one constraint
-            raise ValueError(
-                f"cost: a sweep (--seeds, --cost-limits, --fixed-lambda, --baselines) trains one constraint, "
-                f"got {cfg.num_constraints} ({cfg.cost!r}); run each setting of several constraints on its own"
-            )
+        k = cfg.num_constraints
+        for alpha in self.cost_limits:
+            if (len(alpha) if isinstance(alpha, tuple) else 1) != k or (k == 1) != (not isinstance(alpha, tuple)):
+                raise ValueError(
+                    f"cost_limits (--cost-limits): with {k} costs ({cfg.cost!r}) every alpha is {k} numbers "
+                    f"joined by ':' (e.g. {':'.join(['0.1'] * k)}), one per cost, got {alpha!r}"
+                )
         if self.cost_limits and not cfg.learn_lambda:
             raise ValueError(
                 "cost_limits (--cost-limits): alphas of RCPO members, but learn_lambda "
@@ -223,25 +252,35 @@ class SweepSpec:
         for seed in range(cfg.seed, cfg.seed + self.num_seeds):
             for alpha in limits:
                 members.append(
-                    Member(len(members), f"rcpo_alpha{alpha:g}_seed{seed}", "rcpo", seed, alpha, cfg.lambda_init, True)
+                    Member(
+                        len(members),
+                        f"rcpo_alpha{alpha_text(alpha)}_seed{seed}",
+                        "rcpo",
+                        seed,
+                        alpha,
+                        cfg.lambda_init,
+                        True,
+                    )
                 )
             for lam in baselines:
                 name, alpha = f"fixed_lambda{lam:g}_seed{seed}", cfg.resolved_cost_limit
                 members.append(Member(len(members), name, "fixed_lambda", seed, alpha, lam, False))
             for rule in self.baselines:
                 for alpha in limits:
-                    name = f"{rule}_alpha{alpha:g}_seed{seed}" if len(limits) > 1 else f"{rule}_seed{seed}"
+                    name = f"{rule}_alpha{alpha_text(alpha)}_seed{seed}" if len(limits) > 1 else f"{rule}_seed{seed}"
                     members.append(Member(len(members), name, rule, seed, alpha, cfg.lambda_init, True, rule))
         return members
 
 
-def parse_float_list(text: str, name: str) -> Tuple[float, ...]:
-    """``"0.1,0.2,0.4"`` -> ``(0.1, 0.2, 0.4)``; ValueError naming ``name`` for an empty list or
-    a value that is not a number."""
+def parse_float_list(text: str, name: str, tuples: bool = False) -> Tuple[float, ...]:
+    """``"0.1,0.2,0.4"`` -> ``(0.1, 0.2, 0.4)``; with ``tuples`` an item of several numbers
+    joined by ':' is their tuple (``"0.1:0.05,0.2:0.05"`` -> ``((0.1, 0.05), (0.2, 0.05))``: one
+    alpha per cost); ValueError naming ``name`` for an empty list or a value that is not a number."""
     values = []
     for part in filter(None, (p.strip() for p in text.split(","))):
         try:
-            values.append(float(part))
+            several = tuples and ":" in part
+            values.append(tuple(float(v) for v in part.split(":")) if several else float(part))
         except ValueError:
             raise ValueError(f"{name}: expected comma-separated numbers, got {part!r}") from None
     if not values:
@@ -267,24 +306,43 @@ def tail_mean(values: np.ndarray, fraction: float = TAIL_FRACTION) -> Optional[f
     return float(tail.mean()) if tail.size else None
 
 
-def last_evaluation(metrics: Dict[str, np.ndarray]) -> Optional[Row]:
-    """The last evaluated row of a member's ``{name: [N]}`` metrics (``evals.EVAL_METRICS``,
-    ``iteration``, ``env_steps``; ``None`` where non-finite), or ``None`` if it has none."""
+def last_evaluation(metrics: Dict[str, np.ndarray], costs: Sequence[str] = ("cost",)) -> Optional[Row]:
+    """The last evaluated row of a member's ``{name: [N]}`` metrics (``evals.EVAL_METRICS``, per
+    constraint for several ``costs``; ``iteration``, ``env_steps``; ``None`` where non-finite),
+    or ``None`` if it has none."""
     lengths = metrics.get(EVAL_LENGTH)
     done = np.flatnonzero(np.isfinite(lengths)) if lengths is not None else []
     if not len(done):
         return None
     i = int(done[-1])
-    row = {name: to_python(metrics[name][i]) for name in EVAL_METRICS if name in metrics}
+    row = {name: to_python(metrics[name][i]) for name in eval_metric_names(costs) if name in metrics}
     row["iteration"] = int(metrics["iteration"][i]) if "iteration" in metrics else i + 1  # a sweep starts at 1
     row["env_steps"] = int(metrics["env_steps"][i])
     return row
 
 
-def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optional[str]) -> Row:
+PER_CONSTRAINT_RESULTS = (
+    "eval_J_C",
+    "eval_J_C_over_alpha",
+    "eval_violation_rate",
+    "eval_feasible",
+    "train_J_C",
+    "train_feasible",
+    "final_lambda",
+)
+"""The results columns that a sweep of several costs has once per constraint (``_<cost>``)."""
+
+
+def member_result(
+    member: Member, metrics: Dict[str, np.ndarray], failure: Optional[str], costs: Sequence[str] = ("cost",)
+) -> Row:
     """One row of the results table from a member's ``{name: [N]}`` metrics: its final
     evaluation first (``eval_``; ``None`` without one), then the training figures (``train_``,
-    means of the last ``TAIL_FRACTION`` of iterations), the final lambda and its status."""
+    means of the last ``TAIL_FRACTION`` of iterations), the final lambda and its status. With
+    several ``costs`` the ``PER_CONSTRAINT_RESULTS`` are one column per constraint
+    (``eval_J_C_torque``), ``eval_feasible`` and ``train_feasible`` where every constraint is."""
+    if len(costs) > 1:
+        return _member_result_per_constraint(member, metrics, failure, costs)
     last = last_evaluation(metrics)
     evaluation = final_eval(last, member.cost_limit, 0) if last is not None else {}
     reward = tail_mean(metrics["episode_reward"])
@@ -315,6 +373,22 @@ def member_result(member: Member, metrics: Dict[str, np.ndarray], failure: Optio
     }
 
 
+def _member_result_per_constraint(member, metrics, failure, costs) -> Row:
+    """``member_result`` of a sweep of several costs: each constraint's from its columns."""
+    per = [
+        member_result(dataclasses.replace(member, cost_limit=alpha), constraint_view(metrics, cost), failure)
+        for cost, alpha in zip(costs, member.cost_limit)
+    ]
+    row = {**per[0], "cost_limit": list(member.cost_limit), "label": member.label}
+    for name in PER_CONSTRAINT_RESULTS:
+        del row[name]
+        row.update({constraint_column(name, cost): one[name] for cost, one in zip(costs, per)})
+    for name in ("eval_feasible", "train_feasible"):
+        verdicts = [one[name] for one in per]
+        row[name] = None if None in verdicts else all(verdicts)
+    return row
+
+
 # groups.csv's aggregates of a results column over the seeds with a value, in order: a "_std"
 # name is the population standard deviation, any other the mean (of booleans: the fraction true).
 _GROUP_STATS = (
@@ -330,10 +404,11 @@ _GROUP_STATS = (
 )
 
 
-def group_results(results: Sequence[Row]) -> List[Row]:
+def group_results(results: Sequence[Row], costs: Sequence[str] = ("cost",)) -> List[Row]:
     """Results aggregated over seeds per setting: means and standard deviations (population,
     over the members with a value), and the fraction of seeds that ended feasible (by their
-    final evaluation, and by the training estimate)."""
+    final evaluation, and by the training estimate); several ``costs``: each constraint's
+    columns too (``eval_J_C_torque_mean``)."""
     groups: Dict[str, List[Row]] = {}
     for row in results:
         groups.setdefault(row["group"], []).append(row)
@@ -342,7 +417,7 @@ def group_results(results: Sequence[Row]) -> List[Row]:
         first = rows[0]
         row = {"group": name, **{k: first[k] for k in ("label", "kind", "cost_limit", "lambda_init")}}
         row["seeds"] = len(rows)
-        for column, names in _GROUP_STATS:
+        for column, names in _group_stats(costs):
             known = [r[column] for r in rows if r[column] is not None]
             for stat in names:
                 how = np.std if stat.endswith("_std") else np.mean
@@ -350,6 +425,20 @@ def group_results(results: Sequence[Row]) -> List[Row]:
         row["failed"] = sum(r["status"] != "ok" for r in rows)
         out.append(row)
     return out
+
+
+def _group_stats(costs: Sequence[str]):
+    """``_GROUP_STATS`` with a per-constraint column (several ``costs``) once per constraint."""
+    if len(costs) == 1:
+        return _GROUP_STATS
+    stats = []
+    for column, names in _GROUP_STATS:
+        if column not in PER_CONSTRAINT_RESULTS or column in ("eval_feasible", "train_feasible"):
+            stats.append((column, names))
+        if column in PER_CONSTRAINT_RESULTS:
+            for cost in costs:
+                stats.append((constraint_column(column, cost), tuple(constraint_column(n, cost) for n in names)))
+    return tuple(stats)
 
 
 def format_table(rows: Sequence[Row], columns: Sequence[str]) -> str:
@@ -384,8 +473,13 @@ GROUP_COLUMNS = tuple(
 """The columns of the printed table of settings."""
 
 
-def shown_columns(columns: Sequence[str], rows: Sequence[Row]) -> List[str]:
-    """``columns`` less the ``eval_`` ones no row has a value in (a sweep without evaluations)."""
+def shown_columns(columns: Sequence[str], rows: Sequence[Row], costs: Sequence[str] = ("cost",)) -> List[str]:
+    """``columns`` less the ``eval_`` ones no row has a value in (a sweep without evaluations);
+    with several ``costs`` a column rows hold per constraint is shown once per constraint."""
+    if len(costs) > 1 and rows:
+        columns = [
+            part for c in columns for part in ([c] if c in rows[0] else [constraint_column(c, cost) for cost in costs])
+        ]
     return [c for c in columns if not c.startswith("eval_") or any(r.get(c) is not None for r in rows)]
 
 
@@ -522,6 +616,7 @@ class SweepLogs(Hook):
         self.groups: List[Row] = []
 
     def on_start(self, ctx, state):
+        self.costs = ctx.cfg.costs  # several: each constraint's figures in its own columns
         self.ctxs = [
             RunContext(m.config(ctx.cfg), ctx.run_dir / MEMBERS_DIR / m.name, ctx.trainer) for m in self.members
         ]
@@ -549,7 +644,7 @@ class SweepLogs(Hook):
                 hook.on_chunk(member_ctx, None, member_rows)
             last_rows.append(member_rows[-1])
         for hook in self.progress:  # state: donated to the next chunk already
-            hook.on_chunk(ctx, None, [_progress_row(last_rows, self.members)])
+            hook.on_chunk(ctx, None, [_progress_row(last_rows, self.members, self.costs)])
 
     def on_failure(self, ctx, error):
         self._each("on_failure", ctx, error)
@@ -563,10 +658,10 @@ class SweepLogs(Hook):
             for k in names
         }  # [M, N]
         self.results = [
-            member_result(m, {k: v[m.index] for k, v in self.metrics.items()}, ctx.failures[m.index])
+            member_result(m, {k: v[m.index] for k, v in self.metrics.items()}, ctx.failures[m.index], self.costs)
             for m in self.members
         ]
-        self.groups = group_results(self.results)
+        self.groups = group_results(self.results, self.costs)
         run_dir = ctx.run_dir
         (run_dir / "results.json").write_text(json.dumps(self.results, indent=2) + "\n")
         _write_csv(run_dir / "results.csv", self.results)
@@ -576,11 +671,11 @@ class SweepLogs(Hook):
         if self.save_checkpoints is not None:
             self.save_checkpoints(state, self.ctxs)
         for m, member_ctx, hooks in zip(self.members, self.ctxs, self.hooks):
-            last = last_evaluation({k: v[m.index] for k, v in self.metrics.items()})
+            last = last_evaluation({k: v[m.index] for k, v in self.metrics.items()}, self.costs)
             episodes = member_ctx.cfg.num_eval_envs
             member_summary = {
                 "final": {k: to_python(v[m.index, -1]) for k, v in self.metrics.items()},
-                "final_eval": None if last is None else final_eval(last, m.cost_limit, episodes),
+                "final_eval": None if last is None else final_eval(last, m.cost_limit, episodes, costs=self.costs),
                 "result": self.results[m.index],
                 **summary,
             }
@@ -593,21 +688,30 @@ def _logged_rows(path: pathlib.Path) -> List[Row]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
-def _progress_row(last_rows: Sequence[Row], members: Sequence[Member]) -> Row:
-    """The row the sweep's progress display shows: shared counters plus across-member figures."""
+def _progress_row(last_rows: Sequence[Row], members: Sequence[Member], costs: Sequence[str] = ("cost",)) -> Row:
+    """The row the sweep's progress display shows: shared counters plus across-member figures
+    (several ``costs``: a member is feasible where every constraint is; lambda spans them all)."""
 
     def feasible(name: str) -> int:
-        return sum(r.get(name) is not None and r[name] <= m.cost_limit for r, m in zip(last_rows, members))
+        count = 0
+        for r, m in zip(last_rows, members):
+            values = constraint_values(r, name, costs)
+            alphas = m.cost_limit if isinstance(m.cost_limit, tuple) else (m.cost_limit,)
+            count += None not in values and all(v <= a for v, a in zip(values, alphas))
+        return count
 
-    def span(name: str):
-        values = [r[name] for r in last_rows if r.get(name) is not None]
+    def span(name: str, per_constraint: bool = False):
+        values = [
+            v for r in last_rows for v in (constraint_values(r, name, costs) if per_constraint else [r.get(name)])
+        ]
+        values = [v for v in values if v is not None]
         return (min(values), max(values)) if values else (float("nan"), float("nan"))
 
     first = last_rows[0]
     row = {k: first[k] for k in ("iteration", "env_steps")}
     row["steps_this_run"] = first["steps_this_run"] * len(members)
     row["feasible"] = feasible("constraint_estimate")
-    row["lambda_min"], row["lambda_max"] = span("lagrange_multiplier")
+    row["lambda_min"], row["lambda_max"] = span("lagrange_multiplier", per_constraint=True)
     if is_evaluated(first):  # the members are evaluated together
         row[EVAL_FEASIBLE] = feasible(EVAL_J_C)
         row[EVAL_RETURN_MIN], row[EVAL_RETURN_MAX] = span(EVAL_RETURN)
