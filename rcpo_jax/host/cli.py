@@ -14,7 +14,7 @@ from typing import Annotated, Any, List, Literal, Optional, Tuple, get_type_hint
 
 import tyro
 
-from rcpo_jax.core.config import FIELD_CHOICES, RCPOConfig, allowed_values, field_docs
+from rcpo_jax.core.config import FIELD_CHOICES, CostLimit, RCPOConfig, allowed_values, field_docs
 from rcpo_jax.core.presets import list_presets
 from rcpo_jax.core.schedules import LearningRate, Schedule
 from rcpo_jax.envs.registry import list_envs
@@ -73,7 +73,8 @@ def _sweep_values(what: str, field: str):
 
     def parse(text: str) -> tuple:
         try:
-            return getattr(SweepSpec(**{field: parse_float_list(text, what)}), field)
+            values = parse_float_list(text, what, tuples=field == "cost_limits")  # a:b: one alpha per cost
+            return getattr(SweepSpec(**{field: values}), field)
         except ValueError as error:  # "cost_limits: every alpha must be ...": the flag names the field
             raise ValueError(str(error).removeprefix(f"{field}: ")) from None
 
@@ -92,12 +93,16 @@ def _sweep_rules(text: str) -> tuple:
 
 
 _sizes = lambda text: tuple(int(x) for x in text.split(",") if x.strip())  # layer widths: 64,64 -> (64, 64)
+_one_limit = optional(float, "a number")
+_per_cost = checked(lambda text: tuple(float(x) for x in text.split(",")), "numbers, one per cost (comma-separated)")
+_limits = lambda text: _per_cost(text) if "," in text else _one_limit(text)  # alpha, or one per cost: 0.12,0.5
 _PARSERS = {  # annotation -> parser of the config fields' flags
     bool: tyro.conf.DisallowNone,  # --x / --no-x, None unless given
     int: value(integer(), "N"),
     float: value(parse_float, "X"),
     str: value(str, "NAME"),
     Optional[float]: value(optional(float, "a number"), "X"),
+    Optional[CostLimit]: value(_limits, "X[,X...]"),
     Optional[str]: value(optional(str, "a name"), "NAME"),
     LearningRate: value(_parse_rate, "RATE"),
     Tuple[int, ...]: value(checked(_sizes, "comma-separated positive integers", lambda s: s and min(s) > 0), "W,W,..."),
@@ -207,7 +212,7 @@ class SweepFlags:
     seeds: Annotated[Optional[int], value(integer(1, MAX_MEMBERS), "N")] = None
     """train N seeds (--seed, --seed + 1, ...) at once, N in [1, 10000] (at most 10000 runs in all)"""
     cost_limits: Annotated[Optional[tuple], value(_sweep_values("alpha", "cost_limits"), "A,B,...")] = None
-    """RCPO members at each cost limit alpha (distinct, finite and >= 0), e.g. 0.1,0.2,0.4"""
+    """RCPO members at each cost limit alpha (distinct, finite and >= 0), e.g. 0.1,0.2,0.4; several costs: a:b,c:d"""
     fixed_lambda: Annotated[Optional[tuple], value(_sweep_values("lambda", "fixed_lambdas"), "X,Y,...")] = None
     """reward-shaping baselines with lambda held fixed (distinct, finite and >= 0), e.g. 0,0.1,1"""
     baselines: Annotated[Optional[tuple], value(_sweep_rules, "RULE,...")] = None
