@@ -694,6 +694,13 @@ def total_cost(state, action: jax.Array, next_state) -> jax.Array:
     return next_state.metrics["cost"].astype(jnp.float32)
 
 
+def term_cost(term: str, state, action: jax.Array, next_state) -> jax.Array:
+    """``[]`` the step's cost term ``term`` alone (``metrics["cost_" + term]``: touched vases,
+    buttons, gremlins or pillars)."""
+    del state, action
+    return next_state.metrics[f"cost_{term}"].astype(jnp.float32)
+
+
 def navigation(robot: str, task: str, level: int, **overrides) -> SafetyNavigation:
     """Builds ``Safety{robot}{task}{level}`` (the registry's factory)."""
     return SafetyNavigation(robot=robot, task=task, level=level, **overrides)

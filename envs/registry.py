@@ -15,6 +15,7 @@ from typing import Callable, Dict, Mapping, Optional
 from .costs import CostFn, center_of_mass_xy, crater_cost, make_velocity_cost, torque_cost
 from .locomotion import LOCOMOTION, locomotion_factory
 from .physics import check_physics_impl
+from .navigation_tasks import TASKS
 from .playground import DM_CONTROL_TASKS, PREFIX, SPEEDS, task_costs, unlisted_task_error
 
 CONSTRAINTS = ("mean", "sum", "discounted")
@@ -27,6 +28,16 @@ NAVIGATION = {
     for robot in ("Point", "Car")
     for level in (0, 1, 2)
 }
+
+
+def navigation_terms(name: str) -> tuple:
+    """The cost terms of navigation env ``name`` other than hazards, each a cost of its own
+    (``vases``, ``buttons``, ``gremlins``, ``pillars``: the constrained kinds its level has)."""
+    _, task, level = NAVIGATION[name]
+    kinds = TASKS[task].levels[level].kinds()
+    return tuple(kind for kind, spec in kinds if spec.constrained and kind != "hazards")
+
+
 _PLAYGROUND_LIMITS = {"torque": 0.25, "velocity": 25.0}
 
 DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
@@ -50,8 +61,9 @@ DEFAULT_LIMITS: Mapping[str, Mapping[str, float]] = {
     # MuJoCo Playground's DM Control tasks, one rule: torque 0.25 (as the Brax tasks but ant);
     # velocity (tasks whose reward has a target speed) 25 steps per 1000 over half that speed.
     **{PREFIX + task: {c: _PLAYGROUND_LIMITS[c] for c in task_costs(task)} for task in DM_CONTROL_TASKS},
-    # Safety-Gymnasium's navigation tasks: EpCost <= 25 per 1000-step episode, each cost.
-    **{name: {"hazards": 25.0, "cost": 25.0} for name in NAVIGATION},
+    # Safety-Gymnasium's navigation tasks: EpCost <= 25 per 1000-step episode; each term alone
+    # (a constraint of a vector cost) gets the same bound.
+    **{name: dict.fromkeys(("cost", "hazards") + navigation_terms(name), 25.0) for name in NAVIGATION},
 }
 
 
@@ -193,6 +205,11 @@ def _navigation_spec(name: str) -> EnvSpec:
         "cost": _cost(name, "cost", _deferred("navigation", "total_cost"), "sum", total),
         "hazards": _cost(name, "hazards", _deferred("navigation", "hazard_cost"), "sum", hazards),
     }
+    for term in navigation_terms(name):  # one cost per term, for several constraints at once
+        fn = functools.partial(_deferred("navigation", "term_cost"), term)
+        costs[term] = _cost(
+            name, term, fn, "sum", f"touched {term} per step (metrics cost_{term}); J_C = per-episode sum"
+        )
     return EnvSpec(
         factory=functools.partial(_deferred("navigation", "navigation"), robot, task, level),
         costs=costs,

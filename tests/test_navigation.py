@@ -188,12 +188,17 @@ def test_env_resets_and_steps_under_jit_and_vmap(name):
     assert len({tuple(np.round(np.asarray(first.pipeline_state.qpos[i, :2]), 4)) for i in range(NUM_ENVS)}) == NUM_ENVS
 
 
+TERMS = {("Goal", 2): ("vases",), ("Button", 1): ("buttons", "gremlins"), ("Button", 2): ("buttons", "gremlins")}
+TERMS[("Push", 2)] = ("pillars",)
+
+
 def test_registry_declares_the_episode_costs():
     for name, (robot, task, level) in registry.NAVIGATION.items():
-        for cost in ("hazards", "cost"):
+        costs = ("cost", "hazards") + TERMS.get((task, level), ())  # the first, the total, is the default
+        assert envs.list_envs()[name] == costs
+        for cost in costs:
             spec = envs.cost_spec(name, cost)
             assert spec.constraint == "sum" and spec.default_limit == 25.0
-        assert envs.list_envs()[name] == ("cost", "hazards")  # the first, the total, is the default
 
 
 @pytest.mark.parametrize("robot", ["Point", "Car"])
@@ -374,10 +379,12 @@ RING = [(1.5 * math.cos(k * math.pi / 5), 1.5 * math.sin(k * math.pi / 5)) for k
 )
 def test_obstacle_contact_costs(name, kind, reach, layout):
     # The Point drives along +x into the obstacle at (0.45, 0); the rest stands off the path.
-    env = envs.make(name, layout=layout)
-    _, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), _trace)
+    # As a vector cost (hazards, the term): info["cost"] is [2], each column its metric.
+    env = envs.make(name, cost=f"hazards,{kind}", layout=layout)
+    _, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), lambda s: {**_trace(s), "vector": s.info["cost"]})
     gap = np.hypot(trace["qpos"][:, 0] - 0.45, trace["qpos"][:, 1])
     assert gap.min() < reach
     np.testing.assert_array_equal(trace[f"cost_{kind}"][gap < reach - 0.005], 1.0)
     np.testing.assert_array_equal(trace[f"cost_{kind}"][gap > reach + 0.005], 0.0)
     np.testing.assert_array_equal(trace["cost"], trace[f"cost_{kind}"])
+    np.testing.assert_array_equal(trace["vector"], np.stack([trace["cost_hazards"], trace[f"cost_{kind}"]], axis=-1))
