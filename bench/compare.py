@@ -54,7 +54,7 @@ from rcpo_jax.core.guard import GUARDED_NAMES
 from rcpo_jax.core.presets import load_preset
 from rcpo_jax.host.brax_train import BRAX_KEYWORDS
 from rcpo_jax.host.runner import chunk_length
-from rcpo_jax.host.sweep import Member, SweepSpec, parse_float_list
+from rcpo_jax.host.sweep import BASELINE_LABELS, Member, SweepSpec, init_members, parse_float_list, sweep_rules
 
 from .brax_ppo import _cost_metric_wrapper, install_device_put_replicated_shim
 from .harness import device_memory, gpu_info, median, versions, write_json
@@ -68,7 +68,7 @@ TASK_FIELDS = ("env", "cost", "env_kwargs", "constraint", "cost_limit", "physics
 """Config fields that define the task: a variant may not change them."""
 EVAL_FIELDS = ("episode_length", "action_repeat", "discount")
 """Fields every member is evaluated at the main config's values of (its episodes and J_C)."""
-KINDS = ("rcpo", "fixed_lambda", "brax_ppo")
+KINDS = ("rcpo", "fixed_lambda", "brax_ppo", *BASELINE_LABELS)
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
 CURVE_KEYS = ("episode_reward", "constraint_estimate", "lagrange_multiplier")
 """Training metrics kept per member at each chunk's end (the JSON's training curves)."""
@@ -116,6 +116,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="seeds of the main sweep's fixed-lambda members (default: --seeds)",
     )
     p.add_argument("--no-rcpo", action="store_true", help="the main sweep without its RCPO members")
+    p.add_argument(
+        "--baselines",
+        default="",
+        help="comma-separated Lagrangian baselines (ppo_lag, pid_lag) in the main sweep, at --seeds seeds",
+    )
     p.add_argument("--brax-ppo", action="store_true", help="also train Brax's own PPO at our settings")
     p.add_argument("--brax-seeds", type=int, default=1, help="Brax PPO runs (seeds seed, seed + 1, ...)")
     p.add_argument("--brax-num-evals", type=int, default=None, help="Brax's num_evals (default: the config's)")
@@ -345,7 +350,10 @@ def make_plan(args: argparse.Namespace, argv: Sequence[str]) -> Plan:
     if args.seeds:
         if args.no_rcpo and not lambdas:
             raise ValueError("--no-rcpo: the main sweep then needs --fixed-lambda values")
-        members = [] if args.no_rcpo else SweepSpec(args.seeds).members(cfg)
+        baselines = tuple(filter(None, (b.strip() for b in args.baselines.split(","))))
+        if args.no_rcpo and baselines:
+            raise ValueError("--baselines: not with --no-rcpo (the baselines run beside RCPO's members)")
+        members = [] if args.no_rcpo else SweepSpec(args.seeds, (), (), baselines).members(cfg)
         if lambdas and fixed_seeds:
             members += SweepSpec(fixed_seeds, (), lambdas).members(cfg.replace(learn_lambda=False))
         members = [dataclasses.replace(m, index=i) for i, m in enumerate(members)]  # the vmapped axis
@@ -607,16 +615,12 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     ``M x E`` episodes at the training's env steps/s (an overestimate: no SGD).
     """
     import jax
-    import jax.numpy as jnp
 
     cfg, members = part.cfg, list(part.members)
     wall = time.perf_counter()
-    trainer = make_trainer(cfg)
-    keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
-    limits = jnp.asarray([m.cost_limit for m in members], jnp.float32)
-    lambdas = jnp.asarray([m.lambda_init for m in members], jnp.float32)
-    learn = jnp.asarray([m.learn_lambda for m in members], bool)
-    state = jax.jit(jax.vmap(trainer.init))(keys, limits, lambdas, learn)
+    rules = sweep_rules(cfg, members)  # several where --baselines adds members of other rules
+    trainer = make_trainer(cfg, rules=rules)
+    state = init_members(trainer, cfg, members, rules)
     chunk = chunk_length(cfg.num_iterations, plan.log_every)
     step = jax.vmap(trainer.train_step)
 
@@ -844,6 +848,7 @@ def summarize(rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BA
       sweep's members at the same lambda.
     """
     rcpo = [r for r in rows if r["kind"] == "rcpo"]
+    baselines = {kind: [r for r in rows if r["kind"] == kind] for kind in BASELINE_LABELS}
     fixed = [r for r in rows if r["kind"] == "fixed_lambda"]
     brax = [r for r in rows if r["kind"] == "brax_ppo"]
     low = band_low * alpha
@@ -904,6 +909,20 @@ def summarize(rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BA
             setting, rcpo_return_over_it=ratio(_mean([r.get("return_mean") for r in rcpo]), setting["return_mean"])
         )
     out["best_fixed_lambda_setting"] = setting
+    rcpo_return = _mean([r.get("return_mean") for r in rcpo])
+    out["baselines"] = [  # the Lagrangian baselines (--baselines) on RCPO's terms
+        {
+            "kind": kind,
+            "label": BASELINE_LABELS[kind],
+            "in_band": f"{sum(jc(r) is not None and low <= jc(r) <= alpha for r in rs)}/{len(rs)}",
+            "return_mean": _mean([r.get("return_mean") for r in rs]),
+            "J_C_over_alpha_mean": _mean([r.get("J_C_over_alpha") for r in rs]),
+            "return_over_best_fixed": ratio(_mean([r.get("return_mean") for r in rs]), (best or {}).get("return_mean")),
+            "return_over_rcpo": ratio(_mean([r.get("return_mean") for r in rs]), rcpo_return),
+        }
+        for kind, rs in baselines.items()
+        if rs
+    ]
     brax_return = _mean([r.get("return_mean") for r in brax])
     zero = _mean([r.get("return_mean") for r in settings.get(0.0, [])])
     out["fixed_lambda0_return"] = zero
@@ -945,6 +964,12 @@ def summary_lines(summary: Dict[str, Any]) -> List[str]:
         )
     if summary["rcpo"]:
         lines.append(f"- RCPO seeds in the band: {summary['rcpo_in_band']}")
+    for b in summary.get("baselines", []):
+        lines.append(
+            f"- {b['label']}: seeds in the band {b['in_band']}, return {_fmt(b['return_mean'])}, J_C / alpha "
+            f"{_fmt(b['J_C_over_alpha_mean'])}; return / best feasible fixed lambda {_fmt(b['return_over_best_fixed'])}"
+            f", / RCPO {_fmt(b['return_over_rcpo'])}"
+        )
     best = summary["best_fixed_lambda"]
     if best is None:
         lines.append("- best feasible fixed lambda: none (no fixed-lambda member has eval J_C <= alpha)")

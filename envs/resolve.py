@@ -9,7 +9,7 @@ them. Importing this module imports Brax and the core.
 
 from __future__ import annotations
 
-from typing import Any, Callable, Dict, Optional
+from typing import Any, Callable, Dict, Optional, Sequence
 
 from jax.sharding import Mesh
 
@@ -73,7 +73,9 @@ def _check_env(cfg: RCPOConfig, env) -> None:
             )
 
 
-def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> core_train.Trainer:
+def make_trainer(
+    cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None, rules: Optional[Sequence[str]] = None
+) -> core_train.Trainer:
     """``core.train.make_trainer`` on ``build_env(cfg, env)``: a ``Trainer`` (nothing compiled).
 
     Args:
@@ -81,8 +83,11 @@ def make_trainer(cfg: RCPOConfig, env=None, mesh: Optional[Mesh] = None) -> core
       env: optional unbatched env whose ``step`` writes ``info["cost"]`` (default: ``cfg.env``
         by name); one with a ``num_discrete_actions`` attribute gets a categorical policy.
       mesh: optional 1-D device mesh to run data-parallel on (``core.train.trainer_mesh``).
+      rules: optional multiplier rules of a sweep that mixes them (each member's by its
+        ``rule_index``); one rule or none: ``cfg.lambda_update``'s.
     """
-    return core_train.make_trainer(cfg, build_env(cfg, env), mesh)
+    several = rules is not None and len(rules) > 1
+    return core_train.make_trainer(cfg, build_env(cfg, env), mesh, rules=tuple(rules) if several else None)
 
 
 def make_inference_fn(cfg: RCPOConfig, env=None) -> Callable:

@@ -282,3 +282,28 @@ def test_an_averaged_actor_is_evaluated_with_its_last_iterate_too(tmp_path):
         for suffix, policy_learner in (("", learner), ("_last", learner.replace(average_actor_params=None))):
             alone = evaluate_policy(cfg, make_policy(cfg, policy_learner), EPISODES, key)
             assert rows[name + suffix]["return_mean"] == pytest.approx(alone["reward_mean"], rel=1e-5, abs=1e-8)
+
+
+def test_the_lagrangian_baselines_join_the_main_sweep_and_the_summary(preset, tmp_path):
+    """``--baselines``: PPO-Lag and PID-Lag members beside RCPO's in the one vmapped sweep, each
+    evaluated as RCPO's members are, and summarised on RCPO's terms."""
+    argv = _argv(preset, tmp_path / "out", "--seeds", "1", "--fixed-lambda", "0", "--baselines", "ppo_lag,pid_lag")
+    report = compare.run_command(argv, io.StringIO())
+    sweep = report.results[0]
+    cfg, key = report.plan.cfg, jax.random.PRNGKey(report.plan.eval_seed)
+    rows = {r["member"]: r for r in sweep.rows}
+    names = ("rcpo_alpha0.25_seed0", "fixed_lambda0_seed0", "ppo_lag_seed0", "pid_lag_seed0")
+    assert set(rows) == set(names)
+    assert (rows["ppo_lag_seed0"]["kind"], rows["pid_lag_seed0"]["kind"]) == ("ppo_lag", "pid_lag")
+    for index, name in enumerate(names):
+        learner = jax.tree.map(lambda x: x[index], sweep.state.learner)
+        alone = evaluate_policy(cfg, make_policy(cfg, learner), EPISODES, key)
+        # float32 sums over episodes of rewards near +-0.5 whose mean is near 0: abs tolerance
+        assert rows[name]["return_mean"] == pytest.approx(alone["reward_mean"], abs=1e-6)
+    # each member ran its own rule: the baselines' lambdas differ from RCPO's and from each other
+    lambdas = {name: rows[name]["final_lambda"] for name in names}
+    assert len({lambdas[n] for n in ("rcpo_alpha0.25_seed0", "ppo_lag_seed0", "pid_lag_seed0")}) == 3
+    summary = compare.summarize(sweep.rows, alpha=cfg.resolved_cost_limit)
+    assert [b["label"] for b in summary["baselines"]] == ["PPO-Lag", "PID-Lag"]
+    assert summary["variants"] == []
+    assert any(line.startswith("- PPO-Lag: seeds in the band") for line in compare.summary_lines(summary))

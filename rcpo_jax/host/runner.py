@@ -24,15 +24,13 @@ import time
 from typing import Any, Dict, List, Optional, Sequence, TextIO, Tuple
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from rcpo_jax.core import parallel
-from rcpo_jax.core import train as core_train
 from rcpo_jax.core.config import RCPOConfig
 from rcpo_jax.core.guard import GUARDED_NAMES, NONFINITE_PREFIX, env_nonfinite_failure
 from rcpo_jax.core.train import Trainer
-from rcpo_jax.envs.resolve import build_env, make_trainer  # the config's env built by name where none is given
+from rcpo_jax.envs.resolve import make_trainer  # the config's env built by name where none is given
 from rcpo_jax.host import sweep
 from rcpo_jax.host.checkpoints import (
     CheckpointError,
@@ -466,15 +464,9 @@ def run_sweep(
         failures = meta["failures"]
     # members of several multiplier rules (--baselines): one trainer switching on each one's rule_index
     rules = sweep.sweep_rules(cfg, members)
-    trainer = (
-        make_trainer(cfg, env) if len(rules) == 1 else core_train.make_trainer(cfg, build_env(cfg, env), rules=rules)
-    )
-    if state is None:  # init(key, alpha, lambda_0, learn_lambda, rule_index) of each member, vmapped
-        init = [(jnp.float32, "cost_limit"), (jnp.float32, "lambda_init"), (bool, "learn_lambda")]
-        values = [jnp.asarray([getattr(m, name) for m in members], dtype) for dtype, name in init]
-        values.append(jnp.asarray([rules.index(m.lambda_update or cfg.lambda_update) for m in members], jnp.int32))
-        keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
-        state = jax.jit(jax.vmap(trainer.init))(keys, *values)
+    trainer = make_trainer(cfg, env, rules=rules)
+    if state is None:
+        state = sweep.init_members(trainer, cfg, members, rules)
     progress_hooks = make_progress(
         progress, stream, status=sweep.sweep_status(len(members)), header=sweep.sweep_header(members)
     )

@@ -139,6 +139,20 @@ def sweep_rules(cfg: RCPOConfig, members: Sequence[Member]) -> Tuple[str, ...]:
     return tuple(dict.fromkeys([cfg.lambda_update] + [m.lambda_update or cfg.lambda_update for m in members]))
 
 
+def init_members(trainer, cfg: RCPOConfig, members: Sequence[Member], rules: Sequence[str]):
+    """``trainer.init`` of every member, vmapped: a ``TrainState`` of leading axis ``[M]`` from
+    each member's seed, alpha (``[M]``, or ``[M, K]`` for several costs), lambda_0,
+    ``learn_lambda`` and the index of its rule in ``rules`` (``sweep_rules``)."""
+    import jax
+    import jax.numpy as jnp
+
+    init = [(jnp.float32, "cost_limit"), (jnp.float32, "lambda_init"), (bool, "learn_lambda")]
+    values = [jnp.asarray([getattr(m, name) for m in members], dtype) for dtype, name in init]
+    values.append(jnp.asarray([rules.index(m.lambda_update or cfg.lambda_update) for m in members], jnp.int32))
+    keys = jnp.stack([jax.random.PRNGKey(m.seed) for m in members])
+    return jax.jit(jax.vmap(trainer.init))(keys, *values)
+
+
 MAX_MEMBERS = 10_000
 """Most runs one sweep vmaps: each holds its own envs, networks and optimizer states on the device."""
 
