@@ -677,33 +677,26 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     episodes = evaluate_c(state.learner, key) if evaluate_c is not None else evaluate(state.learner, key)
     episodes = {k: np.asarray(v) for k, v in jax.device_get(episodes).items()}  # [M, E]
     eval_s = time.perf_counter() - t
-    # With policy_average_fraction the deployed policy is the actor's tail average: its last
-    # iterate is evaluated too, on the same episodes (rows "NAME_last"), at no training cost.
-    evaluated = [("", episodes)]
-    if state.learner.average_actor_params is not None:
-        last = jax.device_get(evaluate(state.learner.replace(average_actor_params=None), key))
-        evaluated.append(("_last", {k: np.asarray(v) for k, v in last.items()}))
     status = f"cut at iteration {done} of {cfg.num_iterations} (deadline)" if cut else "ok"
     rows = []
-    for suffix, results in evaluated:
-        for i, m in enumerate(members):
-            figures = episode_figures({k: v[i] for k, v in results.items()}, plan.alpha)
-            rows.append(
-                _row(
-                    plan,
-                    part.member_name(m) + suffix,
-                    part.member_kind(m) + (" (last iterate)" if suffix else ""),
-                    m.seed,
-                    part.name,
-                    final_lambda=float(lam[i]),
-                    lambda_init=m.lambda_init,
-                    learn_lambda=m.learn_lambda,
-                    **figures,
-                    train_s=train_s,
-                    env_steps=int(iterations[i]) * cfg.env_steps_per_iteration,
-                    status=failures[i] or ("ok" if not cut else "cut"),
-                )
+    for i, m in enumerate(members):
+        figures = episode_figures({k: v[i] for k, v in episodes.items()}, plan.alpha)
+        rows.append(
+            _row(
+                plan,
+                part.member_name(m),
+                part.member_kind(m),
+                m.seed,
+                part.name,
+                final_lambda=float(lam[i]),
+                lambda_init=m.lambda_init,
+                learn_lambda=m.learn_lambda,
+                **figures,
+                train_s=train_s,
+                env_steps=int(iterations[i]) * cfg.env_steps_per_iteration,
+                status=failures[i] or ("ok" if not cut else "cut"),
             )
+        )
     info = {
         "members": [part.member_name(m) for m in members],
         "compile_s": compile_s,

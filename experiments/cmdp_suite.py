@@ -184,7 +184,7 @@ def _policy_tables(trainer, states, continuous: bool, num_states: int, mode: boo
         dist = networks.distribution.create_dist(params)
         return jnp.concatenate([dist.loc, dist.scale], axis=-1)
 
-    out = np.asarray(jax.vmap(one)(states.learner.deployed_actor_params), np.float64)
+    out = np.asarray(jax.vmap(one)(states.learner.actor_params), np.float64)
     if continuous and mode:
         p1 = 0.5 * (1.0 + np.tanh(out[:, :, 0]))
         return np.stack([1.0 - p1, p1], axis=-1)
@@ -356,7 +356,7 @@ def train_bandit(method: str, seeds: int, iterations: Optional[int] = None) -> L
     """The preset bandit; exact J_R = E[a], J_C = E[a^2] under the tanh-Gaussian policy."""
     cfg = _preset_config("bandit_square", method, "bandit", iterations)
     trainer, states, metrics, seconds = _train_seeds(cfg, seeds)
-    params = jax.vmap(lambda p: trainer.networks.actor.apply(p, jnp.ones((1, 1))))(states.learner.deployed_actor_params)
+    params = jax.vmap(lambda p: trainer.networks.actor.apply(p, jnp.ones((1, 1))))(states.learner.actor_params)
     alpha = cfg.resolved_cost_limit
     optimum = {
         "reward": float(np.sqrt(min(alpha, 1.0))),
@@ -428,7 +428,7 @@ def train_chain(method: str, seeds: int, iterations: Optional[int] = None) -> Li
     env = tiny.RiskyChain()
     start_obs = jax.nn.one_hot(0, env.observation_size)[None]
     probs = jax.vmap(lambda p: jax.nn.softmax(trainer.networks.actor.apply(p, start_obs)[0]))(
-        states.learner.deployed_actor_params
+        states.learner.actor_params
     )
     alpha = cfg.resolved_cost_limit
     optimum = tiny.risky_chain_optimum(alpha=alpha)
@@ -478,7 +478,7 @@ def train_rover(method: str, seeds: int, iterations: Optional[int] = None) -> Li
     }
     rows = []
     for seed in range(seeds):
-        params = jax.tree.map(lambda x: x[seed], states.learner.deployed_actor_params)
+        params = jax.tree.map(lambda x: x[seed], states.learner.actor_params)
         values = jax.jit(
             lambda p: mars_rover.evaluate_policy(env, lambda obs: trainer.networks.actor.apply(p, obs), horizon=horizon)
         )(params)
@@ -646,7 +646,7 @@ def train_closed_form(
 
     def dist_params(learner, obs):
         return networks.actor.apply(
-            learner.deployed_actor_params, normalize(obs, learner.normalizer, cfg.normalize_observations)
+            learner.actor_params, normalize(obs, learner.normalizer, cfg.normalize_observations)
         )
 
     if lqr:

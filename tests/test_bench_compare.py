@@ -264,26 +264,6 @@ def test_brax_settings_are_our_configs():
     assert any("actor_lr is the schedule" in note for note in scheduled["notes"])
 
 
-def test_an_averaged_actor_is_evaluated_with_its_last_iterate_too(tmp_path):
-    """With ``policy_average_fraction`` each member gets a second row, ``NAME_last``: the last
-    iterate on the same episodes, beside the deployed tail average."""
-    preset = tmp_path / "averaged.json"
-    preset.write_text(tiny_bandit.config(ITERATIONS, policy_average_fraction=0.5).to_json())
-    report = compare.run_command(_argv(preset, tmp_path / "out", "--seeds", "1", "--fixed-lambda", "0"), io.StringIO())
-    sweep = report.results[0]
-    cfg, key = report.plan.cfg, jax.random.PRNGKey(report.plan.eval_seed)
-    rows = {r["member"]: r for r in sweep.rows}
-    assert set(rows) == {
-        m + suffix for m in ("rcpo_alpha0.25_seed0", "fixed_lambda0_seed0") for suffix in ("", "_last")
-    }
-    assert rows["rcpo_alpha0.25_seed0_last"]["kind"] == "rcpo (last iterate)"
-    for index, name in enumerate(("rcpo_alpha0.25_seed0", "fixed_lambda0_seed0")):
-        learner = jax.tree.map(lambda x: x[index], sweep.state.learner)
-        for suffix, policy_learner in (("", learner), ("_last", learner.replace(average_actor_params=None))):
-            alone = evaluate_policy(cfg, make_policy(cfg, policy_learner), EPISODES, key)
-            assert rows[name + suffix]["return_mean"] == pytest.approx(alone["reward_mean"], rel=1e-5, abs=1e-8)
-
-
 def test_the_lagrangian_baselines_join_the_main_sweep_and_the_summary(preset, tmp_path):
     """``--baselines``: PPO-Lag and PID-Lag members beside RCPO's in the one vmapped sweep, each
     evaluated as RCPO's members are, and summarised on RCPO's terms."""

@@ -174,7 +174,7 @@ def params_learner(params):
     """A stand-in ``LearnerState`` of Brax-layout params for ``make_policy``."""
 
     class Learner:
-        normalizer, deployed_actor_params, critic_params = params
+        normalizer, actor_params, critic_params = params
 
     return Learner()
 

@@ -123,9 +123,11 @@ def test_a_checkpoint_of_another_format_version_is_refused_with_one_clear_line(s
     assert err == [f"rcpo-train: error: {expected}"]
     assert snapshot(old) == before
     # the learner's actor step factor and average (rcpo-jax after 1.0) made format 3, the
-    # stacked reward and cost critics format 4, the multiplier state of every rule (issue 49.4) format 5
+    # stacked reward and cost critics format 4, the multiplier state of every rule (issue 49.4) format 5,
+    # the learner without the averaged actor format 6
     assert (
-        checkpoints.FORMAT_VERSION == 5
+        checkpoints.FORMAT_VERSION == 6
+        and 5 in checkpoints.WRITTEN_BY
         and 4 in checkpoints.WRITTEN_BY
         and checkpoints.WRITTEN_BY[2] == "1.0"
         and 3 in checkpoints.WRITTEN_BY

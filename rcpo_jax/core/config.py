@@ -199,8 +199,6 @@ class RCPOConfig:
     """PPO's clipping range of the probability ratio."""
     entropy_cost: float = _ranged(1e-2, low=0)
     """Weight of the entropy bonus in the actor's loss."""
-    policy_average_fraction: float = _ranged(0.0, low=0, high=1, ends="[)")
-    """Deploy the mean of the actor's parameters over this last fraction of iterations."""
     target_kl: Optional[float] = _ranged(None, low=0, ends="(]", optional=True)
     """KL-adaptive actor rate (rsl_rl's): shrunk while approx_kl > 2 x this; None: constant."""
     reward_scaling: float = _ranged(10.0, low=0, ends="(]")

@@ -155,7 +155,7 @@ def make_evaluator(
 
 def make_learner_evaluator(cfg: RCPOConfig, num_episodes: int, env=None, deterministic: bool = True) -> Callable:
     """Returns the jittable ``evaluate(learner, key) -> per-episode arrays`` of the policy a
-    ``LearnerState`` deploys (``deployed_actor_params`` through its normaliser): the evaluation
+    ``LearnerState`` deploys (``actor_params`` through its normaliser): the evaluation
     of a training state, vmappable over a sweep's members (``jax.vmap(evaluate)``).
 
     Args:
@@ -170,7 +170,7 @@ def make_learner_evaluator(cfg: RCPOConfig, num_episodes: int, env=None, determi
 
     def policy_fn(learner, obs, key):
         normalized = normalize(obs, learner.normalizer, cfg.normalize_observations)
-        dist_params = networks.actor.apply(learner.deployed_actor_params, normalized)
+        dist_params = networks.actor.apply(learner.actor_params, normalized)
         if deterministic:
             return networks.distribution.mode(dist_params)
         return networks.distribution.postprocess(networks.distribution.sample_no_postprocessing(dist_params, key))

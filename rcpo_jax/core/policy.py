@@ -14,10 +14,10 @@ from rcpo_jax.core.types import TrainState
 
 
 def inference_params(state) -> tuple:
-    """``(normalizer, deployed actor parameters, critic parameters)`` of a ``TrainState`` or its
+    """``(normalizer, actor parameters, critic parameters)`` of a ``TrainState`` or its
     ``LearnerState``: the layout of Brax PPO's ``params`` (normaliser, policy, value)."""
     learner = state.learner if isinstance(state, TrainState) else state
-    return learner.normalizer, learner.deployed_actor_params, learner.critic_params
+    return learner.normalizer, learner.actor_params, learner.critic_params
 
 
 def make_inference_fn(cfg: RCPOConfig, env=None) -> Callable:
@@ -58,7 +58,7 @@ def make_policy(cfg: RCPOConfig, state, env=None, deterministic: bool = True) ->
     Args:
       cfg: the run's config (network sizes, normalisation).
       state: a ``TrainState``, or its ``learner`` (a ``LearnerState``); the policy is its
-        ``deployed_actor_params`` (the tail average where ``policy_average_fraction`` > 0).
+        ``actor_params``.
       env: the unbatched env (``rcpo_jax.envs.build_env(cfg)`` builds it by name).
       deterministic: the distribution's mode (tanh of the Gaussian mean, or the argmax) if true,
         else a sample, which needs ``key``.

@@ -202,11 +202,10 @@ def init_learner(
     actor_key: jax.Array,
     critic_key: jax.Array,
     obs_size: int,
-    average_actor: bool = False,
 ) -> LearnerState:
     """Fresh networks (initialised from their keys on a ``[1, obs_size]`` observation; the K
     critics stacked, ``[K, ...]`` leaves), their optimizer states and an empty observation
-    normaliser; with ``average_actor`` the actor average starts as a copy of the initial actor."""
+    normaliser."""
     dummy_obs = jnp.zeros((1, obs_size), jnp.float32)
     actor_params = networks.actor.init(actor_key, dummy_obs)
     critic_params = networks.init_critics(critic_key, dummy_obs)
@@ -217,7 +216,6 @@ def init_learner(
         critic_opt_state=critic_optimizer.init(critic_params),
         normalizer=running_statistics.init_state(specs.Array((obs_size,), jnp.float32)),
         actor_step_scale=jnp.ones((), jnp.float32),
-        average_actor_params=jax.tree.map(jnp.copy, actor_params) if average_actor else None,
     )
 
 
@@ -259,7 +257,6 @@ def make_init(
                 actor_key,
                 critic_key,
                 obs_size,
-                average_actor=cfg.policy_average_fraction > 0,
             ),
             multiplier=multiplier,
             envs=init_envs(
@@ -369,25 +366,6 @@ def iteration_targets(
         cfg.gae_lambda,
     )
     return combine(advantages), targets
-
-
-def with_actor_average(cfg: RCPOConfig, learner: LearnerState, iteration: jax.Array) -> LearnerState:
-    """``learner`` with ``average_actor_params`` updated after iteration k = ``iteration``
-    (``[]`` int32): the running mean of the actor parameters over the run's last
-    ``cfg.policy_average_fraction`` x ``num_iterations`` iterations (at least one), and the last
-    iterate itself before them. Averaged iterates of a primal-dual method converge where the last
-    one can keep cycling around the saddle point; unchanged (None) when the fraction is 0."""
-    if learner.average_actor_params is None:
-        return learner
-    window = max(1, round(cfg.policy_average_fraction * cfg.num_iterations))
-    count = iteration - (cfg.num_iterations - window) + 1  # iterates averaged, counting this one
-    weight = 1.0 / jnp.maximum(count, 1).astype(jnp.float32)
-    average = jax.tree.map(
-        lambda mean, new: jnp.where(count <= 1, new, mean + weight * (new - mean)),
-        learner.average_actor_params,
-        learner.actor_params,
-    )
-    return learner.replace(average_actor_params=average)
 
 
 def next_state(
@@ -530,7 +508,6 @@ def make_trainer(cfg: RCPOConfig, env, mesh: Optional[Mesh] = None, rules: Optio
             with jax.named_scope("gae"):
                 targets = iteration_targets(cfg, networks, learner, data, signals, combine, max_truncations)
         learner, sgd_info = sgd(learner, data, signals, combine, sgd_key, epoch_key, targets)
-        learner = with_actor_average(cfg, learner, state.iteration)
         # lambda from a Monte-Carlo estimate of the original constraint, not from the critic;
         # sharded, from the global batch, so every device takes the same lambda step.
         completed = par.sum(jax.tree.map(lambda x: jnp.sum(x, axis=0), carry.completed))  # over envs: [] or [K]

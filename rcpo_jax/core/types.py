@@ -69,9 +69,6 @@ class LearnerState:
       normalizer: running observation statistics (brax ``running_statistics``).
       actor_step_scale: ``[]`` float32 factor on the actor's rate, 1 unless ``target_kl``
         adapts it (``sgd.adapted_step_scale``).
-      average_actor_params: the running mean of ``actor_params`` over the last
-        ``policy_average_fraction`` of the run's iterations (the last iterate before them), or
-        None when that fraction is 0; ``deployed_actor_params`` picks the one to deploy.
     """
 
     actor_params: Any
@@ -80,12 +77,6 @@ class LearnerState:
     critic_opt_state: Any
     normalizer: RunningStatisticsState
     actor_step_scale: jax.Array
-    average_actor_params: Any = None
-
-    @property
-    def deployed_actor_params(self):
-        """The actor parameters a user deploys: the tail average if kept, else the last iterate."""
-        return self.actor_params if self.average_actor_params is None else self.average_actor_params
 
 
 @struct.dataclass

@@ -34,19 +34,20 @@ from rcpo_jax.core.types import LearnerState, state_field
 from rcpo_jax.host.hooks import Hook, NonFiniteError, RunContext, file_system_error, stop_requested
 
 CHECKPOINT_DIR = "checkpoints"  # the run folder's sub-folder of one folder per saved iteration
-FORMAT_VERSION = 5  # of the checkpoint layout this code writes and reads; any other is refused (read_meta)
+FORMAT_VERSION = 6  # of the checkpoint layout this code writes and reads; any other is refused (read_meta)
 WRITTEN_BY = {
     1: "< 1.0",
     2: "1.0",
     3: "1.0 + issue 39 to 42",
     4: "main before issue 49.4",
+    5: "main with the averaged actor (policy_average_fraction)",
 }  # the releases that wrote each older format
 STATE_ITEM, META_ITEM = "state", "meta"
 _TRASH = "_deleted"  # orbax renames pruned steps here before they are removed
 RESUMABLE_FIELDS = ("num_timesteps",)  # a resume may change them: schedules follow the iteration
 # Saved only if finite: the fields the per-update guard checks, and the constant cost limit.
 _MUST_BE_FINITE = tuple(f for _, fields in GUARDED_STATE_FIELDS for f in fields) + ("multiplier.cost_limit",)
-_POLICY_FIELDS = ("normalizer", "actor_params", "average_actor_params")  # of the learner: all a policy reads
+_POLICY_FIELDS = ("normalizer", "actor_params")  # of the learner: all a policy reads
 
 
 class CheckpointError(RuntimeError):
@@ -367,9 +368,7 @@ def load_policy(path, deterministic: bool = True, env=None, step: Optional[int] 
             normalizer = flax.serialization.from_state_dict(template, learner["normalizer"])
         except (KeyError, TypeError, ValueError) as error:
             raise _error(folder, f": no policy in its state ({type(error).__name__}: {error})") from None
-        actor = LearnerState(
-            learner["actor_params"], None, None, None, normalizer, None, learner["average_actor_params"]
-        )
+        actor = LearnerState(learner["actor_params"], None, None, None, normalizer, None)
         return cfg, make_policy(cfg, actor, env=env, deterministic=deterministic)
 
     return _read(path, step, read)
