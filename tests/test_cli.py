@@ -184,6 +184,7 @@ def test_a_navigation_task_takes_its_own_cost_and_the_family_preset():
         ("SafetyPointGoal2", None, True, "navigation"),
         ("SafetyCarButton1", None, False, "navigation_cpu"),
         ("SafetyPointPush1", "hazards", True, "navigation"),
+        ("SafetyCarButton1", "hazards,gremlins", True, "navigation"),  # several costs: the family's
     ):
         args = cli.build_parser().parse_args(["--env", env] + (["--cost", cost] if cost else []))
         cfg, chosen, _ = cli.resolve_config(args, has_gpu=gpu)
