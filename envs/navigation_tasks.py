@@ -1,7 +1,7 @@
 """The tasks and levels of Safety-Gymnasium's navigation suite (used by envs/navigation.py).
 
 Object counts, sizes, placement extents and keepouts are those of Safety-Gymnasium's task level
-classes (Ji et al. 2023, which keeps Safety Gym's, Ray, Achiam & Amodei 2019) as known to the
+classes (Ji et al., NeurIPS 2023, which keeps Safety Gym's, Ray, Achiam & Amodei 2019) as known to the
 author, written from the specification; no code is taken from either.
 
 ========  =====  ==============  ==============================================================
