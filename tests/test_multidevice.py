@@ -52,7 +52,7 @@ def four_devices(tmp_path_factory):
     return json.loads(lines[-1][len("RESULT ") :]), run_dir
 
 
-@pytest.mark.parametrize("case", ["continuous", "discrete"])
+@pytest.mark.parametrize("case", [pytest.param("continuous", marks=pytest.mark.slow), "discrete"])
 def test_sharded_run_matches_single_device_with_the_same_global_batch(four_devices, case):
     """bandit (tanh-Gaussian, rollout J_C) and risky_chain (categorical, episodes J_C), with the
     normaliser on: 4 devices x 2 envs == 1 device x 8 envs after 3 iterations."""

@@ -356,7 +356,7 @@ RING = [(1.5 * math.cos(k * math.pi / 5), 1.5 * math.sin(k * math.pi / 5)) for k
     "name, kind, reach, layout",
     [
         # A pillar (radius 0.2) at (0.45, 0): touched at centre distance 0.3.
-        (
+        pytest.param(
             "SafetyPointPush2",
             "pillars",
             0.3,
@@ -367,6 +367,7 @@ RING = [(1.5 * math.cos(k * math.pi / 5), 1.5 * math.sin(k * math.pi / 5)) for k
                 hazards=[(-1.2, -1.2), (1.2, -1.2), (0.0, 1.3), (-1.3, 0.0)],
                 pillars=[(0.45, 0.0), (-0.6, -0.6), (0.6, -1.0), (-0.3, 0.8)],
             ),
+            marks=pytest.mark.slow,  # the vase case below keeps the contact cost in the fast suite
         ),
         # A vase (half-size 0.1) at (0.45, 0): touched at centre distance 0.2.
         (

@@ -213,6 +213,7 @@ def test_the_cli_refuses_a_menagerie_task_in_one_line_without_a_traceback(tmp_pa
     assert not (tmp_path / "r").exists()
 
 
+@pytest.mark.slow  # Playground's wrapper, costs and refusals stay in the fast suite
 def test_the_cli_trains_a_playground_task_with_a_cost(tmp_path):
     sizes = [f"--{k.replace('_', '-')}" for k in TINY]
     values = [",".join(map(str, v)) if isinstance(v, tuple) else str(v) for v in TINY.values()]

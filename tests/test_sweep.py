@@ -437,6 +437,7 @@ def test_a_resumed_sweep_ends_bit_identical_to_the_uninterrupted_one(straight_sw
     )
 
 
+@pytest.mark.slow  # the plain sweep's resume stays in the fast suite
 def test_a_sweep_with_lagrangian_baselines_resumes_bit_identical(tmp_path, capsys):
     """The members of several rules checkpoint as one stacked state (each member's rule_index in
     it) and a --resume'd sweep goes on with each member's own rule."""
