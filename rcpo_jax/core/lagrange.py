@@ -47,7 +47,10 @@ constraint is slack, so lambda can rise again within a few iterations once it bi
 
 
 def penalized_reward(reward: jax.Array, cost: jax.Array, lagrange_multiplier: jax.Array) -> jax.Array:
-    """r_hat = r - lambda * c (Definition 2.3 of the paper); any shape, broadcast against ``[]`` lambda."""
+    """r_hat = r - lambda * c (Definition 2.3 of the paper); any shape, broadcast against ``[]``
+    lambda. K costs (``cost [..., K]`` beside ``reward [...]``, lambda ``[K]``): r - sum_i lambda_i c_i."""
+    if cost.ndim > reward.ndim:
+        return reward - jnp.sum(lagrange_multiplier * cost, axis=-1)
     return reward - lagrange_multiplier * cost
 
 

@@ -71,9 +71,7 @@ def value_loss(values: jax.Array, value_targets: jax.Array) -> Tuple[jax.Array, 
     """
     per_critic = 0.5 * jnp.mean(jnp.square(values - value_targets), axis=0)  # [K]
     info = {"critic_loss": per_critic[0]}
-    if per_critic.shape[0] == 2:
-        info["cost_critic_loss"] = per_critic[1]
-    elif per_critic.shape[0] > 2:  # K cost critics: their losses summed
+    if per_critic.shape[0] > 1:  # the cost critics' losses summed (one cost critic: its own)
         info["cost_critic_loss"] = jnp.sum(per_critic[1:])
     return jnp.sum(per_critic), info
 

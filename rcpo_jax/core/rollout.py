@@ -383,10 +383,11 @@ def make_collect(unroll: Callable, unrolls_per_iteration: int) -> Callable:
     from ``state.envs``, with no episode completed yet (``unroll`` from ``make_unroll``)."""
 
     def collect(state: TrainState, key: jax.Array) -> Tuple[RolloutCarry, Transition]:
-        zero = lambda like: jnp.zeros_like(like)  # noqa: E731  [B] per env ([B, K] J_C of K costs)
-        stats = state.envs.episode_stats
-        fields = {name: stats.cost if name == "constraint" else stats.reward for name in CompletedEpisodes._fields}
-        carry = RolloutCarry(state.envs, CompletedEpisodes(**{n: zero(like) for n, like in fields.items()}), key)
+        stats = state.envs.episode_stats  # [B] per env; the J_C sums [B, K] for K costs, as the costs'
+        zeros = {
+            n: jnp.zeros_like(stats.cost if n == "constraint" else stats.reward) for n in CompletedEpisodes._fields
+        }
+        carry = RolloutCarry(state.envs, CompletedEpisodes(**zeros), key)
         learner = state.learner
         return jax.lax.scan(
             lambda c, _: unroll(learner.actor_params, learner.normalizer, c), carry, None, length=unrolls_per_iteration

@@ -305,10 +305,7 @@ def critic_signals(
     """
     scale = cfg.reward_scaling
     if cfg.critic == "penalized":
-        if cfg.num_constraints > 1:  # r - sum_i lambda_i c_i
-            shaped = data.reward - jnp.sum(multiplier.value * data.cost, axis=-1)
-        else:
-            shaped = penalized_reward(data.reward, data.cost, multiplier.value)
+        shaped = penalized_reward(data.reward, data.cost, multiplier.value)  # K costs: r - sum_i lambda_i c_i
         return CriticSignals((scale * shaped)[..., None], jnp.zeros((1,), jnp.float32), (False,))
     if cfg.num_constraints > 1:  # K cost critics, each of u_i c_i, each bootstrapped by its own kind
         mean_cost = par.mean(jnp.mean(data.cost, axis=tuple(range(data.cost.ndim - 1))))
