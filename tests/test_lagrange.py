@@ -609,18 +609,15 @@ def test_per_constraint_mixed_rule_and_held_lambdas():
     np.testing.assert_allclose(values[2], [0.1, 0.1])
 
 
-def test_lagrangian_advantage_sum_matches_numpy_and_is_the_single_one_for_one_cost():
-    from rcpo_jax.core.lagrange import lagrangian_advantage_sum
-
+def test_lagrangian_advantage_of_several_cost_critics_matches_numpy_and_one_of_them_the_single_one():
+    """K cost critics ``[..., K]``: (A_R - sum_i mu_i u_i A_Ci) / (1 + sum_i mu_i); with K = 1 the single critic's."""
     rng = np.random.default_rng(2)
     a_r, a_c = rng.normal(size=(5,)), rng.normal(size=(5, 2))
     lam, unit = np.array([0.5, 3.0]), np.array([2.0, 0.5])
-    got = lagrangian_advantage_sum(jnp.asarray(a_r), jnp.asarray(a_c), jnp.asarray(lam), jnp.asarray(unit))
+    got = lagrangian_advantage(jnp.asarray(a_r), jnp.asarray(a_c), jnp.asarray(lam), jnp.asarray(unit))
     mu = lam / unit
     np.testing.assert_allclose(np.asarray(got), (a_r - a_c @ mu) / (1 + mu.sum()), rtol=1e-5)
-    one = lagrangian_advantage_sum(
-        jnp.asarray(a_r), jnp.asarray(a_c[:, :1]), jnp.asarray(lam[:1]), jnp.asarray(unit[:1])
-    )
+    one = lagrangian_advantage(jnp.asarray(a_r), jnp.asarray(a_c[:, :1]), jnp.asarray(lam[:1]), jnp.asarray(unit[:1]))
     np.testing.assert_allclose(one, lagrangian_advantage(a_r, a_c[:, 0], lam[0], unit[0]), rtol=1e-6)
 
 

@@ -659,28 +659,19 @@ def lagrangian_advantage(
     critic (Lagrangian PPO: Stooke, Achiam & Abbeel 2020; OmniSafe's PPO-Lag), u lambda's unit
     (``MultiplierRule.unit``). The cost critic learns u c, in reward units, so its advantage is
     u A_C. The Lagrangian's advantage at lambda, divided by a positive factor so that it stays a
-    convex combination of A_R and -u A_C, as large as those whatever lambda grows to.
+    convex combination of A_R and -u A_C, as large as those whatever lambda grows to. K cost
+    critics: (A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i), a convex combination of
+    A_R and the -u_i A_Ci.
 
     Args:
-      reward_advantage, unit_cost_advantage: A_R and u A_C, any shape.
-      lagrange_multiplier, unit: ``[]`` lambda and u (> 0).
+      reward_advantage: A_R, any shape ``[...]``.
+      unit_cost_advantage: u A_C, ``[...]``; or K of them, ``[..., K]``.
+      lagrange_multiplier, unit: lambda and u (> 0), ``[]``; or ``[K]`` beside K cost critics.
     """
     mu = lagrange_multiplier / unit
+    if unit_cost_advantage.ndim > reward_advantage.ndim:
+        return (reward_advantage - jnp.sum(mu * unit_cost_advantage, axis=-1)) / (1.0 + jnp.sum(mu))
     return (reward_advantage - mu * unit_cost_advantage) / (1.0 + mu)
-
-
-def lagrangian_advantage_sum(
-    reward_advantage: jax.Array, unit_cost_advantages: jax.Array, lagrange_multipliers: jax.Array, units: jax.Array
-) -> jax.Array:
-    """(A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i): ``lagrangian_advantage`` of K
-    cost critics, a convex combination of A_R and the -u_i A_Ci.
-
-    Args:
-      reward_advantage: A_R, ``[...]``; unit_cost_advantages: u_i A_Ci, ``[..., K]``.
-      lagrange_multipliers, units: ``[K]`` lambda_i and u_i (> 0).
-    """
-    mu = lagrange_multipliers / units
-    return (reward_advantage - jnp.sum(mu * unit_cost_advantages, axis=-1)) / (1.0 + jnp.sum(mu))
 
 
 def init_multiplier(

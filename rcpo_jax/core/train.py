@@ -32,7 +32,6 @@ from rcpo_jax.core.lagrange import (
     init_multiplier,
     mixed_rule,
     lagrangian_advantage,
-    lagrangian_advantage_sum,
     multiplier_spreads,
     multiplier_step,
     per_constraint,
@@ -307,20 +306,14 @@ def critic_signals(
     if cfg.critic == "penalized":
         shaped = penalized_reward(data.reward, data.cost, multiplier.value)  # K costs: r - sum_i lambda_i c_i
         return CriticSignals((scale * shaped)[..., None], jnp.zeros((1,), jnp.float32), (False,))
-    if cfg.num_constraints > 1:  # K cost critics, each of u_i c_i, each bootstrapped by its own kind
-        mean_cost = par.mean(jnp.mean(data.cost, axis=tuple(range(data.cost.ndim - 1))))
-        continuing = scale * unit * mean_cost / (1.0 - cfg.discount)
-        return CriticSignals(
-            scale * jnp.concatenate([data.reward[..., None], unit * data.cost], axis=-1),
-            jnp.concatenate([jnp.zeros((1,), jnp.float32), continuing.astype(jnp.float32)]),
-            (False,) + tuple(kind == "mean" for kind in cfg.resolved_constraints),
-        )
-    mean_constraint = cfg.resolved_constraint == "mean"
-    continuing_cost = scale * unit * par.mean(jnp.mean(data.cost)) / (1.0 - cfg.discount)
+    # K cost critics ([U, T, B, K]; one cost: K = 1), each of u_i c_i, each bootstrapped by its own kind
+    costs = data.cost if cfg.num_constraints > 1 else data.cost[..., None]
+    mean_cost = par.mean(jnp.mean(data.cost, axis=tuple(range(data.reward.ndim))))  # [] or [K]
+    continuing = jnp.reshape(scale * unit * mean_cost / (1.0 - cfg.discount), (-1,))
     return CriticSignals(
-        scale * jnp.stack([data.reward, unit * data.cost], axis=-1),
-        jnp.stack([jnp.zeros((), jnp.float32), continuing_cost.astype(jnp.float32)]),
-        (False, mean_constraint),
+        scale * jnp.concatenate([data.reward[..., None], unit * costs], axis=-1),
+        jnp.concatenate([jnp.zeros((1,), jnp.float32), continuing.astype(jnp.float32)]),
+        (False,) + tuple(kind == "mean" for kind in cfg.resolved_constraints),
     )
 
 
@@ -331,9 +324,7 @@ def policy_advantage(cfg: RCPOConfig, multiplier: MultiplierState, unit: jax.Arr
     if cfg.critic == "penalized":
         return lambda advantages: advantages[..., 0]
     if cfg.num_constraints > 1:  # (A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i)
-        return lambda advantages: lagrangian_advantage_sum(
-            advantages[..., 0], advantages[..., 1:], multiplier.value, unit
-        )
+        return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1:], multiplier.value, unit)
     return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1], multiplier.value, unit)
 
 
