@@ -97,6 +97,20 @@ def test_trained_bandit_policy_evaluates_to_its_greedy_action():
     assert "violation rate" in report and "alpha 0.25" in report
 
 
+def test_the_report_of_several_constraints_has_a_line_each_and_one_verdict():
+    result = {
+        "num_episodes": 4, "length_mean": 10.0, "reward_mean": 1.5, "reward_std": 0.25,
+        "constraint": "mean,sum", "cost_limit": [0.2, 3.0], "constraint_mean": [0.1, 4.0],
+        "constraint_std": [0.01, 0.5], "feasible_per_constraint": [True, False],
+        "violation_rate": [0.0, 0.75], "feasible": False,
+    }  # fmt: skip
+    lines = evaluate.format_report(result).splitlines()
+    assert lines[:2] == ["episodes: 4 (mean length 10.0 env steps)", "reward: 1.5 +- 0.25"]
+    assert lines[2] == "J_C_0 (mean): 0.1 +- 0.01 vs alpha 0.2: satisfied, violation rate 0.0%"
+    assert lines[3] == "J_C_1 (sum): 4 +- 0.5 vs alpha 3: VIOLATED, violation rate 75.0%"
+    assert lines[4:] == ["all constraints: VIOLATED"]
+
+
 def test_bad_arguments_are_refused():
     with pytest.raises(ValueError, match=r"num_episodes: must be an integer in \[1, "):
         evaluator.make_evaluator(bandit_config(), constant(0.1), 0)

@@ -30,38 +30,34 @@ from rcpo_jax.host.hooks import run_command
 
 
 def format_report(result: Dict[str, Any]) -> str:
-    """Three lines: reward, J_C vs alpha, violation rate (several constraints: a J_C line each)."""
+    """Four lines: episodes, reward, J_C vs alpha, violation rate (several constraints: a J_C
+    line each, then the verdict over all of them)."""
     verdict = "satisfied" if result["feasible"] else "VIOLATED"
-    if isinstance(result["constraint_mean"], list):
-        kinds = result["constraint"].split(",")
-        alphas = np.broadcast_to(result["cost_limit"], len(kinds))
-        lines = [
-            f"J_C_{i} ({kind}): {mean:.4g} +- {std:.3g} vs alpha {alphas[i]:g}: "
-            f"{'satisfied' if ok else 'VIOLATED'}, violation rate {rate:.1%}"
-            for i, (kind, mean, std, ok, rate) in enumerate(
-                zip(
-                    kinds,
-                    result["constraint_mean"],
-                    result["constraint_std"],
-                    result["feasible_per_constraint"],
-                    result["violation_rate"],
-                )
-            )
-        ]
-        head = f"episodes: {result['num_episodes']} (mean length {result['length_mean']:.1f} env steps)\n"
-        return (
-            head
-            + f"reward: {result['reward_mean']:.4g} +- {result['reward_std']:.3g}\n"
-            + "\n".join(lines)
-            + (f"\nall constraints: {verdict}")
-        )
-    return (
+    head = (
         f"episodes: {result['num_episodes']} (mean length {result['length_mean']:.1f} env steps)\n"
         f"reward: {result['reward_mean']:.4g} +- {result['reward_std']:.3g}\n"
-        f"J_C ({result['constraint']}): {result['constraint_mean']:.4g} +- "
-        f"{result['constraint_std']:.3g} vs alpha {result['cost_limit']:g}: {verdict}\n"
-        f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}"
     )
+    if not isinstance(result["constraint_mean"], list):
+        return head + (
+            f"J_C ({result['constraint']}): {result['constraint_mean']:.4g} +- "
+            f"{result['constraint_std']:.3g} vs alpha {result['cost_limit']:g}: {verdict}\n"
+            f"violation rate (episodes with J_C > alpha): {result['violation_rate']:.1%}"
+        )
+    kinds = result["constraint"].split(",")
+    alphas = np.broadcast_to(result["cost_limit"], len(kinds))
+    per = zip(
+        kinds,
+        result["constraint_mean"],
+        result["constraint_std"],
+        result["feasible_per_constraint"],
+        result["violation_rate"],
+    )
+    lines = [
+        f"J_C_{i} ({kind}): {mean:.4g} +- {std:.3g} vs alpha {alphas[i]:g}: "
+        f"{'satisfied' if ok else 'VIOLATED'}, violation rate {rate:.1%}"
+        for i, (kind, mean, std, ok, rate) in enumerate(per)
+    ]
+    return head + "\n".join(lines) + f"\nall constraints: {verdict}"
 
 
 @dataclasses.dataclass(frozen=True)

@@ -99,7 +99,7 @@ class Member:
 
     @property
     def label(self) -> str:
-        alpha = alpha_text(self.cost_limit, ", ")
+        alpha = alpha_text(self.cost_limit, label=True)
         if self.kind == "rcpo":
             return f"RCPO alpha={alpha}"
         if self.kind == "fixed_lambda":
@@ -120,13 +120,13 @@ class Member:
         )
 
 
-def alpha_text(alpha, separator: str = "_") -> str:
-    """alpha as names and labels show it: ``0.1``, or one per cost, ``0.1_0.05`` (a label's
-    ``(0.1, 0.05)`` with ``separator`` ", ")."""
+def alpha_text(alpha, label: bool = False) -> str:
+    """alpha as folder names show it: ``0.1``, or one per cost, ``0.1_0.05``; as a ``label``:
+    ``0.1``, or ``(0.1, 0.05)``."""
     if not isinstance(alpha, tuple):
         return f"{alpha:g}"
-    text = separator.join(f"{a:g}" for a in alpha)
-    return f"({text})" if separator == ", " else text
+    parts = [f"{a:g}" for a in alpha]
+    return f"({', '.join(parts)})" if label else "_".join(parts)
 
 
 BASELINE_LABELS = {"ppo_lag": "PPO-Lag", "pid_lag": "PID-Lag"}
