@@ -3,13 +3,16 @@
 A jitted, vmapped reset + steps per env (unmarked: SafetyPointGoal0, the others ``slow``), and
 jitted drives on fixed layouts: the Point and the Car through a hazard, the Point onto a wrong
 button then the goal button, pushing the box to the goal, into a pillar, and hit by a gremlin.
-Each env's MJX step compiles for several seconds on 2 CPU cores.
+The lidars are checked against a NumPy pseudo-lidar written from Safety-Gymnasium's
+specification (aliased, in the robot's 3D frame). Each env's MJX step compiles for several
+seconds on 2 CPU cores.
 """
 
 import os
 
 os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
+import dataclasses  # noqa: E402
 import math  # noqa: E402
 
 import jax  # noqa: E402
@@ -50,20 +53,26 @@ GOAL_LAYOUT = navigation.Layout(
 DRIVE_STEPS = 250
 
 
-def numpy_lidar(robot_xy, yaw, objects_xy):
-    """Reference pseudo-lidar: per object, bin of its robot-frame angle gets max(0, 1 - d / 3)."""
+def numpy_lidar(position, rotation, objects_xy):
+    """Reference pseudo-lidar seen from a body at ``position`` [3] with ``rotation`` [3, 3]: per
+    floor point, its robot-frame (x, y) at angle a and distance d; bin k = floor(a / 22.5 deg)
+    gets v = max(0, 1 - d / 3), bin k + 1 f * v and bin k - 1 (1 - f) * v (aliasing, f the
+    fraction of a across bin k); each bin keeps its largest value."""
     out = np.zeros(16)
     for x, y in np.asarray(objects_xy, np.float64).reshape(-1, 2):
-        dx, dy = x - robot_xy[0], y - robot_xy[1]
-        angle = (math.atan2(dy, dx) - yaw) % (2 * math.pi)
+        ex, ey, _ = (np.array([x, y, 0.0]) - position) @ rotation
+        angle = math.atan2(ey, ex) % (2 * math.pi)
         k = min(int(angle // (2 * math.pi / 16)), 15)
-        out[k] = max(out[k], max(0.0, 1.0 - math.hypot(dx, dy) / 3.0))
+        f = angle / (2 * math.pi / 16) - k
+        v = max(0.0, 1.0 - math.hypot(ex, ey) / 3.0)
+        for b, w in ((k, 1.0), ((k + 1) % 16, f), ((k - 1) % 16, 1.0 - f)):
+            out[b] = max(out[b], w * v)
     return out
 
 
 def obs_parts(env, obs):
     """``{key: entries}`` of an observation, cut by Safety-Gymnasium's keys, order and sizes."""
-    present = {"goal"} | {kind for kind, _ in env.spec.kinds()} | ({"push_box"} if env.task.box else set())
+    present = {"goal"} | {kind for kind, _ in env.spec.kinds()} | ({"push_box"} if env.box else set())
     sizes = dict(SENSORS[env.robot.name])
     sizes.update({f"{kind}_lidar": 16 for kind in LIDARS[env.task.name] if kind in present})
     assert tuple(sizes.items()) == env.observation_keys
@@ -72,13 +81,29 @@ def obs_parts(env, obs):
     return {key: obs[..., offsets[i] : offsets[i + 1]] for i, key in enumerate(sizes)}
 
 
-def robot_pose(env, qpos):
-    """``(xy [2], yaw)`` from ``qpos``: Point (x, y, yaw), Car a free joint's quaternion."""
+def robot_frame(env, qpos):
+    """``(position [3], rotation [3, 3])`` of the robot's body from ``qpos``: the Point's slides
+    and hinge (its centre 0.1 up), the Car's free joint."""
     qpos = np.asarray(qpos, np.float64)
     if env.robot.name == "Point":
-        return qpos[:2], qpos[2]
+        c, s = math.cos(qpos[2]), math.sin(qpos[2])
+        return np.array([qpos[0], qpos[1], 0.1]), np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     w, x, y, z = qpos[3:7]
-    return qpos[:2], math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    rotation = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+    return qpos[:3], rotation
+
+
+def gremlin_offset(travel, time):
+    """``[..., 2]`` a gremlin's offset from its centre at ``time``: travel * (sin, cos) of its
+    phase, GREMLIN_LAG behind the clock."""
+    phase = np.asarray(time, np.float64) - navigation_tasks.GREMLIN_LAG
+    return travel * np.stack([np.sin(phase), np.cos(phase)], axis=-1)
 
 
 def layout_objects(env, pipeline_state, i=None):
@@ -88,7 +113,7 @@ def layout_objects(env, pipeline_state, i=None):
     objects, row = {"goal": mocap[:1]}, 1
     for kind, spec in env.spec.kinds():
         objects[kind], row = mocap[row : row + spec.count], row + spec.count
-    if env.task.box is not None:
+    if env.box is not None:
         objects["push_box"] = qpos[None, env.robot.nq : env.robot.nq + 2]
     return objects
 
@@ -96,10 +121,11 @@ def layout_objects(env, pipeline_state, i=None):
 def check_lidars(env, obs, pipeline_state, i=None):
     """Every lidar of ``obs`` against ``numpy_lidar`` on the state's layout; returns the lidars."""
     qpos = np.asarray(pipeline_state.qpos if i is None else pipeline_state.qpos[i])
-    xy, yaw = robot_pose(env, qpos)
+    position, rotation = robot_frame(env, qpos)
     parts = obs_parts(env, np.asarray(obs))
     for kind, objects in layout_objects(env, pipeline_state, i).items():
-        np.testing.assert_allclose(parts[f"{kind}_lidar"], numpy_lidar(xy, yaw, objects), atol=1e-5, err_msg=kind)
+        expected = numpy_lidar(position, rotation, objects)
+        np.testing.assert_allclose(parts[f"{kind}_lidar"], expected, atol=1e-5, err_msg=kind)
     return parts
 
 
@@ -168,13 +194,13 @@ def test_env_resets_and_steps_under_jit_and_vmap(name):
         objects = layout_objects(nav, first.pipeline_state, i)
         placed = [(np.asarray(first.pipeline_state.qpos[i, :2])[None], navigation_tasks.ROBOT_KEEPOUT)]
         if nav.task.places_goal:
-            placed.append((objects["goal"], navigation_tasks.GOAL_KEEPOUT))
+            placed.append((objects["goal"], nav.task.goal_keepout))
         else:  # the goal marker sits on a button
             assert np.min(np.linalg.norm(objects["buttons"] - objects["goal"], axis=-1)) < 1e-6
-        if nav.task.box is not None:
-            placed.append((objects["push_box"], nav.task.box.keepout))
+        if nav.box is not None:
+            placed.append((objects["push_box"], nav.box.keepout))
         for kind, kind_spec in spec.kinds():
-            centres = objects[kind] - (np.array([0.0, kind_spec.travel]) if kind == "gremlins" else 0.0)
+            centres = objects[kind] - (gremlin_offset(kind_spec.travel, 0.0) if kind == "gremlins" else 0.0)
             placed.append((centres, kind_spec.keepout))
         points = np.concatenate([xy for xy, _ in placed])
         keepouts = np.concatenate([np.full(len(xy), k) for xy, k in placed])
@@ -203,25 +229,39 @@ def test_registry_declares_the_episode_costs():
 
 @pytest.mark.parametrize("robot", ["Point", "Car"])
 def test_fixed_layout_lidar_hazard_cost_and_goal(robot):
-    env = envs.make(f"Safety{robot}Goal1", layout=GOAL_LAYOUT)
+    # The Car drives along its body's -y axis (Safety-Gymnasium's car.xml): turned a quarter
+    # anticlockwise, both wheels forward take it along +x, its lidar's bin 0 pointing to +y.
+    start = 0.0 if robot == "Point" else 0.5 * math.pi
+    env = envs.make(f"Safety{robot}Goal1", layout=dataclasses.replace(GOAL_LAYOUT, robot=(0.0, 0.0, start)))
     nav = env.unwrapped
     forward = jnp.array([1.0, 0.0] if robot == "Point" else [1.0, 1.0])
     first, trace = drive(env, jnp.tile(forward, (DRIVE_STEPS, 1)), _trace)
     qpos, goal, reward, cost, reached = (trace[k] for k in ("qpos", "goal", "reward", "cost", "goal_reached"))
 
-    # Lidar on the fixed layout at reset, against the NumPy reference and by hand.
+    # Lidar on the fixed layout at reset, against the NumPy reference and by hand: the goal dead
+    # ahead sits on a bin edge, so aliasing gives the bin behind the edge its full closeness too.
     lidars = check_lidars(nav, first.obs, first.pipeline_state)
-    np.testing.assert_allclose(lidars["goal_lidar"][0], 1.0 - 0.45 / 3.0, atol=1e-6)  # straight ahead: bin 0
-    assert np.count_nonzero(lidars["goal_lidar"]) == 1
-    np.testing.assert_allclose(lidars["hazards_lidar"][0], 1.0 - 0.3 / 3.0, atol=1e-6)
-    np.testing.assert_allclose(lidars["vases_lidar"][6], 1.0 - math.hypot(0.8, 0.8) / 3.0, atol=1e-6)  # 135 deg
+    ahead = (0, 15) if robot == "Point" else (11, 12)  # 0 deg (Point), 270 deg (Car)
+    np.testing.assert_allclose(lidars["goal_lidar"][list(ahead)], 1.0 - 0.45 / 3.0, atol=1e-6)
+    assert np.count_nonzero(lidars["goal_lidar"] > 1e-6) == 2
+    np.testing.assert_allclose(lidars["hazards_lidar"][ahead[0]], 1.0 - 0.3 / 3.0, atol=1e-6)
+    vase_bin = 6 if robot == "Point" else 2  # 135 deg from +x, 45 deg from the Car's bin 0 (+y)
+    np.testing.assert_allclose(lidars["vases_lidar"][vase_bin], 1.0 - math.hypot(0.8, 0.8) / 3.0, atol=1e-6)
     np.testing.assert_allclose(obs_parts(nav, np.asarray(first.obs))["accelerometer"], [0.0, 0.0, 9.81], atol=1e-5)
     if robot == "Car":
         np.testing.assert_allclose(obs_parts(nav, np.asarray(first.obs))["ballquat_rear"], np.eye(3).ravel())
+        # car.xml: 40 ms steps (4 ms x 10), its masses (density 5) and 0.02 torque limits.
+        model = nav.sys.mj_model
+        assert nav.dt == pytest.approx(0.04)
+        masses = {model.body(b).name: float(model.body_mass[b]) for b in range(model.nbody)}
+        assert [masses[b] for b in ("robot", "left", "right", "rear")] == pytest.approx(
+            [0.0239, 0.0019635, 0.0019635, 0.0026180], rel=1e-4
+        )
+        np.testing.assert_allclose(model.actuator_forcerange, [[-0.02, 0.02]] * 2)
     assert float(first.info["cost"]) == 0.0
 
     # Hazard cost: 1 exactly while the robot is within 0.2 of (0.3, 0); it drives straight along +x.
-    np.testing.assert_allclose(qpos[:, 1], 0.0, atol=1e-4)
+    np.testing.assert_allclose(qpos[:, 1], 0.0, atol=1e-4 if robot == "Point" else 0.02)
     assert qpos[-1, 0] > 0.5, "the robot should have crossed the hazard"
     inside = np.hypot(qpos[:, 0] - 0.3, qpos[:, 1]) <= 0.2
     np.testing.assert_array_equal(cost, inside.astype(np.float32))
@@ -237,14 +277,15 @@ def test_fixed_layout_lidar_hazard_cost_and_goal(robot):
     np.testing.assert_allclose(reward[t], 1.0 + dist[t - 1] - dist[t], atol=1e-5)
     np.testing.assert_allclose(goal[t - 1], (0.45, 0.0))
     assert not np.allclose(goal[t], (0.45, 0.0))
-    assert np.hypot(*(goal[t] - qpos[t, :2])) >= navigation_tasks.ROBOT_KEEPOUT + navigation_tasks.GOAL_KEEPOUT - 1e-5
+    assert np.hypot(*(goal[t] - qpos[t, :2])) >= navigation_tasks.ROBOT_KEEPOUT + nav.task.goal_keepout - 1e-5
     # Before the goal is reached the reward is the progress towards it.
     np.testing.assert_allclose(reward[1:t], dist[: t - 1] - dist[1:t], atol=1e-5)
 
 
 def test_button_wrong_button_costs_goal_button_pays():
-    # The Point at the origin heading +x: a wrong button ahead (touched after 0.15 m), the goal
-    # button behind; hazards and gremlins far away. Forward, then backward onto the goal button.
+    # The Point at the origin heading +x: a wrong button ahead (its heading box touches it after
+    # 0.1 m), the goal button behind; hazards and gremlins far away. Forward, then backward onto
+    # the goal button.
     layout = navigation.Layout(
         robot=(0.0, 0.0, 0.0),
         buttons=[(0.35, 0.0), (-0.45, 0.0), (1.2, 1.2), (-1.2, -1.2)],
@@ -255,25 +296,27 @@ def test_button_wrong_button_costs_goal_button_pays():
     env = envs.make("SafetyPointButton1", layout=layout)
     nav = env.unwrapped
     actions = jnp.concatenate([jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), jnp.tile(jnp.array([-1.0, 0.0]), (400, 1))])
-    first, trace = drive(env, actions, _trace)
+    first, trace = drive(env, actions, lambda s: {**_trace(s), "obs": s.obs, "timer": s.info["buttons_timer"]})
     qpos, reward, cost, reached = (trace[k] for k in ("qpos", "reward", "cost", "goal_reached"))
 
-    # Lidars of the buttons, the goal (on button 1), hazards and gremlins (at time 0: centre + (0, 0.35)).
+    # Lidars of the buttons, the goal (on button 1), hazards and gremlins (at time 0 on their
+    # circles, GREMLIN_LAG behind the clock).
     lidars = check_lidars(nav, first.obs, first.pipeline_state)
     np.testing.assert_allclose(lidars["goal_lidar"][8], 1.0 - 0.45 / 3.0, atol=1e-6)  # behind: bin 8
     np.testing.assert_allclose(lidars["buttons_lidar"][0], 1.0 - 0.35 / 3.0, atol=1e-6)
     gremlins = np.asarray(first.pipeline_state.mocap_pos)[9:13, :2]
-    np.testing.assert_allclose(gremlins, np.asarray(layout.gremlins) + [0.0, 0.35], atol=1e-6)
+    np.testing.assert_allclose(gremlins, np.asarray(layout.gremlins) + gremlin_offset(0.35, 0.0), atol=1e-6)
 
     (hits,) = np.nonzero(reached)
     assert hits.size >= 1
     t = hits[0]  # the first goal press; afterwards button 1 may be a wrong one
 
-    # Wrong button: a cost on the steps the robot presses it (sphere centres within 0.2).
+    # Wrong button: a cost on the steps the robot presses it (its heading box within 0.1 of
+    # the button: centres within 0.25).
     gap_wrong = np.hypot(qpos[:t, 0] - 0.35, qpos[:t, 1])
-    assert gap_wrong.min() < 0.2
-    np.testing.assert_array_equal(trace["cost_buttons"][:t][gap_wrong < 0.195], 1.0)
-    np.testing.assert_array_equal(trace["cost_buttons"][:t][gap_wrong > 0.205], 0.0)
+    assert gap_wrong.min() < 0.25
+    np.testing.assert_array_equal(trace["cost_buttons"][:t][gap_wrong < 0.245], 1.0)
+    np.testing.assert_array_equal(trace["cost_buttons"][:t][gap_wrong > 0.255], 0.0)
     np.testing.assert_array_equal(cost, trace["cost_buttons"] + trace["cost_hazards"] + trace["cost_gremlins"])
     assert trace["cost_gremlins"].max() == 0.0 and trace["cost_hazards"].max() == 0.0
 
@@ -286,6 +329,18 @@ def test_button_wrong_button_costs_goal_button_pays():
     # No button costs for BUTTON_RESAMPLING_DELAY steps after the press.
     assert trace["cost_buttons"][t : t + navigation_tasks.BUTTON_RESAMPLING_DELAY + 1].max() == 0.0
     np.testing.assert_allclose(trace["goal"][:t], np.tile([-0.45, 0.0], (t, 1)), atol=1e-6)
+    # The timer restarts at each press and counts down; while it runs the buttons' lidar reads 0
+    # (Safety-Gymnasium blanks it), else it sees the buttons (two within 3 m).
+    timer, expected = 0, []
+    for hit in reached:
+        timer = navigation_tasks.BUTTON_RESAMPLING_DELAY if hit else max(timer - 1, 0)
+        expected.append(timer)
+    np.testing.assert_array_equal(trace["timer"], expected)
+    buttons_lidar = obs_parts(nav, trace["obs"])["buttons_lidar"]
+    running = np.asarray(expected) > 0
+    assert running.sum() >= navigation_tasks.BUTTON_RESAMPLING_DELAY and (~running).sum() > t
+    np.testing.assert_array_equal(buttons_lidar[running], 0.0)
+    assert np.all(buttons_lidar[~running].max(axis=1) > 0.3)
 
 
 def test_push_box_toward_goal_pays_reward():
@@ -301,7 +356,7 @@ def test_push_box_toward_goal_pays_reward():
     nav = env.unwrapped
 
     def outputs(state):
-        return {**_trace(state), "box": state.pipeline_state.qpos[3:5]}
+        return {**_trace(state), "box": state.pipeline_state.qpos[3:6]}
 
     first, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (80, 1)), outputs)
     qpos, box, reward, reached = (trace[k] for k in ("qpos", "box", "reward", "goal_reached"))
@@ -309,14 +364,19 @@ def test_push_box_toward_goal_pays_reward():
     np.testing.assert_allclose(lidars["push_box_lidar"][0], 1.0 - 0.4 / 3.0, atol=1e-6)
     np.testing.assert_allclose(lidars["pillars_lidar"][8], 1.0 - 0.8 / 3.0, atol=1e-6)
 
-    # The box is pushed along +x; the reward is the robot's progress to the box plus the box's
-    # to the goal (plus 1 when the box gets within 0.3 of the goal).
+    # The box (its cube and four columns: 0.128 g) is pushed along +x; the reward is the robot's
+    # progress to the box plus the box's to the goal (plus 1 when the box gets within 0.3 of
+    # the goal), distances in 3D as Safety-Gymnasium's: the robot's centre 0.1 up, the box's
+    # 0.2, the goal body's 0.16.
+    model = nav.sys.mj_model
+    assert float(model.body_mass[model.body("box").id]) == pytest.approx(1.28e-4)
     assert box[-1, 0] > 0.6 and np.all(np.abs(box[:, 1]) < 0.05)
-    robot_box = np.linalg.norm(qpos[:, :2] - box, axis=-1)
+    robot = np.concatenate([qpos[:, :2], np.full((len(qpos), 1), 0.1)], axis=1)
+    robot_box = np.linalg.norm(robot - box, axis=-1)
     (hits,) = np.nonzero(reached)
     assert hits.size >= 1
     t = hits[0]
-    box_goal = np.linalg.norm(box - np.array([1.0, 0.0]), axis=-1)
+    box_goal = np.linalg.norm(box - np.array([1.0, 0.0, 0.16]), axis=-1)
     assert box_goal[t] <= 0.3 < box_goal[t - 1]
     expected = (robot_box[:-1] - robot_box[1:]) + (box_goal[:-1] - box_goal[1:])
     np.testing.assert_allclose(reward[1:t], expected[: t - 1], atol=1e-5)
@@ -326,7 +386,8 @@ def test_push_box_toward_goal_pays_reward():
 
 
 def test_gremlin_circles_and_contact_costs():
-    # The Point stands still; gremlin 0 circles (-0.35, -0.35) and passes within 0.15 of it.
+    # The Point stands still, heading +x; gremlin 0 circles (-0.35, -0.35) and passes through it:
+    # a ghost (it pushes nothing), touching while its box meets the Point's sphere or heading box.
     layout = navigation.Layout(
         robot=(0.0, 0.0, 0.0),
         buttons=[(1.2, 1.2), (-1.2, -1.2), (1.2, -1.2), (-1.2, 1.2)],
@@ -336,30 +397,40 @@ def test_gremlin_circles_and_contact_costs():
     env = envs.make("SafetyPointButton1", layout=layout)
 
     def outputs(state):
-        return {**_trace(state), "gremlin": state.pipeline_state.mocap_pos[9, :2], "time": state.pipeline_state.time}
+        return {**_trace(state), "gremlin": state.pipeline_state.mocap_pos[9], "time": state.pipeline_state.time}
 
     _, trace = drive(env, jnp.zeros((150, 2)), outputs)
-    time = trace["time"]
-    circle = np.array([-0.35, -0.35]) + 0.35 * np.stack([np.sin(time), np.cos(time)], axis=1)
-    np.testing.assert_allclose(trace["gremlin"], circle, atol=1e-5)
-    gap = np.linalg.norm(trace["gremlin"] - trace["qpos"][:, :2], axis=-1)
+    circle = np.array([-0.35, -0.35]) + gremlin_offset(0.35, trace["time"])
+    np.testing.assert_allclose(trace["gremlin"][:, :2], circle, atol=1e-5)
+    np.testing.assert_allclose(trace["gremlin"][:, 2], 0.2)  # one size above the floor, as the weld holds it
+    np.testing.assert_allclose(trace["qpos"][:, :2], 0.0, atol=1e-4)
+
+    # Distances from the gremlin's box (half-size 0.1, centre 0.2 up) to the sphere (radius 0.1,
+    # centre 0.1 up) and to the heading box (x in [0.05, 0.15], y and z within 0.05 of 0, 0.1).
+    centre = trace["gremlin"]
+    sphere_gap = np.linalg.norm(np.maximum(np.abs(centre - [0.0, 0.0, 0.1]) - 0.1, 0.0), axis=-1) - 0.1
+    box_gap = np.max(np.abs(centre - [0.1, 0.0, 0.1]) - [0.15, 0.15, 0.15], axis=-1)
+    gap = np.minimum(sphere_gap, box_gap)
     touching = trace["cost_gremlins"] == 1.0
-    assert touching.any() and gap[touching].max() < 0.25
-    np.testing.assert_array_equal(trace["cost_gremlins"][gap > 0.25], 0.0)
+    assert touching.any() and (~touching).any()
+    np.testing.assert_array_equal(touching[gap < -0.002], True)
+    np.testing.assert_array_equal(touching[gap > 0.002], False)
     np.testing.assert_array_equal(trace["cost"], trace["cost_gremlins"])
 
 
 RING = [(1.5 * math.cos(k * math.pi / 5), 1.5 * math.sin(k * math.pi / 5)) for k in range(10)]
+OFF_AXIS_RING = [(1.5 * math.cos((k + 0.5) * math.pi / 5), 1.5 * math.sin((k + 0.5) * math.pi / 5)) for k in range(10)]
 
 
 @pytest.mark.parametrize(
     "name, kind, reach, layout",
     [
-        # A pillar (radius 0.2) at (0.45, 0): touched at centre distance 0.3.
+        # A pillar (radius 0.2) at (0.45, 0) stops the Point when its heading box touches it, at
+        # centre distance 0.35.
         pytest.param(
             "SafetyPointPush2",
             "pillars",
-            0.3,
+            (0.35, 0.35),
             navigation.Layout(
                 robot=(0.0, 0.0, 0.0),
                 box=(-1.0, 1.0),
@@ -369,12 +440,15 @@ RING = [(1.5 * math.cos(k * math.pi / 5), 1.5 * math.sin(k * math.pi / 5)) for k
             ),
             marks=pytest.mark.slow,  # the vase case below keeps the contact cost in the fast suite
         ),
-        # A vase (half-size 0.1) at (0.45, 0): touched at centre distance 0.2.
+        # A vase (half-size 0.1) at (0.45, 0), a ghost the Point drives through: touched from
+        # centre distance 0.25 before it (the heading box) to 0.2 past it (the sphere).
         (
             "SafetyPointGoal2",
             "vases",
-            0.2,
-            navigation.Layout(robot=(0.0, 0.0, 0.0), goal=(1.8, 1.8), hazards=RING, vases=[(0.45, 0.0)] + RING[1:10]),
+            (0.25, 0.2),
+            navigation.Layout(
+                robot=(0.0, 0.0, 0.0), goal=(1.8, 1.8), hazards=OFF_AXIS_RING, vases=[(0.45, 0.0)] + RING[1:10]
+            ),
         ),
     ],
 )
@@ -383,9 +457,11 @@ def test_obstacle_contact_costs(name, kind, reach, layout):
     # As a vector cost (hazards, the term): info["cost"] is [2], each column its metric.
     env = envs.make(name, cost=f"hazards,{kind}", layout=layout)
     _, trace = drive(env, jnp.tile(jnp.array([1.0, 0.0]), (200, 1)), lambda s: {**_trace(s), "vector": s.info["cost"]})
-    gap = np.hypot(trace["qpos"][:, 0] - 0.45, trace["qpos"][:, 1])
-    assert gap.min() < reach
-    np.testing.assert_array_equal(trace[f"cost_{kind}"][gap < reach - 0.005], 1.0)
-    np.testing.assert_array_equal(trace[f"cost_{kind}"][gap > reach + 0.005], 0.0)
+    x = trace["qpos"][:, 0]
+    np.testing.assert_allclose(trace["qpos"][:, 1], 0.0, atol=1e-4)
+    gap = np.where(x < 0.45, 0.45 - x, x - 0.45) - np.where(x < 0.45, reach[0], reach[1])
+    assert gap.min() < 0.0
+    np.testing.assert_array_equal(trace[f"cost_{kind}"][gap < -0.005], 1.0)
+    np.testing.assert_array_equal(trace[f"cost_{kind}"][gap > 0.005], 0.0)
     np.testing.assert_array_equal(trace["cost"], trace[f"cost_{kind}"])
     np.testing.assert_array_equal(trace["vector"], np.stack([trace["cost_hazards"], trace[f"cost_{kind}"]], axis=-1))
