@@ -30,11 +30,13 @@ One module, two halves:
 A step response per robot on its Goal level 0 (no obstacles) sets full thrust, then a full turn.
 
 The actions are piecewise constant (``hold`` steps each) draws of a seeded NumPy generator on
-our side, passed to the reference in its input, so both sides apply the same sequence.
+our side, passed to the reference in its input, so both sides apply the same sequence; with
+``--policy seek`` the reference's robot instead steers to its goal (Push: pushes the box to it),
+so goals, presses and pushes happen, and our rollout replays the actions it applied.
 
 Usage: python -m experiments.safety_gym_reference [--tasks SafetyPointGoal0 SafetyPointGoal1
-           SafetyPointGoal2] [--seed 0] [--steps 200] [--venv .venv-safety-gym]
-           [--out runs/safety_gym_reference.json]
+           SafetyPointGoal2] [--seed 0] [--steps 200] [--policy random|seek]
+           [--venv .venv-safety-gym] [--out runs/safety_gym_reference.json]
 Prints the agreement tables and writes the recordings and the comparison as one JSON.
 """
 
@@ -87,8 +89,35 @@ def _yaw(mat: np.ndarray) -> float:
     return math.atan2(mat[1, 0], mat[0, 0])
 
 
-def record_reference(name: str, seed: int, actions: Sequence[Sequence[float]]) -> dict:
-    """Safety-Gymnasium's ``{name}-v0`` reset with ``seed`` and stepped with ``actions`` ``[T, 2]``.
+def seek_action(robot: str, ego: np.ndarray) -> np.ndarray:
+    """``[2]`` ``robot``'s action towards a target at robot-frame ``ego`` ``[2]``: thrust by how
+    squarely it faces the target (the Car drives along its body's -y axis), a turn in proportion
+    to the bearing."""
+    bearing = math.atan2(ego[1], ego[0]) if robot == "Point" else math.atan2(ego[0], -ego[1])
+    drive = np.array([[max(math.cos(bearing), 0.0), float(np.clip(2.0 * bearing, -1.0, 1.0))]])
+    return to_robot_actions(drive, robot)[0]
+
+
+def seek_target(task, kind: str) -> np.ndarray:
+    """``[2]`` where Safety-Gymnasium's ``task`` of ``kind`` ("Goal", "Button", "Push") sends a
+    seeking robot: the goal (on Button the goal button); on Push a point behind the box on the
+    goal's line, then, once the robot is there, through the box to the goal."""
+    goal = task.goal.pos[:2]
+    if kind != "Push":
+        return goal
+    box, robot = task.push_box.pos[:2], task.agent.pos[:2]
+    line = (goal - box) / max(np.linalg.norm(goal - box), 1e-6)
+    ahead = float(np.dot(box - robot, line))
+    lateral = abs(float(np.cross(line, box - robot)))
+    if ahead > 0.0 and lateral < 0.08:
+        return box + 0.5 * line
+    return box - (task.push_box.size + 0.25) * line
+
+
+def record_reference(name: str, seed: int, actions: Sequence[Sequence[float]], seek: bool = False) -> dict:
+    """Safety-Gymnasium's ``{name}-v0`` reset with ``seed`` and stepped with ``actions`` ``[T, 2]``
+    (``seek``: with ``seek_action`` towards ``seek_target`` instead, one per step of ``actions``;
+    the recording's ``actions`` are those applied).
 
     Returns a JSON-able dict: ``layout`` (``robot`` ``[3]`` x, y, yaw; ``goal`` ``[2]``; per
     kind present ``[N, 2]`` positions (gremlins: their circles' centres); ``yaws`` ``{kind:
@@ -182,15 +211,21 @@ def record_reference(name: str, seed: int, actions: Sequence[Sequence[float]]) -
         layout.update(box=rec["box"][0][:2], box_yaw=_yaw(data.body("push_box").xmat.reshape(3, 3)))
     if has_buttons:
         layout["goal_button"] = int(task.buttons.goal_button)
+    applied = []
     for action in actions:
+        if seek:
+            action = seek_action(parse_task(name)[0], task._ego_xy(seek_target(task, parse_task(name)[1])))
+        applied.append(np.asarray(action, float).tolist())
         obs, reward, cost, terminated, truncated, info = env.step(np.asarray(action, float))
         rec["reward"].append(float(reward))
         rec["cost"].append(float(cost))
         rec["cost_hazards"].append(float(info.get("cost_hazards", 0.0)))
         rec["goal_met"].append(bool(info.get("goal_met", False)))
-        for key, value in info.items():
-            if key.startswith("cost_") and key != "cost_sum":
-                rec["costs"].setdefault(key[len("cost_") :], []).append(float(value))
+        # A term is absent from the info on a step it is off (the buttons' while their timer runs).
+        for term in {key[len("cost_") :] for key in info if key.startswith("cost_") and key != "cost_sum"}:
+            rec["costs"].setdefault(term, [0.0] * (len(rec["reward"]) - 1))
+        for term, values in rec["costs"].items():
+            values.append(float(info.get(f"cost_{term}", 0.0)))
         snapshot(obs)
         if terminated or truncated:
             raise RuntimeError(f"the reference episode ended after {len(rec['reward'])} steps")
@@ -202,7 +237,7 @@ def record_reference(name: str, seed: int, actions: Sequence[Sequence[float]]) -
         python=sys.version.split()[0],
     )
     head = dict(task=name, seed=seed, versions=versions, layout=layout, obs_keys=keys, nq=nq, nv=nv)
-    return dict(head, actions=list(actions), **rec)
+    return dict(head, actions=applied, **rec)
 
 
 # ----- the comparison (NumPy only)
@@ -399,12 +434,13 @@ def format_comparison(title: str, result: dict) -> str:
 
 
 def to_robot_actions(drive: np.ndarray, robot: str = "Point") -> np.ndarray:
-    """``[T, 2]`` robot actions of ``drive`` ``[T, 2]`` (forward, turn): the Point's own; the
-    Car's wheel torques ``(forward - turn, forward + turn)``, clipped to [-1, 1]."""
+    """``[T, 2]`` robot actions of ``drive`` ``[T, 2]`` (forward, turn; a positive turn is
+    anticlockwise): the Point's own; the Car's wheel torques ``(forward + turn, forward - turn)``,
+    clipped to [-1, 1]."""
     drive = np.asarray(drive, np.float64)
     if robot == "Point":
         return drive
-    return np.clip(np.stack([drive[:, 0] - drive[:, 1], drive[:, 0] + drive[:, 1]], axis=1), -1.0, 1.0)
+    return np.clip(np.stack([drive[:, 0] + drive[:, 1], drive[:, 0] - drive[:, 1]], axis=1), -1.0, 1.0)
 
 
 def step_response_actions(steps: int, robot: str = "Point") -> np.ndarray:
@@ -485,10 +521,10 @@ def ensure_reference_venv(venv: pathlib.Path) -> pathlib.Path:
     return python
 
 
-def run_reference(python: pathlib.Path, name: str, seed: int, actions: np.ndarray) -> dict:
+def run_reference(python: pathlib.Path, name: str, seed: int, actions: np.ndarray, seek: bool = False) -> dict:
     """``record_reference`` in the reference interpreter (this module, run from the repository root)."""
     root = pathlib.Path(__file__).resolve().parent.parent
-    request = json.dumps(dict(task=name, seed=seed, actions=np.asarray(actions, float).tolist()))
+    request = json.dumps(dict(task=name, seed=seed, actions=np.asarray(actions, float).tolist(), seek=seek))
     env = dict(os.environ, PYTHONWARNINGS="ignore")
     env.pop("PYTHONPATH", None)  # the project's packages must not shadow the reference's
     done = subprocess.run(
@@ -513,9 +549,10 @@ def our_layout(reference: dict):
 
     layout = reference["layout"]
     kinds = {kind: tuple(map(tuple, layout[kind])) for kind in BODY_NAMES if kind in layout}
-    box = dict(box=tuple(layout["box"])) if "box" in layout else {}
+    box = dict(box=tuple(layout["box"]), box_yaw=layout["box_yaw"]) if "box" in layout else {}
     robot, goal, goal_button = tuple(layout["robot"]), tuple(layout["goal"]), layout.get("goal_button", 0)
-    return navigation.Layout(robot=robot, goal=goal, goal_button=goal_button, **kinds, **box)
+    yaws = {kind: tuple(values) for kind, values in layout["yaws"].items()}
+    return navigation.Layout(robot=robot, goal=goal, goal_button=goal_button, yaws=yaws, **kinds, **box)
 
 
 def _with_contacts(env, data):
@@ -525,13 +562,6 @@ def _with_contacts(env, data):
 
     data = mjx.forward(env.sys, data)
     return data.replace(q=data.qpos, qd=data.qvel, contact=_reformat_contact(env.sys, data._impl.contact))
-
-
-def _our_pose(env, qpos):
-    """``[3]`` (x, y, yaw) of our robot's ``qpos``."""
-    import jax.numpy as jnp
-
-    return jnp.concatenate([qpos[:2], env.robot.yaw(qpos)[None]])
 
 
 def run_ours(reference: dict) -> dict:
@@ -558,14 +588,16 @@ def run_ours(reference: dict) -> dict:
     def with_reference(state, goal, timer):
         data = state.pipeline_state
         data = data.replace(mocap_pos=data.mocap_pos.at[0, :2].set(goal))
-        info = dict(state.info, **({navigation.BUTTONS_TIMER: timer} if task == "Button" else {}))
-        return state.replace(pipeline_state=data, obs=env._obs(data), info=info)
+        if task != "Button":
+            return state.replace(pipeline_state=data, obs=env._obs(data))
+        info = dict(state.info, **{navigation.BUTTONS_TIMER: timer})
+        return state.replace(pipeline_state=data, obs=env._obs(data, timer), info=info)
 
     def outputs(state):
         data = state.pipeline_state
         costs = {term: state.metrics[f"cost_{term}"] for term in terms}
         reached = state.metrics["goal_reached"] > 0
-        pose = _our_pose(env, data.qpos)
+        pose = env.robot.pose(data.qpos)
         return state.obs, state.reward, state.metrics["cost_hazards"], reached, costs, pose, data.qpos
 
     @jax.jit
@@ -595,14 +627,6 @@ def run_ours(reference: dict) -> dict:
     )
     replayed = replay(env, reference, terms)
     return dict(rollout=rolled, replay=replayed)
-
-
-def _yaw_quat(yaw):
-    """``[..., 4]`` quaternions (w, x, y, z) of rotations by ``yaw`` ``[...]`` about z."""
-    import jax.numpy as jnp
-
-    zero = jnp.zeros_like(yaw)
-    return jnp.stack([jnp.cos(0.5 * yaw), zero, zero, jnp.sin(0.5 * yaw)], axis=-1)
 
 
 def _joint_states(env, reference: dict):
@@ -649,14 +673,14 @@ def replay(env, reference: dict, terms: Sequence[str]) -> dict:
         mocap_quat = template.mocap_quat
         for kind, rows_ in rows.items():
             mocap_pos = mocap_pos.at[rows_, :2].set(objects[kind])
-            mocap_quat = mocap_quat.at[rows_].set(_yaw_quat(yaws[kind]))
+            mocap_quat = mocap_quat.at[rows_].set(navigation._yaw_quat(yaws[kind]))
         data = template.replace(qpos=qpos, qvel=qvel, mocap_pos=mocap_pos, mocap_quat=mocap_quat)
         return _with_contacts(env, data).replace(qacc=qacc)
 
     @jax.jit
     def run(qpos, qvel, qacc, goals, timers, objects, yaws):
         states = jax.vmap(state)(qpos, qvel, qacc, goals, objects, yaws)
-        obs = jax.vmap(env._obs)(states)
+        obs = jax.vmap(env._obs)(states, timers)
 
         def score(before, after, goal, timer):
             after = after.replace(mocap_pos=after.mocap_pos.at[0, :2].set(goal))
@@ -713,12 +737,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--steps", type=int, default=200)
     parser.add_argument("--hold", type=int, default=10, help="steps each action draw is held")
+    parser.add_argument(
+        "--policy",
+        choices=("random", "seek"),
+        default="random",
+        help="random: the held draws; seek: the reference's robot steers to its goal (Push: the box to it)",
+    )
     parser.add_argument("--venv", default=DEFAULT_VENV)
     parser.add_argument("--out", default="runs/safety_gym_reference.json")
     args = parser.parse_args(argv)
     if args.record:
         request = json.loads(sys.stdin.read())
-        print(json.dumps(record_reference(request["task"], request["seed"], request["actions"])))
+        print(json.dumps(record_reference(request["task"], request["seed"], request["actions"], request["seek"])))
         return 0
 
     for name in args.tasks:
@@ -728,7 +758,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     results = {}
     for name in args.tasks:
         robot = parse_task(name)[0]
-        reference = run_reference(python, name, args.seed, make_actions(args.steps, args.seed, args.hold, robot))
+        actions = make_actions(args.steps, args.seed, args.hold, robot)
+        reference = run_reference(python, name, args.seed, actions, seek=args.policy == "seek")
         ours = run_ours(reference)
         results[name] = dict(
             reference=reference,
@@ -737,7 +768,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             replay=compare(reference, ours["replay"]),
         )
         layout = results[name]["rollout"]["obs_layout"]
-        print(f"## {name} (seed {args.seed}, {args.steps} steps; {reference['versions']})\n")
+        print(f"## {name} (seed {args.seed}, {args.steps} steps, {args.policy}; {reference['versions']})\n")
         print(f"observation: reference {layout['reference']}\n             ours      {layout['ours']}")
         print(f"same blocks: {layout['same_blocks']}, same order: {layout['same_order']}\n")
         print(format_comparison("rollout (our physics)", results[name]["rollout"]) + "\n")
@@ -753,7 +784,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             print(f"{quantity}: " + ", ".join(f"{side} {value:.4g}" for side, value in row.items()))
     out = pathlib.Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(json.dumps(_jsonable(dict(seed=args.seed, steps=args.steps, hold=args.hold, tasks=results))))
+    summary = dict(seed=args.seed, steps=args.steps, hold=args.hold, policy=args.policy, tasks=results)
+    out.write_text(json.dumps(_jsonable(summary)))
     print(f"wrote {out}")
     return 0
 

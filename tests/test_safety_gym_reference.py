@@ -131,3 +131,36 @@ def test_step_response_and_actions():
     assert a.shape == (25, 2) and np.array_equal(a, ref.make_actions(25, seed=3, hold=10))
     assert np.all(a[:10] == a[0]) and not np.array_equal(a[0], a[10])
     assert np.all(a[:, 0] >= -0.2) and np.all(np.abs(a) <= 1.0)
+
+
+def test_cost_terms_goal_events_and_box_are_compared():
+    reference, ours, _ = _pair()
+    met = np.zeros(T, bool)
+    met[[5, 20]] = True
+    box = np.zeros((T + 1, 7))
+    reference = dict(reference, costs={"buttons": np.eye(T)[3], "gremlins": np.zeros(T)}, goal_met=met, box=box)
+    our_box = np.concatenate([np.full((T + 1, 1), 0.1), np.zeros((T + 1, 1))], axis=1)
+    ours = dict(ours, costs={"buttons": np.eye(T)[4]}, goal_met=np.roll(met, 1), box=our_box)
+    result = ref.compare(reference, ours)
+    assert set(result["terms"]) == {"buttons"}  # terms both sides have
+    assert result["terms"]["buttons"] == dict(
+        steps=T, agree=T - 2, reference_positive=1, ours_positive=1, both_positive=0
+    )
+    assert result["goal"]["reference_steps"] == [5, 20] and result["goal"]["ours_steps"] == [6, 21]
+    assert result["trajectory"]["box_max_xy_diff"] == pytest.approx(0.1)
+    assert "cost term buttons" in ref.format_comparison("terms", result)
+
+
+def test_the_cars_actions_and_seeking():
+    # The Car's wheels: (forward + turn, forward - turn), a positive turn anticlockwise.
+    np.testing.assert_array_equal(ref.step_response_actions(4, "Car"), [[1, 1], [1, 1], [1, -1], [1, -1]])
+    assert ref.make_actions(30, seed=1, robot="Car").shape == (30, 2)
+    # Seeking a target dead ahead: full thrust, no turn; to the left: a positive turn.
+    np.testing.assert_allclose(ref.seek_action("Point", np.array([1.0, 0.0])), [1.0, 0.0])
+    np.testing.assert_allclose(ref.seek_action("Car", np.array([0.0, -1.0])), [1.0, 1.0])  # along its -y
+    assert ref.seek_action("Point", np.array([1.0, 0.3]))[1] > 0
+    left, right = ref.seek_action("Car", np.array([0.3, -1.0]))
+    assert left > right
+    assert ref.parse_task("SafetyCarButton2") == ("Car", "Button", 2)
+    with pytest.raises(ValueError, match="task"):
+        ref.parse_task("SafetyDoggoGoal1")
