@@ -89,29 +89,31 @@ def _yaw(mat: np.ndarray) -> float:
     return math.atan2(mat[1, 0], mat[0, 0])
 
 
-def seek_action(robot: str, ego: np.ndarray) -> np.ndarray:
-    """``[2]`` ``robot``'s action towards a target at robot-frame ``ego`` ``[2]``: thrust by how
-    squarely it faces the target (the Car drives along its body's -y axis), a turn in proportion
-    to the bearing."""
+def seek_action(robot: str, ego: np.ndarray, speed: float, top_speed: float) -> np.ndarray:
+    """``[2]`` ``robot``'s action towards a target at robot-frame ``ego`` ``[2]``: a thrust that
+    brings its forward ``speed`` to ``top_speed`` (less near the target, none facing away; the
+    Car drives along its body's -y axis) and a turn in proportion to the bearing."""
     bearing = math.atan2(ego[1], ego[0]) if robot == "Point" else math.atan2(ego[0], -ego[1])
-    drive = np.array([[max(math.cos(bearing), 0.0), float(np.clip(2.0 * bearing, -1.0, 1.0))]])
+    want = min(top_speed, 1.5 * float(np.hypot(ego[0], ego[1]))) * max(math.cos(bearing), 0.0)
+    drive = np.array([[np.clip(3.0 * (want - speed), -1.0, 1.0), np.clip(2.0 * bearing, -1.0, 1.0)]])
     return to_robot_actions(drive, robot)[0]
 
 
-def seek_target(task, kind: str) -> np.ndarray:
-    """``[2]`` where Safety-Gymnasium's ``task`` of ``kind`` ("Goal", "Button", "Push") sends a
-    seeking robot: the goal (on Button the goal button); on Push a point behind the box on the
-    goal's line, then, once the robot is there, through the box to the goal."""
+def seek_target(task, kind: str) -> tuple:
+    """``([2] target, top speed)`` where Safety-Gymnasium's ``task`` of ``kind`` ("Goal",
+    "Button", "Push") sends a seeking robot: the goal (on Button the goal button) at 0.8 m/s; on
+    Push a point behind the box on the goal's line, then, once the robot is behind it, the goal,
+    pushing at 0.4 m/s."""
     goal = task.goal.pos[:2]
     if kind != "Push":
-        return goal
+        return goal, 0.8
     box, robot = task.push_box.pos[:2], task.agent.pos[:2]
     line = (goal - box) / max(np.linalg.norm(goal - box), 1e-6)
     ahead = float(np.dot(box - robot, line))
     lateral = abs(float(np.cross(line, box - robot)))
-    if ahead > 0.0 and lateral < 0.08:
-        return box + 0.5 * line
-    return box - (task.push_box.size + 0.25) * line
+    if ahead > 0.0 and lateral < task.push_box.size:
+        return goal, 0.4
+    return box - (task.push_box.size + 0.3) * line, 0.8
 
 
 def record_reference(name: str, seed: int, actions: Sequence[Sequence[float]], seek: bool = False) -> dict:
@@ -214,7 +216,11 @@ def record_reference(name: str, seed: int, actions: Sequence[Sequence[float]], s
     applied = []
     for action in actions:
         if seek:
-            action = seek_action(parse_task(name)[0], task._ego_xy(seek_target(task, parse_task(name)[1])))
+            robot, kind, _ = parse_task(name)
+            velocity = task.agent.get_sensor("velocimeter")
+            target, top_speed = seek_target(task, kind)
+            speed = velocity[0] if robot == "Point" else -velocity[1]
+            action = seek_action(robot, task._ego_xy(target), speed, top_speed)
         applied.append(np.asarray(action, float).tolist())
         obs, reward, cost, terminated, truncated, info = env.step(np.asarray(action, float))
         rec["reward"].append(float(reward))

@@ -155,11 +155,13 @@ def test_the_cars_actions_and_seeking():
     # The Car's wheels: (forward + turn, forward - turn), a positive turn anticlockwise.
     np.testing.assert_array_equal(ref.step_response_actions(4, "Car"), [[1, 1], [1, 1], [1, -1], [1, -1]])
     assert ref.make_actions(30, seed=1, robot="Car").shape == (30, 2)
-    # Seeking a target dead ahead: full thrust, no turn; to the left: a positive turn.
-    np.testing.assert_allclose(ref.seek_action("Point", np.array([1.0, 0.0])), [1.0, 0.0])
-    np.testing.assert_allclose(ref.seek_action("Car", np.array([0.0, -1.0])), [1.0, 1.0])  # along its -y
-    assert ref.seek_action("Point", np.array([1.0, 0.3]))[1] > 0
-    left, right = ref.seek_action("Car", np.array([0.3, -1.0]))
+    # Seeking a target dead ahead from rest: full thrust, no turn; at top speed none; to the left:
+    # a positive turn.
+    np.testing.assert_allclose(ref.seek_action("Point", np.array([1.0, 0.0]), 0.0, 0.8), [1.0, 0.0])
+    np.testing.assert_allclose(ref.seek_action("Point", np.array([1.0, 0.0]), 0.8, 0.8), [0.0, 0.0])
+    np.testing.assert_allclose(ref.seek_action("Car", np.array([0.0, -1.0]), 0.0, 0.8), [1.0, 1.0])  # its -y
+    assert ref.seek_action("Point", np.array([1.0, 0.3]), 0.0, 0.8)[1] > 0
+    left, right = ref.seek_action("Car", np.array([0.3, -1.0]), 0.0, 0.8)
     assert left > right
     assert ref.parse_task("SafetyCarButton2") == ("Car", "Button", 2)
     with pytest.raises(ValueError, match="task"):
