@@ -307,9 +307,12 @@ def test_each_baseline_member_is_the_single_run_of_its_rule(baselines_sweep):
     run_dir, cfg = baselines_sweep
     from rcpo_jax import make_trainer
 
+    trains = {}  # one compiled single run per rule: seed, alpha, lambda_0 and learn_lambda are its arguments
     for member in member_list(run_dir):
-        member_cfg = cfg.replace(lambda_update=member["lambda_update"] or cfg.lambda_update)
-        _, single = jax.jit(make_trainer(member_cfg).train)(
+        rule = member["lambda_update"] or cfg.lambda_update
+        if rule not in trains:
+            trains[rule] = jax.jit(make_trainer(cfg.replace(lambda_update=rule)).train)
+        _, single = trains[rule](
             jax.random.PRNGKey(member["seed"]), member["cost_limit"], member["lambda_init"], member["learn_lambda"]
         )
         swept_metrics = load_metrics(run_dir / "members" / member["name"])
@@ -476,6 +479,7 @@ def _resume_to_the_end(run_dir, more=3):
     assert len(json.loads((run_dir / "results.json").read_text())) == 4
 
 
+@pytest.mark.slow  # the sweep killed with kill -9 stays in the fast suite, and a single run's SIGTERM (test_faults)
 def test_a_sweep_stopped_by_sigterm_checkpoints_then_resumes_and_finishes(tmp_path):
     from rcpo_jax.host import checkpoints
 
