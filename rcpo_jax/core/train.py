@@ -323,9 +323,8 @@ def policy_advantage(cfg: RCPOConfig, multiplier: MultiplierState, unit: jax.Arr
     ``lagrange.lagrangian_advantage`` (the cost critic's in units of ``unit``, ``[]``)."""
     if cfg.critic == "penalized":
         return lambda advantages: advantages[..., 0]
-    if cfg.num_constraints > 1:  # (A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i)
-        return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1:], multiplier.value, unit)
-    return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1], multiplier.value, unit)
+    # (A_R - sum_i lambda_i A_Ci) / (1 + sum_i lambda_i / u_i), one cost critic or K
+    return lambda advantages: lagrangian_advantage(advantages[..., 0], advantages[..., 1:], multiplier.value, unit)
 
 
 def iteration_targets(
