@@ -37,3 +37,10 @@ def train_iterations(cfg, after_step=None):
         if after_step is not None:
             after_step(state)
     return trainer, state, rows, step
+
+
+def pytest_xdist_auto_num_workers(config):
+    """``-n auto`` (pyproject's addopts): one worker per usable core, at most 8, since each
+    worker holds its own JAX and compiles with several threads."""
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
+    return max(1, min(cores or 1, 8))
