@@ -84,10 +84,14 @@ TABLE_COLUMNS = (
     ("EpCost", "ep_cost"),
     ("EpLen", "ep_length"),
     ("feasible", "feasible"),
+    ("sampled return", "sampled_return_mean"),
+    ("sampled EpCost", "sampled_ep_cost"),
     ("train s", "train_s"),
     ("env steps", "env_steps"),
 )
 """The Markdown table: (header, row field); the return column shows mean and std."""
+SAMPLED_FIGURES = ("return_mean", "J_C", "J_C_over_alpha", "ep_cost", "feasible")
+"""``episode_figures`` of the sampling policy kept beside the deterministic one's (``sampled_``)."""
 BRAX_CALLBACKS = ("environment", "eval_env", "progress_fn", "policy_params_fn", "wrap_env_fn", "randomization_fn")
 """``ppo.train`` keywords ``--brax-keyword`` cannot set (this script passes them, or they take code)."""
 
@@ -598,21 +602,24 @@ def _row(plan: Plan, member: str, kind: str, seed: int, part: str, **fields) -> 
     return {"task": plan.task, "member": member, "kind": kind, "seed": seed, "part": part, **fields}
 
 
-def learner_evaluator(cfg: RCPOConfig, num_episodes: int) -> Callable:
+def learner_evaluator(cfg: RCPOConfig, num_episodes: int, deterministic: bool = True) -> Callable:
     """``jit(evaluate)(learners [M, ...], key)`` -> ``{name: [M, E]}``: every member's
-    deterministic policy on the same ``E`` episodes (``make_learner_evaluator``, vmapped)."""
+    deterministic (else sampling) policy on the same ``E`` episodes (``make_learner_evaluator``,
+    vmapped)."""
     import jax
 
-    evaluate = make_learner_evaluator(cfg, num_episodes, deterministic=True)
+    evaluate = make_learner_evaluator(cfg, num_episodes, deterministic=deterministic)
     return jax.jit(jax.vmap(evaluate, in_axes=(0, None)))
 
 
 def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> PartResult:
     """Trains a sweep or variant part (its members vmapped in one program) until its last
-    iteration or its deadline, then evaluates every member (``learner_evaluator``).
+    iteration or its deadline, then evaluates every member (``learner_evaluator``): its
+    deterministic policy (the row's figures) and the sampling policy it trained (``sampled_``
+    figures: the constraint binds on that one, so the two apart show what deployment adds).
 
-    The evaluation is compiled before training, so the reserve kept for it is its expected run:
-    ``M x E`` episodes at the training's env steps/s (an overestimate: no SGD).
+    The evaluations are compiled before training, so the reserve kept for them is their
+    expected run: ``2 x M x E`` episodes at the training's env steps/s (an overestimate: no SGD).
     """
     import jax
 
@@ -631,17 +638,19 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     compiled = jax.jit(train_chunk, donate_argnums=0).lower(state).compile()
     compile_s = time.perf_counter() - t
     ecfg = eval_config(cfg, plan.cfg)
-    evaluate = learner_evaluator(ecfg, plan.eval_episodes)
     key = eval_key(plan.eval_seed)
     t = time.perf_counter()
-    try:
-        evaluate_c = evaluate.lower(state.learner, key).compile()
-    except Exception:  # noqa: BLE001 - AOT refused: the jitted call compiles after training
-        evaluate_c = None
+    evaluators = []  # (deterministic, jitted, AOT-compiled or None: the jitted call compiles after training)
+    for deterministic in (True, False):
+        evaluate = learner_evaluator(ecfg, plan.eval_episodes, deterministic)
+        try:
+            evaluators.append((evaluate, evaluate.lower(state.learner, key).compile()))
+        except Exception:  # noqa: BLE001 - AOT refused
+            evaluators.append((evaluate, None))
     eval_compile_s = time.perf_counter() - t
     say(f"[{part.name}] {len(members)} members, compile {compile_s:.1f}s (evaluation {eval_compile_s:.1f}s)")
 
-    eval_steps = len(members) * plan.eval_episodes * ecfg.episode_length
+    eval_steps = 2 * len(members) * plan.eval_episodes * ecfg.episode_length
     curves: List[List[Dict[str, Any]]] = [[] for _ in members]
     failures: List[Optional[str]] = [None] * len(members)
     done, chunk_s, reserve_s, cut = 0, 0.0, 0.0, False
@@ -674,13 +683,17 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     iterations = np.asarray(jax.device_get(state.iteration)).astype(int)
 
     t = time.perf_counter()
-    episodes = evaluate_c(state.learner, key) if evaluate_c is not None else evaluate(state.learner, key)
-    episodes = {k: np.asarray(v) for k, v in jax.device_get(episodes).items()}  # [M, E]
+    episodes, sampled = (
+        {k: np.asarray(v) for k, v in jax.device_get((c or e)(state.learner, key)).items()}  # [M, E]
+        for e, c in evaluators
+    )
     eval_s = time.perf_counter() - t
     status = f"cut at iteration {done} of {cfg.num_iterations} (deadline)" if cut else "ok"
     rows = []
     for i, m in enumerate(members):
         figures = episode_figures({k: v[i] for k, v in episodes.items()}, plan.alpha)
+        drawn = episode_figures({k: v[i] for k, v in sampled.items()}, plan.alpha)
+        figures.update({f"sampled_{k}": drawn[k] for k in SAMPLED_FIGURES})
         rows.append(
             _row(
                 plan,

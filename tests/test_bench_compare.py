@@ -86,6 +86,11 @@ def test_a_members_evaluation_is_evaluate_policy_of_its_state(run):
         assert row["J_C"] == pytest.approx(alone["constraint_mean"], rel=1e-5, abs=1e-8), row["member"]
         assert row["ep_length"] == alone["length_mean"]
         assert row["feasible"] == alone["feasible"]
+        # the sampling policy it trained, on the same episodes
+        drawn = evaluate_policy(cfg, make_policy(cfg, member_state, deterministic=False), EPISODES, key)
+        assert row["sampled_return_mean"] == pytest.approx(drawn["reward_mean"], rel=1e-5, abs=1e-8), row["member"]
+        assert row["sampled_J_C"] == pytest.approx(drawn["constraint_mean"], rel=1e-5, abs=1e-8), row["member"]
+        assert row["sampled_return_mean"] != row["return_mean"]
 
 
 def test_brax_ppo_is_evaluated_on_our_env_as_our_members_are(run):
