@@ -548,6 +548,14 @@ def keep_training(now: float, deadline: float, next_s: float, reserve_s: float) 
     return now + next_s + reserve_s <= deadline
 
 
+def eval_reserve_s(eval_steps: int, rate: float, episode_length: int, step_s: float) -> float:
+    """Seconds an evaluation of ``eval_steps`` env steps in all, one scan of
+    ``episode_length`` steps, is expected to take after training that ran ``rate`` env steps/s
+    and ``step_s`` seconds per step of its whole batch: the larger of the two, since a batch
+    smaller than training's runs no faster per step (the accelerator is latency bound)."""
+    return max(eval_steps / max(rate, 1e-9), episode_length * step_s)
+
+
 # ----------------------------------------------------------------------------- the evaluation
 def episode_figures(episodes: Dict[str, np.ndarray], alpha: float) -> Dict[str, Any]:
     """The row figures of one member's ``[E]`` episodes (``make_episode_runner``'s dict):
@@ -619,7 +627,7 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     figures: the constraint binds on that one, so the two apart show what deployment adds).
 
     The evaluations are compiled before training, so the reserve kept for them is their
-    expected run: ``2 x M x E`` episodes at the training's env steps/s (an overestimate: no SGD).
+    expected run (``eval_reserve_s``): two scans of ``episode_length`` steps.
     """
     import jax
 
@@ -650,7 +658,8 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     eval_compile_s = time.perf_counter() - t
     say(f"[{part.name}] {len(members)} members, compile {compile_s:.1f}s (evaluation {eval_compile_s:.1f}s)")
 
-    eval_steps = 2 * len(members) * plan.eval_episodes * ecfg.episode_length
+    eval_steps = len(members) * plan.eval_episodes * ecfg.episode_length
+    sequential = ecfg.env_steps_per_iteration // ecfg.num_envs  # env steps per env in an iteration
     curves: List[List[Dict[str, Any]]] = [[] for _ in members]
     failures: List[Optional[str]] = [None] * len(members)
     done, chunk_s, reserve_s, cut = 0, 0.0, 0.0, False
@@ -664,7 +673,7 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
         metrics = jax.device_get(metrics)  # {name: [chunk, M]}
         chunk_s = time.perf_counter() - t
         rate = len(members) * chunk * cfg.env_steps_per_iteration / max(chunk_s, 1e-9)
-        reserve_s = eval_steps / rate
+        reserve_s = 2 * eval_reserve_s(eval_steps, rate, ecfg.episode_length, chunk_s / (chunk * sequential))
         for i in range(len(members)):
             last = {k: float(np.asarray(v)[-1, i]) for k, v in metrics.items() if k in CURVE_KEYS or k == "env_steps"}
             curves[i].append(last)
@@ -768,7 +777,9 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
         if 0 < int(step) < keywords["num_timesteps"]:
             gap = records[-1]["time_s"] - (records[-2]["time_s"] if len(records) > 1 else 0.0)
             sps = scalars.get("training/sps") or math.inf
-            if not keep_training(now, deadline, gap, eval_compile_s + eval_steps / sps):
+            per_step_s = cfg.num_envs / sps  # one step of every env
+            reserve_s = eval_reserve_s(eval_steps, sps, cfg.episode_length, per_step_s)
+            if not keep_training(now, deadline, gap, eval_compile_s + reserve_s):
                 raise _BudgetStop
 
     status = "ok"

@@ -141,6 +141,10 @@ TOUCH_DISTANCE = 0.0
 # Collision bits (a pair collides where one's contype meets the other's conaffinity): the floor
 # (1), round obstacles (2: buttons, pillars), the robot and the box (4), box-shaped obstacles (8:
 # vases, gremlins; navigation_tasks.object_mjcf), the Car's wheels (16).
+# The Newton solver's line search stops at this many iterations (MuJoCo's default: 50): with 8 the
+# states match the default's to float32 noise, and the steps with floor contacts (the Car, Push's
+# box) cost far less (docs/envs.md; tests/test_navigation.py checks the match).
+LINE_SEARCH_ITERATIONS = 8
 FLOOR_BITS = 'contype="1" conaffinity="0"'
 # Dynamic geoms (the box, the Car's caster) collide with the floor, the obstacles and each other.
 DYNAMIC_BITS = 'contype="4" conaffinity="15"'
@@ -428,7 +432,7 @@ def _mjcf(robot: RobotSpec, task: TaskSpec, level: LevelSpec, box: Optional[Obje
         bodies.extend(object_mjcf(kind, i, spec) for i in range(spec.count))
     return f"""
 <mujoco model="safety_{robot.name.lower()}_{task.name.lower()}">
-  <option timestep="{robot.timestep}" integrator="Euler"/>
+  <option timestep="{robot.timestep}" integrator="Euler" ls_iterations="{LINE_SEARCH_ITERATIONS}"/>
   <worldbody>
     <geom name="floor" type="plane" size="10 10 0.1" {FLOOR_BITS}/>
     {robot.body_xml}

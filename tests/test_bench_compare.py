@@ -237,6 +237,13 @@ def test_deadlines_share_what_is_left_of_the_budget():
     assert compare.keep_training(0.0, 10.0, 6.0, 4.0) and not compare.keep_training(0.0, 10.0, 6.0, 4.5)
 
 
+def test_the_evaluation_reserve_is_no_faster_per_step_than_training():
+    # 3 members x 64 episodes of 1,000 steps after training at 30k env steps/s, 0.1 s per step:
+    # the small batch takes 1,000 x 0.1 s, not 192k / 30k
+    assert compare.eval_reserve_s(192_000, 30_000.0, 1000, 0.1) == pytest.approx(100.0)
+    assert compare.eval_reserve_s(192_000, 1_000.0, 1000, 0.1) == pytest.approx(192.0)  # bandwidth bound
+
+
 def test_a_part_past_its_deadline_stops_after_one_chunk_or_epoch(preset, tmp_path):
     argv = _argv(preset, tmp_path, "--seeds", "1", "--fixed-lambda", "", "--log-every", "1", "--brax-ppo")
     argv += ["--brax-num-evals", "3"]

@@ -465,3 +465,27 @@ def test_obstacle_contact_costs(name, kind, reach, layout):
     np.testing.assert_array_equal(trace[f"cost_{kind}"][gap > 0.005], 0.0)
     np.testing.assert_array_equal(trace["cost"], trace[f"cost_{kind}"])
     np.testing.assert_array_equal(trace["vector"], np.stack([trace["cost_hazards"], trace[f"cost_{kind}"]], axis=-1))
+
+
+@pytest.mark.slow  # two Car programs to compile and 150 steps of the uncapped one: over a minute
+def test_the_line_search_cap_keeps_the_car_on_the_uncapped_path(monkeypatch):
+    # LINE_SEARCH_ITERATIONS against MuJoCo's default 50, on the robot whose floor contacts use
+    # the line search most: 32 Cars, 150 steps of random actions, the same states (a cap of 4
+    # leaves the path by centimetres)
+    def rollout():
+        env = envs.make("SafetyCarGoal1")
+        state = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), 32))
+        actions = jax.random.uniform(jax.random.PRNGKey(1), (150, 32, env.action_size), minval=-1.0, maxval=1.0)
+
+        def step(s, a):
+            s = jax.vmap(env.step)(s, a)
+            return s, s.pipeline_state.qpos
+
+        return np.asarray(jax.jit(lambda s: jax.lax.scan(step, s, actions)[1])(state))
+
+    capped = rollout()
+    monkeypatch.setattr(navigation, "LINE_SEARCH_ITERATIONS", 50)
+    uncapped = rollout()
+    assert np.isfinite(capped).all()
+    assert np.abs(capped[..., :2] - uncapped[..., :2]).max() < 1e-4
+    assert np.abs(capped[-1, :, :2] - capped[0, :, :2]).max() > 0.01  # the Cars drove
