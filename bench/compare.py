@@ -648,7 +648,7 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     ecfg = eval_config(cfg, plan.cfg)
     key = eval_key(plan.eval_seed)
     t = time.perf_counter()
-    evaluators = []  # (deterministic, jitted, AOT-compiled or None: the jitted call compiles after training)
+    evaluators = []  # (jitted, AOT-compiled or None: the jitted call compiles after training), mode then sampling
     for deterministic in (True, False):
         evaluate = learner_evaluator(ecfg, plan.eval_episodes, deterministic)
         try:
@@ -659,7 +659,7 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     say(f"[{part.name}] {len(members)} members, compile {compile_s:.1f}s (evaluation {eval_compile_s:.1f}s)")
 
     eval_steps = len(members) * plan.eval_episodes * ecfg.episode_length
-    sequential = ecfg.env_steps_per_iteration // ecfg.num_envs  # env steps per env in an iteration
+    sequential = cfg.env_steps_per_iteration // cfg.num_envs  # env steps per env in a training iteration
     curves: List[List[Dict[str, Any]]] = [[] for _ in members]
     failures: List[Optional[str]] = [None] * len(members)
     done, chunk_s, reserve_s, cut = 0, 0.0, 0.0, False
@@ -673,7 +673,8 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
         metrics = jax.device_get(metrics)  # {name: [chunk, M]}
         chunk_s = time.perf_counter() - t
         rate = len(members) * chunk * cfg.env_steps_per_iteration / max(chunk_s, 1e-9)
-        reserve_s = 2 * eval_reserve_s(eval_steps, rate, ecfg.episode_length, chunk_s / (chunk * sequential))
+        step_s = chunk_s / (chunk * sequential)  # one step of every env, SGD included
+        reserve_s = len(evaluators) * eval_reserve_s(eval_steps, rate, ecfg.episode_length, step_s)
         for i in range(len(members)):
             last = {k: float(np.asarray(v)[-1, i]) for k, v in metrics.items() if k in CURVE_KEYS or k == "env_steps"}
             curves[i].append(last)

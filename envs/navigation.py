@@ -138,13 +138,13 @@ GOAL_HEIGHT = GOAL_SIZE / 2 + 0.01
 # A contact closer than this distance (m) is a touch: 0, as MuJoCo lists contacts at margin 0 and
 # Safety-Gymnasium counts them (a 1 mm allowance counted near-misses on its own states).
 TOUCH_DISTANCE = 0.0
-# Collision bits (a pair collides where one's contype meets the other's conaffinity): the floor
-# (1), round obstacles (2: buttons, pillars), the robot and the box (4), box-shaped obstacles (8:
-# vases, gremlins; navigation_tasks.object_mjcf), the Car's wheels (16).
 # The Newton solver's line search stops at this many iterations (MuJoCo's default: 50): with 8 the
 # states match the default's to float32 noise, and the steps with floor contacts (the Car, Push's
 # box) cost far less (docs/envs.md; tests/test_navigation.py checks the match).
 LINE_SEARCH_ITERATIONS = 8
+# Collision bits (a pair collides where one's contype meets the other's conaffinity): the floor
+# (1), round obstacles (2: buttons, pillars), the robot and the box (4), box-shaped obstacles (8:
+# vases, gremlins; navigation_tasks.object_mjcf), the Car's wheels (16).
 FLOOR_BITS = 'contype="1" conaffinity="0"'
 # Dynamic geoms (the box, the Car's caster) collide with the floor, the obstacles and each other.
 DYNAMIC_BITS = 'contype="4" conaffinity="15"'
