@@ -610,14 +610,22 @@ def _row(plan: Plan, member: str, kind: str, seed: int, part: str, **fields) -> 
     return {"task": plan.task, "member": member, "kind": kind, "seed": seed, "part": part, **fields}
 
 
-def learner_evaluator(cfg: RCPOConfig, num_episodes: int, deterministic: bool = True) -> Callable:
-    """``jit(evaluate)(learners [M, ...], key)`` -> ``{name: [M, E]}``: every member's
-    deterministic (else sampling) policy on the same ``E`` episodes (``make_learner_evaluator``,
-    vmapped)."""
-    import jax
+POLICY_MODES = (True, False)
+"""The evaluated policies, in the order of ``learner_evaluator``'s leading axis: mode, then sampling."""
 
-    evaluate = make_learner_evaluator(cfg, num_episodes, deterministic=deterministic)
-    return jax.jit(jax.vmap(evaluate, in_axes=(0, None)))
+
+def learner_evaluator(cfg: RCPOConfig, num_episodes: int) -> Callable:
+    """``jit(evaluate)(learners [M, ...], key)`` -> ``{name: [2, M, E]}``: every member's
+    deterministic policy, then the sampling one (``POLICY_MODES``), on the same ``E`` episodes
+    (``make_learner_evaluator`` vmapped over members and over the mode): one program, so one
+    compile and one scan of ``2 M E`` episodes, where two would each take a batch-latency-bound
+    scan as long."""
+    import jax
+    import jax.numpy as jnp
+
+    evaluate = jax.vmap(make_learner_evaluator(cfg, num_episodes), in_axes=(0, None, None))
+    modes = jnp.asarray(POLICY_MODES)
+    return jax.jit(lambda learners, key: jax.vmap(evaluate, in_axes=(None, None, 0))(learners, key, modes))
 
 
 def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> PartResult:
@@ -626,8 +634,8 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     deterministic policy (the row's figures) and the sampling policy it trained (``sampled_``
     figures: the constraint binds on that one, so the two apart show what deployment adds).
 
-    The evaluations are compiled before training, so the reserve kept for them is their
-    expected run (``eval_reserve_s``): two scans of ``episode_length`` steps.
+    The evaluation is compiled before training, so the reserve kept for it is its expected
+    run (``eval_reserve_s``): one scan of ``episode_length`` steps.
     """
     import jax
 
@@ -648,17 +656,15 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     ecfg = eval_config(cfg, plan.cfg)
     key = eval_key(plan.eval_seed)
     t = time.perf_counter()
-    evaluators = []  # (jitted, AOT-compiled or None: the jitted call compiles after training), mode then sampling
-    for deterministic in (True, False):
-        evaluate = learner_evaluator(ecfg, plan.eval_episodes, deterministic)
-        try:
-            evaluators.append((evaluate, evaluate.lower(state.learner, key).compile()))
-        except Exception:  # noqa: BLE001 - AOT refused
-            evaluators.append((evaluate, None))
+    evaluate = learner_evaluator(ecfg, plan.eval_episodes)
+    try:
+        evaluate = evaluate.lower(state.learner, key).compile()
+    except Exception:  # noqa: BLE001 - AOT refused: the jitted call compiles after training
+        pass
     eval_compile_s = time.perf_counter() - t
     say(f"[{part.name}] {len(members)} members, compile {compile_s:.1f}s (evaluation {eval_compile_s:.1f}s)")
 
-    eval_steps = len(members) * plan.eval_episodes * ecfg.episode_length
+    eval_steps = len(POLICY_MODES) * len(members) * plan.eval_episodes * ecfg.episode_length
     sequential = cfg.env_steps_per_iteration // cfg.num_envs  # env steps per env in a training iteration
     curves: List[List[Dict[str, Any]]] = [[] for _ in members]
     failures: List[Optional[str]] = [None] * len(members)
@@ -674,7 +680,7 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
         chunk_s = time.perf_counter() - t
         rate = len(members) * chunk * cfg.env_steps_per_iteration / max(chunk_s, 1e-9)
         step_s = chunk_s / (chunk * sequential)  # one step of every env, SGD included
-        reserve_s = len(evaluators) * eval_reserve_s(eval_steps, rate, ecfg.episode_length, step_s)
+        reserve_s = eval_reserve_s(eval_steps, rate, ecfg.episode_length, step_s)
         for i in range(len(members)):
             last = {k: float(np.asarray(v)[-1, i]) for k, v in metrics.items() if k in CURVE_KEYS or k == "env_steps"}
             curves[i].append(last)
@@ -693,10 +699,8 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
     iterations = np.asarray(jax.device_get(state.iteration)).astype(int)
 
     t = time.perf_counter()
-    episodes, sampled = (
-        {k: np.asarray(v) for k, v in jax.device_get((c or e)(state.learner, key)).items()}  # [M, E]
-        for e, c in evaluators
-    )
+    evaluated = {k: np.asarray(v) for k, v in jax.device_get(evaluate(state.learner, key)).items()}  # [2, M, E]
+    episodes, sampled = ({k: v[i] for k, v in evaluated.items()} for i in range(len(POLICY_MODES)))
     eval_s = time.perf_counter() - t
     status = f"cut at iteration {done} of {cfg.num_iterations} (deadline)" if cut else "ok"
     rows = []

@@ -13,6 +13,7 @@ import pytest
 
 import rcpo_jax
 from rcpo_jax.core import evaluate as evaluator
+from rcpo_jax.envs.resolve import make_learner_evaluator
 from rcpo_jax.host import cli, evaluate
 import tiny_bandit
 
@@ -95,6 +96,19 @@ def test_trained_bandit_policy_evaluates_to_its_greedy_action():
     assert result["violation_rate"] == (1.0 if a * a > cfg.resolved_cost_limit else 0.0)
     report = evaluate.format_report(result)
     assert "violation rate" in report and "alpha 0.25" in report
+
+
+def test_a_learners_mode_and_samples_in_one_vmapped_call_are_the_two_static_evaluations():
+    cfg = bandit_config(num_timesteps=16 * 20)
+    state, _ = jax.jit(rcpo_jax.make_train(cfg))(jax.random.PRNGKey(0))
+    run = make_learner_evaluator(cfg, 64)
+    key = jax.random.PRNGKey(3)
+    both = jax.jit(jax.vmap(run, in_axes=(None, None, 0)))(state.learner, key, jnp.array([True, False]))
+    for index, deterministic in enumerate((True, False)):
+        alone = make_learner_evaluator(cfg, 64, deterministic=deterministic)(state.learner, key)
+        np.testing.assert_allclose(both["reward"][index], alone["reward"], rtol=1e-6)
+    # the mode plays one action everywhere; the samples spread around it
+    assert float(np.ptp(both["reward"][0])) < 1e-6 < float(np.std(both["reward"][1]))
 
 
 def test_the_report_of_several_constraints_has_a_line_each_and_one_verdict():

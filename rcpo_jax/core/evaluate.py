@@ -154,28 +154,41 @@ def make_evaluator(
 
 
 def make_learner_evaluator(cfg: RCPOConfig, num_episodes: int, env=None, deterministic: bool = True) -> Callable:
-    """Returns the jittable ``evaluate(learner, key) -> per-episode arrays`` of the policy a
-    ``LearnerState`` deploys (``actor_params`` through its normaliser): the evaluation
-    of a training state, vmappable over a sweep's members (``jax.vmap(evaluate)``).
+    """Returns the jittable ``evaluate(learner, key, deterministic=None) -> per-episode arrays``
+    of the policy a ``LearnerState`` deploys (``actor_params`` through its normaliser): the
+    evaluation of a training state, vmappable over a sweep's members (``jax.vmap(evaluate)``).
 
     Args:
       cfg, num_episodes, env: as for ``make_episode_runner``.
       deterministic: the policy's mode (tanh of the Gaussian mean, or the argmax), as Brax's
-        ``deterministic_eval``; else samples.
+        ``deterministic_eval``; else samples. A call's own ``deterministic`` (a ``[]`` bool
+        array) overrides it, so ``jax.vmap`` over ``jnp.array([True, False])`` runs both
+        policies in one scan, from the same resets.
 
     Returns:
-      ``evaluate(learner, key)`` -> ``make_episode_runner``'s dict of ``[B]`` arrays.
+      ``evaluate(learner, key, deterministic=None)`` -> ``make_episode_runner``'s dict of
+      ``[B]`` arrays.
     """
     networks = make_networks(cfg, require_env(env))
 
-    def policy_fn(learner, obs, key):
-        normalized = normalize(obs, learner.normalizer, cfg.normalize_observations)
-        dist_params = networks.actor.apply(learner.actor_params, normalized)
-        if deterministic:
-            return networks.distribution.mode(dist_params)
-        return networks.distribution.postprocess(networks.distribution.sample_no_postprocessing(dist_params, key))
+    def policy_fn(params, obs, key):
+        learner, use_mode = params
+        dist_params = networks.actor.apply(
+            learner.actor_params, normalize(obs, learner.normalizer, cfg.normalize_observations)
+        )
+        mode = networks.distribution.mode(dist_params)
+        if use_mode is True:  # a Python bool picks its policy when traced; an array, on each call
+            return mode
+        sample = networks.distribution.postprocess(networks.distribution.sample_no_postprocessing(dist_params, key))
+        return sample if use_mode is False else jnp.where(use_mode, mode, sample)
 
-    return make_episode_runner(cfg, policy_fn, num_episodes, env)
+    run = make_episode_runner(cfg, policy_fn, num_episodes, env)
+    default_mode = bool(deterministic)
+
+    def evaluate(learner, key: jax.Array, deterministic=None) -> Dict[str, jax.Array]:
+        return run((learner, default_mode if deterministic is None else deterministic), key)
+
+    return evaluate
 
 
 def episode_metrics(episodes: Dict[str, jax.Array], cost_limit) -> Dict[str, jax.Array]:
