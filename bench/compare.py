@@ -70,8 +70,9 @@ EVAL_FIELDS = ("episode_length", "action_repeat", "discount")
 """Fields every member is evaluated at the main config's values of (its episodes and J_C)."""
 KINDS = ("rcpo", "fixed_lambda", "brax_ppo", *BASELINE_LABELS)
 NAME_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]*$")
-CURVE_KEYS = ("episode_reward", "constraint_estimate", "lagrange_multiplier")
-"""Training metrics kept per member at each chunk's end (the JSON's training curves)."""
+CURVE_KEYS = ("episode_reward", "constraint_estimate", "lagrange_multiplier", "entropy")
+"""Training metrics kept per member at each chunk's end (the JSON's training curves); the
+policy's entropy tells how far its samples stand from the deterministic policy evaluated."""
 TABLE_COLUMNS = (
     ("task", "task"),
     ("member", "member"),
@@ -740,6 +741,9 @@ def train_members(part: Part, plan: Plan, deadline: float, say: Callable) -> Par
         "train_curves": {part.member_name(m): curves[i] for i, m in enumerate(members)},
         "episodes": {
             part.member_name(m): {k: v[i].tolist() for k, v in episodes.items()} for i, m in enumerate(members)
+        },
+        "sampled_episodes": {
+            part.member_name(m): {k: v[i].tolist() for k, v in sampled.items()} for i, m in enumerate(members)
         },
     }
     return PartResult(part, status, rows, info, state=state)

@@ -10,6 +10,7 @@ import math
 import time
 
 import jax
+import numpy as np
 import pytest
 
 import tiny_bandit
@@ -91,6 +92,19 @@ def test_a_members_evaluation_is_evaluate_policy_of_its_state(run):
         assert row["sampled_return_mean"] == pytest.approx(drawn["reward_mean"], rel=1e-5, abs=1e-8), row["member"]
         assert row["sampled_J_C"] == pytest.approx(drawn["constraint_mean"], rel=1e-5, abs=1e-8), row["member"]
         assert row["sampled_return_mean"] != row["return_mean"]
+
+
+def test_each_member_keeps_a_training_curve_point_per_chunk(run):
+    sweep = run["report"].results[0]
+    curves = sweep.info["train_curves"]
+    assert set(curves) == set(sweep.info["members"])
+    chunks = -(-sweep.info["iterations_done"] // sweep.info["chunk_iterations"])
+    for member, points in curves.items():
+        assert len(points) == chunks, member
+        assert all(set(compare.CURVE_KEYS) <= set(p) for p in points), member
+        steps = [p["env_steps"] for p in points]
+        assert steps == sorted(steps) and steps[-1] == STEPS, member
+        assert all(np.isfinite(p["entropy"]) for p in points), member
 
 
 def test_brax_ppo_is_evaluated_on_our_env_as_our_members_are(run):

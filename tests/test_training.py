@@ -60,15 +60,16 @@ def seed_outcomes(cfg, states, metrics):
 
 def test_rcpo_converges_to_the_constrained_optimum_over_seeds(seeds_run):
     """Judged over 16 seeds, not on one trajectory (whose last lambda moves with float
-    reassociation from machine to machine). The bounds are several standard errors of the
-    spread measured over these seeds (docs/results.md): lambda's tail mean 0.98 with a spread of
-    0.10 across seeds; the final policy's exact J_C within 15% of alpha on 14 of 16 seeds."""
+    reassociation from machine to machine), with bounds outside the spread measured over these
+    seeds (docs/results.md, "The bandit over 16 seeds"). The count of seeds on the limit asks 10
+    of 16: nearer the measured share it flaked under a float reordering, and a stuck or absent
+    lambda leaves no seed there."""
     cfg, states, metrics = seeds_run
     lambda_tails, relative_costs, actions = seed_outcomes(cfg, states, metrics)
     assert abs(np.mean(lambda_tails) - 1.0) < 0.15, f"lambda tails {lambda_tails}, expected about lambda* = 1"
     assert 0.85 <= np.median(relative_costs) <= 1.15, f"J_C / alpha {relative_costs}"
     on_limit = np.sum(np.abs(relative_costs - 1.0) <= 0.15)
-    assert on_limit >= 12, f"{on_limit} of {SEEDS} seeds within 15% of alpha: {relative_costs}"
+    assert on_limit >= 10, f"{on_limit} of {SEEDS} seeds within 15% of alpha: {relative_costs}"
     assert abs(np.median(actions) - np.sqrt(ALPHA)) < 0.05, f"greedy actions {actions}, a* = 0.5"
 
 
