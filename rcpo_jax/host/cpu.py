@@ -1,19 +1,16 @@
 """The host CPU under JAX: how many threads XLA's CPU client gets, and when MJX on that client
-risks jaxlib's LAPACK thread-pool deadlock.
+risks jaxlib's LAPACK thread-pool deadlock (docs/performance.md, "On a CPU").
 
 MJX factors each env's mass matrix (and, with the Newton solver, its Hessian) with a batched
-Cholesky; on the CPU backend jaxlib runs it as a LAPACK custom call that splits a large batch over
-XLA's intra-op thread pool (``ParallelBatchMap`` in ``jaxlib/cpu/lapack_kernels.cc``) and blocks
-the pool thread that called it until the pieces are done. When as many such calls run at once as
-the pool has threads, every thread waits on work queued behind it and the run stops for good at
-0% CPU, without an error (``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` does not reach this
-pool). docs/performance.md ("On a CPU") has the case it was found on.
-
-jaxlib splits a batch of ``B`` matrices of order ``n`` only when the pool has more than one thread
-and ``B * n**3 // 3 >= 200_000`` FLOP, so there are two ways out: fewer envs per jitted call, or
-a one-thread pool (``limit_cpu_threads(1)``, ``train.py --cpu-threads 1``), which never splits.
-The pool is sized from the process's CPU affinity when the CPU client starts, hence the limit
-must be set before JAX's first computation.
+Cholesky, which jaxlib's CPU backend runs as a LAPACK custom call: on a pool of more than one
+thread a batch of ``B`` matrices of order ``n`` with ``B * n**3 // 3 >= 200_000`` FLOP is split
+over XLA's intra-op thread pool (``ParallelBatchMap`` in ``jaxlib/cpu/lapack_kernels.cc``) while
+the pool thread that called it waits for the pieces. As many such calls at once as the pool has
+threads wait for good on work queued behind them: the run stops at 0% CPU without an error
+(``XLA_FLAGS=--xla_cpu_multi_thread_eigen=false`` does not reach this pool). The ways out: fewer
+envs per jitted call, or a one-thread pool (``limit_cpu_threads(1)``, ``train.py --cpu-threads
+1``), which never splits; the pool is sized from the process's CPU affinity when the CPU client
+starts, so the limit must come before JAX's first computation.
 """
 
 from __future__ import annotations

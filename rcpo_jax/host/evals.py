@@ -96,13 +96,9 @@ def constraint_view(metrics: Mapping[str, Any], cost: str) -> Mapping[str, Any]:
     """``metrics`` of a run of several costs as if ``cost`` were its one constraint: each
     per-constraint column ``name_<cost>`` under its metric's own ``name``."""
     view = dict(metrics)
-    view.update(
-        {
-            name: metrics[constraint_column(name, cost)]
-            for name in _CONSTRAINT_COLUMNS
-            if constraint_column(name, cost) in metrics
-        }
-    )
+    for name in _CONSTRAINT_COLUMNS:
+        if constraint_column(name, cost) in metrics:
+            view[name] = metrics[constraint_column(name, cost)]
     return view
 
 
@@ -151,13 +147,11 @@ class StateEvaluator:
         return self.compiled(*self._args(state, iteration))
 
     def fetch(self, pending: Mapping[str, jax.Array]) -> List[Row]:
-        """One ``{name: float or None}`` per member (one for a single run)."""
+        """One ``{name: float or None}`` per member (one for a single run), a run of K > 1 costs'
+        ``[K]`` values as K columns (``row_values``)."""
         values = {name: np.asarray(parallel.host_value(value)) for name, value in pending.items()}
-        count = len(self.seeds)
-        if len(self.costs) > 1:  # [M, K] or [K] per-constraint values
-            per_member = {name: v if self.members else v[None] for name, v in values.items()}
-            return [row_values({name: v[i] for name, v in per_member.items()}, self.costs) for i in range(count)]
-        return [{name: to_python(np.reshape(v, (count,))[i]) for name, v in values.items()} for i in range(count)]
+        per_member = {name: v if self.members else v[None] for name, v in values.items()}  # [M] or [M, K]
+        return [row_values({name: v[i] for name, v in per_member.items()}, self.costs) for i in range(len(self.seeds))]
 
 
 def make_state_evaluator(

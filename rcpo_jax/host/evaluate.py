@@ -45,13 +45,8 @@ def format_report(result: Dict[str, Any]) -> str:
         )
     kinds = result["constraint"].split(",")
     alphas = np.broadcast_to(result["cost_limit"], len(kinds))
-    per = zip(
-        kinds,
-        result["constraint_mean"],
-        result["constraint_std"],
-        result["feasible_per_constraint"],
-        result["violation_rate"],
-    )
+    columns = ("constraint_mean", "constraint_std", "feasible_per_constraint", "violation_rate")
+    per = zip(kinds, *(result[name] for name in columns))
     lines = [
         f"J_C_{i} ({kind}): {mean:.4g} +- {std:.3g} vs alpha {alphas[i]:g}: "
         f"{'satisfied' if ok else 'VIOLATED'}, violation rate {rate:.1%}"

@@ -207,12 +207,9 @@ def _prepare(args: Any, held: contextlib.ExitStack, prog: str, from_shell: bool)
     run_dir = pathlib.Path(args.run_dir or f"runs/{cfg.env.replace(':', '-')}_{cfg.cost}_{stamp}")
     _check_folder(run_dir, "--run-dir")
     env = _env(args, cfg, build=True)
-    spec = (
-        SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or (), args.baselines or ())
-        if sweep
-        else None
-    )
-    if spec is not None:
+    spec = None
+    if sweep:
+        spec = SweepSpec(args.seeds or 1, args.cost_limits or (), args.fixed_lambda or (), args.baselines or ())
         spec.validate(cfg)
     run_folder.check_run_dir_free(run_dir)  # "in use" first: it is the reason
     run_folder.check_fresh_run_dir(run_dir)  # a new run refuses another run's files

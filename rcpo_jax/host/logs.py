@@ -1,15 +1,9 @@
-"""Metric sinks and progress display for the host loop (``runner.run_training`` hooks).
-
-* ``Progress``: a tqdm bar with ETA on a terminal, plain lines with ETA otherwise (CI, nohup,
-  a redirected stdout), or nothing.
-* ``CsvLogger``: ``metrics.csv``, one row per RCPO iteration.
-* ``TensorBoardLogger``: TensorBoard event files (tensorboardX) under ``tensorboard/``: every
-  metric against env steps (the evaluations under Brax's ``eval/`` tags), the config as text,
-  the final summary as text.
-* ``JsonlLogger``: ``metrics.jsonl``, one JSON object per RCPO iteration.
-
-The readers of these files are in ``rcpo_jax.host.results``; ``runner.default_hooks`` is the set
-the CLI installs. Only the rows of evaluated iterations hold the ``eval/`` values.
+"""Metric sinks and progress display, hooks of ``runner.run_training``: ``Progress`` (a tqdm bar
+with ETA on a terminal, plain lines with ETA otherwise: CI, nohup, a redirected stdout),
+``CsvLogger`` (``metrics.csv``) and ``JsonlLogger`` (``metrics.jsonl``), one row per RCPO
+iteration, and ``TensorBoardLogger`` (tensorboardX event files under ``tensorboard/``). Only the
+rows of evaluated iterations hold the ``eval/`` values. ``rcpo_jax.host.results`` reads these
+files back; ``runner.default_hooks`` is the set the CLI installs.
 """
 
 from __future__ import annotations
@@ -43,6 +37,7 @@ from rcpo_jax.host.evals import (
 )
 from rcpo_jax.host.hooks import Hook, Row, RunContext
 from rcpo_jax.host.results import ordered_columns
+from rcpo_jax.host.sweep import alpha_text
 
 PROGRESS_MODES = ("auto", "bar", "lines", "none")
 
@@ -99,7 +94,7 @@ def run_header(ctx: RunContext, start_iteration: int) -> str:
     return (
         f"RCPO on {cfg.env}/{cfg.cost}: {cfg.num_iterations} iterations x "
         f"{cfg.env_steps_per_iteration} env steps, {cfg.num_envs} envs, "
-        f"alpha={format_limits(cfg.resolved_cost_limits)} ({cfg.resolved_constraint}), "
+        f"alpha={alpha_text(cfg.resolved_cost_limit, label=True)} ({cfg.resolved_constraint}), "
         f"{reach}, "
         f"{devices}{resumed}; compiling ..."
     ) + (f"\n{warning}" if warning else "")
@@ -109,8 +104,9 @@ def run_status(ctx: RunContext, row: Row) -> str:
     """One run's status: env steps, env steps/s, the latest evaluation's return, J_C vs alpha and
     episode length once there is one, the training episodes' reward and J_C estimate, lambda."""
     rate = row["steps_this_run"] / max(ctx.train_seconds, 1e-9)
+    head = f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | "
     if ctx.cfg.num_constraints > 1:
-        return _constraints_status(ctx, row, rate)
+        return head + _constraints_status(ctx, row)
     alpha = f"(alpha {row['cost_limit']:g})"
     train = f"train reward {format_value(row['episode_reward'])} | train J_C {format_value(row['constraint_estimate'])}"
     if is_evaluated(row):
@@ -120,20 +116,12 @@ def run_status(ctx: RunContext, row: Row) -> str:
         )
     else:
         shown = f"{train} {alpha}"
-    return (
-        f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | {shown} | "
-        f"lambda {format_value(row['lagrange_multiplier'])}"
-    )
+    return f"{head}{shown} | lambda {format_value(row['lagrange_multiplier'])}"
 
 
-def format_limits(limits) -> str:
-    """alpha as a header shows it: ``0.12``, or ``(0.12, 25)`` for several constraints."""
-    return f"{limits[0]:g}" if len(limits) == 1 else "(" + ", ".join(f"{a:g}" for a in limits) + ")"
-
-
-def _constraints_status(ctx: RunContext, row: Row, rate: float) -> str:
-    """``run_status`` of a run of K > 1 costs: each constraint's J_C (eval's once evaluated, else
-    the training estimate) against its alpha, feasible or not, and its lambda."""
+def _constraints_status(ctx: RunContext, row: Row) -> str:
+    """``run_status`` after its counters for a run of K > 1 costs: each constraint's J_C (eval's
+    once evaluated, else the training estimate) against its alpha, feasible or not, its lambda."""
     costs, evaluated = ctx.cfg.costs, is_evaluated(row)
     j_c = constraint_values(row, EVAL_J_C if evaluated else "constraint_estimate", costs)
     parts = []
@@ -143,10 +131,7 @@ def _constraints_status(ctx: RunContext, row: Row, rate: float) -> str:
         verdict = "" if value is None or alpha is None else (" ok" if value <= alpha else " OVER")
         parts.append(f"{cost}: J_C {format_value(value)} / {alpha:g}{verdict}, lambda {format_value(lam)}")
     shown = f"eval return {format_value(row[EVAL_RETURN])}" if evaluated else "train"
-    return (
-        f"steps {int(row['env_steps']):>10d} | {rate:9.0f} steps/s | {shown} | train reward "
-        f"{format_value(row['episode_reward'])} | " + " | ".join(parts)
-    )
+    return f"{shown} | train reward {format_value(row['episode_reward'])} | " + " | ".join(parts)
 
 
 def resolve_progress_mode(mode: str, stream: Optional[TextIO] = None) -> str:
@@ -323,19 +308,14 @@ class ScalarHook(Hook):
     _last: Tuple[float, float] = (0.0, 0.0)  # train seconds, steps_this_run at the last chunk's end
 
     def scalars(self, ctx: RunContext, rows: List[Row]) -> List[Tuple[Dict[str, float], int]]:
-        out = [
-            (
-                {tensorboard_tag(k): v for k, v in row.items() if v is not None and k not in NOT_SCALARS},
-                row["env_steps"],
-            )
-            for row in rows
-        ]
+        tagged = lambda row: {tensorboard_tag(k): v for k, v in row.items() if v is not None and k not in NOT_SCALARS}
+        out = [(tagged(row), int(row["env_steps"])) for row in rows]
         last, (wall, steps) = rows[-1], self._last
         if ctx.train_seconds > wall:
             rate = (last["steps_this_run"] - steps) / (ctx.train_seconds - wall)
-            out.append(({tensorboard_tag("env_steps_per_second"): rate}, last["env_steps"]))
+            out.append(({tensorboard_tag("env_steps_per_second"): rate}, int(last["env_steps"])))
         self._last = (ctx.train_seconds, last["steps_this_run"])
-        return [(values, int(step)) for values, step in out]
+        return out
 
 
 class EventWriter:

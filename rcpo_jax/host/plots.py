@@ -1,20 +1,12 @@
-"""PNG plots of RCPO runs and sweeps (matplotlib's Agg canvas, no display needed).
+"""PNG plots of RCPO runs and sweeps against env steps, into ``RUN_DIR/plots/`` (the table of
+docs/results-tools.md says what each shows). ``plot_run``: ``training.png`` (the four ``PANELS``
+in one figure), each panel alone (``reward.png``, ``constraint.png``, ``lambda.png``,
+``steps_per_second.png``) and ``eval.png`` when the run evaluated; ``plot_sweep`` (a folder of
+``rcpo_jax.host.sweep``): ``sweep.png``, ``pareto.png`` and ``eval.png``. Command: ``rcpo-plot
+RUN_DIR [RUN_DIR ...]`` (or ``python -m rcpo_jax.host.plots``) detects which kind each folder is.
 
-Single run (``plot_run``), into ``RUN_DIR/plots/``:
-  ``training.png`` (the four panels below in one figure), ``reward.png`` (mean episode reward),
-  ``constraint.png`` (the J_C estimate with the alpha line), ``lambda.png`` (the Lagrange
-  multiplier), ``steps_per_second.png`` (env steps/s per logged chunk), against env steps; and
-  ``eval.png`` (the evaluations' return and J_C with the alpha line) when the run evaluated.
-Sweep (``plot_sweep``, a folder written by ``rcpo_jax.host.sweep``):
-  ``sweep.png`` (every member's reward, J_C with each alpha, lambda; one colour per setting),
-  ``pareto.png`` (final return vs final J_C, one point per member, the alphas as vertical lines,
-  the non-dominated members joined) and ``eval.png`` (every member's evaluations).
-
-Command: ``rcpo-plot RUN_DIR [RUN_DIR ...]`` (or ``python -m rcpo_jax.host.plots ...``) detects
-which kind each folder is.
-
-Figures are built with ``matplotlib.figure.Figure`` (never pyplot), so importing this module
-changes no global matplotlib state and works in notebooks and headless CI alike.
+Figures are ``matplotlib.figure.Figure`` (Agg, never pyplot): importing this module changes no
+global matplotlib state, and needs no display (notebooks and headless CI alike).
 """
 
 from __future__ import annotations
@@ -178,19 +170,14 @@ def plot_training(metrics: Metrics, title: str = "RCPO"):
     return fig
 
 
-def _run_title(run_dir: pathlib.Path) -> str:
+def _run_config(run_dir: pathlib.Path) -> Tuple[str, List[str]]:
+    """The figures' title of the run in ``run_dir`` and its cost names (its config's ``cost``, comma-separated)."""
     config = run_dir / "config.json"
-    if config.exists():
-        cfg = json.loads(config.read_text())
-        return f"RCPO {cfg.get('env')}/{cfg.get('cost')} ({run_dir.name})"
-    return f"RCPO ({run_dir.name})"
-
-
-def _run_costs(run_dir: pathlib.Path) -> List[str]:
-    """The cost names of the run in ``run_dir`` (its config's ``cost``, comma-separated)."""
-    config = run_dir / "config.json"
-    cost = json.loads(config.read_text()).get("cost", "") if config.exists() else ""
-    return [part.strip() for part in str(cost).split(",")]
+    if not config.exists():
+        return f"RCPO ({run_dir.name})", [""]
+    cfg = json.loads(config.read_text())
+    title = f"RCPO {cfg.get('env')}/{cfg.get('cost')} ({run_dir.name})"
+    return title, [part.strip() for part in str(cfg.get("cost", "")).split(",")]
 
 
 def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> List[pathlib.Path]:
@@ -201,16 +188,14 @@ def plot_run(run_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) -> L
     metrics = load_metrics(run_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else run_dir / PLOTS_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
-    costs = _run_costs(run_dir)
+    title, costs = _run_config(run_dir)
     if len(costs) > 1:
         return [
             path
             for cost in costs
-            for path in _plot_metrics(
-                constraint_view(metrics, cost), out_dir, f"{_run_title(run_dir)}: {cost}", f"_{cost}"
-            )
+            for path in _plot_metrics(constraint_view(metrics, cost), out_dir, f"{title}: {cost}", f"_{cost}")
         ]
-    return _plot_metrics(metrics, out_dir, _run_title(run_dir))
+    return _plot_metrics(metrics, out_dir, title)
 
 
 def _plot_metrics(metrics: Metrics, out_dir: pathlib.Path, title: str, suffix: str = "") -> List[pathlib.Path]:
@@ -350,14 +335,14 @@ def plot_sweep(sweep_dir: pathlib.Path, out_dir: Optional[pathlib.Path] = None) 
     members, results, member_metrics = load_sweep(sweep_dir)
     out_dir = pathlib.Path(out_dir) if out_dir else sweep_dir / PLOTS_DIR
     out_dir.mkdir(parents=True, exist_ok=True)
-    costs = _run_costs(sweep_dir)
+    title, costs = _run_config(sweep_dir)
     if len(costs) == 1:
-        return _plot_sweep(members, results, member_metrics, out_dir, _run_title(sweep_dir))
+        return _plot_sweep(members, results, member_metrics, out_dir, title)
     paths = []
     for i, cost in enumerate(costs):  # one constraint's view each: its J_C, lambda and alpha
         view = {name: constraint_view(metrics, cost) for name, metrics in member_metrics.items()}
         rows = [_constraint_result(r, cost, i) for r in results]
-        paths += _plot_sweep(members, rows, view, out_dir, f"{_run_title(sweep_dir)}: {cost}", f"_{cost}")
+        paths += _plot_sweep(members, rows, view, out_dir, f"{title}: {cost}", f"_{cost}")
     return paths
 
 

@@ -1,18 +1,13 @@
-"""Rendering a rollout of a policy: Brax's HTML viewer file, and an MP4 through MuJoCo's renderer.
+"""Rendering one episode of a policy (``rollout``: a jitted ``lax.scan`` of the unbatched env that
+keeps its physics states; only Brax ``PipelineEnv``s, the MJX locomotion tasks, have them) as
+Brax's self-contained HTML viewer (``save_html``: the trajectory embedded, the JavaScript from a
+CDN when opened; no GPU needed) and as an MP4 (``save_mp4``: ``mujoco.Renderer``, encoded by
+imageio-ffmpeg of the ``[render]`` extra, else an animated GIF). The MP4 needs an OpenGL context:
+headless, ``MUJOCO_GL=egl`` before Python starts (``restart_with_egl`` sets it for the command
+and ``rcpo-train --video`` where libEGL is found and no display is set); without one it is
+skipped, one line saying what is missing.
 
-* ``rollout(cfg, policy, key)`` plays one episode of the unbatched env (jitted ``lax.scan``) and
-  keeps its physics states; only envs with a physics pipeline (Brax ``PipelineEnv``: the MJX
-  locomotion tasks) can be rendered.
-* ``save_html`` writes ``brax.io.html.render``'s self-contained page (the trajectory is embedded;
-  the viewer's JavaScript loads from a CDN when the page is opened). Works without a GPU.
-* ``save_mp4`` renders the qpos trajectory with ``mujoco.Renderer`` and encodes it with
-  imageio-ffmpeg (``pip install "rcpo-jax[render]"``). It needs an OpenGL context: on a headless
-  machine set ``MUJOCO_GL=egl`` before Python starts (``restart_with_egl``: the command, and
-  ``rcpo-train --video``, do it for you when libEGL is found and no display is set). Without GL
-  it returns ``None`` and says in one line what is missing; without imageio-ffmpeg it writes an
-  animated GIF instead.
-
-Command: ``python -m rcpo_jax.host.render RUN_DIR`` (or ``python render.py RUN_DIR``) renders the run's
+Command: ``rcpo-render RUN_DIR`` (or ``python -m rcpo_jax.host.render RUN_DIR``) renders the run's
 latest checkpoint into ``RUN_DIR/render/rollout.html`` and ``rollout.mp4``.
 """
 

@@ -1,10 +1,8 @@
-"""Readers of run folders: what a run or a sweep wrote, back as arrays (no JAX, no plotting).
-
-* ``read_jsonl``, ``load_metrics``: a run's metrics as ``{name: [num_iterations]}`` arrays.
-* ``read_tensorboard_scalars``: TensorBoard event files, without TensorBoard installed.
-* ``load_sweep``, ``load_pooled_sweep``: a sweep folder (or several of the same settings over
-  other seeds, pooled) as members and their metrics; a single run's folder reads as a sweep of
-  one member.
+"""Readers of run folders, what a run or a sweep wrote back as arrays (no JAX, no plotting): a
+run's metrics as ``{name: [num_iterations]}`` arrays (``read_jsonl``, ``load_metrics``),
+TensorBoard event files without TensorBoard installed (``read_tensorboard_scalars``), a sweep
+folder, or several of the same settings over other seeds pooled, as members and their metrics
+(``load_sweep``, ``load_pooled_sweep``; a single run's folder reads as a sweep of one member).
 """
 
 from __future__ import annotations
@@ -139,15 +137,11 @@ def read_tensorboard_scalars(logdir: pathlib.Path) -> Dict[str, Tuple[np.ndarray
 
 def load_sweep(sweep_dir: pathlib.Path):
     """``(members, results, member_metrics)`` of a sweep folder: ``sweep.json``'s member list,
-    ``results.json``'s rows and each member's ``{name: [N]}`` metrics.
-
-    A sweep stopped early (killed, or cut by a time limit) has no ``results.json`` and may have
-    members that logged nothing yet (an empty ``metrics.jsonl``): those are left out of
-    ``member_metrics`` and ``results`` is empty, so what was logged can still be read.
-
-    A single run's folder (``config.json`` and ``metrics.jsonl``, no ``sweep.json``) reads as a
-    sweep of one member, named as a one-seed sweep of its config would name it; so runs that
-    can be resumed (``--resume`` takes no sweep) pool with sweeps and with each other."""
+    ``results.json``'s rows (``[]`` without one: a sweep stopped early) and each member's
+    ``{name: [N]}`` metrics (members that logged nothing yet left out), so what was logged can be
+    read. A single run's folder (``config.json``, no ``sweep.json``) reads as a sweep of one
+    member, named as a one-seed sweep of its config would name it: so runs, which can be resumed
+    (``--resume`` takes no sweep), pool with sweeps and with each other."""
     sweep_dir = pathlib.Path(sweep_dir)
     if not (sweep_dir / "sweep.json").exists() and (sweep_dir / "config.json").exists():
         return _load_single_run(sweep_dir)
@@ -197,10 +191,9 @@ def load_pooled_sweep(
     ``config.json`` among the folders (``{}`` if none has one).
 
     The folders' configs must agree except in ``POOLABLE_FIELDS`` (a folder without
-    ``config.json`` is not compared), and no (group, seed) may appear twice: a seed rerun is not
-    another sample; otherwise ValueError naming the folder. Member names stay as the sweeps
-    wrote them (they hold the group and the seed, so they are unique after that check).
-    """
+    ``config.json`` is not compared), and no (group, seed) may appear twice (a seed rerun is not
+    another sample), else ValueError naming the folder; member names, which hold the group and
+    the seed, stay as the sweeps wrote them."""
     members, metrics, config = [], {}, None
     for folder in sweep_folders(sweep_dirs):
         folder_members, _, folder_metrics = load_sweep(folder)

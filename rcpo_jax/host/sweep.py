@@ -1,33 +1,26 @@
-"""Sweeps: whole training runs vmapped together in one compiled program.
+"""Sweeps: whole training runs vmapped together in one compiled program; this module holds the
+members, the fan-out hook and the results tables, and runs nothing.
 
 Members = seeds x (RCPO at each cost limit alpha + reward-shaping baselines at each fixed
 lambda + the field's Lagrangian baselines, ``--baselines ppo_lag,pid_lag``, at each alpha), the
 comparison of the RCPO paper. One ``jax.vmap`` of ``trainer.init`` over the members' keys,
 alphas, initial lambdas, ``learn_lambda`` flags and rule indices (``lagrange.MixedRule``, where
-members run different multiplier rules) builds a batched state, which
-``runner.run_sweep`` trains with the one host loop (``runner.run_training`` over a ``[members]``
-axis); ``SweepLogs`` here fans each chunk's rows out to every member's logs.
+members run different multiplier rules) builds a batched state, which ``runner.run_sweep`` trains
+with the one host loop (``runner.run_training`` over a ``[members]`` axis); ``SweepLogs`` fans
+each chunk's rows out to every member's logs. A member is the single run with the same settings
+(``train(PRNGKey(seed), alpha, lambda_init, learn_lambda)`` of the same config, a baseline's with
+its ``lambda_update``), up to float reassociation under vmap.
 
-This module holds the members, the fan-out hook and the results tables; it runs nothing.
+The folder ``runner.run_sweep`` writes (``RUN_DIR``):
 
-A member is the single run with the same settings: ``train(PRNGKey(seed), alpha, lambda_init,
-learn_lambda)`` of the same config (a baseline's: with its ``lambda_update``), up to float
-reassociation under vmap.
-
-Folder written by ``runner.run_sweep`` (``RUN_DIR``):
-
-  config.json                 the base config
-  sweep.json                  the sweep's seeds, limits, fixed lambdas and member list
-  checkpoints/                the stacked state of all members (``checkpoints.CheckpointHook``),
-                              which ``--resume RUN_DIR`` continues
-  members/NAME/               per member: config.json (RCPOConfig of that member alone),
-                              member.json, metrics.jsonl, metrics.csv, tensorboard/,
-                              checkpoints/ (its final state: what rcpo-eval reads)
-  results.csv, results.json   the table: one row per member (the final evaluation's return,
-                              J_C and length, then the training figures, lambda, status)
-  groups.csv                  the same aggregated over seeds (mean, std)
-  summary.json                timing and throughput
-  plots/sweep.png, plots/pareto.png, plots/eval.png
+  config.json, sweep.json     the base config; the seeds, limits, fixed lambdas and member list
+  checkpoints/                all members' stacked state (``checkpoints.CheckpointHook``), for ``--resume RUN_DIR``
+  members/NAME/               per member: config.json (RCPOConfig of that member alone), member.json,
+                              metrics.jsonl, metrics.csv, tensorboard/, checkpoints/ (its final
+                              state: what rcpo-eval reads)
+  results.csv, results.json   one row per member (the final evaluation's return, J_C and length,
+                              then the training figures, lambda, status); groups.csv: their mean, std over seeds
+  summary.json, plots/        timing and throughput; sweep.png, pareto.png, eval.png
 """
 
 from __future__ import annotations
@@ -143,7 +136,6 @@ def init_members(trainer, cfg: RCPOConfig, members: Sequence[Member], rules: Seq
     """``trainer.init`` of every member, vmapped: a ``TrainState`` of leading axis ``[M]`` from
     each member's seed, alpha (``[M]``, or ``[M, K]`` for several costs), lambda_0,
     ``learn_lambda`` and the index of its rule in ``rules`` (``sweep_rules``)."""
-    import jax
     import jax.numpy as jnp
 
     init = [(jnp.float32, "cost_limit"), (jnp.float32, "lambda_init"), (bool, "learn_lambda")]
@@ -265,17 +257,8 @@ class SweepSpec:
         members: List[Member] = []
         for seed in range(cfg.seed, cfg.seed + self.num_seeds):
             for alpha in limits:
-                members.append(
-                    Member(
-                        len(members),
-                        f"rcpo_alpha{alpha_text(alpha)}_seed{seed}",
-                        "rcpo",
-                        seed,
-                        alpha,
-                        cfg.lambda_init,
-                        True,
-                    )
-                )
+                name = f"rcpo_alpha{alpha_text(alpha)}_seed{seed}"
+                members.append(Member(len(members), name, "rcpo", seed, alpha, cfg.lambda_init, True))
             for lam in baselines:
                 name, alpha = f"fixed_lambda{lam:g}_seed{seed}", cfg.resolved_cost_limit
                 members.append(Member(len(members), name, "fixed_lambda", seed, alpha, lam, False))
@@ -527,20 +510,8 @@ def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member
     member's folder (``config.json``, ``member.json``, an empty ``metrics.jsonl``)."""
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / "config.json").write_text(cfg.to_json() + "\n")
-    (run_dir / "sweep.json").write_text(
-        json.dumps(
-            {
-                "num_seeds": spec.num_seeds,
-                "cost_limits": list(spec.cost_limits),
-                "fixed_lambdas": list(spec.fixed_lambdas),
-                "baselines": list(spec.baselines),
-                "tail_fraction": TAIL_FRACTION,
-                "members": [m.to_dict() for m in members],
-            },
-            indent=2,
-        )
-        + "\n"
-    )
+    info = {**dataclasses.asdict(spec), "tail_fraction": TAIL_FRACTION, "members": [m.to_dict() for m in members]}
+    (run_dir / "sweep.json").write_text(json.dumps(info, indent=2) + "\n")  # num_seeds, cost_limits, ... first
     for m in members:
         folder = run_dir / MEMBERS_DIR / m.name
         folder.mkdir(parents=True, exist_ok=True)
@@ -552,12 +523,8 @@ def write_sweep_files(cfg: RCPOConfig, spec: SweepSpec, members: Sequence[Member
 def read_sweep_spec(run_dir: pathlib.Path) -> SweepSpec:
     """The ``SweepSpec`` a sweep folder's ``sweep.json`` records (to resume it)."""
     saved = json.loads((pathlib.Path(run_dir) / "sweep.json").read_text())
-    return SweepSpec(
-        saved["num_seeds"],
-        tuple(saved["cost_limits"]),
-        tuple(saved["fixed_lambdas"]),
-        tuple(saved.get("baselines", ())),
-    )
+    # SweepSpec makes the JSON lists tuples (an alpha of several costs too)
+    return SweepSpec(saved["num_seeds"], saved["cost_limits"], saved["fixed_lambdas"], saved.get("baselines", ()))
 
 
 def sweep_header(members: Sequence[Member]):

@@ -1,19 +1,14 @@
-"""Experiment trackers as run hooks: Weights & Biases (``WandbTracker``) and MLflow
-(``MlflowTracker``), ``rcpo-train --track wandb|mlflow`` or ``run_training(hooks=[...])``.
+"""Experiment trackers as run hooks (``rcpo-train --track wandb|mlflow``, or
+``run_training(hooks=[...])``): ``WandbTracker`` and ``MlflowTracker`` log what
+``TensorBoardLogger`` does under its names (``rcpo/episode_reward``, ``eval/episode_reward``, ...
+against env steps), the config with the resolved alpha and sizes, and at the end the summary and
+the PNGs of ``RUN_DIR/plots``, where the trackers' own environment settings say (each class
+names them; ``WANDB_MODE=offline`` needs no account).
 
-Each logs what ``TensorBoardLogger`` does, under the same names (``rcpo/episode_reward``,
-``eval/episode_reward``, ``loss/approx_kl``, ... against env steps), the config (W&B config, MLflow params, with the
-resolved alpha and sizes) and at the end the run's PNGs from ``RUN_DIR/plots`` (W&B images,
-MLflow artifacts) and the summary.
-
-Neither is a dependency: ``pip install 'rcpo-jax[wandb]'`` or ``'rcpo-jax[mlflow]'``; a
-tracker whose package is missing raises ``TrackerUnavailable`` (one line naming the extra) when
-it is built, before anything compiles. Where they log is the trackers' own settings:
-``WANDB_MODE=offline`` / ``WANDB_DIR`` / ``WANDB_PROJECT``, ``MLFLOW_TRACKING_URI`` /
-``MLFLOW_EXPERIMENT_NAME``; without a tracking URI MLflow logs to ``./mlruns``, its file store.
-
-A tracker that fails mid-run (a lost connection, a full disk) prints one line and stops
-tracking; the run, its logs and its checkpoints go on untouched.
+Neither package is a dependency (``pip install 'rcpo-jax[wandb]'`` or ``'rcpo-jax[mlflow]'``): a
+missing one raises ``TrackerUnavailable`` naming the extra when the tracker is built, before
+anything compiles. A tracker that fails mid-run (a lost connection, a full disk) prints one line
+and stops tracking; the run, its logs and its checkpoints go on untouched.
 """
 
 from __future__ import annotations
@@ -98,14 +93,12 @@ class Tracker(ScalarHook):
     def on_end(self, ctx, state, summary):
         plots = sorted((ctx.run_dir / PLOTS_DIR).glob("*.png")) if ctx.run_dir is not None else []
         self._guarded("plots", self._files, ctx, plots, summary)
-        self._guarded("finish", self._end, True)
-
-    def _end(self, ok: bool) -> None:
-        self._finish(ok)
+        self._guarded("finish", self._finish, True)
         self.active = False
 
     def on_failure(self, ctx, error):
-        self._guarded("finish", self._end, False)
+        self._guarded("finish", self._finish, False)
+        self.active = False
 
 
 class WandbTracker(Tracker):
