@@ -147,11 +147,13 @@ class StateEvaluator:
         return self.compiled(*self._args(state, iteration))
 
     def fetch(self, pending: Mapping[str, jax.Array]) -> List[Row]:
-        """One ``{name: float or None}`` per member (one for a single run), a run of K > 1 costs'
-        ``[K]`` values as K columns (``row_values``)."""
+        """One ``{name: float or None}`` per member (one for a single run)."""
         values = {name: np.asarray(parallel.host_value(value)) for name, value in pending.items()}
-        per_member = {name: v if self.members else v[None] for name, v in values.items()}  # [M] or [M, K]
-        return [row_values({name: v[i] for name, v in per_member.items()}, self.costs) for i in range(len(self.seeds))]
+        count = len(self.seeds)
+        if len(self.costs) > 1:  # [M, K] or [K] per-constraint values
+            per_member = {name: v if self.members else v[None] for name, v in values.items()}
+            return [row_values({name: v[i] for name, v in per_member.items()}, self.costs) for i in range(count)]
+        return [{name: to_python(np.reshape(v, (count,))[i]) for name, v in values.items()} for i in range(count)]
 
 
 def make_state_evaluator(

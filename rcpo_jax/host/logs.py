@@ -308,7 +308,9 @@ class ScalarHook(Hook):
     _last: Tuple[float, float] = (0.0, 0.0)  # train seconds, steps_this_run at the last chunk's end
 
     def scalars(self, ctx: RunContext, rows: List[Row]) -> List[Tuple[Dict[str, float], int]]:
-        tagged = lambda row: {tensorboard_tag(k): v for k, v in row.items() if v is not None and k not in NOT_SCALARS}
+        def tagged(row: Row) -> Dict[str, float]:
+            return {tensorboard_tag(k): v for k, v in row.items() if v is not None and k not in NOT_SCALARS}
+
         out = [(tagged(row), int(row["env_steps"])) for row in rows]
         last, (wall, steps) = rows[-1], self._last
         if ctx.train_seconds > wall:
