@@ -107,6 +107,16 @@ def test_each_member_keeps_a_training_curve_point_per_chunk(run):
         assert all(np.isfinite(p["entropy"]) for p in points), member
 
 
+def test_the_json_keeps_both_policies_episodes_behind_the_rows(run):
+    sweep = run["report"].results[0]
+    for row in sweep.rows:
+        played, drawn = sweep.info["episodes"][row["member"]], sweep.info["sampled_episodes"][row["member"]]
+        assert len(drawn["reward"]) == EPISODES
+        assert np.mean(played["reward"]) == pytest.approx(row["return_mean"])
+        assert np.mean(drawn["reward"]) == pytest.approx(row["sampled_return_mean"])
+        assert np.mean(drawn["cost_sum"]) == pytest.approx(row["sampled_ep_cost"])
+
+
 def test_brax_ppo_is_evaluated_on_our_env_as_our_members_are(run):
     report = run["report"]
     brax = report.results[1]
