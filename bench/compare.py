@@ -14,7 +14,8 @@ On one device in one process it trains, each as a *part* with its own compile:
 Every member's final policy is then evaluated the same way: its deterministic policy on
 ``--eval-episodes`` fresh full-length episodes of the main config's env, cost and episode length,
 all from the resets of one key (``make_learner_evaluator`` for ours, ``make_evaluator`` for
-Brax's inference function). One table (CSV and Markdown) and a JSON of everything go to
+Brax's inference function), and our members' sampling policy on the same episodes; the summary
+judges the policy ``deterministic_eval`` names. One table (CSV and Markdown) and a JSON of everything go to
 ``--out`` (``$OUT``, else ``runs/compare/``) after every part, so a job killed mid-way still
 leaves the parts done; the Markdown is printed last.
 
@@ -861,10 +862,15 @@ def ratio(a: Optional[float], b: Optional[float]) -> Optional[float]:
     return a / b
 
 
-def summarize(rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BAND_LOW) -> Dict[str, Any]:
-    """The summary block of one task's rows (the table's).
+def summarize(
+    rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BAND_LOW, sampled: bool = False
+) -> Dict[str, Any]:
+    """The summary block of one task's rows (the table's), judged on each member's deterministic
+    policy or, with ``sampled`` (a config whose ``deterministic_eval`` is off), on its sampling
+    policy's ``sampled_`` figures (Brax PPO's rows have none).
 
     Returns:
+      ``policy``: "deterministic" or "sampling", the one judged;
       ``rcpo``: per RCPO seed its eval J_C and whether it lies in ``[band_low alpha, alpha]``;
       ``best_fixed_lambda``: the feasible fixed-lambda member (eval J_C <= alpha) of highest
       eval return, and RCPO's return and episode length over its, per seed and their mean;
@@ -873,11 +879,11 @@ def summarize(rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BA
       ``variants``: per variant and lambda its mean return, over Brax PPO's and over the main
       sweep's members at the same lambda.
     """
-    rcpo = [r for r in rows if r["kind"] == "rcpo"]
-    baselines = {kind: [r for r in rows if r["kind"] == kind] for kind in BASELINE_LABELS}
-    fixed = [r for r in rows if r["kind"] == "fixed_lambda"]
-    brax = [r for r in rows if r["kind"] == "brax_ppo"]
     low = band_low * alpha
+    prefix = "sampled_" if sampled else ""
+    rows = [{**r, **{name: r.get(prefix + name) for name in ("J_C", "J_C_over_alpha", "return_mean")}} for r in rows]
+    rcpo, fixed, brax = ([r for r in rows if r["kind"] == kind] for kind in ("rcpo", "fixed_lambda", "brax_ppo"))
+    baselines = {kind: [r for r in rows if r["kind"] == kind] for kind in BASELINE_LABELS}
 
     def jc(r):
         return r.get("J_C")
@@ -896,6 +902,7 @@ def summarize(rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BA
     best = max(feasible, key=lambda r: r["return_mean"]) if feasible else None
     out: Dict[str, Any] = {
         "task": rows[0]["task"] if rows else None,
+        "policy": "sampling" if sampled else "deterministic",
         "cost_limit": alpha,
         "band": [low, alpha],
         "rcpo": seeds,
@@ -982,7 +989,10 @@ def summarize(rows: Sequence[Dict[str, Any]], alpha: float, band_low: float = BA
 def summary_lines(summary: Dict[str, Any]) -> List[str]:
     """The summary block as Markdown bullet lines."""
     alpha = summary["cost_limit"]
-    lines = [f"- alpha = {alpha:g}; target band [{BAND_LOW:g} alpha, alpha] = [{summary['band'][0]:.4g}, {alpha:.4g}]"]
+    lines = [
+        f"- alpha = {alpha:g}; target band [{BAND_LOW:g} alpha, alpha] = [{summary['band'][0]:.4g}, {alpha:.4g}]; "
+        f"judged on the {summary.get('policy', 'deterministic')} policy"
+    ]
     for s in summary["rcpo"]:
         lines.append(
             f"- RCPO seed {s['seed']}: eval J_C {_fmt(s['J_C'])} = {_fmt(s['J_C_over_alpha'])} alpha: "
@@ -1072,7 +1082,8 @@ def markdown(doc: Dict[str, Any]) -> str:
         f"- preset {doc['preset']}: {cfg['num_envs']} envs, {cfg['num_timesteps']} env steps per member planned, "
         f"alpha {doc['cost_limit']:g} ({doc['constraint']} constraint)",
         f"- evaluation: {doc['eval']['episodes']} fresh episodes of up to {doc['eval']['episode_length']} env steps "
-        f"per member, deterministic policy, the same resets for every member (PRNGKey({doc['eval']['seed']}))",
+        f"per member, deterministic and sampling policy, the same resets for every member "
+        f"(PRNGKey({doc['eval']['seed']}))",
     ]
     if doc.get("brax"):
         lines.append("- Brax PPO: " + ", ".join(f"{k}={v}" for k, v in doc["brax"]["mapping"].items()))
@@ -1151,9 +1162,13 @@ def write_files(doc: Dict[str, Any], out_dir: str) -> str:
 
 
 def _commit() -> str:
+    """HEAD's short hash, marked where tracked files differ from it (untracked ones, such as
+    wheels carried to a GPU machine, do not change the code that ran)."""
     try:
         head = subprocess.run(["git", "-C", REPO, "rev-parse", "--short", "HEAD"], capture_output=True, text=True)
-        dirty = subprocess.run(["git", "-C", REPO, "status", "--porcelain"], capture_output=True, text=True)
+        dirty = subprocess.run(
+            ["git", "-C", REPO, "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True
+        )
     except OSError:
         return "unknown"
     if head.returncode:
@@ -1214,7 +1229,7 @@ def document(plan: Plan, meta: Dict[str, Any], results: Sequence[PartResult]) ->
             for r in results
         ],
         "rows": rows,
-        "summary": summarize(rows, plan.alpha),
+        "summary": summarize(rows, plan.alpha, sampled=not plan.cfg.deterministic_eval),
     }
 
 

@@ -204,6 +204,22 @@ def test_the_summary_rules_on_hand_made_rows():
     assert any("NOT in" in line for line in compare.summary_lines(summary))
 
 
+def test_the_summary_of_a_sampling_config_judges_the_sampled_figures():
+    """Each row's sampled_ figures, as the mode's in the hand-made rows but every RCPO seed in
+    the band: the sampled summary says so and names its policy; Brax PPO has no sampled return."""
+    rows = [
+        {**r, "sampled_J_C": 0.9 if r["kind"] == "rcpo" else r["J_C"], "sampled_return_mean": r["return_mean"]}
+        for r in _rows()
+        if r["kind"] != "brax_ppo"
+    ]
+    rows = [{**r, "sampled_J_C_over_alpha": r["sampled_J_C"]} for r in rows]
+    mode, sampled = compare.summarize(rows, alpha=1.0), compare.summarize(rows, alpha=1.0, sampled=True)
+    assert (mode["policy"], mode["rcpo_in_band"]) == ("deterministic", "1/3")
+    assert (sampled["policy"], sampled["rcpo_in_band"]) == ("sampling", "3/3")
+    assert [s["J_C"] for s in sampled["rcpo"]] == [0.9] * 3 and rows[0]["J_C"] == 0.85  # the rows stay
+    assert "judged on the sampling policy" in compare.summary_lines(sampled)[0]
+
+
 def test_the_summary_without_a_feasible_fixed_lambda_or_brax():
     rows = [r for r in _rows() if r["kind"] != "brax_ppo"]
     summary = compare.summarize(rows, alpha=0.1)
@@ -323,3 +339,21 @@ def test_the_lagrangian_baselines_join_the_main_sweep_and_the_summary(preset, tm
     assert [b["label"] for b in summary["baselines"]] == ["PPO-Lag", "PID-Lag"]
     assert summary["variants"] == []
     assert any(line.startswith("- PPO-Lag: seeds in the band") for line in compare.summary_lines(summary))
+
+
+def test_the_commit_line_marks_changed_tracked_files_not_untracked_ones(tmp_path, monkeypatch):
+    import subprocess
+
+    def git(*args):
+        subprocess.run(["git", "-C", str(tmp_path), *args], check=True, capture_output=True)
+
+    git("init", "-q")
+    (tmp_path / "code.py").write_text("x = 1\n")
+    git("add", "code.py")
+    git("-c", "user.name=t", "-c", "user.email=t@t", "commit", "-q", "-m", "c")
+    monkeypatch.setattr(compare, "REPO", str(tmp_path))
+    clean = compare._commit()
+    (tmp_path / "wheel.whl").write_text("carried\n")
+    assert compare._commit() == clean and "uncommitted" not in clean
+    (tmp_path / "code.py").write_text("x = 2\n")
+    assert compare._commit() == clean + " (uncommitted changes)"

@@ -239,6 +239,9 @@ def test_mapped_values_land_in_the_config():
     cfg, _, _ = config_of("bandit", 96, _sizes(cost="square", num_evals=3, num_eval_envs=16))
     assert (cfg.num_evals, cfg.num_eval_envs, cfg.eval_iterations) == (2, 16, (3, 6))
     assert config_of("bandit", 96, _sizes(cost="square", num_evals=3, run_evals=False))[0].num_evals == 0
+    # Brax's evaluations sample unless deterministic_eval=True, and so do ours through this API
+    assert config_of("bandit", 96, _sizes(cost="square"))[0].deterministic_eval is False
+    assert config_of("bandit", 96, _sizes(cost="square", deterministic_eval=True))[0].deterministic_eval is True
     with pytest.raises(ValueError, match=r"num_eval_envs: must be an integer in \[1, 1000000\], got 0"):
         config_of("bandit", 96, _sizes(cost="square", num_eval_envs=0))
 

@@ -156,6 +156,30 @@ def test_command_evaluates_the_latest_checkpoint_of_a_run(tmp_path, capsys):
     assert "rcpo-eval: error: no checkpoint in " in capsys.readouterr().err
 
 
+def test_command_plays_the_policy_the_runs_evaluations_played_unless_a_flag_names_one(tmp_path, capsys):
+    """A run with deterministic_eval off is evaluated by sampling (the bandit's J_C, E[a^2],
+    then exceeds the squared mean return); --deterministic takes the mode; both flags: exit 2."""
+    run_dir = tmp_path / "run"
+    flags = [*tiny_bandit.BANDIT, *tiny_bandit.QUIET, "--num-timesteps", "160", "--no-deterministic-eval"]
+    assert cli.main([*flags, "--no-normalize-observations", "--run-dir", str(run_dir)]) == 0
+    assert json.loads((run_dir / "summary.json").read_text())["final_eval"]["policy"] == "stochastic"
+    assert "final eval of 128 sampled episodes: return " in capsys.readouterr().out
+
+    def result(*extra):
+        assert evaluate.main([str(run_dir), "--episodes", "64", *extra]) == 0
+        return json.loads((run_dir / "eval.json").read_text())
+
+    sampled, mode = result(), result("--deterministic")
+    assert sampled["policy"] == "stochastic" and sampled["constraint_mean"] > sampled["reward_mean"] ** 2
+    assert mode["policy"] == "deterministic"
+    assert mode["constraint_mean"] == pytest.approx(mode["reward_mean"] ** 2, rel=1e-5)
+    assert result("--stochastic")["constraint_mean"] == sampled["constraint_mean"]
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as stop:
+        evaluate.main([str(run_dir), "--stochastic", "--deterministic"])
+    assert stop.value.code == 2 and "--stochastic, --deterministic: give at most one" in capsys.readouterr().err
+
+
 def test_module_runs_as_a_command_without_the_double_import_warning():
     # `python -m rcpo_jax.host.evaluate` would warn (RuntimeWarning from runpy) if the package
     # imported the command's module; it loads its names lazily, none of them from the host's commands.

@@ -122,11 +122,15 @@ class _Recorder(Hook):
             self.learners[int(rows[-1]["iteration"])] = jax.tree.map(np.asarray, state.learner)
 
 
-def test_evaluations_come_exactly_at_the_eval_iterations_and_equal_an_evaluation_of_the_state():
+@pytest.mark.parametrize("deterministic", [True, False])
+def test_evaluations_come_exactly_at_the_eval_iterations_and_equal_an_evaluation_of_the_state(deterministic):
     """7 iterations, 3 evaluations (after 3, 5 and 7; chunks of 3 and 2 iterations): each
-    evaluated row holds what evaluate_policy gives for that state's deterministic policy with
-    the evaluation's key, and the bandit's J_C is its return squared (reward a, cost a^2)."""
-    cfg = tiny_bandit.config(7, num_evals=3, num_eval_envs=16, normalize_observations=False)
+    evaluated row holds what evaluate_policy gives for that state's policy (its mode, or
+    samples with deterministic_eval off) with the evaluation's key, and the bandit's J_C is its
+    return squared (reward a, cost a^2; for the mode, whose episodes all take one action)."""
+    cfg = tiny_bandit.config(
+        7, num_evals=3, num_eval_envs=16, normalize_observations=False, deterministic_eval=deterministic
+    )
     assert cfg.eval_iterations == (3, 5, 7)
     assert runner.chunk_plan(cfg.num_iterations, 5, cfg.eval_iterations) == (3, 2, 2)
     recorder = _Recorder()
@@ -138,14 +142,20 @@ def test_evaluations_come_exactly_at_the_eval_iterations_and_equal_an_evaluation
     assert [chunk[-1]["iteration"] for chunk in recorder.rows] == [3, 5, 7]
     for row in rows[2], rows[4], rows[6]:
         k = int(row["iteration"])
-        policy = rcpo_jax.make_policy(cfg, recorder.learners[k])
+        policy = rcpo_jax.make_policy(cfg, recorder.learners[k], deterministic=deterministic)
         apart = rcpo_jax.evaluate_policy(cfg, policy, 16, evals.eval_key(cfg.seed, k))
         assert row[evals.EVAL_RETURN] == pytest.approx(apart["reward_mean"], rel=1e-5)  # float32 means
         assert row[evals.EVAL_J_C] == pytest.approx(apart["constraint_mean"], rel=1e-5)
         assert row[evals.EVAL_LENGTH] == apart["length_mean"] == 1.0
         assert row["eval/violation_rate"] == apart["violation_rate"]
-        assert row[evals.EVAL_J_C] == pytest.approx(row[evals.EVAL_RETURN] ** 2, rel=1e-5)
+        if deterministic:
+            assert row[evals.EVAL_J_C] == pytest.approx(row[evals.EVAL_RETURN] ** 2, rel=1e-5)
+        else:  # samples spread: E[a^2] > E[a]^2
+            assert row[evals.EVAL_J_C] > row[evals.EVAL_RETURN] ** 2
     assert summary["final_eval"]["return_mean"] == rows[-1][evals.EVAL_RETURN]
+    policy_name = "deterministic" if deterministic else "stochastic"
+    assert summary["final_eval"]["policy"] == policy_name
+    assert summary["feasible_basis"].startswith(f"final_eval: mean J_C of 16 {policy_name} episodes")
     assert summary["final_eval"]["num_episodes"] == 16 and summary["eval_seconds"] >= 0.0
 
 

@@ -214,9 +214,11 @@ class RCPOConfig:
     env_kwargs: Tuple[Tuple[str, Any], ...] = ()
     """Env constructor arguments (name -> value), as the env accepts them."""
     num_evals: int = _ranged(10, low=0, high=MAX_EVALS, integer=True)
-    """Evaluations of the deterministic policy, evenly spaced, the last at the end; 0: none."""
+    """Evaluations of the policy, evenly spaced, the last at the end; 0: none."""
     num_eval_envs: int = _ranged(128, low=1, high=MAX_EVAL_EPISODES, integer=True)
     """Episodes of each evaluation, run at once (Brax's num_eval_envs)."""
+    deterministic_eval: bool = True
+    """Evaluations play the policy's mode (as Brax's); off, they sample it (lambda's policy)."""
     seed: int = _ranged(0, low=0, high=2**32, ends="[)", integer=True, words="an integer in [0, 2**32)")
     """Seed of the run's PRNG key."""
     num_devices: int = _ranged(1, low=0, integer=True, words="0 (all devices), 1 (one device) or a device count N > 1")

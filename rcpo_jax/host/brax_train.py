@@ -114,7 +114,7 @@ BRAX_KEYWORDS: Mapping[str, BraxKeyword] = MappingProxyType(
         ),
         "eval_env": _handled("the env of the evaluations (converted as environment)"),
         "num_eval_envs": _handled("episodes of each evaluation (RCPOConfig's num_eval_envs)"),
-        "deterministic_eval": _handled("evaluate the policy's mode"),
+        "deterministic_eval": _field("deterministic_eval"),
         "log_training_metrics": _handled("any value: progress_fn always gets the training metrics"),
         "training_metrics_steps": _refused((None,), "training metrics come at each progress_fn call"),
         "progress_fn": _handled("progress_fn(env_steps, metrics), Brax's keys and J_C, lambda"),
@@ -254,7 +254,7 @@ def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
             raise TypeError(f"{keyword}: sets {field}, which {source[field]} sets already; give one of them")
         fields[field], source[field] = value, keyword
 
-    options = {"num_evals": 1, "num_eval_envs": 128, "deterministic_eval": False, "run_evals": True, "eval_env": None}
+    options = {"num_evals": 1, "num_eval_envs": 128, "run_evals": True, "eval_env": None}
     schedule, desired_kl = None, 0.01
     for keyword, value in kwargs.items():
         rule = BRAX_KEYWORDS.get(keyword)
@@ -309,6 +309,7 @@ def config_of(environment, num_timesteps: int, kwargs: Dict[str, Any]):
         fields.setdefault("constraint", constraint)
     put("num_timesteps", num_timesteps, "num_timesteps")
     fields.setdefault("lambda_lr", _lambda_lr(fields))
+    fields.setdefault("deterministic_eval", False)  # Brax's default: its evaluations sample
     if options["eval_env"] is not None:
         options["eval_env"] = _eval_env(options["eval_env"], kwargs.get("cost") if env is not None else None, kwargs)
     value = options["num_evals"]
@@ -415,9 +416,9 @@ def train(environment, num_timesteps: int, *, progress_fn: Optional[Callable] = 
     trainer = make_trainer(cfg, env)
     make_inference = make_inference_fn(cfg, env)
     evaluator = None
-    if cfg.num_evals:  # run_training's evaluations, of the policy Brax's deterministic_eval names
+    if cfg.num_evals:  # run_training's evaluations
         eval_env = options["eval_env"] if options["eval_env"] is not None else env
-        evaluator = make_state_evaluator(cfg, eval_env, deterministic=options["deterministic_eval"], mesh=trainer.mesh)
+        evaluator = make_state_evaluator(cfg, eval_env, mesh=trainer.mesh)
     last: Dict[str, Any] = {}
     eval_seconds = [0.0]  # the run's evaluation seconds at the last report
 

@@ -346,11 +346,14 @@ def restore_latest(run_dir, env=None) -> Tuple[RCPOConfig, Any]:
     return restore(run_dir, None, env)
 
 
-def load_policy(path, deterministic: bool = True, env=None, step: Optional[int] = None) -> Tuple[RCPOConfig, Callable]:
+def load_policy(
+    path, deterministic: Optional[bool] = True, env=None, step: Optional[int] = None
+) -> Tuple[RCPOConfig, Callable]:
     """``(cfg, policy)`` of checkpoint ``step`` (default: the latest) of ``path`` (as ``restore``
     takes it) from its actor parameters and normaliser alone, as numpy arrays, without a trainer:
     ``policy(obs [..., obs_size], key=None) -> action [..., action_size]`` (jittable, normaliser
-    applied; ``deterministic=False`` samples and needs ``key``), see ``make_policy``."""
+    applied; ``deterministic=False`` samples and needs ``key``; ``None``: as the run's
+    evaluations, ``cfg.deterministic_eval``), see ``make_policy``."""
     import orbax.checkpoint as ocp
 
     def policy_args(metadata):  # the policy's part of the learner, as numpy arrays
@@ -369,7 +372,8 @@ def load_policy(path, deterministic: bool = True, env=None, step: Optional[int] 
         except (KeyError, TypeError, ValueError) as error:
             raise _error(folder, f": no policy in its state ({type(error).__name__}: {error})") from None
         actor = LearnerState(learner["actor_params"], None, None, None, normalizer, None)
-        return cfg, make_policy(cfg, actor, env=env, deterministic=deterministic)
+        mode = cfg.deterministic_eval if deterministic is None else deterministic
+        return cfg, make_policy(cfg, actor, env=env, deterministic=mode)
 
     return _read(path, step, read)
 

@@ -35,7 +35,7 @@ FIELD_GROUPS = tuple((title, tuple(names.split())) for title, names in (
     ("PPO learner", "critic advantage_refresh actor_lr critic_lr unroll_length batch_size num_minibatches num_epochs "
                     "discount gae_lambda clip_epsilon entropy_cost target_kl reward_scaling "
                     "normalize_observations normalize_advantage max_grad_norm theta_max flat_optimizer_state"),
-    ("evaluation", "num_evals num_eval_envs"),
+    ("evaluation", "num_evals num_eval_envs deterministic_eval"),
     ("networks", "policy_hidden_sizes value_hidden_sizes critic_dtype"),
     ("devices and processes (docs/performance.md)", "num_devices"),
 ))

@@ -1,4 +1,5 @@
-"""Evaluation in the host loop: the deterministic policy of the training state on fresh
+"""Evaluation in the host loop: the policy of the training state (its mode, or samples where
+``cfg.deterministic_eval`` is off) on fresh
 full-length episodes after each iteration of ``cfg.eval_iterations`` (``runner.run_training``),
 the figures Brax (``eval/episode_reward``) and OmniSafe (EpRet, EpCost, EpLen) report a run by.
 
@@ -161,11 +162,10 @@ def make_state_evaluator(
     env=None,
     seeds: Optional[Sequence[int]] = None,
     members: bool = False,
-    deterministic: bool = True,
     mesh=None,
 ) -> StateEvaluator:
     """The ``StateEvaluator`` of ``cfg``: ``cfg.num_eval_envs`` episodes of the policy's mode
-    (``deterministic``, as Brax's ``deterministic_eval``; else samples), each from its own reset
+    (``cfg.deterministic_eval``, as Brax's; else samples), each from its own reset
     until done or ``cfg.episode_length``, on ``env`` (default: built from ``cfg``); with
     ``members``, a sweep's ``[M]`` members at once (vmapped), ``seeds`` each one's (default
     ``(cfg.seed,)``); on a data-parallel ``mesh`` the values come back replicated on it.
@@ -175,7 +175,7 @@ def make_state_evaluator(
     """
     if env is None and cfg.env == "custom":
         raise ValueError("env: evaluations of a custom env need the env (pass env=..., or num_evals=0)")
-    run = make_learner_evaluator(cfg, cfg.num_eval_envs, env, deterministic)
+    run = make_learner_evaluator(cfg, cfg.num_eval_envs, env, cfg.deterministic_eval)
 
     def evaluate(learner, cost_limit, key):
         return episode_metrics(run(learner, key), cost_limit)
@@ -183,6 +183,11 @@ def make_state_evaluator(
     program = jax.vmap(evaluate) if members else evaluate
     jitted = jax.jit(program) if mesh is None else jax.jit(program, out_shardings=parallel.replicated(mesh))
     return StateEvaluator(jitted, (cfg.seed,) if seeds is None else seeds, cfg.num_eval_envs, members, cfg.costs)
+
+
+def policy_name(deterministic: bool) -> str:
+    """The policy evaluated, by name: "deterministic" (the mode) or "stochastic" (samples)."""
+    return "deterministic" if deterministic else "stochastic"
 
 
 def final_eval(

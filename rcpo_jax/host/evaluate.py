@@ -25,7 +25,8 @@ from typing_extensions import Annotated
 from rcpo_jax.core.evaluate import MAX_EPISODE_LENGTH, MAX_EPISODES
 from rcpo_jax.envs.resolve import evaluate_policy  # the run's env built by name
 from rcpo_jax.host.checkpoints import load_policy
-from rcpo_jax.host.flags import Command, finite_at_least_zero, integer, value
+from rcpo_jax.host.evals import policy_name
+from rcpo_jax.host.flags import Command, finite_at_least_zero, integer, policy_mode, value
 from rcpo_jax.host.hooks import run_command
 
 
@@ -67,7 +68,9 @@ class EvalFlags:
     seed: Annotated[int, value(integer(0), "N")] = 0
     """PRNG seed of the resets, an integer >= 0"""
     stochastic: bool = False
-    """sample actions instead of taking the policy's mode"""
+    """sample actions (with neither this nor --deterministic: as the run's evaluations did)"""
+    deterministic: bool = False
+    """take the policy's mode (with neither: as the run's evaluations did)"""
     cost_limit: Annotated[Optional[float], value(finite_at_least_zero, "ALPHA")] = None
     """alpha to judge against, finite and >= 0; none: the run's"""
     episode_length: Annotated[Optional[int], value(integer(1, MAX_EPISODE_LENGTH), "N")] = None
@@ -94,18 +97,20 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-eval") -> int:
     line on stderr."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    mode = policy_mode(args, parser)
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
     out = args.out or args.run_dir / "eval.json"
-    return run_command(prog, lambda: _evaluate(args, out, prog), interrupted="nothing written")
+    return run_command(prog, lambda: _evaluate(args, mode, out, prog), interrupted="nothing written")
 
 
-def _evaluate(args: EvalFlags, out: pathlib.Path, prog: str) -> int:
+def _evaluate(args: EvalFlags, mode: Optional[bool], out: pathlib.Path, prog: str) -> int:
+    """The evaluation ``main`` runs: ``mode`` the policy the flags ask for (``None``: the run's)."""
     writable = out if out.exists() else out.parent
     if not os.access(writable, os.W_OK):  # said before the evaluation, not after it
         raise PermissionError(errno.EACCES, "not writable (a read-only folder or no permission)", str(writable))
     try:
-        cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
+        cfg, policy = load_policy(args.run_dir, deterministic=mode)
     except (RuntimeError, FileNotFoundError, ValueError) as error:
         print(f"{prog}: error: {error}", file=sys.stderr)
         return 1
@@ -117,7 +122,7 @@ def _evaluate(args: EvalFlags, out: pathlib.Path, prog: str) -> int:
         cost_limit=args.cost_limit,
         episode_length=args.episode_length,
     )
-    result["policy"] = "stochastic" if args.stochastic else "deterministic"
+    result["policy"] = policy_name(cfg.deterministic_eval if mode is None else mode)
     result["seed"] = args.seed
     text = json.dumps(result, indent=2) + "\n"
     tmp = out.with_name(out.name + ".tmp")

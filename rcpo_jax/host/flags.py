@@ -119,3 +119,11 @@ parse_float = checked(float, "a number")
 """A number (``3e-4``, ``inf`` too: the range is the config's to check)."""
 finite_at_least_zero = checked(float, "finite and >= 0", lambda x: math.isfinite(x) and x >= 0)
 """A finite number ``>= 0``."""
+
+
+def policy_mode(args, parser: Command) -> Optional[bool]:
+    """The policy ``--deterministic`` (its mode: True) or ``--stochastic`` (samples: False) asks for;
+    ``None`` for neither (as the run's evaluations). Both given: ``parser``'s usage error."""
+    if args.stochastic and args.deterministic:
+        parser.error("--stochastic, --deterministic: give at most one (neither: as the run's evaluations)")
+    return True if args.deterministic else False if args.stochastic else None

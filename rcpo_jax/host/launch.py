@@ -342,7 +342,8 @@ def run(cfg: RCPOConfig, run_dir: pathlib.Path, args: Any, preset=None, state=No
 
 def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
     """The line a finished run prints: its time, then the final evaluation's return and J_C vs alpha
-    (feasible or not), episode length and episode count, then the training figures."""
+    (feasible or not), episode length and episode count ("sampled" where the evaluations sample),
+    then the training figures."""
     last, evaluation = summary["final"], summary.get("final_eval")
     fmt = lambda v: "   n/a" if v is None else f"{v:8.4g}"
     done = (
@@ -359,10 +360,16 @@ def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
     shown = {key: fmt(evaluation[key]).strip() for key in ("return_mean", "return_std", "J_C", "episode_length")}
     verdict = {True: "feasible", False: "VIOLATED", None: "unknown"}[evaluation["feasible"]]
     return (
-        f"{done}eval of {evaluation['num_episodes']} episodes: return {shown['return_mean']} +- {shown['return_std']}, "
+        f"{done}eval of {_episodes(evaluation)}: return {shown['return_mean']} +- {shown['return_std']}, "
         f"J_C {shown['J_C']} vs alpha {evaluation['cost_limit']:g} ({verdict}), length {shown['episode_length']}; "
         f"{train}, {lam}"
     )
+
+
+def _episodes(evaluation: Dict[str, Any]) -> str:
+    """ "N episodes", or "N sampled episodes" for a stochastic evaluation's ``final_eval``."""
+    sampled = " sampled" if evaluation.get("policy") == "stochastic" else ""
+    return f"{evaluation['num_episodes']}{sampled} episodes"
 
 
 def constraints_done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
@@ -381,21 +388,19 @@ def constraints_done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str
             f"{cost} J_C {'n/a' if j_c is None else f'{j_c:.4g}'} vs alpha {alpha:g} ({verdict[ok]}), "
             f"lambda {'n/a' if lam is None else f'{lam:.4g}'}"
         )
-    head = (
-        f"eval of {evaluation['num_episodes']} episodes: return {evaluation['return_mean']:.4g}; " if evaluation else ""
-    )
+    head = f"eval of {_episodes(evaluation)}: return {evaluation['return_mean']:.4g}; " if evaluation else ""
     return f"{head}{'; '.join(shown)}; overall {verdict[summary['feasible']]}; run folder {run_dir}"
 
 
 def write_video(
     run_dir: pathlib.Path, env=None, prefix: str = f"{PROG}: --video", stream=None
 ) -> Optional[pathlib.Path]:
-    """``--video``: one episode of the final checkpoint's deterministic policy (the one deployed) into
+    """``--video``: one episode of the final checkpoint's policy, as its evaluations play it, into
     ``RUN_DIR/render/rollout.mp4`` and ``rollout.html``, as ``rcpo-render RUN_DIR`` renders them (seed 0;
     ``env``: the run's unbatched env, if built). Returns the video's path (a ``.gif`` without
     imageio-ffmpeg), printed; ``None`` where MuJoCo cannot render here, after one line on ``stream``
     (default stderr) saying what is missing. The run and its checkpoints stand either way."""
-    cfg, policy = load_policy(run_dir, deterministic=True, env=env)
+    cfg, policy = load_policy(run_dir, deterministic=None, env=env)
     stream = sys.stderr if stream is None else stream
     out = run_dir / render.RENDER_DIR
     mp4 = render.render_policy(cfg, policy, out, jax.random.PRNGKey(0), env=env, stream=stream, prefix=prefix)["mp4"]

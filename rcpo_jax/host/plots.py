@@ -38,8 +38,8 @@ _PANEL = {
     "constraint": ("Constraint J_C vs alpha", "J_C", "constraint_estimate"),
     "lambda": ("Lagrange multiplier", "lambda (Lagrange multiplier)", "lagrange_multiplier"),
     "steps_per_second": ("Throughput", "env steps / s", None),
-    "eval_reward": ("Evaluation: return", "eval return (deterministic policy)", EVAL_RETURN),
-    "eval_constraint": ("Evaluation: J_C vs alpha", "eval J_C (deterministic policy)", EVAL_J_C),
+    "eval_reward": ("Evaluation: return", "eval return", EVAL_RETURN),
+    "eval_constraint": ("Evaluation: J_C vs alpha", "eval J_C", EVAL_J_C),
 }
 
 
@@ -321,7 +321,7 @@ def plot_pareto(results: Sequence[Mapping], title: str = "Final reward vs constr
         style = dict(color="0.4", linewidth=1.0, drawstyle="steps-post", zorder=2, label="non-dominated")
         ax.plot(cost[front][order], reward[front][order], **style)
     ax.set_xlabel(f"final {basis} J_C (dashed: alpha)")
-    ax.set_ylabel("final eval return (deterministic policy)" if evaluated else "final training episode reward")
+    ax.set_ylabel("final eval return" if evaluated else "final training episode reward")
     ax.grid(alpha=0.3)
     ax.legend(loc="best", fontsize="x-small")
     ax.set_title(title)

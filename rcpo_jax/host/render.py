@@ -35,7 +35,7 @@ from rcpo_jax.core.evaluate import accepts_key
 from rcpo_jax.core.rollout import COST_KEY
 from rcpo_jax.envs.resolve import build_env
 from rcpo_jax.host.checkpoints import load_policy
-from rcpo_jax.host.flags import Command, integer, value
+from rcpo_jax.host.flags import Command, integer, policy_mode, value
 
 RENDER_DIR = "render"
 
@@ -289,7 +289,9 @@ class RenderFlags:
     seed: Annotated[int, value(integer(0), "N")] = 0
     """PRNG seed of the reset, an integer >= 0"""
     stochastic: bool = False
-    """sample actions instead of taking the policy's mode"""
+    """sample actions (with neither this nor --deterministic: as the run's evaluations did)"""
+    deterministic: bool = False
+    """take the policy's mode (with neither: as the run's evaluations did)"""
     out: Annotated[Optional[pathlib.Path], value(pathlib.Path, "DIR")] = None
     """output folder; none: RUN_DIR/render"""
     mp4: bool = True
@@ -315,12 +317,13 @@ def main(argv: Optional[List[str]] = None, prog: str = "rcpo-render") -> int:
     """``rcpo-render``: returns the exit status (0; 1 if the run cannot be read; 2 for bad flags)."""
     parser = build_parser(prog)
     args = parser.parse_args(argv)
+    mode = policy_mode(args, parser)
     if not args.run_dir.is_dir():
         parser.error(f"RUN_DIR: {args.run_dir} is not a folder")
     if argv is None and args.mp4:
         restart_with_egl()
     try:
-        cfg, policy = load_policy(args.run_dir, deterministic=not args.stochastic)
+        cfg, policy = load_policy(args.run_dir, deterministic=mode)
         result = render_policy(
             cfg,
             policy,

@@ -1,7 +1,7 @@
 """The host loop: runs the jitted ``train_step`` in chunks and hands each chunk's metrics to
 hooks (``rcpo_jax.host.hooks``): one run, or a sweep of runs vmapped over a ``[members]`` axis.
 After each iteration of ``cfg.eval_iterations``, where a chunk ends (``chunk_plan``), the state's
-deterministic policy is evaluated on fresh episodes (``evals``) and the figures join that row.
+policy is evaluated on fresh episodes (``evals``) and the figures join that row.
 
 ``run_training`` is the one loop; ``run_sweep`` builds a sweep's vmapped state and its fan-out
 hook (``sweep.SweepLogs``) and runs it through ``run_training``; ``default_hooks`` is the set of
@@ -45,6 +45,7 @@ from rcpo_jax.host.evals import (
     constraint_values,
     final_eval,
     make_state_evaluator,
+    policy_name,
     row_values,
 )
 from rcpo_jax.host.hooks import Hook, NonFiniteError, Row, RunContext, RunInterrupted, stop_requested
@@ -208,17 +209,17 @@ def _summary(
     if members is not None:
         failed = [name for name, failure in zip(members, ctx.failures) if failure]
         return {"members": len(members), **common, "failed_members": failed}
-    alpha, train_cost = cfg.resolved_cost_limit, tail.mean()
+    alpha, train_cost, policy = cfg.resolved_cost_limit, tail.mean(), policy_name(cfg.deterministic_eval)
     # K costs: feasible where every constraint is (each J_C_i <= alpha_i)
     train_feasible = None if train_cost is None else bool(np.all(np.asarray(train_cost) <= np.asarray(alpha)))
     last_eval = (
-        final_eval(last_evals[0], alpha, num_eval_episodes, costs=cfg.costs) if last_evals and last_evals[0] else None
+        final_eval(last_evals[0], alpha, num_eval_episodes, policy, cfg.costs) if last_evals and last_evals[0] else None
     )
     feasible, basis = train_feasible, f"train_feasible_basis (no evaluation): {tail.basis()}"
     if last_eval is not None:
         feasible = last_eval["feasible"]
         basis = (
-            f"final_eval: mean J_C of {num_eval_episodes} deterministic episodes after iteration "
+            f"final_eval: mean J_C of {num_eval_episodes} {policy} episodes after iteration "
             f"{last_eval['iteration']} <= alpha"
         )
     return {
@@ -492,7 +493,8 @@ def run_sweep(
         failures=failures,
     )
     evaluated = (
-        f"eval_ columns: the final evaluation, {cfg.num_eval_envs} deterministic episodes per member; "
+        f"eval_ columns: the final evaluation, {cfg.num_eval_envs} {policy_name(cfg.deterministic_eval)} episodes "
+        "per member; "
         if cfg.eval_iterations
         else ""
     )

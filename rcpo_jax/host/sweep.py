@@ -48,6 +48,7 @@ from rcpo_jax.host.evals import (
     eval_metric_names,
     final_eval,
     is_evaluated,
+    policy_name,
     to_python,
 )
 from rcpo_jax.host.hooks import Hook, Row, RunContext
@@ -653,10 +654,10 @@ class SweepLogs(Hook):
             self.save_checkpoints(state, self.ctxs)
         for m, member_ctx, hooks in zip(self.members, self.ctxs, self.hooks):
             last = last_evaluation({k: v[m.index] for k, v in self.metrics.items()}, self.costs)
-            episodes = member_ctx.cfg.num_eval_envs
+            episodes, policy = member_ctx.cfg.num_eval_envs, policy_name(member_ctx.cfg.deterministic_eval)
             member_summary = {
                 "final": {k: to_python(v[m.index, -1]) for k, v in self.metrics.items()},
-                "final_eval": None if last is None else final_eval(last, m.cost_limit, episodes, costs=self.costs),
+                "final_eval": None if last is None else final_eval(last, m.cost_limit, episodes, policy, self.costs),
                 "result": self.results[m.index],
                 **summary,
             }
