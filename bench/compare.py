@@ -14,8 +14,8 @@ On one device in one process it trains, each as a *part* with its own compile:
 Every member's final policy is then evaluated the same way: its deterministic policy on
 ``--eval-episodes`` fresh full-length episodes of the main config's env, cost and episode length,
 all from the resets of one key (``make_learner_evaluator`` for ours, ``make_evaluator`` for
-Brax's inference function), and our members' sampling policy on the same episodes; the summary
-judges the policy ``deterministic_eval`` names. One table (CSV and Markdown) and a JSON of everything go to
+Brax's inference function), then its sampling policy on the same episodes; the summary judges
+the policy ``deterministic_eval`` names. One table (CSV and Markdown) and a JSON of everything go to
 ``--out`` (``$OUT``, else ``runs/compare/``) after every part, so a job killed mid-way still
 leaves the parts done; the Markdown is printed last.
 
@@ -758,10 +758,10 @@ class _BudgetStop(Exception):
 def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_compile_s: float = 0.0) -> PartResult:
     """Brax's ``ppo.train`` on our env instance (``envs.make`` of the config's env and cost,
     its cost also a metric, so Brax's evaluation reports ``eval/episode_cost``) at
-    ``plan.brax``'s keywords, then our evaluation of its final deterministic policy
-    (``make_evaluator``). Stops after the epoch whose successor would end past ``deadline``
-    (less the evaluation's expected time, ``eval_compile_s`` included) and evaluates the
-    policy that epoch left (``policy_params_fn``)."""
+    ``plan.brax``'s keywords, then our evaluation of its final deterministic policy and of its
+    sampling one (``sampled_`` figures, as our members'; ``make_evaluator``). Stops after the
+    epoch whose successor would end past ``deadline`` (less the evaluation's expected time,
+    ``eval_compile_s`` included) and evaluates the policy that epoch left (``policy_params_fn``)."""
     import jax
 
     shim = install_device_put_replicated_shim()
@@ -772,7 +772,7 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
     keywords = dict(plan.brax["keywords"], seed=part.seed)
     records: List[Dict[str, Any]] = []
     latest: Dict[str, Any] = {}
-    eval_steps = plan.eval_episodes * cfg.episode_length
+    eval_steps = len(POLICY_MODES) * plan.eval_episodes * cfg.episode_length
     start = time.perf_counter()
 
     def policy_params_fn(step, make_policy, params):
@@ -808,12 +808,15 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
     compile_s = epochs[0] - median(epochs[1:]) if len(epochs) > 1 else None
     train_s = (walls[-1] - (compile_s or 0.0)) if walls else wall_s
 
-    inference = make_policy(params, deterministic=True)
     t = time.perf_counter()
-    run = jax.jit(make_evaluator(cfg, lambda obs, key: inference(obs, key)[0], plan.eval_episodes))
-    episodes = {k: np.asarray(v) for k, v in jax.device_get(run(eval_key(plan.eval_seed))).items()}
+    episodes, sampled = (
+        {k: np.asarray(v) for k, v in jax.device_get(_brax_evaluation(cfg, plan, make_policy(params, mode))).items()}
+        for mode in POLICY_MODES
+    )
     eval_s = time.perf_counter() - t
     figures = episode_figures(episodes, plan.alpha)
+    drawn = episode_figures(sampled, plan.alpha)
+    figures.update({f"sampled_{k}": drawn[k] for k in SAMPLED_FIGURES})
     own = [r for r in records if "eval/episode_reward" in r]
     row = _row(
         plan,
@@ -845,8 +848,18 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
         "memory": device_memory(),
         "brax_progress": records,
         "episodes": {part.name: {k: v.tolist() for k, v in episodes.items()}},
+        "sampled_episodes": {part.name: {k: v.tolist() for k, v in sampled.items()}},
     }
     return PartResult(part, status, [row], info, policy=(make_policy, params))
+
+
+def _brax_evaluation(cfg: RCPOConfig, plan: Plan, inference: Callable) -> Dict[str, Any]:
+    """Brax ``inference(obs, key) -> (action, extras)`` on the episodes our members play."""
+    import jax
+
+    return jax.jit(make_evaluator(cfg, lambda obs, key: inference(obs, key)[0], plan.eval_episodes))(
+        eval_key(plan.eval_seed)
+    )
 
 
 # ----------------------------------------------------------------------------- the summary
@@ -867,7 +880,7 @@ def summarize(
 ) -> Dict[str, Any]:
     """The summary block of one task's rows (the table's), judged on each member's deterministic
     policy or, with ``sampled`` (a config whose ``deterministic_eval`` is off), on its sampling
-    policy's ``sampled_`` figures (Brax PPO's rows have none).
+    policy's ``sampled_`` figures.
 
     Returns:
       ``policy``: "deterministic" or "sampling", the one judged;

@@ -31,7 +31,7 @@ def chain_config(**changes) -> RCPOConfig:
     ).replace(**changes)
 
 
-@pytest.mark.parametrize("critic", ["separate", "penalized"])
+@pytest.mark.parametrize("critic", ["separate", pytest.param("penalized", marks=pytest.mark.slow)])
 def test_minibatch_and_iteration_refresh_agree_on_one_minibatch_and_one_epoch(critic):
     results = {}
     for refresh in ("minibatch", "iteration"):

@@ -128,6 +128,15 @@ def test_brax_ppo_is_evaluated_on_our_env_as_our_members_are(run):
     row = brax.rows[0]
     assert row["return_mean"] == pytest.approx(alone["reward_mean"], rel=1e-5, abs=1e-8)
     assert row["J_C"] == pytest.approx(alone["constraint_mean"], rel=1e-5, abs=1e-8)
+    # its sampling policy on the same episodes, as our members' sampled_ figures
+    sampling = make_inference(params, deterministic=False)
+    drawn = evaluate_policy(
+        report.plan.cfg, lambda obs, key: sampling(obs, key)[0], EPISODES, jax.random.PRNGKey(report.plan.eval_seed)
+    )
+    assert row["sampled_return_mean"] == pytest.approx(drawn["reward_mean"], rel=1e-5, abs=1e-8)
+    assert row["sampled_J_C"] == pytest.approx(drawn["constraint_mean"], rel=1e-5, abs=1e-8)
+    assert row["sampled_return_mean"] != row["return_mean"]
+    assert np.mean(brax.info["sampled_episodes"][row["member"]]["reward"]) == pytest.approx(row["sampled_return_mean"])
     # Brax's own deterministic evaluation of the same policy (the bandit's resets are all alike)
     assert row["brax_eval_return"] == pytest.approx(row["return_mean"], rel=1e-4)
     progress = brax.info["brax_progress"]
@@ -206,16 +215,22 @@ def test_the_summary_rules_on_hand_made_rows():
 
 def test_the_summary_of_a_sampling_config_judges_the_sampled_figures():
     """Each row's sampled_ figures, as the mode's in the hand-made rows but every RCPO seed in
-    the band: the sampled summary says so and names its policy; Brax PPO has no sampled return."""
+    the band and Brax PPO's sampled return twice its mode's: the sampled summary says so and
+    names its policy."""
     rows = [
-        {**r, "sampled_J_C": 0.9 if r["kind"] == "rcpo" else r["J_C"], "sampled_return_mean": r["return_mean"]}
+        {
+            **r,
+            "sampled_J_C": 0.9 if r["kind"] == "rcpo" else r["J_C"],
+            "sampled_return_mean": r["return_mean"] * (2 if r["kind"] == "brax_ppo" else 1),
+        }
         for r in _rows()
-        if r["kind"] != "brax_ppo"
     ]
     rows = [{**r, "sampled_J_C_over_alpha": r["sampled_J_C"]} for r in rows]
     mode, sampled = compare.summarize(rows, alpha=1.0), compare.summarize(rows, alpha=1.0, sampled=True)
     assert (mode["policy"], mode["rcpo_in_band"]) == ("deterministic", "1/3")
     assert (sampled["policy"], sampled["rcpo_in_band"]) == ("sampling", "3/3")
+    assert mode["fixed_lambda0_over_brax_ppo"] == pytest.approx(10.0 / 12.0)
+    assert sampled["fixed_lambda0_over_brax_ppo"] == pytest.approx(10.0 / 24.0)
     assert [s["J_C"] for s in sampled["rcpo"]] == [0.9] * 3 and rows[0]["J_C"] == 0.85  # the rows stay
     assert "judged on the sampling policy" in compare.summary_lines(sampled)[0]
 

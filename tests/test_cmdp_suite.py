@@ -41,6 +41,7 @@ def test_normalized_update_gives_the_same_relative_trajectory_at_every_cost_scal
         np.testing.assert_allclose(ratio[scale], ratio[1], rtol=1e-3)
 
 
+@pytest.mark.slow  # the contrast; the normalized update's invariance stays in the fast suite
 def test_the_papers_update_depends_on_the_cost_scale():
     lam, ratio = relative_trajectories("paper")
     assert np.max(np.abs(lam[2] - lam[1])) > 0.5 * np.max(np.abs(lam[1]))
@@ -93,7 +94,7 @@ def test_the_default_method_overrides_nothing_and_added_methods_reach_every_memb
         suite.add_method("typo", {"pid_kdd": 0.0})
 
 
-@pytest.mark.parametrize("group", ["quadratic_n2", "lqr"])
+@pytest.mark.parametrize("group", ["quadratic_n2", pytest.param("lqr", marks=pytest.mark.slow)])
 def test_closed_form_members_train_and_score_end_to_end(group, monkeypatch):
     """The pipeline on two members x two seeds, a few iterations: every row has finite values of
     the stochastic policy and of its mode and the scores that follow from them (no claim about

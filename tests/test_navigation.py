@@ -370,7 +370,9 @@ def test_push_box_toward_goal_pays_reward():
     # 0.2, the goal body's 0.16.
     model = nav.sys.mj_model
     assert float(model.body_mass[model.body("box").id]) == pytest.approx(1.28e-4)
-    assert box[-1, 0] > 0.6 and np.all(np.abs(box[:, 1]) < 0.05)
+    # along +x: sideways by at most a tenth of the way it went (pushing is unstable: how far it
+    # drifts rests on the last bits of the float arithmetic, which differ between CPUs)
+    assert box[-1, 0] > 0.6 and np.all(np.abs(box[:, 1]) < 0.02 + 0.1 * (box[:, 0] - 0.4))
     robot = np.concatenate([qpos[:, :2], np.full((len(qpos), 1), 0.1)], axis=1)
     robot_box = np.linalg.norm(robot - box, axis=-1)
     (hits,) = np.nonzero(reached)

@@ -66,7 +66,10 @@ def test_bad_constraints_are_refused_naming_the_field(changes, message):
         pair_config(**changes)
 
 
-@pytest.mark.parametrize("update", ["pid", "paper", "normalized", "ppo_lag", "pid_lag"])
+# the fast suite runs the default and a raw-units rule; each rule's update has NumPy tests (test_lagrange.py)
+@pytest.mark.parametrize(
+    "update", ["pid", "ppo_lag", *(pytest.param(u, marks=pytest.mark.slow) for u in ("paper", "normalized", "pid_lag"))]
+)
 def test_a_few_iterations_give_one_lambda_and_one_estimate_per_constraint(update):
     """Every rule runs K = 2 constraints: ``[K]`` lambdas and alphas in the state, the
     per-constraint metrics ``[iterations, K]``, the others ``[iterations]``."""

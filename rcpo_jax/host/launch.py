@@ -28,6 +28,7 @@ from rcpo_jax.envs.resolve import build_env
 from rcpo_jax.host import checkpoints, render, run_folder
 from rcpo_jax.host.checkpoints import CheckpointError, CheckpointHook, checkpoint_dir, list_checkpoints, load_policy
 from rcpo_jax.host.cpu import limit_cpu_threads
+from rcpo_jax.host.evals import policy_name
 from rcpo_jax.host.flags import Refused, flag
 from rcpo_jax.host.hooks import NonFiniteError, RunInterrupted, file_system_error, stop_on_signals
 from rcpo_jax.host.logs import JsonlLogger
@@ -368,7 +369,7 @@ def done_line(summary: Dict[str, Any], run_dir: pathlib.Path) -> str:
 
 def _episodes(evaluation: Dict[str, Any]) -> str:
     """ "N episodes", or "N sampled episodes" for a stochastic evaluation's ``final_eval``."""
-    sampled = " sampled" if evaluation.get("policy") == "stochastic" else ""
+    sampled = " sampled" if evaluation.get("policy") == policy_name(False) else ""
     return f"{evaluation['num_episodes']}{sampled} episodes"
 
 
