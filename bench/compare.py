@@ -854,7 +854,8 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
 
 
 def _brax_evaluation(cfg: RCPOConfig, plan: Plan, inference: Callable) -> Dict[str, Any]:
-    """Brax ``inference(obs, key) -> (action, extras)`` on the episodes our members play."""
+    """``{name: [E]}``, per episode: Brax ``inference(obs, key) -> (action, extras)`` on the
+    ``E = plan.eval_episodes`` episodes our members play (``make_evaluator``, the same key)."""
     import jax
 
     return jax.jit(make_evaluator(cfg, lambda obs, key: inference(obs, key)[0], plan.eval_episodes))(
