@@ -759,9 +759,10 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
     """Brax's ``ppo.train`` on our env instance (``envs.make`` of the config's env and cost,
     its cost also a metric, so Brax's evaluation reports ``eval/episode_cost``) at
     ``plan.brax``'s keywords, then our evaluation of its final deterministic policy and of its
-    sampling one (``sampled_`` figures, as our members'; ``make_evaluator``). Stops after the
-    epoch whose successor would end past ``deadline`` (less the evaluation's expected time,
-    ``eval_compile_s`` included) and evaluates the policy that epoch left (``policy_params_fn``)."""
+    sampling one in one program (``sampled_`` figures, as our members'; ``_brax_evaluation``).
+    Stops after the epoch whose successor would end past ``deadline`` (less the evaluation's
+    expected time, ``eval_compile_s`` included) and evaluates the policy that epoch left
+    (``policy_params_fn``)."""
     import jax
 
     shim = install_device_put_replicated_shim()
@@ -809,10 +810,8 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
     train_s = (walls[-1] - (compile_s or 0.0)) if walls else wall_s
 
     t = time.perf_counter()
-    episodes, sampled = (
-        {k: np.asarray(v) for k, v in jax.device_get(_brax_evaluation(cfg, plan, make_policy(params, mode))).items()}
-        for mode in POLICY_MODES
-    )
+    evaluated = {k: np.asarray(v) for k, v in jax.device_get(_brax_evaluation(cfg, plan, make_policy, params)).items()}
+    episodes, sampled = ({k: v[i] for k, v in evaluated.items()} for i in range(len(POLICY_MODES)))
     eval_s = time.perf_counter() - t
     figures = episode_figures(episodes, plan.alpha)
     drawn = episode_figures(sampled, plan.alpha)
@@ -853,14 +852,24 @@ def train_brax(part: Part, plan: Plan, deadline: float, say: Callable, eval_comp
     return PartResult(part, status, [row], info, policy=(make_policy, params))
 
 
-def _brax_evaluation(cfg: RCPOConfig, plan: Plan, inference: Callable) -> Dict[str, Any]:
-    """``{name: [E]}``, per episode: Brax ``inference(obs, key) -> (action, extras)`` on the
-    ``E = plan.eval_episodes`` episodes our members play (``make_evaluator``, the same key)."""
+def _brax_evaluation(cfg: RCPOConfig, plan: Plan, make_policy: Callable, params) -> Dict[str, Any]:
+    """``{name: [2, E]}``, per episode: Brax's deterministic policy, then its sampling one
+    (``POLICY_MODES``; ``make_policy(params, deterministic)(obs, key) -> (action, extras)``) on
+    the ``E = plan.eval_episodes`` episodes our members play, vmapped over the mode as
+    ``learner_evaluator``: one compile and one scan, the run ``eval_reserve_s`` expects."""
     import jax
+    import jax.numpy as jnp
 
-    return jax.jit(make_evaluator(cfg, lambda obs, key: inference(obs, key)[0], plan.eval_episodes))(
-        eval_key(plan.eval_seed)
-    )
+    policies = [make_policy(params, mode) for mode in POLICY_MODES]  # Brax's mode is a Python bool
+
+    def evaluate(deterministic):
+        def policy(obs, key):
+            mode_action, sampled_action = (p(obs, key)[0] for p in policies)
+            return jnp.where(deterministic, mode_action, sampled_action)
+
+        return make_evaluator(cfg, policy, plan.eval_episodes)(eval_key(plan.eval_seed))
+
+    return jax.jit(jax.vmap(evaluate))(jnp.asarray(POLICY_MODES))
 
 
 # ----------------------------------------------------------------------------- the summary
