@@ -258,8 +258,10 @@ def test_the_lagrangian_baselines_converge_to_the_constrained_optimum_over_seeds
     """OmniSafe's PPO-Lag and Stooke et al.'s PID-Lag (raw cost units, so lambda* = 1 as for the
     paper's update) on the bandit preset, over 8 seeds, with eta1 decaying as the actor's rate
     (power 0.6: with the preset's power 1 PID-Lag's integral, wound up in the first iterations,
-    unwinds too slowly and the policy ends over-safe). The bounds follow the spread measured over
-    these seeds (docs/results.md)."""
+    unwinds too slowly and the policy ends over-safe). The bounds lie outside the spread measured
+    over these seeds on two hosts (docs/results.md): PPO-Lag's Adam lambda spreads the final costs
+    so widely that the count near the limit moves with a CPU's float rounding, while a stuck or
+    absent lambda leaves no seed there."""
     lambda_lr = {"kind": "inverse_power", "init": 0.024, "tau": 300.0, "power": 0.6}
     cfg = bandit_config(lambda_update=update, lambda_lr=lambda_lr)
     seeds = jax.random.split(jax.random.PRNGKey(0), BASELINE_SEEDS)
@@ -268,5 +270,5 @@ def test_the_lagrangian_baselines_converge_to_the_constrained_optimum_over_seeds
     assert abs(np.median(lambda_tails) - 1.0) < 0.15, f"lambda tails {lambda_tails}, expected about lambda* = 1"
     assert 0.85 <= np.median(relative_costs) <= 1.15, f"J_C / alpha {relative_costs}"
     on_limit = np.sum(np.abs(relative_costs - 1.0) <= 0.2)
-    assert on_limit >= 5, f"{on_limit} of {BASELINE_SEEDS} seeds within 20% of alpha: {relative_costs}"
+    assert on_limit >= 3, f"{on_limit} of {BASELINE_SEEDS} seeds within 20% of alpha: {relative_costs}"
     assert abs(np.median(actions) - np.sqrt(ALPHA)) < 0.05, f"greedy actions {actions}, a* = 0.5"
