@@ -54,6 +54,7 @@ from rcpo_jax.envs.resolve import make_evaluator, make_learner_evaluator
 from rcpo_jax.core.guard import GUARDED_NAMES
 from rcpo_jax.core.presets import load_preset
 from rcpo_jax.host.brax_train import BRAX_KEYWORDS
+from rcpo_jax.host.evals import policy_name
 from rcpo_jax.host.runner import chunk_length
 from rcpo_jax.host.sweep import BASELINE_LABELS, Member, SweepSpec, init_members, parse_float_list, sweep_rules
 
@@ -893,7 +894,7 @@ def summarize(
     policy's ``sampled_`` figures.
 
     Returns:
-      ``policy``: "deterministic" or "sampling", the one judged;
+      ``policy``: the one judged, named as run summaries name it (``policy_name``);
       ``rcpo``: per RCPO seed its eval J_C and whether it lies in ``[band_low alpha, alpha]``;
       ``best_fixed_lambda``: the feasible fixed-lambda member (eval J_C <= alpha) of highest
       eval return, and RCPO's return and episode length over its, per seed and their mean;
@@ -925,7 +926,7 @@ def summarize(
     best = max(feasible, key=lambda r: r["return_mean"]) if feasible else None
     out: Dict[str, Any] = {
         "task": rows[0]["task"] if rows else None,
-        "policy": "sampling" if sampled else "deterministic",
+        "policy": policy_name(not sampled),
         "cost_limit": alpha,
         "band": [low, alpha],
         "rcpo": seeds,

@@ -1,9 +1,20 @@
 """Test-wide setup: the suite runs on the CPU whatever the machine has."""
 
 import os
+import shutil
+import tempfile
 
 os.environ["JAX_PLATFORMS"] = "cpu"
 os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
+
+# One persistent XLA compilation cache for the whole run, made by the first process that loads
+# this file (pytest, or xdist's controller) and inherited by its workers and by the CLI processes
+# the tests start: many tests build the same tiny trainers, and a hit skips their compile. Set
+# JAX_COMPILATION_CACHE_DIR yourself to keep one across runs.
+_OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
+if _OWN_CACHE:
+    os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="rcpo-jax-tests-xla-cache-")
+os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0.2")
 
 TINY_ANT = dict(env="ant", cost="torque", num_envs=4, unroll_length=4, batch_size=4, num_minibatches=2)
 TINY_ANT.update(num_epochs=2, episode_length=6, num_timesteps=4 * 4 * 2 * 2, lambda_lr=1e-3)
@@ -44,3 +55,9 @@ def pytest_xdist_auto_num_workers(config):
     worker holds its own JAX and compiles with several threads."""
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count()
     return max(1, min(cores or 1, 8))
+
+
+def pytest_unconfigure(config):
+    """Removes the run's compilation cache where this process made it."""
+    if _OWN_CACHE:
+        shutil.rmtree(os.environ["JAX_COMPILATION_CACHE_DIR"], ignore_errors=True)

@@ -5,7 +5,9 @@ test launches this script with ``--xla_force_host_platform_device_count=4``; it 
 object with what the test asserts on (``rcpo_jax`` from an install or the repository root on
 ``PYTHONPATH``, as the test runs it):
 
-  PYTHONPATH=. python tests/multidevice_cases.py RUN_DIR
+  PYTHONPATH=. python tests/multidevice_cases.py RUN_DIR [continuous,discrete]
+
+(the equivalence cases to run, comma-separated; none given: both).
 """
 
 import json
@@ -39,6 +41,7 @@ BANDIT = dict(SHARED, env="bandit", cost="square", cost_limit=0.25, unroll_lengt
 BANDIT.update(num_timesteps=8 * ITERATIONS)
 CHAIN = dict(SHARED, env="risky_chain", cost="crater", cost_limit=0.1, constraint_estimator="episodes")
 CHAIN.update(unroll_length=4, episode_length=8, num_timesteps=32 * ITERATIONS, discount=0.97)
+EQUIVALENCES = {"continuous": BANDIT, "discrete": CHAIN}
 CLI_BANDIT = [
     *tiny_bandit.BANDIT,
     *tiny_bandit.QUIET,
@@ -178,11 +181,11 @@ def sharded_resume(run_dir: str) -> dict:
     }
 
 
-def main(run_dir: str) -> None:
+def main(run_dir: str, equivalences=tuple(EQUIVALENCES)) -> None:
+    """Prints ``RESULT {json}``: every case, of the equivalences those named."""
     assert jax.device_count() == NUM_DEVICES, jax.devices()
     result = {
-        "continuous": equivalence(BANDIT),
-        "discrete": equivalence(CHAIN),
+        **{case: equivalence(EQUIVALENCES[case]) for case in equivalences},
         "replication": replication(),
         "errors": errors(),
         "resume": sharded_resume(run_dir),
@@ -191,4 +194,5 @@ def main(run_dir: str) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    cases = tuple(filter(None, sys.argv[2].split(","))) if len(sys.argv) > 2 else tuple(EQUIVALENCES)
+    main(sys.argv[1], cases)

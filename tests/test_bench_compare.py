@@ -228,11 +228,11 @@ def test_the_summary_of_a_sampling_config_judges_the_sampled_figures():
     rows = [{**r, "sampled_J_C_over_alpha": r["sampled_J_C"]} for r in rows]
     mode, sampled = compare.summarize(rows, alpha=1.0), compare.summarize(rows, alpha=1.0, sampled=True)
     assert (mode["policy"], mode["rcpo_in_band"]) == ("deterministic", "1/3")
-    assert (sampled["policy"], sampled["rcpo_in_band"]) == ("sampling", "3/3")
+    assert (sampled["policy"], sampled["rcpo_in_band"]) == ("stochastic", "3/3")
     assert mode["fixed_lambda0_over_brax_ppo"] == pytest.approx(10.0 / 12.0)
     assert sampled["fixed_lambda0_over_brax_ppo"] == pytest.approx(10.0 / 24.0)
     assert [s["J_C"] for s in sampled["rcpo"]] == [0.9] * 3 and rows[0]["J_C"] == 0.85  # the rows stay
-    assert "judged on the sampling policy" in compare.summary_lines(sampled)[0]
+    assert "judged on the stochastic policy" in compare.summary_lines(sampled)[0]
 
 
 def test_the_summary_without_a_feasible_fixed_lambda_or_brax():

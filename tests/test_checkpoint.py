@@ -262,7 +262,8 @@ def test_two_runs_started_at_once_on_one_folder_do_not_mix(straight_run, tmp_pat
     assert codes == [0, 2], results
     winner = next(seed for seed, (code, _) in results.items() if code == 0)
     loser_err = next(err for code, err in results.values() if code == 2)
-    assert "is in use by pid" in loser_err or "already holds checkpoints" in loser_err, loser_err
+    # "in use by another process" when the loser looks between the winner's lock and its note
+    assert "is in use by" in loser_err or "already holds checkpoints" in loser_err, loser_err
     cfg, state = checkpoints.restore_latest(run_dir)
     assert cfg.seed == winner and int(state.iteration) == 8
     assert json.loads((run_dir / "config.json").read_text())["seed"] == winner

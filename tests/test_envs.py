@@ -176,6 +176,33 @@ def test_torque_cost_of_known_action():
     np.testing.assert_allclose(cost, expected, rtol=1e-6)
 
 
+@pytest.mark.parametrize("dict_obs", [False, True])
+def test_cost_wrapper_observation_size_comes_from_a_traced_reset(dict_obs):
+    """Brax's ``observation_size`` as a value (an int, or shapes for dict observations), from a
+    trace of ``reset``: never an eager one (op by op, hundreds of compiles on MJX)."""
+    from brax.envs.base import Env, State
+
+    class Stub(Env):
+        eager_resets = 0
+
+        def reset(self, rng):
+            Stub.eager_resets += not isinstance(rng, jax.core.Tracer)
+            obs = jnp.zeros(3)
+            obs = {"state": obs, "pixels": jnp.zeros((2, 4))} if dict_obs else obs
+            return State(None, obs, jnp.zeros(()), jnp.zeros(()), {}, {})
+
+        def step(self, state, action):
+            return state
+
+        observation_size = property(lambda self: self.reset(jax.random.PRNGKey(0)).obs.shape[-1])
+        action_size = 1
+        backend = "stub"
+
+    env = envs.CostWrapper(Stub(), envs.torque_cost)
+    assert env.observation_size == ({"state": (3,), "pixels": (2, 4)} if dict_obs else 3)
+    assert Stub.eager_resets == 0
+
+
 def _stub_state(time, positions):
     """A state carrying only what the velocity costs read. ``positions`` maps each speed source
     (``torso_xy``, ``center_of_mass_xy``, ``root_slide_xy``) to its (x, y)."""
