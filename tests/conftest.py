@@ -9,8 +9,9 @@ os.environ.setdefault("XLA_FLAGS", "--xla_force_host_platform_device_count=1")
 
 # One persistent XLA compilation cache for the whole run, made by the first process that loads
 # this file (pytest, or xdist's controller) and inherited by its workers and by the CLI processes
-# the tests start: many tests build the same tiny trainers, and a hit skips their compile. Set
-# JAX_COMPILATION_CACHE_DIR yourself to keep one across runs.
+# the tests start (but its jax.distributed pair, which it hangs: test_multidevice): many tests
+# build the same tiny trainers, and a hit skips their compile. Set JAX_COMPILATION_CACHE_DIR
+# yourself to keep one across runs.
 _OWN_CACHE = "JAX_COMPILATION_CACHE_DIR" not in os.environ
 if _OWN_CACHE:
     os.environ["JAX_COMPILATION_CACHE_DIR"] = tempfile.mkdtemp(prefix="rcpo-jax-tests-xla-cache-")

@@ -97,6 +97,12 @@ def test_sharded_checkpoint_resume_continues_identically(four_devices):
     assert result["policy_action_finite"]
 
 
+def _without_compilation_cache(env: dict) -> dict:
+    # A jax.distributed pair given the suite's persistent compilation cache hangs (process 0
+    # never ends); without it the pair runs.
+    return {k: v for k, v in env.items() if k != "JAX_COMPILATION_CACHE_DIR"}
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("localhost", 0))
@@ -134,7 +140,7 @@ def test_multi_process_run_matches_the_single_process_run(four_devices, tmp_path
             procs.append(
                 subprocess.Popen(
                     [sys.executable, "-m", "rcpo_jax.host.cli", *flags, "--process-id", str(i)],
-                    env=_env(2),
+                    env=_without_compilation_cache(_env(2)),
                     stdout=out,
                     stderr=err,
                     text=True,
