@@ -36,8 +36,8 @@ class CostWrapper(Wrapper):
     def observation_size(self):
         """The observation's last-axis length (a pytree of shapes for dict observations), as
         Brax's ``PipelineEnv.observation_size`` gives it, but from a traced ``reset``: Brax's
-        runs the MJX reset eagerly, op by op, which compiles hundreds of programs (Brax's PPO
-        and every wrapper above this one ask for it)."""
+        runs the MJX reset eagerly, op by op, which compiles hundreds of programs (Brax's
+        wrappers above this one forward to it)."""
         if self._observation_size is None:
             obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
             self._observation_size = obs.shape[-1] if hasattr(obs, "shape") else jax.tree.map(lambda x: x.shape, obs)
