@@ -3,6 +3,7 @@ writes ``info["cost"]``)."""
 
 from __future__ import annotations
 
+import functools
 from typing import Optional, Sequence, Union
 
 import jax
@@ -25,23 +26,20 @@ class CostWrapper(Wrapper):
     def __init__(self, env: Env, cost_fn: Union[CostFn, Sequence[CostFn]]):
         super().__init__(env)
         self.cost_fn = cost_fn if callable(cost_fn) else tuple(cost_fn)
-        self._observation_size = None
 
     def _costs(self, state: State, action: jax.Array, next_state: State) -> jax.Array:
         if callable(self.cost_fn):
             return jnp.asarray(self.cost_fn(state, action, next_state), jnp.float32)
         return jnp.stack([jnp.asarray(fn(state, action, next_state), jnp.float32) for fn in self.cost_fn])
 
-    @property
+    @functools.cached_property
     def observation_size(self):
         """The observation's last-axis length (a pytree of shapes for dict observations), as
         Brax's ``PipelineEnv.observation_size`` gives it, but from a traced ``reset``: Brax's
         runs the MJX reset eagerly, op by op, which compiles hundreds of programs (Brax's
         wrappers above this one forward to it)."""
-        if self._observation_size is None:
-            obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
-            self._observation_size = obs.shape[-1] if hasattr(obs, "shape") else jax.tree.map(lambda x: x.shape, obs)
-        return self._observation_size
+        obs = jax.eval_shape(self.reset, jax.random.PRNGKey(0)).obs
+        return obs.shape[-1] if hasattr(obs, "shape") else jax.tree.map(lambda x: x.shape, obs)
 
     def reset(self, rng: jax.Array) -> State:
         state = self.env.reset(rng)
@@ -90,7 +88,7 @@ class PlaygroundEnv(Env):
     def _to_brax(state) -> State:
         return State(state.data, state.obs, state.reward, state.done, state.metrics, state.info)
 
-    @property
+    @functools.cached_property
     def observation_size(self):
         return self.playground_env.observation_size
 

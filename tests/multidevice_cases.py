@@ -181,7 +181,7 @@ def sharded_resume(run_dir: str) -> dict:
     }
 
 
-def main(run_dir: str, equivalences=tuple(EQUIVALENCES)) -> None:
+def main(run_dir: str, equivalences) -> None:
     """Prints ``RESULT {json}``: every case, of the equivalences those named."""
     assert jax.device_count() == NUM_DEVICES, jax.devices()
     result = {

@@ -36,19 +36,19 @@ def _env(devices: int) -> dict:
     return env
 
 
-EQUIVALENCE_CASES = ("continuous", "discrete")
-EQUIVALENCE_TEST = "test_sharded_run_matches_single_device_with_the_same_global_batch"
-
-
 @pytest.fixture(scope="module")
 def four_devices(tmp_path_factory, request):
     """The cases of ``multidevice_cases.py`` on 4 host devices, and its run folder; of the
     equivalence cases only those whose test was selected (each compiles two trainers)."""
     run_dir = tmp_path_factory.mktemp("four_devices")
-    selected = {item.name for item in request.session.items}
-    cases = [case for case in EQUIVALENCE_CASES if f"{EQUIVALENCE_TEST}[{case}]" in selected]
+    selected = {
+        item.callspec.params["case"]
+        for item in request.session.items
+        if getattr(item, "function", None) is test_sharded_run_matches_single_device_with_the_same_global_batch
+    }
+    equivalences = [case for case in cases.EQUIVALENCES if case in selected]
     done = subprocess.run(
-        [sys.executable, os.path.join(REPO, "tests", "multidevice_cases.py"), str(run_dir), ",".join(cases)],
+        [sys.executable, os.path.join(REPO, "tests", "multidevice_cases.py"), str(run_dir), ",".join(equivalences)],
         env=_env(4),
         capture_output=True,
         text=True,
@@ -59,7 +59,7 @@ def four_devices(tmp_path_factory, request):
     return json.loads(lines[-1][len("RESULT ") :]), run_dir
 
 
-@pytest.mark.parametrize("case", [pytest.param(EQUIVALENCE_CASES[0], marks=pytest.mark.slow), EQUIVALENCE_CASES[1]])
+@pytest.mark.parametrize("case", [pytest.param("continuous", marks=pytest.mark.slow), "discrete"])
 def test_sharded_run_matches_single_device_with_the_same_global_batch(four_devices, case):
     """bandit (tanh-Gaussian, rollout J_C) and risky_chain (categorical, episodes J_C), with the
     normaliser on: 4 devices x 2 envs == 1 device x 8 envs after 3 iterations."""
